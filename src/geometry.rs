@@ -1,0 +1,196 @@
+//! Plane geometry shared by the simulator, vision and planners: points, vectors and
+//! rigid 2-D poses, with frames named in identifiers (`robot_in_world`).
+//!
+//! Units are SI (metres, radians) inside the code; degrees appear only at the edges
+//! (config, API, CLI output). This module must not know about robots or cameras.
+
+use std::f64::consts::PI;
+use std::ops::{Add, Mul, Neg, Sub};
+
+/// A point or vector in a plane, in metres unless a name says otherwise.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct Vec2 {
+    pub x: f64,
+    pub y: f64,
+}
+
+impl Vec2 {
+    pub const ZERO: Vec2 = Vec2 { x: 0.0, y: 0.0 };
+
+    pub const fn new(x: f64, y: f64) -> Self {
+        Self { x, y }
+    }
+
+    /// The unit vector at `angle_rad` from +X, counter-clockwise.
+    pub fn from_angle(angle_rad: f64) -> Self {
+        Self::new(angle_rad.cos(), angle_rad.sin())
+    }
+
+    pub fn norm(self) -> f64 {
+        self.x.hypot(self.y)
+    }
+
+    pub fn dot(self, other: Vec2) -> f64 {
+        self.x * other.x + self.y * other.y
+    }
+
+    /// The z component of the 3-D cross product.
+    pub fn cross(self, other: Vec2) -> f64 {
+        self.x * other.y - self.y * other.x
+    }
+
+    /// Angle from +X, counter-clockwise, in (-pi, pi].
+    pub fn angle(self) -> f64 {
+        self.y.atan2(self.x)
+    }
+
+    pub fn rotated(self, angle_rad: f64) -> Self {
+        let (s, c) = angle_rad.sin_cos();
+        Self::new(c * self.x - s * self.y, s * self.x + c * self.y)
+    }
+
+    pub fn distance(self, other: Vec2) -> f64 {
+        (self - other).norm()
+    }
+
+    pub fn is_finite(self) -> bool {
+        self.x.is_finite() && self.y.is_finite()
+    }
+}
+
+impl Add for Vec2 {
+    type Output = Vec2;
+    fn add(self, o: Vec2) -> Vec2 {
+        Vec2::new(self.x + o.x, self.y + o.y)
+    }
+}
+
+impl Sub for Vec2 {
+    type Output = Vec2;
+    fn sub(self, o: Vec2) -> Vec2 {
+        Vec2::new(self.x - o.x, self.y - o.y)
+    }
+}
+
+impl Neg for Vec2 {
+    type Output = Vec2;
+    fn neg(self) -> Vec2 {
+        Vec2::new(-self.x, -self.y)
+    }
+}
+
+impl Mul<f64> for Vec2 {
+    type Output = Vec2;
+    fn mul(self, k: f64) -> Vec2 {
+        Vec2::new(self.x * k, self.y * k)
+    }
+}
+
+/// A rigid pose in the plane: the robot's `[x, y, theta]` of the paper. `theta` is
+/// the body's heading such that leg 0 points along `theta + 90 deg` (leg 0 along +Y
+/// when `theta = 0`, the paper's convention).
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct Pose2 {
+    pub position: Vec2,
+    pub theta_rad: f64,
+}
+
+impl Pose2 {
+    pub const fn new(x_m: f64, y_m: f64, theta_rad: f64) -> Self {
+        Self {
+            position: Vec2::new(x_m, y_m),
+            theta_rad,
+        }
+    }
+
+    /// `point_in_world = world_from_body.transform(point_in_body)`, where `self` is
+    /// the body's pose in the world.
+    pub fn transform(&self, point_in_body: Vec2) -> Vec2 {
+        self.position + point_in_body.rotated(self.theta_rad)
+    }
+
+    /// The inverse of [`Pose2::transform`].
+    pub fn inverse_transform(&self, point_in_world: Vec2) -> Vec2 {
+        (point_in_world - self.position).rotated(-self.theta_rad)
+    }
+
+    pub fn theta_deg(&self) -> f64 {
+        self.theta_rad.to_degrees()
+    }
+}
+
+/// Wraps an angle to (-pi, pi].
+pub fn wrap_angle(angle_rad: f64) -> f64 {
+    let mut a = angle_rad % (2.0 * PI);
+    if a <= -PI {
+        a += 2.0 * PI;
+    } else if a > PI {
+        a -= 2.0 * PI;
+    }
+    a
+}
+
+/// Wraps an angle in degrees to (-180, 180].
+pub fn wrap_deg(angle_deg: f64) -> f64 {
+    wrap_angle(angle_deg.to_radians()).to_degrees()
+}
+
+/// An axis-aligned rectangle in the world: the tank floor.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Rect {
+    pub min: Vec2,
+    pub max: Vec2,
+}
+
+impl Rect {
+    pub fn contains(&self, p: Vec2) -> bool {
+        p.x >= self.min.x && p.x <= self.max.x && p.y >= self.min.y && p.y <= self.max.y
+    }
+
+    /// `contains` after shrinking every side by `margin_m`.
+    pub fn contains_with_margin(&self, p: Vec2, margin_m: f64) -> bool {
+        p.x >= self.min.x + margin_m
+            && p.x <= self.max.x - margin_m
+            && p.y >= self.min.y + margin_m
+            && p.y <= self.max.y - margin_m
+    }
+
+    pub fn clamp(&self, p: Vec2) -> Vec2 {
+        Vec2::new(
+            p.x.clamp(self.min.x, self.max.x),
+            p.y.clamp(self.min.y, self.max.y),
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn transform_round_trips() {
+        let robot_in_world = Pose2::new(0.1, -0.2, 0.7);
+        let p_body = Vec2::new(0.03, 0.05);
+        let p_world = robot_in_world.transform(p_body);
+        let back = robot_in_world.inverse_transform(p_world);
+        assert!((back - p_body).norm() < 1e-12);
+    }
+
+    #[test]
+    fn leg_zero_points_along_plus_y_at_theta_zero() {
+        // Leg 0 is at body angle 90 deg.
+        let leg0_in_body = Vec2::from_angle(90f64.to_radians()) * 0.1;
+        let p = Pose2::new(0.0, 0.0, 0.0).transform(leg0_in_body);
+        assert!(p.x.abs() < 1e-12 && (p.y - 0.1).abs() < 1e-12);
+    }
+
+    #[test]
+    fn wrap_angle_is_in_range() {
+        for k in -20..20 {
+            let a = wrap_angle(k as f64 * 0.9);
+            assert!(a > -PI - 1e-12 && a <= PI + 1e-12, "{a}");
+        }
+        assert!((wrap_deg(190.0) + 170.0).abs() < 1e-9);
+        assert!((wrap_deg(-190.0) - 170.0).abs() < 1e-9);
+    }
+}

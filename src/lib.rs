@@ -1,0 +1,24 @@
+//! brittlestar: the daemon, simulator and tools for PATRICK, the soft brittle-star
+//! robot of Patterson et al. (IROS 2020), and its closed-loop testbed.
+//!
+//! Map of the crate (see ARCHITECTURE.md for the actors and their channels):
+//! - [`config`]: the TOML schema, defaults and validation, with file/line/key errors.
+//! - [`geometry`]: points and poses, frames named in identifiers.
+//! - [`vision`]: capture sources, the HSV marker tracker, floor homography, pose.
+//! - [`primitives`]: the motion-primitive library and the executor that plays it.
+//! - [`planner`]: planners (the paper's greedy one and better ones).
+//! - [`safety`]: the host-side safety supervisor in front of the link.
+//! - [`link`]: the serial link to the central board (or the simulator's pty).
+//! - [`sim`]: the simulated robot, tank and camera.
+//!
+//! This crate must not talk to hardware except through `link` (serial) and
+//! `vision` (camera capture).
+
+pub mod config;
+pub mod geometry;
+pub mod link;
+pub mod planner;
+pub mod primitives;
+pub mod safety;
+pub mod sim;
+pub mod vision;
