@@ -10,6 +10,8 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 
 use crate::geometry::{Rect, Vec2};
+use crate::sim::camera::CameraConfig;
+use crate::vision::config::VisionConfig;
 
 /// A configuration problem a person can act on: which file, which line, which key.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -153,6 +155,10 @@ impl TankConfig {
 pub struct Config {
     #[serde(default)]
     pub tank: TankConfig,
+    #[serde(default)]
+    pub vision: VisionConfig,
+    #[serde(default)]
+    pub camera: CameraConfig,
     /// The directory of the file this was loaded from; relative paths inside the
     /// config (includes, state files) resolve against it.
     #[serde(skip)]

@@ -21,4 +21,5 @@ pub mod planner;
 pub mod primitives;
 pub mod safety;
 pub mod sim;
+pub mod track;
 pub mod vision;

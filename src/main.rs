@@ -23,6 +23,8 @@ enum Command {
         /// The configuration file.
         file: std::path::PathBuf,
     },
+    /// Track markers, calibrate and estimate poses on an image, image directory or video.
+    Track(brittlestar::track::TrackArgs),
 }
 
 fn main() -> ExitCode {
@@ -42,6 +44,14 @@ fn main() -> ExitCode {
             }
             Err(e) => {
                 eprintln!("{e}");
+                ExitCode::from(2)
+            }
+        },
+        Some(Command::Track(args)) => match brittlestar::track::run(&args) {
+            Ok(0) => ExitCode::SUCCESS,
+            Ok(_) => ExitCode::from(1),
+            Err(e) => {
+                eprintln!("brittlestar track: {e:#}");
                 ExitCode::from(2)
             }
         },

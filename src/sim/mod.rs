@@ -5,4 +5,5 @@
 //! It must not offer the daemon any path to its state other than the byte stream
 //! (link) and rendered frames (camera).
 
+pub mod camera;
 pub mod scene;

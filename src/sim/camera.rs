@@ -1,0 +1,1359 @@
+//! The simulated camera: a pinhole perspective renderer of the tank into BGR
+//! `opencv::core::Mat` frames (CV_8UC3, the type OpenCV capture gives). It draws a
+//! textured floor and tank walls, the floor markers and any clutter, the robot's hub,
+//! bent limbs and two dots, the goal ball and occluders, under uneven light
+//! (vignetting and a gradient), with optional blur and sensor noise.
+//!
+//! Shapes are anti-aliased analytically: each disc or sphere is drawn from its exact
+//! image conic, and a pixel's coverage comes from its signed distance to the conic,
+//! so marker centroids in the image are sub-pixel accurate. The static background
+//! (floor, markers, clutter, light) is rendered once; a frame costs a copy, the
+//! robot, and a noise pass.
+//!
+//! It draws only what a [`SceneSnapshot`] says; it must not read simulator state by
+//! any other path, and it hands the daemon nothing but pixels ([`SimCameraSource`]).
+
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+use opencv::core::{Mat, Scalar, CV_8UC3};
+use opencv::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::config::{Config, TankConfig};
+use crate::geometry::{Rect, Vec2};
+use crate::sim::scene::{Occluder, SceneSnapshot};
+use crate::vision::capture::{CaptureError, Frame, FrameSource};
+use crate::vision::config::VisionConfig;
+use crate::vision::linalg::{self, Mat3};
+
+/// A failure to set up or run the renderer.
+#[derive(Debug, thiserror::Error)]
+pub enum CameraError {
+    #[error("camera config: {0}")]
+    Config(String),
+    #[error("opencv: {0}")]
+    OpenCv(#[from] opencv::Error),
+}
+
+/// The `[camera]` section: the simulated camera and how the scene is painted.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CameraConfig {
+    pub width_px: u32,
+    pub height_px: u32,
+    pub fx_px: f64,
+    pub fy_px: f64,
+    /// Principal point; `None` is the image centre (`(w - 1) / 2`).
+    pub cx_px: Option<f64>,
+    pub cy_px: Option<f64>,
+    /// Height of the camera's centre above the floor.
+    pub height_m: f64,
+    /// Angle of the optical axis from the vertical.
+    pub tilt_deg: f64,
+    /// Horizontal direction the camera looks along, from +Y counter-clockwise
+    /// (0: it sits on the -Y side and looks towards +Y).
+    pub azimuth_deg: f64,
+    /// Floor point on the optical axis.
+    pub look_at_m: [f64; 2],
+    /// Frame rate of the simulated camera (pacing of [`SimCameraSource`]).
+    pub fps: f64,
+    /// Standard deviation of the per-channel Gaussian sensor noise (grey levels).
+    pub noise_sigma: f64,
+    /// Fractional darkening at the image corners.
+    pub vignetting: f64,
+    /// Fractional brightness change across the tank along world X.
+    pub light_gradient: f64,
+    /// Overall exposure multiplier.
+    pub brightness: f64,
+    /// Gaussian blur of the optics (0: none).
+    pub blur_sigma_px: f64,
+    /// Seed of the floor texture, noise and occluder schedule.
+    pub seed: u64,
+    /// BGR colour of each tracker class as painted in the simulated tank.
+    pub paint: BTreeMap<String, [u8; 3]>,
+    pub floor_bgr: [u8; 3],
+    pub wall_bgr: [u8; 3],
+    pub hub_bgr: [u8; 3],
+    pub limb_bgr: [u8; 3],
+    /// A hand or cable that passes over the tank now and then.
+    pub occluder: OccluderSchedule,
+    /// The floating goal's path, for the simulator to fill `SceneSnapshot::goal_in_world`.
+    pub goal_path: Option<GoalPath>,
+}
+
+impl Default for CameraConfig {
+    fn default() -> Self {
+        let paint = [
+            ("marker_red", [40, 40, 210]),
+            ("marker_orange", [30, 130, 230]),
+            ("goal", [20, 215, 215]),
+            ("marker_green", [40, 190, 40]),
+            ("dot_leg0", [200, 200, 30]),
+            ("marker_blue", [200, 60, 30]),
+            ("marker_purple", [200, 30, 130]),
+            ("dot_center", [150, 30, 220]),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect();
+        Self {
+            width_px: 1280,
+            height_px: 720,
+            fx_px: 1000.0,
+            fy_px: 1000.0,
+            cx_px: None,
+            cy_px: None,
+            height_m: 1.0,
+            tilt_deg: 0.0,
+            azimuth_deg: 0.0,
+            look_at_m: [0.0, 0.0],
+            fps: 30.0,
+            noise_sigma: 2.0,
+            vignetting: 0.25,
+            light_gradient: 0.15,
+            brightness: 1.0,
+            blur_sigma_px: 0.0,
+            seed: 1,
+            paint,
+            floor_bgr: [150, 160, 168],
+            wall_bgr: [95, 100, 100],
+            hub_bgr: [70, 72, 75],
+            limb_bgr: [205, 210, 212],
+            occluder: OccluderSchedule::default(),
+            goal_path: None,
+        }
+    }
+}
+
+impl CameraConfig {
+    pub fn cx(&self) -> f64 {
+        self.cx_px.unwrap_or((self.width_px as f64 - 1.0) / 2.0)
+    }
+    pub fn cy(&self) -> f64 {
+        self.cy_px.unwrap_or((self.height_px as f64 - 1.0) / 2.0)
+    }
+
+    fn validate(&self) -> Result<(), CameraError> {
+        let bad = |m: &str| Err(CameraError::Config(m.to_string()));
+        if !(16..=8192).contains(&self.width_px) || !(16..=8192).contains(&self.height_px) {
+            return bad("width_px and height_px must be within 16..=8192");
+        }
+        if !(self.fx_px > 0.0 && self.fy_px > 0.0) {
+            return bad("fx_px and fy_px must be > 0");
+        }
+        if self.height_m.is_nan() || self.height_m <= 0.05 {
+            return bad("height_m must be above 0.05 m");
+        }
+        if !(0.0..75.0).contains(&self.tilt_deg.abs()) {
+            return bad("tilt_deg must be within -75..75 deg");
+        }
+        if !(self.noise_sigma >= 0.0 && self.blur_sigma_px >= 0.0 && self.brightness > 0.0) {
+            return bad("noise_sigma, blur_sigma_px >= 0 and brightness > 0 are required");
+        }
+        Ok(())
+    }
+}
+
+/// Occasional occluders drawn by the camera over the scene: every `every_s`
+/// seconds, for `duration_s`, a hand or a cable at a seeded place.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OccluderSchedule {
+    /// 0: never.
+    pub every_s: f64,
+    pub duration_s: f64,
+    pub kind: OccluderKind,
+}
+
+impl Default for OccluderSchedule {
+    fn default() -> Self {
+        Self {
+            every_s: 0.0,
+            duration_s: 1.5,
+            kind: OccluderKind::Hand,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OccluderKind {
+    Hand,
+    Cable,
+}
+
+impl OccluderSchedule {
+    /// The scheduled occluder at time `t_s`, if one is in view.
+    pub fn occluder_at(&self, t_s: f64, tank: &Rect, seed: u64) -> Option<Occluder> {
+        if self.every_s <= 0.0 || !t_s.is_finite() || t_s < 0.0 {
+            return None;
+        }
+        let n = (t_s / self.every_s).floor();
+        if t_s - n * self.every_s >= self.duration_s {
+            return None;
+        }
+        let mut rng = SplitMix(seed ^ (n as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let mut pick = |lo: f64, hi: f64| lo + (hi - lo) * rng.next_f64();
+        let p = Vec2::new(pick(tank.min.x, tank.max.x), pick(tank.min.y, tank.max.y));
+        Some(match self.kind {
+            OccluderKind::Hand => Occluder::Disc {
+                center_in_world: p,
+                radius_m: 0.05,
+                height_m: 0.15,
+            },
+            OccluderKind::Cable => {
+                let a = pick(0.0, std::f64::consts::PI);
+                let d = Vec2::from_angle(a) * 2.0;
+                Occluder::Cable {
+                    from_in_world: p - d,
+                    to_in_world: p + d,
+                    half_width_m: 0.004,
+                    height_m: 0.06,
+                }
+            }
+        })
+    }
+}
+
+/// The path of the floating goal ball (the paper's "floating goal").
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum GoalPath {
+    Fixed {
+        x_m: f64,
+        y_m: f64,
+    },
+    /// From `from_m` to `to_m` at `speed_m_s`, then back if `back_and_forth`
+    /// (otherwise it stays at `to_m`).
+    Line {
+        from_m: [f64; 2],
+        to_m: [f64; 2],
+        speed_m_s: f64,
+        #[serde(default)]
+        back_and_forth: bool,
+    },
+    Circle {
+        center_m: [f64; 2],
+        radius_m: f64,
+        period_s: f64,
+    },
+    /// Through the points at `speed_m_s`; `looped` returns to the first point.
+    Waypoints {
+        points_m: Vec<[f64; 2]>,
+        speed_m_s: f64,
+        #[serde(default)]
+        looped: bool,
+    },
+}
+
+impl GoalPath {
+    /// Where the goal is at time `t_s`.
+    pub fn goal_at(&self, t_s: f64) -> Vec2 {
+        let v = |p: [f64; 2]| Vec2::new(p[0], p[1]);
+        let t = t_s.max(0.0);
+        match self {
+            GoalPath::Fixed { x_m, y_m } => Vec2::new(*x_m, *y_m),
+            GoalPath::Line {
+                from_m,
+                to_m,
+                speed_m_s,
+                back_and_forth,
+            } => {
+                let (a, b) = (v(*from_m), v(*to_m));
+                let len = a.distance(b);
+                if len <= 0.0 || *speed_m_s <= 0.0 {
+                    return a;
+                }
+                let mut s = t * speed_m_s;
+                if *back_and_forth {
+                    s %= 2.0 * len;
+                    if s > len {
+                        s = 2.0 * len - s;
+                    }
+                } else {
+                    s = s.min(len);
+                }
+                a + (b - a) * (s / len)
+            }
+            GoalPath::Circle {
+                center_m,
+                radius_m,
+                period_s,
+            } => {
+                let phase = if *period_s > 0.0 {
+                    2.0 * std::f64::consts::PI * t / period_s
+                } else {
+                    0.0
+                };
+                v(*center_m) + Vec2::from_angle(phase) * *radius_m
+            }
+            GoalPath::Waypoints {
+                points_m,
+                speed_m_s,
+                looped,
+            } => {
+                let pts: Vec<Vec2> = points_m.iter().map(|p| v(*p)).collect();
+                let Some(&first) = pts.first() else {
+                    return Vec2::ZERO;
+                };
+                let mut legs: Vec<(Vec2, Vec2)> = pts.windows(2).map(|w| (w[0], w[1])).collect();
+                if *looped && pts.len() > 1 {
+                    legs.push((pts[pts.len() - 1], first));
+                }
+                let total: f64 = legs.iter().map(|(a, b)| a.distance(*b)).sum();
+                if total <= 0.0 || *speed_m_s <= 0.0 {
+                    return first;
+                }
+                let mut s = t * speed_m_s;
+                if *looped {
+                    s %= total;
+                } else if s >= total {
+                    return pts[pts.len() - 1];
+                }
+                for (a, b) in legs {
+                    let l = a.distance(b);
+                    if s <= l {
+                        return a + (b - a) * (s / l.max(1e-12));
+                    }
+                    s -= l;
+                }
+                pts[pts.len() - 1]
+            }
+        }
+    }
+}
+
+/// A disc painted on a horizontal plane.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PaintedDisc {
+    pub center_in_world: Vec2,
+    pub radius_m: f64,
+    pub height_m: f64,
+    pub bgr: [u8; 3],
+}
+
+/// Things on the floor that are not markers (tests and benchmarks put them there).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Clutter {
+    Disc(PaintedDisc),
+    /// A straight strip (tape, a rod) on the floor.
+    Strip {
+        from_in_world: Vec2,
+        to_in_world: Vec2,
+        half_width_m: f64,
+        bgr: [u8; 3],
+    },
+}
+
+/// A dot on the robot's hub.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DotPaint {
+    pub offset_in_body: Vec2,
+    pub radius_m: f64,
+    pub bgr: [u8; 3],
+}
+
+/// What is painted in the simulated tank: markers, clutter, robot dots, goal ball.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RenderScene {
+    pub tank: Rect,
+    pub markers: Vec<PaintedDisc>,
+    pub clutter: Vec<Clutter>,
+    pub center_dot: DotPaint,
+    pub leg0_dot: DotPaint,
+    /// Height of the hub top and its dots.
+    pub dot_height_m: f64,
+    pub goal_radius_m: f64,
+    pub goal_height_m: f64,
+    pub goal_bgr: [u8; 3],
+}
+
+impl RenderScene {
+    /// The scene a config describes: markers where `vision.calibration` says they
+    /// are, painted in `camera.paint`'s colour of their class.
+    pub fn from_parts(
+        tank: &TankConfig,
+        vision: &VisionConfig,
+        camera: &CameraConfig,
+    ) -> Result<Self, CameraError> {
+        let paint = |class: &str| -> Result<[u8; 3], CameraError> {
+            camera.paint.get(class).copied().ok_or_else(|| {
+                CameraError::Config(format!(
+                    "camera.paint has no colour for class `{class}` (add `{class} = [B, G, R]`)"
+                ))
+            })
+        };
+        let markers = vision
+            .calibration
+            .markers
+            .iter()
+            .map(|m| {
+                Ok(PaintedDisc {
+                    center_in_world: Vec2::new(m.x_m, m.y_m),
+                    radius_m: m.radius_m,
+                    height_m: 0.0,
+                    bgr: paint(&m.class)?,
+                })
+            })
+            .collect::<Result<Vec<_>, CameraError>>()?;
+        let r = &vision.robot;
+        Ok(Self {
+            tank: tank.floor(),
+            markers,
+            clutter: Vec::new(),
+            center_dot: DotPaint {
+                offset_in_body: Vec2::new(r.center_offset_m[0], r.center_offset_m[1]),
+                radius_m: r.dot_radius_m,
+                bgr: paint(&r.center_class)?,
+            },
+            leg0_dot: DotPaint {
+                offset_in_body: Vec2::new(r.leg0_offset_m[0], r.leg0_offset_m[1]),
+                radius_m: r.dot_radius_m,
+                bgr: paint(&r.leg0_class)?,
+            },
+            dot_height_m: r.dot_height_m,
+            goal_radius_m: vision.goal.radius_m,
+            goal_height_m: vision.goal.height_m,
+            goal_bgr: paint(&vision.goal.class)?,
+        })
+    }
+
+    /// [`RenderScene::from_parts`] of a loaded config.
+    pub fn from_config(config: &Config) -> Result<Self, CameraError> {
+        Self::from_parts(&config.tank, &config.vision, &config.camera)
+    }
+}
+
+/// The camera's geometry: intrinsics and its pose over the floor (world Z up).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PinholeCamera {
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    /// Rows: the camera's x (right), y (down) and z (forward) axes in the world.
+    pub cam_from_world: Mat3,
+    /// Camera centre in the world.
+    pub center_in_world: [f64; 3],
+}
+
+impl PinholeCamera {
+    pub fn from_config(c: &CameraConfig) -> Self {
+        let tilt = c.tilt_deg.to_radians();
+        let az = c.azimuth_deg.to_radians();
+        // Horizontal viewing direction: +Y rotated by the azimuth.
+        let dir = [-az.sin(), az.cos(), 0.0];
+        let look = [c.look_at_m[0], c.look_at_m[1], 0.0];
+        let back = c.height_m * tilt.tan();
+        let center = [look[0] - dir[0] * back, look[1] - dir[1] * back, c.height_m];
+        let z = linalg::normalized([look[0] - center[0], look[1] - center[1], -center[2]]);
+        let x = linalg::normalized(linalg::cross(dir, [0.0, 0.0, 1.0]));
+        let y = linalg::cross(z, x);
+        Self {
+            fx: c.fx_px,
+            fy: c.fy_px,
+            cx: c.cx(),
+            cy: c.cy(),
+            cam_from_world: [x, y, z],
+            center_in_world: center,
+        }
+    }
+
+    pub fn k(&self) -> Mat3 {
+        [
+            [self.fx, 0.0, self.cx],
+            [0.0, self.fy, self.cy],
+            [0.0, 0.0, 1.0],
+        ]
+    }
+
+    pub fn k_inv(&self) -> Mat3 {
+        [
+            [1.0 / self.fx, 0.0, -self.cx / self.fx],
+            [0.0, 1.0 / self.fy, -self.cy / self.fy],
+            [0.0, 0.0, 1.0],
+        ]
+    }
+
+    pub fn to_camera(&self, p: [f64; 3]) -> [f64; 3] {
+        let d = [
+            p[0] - self.center_in_world[0],
+            p[1] - self.center_in_world[1],
+            p[2] - self.center_in_world[2],
+        ];
+        linalg::mul_vec(&self.cam_from_world, d)
+    }
+
+    /// Pixel of a world point (x right, y down; integer values are pixel centres),
+    /// or `None` behind the camera.
+    pub fn project(&self, p: [f64; 3]) -> Option<(f64, f64)> {
+        let c = self.to_camera(p);
+        if c[2] <= 1e-9 {
+            return None;
+        }
+        Some((
+            self.fx * c[0] / c[2] + self.cx,
+            self.fy * c[1] / c[2] + self.cy,
+        ))
+    }
+
+    /// The homography from points `(X, Y)` of the plane `Z = height_m` to pixels.
+    pub fn image_from_plane(&self, height_m: f64) -> Mat3 {
+        let r = &self.cam_from_world;
+        let col = |j: usize| [r[0][j], r[1][j], r[2][j]];
+        let (r1, r2, r3) = (col(0), col(1), col(2));
+        let rc = linalg::mul_vec(r, self.center_in_world);
+        let t = [
+            height_m * r3[0] - rc[0],
+            height_m * r3[1] - rc[1],
+            height_m * r3[2] - rc[2],
+        ];
+        let m = [
+            [r1[0], r2[0], t[0]],
+            [r1[1], r2[1], t[1]],
+            [r1[2], r2[2], t[2]],
+        ];
+        linalg::mul(&self.k(), &m)
+    }
+
+    /// The image conic (inside negative) of a horizontal disc.
+    pub fn disc_conic(&self, center: Vec2, radius_m: f64, height_m: f64) -> Option<Mat3> {
+        let g_inv = linalg::inverse(&self.image_from_plane(height_m))?;
+        let (a, b) = (center.x, center.y);
+        let c0 = [
+            [1.0, 0.0, -a],
+            [0.0, 1.0, -b],
+            [-a, -b, a * a + b * b - radius_m * radius_m],
+        ];
+        Some(linalg::mul(
+            &linalg::transpose(&g_inv),
+            &linalg::mul(&c0, &g_inv),
+        ))
+    }
+
+    /// The image conic (inside negative) of a sphere's silhouette.
+    pub fn sphere_conic(&self, center: [f64; 3], radius_m: f64) -> Option<Mat3> {
+        let s = self.to_camera(center);
+        let s2 = linalg::dot(s, s);
+        if s[2] <= radius_m || s2 <= radius_m * radius_m {
+            return None;
+        }
+        let k = s2 - radius_m * radius_m;
+        let mut q = [[0.0; 3]; 3];
+        for i in 0..3 {
+            for j in 0..3 {
+                q[i][j] = -(s[i] * s[j] - if i == j { k } else { 0.0 });
+            }
+        }
+        let ki = self.k_inv();
+        Some(linalg::mul(&linalg::transpose(&ki), &linalg::mul(&q, &ki)))
+    }
+}
+
+/// Centre of an image conic (the centroid of the ellipse it bounds).
+pub fn conic_center(q: &Mat3) -> Option<(f64, f64)> {
+    let d = q[0][0] * q[1][1] - q[0][1] * q[0][1];
+    if d.abs() < 1e-300 {
+        return None;
+    }
+    let x = (-q[0][2] * q[1][1] + q[1][2] * q[0][1]) / d;
+    let y = (-q[1][2] * q[0][0] + q[0][2] * q[0][1]) / d;
+    Some((x, y))
+}
+
+/// The renderer. Build once per camera and scene; call [`Renderer::render`] per frame.
+pub struct Renderer {
+    cfg: CameraConfig,
+    cam: PinholeCamera,
+    scene: RenderScene,
+    w: usize,
+    h: usize,
+    /// Lit background (floor, walls, markers, clutter), BGR.
+    background: Vec<u8>,
+    /// Illumination per pixel, x256.
+    light: Vec<u16>,
+    noise: Vec<i16>,
+    rng: SplitMix,
+}
+
+impl Renderer {
+    pub fn new(cfg: &CameraConfig, scene: RenderScene) -> Result<Self, CameraError> {
+        cfg.validate()?;
+        let cam = PinholeCamera::from_config(cfg);
+        let (w, h) = (cfg.width_px as usize, cfg.height_px as usize);
+        let mut r = Self {
+            cfg: cfg.clone(),
+            cam,
+            scene,
+            w,
+            h,
+            background: vec![0; w * h * 3],
+            light: vec![256; w * h],
+            noise: Vec::new(),
+            rng: SplitMix(cfg.seed ^ 0xD1B5_4A32_D192_ED03),
+        };
+        r.build_light();
+        r.build_background();
+        r.build_noise();
+        Ok(r)
+    }
+
+    /// A renderer for a loaded config.
+    pub fn from_config(config: &Config) -> Result<Self, CameraError> {
+        Self::new(&config.camera, RenderScene::from_config(config)?)
+    }
+
+    pub fn camera(&self) -> &PinholeCamera {
+        &self.cam
+    }
+
+    pub fn scene(&self) -> &RenderScene {
+        &self.scene
+    }
+
+    pub fn config(&self) -> &CameraConfig {
+        &self.cfg
+    }
+
+    pub fn size(&self) -> (usize, usize) {
+        (self.w, self.h)
+    }
+
+    /// Pixel of a world point `[x_m, y_m, z_m]`.
+    pub fn project(&self, p: [f64; 3]) -> Option<(f64, f64)> {
+        self.cam.project(p)
+    }
+
+    /// The exact image centroid of a horizontal disc (ground truth for trackers;
+    /// under perspective it differs slightly from the projected centre).
+    pub fn disc_centroid_px(
+        &self,
+        center: Vec2,
+        radius_m: f64,
+        height_m: f64,
+    ) -> Option<(f64, f64)> {
+        conic_center(&self.cam.disc_conic(center, radius_m, height_m)?)
+    }
+
+    /// The exact image centroid of a sphere's silhouette.
+    pub fn sphere_centroid_px(&self, center: [f64; 3], radius_m: f64) -> Option<(f64, f64)> {
+        conic_center(&self.cam.sphere_conic(center, radius_m)?)
+    }
+
+    fn build_light(&mut self) {
+        let floor = linalg::inverse(&self.cam.image_from_plane(0.0));
+        let (cx, cy) = (self.cam.cx, self.cam.cy);
+        let rmax2 = cx.max(self.w as f64 - cx).powi(2) + cy.max(self.h as f64 - cy).powi(2);
+        let half = ((self.scene.tank.max.x - self.scene.tank.min.x) / 2.0).max(1e-3);
+        let mid = (self.scene.tank.max.x + self.scene.tank.min.x) / 2.0;
+        for v in 0..self.h {
+            for u in 0..self.w {
+                let r2 = (u as f64 - cx).powi(2) + (v as f64 - cy).powi(2);
+                let mut l = self.cfg.brightness * (1.0 - self.cfg.vignetting * r2 / rmax2);
+                if let Some((x, _)) = floor
+                    .as_ref()
+                    .and_then(|f| linalg::apply_h(f, u as f64, v as f64))
+                {
+                    l *= 1.0 + self.cfg.light_gradient * ((x - mid) / half).clamp(-1.5, 1.5) * 0.5;
+                }
+                self.light[v * self.w + u] = (l.clamp(0.0, 4.0) * 256.0).round() as u16;
+            }
+        }
+    }
+
+    #[allow(clippy::needless_range_loop)]
+    fn build_background(&mut self) {
+        let floor_from_image = linalg::inverse(&self.cam.image_from_plane(0.0));
+        let tank = self.scene.tank;
+        let seed = self.cfg.seed;
+        let (fb, wb) = (self.cfg.floor_bgr, self.cfg.wall_bgr);
+        for v in 0..self.h {
+            for u in 0..self.w {
+                let i = v * self.w + u;
+                let p = floor_from_image.as_ref().and_then(|f| {
+                    // Only rays that go down meet the floor.
+                    let d = self.ray_down(u as f64, v as f64);
+                    if d {
+                        linalg::apply_h(f, u as f64, v as f64)
+                    } else {
+                        None
+                    }
+                });
+                let (base, tex) = match p {
+                    Some((x, y)) if tank.contains(Vec2::new(x, y)) => {
+                        (fb, floor_texture(x, y, seed))
+                    }
+                    Some((x, y)) => (wb, 0.9 + 0.1 * value_noise(x * 40.0, y * 40.0, seed ^ 7)),
+                    None => (wb, 0.6),
+                };
+                let l = self.light[i] as f32 / 256.0 * tex as f32;
+                for c in 0..3 {
+                    self.background[i * 3 + c] =
+                        (base[c] as f32 * l).round().clamp(0.0, 255.0) as u8;
+                }
+            }
+        }
+        let markers = self.scene.markers.clone();
+        let clutter = self.scene.clutter.clone();
+        let mut canvas = Canvas {
+            w: self.w,
+            h: self.h,
+            data: &mut self.background,
+            light: &self.light,
+        };
+        for c in &clutter {
+            match c {
+                Clutter::Disc(d) => draw_disc(&mut canvas, &self.cam, d, None),
+                Clutter::Strip {
+                    from_in_world,
+                    to_in_world,
+                    half_width_m,
+                    bgr,
+                } => draw_chain(
+                    &mut canvas,
+                    &self.cam,
+                    &[(*from_in_world, 0.0005), (*to_in_world, 0.0005)],
+                    *half_width_m,
+                    *bgr,
+                ),
+            }
+        }
+        for m in &markers {
+            draw_disc(&mut canvas, &self.cam, m, None);
+        }
+    }
+
+    fn ray_down(&self, u: f64, v: f64) -> bool {
+        let d = linalg::mul_vec(&self.cam.k_inv(), [u, v, 1.0]);
+        let r = &self.cam.cam_from_world;
+        // World z component of the ray: R^T d.
+        let z = r[0][2] * d[0] + r[1][2] * d[1] + r[2][2] * d[2];
+        z < -1e-9
+    }
+
+    fn build_noise(&mut self) {
+        let sigma = self.cfg.noise_sigma;
+        if sigma <= 0.0 {
+            return;
+        }
+        let mut rng = SplitMix(self.cfg.seed ^ 0x5851_F42D_4C95_7F2D);
+        self.noise = (0..65536)
+            .map(|_| {
+                // Box-Muller.
+                let u1 = rng.next_f64().max(1e-12);
+                let u2 = rng.next_f64();
+                let n = (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos();
+                (n * sigma).round().clamp(-127.0, 127.0) as i16
+            })
+            .collect();
+    }
+
+    /// Renders one frame of the snapshot into a new BGR `Mat` (CV_8UC3).
+    pub fn render(&mut self, snap: &SceneSnapshot) -> Result<Mat, CameraError> {
+        let mut mat = Mat::new_rows_cols_with_default(
+            self.h as i32,
+            self.w as i32,
+            CV_8UC3,
+            Scalar::all(0.0),
+        )?;
+        {
+            let data = mat.data_bytes_mut()?;
+            self.render_into(snap, data);
+        }
+        if self.cfg.blur_sigma_px > 0.0 {
+            let mut blurred = Mat::default();
+            opencv::imgproc::gaussian_blur(
+                &mat,
+                &mut blurred,
+                opencv::core::Size::new(0, 0),
+                self.cfg.blur_sigma_px,
+                self.cfg.blur_sigma_px,
+                opencv::core::BORDER_REPLICATE,
+            )?;
+            mat = blurred;
+        }
+        if !self.noise.is_empty() {
+            let data = mat.data_bytes_mut()?;
+            self.add_noise(data);
+        }
+        Ok(mat)
+    }
+
+    /// Renders the noise-free, unblurred frame into `out` (`w * h * 3` BGR bytes).
+    pub fn render_into(&self, snap: &SceneSnapshot, out: &mut [u8]) {
+        let n = out.len().min(self.background.len());
+        out[..n].copy_from_slice(&self.background[..n]);
+        let mut canvas = Canvas {
+            w: self.w,
+            h: self.h,
+            data: out,
+            light: &self.light,
+        };
+        let pose = snap.robot_in_world;
+        // Limbs, lowest first.
+        let mut limbs: Vec<_> = snap.limbs.iter().collect();
+        limbs.sort_by(|a, b| {
+            let ha = a.height_m.iter().cloned().fold(0.0, f64::max);
+            let hb = b.height_m.iter().cloned().fold(0.0, f64::max);
+            ha.total_cmp(&hb)
+        });
+        for limb in limbs {
+            let pts: Vec<(Vec2, f64)> = limb
+                .centerline_in_body
+                .iter()
+                .zip(limb.height_m.iter().chain(std::iter::repeat(&0.0)))
+                .map(|(p, h)| (pose.transform(*p), *h))
+                .collect();
+            if pts.len() >= 2 {
+                let hw = if limb.half_width_m > 0.0 {
+                    limb.half_width_m
+                } else {
+                    0.008
+                };
+                draw_chain(&mut canvas, &self.cam, &pts, hw, self.cfg.limb_bgr);
+            }
+        }
+        if snap.hub_radius_m > 0.0 {
+            let hub = PaintedDisc {
+                center_in_world: pose.position,
+                radius_m: snap.hub_radius_m,
+                height_m: self.scene.dot_height_m,
+                bgr: self.cfg.hub_bgr,
+            };
+            draw_disc(&mut canvas, &self.cam, &hub, None);
+        }
+        for dot in [&self.scene.center_dot, &self.scene.leg0_dot] {
+            let d = PaintedDisc {
+                center_in_world: pose.transform(dot.offset_in_body),
+                radius_m: dot.radius_m,
+                height_m: self.scene.dot_height_m,
+                bgr: dot.bgr,
+            };
+            draw_disc(&mut canvas, &self.cam, &d, None);
+        }
+        if let Some(g) = snap.goal_in_world {
+            draw_sphere(
+                &mut canvas,
+                &self.cam,
+                [g.x, g.y, self.scene.goal_height_m],
+                self.scene.goal_radius_m,
+                self.scene.goal_bgr,
+            );
+        }
+        let scheduled = self
+            .cfg
+            .occluder
+            .occluder_at(snap.t_s, &self.scene.tank, self.cfg.seed);
+        for occ in snap.occluders.iter().chain(scheduled.iter()) {
+            match occ {
+                Occluder::Disc {
+                    center_in_world,
+                    radius_m,
+                    height_m,
+                } => {
+                    let d = PaintedDisc {
+                        center_in_world: *center_in_world,
+                        radius_m: *radius_m,
+                        height_m: *height_m,
+                        bgr: [150, 170, 190],
+                    };
+                    draw_disc(&mut canvas, &self.cam, &d, None);
+                }
+                Occluder::Cable {
+                    from_in_world,
+                    to_in_world,
+                    half_width_m,
+                    height_m,
+                } => draw_chain(
+                    &mut canvas,
+                    &self.cam,
+                    &[(*from_in_world, *height_m), (*to_in_world, *height_m)],
+                    *half_width_m,
+                    [28, 28, 30],
+                ),
+            }
+        }
+    }
+
+    fn add_noise(&mut self, data: &mut [u8]) {
+        let table = &self.noise;
+        let mut chunks = data.chunks_exact_mut(4);
+        for chunk in &mut chunks {
+            let r = self.rng.next_u64();
+            for (k, b) in chunk.iter_mut().enumerate() {
+                let n = table[((r >> (16 * k)) & 0xFFFF) as usize];
+                *b = (*b as i16 + n).clamp(0, 255) as u8;
+            }
+        }
+        let r = self.rng.next_u64();
+        for (k, b) in chunks.into_remainder().iter_mut().enumerate() {
+            let n = table[((r >> (16 * k)) & 0xFFFF) as usize];
+            *b = (*b as i16 + n).clamp(0, 255) as u8;
+        }
+    }
+}
+
+/// A BGR target with its illumination map.
+struct Canvas<'a> {
+    w: usize,
+    h: usize,
+    data: &'a mut [u8],
+    light: &'a [u16],
+}
+
+impl Canvas<'_> {
+    #[inline]
+    fn blend(&mut self, u: usize, v: usize, bgr: [f32; 3], alpha: f32) {
+        let i = v * self.w + u;
+        let l = self.light[i] as f32 / 256.0;
+        let px = &mut self.data[i * 3..i * 3 + 3];
+        for c in 0..3 {
+            let target = (bgr[c] * l).min(255.0);
+            let cur = px[c] as f32;
+            px[c] = (cur + (target - cur) * alpha).round().clamp(0.0, 255.0) as u8;
+        }
+    }
+
+    fn clip_box(&self, x0: f64, y0: f64, x1: f64, y1: f64) -> Option<(usize, usize, usize, usize)> {
+        if !(x0.is_finite() && y0.is_finite() && x1.is_finite() && y1.is_finite()) {
+            return None;
+        }
+        let x0 = x0.floor().max(0.0);
+        let y0 = y0.floor().max(0.0);
+        let x1 = x1.ceil().min(self.w as f64 - 1.0);
+        let y1 = y1.ceil().min(self.h as f64 - 1.0);
+        if x0 > x1 || y0 > y1 {
+            return None;
+        }
+        Some((x0 as usize, y0 as usize, x1 as usize, y1 as usize))
+    }
+}
+
+fn bgr_f(c: [u8; 3]) -> [f32; 3] {
+    [c[0] as f32, c[1] as f32, c[2] as f32]
+}
+
+/// Coverage of a pixel from the conic's value and gradient there.
+#[inline]
+fn conic_coverage(q: &Mat3, u: f64, v: f64) -> (f64, f64) {
+    let p0 = q[0][0] * u + q[0][1] * v + q[0][2];
+    let p1 = q[1][0] * u + q[1][1] * v + q[1][2];
+    let p2 = q[2][0] * u + q[2][1] * v + q[2][2];
+    let val = u * p0 + v * p1 + p2;
+    let g = 2.0 * p0.hypot(p1);
+    if g <= 0.0 {
+        return (if val < 0.0 { 1.0 } else { 0.0 }, val);
+    }
+    ((0.5 - val / g).clamp(0.0, 1.0), val)
+}
+
+fn draw_conic(
+    canvas: &mut Canvas,
+    q: &Mat3,
+    bbox: (f64, f64, f64, f64),
+    bgr: [u8; 3],
+    shade: Option<&dyn Fn(f64, f64) -> f32>,
+) {
+    let Some((x0, y0, x1, y1)) = canvas.clip_box(bbox.0, bbox.1, bbox.2, bbox.3) else {
+        return;
+    };
+    let color = bgr_f(bgr);
+    for v in y0..=y1 {
+        for u in x0..=x1 {
+            let (cov, _) = conic_coverage(q, u as f64, v as f64);
+            if cov <= 0.0 {
+                continue;
+            }
+            let c = match shade {
+                Some(f) => {
+                    let s = f(u as f64, v as f64);
+                    [color[0] * s, color[1] * s, color[2] * s]
+                }
+                None => color,
+            };
+            canvas.blend(u, v, c, cov as f32);
+        }
+    }
+}
+
+/// Bounding box of projected points around a horizontal circle, padded.
+fn circle_bbox(cam: &PinholeCamera, c: Vec2, r: f64, h: f64) -> Option<(f64, f64, f64, f64)> {
+    let mut b = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+    for k in 0..24 {
+        let p = c + Vec2::from_angle(k as f64 * std::f64::consts::PI / 12.0) * (r * 1.05);
+        let (u, v) = cam.project([p.x, p.y, h])?;
+        b = (b.0.min(u), b.1.min(v), b.2.max(u), b.3.max(v));
+    }
+    Some((b.0 - 2.0, b.1 - 2.0, b.2 + 2.0, b.3 + 2.0))
+}
+
+fn draw_disc(
+    canvas: &mut Canvas,
+    cam: &PinholeCamera,
+    d: &PaintedDisc,
+    shade: Option<&dyn Fn(f64, f64) -> f32>,
+) {
+    let (Some(q), Some(bbox)) = (
+        cam.disc_conic(d.center_in_world, d.radius_m, d.height_m),
+        circle_bbox(cam, d.center_in_world, d.radius_m, d.height_m),
+    ) else {
+        return;
+    };
+    draw_conic(canvas, &q, bbox, d.bgr, shade);
+}
+
+fn draw_sphere(canvas: &mut Canvas, cam: &PinholeCamera, center: [f64; 3], r: f64, bgr: [u8; 3]) {
+    let Some(q) = cam.sphere_conic(center, r) else {
+        return;
+    };
+    let Some(bbox) = circle_bbox(cam, Vec2::new(center[0], center[1]), r * 1.3, center[2]) else {
+        return;
+    };
+    let Some((cu, cv)) = conic_center(&q) else {
+        return;
+    };
+    let rad_px = ((bbox.2 - bbox.0) / 2.0 / 1.3).max(1.0);
+    // Matte ball: darker towards its rim, symmetric so the centroid is unbiased.
+    let shade = move |u: f64, v: f64| -> f32 {
+        let rho2 = ((u - cu).powi(2) + (v - cv).powi(2)) / (rad_px * rad_px);
+        (1.0 - 0.3 * rho2.min(1.0)) as f32
+    };
+    draw_conic(canvas, &q, bbox, bgr, Some(&shade));
+}
+
+/// A chain of capsules through `(point_in_world, height_m)` with a half-width.
+fn draw_chain(
+    canvas: &mut Canvas,
+    cam: &PinholeCamera,
+    pts: &[(Vec2, f64)],
+    half_width_m: f64,
+    bgr: [u8; 3],
+) {
+    let mut img: Vec<(f64, f64, f64)> = Vec::with_capacity(pts.len());
+    for (p, h) in pts {
+        let c = cam.to_camera([p.x, p.y, *h]);
+        if c[2] <= 1e-6 {
+            return;
+        }
+        let Some((u, v)) = cam.project([p.x, p.y, *h]) else {
+            return;
+        };
+        img.push((u, v, half_width_m * cam.fx / c[2]));
+    }
+    let mut b = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+    for (u, v, r) in &img {
+        b = (
+            b.0.min(u - r),
+            b.1.min(v - r),
+            b.2.max(u + r),
+            b.3.max(v + r),
+        );
+    }
+    let Some((x0, y0, x1, y1)) = canvas.clip_box(b.0 - 2.0, b.1 - 2.0, b.2 + 2.0, b.3 + 2.0) else {
+        return;
+    };
+    let color = bgr_f(bgr);
+    for v in y0..=y1 {
+        for u in x0..=x1 {
+            let (pu, pv) = (u as f64, v as f64);
+            let mut best = f64::MAX;
+            for s in img.windows(2) {
+                let (a, bb) = (s[0], s[1]);
+                let (dx, dy) = (bb.0 - a.0, bb.1 - a.1);
+                let l2 = dx * dx + dy * dy;
+                let t = if l2 > 0.0 {
+                    (((pu - a.0) * dx + (pv - a.1) * dy) / l2).clamp(0.0, 1.0)
+                } else {
+                    0.0
+                };
+                let (qx, qy) = (a.0 + t * dx, a.1 + t * dy);
+                let r = a.2 + t * (bb.2 - a.2);
+                best = best.min((pu - qx).hypot(pv - qy) - r);
+            }
+            let cov = (0.5 - best).clamp(0.0, 1.0);
+            if cov > 0.0 {
+                canvas.blend(u, v, color, cov as f32);
+            }
+        }
+    }
+}
+
+/// Sand-like floor texture, about 0.8..1.15.
+fn floor_texture(x: f64, y: f64, seed: u64) -> f64 {
+    let coarse = value_noise(x * 12.0, y * 12.0, seed);
+    let fine = value_noise(x * 90.0, y * 90.0, seed ^ 0xABCD);
+    let grain = hash2((x * 2000.0) as i64, (y * 2000.0) as i64, seed ^ 0x77);
+    0.86 + 0.12 * coarse + 0.08 * fine + 0.06 * grain
+}
+
+fn hash2(x: i64, y: i64, seed: u64) -> f64 {
+    let mut h = seed
+        ^ (x as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ (y as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F);
+    h ^= h >> 33;
+    h = h.wrapping_mul(0xFF51_AFD7_ED55_8CCD);
+    h ^= h >> 33;
+    (h >> 11) as f64 / (1u64 << 53) as f64
+}
+
+/// Smooth value noise in 0..1.
+fn value_noise(x: f64, y: f64, seed: u64) -> f64 {
+    let (xi, yi) = (x.floor(), y.floor());
+    let (fx, fy) = (x - xi, y - yi);
+    let (sx, sy) = (fx * fx * (3.0 - 2.0 * fx), fy * fy * (3.0 - 2.0 * fy));
+    let (xi, yi) = (xi as i64, yi as i64);
+    let a = hash2(xi, yi, seed);
+    let b = hash2(xi + 1, yi, seed);
+    let c = hash2(xi, yi + 1, seed);
+    let d = hash2(xi + 1, yi + 1, seed);
+    (a + (b - a) * sx) + ((c + (d - c) * sx) - (a + (b - a) * sx)) * sy
+}
+
+/// SplitMix64: a small, fast, seedable generator for noise and schedules.
+#[derive(Debug, Clone)]
+struct SplitMix(u64);
+
+impl SplitMix {
+    fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    fn next_f64(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+/// Where a [`SimCameraSource`] gets the scene from: the physics' latest snapshot.
+pub trait SceneFeed: Send {
+    /// The latest snapshot, or `None` when the simulation has ended.
+    fn snapshot(&mut self) -> Option<SceneSnapshot>;
+}
+
+impl SceneFeed for tokio::sync::watch::Receiver<SceneSnapshot> {
+    fn snapshot(&mut self) -> Option<SceneSnapshot> {
+        if self.has_changed().is_err() {
+            return None;
+        }
+        Some(self.borrow_and_update().clone())
+    }
+}
+
+impl<F: FnMut() -> Option<SceneSnapshot> + Send> SceneFeed for F {
+    fn snapshot(&mut self) -> Option<SceneSnapshot> {
+        self()
+    }
+}
+
+/// The simulator's camera as a capture source: renders whatever the feed says,
+/// paced at the camera's frame rate (or as fast as asked when `paced` is false).
+pub struct SimCameraSource<F: SceneFeed> {
+    renderer: Renderer,
+    feed: F,
+    seq: u64,
+    period: Option<Duration>,
+    next_due: Option<Instant>,
+}
+
+impl<F: SceneFeed> SimCameraSource<F> {
+    pub fn new(renderer: Renderer, feed: F, paced: bool) -> Self {
+        let fps = renderer.config().fps;
+        let period = (paced && fps > 0.0).then(|| Duration::from_secs_f64(1.0 / fps));
+        Self {
+            renderer,
+            feed,
+            seq: 0,
+            period,
+            next_due: None,
+        }
+    }
+
+    pub fn renderer(&self) -> &Renderer {
+        &self.renderer
+    }
+}
+
+impl<F: SceneFeed> FrameSource for SimCameraSource<F> {
+    fn next_frame(&mut self) -> Result<Frame, CaptureError> {
+        if let Some(period) = self.period {
+            let now = Instant::now();
+            let due = self.next_due.unwrap_or(now);
+            if due > now {
+                std::thread::sleep(due - now);
+            }
+            self.next_due = Some(due.max(now) + period);
+        }
+        let snap = self.feed.snapshot().ok_or(CaptureError::EndOfStream)?;
+        let image = self
+            .renderer
+            .render(&snap)
+            .map_err(|e| CaptureError::Read(e.to_string()))?;
+        let frame = Frame {
+            image,
+            seq: self.seq,
+            captured_at: Instant::now(),
+            timestamp_s: snap.t_s,
+        };
+        self.seq += 1;
+        Ok(frame)
+    }
+
+    fn describe(&self) -> String {
+        let (w, h) = self.renderer.size();
+        format!("simulated camera {w}x{h}")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::Pose2;
+
+    fn quiet(mut c: CameraConfig) -> CameraConfig {
+        c.noise_sigma = 0.0;
+        c
+    }
+
+    fn scene(markers: bool, c: &CameraConfig) -> RenderScene {
+        let mut s =
+            RenderScene::from_parts(&TankConfig::default(), &VisionConfig::default(), c).unwrap();
+        if !markers {
+            s.markers.clear();
+        }
+        s
+    }
+
+    /// Coverage-weighted centroid of where two renders differ, in a window.
+    fn diff_centroid(a: &[u8], b: &[u8], w: usize, around: (f64, f64), half: usize) -> (f64, f64) {
+        let (mut sw, mut sx, mut sy) = (0.0, 0.0, 0.0);
+        let x0 = (around.0 as usize).saturating_sub(half);
+        let y0 = (around.1 as usize).saturating_sub(half);
+        for y in y0..y0 + 2 * half {
+            for x in x0..x0 + 2 * half {
+                let i = (y * w + x) * 3;
+                let d: f64 = (0..3)
+                    .map(|c| (a[i + c] as f64 - b[i + c] as f64).abs())
+                    .sum();
+                sw += d;
+                sx += d * x as f64;
+                sy += d * y as f64;
+            }
+        }
+        (sx / sw, sy / sw)
+    }
+
+    #[test]
+    fn markers_render_within_half_a_pixel_of_their_projection() {
+        for (w, h, f, tilt) in [
+            (640, 480, 520.0, 0.0),
+            (1280, 720, 1000.0, 20.0),
+            (1280, 720, 1000.0, 35.0),
+        ] {
+            let c = quiet(CameraConfig {
+                width_px: w,
+                height_px: h,
+                fx_px: f,
+                fy_px: f,
+                tilt_deg: tilt,
+                ..CameraConfig::default()
+            });
+            let with = Renderer::new(&c, scene(true, &c)).unwrap();
+            let without = Renderer::new(&c, scene(false, &c)).unwrap();
+            let snap = SceneSnapshot::default();
+            let mut a = vec![0; (w * h * 3) as usize];
+            let mut b = a.clone();
+            with.render_into(&snap, &mut a);
+            without.render_into(&snap, &mut b);
+            for m in &with.scene().markers {
+                let p = with
+                    .project([m.center_in_world.x, m.center_in_world.y, 0.0])
+                    .unwrap();
+                let got = diff_centroid(&a, &b, w as usize, p, 30);
+                let err = (got.0 - p.0).hypot(got.1 - p.1);
+                assert!(
+                    err < 0.5,
+                    "{w}x{h} tilt {tilt}: marker at {p:?} rendered at {got:?} ({err:.3} px)"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn conic_centre_is_the_projection_at_nadir() {
+        let c = quiet(CameraConfig::default());
+        let r = Renderer::new(&c, scene(true, &c)).unwrap();
+        let p = r.project([0.1, 0.05, 0.0]).unwrap();
+        let q = r
+            .disc_centroid_px(Vec2::new(0.1, 0.05), 0.015, 0.0)
+            .unwrap();
+        assert!(
+            (p.0 - q.0).abs() < 0.05 && (p.1 - q.1).abs() < 0.05,
+            "{p:?} {q:?}"
+        );
+        // World +Y is image up, +X is image right.
+        let up = r.project([0.0, 0.1, 0.0]).unwrap();
+        let right = r.project([0.1, 0.0, 0.0]).unwrap();
+        let o = r.project([0.0, 0.0, 0.0]).unwrap();
+        assert!(up.1 < o.1 && right.0 > o.0);
+    }
+
+    #[test]
+    fn robot_and_goal_change_the_frame_and_noise_is_seeded() {
+        let c = CameraConfig::default();
+        let mut r1 = Renderer::new(&c, scene(true, &c)).unwrap();
+        let mut r2 = Renderer::new(&c, scene(true, &c)).unwrap();
+        let snap = SceneSnapshot {
+            robot_in_world: Pose2::new(0.1, 0.0, 0.3),
+            hub_radius_m: 0.04,
+            goal_in_world: Some(Vec2::new(-0.2, 0.1)),
+            ..Default::default()
+        };
+        let a = r1.render(&snap).unwrap();
+        let b = r2.render(&snap).unwrap();
+        assert_eq!(a.data_bytes().unwrap(), b.data_bytes().unwrap());
+        let empty = r1.render(&SceneSnapshot::default()).unwrap();
+        assert_ne!(a.data_bytes().unwrap(), empty.data_bytes().unwrap());
+        assert_eq!(a.typ(), CV_8UC3);
+    }
+
+    #[test]
+    fn goal_paths_move_as_configured() {
+        let line = GoalPath::Line {
+            from_m: [0.0, 0.0],
+            to_m: [0.2, 0.0],
+            speed_m_s: 0.1,
+            back_and_forth: true,
+        };
+        assert!((line.goal_at(1.0).x - 0.1).abs() < 1e-12);
+        assert!((line.goal_at(3.0).x - 0.1).abs() < 1e-12);
+        let circle = GoalPath::Circle {
+            center_m: [0.0, 0.0],
+            radius_m: 0.1,
+            period_s: 4.0,
+        };
+        assert!((circle.goal_at(1.0).y - 0.1).abs() < 1e-12);
+        let wp = GoalPath::Waypoints {
+            points_m: vec![[0.0, 0.0], [0.1, 0.0], [0.1, 0.1]],
+            speed_m_s: 0.1,
+            looped: false,
+        };
+        assert!((wp.goal_at(1.5) - Vec2::new(0.1, 0.05)).norm() < 1e-12);
+        assert!((wp.goal_at(10.0) - Vec2::new(0.1, 0.1)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn occluder_schedule_is_occasional() {
+        let s = OccluderSchedule {
+            every_s: 10.0,
+            duration_s: 1.0,
+            kind: OccluderKind::Hand,
+        };
+        let tank = TankConfig::default().floor();
+        assert!(s.occluder_at(0.5, &tank, 1).is_some());
+        assert!(s.occluder_at(5.0, &tank, 1).is_none());
+        assert_eq!(s.occluder_at(10.2, &tank, 1), s.occluder_at(10.7, &tank, 1));
+    }
+}

@@ -1,0 +1,267 @@
+//! `brittlestar track PATH [--config FILE] [--json]`: runs capture, tracker,
+//! calibration and pose over an image file, a directory of images or a video file
+//! and prints one line per frame (one JSON object per line with `--json`). This is
+//! how a user checks and tunes HSV ranges on a snapshot of their tank.
+//!
+//! It must only read: no devices, no robot, no writes except `--annotate-dir`.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context};
+use serde::ser::{SerializeMap, Serializer};
+use serde::Serialize;
+
+use crate::config::Config;
+use crate::vision::capture::{
+    is_image_path, CaptureError, CaptureSpec, FrameSource, ImageSequence, OpenCvCapture,
+};
+use crate::vision::config::ReplayTiming;
+use crate::vision::pose::Quality;
+use crate::vision::tracker::Detections;
+use crate::vision::{CalibrationStatus, VisionOutput, VisionPipeline};
+
+/// Arguments of `brittlestar track`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct TrackArgs {
+    /// An image file, a directory of images (name order), or a video file.
+    pub path: PathBuf,
+    /// Configuration file (default: config/sim.toml, or built-in defaults if absent).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// One JSON object per frame and line.
+    #[arg(long)]
+    pub json: bool,
+    /// Write each annotated frame as a PNG into this directory.
+    #[arg(long)]
+    pub annotate_dir: Option<PathBuf>,
+    /// Replay at the recorded pace instead of as fast as possible.
+    #[arg(long)]
+    pub realtime: bool,
+}
+
+const DEFAULT_CONFIG: &str = "config/sim.toml";
+
+fn load_config(path: Option<&Path>) -> anyhow::Result<Config> {
+    match path {
+        Some(p) => Ok(Config::load(p)?),
+        None if Path::new(DEFAULT_CONFIG).exists() => Ok(Config::load(Path::new(DEFAULT_CONFIG))?),
+        None => {
+            tracing::warn!("{DEFAULT_CONFIG} not found; using built-in defaults");
+            Ok(Config::parse(Path::new("<defaults>"), "")?)
+        }
+    }
+}
+
+/// Opens the right source for a path.
+pub fn open_path(
+    path: &Path,
+    config: &Config,
+    realtime: bool,
+) -> anyhow::Result<Box<dyn FrameSource>> {
+    let timing = if realtime {
+        ReplayTiming::Original
+    } else {
+        ReplayTiming::Fast
+    };
+    if path.is_dir() {
+        return Ok(Box::new(ImageSequence::from_dir(
+            path,
+            config.vision.capture.fps,
+            timing,
+        )?));
+    }
+    if !path.exists() {
+        bail!("{}: no such file or directory", path.display());
+    }
+    if is_image_path(path) {
+        return Ok(Box::new(ImageSequence::single(path)));
+    }
+    Ok(Box::new(OpenCvCapture::open(
+        CaptureSpec::File(path.to_path_buf()),
+        &config.vision.capture,
+        timing,
+    )?))
+}
+
+#[derive(Serialize)]
+struct JsonDetection {
+    x_px: f64,
+    y_px: f64,
+    area_px: u32,
+}
+
+struct JsonDetections<'a>(&'a Detections);
+
+impl Serialize for JsonDetections<'_> {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        let mut m = s.serialize_map(Some(self.0.classes.len()))?;
+        for c in &self.0.classes {
+            let v: Vec<JsonDetection> = c
+                .blobs
+                .iter()
+                .map(|d| JsonDetection {
+                    x_px: round(d.x_px, 3),
+                    y_px: round(d.y_px, 3),
+                    area_px: d.area_px,
+                })
+                .collect();
+            m.serialize_entry(&c.name, &v)?;
+        }
+        m.end()
+    }
+}
+
+#[derive(Serialize)]
+struct JsonRobot {
+    x_m: f64,
+    y_m: f64,
+    theta_deg: f64,
+}
+
+#[derive(Serialize)]
+struct JsonGoal {
+    x_m: f64,
+    y_m: f64,
+}
+
+#[derive(Serialize)]
+struct JsonFrame<'a> {
+    frame: u64,
+    detections: JsonDetections<'a>,
+    world_from_image_error_mm: Option<f64>,
+    robot_in_world: Option<JsonRobot>,
+    goal_in_world: Option<JsonGoal>,
+}
+
+fn round(v: f64, digits: i32) -> f64 {
+    let k = 10f64.powi(digits);
+    (v * k).round() / k
+}
+
+/// The `--json` line of one frame. Only detected (this frame) poses are reported.
+pub fn json_line(frame: u64, out: &VisionOutput) -> String {
+    let robot = (out.robot.quality == Quality::Detected).then(|| JsonRobot {
+        x_m: round(out.robot.robot_in_world.position.x, 6),
+        y_m: round(out.robot.robot_in_world.position.y, 6),
+        theta_deg: round(out.robot.robot_in_world.theta_deg(), 3),
+    });
+    let goal = (out.goal.quality == Quality::Detected).then(|| JsonGoal {
+        x_m: round(out.goal.goal_in_world.x, 6),
+        y_m: round(out.goal.goal_in_world.y, 6),
+    });
+    let j = JsonFrame {
+        frame,
+        detections: JsonDetections(&out.detections),
+        world_from_image_error_mm: out.world_from_image_error_mm.map(|e| round(e, 4)),
+        robot_in_world: robot,
+        goal_in_world: goal,
+    };
+    serde_json::to_string(&j).unwrap_or_else(|e| format!("{{\"frame\":{frame},\"error\":\"{e}\"}}"))
+}
+
+/// The human line of one frame.
+pub fn human_line(frame: u64, out: &VisionOutput) -> String {
+    let cal = match &out.calibration {
+        CalibrationStatus::Fresh { error_mm } => format!("calib {error_mm:.2} mm"),
+        CalibrationStatus::Held { error_mm, reason } => format!(
+            "calib {error_mm:.2} mm (held{})",
+            reason
+                .as_ref()
+                .map(|r| format!(": {r}"))
+                .unwrap_or_default()
+        ),
+        CalibrationStatus::Missing { reason } => format!("no calibration: {reason}"),
+    };
+    let robot = match out.robot.quality {
+        Quality::Lost => "robot lost".to_string(),
+        q => {
+            let p = out.robot.robot_in_world;
+            format!(
+                "robot ({:.4}, {:.4}) m {:.1} deg {:?}",
+                p.position.x,
+                p.position.y,
+                p.theta_deg(),
+                q
+            )
+        }
+    };
+    let goal = match out.goal.quality {
+        Quality::Lost => "goal lost".to_string(),
+        q => format!(
+            "goal ({:.4}, {:.4}) m {:?}",
+            out.goal.goal_in_world.x, out.goal.goal_in_world.y, q
+        ),
+    };
+    let counts: Vec<String> = out
+        .detections
+        .classes
+        .iter()
+        .map(|c| {
+            let mark = if c.expected > 0 && c.blobs.len() < c.expected {
+                "!"
+            } else {
+                ""
+            };
+            format!("{} {}{mark}", c.name, c.blobs.len())
+        })
+        .collect();
+    format!(
+        "frame {frame}: {cal} | {robot} | {goal} | {}",
+        counts.join(", ")
+    )
+}
+
+/// Runs the command; returns the number of frames that could not be read.
+pub fn run(args: &TrackArgs) -> anyhow::Result<usize> {
+    let config = load_config(args.config.as_deref())?;
+    let mut source = open_path(&args.path, &config, args.realtime)?;
+    let mut pipeline = VisionPipeline::new(&config.vision);
+    if let Some(dir) = &args.annotate_dir {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        pipeline.set_annotate(true);
+    }
+    tracing::info!("tracking {}", source.describe());
+    let stdout = std::io::stdout();
+    let mut lock = stdout.lock();
+    let mut frame_no = 0u64;
+    let mut failed = 0usize;
+    loop {
+        let frame = match source.next_frame() {
+            Ok(f) => f,
+            Err(CaptureError::EndOfStream) => break,
+            Err(CaptureError::Read(e)) => {
+                eprintln!("frame {frame_no}: {e}");
+                failed += 1;
+                frame_no += 1;
+                continue;
+            }
+            Err(e) => return Err(e.into()),
+        };
+        let out = pipeline.process(&frame);
+        if let Some(e) = &out.frame_error {
+            eprintln!("frame {frame_no}: {e}");
+            failed += 1;
+        }
+        let line = if args.json {
+            json_line(frame_no, &out)
+        } else {
+            human_line(frame_no, &out)
+        };
+        writeln!(lock, "{line}")?;
+        if let (Some(dir), Some(img)) = (&args.annotate_dir, &out.annotated) {
+            let p = dir.join(format!("frame_{frame_no:06}.png"));
+            let ok =
+                opencv::imgcodecs::imwrite(&p.to_string_lossy(), img, &opencv::core::Vector::new())
+                    .with_context(|| format!("writing {}", p.display()))?;
+            if !ok {
+                bail!("could not write {}", p.display());
+            }
+        }
+        frame_no += 1;
+    }
+    if frame_no == 0 {
+        bail!("{}: no frames", args.path.display());
+    }
+    Ok(failed)
+}

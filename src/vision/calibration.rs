@@ -1,0 +1,910 @@
+//! Floor calibration: the `world_from_image` homography from floor markers at known
+//! world positions, by normalised DLT inside RANSAC (both written here; OpenCV's
+//! `find_homography` is only the reference the tests compare against), with the
+//! reprojection error in world millimetres, refusal of degenerate or poor fits with
+//! the markers seen named, and the correction for points above the floor (the
+//! robot's dots, the goal ball) from the camera intrinsics.
+//!
+//! It must not track pixels; it takes detections and gives transforms.
+
+use std::fmt::Write as _;
+
+use serde::Serialize;
+
+use crate::geometry::Vec2;
+use crate::vision::config::{CalibrationConfig, FloorMarkerConfig, IntrinsicsConfig};
+use crate::vision::linalg::{self, Mat3};
+use crate::vision::tracker::Detections;
+
+/// Why a homography was not accepted.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CalibrationError {
+    #[error("calibration refused: {seen_count} of {total} floor markers seen ({seen}); missing {missing}; at least 4 are needed")]
+    TooFewMarkers {
+        seen_count: usize,
+        total: usize,
+        seen: String,
+        missing: String,
+    },
+    #[error("calibration refused: the markers seen ({seen}) lie on one line (degenerate)")]
+    Degenerate { seen: String },
+    #[error("calibration refused: reprojection error {error_mm:.2} mm exceeds {max_error_mm:.2} mm (worst: {worst}); markers used: {seen}")]
+    HighError {
+        error_mm: f64,
+        max_error_mm: f64,
+        worst: String,
+        seen: String,
+    },
+    #[error("calibration refused: fewer than 4 markers agree within {threshold_mm:.1} mm ({seen}); a marker may be misplaced or misdetected")]
+    NoConsensus { threshold_mm: f64, seen: String },
+    #[error("calibration refused: cannot tell the {class} markers apart by layout ({seen})")]
+    Ambiguous { class: String, seen: String },
+    #[error("homography fit failed: {0}")]
+    Numeric(String),
+}
+
+/// A plane-to-plane homography (row-major 3x3).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Homography(pub Mat3);
+
+impl Homography {
+    pub fn apply(&self, p: Vec2) -> Option<Vec2> {
+        linalg::apply_h(&self.0, p.x, p.y).map(|(x, y)| Vec2::new(x, y))
+    }
+
+    pub fn inverse(&self) -> Option<Homography> {
+        linalg::inverse(&self.0).map(|m| Homography(normalize(m)))
+    }
+}
+
+fn normalize(m: Mat3) -> Mat3 {
+    let s = if m[2][2].abs() > 1e-12 {
+        m[2][2]
+    } else {
+        m.iter()
+            .flatten()
+            .fold(0.0f64, |a, v| if v.abs() > a.abs() { *v } else { a })
+    };
+    if s == 0.0 {
+        return m;
+    }
+    m.map(|r| r.map(|v| v / s))
+}
+
+/// Hartley normalisation: centroid to the origin, mean distance sqrt(2).
+fn normalizer(pts: &[Vec2]) -> Mat3 {
+    let n = pts.len() as f64;
+    let c = pts.iter().fold(Vec2::ZERO, |a, p| a + *p) * (1.0 / n);
+    let d = pts.iter().map(|p| p.distance(c)).sum::<f64>() / n;
+    let s = if d > 1e-15 {
+        std::f64::consts::SQRT_2 / d
+    } else {
+        1.0
+    };
+    [[s, 0.0, -s * c.x], [0.0, s, -s * c.y], [0.0, 0.0, 1.0]]
+}
+
+/// Whether a point set spans the plane (not all on one line), relative to its size.
+pub fn is_degenerate(pts: &[Vec2]) -> bool {
+    if pts.len() < 3 {
+        return true;
+    }
+    let n = pts.len() as f64;
+    let c = pts.iter().fold(Vec2::ZERO, |a, p| a + *p) * (1.0 / n);
+    let (mut sxx, mut syy, mut sxy) = (0.0, 0.0, 0.0);
+    for p in pts {
+        let d = *p - c;
+        sxx += d.x * d.x;
+        syy += d.y * d.y;
+        sxy += d.x * d.y;
+    }
+    let tr = sxx + syy;
+    let dis = ((sxx - syy).powi(2) + 4.0 * sxy * sxy).sqrt();
+    let (l1, l2) = ((tr + dis) / 2.0, (tr - dis) / 2.0);
+    l1 <= 0.0 || l2 / l1 < 1e-4
+}
+
+/// Whether any three of four points are (nearly) collinear.
+fn minimal_set_degenerate(p: [Vec2; 4]) -> bool {
+    let scale = (0..4)
+        .flat_map(|i| (0..4).map(move |j| (i, j)))
+        .map(|(i, j)| p[i].distance(p[j]))
+        .fold(0.0, f64::max);
+    if scale <= 0.0 {
+        return true;
+    }
+    for (a, b, c) in [(0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3)] {
+        let area = (p[b] - p[a]).cross(p[c] - p[a]).abs();
+        if area < 1e-3 * scale * scale {
+            return true;
+        }
+    }
+    false
+}
+
+/// `dst_from_src` by the normalised direct linear transform over all pairs (>= 4).
+pub fn fit_homography_dlt(src: &[Vec2], dst: &[Vec2]) -> Result<Homography, CalibrationError> {
+    if src.len() != dst.len() || src.len() < 4 {
+        return Err(CalibrationError::Numeric(format!(
+            "need >= 4 point pairs, got {} and {}",
+            src.len(),
+            dst.len()
+        )));
+    }
+    if src.iter().chain(dst).any(|p| !p.is_finite()) {
+        return Err(CalibrationError::Numeric("non-finite point".into()));
+    }
+    let ts = normalizer(src);
+    let td = normalizer(dst);
+    let mut ata = [[0.0f64; 9]; 9];
+    for (s, d) in src.iter().zip(dst) {
+        let (x, y) = linalg::apply_h(&ts, s.x, s.y).unwrap_or((s.x, s.y));
+        let (u, v) = linalg::apply_h(&td, d.x, d.y).unwrap_or((d.x, d.y));
+        let r1 = [-x, -y, -1.0, 0.0, 0.0, 0.0, u * x, u * y, u];
+        let r2 = [0.0, 0.0, 0.0, -x, -y, -1.0, v * x, v * y, v];
+        for r in [r1, r2] {
+            for i in 0..9 {
+                for j in 0..9 {
+                    ata[i][j] += r[i] * r[j];
+                }
+            }
+        }
+    }
+    let (vals, vecs) = linalg::symmetric_eigen(&ata);
+    let k = (0..9)
+        .min_by(|&a, &b| vals[a].total_cmp(&vals[b]))
+        .unwrap_or(8);
+    let hn = [
+        [vecs[0][k], vecs[1][k], vecs[2][k]],
+        [vecs[3][k], vecs[4][k], vecs[5][k]],
+        [vecs[6][k], vecs[7][k], vecs[8][k]],
+    ];
+    let td_inv = linalg::inverse(&td)
+        .ok_or_else(|| CalibrationError::Numeric("singular normaliser".into()))?;
+    let h = normalize(linalg::mul(&td_inv, &linalg::mul(&hn, &ts)));
+    if h.iter().flatten().any(|v| !v.is_finite()) || linalg::inverse(&h).is_none() {
+        return Err(CalibrationError::Numeric("singular homography".into()));
+    }
+    Ok(Homography(h))
+}
+
+/// A RANSAC fit: the model refitted on its inliers.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RansacFit {
+    pub dst_from_src: Homography,
+    pub inliers: Vec<bool>,
+}
+
+/// RANSAC over minimal 4-point sets (all of them when few, otherwise a seeded
+/// sample), inliers within `threshold` in the destination plane, then DLT on the
+/// inliers.
+pub fn fit_homography_ransac(
+    src: &[Vec2],
+    dst: &[Vec2],
+    threshold: f64,
+) -> Result<RansacFit, CalibrationError> {
+    let n = src.len();
+    if n < 4 || dst.len() != n {
+        return Err(CalibrationError::Numeric(format!(
+            "need >= 4 point pairs, got {n}"
+        )));
+    }
+    let mut sets: Vec<[usize; 4]> = Vec::new();
+    let combos = n * (n - 1) * (n - 2) * (n - 3) / 24;
+    if combos <= 500 {
+        for a in 0..n {
+            for b in a + 1..n {
+                for c in b + 1..n {
+                    for d in c + 1..n {
+                        sets.push([a, b, c, d]);
+                    }
+                }
+            }
+        }
+    } else {
+        let mut s = 0x2545_F491_4F6C_DD1Du64;
+        let mut next = |m: usize| {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s % m as u64) as usize
+        };
+        while sets.len() < 500 {
+            let mut set = [0usize; 4];
+            let mut k = 0;
+            while k < 4 {
+                let i = next(n);
+                if !set[..k].contains(&i) {
+                    set[k] = i;
+                    k += 1;
+                }
+            }
+            sets.push(set);
+        }
+    }
+    let mut best: Option<(usize, f64, Vec<bool>)> = None;
+    for set in sets {
+        let s4 = set.map(|i| src[i]);
+        let d4 = set.map(|i| dst[i]);
+        if minimal_set_degenerate(s4) || minimal_set_degenerate(d4) {
+            continue;
+        }
+        let Ok(h) = fit_homography_dlt(&s4, &d4) else {
+            continue;
+        };
+        let mut inl = vec![false; n];
+        let mut count = 0;
+        let mut cost = 0.0;
+        for i in 0..n {
+            let e = h
+                .apply(src[i])
+                .map(|p| p.distance(dst[i]))
+                .unwrap_or(f64::INFINITY);
+            if e <= threshold {
+                inl[i] = true;
+                count += 1;
+                cost += e * e;
+            } else {
+                cost += threshold * threshold;
+            }
+        }
+        let better = match &best {
+            None => true,
+            Some((bc, bcost, _)) => count > *bc || (count == *bc && cost < *bcost),
+        };
+        if better {
+            best = Some((count, cost, inl));
+        }
+    }
+    let Some((count, _, inliers)) = best else {
+        return Err(CalibrationError::Numeric(
+            "every 4-point subset is degenerate".into(),
+        ));
+    };
+    if count < 4 {
+        return Err(CalibrationError::Numeric(format!("only {count} inliers")));
+    }
+    let (s, d): (Vec<Vec2>, Vec<Vec2>) = src
+        .iter()
+        .zip(dst)
+        .zip(&inliers)
+        .filter(|(_, &k)| k)
+        .map(|((a, b), _)| (*a, *b))
+        .unzip();
+    Ok(RansacFit {
+        dst_from_src: fit_homography_dlt(&s, &d)?,
+        inliers,
+    })
+}
+
+/// One marker's part in a fit.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MarkerResidual {
+    pub name: String,
+    pub marker_in_image: Vec2,
+    pub marker_in_world: Vec2,
+    /// Distance between the mapped image point and the world position.
+    pub error_mm: f64,
+    pub inlier: bool,
+}
+
+/// An accepted floor calibration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Calibration {
+    pub world_from_image: Homography,
+    pub image_from_world: Homography,
+    /// RMS over the inlier markers of |world_from_image(marker_in_image) - marker_in_world|.
+    pub error_mm: f64,
+    pub markers: Vec<MarkerResidual>,
+    /// Camera extrinsics recovered from the homography with the intrinsics:
+    /// `[r1 r2 r3 t]` columns (world axes and origin in camera coordinates).
+    camera: Option<(Mat3, [f64; 3], Mat3)>,
+}
+
+impl Calibration {
+    /// World floor point of a pixel.
+    pub fn world_from_pixel(&self, p: Vec2) -> Option<Vec2> {
+        self.world_from_image.apply(p)
+    }
+
+    /// World (x, y) of a pixel that images a point `height_m` above the floor. With
+    /// no intrinsics this is the floor mapping (an error of about
+    /// `height * offset_from_nadir / camera_height`).
+    pub fn world_from_pixel_at_height(&self, p: Vec2, height_m: f64) -> Option<Vec2> {
+        let Some((k, t, r)) = &self.camera else {
+            return self.world_from_pixel(p);
+        };
+        if height_m == 0.0 {
+            return self.world_from_pixel(p);
+        }
+        // image_from_plane(h) = K [r1 r2 (t + h r3)]
+        let col = |j: usize| [r[0][j], r[1][j], r[2][j]];
+        let (r1, r2, r3) = (col(0), col(1), col(2));
+        let t = [
+            t[0] + height_m * r3[0],
+            t[1] + height_m * r3[1],
+            t[2] + height_m * r3[2],
+        ];
+        let m = [
+            [r1[0], r2[0], t[0]],
+            [r1[1], r2[1], t[1]],
+            [r1[2], r2[2], t[2]],
+        ];
+        let g = linalg::mul(k, &m);
+        Homography(linalg::inverse(&g)?).apply(p)
+    }
+
+    /// Whether the height correction is available.
+    pub fn has_camera_pose(&self) -> bool {
+        self.camera.is_some()
+    }
+
+    /// Names of the markers the fit used.
+    pub fn markers_used(&self) -> Vec<&str> {
+        self.markers
+            .iter()
+            .filter(|m| m.inlier)
+            .map(|m| m.name.as_str())
+            .collect()
+    }
+}
+
+/// Recovers `(K, t, [r1 r2 r3])` from `image_from_world` at Z = 0 given K.
+fn decompose(image_from_world: &Mat3, k: &IntrinsicsConfig) -> Option<(Mat3, [f64; 3], Mat3)> {
+    let km = [
+        [k.fx_px, 0.0, k.cx_px],
+        [0.0, k.fy_px, k.cy_px],
+        [0.0, 0.0, 1.0],
+    ];
+    let m = linalg::mul(&linalg::inverse(&km)?, image_from_world);
+    let col = |j: usize| [m[0][j], m[1][j], m[2][j]];
+    let (m1, m2, m3) = (col(0), col(1), col(2));
+    let s = 2.0 / (linalg::norm(m1) + linalg::norm(m2));
+    // Points in front of the camera: t_z > 0.
+    let s = if m3[2] * s < 0.0 { -s } else { s };
+    let r1 = m1.map(|v| v * s);
+    let r2 = m2.map(|v| v * s);
+    let t = m3.map(|v| v * s);
+    // Orthonormalise r1, r2 symmetrically, then r3 = r1 x r2.
+    let r1n = linalg::normalized(r1);
+    let r2n = linalg::normalized(linalg::cross(linalg::cross(r1n, r2), r1n));
+    let r3 = linalg::cross(r1n, r2n);
+    let r = [
+        [r1n[0], r2n[0], r3[0]],
+        [r1n[1], r2n[1], r3[1]],
+        [r1n[2], r2n[2], r3[2]],
+    ];
+    if r.iter().flatten().chain(t.iter()).any(|v| !v.is_finite()) {
+        return None;
+    }
+    Some((km, t, r))
+}
+
+fn names(items: &[&FloorMarkerConfig]) -> String {
+    if items.is_empty() {
+        return "none".into();
+    }
+    items
+        .iter()
+        .map(|m| format!("{} ({})", m.name, m.class))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// Turns detections into a calibration.
+#[derive(Debug, Clone)]
+pub struct Calibrator {
+    cfg: CalibrationConfig,
+    intrinsics: Option<IntrinsicsConfig>,
+}
+
+impl Calibrator {
+    pub fn new(cfg: &CalibrationConfig, intrinsics: Option<IntrinsicsConfig>) -> Self {
+        Self {
+            cfg: cfg.clone(),
+            intrinsics,
+        }
+    }
+
+    pub fn markers(&self) -> &[FloorMarkerConfig] {
+        &self.cfg.markers
+    }
+
+    /// Matches markers (by class; markers sharing a class by layout) and fits.
+    pub fn calibrate(&self, dets: &Detections) -> Result<Calibration, CalibrationError> {
+        let markers = &self.cfg.markers;
+        // Group markers by class.
+        let mut classes: Vec<&str> = markers.iter().map(|m| m.class.as_str()).collect();
+        classes.dedup();
+        classes.sort();
+        classes.dedup();
+        let mut unique: Vec<(usize, Vec2)> = Vec::new(); // (marker index, pixel)
+        let mut shared: Vec<(Vec<usize>, Vec<Vec2>)> = Vec::new();
+        for class in &classes {
+            let idx: Vec<usize> = (0..markers.len())
+                .filter(|&i| markers[i].class == *class)
+                .collect();
+            let seen: Vec<Vec2> = dets
+                .get(class)
+                .iter()
+                .map(|d| Vec2::new(d.x_px, d.y_px))
+                .collect();
+            if seen.is_empty() {
+                continue;
+            }
+            if idx.len() == 1 {
+                unique.push((idx[0], seen[0]));
+            } else {
+                shared.push((idx, seen));
+            }
+        }
+        let seen_count = unique.len()
+            + shared
+                .iter()
+                .map(|(i, s)| i.len().min(s.len()))
+                .sum::<usize>();
+        let mut seen_markers: Vec<&FloorMarkerConfig> =
+            unique.iter().map(|(i, _)| &markers[*i]).collect();
+        let seen_classes: Vec<&str> = shared
+            .iter()
+            .map(|(i, _)| markers[i[0]].class.as_str())
+            .collect();
+        if seen_count < 4 {
+            let seen_set: Vec<&str> = seen_markers.iter().map(|m| m.name.as_str()).collect();
+            let mut seen_desc = names(&seen_markers);
+            for (idx, s) in &shared {
+                let _ = write!(
+                    seen_desc,
+                    "; {} of the {} `{}` markers",
+                    s.len().min(idx.len()),
+                    idx.len(),
+                    markers[idx[0]].class
+                );
+            }
+            let missing: Vec<&FloorMarkerConfig> = markers
+                .iter()
+                .filter(|m| {
+                    !seen_set.contains(&m.name.as_str())
+                        && !seen_classes.contains(&m.class.as_str())
+                })
+                .collect();
+            return Err(CalibrationError::TooFewMarkers {
+                seen_count,
+                total: markers.len(),
+                seen: seen_desc,
+                missing: names(&missing),
+            });
+        }
+        let mut pairs: Vec<(usize, Vec2)> = unique.clone();
+        if !shared.is_empty() {
+            let assigned = self.assign_shared(&unique, &shared)?;
+            pairs.extend(assigned);
+            seen_markers = pairs.iter().map(|(i, _)| &markers[*i]).collect();
+        }
+        let img: Vec<Vec2> = pairs.iter().map(|(_, p)| *p).collect();
+        let world: Vec<Vec2> = pairs
+            .iter()
+            .map(|(i, _)| Vec2::new(markers[*i].x_m, markers[*i].y_m))
+            .collect();
+        if is_degenerate(&world) || is_degenerate(&img) {
+            return Err(CalibrationError::Degenerate {
+                seen: names(&seen_markers),
+            });
+        }
+        let fit = fit_homography_ransac(&img, &world, self.cfg.ransac_threshold_mm / 1000.0)
+            .map_err(|_| CalibrationError::NoConsensus {
+                threshold_mm: self.cfg.ransac_threshold_mm,
+                seen: names(&seen_markers),
+            })?;
+        let world_from_image = fit.dst_from_src;
+        let mut residuals = Vec::new();
+        let (mut ss, mut n) = (0.0, 0usize);
+        for (k, (i, p)) in pairs.iter().enumerate() {
+            let e = world_from_image
+                .apply(*p)
+                .map(|q| q.distance(world[k]) * 1000.0)
+                .unwrap_or(f64::INFINITY);
+            if fit.inliers[k] {
+                ss += e * e;
+                n += 1;
+            }
+            residuals.push(MarkerResidual {
+                name: markers[*i].name.clone(),
+                marker_in_image: *p,
+                marker_in_world: world[k],
+                error_mm: e,
+                inlier: fit.inliers[k],
+            });
+        }
+        let error_mm = (ss / n.max(1) as f64).sqrt();
+        if error_mm.is_nan() || error_mm > self.cfg.max_error_mm {
+            let worst = residuals
+                .iter()
+                .max_by(|a, b| a.error_mm.total_cmp(&b.error_mm))
+                .map(|r| format!("{} {:.1} mm", r.name, r.error_mm))
+                .unwrap_or_default();
+            return Err(CalibrationError::HighError {
+                error_mm,
+                max_error_mm: self.cfg.max_error_mm,
+                worst,
+                seen: names(&seen_markers),
+            });
+        }
+        let image_from_world = world_from_image
+            .inverse()
+            .ok_or_else(|| CalibrationError::Numeric("singular homography".into()))?;
+        let camera = self
+            .intrinsics
+            .as_ref()
+            .and_then(|k| decompose(&image_from_world.0, k));
+        Ok(Calibration {
+            world_from_image,
+            image_from_world,
+            error_mm,
+            markers: residuals,
+            camera,
+        })
+    }
+
+    /// Assigns detections of classes shared by several markers.
+    fn assign_shared(
+        &self,
+        unique: &[(usize, Vec2)],
+        shared: &[(Vec<usize>, Vec<Vec2>)],
+    ) -> Result<Vec<(usize, Vec2)>, CalibrationError> {
+        let markers = &self.cfg.markers;
+        let world_of = |i: usize| Vec2::new(markers[i].x_m, markers[i].y_m);
+        // With >= 4 unique markers: predict, assign each detection to the nearest marker.
+        if unique.len() >= 4 {
+            let img: Vec<Vec2> = unique.iter().map(|(_, p)| *p).collect();
+            let world: Vec<Vec2> = unique.iter().map(|(i, _)| world_of(*i)).collect();
+            if !is_degenerate(&world) {
+                if let Ok(h) = fit_homography_dlt(&img, &world) {
+                    let mut out = Vec::new();
+                    for (idx, seen) in shared {
+                        let mut taken = vec![false; seen.len()];
+                        for &m in idx {
+                            let best = seen
+                                .iter()
+                                .enumerate()
+                                .filter(|(k, _)| !taken[*k])
+                                .filter_map(|(k, p)| {
+                                    h.apply(*p).map(|q| (k, q.distance(world_of(m))))
+                                })
+                                .min_by(|a, b| a.1.total_cmp(&b.1));
+                            if let Some((k, d)) = best {
+                                // Accept generously; RANSAC judges the fit.
+                                if d < 0.05 {
+                                    taken[k] = true;
+                                    out.push((m, seen[k]));
+                                }
+                            }
+                        }
+                    }
+                    return Ok(out);
+                }
+            }
+        }
+        // Otherwise: try every assignment, keep the one with the smallest fit error.
+        let mut options: Vec<Vec<Vec<(usize, Vec2)>>> = Vec::new();
+        let mut total = 1usize;
+        for (idx, seen) in shared {
+            let mut opts = Vec::new();
+            permutations(idx, seen, &mut opts);
+            total = total.saturating_mul(opts.len().max(1));
+            if total > 20_000 {
+                return Err(CalibrationError::Ambiguous {
+                    class: markers[idx[0]].class.clone(),
+                    seen: format!("{} detections", seen.len()),
+                });
+            }
+            options.push(opts);
+        }
+        let mut best: Option<(f64, Vec<(usize, Vec2)>)> = None;
+        let mut choice = vec![0usize; options.len()];
+        loop {
+            let mut pairs: Vec<(usize, Vec2)> = unique.to_vec();
+            for (k, c) in choice.iter().enumerate() {
+                if let Some(o) = options[k].get(*c) {
+                    pairs.extend(o.iter().cloned());
+                }
+            }
+            if pairs.len() >= 4 {
+                let img: Vec<Vec2> = pairs.iter().map(|(_, p)| *p).collect();
+                let world: Vec<Vec2> = pairs.iter().map(|(i, _)| world_of(*i)).collect();
+                if !is_degenerate(&world) {
+                    if let Ok(h) = fit_homography_dlt(&img, &world) {
+                        let err: f64 = img
+                            .iter()
+                            .zip(&world)
+                            .map(|(p, w)| {
+                                h.apply(*p)
+                                    .map(|q| q.distance(*w).powi(2))
+                                    .unwrap_or(f64::INFINITY)
+                            })
+                            .sum();
+                        if best.as_ref().is_none_or(|(e, _)| err < *e) {
+                            best = Some((err, pairs[unique.len()..].to_vec()));
+                        }
+                    }
+                }
+            }
+            // Next combination.
+            let mut k = 0;
+            loop {
+                if k == choice.len() {
+                    return best
+                        .map(|(_, p)| p)
+                        .ok_or_else(|| CalibrationError::Ambiguous {
+                            class: markers[shared[0].0[0]].class.clone(),
+                            seen: "no assignment gives a valid homography".into(),
+                        });
+                }
+                choice[k] += 1;
+                if choice[k] < options[k].len().max(1) {
+                    break;
+                }
+                choice[k] = 0;
+                k += 1;
+            }
+        }
+    }
+}
+
+/// Every injective assignment of detections to markers (as many pairs as both allow).
+fn permutations(markers: &[usize], seen: &[Vec2], out: &mut Vec<Vec<(usize, Vec2)>>) {
+    if seen.len() <= markers.len() {
+        for p in k_permutations(markers.len(), seen.len()) {
+            out.push(p.iter().zip(seen).map(|(&m, s)| (markers[m], *s)).collect());
+        }
+    } else {
+        for p in k_permutations(seen.len(), markers.len()) {
+            out.push(
+                markers
+                    .iter()
+                    .zip(&p)
+                    .map(|(&m, &k)| (m, seen[k]))
+                    .collect(),
+            );
+        }
+    }
+}
+
+/// All ordered selections of `k` distinct indices out of `n`.
+fn k_permutations(n: usize, k: usize) -> Vec<Vec<usize>> {
+    fn rec(n: usize, k: usize, cur: &mut Vec<usize>, out: &mut Vec<Vec<usize>>) {
+        if cur.len() == k {
+            out.push(cur.clone());
+            return;
+        }
+        for i in 0..n {
+            if !cur.contains(&i) {
+                cur.push(i);
+                rec(n, k, cur, out);
+                cur.pop();
+            }
+        }
+    }
+    let mut out = Vec::new();
+    rec(n, k, &mut Vec::new(), &mut out);
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::vision::config::{default_classes, CalibrationConfig};
+    use crate::vision::tracker::{ClassDetections, Detection, PixelBox};
+
+    fn h_true() -> Mat3 {
+        [
+            [0.0011, 0.00002, -0.7],
+            [0.00001, -0.00105, 0.38],
+            [0.00001, 0.00002, 1.0],
+        ]
+    }
+
+    fn img_of(world: Vec2) -> Vec2 {
+        Homography(linalg::inverse(&h_true()).unwrap())
+            .apply(world)
+            .unwrap()
+    }
+
+    #[test]
+    fn dlt_recovers_a_known_homography_and_matches_opencv() {
+        use opencv::core::{Mat, Point2f, Vector};
+        use opencv::prelude::*;
+        let world: Vec<Vec2> = [
+            (-0.4, 0.2),
+            (0.4, 0.2),
+            (0.4, -0.2),
+            (-0.4, -0.2),
+            (0.0, 0.25),
+            (0.1, -0.1),
+        ]
+        .iter()
+        .map(|&(x, y)| Vec2::new(x, y))
+        .collect();
+        let img: Vec<Vec2> = world.iter().map(|w| img_of(*w)).collect();
+        let h = fit_homography_dlt(&img, &world).unwrap();
+        for (p, w) in img.iter().zip(&world) {
+            assert!(h.apply(*p).unwrap().distance(*w) < 1e-9);
+        }
+        let src: Vector<Point2f> = img
+            .iter()
+            .map(|p| Point2f::new(p.x as f32, p.y as f32))
+            .collect();
+        let dst: Vector<Point2f> = world
+            .iter()
+            .map(|p| Point2f::new(p.x as f32, p.y as f32))
+            .collect();
+        let mut mask = Mat::default();
+        let cv = opencv::calib3d::find_homography(&src, &dst, &mut mask, 0, 3.0).unwrap();
+        for i in 0..3 {
+            for j in 0..3 {
+                let a = *cv.at_2d::<f64>(i, j).unwrap();
+                let b = h.0[i as usize][j as usize];
+                assert!(
+                    (a - b).abs() < 1e-5 * (1.0 + b.abs()),
+                    "H[{i}][{j}] opencv {a} ours {b}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn ransac_rejects_an_outlier() {
+        let world: Vec<Vec2> = [
+            (-0.4, 0.2),
+            (0.4, 0.2),
+            (0.4, -0.2),
+            (-0.4, -0.2),
+            (0.0, 0.25),
+            (0.1, -0.1),
+            (-0.2, 0.0),
+        ]
+        .iter()
+        .map(|&(x, y)| Vec2::new(x, y))
+        .collect();
+        let mut img: Vec<Vec2> = world.iter().map(|w| img_of(*w)).collect();
+        img[4] = img[4] + Vec2::new(40.0, -25.0);
+        let fit = fit_homography_ransac(&img, &world, 0.005).unwrap();
+        assert!(!fit.inliers[4]);
+        assert_eq!(fit.inliers.iter().filter(|k| **k).count(), 6);
+        assert!(fit.dst_from_src.apply(img[0]).unwrap().distance(world[0]) < 1e-6);
+    }
+
+    fn dets(points: &[(&str, Vec<Vec2>)]) -> Detections {
+        Detections {
+            classes: default_classes()
+                .iter()
+                .map(|c| ClassDetections {
+                    name: c.name.clone(),
+                    blobs: points
+                        .iter()
+                        .filter(|(n, _)| *n == c.name)
+                        .flat_map(|(_, ps)| ps.iter())
+                        .map(|p| Detection {
+                            x_px: p.x,
+                            y_px: p.y,
+                            area_px: 100,
+                            bbox: PixelBox {
+                                x0: 0,
+                                y0: 0,
+                                x1: 1,
+                                y1: 1,
+                            },
+                            roundness: 1.0,
+                        })
+                        .collect(),
+                    expected: c.expected_count,
+                })
+                .collect(),
+            full_search: true,
+        }
+    }
+
+    fn marker_px(cfg: &CalibrationConfig, name: &str) -> Vec2 {
+        let m = cfg.markers.iter().find(|m| m.name == name).unwrap();
+        img_of(Vec2::new(m.x_m, m.y_m))
+    }
+
+    #[test]
+    fn calibrates_from_colours_and_layout() {
+        let cfg = CalibrationConfig::default();
+        let cal = Calibrator::new(&cfg, None);
+        // The two orange markers given in the "wrong" order: layout decides.
+        let d = dets(&[
+            ("marker_red", vec![marker_px(&cfg, "north_west")]),
+            ("marker_green", vec![marker_px(&cfg, "north_east")]),
+            ("marker_blue", vec![marker_px(&cfg, "south_east")]),
+            ("marker_purple", vec![marker_px(&cfg, "south_west")]),
+            (
+                "marker_orange",
+                vec![marker_px(&cfg, "south"), marker_px(&cfg, "north")],
+            ),
+        ]);
+        let c = cal.calibrate(&d).unwrap();
+        assert!(c.error_mm < 1e-3, "{}", c.error_mm);
+        assert_eq!(c.markers_used().len(), 6);
+        // Only three unique + two shared: brute-force layout matching.
+        let d = dets(&[
+            ("marker_red", vec![marker_px(&cfg, "north_west")]),
+            ("marker_green", vec![marker_px(&cfg, "north_east")]),
+            ("marker_blue", vec![marker_px(&cfg, "south_east")]),
+            (
+                "marker_orange",
+                vec![marker_px(&cfg, "south"), marker_px(&cfg, "north")],
+            ),
+        ]);
+        let c = cal.calibrate(&d).unwrap();
+        assert!(c.error_mm < 1e-3, "{}", c.error_mm);
+    }
+
+    #[test]
+    fn too_few_and_collinear_are_refused_with_names() {
+        let cfg = CalibrationConfig::default();
+        let cal = Calibrator::new(&cfg, None);
+        let d = dets(&[
+            ("marker_red", vec![marker_px(&cfg, "north_west")]),
+            ("marker_green", vec![marker_px(&cfg, "north_east")]),
+        ]);
+        let e = cal.calibrate(&d).unwrap_err().to_string();
+        assert!(
+            e.contains("2 of 6") && e.contains("north_west") && e.contains("south_east"),
+            "{e}"
+        );
+        // Four markers on one line.
+        let mut cfg2 = cfg.clone();
+        for (k, m) in cfg2.markers.iter_mut().enumerate() {
+            m.x_m = -0.3 + 0.1 * k as f64;
+            m.y_m = 0.1;
+        }
+        let cal2 = Calibrator::new(&cfg2, None);
+        let px = |n: &str| marker_px(&cfg2, n);
+        let d = dets(&[
+            ("marker_red", vec![px("north_west")]),
+            ("marker_green", vec![px("north_east")]),
+            ("marker_blue", vec![px("south_east")]),
+            ("marker_purple", vec![px("south_west")]),
+        ]);
+        let e = cal2.calibrate(&d).unwrap_err();
+        assert!(matches!(e, CalibrationError::Degenerate { .. }), "{e}");
+        assert!(e.to_string().contains("north_west"), "{e}");
+    }
+
+    #[test]
+    fn a_misplaced_marker_gives_a_high_error_refusal() {
+        let mut cfg = CalibrationConfig::default();
+        // RANSAC accepts everything, so the misplaced marker stays in the fit.
+        cfg.ransac_threshold_mm = 1000.0;
+        let cal = Calibrator::new(&cfg, None);
+        let d = dets(&[
+            ("marker_red", vec![marker_px(&cfg, "north_west")]),
+            ("marker_green", vec![marker_px(&cfg, "north_east")]),
+            ("marker_blue", vec![marker_px(&cfg, "south_east")]),
+            (
+                "marker_purple",
+                vec![marker_px(&cfg, "south_west") + Vec2::new(60.0, 40.0)],
+            ),
+            (
+                "marker_orange",
+                vec![marker_px(&cfg, "south"), marker_px(&cfg, "north")],
+            ),
+        ]);
+        let e = cal.calibrate(&d).unwrap_err();
+        assert!(matches!(e, CalibrationError::HighError { .. }), "{e}");
+        assert!(
+            e.to_string().contains("mm") && e.to_string().contains("south_west"),
+            "{e}"
+        );
+        // With a sane RANSAC threshold the bad marker is dropped and the fit accepted.
+        let cal = Calibrator::new(&CalibrationConfig::default(), None);
+        let c = cal.calibrate(&d).unwrap();
+        assert!(
+            !c.markers_used().contains(&"south_west"),
+            "{:?}",
+            c.markers_used()
+        );
+    }
+}

@@ -1,0 +1,204 @@
+//! Vision: from camera frames to the robot's and the goal's poses in the world.
+//!
+//! - [`capture`]: frame sources behind [`capture::FrameSource`] (OpenCV capture,
+//!   replay); the simulator's camera implements the same trait in `sim::camera`.
+//! - [`tracker`]: the HSV colour-class tracker (lookup table, coarse grid, flood
+//!   fill, sub-pixel centroids), and annotated frames.
+//! - [`calibration`]: the floor homography (normalised DLT + RANSAC) from floor
+//!   markers, with height correction.
+//! - [`pose`]: robot pose from its two dots, goal position, quality and prediction.
+//! - [`VisionPipeline`]: all of it as one synchronous `process(&Frame)` step the
+//!   daemon runs on a blocking thread.
+//!
+//! It must not know about the simulator's state: it sees only pixels.
+
+pub mod calibration;
+pub mod capture;
+pub mod config;
+pub mod linalg;
+pub mod pose;
+pub mod tracker;
+
+use std::time::{Duration, Instant};
+
+use opencv::core::Mat;
+
+use crate::vision::calibration::{Calibration, Calibrator};
+use crate::vision::capture::Frame;
+use crate::vision::config::{CalibrationMode, VisionConfig};
+use crate::vision::pose::{GoalEstimate, GoalEstimator, Quality, RobotEstimate, RobotEstimator};
+use crate::vision::tracker::{Detections, Tracker};
+
+/// The state of the floor calibration after a frame.
+#[derive(Debug, Clone, PartialEq)]
+pub enum CalibrationStatus {
+    /// Fitted on this frame.
+    Fresh { error_mm: f64 },
+    /// This frame did not give an acceptable fit (or was not tried): the last good
+    /// fit is in use. `reason` says why this frame's attempt failed, if it did.
+    Held {
+        error_mm: f64,
+        reason: Option<String>,
+    },
+    /// No calibration at all; the reason names the markers seen.
+    Missing { reason: String },
+}
+
+/// Everything vision learned from one frame.
+#[derive(Debug)]
+pub struct VisionOutput {
+    pub seq: u64,
+    pub timestamp_s: f64,
+    pub captured_at: Instant,
+    pub detections: Detections,
+    pub calibration: CalibrationStatus,
+    /// The RMS reprojection error of the calibration in use, if any.
+    pub world_from_image_error_mm: Option<f64>,
+    pub robot: RobotEstimate,
+    pub goal: GoalEstimate,
+    /// The annotated frame, when asked for with [`VisionPipeline::set_annotate`].
+    pub annotated: Option<Mat>,
+    /// A frame the tracker could not read (wrong type, empty); everything else is
+    /// then empty or predicted.
+    pub frame_error: Option<String>,
+    /// Time spent in `process`.
+    pub processing: Duration,
+}
+
+impl VisionOutput {
+    /// The robot's pose when detected or predicted.
+    pub fn robot_in_world(&self) -> Option<crate::geometry::Pose2> {
+        (self.robot.quality != Quality::Lost).then_some(self.robot.robot_in_world)
+    }
+
+    /// The goal's position when detected or predicted.
+    pub fn goal_in_world(&self) -> Option<crate::geometry::Vec2> {
+        (self.goal.quality != Quality::Lost).then_some(self.goal.goal_in_world)
+    }
+}
+
+/// Tracker, calibration and pose in one synchronous stage.
+pub struct VisionPipeline {
+    cfg: VisionConfig,
+    tracker: Tracker,
+    calibrator: Calibrator,
+    calibration: Option<Calibration>,
+    robot: RobotEstimator,
+    goal: GoalEstimator,
+    annotate: bool,
+}
+
+impl VisionPipeline {
+    pub fn new(cfg: &VisionConfig) -> Self {
+        Self {
+            tracker: Tracker::new(&cfg.classes, &cfg.tracker),
+            calibrator: Calibrator::new(&cfg.calibration, cfg.intrinsics),
+            calibration: None,
+            robot: RobotEstimator::new(&cfg.robot),
+            goal: GoalEstimator::new(&cfg.goal),
+            annotate: false,
+            cfg: cfg.clone(),
+        }
+    }
+
+    /// Whether outputs carry an annotated frame.
+    pub fn set_annotate(&mut self, on: bool) {
+        self.annotate = on;
+    }
+
+    /// Drops the calibration; the next frames fit a new one.
+    pub fn recalibrate(&mut self) {
+        self.calibration = None;
+    }
+
+    pub fn calibration(&self) -> Option<&Calibration> {
+        self.calibration.as_ref()
+    }
+
+    pub fn tracker(&self) -> &Tracker {
+        &self.tracker
+    }
+
+    pub fn config(&self) -> &VisionConfig {
+        &self.cfg
+    }
+
+    /// Processes one frame.
+    pub fn process(&mut self, frame: &Frame) -> VisionOutput {
+        let started = Instant::now();
+        let t = frame.timestamp_s;
+        let (detections, frame_error) = match self.tracker.process(&frame.image) {
+            Ok(d) => (d, None),
+            Err(e) => (Detections::default(), Some(e.to_string())),
+        };
+        let try_fit = frame_error.is_none()
+            && (self.calibration.is_none()
+                || self.cfg.calibration.mode == CalibrationMode::Continuous);
+        let calibration = if try_fit {
+            match self.calibrator.calibrate(&detections) {
+                Ok(c) => {
+                    let error_mm = c.error_mm;
+                    self.calibration = Some(c);
+                    CalibrationStatus::Fresh { error_mm }
+                }
+                Err(e) => match &self.calibration {
+                    Some(c) => CalibrationStatus::Held {
+                        error_mm: c.error_mm,
+                        reason: Some(e.to_string()),
+                    },
+                    None => CalibrationStatus::Missing {
+                        reason: e.to_string(),
+                    },
+                },
+            }
+        } else {
+            match &self.calibration {
+                Some(c) => CalibrationStatus::Held {
+                    error_mm: c.error_mm,
+                    reason: frame_error.clone(),
+                },
+                None => CalibrationStatus::Missing {
+                    reason: frame_error
+                        .clone()
+                        .unwrap_or_else(|| "not calibrated".into()),
+                },
+            }
+        };
+        let cal = self.calibration.as_ref();
+        let rc = &self.cfg.robot;
+        let robot = self.robot.update(
+            t,
+            detections.get(&rc.center_class),
+            detections.get(&rc.leg0_class),
+            cal,
+        );
+        let goal = self
+            .goal
+            .update(t, detections.get(&self.cfg.goal.class), cal);
+        tracing::trace!(
+            seq = frame.seq,
+            blobs = detections.total(),
+            robot = ?robot.quality,
+            goal = ?goal.quality,
+            "vision frame"
+        );
+        let annotated = if self.annotate && frame_error.is_none() {
+            self.tracker.annotate(&frame.image, &detections).ok()
+        } else {
+            None
+        };
+        VisionOutput {
+            seq: frame.seq,
+            timestamp_s: t,
+            captured_at: frame.captured_at,
+            world_from_image_error_mm: cal.map(|c| c.error_mm),
+            detections,
+            calibration,
+            robot,
+            goal,
+            annotated,
+            frame_error,
+            processing: started.elapsed(),
+        }
+    }
+}
