@@ -1,0 +1,160 @@
+//! Shared by the vision tests and the tracker benchmark: rendered scenes with known
+//! ground truth (robot pose, goal, marker and dot centroids), and clutter.
+#![allow(dead_code)]
+
+use brittlestar::config::{Config, TankConfig};
+use brittlestar::geometry::{Pose2, Vec2};
+use brittlestar::sim::camera::{CameraConfig, Clutter, PaintedDisc, RenderScene, Renderer};
+use brittlestar::sim::scene::{LimbShape, SceneSnapshot, LIMBS};
+use brittlestar::vision::config::VisionConfig;
+
+/// A camera variant for a test.
+pub fn camera(w: u32, h: u32, tilt_deg: f64, noise: f64) -> CameraConfig {
+    let f = 1000.0 * w as f64 / 1280.0;
+    CameraConfig {
+        width_px: w,
+        height_px: h,
+        fx_px: f,
+        fy_px: f,
+        tilt_deg,
+        noise_sigma: noise,
+        ..CameraConfig::default()
+    }
+}
+
+/// The vision config matching a camera: intrinsics from it, areas scaled.
+pub fn vision_for(cam: &CameraConfig) -> VisionConfig {
+    let mut v = VisionConfig::default();
+    v.intrinsics = Some(brittlestar::vision::config::IntrinsicsConfig {
+        fx_px: cam.fx_px,
+        fy_px: cam.fy_px,
+        cx_px: cam.cx(),
+        cy_px: cam.cy(),
+    });
+    if cam.width_px < 1000 {
+        v.tracker.grid_step_px = 3;
+    }
+    v
+}
+
+/// A config (defaults) with this camera.
+pub fn config_for(cam: &CameraConfig) -> Config {
+    let mut c = Config::parse(std::path::Path::new("<test>"), "").expect("defaults parse");
+    c.vision = vision_for(cam);
+    c.camera = cam.clone();
+    c
+}
+
+/// Clutter in colours no class takes (pale, dark, grey, lime) and class colours in
+/// shapes no marker has (thin strips).
+pub fn clutter() -> Vec<Clutter> {
+    let disc = |x: f64, y: f64, r: f64, bgr: [u8; 3]| {
+        Clutter::Disc(PaintedDisc {
+            center_in_world: Vec2::new(x, y),
+            radius_m: r,
+            height_m: 0.0,
+            bgr,
+        })
+    };
+    let strip = |a: (f64, f64), b: (f64, f64), bgr: [u8; 3]| Clutter::Strip {
+        from_in_world: Vec2::new(a.0, a.1),
+        to_in_world: Vec2::new(b.0, b.1),
+        half_width_m: 0.002,
+        bgr,
+    };
+    vec![
+        disc(-0.30, 0.05, 0.02, [200, 190, 235]),   // pale pink
+        disc(0.30, 0.12, 0.025, [40, 200, 140]),    // lime (hue ~41)
+        disc(-0.15, -0.18, 0.02, [20, 30, 45]),     // dark brown
+        disc(0.22, -0.15, 0.03, [235, 235, 235]),   // white
+        disc(-0.35, -0.05, 0.015, [120, 120, 120]), // grey
+        disc(0.33, -0.02, 0.018, [150, 130, 110]),  // slate blue, low saturation
+        strip((-0.25, 0.15), (-0.05, 0.17), [40, 40, 210]), // red tape
+        strip((0.10, -0.20), (0.25, -0.22), [200, 60, 30]), // blue tape
+        strip((0.05, 0.18), (0.15, 0.05), [20, 215, 215]), // yellow rod
+    ]
+}
+
+pub fn renderer(cfg: &Config, with_clutter: bool) -> Renderer {
+    let mut scene =
+        RenderScene::from_parts(&TankConfig::default(), &cfg.vision, &cfg.camera).expect("scene");
+    if with_clutter {
+        scene.clutter = clutter();
+    }
+    Renderer::new(&cfg.camera, scene).expect("renderer")
+}
+
+/// A robot with five gently bent limbs.
+pub fn snapshot(t_s: f64, pose: Pose2, goal: Option<Vec2>) -> SceneSnapshot {
+    let limbs = (0..LIMBS)
+        .map(|i| {
+            let a = (90.0 + 72.0 * i as f64).to_radians();
+            let bend = 0.15 * ((i as f64) * 1.3 + t_s).sin();
+            let pts: Vec<Vec2> = (0..6)
+                .map(|k| {
+                    let s = 0.04 + 0.1 * k as f64 / 5.0;
+                    Vec2::from_angle(a + bend * k as f64 / 5.0) * s
+                })
+                .collect();
+            LimbShape {
+                height_m: (0..6).map(|k| 0.006 + 0.002 * k as f64).collect(),
+                centerline_in_body: pts,
+                half_width_m: 0.009,
+            }
+        })
+        .collect();
+    SceneSnapshot {
+        t_s,
+        robot_in_world: pose,
+        hub_radius_m: 0.04,
+        limbs,
+        goal_in_world: goal,
+        occluders: Vec::new(),
+    }
+}
+
+/// Ground-truth centroids per class name for a snapshot.
+pub fn truth(r: &Renderer, v: &VisionConfig, snap: &SceneSnapshot) -> Vec<(String, (f64, f64))> {
+    let mut out = Vec::new();
+    for m in &v.calibration.markers {
+        if let Some(p) = r.disc_centroid_px(Vec2::new(m.x_m, m.y_m), m.radius_m, 0.0) {
+            out.push((m.class.clone(), p));
+        }
+    }
+    let rc = &v.robot;
+    for (class, off) in [
+        (&rc.center_class, rc.center_offset_m),
+        (&rc.leg0_class, rc.leg0_offset_m),
+    ] {
+        let c = snap.robot_in_world.transform(Vec2::new(off[0], off[1]));
+        if let Some(p) = r.disc_centroid_px(c, rc.dot_radius_m, rc.dot_height_m) {
+            out.push((class.clone(), p));
+        }
+    }
+    if let Some(g) = snap.goal_in_world {
+        if let Some(p) = r.sphere_centroid_px([g.x, g.y, v.goal.height_m], v.goal.radius_m) {
+            out.push((v.goal.class.clone(), p));
+        }
+    }
+    out
+}
+
+/// A fixed, varied set of robot poses and goals inside the tank.
+pub fn poses(n: usize) -> Vec<(Pose2, Vec2)> {
+    (0..n)
+        .map(|i| {
+            let k = i as f64;
+            let pose = Pose2::new(
+                -0.2 + 0.4 * ((k * 0.37) % 1.0),
+                -0.1 + 0.2 * ((k * 0.61) % 1.0),
+                (k * 47.0).to_radians(),
+            );
+            let mut goal = Vec2::new(0.25 * (k * 0.9).cos(), 0.12 * (k * 1.7).sin());
+            if goal.distance(pose.position) < 0.17 {
+                // Keep the ball clear of the limbs.
+                goal = Vec2::new(if pose.position.x > 0.0 { -0.32 } else { 0.32 }, goal.y);
+            }
+            (pose, goal)
+        })
+        .collect()
+}
