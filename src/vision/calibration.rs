@@ -875,9 +875,11 @@ mod tests {
 
     #[test]
     fn a_misplaced_marker_gives_a_high_error_refusal() {
-        let mut cfg = CalibrationConfig::default();
         // RANSAC accepts everything, so the misplaced marker stays in the fit.
-        cfg.ransac_threshold_mm = 1000.0;
+        let cfg = CalibrationConfig {
+            ransac_threshold_mm: 1000.0,
+            ..CalibrationConfig::default()
+        };
         let cal = Calibrator::new(&cfg, None);
         let d = dets(&[
             ("marker_red", vec![marker_px(&cfg, "north_west")]),

@@ -348,7 +348,9 @@ impl Tracker {
             && self.frames % self.cfg.full_search_every_n_frames as u64 == 0;
         let had_last = self.last.iter().any(|l| !l.is_empty());
         if had_last && !forced {
-            let step = (self.cfg.grid_step_px as i32 / 2).max(1);
+            // The same grid step as the full search: a blob that was found by the
+            // grid is still wide enough for it; only the area shrinks.
+            let step = (self.cfg.grid_step_px as i32).max(1);
             let margin = self.cfg.roi_margin_px as i32;
             let last = std::mem::take(&mut self.last);
             for (c, dets) in last.iter().enumerate() {

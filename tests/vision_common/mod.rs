@@ -24,13 +24,15 @@ pub fn camera(w: u32, h: u32, tilt_deg: f64, noise: f64) -> CameraConfig {
 
 /// The vision config matching a camera: intrinsics from it, areas scaled.
 pub fn vision_for(cam: &CameraConfig) -> VisionConfig {
-    let mut v = VisionConfig::default();
-    v.intrinsics = Some(brittlestar::vision::config::IntrinsicsConfig {
-        fx_px: cam.fx_px,
-        fy_px: cam.fy_px,
-        cx_px: cam.cx(),
-        cy_px: cam.cy(),
-    });
+    let mut v = VisionConfig {
+        intrinsics: Some(brittlestar::vision::config::IntrinsicsConfig {
+            fx_px: cam.fx_px,
+            fy_px: cam.fy_px,
+            cx_px: cam.cx(),
+            cy_px: cam.cy(),
+        }),
+        ..VisionConfig::default()
+    };
     if cam.width_px < 1000 {
         v.tracker.grid_step_px = 3;
     }
