@@ -272,3 +272,24 @@ fn a_hidden_floor_marker_keeps_a_calibration_and_too_many_hidden_name_them() {
     // Without a calibration the robot is not measured (only briefly predicted).
     assert_ne!(out.robot.quality, Quality::Detected);
 }
+
+#[test]
+fn dot_height_correction_matters_under_tilt() {
+    // Dots 2 cm above the floor, camera tilted 30 deg: mapping them as floor points
+    // is off by millimetres; with the intrinsics the pipeline corrects it.
+    let cam = camera(1280, 720, 30.0, 0.0);
+    let cfg = config_for(&cam);
+    let mut no_k = cfg.vision.clone();
+    no_k.intrinsics = None;
+    let mut r = renderer(&cfg, false);
+    let mut with = VisionPipeline::new(&cfg.vision);
+    let mut without = VisionPipeline::new(&no_k);
+    let pose = Pose2::new(0.15, 0.1, 0.4);
+    let img = r.render(&snapshot(0.0, pose, None)).unwrap();
+    let a = with.process(&Frame::new(img.clone(), 0, 0.0));
+    let b = without.process(&Frame::new(img, 0, 0.0));
+    let ea = a.robot.robot_in_world.position.distance(pose.position) * 1000.0;
+    let eb = b.robot.robot_in_world.position.distance(pose.position) * 1000.0;
+    assert!(ea < 0.5, "corrected {ea:.2} mm");
+    assert!(eb > 3.0, "uncorrected {eb:.2} mm");
+}

@@ -179,7 +179,7 @@ impl ColorLut {
 }
 
 /// Moments accumulated by the flood fill.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy)]
 struct Moments {
     n: u64,
     sx: f64,
@@ -187,33 +187,58 @@ struct Moments {
     sxx: f64,
     syy: f64,
     sxy: f64,
-    bbox: Option<PixelBox>,
+    x0: i32,
+    y0: i32,
+    x1: i32,
+    y1: i32,
+}
+
+impl Default for Moments {
+    fn default() -> Self {
+        Self {
+            n: 0,
+            sx: 0.0,
+            sy: 0.0,
+            sxx: 0.0,
+            syy: 0.0,
+            sxy: 0.0,
+            x0: i32::MAX,
+            y0: i32::MAX,
+            x1: i32::MIN,
+            y1: i32::MIN,
+        }
+    }
 }
 
 impl Moments {
+    /// Adds the pixels `xl..=xr` of row `y` in closed form.
     #[inline]
-    fn add(&mut self, x: i32, y: i32) {
-        let (fx, fy) = (x as f64, y as f64);
-        self.n += 1;
-        self.sx += fx;
-        self.sy += fy;
-        self.sxx += fx * fx;
-        self.syy += fy * fy;
-        self.sxy += fx * fy;
-        self.bbox = Some(match self.bbox {
-            None => PixelBox {
-                x0: x,
-                y0: y,
-                x1: x,
-                y1: y,
-            },
-            Some(b) => PixelBox {
-                x0: b.x0.min(x),
-                y0: b.y0.min(y),
-                x1: b.x1.max(x),
-                y1: b.y1.max(y),
-            },
-        });
+    fn add_run(&mut self, xl: i32, xr: i32, y: i32) {
+        let n = (xr - xl + 1) as f64;
+        let (a, b, fy) = (xl as f64, xr as f64, y as f64);
+        let sx = (a + b) * n / 2.0;
+        // sum of k^2 for k in a..=b
+        let s2 = |k: f64| k * (k + 1.0) * (2.0 * k + 1.0) / 6.0;
+        let sxx = s2(b) - s2(a - 1.0);
+        self.n += (xr - xl + 1) as u64;
+        self.sx += sx;
+        self.sy += fy * n;
+        self.sxx += sxx;
+        self.syy += fy * fy * n;
+        self.sxy += fy * sx;
+        self.x0 = self.x0.min(xl);
+        self.x1 = self.x1.max(xr);
+        self.y0 = self.y0.min(y);
+        self.y1 = self.y1.max(y);
+    }
+
+    fn bbox(&self) -> Option<PixelBox> {
+        (self.n > 0).then_some(PixelBox {
+            x0: self.x0,
+            y0: self.y0,
+            x1: self.x1,
+            y1: self.y1,
+        })
     }
 
     /// Axis ratio times fill ratio of the equivalent ellipse.
@@ -266,7 +291,9 @@ pub struct Tracker {
     /// Class of each generation since `frame_gen0`.
     gen_class: Vec<u8>,
     frame_gen0: u32,
-    stack: Vec<(i32, i32)>,
+    stack: Vec<u32>,
+    /// Scratch membership window of the coverage step.
+    window: Vec<u8>,
     size: (i32, i32),
 }
 
@@ -283,6 +310,7 @@ impl Tracker {
             gen_class: Vec::new(),
             frame_gen0: 0,
             stack: Vec::new(),
+            window: Vec::new(),
             size: (0, 0),
         }
     }
@@ -475,7 +503,7 @@ impl Tracker {
                 continue;
             }
             let (mom, gen) = self.flood(img, x, y, c);
-            let Some(bbox) = mom.bbox else { continue };
+            let Some(bbox) = mom.bbox() else { continue };
             seen[c].push(bbox);
             let cls = &self.classes[c];
             let area = mom.n.min(u32::MAX as u64) as u32;
@@ -502,45 +530,88 @@ impl Tracker {
     }
 
     /// 8-connected flood fill of class `c` from `(x, y)`, stamping visited pixels.
+    /// Span filling: each row run is extended left and right, and only the rows
+    /// above and below the run (one pixel wider, for 8-connectivity) are searched for
+    /// new runs, so a pixel is classified about once and stamp-checked about thrice.
     fn flood(&mut self, img: Img, x: i32, y: i32, c: usize) -> (Moments, u32) {
         self.gen += 1;
         let gen = self.gen;
         self.gen_class.push(c as u8);
         let bit = 1u16 << c;
         let (w, h) = (img.w, img.h);
+        let wu = w as usize;
+        let data = img.data;
+        let lut = &self.lut;
+        let stamps = &mut self.stamps;
+        let is_class = |i: usize| -> bool {
+            let d = &data[i * 3..i * 3 + 3];
+            lut.classify(d[0], d[1], d[2]) & bit != 0
+        };
         let mut mom = Moments::default();
-        self.stack.clear();
-        self.stamps[(y * w + x) as usize] = gen;
-        self.stack.push((x, y));
-        while let Some((px, py)) = self.stack.pop() {
-            mom.add(px, py);
-            for dy in -1..=1 {
-                let ny = py + dy;
+        let mut stack = std::mem::take(&mut self.stack);
+        stack.clear();
+        stack.push((y as usize * wu + x as usize) as u32);
+        while let Some(seed) = stack.pop() {
+            let seed = seed as usize;
+            if stamps[seed] == gen {
+                continue;
+            }
+            let (sx, py) = ((seed % wu) as i32, (seed / wu) as i32);
+            let row = py as usize * wu;
+            let mut xl = sx;
+            while xl > 0 && stamps[row + xl as usize - 1] != gen && is_class(row + xl as usize - 1)
+            {
+                xl -= 1;
+            }
+            let mut xr = sx;
+            while xr < w - 1
+                && stamps[row + xr as usize + 1] != gen
+                && is_class(row + xr as usize + 1)
+            {
+                xr += 1;
+            }
+            for s in &mut stamps[row + xl as usize..=row + xr as usize] {
+                *s = gen;
+            }
+            mom.add_run(xl, xr, py);
+            for ny in [py - 1, py + 1] {
                 if ny < 0 || ny >= h {
                     continue;
                 }
-                for dx in -1..=1 {
-                    let nx = px + dx;
-                    if nx < 0 || nx >= w || (dx == 0 && dy == 0) {
-                        continue;
+                let nrow = ny as usize * wu;
+                let mut nx = (xl - 1).max(0);
+                let end = (xr + 1).min(w - 1);
+                while nx <= end {
+                    let i = nrow + nx as usize;
+                    if stamps[i] != gen && is_class(i) {
+                        stack.push(i as u32);
+                        // Skip the rest of this run: its seed will extend over it.
+                        nx += 1;
+                        while nx <= end
+                            && stamps[nrow + nx as usize] != gen
+                            && is_class(nrow + nx as usize)
+                        {
+                            nx += 1;
+                        }
                     }
-                    let i = (ny * w + nx) as usize;
-                    if self.stamps[i] == gen {
-                        continue;
-                    }
-                    let [b, g, r] = img.px(nx, ny);
-                    if self.lut.classify(b, g, r) & bit != 0 {
-                        self.stamps[i] = gen;
-                        self.stack.push((nx, ny));
-                    }
+                    nx += 1;
                 }
             }
         }
+        self.stack = stack;
         (mom, gen)
     }
 
-    /// Centroid with boundary pixels weighted by their estimated coverage.
-    fn coverage_centroid(&self, img: Img, mom: &Moments, bbox: PixelBox, gen: u32) -> (f64, f64) {
+    /// Centroid with boundary pixels weighted by their estimated coverage: interior
+    /// pixels count 1; blob pixels on its edge and outside pixels touching it count
+    /// their unmixed fraction of the blob colour against the background ring.
+    fn coverage_centroid(
+        &mut self,
+        img: Img,
+        mom: &Moments,
+        bbox: PixelBox,
+        gen: u32,
+    ) -> (f64, f64) {
         let binary = (mom.sx / mom.n as f64, mom.sy / mom.n as f64);
         let (w, h) = (img.w, img.h);
         let pad = 2;
@@ -550,79 +621,111 @@ impl Tracker {
             x1: (bbox.x1 + pad).min(w - 1),
             y1: (bbox.y1 + pad).min(h - 1),
         };
-        let inside = |x: i32, y: i32| -> bool {
-            x >= 0 && y >= 0 && x < w && y < h && self.stamps[(y * w + x) as usize] == gen
-        };
+        // Membership of the window with a 1-pixel zero border: 1 in the blob.
+        let (bw, bh) = (b.width() as usize + 2, b.height() as usize + 2);
+        let mut win = std::mem::take(&mut self.window);
+        win.clear();
+        win.resize(bw * bh, 0);
+        for y in b.y0..=b.y1 {
+            let row = y as usize * w as usize;
+            let wrow = (y - b.y0 + 1) as usize * bw + 1;
+            for x in b.x0..=b.x1 {
+                if self.stamps[row + x as usize] == gen {
+                    win[wrow + (x - b.x0) as usize] = 1;
+                }
+            }
+        }
         let mut interior = [0f64; 3];
         let mut n_interior = 0usize;
         let mut all = [0f64; 3];
         let mut ring = [0f64; 3];
         let mut n_ring = 0usize;
-        let mut edges: Vec<(i32, i32, [u8; 3])> = Vec::with_capacity(64);
-        let (mut sx, mut sy, mut sw) = (0.0, 0.0, 0.0);
+        let (mut ix, mut iy) = (0.0, 0.0);
+        // First pass: colour statistics.
         for y in b.y0..=b.y1 {
+            let wy = (y - b.y0 + 1) as usize;
             for x in b.x0..=b.x1 {
+                let k = wy * bw + (x - b.x0 + 1) as usize;
                 let p = img.px(x, y);
-                if inside(x, y) {
+                if win[k] == 1 {
                     for c in 0..3 {
                         all[c] += p[c] as f64;
                     }
-                    if inside(x - 1, y) && inside(x + 1, y) && inside(x, y - 1) && inside(x, y + 1)
-                    {
+                    if win[k - 1] != 0 && win[k + 1] != 0 && win[k - bw] != 0 && win[k + bw] != 0 {
+                        win[k] = 2; // interior
                         for c in 0..3 {
                             interior[c] += p[c] as f64;
                         }
                         n_interior += 1;
-                        sx += x as f64;
-                        sy += y as f64;
-                        sw += 1.0;
-                    } else {
-                        edges.push((x, y, p));
+                        ix += x as f64;
+                        iy += y as f64;
                     }
-                } else {
-                    let on_frame = x == b.x0 || x == b.x1 || y == b.y0 || y == b.y1;
-                    if on_frame {
-                        for c in 0..3 {
-                            ring[c] += p[c] as f64;
-                        }
-                        n_ring += 1;
+                } else if x == b.x0 || x == b.x1 || y == b.y0 || y == b.y1 {
+                    for c in 0..3 {
+                        ring[c] += p[c] as f64;
                     }
-                    let near = (-1..=1).any(|dy| (-1..=1).any(|dx| inside(x + dx, y + dy)));
-                    if near {
-                        edges.push((x, y, p));
-                    }
+                    n_ring += 1;
                 }
             }
         }
-        if n_ring == 0 {
-            return binary;
-        }
-        let m = if n_interior >= 3 {
-            interior.map(|v| v / n_interior as f64)
-        } else {
-            all.map(|v| v / mom.n as f64)
-        };
-        let bg = ring.map(|v| v / n_ring as f64);
-        let dir = [m[0] - bg[0], m[1] - bg[1], m[2] - bg[2]];
-        let den = dir[0] * dir[0] + dir[1] * dir[1] + dir[2] * dir[2];
-        if den < 400.0 {
-            // Too little contrast to unmix: the binary centroid is the honest answer.
-            return binary;
-        }
-        for (x, y, p) in edges {
-            let f = ((p[0] as f64 - bg[0]) * dir[0]
-                + (p[1] as f64 - bg[1]) * dir[1]
-                + (p[2] as f64 - bg[2]) * dir[2])
-                / den;
-            let f = f.clamp(0.0, 1.0);
-            sx += f * x as f64;
-            sy += f * y as f64;
-            sw += f;
-        }
-        if sw <= 0.0 {
-            return binary;
-        }
-        (sx / sw, sy / sw)
+        let result = (|| {
+            if n_ring == 0 {
+                return binary;
+            }
+            let m = if n_interior >= 3 {
+                interior.map(|v| v / n_interior as f64)
+            } else {
+                all.map(|v| v / mom.n as f64)
+            };
+            let bg = ring.map(|v| v / n_ring as f64);
+            let dir = [m[0] - bg[0], m[1] - bg[1], m[2] - bg[2]];
+            let den = dir[0] * dir[0] + dir[1] * dir[1] + dir[2] * dir[2];
+            if den < 400.0 {
+                // Too little contrast to unmix: the binary centroid is the honest answer.
+                return binary;
+            }
+            let (mut sx, mut sy, mut sw) = (ix, iy, n_interior as f64);
+            // Second pass: edge pixels (blob edge, and outside pixels touching the blob).
+            for y in b.y0..=b.y1 {
+                let wy = (y - b.y0 + 1) as usize;
+                for x in b.x0..=b.x1 {
+                    let k = wy * bw + (x - b.x0 + 1) as usize;
+                    let edge = match win[k] {
+                        1 => true,
+                        2 => false,
+                        _ => {
+                            (win[k - bw - 1]
+                                | win[k - bw]
+                                | win[k - bw + 1]
+                                | win[k - 1]
+                                | win[k + 1]
+                                | win[k + bw - 1]
+                                | win[k + bw]
+                                | win[k + bw + 1])
+                                != 0
+                        }
+                    };
+                    if !edge {
+                        continue;
+                    }
+                    let p = img.px(x, y);
+                    let f = ((p[0] as f64 - bg[0]) * dir[0]
+                        + (p[1] as f64 - bg[1]) * dir[1]
+                        + (p[2] as f64 - bg[2]) * dir[2])
+                        / den;
+                    let f = f.clamp(0.0, 1.0);
+                    sx += f * x as f64;
+                    sy += f * y as f64;
+                    sw += f;
+                }
+            }
+            if sw <= 0.0 {
+                return binary;
+            }
+            (sx / sw, sy / sw)
+        })();
+        self.window = win;
+        result
     }
 
     /// A copy of `image` with every detection drawn and labelled.
@@ -820,6 +923,85 @@ mod tests {
         let d2 = t.process(&m).unwrap();
         assert!(!d2.full_search || d2.get("marker_blue").is_empty());
         assert_eq!(d2.get("marker_red"), red);
+    }
+
+    #[test]
+    fn span_fill_matches_opencv_components_on_awkward_shapes() {
+        let mut m = disc_frame(200, 160, &[]);
+        let red = Scalar::new(40.0, 40.0, 210.0, 0.0);
+        // A U, a ring and a diagonal staircase (8-connected only).
+        let pts: Vec<Point> = vec![
+            Point::new(20, 20),
+            Point::new(20, 120),
+            Point::new(80, 120),
+            Point::new(80, 20),
+        ];
+        let poly: opencv::core::Vector<Point> = pts.into_iter().collect();
+        imgproc::polylines(&mut m, &poly, false, red, 7, imgproc::LINE_8, 0).unwrap();
+        imgproc::circle(&mut m, Point::new(140, 60), 25, red, 6, imgproc::LINE_8, 0).unwrap();
+        for k in 0..30 {
+            let p = Point::new(100 + k, 130 + k / 2);
+            imgproc::line(&mut m, p, p, red, 1, imgproc::LINE_8, 0).unwrap();
+        }
+        let mut classes = default_classes();
+        classes[0].min_roundness = 0.0;
+        classes[0].expected_count = 0;
+        classes[0].min_area_px = 1;
+        let cfg = TrackerConfig {
+            lut_bits: 8,
+            grid_step_px: 1,
+            subpixel: false,
+            ..TrackerConfig::default()
+        };
+        let mut t = Tracker::new(&classes, &cfg);
+        let d = t.process(&m).unwrap();
+        let mut ours: Vec<(u32, f64, f64)> = d
+            .get("marker_red")
+            .iter()
+            .map(|b| (b.area_px, b.x_px, b.y_px))
+            .collect();
+        // The reference: OpenCV's 8-connected components of the same class mask.
+        let bytes = m.data_bytes().unwrap();
+        let mask_v: Vec<u8> = bytes
+            .chunks_exact(3)
+            .map(|p| {
+                if t.lut().classify(p[0], p[1], p[2]) & 1 != 0 {
+                    255
+                } else {
+                    0
+                }
+            })
+            .collect();
+        let mask = Mat::new_rows_cols_with_data(160, 200, &mask_v).unwrap();
+        let (mut labels, mut stats, mut cents) = (Mat::default(), Mat::default(), Mat::default());
+        let n = imgproc::connected_components_with_stats(
+            &mask,
+            &mut labels,
+            &mut stats,
+            &mut cents,
+            8,
+            opencv::core::CV_32S,
+        )
+        .unwrap();
+        let mut want: Vec<(u32, f64, f64)> = (1..n)
+            .map(|i| {
+                (
+                    *stats.at_2d::<i32>(i, imgproc::CC_STAT_AREA).unwrap() as u32,
+                    *cents.at_2d::<f64>(i, 0).unwrap(),
+                    *cents.at_2d::<f64>(i, 1).unwrap(),
+                )
+            })
+            .collect();
+        ours.sort_by_key(|b| b.0);
+        want.sort_by_key(|b| b.0);
+        assert_eq!(ours.len(), want.len(), "{ours:?} vs {want:?}");
+        for (a, b) in ours.iter().zip(&want) {
+            assert_eq!(a.0, b.0);
+            assert!(
+                (a.1 - b.1).abs() < 1e-9 && (a.2 - b.2).abs() < 1e-9,
+                "{a:?} vs {b:?}"
+            );
+        }
     }
 
     #[test]
