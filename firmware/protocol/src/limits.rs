@@ -1,0 +1,144 @@
+//! `Limits`: the robot-side safety limits and their documented defaults.
+//!
+//! This module owns the numbers and the "may tighten, never loosen" comparison;
+//! it must not enforce them (the onboard crate does, against its own clock).
+
+use crate::mask::SMA_COUNT;
+
+/// The onboard safety limits. Every time is in milliseconds.
+///
+/// The firmware is built with a *ceiling* (normally [`Limits::DEFAULT`]); the host
+/// may replace the effective limits with `SetLimits`, but only by values that are
+/// at least as strict as the ceiling in every field ([`Limits::is_within`]):
+/// `max_on_ms`, `max_lease_ms`, `host_watchdog_ms` and `max_simultaneous` may
+/// only go down, `min_off_ms` may only go up. A robot reset restores the ceiling.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct Limits {
+    /// Hard maximum continuous on-time of one SMA, counted from the moment it
+    /// turned on; renewing its lease does not extend this. Reached: the SMA is
+    /// turned off and tripped with `MaxOnTime`.
+    pub max_on_ms: u32,
+    /// Minimum off-time (cooling) after an SMA was on, counted from the moment
+    /// it turned off for any reason. An ON during cooling is refused for that SMA
+    /// and reported (`CoolingRefused`).
+    pub min_off_ms: u32,
+    /// Longest lease one `Actuate` may give. A longer one is rejected whole.
+    pub max_lease_ms: u32,
+    /// With no valid host frame for this long, every SMA is turned off
+    /// (`HostWatchdog`).
+    pub host_watchdog_ms: u32,
+    /// Maximum number of SMAs on at once (battery current budget).
+    pub max_simultaneous: u8,
+}
+
+impl Limits {
+    /// The defaults, and the ceiling of the stock firmware.
+    ///
+    /// * `max_on_ms = 3000`: longer than any single step of the paper's 2.52 s
+    ///   primitives, so a correct host never trips it, yet short enough that a
+    ///   spring stuck on at ~1 A in water stops before it overheats its silicone.
+    /// * `min_off_ms = 500`: a 0.008-inch 90 °C Flexinol spring in water drops
+    ///   below its transformation temperature within a few hundred ms; 500 ms keeps
+    ///   a spring from being re-heated before it relaxed, and still fits the
+    ///   swing-stance gait (each spring is on for well under half of a 2.5 s primitive).
+    /// * `max_lease_ms = 2000`: one command cannot keep a spring on for more than
+    ///   2 s without the host renewing it.
+    /// * `host_watchdog_ms = 1000`: five missed 200 ms host heartbeats.
+    /// * `max_simultaneous = 8`: 0.008-inch Flexinol has ~31 Ω/m (100 µΩ·cm
+    ///   austenite, 0.203 mm wire); Dynalloy rates it 610 mA for a 1 s contraction
+    ///   in still air, and in water we budget 1.0 A per spring. The 11.1 V 300 mAh
+    ///   45C pack is rated 13.5 A continuous; keeping the SMAs to 60 % of that
+    ///   (8.1 A) leaves headroom for the electronics and sag: 8 springs at 1.0 A.
+    ///   That is also what the gait needs: two springs on each of the four pushing
+    ///   limbs.
+    pub const DEFAULT: Limits = Limits {
+        max_on_ms: 3000,
+        min_off_ms: 500,
+        max_lease_ms: 2000,
+        host_watchdog_ms: 1000,
+        max_simultaneous: 8,
+    };
+
+    /// Whether `self` is at least as strict as `ceiling` in every field (and
+    /// `max_simultaneous <= 20`): the test `SetLimits` must pass.
+    pub const fn is_within(&self, ceiling: &Limits) -> bool {
+        self.max_on_ms <= ceiling.max_on_ms
+            && self.min_off_ms >= ceiling.min_off_ms
+            && self.max_lease_ms <= ceiling.max_lease_ms
+            && self.host_watchdog_ms <= ceiling.host_watchdog_ms
+            && self.max_simultaneous <= ceiling.max_simultaneous
+            && self.max_simultaneous as usize <= SMA_COUNT
+    }
+
+    /// The strictest combination of both, field by field.
+    #[must_use]
+    pub fn strictest(&self, other: &Limits) -> Limits {
+        Limits {
+            max_on_ms: self.max_on_ms.min(other.max_on_ms),
+            min_off_ms: self.min_off_ms.max(other.min_off_ms),
+            max_lease_ms: self.max_lease_ms.min(other.max_lease_ms),
+            host_watchdog_ms: self.host_watchdog_ms.min(other.host_watchdog_ms),
+            max_simultaneous: self
+                .max_simultaneous
+                .min(other.max_simultaneous)
+                .min(SMA_COUNT as u8),
+        }
+    }
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits::DEFAULT
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tightening_is_within_loosening_is_not() {
+        let d = Limits::DEFAULT;
+        assert!(d.is_within(&d));
+        let tighter = Limits {
+            max_on_ms: 1000,
+            min_off_ms: 900,
+            max_simultaneous: 2,
+            ..d
+        };
+        assert!(tighter.is_within(&d));
+        assert!(!d.is_within(&tighter));
+        assert!(!Limits {
+            min_off_ms: 100,
+            ..d
+        }
+        .is_within(&d));
+        assert!(!Limits {
+            max_on_ms: 3001,
+            ..d
+        }
+        .is_within(&d));
+        assert!(!Limits {
+            host_watchdog_ms: 5000,
+            ..d
+        }
+        .is_within(&d));
+        assert!(!Limits {
+            max_lease_ms: 5000,
+            ..d
+        }
+        .is_within(&d));
+        assert!(!Limits {
+            max_simultaneous: 9,
+            ..d
+        }
+        .is_within(&d));
+        let loose = Limits {
+            max_simultaneous: 200,
+            ..d
+        };
+        assert!(!loose.is_within(&loose), "more than 20 SMAs is never valid");
+        assert_eq!(d.strictest(&tighter), tighter);
+    }
+}
