@@ -153,6 +153,9 @@ impl TankConfig {
 pub struct Config {
     #[serde(default)]
     pub tank: TankConfig,
+    /// Where the motion-primitive library is (`[primitives] include = "..."`).
+    #[serde(default)]
+    pub primitives: crate::primitives::PrimitivesSection,
     /// The directory of the file this was loaded from; relative paths inside the
     /// config (includes, state files) resolve against it.
     #[serde(skip)]
