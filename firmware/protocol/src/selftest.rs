@@ -297,7 +297,11 @@ pub fn random_bytes_never_yield_bad_frames() {
         for b in &mut chunk[..n] {
             // Bias towards 0x00 so that frames get delimited often.
             let r = rng.next_u32();
-            *b = if r.is_multiple_of(16) { 0 } else { (r >> 8) as u8 };
+            *b = if r.is_multiple_of(16) {
+                0
+            } else {
+                (r >> 8) as u8
+            };
         }
         delimiters += chunk[..n].iter().filter(|&&b| b == 0).count() as u32;
         for r in d.push(&chunk[..n]) {
