@@ -71,7 +71,9 @@ impl OnboardLink {
 
     /// Feeds raw stream bytes (any chunking) that arrived at `now_ms`; every
     /// complete host frame is handled at once and its replies sent to `out`.
+    /// Also advances the clock first, exactly like [`OnboardLink::tick`].
     pub fn receive(&mut self, now_ms: u64, bytes: &[u8], out: &mut impl FnMut(&[u8])) {
+        self.tick(now_ms, out);
         for &b in bytes {
             if let Some(Ok(frame)) = self.decoder.push_byte(b) {
                 self.dispatch(now_ms, &frame, out);
@@ -81,6 +83,7 @@ impl OnboardLink {
 
     /// Feeds one BLE chunk (header byte + stream bytes) that arrived at `now_ms`.
     pub fn receive_chunk(&mut self, now_ms: u64, chunk: &[u8], out: &mut impl FnMut(&[u8])) {
+        self.tick(now_ms, out);
         // An empty chunk (no header) is counted by the chunk receiver and ignored.
         if let Ok(c) = self.chunks.accept(chunk) {
             if c.restart {
