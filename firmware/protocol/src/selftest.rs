@@ -110,89 +110,135 @@ const TIGHT: Limits = Limits {
     max_simultaneous: 6,
 };
 
-/// One frame of every message kind (the same ones docs/protocol.md shows).
-pub const SAMPLE_FRAMES: &[Frame] = &[
-    Frame::host(
-        1,
-        HostMsg::Hello {
-            protocol_version: PROTOCOL_VERSION,
-        },
+/// One frame of every message kind, by name: the examples docs/protocol.md
+/// shows (a test checks the document against these).
+pub const SAMPLES: &[(&str, Frame)] = &[
+    (
+        "host.hello",
+        Frame::host(
+            1,
+            HostMsg::Hello {
+                protocol_version: PROTOCOL_VERSION,
+            },
+        ),
     ),
-    Frame::host(2, HostMsg::Heartbeat),
-    Frame::host(
-        3,
-        HostMsg::Actuate {
-            mask: Mask::from_bits_truncate(0x0_0021),
-            lease_ms: 800,
-        },
+    ("host.heartbeat", Frame::host(2, HostMsg::Heartbeat)),
+    (
+        "host.actuate",
+        Frame::host(
+            3,
+            HostMsg::Actuate {
+                mask: Mask::from_bits_truncate(0x0_0021),
+                lease_ms: 800,
+            },
+        ),
     ),
-    Frame::host(4, HostMsg::AllOff),
-    Frame::host(5, HostMsg::SetLimits(TIGHT)),
-    Frame::host(6, HostMsg::GetStatus),
-    Frame::host(CENTRAL_SEQ, HostMsg::AllOff),
-    Frame::robot(
-        1,
-        RobotMsg::Hello {
-            protocol_version: PROTOCOL_VERSION,
-            uptime_ms: 5000,
-        },
+    ("host.all_off", Frame::host(4, HostMsg::AllOff)),
+    ("host.set_limits", Frame::host(5, HostMsg::SetLimits(TIGHT))),
+    ("host.get_status", Frame::host(6, HostMsg::GetStatus)),
+    (
+        "host.all_off_from_central",
+        Frame::host(CENTRAL_SEQ, HostMsg::AllOff),
     ),
-    Frame::robot(
-        2,
-        RobotMsg::Heartbeat {
-            uptime_ms: 5250,
-            on: Mask::from_bits_truncate(0x0_0021),
-            tripped: Mask::EMPTY,
-        },
+    (
+        "robot.hello",
+        Frame::robot(
+            1,
+            RobotMsg::Hello {
+                protocol_version: PROTOCOL_VERSION,
+                uptime_ms: 5000,
+            },
+        ),
     ),
-    Frame::robot(
-        3,
-        RobotMsg::Ack(Ack {
-            seq: 3,
-            result: AckResult::Partial,
-            applied: Mask::from_bits_truncate(0x0_0001),
-            refused: Mask::from_bits_truncate(0x0_0020),
-        }),
+    (
+        "robot.heartbeat",
+        Frame::robot(
+            2,
+            RobotMsg::Heartbeat {
+                uptime_ms: 5250,
+                on: Mask::from_bits_truncate(0x0_0021),
+                tripped: Mask::EMPTY,
+            },
+        ),
     ),
-    Frame::robot(4, RobotMsg::Status(SAMPLE_STATUS)),
-    Frame::robot(
-        5,
-        RobotMsg::Trip(Trip {
-            mask: Mask::from_bits_truncate(0x0_0001),
-            reason: TripReason::LeaseExpired,
-            uptime_ms: 6050,
-        }),
+    (
+        "robot.ack",
+        Frame::robot(
+            3,
+            RobotMsg::Ack(Ack {
+                seq: 3,
+                result: AckResult::Partial,
+                applied: Mask::from_bits_truncate(0x0_0001),
+                refused: Mask::from_bits_truncate(0x0_0020),
+            }),
+        ),
     ),
-    Frame::robot(
-        6,
-        RobotMsg::Limits {
-            effective: TIGHT,
-            ceiling: Limits::DEFAULT,
-        },
+    (
+        "robot.status",
+        Frame::robot(4, RobotMsg::Status(SAMPLE_STATUS)),
     ),
-    Frame::central(
-        1,
-        CentralMsg::Hello {
-            protocol_version: PROTOCOL_VERSION,
-            uptime_ms: 100,
-        },
+    (
+        "robot.trip",
+        Frame::robot(
+            5,
+            RobotMsg::Trip(Trip {
+                mask: Mask::from_bits_truncate(0x0_0001),
+                reason: TripReason::LeaseExpired,
+                uptime_ms: 6050,
+            }),
+        ),
     ),
-    Frame::central(
-        2,
-        CentralMsg::Link {
-            up: true,
-            att_payload: 244,
-        },
+    (
+        "robot.limits",
+        Frame::robot(
+            6,
+            RobotMsg::Limits {
+                effective: TIGHT,
+                ceiling: Limits::DEFAULT,
+            },
+        ),
     ),
-    Frame::central(3, CentralMsg::Status(SAMPLE_CENTRAL_STATUS)),
-    Frame::central(4, CentralMsg::HostSilent { silent_ms: 750 }),
-    Frame::to_central(
-        1,
-        CentralCmd::Hello {
-            protocol_version: PROTOCOL_VERSION,
-        },
+    (
+        "central.hello",
+        Frame::central(
+            1,
+            CentralMsg::Hello {
+                protocol_version: PROTOCOL_VERSION,
+                uptime_ms: 100,
+            },
+        ),
     ),
-    Frame::to_central(2, CentralCmd::GetStatus),
+    (
+        "central.link",
+        Frame::central(
+            2,
+            CentralMsg::Link {
+                up: true,
+                att_payload: 244,
+            },
+        ),
+    ),
+    (
+        "central.status",
+        Frame::central(3, CentralMsg::Status(SAMPLE_CENTRAL_STATUS)),
+    ),
+    (
+        "central.host_silent",
+        Frame::central(4, CentralMsg::HostSilent { silent_ms: 750 }),
+    ),
+    (
+        "to_central.hello",
+        Frame::to_central(
+            1,
+            CentralCmd::Hello {
+                protocol_version: PROTOCOL_VERSION,
+            },
+        ),
+    ),
+    (
+        "to_central.get_status",
+        Frame::to_central(2, CentralCmd::GetStatus),
+    ),
 ];
 
 fn decode_one(bytes: &[u8]) -> Option<Result<Frame, DecodeError>> {
@@ -206,7 +252,7 @@ fn decode_one(bytes: &[u8]) -> Option<Result<Frame, DecodeError>> {
 
 /// Every sample frame encodes within `MAX_FRAME_LEN` and decodes back equal.
 pub fn round_trip_every_message() {
-    for f in SAMPLE_FRAMES {
+    for (_, f) in SAMPLES {
         let mut buf = [0u8; MAX_FRAME_LEN];
         let bytes = encode(f, &mut buf).expect("every message fits MAX_FRAME_LEN");
         assert_eq!(bytes.len(), crate::codec::encoded_len(f));
@@ -218,7 +264,7 @@ pub fn round_trip_every_message() {
 
 /// Flipping any single bit of any valid frame never yields a frame.
 pub fn every_bit_flip_is_rejected() {
-    for f in SAMPLE_FRAMES {
+    for (_, f) in SAMPLES {
         let mut buf = [0u8; MAX_FRAME_LEN];
         let len = encode(f, &mut buf).expect("fits").len();
         for bit in 0..len * 8 {
@@ -243,7 +289,7 @@ pub fn every_bit_flip_is_rejected() {
 pub fn any_chunking_decodes() {
     let mut stream = [0u8; 2048];
     let mut len = 0;
-    for f in SAMPLE_FRAMES {
+    for (_, f) in SAMPLES {
         len += encode(f, &mut stream[len..]).expect("fits").len();
     }
     let mut rng = XorShift(0x1234_5678);
@@ -254,19 +300,19 @@ pub fn any_chunking_decodes() {
         while at < len {
             let step = (1 + rng.below(40) as usize).min(len - at);
             for r in d.push(&stream[at..at + step]) {
-                assert_eq!(r, Ok(SAMPLE_FRAMES[n]));
+                assert_eq!(r, Ok(SAMPLES[n].1));
                 n += 1;
             }
             at += step;
         }
-        assert_eq!(n, SAMPLE_FRAMES.len());
+        assert_eq!(n, SAMPLES.len());
     }
 }
 
 /// Garbage before a delimiter costs nothing but the garbage.
 pub fn resync_after_garbage() {
     let mut rng = XorShift(99);
-    for f in SAMPLE_FRAMES {
+    for (_, f) in SAMPLES {
         let mut stream = [0u8; 300];
         let g = 1 + rng.below(150) as usize;
         for b in &mut stream[..g] {
@@ -329,13 +375,13 @@ pub fn oversized_truncated_unknown_counted() {
     }
     assert_eq!(oversized, 1);
     let mut buf = [0u8; MAX_FRAME_LEN];
-    let good = encode(&SAMPLE_FRAMES[1], &mut buf).expect("fits");
+    let good = encode(&SAMPLES[1].1, &mut buf).expect("fits");
     let mut stream = [0u8; MAX_FRAME_LEN + 1];
     stream[0] = 0;
     stream[1..=good.len()].copy_from_slice(good);
     let mut got = 0;
     for r in d.push(&stream[..=good.len()]) {
-        assert_eq!(r, Ok(SAMPLE_FRAMES[1]));
+        assert_eq!(r, Ok(SAMPLES[1].1));
         got += 1;
     }
     assert_eq!(got, 1);
@@ -385,7 +431,7 @@ pub fn oversized_truncated_unknown_counted() {
 pub fn ble_chunks_round_trip_with_loss() {
     let mut stream = [0u8; 2048];
     let mut len = 0;
-    for f in SAMPLE_FRAMES {
+    for (_, f) in SAMPLES {
         len += encode(f, &mut stream[len..]).expect("fits").len();
     }
     let mut rng = XorShift(7);
@@ -404,12 +450,12 @@ pub fn ble_chunks_round_trip_with_loss() {
                     continue;
                 }
                 for f in rx.feed(&chunk[..clen], &mut d).flatten() {
-                    assert!(SAMPLE_FRAMES.contains(&f), "invented frame {f:?}");
+                    assert!(SAMPLES.iter().any(|(_, s)| *s == f), "invented frame {f:?}");
                     got += 1;
                 }
             }
             if !lossy {
-                assert_eq!(got, SAMPLE_FRAMES.len());
+                assert_eq!(got, SAMPLES.len());
                 assert_eq!(d.stats().errors(), 0);
             } else {
                 assert_eq!(d.stats().crc_errors, 0, "gaps must drop frames before CRC");
