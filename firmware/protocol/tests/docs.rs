@@ -62,20 +62,31 @@ fn every_hex_example_decodes_to_its_message() {
         };
         let mut d = Decoder::new();
         assert_eq!(d.push_vec(frame), vec![*expected], "{name}: frame bytes");
-        assert_eq!(&encode_vec(expected), frame, "{name}: encoding differs from the doc");
+        assert_eq!(
+            &encode_vec(expected),
+            frame,
+            "{name}: encoding differs from the doc"
+        );
         let mut decoded = frame[..frame.len() - 1].to_vec();
         let n = cobs::decode_in_place(&mut decoded).expect("valid COBS");
         assert_eq!(&decoded[..n], &body[..], "{name}: body bytes");
         seen.insert(name.clone());
     }
     for (name, _) in SAMPLES {
-        assert!(seen.contains(*name), "docs/protocol.md has no example of {name}");
+        assert!(
+            seen.contains(*name),
+            "docs/protocol.md has no example of {name}"
+        );
     }
     println!("docs/protocol.md: {} hex examples checked", examples.len());
 }
 
 fn spaced(bytes: &[u8]) -> String {
-    bytes.iter().map(|b| format!("{b:02x}")).collect::<Vec<_>>().join(" ")
+    bytes
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 #[test]
@@ -85,6 +96,86 @@ fn print_examples() {
         let frame = encode_vec(f);
         let mut body = frame[..frame.len() - 1].to_vec();
         let n = cobs::decode_in_place(&mut body).expect("valid COBS");
-        println!("```hex\n# {name} {f:?}\nbody:  {}\nframe: {}\n```\n", spaced(&body[..n]), spaced(&frame));
+        println!(
+            "```hex\n# {name} {f:?}\nbody:  {}\nframe: {}\n```\n",
+            spaced(&body[..n]),
+            spaced(&frame)
+        );
     }
+}
+
+#[test]
+fn chunk_example_matches_the_chunker() {
+    use brittlestar_protocol::ChunkTx;
+    let (_, actuate) = SAMPLES
+        .iter()
+        .find(|(n, _)| *n == "host.actuate")
+        .expect("sample exists");
+    let frame = encode_vec(actuate);
+    let mut out = [0u8; 64];
+    let (n, len) = ChunkTx::new().write_chunk(&frame, 20, &mut out);
+    assert_eq!(n, frame.len());
+    let shown = format!("`{}`", spaced(&out[..len]));
+    assert!(
+        doc().contains(&shown),
+        "docs/protocol.md should show the chunk {shown}"
+    );
+}
+
+/// The Python client of docs/protocol.md, run against every hex example (skipped,
+/// with a note, where `python3` is not installed).
+#[test]
+fn python_client_in_the_doc_decodes_every_example() {
+    let doc = doc();
+    let start = doc
+        .find("```python\n")
+        .expect("docs/protocol.md has a ```python block")
+        + 10;
+    let len = doc[start..].find("```").expect("closed python block");
+    let client = &doc[start..start + len];
+    let cases: Vec<String> = examples(&doc)
+        .iter()
+        .map(|(n, b, f)| {
+            format!(
+                "({n:?}, bytes.fromhex({:?}), bytes.fromhex({:?}))",
+                spaced(b),
+                spaced(f)
+            )
+        })
+        .collect();
+    let script = format!(
+        "{client}\n\
+         cases = [{}]\n\
+         stream = b''\n\
+         for name, body, frame in cases:\n\
+         \x20   kind, seq, payload = decode_frame(frame[:-1])\n\
+         \x20   assert body == struct.pack('<BH', kind, seq) + payload + body[-4:], name\n\
+         \x20   assert encode_frame(kind, seq, payload) == frame, name\n\
+         \x20   stream += b'\\x11\\x22\\x00' + frame\n\
+         d = Decoder()\n\
+         got = [f for i in range(0, len(stream), 7) for f in d.push(stream[i:i + 7])]\n\
+         assert len(got) == len(cases), (len(got), len(cases))\n\
+         assert d.dropped == len(cases)\n\
+         print('python client: %d examples ok' % len(cases))\n",
+        cases.join(", ")
+    );
+    let dir = std::env::temp_dir().join(format!("brittlestar-doc-client-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let path = dir.join("client.py");
+    std::fs::write(&path, script).expect("write client.py");
+    let out = match std::process::Command::new("python3").arg(&path).output() {
+        Ok(out) => out,
+        Err(e) => {
+            println!("python3 not available ({e}): Python client check skipped");
+            return;
+        }
+    };
+    let _ = std::fs::remove_dir_all(&dir);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success(),
+        "python client failed:\n{stdout}\n{stderr}"
+    );
+    println!("{}", stdout.trim());
 }
