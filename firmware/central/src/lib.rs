@@ -336,14 +336,16 @@ impl Central {
         self.say_link();
     }
 
-    /// The BLE link to the robot went down.
+    /// The BLE link to the robot went down (reported to the host once; a
+    /// repeated call changes nothing).
     pub fn ble_disconnected(&mut self, now_ms: u64) {
         self.clock(now_ms);
-        if self.link.take().is_some() {
-            self.status.link_losses = self.status.link_losses.wrapping_add(1);
-        }
+        let was_up = self.link.take().is_some();
         self.reset_link_state();
-        self.say_link();
+        if was_up {
+            self.status.link_losses = self.status.link_losses.wrapping_add(1);
+            self.say_link();
+        }
     }
 
     fn reset_link_state(&mut self) {
