@@ -6,9 +6,10 @@
 //! panics on failure. No allocation: everything runs in `no_std`.
 
 use crate::{Onboard, OnboardLink};
+use brittlestar_protocol::selftest::XorShift;
 use brittlestar_protocol::{
     encode, Ack, AckResult, ChunkTx, Decoder, Frame, HostMsg, Limits, Mask, Message, RobotMsg,
-    Trip, TripReason, CENTRAL_SEQ, PROTOCOL_VERSION, ROBOT_HEARTBEAT_MS,
+    Trip, TripReason, CENTRAL_SEQ, PROTOCOL_VERSION, ROBOT_HEARTBEAT_MS, SMA_COUNT,
 };
 
 /// Every self-test, by name.
@@ -76,6 +77,10 @@ pub const TESTS: &[(&str, fn())] = &[
     (
         "onboard::link_speaks_bytes_and_chunks",
         link_speaks_bytes_and_chunks,
+    ),
+    (
+        "onboard::random_storm_keeps_every_invariant",
+        random_storm_keeps_every_invariant,
     ),
 ];
 
@@ -650,4 +655,94 @@ pub fn link_speaks_bytes_and_chunks() {
     assert!(link.gates().is_empty());
     assert!(link.decode_stats().truncated >= 1);
     assert_eq!(link.decode_stats().crc_errors, 0);
+}
+
+/// A seeded storm of random commands and clock steps (the on-target cousin of
+/// the proptest in `tests/properties.rs`): after every call, no SMA past its
+/// lease or `max_on_ms`, none back on within `min_off_ms`, never more than
+/// `max_simultaneous`, ALL-OFF and the host watchdog leave nothing on.
+pub fn random_storm_keeps_every_invariant() {
+    let limits = Limits::DEFAULT;
+    let mut rng = XorShift(0x5eed_0001);
+    let mut ob = Onboard::new(limits);
+    let mut now = 0u64;
+    let mut on_since = [None::<u64>; SMA_COUNT];
+    let mut off_at = [None::<u64>; SMA_COUNT];
+    let mut lease_until = [0u64; SMA_COUNT];
+    let mut last_host: Option<u64> = None;
+    let mut seq = 0u16;
+    for _ in 0..4000 {
+        let mut all_off = false;
+        if rng.below(3) == 0 {
+            now += u64::from(rng.below(400));
+            ob.tick(now, &mut |_| {});
+        } else {
+            seq = seq.wrapping_add(1);
+            let msg = match rng.below(12) {
+                0 => HostMsg::Hello {
+                    protocol_version: PROTOCOL_VERSION,
+                },
+                1 => HostMsg::AllOff,
+                2..=4 => HostMsg::Heartbeat,
+                _ => HostMsg::Actuate {
+                    mask: Mask::from_bits_truncate(
+                        rng.next_u32() & rng.next_u32() & rng.next_u32(),
+                    ),
+                    lease_ms: rng.below(2200),
+                },
+            };
+            let mut acked = None;
+            ob.handle(now, seq, &msg, &mut |m| {
+                if let RobotMsg::Ack(a) = m {
+                    acked = Some(a);
+                }
+            });
+            let Some(a) = acked else {
+                panic!("no Ack for {msg:?}");
+            };
+            assert_eq!(a.applied, ob.gates());
+            last_host = Some(now);
+            all_off = msg == HostMsg::AllOff;
+            if let HostMsg::Actuate { lease_ms, .. } = msg {
+                for i in a.applied.iter() {
+                    lease_until[i] = now + u64::from(lease_ms);
+                }
+            }
+        }
+        let g = ob.gates();
+        assert!(g.count() <= u32::from(limits.max_simultaneous));
+        if all_off || last_host.is_some_and(|h| now >= h + u64::from(limits.host_watchdog_ms)) {
+            assert!(g.is_empty());
+        }
+        for i in 0..SMA_COUNT {
+            match (on_since[i], g.contains(i)) {
+                (None, true) => {
+                    if let Some(off) = off_at[i] {
+                        assert!(
+                            now - off >= u64::from(limits.min_off_ms),
+                            "SMA {i} cooled too little"
+                        );
+                    }
+                    on_since[i] = Some(now);
+                }
+                (Some(_), false) => {
+                    on_since[i] = None;
+                    off_at[i] = Some(now);
+                }
+                _ => {}
+            }
+            if let Some(since) = on_since[i] {
+                assert!(
+                    now - since < u64::from(limits.max_on_ms),
+                    "SMA {i} past max_on"
+                );
+                assert!(now < lease_until[i], "SMA {i} past its lease");
+            }
+        }
+    }
+    assert!(ob.counters().commands > 2000);
+    assert!(
+        ob.counters().trips > 0 && ob.counters().refused > 0,
+        "the storm exercised the rules"
+    );
 }

@@ -357,6 +357,7 @@ impl Decoder {
 
 /// Iterator returned by [`Decoder::push`].
 #[derive(Debug)]
+#[must_use = "bytes are decoded only as the iterator is driven: loop over it, or use `.flatten()` or `Decoder::push_with`"]
 pub struct Decoded<'d, 'b> {
     decoder: &'d mut Decoder,
     bytes: &'b [u8],

@@ -37,6 +37,10 @@ pub const TESTS: &[(&str, fn())] = &[
         ble_chunks_round_trip_with_loss,
     ),
     ("protocol::mask_and_limits_rules", mask_and_limits_rules),
+    (
+        "protocol::longer_hello_still_gives_its_version",
+        longer_hello_still_gives_its_version,
+    ),
 ];
 
 /// A small deterministic PRNG (xorshift32) for tests that must also run on the
@@ -472,4 +476,47 @@ pub fn mask_and_limits_rules() {
     assert!(!Limits::DEFAULT.is_within(&TIGHT));
     assert_eq!(next_host_seq(CENTRAL_SEQ - 1), 0);
     assert_eq!(next_host_seq(7), 8);
+}
+
+/// A `Hello` from a later version with a longer payload still decodes to its
+/// version (so a mismatch is reported as such); other kinds must be exact.
+pub fn longer_hello_still_gives_its_version() {
+    let mut d = Decoder::new();
+    for (kind, extra_ok) in [
+        (crate::wire::kind::HOST_HELLO, true),
+        (crate::wire::kind::TO_CENTRAL_HELLO, true),
+        (crate::wire::kind::HOST_GET_STATUS, false),
+    ] {
+        let mut body = [0u8; 13];
+        body[0] = kind;
+        body[1] = 9;
+        body[3..5].copy_from_slice(&7u16.to_le_bytes());
+        body[5..9].copy_from_slice(&[0xAA, 0xBB, 0xCC, 0xDD]);
+        let crc = crate::wire::CRC.checksum(&body[..9]).to_le_bytes();
+        body[9..].copy_from_slice(&crc);
+        let mut enc = [0u8; 32];
+        let n = crate::cobs::encode(&body, &mut enc).expect("fits");
+        enc[n] = 0;
+        let got = d.push(&enc[..=n]).next();
+        if extra_ok {
+            let expected = if kind == crate::wire::kind::HOST_HELLO {
+                Frame::host(
+                    9,
+                    HostMsg::Hello {
+                        protocol_version: 7,
+                    },
+                )
+            } else {
+                Frame::to_central(
+                    9,
+                    CentralCmd::Hello {
+                        protocol_version: 7,
+                    },
+                )
+            };
+            assert_eq!(got, Some(Ok(expected)));
+        } else {
+            assert!(matches!(got, Some(Err(DecodeError::Malformed(_)))));
+        }
+    }
 }
