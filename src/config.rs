@@ -156,6 +156,9 @@ pub struct Config {
     /// Where the motion-primitive library is (`[primitives] include = "..."`).
     #[serde(default)]
     pub primitives: crate::primitives::PrimitivesSection,
+    /// The simulator (`[sim]`): robot physics, link impairments, start pose.
+    #[serde(default)]
+    pub sim: crate::sim::SimConfig,
     /// The directory of the file this was loaded from; relative paths inside the
     /// config (includes, state files) resolve against it.
     #[serde(skip)]

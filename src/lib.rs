@@ -10,10 +10,12 @@
 //! - [`safety`]: the host-side safety supervisor in front of the link.
 //! - [`link`]: the serial link to the central board (or the simulator's pty).
 //! - [`sim`]: the simulated robot, tank and camera.
+//! - [`characterize`]: the paper's Fig. 4B measurement of each primitive.
 //!
 //! This crate must not talk to hardware except through `link` (serial) and
 //! `vision` (camera capture).
 
+pub mod characterize;
 pub mod config;
 pub mod geometry;
 pub mod link;

@@ -23,6 +23,22 @@ enum Command {
         /// The configuration file.
         file: std::path::PathBuf,
     },
+    /// Run each primitive N times from rest on the headless simulator and report
+    /// displacement, direction error, rotation and duration (the paper's Fig. 4B).
+    Characterize {
+        /// The configuration file.
+        #[arg(long, default_value = "config/sim.toml")]
+        config: std::path::PathBuf,
+        /// Runs per primitive.
+        #[arg(long, default_value_t = 20)]
+        repeats: usize,
+        /// Seed of the simulated robot and its noise (default: the config's).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Print one JSON object instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 fn main() -> ExitCode {
@@ -45,6 +61,18 @@ fn main() -> ExitCode {
                 ExitCode::from(2)
             }
         },
+        Some(Command::Characterize {
+            config,
+            repeats,
+            seed,
+            json,
+        }) => match characterize(&config, repeats, seed, json) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("brittlestar characterize: {e:#}");
+                ExitCode::from(2)
+            }
+        },
         None => {
             eprintln!(
                 "brittlestar: the daemon (`brittlestar run`) is not built yet; see the open issues"
@@ -52,4 +80,25 @@ fn main() -> ExitCode {
             ExitCode::from(2)
         }
     }
+}
+
+fn characterize(
+    config: &std::path::Path,
+    repeats: usize,
+    seed: Option<u64>,
+    json: bool,
+) -> anyhow::Result<()> {
+    use brittlestar::characterize as ch;
+    let cfg = brittlestar::config::Config::load(config)?;
+    let opts = ch::Options {
+        repeats,
+        seed: seed.unwrap_or(cfg.sim.seed),
+    };
+    let report = ch::run(&cfg, opts, &mut ch::SimTruth)?;
+    if json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        print!("{}", ch::render_table(&report));
+    }
+    Ok(())
 }

@@ -1,8 +1,94 @@
 //! The simulator that stands in for PATRICK, its tank and the camera: physics of the
-//! SMA-driven limbs and body, the simulated device speaking the wire protocol through
-//! the real onboard logic, and a renderer of camera frames.
+//! SMA-driven limbs and body ([`robot`], [`sma`]), the simulated device speaking the
+//! wire protocol through the real onboard logic ([`device`]), the fast headless
+//! mode for benchmarks ([`headless`]), and a renderer of camera frames (`camera`).
 //!
 //! It must not offer the daemon any path to its state other than the byte stream
-//! (link) and rendered frames (camera).
+//! (link) and rendered frames (camera); ground truth is available only to
+//! headless benchmarks and `characterize` (which says so: `"source":"sim-truth"`).
 
+pub mod device;
+pub mod headless;
+pub mod robot;
 pub mod scene;
+pub mod sma;
+
+use serde::{Deserialize, Serialize};
+
+pub use robot::{RobotParams, RobotSim};
+
+/// The `[sim]` section of the config.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimConfig {
+    /// Seed of the simulated robot (its limb strengths) and of its noise.
+    pub seed: u64,
+    /// Physics step (ms); the onboard logic is ticked every step.
+    pub step_ms: u32,
+    /// Where the robot starts: `[x_m, y_m]` and heading.
+    pub start_m: [f64; 2],
+    pub start_theta_deg: f64,
+    /// The byte link between host and simulated robot.
+    pub link: LinkConfig,
+    pub robot: RobotParams,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        Self {
+            seed: 1,
+            step_ms: 2,
+            start_m: [0.0, 0.0],
+            start_theta_deg: 0.0,
+            link: LinkConfig::default(),
+            robot: RobotParams::default(),
+        }
+    }
+}
+
+/// Impairments of the simulated link (`[sim.link]`), for fault tests.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LinkConfig {
+    /// One-way latency added to every byte, each direction (ms).
+    pub latency_ms: u32,
+    /// Fraction of bytes dropped, each direction (0..1).
+    pub drop_fraction: f64,
+    /// Fraction of bytes corrupted (one bit flipped), each direction (0..1).
+    pub corrupt_fraction: f64,
+    /// Seed of the impairments.
+    pub seed: u64,
+}
+
+impl SimConfig {
+    /// Checks the numbers; the message names the key.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(1..=20).contains(&self.step_ms) {
+            return Err(format!("sim.step_ms = {} must be in 1..=20", self.step_ms));
+        }
+        let l = &self.link;
+        for (k, v) in [
+            ("drop_fraction", l.drop_fraction),
+            ("corrupt_fraction", l.corrupt_fraction),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(format!("sim.link.{k} = {v} must be in 0..=1"));
+            }
+        }
+        if l.latency_ms > 10_000 {
+            return Err("sim.link.latency_ms must be at most 10000".into());
+        }
+        if !(self.start_m.iter().all(|v| v.is_finite()) && self.start_theta_deg.is_finite()) {
+            return Err("sim.start_m and sim.start_theta_deg must be finite".into());
+        }
+        self.robot.validate()
+    }
+
+    pub fn start_pose(&self) -> crate::geometry::Pose2 {
+        crate::geometry::Pose2::new(
+            self.start_m[0],
+            self.start_m[1],
+            self.start_theta_deg.to_radians(),
+        )
+    }
+}

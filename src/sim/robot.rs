@@ -1,0 +1,722 @@
+//! The simulated body of PATRICK: twenty SMA springs (thermal model in
+//! [`super::sma`]), five silicone limbs that bend by their springs' contractions,
+//! tip contact with the floor, and the quasi-static body motion the stance tips
+//! produce through friction, with water drag, rotation drift, per-limb strength
+//! variation, process noise and the tank walls.
+//!
+//! It owns the physical state and its random numbers; it must not know about the
+//! wire protocol or safety rules: it is told each step which MOSFETs conduct (the
+//! onboard logic's gates, by [`super::device`]) and nothing else.
+//!
+//! # Geometry and roles
+//!
+//! Limb `k` is rooted on the hub rim (radius `hub_radius_m`) and points along
+//! `theta + 90 deg - 72 deg * k` in the world (limb 0 along +Y at `theta = 0`;
+//! numbered clockwise, so that leading limb `k` moves the robot along
+//! `theta + phi_k` of the paper). Its springs (protocol index `4 k + role`, see
+//! [`crate::primitives::Role`]): `lift` (dorsal) raises the tip, `press` (ventral)
+//! pushes it onto the floor, `ccw`/`cw` (flanks) bend the limb in the plane so the
+//! tip sweeps counter-clockwise / clockwise. Each limb is a constant-curvature arc
+//! of length `limb_length_m`; its in-plane bend angle and its vertical bend follow
+//! the spring contractions (times the limb's strength) with a first-order lag.
+//!
+//! # Contact and body motion
+//!
+//! A tip touches the floor unless lifted; its normal force is a small resting
+//! share of the near-neutral apparent weight plus what the press spring adds (the
+//! floor stops the tip, the bent limb loads it). The hub rests on the floor with
+//! most of the apparent weight. Motion is quasi-static: at each step the body's
+//! velocity `(V, omega)` minimises the total frictional dissipation
+//! `sum_i mu_i N_i |v_i|` over all contacts (tips, hub) plus linear water drag,
+//! where `v_i` is each contact's velocity over the floor (body motion plus the
+//! tip's motion relative to the body). That is Coulomb friction: strongly pressed
+//! tips stick and the body is pushed, lightly touching tips slide. It is solved by
+//! iteratively reweighted least squares (a 3x3 system per iteration).
+
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use super::scene::{LimbShape, SceneSnapshot, LIMBS};
+use super::sma::{SmaParams, SmaWire};
+use crate::geometry::{wrap_angle, Pose2, Rect, Vec2};
+
+/// Springs per limb and in all.
+pub const SPRINGS_PER_LIMB: usize = 4;
+pub const SPRINGS: usize = LIMBS * SPRINGS_PER_LIMB;
+
+const LIFT: usize = 0;
+const PRESS: usize = 1;
+const CCW: usize = 2;
+const CW: usize = 3;
+
+/// Mechanical, electrical and noise parameters of the robot (`[sim.robot]`).
+/// Every field has a documented default; the calibration of the default
+/// primitives to the paper's numbers rests on them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RobotParams {
+    /// Hub radius: the paper's robot is 25 cm across with 10 cm limbs.
+    pub hub_radius_m: f64,
+    pub limb_length_m: f64,
+    /// Half the limb's 1.9 cm width (paper).
+    pub limb_half_width_m: f64,
+    /// In-plane bend angle of a limb of strength 1 with one flank spring fully
+    /// contracted (rad).
+    pub sweep_gain_rad: f64,
+    /// Vertical bend of a fully contracted lift spring (rad, tip up).
+    pub lift_gain_rad: f64,
+    /// Vertical bend of a fully contracted press spring (rad, tip down) that the
+    /// floor turns into normal force.
+    pub press_gain_rad: f64,
+    /// Normal force per radian of downward bend (N/rad).
+    pub press_stiffness_n_per_rad: f64,
+    /// Lag of the silicone limb behind its springs (s): elastic, damped by water.
+    pub limb_tau_s: f64,
+    /// Apparent weight (weight minus buoyancy) carried by each resting tip (N).
+    pub tip_rest_normal_n: f64,
+    /// Apparent weight carried by the hub (N). The paper's 140 g robot is close to
+    /// neutrally buoyant (foam on top); a few grams of apparent mass remain.
+    pub hub_normal_n: f64,
+    /// Friction coefficient of silicone on the wet tank floor.
+    pub friction_mu: f64,
+    /// Relative spread (log-normal sigma) of a tip's friction at each touchdown
+    /// and of the hub's as it travels: the floor is not uniform.
+    pub friction_spread: f64,
+    /// Linear water drag on the body (N s/m).
+    pub drag_n_s_per_m: f64,
+    /// Rotational water drag (N m s/rad).
+    pub rot_drag_n_m_s: f64,
+    /// Spread (sigma, relative) of limb strength between limbs (manufacturing).
+    /// Drawn per seed and normalised to a mean of 1 (the robot's overall gain is a
+    /// calibrated constant; the spread is between limbs).
+    pub limb_strength_spread: f64,
+    /// Spread (sigma, relative) of each spring's stroke (how far its contraction
+    /// bends the limb: spring pitch, anchoring in the silicone).
+    pub spring_spread: f64,
+    /// Spread (sigma, relative) of each spring's electrical resistance (wire
+    /// length and crimp resistance); small, but it shifts the heating time.
+    pub resistance_spread: f64,
+    /// Rotation drift: sigma of the per-robot bias, rad per metre travelled.
+    pub drift_rad_per_m: f64,
+    /// Process noise on the body velocity, relative to its magnitude.
+    pub velocity_noise: f64,
+    /// Nominal open-circuit battery voltage (paper: 11.1 V 3S LiPo).
+    pub supply_v: f64,
+    /// Slow random variation of the pack voltage (sigma, V; time constant 5 s).
+    pub supply_noise_v: f64,
+    /// Pack internal resistance (ohm).
+    pub pack_resistance_ohm: f64,
+    /// MOSFET, connector and lead resistance in series with each spring (ohm).
+    pub series_resistance_ohm: f64,
+    /// Water temperature (C).
+    pub water_c: f64,
+    /// How far the body centre stays from a tank wall (the limbs hit it first).
+    pub wall_clearance_m: f64,
+    pub sma: SmaParams,
+}
+
+impl Default for RobotParams {
+    fn default() -> Self {
+        Self {
+            hub_radius_m: 0.025,
+            limb_length_m: 0.10,
+            limb_half_width_m: 0.0095,
+            sweep_gain_rad: 0.65,
+            lift_gain_rad: 0.6,
+            press_gain_rad: 0.5,
+            press_stiffness_n_per_rad: 0.6,
+            limb_tau_s: 0.08,
+            tip_rest_normal_n: 0.004,
+            hub_normal_n: 0.05,
+            friction_mu: 0.6,
+            friction_spread: 0.35,
+            drag_n_s_per_m: 0.05,
+            rot_drag_n_m_s: 0.0005,
+            limb_strength_spread: 0.12,
+            spring_spread: 0.04,
+            resistance_spread: 0.015,
+            drift_rad_per_m: 0.3,
+            velocity_noise: 0.25,
+            supply_v: 11.4,
+            supply_noise_v: 0.2,
+            pack_resistance_ohm: 0.12,
+            series_resistance_ohm: 0.35,
+            water_c: 20.0,
+            wall_clearance_m: 0.10,
+            sma: SmaParams::flexinol_008_ht(),
+        }
+    }
+}
+
+impl RobotParams {
+    pub fn validate(&self) -> Result<(), String> {
+        let pos = [
+            ("hub_radius_m", self.hub_radius_m),
+            ("limb_length_m", self.limb_length_m),
+            ("limb_tau_s", self.limb_tau_s),
+            ("friction_mu", self.friction_mu),
+            ("hub_normal_n", self.hub_normal_n),
+            ("supply_v", self.supply_v),
+        ];
+        for (k, v) in pos {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("sim.robot.{k} = {v} must be positive"));
+            }
+        }
+        let nonneg = [
+            ("sweep_gain_rad", self.sweep_gain_rad),
+            ("lift_gain_rad", self.lift_gain_rad),
+            ("press_gain_rad", self.press_gain_rad),
+            ("press_stiffness_n_per_rad", self.press_stiffness_n_per_rad),
+            ("tip_rest_normal_n", self.tip_rest_normal_n),
+            ("friction_spread", self.friction_spread),
+            ("drag_n_s_per_m", self.drag_n_s_per_m),
+            ("rot_drag_n_m_s", self.rot_drag_n_m_s),
+            ("limb_strength_spread", self.limb_strength_spread),
+            ("spring_spread", self.spring_spread),
+            ("resistance_spread", self.resistance_spread),
+            ("drift_rad_per_m", self.drift_rad_per_m),
+            ("velocity_noise", self.velocity_noise),
+            ("supply_noise_v", self.supply_noise_v),
+            ("pack_resistance_ohm", self.pack_resistance_ohm),
+            ("series_resistance_ohm", self.series_resistance_ohm),
+            ("wall_clearance_m", self.wall_clearance_m),
+        ];
+        for (k, v) in nonneg {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("sim.robot.{k} = {v} must be finite and >= 0"));
+            }
+        }
+        if !self.water_c.is_finite() || self.water_c >= self.sma.mf_c {
+            return Err("sim.robot.water_c must be below the wire's Mf".into());
+        }
+        if !self.sma.is_valid() {
+            return Err(
+                "sim.robot.sma: parameters must be positive with Mf < Ms, As < Af, Mf < As".into(),
+            );
+        }
+        Ok(())
+    }
+}
+
+/// One limb's bend state.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct Limb {
+    /// In-plane bend angle (rad, + = tip counter-clockwise).
+    sweep_rad: f64,
+    /// Vertical bend (rad, + = tip pressed down, - = lifted).
+    vertical_rad: f64,
+    /// Friction coefficient under the tip since its last touchdown.
+    mu: f64,
+    in_contact: bool,
+}
+
+/// The simulated robot body in the tank.
+#[derive(Debug, Clone)]
+pub struct RobotSim {
+    params: RobotParams,
+    floor: Rect,
+    pose: Pose2,
+    t_s: f64,
+    wires: [SmaWire; SPRINGS],
+    /// Per spring: resistance factor and stroke factor (manufacturing).
+    wire_resistance: [f64; SPRINGS],
+    wire_stroke: [f64; SPRINGS],
+    limbs: [Limb; LIMBS],
+    strength: [f64; LIMBS],
+    drift_bias_rad_per_m: f64,
+    hub_mu: f64,
+    hub_mu_travel_m: f64,
+    supply_offset_v: f64,
+    rng: ChaCha8Rng,
+    last_currents: [f64; SPRINGS],
+    /// Body velocity (world) and yaw rate of the last step, before noise.
+    last_twist: (Vec2, f64),
+}
+
+fn gauss<R: RngExt + ?Sized>(rng: &mut R) -> f64 {
+    // Box-Muller; `random::<f64>()` is in [0, 1).
+    let u1: f64 = 1.0 - rng.random::<f64>();
+    let u2: f64 = rng.random::<f64>();
+    (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+}
+
+impl RobotSim {
+    /// A robot at rest at `pose`, with its manufacturing variation and noise
+    /// drawn from `seed`.
+    pub fn new(params: RobotParams, floor: Rect, pose: Pose2, seed: u64) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let water = params.water_c;
+        let mut s = Self {
+            floor,
+            pose,
+            t_s: 0.0,
+            wires: [SmaWire::at_rest(water); SPRINGS],
+            wire_resistance: [1.0; SPRINGS],
+            wire_stroke: [1.0; SPRINGS],
+            limbs: [Limb::default(); LIMBS],
+            strength: [1.0; LIMBS],
+            drift_bias_rad_per_m: 0.0,
+            hub_mu: params.friction_mu,
+            hub_mu_travel_m: 0.0,
+            supply_offset_v: 0.0,
+            last_currents: [0.0; SPRINGS],
+            last_twist: (Vec2::ZERO, 0.0),
+            params,
+            rng: ChaCha8Rng::seed_from_u64(0),
+        };
+        s.draw_robot(&mut rng);
+        s.rng = ChaCha8Rng::seed_from_u64(rng.random::<u64>());
+        s.pose = Pose2 {
+            position: s.clamp_to_tank(pose.position),
+            theta_rad: wrap_angle(pose.theta_rad),
+        };
+        for i in 0..LIMBS {
+            s.limbs[i].mu = s.draw_mu();
+            s.limbs[i].in_contact = true;
+        }
+        s
+    }
+
+    fn draw_robot(&mut self, rng: &mut ChaCha8Rng) {
+        let p = &self.params;
+        let mut st = [1.0; LIMBS];
+        for v in &mut st {
+            *v = (1.0 + p.limb_strength_spread * gauss(rng)).clamp(0.78, 1.22);
+        }
+        let mean = st.iter().sum::<f64>() / LIMBS as f64;
+        for v in &mut st {
+            *v /= mean;
+        }
+        self.strength = st;
+        for i in 0..SPRINGS {
+            self.wire_resistance[i] = (1.0 + p.resistance_spread * gauss(rng)).clamp(0.9, 1.1);
+            self.wire_stroke[i] = (1.0 + p.spring_spread * gauss(rng)).clamp(0.8, 1.2);
+        }
+        self.drift_bias_rad_per_m = p.drift_rad_per_m * gauss(rng);
+    }
+
+    /// Draws new limb strengths and spring variation from `seed` (a different
+    /// robot off the same production line); keeps the pose and thermal state.
+    pub fn randomize_limb_strengths(&mut self, seed: u64) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5EED_11AB);
+        self.draw_robot(&mut rng);
+    }
+
+    pub fn limb_strengths(&self) -> [f64; LIMBS] {
+        self.strength
+    }
+
+    pub fn set_limb_strengths(&mut self, strengths: [f64; LIMBS]) {
+        self.strength = strengths;
+    }
+
+    pub fn params(&self) -> &RobotParams {
+        &self.params
+    }
+
+    pub fn pose(&self) -> Pose2 {
+        self.pose
+    }
+
+    /// Places the robot (clamped inside the walls).
+    pub fn set_pose(&mut self, pose: Pose2) {
+        self.pose = Pose2 {
+            position: self.clamp_to_tank(pose.position),
+            theta_rad: wrap_angle(pose.theta_rad),
+        };
+    }
+
+    pub fn time_s(&self) -> f64 {
+        self.t_s
+    }
+
+    pub fn wire(&self, index: usize) -> Option<&SmaWire> {
+        self.wires.get(index)
+    }
+
+    /// Current through each spring during the last step (A).
+    pub fn currents_a(&self) -> [f64; SPRINGS] {
+        self.last_currents
+    }
+
+    /// Whether every spring is relaxed and near water temperature.
+    pub fn is_at_rest(&self) -> bool {
+        self.wires
+            .iter()
+            .all(|w| w.austenite == 0.0 && w.temperature_c < self.params.water_c + 15.0)
+            && self
+                .limbs
+                .iter()
+                .all(|l| l.sweep_rad.abs() < 1e-3 && l.vertical_rad.abs() < 1e-3)
+    }
+
+    fn draw_mu(&mut self) -> f64 {
+        let s = self.params.friction_spread;
+        self.params.friction_mu * (s * gauss(&mut self.rng) - 0.5 * s * s).exp()
+    }
+
+    fn clamp_to_tank(&self, p: Vec2) -> Vec2 {
+        let c = self.params.wall_clearance_m;
+        let lo = Vec2::new(self.floor.min.x + c, self.floor.min.y + c);
+        let hi = Vec2::new(self.floor.max.x - c, self.floor.max.y - c);
+        let mid = Vec2::new(0.5 * (lo.x + hi.x), 0.5 * (lo.y + hi.y));
+        Vec2::new(
+            if lo.x <= hi.x {
+                p.x.clamp(lo.x, hi.x)
+            } else {
+                mid.x
+            },
+            if lo.y <= hi.y {
+                p.y.clamp(lo.y, hi.y)
+            } else {
+                mid.y
+            },
+        )
+    }
+
+    /// Limb `k`'s direction in the body frame (rad).
+    pub fn limb_angle_rad(k: usize) -> f64 {
+        (90.0 - 72.0 * k as f64).to_radians()
+    }
+
+    /// Tip of limb `k` in the body frame, and its height above the floor.
+    fn tip_in_body(&self, k: usize, limb: &Limb) -> (Vec2, f64) {
+        let p = &self.params;
+        let (along, side) = arc(p.limb_length_m, limb.sweep_rad);
+        // A lifted limb arcs upward: its reach shrinks and the tip rises. A pressed
+        // limb is stopped by the floor: it loads the tip instead of moving it.
+        let up = (-limb.vertical_rad).max(0.0);
+        let (reach, height) = if up > 1e-9 {
+            (up.sin() / up, (1.0 - up.cos()) / up)
+        } else {
+            (1.0, 0.0)
+        };
+        let dir = Self::limb_angle_rad(k);
+        let root = Vec2::from_angle(dir) * p.hub_radius_m;
+        let tip_local = Vec2::new(along * reach, side * reach);
+        (
+            root + tip_local.rotated(dir),
+            height * p.limb_length_m * along / p.limb_length_m,
+        )
+    }
+
+    /// Normal force at limb `k`'s tip (N); 0 when lifted off the floor.
+    fn tip_normal(&self, limb: &Limb) -> f64 {
+        let p = &self.params;
+        (p.tip_rest_normal_n + p.press_stiffness_n_per_rad * limb.vertical_rad).max(0.0)
+    }
+
+    /// Advances the robot by `dt_s` with the springs in `on` (bit `i` = protocol
+    /// index `i`) conducting. Only these bits can put energy into the robot.
+    pub fn step(&mut self, dt_s: f64, on: u32) {
+        let p = self.params.clone();
+        // Pack voltage: slow Ornstein-Uhlenbeck wander around the nominal value.
+        let tau_v = 5.0;
+        self.supply_offset_v += -self.supply_offset_v * dt_s / tau_v
+            + p.supply_noise_v * (2.0 * dt_s / tau_v).sqrt() * gauss(&mut self.rng);
+        // Electrical: the springs in parallel on the pack.
+        let mut conductance = [0.0; SPRINGS];
+        let mut g_total = 0.0;
+        for (i, g) in conductance.iter_mut().enumerate() {
+            if on & (1 << i) != 0 {
+                let r = p.sma.resistance_ohm(self.wires[i].austenite) * self.wire_resistance[i]
+                    + p.series_resistance_ohm;
+                *g = 1.0 / r;
+                g_total += *g;
+            }
+        }
+        let v_open = (p.supply_v + self.supply_offset_v).max(0.0);
+        let v_bus = v_open / (1.0 + p.pack_resistance_ohm * g_total);
+        for (i, g) in conductance.iter().enumerate() {
+            let current = v_bus * g;
+            self.last_currents[i] = current;
+            let w = &self.wires[i];
+            if current == 0.0 && w.austenite == 0.0 && w.temperature_c - p.water_c < 1e-3 {
+                // Off and at water temperature: nothing changes (fast path).
+                continue;
+            }
+            // Heating uses the wire's own resistance share of the series circuit:
+            // `step` computes I^2 R from the wire's R, scaled by its factor.
+            let eff_current = current * self.wire_resistance[i].sqrt();
+            self.wires[i].step(&p.sma, dt_s, eff_current, p.water_c);
+        }
+
+        // Limbs follow their springs.
+        let old_tips: Vec<Vec2> = (0..LIMBS)
+            .map(|k| self.tip_in_body(k, &self.limbs[k]).0)
+            .collect();
+        let alpha = 1.0 - (-dt_s / p.limb_tau_s).exp();
+        for k in 0..LIMBS {
+            let c = |role: usize| {
+                let i = k * SPRINGS_PER_LIMB + role;
+                self.wires[i].contraction() * self.wire_stroke[i]
+            };
+            let s = self.strength[k];
+            let sweep_target = s * p.sweep_gain_rad * (c(CCW) - c(CW));
+            let vertical_target = s * (p.press_gain_rad * c(PRESS) - p.lift_gain_rad * c(LIFT));
+            let was = self.limbs[k].in_contact;
+            let limb = &mut self.limbs[k];
+            limb.sweep_rad += alpha * (sweep_target - limb.sweep_rad);
+            limb.vertical_rad += alpha * (vertical_target - limb.vertical_rad);
+            let n = self.tip_normal(&self.limbs[k]);
+            let touching = n > 0.0;
+            if touching && !was {
+                self.limbs[k].mu = self.draw_mu();
+            }
+            self.limbs[k].in_contact = touching;
+        }
+
+        // Quasi-static body motion: contacts (tip positions relative to the body
+        // centre in world axes, tip velocity relative to the body, friction weight).
+        let rot = self.pose.theta_rad;
+        let mut contacts: Vec<(Vec2, Vec2, f64)> = Vec::with_capacity(LIMBS + 3);
+        for (k, old_tip) in old_tips.iter().enumerate() {
+            let limb = self.limbs[k];
+            let n = self.tip_normal(&limb);
+            if n <= 0.0 {
+                continue;
+            }
+            let tip = self.tip_in_body(k, &limb).0;
+            let rel_v = (tip - *old_tip) * (1.0 / dt_s.max(1e-9));
+            contacts.push((tip.rotated(rot), rel_v.rotated(rot), limb.mu * n));
+        }
+        // The hub: three patches on a ring, sharing its apparent weight.
+        for j in 0..3 {
+            let a = rot + j as f64 * 2.0 * std::f64::consts::PI / 3.0;
+            let r = Vec2::from_angle(a) * (0.6 * p.hub_radius_m);
+            contacts.push((r, Vec2::ZERO, self.hub_mu * p.hub_normal_n / 3.0));
+        }
+        // Warm start from the last step's motion (in world axes), then anneal the
+        // regularisation of the Coulomb cone from 1 cm/s down to 20 um/s: each
+        // pass is a weighted least-squares solve with weights mu N / |slip|.
+        let (mut v, mut w) = self.last_twist;
+        // Nothing moves relative to the body: the body stays put (fast path).
+        let driven = contacts.iter().any(|c| c.1.norm() > 1e-9);
+        const EPS: [f64; 8] = [1e-2, 3e-3, 1e-3, 3e-4, 1e-4, 4e-5, 2e-5, 2e-5];
+        let passes: &[f64] = if driven { &EPS } else { &[] };
+        if !driven {
+            v = Vec2::ZERO;
+            w = 0.0;
+        }
+        for &eps in passes {
+            let mut a = [[0.0f64; 3]; 3];
+            let mut b = [0.0f64; 3];
+            a[0][0] += p.drag_n_s_per_m;
+            a[1][1] += p.drag_n_s_per_m;
+            a[2][2] += p.rot_drag_n_m_s;
+            for &(r, u, f) in &contacts {
+                let slip = Vec2::new(v.x - w * r.y + u.x, v.y + w * r.x + u.y);
+                let c = f / slip.norm().max(eps);
+                let j = [[1.0, 0.0, -r.y], [0.0, 1.0, r.x]];
+                for row in 0..3 {
+                    for col in 0..3 {
+                        a[row][col] += c * (j[0][row] * j[0][col] + j[1][row] * j[1][col]);
+                    }
+                    b[row] -= c * (j[0][row] * u.x + j[1][row] * u.y);
+                }
+            }
+            match solve3(a, b) {
+                Some(x) => {
+                    v = Vec2::new(x[0], x[1]);
+                    w = x[2];
+                }
+                None => break,
+            }
+        }
+        self.last_twist = (v, w);
+        let speed = v.norm();
+        if speed > 0.0 {
+            let nv =
+                Vec2::new(gauss(&mut self.rng), gauss(&mut self.rng)) * (p.velocity_noise * speed);
+            v = v + nv;
+            w += speed * self.drift_bias_rad_per_m
+                + speed * p.drift_rad_per_m * 0.5 * gauss(&mut self.rng);
+        }
+        let new_pos = self.pose.position + v * dt_s;
+        self.hub_mu_travel_m += (v * dt_s).norm();
+        if self.hub_mu_travel_m > 0.01 {
+            self.hub_mu_travel_m = 0.0;
+            let s = p.friction_spread;
+            self.hub_mu = p.friction_mu * (s * gauss(&mut self.rng) - 0.5 * s * s).exp();
+        }
+        self.pose = Pose2 {
+            position: self.clamp_to_tank(new_pos),
+            theta_rad: wrap_angle(self.pose.theta_rad + w * dt_s),
+        };
+        self.t_s += dt_s;
+    }
+
+    /// What the camera sees now.
+    pub fn snapshot(&self) -> SceneSnapshot {
+        let p = &self.params;
+        let limbs = (0..LIMBS)
+            .map(|k| {
+                let limb = &self.limbs[k];
+                let n = 8;
+                let dir = Self::limb_angle_rad(k);
+                let root = Vec2::from_angle(dir) * p.hub_radius_m;
+                let up = (-limb.vertical_rad).max(0.0);
+                let mut centerline = Vec::with_capacity(n + 1);
+                let mut heights = Vec::with_capacity(n + 1);
+                for i in 0..=n {
+                    let s = p.limb_length_m * i as f64 / n as f64;
+                    let frac = s / p.limb_length_m;
+                    let (along, side) = arc(s, limb.sweep_rad * frac);
+                    let (reach, h) = if up > 1e-9 {
+                        let a = up * frac;
+                        if a > 1e-9 {
+                            (a.sin() / a, s * (1.0 - a.cos()) / a)
+                        } else {
+                            (1.0, 0.0)
+                        }
+                    } else {
+                        (1.0, 0.0)
+                    };
+                    centerline.push(root + Vec2::new(along * reach, side * reach).rotated(dir));
+                    heights.push(0.004 + h);
+                }
+                LimbShape {
+                    centerline_in_body: centerline,
+                    height_m: heights,
+                    half_width_m: p.limb_half_width_m,
+                }
+            })
+            .collect();
+        SceneSnapshot {
+            t_s: self.t_s,
+            robot_in_world: self.pose,
+            hub_radius_m: p.hub_radius_m,
+            limbs,
+            goal_in_world: None,
+            occluders: Vec::new(),
+        }
+    }
+
+    /// Tip positions in the body frame and whether each touches the floor.
+    pub fn tips_in_body(&self) -> [(Vec2, bool); LIMBS] {
+        let mut out = [(Vec2::ZERO, false); LIMBS];
+        for (k, o) in out.iter_mut().enumerate() {
+            let limb = &self.limbs[k];
+            *o = (self.tip_in_body(k, limb).0, self.tip_normal(limb) > 0.0);
+        }
+        out
+    }
+}
+
+/// End point of a constant-curvature arc of length `len` turning by `angle`:
+/// (along the start direction, to its left).
+fn arc(len: f64, angle: f64) -> (f64, f64) {
+    if angle.abs() < 1e-6 {
+        (len, 0.5 * len * angle)
+    } else {
+        (len * angle.sin() / angle, len * (1.0 - angle.cos()) / angle)
+    }
+}
+
+/// Solves a 3x3 linear system by Cramer's rule; `None` if singular.
+fn solve3(a: [[f64; 3]; 3], b: [f64; 3]) -> Option<[f64; 3]> {
+    let det = |m: [[f64; 3]; 3]| {
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+    };
+    let d = det(a);
+    if !d.is_finite() || d.abs() < 1e-300 {
+        return None;
+    }
+    let mut x = [0.0; 3];
+    for (i, xi) in x.iter_mut().enumerate() {
+        let mut m = a;
+        for r in 0..3 {
+            m[r][i] = b[r];
+        }
+        *xi = det(m) / d;
+    }
+    x.iter().all(|v| v.is_finite()).then_some(x)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tank() -> Rect {
+        crate::config::TankConfig::default().floor()
+    }
+
+    fn run(robot: &mut RobotSim, secs: f64, on: u32) {
+        for _ in 0..(secs / 0.002).round() as usize {
+            robot.step(0.002, on);
+        }
+    }
+
+    #[test]
+    fn no_current_no_motion() {
+        let mut r = RobotSim::new(RobotParams::default(), tank(), Pose2::new(0.0, 0.0, 0.3), 7);
+        run(&mut r, 20.0, 0);
+        assert_eq!(r.pose(), Pose2::new(0.0, 0.0, 0.3));
+        assert!(r.is_at_rest());
+    }
+
+    #[test]
+    fn a_stance_stroke_pushes_the_body_toward_the_leader() {
+        // Limbs 1 (at 18 deg) and 4 (at 162 deg) press and sweep away from limb 0
+        // (cw and ccw): their anchored tips push the body along +Y (limb 0).
+        let mut r = RobotSim::new(
+            RobotParams {
+                velocity_noise: 0.0,
+                drift_rad_per_m: 0.0,
+                limb_strength_spread: 0.0,
+                spring_spread: 0.0,
+                ..RobotParams::default()
+            },
+            tank(),
+            Pose2::default(),
+            1,
+        );
+        let press = (1 << (4 + PRESS)) | (1 << (16 + PRESS));
+        let back = (1 << (4 + CW)) | (1 << (16 + CCW));
+        let lift = (1 << (4 + LIFT)) | (1 << (16 + LIFT));
+        let fore = (1 << (4 + CCW)) | (1 << (16 + CW));
+        run(&mut r, 0.9, press | back);
+        let d = r.pose().position;
+        assert!(d.norm() > 0.01, "{d:?}");
+        let dir = d.angle().to_degrees();
+        assert!((dir - 90.0).abs() < 10.0, "{dir}");
+        assert!(r.pose().theta_deg().abs() < 3.0, "{:?}", r.pose());
+        // Unload and lift the tips while the sweep holds, swing them forward, then
+        // let go: the lifted or lightly touching tips slide back and the body keeps
+        // most of the stroke.
+        run(&mut r, 0.4, lift | back);
+        run(&mut r, 0.7, lift | fore);
+        eprintln!("after swing {:?}", r.pose());
+        run(&mut r, 3.0, 0);
+        assert!(r.pose().position.y > 0.7 * d.y, "{:?} vs {d:?}", r.pose());
+    }
+
+    #[test]
+    fn solve3_solves() {
+        let a = [[2.0, 1.0, 0.0], [1.0, 3.0, 1.0], [0.0, 1.0, 4.0]];
+        let x = solve3(a, [1.0, 2.0, 3.0]).unwrap();
+        for r in 0..3 {
+            let lhs: f64 = (0..3).map(|c| a[r][c] * x[c]).sum();
+            assert!((lhs - [1.0, 2.0, 3.0][r]).abs() < 1e-12);
+        }
+        assert!(solve3([[0.0; 3]; 3], [1.0; 3]).is_none());
+    }
+
+    #[test]
+    fn walls_stop_the_robot() {
+        let mut r = RobotSim::new(
+            RobotParams::default(),
+            tank(),
+            Pose2::new(5.0, -5.0, 0.0),
+            3,
+        );
+        r.set_pose(Pose2::new(5.0, -5.0, 0.0));
+        let p = r.pose().position;
+        assert!(tank().contains(p));
+        assert!((p.x - (0.5 - 0.10)).abs() < 1e-12 && (p.y + 0.3 - 0.10).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,343 @@
+//! Thermal and phase model of one SMA spring: Joule heating while its MOSFET is on,
+//! convective cooling into the water, and the martensite-austenite transformation
+//! with hysteresis, giving the spring's contraction fraction.
+//!
+//! It owns only the wire's state (temperature, austenite fraction); it must not know
+//! about limbs, masks or time other than the step it is given.
+//!
+//! # Model
+//!
+//! Lumped (one temperature per spring), energy balance per step:
+//!
+//! `m c dT/dt = I^2 R(xi) - h A (T - T_water) - m L_latent dxi/dt`
+//!
+//! with `xi` the austenite fraction (0 = martensite, relaxed; 1 = austenite, fully
+//! contracted). Transformation kinetics are the cosine model of Liang and Rogers
+//! (1990) with separate heating and cooling curves (hysteresis): on heating `xi`
+//! can only grow, toward `xi_A(T) = (1 - cos(pi (T - As)/(Af - As)))/2` between As
+//! and Af; on cooling it can only shrink, toward `xi_M(T)` between Mf and Ms.
+//! Between the two curves `xi` holds (the minor hysteresis loops of a partial
+//! stroke). The latent heat is absorbed on heating and released on cooling.
+//!
+//! # Parameters (0.008-inch, 90 C "HT" Flexinol actuator spring)
+//!
+//! | quantity | value | source |
+//! |---|---|---|
+//! | wire diameter | 0.203 mm (0.008 in) | paper; Dynalloy F1140 |
+//! | resistivity martensite / austenite | 80 / 100 uOhm cm | Dynalloy F1140 (Technical Characteristics of Flexinol) |
+//! | resistance per length | 24.7 / 30.9 Ohm/m (0.63 / 0.78 Ohm/in) | derived (rho / area); Dynalloy lists 0.8 Ohm/in for 0.008 in |
+//! | density | 6450 kg/m^3 | Dynalloy F1140 |
+//! | specific heat | 837 J/(kg K) (0.2 cal/g C) | Dynalloy F1140 |
+//! | latent heat of transformation | 24.2 kJ/kg (5.78 cal/g) | Dynalloy F1140 |
+//! | As, Af (heating) | 88, 98 C | Dynalloy F1140, HT alloy curve (assumed read-off) |
+//! | Ms, Mf (cooling) | 72, 62 C | Dynalloy F1140, HT alloy curve (assumed read-off) |
+//! | recommended current in air | 610 mA (1 s contraction) | Dynalloy F1140 table |
+//! | wire length per spring | 0.30 m | assumed: ~80 coils of 1.17 mm mean diameter (0.054 in outer, paper) |
+//! | drive | 11.1 V pack, 0.35 Ohm MOSFET + wiring per spring, 0.12 Ohm pack | paper (BETAFPV 11.1 V 300 mAh); resistances assumed |
+//! | convection coefficient | 450 W/(m^2 K) effective | assumed: coiled wire in a water-filled silicone channel (a bare 0.2 mm wire in water would reach several thousand; the coil and the silicone shield it); tuned so a spring contracts in ~0.7 s at the ~1.1-1.3 A the 11.1 V pack drives through it and relaxes in ~0.8 s, the timing the paper's 2.5 s gait implies |
+//!
+//! At ~1.3 A (martensite, 7.4 Ohm) the wire dissipates ~12 W; its steady
+//! temperature in 20 C water would be ~160 C (well above Af), its thermal time
+//! constant `m c / (h A)` is ~0.6 s. (The protocol's current budget assumes
+//! ~1.0 A per spring; with the resistances above the pack drives 1.1-1.3 A.)
+
+use std::f64::consts::PI;
+
+use serde::{Deserialize, Serialize};
+
+/// Physical parameters of one spring (see the module table for sources).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SmaParams {
+    pub diameter_m: f64,
+    pub wire_length_m: f64,
+    pub resistivity_martensite_ohm_m: f64,
+    pub resistivity_austenite_ohm_m: f64,
+    pub density_kg_m3: f64,
+    pub specific_heat_j_kg_k: f64,
+    pub latent_heat_j_kg: f64,
+    pub convection_w_m2_k: f64,
+    pub as_c: f64,
+    pub af_c: f64,
+    pub ms_c: f64,
+    pub mf_c: f64,
+}
+
+impl Default for SmaParams {
+    fn default() -> Self {
+        Self::flexinol_008_ht()
+    }
+}
+
+impl SmaParams {
+    /// 0.008-inch (0.203 mm) 90 C Flexinol, as in PATRICK's springs.
+    pub fn flexinol_008_ht() -> Self {
+        Self {
+            diameter_m: 0.203e-3,
+            wire_length_m: 0.30,
+            resistivity_martensite_ohm_m: 80e-8,
+            resistivity_austenite_ohm_m: 100e-8,
+            density_kg_m3: 6450.0,
+            specific_heat_j_kg_k: 837.0,
+            latent_heat_j_kg: 24.2e3,
+            convection_w_m2_k: 450.0,
+            as_c: 88.0,
+            af_c: 98.0,
+            ms_c: 72.0,
+            mf_c: 62.0,
+        }
+    }
+
+    pub fn area_m2(&self) -> f64 {
+        PI * self.diameter_m * self.diameter_m / 4.0
+    }
+
+    pub fn mass_kg(&self) -> f64 {
+        self.density_kg_m3 * self.area_m2() * self.wire_length_m
+    }
+
+    /// Heat capacity of the wire, J/K.
+    pub fn heat_capacity_j_k(&self) -> f64 {
+        self.mass_kg() * self.specific_heat_j_kg_k
+    }
+
+    /// Convective conductance to the water, W/K.
+    pub fn conductance_w_k(&self) -> f64 {
+        self.convection_w_m2_k * PI * self.diameter_m * self.wire_length_m
+    }
+
+    /// Electrical resistance at austenite fraction `xi`, ohms.
+    pub fn resistance_ohm(&self, xi: f64) -> f64 {
+        let rho = self.resistivity_martensite_ohm_m
+            + xi.clamp(0.0, 1.0)
+                * (self.resistivity_austenite_ohm_m - self.resistivity_martensite_ohm_m);
+        rho * self.wire_length_m / self.area_m2()
+    }
+
+    /// Whether the numbers make a usable model (positive, ordered temperatures).
+    pub fn is_valid(&self) -> bool {
+        let pos = [
+            self.diameter_m,
+            self.wire_length_m,
+            self.resistivity_martensite_ohm_m,
+            self.resistivity_austenite_ohm_m,
+            self.density_kg_m3,
+            self.specific_heat_j_kg_k,
+            self.convection_w_m2_k,
+        ];
+        pos.iter().all(|v| v.is_finite() && *v > 0.0)
+            && self.latent_heat_j_kg.is_finite()
+            && self.latent_heat_j_kg >= 0.0
+            && self.mf_c < self.ms_c
+            && self.as_c < self.af_c
+            && self.mf_c < self.as_c
+    }
+
+    /// Austenite fraction the heating curve reaches at `t_c`.
+    fn xi_heating(&self, t_c: f64) -> f64 {
+        cosine_ramp(t_c, self.as_c, self.af_c)
+    }
+
+    /// Austenite fraction the cooling curve allows at `t_c`.
+    fn xi_cooling(&self, t_c: f64) -> f64 {
+        cosine_ramp(t_c, self.mf_c, self.ms_c)
+    }
+}
+
+fn cosine_ramp(t: f64, lo: f64, hi: f64) -> f64 {
+    if t <= lo {
+        0.0
+    } else if t >= hi {
+        1.0
+    } else {
+        0.5 * (1.0 - (PI * (t - lo) / (hi - lo)).cos())
+    }
+}
+
+/// The state of one spring.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SmaWire {
+    pub temperature_c: f64,
+    /// Austenite fraction = contraction fraction of the spring's full stroke.
+    pub austenite: f64,
+}
+
+impl SmaWire {
+    /// A relaxed spring at water temperature.
+    pub fn at_rest(water_c: f64) -> Self {
+        Self {
+            temperature_c: water_c,
+            austenite: 0.0,
+        }
+    }
+
+    /// Contraction fraction (0 relaxed, 1 fully contracted).
+    pub fn contraction(&self) -> f64 {
+        self.austenite
+    }
+
+    /// Advances by `dt_s` with `current_a` through the wire (0 when off).
+    pub fn step(&mut self, p: &SmaParams, dt_s: f64, current_a: f64, water_c: f64) {
+        let c = p.heat_capacity_j_k();
+        let g = p.conductance_w_k();
+        let power_w = current_a * current_a * p.resistance_ohm(self.austenite);
+        // Exact exponential update of the sensible part (stable for any dt).
+        let t_inf = water_c + power_w / g;
+        let t_old = self.temperature_c;
+        let t_new = t_inf + (t_old - t_inf) * (-dt_s.max(0.0) * g / c).exp();
+        let xi0 = self.austenite;
+        let heating = t_new >= t_old;
+        let xi_at = |t: f64| {
+            if heating {
+                xi0.max(p.xi_heating(t))
+            } else {
+                xi0.min(p.xi_cooling(t))
+            }
+        };
+        // Latent heat: the transformation absorbs (heating) or releases (cooling)
+        // `L m dxi`, so the end temperature solves `T = t_new - k (xi(T) - xi0)`.
+        // The residual is monotone in T between t_old and t_new: bisect.
+        let k = p.latent_heat_j_kg * p.mass_kg() / c;
+        let (t, xi) = if xi_at(t_new) == xi0 || k == 0.0 {
+            (t_new, xi_at(t_new))
+        } else {
+            let (mut lo, mut hi) = if heating {
+                (t_old, t_new)
+            } else {
+                (t_new, t_old)
+            };
+            for _ in 0..40 {
+                let mid = 0.5 * (lo + hi);
+                if mid - t_new + k * (xi_at(mid) - xi0) > 0.0 {
+                    hi = mid;
+                } else {
+                    lo = mid;
+                }
+                if hi - lo < 1e-7 {
+                    break;
+                }
+            }
+            let t = 0.5 * (lo + hi);
+            (t, xi_at(t))
+        };
+        self.temperature_c = t;
+        self.austenite = xi.clamp(0.0, 1.0);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const WATER: f64 = 20.0;
+    const I_ON: f64 = 1.25;
+
+    fn run(w: &mut SmaWire, p: &SmaParams, secs: f64, current: f64) {
+        let dt = 0.002;
+        for _ in 0..(secs / dt).round() as usize {
+            w.step(p, dt, current, WATER);
+        }
+    }
+
+    #[test]
+    fn parameters_match_the_datasheet_orders_of_magnitude() {
+        let p = SmaParams::flexinol_008_ht();
+        assert!(p.is_valid());
+        let r_per_m = p.resistance_ohm(1.0) / p.wire_length_m;
+        assert!((r_per_m - 30.9).abs() < 0.5, "{r_per_m}");
+        // 0.8 ohm/inch (Dynalloy table) within 5 %.
+        assert!((r_per_m * 0.0254 - 0.8).abs() < 0.04);
+        let tau = p.heat_capacity_j_k() / p.conductance_w_k();
+        assert!(tau > 0.3 && tau < 0.7, "{tau}");
+    }
+
+    #[test]
+    fn heats_contracts_cools_and_relaxes() {
+        let p = SmaParams::flexinol_008_ht();
+        let mut w = SmaWire::at_rest(WATER);
+        run(&mut w, &p, 0.2, I_ON);
+        assert!(w.temperature_c > 40.0 && w.austenite == 0.0, "{w:?}");
+        run(&mut w, &p, 1.3, I_ON);
+        assert!(w.temperature_c > p.af_c, "{w:?}");
+        assert!((w.austenite - 1.0).abs() < 1e-9, "{w:?}");
+        run(&mut w, &p, 2.0, 0.0);
+        assert!(w.temperature_c < p.mf_c, "{w:?}");
+        assert_eq!(w.austenite, 0.0);
+        run(&mut w, &p, 10.0, 0.0);
+        assert!((w.temperature_c - WATER).abs() < 0.5);
+    }
+
+    #[test]
+    fn no_current_never_contracts() {
+        let p = SmaParams::flexinol_008_ht();
+        let mut w = SmaWire::at_rest(WATER);
+        run(&mut w, &p, 30.0, 0.0);
+        assert_eq!(w, SmaWire::at_rest(WATER));
+    }
+
+    #[test]
+    fn hysteresis_heating_and_cooling_take_different_paths() {
+        // Force the temperature along a ramp: at the same temperature between the
+        // two transformation ranges, a spring that came from cold is relaxed and one
+        // that came from hot is still contracted.
+        let p = SmaParams {
+            latent_heat_j_kg: 0.0,
+            ..SmaParams::flexinol_008_ht()
+        };
+        let mid = 80.0; // Ms < 80 < As
+        let mut from_cold = SmaWire::at_rest(WATER);
+        // Heat to exactly `mid` by a water bath at `mid`.
+        for _ in 0..5000 {
+            from_cold.step(&p, 0.002, 0.0, mid);
+        }
+        let mut from_hot = SmaWire {
+            temperature_c: 110.0,
+            austenite: 1.0,
+        };
+        for _ in 0..5000 {
+            from_hot.step(&p, 0.002, 0.0, mid);
+        }
+        assert!((from_cold.temperature_c - mid).abs() < 0.1);
+        assert!((from_hot.temperature_c - mid).abs() < 0.1);
+        assert_eq!(from_cold.austenite, 0.0);
+        assert_eq!(from_hot.austenite, 1.0);
+        // Sweep a partial loop at 93 C (inside As..Af) from cold: partly contracted,
+        // then cool to 75 C (above Ms): it keeps that fraction.
+        let mut w = SmaWire::at_rest(WATER);
+        for _ in 0..5000 {
+            w.step(&p, 0.002, 0.0, 93.0);
+        }
+        let partial = w.austenite;
+        assert!(partial > 0.2 && partial < 0.8, "{partial}");
+        for _ in 0..5000 {
+            w.step(&p, 0.002, 0.0, 75.0);
+        }
+        assert!((w.austenite - partial).abs() < 1e-12);
+        for _ in 0..5000 {
+            w.step(&p, 0.002, 0.0, 64.0);
+        }
+        assert!(w.austenite < partial);
+    }
+
+    #[test]
+    fn latent_heat_slows_the_transformation() {
+        let with = SmaParams::flexinol_008_ht();
+        let without = SmaParams {
+            latent_heat_j_kg: 0.0,
+            ..with
+        };
+        let time_to_full = |p: &SmaParams| {
+            let mut w = SmaWire::at_rest(WATER);
+            let mut t = 0.0;
+            while w.austenite < 0.99 && t < 5.0 {
+                w.step(p, 0.001, I_ON, WATER);
+                t += 0.001;
+            }
+            t
+        };
+        let a = time_to_full(&with);
+        let b = time_to_full(&without);
+        assert!(a > b + 0.1, "{a} vs {b}");
+        assert!(a < 1.5, "{a}");
+    }
+}
