@@ -1,0 +1,445 @@
+//! The simulated robot behind its byte stream: it moves only by the masks the
+//! real onboard logic accepted and keeps on, its safety trips cut the motion, runs
+//! are reproducible from a seed, and the pty, duplex and lossy links work.
+
+use std::io::{Read, Write};
+use std::os::fd::AsFd;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use brittlestar::config::{Config, TankConfig};
+use brittlestar::geometry::Pose2;
+use brittlestar::primitives::{Actuator, PrimitiveLibrary, Role};
+use brittlestar::sim::device::{DeviceCore, SimDevice};
+use brittlestar::sim::headless::HeadlessSim;
+use brittlestar::sim::{LinkConfig, SimConfig};
+use brittlestar_protocol::{
+    encode_vec, AckResult, Decoder, Frame, HostMsg, Mask, Message, RobotMsg, TripReason,
+    PROTOCOL_VERSION,
+};
+
+fn library() -> PrimitiveLibrary {
+    PrimitiveLibrary::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("config/primitives.toml"))
+        .expect("the shipped library loads")
+}
+
+fn sim(seed: u64) -> HeadlessSim {
+    HeadlessSim::new(&SimConfig::default(), &TankConfig::default(), seed).expect("sim starts")
+}
+
+/// The stance mask of leader 0: limbs 1-4 press and sweep away from limb 0.
+fn stance_mask() -> Mask {
+    let lib = library();
+    let p = &lib.primitives[0];
+    p.mask_at(100)
+}
+
+fn moved_m(a: Pose2, b: Pose2) -> f64 {
+    (b.position - a.position).norm()
+}
+
+#[test]
+fn no_on_command_never_moves() {
+    let mut s = sim(3);
+    let start = s.true_pose();
+    s.idle(30_000);
+    assert_eq!(s.true_pose(), start);
+    assert_eq!(s.core().gate_on_ms(), 0);
+    assert!(s.has_session());
+}
+
+#[test]
+fn empty_and_refused_masks_give_no_motion() {
+    let mut s = sim(4);
+    let start = s.true_pose();
+    for _ in 0..50 {
+        s.send(HostMsg::Actuate {
+            mask: Mask::EMPTY,
+            lease_ms: 0,
+        });
+        s.idle(100);
+    }
+    // More springs than the robot allows at once: refused whole.
+    s.send(HostMsg::Actuate {
+        mask: Mask::ALL,
+        lease_ms: 500,
+    });
+    s.idle(1000);
+    // A lease of zero and one beyond the robot's maximum: rejected.
+    s.send(HostMsg::Actuate {
+        mask: stance_mask(),
+        lease_ms: 0,
+    });
+    s.send(HostMsg::Actuate {
+        mask: stance_mask(),
+        lease_ms: 60_000,
+    });
+    s.idle(1000);
+    // Garbage and a truncated frame: dropped by the decoder.
+    s.send_raw(&[0x13, 0x37, 0xFF, 0x00, 0x42, 0x00]);
+    let good = encode_vec(&Frame::host(
+        900,
+        HostMsg::Actuate {
+            mask: stance_mask(),
+            lease_ms: 1000,
+        },
+    ));
+    s.send_raw(&good[..good.len() / 2]);
+    s.send_raw(&[0x00]);
+    s.idle(2000);
+    assert_eq!(s.true_pose(), start);
+    assert_eq!(s.core().gate_on_ms(), 0);
+    assert!(s.rejected() >= 2, "lease 0 and lease 60 s are rejected");
+    assert!(s.core().robot_decode_stats().errors() >= 2);
+}
+
+#[test]
+fn actuate_without_a_session_does_nothing() {
+    let mut core = DeviceCore::new(&SimConfig::default(), &TankConfig::default(), 5).expect("core");
+    let start = core.robot().pose();
+    core.host_write(&encode_vec(&Frame::host(
+        0,
+        HostMsg::Actuate {
+            mask: stance_mask(),
+            lease_ms: 1500,
+        },
+    )));
+    core.advance(2000);
+    assert_eq!(core.robot().pose(), start);
+    let frames = Decoder::new().push_vec(&core.host_read());
+    assert!(frames.iter().any(|f| matches!(
+        f.msg,
+        Message::Robot(RobotMsg::Ack(a)) if a.result == AckResult::NoSession
+    )));
+}
+
+#[test]
+fn a_primitive_moves_the_robot_toward_its_leader() {
+    let lib = library();
+    let mut s = sim(1);
+    let p = &lib.primitives[0];
+    let out = s.run_primitive(p);
+    let d = out.end.position - out.start.position;
+    assert!(d.norm() > 0.01, "{d:?}");
+    let err = brittlestar::geometry::wrap_deg(d.angle().to_degrees() - 90.0);
+    assert!(err.abs() < 30.0, "direction error {err}");
+    assert!((out.duration_s - 2.52).abs() < 0.01, "{}", out.duration_s);
+    assert!(out.trips.is_empty(), "{:?}", out.trips);
+    assert_eq!(out.refused, Mask::EMPTY);
+}
+
+#[test]
+fn lease_expiry_cuts_the_motion() {
+    // The same stance held by renewals for 1.2 s, against one 150 ms lease
+    // that the host never renews (it keeps heart-beating); both measured at 1.2 s.
+    let mut full = sim(2);
+    let a = full.true_pose();
+    for _ in 0..6 {
+        full.send(HostMsg::Actuate {
+            mask: stance_mask(),
+            lease_ms: 400,
+        });
+        full.idle(200);
+    }
+    let full_m = moved_m(a, full.true_pose());
+
+    let mut cut = sim(2);
+    let b = cut.true_pose();
+    cut.send(HostMsg::Actuate {
+        mask: stance_mask(),
+        lease_ms: 150,
+    });
+    cut.idle(1200);
+    let cut_m = moved_m(b, cut.true_pose());
+    assert!(full_m > 0.01, "{full_m}");
+    assert!(cut_m < 0.2 * full_m, "{cut_m} vs {full_m}");
+    assert!(cut
+        .trips()
+        .iter()
+        .any(|t| t.reason == TripReason::LeaseExpired));
+    let springs = stance_mask().count() as u64;
+    assert!(
+        cut.core().gate_on_ms() <= springs * 160,
+        "{}",
+        cut.core().gate_on_ms()
+    );
+}
+
+#[test]
+fn host_watchdog_and_max_on_time_turn_everything_off() {
+    // A host that dies after one long lease: the watchdog ends it at ~1 s.
+    let mut s = sim(6);
+    s.send(HostMsg::Actuate {
+        mask: stance_mask(),
+        lease_ms: 2000,
+    });
+    s.idle_silent(1500);
+    assert_eq!(s.core().gates(), Mask::EMPTY);
+    assert!(s
+        .trips()
+        .iter()
+        .any(|t| t.reason == TripReason::HostWatchdog));
+    let springs = stance_mask().count() as u64;
+    assert!(s.core().gate_on_ms() <= springs * 1010);
+
+    // A host that keeps renewing one spring forever: the hard maximum on-time.
+    let mut s = sim(6);
+    let one = Mask::EMPTY.with(Actuator::new(1, Role::Press).map_or(5, Actuator::index));
+    // Renewed every 200 ms for 3.2 s (after its trip at 3 s, the next ON falls
+    // in its cooling time and is refused).
+    for _ in 0..16 {
+        s.send(HostMsg::Actuate {
+            mask: one,
+            lease_ms: 400,
+        });
+        s.idle(200);
+    }
+    assert_eq!(s.core().gates(), Mask::EMPTY);
+    assert!(s.trips().iter().any(|t| t.reason == TripReason::MaxOnTime));
+    assert!(s.core().gate_on_ms() <= 3010, "{}", s.core().gate_on_ms());
+}
+
+#[test]
+fn the_same_seed_gives_the_same_run() {
+    let lib = library();
+    let run = |seed: u64| {
+        let mut s = sim(seed);
+        let mut poses = Vec::new();
+        for p in lib.primitives.iter().chain(lib.primitives.iter().rev()) {
+            poses.push(s.run_primitive(p).end);
+        }
+        (poses, s.core().robot().wire(9).map(|w| w.temperature_c))
+    };
+    assert_eq!(run(11), run(11));
+    assert_ne!(run(11).0, run(12).0);
+}
+
+#[test]
+fn limb_strengths_change_with_the_seed() {
+    let mut s = sim(1);
+    let a = s.limb_strengths();
+    s.randomize_limb_strengths(99);
+    let b = s.limb_strengths();
+    assert_ne!(a, b);
+    let mean: f64 = b.iter().sum::<f64>() / 5.0;
+    assert!((mean - 1.0).abs() < 0.05, "{b:?}");
+}
+
+#[test]
+fn tank_walls_stop_the_robot() {
+    let lib = library();
+    let mut s = sim(8);
+    let tank = TankConfig::default().floor();
+    s.set_pose(Pose2::new(0.0, 0.15, 0.0));
+    for _ in 0..20 {
+        s.run_primitive(&lib.primitives[0]); // toward +Y
+        assert!(tank.contains(s.true_pose().position));
+    }
+    assert!(s.true_pose().position.y <= tank.max.y - 0.1 + 1e-9);
+}
+
+#[test]
+fn lossy_link_drops_and_corrupts_and_the_decoders_count_it() {
+    let cfg = SimConfig {
+        link: LinkConfig {
+            drop_fraction: 0.02,
+            corrupt_fraction: 0.02,
+            seed: 4,
+            latency_ms: 0,
+        },
+        ..SimConfig::default()
+    };
+    let mut core = DeviceCore::new(&cfg, &TankConfig::default(), 1).expect("core");
+    let mut host_decoder = Decoder::new();
+    let mut acks = 0;
+    for seq in 0..300u16 {
+        core.host_write(&encode_vec(&Frame::host(seq, HostMsg::Heartbeat)));
+        core.advance(10);
+        for f in host_decoder.push_vec(&core.host_read()) {
+            if matches!(f.msg, Message::Robot(RobotMsg::Ack(_))) {
+                acks += 1;
+            }
+        }
+    }
+    let (to_robot, to_host) = core.impair_stats();
+    assert!(
+        to_robot.dropped > 0 && to_robot.corrupted > 0,
+        "{to_robot:?}"
+    );
+    assert!(to_host.dropped > 0 || to_host.corrupted > 0, "{to_host:?}");
+    let robot = core.robot_decode_stats();
+    assert!(robot.errors() > 0, "{robot:?}");
+    assert!(robot.frames < 300 && robot.frames > 100, "{robot:?}");
+    assert!(host_decoder.stats().errors() > 0);
+    assert!(acks < 300 && acks > 30, "{acks}");
+}
+
+#[test]
+fn latency_delays_the_answer() {
+    let cfg = SimConfig {
+        link: LinkConfig {
+            latency_ms: 40,
+            ..LinkConfig::default()
+        },
+        ..SimConfig::default()
+    };
+    let mut core = DeviceCore::new(&cfg, &TankConfig::default(), 1).expect("core");
+    core.host_write(&encode_vec(&Frame::host(
+        0,
+        HostMsg::Hello {
+            protocol_version: PROTOCOL_VERSION,
+        },
+    )));
+    let mut dec = Decoder::new();
+    let mut answered_at = None;
+    while core.now_ms() < 500 && answered_at.is_none() {
+        core.step();
+        let frames = dec.push_vec(&core.host_read());
+        if frames
+            .iter()
+            .any(|f| matches!(f.msg, Message::Robot(RobotMsg::Ack(a)) if a.seq == 0))
+        {
+            answered_at = Some(core.now_ms());
+        }
+    }
+    let t = answered_at.expect("an answer");
+    assert!((80..=90).contains(&t), "round trip {t} ms");
+}
+
+/// Reads frames from `read` until `want` says stop or the deadline passes.
+fn read_frames(
+    mut read: impl FnMut(&mut [u8]) -> usize,
+    mut want: impl FnMut(&Frame) -> bool,
+) -> Vec<Frame> {
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let mut dec = Decoder::new();
+    let mut got = Vec::new();
+    let mut buf = [0u8; 512];
+    while Instant::now() < deadline {
+        let n = read(&mut buf);
+        for f in dec.push_vec(&buf[..n]) {
+            let stop = want(&f);
+            got.push(f);
+            if stop {
+                return got;
+            }
+        }
+    }
+    got
+}
+
+#[test]
+fn pty_device_answers_hello_and_actuate() {
+    let dev =
+        SimDevice::spawn_pty(&SimConfig::default(), &TankConfig::default(), 1).expect("pty device");
+    let path = dev.serial_path().expect("a pty path").to_path_buf();
+    let mut port = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .open(&path)
+        .expect("open the slave");
+    let mut read = |buf: &mut [u8]| {
+        let mut fds = [nix::poll::PollFd::new(
+            port.as_fd(),
+            nix::poll::PollFlags::POLLIN,
+        )];
+        match nix::poll::poll(&mut fds, nix::poll::PollTimeout::from(50u16)) {
+            Ok(n) if n > 0 => port.read(buf).unwrap_or(0),
+            _ => 0,
+        }
+    };
+    let mut w = std::fs::OpenOptions::new()
+        .write(true)
+        .open(&path)
+        .expect("open for writing");
+    w.write_all(&encode_vec(&Frame::host(
+        1,
+        HostMsg::Hello {
+            protocol_version: PROTOCOL_VERSION,
+        },
+    )))
+    .expect("write");
+    let frames = read_frames(&mut read, |f| {
+        matches!(f.msg, Message::Robot(RobotMsg::Hello { .. }))
+    });
+    assert!(
+        frames.iter().any(|f| matches!(
+            f.msg,
+            Message::Robot(RobotMsg::Ack(a)) if a.seq == 1 && a.result == AckResult::Ok
+        )),
+        "{frames:?}"
+    );
+    let mask = stance_mask();
+    w.write_all(&encode_vec(&Frame::host(
+        2,
+        HostMsg::Actuate {
+            mask,
+            lease_ms: 300,
+        },
+    )))
+    .expect("write");
+    let frames = read_frames(
+        &mut read,
+        |f| matches!(f.msg, Message::Robot(RobotMsg::Ack(a)) if a.seq == 2),
+    );
+    assert!(
+        frames.iter().any(|f| matches!(
+            f.msg,
+            Message::Robot(RobotMsg::Ack(a)) if a.seq == 2 && a.applied == mask
+        )),
+        "{frames:?}"
+    );
+    // The lease runs out on the robot: it reports the trip by itself.
+    let frames = read_frames(
+        &mut read,
+        |f| matches!(f.msg, Message::Robot(RobotMsg::Trip(t)) if t.reason == TripReason::LeaseExpired),
+    );
+    assert!(frames.iter().any(|f| matches!(
+        f.msg,
+        Message::Robot(RobotMsg::Trip(t)) if t.reason == TripReason::LeaseExpired
+    )));
+    dev.shutdown();
+}
+
+#[tokio::test]
+async fn duplex_device_speaks_the_protocol() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let (dev, mut host) = SimDevice::spawn_duplex(&SimConfig::default(), &TankConfig::default(), 1)
+        .expect("duplex device");
+    host.write_all(&encode_vec(&Frame::host(
+        7,
+        HostMsg::Hello {
+            protocol_version: PROTOCOL_VERSION,
+        },
+    )))
+    .await
+    .expect("write");
+    let mut dec = Decoder::new();
+    let mut buf = [0u8; 256];
+    let ack = tokio::time::timeout(Duration::from_secs(5), async {
+        loop {
+            let n = host.read(&mut buf).await.expect("read");
+            for f in dec.push_vec(&buf[..n]) {
+                if let Message::Robot(RobotMsg::Ack(a)) = f.msg {
+                    return a;
+                }
+            }
+        }
+    })
+    .await
+    .expect("an answer within 5 s");
+    assert_eq!(ack.seq, 7);
+    assert_eq!(ack.result, AckResult::Ok);
+    let snaps = dev.snapshots();
+    assert_eq!(snaps.borrow().limbs.len(), 5);
+    drop(dev); // stops the thread
+}
+
+#[test]
+fn the_default_config_loads_with_its_library() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/sim.toml");
+    let cfg = Config::load(&path).expect("config/sim.toml loads");
+    cfg.sim.validate().expect("valid sim section");
+    let lib = PrimitiveLibrary::load_for(&cfg).expect("library loads");
+    assert_eq!(lib.primitives.len(), 5);
+}
