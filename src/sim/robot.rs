@@ -444,9 +444,10 @@ impl RobotSim {
         }
 
         // Limbs follow their springs.
-        let old_tips: Vec<Vec2> = (0..LIMBS)
-            .map(|k| self.tip_in_body(k, &self.limbs[k]).0)
-            .collect();
+        let mut old_tips = [Vec2::ZERO; LIMBS];
+        for (k, t) in old_tips.iter_mut().enumerate() {
+            *t = self.tip_in_body(k, &self.limbs[k]).0;
+        }
         let alpha = 1.0 - (-dt_s / p.limb_tau_s).exp();
         for k in 0..LIMBS {
             let c = |role: usize| {
@@ -519,8 +520,13 @@ impl RobotSim {
             }
             match solve3(a, b) {
                 Some(x) => {
+                    let change = (x[0] - v.x).abs() + (x[1] - v.y).abs() + (x[2] - w).abs() * 0.1;
                     v = Vec2::new(x[0], x[1]);
                     w = x[2];
+                    // Converged well below the final cone width: stop early.
+                    if eps <= 1e-4 && change < 1e-7 {
+                        break;
+                    }
                 }
                 None => break,
             }

@@ -206,14 +206,14 @@ impl SmaWire {
             } else {
                 (t_new, t_old)
             };
-            for _ in 0..40 {
+            for _ in 0..30 {
                 let mid = 0.5 * (lo + hi);
                 if mid - t_new + k * (xi_at(mid) - xi0) > 0.0 {
                     hi = mid;
                 } else {
                     lo = mid;
                 }
-                if hi - lo < 1e-7 {
+                if hi - lo < 1e-5 {
                     break;
                 }
             }
