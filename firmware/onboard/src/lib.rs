@@ -79,8 +79,10 @@
 //! 1.0 A per SMA. The BETAFPV 11.1 V 300 mAh 45C pack is rated 45 × 0.3 A =
 //! 13.5 A continuous (75C = 22.5 A burst, not relied on). Keeping the SMAs to
 //! 60 % of the continuous rating (8.1 A) leaves room for the nRF52832, the MOSFET
-//! drivers and voltage sag on an aged pack: 8 SMAs at 1.0 A. That is also what the
-//! gait needs (two springs on each of the four limbs that push).
+//! drivers and voltage sag on an aged pack: 8 SMAs at 1.0 A, enough for two
+//! springs on each of four limbs at once. A lab whose springs draw more (shorter
+//! springs, a fresh pack at 12.6 V) lowers it with `SetLimits`; raising it needs a
+//! firmware with a higher ceiling, by design.
 #![cfg_attr(not(test), no_std)]
 #![warn(missing_docs)]
 

@@ -40,8 +40,8 @@ impl Limits {
     ///   spring stuck on at ~1 A in water stops before it overheats its silicone.
     /// * `min_off_ms = 500`: a 0.008-inch 90 °C Flexinol spring in water drops
     ///   below its transformation temperature within a few hundred ms; 500 ms keeps
-    ///   a spring from being re-heated before it relaxed, and still fits the
-    ///   swing-stance gait (each spring is on for well under half of a 2.5 s primitive).
+    ///   a spring from being re-heated before it relaxed, and still lets a spring
+    ///   work more than once within one 2.5 s primitive.
     /// * `max_lease_ms = 2000`: one command cannot keep a spring on for more than
     ///   2 s without the host renewing it.
     /// * `host_watchdog_ms = 1000`: five missed 200 ms host heartbeats.
@@ -49,9 +49,8 @@ impl Limits {
     ///   austenite, 0.203 mm wire); Dynalloy rates it 610 mA for a 1 s contraction
     ///   in still air, and in water we budget 1.0 A per spring. The 11.1 V 300 mAh
     ///   45C pack is rated 13.5 A continuous; keeping the SMAs to 60 % of that
-    ///   (8.1 A) leaves headroom for the electronics and sag: 8 springs at 1.0 A.
-    ///   That is also what the gait needs: two springs on each of the four pushing
-    ///   limbs.
+    ///   (8.1 A) leaves headroom for the electronics and sag: 8 springs at 1.0 A,
+    ///   enough for two springs on each of four limbs at once.
     pub const DEFAULT: Limits = Limits {
         max_on_ms: 3000,
         min_off_ms: 500,
