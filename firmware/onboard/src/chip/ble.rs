@@ -1,0 +1,191 @@
+//! The robot's BLE peripheral: a Nordic-UART-style GATT service (one write
+//! characteristic in, one notify characteristic out) carrying protocol frames as a
+//! byte stream, advertised under `config::ROBOT_NAME`.
+//!
+//! Owns the BLE host and the connection; bytes written by the central go into
+//! [`RX`], bytes the control loop puts in [`TX`] go out as notifications of at most
+//! `ATT MTU - 3` bytes. It must not parse frames or touch the gates: the frames'
+//! COBS delimiters make reassembly the protocol decoder's job, whatever the chunking.
+
+use core::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+
+use embassy_futures::join::join;
+use embassy_futures::select::{select, Either};
+use embassy_sync::blocking_mutex::raw::CriticalSectionRawMutex;
+use embassy_sync::pipe::Pipe;
+use embassy_time::Duration;
+use trouble_host::prelude::*;
+
+use super::config::{NUS_CHUNK_MAX, ROBOT_NAME, RX_PIPE_BYTES, TX_PIPE_BYTES};
+use super::fault;
+
+/// Bytes from the central (host frames), read by the control loop.
+pub static RX: Pipe<CriticalSectionRawMutex, RX_PIPE_BYTES> = Pipe::new();
+/// Bytes for the central (robot frames), written by the control loop.
+pub static TX: Pipe<CriticalSectionRawMutex, TX_PIPE_BYTES> = Pipe::new();
+/// True while a central is connected.
+pub static CONNECTED: AtomicBool = AtomicBool::new(false);
+/// Bytes dropped because [`RX`] was full.
+pub static RX_DROPPED: AtomicU32 = AtomicU32::new(0);
+/// Connections accepted since boot.
+pub static CONNECTIONS: AtomicU32 = AtomicU32::new(0);
+
+// Nordic UART Service UUIDs (the de-facto standard, so phone apps recognise it).
+#[gatt_server]
+struct Server {
+    nus: NusService,
+}
+
+#[gatt_service(uuid = "6E400001-B5A3-F393-E0A9-E50E24DCCA9E")]
+struct NusService {
+    /// Central -> robot: protocol bytes (write with or without response).
+    #[characteristic(
+        uuid = "6E400002-B5A3-F393-E0A9-E50E24DCCA9E",
+        write,
+        write_without_response
+    )]
+    rx: heapless::Vec<u8, NUS_CHUNK_MAX>,
+    /// Robot -> central: protocol bytes (notify).
+    #[characteristic(uuid = "6E400003-B5A3-F393-E0A9-E50E24DCCA9E", notify)]
+    tx: heapless::Vec<u8, NUS_CHUNK_MAX>,
+}
+
+/// The NUS service UUID in advertising (little-endian) byte order.
+const NUS_SERVICE_LE: [u8; 16] = [
+    0x9E, 0xCA, 0xDC, 0x24, 0x0E, 0xE5, 0xA9, 0xE0, 0x93, 0xF3, 0xA3, 0xB5, 0x01, 0x00, 0x40, 0x6E,
+];
+
+/// One connection + the signalling and ATT channels.
+const CONNECTIONS_MAX: usize = 1;
+const L2CAP_CHANNELS_MAX: usize = 2;
+
+/// Run the BLE host forever. Only returns by rebooting (gates low) if the host
+/// stack itself fails; a lost connection just goes back to advertising.
+pub async fn run<C: Controller>(controller: C, address: Address) -> ! {
+    let mut resources: HostResources<DefaultPacketPool, CONNECTIONS_MAX, L2CAP_CHANNELS_MAX> =
+        HostResources::new();
+    let stack = trouble_host::new(controller, &mut resources)
+        .set_random_address(address)
+        .build();
+    let mut runner = stack.runner();
+    let mut peripheral = stack.peripheral();
+    let Ok(server) = Server::new_with_config(GapConfig::Peripheral(PeripheralConfig {
+        name: ROBOT_NAME,
+        appearance: &appearance::UNKNOWN,
+    })) else {
+        fault::reboot()
+    };
+
+    let _ = join(runner.run(), advertise_forever(&mut peripheral, &server)).await;
+    // The host runner only returns on a controller error.
+    fault::reboot()
+}
+
+async fn advertise_forever<C: Controller>(
+    peripheral: &mut Peripheral<'_, C, DefaultPacketPool>,
+    server: &Server<'_>,
+) {
+    let mut adv_data = [0u8; 31];
+    let Ok(adv_len) = AdStructure::encode_slice(
+        &[
+            AdStructure::Flags(LE_GENERAL_DISCOVERABLE | BR_EDR_NOT_SUPPORTED),
+            AdStructure::CompleteServiceUuids128(&[NUS_SERVICE_LE]),
+            AdStructure::CompleteLocalName(ROBOT_NAME.as_bytes()),
+        ],
+        &mut adv_data[..],
+    ) else {
+        fault::reboot()
+    };
+    let mut scan_data = [0u8; 31];
+    let Ok(scan_len) = AdStructure::encode_slice(
+        &[AdStructure::CompleteLocalName(ROBOT_NAME.as_bytes())],
+        &mut scan_data[..],
+    ) else {
+        fault::reboot()
+    };
+    let params = AdvertisementParameters {
+        interval_min: Duration::from_millis(50),
+        interval_max: Duration::from_millis(100),
+        ..Default::default()
+    };
+    loop {
+        let advertiser = match peripheral
+            .advertise(
+                &params,
+                Advertisement::ConnectableScannableUndirected {
+                    adv_data: &adv_data[..adv_len],
+                    scan_data: &scan_data[..scan_len],
+                },
+            )
+            .await
+        {
+            Ok(a) => a,
+            Err(_) => continue,
+        };
+        let Ok(conn) = advertiser.accept().await else {
+            continue;
+        };
+        let Ok(conn) = conn.with_attribute_server(server) else {
+            continue;
+        };
+        CONNECTIONS.fetch_add(1, Ordering::Relaxed);
+        // Stale outbound bytes belong to the previous link: drop them.
+        TX.clear();
+        CONNECTED.store(true, Ordering::Release);
+        serve(server, &conn).await;
+        CONNECTED.store(false, Ordering::Release);
+    }
+}
+
+/// Shuttle bytes until the central disconnects.
+async fn serve(server: &Server<'_>, conn: &GattConnection<'_, '_, DefaultPacketPool>) {
+    let mut out = [0u8; NUS_CHUNK_MAX];
+    loop {
+        let chunk = usize::from(conn.raw().att_mtu())
+            .saturating_sub(3)
+            .clamp(1, NUS_CHUNK_MAX);
+        match select(conn.next(), TX.read(&mut out[..chunk])).await {
+            Either::First(GattConnectionEvent::Disconnected { .. }) => return,
+            Either::First(GattConnectionEvent::Gatt { event }) => match event {
+                GattEvent::Write(write) if write.handle() == server.nus.rx.handle => {
+                    write.with_data(|offset, data| {
+                        // Offset writes only come from queued (long) writes, which
+                        // the central never uses; a stream has no offsets.
+                        if offset == 0 {
+                            let n = rx_push(data);
+                            if n < data.len() {
+                                RX_DROPPED.fetch_add((data.len() - n) as u32, Ordering::Relaxed);
+                            }
+                        }
+                    });
+                    if let Ok(reply) = write.accept() {
+                        reply.send().await;
+                    }
+                }
+                other => {
+                    if let Ok(reply) = other.accept() {
+                        reply.send().await;
+                    }
+                }
+            },
+            Either::First(_) => {}
+            Either::Second(n) => {
+                // Not subscribed yet (CCCD off): the bytes are dropped, which the
+                // host sees as a missing reply and retries.
+                let _ = server.nus.tx.notify_raw(conn, &out[..n], false).await;
+            }
+        }
+    }
+}
+
+/// Non-blocking write into [`RX`]; returns how many bytes fit.
+fn rx_push(data: &[u8]) -> usize {
+    let mut written = 0;
+    while written < data.len() {
+        match RX.try_write(&data[written..]) {
+            Ok(n) => written += n,
+            Err(_) => break,
+        }
+    }
+    written
+}
