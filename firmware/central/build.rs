@@ -16,5 +16,8 @@ fn main() {
     println!("cargo:rustc-link-search={}", out.display());
     // Only the binary links; the library is plain Rust.
     println!("cargo:rustc-link-arg-bins=-Tlink.x");
-    println!("cargo:rustc-link-arg-bins=-Map={}", out.join("brittlestar-central.map").display());
+    println!(
+        "cargo:rustc-link-arg-bins=-Map={}",
+        out.join("brittlestar-central.map").display()
+    );
 }

@@ -2,5 +2,8 @@
 //! binary, so the workspace builds and tests without compiling any hardware crates.
 #![cfg_attr(target_os = "none", no_std, no_main)]
 
+#[cfg(target_os = "none")]
+mod chip;
+
 #[cfg(not(target_os = "none"))]
 fn main() {}

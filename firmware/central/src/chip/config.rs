@@ -1,0 +1,44 @@
+//! Build-time configuration of the central bridge image: every link- and
+//! board-specific constant in one place.
+//!
+//! Owns constants only; it must not contain behaviour.
+
+use embassy_nrf::uarte::Baudrate;
+
+/// Host serial baud rate. The host daemon's serial config must use the same value
+/// (8 data bits, no parity, 1 stop bit, no flow control).
+pub const UART_BAUD: Baudrate = Baudrate::Baud115200;
+/// The same rate as a number, for documentation and logs.
+pub const UART_BAUD_BPS: u32 = 115_200;
+
+/// UARTE pins. These are the nRF52-DK (PCA10040) pins wired to its on-board
+/// USB-UART (the J-Link virtual COM port): P0.06 TXD, P0.08 RXD. A board with a
+/// separate USB-UART bridge wires that bridge's RX to `UART_TX_PIN` and its TX to
+/// `UART_RX_PIN`; change the `p.P0_06`/`p.P0_08` in `mod.rs` together with these.
+pub const UART_TX_PIN: u8 = 6;
+pub const UART_RX_PIN: u8 = 8;
+
+/// Robot to connect to: by advertised name ...
+pub const ROBOT_NAME: &str = "PATRICK";
+/// ... or, when several robots share a tank, by static random address
+/// (most significant byte last, as printed by nRF Connect reversed). `None` = by name.
+pub const ROBOT_ADDRESS: Option<[u8; 6]> = None;
+
+/// How long one scan runs before the bridge restarts it.
+pub const SCAN_TIMEOUT_MS: u64 = 10_000;
+/// Pause between a lost/failed connection and the next scan.
+pub const RECONNECT_BACKOFF_MS: u64 = 500;
+
+/// Largest ATT write / notification payload we use (ATT MTU 247 - 3). Must not
+/// exceed the robot's characteristic capacity (`NUS_CHUNK_MAX` in onboard).
+pub const NUS_CHUNK_MAX: usize = 244;
+
+/// Hardware watchdog timeout; the supervisor loop feeds it.
+pub const WATCHDOG_TIMEOUT_MS: u32 = 1000;
+
+/// Byte buffers between the UART and BLE sides.
+pub const HOST_TO_ROBOT_BYTES: usize = 2048;
+pub const ROBOT_TO_HOST_BYTES: usize = 2048;
+/// UARTE DMA ring buffers.
+pub const UART_RX_BUF: usize = 512;
+pub const UART_TX_BUF: usize = 512;
