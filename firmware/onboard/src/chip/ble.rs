@@ -2,30 +2,37 @@
 //! characteristic in, one notify characteristic out) carrying protocol frames as a
 //! byte stream, advertised under `config::ROBOT_NAME`.
 //!
-//! Owns the BLE host and the connection; bytes written by the central go into
-//! [`RX`], bytes the control loop puts in [`TX`] go out as notifications of at most
-//! `ATT MTU - 3` bytes. It must not parse frames or touch the gates: the frames'
-//! COBS delimiters make reassembly the protocol decoder's job, whatever the chunking.
+//! Owns the BLE host and the connection. Every write from the central is one chunk
+//! of the protocol's chunked byte stream (`brittlestar_protocol::chunk`: a header
+//! byte, then COBS frame bytes); it goes whole into [`RX_CHUNKS`] for the control
+//! loop's `ChunkRx` + `Decoder`. Frame bytes the control loop puts in [`TX`] go out
+//! as notifications cut by `ChunkTx` to the negotiated ATT payload (MTU - 3).
+//! It must not parse frames or touch the gates.
 
 use core::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 
 use embassy_futures::join::join;
 use embassy_futures::select::{select, Either};
 use embassy_sync::blocking_mutex::raw::CriticalSectionRawMutex;
+use embassy_sync::channel::Channel;
 use embassy_sync::pipe::Pipe;
 use embassy_time::Duration;
+use brittlestar_protocol::chunk::{clamp_att_payload, ChunkTx, CHUNK_HEADER_LEN};
 use trouble_host::prelude::*;
 
-use super::config::{NUS_CHUNK_MAX, ROBOT_NAME, RX_PIPE_BYTES, TX_PIPE_BYTES};
+use super::config::{NUS_CHUNK_MAX, ROBOT_NAME, RX_CHUNK_QUEUE, TX_PIPE_BYTES};
 use super::fault;
 
-/// Bytes from the central (host frames), read by the control loop.
-pub static RX: Pipe<CriticalSectionRawMutex, RX_PIPE_BYTES> = Pipe::new();
-/// Bytes for the central (robot frames), written by the control loop.
+/// One BLE write as received: chunk header + stream bytes.
+pub type Chunk = heapless::Vec<u8, NUS_CHUNK_MAX>;
+
+/// Chunks from the central, consumed by the control loop.
+pub static RX_CHUNKS: Channel<CriticalSectionRawMutex, Chunk, RX_CHUNK_QUEUE> = Channel::new();
+/// Encoded robot frames for the central; the control loop writes whole frames only.
 pub static TX: Pipe<CriticalSectionRawMutex, TX_PIPE_BYTES> = Pipe::new();
 /// True while a central is connected.
 pub static CONNECTED: AtomicBool = AtomicBool::new(false);
-/// Bytes dropped because [`RX`] was full.
+/// Chunks dropped because [`RX_CHUNKS`] was full or the write was oversized.
 pub static RX_DROPPED: AtomicU32 = AtomicU32::new(0);
 /// Connections accepted since boot.
 pub static CONNECTIONS: AtomicU32 = AtomicU32::new(0);
@@ -51,9 +58,7 @@ struct NusService {
 }
 
 /// The NUS service UUID in advertising (little-endian) byte order.
-const NUS_SERVICE_LE: [u8; 16] = [
-    0x9E, 0xCA, 0xDC, 0x24, 0x0E, 0xE5, 0xA9, 0xE0, 0x93, 0xF3, 0xA3, 0xB5, 0x01, 0x00, 0x40, 0x6E,
-];
+const NUS_SERVICE_LE: [u8; 16] = 0x6E400001_B5A3_F393_E0A9_E50E24DCCA9E_u128.to_le_bytes();
 
 /// One connection + the signalling and ATT channels.
 const CONNECTIONS_MAX: usize = 1;
@@ -137,25 +142,28 @@ async fn advertise_forever<C: Controller>(
     }
 }
 
-/// Shuttle bytes until the central disconnects.
+/// Shuttle chunks until the central disconnects.
 async fn serve(server: &Server<'_>, conn: &GattConnection<'_, '_, DefaultPacketPool>) {
+    // Every connection starts a fresh chunk stream (SYNC) at a frame boundary.
+    let mut chunk_tx = ChunkTx::new();
+    let mut data = [0u8; NUS_CHUNK_MAX];
     let mut out = [0u8; NUS_CHUNK_MAX];
     loop {
-        let chunk = usize::from(conn.raw().att_mtu())
-            .saturating_sub(3)
-            .clamp(1, NUS_CHUNK_MAX);
-        match select(conn.next(), TX.read(&mut out[..chunk])).await {
+        let att_payload = clamp_att_payload(usize::from(conn.raw().att_mtu()).saturating_sub(3));
+        let room = att_payload - CHUNK_HEADER_LEN;
+        match select(conn.next(), TX.read(&mut data[..room])).await {
             Either::First(GattConnectionEvent::Disconnected { .. }) => return,
             Either::First(GattConnectionEvent::Gatt { event }) => match event {
                 GattEvent::Write(write) if write.handle() == server.nus.rx.handle => {
-                    write.with_data(|offset, data| {
-                        // Offset writes only come from queued (long) writes, which
-                        // the central never uses; a stream has no offsets.
-                        if offset == 0 {
-                            let n = rx_push(data);
-                            if n < data.len() {
-                                RX_DROPPED.fetch_add((data.len() - n) as u32, Ordering::Relaxed);
-                            }
+                    write.with_data(|offset, bytes| {
+                        // Offsets only come from queued (long) writes, which the
+                        // central never uses: a chunk is one write.
+                        let queued = offset == 0
+                            && Chunk::from_slice(bytes)
+                                .ok()
+                                .is_some_and(|c| RX_CHUNKS.try_send(c).is_ok());
+                        if !queued {
+                            RX_DROPPED.fetch_add(1, Ordering::Relaxed);
                         }
                     });
                     if let Ok(reply) = write.accept() {
@@ -170,22 +178,11 @@ async fn serve(server: &Server<'_>, conn: &GattConnection<'_, '_, DefaultPacketP
             },
             Either::First(_) => {}
             Either::Second(n) => {
-                // Not subscribed yet (CCCD off): the bytes are dropped, which the
-                // host sees as a missing reply and retries.
-                let _ = server.nus.tx.notify_raw(conn, &out[..n], false).await;
+                let (_, len) = chunk_tx.write_chunk(&data[..n], att_payload, &mut out);
+                // Before the central subscribes (CCCD off) nothing is sent; the
+                // next chunk then shows the central a gap and it resynchronises.
+                let _ = server.nus.tx.notify_raw(conn, &out[..len], false).await;
             }
         }
     }
-}
-
-/// Non-blocking write into [`RX`]; returns how many bytes fit.
-fn rx_push(data: &[u8]) -> usize {
-    let mut written = 0;
-    while written < data.len() {
-        match RX.try_write(&data[written..]) {
-            Ok(n) => written += n,
-            Err(_) => break,
-        }
-    }
-    written
 }

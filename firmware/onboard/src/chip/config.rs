@@ -15,15 +15,17 @@ pub const TICK_MS: u64 = 1;
 /// The WDT timeout interrupt also drives them low ~61 us before the reset lands.
 pub const WATCHDOG_TIMEOUT_MS: u32 = 250;
 
-/// Largest BLE write/notify payload we handle (ATT MTU 247 - 3 bytes of ATT header,
-/// the value that fits one 251-byte LL packet with data length extension).
-/// The central never writes more than `negotiated ATT MTU - 3`, capped at this.
-pub const NUS_CHUNK_MAX: usize = 244;
+/// Largest BLE write/notify payload (one protocol chunk): ATT MTU 247 - 3, the
+/// value that fits one 251-byte LL packet with data length extension. The
+/// central never writes more than `negotiated ATT MTU - 3`, capped at this.
+pub const NUS_CHUNK_MAX: usize = brittlestar_protocol::MAX_ATT_PAYLOAD;
 
-/// Byte buffers between the BLE task and the control loop. Sized for several
-/// full protocol frames; overflow drops bytes (the decoder resynchronises on the
-/// next frame delimiter and counts the bad frame).
-pub const RX_PIPE_BYTES: usize = 1024;
+/// Chunks queued from BLE to the control loop (it drains them every tick).
+/// Overflow drops a chunk; the next one shows a counter gap and the decoder
+/// drops the damaged frame rather than acting on it.
+pub const RX_CHUNK_QUEUE: usize = 8;
+/// Encoded frames queued from the control loop to BLE (whole frames only; a
+/// frame that does not fit is dropped and counted).
 pub const TX_PIPE_BYTES: usize = 1024;
 
 /// Battery sense wiring.
