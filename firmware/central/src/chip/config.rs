@@ -5,18 +5,11 @@
 
 use embassy_nrf::uarte::Baudrate;
 
-/// Host serial baud rate. The host daemon's serial config must use the same value
-/// (8 data bits, no parity, 1 stop bit, no flow control).
+/// Host serial baud rate: 115200 baud. The host daemon's serial config must use
+/// the same value (8 data bits, no parity, 1 stop bit, no flow control).
+/// The UARTE pins (P0.06 TXD, P0.08 RXD: the nRF52-DK's on-board USB-UART) are
+/// assigned in `mod.rs`, where the peripheral types make them checked.
 pub const UART_BAUD: Baudrate = Baudrate::Baud115200;
-/// The same rate as a number, for documentation and logs.
-pub const UART_BAUD_BPS: u32 = 115_200;
-
-/// UARTE pins. These are the nRF52-DK (PCA10040) pins wired to its on-board
-/// USB-UART (the J-Link virtual COM port): P0.06 TXD, P0.08 RXD. A board with a
-/// separate USB-UART bridge wires that bridge's RX to `UART_TX_PIN` and its TX to
-/// `UART_RX_PIN`; change the `p.P0_06`/`p.P0_08` in `mod.rs` together with these.
-pub const UART_TX_PIN: u8 = 6;
-pub const UART_RX_PIN: u8 = 8;
 
 /// Robot to connect to: by advertised name ...
 pub const ROBOT_NAME: &str = "PATRICK";

@@ -99,8 +99,9 @@ async fn main(_spawner: Spawner) {
         p.PPI_CH0,
         p.PPI_CH1,
         p.PPI_GROUP0,
-        p.P0_08, // RXD = config::UART_RX_PIN
-        p.P0_06, // TXD = config::UART_TX_PIN
+        // RXD P0.08 / TXD P0.06: the nRF52-DK's USB-UART (docs/firmware.md).
+        p.P0_08,
+        p.P0_06,
         Irqs,
         uart_config,
         &mut uart_rx_buf,

@@ -11,13 +11,13 @@
 
 use core::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 
+use brittlestar_protocol::chunk::{clamp_att_payload, ChunkTx, CHUNK_HEADER_LEN};
 use embassy_futures::join::join;
 use embassy_futures::select::{select, Either};
 use embassy_sync::blocking_mutex::raw::CriticalSectionRawMutex;
 use embassy_sync::channel::Channel;
 use embassy_sync::pipe::Pipe;
 use embassy_time::Duration;
-use brittlestar_protocol::chunk::{clamp_att_payload, ChunkTx, CHUNK_HEADER_LEN};
 use trouble_host::prelude::*;
 
 use super::config::{NUS_CHUNK_MAX, ROBOT_NAME, RX_CHUNK_QUEUE, TX_PIPE_BYTES};

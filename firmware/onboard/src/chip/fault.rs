@@ -40,34 +40,3 @@ impl embassy_nrf::interrupt::typelevel::Handler<embassy_nrf::interrupt::typeleve
         gates::all_off();
     }
 }
-
-/// Why the chip last reset, from POWER.RESETREAS (read and cleared once at boot).
-#[derive(Clone, Copy, PartialEq, Eq)]
-pub enum ResetCause {
-    PowerOn,
-    Pin,
-    Watchdog,
-    SoftReset,
-    Lockup,
-    Other(u32),
-}
-
-/// Read and clear POWER.RESETREAS.
-pub fn take_reset_cause() -> ResetCause {
-    // POWER.RESETREAS at 0x40000400 (nRF52832 PS 18.8.3); write 1s to clear.
-    const RESETREAS: *mut u32 = 0x4000_0400 as *mut u32;
-    // SAFETY: always-mapped POWER register; clearing it has no other effect.
-    let bits = unsafe {
-        let bits = core::ptr::read_volatile(RESETREAS);
-        core::ptr::write_volatile(RESETREAS, bits);
-        bits
-    };
-    match bits {
-        0 => ResetCause::PowerOn,
-        b if b & 0x1 != 0 => ResetCause::Pin,
-        b if b & 0x2 != 0 => ResetCause::Watchdog,
-        b if b & 0x4 != 0 => ResetCause::SoftReset,
-        b if b & 0x8 != 0 => ResetCause::Lockup,
-        b => ResetCause::Other(b),
-    }
-}

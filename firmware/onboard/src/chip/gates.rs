@@ -13,12 +13,12 @@
 //! [`gates_all_off`]: that routine runs from the reset vector before `.bss`/`.data`
 //! exist, and from the panic and fault handlers.
 
+use brittlestar_protocol::{Mask, LIMB_COUNT, SMA_COUNT, SPRINGS_PER_LIMB};
+
 /// Number of limbs (and breakout boards).
-pub const LIMBS: usize = 5;
-/// Gates per breakout board (SMAs per limb).
-pub const ROLES: usize = 4;
-/// Total SMA count.
-pub const SMA_COUNT: usize = LIMBS * ROLES;
+pub const LIMBS: usize = LIMB_COUNT;
+/// Gates per breakout board (SMAs per limb); the protocol calls the role "spring".
+pub const ROLES: usize = SPRINGS_PER_LIMB;
 
 /// `BOARDS[limb][role]` = the P0 pin number wired to that MOSFET gate.
 ///
@@ -54,8 +54,25 @@ pub const GATE_PORT_MASK: u32 = {
     mask
 };
 
-// Compile-time checks of the pin table: 20 distinct pins in range, none reserved.
+// Compile-time checks of the pin table: 20 distinct pins in range, none reserved,
+// and the same SMA numbering as the protocol's `Mask`.
 const _: () = {
+    assert!(LIMBS * ROLES == SMA_COUNT);
+    let mut limb = 0;
+    while limb < LIMBS {
+        let mut role = 0;
+        while role < ROLES {
+            match Mask::sma_index(limb, role) {
+                Some(i) => assert!(
+                    gate_pin(i) == BOARDS[limb][role],
+                    "SMA numbering differs from Mask"
+                ),
+                None => panic!("pin table larger than the protocol's Mask"),
+            }
+            role += 1;
+        }
+        limb += 1;
+    }
     let mut i = 0;
     while i < SMA_COUNT {
         let pin = gate_pin(i);

@@ -4,7 +4,7 @@
 //! Start-up order (see docs/firmware.md, "Gate-low ordering"):
 //! 1. `Reset` calls `__pre_init` = `gates::brittlestar_gates_all_off` before RAM is
 //!    initialised: every gate is an output driven low.
-//! 2. `main` drives them low again, takes the reset cause, starts the watchdog.
+//! 2. `main` drives them low again and starts the watchdog.
 //! 3. Only then the BLE controller (MPSL + SoftDevice Controller) starts.
 //!
 //! This module owns peripheral assignment; logic lives in the `brittlestar_onboard`
@@ -18,7 +18,7 @@ mod fault;
 mod gates;
 
 use embassy_executor::Spawner;
-use embassy_futures::join::join3;
+use embassy_futures::join::{join, join3};
 use embassy_nrf::interrupt::{InterruptExt, Priority};
 use embassy_nrf::wdt::{self, Watchdog};
 use embassy_nrf::{bind_interrupts, peripherals, rng, saadc};
@@ -58,7 +58,6 @@ const SDC_MEM_BYTES: usize = {
 async fn main(_spawner: Spawner) {
     // Already done by __pre_init; repeated so main's own first act is gates-low.
     gates::all_off();
-    let reset_cause = fault::take_reset_cause();
 
     let mut nrf_config = embassy_nrf::config::Config::default();
     // MPSL owns priority 0 (radio timing); keep ours below it.
@@ -119,12 +118,8 @@ async fn main(_spawner: Spawner) {
     };
     join3(
         mpsl.run(),
-        join3(
-            ble::run(controller, address),
-            battery,
-            core::future::ready(()),
-        ),
-        control::run(watchdog, reset_cause),
+        join(ble::run(controller, address), battery),
+        control::run(watchdog),
     )
     .await;
 }
