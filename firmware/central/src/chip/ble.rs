@@ -2,8 +2,11 @@
 //! exchange the ATT MTU, discover the Nordic-UART-style service, subscribe to its
 //! notify characteristic, and shuttle bytes both ways; after any loss, scan again.
 //!
-//! Owns the BLE host and the connection; it must not parse frames (the central
-//! logic crate and the protocol decoder do that on the byte streams).
+//! Owns the BLE host and the connection. Everything it learns goes, in order, into
+//! [`EVENTS`] (link up with its ATT payload, each notification = one protocol
+//! chunk, link down) for the bridge loop; chunks the bridge built go out from
+//! [`TO_ROBOT`] as writes without response. It must not parse frames or decide
+//! what to forward: that is `brittlestar_central::Central`'s job.
 
 use core::cell::Cell;
 use core::sync::atomic::{AtomicBool, AtomicU32, Ordering};
@@ -13,7 +16,7 @@ use bt_hci::controller::ControllerCmdSync;
 use embassy_futures::join::join;
 use embassy_futures::select::{select, select3, Either, Either3};
 use embassy_sync::blocking_mutex::raw::{CriticalSectionRawMutex, NoopRawMutex};
-use embassy_sync::pipe::Pipe;
+use embassy_sync::channel::Channel;
 use embassy_sync::signal::Signal;
 use embassy_time::{Duration, Timer};
 use trouble_host::advertise::AdStructure;
@@ -21,21 +24,40 @@ use trouble_host::prelude::*;
 use trouble_host::scan::LeAdvReportsIter;
 
 use super::config::{
-    HOST_TO_ROBOT_BYTES, NUS_CHUNK_MAX, RECONNECT_BACKOFF_MS, ROBOT_ADDRESS, ROBOT_NAME,
-    ROBOT_TO_HOST_BYTES, SCAN_TIMEOUT_MS,
+    BLE_EVENT_QUEUE, NUS_CHUNK_MAX, RECONNECT_BACKOFF_MS, ROBOT_ADDRESS, ROBOT_NAME,
+    SCAN_TIMEOUT_MS, TO_ROBOT_CHUNK_QUEUE,
 };
 use super::fault;
 
-/// Host bytes waiting for the robot.
-pub static HOST_TO_ROBOT: Pipe<CriticalSectionRawMutex, HOST_TO_ROBOT_BYTES> = Pipe::new();
-/// Robot bytes waiting for the host.
-pub static ROBOT_TO_HOST: Pipe<CriticalSectionRawMutex, ROBOT_TO_HOST_BYTES> = Pipe::new();
+/// One protocol chunk (header byte + stream bytes), as written or notified.
+pub type Chunk = heapless::Vec<u8, NUS_CHUNK_MAX>;
+
+/// What the BLE side tells the bridge loop, in the order it happened.
+pub enum BleEvent {
+    /// Connected, MTU exchanged, service found, notifications on. `generation`
+    /// numbers the connection; chunks for another generation are discarded.
+    Up { generation: u32, att_payload: u16 },
+    /// One notification from the robot.
+    Chunk(Chunk),
+    /// The connection of that generation is gone.
+    Down,
+}
+
+/// A chunk the bridge built for connection `generation`.
+pub struct Outbound {
+    pub generation: u32,
+    pub chunk: Chunk,
+}
+
+/// BLE -> bridge, in order.
+pub static EVENTS: Channel<CriticalSectionRawMutex, BleEvent, BLE_EVENT_QUEUE> = Channel::new();
+/// Bridge -> BLE.
+pub static TO_ROBOT: Channel<CriticalSectionRawMutex, Outbound, TO_ROBOT_CHUNK_QUEUE> =
+    Channel::new();
 /// True while the robot is connected and subscribed.
 pub static LINK_UP: AtomicBool = AtomicBool::new(false);
-/// Link-state changes, for the bridge logic (true = up).
-pub static LINK_EVENTS: Signal<CriticalSectionRawMutex, bool> = Signal::new();
-/// Robot bytes dropped because the host side could not keep up.
-pub static TO_HOST_DROPPED: AtomicU32 = AtomicU32::new(0);
+/// Notifications dropped because the bridge loop had not drained [`EVENTS`].
+pub static RX_CHUNKS_DROPPED: AtomicU32 = AtomicU32::new(0);
 /// Connections made since boot.
 pub static CONNECTIONS: AtomicU32 = AtomicU32::new(0);
 
@@ -97,20 +119,19 @@ pub async fn run<C: Controller + ControllerCmdSync<LeSetScanParams>>(
         armed: Cell::new(false),
     };
     let _ = join(runner.run_with_handler(&finder), async {
+        let mut generation = 0u32;
         loop {
-            let _ = session(&stack, &mut central, &finder).await;
-            set_link(false);
+            generation = generation.wrapping_add(1);
+            let _ = session(&stack, &mut central, &finder, generation).await;
+            if LINK_UP.swap(false, Ordering::AcqRel) {
+                // Never dropped: the bridge must see every loss.
+                EVENTS.send(BleEvent::Down).await;
+            }
             Timer::after(Duration::from_millis(RECONNECT_BACKOFF_MS)).await;
         }
     })
     .await;
     fault::reboot()
-}
-
-fn set_link(up: bool) {
-    if LINK_UP.swap(up, Ordering::AcqRel) != up {
-        LINK_EVENTS.signal(up);
-    }
 }
 
 /// Why a session ended (kept for diagnostics; every outcome leads to a rescan).
@@ -133,6 +154,7 @@ async fn session<C: Controller + ControllerCmdSync<LeSetScanParams>>(
     stack: &Stack<'_, C, DefaultPacketPool>,
     central: &mut Central<'_, C, DefaultPacketPool>,
     finder: &RobotFinder,
+    generation: u32,
 ) -> Result<(), SessionEnd> {
     let target = match ROBOT_ADDRESS {
         Some(addr) => Address::random(addr),
@@ -157,7 +179,7 @@ async fn session<C: Controller + ControllerCmdSync<LeSetScanParams>>(
     CONNECTIONS.fetch_add(1, Ordering::Relaxed);
     // Creating the client performs the ATT MTU exchange.
     let client = GattClient::<C, DefaultPacketPool, MAX_SERVICES>::new(stack, &conn).await?;
-    let served = select(client.task(), serve(&client, &conn)).await;
+    let served = select(client.task(), serve(&client, &conn, generation)).await;
     conn.disconnect();
     match served {
         Either::First(_) => Err(SessionEnd::Disconnected),
@@ -197,44 +219,38 @@ async fn find_by_name<C: Controller + ControllerCmdSync<LeSetScanParams>>(
 async fn serve<C: Controller>(
     client: &GattClient<'_, C, DefaultPacketPool, MAX_SERVICES>,
     conn: &Connection<'_, DefaultPacketPool>,
+    generation: u32,
 ) -> Result<(), SessionEnd> {
     let services = client.services_by_uuid(&NUS_SERVICE).await?;
     let service = services.first().ok_or(SessionEnd::NoService)?;
     let rx: Characteristic<[u8]> = client.characteristic_by_uuid(service, &NUS_RX).await?;
     let tx: Characteristic<[u8]> = client.characteristic_by_uuid(service, &NUS_TX).await?;
     let mut notifications = client.subscribe(&tx, false).await?;
-    let chunk = usize::from(conn.att_mtu())
-        .saturating_sub(3)
-        .clamp(1, NUS_CHUNK_MAX);
-    // Host bytes queued while the link was down are stale commands: drop them.
-    HOST_TO_ROBOT.clear();
-    set_link(true);
+    let att_payload = conn.att_mtu().saturating_sub(3);
+    LINK_UP.store(true, Ordering::Release);
+    EVENTS
+        .send(BleEvent::Up {
+            generation,
+            att_payload,
+        })
+        .await;
 
-    let mut out = [0u8; NUS_CHUNK_MAX];
     loop {
-        match select3(
-            notifications.next(),
-            HOST_TO_ROBOT.read(&mut out[..chunk]),
-            conn_closed(conn),
-        )
-        .await
-        {
+        match select3(notifications.next(), TO_ROBOT.receive(), conn_closed(conn)).await {
             Either3::First(notification) => {
-                let data = notification.as_ref();
-                let mut written = 0;
-                while written < data.len() {
-                    match ROBOT_TO_HOST.try_write(&data[written..]) {
-                        Ok(n) => written += n,
-                        Err(_) => break,
-                    }
-                }
-                if written < data.len() {
-                    TO_HOST_DROPPED.fetch_add((data.len() - written) as u32, Ordering::Relaxed);
+                let queued = Chunk::from_slice(notification.as_ref())
+                    .ok()
+                    .is_some_and(|c| EVENTS.try_send(BleEvent::Chunk(c)).is_ok());
+                if !queued {
+                    // The bridge's chunk counter check turns this into a gap.
+                    RX_CHUNKS_DROPPED.fetch_add(1, Ordering::Relaxed);
                 }
             }
-            Either3::Second(n) => {
+            // Built for an earlier connection: its chunk counter is not ours.
+            Either3::Second(out) if out.generation != generation => {}
+            Either3::Second(out) => {
                 client
-                    .write_characteristic_without_response(&rx, &out[..n])
+                    .write_characteristic_without_response(&rx, &out.chunk)
                     .await?;
             }
             Either3::Third(()) => return Err(SessionEnd::Disconnected),

@@ -22,16 +22,23 @@ pub const SCAN_TIMEOUT_MS: u64 = 10_000;
 /// Pause between a lost/failed connection and the next scan.
 pub const RECONNECT_BACKOFF_MS: u64 = 500;
 
-/// Largest ATT write / notification payload we use (ATT MTU 247 - 3). Must not
-/// exceed the robot's characteristic capacity (`NUS_CHUNK_MAX` in onboard).
-pub const NUS_CHUNK_MAX: usize = 244;
+/// Largest ATT write / notification payload (one protocol chunk; ATT MTU 247 - 3),
+/// the robot's characteristic capacity too.
+pub const NUS_CHUNK_MAX: usize = brittlestar_protocol::MAX_ATT_PAYLOAD;
 
-/// Hardware watchdog timeout; the supervisor loop feeds it.
+/// Hardware watchdog timeout; the bridge loop feeds it every tick.
 pub const WATCHDOG_TIMEOUT_MS: u32 = 1000;
 
-/// Byte buffers between the UART and BLE sides.
-pub const HOST_TO_ROBOT_BYTES: usize = 2048;
-pub const ROBOT_TO_HOST_BYTES: usize = 2048;
+/// Host serial bytes buffered for the bridge loop (about 170 ms at 115200 baud).
+pub const FROM_HOST_BYTES: usize = 2048;
+/// Encoded frames buffered for the UART (whole frames only).
+pub const TO_HOST_BYTES: usize = 2048;
+/// BLE events (link changes, notifications) buffered for the bridge loop.
+pub const BLE_EVENT_QUEUE: usize = 16;
+/// Chunks buffered for BLE writes.
+pub const TO_ROBOT_CHUNK_QUEUE: usize = 4;
+/// Bridge loop period: `Central::tick`, queue draining and the watchdog.
+pub const TICK_MS: u64 = 1;
 /// UARTE DMA ring buffers.
 pub const UART_RX_BUF: usize = 512;
 pub const UART_TX_BUF: usize = 512;

@@ -5,6 +5,7 @@
 //! the `brittlestar_central` library, which never touches hardware.
 
 mod ble;
+mod bridge;
 mod config;
 mod fault;
 mod uart;
@@ -15,7 +16,6 @@ use embassy_nrf::buffered_uarte::{self, BufferedUarte};
 use embassy_nrf::interrupt::Priority;
 use embassy_nrf::wdt::{self, Watchdog, WatchdogHandle};
 use embassy_nrf::{bind_interrupts, peripherals, rng, uarte};
-use embassy_time::{Duration, Ticker};
 use nrf_sdc::mpsl::MultiprotocolServiceLayer;
 use nrf_sdc::{self as sdc, mpsl};
 use trouble_host::Address;
@@ -113,21 +113,10 @@ async fn main(_spawner: Spawner) {
     join4(
         mpsl.run(),
         ble::run(controller, address),
-        join(uart::host_to_robot(uart_rx), uart::robot_to_host(uart_tx)),
-        supervise(watchdog),
+        join(uart::read_host(uart_rx), uart::write_host(uart_tx)),
+        bridge::run(watchdog),
     )
     .await;
-}
-
-/// Feeds the watchdog while the executor is alive.
-async fn supervise(mut watchdog: WatchdogHandle) -> ! {
-    let mut ticker = Ticker::every(Duration::from_millis(
-        u64::from(config::WATCHDOG_TIMEOUT_MS) / 4,
-    ));
-    loop {
-        watchdog.pet();
-        ticker.next().await;
-    }
 }
 
 fn build_sdc<'d, const N: usize>(

@@ -1,36 +1,39 @@
 //! The host side of the bridge: the UARTE to the PC's USB-UART, as two byte
-//! streams. Owns the UARTE; it must not interpret the bytes.
+//! streams ([`FROM_HOST`] in, [`TO_HOST`] out). Owns the UARTE; it must not
+//! interpret the bytes (the bridge loop hands them to `Central`).
 
 use embassy_nrf::buffered_uarte::{BufferedUarteRx, BufferedUarteTx};
+use embassy_sync::blocking_mutex::raw::CriticalSectionRawMutex;
+use embassy_sync::pipe::Pipe;
 
-use super::ble::{HOST_TO_ROBOT, ROBOT_TO_HOST};
+use super::config::{FROM_HOST_BYTES, TO_HOST_BYTES};
 
-/// Host -> robot: everything read from the UART goes into `HOST_TO_ROBOT`.
-/// If the BLE side is slower than the host, the pipe back-pressures the UART
-/// reader (the UARTE ring buffer then fills and the host's writes block in its
-/// own driver rather than bytes vanishing here).
-pub async fn host_to_robot(mut rx: BufferedUarteRx<'_>) -> ! {
+/// Bytes read from the host, for the bridge loop.
+pub static FROM_HOST: Pipe<CriticalSectionRawMutex, FROM_HOST_BYTES> = Pipe::new();
+/// Encoded frames for the host, written whole by the bridge loop.
+pub static TO_HOST: Pipe<CriticalSectionRawMutex, TO_HOST_BYTES> = Pipe::new();
+
+/// Host -> bridge. If the bridge falls behind, the pipe back-pressures this
+/// reader and the UARTE's ring buffer absorbs the rest; an overrun there loses
+/// bytes, which the decoder turns into one dropped (counted) frame.
+pub async fn read_host(mut rx: BufferedUarteRx<'_>) -> ! {
     let mut buf = [0u8; 64];
     loop {
-        match rx.read(&mut buf).await {
-            Ok(n) => {
-                let mut done = 0;
-                while done < n {
-                    done += HOST_TO_ROBOT.write(&buf[done..n]).await;
-                }
+        // Framing/overrun errors: those bytes are gone; the decoder copes.
+        if let Ok(n) = rx.read(&mut buf).await {
+            let mut done = 0;
+            while done < n {
+                done += FROM_HOST.write(&buf[done..n]).await;
             }
-            // Framing/overrun errors: the bytes are gone; the protocol decoder on
-            // the robot drops the damaged frame and counts it.
-            Err(_) => {}
         }
     }
 }
 
-/// Robot -> host: everything the robot sent goes out of the UART.
-pub async fn robot_to_host(mut tx: BufferedUarteTx<'_>) -> ! {
+/// Bridge -> host.
+pub async fn write_host(mut tx: BufferedUarteTx<'_>) -> ! {
     let mut buf = [0u8; 64];
     loop {
-        let n = ROBOT_TO_HOST.read(&mut buf).await;
+        let n = TO_HOST.read(&mut buf).await;
         let mut done = 0;
         while done < n {
             match tx.write(&buf[done..n]).await {
