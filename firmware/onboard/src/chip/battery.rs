@@ -29,6 +29,17 @@ pub const fn battery_mv(raw: i16, sense: &BatterySense) -> u32 {
     pin_mv * (sense.top_ohm + sense.bottom_ohm) / sense.bottom_ohm
 }
 
+// The conversion, checked at compile time with the example 3S divider (x4):
+// full-scale code 4095 -> 3599 mV at the pin -> 14396 mV; 12.6 V (full pack) is
+// 3.15 V at the pin = code 3584 -> 12600 mV; negative offset codes read 0.
+const _: () = {
+    let d = &super::config::EXAMPLE_3S_DIVIDER;
+    assert!(battery_mv(4095, d) == 14_396);
+    assert!(battery_mv(3584, d) == 12_600);
+    assert!(battery_mv(-3, d) == 0);
+    assert!(battery_mv(0, d) == 0);
+};
+
 /// Sample forever at `sense.period_ms`, publishing into [`BATTERY_MV`].
 pub async fn run(
     saadc_p: Peri<'static, peripherals::SAADC>,

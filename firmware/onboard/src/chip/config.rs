@@ -48,7 +48,6 @@ pub struct BatterySense {
 
 /// An example divider for an 11.1 V (12.6 V full) 3S pack: 12.6 V -> 3.15 V at the
 /// pin, inside the SAADC's 3.6 V range (gain 1/6, 0.6 V internal reference).
-#[allow(dead_code)]
 pub const EXAMPLE_3S_DIVIDER: BatterySense = BatterySense {
     top_ohm: 300_000,
     bottom_ohm: 100_000,
