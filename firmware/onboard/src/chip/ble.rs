@@ -4,7 +4,7 @@
 //!
 //! Owns the BLE host and the connection. Every write from the central is one chunk
 //! of the protocol's chunked byte stream (`brittlestar_protocol::chunk`: a header
-//! byte, then COBS frame bytes); it goes whole into [`RX_CHUNKS`] for the control
+//! byte, then COBS frame bytes); it goes whole into [`RX_EVENTS`] for the control
 //! loop's `ChunkRx` + `Decoder`. Frame bytes the control loop puts in [`TX`] go out
 //! as notifications cut by `ChunkTx` to the negotiated ATT payload (MTU - 3).
 //! It must not parse frames or touch the gates.
@@ -26,13 +26,23 @@ use super::fault;
 /// One BLE write as received: chunk header + stream bytes.
 pub type Chunk = heapless::Vec<u8, NUS_CHUNK_MAX>;
 
-/// Chunks from the central, consumed by the control loop.
-pub static RX_CHUNKS: Channel<CriticalSectionRawMutex, Chunk, RX_CHUNK_QUEUE> = Channel::new();
+/// What the BLE side tells the control loop, in the order it happened.
+pub enum RxEvent {
+    /// A central connected: a new chunk sequence starts.
+    Connected,
+    /// One write from the central.
+    Chunk(Chunk),
+    /// The central is gone.
+    Disconnected,
+}
+
+/// BLE -> control loop, in order (so no chunk is ever attributed to the wrong link).
+pub static RX_EVENTS: Channel<CriticalSectionRawMutex, RxEvent, RX_CHUNK_QUEUE> = Channel::new();
 /// Encoded robot frames for the central; the control loop writes whole frames only.
 pub static TX: Pipe<CriticalSectionRawMutex, TX_PIPE_BYTES> = Pipe::new();
 /// True while a central is connected.
 pub static CONNECTED: AtomicBool = AtomicBool::new(false);
-/// Chunks dropped because [`RX_CHUNKS`] was full or the write was oversized.
+/// Chunks dropped because [`RX_EVENTS`] was full or the write was oversized.
 pub static RX_DROPPED: AtomicU32 = AtomicU32::new(0);
 /// Connections accepted since boot.
 pub static CONNECTIONS: AtomicU32 = AtomicU32::new(0);
@@ -137,8 +147,11 @@ async fn advertise_forever<C: Controller>(
         // Stale outbound bytes belong to the previous link: drop them.
         TX.clear();
         CONNECTED.store(true, Ordering::Release);
+        // Link events are never dropped (the control loop drains every tick).
+        RX_EVENTS.send(RxEvent::Connected).await;
         serve(server, &conn).await;
         CONNECTED.store(false, Ordering::Release);
+        RX_EVENTS.send(RxEvent::Disconnected).await;
     }
 }
 
@@ -161,7 +174,7 @@ async fn serve(server: &Server<'_>, conn: &GattConnection<'_, '_, DefaultPacketP
                         let queued = offset == 0
                             && Chunk::from_slice(bytes)
                                 .ok()
-                                .is_some_and(|c| RX_CHUNKS.try_send(c).is_ok());
+                                .is_some_and(|c| RX_EVENTS.try_send(RxEvent::Chunk(c)).is_ok());
                         if !queued {
                             RX_DROPPED.fetch_add(1, Ordering::Relaxed);
                         }

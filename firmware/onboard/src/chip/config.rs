@@ -20,7 +20,7 @@ pub const WATCHDOG_TIMEOUT_MS: u32 = 250;
 /// central never writes more than `negotiated ATT MTU - 3`, capped at this.
 pub const NUS_CHUNK_MAX: usize = brittlestar_protocol::MAX_ATT_PAYLOAD;
 
-/// Chunks queued from BLE to the control loop (it drains them every tick).
+/// Chunks (and link events) queued from BLE to the control loop (drained every tick).
 /// Overflow drops a chunk; the next one shows a counter gap and the decoder
 /// drops the damaged frame rather than acting on it.
 pub const RX_CHUNK_QUEUE: usize = 8;

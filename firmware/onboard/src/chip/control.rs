@@ -26,17 +26,8 @@ pub async fn run(mut watchdog: WatchdogHandle) -> ! {
     // The ceiling is the compiled-in default; the host may only tighten it.
     let mut link = OnboardLink::new(Limits::DEFAULT);
     let mut ticker = Ticker::every(Duration::from_millis(config::TICK_MS));
-    let mut was_connected = false;
     loop {
         let now_ms = Instant::now().as_millis();
-
-        let connected = ble::CONNECTED.load(Ordering::Acquire);
-        if connected != was_connected {
-            // A new or lost link starts a new chunk sequence; a half-received
-            // frame from the old link must never complete with new bytes.
-            link.link_reset();
-            was_connected = connected;
-        }
 
         if config::BATTERY.is_some() {
             let mv = battery::BATTERY_MV.load(Ordering::Relaxed);
@@ -44,9 +35,16 @@ pub async fn run(mut watchdog: WatchdogHandle) -> ! {
                 .set_battery_mv(u16::try_from(mv).ok().filter(|&mv| mv != 0));
         }
 
-        while let Ok(chunk) = ble::RX_CHUNKS.try_receive() {
-            link.receive_chunk(now_ms, &chunk, &mut send);
-            enforce(&link);
+        while let Ok(event) = ble::RX_EVENTS.try_receive() {
+            match event {
+                ble::RxEvent::Chunk(chunk) => {
+                    link.receive_chunk(now_ms, &chunk, &mut send);
+                    enforce(&link);
+                }
+                // A new or lost link starts a new chunk sequence; a half-received
+                // frame from the old link must never complete with new bytes.
+                ble::RxEvent::Connected | ble::RxEvent::Disconnected => link.link_reset(),
+            }
         }
         link.tick(now_ms, &mut send);
         enforce(&link);
