@@ -18,7 +18,7 @@ use embassy_futures::select::{select, select3, Either, Either3};
 use embassy_sync::blocking_mutex::raw::{CriticalSectionRawMutex, NoopRawMutex};
 use embassy_sync::channel::Channel;
 use embassy_sync::signal::Signal;
-use embassy_time::{Duration, Timer};
+use embassy_time::{with_timeout, Duration, Timer};
 use trouble_host::advertise::AdStructure;
 use trouble_host::prelude::*;
 use trouble_host::scan::LeAdvReportsIter;
@@ -175,7 +175,14 @@ async fn session<C: Controller + ControllerCmdSync<LeSetScanParams>>(
             ..Default::default()
         },
     };
-    let conn = central.connect(&config).await?;
+    // Bounded: a robot that vanished between its advertisement and our connect
+    // request must not park the bridge; dropping the future cancels the request.
+    let conn = with_timeout(
+        Duration::from_millis(SCAN_TIMEOUT_MS),
+        central.connect(&config),
+    )
+    .await
+    .map_err(|_| SessionEnd::NotFound)??;
     CONNECTIONS.fetch_add(1, Ordering::Relaxed);
     // Creating the client performs the ATT MTU exchange.
     let client = GattClient::<C, DefaultPacketPool, MAX_SERVICES>::new(stack, &conn).await?;
