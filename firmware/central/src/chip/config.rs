@@ -13,8 +13,9 @@ pub const UART_BAUD: Baudrate = Baudrate::Baud115200;
 
 /// Robot to connect to: by advertised name ...
 pub const ROBOT_NAME: &str = "PATRICK";
-/// ... or, when several robots share a tank, by static random address
-/// (most significant byte last, as printed by nRF Connect reversed). `None` = by name.
+/// ... or, when several robots share a tank, by static random address, least
+/// significant byte first (nRF Connect shows `C5:44:33:22:11:00` for
+/// `Some([0x00, 0x11, 0x22, 0x33, 0x44, 0xC5])`). `None` = by name.
 pub const ROBOT_ADDRESS: Option<[u8; 6]> = None;
 
 /// How long one scan runs before the bridge restarts it.

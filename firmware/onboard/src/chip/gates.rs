@@ -155,6 +155,16 @@ pub const fn port_bits(sma_bits: u32) -> u32 {
     port
 }
 
+// The SMA-mask -> port-mask mapping, checked at compile time.
+const _: () = {
+    assert!(port_bits(0) == 0);
+    assert!(port_bits((1 << SMA_COUNT) - 1) == GATE_PORT_MASK);
+    assert!(port_bits(1 << 0) == 1 << BOARDS[0][0]);
+    assert!(port_bits(1 << 19) == 1 << BOARDS[4][3]);
+    // Bits above SMA 19 never reach a pin.
+    assert!(port_bits(!((1u32 << SMA_COUNT) - 1)) == 0);
+};
+
 /// Drive exactly the SMAs in `sma_bits` on and every other gate off, off first.
 /// Returns `Err(read_back)` if the port output latch does not read back as
 /// commanded; the caller then treats the board as faulted.
