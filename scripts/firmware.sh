@@ -68,7 +68,7 @@ check_gates() {
   "$NM_TOOL" "$elf" >"$nm"
   "$OBJDUMP_TOOL" -d --no-show-raw-insn "$elf" >"$dis"
   local rc=0
-  python3 - "$nm" "$dis" firmware/onboard/src/chip/gates.rs <<'PY' || rc=$?
+  python3 - "$nm" "$dis" "${GATES_RS:-firmware/onboard/src/chip/gates.rs}" <<'PY' || rc=$?
 import re, sys
 nm_path, dis_path, gates_rs = sys.argv[1:4]
 fail = []
@@ -163,6 +163,29 @@ PY
   return $rc
 }
 
+# The check must be able to fail: against a pin table that differs from the one
+# linked into the image (one pin moved), it has to report a failure.
+check_gates_can_fail() {
+  local doctored
+  doctored=$(mktemp)
+  python3 - firmware/onboard/src/chip/gates.rs "$doctored" <<'PY' || { rm -f "$doctored"; return 1; }
+import re, sys
+src = open(sys.argv[1]).read()
+m = re.search(r"(pub const BOARDS[^=]*=\s*\[)(.*?)(\];)", src, re.S)
+pins = [int(x) for x in re.findall(r"\d+", re.sub(r"//[^\n]*", "", m.group(2)))]
+spare = next(p for p in range(32) if p not in pins)
+last = re.search(r"(\d+)(\]\s*,?\s*(//[^\n]*)?\s*)$", m.group(2))
+body = m.group(2)[:last.start(1)] + str(spare) + m.group(2)[last.end(1):]
+open(sys.argv[2], "w").write(src[:m.start(2)] + body + src[m.end(2):])
+PY
+  if GATES_RS="$doctored" check_gates >/dev/null 2>&1; then
+    echo "firmware: gate-order check passed a wrong pin table: the check is broken" >&2
+    rm -f "$doctored"; return 1
+  fi
+  rm -f "$doctored"
+  echo "firmware: gate-order check rejects a mismatched pin table (negative check ok)"
+}
+
 probe_flash() {
   local pkg=$1
   command -v probe-rs >/dev/null 2>&1 || {
@@ -181,6 +204,7 @@ case "$cmd" in
     size_one "$ONBOARD"
     size_one "$CENTRAL"
     check_gates
+    check_gates_can_fail
     ;;
   size)
     size_one "$ONBOARD"
