@@ -186,6 +186,22 @@ PY
   echo "firmware: gate-order check rejects a mismatched pin table (negative check ok)"
 }
 
+# docs/firmware.md's pin map must be the code's table.
+check_docs_pins() {
+  python3 - firmware/onboard/src/chip/gates.rs docs/firmware.md <<'PY'
+import re, sys
+src, doc = (open(p).read() for p in sys.argv[1:3])
+table = re.search(r"pub const BOARDS[^=]*=\s*\[(.*?)\];", src, re.S).group(1)
+code = [[int(x) for x in row.split(",") if x.strip()] for row in re.findall(r"\[([\d,\s]+)\]", table)]
+docs = [[int(p) for p in re.findall(r"P0\.(\d\d)", line)]
+        for line in doc.splitlines() if re.match(r"\|\s*\d\s*\|\s*P0\.", line)]
+if code != docs:
+    print(f"firmware: docs/firmware.md pin map {docs} differs from gates.rs BOARDS {code}", file=sys.stderr)
+    sys.exit(1)
+print("firmware: docs/firmware.md pin map matches gates.rs")
+PY
+}
+
 probe_flash() {
   local pkg=$1
   command -v probe-rs >/dev/null 2>&1 || {
@@ -205,6 +221,7 @@ case "$cmd" in
     size_one "$CENTRAL"
     check_gates
     check_gates_can_fail
+    check_docs_pins
     ;;
   size)
     size_one "$ONBOARD"
