@@ -17,8 +17,30 @@ run: deps
 test: deps-all
 	$(CARGO) fmt --all --check
 	$(CARGO) clippy --workspace --all-targets -- -D warnings
+	$(MAKE) --no-print-directory firmware
+	$(MAKE) --no-print-directory host-test
+	$(MAKE) --no-print-directory qemu-test
+
+host-test:
 	$(CARGO) test --workspace
-	@echo "host tests passed"
+
+## The protocol, onboard and central self-tests on a Cortex-M4 under QEMU.
+qemu-test:
+	scripts/qemu-test.sh
+
+## Both nRF52832 images (thumbv7em-none-eabihf), with their flash and RAM use.
+firmware:
+	scripts/firmware.sh build
+
+## Flash with probe-rs (documented in docs/firmware.md; not run in CI).
+flash-onboard:
+	scripts/firmware.sh flash-onboard
+
+flash-central:
+	scripts/firmware.sh flash-central
+
+bench:
+	$(CARGO) bench
 
 deps:
 	@scripts/install-deps.sh host

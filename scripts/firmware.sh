@@ -24,7 +24,7 @@ build_one() {
   local pkg=$1
   echo "firmware: building $pkg for $TARGET" >&2
   timeout "${FW_BUILD_TIMEOUT:-1500}" scripts/fw-cargo.sh build --locked --"$PROFILE" \
-    -p "$pkg" --bin "$pkg" --target "$TARGET" -Zbuild-std=core
+    -p "$pkg" --bin "$pkg" --features chip --target "$TARGET" -Zbuild-std=core
 }
 
 find_tool() {

@@ -8,7 +8,9 @@ use std::{env, fs, path::PathBuf};
 fn main() {
     println!("cargo:rerun-if-changed=memory.x");
     println!("cargo:rerun-if-changed=build.rs");
-    if env::var("CARGO_CFG_TARGET_OS").as_deref() != Ok("none") {
+    if env::var("CARGO_CFG_TARGET_OS").as_deref() != Ok("none")
+        || env::var_os("CARGO_FEATURE_CHIP").is_none()
+    {
         return;
     }
     let out = PathBuf::from(env::var_os("OUT_DIR").expect("cargo sets OUT_DIR"));
