@@ -14,7 +14,7 @@ for g in "${groups[@]}"; do
     host) apt_pkgs+=(pkg-config clang libclang-dev libopencv-dev) ;;
     firmware) apt_pkgs+=(rustc-web cargo-web rust-web-src lld-22 qemu-system-arm libclang-dev) ;;
     browser) apt_pkgs+=(chromium chromium-driver) ;;
-    python) apt_pkgs+=(python3 python3-pip) ;;
+    python) command -v python3 >/dev/null 2>&1 || apt_pkgs+=(python3 python3-pip) ;;
     *) echo "install-deps: unknown group '$g' (host, firmware, browser, python)" >&2; exit 2 ;;
   esac
 done
