@@ -45,6 +45,16 @@ use crate::geometry::{wrap_angle, Pose2, Rect, Vec2};
 pub const SPRINGS_PER_LIMB: usize = 4;
 pub const SPRINGS: usize = LIMBS * SPRINGS_PER_LIMB;
 
+/// Unit vector of each limb in the body frame: limb `k` at `90 - 72 k` degrees
+/// (cos, sin of 90, 18, -54, -126, -198 degrees).
+const LIMB_DIRS: [Vec2; LIMBS] = [
+    Vec2::new(0.0, 1.0),
+    Vec2::new(0.951_056_516_295_153_6, 0.309_016_994_374_947_45),
+    Vec2::new(0.587_785_252_292_473_2, -0.809_016_994_374_947_5),
+    Vec2::new(-0.587_785_252_292_473, -0.809_016_994_374_947_5),
+    Vec2::new(-0.951_056_516_295_153_5, 0.309_016_994_374_947_3),
+];
+
 const LIFT: usize = 0;
 const PRESS: usize = 1;
 const CCW: usize = 2;
@@ -393,12 +403,14 @@ impl RobotSim {
         } else {
             (1.0, 0.0)
         };
-        let dir = Self::limb_angle_rad(k);
-        let root = Vec2::from_angle(dir) * p.hub_radius_m;
-        let tip_local = Vec2::new(along * reach, side * reach);
+        let u = LIMB_DIRS[k % LIMBS];
+        let (x, y) = (along * reach, side * reach);
         (
-            root + tip_local.rotated(dir),
-            height * p.limb_length_m * along / p.limb_length_m,
+            Vec2::new(
+                u.x * (p.hub_radius_m + x) - u.y * y,
+                u.y * (p.hub_radius_m + x) + u.x * y,
+            ),
+            height * p.limb_length_m,
         )
     }
 
@@ -699,6 +711,14 @@ mod tests {
         eprintln!("after swing {:?}", r.pose());
         run(&mut r, 3.0, 0);
         assert!(r.pose().position.y > 0.7 * d.y, "{:?} vs {d:?}", r.pose());
+    }
+
+    #[test]
+    fn limb_directions_match_the_angles() {
+        for (k, u) in LIMB_DIRS.iter().enumerate() {
+            let v = Vec2::from_angle(RobotSim::limb_angle_rad(k));
+            assert!((*u - v).norm() < 1e-12, "{k}");
+        }
     }
 
     #[test]

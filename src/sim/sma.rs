@@ -206,18 +206,46 @@ impl SmaWire {
             } else {
                 (t_new, t_old)
             };
-            for _ in 0..30 {
-                let mid = 0.5 * (lo + hi);
-                if mid - t_new + k * (xi_at(mid) - xi0) > 0.0 {
-                    hi = mid;
+            // Safeguarded Newton: the residual is smooth inside the ramp and
+            // monotone; fall back to bisection whenever a step leaves the bracket.
+            let slope = |t: f64| {
+                let (a, b) = if heating {
+                    (p.as_c, p.af_c)
                 } else {
-                    lo = mid;
+                    (p.mf_c, p.ms_c)
+                };
+                let on_curve = if heating {
+                    p.xi_heating(t) > xi0
+                } else {
+                    p.xi_cooling(t) < xi0
+                };
+                if on_curve && t > a && t < b {
+                    0.5 * PI / (b - a) * (PI * (t - a) / (b - a)).sin()
+                } else {
+                    0.0
                 }
-                if hi - lo < 1e-5 {
+            };
+            let mut t = t_new;
+            for _ in 0..30 {
+                let r = t - t_new + k * (xi_at(t) - xi0);
+                if r.abs() < 1e-9 {
+                    break;
+                }
+                if r > 0.0 {
+                    hi = t;
+                } else {
+                    lo = t;
+                }
+                let newton = t - r / (1.0 + k * slope(t));
+                t = if newton > lo && newton < hi {
+                    newton
+                } else {
+                    0.5 * (lo + hi)
+                };
+                if hi - lo < 1e-7 {
                     break;
                 }
             }
-            let t = 0.5 * (lo + hi);
             (t, xi_at(t))
         };
         self.temperature_c = t;
