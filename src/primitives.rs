@@ -289,8 +289,10 @@ impl Default for TimingConfig {
 }
 
 /// One command of a schedule: at `t_ms` from the primitive's start, exactly the
-/// SMAs in `mask` on (all others off), each ON bit with lease `lease_ms`.
-/// A command with an empty mask has `lease_ms = 0` and means all off.
+/// SMAs in `mask` on (all others off), each ON bit with lease `lease_ms`; on the
+/// wire, `HostMsg::Actuate { mask, lease_ms }`. A command with an empty mask has
+/// `lease_ms = 0` and is the primitive's planned end (sent as an empty `Actuate`;
+/// `AllOff` is reserved for stops, which the robot reports as a trip).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Command {
     pub t_ms: u32,

@@ -443,3 +443,23 @@ fn the_default_config_loads_with_its_library() {
     let lib = PrimitiveLibrary::load_for(&cfg).expect("library loads");
     assert_eq!(lib.primitives.len(), 5);
 }
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(24))]
+
+    /// Random bytes on the link (after a valid session opened) never decode to a
+    /// command, so the robot never turns anything on and never moves.
+    #[test]
+    fn random_bytes_never_move_the_robot(chunks in proptest::collection::vec(
+        proptest::collection::vec(proptest::prelude::any::<u8>(), 0..64), 1..20)) {
+        let mut s = sim(9);
+        let start = s.true_pose();
+        for c in &chunks {
+            s.send_raw(c);
+            s.idle(50);
+        }
+        s.idle(500);
+        proptest::prop_assert_eq!(s.core().gate_on_ms(), 0);
+        proptest::prop_assert_eq!(s.true_pose(), start);
+    }
+}
