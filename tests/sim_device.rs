@@ -463,3 +463,49 @@ proptest::proptest! {
         proptest::prop_assert_eq!(s.true_pose(), start);
     }
 }
+
+/// The daemon's own code path: tokio-serial opens the pty slave as it would
+/// /dev/ttyACM0.
+#[tokio::test]
+async fn tokio_serial_opens_the_pty() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    use tokio_serial::SerialPortBuilderExt;
+    let dev =
+        SimDevice::spawn_pty(&SimConfig::default(), &TankConfig::default(), 1).expect("pty device");
+    let path = dev
+        .serial_path()
+        .expect("path")
+        .to_string_lossy()
+        .into_owned();
+    let mut port = tokio_serial::new(path, 115_200)
+        .open_native_async()
+        .expect("tokio-serial opens the pty slave");
+    AsyncWriteExt::write_all(
+        &mut port,
+        &encode_vec(&Frame::host(
+            3,
+            HostMsg::Hello {
+                protocol_version: PROTOCOL_VERSION,
+            },
+        )),
+    )
+    .await
+    .expect("write");
+    let mut dec = Decoder::new();
+    let mut buf = [0u8; 256];
+    let ack = tokio::time::timeout(Duration::from_secs(5), async {
+        loop {
+            let n = AsyncReadExt::read(&mut port, &mut buf).await.expect("read");
+            for f in dec.push_vec(&buf[..n]) {
+                if let Message::Robot(RobotMsg::Ack(a)) = f.msg {
+                    if a.seq == 3 {
+                        return a;
+                    }
+                }
+            }
+        }
+    })
+    .await
+    .expect("an answer within 5 s");
+    assert_eq!(ack.result, AckResult::Ok);
+}
