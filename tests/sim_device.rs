@@ -509,3 +509,16 @@ async fn tokio_serial_opens_the_pty() {
     .expect("an answer within 5 s");
     assert_eq!(ack.result, AckResult::Ok);
 }
+
+#[test]
+fn a_cloned_sim_is_an_independent_fork() {
+    let lib = library();
+    let mut a = sim(21);
+    a.run_primitive(&lib.primitives[2]);
+    let mut b = a.clone();
+    let pa = a.run_primitive(&lib.primitives[3]);
+    let pb = b.run_primitive(&lib.primitives[3]);
+    assert_eq!(pa, pb);
+    b.run_primitive(&lib.primitives[0]);
+    assert_ne!(a.true_pose(), b.true_pose());
+}

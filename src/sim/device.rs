@@ -103,7 +103,9 @@ impl Impaired {
     }
 }
 
-/// The simulated robot (onboard logic + physics) in simulated time.
+/// The simulated robot (onboard logic + physics) in simulated time. `Clone`
+/// gives an independent copy (same state, same random stream): a look-ahead.
+#[derive(Clone)]
 pub struct DeviceCore {
     link: OnboardLink,
     robot: RobotSim,

@@ -38,7 +38,10 @@ pub struct PrimitiveOutcome {
     pub trips: Vec<Trip>,
 }
 
-/// Physics + onboard device + an in-process host, in simulated time.
+/// Physics + onboard device + an in-process host, in simulated time. `Clone`
+/// forks the whole simulation (state and random streams): an oracle can try a
+/// primitive on a copy without touching the original.
+#[derive(Clone)]
 pub struct HeadlessSim {
     core: DeviceCore,
     seq: u16,

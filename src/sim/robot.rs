@@ -32,6 +32,18 @@
 //! tip's motion relative to the body). That is Coulomb friction: strongly pressed
 //! tips stick and the body is pushed, lightly touching tips slide. It is solved by
 //! iteratively reweighted least squares (a 3x3 system per iteration).
+//!
+//! # Calibration
+//!
+//! The thermal parameters come from the Flexinol data ([`super::sma`]); the
+//! mechanical ones are plausible values for a 10 cm DragonSkin 10 limb, and two
+//! were tuned so that `brittlestar characterize --repeats 20` gives the paper's
+//! numbers for seeds 1..12 (overall mean 2.2-2.4 cm, 2.52 s, direction within
+//! 10 deg): `sweep_gain_rad` (0.65 rad of in-plane bend at full contraction; it
+//! sets the stride) and `limb_strength_spread` (0.12, clamped to 0.78..1.22,
+//! which sets how much the five primitives differ, the paper's Fig. 4B). The
+//! trial-to-trial spread (~0.45 cm std) comes from the floor's friction
+//! variation, the pack voltage wander and the velocity noise.
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
