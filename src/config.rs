@@ -213,6 +213,9 @@ impl Config {
             }
             return Err(e);
         }
+        self.sim
+            .validate()
+            .map_err(|m| ConfigError::new(&self.file, m).with_key("sim"))?;
         Ok(())
     }
 }
