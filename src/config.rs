@@ -159,6 +159,12 @@ pub struct Config {
     pub vision: VisionConfig,
     #[serde(default)]
     pub camera: CameraConfig,
+    /// Where the motion-primitive library is (`[primitives] include = "..."`).
+    #[serde(default)]
+    pub primitives: crate::primitives::PrimitivesSection,
+    /// The simulator (`[sim]`): robot physics, link impairments, start pose.
+    #[serde(default)]
+    pub sim: crate::sim::SimConfig,
     /// The directory of the file this was loaded from; relative paths inside the
     /// config (includes, state files) resolve against it.
     #[serde(skip)]
@@ -213,6 +219,9 @@ impl Config {
             }
             return Err(e);
         }
+        self.sim
+            .validate()
+            .map_err(|m| ConfigError::new(&self.file, m).with_key("sim"))?;
         Ok(())
     }
 }

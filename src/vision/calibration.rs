@@ -554,37 +554,6 @@ impl Calibrator {
     ) -> Result<Vec<(usize, Vec2)>, CalibrationError> {
         let markers = &self.cfg.markers;
         let world_of = |i: usize| Vec2::new(markers[i].x_m, markers[i].y_m);
-        // With >= 4 unique markers: predict, assign each detection to the nearest marker.
-        if unique.len() >= 4 {
-            let img: Vec<Vec2> = unique.iter().map(|(_, p)| *p).collect();
-            let world: Vec<Vec2> = unique.iter().map(|(i, _)| world_of(*i)).collect();
-            if !is_degenerate(&world) {
-                if let Ok(h) = fit_homography_dlt(&img, &world) {
-                    let mut out = Vec::new();
-                    for (idx, seen) in shared {
-                        let mut taken = vec![false; seen.len()];
-                        for &m in idx {
-                            let best = seen
-                                .iter()
-                                .enumerate()
-                                .filter(|(k, _)| !taken[*k])
-                                .filter_map(|(k, p)| {
-                                    h.apply(*p).map(|q| (k, q.distance(world_of(m))))
-                                })
-                                .min_by(|a, b| a.1.total_cmp(&b.1));
-                            if let Some((k, d)) = best {
-                                // Accept generously; RANSAC judges the fit.
-                                if d < 0.05 {
-                                    taken[k] = true;
-                                    out.push((m, seen[k]));
-                                }
-                            }
-                        }
-                    }
-                    return Ok(out);
-                }
-            }
-        }
         // Otherwise: try every assignment, keep the one with the smallest fit error.
         let mut options: Vec<Vec<Vec<(usize, Vec2)>>> = Vec::new();
         let mut total = 1usize;
@@ -592,13 +561,13 @@ impl Calibrator {
             let mut opts = Vec::new();
             permutations(idx, seen, &mut opts);
             total = total.saturating_mul(opts.len().max(1));
-            if total > 20_000 {
-                return Err(CalibrationError::Ambiguous {
-                    class: markers[idx[0]].class.clone(),
-                    seen: format!("{} detections", seen.len()),
-                });
-            }
             options.push(opts);
+            if total > 20_000 {
+                break;
+            }
+        }
+        if total > 20_000 {
+            return self.assign_by_prediction(unique, shared);
         }
         let mut best: Option<(f64, Vec<(usize, Vec2)>)> = None;
         let mut choice = vec![0usize; options.len()];
@@ -648,6 +617,54 @@ impl Calibrator {
                 k += 1;
             }
         }
+    }
+
+    /// Too many assignments to try: predict where shared markers are from the
+    /// unique ones (>= 4 needed) and take the nearest detection to each.
+    fn assign_by_prediction(
+        &self,
+        unique: &[(usize, Vec2)],
+        shared: &[(Vec<usize>, Vec<Vec2>)],
+    ) -> Result<Vec<(usize, Vec2)>, CalibrationError> {
+        let markers = &self.cfg.markers;
+        let world_of = |i: usize| Vec2::new(markers[i].x_m, markers[i].y_m);
+        if unique.len() >= 4 {
+            let img: Vec<Vec2> = unique.iter().map(|(_, p)| *p).collect();
+            let world: Vec<Vec2> = unique.iter().map(|(i, _)| world_of(*i)).collect();
+            if !is_degenerate(&world) {
+                if let Ok(h) = fit_homography_dlt(&img, &world) {
+                    let mut out = Vec::new();
+                    for (idx, seen) in shared {
+                        let mut taken = vec![false; seen.len()];
+                        for &m in idx {
+                            let best = seen
+                                .iter()
+                                .enumerate()
+                                .filter(|(k, _)| !taken[*k])
+                                .filter_map(|(k, p)| {
+                                    h.apply(*p).map(|q| (k, q.distance(world_of(m))))
+                                })
+                                .min_by(|a, b| a.1.total_cmp(&b.1));
+                            if let Some((k, d)) = best {
+                                // Accept generously; RANSAC judges the fit.
+                                if d < 0.05 {
+                                    taken[k] = true;
+                                    out.push((m, seen[k]));
+                                }
+                            }
+                        }
+                    }
+                    return Ok(out);
+                }
+            }
+        }
+        Err(CalibrationError::Ambiguous {
+            class: markers[shared[0].0[0]].class.clone(),
+            seen: format!(
+                "{} detections; too many to try and fewer than 4 unique markers to predict from",
+                shared.iter().map(|(_, s)| s.len()).sum::<usize>()
+            ),
+        })
     }
 }
 
