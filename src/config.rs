@@ -153,6 +153,12 @@ impl TankConfig {
 pub struct Config {
     #[serde(default)]
     pub tank: TankConfig,
+    /// Host-side safety limits (`src/safety.rs`).
+    #[serde(default)]
+    pub safety: crate::safety::SafetyConfig,
+    /// Planner choice and its limits (`src/planner.rs`).
+    #[serde(default)]
+    pub planner: crate::planner::PlannerConfig,
     /// The directory of the file this was loaded from; relative paths inside the
     /// config (includes, state files) resolve against it.
     #[serde(skip)]
@@ -207,8 +213,32 @@ impl Config {
             }
             return Err(e);
         }
+        section_check(&self.file, text, "safety", self.safety.check())?;
+        section_check(&self.file, text, "planner", self.planner.check())?;
         Ok(())
     }
+}
+
+/// Turns a section's `check()` result (key within the section, message) into a
+/// [`ConfigError`] with the key's line.
+pub fn section_check(
+    file: &Path,
+    text: &str,
+    section: &str,
+    result: Result<(), (&'static str, String)>,
+) -> Result<(), ConfigError> {
+    let Err((key, message)) = result else {
+        return Ok(());
+    };
+    let (table, leaf) = match key.rsplit_once('.') {
+        Some((sub, leaf)) => (format!("{section}.{sub}"), leaf),
+        None => (section.to_string(), key),
+    };
+    let mut e = ConfigError::new(file, message).with_key(format!("{section}.{key}"));
+    if let Some(line) = find_key_line(text, Some(&table), leaf) {
+        e = e.at_line(line);
+    }
+    Err(e)
 }
 
 #[cfg(test)]

@@ -1,0 +1,637 @@
+//! The learned transition model: an online Bayesian estimate of what each primitive
+//! really does, in the body frame of the pose it starts from (displacement and
+//! rotation), with its covariance.
+//!
+//! The model is linear-Gaussian, so the update is an exact Kalman update:
+//! - displacement of primitive `i`: `d_i = s * n_i + e_i`, where `n_i` is the nominal
+//!   displacement (`r`, `phi`), `s` a scale shared by all primitives (the paper's
+//!   `r = 5 cm` is a guess; the real robot makes 2.3 cm) and `e_i` the primitive's own
+//!   deviation (limbs differ). Prior `s ~ N(1, scale_sigma^2)`, `e_i ~ N(0,
+//!   deviation_sigma_m^2 I)`: the nominal model is the prior mean, and one primitive
+//!   measured short makes the unmeasured ones expected shorter too.
+//! - rotation of primitive `i`: `w_i = b + v_i`, a shared drift `b` plus each one's own.
+//! - each measurement (poses before and after, from the camera) sees `d_i` and `w_i`
+//!   with noise `obs_sigma_m` / `obs_rotation_sigma_deg` (camera noise plus the
+//!   primitive's own scatter). A small process noise lets the estimate follow limbs
+//!   that change (fatigue); gross outliers (a collision, a tracker glitch) are gated.
+//!
+//! The estimate persists across runs as JSON, written atomically (temporary file then
+//! rename). This module must not plan; it only predicts.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::{Effect, NominalModel};
+use crate::geometry::Vec2;
+
+/// Prior and noise of the learned model (config `[planner.learned]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LearnedPriors {
+    /// Std of the shared scale on the nominal displacement (1 = nominal).
+    pub scale_sigma: f64,
+    /// Std of each primitive's own deviation from the scaled nominal, per axis.
+    pub deviation_sigma_m: f64,
+    /// Std of the shared rotation drift per primitive.
+    pub rotation_bias_sigma_deg: f64,
+    /// Std of each primitive's own rotation.
+    pub rotation_sigma_deg: f64,
+    /// Measurement noise of one displacement (camera noise and the primitive's scatter).
+    pub obs_sigma_m: f64,
+    /// Measurement noise of one rotation.
+    pub obs_rotation_sigma_deg: f64,
+    /// Added to each primitive's deviation variance per execution (lets it drift).
+    pub process_sigma_m: f64,
+    /// A measured displacement longer than this is not a primitive's doing: ignored.
+    pub outlier_m: f64,
+    /// Planning is optimistic by this many standard deviations along each
+    /// primitive's mean direction (explores primitives it knows little about; the
+    /// optimism fades as the estimate tightens). 0: plan with the plain means.
+    pub optimism_sigmas: f64,
+}
+
+impl Default for LearnedPriors {
+    fn default() -> Self {
+        Self {
+            scale_sigma: 0.5,
+            deviation_sigma_m: 0.015,
+            rotation_bias_sigma_deg: 5.0,
+            rotation_sigma_deg: 5.0,
+            obs_sigma_m: 0.006,
+            obs_rotation_sigma_deg: 2.0,
+            process_sigma_m: 0.0002,
+            outlier_m: 0.15,
+            optimism_sigmas: 1.0,
+        }
+    }
+}
+
+impl LearnedPriors {
+    pub fn check(&self) -> Result<(), (&'static str, String)> {
+        let fields: [(&'static str, f64, bool); 9] = [
+            ("learned.scale_sigma", self.scale_sigma, false),
+            ("learned.deviation_sigma_m", self.deviation_sigma_m, false),
+            (
+                "learned.rotation_bias_sigma_deg",
+                self.rotation_bias_sigma_deg,
+                false,
+            ),
+            ("learned.rotation_sigma_deg", self.rotation_sigma_deg, false),
+            ("learned.obs_sigma_m", self.obs_sigma_m, false),
+            (
+                "learned.obs_rotation_sigma_deg",
+                self.obs_rotation_sigma_deg,
+                false,
+            ),
+            ("learned.process_sigma_m", self.process_sigma_m, true),
+            ("learned.outlier_m", self.outlier_m, false),
+            ("learned.optimism_sigmas", self.optimism_sigmas, true),
+        ];
+        for (key, v, zero_ok) in fields {
+            let ok = v.is_finite() && (v > 0.0 || (zero_ok && v == 0.0));
+            if !ok {
+                return Err((key, format!("must be a positive number, got {v}")));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// One row of an observation matrix: (state index, coefficient) pairs.
+type SparseRow = [(usize, f64); 2];
+
+/// A multivariate Gaussian with dense covariance (small: at most 11 dimensions).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct Gaussian {
+    mean: Vec<f64>,
+    /// Row-major `n x n`.
+    cov: Vec<f64>,
+}
+
+impl Gaussian {
+    fn n(&self) -> usize {
+        self.mean.len()
+    }
+
+    fn diag(mean: Vec<f64>, var: &[f64]) -> Self {
+        let n = mean.len();
+        let mut cov = vec![0.0; n * n];
+        for (i, v) in var.iter().enumerate() {
+            cov[i * n + i] = *v;
+        }
+        Self { mean, cov }
+    }
+
+    /// `H x` for a sparse row `h` (pairs of index and coefficient).
+    fn project(&self, h: &[(usize, f64)]) -> f64 {
+        h.iter().map(|&(j, c)| c * self.mean[j]).sum()
+    }
+
+    /// `P h^T` for a sparse row.
+    fn p_h(&self, h: &[(usize, f64)]) -> Vec<f64> {
+        let n = self.n();
+        (0..n)
+            .map(|i| h.iter().map(|&(j, c)| c * self.cov[i * n + j]).sum())
+            .collect()
+    }
+
+    /// Mean and covariance of `H x` for up to two sparse rows.
+    fn marginal(&self, rows: &[&[(usize, f64)]]) -> (Vec<f64>, Vec<f64>) {
+        let m: Vec<f64> = rows.iter().map(|h| self.project(h)).collect();
+        let k = rows.len();
+        let mut s = vec![0.0; k * k];
+        for (a, ha) in rows.iter().enumerate() {
+            let pha = self.p_h(ha);
+            for (b, hb) in rows.iter().enumerate() {
+                s[a * k + b] = hb.iter().map(|&(j, c)| c * pha[j]).sum();
+            }
+        }
+        (m, s)
+    }
+
+    /// Kalman update with `k` (1 or 2) sparse observation rows, measurement `z`,
+    /// noise variance `r` on each. Returns the squared Mahalanobis distance of the
+    /// innovation; when it exceeds `gate` the update is skipped.
+    fn update(&mut self, rows: &[&[(usize, f64)]], z: &[f64], r: f64, gate: f64) -> Option<f64> {
+        let k = rows.len();
+        let (m, mut s) = self.marginal(rows);
+        for a in 0..k {
+            s[a * k + a] += r;
+        }
+        let inv = invert_small(&s, k)?;
+        let y: Vec<f64> = (0..k).map(|a| z[a] - m[a]).collect();
+        let d2: f64 = (0..k)
+            .map(|a| (0..k).map(|b| y[a] * inv[a * k + b] * y[b]).sum::<f64>())
+            .sum();
+        if !(d2.is_finite() && d2 <= gate) {
+            return None;
+        }
+        let n = self.n();
+        let ph: Vec<Vec<f64>> = rows.iter().map(|h| self.p_h(h)).collect();
+        // K = P H^T S^-1 (n x k)
+        let gain: Vec<Vec<f64>> = (0..n)
+            .map(|i| {
+                (0..k)
+                    .map(|b| (0..k).map(|a| ph[a][i] * inv[a * k + b]).sum())
+                    .collect()
+            })
+            .collect();
+        for (i, g) in gain.iter().enumerate() {
+            self.mean[i] += (0..k).map(|b| g[b] * y[b]).sum::<f64>();
+        }
+        // P <- P - K (H P) ; (H P)[b][j] = ph[b][j] since P is symmetric.
+        for (i, g) in gain.iter().enumerate() {
+            for (j, c) in self.cov[i * n..(i + 1) * n].iter_mut().enumerate() {
+                *c -= (0..k).map(|b| g[b] * ph[b][j]).sum::<f64>();
+            }
+        }
+        // Keep it symmetric against round-off.
+        for i in 0..n {
+            for j in (i + 1)..n {
+                let v = 0.5 * (self.cov[i * n + j] + self.cov[j * n + i]);
+                self.cov[i * n + j] = v;
+                self.cov[j * n + i] = v;
+            }
+        }
+        Some(d2)
+    }
+
+    fn add_variance(&mut self, i: usize, v: f64) {
+        let n = self.n();
+        self.cov[i * n + i] += v;
+    }
+}
+
+fn invert_small(s: &[f64], k: usize) -> Option<Vec<f64>> {
+    match k {
+        1 => (s[0].abs() > 1e-300).then(|| vec![1.0 / s[0]]),
+        2 => {
+            let det = s[0] * s[3] - s[1] * s[2];
+            (det.abs() > 1e-300).then(|| vec![s[3] / det, -s[1] / det, -s[2] / det, s[0] / det])
+        }
+        _ => None,
+    }
+}
+
+/// Squared Mahalanobis gates (chi-square, 99.9 %): 2 and 1 degrees of freedom.
+const GATE_2D: f64 = 13.8;
+const GATE_1D: f64 = 10.8;
+
+/// Errors loading or saving the persisted estimate.
+#[derive(Debug, thiserror::Error)]
+pub enum LearnedError {
+    #[error("{path}: {source}")]
+    Io {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}: not a learned-model file: {source}")]
+    Format {
+        path: String,
+        #[source]
+        source: serde_json::Error,
+    },
+    #[error(
+        "{path}: the estimate was learned for another primitive library ({detail}); \
+         delete the file to start again from the nominal model"
+    )]
+    Mismatch { path: String, detail: String },
+}
+
+const FORMAT_VERSION: u32 = 1;
+
+/// The online estimate of every primitive's effect.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LearnedModel {
+    version: u32,
+    nominal: Vec<NominalModel>,
+    priors: LearnedPriors,
+    /// `[s, e0x, e0y, e1x, e1y, ...]`
+    displacement: Gaussian,
+    /// `[b, v0, v1, ...]` in radians.
+    rotation: Gaussian,
+    /// Accepted measurements per primitive.
+    observations: Vec<u32>,
+    /// Measurements ignored as outliers, per primitive.
+    rejected: Vec<u32>,
+}
+
+impl LearnedModel {
+    /// The prior: the nominal model, with the configured uncertainty.
+    pub fn new(nominal: &[NominalModel], priors: &LearnedPriors) -> Self {
+        let n = nominal.len();
+        let mut dmean = vec![0.0; 1 + 2 * n];
+        dmean[0] = 1.0;
+        let mut dvar = vec![priors.deviation_sigma_m.powi(2); 1 + 2 * n];
+        dvar[0] = priors.scale_sigma.powi(2);
+        let mut rvar = vec![priors.rotation_sigma_deg.to_radians().powi(2); 1 + n];
+        rvar[0] = priors.rotation_bias_sigma_deg.to_radians().powi(2);
+        Self {
+            version: FORMAT_VERSION,
+            nominal: nominal.to_vec(),
+            priors: priors.clone(),
+            displacement: Gaussian::diag(dmean, &dvar),
+            rotation: Gaussian::diag(vec![0.0; 1 + n], &rvar),
+            observations: vec![0; n],
+            rejected: vec![0; n],
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.nominal.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.nominal.is_empty()
+    }
+
+    fn rows(&self, i: usize) -> (SparseRow, SparseRow) {
+        let n = self.nominal[i].effect().displacement_in_body;
+        ([(0, n.x), (1 + 2 * i, 1.0)], [(0, n.y), (2 + 2 * i, 1.0)])
+    }
+
+    /// The mean effect of primitive `i` (`None`: no such primitive).
+    pub fn mean(&self, i: usize) -> Option<Effect> {
+        if i >= self.len() {
+            return None;
+        }
+        let (hx, hy) = self.rows(i);
+        let rot = self.rotation.project(&[(0, 1.0), (1 + i, 1.0)]);
+        Some(Effect {
+            displacement_in_body: Vec2::new(
+                self.displacement.project(&hx),
+                self.displacement.project(&hy),
+            ),
+            rotation_rad: rot,
+        })
+    }
+
+    /// Mean effects of all primitives.
+    pub fn means(&self) -> Vec<Effect> {
+        (0..self.len()).filter_map(|i| self.mean(i)).collect()
+    }
+
+    /// The effects to plan with: each mean displacement lengthened by
+    /// `optimism_sigmas` standard deviations along its own direction.
+    pub fn planning_effects(&self) -> Vec<Effect> {
+        let k = self.priors.optimism_sigmas;
+        (0..self.len())
+            .filter_map(|i| {
+                let mut e = self.mean(i)?;
+                let c = self.displacement_covariance(i)?;
+                let d = e.displacement_in_body;
+                let len = d.norm();
+                if k > 0.0 && len > 1e-9 {
+                    let u = d * (1.0 / len);
+                    let var = u.x * u.x * c[0][0] + 2.0 * u.x * u.y * c[0][1] + u.y * u.y * c[1][1];
+                    e.displacement_in_body = u * (len + k * var.max(0.0).sqrt());
+                }
+                Some(e)
+            })
+            .collect()
+    }
+
+    /// The same means with the prior's uncertainty: the start of a run on a robot
+    /// that may have changed since the estimate was made (the estimate becomes the
+    /// prior mean). Observation counts are kept.
+    pub fn relaxed(&self) -> Self {
+        let fresh = Self::new(&self.nominal, &self.priors);
+        Self {
+            displacement: Gaussian {
+                mean: self.displacement.mean.clone(),
+                cov: fresh.displacement.cov,
+            },
+            rotation: Gaussian {
+                mean: self.rotation.mean.clone(),
+                cov: fresh.rotation.cov,
+            },
+            ..self.clone()
+        }
+    }
+
+    /// Covariance `[[xx, xy], [yx, yy]]` of primitive `i`'s mean displacement (m^2).
+    pub fn displacement_covariance(&self, i: usize) -> Option<[[f64; 2]; 2]> {
+        if i >= self.len() {
+            return None;
+        }
+        let (hx, hy) = self.rows(i);
+        let (_, s) = self.displacement.marginal(&[&hx, &hy]);
+        Some([[s[0], s[1]], [s[2], s[3]]])
+    }
+
+    /// Accepted measurements of primitive `i`.
+    pub fn observations(&self, i: usize) -> u32 {
+        self.observations.get(i).copied().unwrap_or(0)
+    }
+
+    /// Measurements of primitive `i` rejected as outliers.
+    pub fn rejected(&self, i: usize) -> u32 {
+        self.rejected.get(i).copied().unwrap_or(0)
+    }
+
+    /// Bayesian update with one measured effect of primitive `i`. Returns whether it
+    /// was used (false: unknown primitive, non-finite, or an outlier).
+    pub fn observe(&mut self, i: usize, measured: &Effect) -> bool {
+        if i >= self.len() {
+            return false;
+        }
+        let z = measured.displacement_in_body;
+        if !(z.is_finite() && measured.rotation_rad.is_finite()) || z.norm() > self.priors.outlier_m
+        {
+            self.rejected[i] += 1;
+            return false;
+        }
+        let q = self.priors.process_sigma_m.powi(2);
+        self.displacement.add_variance(1 + 2 * i, q);
+        self.displacement.add_variance(2 + 2 * i, q);
+        let (hx, hy) = self.rows(i);
+        let r = self.priors.obs_sigma_m.powi(2);
+        if self
+            .displacement
+            .update(&[&hx, &hy], &[z.x, z.y], r, GATE_2D)
+            .is_none()
+        {
+            self.rejected[i] += 1;
+            return false;
+        }
+        let rr = self.priors.obs_rotation_sigma_deg.to_radians().powi(2);
+        // A rotation outlier alone does not void the displacement.
+        let _ = self.rotation.update(
+            &[&[(0, 1.0), (1 + i, 1.0)]],
+            &[measured.rotation_rad],
+            rr,
+            GATE_1D,
+        );
+        self.observations[i] += 1;
+        true
+    }
+
+    /// Loads a persisted estimate; it must be for the same nominal library.
+    /// The priors in the file are replaced by `priors` for future updates.
+    pub fn load(
+        path: &Path,
+        nominal: &[NominalModel],
+        priors: &LearnedPriors,
+    ) -> Result<Self, LearnedError> {
+        let p = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| LearnedError::Io {
+            path: p.clone(),
+            source,
+        })?;
+        let mut m: LearnedModel =
+            serde_json::from_str(&text).map_err(|source| LearnedError::Format {
+                path: p.clone(),
+                source,
+            })?;
+        let n = m.nominal.len();
+        let shapes_ok = m.version == FORMAT_VERSION
+            && m.displacement.mean.len() == 1 + 2 * n
+            && m.displacement.cov.len() == (1 + 2 * n).pow(2)
+            && m.rotation.mean.len() == 1 + n
+            && m.rotation.cov.len() == (1 + n).pow(2)
+            && m.observations.len() == n
+            && m.rejected.len() == n
+            && m.displacement.mean.iter().all(|v| v.is_finite())
+            && m.displacement.cov.iter().all(|v| v.is_finite());
+        if !shapes_ok {
+            return Err(LearnedError::Mismatch {
+                path: p,
+                detail: format!("format version {} or array sizes are wrong", m.version),
+            });
+        }
+        let same = n == nominal.len()
+            && m.nominal
+                .iter()
+                .zip(nominal)
+                .all(|(a, b)| (a.r_m - b.r_m).abs() < 1e-9 && (a.phi_rad - b.phi_rad).abs() < 1e-9);
+        if !same {
+            return Err(LearnedError::Mismatch {
+                path: p,
+                detail: format!(
+                    "{} primitives in the file, {} in the library, or their nominal r/phi differ",
+                    n,
+                    nominal.len()
+                ),
+            });
+        }
+        m.priors = priors.clone();
+        Ok(m)
+    }
+
+    /// Loads `path` if it exists, else the prior.
+    pub fn load_or_prior(
+        path: &Path,
+        nominal: &[NominalModel],
+        priors: &LearnedPriors,
+    ) -> Result<Self, LearnedError> {
+        if path.exists() {
+            Self::load(path, nominal, priors)
+        } else {
+            Ok(Self::new(nominal, priors))
+        }
+    }
+
+    /// Writes the estimate atomically: a temporary file in the same directory,
+    /// flushed, then renamed over `path`. A crash leaves the old file or the new one.
+    pub fn save(&self, path: &Path) -> Result<(), LearnedError> {
+        use std::io::Write;
+        let p = path.display().to_string();
+        let io = |source| LearnedError::Io {
+            path: p.clone(),
+            source,
+        };
+        let text = serde_json::to_string_pretty(self).map_err(|source| LearnedError::Format {
+            path: p.clone(),
+            source,
+        })?;
+        let mut tmp_name = path.file_name().unwrap_or_default().to_os_string();
+        tmp_name.push(format!(".tmp.{}", std::process::id()));
+        let tmp = path.with_file_name(tmp_name);
+        let mut f = std::fs::File::create(&tmp).map_err(io)?;
+        f.write_all(text.as_bytes()).map_err(io)?;
+        f.sync_all().map_err(io)?;
+        drop(f);
+        std::fs::rename(&tmp, path).map_err(io)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn gauss(rng: &mut ChaCha8Rng) -> f64 {
+        // Box-Muller
+        let u1: f64 = rng.random::<f64>().max(1e-12);
+        let u2: f64 = rng.random();
+        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+    }
+
+    #[test]
+    fn prior_mean_is_the_nominal_model() {
+        let nominal = NominalModel::paper();
+        let m = LearnedModel::new(&nominal, &LearnedPriors::default());
+        for (i, n) in nominal.iter().enumerate() {
+            let e = m.mean(i).unwrap();
+            assert!((e.displacement_in_body - n.effect().displacement_in_body).norm() < 1e-12);
+            assert_eq!(e.rotation_rad, 0.0);
+        }
+    }
+
+    #[test]
+    fn converges_to_the_true_displacement_on_a_synthetic_model() {
+        let nominal = NominalModel::paper();
+        // The "robot": shorter than nominal, each primitive off in its own way.
+        let truth: Vec<Effect> = nominal
+            .iter()
+            .enumerate()
+            .map(|(i, n)| Effect {
+                displacement_in_body: Vec2::from_angle(n.phi_rad + 0.15 * (i as f64 - 2.0))
+                    * (0.018 + 0.003 * i as f64),
+                rotation_rad: (2.0 - i as f64).to_radians(),
+            })
+            .collect();
+        // No process noise: a fixed robot, so the estimate must converge.
+        let priors = LearnedPriors {
+            process_sigma_m: 0.0,
+            ..LearnedPriors::default()
+        };
+        let mut m = LearnedModel::new(&nominal, &priors);
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        for k in 0..400 {
+            let i = k % 5;
+            let t = truth[i];
+            let z = Effect {
+                displacement_in_body: t.displacement_in_body
+                    + Vec2::new(gauss(&mut rng), gauss(&mut rng)) * 0.005,
+                rotation_rad: t.rotation_rad + gauss(&mut rng) * 0.02,
+            };
+            assert!(m.observe(i, &z), "observation {k} rejected");
+        }
+        for (i, t) in truth.iter().enumerate() {
+            let e = m.mean(i).unwrap();
+            let err = (e.displacement_in_body - t.displacement_in_body).norm();
+            assert!(err < 0.0015, "primitive {i}: error {err} m");
+            assert!((e.rotation_rad - t.rotation_rad).abs() < 0.5f64.to_radians());
+            let c = m.displacement_covariance(i).unwrap();
+            assert!(c[0][0].sqrt() < 0.002 && c[1][1].sqrt() < 0.002, "{c:?}");
+            assert_eq!(m.observations(i), 80);
+        }
+    }
+
+    #[test]
+    fn one_short_primitive_makes_the_others_expected_shorter() {
+        let nominal = NominalModel::paper();
+        let mut m = LearnedModel::new(&nominal, &LearnedPriors::default());
+        let z = Effect {
+            displacement_in_body: nominal[0].effect().displacement_in_body * 0.45,
+            rotation_rad: 0.0,
+        };
+        assert!(m.observe(0, &z));
+        let r1 = m.mean(1).unwrap().displacement_in_body.norm();
+        assert!(r1 < 0.04, "unobserved primitive still predicted at {r1} m");
+    }
+
+    #[test]
+    fn outliers_are_ignored() {
+        let nominal = NominalModel::paper();
+        let mut m = LearnedModel::new(&nominal, &LearnedPriors::default());
+        let before = m.clone();
+        let far = Effect {
+            displacement_in_body: Vec2::new(0.4, 0.0),
+            rotation_rad: 0.0,
+        };
+        assert!(!m.observe(0, &far));
+        let nan = Effect {
+            displacement_in_body: Vec2::new(f64::NAN, 0.0),
+            rotation_rad: 0.0,
+        };
+        assert!(!m.observe(0, &nan));
+        assert!(!m.observe(9, &nan));
+        assert_eq!(m.rejected(0), 2);
+        assert_eq!(m.means(), before.means());
+    }
+
+    #[test]
+    fn persists_atomically_and_refuses_another_library() {
+        let dir = std::env::temp_dir().join(format!("bs-learned-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("learned.json");
+        let nominal = NominalModel::paper();
+        let priors = LearnedPriors::default();
+        let mut m = LearnedModel::new(&nominal, &priors);
+        m.observe(
+            2,
+            &Effect {
+                displacement_in_body: Vec2::new(0.01, -0.02),
+                rotation_rad: 0.01,
+            },
+        );
+        m.save(&path).unwrap();
+        let back = LearnedModel::load(&path, &nominal, &priors).unwrap();
+        assert_eq!(back.means(), m.means());
+        assert_eq!(back.observations(2), 1);
+        // No temporary file left behind.
+        let names: Vec<_> = std::fs::read_dir(&dir).unwrap().collect();
+        assert_eq!(names.len(), 1);
+        let other = vec![NominalModel::from_deg(0.05, 0.0); 3];
+        let err = LearnedModel::load(&path, &other, &priors).unwrap_err();
+        assert!(matches!(err, LearnedError::Mismatch { .. }), "{err}");
+        std::fs::write(&path, "{not json").unwrap();
+        assert!(matches!(
+            LearnedModel::load(&path, &nominal, &priors),
+            Err(LearnedError::Format { .. })
+        ));
+        let missing = dir.join("none.json");
+        assert_eq!(
+            LearnedModel::load_or_prior(&missing, &nominal, &priors)
+                .unwrap()
+                .means(),
+            LearnedModel::new(&nominal, &priors).means()
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

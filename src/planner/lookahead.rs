@@ -1,0 +1,375 @@
+//! A short-horizon search over primitive sequences: every sequence of up to `depth`
+//! primitives is predicted with a model's mean effects (displacement in the body
+//! frame *and* rotation, so later steps use the heading the earlier ones leave), and
+//! scored by the number of primitives it is expected to need in all: the steps taken,
+//! plus, where it does not reach the tolerance, an estimate of the steps still to go
+//! (the cheapest non-negative combination of the primitives' displacements that
+//! covers the remaining vector, which in the plane uses at most two of them). Only the
+//! first primitive of the best sequence is executed; the planner replans after every
+//! primitive with the fresh pose.
+//!
+//! The same search drives `learned` (means from [`LearnedModel`], updated after every
+//! primitive) and `oracle` (the true means, fixed). It must not read clocks or do I/O.
+
+use super::{Choice, Effect, LearnedModel, Observation, PlanContext, Planner};
+use crate::geometry::{Pose2, Vec2};
+
+enum Model {
+    Learned(Box<LearnedModel>),
+    Fixed(Vec<Effect>),
+}
+
+/// Lookahead planner over a learned or a fixed model.
+pub struct LookaheadPlanner {
+    name: String,
+    model: Model,
+    depth: usize,
+}
+
+/// Penalty (in primitives) for a sequence that cannot be continued inside the tank.
+const DEAD_END_PENALTY: f64 = 3.0;
+
+impl LookaheadPlanner {
+    /// The `learned` planner, starting from `model` (prior or persisted).
+    pub fn learned(model: LearnedModel, depth: usize) -> Self {
+        Self {
+            name: "learned".into(),
+            model: Model::Learned(Box::new(model)),
+            depth: depth.max(1),
+        }
+    }
+
+    /// A planner over known, fixed effects (`oracle`).
+    pub fn fixed(name: &str, effects: Vec<Effect>, depth: usize) -> Self {
+        Self {
+            name: name.into(),
+            model: Model::Fixed(effects),
+            depth: depth.max(1),
+        }
+    }
+
+    /// The learned estimate, if this planner learns.
+    pub fn learned_model(&self) -> Option<&LearnedModel> {
+        match &self.model {
+            Model::Learned(m) => Some(m),
+            Model::Fixed(_) => None,
+        }
+    }
+
+    fn effects(&self) -> Vec<Effect> {
+        match &self.model {
+            Model::Learned(m) => m.planning_effects(),
+            Model::Fixed(e) => e.clone(),
+        }
+    }
+}
+
+/// Expected number of primitives to cover `remaining` (world frame) with the
+/// primitives' displacements `steps` (world frame, at the current heading), as the
+/// cheapest non-negative combination. Large when no combination points that way.
+pub fn steps_to_cover(remaining: Vec2, steps: &[Vec2]) -> f64 {
+    let len = remaining.norm();
+    if len < 1e-12 {
+        return 0.0;
+    }
+    let mut best = f64::INFINITY;
+    for (i, a) in steps.iter().enumerate() {
+        let an = a.norm();
+        if an < 1e-9 {
+            continue;
+        }
+        // Single primitive, exactly along.
+        if a.cross(remaining).abs() <= 1e-9 * an * len && a.dot(remaining) > 0.0 {
+            best = best.min(len / an);
+        }
+        for b in steps.iter().skip(i + 1) {
+            let det = a.cross(*b);
+            if det.abs() < 1e-12 {
+                continue;
+            }
+            let ka = remaining.cross(*b) / det;
+            let kb = a.cross(remaining) / det;
+            if ka >= 0.0 && kb >= 0.0 {
+                best = best.min(ka + kb);
+            }
+        }
+    }
+    if best.is_finite() {
+        best
+    } else {
+        // Nothing points that way: as if the best primitive made a tenth of its
+        // length of progress.
+        let vmax = steps.iter().map(|s| s.norm()).fold(0.0, f64::max);
+        len / (0.1 * vmax).max(1e-3)
+    }
+}
+
+struct Search<'a> {
+    ctx: &'a PlanContext,
+    effects: &'a [Effect],
+    depth: usize,
+}
+
+impl Search<'_> {
+    /// Estimated total primitives from `pose` (already `taken` steps in).
+    fn leaf_cost(&self, pose: &Pose2, taken: usize) -> f64 {
+        let to_goal = self.ctx.goal_in_world - pose.position;
+        let d = to_goal.norm();
+        let shortened = if d > self.ctx.tolerance_m {
+            to_goal * (1.0 - self.ctx.tolerance_m / d)
+        } else {
+            Vec2::ZERO
+        };
+        let steps: Vec<Vec2> = self
+            .effects
+            .iter()
+            .map(|e| e.displacement_in_body.rotated(pose.theta_rad))
+            .collect();
+        taken as f64 + steps_to_cover(shortened, &steps)
+    }
+
+    /// Best (cost, final distance) below `pose`.
+    fn best(&self, pose: &Pose2, taken: usize) -> (f64, f64) {
+        let dist = pose.position.distance(self.ctx.goal_in_world);
+        if taken > 0 && dist <= self.ctx.tolerance_m {
+            return (taken as f64, dist);
+        }
+        if taken == self.depth {
+            return (self.leaf_cost(pose, taken), dist);
+        }
+        let mut best: Option<(f64, f64)> = None;
+        for e in self.effects {
+            let next = e.apply(pose);
+            if !self.ctx.admissible(pose.position, next.position) {
+                continue;
+            }
+            let c = self.best(&next, taken + 1);
+            if best.is_none_or(|b| better(c, b)) {
+                best = Some(c);
+            }
+        }
+        best.unwrap_or((self.leaf_cost(pose, taken) + DEAD_END_PENALTY, dist))
+    }
+}
+
+fn better(a: (f64, f64), b: (f64, f64)) -> bool {
+    a.0 < b.0 - 1e-9 || ((a.0 - b.0).abs() <= 1e-9 && a.1 < b.1 - 1e-12)
+}
+
+impl Planner for LookaheadPlanner {
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn choose(&mut self, ctx: &PlanContext) -> Option<Choice> {
+        let effects = self.effects();
+        let search = Search {
+            ctx,
+            effects: &effects,
+            depth: self.depth,
+        };
+        let x = ctx.robot_in_world;
+        let mut best: Option<((f64, f64), Choice)> = None;
+        for (i, e) in effects.iter().enumerate() {
+            let next = e.apply(&x);
+            if !ctx.admissible(x.position, next.position) {
+                continue;
+            }
+            let c = search.best(&next, 1);
+            if best.as_ref().is_none_or(|(b, _)| better(c, *b)) {
+                best = Some((
+                    c,
+                    Choice {
+                        primitive: i,
+                        predicted_robot_in_world: next,
+                    },
+                ));
+            }
+        }
+        best.map(|(_, c)| c)
+    }
+
+    fn observe(&mut self, obs: &Observation) {
+        if let Model::Learned(m) = &mut self.model {
+            let measured = Effect::between(&obs.before, &obs.after);
+            if !m.observe(obs.primitive, &measured) {
+                tracing::debug!(
+                    primitive = obs.primitive,
+                    "measured effect ignored as an outlier"
+                );
+            }
+        }
+    }
+
+    fn model(&self) -> Vec<Effect> {
+        match &self.model {
+            Model::Learned(m) => m.means(),
+            Model::Fixed(e) => e.clone(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::Rect;
+    use crate::planner::{Bounds, LearnedPriors, Navigator, Next, NominalModel, PlannerConfig};
+
+    fn floor() -> Rect {
+        Rect {
+            min: Vec2::new(-0.5, -0.3),
+            max: Vec2::new(0.5, 0.3),
+        }
+    }
+
+    fn ctx(robot: Pose2, goal: Vec2) -> PlanContext {
+        PlanContext {
+            robot_in_world: robot,
+            goal_in_world: goal,
+            tolerance_m: 0.03,
+            bounds: Bounds {
+                floor: floor(),
+                margin_m: 0.1,
+            },
+        }
+    }
+
+    #[test]
+    fn steps_to_cover_uses_the_spanning_pair() {
+        let steps = [Vec2::new(0.02, 0.0), Vec2::new(0.0, 0.01)];
+        assert!((steps_to_cover(Vec2::new(0.1, 0.0), &steps) - 5.0).abs() < 1e-9);
+        assert!((steps_to_cover(Vec2::new(0.1, 0.1), &steps) - 15.0).abs() < 1e-9);
+        // Behind both: large.
+        assert!(steps_to_cover(Vec2::new(-0.1, -0.1), &steps) > 50.0);
+    }
+
+    /// A true model where the primitive closest to the goal direction is weak:
+    /// greedy (nominal) keeps using it, the oracle goes with the strong pair.
+    fn lopsided() -> Vec<Effect> {
+        NominalModel::paper()
+            .iter()
+            .enumerate()
+            .map(|(i, n)| Effect {
+                displacement_in_body: Vec2::from_angle(n.phi_rad)
+                    * if i == 0 { 0.006 } else { 0.025 },
+                rotation_rad: 0.0,
+            })
+            .collect()
+    }
+
+    fn run(planner: Box<dyn Planner>, truth: &[Effect], goal: Vec2) -> Option<usize> {
+        let cfg = PlannerConfig::default();
+        let mut nav = Navigator::new(planner, &cfg, floor());
+        let mut pose = Pose2::new(0.0, -0.15, 0.0);
+        for _ in 0..200 {
+            match nav.next(pose, goal) {
+                Next::Execute(c) => {
+                    let after = truth[c.primitive].apply(&pose);
+                    nav.observe(c.primitive, pose, after);
+                    pose = after;
+                }
+                Next::Reached { .. } => return Some(nav.executed()),
+                Next::Stop(_) => return None,
+            }
+        }
+        None
+    }
+
+    #[test]
+    fn oracle_and_learned_beat_greedy_on_a_lopsided_robot() {
+        let truth = lopsided();
+        let goal = Vec2::new(0.0, 0.15);
+        let greedy = run(
+            Box::new(super::super::GreedyPlanner::new(NominalModel::paper())),
+            &truth,
+            goal,
+        )
+        .unwrap();
+        let oracle = run(
+            Box::new(LookaheadPlanner::fixed("oracle", truth.clone(), 3)),
+            &truth,
+            goal,
+        )
+        .unwrap();
+        let learned = run(
+            Box::new(LookaheadPlanner::learned(
+                LearnedModel::new(&NominalModel::paper(), &LearnedPriors::default()),
+                3,
+            )),
+            &truth,
+            goal,
+        )
+        .unwrap();
+        assert!(oracle < greedy, "oracle {oracle} greedy {greedy}");
+        assert!(learned < greedy, "learned {learned} greedy {greedy}");
+        // Learning costs a little exploration, within 15 % of knowing the truth.
+        assert!(
+            learned as f64 <= oracle as f64 * 1.15,
+            "learned {learned} oracle {oracle}"
+        );
+    }
+
+    #[test]
+    fn accounts_for_rotation() {
+        // Primitive 0 turns the body by 30 deg each time; predicting that, the
+        // planner's predicted heading follows.
+        let mut effects = lopsided();
+        effects[0].rotation_rad = 30f64.to_radians();
+        let mut p = LookaheadPlanner::fixed("oracle", effects.clone(), 2);
+        let c = p
+            .choose(&ctx(Pose2::new(0.0, 0.0, 0.0), Vec2::new(0.0, 0.003)))
+            .unwrap();
+        assert_eq!(
+            c.predicted_robot_in_world,
+            effects[c.primitive].apply(&Pose2::new(0.0, 0.0, 0.0))
+        );
+    }
+
+    #[test]
+    fn never_predicts_leaving_the_tank() {
+        let truth = lopsided();
+        let mut p = LookaheadPlanner::fixed("oracle", truth, 3);
+        // Goal outside the allowed area beyond the top wall.
+        let c = ctx(Pose2::new(0.0, 0.19, 0.0), Vec2::new(0.0, 0.29));
+        for _ in 0..10 {
+            if let Some(choice) = p.choose(&c) {
+                assert_eq!(
+                    c.bounds.violation(choice.predicted_robot_in_world.position),
+                    0.0
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn follows_a_moving_goal() {
+        // The goal is re-read before every choice: moving it to the other side
+        // reverses the chosen direction.
+        let truth = lopsided();
+        let cfg = PlannerConfig::default();
+        let mut nav = Navigator::new(
+            Box::new(LookaheadPlanner::fixed("oracle", truth.clone(), 3)),
+            &cfg,
+            floor(),
+        );
+        let mut pose = Pose2::new(0.0, 0.0, 0.0);
+        let mut reached = false;
+        for k in 0..100 {
+            // Goal drifts along x at 5 mm per primitive.
+            let goal = Vec2::new(-0.3 + 0.005 * k as f64, 0.1);
+            match nav.next(pose, goal) {
+                Next::Execute(c) => {
+                    let after = truth[c.primitive].apply(&pose);
+                    nav.observe(c.primitive, pose, after);
+                    pose = after;
+                }
+                Next::Reached { .. } => {
+                    reached = true;
+                    break;
+                }
+                Next::Stop(r) => panic!("stopped: {r}"),
+            }
+        }
+        assert!(reached);
+    }
+}
