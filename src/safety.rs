@@ -447,6 +447,11 @@ impl SafetySupervisor {
         if allowed.is_empty() {
             lease = Duration::ZERO;
         }
+        // The robot gets whole milliseconds: keep the books on exactly what it gets.
+        lease = Duration::from_millis(lease.as_millis() as u64);
+        if lease.is_zero() {
+            allowed = Mask::EMPTY;
+        }
         // Apply to the books.
         let lease_until = now + lease;
         for (i, s) in self.smas.iter_mut().enumerate() {
