@@ -159,6 +159,9 @@ pub struct Config {
     /// Planner choice and its limits (`src/planner.rs`).
     #[serde(default)]
     pub planner: crate::planner::PlannerConfig,
+    /// Where the motion-primitive library is (`[primitives] include = "..."`).
+    #[serde(default)]
+    pub primitives: crate::primitives::PrimitivesSection,
     /// The directory of the file this was loaded from; relative paths inside the
     /// config (includes, state files) resolve against it.
     #[serde(skip)]
