@@ -85,6 +85,9 @@ use toml::Spanned;
 
 use crate::config::{line_of_offset, parse_toml, ConfigError};
 
+pub mod executor;
+pub mod validate;
+
 /// The function of one of a limb's four springs; its value is the spring's index
 /// within the limb in the protocol (`index = limb * 4 + role`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]

@@ -63,7 +63,9 @@ impl Default for SafetyConfig {
             max_on_ms: 2500,
             min_off_ms: 600,
             max_simultaneous: 8,
-            max_lease_ms: 1000,
+            // Renewals every second plus a 200 ms margin fit; a dead host's last
+            // lease runs out within 1.5 s (the robot's own ceiling is 2 s).
+            max_lease_ms: 1500,
             duty_window_ms: 10_000,
             max_duty_percent: 60.0,
             pose_timeout_ms: 1000,
@@ -478,6 +480,33 @@ impl SafetySupervisor {
         }
     }
 
+    /// How long to wait from `now` before starting a primitive that turns on SMA
+    /// `bit` at `offset` after its start, for each `(bit, offset)` in `needs`, so
+    /// that every one has cooled for `min_off_ms` by then (zero: start now).
+    pub fn cooling_wait(&mut self, now: Duration, needs: &[(usize, Duration)]) -> Duration {
+        let now = self.clock(now);
+        self.advance(now);
+        let min_off = dur_ms(self.config.min_off_ms);
+        let mut wait = Duration::ZERO;
+        for &(bit, offset) in needs {
+            let Some(s) = self.smas.get(bit) else {
+                continue;
+            };
+            // Still on (should not be between primitives): counts from its lease end.
+            let off = if s.on_since.is_some() {
+                Some(s.lease_until)
+            } else {
+                s.off_since
+            };
+            if let Some(off) = off {
+                wait = wait.max((off + min_off).saturating_sub(now + offset));
+            }
+        }
+        // Whole milliseconds, rounded up.
+        let ms = wait.as_micros().div_ceil(1000) as u64;
+        Duration::from_millis(ms)
+    }
+
     /// Periodic check (call it at least every 100 ms while anything may be on):
     /// when a fault (stale pose, lost link, e-stop, shutdown) is present and the
     /// books say something is on, returns the all-off to send.
@@ -637,6 +666,9 @@ impl SafetyHandle {
     }
     pub fn status(&self) -> SafetyStatus {
         self.with(|s, now| s.status(now))
+    }
+    pub fn cooling_wait(&self, needs: &[(usize, Duration)]) -> Duration {
+        self.with(|s, now| s.cooling_wait(now, needs))
     }
 }
 
@@ -812,6 +844,18 @@ mod tests {
         let st = s.status(t(5000));
         assert!(st.shutdown);
         assert!(st.trips["estop"] >= 1 && st.trips["shutdown"] >= 1);
+    }
+
+    #[test]
+    fn cooling_wait_covers_min_off() {
+        let mut s = live(SafetyConfig::default()); // 600 ms
+        s.filter(t(0), m(0b11), 500);
+        s.filter(t(400), Mask::EMPTY, 0);
+        // Bit 0 needed at once, bit 1 after 100 ms: off at 400, cool at 1000.
+        let w = s.cooling_wait(t(500), &[(0, t(0)), (1, t(100))]);
+        assert_eq!(w, t(500));
+        assert_eq!(s.cooling_wait(t(1000), &[(0, t(0))]), t(0));
+        assert_eq!(s.cooling_wait(t(500), &[(5, t(0))]), t(0));
     }
 
     #[test]
