@@ -524,6 +524,12 @@ impl SafetySupervisor {
         Some(Decision { trips, ..d })
     }
 
+    /// The fault that keeps everything off at `now`, if any (e-stop, shutdown,
+    /// lost link, stale pose).
+    pub fn active_fault(&self, now: Duration) -> Option<TripReason> {
+        self.fault(now.max(self.last_now))
+    }
+
     /// A fresh pose measurement arrived.
     pub fn pose_seen(&mut self, now: Duration) {
         let now = self.clock(now);
@@ -666,6 +672,9 @@ impl SafetyHandle {
     }
     pub fn status(&self) -> SafetyStatus {
         self.with(|s, now| s.status(now))
+    }
+    pub fn active_fault(&self) -> Option<TripReason> {
+        self.with(|s, now| s.active_fault(now))
     }
     pub fn cooling_wait(&self, needs: &[(usize, Duration)]) -> Duration {
         self.with(|s, now| s.cooling_wait(now, needs))

@@ -236,8 +236,9 @@ impl<S: MaskSink> Executor<S> {
                 }
                 if let Some(d) = self.safety.tick() {
                     report.trips.extend(d.trips.iter().copied());
-                    report.outcome =
-                        RunOutcome::Faulted(fault_of(&d).unwrap_or(TripReason::Shutdown));
+                }
+                if let Some(reason) = self.safety.active_fault() {
+                    report.outcome = RunOutcome::Faulted(reason);
                     return self.finish(report).await;
                 }
             }

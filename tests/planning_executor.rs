@@ -1,0 +1,194 @@
+//! The executor in simulated time (`tokio::time::pause`): it plays the stock
+//! primitives' schedules at their times through the supervisor, waits for springs to
+//! cool between primitives, and ends all-off on completion, cancellation, e-stop,
+//! stale pose and sink failure.
+
+use std::path::Path;
+use std::time::Duration;
+
+use brittlestar::primitives::executor::{Executor, ExecutorConfig, RecordingSink, RunOutcome};
+use brittlestar::primitives::PrimitiveLibrary;
+use brittlestar::safety::{SafetyConfig, SafetyHandle, SafetySupervisor, TripReason};
+use brittlestar_protocol::Mask;
+use tokio_util::sync::CancellationToken;
+
+fn library() -> PrimitiveLibrary {
+    PrimitiveLibrary::load(Path::new("config/primitives.toml")).unwrap()
+}
+
+/// A supervisor fed by a simulated camera and link every 50 ms until `camera` is
+/// cancelled.
+fn live_safety(camera: &CancellationToken) -> SafetyHandle {
+    let safety = SafetyHandle::new(SafetySupervisor::new(SafetyConfig::default()));
+    safety.pose_seen();
+    safety.link_heard();
+    let s = safety.clone();
+    let stop = camera.clone();
+    tokio::spawn(async move {
+        loop {
+            tokio::select! {
+                _ = stop.cancelled() => break,
+                _ = tokio::time::sleep(Duration::from_millis(50)) => {
+                    s.pose_seen();
+                    s.link_heard();
+                }
+            }
+        }
+    });
+    safety
+}
+
+#[tokio::test(start_paused = true)]
+async fn plays_the_schedule_at_its_times_and_ends_all_off() {
+    let lib = library();
+    let camera = CancellationToken::new();
+    let safety = live_safety(&camera);
+    let mut exec = Executor::new(
+        RecordingSink::new(),
+        safety.clone(),
+        ExecutorConfig::default(),
+    );
+    let p = &lib.primitives[0];
+    let report = exec.run(p, &CancellationToken::new()).await;
+    assert_eq!(report.outcome, RunOutcome::Completed);
+    assert!(report.trips.is_empty(), "{:?}", report.trips);
+    assert!(report.all_off_acked);
+    let schedule = p.schedule();
+    let sent = &exec.sink().sent;
+    // Every command at its planned time (paused clock: exact), then the closing all-off.
+    assert_eq!(sent.len(), schedule.len() + 1);
+    for (cmd, (at, mask, lease)) in schedule.iter().zip(sent) {
+        assert_eq!(at.as_millis() as u32, cmd.t_ms);
+        assert_eq!(*mask, cmd.mask);
+        assert!(*lease <= cmd.lease_ms);
+    }
+    assert_eq!(sent.last().unwrap().1, Mask::EMPTY);
+    assert_eq!(report.ended_ms - report.started_ms, p.active_ms() as u64);
+    assert_eq!(
+        report.acked_masks(),
+        schedule.iter().map(|c| c.mask).collect::<Vec<_>>()
+    );
+    assert_eq!(safety.status().on_mask, Mask::EMPTY);
+    camera.cancel();
+}
+
+#[tokio::test(start_paused = true)]
+async fn waits_for_springs_to_cool_between_primitives() {
+    let lib = library();
+    let camera = CancellationToken::new();
+    let safety = live_safety(&camera);
+    let mut exec = Executor::new(RecordingSink::new(), safety, ExecutorConfig::default());
+    // lead2 ends with limb1.ccw sweeping back; lead0 starts with it sweeping fore.
+    let first = exec
+        .run(&lib.primitives[2], &CancellationToken::new())
+        .await;
+    assert_eq!(first.outcome, RunOutcome::Completed);
+    let second = exec
+        .run(&lib.primitives[0], &CancellationToken::new())
+        .await;
+    assert_eq!(second.outcome, RunOutcome::Completed);
+    assert!(second.cooling_wait_ms > 0, "{second:?}");
+    assert!(second.trips.is_empty(), "clipped: {:?}", second.trips);
+    camera.cancel();
+}
+
+#[tokio::test(start_paused = true)]
+async fn cancellation_stops_at_once_with_all_off() {
+    let lib = library();
+    let camera = CancellationToken::new();
+    let safety = live_safety(&camera);
+    let mut exec = Executor::new(
+        RecordingSink::new(),
+        safety.clone(),
+        ExecutorConfig::default(),
+    );
+    let cancel = CancellationToken::new();
+    let c = cancel.clone();
+    tokio::spawn(async move {
+        tokio::time::sleep(Duration::from_millis(1000)).await;
+        c.cancel();
+    });
+    let report = exec.run(&lib.primitives[0], &cancel).await;
+    assert_eq!(report.outcome, RunOutcome::Cancelled);
+    let (at, mask, _) = *exec.sink().sent.last().unwrap();
+    assert_eq!(mask, Mask::EMPTY);
+    assert_eq!(at, Duration::from_millis(1000));
+    assert_eq!(safety.status().on_mask, Mask::EMPTY);
+    camera.cancel();
+}
+
+#[tokio::test(start_paused = true)]
+async fn estop_ends_the_run_within_one_tick() {
+    let lib = library();
+    let camera = CancellationToken::new();
+    let safety = live_safety(&camera);
+    let s = safety.clone();
+    tokio::spawn(async move {
+        tokio::time::sleep(Duration::from_millis(1234)).await;
+        s.estop();
+    });
+    let mut exec = Executor::new(
+        RecordingSink::new(),
+        safety.clone(),
+        ExecutorConfig::default(),
+    );
+    let report = exec
+        .run(&lib.primitives[1], &CancellationToken::new())
+        .await;
+    assert_eq!(report.outcome, RunOutcome::Faulted(TripReason::EStop));
+    let (at, mask, _) = *exec.sink().sent.last().unwrap();
+    assert_eq!(mask, Mask::EMPTY);
+    assert!(at <= Duration::from_millis(1234 + 50), "{at:?}");
+    // Latched: the next run does not turn anything on until resume.
+    let again = exec
+        .run(&lib.primitives[1], &CancellationToken::new())
+        .await;
+    assert_eq!(again.outcome, RunOutcome::Faulted(TripReason::EStop));
+    assert!(safety.resume());
+    camera.cancel();
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_stale_pose_cuts_off_within_timeout_plus_a_tick() {
+    let lib = library();
+    let camera = CancellationToken::new();
+    let safety = live_safety(&camera);
+    let c = camera.clone();
+    tokio::spawn(async move {
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        c.cancel(); // the camera stops (and with it the link keep-alive)
+    });
+    let mut exec = Executor::new(RecordingSink::new(), safety, ExecutorConfig::default());
+    let report = exec
+        .run(&lib.primitives[3], &CancellationToken::new())
+        .await;
+    assert!(
+        matches!(report.outcome, RunOutcome::Faulted(_)),
+        "{:?}",
+        report.outcome
+    );
+    let (at, mask, _) = *exec.sink().sent.last().unwrap();
+    assert_eq!(mask, Mask::EMPTY);
+    // Last pose at 300 ms, timeout 1000 ms, one 50 ms tick.
+    assert!(at <= Duration::from_millis(300 + 1000 + 50), "{at:?}");
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_failing_sink_ends_the_run() {
+    let lib = library();
+    let camera = CancellationToken::new();
+    let safety = live_safety(&camera);
+    let mut sink = RecordingSink::new();
+    sink.fail_after = Some(2);
+    let mut exec = Executor::new(sink, safety, ExecutorConfig::default());
+    let report = exec
+        .run(&lib.primitives[4], &CancellationToken::new())
+        .await;
+    assert!(
+        matches!(report.outcome, RunOutcome::SinkFailed(_)),
+        "{:?}",
+        report.outcome
+    );
+    assert!(!report.all_off_acked);
+    camera.cancel();
+}
