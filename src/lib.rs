@@ -23,4 +23,5 @@ pub mod planner;
 pub mod primitives;
 pub mod safety;
 pub mod sim;
+pub mod sim_bench;
 pub mod vision;

@@ -23,6 +23,30 @@ enum Command {
         /// The configuration file.
         file: std::path::PathBuf,
     },
+    /// Compare planners over seeded episodes in the headless simulator.
+    SimBench {
+        /// The configuration file.
+        #[arg(long, default_value = "config/sim.toml")]
+        config: std::path::PathBuf,
+        /// Episodes per planner.
+        #[arg(long, default_value_t = 200)]
+        episodes: usize,
+        /// Seed of the episodes (start, goal, limb strengths, camera noise).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Comma-separated planners: greedy, learned, oracle.
+        #[arg(long, default_value = "greedy,learned,oracle", value_delimiter = ',')]
+        planner: Vec<brittlestar::planner::PlannerKind>,
+        /// Start every learned episode from the nominal prior (no carry-over).
+        #[arg(long)]
+        learned_fresh: bool,
+        /// Load the learned estimate from this file if it exists; save it after.
+        #[arg(long)]
+        learned_state: Option<std::path::PathBuf>,
+        /// Print one JSON object instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
     /// Run each primitive N times from rest on the headless simulator and report
     /// displacement, direction error, rotation and duration (the paper's Fig. 4B).
     Characterize {
@@ -75,6 +99,31 @@ fn main() -> ExitCode {
                 ExitCode::from(2)
             }
         },
+        Some(Command::SimBench {
+            config,
+            episodes,
+            seed,
+            planner,
+            learned_fresh,
+            learned_state,
+            json,
+        }) => {
+            let opts = brittlestar::sim_bench::BenchOptions {
+                episodes,
+                seed,
+                planners: planner,
+                learned_fresh,
+                learned_state,
+                ..Default::default()
+            };
+            match sim_bench(&config, &opts, json) {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("brittlestar sim-bench: {e:#}");
+                    ExitCode::from(2)
+                }
+            }
+        }
         None => {
             eprintln!(
                 "brittlestar: the daemon (`brittlestar run`) is not built yet; see the open issues"
@@ -82,6 +131,22 @@ fn main() -> ExitCode {
             ExitCode::from(2)
         }
     }
+}
+
+fn sim_bench(
+    config: &std::path::Path,
+    opts: &brittlestar::sim_bench::BenchOptions,
+    json: bool,
+) -> anyhow::Result<()> {
+    let cfg = brittlestar::config::Config::load(config)?;
+    let lib = brittlestar::primitives::validate::load_checked(&cfg)?;
+    let report = brittlestar::sim_bench::run(&cfg, &lib, opts)?;
+    if json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        print!("{}", brittlestar::sim_bench::render_table(&report));
+    }
+    Ok(())
 }
 
 fn characterize(

@@ -265,6 +265,11 @@ pub trait Planner: Send {
     /// The planner's current mean effect of each primitive (for recording
     /// predicted against measured displacement).
     fn model(&self) -> Vec<Effect>;
+
+    /// The learned estimate, for planners that learn (to persist it).
+    fn learned_model(&self) -> Option<&LearnedModel> {
+        None
+    }
 }
 
 /// Why an attempt ended without reaching the goal.

@@ -48,14 +48,6 @@ impl LookaheadPlanner {
         }
     }
 
-    /// The learned estimate, if this planner learns.
-    pub fn learned_model(&self) -> Option<&LearnedModel> {
-        match &self.model {
-            Model::Learned(m) => Some(m),
-            Model::Fixed(_) => None,
-        }
-    }
-
     fn effects(&self) -> Vec<Effect> {
         match &self.model {
             Model::Learned(m) => m.planning_effects(),
@@ -198,6 +190,13 @@ impl Planner for LookaheadPlanner {
                     "measured effect ignored as an outlier"
                 );
             }
+        }
+    }
+
+    fn learned_model(&self) -> Option<&LearnedModel> {
+        match &self.model {
+            Model::Learned(m) => Some(m),
+            Model::Fixed(_) => None,
         }
     }
 

@@ -1,0 +1,558 @@
+//! `brittlestar sim-bench`: the planners compared over seeded episodes in the fast
+//! headless simulator ([`crate::sim::headless::HeadlessSim`]: physics and the real
+//! onboard firmware logic in simulated time).
+//!
+//! Each episode is one robot (limb strengths freshly drawn from the episode's seed),
+//! a random start pose and a goal 30 to 60 cm away inside the tank (minus the
+//! planner's wall margin); every planner gets the same episodes. Poses reach the
+//! planner through a camera model (Gaussian noise, `camera_sigma_m` on each axis and
+//! `camera_sigma_deg` on the heading), never as truth; path length is measured on
+//! the true poses. Between primitives the bench waits for the springs to cool the
+//! way the daemon's executor does (host [`SafetySupervisor`] in the loop), and that
+//! wait counts in the time to goal.
+//!
+//! Learning across episodes (`learned`): the estimate carries from one episode to
+//! the next, as a lab's persisted file does between runs, but every episode starts
+//! from it *relaxed* to the prior's uncertainty ([`LearnedModel::relaxed`]): the
+//! limbs were redrawn, so what carries over is the population's scale and bias,
+//! not the last robot's quirks. `--learned-fresh` starts every episode from the
+//! nominal prior instead.
+//!
+//! `oracle` knows each primitive's true mean effect on that episode's robot,
+//! measured by running every primitive `oracle_repeats` times from rest on a clone
+//! of it (same seed), with true poses.
+//!
+//! This module must not touch the link or real hardware.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::config::Config;
+use crate::geometry::{wrap_angle, Pose2, Vec2};
+use crate::planner::{
+    self, Effect, LearnedModel, Navigator, Next, NominalModel, PlannerKind, StopReason,
+};
+use crate::primitives::{Primitive, PrimitiveLibrary};
+use crate::safety::SafetySupervisor;
+use crate::sim::headless::HeadlessSim;
+
+/// Bench settings.
+#[derive(Debug, Clone)]
+pub struct BenchOptions {
+    pub episodes: usize,
+    pub seed: u64,
+    pub planners: Vec<PlannerKind>,
+    pub camera_sigma_m: f64,
+    pub camera_sigma_deg: f64,
+    pub goal_min_m: f64,
+    pub goal_max_m: f64,
+    pub oracle_repeats: usize,
+    /// Start every learned episode from the nominal prior.
+    pub learned_fresh: bool,
+    /// Load the learned estimate from here (if it exists) and save it at the end.
+    pub learned_state: Option<PathBuf>,
+}
+
+impl Default for BenchOptions {
+    fn default() -> Self {
+        Self {
+            episodes: 200,
+            seed: 1,
+            planners: vec![
+                PlannerKind::Greedy,
+                PlannerKind::Learned,
+                PlannerKind::Oracle,
+            ],
+            camera_sigma_m: 0.003,
+            camera_sigma_deg: 1.0,
+            goal_min_m: 0.30,
+            goal_max_m: 0.60,
+            oracle_repeats: 5,
+            learned_fresh: false,
+            learned_state: None,
+        }
+    }
+}
+
+/// Why the bench could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    #[error("simulator: {0}")]
+    Sim(String),
+    #[error("{0}")]
+    Setup(String),
+}
+
+/// One episode's setup.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Episode {
+    pub index: usize,
+    pub sim_seed: u64,
+    pub start: Pose2,
+    pub goal: Vec2,
+}
+
+/// What one planner did in one episode.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EpisodeResult {
+    pub episode: usize,
+    pub success: bool,
+    pub primitives: usize,
+    pub time_s: f64,
+    /// True path length and straight start-goal distance.
+    pub path_m: f64,
+    pub straight_m: f64,
+    /// Fraction of primitives after which the true distance to the goal fell.
+    pub monotonic_fraction: f64,
+    pub stop: Option<StopReason>,
+    /// Host-side clips (should be 0: the executor waits for cooling).
+    pub safety_clips: u64,
+    /// SMAs the robot refused over the episode (cooling, too many).
+    pub robot_refusals: u32,
+}
+
+/// Per-planner summary (the JSON fields of the issue, plus a few diagnostics).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PlannerSummary {
+    pub success_rate: f64,
+    pub median_primitives: f64,
+    pub p90_primitives: f64,
+    pub median_time_s: f64,
+    pub path_efficiency: f64,
+    pub mean_step_m: f64,
+    pub monotonic_fraction: f64,
+    pub safety_clips: u64,
+    pub robot_refusals: u64,
+}
+
+/// The whole bench.
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchReport {
+    pub episodes: usize,
+    pub seed: u64,
+    pub planners: std::collections::BTreeMap<String, PlannerSummary>,
+    pub ratios: std::collections::BTreeMap<String, f64>,
+    #[serde(skip)]
+    pub results: std::collections::BTreeMap<String, Vec<EpisodeResult>>,
+    pub wall_s: f64,
+}
+
+fn gauss(rng: &mut ChaCha8Rng) -> f64 {
+    let u1: f64 = rng.random::<f64>().max(1e-12);
+    let u2: f64 = rng.random();
+    (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+}
+
+/// The episodes for `seed`: identical for every planner.
+pub fn episodes(config: &Config, opts: &BenchOptions) -> Result<Vec<Episode>, BenchError> {
+    let floor = config.tank.floor();
+    let m = config.planner.tank_margin_m + 0.01;
+    let (lo, hi) = (floor.min + Vec2::new(m, m), floor.max - Vec2::new(m, m));
+    if hi.x <= lo.x || hi.y <= lo.y {
+        return Err(BenchError::Setup(
+            "the tank minus planner.tank_margin_m leaves no room".into(),
+        ));
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+    let mut out = Vec::with_capacity(opts.episodes);
+    for index in 0..opts.episodes {
+        let sim_seed: u64 = rng.random();
+        let mut found = None;
+        for _ in 0..10_000 {
+            let start = Vec2::new(
+                lo.x + (hi.x - lo.x) * rng.random::<f64>(),
+                lo.y + (hi.y - lo.y) * rng.random::<f64>(),
+            );
+            let d = opts.goal_min_m + (opts.goal_max_m - opts.goal_min_m) * rng.random::<f64>();
+            let a = (2.0 * rng.random::<f64>() - 1.0) * std::f64::consts::PI;
+            let goal = start + Vec2::from_angle(a) * d;
+            if goal.x >= lo.x && goal.x <= hi.x && goal.y >= lo.y && goal.y <= hi.y {
+                let theta = wrap_angle((2.0 * rng.random::<f64>() - 1.0) * std::f64::consts::PI);
+                found = Some(Episode {
+                    index,
+                    sim_seed,
+                    start: Pose2 {
+                        position: start,
+                        theta_rad: theta,
+                    },
+                    goal,
+                });
+                break;
+            }
+        }
+        out.push(found.ok_or_else(|| {
+            BenchError::Setup(format!(
+                "no start/goal pair {}..{} m apart fits the tank",
+                opts.goal_min_m, opts.goal_max_m
+            ))
+        })?);
+    }
+    Ok(out)
+}
+
+/// The simulated robot with the host-side cooling rule of the daemon's executor.
+struct Rig {
+    sim: HeadlessSim,
+    safety: SafetySupervisor,
+    clips: u64,
+}
+
+impl Rig {
+    fn new(config: &Config, seed: u64) -> Result<Self, BenchError> {
+        let sim = HeadlessSim::new(&config.sim, &config.tank, seed)
+            .map_err(|e| BenchError::Sim(e.to_string()))?;
+        Ok(Self {
+            sim,
+            safety: SafetySupervisor::new(config.safety.clone()),
+            clips: 0,
+        })
+    }
+
+    fn now(&self) -> Duration {
+        Duration::from_secs_f64(self.sim.now_s())
+    }
+
+    /// Cooling wait, then the primitive; the host supervisor sees every command
+    /// (so a clip would be counted). Returns the outcome and the wall time it took
+    /// including the wait (s).
+    fn run(&mut self, p: &Primitive) -> (crate::sim::headless::PrimitiveOutcome, f64) {
+        let t_before = self.sim.now_s();
+        let needs: Vec<(usize, Duration)> = first_on(p);
+        let now = self.now();
+        self.safety.pose_seen(now);
+        self.safety.link_heard(now);
+        let wait = self.safety.cooling_wait(now, &needs);
+        if !wait.is_zero() {
+            self.sim.idle(wait.as_millis() as u64);
+        }
+        let t0 = self.now();
+        for cmd in p.schedule() {
+            let t = t0 + Duration::from_millis(cmd.t_ms as u64);
+            self.safety.pose_seen(t);
+            self.safety.link_heard(t);
+            let d = self.safety.filter(t, cmd.mask, cmd.lease_ms);
+            if !d.clipped.is_empty() {
+                self.clips += 1;
+            }
+        }
+        let outcome = self.sim.run_primitive(p);
+        (outcome, self.sim.now_s() - t_before)
+    }
+}
+
+fn first_on(p: &Primitive) -> Vec<(usize, Duration)> {
+    let mut first: Vec<Option<u32>> = vec![None; brittlestar_protocol::SMA_COUNT];
+    for run in p.on_runs() {
+        let i = run.actuator.index();
+        if first[i].is_none_or(|t| run.start_ms < t) {
+            first[i] = Some(run.start_ms);
+        }
+    }
+    first
+        .iter()
+        .enumerate()
+        .filter_map(|(i, t)| t.map(|t| (i, Duration::from_millis(t as u64))))
+        .collect()
+}
+
+/// The library's nominal models for the planners.
+pub fn nominal_models(library: &PrimitiveLibrary) -> Vec<NominalModel> {
+    library
+        .primitives
+        .iter()
+        .map(|p| NominalModel::from_deg(p.nominal.r_m, p.nominal.phi_deg))
+        .collect()
+}
+
+/// The true mean effect of each primitive on the robot of `seed`, as it acts in
+/// operation: a clone of the robot plays every primitive `repeats` times, back to
+/// back in a shuffled order (each one preceded by others, as during an episode),
+/// from the tank centre (re-placed there whenever it nears a wall), measured with
+/// true poses.
+pub fn measure_true_effects(
+    config: &Config,
+    library: &PrimitiveLibrary,
+    seed: u64,
+    repeats: usize,
+) -> Result<Vec<Effect>, BenchError> {
+    let mut rig = Rig::new(config, seed)?;
+    let floor = config.tank.floor();
+    let centre = floor.min + (floor.max - floor.min) * 0.5;
+    let n = library.primitives.len();
+    let mut order: Vec<usize> = (0..repeats.max(1)).flat_map(|_| 0..n).collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x0a11_ce);
+    for i in (1..order.len()).rev() {
+        let j = (rng.random::<u64>() % (i as u64 + 1)) as usize;
+        order.swap(i, j);
+    }
+    rig.sim.set_pose(Pose2 {
+        position: centre,
+        theta_rad: 0.0,
+    });
+    let mut sums = vec![(Vec2::ZERO, 0.0, 0usize); n];
+    for &i in &order {
+        if !floor.contains_with_margin(rig.sim.true_pose().position, config.planner.tank_margin_m) {
+            rig.sim.set_pose(Pose2 {
+                position: centre,
+                theta_rad: rig.sim.true_pose().theta_rad,
+            });
+        }
+        let (o, _) = rig.run(&library.primitives[i]);
+        let e = Effect::between(&o.start, &o.end);
+        sums[i].0 = sums[i].0 + e.displacement_in_body;
+        sums[i].1 += e.rotation_rad;
+        sums[i].2 += 1;
+    }
+    Ok(sums
+        .into_iter()
+        .map(|(d, r, k)| {
+            let k = k.max(1) as f64;
+            Effect {
+                displacement_in_body: d * (1.0 / k),
+                rotation_rad: r / k,
+            }
+        })
+        .collect())
+}
+
+struct Camera {
+    rng: ChaCha8Rng,
+    sigma_m: f64,
+    sigma_rad: f64,
+}
+
+impl Camera {
+    fn measure(&mut self, truth: Pose2) -> Pose2 {
+        Pose2 {
+            position: truth.position
+                + Vec2::new(gauss(&mut self.rng), gauss(&mut self.rng)) * self.sigma_m,
+            theta_rad: wrap_angle(truth.theta_rad + gauss(&mut self.rng) * self.sigma_rad),
+        }
+    }
+}
+
+/// Runs one planner on one episode; returns the result and the planner (with
+/// whatever it learned).
+fn run_episode(
+    config: &Config,
+    library: &PrimitiveLibrary,
+    opts: &BenchOptions,
+    ep: &Episode,
+    planner: Box<dyn planner::Planner>,
+) -> Result<(EpisodeResult, Box<dyn planner::Planner>), BenchError> {
+    let mut rig = Rig::new(config, ep.sim_seed)?;
+    rig.sim.set_pose(ep.start);
+    let mut camera = Camera {
+        rng: ChaCha8Rng::seed_from_u64(ep.sim_seed ^ 0x00ca_3e7a),
+        sigma_m: opts.camera_sigma_m,
+        sigma_rad: opts.camera_sigma_deg.to_radians(),
+    };
+    let mut nav = Navigator::new(planner, &config.planner, config.tank.floor());
+    let mut truth = rig.sim.true_pose();
+    let mut measured = camera.measure(truth);
+    let mut time_s = 0.0;
+    let mut path_m = 0.0;
+    let mut falls = 0usize;
+    let mut refusals = 0u32;
+    let (success, stop) = loop {
+        match nav.next(measured, ep.goal) {
+            Next::Reached { .. } => break (true, None),
+            Next::Stop(r) => break (false, Some(r)),
+            Next::Execute(choice) => {
+                let Some(p) = library.primitives.get(choice.primitive) else {
+                    return Err(BenchError::Setup(format!(
+                        "planner chose primitive {} of {}",
+                        choice.primitive,
+                        library.primitives.len()
+                    )));
+                };
+                let (outcome, dt) = rig.run(p);
+                refusals += outcome.refused.count();
+                time_s += dt;
+                let after = outcome.end;
+                path_m += after.position.distance(truth.position);
+                if after.position.distance(ep.goal) < truth.position.distance(ep.goal) {
+                    falls += 1;
+                }
+                truth = after;
+                let measured_after = camera.measure(truth);
+                nav.observe(choice.primitive, measured, measured_after);
+                measured = measured_after;
+            }
+        }
+    };
+    let n = nav.executed();
+    Ok((
+        EpisodeResult {
+            episode: ep.index,
+            success,
+            primitives: n,
+            time_s,
+            path_m,
+            straight_m: ep.start.position.distance(ep.goal),
+            monotonic_fraction: if n == 0 { 1.0 } else { falls as f64 / n as f64 },
+            stop,
+            safety_clips: rig.clips,
+            robot_refusals: refusals,
+        },
+        nav.into_planner(),
+    ))
+}
+
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let pos = q * (sorted.len() - 1) as f64;
+    let lo = pos.floor() as usize;
+    let hi = pos.ceil() as usize;
+    sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
+}
+
+fn median_of(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    quantile(&v, 0.5)
+}
+
+fn summarise(results: &[EpisodeResult]) -> PlannerSummary {
+    let ok: Vec<&EpisodeResult> = results.iter().filter(|r| r.success).collect();
+    let mut prims: Vec<f64> = ok.iter().map(|r| r.primitives as f64).collect();
+    prims.sort_by(|a, b| a.total_cmp(b));
+    let total_prims: usize = results.iter().map(|r| r.primitives).sum();
+    let total_path: f64 = results.iter().map(|r| r.path_m).sum();
+    PlannerSummary {
+        success_rate: ok.len() as f64 / results.len().max(1) as f64,
+        median_primitives: quantile(&prims, 0.5),
+        p90_primitives: quantile(&prims, 0.9),
+        median_time_s: median_of(ok.iter().map(|r| r.time_s).collect()),
+        path_efficiency: median_of(
+            ok.iter()
+                .filter(|r| r.path_m > 0.0)
+                .map(|r| r.straight_m / r.path_m)
+                .collect(),
+        ),
+        mean_step_m: total_path / total_prims.max(1) as f64,
+        monotonic_fraction: median_of(results.iter().map(|r| r.monotonic_fraction).collect()),
+        safety_clips: results.iter().map(|r| r.safety_clips).sum(),
+        robot_refusals: results.iter().map(|r| r.robot_refusals as u64).sum(),
+    }
+}
+
+/// Median primitives of `a` over median of `b`, over the episodes both reached.
+fn ratio(a: &[EpisodeResult], b: &[EpisodeResult]) -> f64 {
+    let pairs: Vec<(f64, f64)> = a
+        .iter()
+        .zip(b)
+        .filter(|(x, y)| x.success && y.success)
+        .map(|(x, y)| (x.primitives as f64, y.primitives as f64))
+        .collect();
+    let ma = median_of(pairs.iter().map(|p| p.0).collect());
+    let mb = median_of(pairs.iter().map(|p| p.1).collect());
+    ma / mb
+}
+
+/// Runs the bench.
+pub fn run(
+    config: &Config,
+    library: &PrimitiveLibrary,
+    opts: &BenchOptions,
+) -> Result<BenchReport, BenchError> {
+    let started = std::time::Instant::now();
+    let eps = episodes(config, opts)?;
+    let nominal = nominal_models(library);
+    let mut results = std::collections::BTreeMap::new();
+    for &kind in &opts.planners {
+        let mut rs = Vec::with_capacity(eps.len());
+        let mut carried: Option<LearnedModel> = match (&opts.learned_state, kind) {
+            (Some(path), PlannerKind::Learned) => Some(
+                LearnedModel::load_or_prior(path, &nominal, &config.planner.learned)
+                    .map_err(|e| BenchError::Setup(e.to_string()))?,
+            ),
+            _ => None,
+        };
+        for ep in &eps {
+            let truth = match kind {
+                PlannerKind::Oracle => Some(measure_true_effects(
+                    config,
+                    library,
+                    ep.sim_seed,
+                    opts.oracle_repeats,
+                )?),
+                _ => None,
+            };
+            let start_model = match (kind, &carried) {
+                (PlannerKind::Learned, Some(m)) if !opts.learned_fresh => Some(m.relaxed()),
+                _ => None,
+            };
+            let p = planner::build(kind, &nominal, &config.planner, start_model, truth)
+                .map_err(BenchError::Setup)?;
+            let (r, p) = run_episode(config, library, opts, ep, p)?;
+            if kind == PlannerKind::Learned {
+                carried = p.learned_model().cloned();
+            }
+            tracing::debug!(
+                planner = kind.as_str(),
+                episode = ep.index,
+                primitives = r.primitives,
+                success = r.success,
+                "episode"
+            );
+            rs.push(r);
+        }
+        if let (Some(path), PlannerKind::Learned, Some(m)) = (&opts.learned_state, kind, &carried) {
+            m.save(path).map_err(|e| BenchError::Setup(e.to_string()))?;
+        }
+        results.insert(kind.as_str().to_string(), rs);
+    }
+    let planners = results
+        .iter()
+        .map(|(k, v)| (k.clone(), summarise(v)))
+        .collect();
+    let mut ratios = std::collections::BTreeMap::new();
+    if let (Some(l), Some(g)) = (results.get("learned"), results.get("greedy")) {
+        ratios.insert("learned_over_greedy".into(), ratio(l, g));
+    }
+    if let (Some(l), Some(o)) = (results.get("learned"), results.get("oracle")) {
+        ratios.insert("learned_over_oracle".into(), ratio(l, o));
+    }
+    if let (Some(o), Some(g)) = (results.get("oracle"), results.get("greedy")) {
+        ratios.insert("oracle_over_greedy".into(), ratio(o, g));
+    }
+    Ok(BenchReport {
+        episodes: eps.len(),
+        seed: opts.seed,
+        planners,
+        ratios,
+        results,
+        wall_s: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// The human-readable table.
+pub fn render_table(r: &BenchReport) -> String {
+    let mut s = format!(
+        "sim-bench: {} episodes, seed {}, {:.1} s wall\n{:<8} {:>8} {:>8} {:>8} {:>9} {:>8} {:>8} {:>8}\n",
+        r.episodes, r.seed, r.wall_s, "planner", "success", "med n", "p90 n", "med t(s)", "path eff", "step cm", "monoton"
+    );
+    for (k, p) in &r.planners {
+        s.push_str(&format!(
+            "{:<8} {:>7.1}% {:>8.1} {:>8.1} {:>9.1} {:>8.3} {:>8.2} {:>8.2}\n",
+            k,
+            100.0 * p.success_rate,
+            p.median_primitives,
+            p.p90_primitives,
+            p.median_time_s,
+            p.path_efficiency,
+            100.0 * p.mean_step_m,
+            p.monotonic_fraction
+        ));
+    }
+    for (k, v) in &r.ratios {
+        s.push_str(&format!("{k}: {v:.3}\n"));
+    }
+    s
+}
