@@ -127,6 +127,8 @@ pub struct PlannerSummary {
     pub monotonic_fraction: f64,
     pub safety_clips: u64,
     pub robot_refusals: u64,
+    /// Why the failed episodes stopped.
+    pub failures: std::collections::BTreeMap<String, usize>,
 }
 
 /// The whole bench.
@@ -370,6 +372,16 @@ fn run_episode(
                         library.primitives.len()
                     )));
                 };
+                tracing::trace!(
+                    episode = ep.index,
+                    x = measured.position.x,
+                    y = measured.position.y,
+                    theta_deg = measured.theta_deg(),
+                    goal_x = ep.goal.x,
+                    goal_y = ep.goal.y,
+                    primitive = choice.primitive,
+                    "choice"
+                );
                 let (outcome, dt) = rig.run(p);
                 refusals += outcome.refused.count();
                 time_s += dt;
@@ -439,6 +451,13 @@ fn summarise(results: &[EpisodeResult]) -> PlannerSummary {
         monotonic_fraction: median_of(results.iter().map(|r| r.monotonic_fraction).collect()),
         safety_clips: results.iter().map(|r| r.safety_clips).sum(),
         robot_refusals: results.iter().map(|r| r.robot_refusals as u64).sum(),
+        failures: results
+            .iter()
+            .filter_map(|r| r.stop)
+            .fold(std::collections::BTreeMap::new(), |mut m, s| {
+                *m.entry(format!("{s:?}")).or_insert(0) += 1;
+                m
+            }),
     }
 }
 
@@ -484,6 +503,11 @@ pub fn run(
                 )?),
                 _ => None,
             };
+            if let Some(t) = &truth {
+                for (i, e) in t.iter().enumerate() {
+                    tracing::trace!(episode = ep.index, primitive = i, dx = e.displacement_in_body.x, dy = e.displacement_in_body.y, rot_deg = e.rotation_rad.to_degrees(), "true effect");
+                }
+            }
             let start_model = match (kind, &carried) {
                 (PlannerKind::Learned, Some(m)) if !opts.learned_fresh => Some(m.relaxed()),
                 _ => None,
@@ -550,6 +574,9 @@ pub fn render_table(r: &BenchReport) -> String {
             100.0 * p.mean_step_m,
             p.monotonic_fraction
         ));
+        if !p.failures.is_empty() {
+            s.push_str(&format!("         failures: {:?}\n", p.failures));
+        }
     }
     for (k, v) in &r.ratios {
         s.push_str(&format!("{k}: {v:.3}\n"));

@@ -2,9 +2,9 @@
 //! primitives is predicted with a model's mean effects (displacement in the body
 //! frame *and* rotation, so later steps use the heading the earlier ones leave), and
 //! scored by the number of primitives it is expected to need in all: the steps taken,
-//! plus, where it does not reach the tolerance, an estimate of the steps still to go
-//! (the cheapest non-negative combination of the primitives' displacements that
-//! covers the remaining vector, which in the plane uses at most two of them). Only the
+//! plus, where it does not reach the tolerance, the steps a one-step greedy rollout
+//! on the same model needs from there (rotation included: primitives turn the body
+//! by a degree or more each, which adds up over a path). Only the
 //! first primitive of the best sequence is executed; the planner replans after every
 //! primitive with the fresh pose.
 //!
@@ -28,6 +28,9 @@ pub struct LookaheadPlanner {
 
 /// Penalty (in primitives) for a sequence that cannot be continued inside the tank.
 const DEAD_END_PENALTY: f64 = 3.0;
+
+/// Longest greedy rollout from a search leaf (primitives).
+const ROLLOUT_CAP: usize = 120;
 
 impl LookaheadPlanner {
     /// The `learned` planner, starting from `model` (prior or persisted).
@@ -103,8 +106,44 @@ struct Search<'a> {
 }
 
 impl Search<'_> {
-    /// Estimated total primitives from `pose` (already `taken` steps in).
+    /// Estimated total primitives from `pose` (already `taken` steps in): a
+    /// rollout of the one-step greedy policy on the same model (rotation included,
+    /// so a heading the sequence buys is paid for over the rest of the path) until
+    /// within tolerance; past `ROLLOUT_CAP` steps the rest is estimated by
+    /// [`steps_to_cover`].
     fn leaf_cost(&self, pose: &Pose2, taken: usize) -> f64 {
+        let mut pose = *pose;
+        let mut steps = taken as f64;
+        for _ in 0..ROLLOUT_CAP {
+            let d = pose.position.distance(self.ctx.goal_in_world);
+            if d <= self.ctx.tolerance_m {
+                return steps;
+            }
+            let mut best: Option<(f64, Pose2)> = None;
+            for e in self.effects {
+                let next = e.apply(&pose);
+                if !self.ctx.admissible(pose.position, next.position) {
+                    continue;
+                }
+                let c = next.position.distance(self.ctx.goal_in_world);
+                if best.is_none_or(|(b, _)| c < b) {
+                    best = Some((c, next));
+                }
+            }
+            match best {
+                // Progress stops (the model cannot get closer): the rest is far.
+                Some((c, next)) if c < d - 1e-6 => {
+                    pose = next;
+                    steps += 1.0;
+                }
+                _ => return steps + DEAD_END_PENALTY + self.cover(&pose),
+            }
+        }
+        steps + self.cover(&pose)
+    }
+
+    /// [`steps_to_cover`] from `pose` to the tolerance ball, at `pose`'s heading.
+    fn cover(&self, pose: &Pose2) -> f64 {
         let to_goal = self.ctx.goal_in_world - pose.position;
         let d = to_goal.norm();
         let shortened = if d > self.ctx.tolerance_m {
@@ -117,7 +156,7 @@ impl Search<'_> {
             .iter()
             .map(|e| e.displacement_in_body.rotated(pose.theta_rad))
             .collect();
-        taken as f64 + steps_to_cover(shortened, &steps)
+        steps_to_cover(shortened, &steps)
     }
 
     /// Best (cost, final distance) below `pose`.
