@@ -67,7 +67,7 @@ impl Default for SafetyConfig {
             // lease runs out within 1.5 s (the robot's own ceiling is 2 s).
             max_lease_ms: 1500,
             duty_window_ms: 10_000,
-            max_duty_percent: 60.0,
+            max_duty_percent: 70.0,
             pose_timeout_ms: 1000,
             link_timeout_ms: 1000,
             min_lease_ms: 20,

@@ -215,7 +215,7 @@ impl Rig {
     }
 
     fn now(&self) -> Duration {
-        Duration::from_secs_f64(self.sim.now_s())
+        Duration::from_millis(self.sim.core().now_ms())
     }
 
     /// Cooling wait, then the primitive; the host supervisor sees every command
@@ -239,6 +239,7 @@ impl Rig {
             let d = self.safety.filter(t, cmd.mask, cmd.lease_ms);
             if !d.clipped.is_empty() {
                 self.clips += 1;
+                tracing::warn!(primitive = %p.name, t_ms = cmd.t_ms, t0_ms = t0.as_millis() as u64, wait_ms = wait.as_millis() as u64, needs = ?needs, trips = ?d.trips, "host supervisor clipped a bench command");
             }
         }
         let outcome = self.sim.run_primitive(p);
@@ -286,7 +287,7 @@ pub fn measure_true_effects(
     let centre = floor.min + (floor.max - floor.min) * 0.5;
     let n = library.primitives.len();
     let mut order: Vec<usize> = (0..repeats.max(1)).flat_map(|_| 0..n).collect();
-    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x0a11_ce);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x000a_11ce);
     for i in (1..order.len()).rev() {
         let j = (rng.random::<u64>() % (i as u64 + 1)) as usize;
         order.swap(i, j);
@@ -451,13 +452,13 @@ fn summarise(results: &[EpisodeResult]) -> PlannerSummary {
         monotonic_fraction: median_of(results.iter().map(|r| r.monotonic_fraction).collect()),
         safety_clips: results.iter().map(|r| r.safety_clips).sum(),
         robot_refusals: results.iter().map(|r| r.robot_refusals as u64).sum(),
-        failures: results
-            .iter()
-            .filter_map(|r| r.stop)
-            .fold(std::collections::BTreeMap::new(), |mut m, s| {
+        failures: results.iter().filter_map(|r| r.stop).fold(
+            std::collections::BTreeMap::new(),
+            |mut m, s| {
                 *m.entry(format!("{s:?}")).or_insert(0) += 1;
                 m
-            }),
+            },
+        ),
     }
 }
 
@@ -505,7 +506,14 @@ pub fn run(
             };
             if let Some(t) = &truth {
                 for (i, e) in t.iter().enumerate() {
-                    tracing::trace!(episode = ep.index, primitive = i, dx = e.displacement_in_body.x, dy = e.displacement_in_body.y, rot_deg = e.rotation_rad.to_degrees(), "true effect");
+                    tracing::trace!(
+                        episode = ep.index,
+                        primitive = i,
+                        dx = e.displacement_in_body.x,
+                        dy = e.displacement_in_body.y,
+                        rot_deg = e.rotation_rad.to_degrees(),
+                        "true effect"
+                    );
                 }
             }
             let start_model = match (kind, &carried) {
@@ -582,4 +590,44 @@ pub fn render_table(r: &BenchReport) -> String {
         s.push_str(&format!("{k}: {v:.3}\n"));
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The host books of back-to-back primitives with the cooling wait never clip.
+    #[test]
+    fn cooling_wait_then_schedule_never_clips() {
+        let lib = PrimitiveLibrary::load(std::path::Path::new("config/primitives.toml")).unwrap();
+        let mut sup = SafetySupervisor::new(crate::safety::SafetyConfig::default());
+        let mut now = Duration::from_millis(1);
+        let n = lib.primitives.len();
+        // Every ordered pair, and repeats.
+        let order: Vec<usize> = (0..n * n)
+            .flat_map(|k| [k / n, k % n])
+            .chain([2, 2, 2, 0, 0])
+            .collect();
+        for (k, &i) in order.iter().enumerate() {
+            let p = &lib.primitives[i];
+            sup.pose_seen(now);
+            sup.link_heard(now);
+            let wait = sup.cooling_wait(now, &first_on(p));
+            now += wait;
+            for cmd in p.schedule() {
+                let t = now + Duration::from_millis(cmd.t_ms as u64);
+                sup.pose_seen(t);
+                sup.link_heard(t);
+                let d = sup.filter(t, cmd.mask, cmd.lease_ms);
+                assert!(
+                    d.clipped.is_empty(),
+                    "step {k} {} at {}: {:?} (wait {wait:?})",
+                    p.name,
+                    cmd.t_ms,
+                    d.trips
+                );
+            }
+            now += Duration::from_millis(p.duration_ms() as u64);
+        }
+    }
 }

@@ -57,7 +57,7 @@ fn an_sma_held_on_past_its_limit_is_refused_with_file_line_primitive_and_step() 
             ("ok", &["limb1.press"], 0, 500),
             ("long-hold", &["limb2.press"], 0, 2600),
         ],
-        400,
+        900,
     );
     let err = validate_library(&parse(&text), &SafetyConfig::default()).unwrap_err();
     let msg = err.to_string();
@@ -79,7 +79,7 @@ fn touching_steps_count_as_one_on_period() {
             ("a", &["limb1.lift"], 0, 1500),
             ("b", &["limb1.lift"], 1500, 1500),
         ],
-        400,
+        900,
     );
     let errors = check_library(&parse(&text), &SafetyConfig::default());
     let err = errors
@@ -97,7 +97,7 @@ fn re_heating_within_min_off_is_refused() {
             ("a", &["limb1.lift"], 0, 500),
             ("again", &["limb1.lift"], 800, 500),
         ],
-        400,
+        3000,
     );
     let err = validate_library(&parse(&text), &SafetyConfig::default()).unwrap_err();
     assert_eq!(err.line, Some(line_of_step(&text, "again")), "{err}");
@@ -111,7 +111,7 @@ fn re_heating_within_min_off_is_refused() {
             ("a", &["limb1.lift"], 0, 500),
             ("again", &["limb1.lift"], 1100, 500),
         ],
-        400,
+        3000,
     );
     assert!(validate_library(&parse(&text), &SafetyConfig::default()).is_ok());
 }
@@ -133,7 +133,7 @@ fn too_many_simultaneous_springs_are_refused() {
             ("eight", nine, 0, 500),
             ("ninth", &["limb4.lift"], 100, 300),
         ],
-        400,
+        900,
     );
     let err = validate_library(&parse(&text), &SafetyConfig::default()).unwrap_err();
     assert_eq!(err.line, Some(line_of_step(&text, "ninth")), "{err}");
@@ -142,13 +142,13 @@ fn too_many_simultaneous_springs_are_refused() {
 
 #[test]
 fn a_duty_cycle_over_the_limit_is_refused() {
-    // 2000 ms on, 600 ms off, repeated back to back: 77 % > 60 %.
+    // 2000 ms on (+200 ms lease margin), 600 ms off, back to back: 85 % > 70 %.
     let text = library_text(&[("hot", &["limb3.cw"], 0, 2000)], 600);
     let err = validate_library(&parse(&text), &SafetyConfig::default()).unwrap_err();
     assert_eq!(err.line, Some(line_of_step(&text, "hot")), "{err}");
     assert!(err.to_string().contains("max_duty_percent"), "{err}");
     // A longer rest brings it under.
-    let text = library_text(&[("hot", &["limb3.cw"], 0, 2000)], 1500);
+    let text = library_text(&[("hot", &["limb3.cw"], 0, 2000)], 3000);
     assert!(validate_library(&parse(&text), &SafetyConfig::default()).is_ok());
 }
 
@@ -156,7 +156,7 @@ fn a_duty_cycle_over_the_limit_is_refused() {
 fn leases_longer_than_allowed_are_refused_at_the_timing_line() {
     let dir = temp_dir("lease");
     let path = dir.join("lib.toml");
-    let text = library_text(&[("a", &["limb1.lift"], 0, 500)], 400)
+    let text = library_text(&[("a", &["limb1.lift"], 0, 500)], 900)
         .replace("renew_every_ms = 1000", "renew_every_ms = 1900");
     std::fs::write(&path, &text).unwrap();
     let lib = PrimitiveLibrary::load(&path).unwrap();
@@ -169,7 +169,7 @@ fn leases_longer_than_allowed_are_refused_at_the_timing_line() {
 #[test]
 fn the_loader_refuses_unknown_actuators_and_overlaps() {
     // Structural rules live in the loader; they must name file and line too.
-    let text = library_text(&[("bad", &["limb7.press"], 0, 500)], 400);
+    let text = library_text(&[("bad", &["limb7.press"], 0, 500)], 900);
     let err = PrimitiveLibrary::parse(Path::new("lib.toml"), &text).unwrap_err();
     assert!(err.line.is_some(), "{err}");
     let text = library_text(
@@ -177,7 +177,7 @@ fn the_loader_refuses_unknown_actuators_and_overlaps() {
             ("a", &["limb1.lift"], 0, 500),
             ("b", &["limb1.lift"], 400, 500),
         ],
-        400,
+        900,
     );
     let err = PrimitiveLibrary::parse(Path::new("lib.toml"), &text).unwrap_err();
     assert!(
@@ -200,7 +200,7 @@ fn write_config(dir: &Path, lib_text: &str, extra: &str) -> PathBuf {
 #[test]
 fn check_config_exits_0_or_2_and_names_the_step() {
     let dir = temp_dir("cli");
-    let good = library_text(&[("a", &["limb1.lift"], 0, 500)], 400);
+    let good = library_text(&[("a", &["limb1.lift"], 0, 500)], 900);
     let cfg = write_config(&dir, &good, "");
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_brittlestar"))
         .args(["check-config", cfg.to_str().unwrap()])
@@ -213,7 +213,7 @@ fn check_config_exits_0_or_2_and_names_the_step() {
         String::from_utf8_lossy(&out.stderr)
     );
 
-    let bad = library_text(&[("long-hold", &["limb1.lift"], 0, 2900)], 400);
+    let bad = library_text(&[("long-hold", &["limb1.lift"], 0, 2900)], 900);
     let cfg = write_config(&dir, &bad, "");
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_brittlestar"))
         .args(["check-config", cfg.to_str().unwrap()])
@@ -257,7 +257,7 @@ fn the_shipped_config_is_valid() {
 #[test]
 fn reload_is_refused_while_running_and_keeps_the_old_library_on_error() {
     let dir = temp_dir("store");
-    let good = library_text(&[("a", &["limb1.lift"], 0, 500)], 400);
+    let good = library_text(&[("a", &["limb1.lift"], 0, 500)], 900);
     let cfg_path = write_config(&dir, &good, "");
     let config = Config::load(&cfg_path).unwrap();
     let store = PrimitiveStore::load(&config).unwrap();
@@ -272,7 +272,7 @@ fn reload_is_refused_while_running_and_keeps_the_old_library_on_error() {
     // Invalid: refused, old library kept.
     std::fs::write(
         dir.join("prims.toml"),
-        library_text(&[("a", &["limb1.lift"], 0, 2900)], 400),
+        library_text(&[("a", &["limb1.lift"], 0, 2900)], 900),
     )
     .unwrap();
     let err = store.reload_default().unwrap_err();
@@ -283,7 +283,7 @@ fn reload_is_refused_while_running_and_keeps_the_old_library_on_error() {
     // Valid: swapped.
     std::fs::write(
         dir.join("prims.toml"),
-        library_text(&[("a", &["limb1.lift"], 0, 450)], 400),
+        library_text(&[("a", &["limb1.lift"], 0, 450)], 900),
     )
     .unwrap();
     let new = store.reload_default().unwrap();

@@ -10,7 +10,8 @@
 //! - more than `max_simultaneous` springs on at once;
 //! - a spring whose rolling duty cycle could exceed `max_duty_percent` in some
 //!   `duty_window_ms` window when primitives are played back to back in any order
-//!   (exact worst case over all sequences, with no gap between primitives);
+//!   (exact worst case over all sequences, with no gap between primitives; each on
+//!   period counted with its lease margin, as the supervisor books it);
 //! - a schedule whose leases (`renew_every_ms + lease_margin_ms`) exceed
 //!   `max_lease_ms`, or whose renewals would not overlap.
 //!
@@ -239,9 +240,11 @@ fn check_duty(lib: &PrimitiveLibrary, limits: &SafetyConfig, errors: &mut Vec<Co
                     .into_iter()
                     .filter(|r| r.actuator == actuator)
                     .map(|r| {
+                        // The supervisor books each lease in full before it is
+                        // granted: a run costs its duty plus the lease margin.
                         (
                             r.start_ms as u64,
-                            r.end_ms as u64,
+                            r.end_ms as u64 + lib.timing.lease_margin_ms as u64,
                             r.steps.first().copied().unwrap_or(0),
                         )
                     })
