@@ -159,6 +159,12 @@ pub struct Config {
     pub vision: VisionConfig,
     #[serde(default)]
     pub camera: CameraConfig,
+    /// Host-side safety limits (`src/safety.rs`).
+    #[serde(default)]
+    pub safety: crate::safety::SafetyConfig,
+    /// Planner choice and its limits (`src/planner.rs`).
+    #[serde(default)]
+    pub planner: crate::planner::PlannerConfig,
     /// Where the motion-primitive library is (`[primitives] include = "..."`).
     #[serde(default)]
     pub primitives: crate::primitives::PrimitivesSection,
@@ -222,8 +228,32 @@ impl Config {
         self.sim
             .validate()
             .map_err(|m| ConfigError::new(&self.file, m).with_key("sim"))?;
+        section_check(&self.file, text, "safety", self.safety.check())?;
+        section_check(&self.file, text, "planner", self.planner.check())?;
         Ok(())
     }
+}
+
+/// Turns a section's `check()` result (key within the section, message) into a
+/// [`ConfigError`] with the key's line.
+pub fn section_check(
+    file: &Path,
+    text: &str,
+    section: &str,
+    result: Result<(), (&'static str, String)>,
+) -> Result<(), ConfigError> {
+    let Err((key, message)) = result else {
+        return Ok(());
+    };
+    let (table, leaf) = match key.rsplit_once('.') {
+        Some((sub, leaf)) => (format!("{section}.{sub}"), leaf),
+        None => (section.to_string(), key),
+    };
+    let mut e = ConfigError::new(file, message).with_key(format!("{section}.{key}"));
+    if let Some(line) = find_key_line(text, Some(&table), leaf) {
+        e = e.at_line(line);
+    }
+    Err(e)
 }
 
 #[cfg(test)]

@@ -23,5 +23,6 @@ pub mod planner;
 pub mod primitives;
 pub mod safety;
 pub mod sim;
+pub mod sim_bench;
 pub mod track;
 pub mod vision;
