@@ -4,10 +4,17 @@
 //! duration of each run are measured through a [`PoseSource`]; the report gives
 //! per-primitive mean and spread and the overall means.
 //!
-//! On the simulator the measurement is, for now, ground truth ([`SimTruth`],
-//! `"source":"sim-truth"`); a camera-based source (renderer + tracker) plugs in
-//! through the same trait once the vision pipeline lands. This module must not
-//! tune anything: it measures what the primitives and the physics give.
+//! On the simulator the default measurement is the camera ([`CameraPoseSource`],
+//! `"source":"camera"`): the headless simulator's scene is rendered by the
+//! simulated camera and read back by the same [`VisionPipeline`] (tracker, floor
+//! homography, two-dot pose) the daemon uses, so the figures carry the vision
+//! error a rig would. Ground truth ([`SimTruth`], `--source sim-truth`) stays for
+//! comparison, and with the camera the report also gives the camera-vs-truth error
+//! of every measured pose. A robot the camera does not see is counted as lost and
+//! its trial dropped; no pose is ever invented. On a rig config the command refuses
+//! ([`CharacterizeError::NeedsRig`]): playing primitives on a real robot needs the
+//! daemon and the link. This module must not tune anything: it measures what the
+//! primitives and the physics give.
 
 use std::time::Instant;
 
@@ -18,15 +25,60 @@ use serde::Serialize;
 use crate::config::Config;
 use crate::geometry::{wrap_angle, Pose2, Vec2};
 use crate::primitives::PrimitiveLibrary;
+use crate::sim::camera::{CameraConfig, CameraError, RenderScene, Renderer};
 use crate::sim::headless::HeadlessSim;
 use crate::sim::scene::SceneSnapshot;
+use crate::vision::capture::Frame;
+use crate::vision::config::{CalibrationMode, CaptureSourceConfig, VisionConfig};
+use crate::vision::pose::Quality;
+use crate::vision::{CalibrationStatus, VisionOutput, VisionPipeline};
+
+/// A measurement that could not be made at all (as opposed to a robot that was
+/// simply not seen, which [`PoseSource::measure`] reports as `Ok(None)`).
+#[derive(Debug, thiserror::Error)]
+pub enum MeasureError {
+    #[error("simulated camera: {0}")]
+    Camera(#[from] CameraError),
+    #[error("the vision pipeline could not read a frame: {0}")]
+    Frame(String),
+    #[error(
+        "no floor calibration after {frames} frames ({reason}); check the [vision.calibration] \
+         markers against the [camera] view (`brittlestar track` on a snapshot shows what is found)"
+    )]
+    Calibration { frames: usize, reason: String },
+}
 
 /// How a pose is measured.
 pub trait PoseSource {
     /// `"sim-truth"` or `"camera"`, reported in the output.
     fn source(&self) -> &'static str;
-    /// The robot's pose in the world as this source sees `scene`.
-    fn measure(&mut self, scene: &SceneSnapshot) -> Result<Pose2, String>;
+    /// Whether this source *is* the simulator's ground truth (then comparing it
+    /// with the truth says nothing).
+    fn is_ground_truth(&self) -> bool {
+        false
+    }
+    /// The robot's pose in the world as this source sees `scene`; `Ok(None)` when
+    /// it does not see the robot (occluded, out of view, markers not found).
+    fn measure(&mut self, scene: &SceneSnapshot) -> Result<Option<Pose2>, MeasureError>;
+    /// Frame counts and calibration, for the report.
+    fn stats(&self) -> SourceStats {
+        SourceStats::default()
+    }
+}
+
+/// What a source did besides giving poses.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct SourceStats {
+    /// Frames averaged per measured pose (0: not frame based).
+    pub frames_per_measurement: usize,
+    /// Frames processed for measurements (calibration frames not included).
+    pub frames: usize,
+    /// Of those, frames in which the robot was not detected.
+    pub frames_lost: usize,
+    /// RMS reprojection error of the floor calibration in use (mm).
+    pub calibration_error_mm: Option<f64>,
+    /// Frames spent on the floor calibration.
+    pub calibration_frames: usize,
 }
 
 /// The simulator's ground truth.
@@ -37,9 +89,189 @@ impl PoseSource for SimTruth {
     fn source(&self) -> &'static str {
         "sim-truth"
     }
-    fn measure(&mut self, scene: &SceneSnapshot) -> Result<Pose2, String> {
-        Ok(scene.robot_in_world)
+    fn is_ground_truth(&self) -> bool {
+        true
     }
+    fn measure(&mut self, scene: &SceneSnapshot) -> Result<Option<Pose2>, MeasureError> {
+        Ok(Some(scene.robot_in_world))
+    }
+}
+
+/// Frames the camera source tries before giving up on the floor calibration.
+const CALIBRATION_ATTEMPTS: usize = 10;
+
+/// The camera: each measurement renders the scene a few times (fresh sensor
+/// noise per frame), runs every frame through the [`VisionPipeline`], and averages
+/// the poses of the frames in which the robot was *detected* (a pose the pipeline
+/// only predicted is not a measurement). The floor is calibrated once, from the
+/// markers in the first frames, and held: camera and tank do not move during a
+/// characterization.
+pub struct CameraPoseSource {
+    renderer: Renderer,
+    pipeline: VisionPipeline,
+    frames_per_measurement: usize,
+    frame_period_s: f64,
+    seq: u64,
+    last_t_s: Option<f64>,
+    stats: SourceStats,
+}
+
+impl CameraPoseSource {
+    /// The config's simulated camera (`[camera]`, noise as configured) and vision
+    /// pipeline (`[vision]`).
+    pub fn new(config: &Config, frames_per_measurement: usize) -> Result<Self, MeasureError> {
+        Self::with_camera(
+            &config.camera,
+            RenderScene::from_config(config)?,
+            &config.vision,
+            frames_per_measurement,
+        )
+    }
+
+    /// A camera and scene of the caller's choosing (tests: noise off, blur on).
+    pub fn with_camera(
+        camera: &CameraConfig,
+        scene: RenderScene,
+        vision: &VisionConfig,
+        frames_per_measurement: usize,
+    ) -> Result<Self, MeasureError> {
+        let renderer = Renderer::new(camera, scene)?;
+        let mut vision = vision.clone();
+        vision.calibration.mode = CalibrationMode::Once;
+        let frames_per_measurement = frames_per_measurement.max(1);
+        let fps = if camera.fps > 0.0 { camera.fps } else { 30.0 };
+        Ok(Self {
+            renderer,
+            pipeline: VisionPipeline::new(&vision),
+            frames_per_measurement,
+            frame_period_s: 1.0 / fps,
+            seq: 0,
+            last_t_s: None,
+            stats: SourceStats {
+                frames_per_measurement,
+                ..SourceStats::default()
+            },
+        })
+    }
+
+    /// Renders `scene` once and runs the frame through the pipeline. Frame times
+    /// follow the scene's clock, one camera period apart when the scene stands still.
+    fn frame(&mut self, scene: &SceneSnapshot) -> Result<VisionOutput, MeasureError> {
+        let t = match self.last_t_s {
+            Some(last) => scene.t_s.max(last + self.frame_period_s),
+            None => scene.t_s,
+        };
+        self.last_t_s = Some(t);
+        let image = self.renderer.render(scene)?;
+        let out = self.pipeline.process(&Frame::new(image, self.seq, t));
+        self.seq += 1;
+        match out.frame_error {
+            Some(e) => Err(MeasureError::Frame(e)),
+            None => Ok(out),
+        }
+    }
+
+    /// Fits the floor homography from the markers, trying a few frames.
+    fn calibrate(&mut self, scene: &SceneSnapshot) -> Result<(), MeasureError> {
+        let mut reason = String::from("no frame tried");
+        for _ in 0..CALIBRATION_ATTEMPTS {
+            let out = self.frame(scene)?;
+            self.stats.calibration_frames += 1;
+            match out.calibration {
+                CalibrationStatus::Fresh { error_mm }
+                | CalibrationStatus::Held { error_mm, .. } => {
+                    self.stats.calibration_error_mm = Some(error_mm);
+                    tracing::debug!(error_mm, "characterize: floor calibrated");
+                    return Ok(());
+                }
+                CalibrationStatus::Missing { reason: r } => reason = r,
+            }
+        }
+        Err(MeasureError::Calibration {
+            frames: CALIBRATION_ATTEMPTS,
+            reason,
+        })
+    }
+
+    /// The pipeline (for its calibration and configuration).
+    pub fn pipeline(&self) -> &VisionPipeline {
+        &self.pipeline
+    }
+}
+
+impl PoseSource for CameraPoseSource {
+    fn source(&self) -> &'static str {
+        "camera"
+    }
+
+    fn measure(&mut self, scene: &SceneSnapshot) -> Result<Option<Pose2>, MeasureError> {
+        if self.pipeline.calibration().is_none() {
+            self.calibrate(scene)?;
+        }
+        let mut poses = Vec::with_capacity(self.frames_per_measurement);
+        for _ in 0..self.frames_per_measurement {
+            let out = self.frame(scene)?;
+            self.stats.frames += 1;
+            if out.robot.quality == Quality::Detected {
+                poses.push(out.robot.robot_in_world);
+            } else {
+                self.stats.frames_lost += 1;
+                tracing::trace!(seq = out.seq, quality = ?out.robot.quality, "robot not detected");
+            }
+        }
+        Ok(mean_pose(&poses))
+    }
+
+    fn stats(&self) -> SourceStats {
+        self.stats.clone()
+    }
+}
+
+/// Mean position and circular mean heading; `None` for no poses.
+pub fn mean_pose(poses: &[Pose2]) -> Option<Pose2> {
+    if poses.is_empty() {
+        return None;
+    }
+    let n = poses.len() as f64;
+    let (mut p, mut s, mut c) = (Vec2::ZERO, 0.0, 0.0);
+    for q in poses {
+        p = p + q.position;
+        s += q.theta_rad.sin();
+        c += q.theta_rad.cos();
+    }
+    Some(Pose2::new(p.x / n, p.y / n, s.atan2(c)))
+}
+
+/// Which source the CLI measures with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SourceKind {
+    /// The simulated camera through the vision pipeline (tracker + calibration).
+    Camera,
+    /// The simulator's ground truth (for comparison).
+    SimTruth,
+}
+
+/// Arguments of `brittlestar characterize`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct CharacterizeArgs {
+    /// The configuration file.
+    #[arg(long, default_value = "config/sim.toml")]
+    pub config: std::path::PathBuf,
+    /// Runs per primitive.
+    #[arg(long, default_value_t = 20)]
+    pub repeats: usize,
+    /// Seed of the simulated robot and its noise (default: the config's).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// What measures the poses.
+    #[arg(long, value_enum, default_value_t = SourceKind::Camera)]
+    pub source: SourceKind,
+    /// Camera frames averaged per measured pose (fresh sensor noise each).
+    #[arg(long, default_value_t = 3)]
+    pub frames: usize,
 }
 
 /// Options of one characterization.
@@ -60,11 +292,18 @@ pub struct PrimitiveStats {
     /// Mean heading change (deg).
     pub rotation_deg: f64,
     pub duration_s: f64,
+    /// Trials measured (the others were dropped because the robot was not seen).
+    pub trials: usize,
+    /// Trials dropped: the source did not see the robot before or after.
+    pub trials_lost: usize,
     #[serde(skip)]
     pub nominal_phi_deg: f64,
     /// Direction of the mean displacement in the body frame minus phi (deg).
     #[serde(skip)]
     pub mean_direction_error_deg: f64,
+    /// Mean displacement by ground truth over the same trials (cm).
+    #[serde(skip)]
+    pub truth_mean_cm: f64,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -73,12 +312,44 @@ pub struct Overall {
     pub mean_duration_s: f64,
 }
 
+/// The measuring source against the simulator's ground truth, over every pose
+/// it measured (only for a source that is not the truth itself).
+#[derive(Debug, Clone, Serialize)]
+pub struct TruthCheck {
+    /// Mean and maximum |measured - true| position (mm).
+    pub mean_position_error_mm: f64,
+    pub max_position_error_mm: f64,
+    /// Mean and maximum |measured - true| heading (deg).
+    pub mean_theta_error_deg: f64,
+    pub max_theta_error_deg: f64,
+    /// Mean |measured - true| displacement vector of a trial (mm).
+    pub mean_displacement_error_mm: f64,
+    /// The overall mean displacement by ground truth, same trials (cm).
+    pub truth_overall_mean_cm: f64,
+}
+
+/// How the poses were measured.
+#[derive(Debug, Clone, Serialize)]
+pub struct Measurement {
+    /// Poses asked for (two per trial).
+    pub measurements: usize,
+    /// Of those, poses the source could not give (robot not seen).
+    pub lost: usize,
+    /// Trials dropped because a pose was lost.
+    pub trials_dropped: usize,
+    #[serde(flatten)]
+    pub source_stats: SourceStats,
+    /// Against the simulator's truth; `None` when the source is the truth.
+    pub vs_truth: Option<TruthCheck>,
+}
+
 /// The whole report (its JSON form is the CLI's `--json` output).
 #[derive(Debug, Clone, Serialize)]
 pub struct Report {
     pub primitives: Vec<PrimitiveStats>,
     pub overall: Overall,
     pub source: &'static str,
+    pub measurement: Measurement,
     pub seed: u64,
     pub repeats: usize,
     /// Simulated seconds per wall-clock second (1.0 = real time).
@@ -96,9 +367,24 @@ pub enum CharacterizeError {
     #[error(transparent)]
     Sim(#[from] crate::sim::device::SimError),
     #[error("measuring the pose failed: {0}")]
-    Measure(String),
+    Measure(#[from] MeasureError),
     #[error("--repeats must be at least 1")]
     NoRepeats,
+    #[error(
+        "the robot was never seen for primitive {primitive} ({lost} of {lost} trials lost); \
+         nothing to report"
+    )]
+    NothingMeasured { primitive: String, lost: usize },
+    #[error(
+        "{file} is a rig config (camera source: {camera}), and characterizing a real robot is \
+         not available: it needs the daemon (`brittlestar run`, not built yet) driving a \
+         connected robot over the serial link while the camera watches, and someone or \
+         something to put the robot back at rest between trials. Run it on the simulator \
+         (`--config config/sim.toml`) meanwhile"
+    )]
+    NeedsRig { file: String, camera: String },
+    #[error("--source sim-truth needs the simulator; {file} is a rig config")]
+    NoTruthOnRig { file: String },
 }
 
 fn mean(v: &[f64]) -> f64 {
@@ -115,6 +401,35 @@ fn std_dev(v: &[f64]) -> f64 {
     }
     let m = mean(v);
     (v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (v.len() - 1) as f64).sqrt()
+}
+
+/// Whether a config describes the simulator (its camera is the renderer).
+pub fn is_simulator(config: &Config) -> bool {
+    config.vision.capture.source == CaptureSourceConfig::Sim
+}
+
+/// Per-pose and per-trial errors of a source against the truth.
+#[derive(Default)]
+struct TruthTally {
+    position_mm: Vec<f64>,
+    theta_deg: Vec<f64>,
+    displacement_mm: Vec<f64>,
+}
+
+impl TruthTally {
+    fn pose(&mut self, measured: Pose2, truth: Pose2) {
+        self.position_mm
+            .push((measured.position - truth.position).norm() * 1000.0);
+        self.theta_deg.push(
+            wrap_angle(measured.theta_rad - truth.theta_rad)
+                .abs()
+                .to_degrees(),
+        );
+    }
+}
+
+fn max(v: &[f64]) -> f64 {
+    v.iter().cloned().fold(0.0, f64::max)
 }
 
 /// Characterizes every primitive of the config's library on the headless sim.
@@ -136,31 +451,56 @@ pub fn run(
     );
     let wall_start = Instant::now();
     let sim_start = sim.now_s();
+    let mut truth = TruthTally::default();
+    let (mut measurements, mut lost, mut dropped) = (0usize, 0usize, 0usize);
     let mut stats = Vec::new();
     for p in &library.primitives {
         let mut dist = Vec::new();
+        let mut truth_dist = Vec::new();
         let mut dir_err = Vec::new();
         let mut rot = Vec::new();
         let mut dur = Vec::new();
         let mut body_sum = Vec2::ZERO;
+        let mut trials_lost = 0;
         for _ in 0..opts.repeats {
             sim.settle(10_000);
             let theta = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
             sim.set_pose(Pose2::new(centre.x, centre.y, theta));
-            let start = source
-                .measure(&sim.snapshot())
-                .map_err(CharacterizeError::Measure)?;
+            // The source sees only the snapshot: measuring never touches the sim,
+            // so every source sees the same trials for the same seed.
+            let before = sim.snapshot();
+            let start = source.measure(&before)?;
             let out = sim.run_primitive(p);
-            let end = source
-                .measure(&sim.snapshot())
-                .map_err(CharacterizeError::Measure)?;
+            let after = sim.snapshot();
+            let end = source.measure(&after)?;
+            measurements += 2;
+            lost += usize::from(start.is_none()) + usize::from(end.is_none());
+            let (Some(start), Some(end)) = (start, end) else {
+                trials_lost += 1;
+                dropped += 1;
+                tracing::debug!(primitive = %p.name, "trial dropped: robot not seen");
+                continue;
+            };
             let d = end.position - start.position;
+            let d_true = after.robot_in_world.position - before.robot_in_world.position;
+            if !source.is_ground_truth() {
+                truth.pose(start, before.robot_in_world);
+                truth.pose(end, after.robot_in_world);
+                truth.displacement_mm.push((d - d_true).norm() * 1000.0);
+            }
             dist.push(d.norm() * 100.0);
+            truth_dist.push(d_true.norm() * 100.0);
             let nominal = start.theta_rad + p.nominal.phi_deg.to_radians();
             dir_err.push(wrap_angle(d.angle() - nominal).to_degrees());
             rot.push(wrap_angle(end.theta_rad - start.theta_rad).to_degrees());
             dur.push(out.duration_s);
             body_sum = body_sum + d.rotated(-start.theta_rad);
+        }
+        if dist.is_empty() {
+            return Err(CharacterizeError::NothingMeasured {
+                primitive: p.name.clone(),
+                lost: trials_lost,
+            });
         }
         let mean_dir = wrap_angle(body_sum.angle() - p.nominal.phi_deg.to_radians()).to_degrees();
         stats.push(PrimitiveStats {
@@ -170,8 +510,11 @@ pub fn run(
             direction_error_deg: mean(&dir_err),
             rotation_deg: mean(&rot),
             duration_s: mean(&dur),
+            trials: dist.len(),
+            trials_lost,
             nominal_phi_deg: p.nominal.phi_deg,
             mean_direction_error_deg: mean_dir,
+            truth_mean_cm: mean(&truth_dist),
         });
     }
     let wall = wall_start.elapsed().as_secs_f64().max(1e-9);
@@ -180,16 +523,65 @@ pub fn run(
         mean_cm: mean(&stats.iter().map(|s| s.mean_cm).collect::<Vec<_>>()),
         mean_duration_s: mean(&stats.iter().map(|s| s.duration_s).collect::<Vec<_>>()),
     };
+    let vs_truth = (!source.is_ground_truth()).then(|| TruthCheck {
+        mean_position_error_mm: mean(&truth.position_mm),
+        max_position_error_mm: max(&truth.position_mm),
+        mean_theta_error_deg: mean(&truth.theta_deg),
+        max_theta_error_deg: max(&truth.theta_deg),
+        mean_displacement_error_mm: mean(&truth.displacement_mm),
+        truth_overall_mean_cm: mean(&stats.iter().map(|s| s.truth_mean_cm).collect::<Vec<_>>()),
+    });
     Ok(Report {
         primitives: stats,
         overall,
         source: source.source(),
+        measurement: Measurement {
+            measurements,
+            lost,
+            trials_dropped: dropped,
+            source_stats: source.stats(),
+            vs_truth,
+        },
         seed: opts.seed,
         repeats: opts.repeats,
         speed_factor: simulated / wall,
         limb_strengths: sim.limb_strengths(),
         safety_events: sim.trips().len(),
     })
+}
+
+/// The CLI: loads the config, picks the source, runs, prints. On a rig config it
+/// refuses with [`CharacterizeError::NeedsRig`].
+pub fn cli(args: &CharacterizeArgs) -> anyhow::Result<()> {
+    let cfg = Config::load(&args.config)?;
+    if !is_simulator(&cfg) {
+        let file = args.config.display().to_string();
+        if args.source == SourceKind::SimTruth {
+            return Err(CharacterizeError::NoTruthOnRig { file }.into());
+        }
+        return Err(CharacterizeError::NeedsRig {
+            file,
+            camera: format!("{:?}", cfg.vision.capture.source),
+        }
+        .into());
+    }
+    let opts = Options {
+        repeats: args.repeats,
+        seed: args.seed.unwrap_or(cfg.sim.seed),
+    };
+    let report = match args.source {
+        SourceKind::SimTruth => run(&cfg, opts, &mut SimTruth)?,
+        SourceKind::Camera => {
+            let mut camera = CameraPoseSource::new(&cfg, args.frames)?;
+            run(&cfg, opts, &mut camera)?
+        }
+    };
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        print!("{}", render_table(&report));
+    }
+    Ok(())
 }
 
 /// The paper's numbers as pass/fail checks (issue 3, item 4).
@@ -242,32 +634,39 @@ pub fn checks(r: &Report) -> Vec<(String, bool)> {
 
 /// The human-readable table.
 pub fn render_table(r: &Report) -> String {
+    let m = &r.measurement;
+    let ss = &m.source_stats;
     let mut s = String::new();
     s.push_str(&format!(
-        "characterize: {} repeats per primitive, seed {}, measured by {}{}\n",
-        r.repeats,
-        r.seed,
-        r.source,
-        if r.source == "sim-truth" {
-            " (simulator ground truth; no camera in the loop yet)"
-        } else {
-            ""
-        }
+        "characterize: {} repeats per primitive, seed {}, measured by {}\n",
+        r.repeats, r.seed, r.source
     ));
+    if r.source == "camera" {
+        s.push_str(&format!(
+            "  simulated camera -> tracker -> floor homography -> two-dot pose; {} frame(s) \
+             averaged per pose, calibration RMS {}\n",
+            ss.frames_per_measurement,
+            ss.calibration_error_mm
+                .map_or("none".to_string(), |e| format!("{e:.2} mm"))
+        ));
+    } else {
+        s.push_str("  simulator ground truth (no camera in the loop)\n");
+    }
     s.push_str(&format!(
-        "{:<8} {:>7} {:>9} {:>7} {:>10} {:>9} {:>8}\n",
-        "prim", "phi", "mean cm", "std cm", "dir err", "rot deg", "dur s"
+        "{:<8} {:>7} {:>9} {:>7} {:>10} {:>9} {:>8} {:>7}\n",
+        "prim", "phi", "mean cm", "std cm", "dir err", "rot deg", "dur s", "trials"
     ));
     for p in &r.primitives {
         s.push_str(&format!(
-            "{:<8} {:>7.0} {:>9.2} {:>7.2} {:>+10.1} {:>+9.2} {:>8.2}\n",
+            "{:<8} {:>7.0} {:>9.2} {:>7.2} {:>+10.1} {:>+9.2} {:>8.2} {:>7}\n",
             p.name,
             p.nominal_phi_deg,
             p.mean_cm,
             p.std_cm,
             p.direction_error_deg,
             p.rotation_deg,
-            p.duration_s
+            p.duration_s,
+            p.trials
         ));
     }
     s.push_str(&format!(
@@ -275,6 +674,23 @@ pub fn render_table(r: &Report) -> String {
         "overall", "", r.overall.mean_cm, "", "", "", r.overall.mean_duration_s
     ));
     s.push_str("paper (Fig. 4B): 2.31 cm and 2.52 s per primitive\n");
+    s.push_str(&format!(
+        "robot not seen: {} of {} poses ({} of {} frames); {} trial(s) dropped\n",
+        m.lost, m.measurements, ss.frames_lost, ss.frames, m.trials_dropped
+    ));
+    if let Some(t) = &m.vs_truth {
+        s.push_str(&format!(
+            "{} vs truth: position error mean {:.2} mm (max {:.2}), heading error mean {:.2} deg \
+             (max {:.2}), displacement error mean {:.2} mm; truth overall mean {:.2} cm\n",
+            r.source,
+            t.mean_position_error_mm,
+            t.max_position_error_mm,
+            t.mean_theta_error_deg,
+            t.max_theta_error_deg,
+            t.mean_displacement_error_mm,
+            t.truth_overall_mean_cm
+        ));
+    }
     let ls: Vec<String> = r.limb_strengths.iter().map(|v| format!("{v:.2}")).collect();
     s.push_str(&format!(
         "limb strengths (this seed): [{}]\n",

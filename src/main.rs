@@ -27,20 +27,7 @@ enum Command {
     Track(brittlestar::track::TrackArgs),
     /// Run each primitive N times from rest on the headless simulator and report
     /// displacement, direction error, rotation and duration (the paper's Fig. 4B).
-    Characterize {
-        /// The configuration file.
-        #[arg(long, default_value = "config/sim.toml")]
-        config: std::path::PathBuf,
-        /// Runs per primitive.
-        #[arg(long, default_value_t = 20)]
-        repeats: usize,
-        /// Seed of the simulated robot and its noise (default: the config's).
-        #[arg(long)]
-        seed: Option<u64>,
-        /// Print one JSON object instead of the table.
-        #[arg(long)]
-        json: bool,
-    },
+    Characterize(brittlestar::characterize::CharacterizeArgs),
 }
 
 fn main() -> ExitCode {
@@ -71,12 +58,7 @@ fn main() -> ExitCode {
                 ExitCode::from(2)
             }
         },
-        Some(Command::Characterize {
-            config,
-            repeats,
-            seed,
-            json,
-        }) => match characterize(&config, repeats, seed, json) {
+        Some(Command::Characterize(args)) => match brittlestar::characterize::cli(&args) {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
                 eprintln!("brittlestar characterize: {e:#}");
@@ -90,25 +72,4 @@ fn main() -> ExitCode {
             ExitCode::from(2)
         }
     }
-}
-
-fn characterize(
-    config: &std::path::Path,
-    repeats: usize,
-    seed: Option<u64>,
-    json: bool,
-) -> anyhow::Result<()> {
-    use brittlestar::characterize as ch;
-    let cfg = brittlestar::config::Config::load(config)?;
-    let opts = ch::Options {
-        repeats,
-        seed: seed.unwrap_or(cfg.sim.seed),
-    };
-    let report = ch::run(&cfg, opts, &mut ch::SimTruth)?;
-    if json {
-        println!("{}", serde_json::to_string(&report)?);
-    } else {
-        print!("{}", ch::render_table(&report));
-    }
-    Ok(())
 }
