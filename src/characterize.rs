@@ -708,3 +708,31 @@ pub fn render_table(r: &Report) -> String {
     }
     s
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mean_pose_averages_headings_across_the_wrap() {
+        let a = Pose2::new(0.0, 0.0, std::f64::consts::PI - 0.01);
+        let b = Pose2::new(0.002, 0.004, -std::f64::consts::PI + 0.03);
+        let m = mean_pose(&[a, b]).expect("two poses");
+        assert!((m.position - Vec2::new(0.001, 0.002)).norm() < 1e-12);
+        assert!(wrap_angle(m.theta_rad - (-std::f64::consts::PI + 0.01)).abs() < 1e-9);
+        assert!(mean_pose(&[]).is_none());
+    }
+
+    #[test]
+    fn the_truth_is_not_compared_with_itself() {
+        assert!(SimTruth.is_ground_truth());
+        let snap = SceneSnapshot {
+            robot_in_world: Pose2::new(0.1, -0.2, 0.3),
+            ..SceneSnapshot::default()
+        };
+        assert_eq!(
+            SimTruth.measure(&snap).ok().flatten(),
+            Some(snap.robot_in_world)
+        );
+    }
+}

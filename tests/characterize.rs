@@ -1,25 +1,41 @@
-//! `characterize` on the default simulator meets the paper's numbers (issue 3,
-//! item 4). Seed 1 runs in the normal suite; the five-seed sweep of the done
-//! criterion is a soak: `cargo test --test characterize -- --ignored`.
+//! `characterize` on the default simulator (issue 3, items 4 and 5): it meets the
+//! paper's numbers, measures through the simulated camera and the vision pipeline
+//! by default, agrees with ground truth within a few millimetres, counts a robot it
+//! cannot see instead of inventing a pose, and refuses a rig config.
+//!
+//! The normal run is kept to a few repeats per primitive; the five-seed sweep of
+//! the done criterion through the camera is a soak:
+//! `cargo test --test characterize -- --ignored`.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
-use brittlestar::characterize::{checks, run, Options, SimTruth};
+use brittlestar::characterize::{
+    checks, cli, is_simulator, run, CameraPoseSource, CharacterizeArgs, CharacterizeError,
+    MeasureError, Options, PoseSource, SimTruth, SourceKind, SourceStats,
+};
 use brittlestar::config::Config;
+use brittlestar::geometry::Pose2;
+use brittlestar::sim::camera::RenderScene;
+use brittlestar::sim::scene::{Occluder, SceneSnapshot};
 
-fn config() -> Config {
-    Config::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("config/sim.toml"))
-        .expect("config/sim.toml loads")
+fn path(rel: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(rel)
 }
 
-fn assert_meets_the_paper(seed: u64) {
-    let report = run(&config(), Options { repeats: 20, seed }, &mut SimTruth).expect("runs");
-    assert_eq!(report.source, "sim-truth");
+fn config() -> Config {
+    Config::load(&path("config/sim.toml")).expect("config/sim.toml loads")
+}
+
+fn camera(cfg: &Config) -> CameraPoseSource {
+    CameraPoseSource::new(cfg, 3).expect("the simulated camera builds")
+}
+
+fn assert_meets_the_paper(report: &brittlestar::characterize::Report) {
     assert_eq!(report.primitives.len(), 5);
-    for (what, ok) in checks(&report) {
-        assert!(ok, "seed {seed}: {what}");
+    for (what, ok) in checks(report) {
+        assert!(ok, "seed {}, {}: {what}", report.seed, report.source);
     }
-    let json = serde_json::to_value(&report).expect("json");
+    let json = serde_json::to_value(report).expect("json");
     for key in [
         "mean_cm",
         "std_cm",
@@ -31,18 +47,222 @@ fn assert_meets_the_paper(seed: u64) {
     }
     assert!(json["overall"]["mean_cm"].is_number());
     assert!(json["overall"]["mean_duration_s"].is_number());
+    assert_eq!(json["source"], report.source);
 }
 
 #[test]
-fn seed_one_meets_the_paper() {
-    assert_meets_the_paper(1);
+fn seed_one_meets_the_paper_by_truth() {
+    let cfg = config();
+    let report = run(
+        &cfg,
+        Options {
+            repeats: 20,
+            seed: 1,
+        },
+        &mut SimTruth,
+    )
+    .expect("runs");
+    assert_eq!(report.source, "sim-truth");
+    assert!(report.measurement.vs_truth.is_none());
+    assert_meets_the_paper(&report);
+}
+
+/// The camera sees the same trials as the truth (measuring never touches the
+/// sim) and its figures agree with the truth's within a few millimetres.
+#[test]
+fn camera_agrees_with_truth_within_a_few_mm() {
+    let cfg = config();
+    let opts = Options {
+        repeats: 3,
+        seed: 1,
+    };
+    let truth = run(&cfg, opts, &mut SimTruth).expect("truth runs");
+    let cam = run(&cfg, opts, &mut camera(&cfg)).expect("camera runs");
+    assert_eq!(cam.source, "camera");
+    let m = &cam.measurement;
+    assert_eq!(m.measurements, 2 * 3 * 5);
+    assert_eq!(m.lost, 0, "the robot in plain view is always seen");
+    assert_eq!(m.source_stats.frames, m.measurements * 3);
+    assert!(m.source_stats.calibration_error_mm.is_some_and(|e| e < 1.0));
+    let vs = m
+        .vs_truth
+        .as_ref()
+        .expect("camera reports its error against truth");
+    assert!(vs.mean_position_error_mm < 2.0, "{vs:?}");
+    assert!(vs.max_position_error_mm < 4.0, "{vs:?}");
+    assert!(vs.mean_theta_error_deg < 1.0, "{vs:?}");
+    assert!(vs.mean_displacement_error_mm < 3.0, "{vs:?}");
+    assert!((vs.truth_overall_mean_cm - truth.overall.mean_cm).abs() < 1e-9);
+    for (c, t) in cam.primitives.iter().zip(&truth.primitives) {
+        assert_eq!(c.name, t.name);
+        assert!(
+            (c.mean_cm - t.mean_cm).abs() < 0.3,
+            "{}: {c:?} vs {t:?}",
+            c.name
+        );
+        assert!((c.rotation_deg - t.rotation_deg).abs() < 1.0, "{}", c.name);
+        assert!(
+            (c.direction_error_deg - t.direction_error_deg).abs() < 2.0,
+            "{}",
+            c.name
+        );
+        assert_eq!(c.duration_s, t.duration_s);
+    }
+}
+
+/// The camera's error is real, not the truth passed through: a blurred, noisier
+/// camera still agrees within millimetres, but not exactly.
+#[test]
+fn a_worse_camera_is_measured_not_copied() {
+    let mut cfg = config();
+    cfg.camera.noise_sigma = 6.0;
+    cfg.camera.blur_sigma_px = 1.2;
+    let cam = run(
+        &cfg,
+        Options {
+            repeats: 2,
+            seed: 2,
+        },
+        &mut camera(&cfg),
+    )
+    .expect("runs");
+    let vs = cam.measurement.vs_truth.expect("vs truth");
+    assert!(vs.mean_position_error_mm > 0.0);
+    assert!(vs.mean_position_error_mm < 3.0, "{vs:?}");
+    assert_eq!(cam.measurement.lost, 0);
+}
+
+/// A hand over the robot on every third measurement: those poses are lost, their
+/// trials dropped and counted; the rest are still measured through the camera.
+struct HandOverRobotEveryThird {
+    camera: CameraPoseSource,
+    calls: usize,
+}
+
+impl PoseSource for HandOverRobotEveryThird {
+    fn source(&self) -> &'static str {
+        self.camera.source()
+    }
+    fn measure(&mut self, scene: &SceneSnapshot) -> Result<Option<Pose2>, MeasureError> {
+        self.calls += 1;
+        let mut scene = scene.clone();
+        if self.calls % 3 == 0 {
+            scene.occluders.push(Occluder::Disc {
+                center_in_world: scene.robot_in_world.position,
+                radius_m: 0.06,
+                height_m: 0.15,
+            });
+        }
+        self.camera.measure(&scene)
+    }
+    fn stats(&self) -> SourceStats {
+        self.camera.stats()
+    }
 }
 
 #[test]
-#[ignore = "soak: five seeds x 100 primitives"]
-fn seeds_one_to_five_meet_the_paper() {
-    for seed in 1..=5 {
-        assert_meets_the_paper(seed);
+fn an_occluded_robot_is_counted_lost_not_invented() {
+    let cfg = config();
+    let mut source = HandOverRobotEveryThird {
+        camera: camera(&cfg),
+        calls: 0,
+    };
+    let r = run(
+        &cfg,
+        Options {
+            repeats: 3,
+            seed: 1,
+        },
+        &mut source,
+    )
+    .expect("runs");
+    let m = &r.measurement;
+    assert_eq!(m.measurements, 30);
+    assert_eq!(m.lost, 10, "every third pose was under the hand");
+    assert_eq!(m.source_stats.frames_lost, 30);
+    // Calls 3, 6, 9, ...: trials 2 (calls 3-4), 3 (5-6), 5 (9-10), 6 (11-12), ...
+    assert_eq!(m.trials_dropped, 10);
+    let measured: usize = r.primitives.iter().map(|p| p.trials).sum();
+    let lost: usize = r.primitives.iter().map(|p| p.trials_lost).sum();
+    assert_eq!((measured, lost), (5, 10));
+    let vs = m.vs_truth.as_ref().expect("vs truth");
+    assert!(vs.max_position_error_mm < 4.0, "no invented pose: {vs:?}");
+    let table = brittlestar::characterize::render_table(&r);
+    assert!(table.contains("robot not seen: 10 of 30 poses"), "{table}");
+}
+
+#[test]
+fn a_camera_that_never_sees_the_robot_reports_it() {
+    let cfg = config();
+    let mut scene = RenderScene::from_config(&cfg).expect("scene");
+    scene.center_dot.bgr = cfg.camera.hub_bgr;
+    let mut cam = CameraPoseSource::with_camera(&cfg.camera, scene, &cfg.vision, 2).expect("cam");
+    let err = run(
+        &cfg,
+        Options {
+            repeats: 1,
+            seed: 1,
+        },
+        &mut cam,
+    )
+    .expect_err("nothing seen");
+    assert!(
+        matches!(err, CharacterizeError::NothingMeasured { lost: 1, .. }),
+        "{err}"
+    );
+}
+
+#[test]
+fn no_floor_markers_is_a_calibration_error() {
+    let cfg = config();
+    let mut scene = RenderScene::from_config(&cfg).expect("scene");
+    scene.markers.clear();
+    let mut cam = CameraPoseSource::with_camera(&cfg.camera, scene, &cfg.vision, 1).expect("cam");
+    let err = run(
+        &cfg,
+        Options {
+            repeats: 1,
+            seed: 1,
+        },
+        &mut cam,
+    )
+    .expect_err("no markers");
+    assert!(
+        matches!(
+            err,
+            CharacterizeError::Measure(MeasureError::Calibration { .. })
+        ),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_rig_config_is_refused_with_the_reason() {
+    let rig = path("config/hardware.toml");
+    let cfg = Config::load(&rig).expect("config/hardware.toml loads");
+    assert!(!is_simulator(&cfg));
+    assert!(is_simulator(&config()));
+    for source in [SourceKind::Camera, SourceKind::SimTruth] {
+        let args = CharacterizeArgs {
+            config: rig.clone(),
+            repeats: 1,
+            seed: None,
+            json: false,
+            source,
+            frames: 1,
+        };
+        let err = cli(&args).expect_err("a rig cannot be characterized yet");
+        let msg = format!("{err:#}");
+        assert!(
+            msg.contains("rig config") && msg.contains("simulator"),
+            "{msg}"
+        );
+        if source == SourceKind::Camera {
+            assert!(
+                msg.contains("daemon") && msg.contains("serial link"),
+                "{msg}"
+            );
+        }
     }
 }
 
@@ -57,4 +277,17 @@ fn zero_repeats_is_an_error() {
         &mut SimTruth
     )
     .is_err());
+}
+
+#[test]
+#[ignore = "soak: five seeds x 100 primitives through the camera"]
+fn seeds_one_to_five_meet_the_paper_through_the_camera() {
+    let cfg = config();
+    for seed in 1..=5 {
+        let r = run(&cfg, Options { repeats: 20, seed }, &mut camera(&cfg)).expect("runs");
+        assert_eq!(r.source, "camera");
+        assert_meets_the_paper(&r);
+        let vs = r.measurement.vs_truth.as_ref().expect("vs truth");
+        assert!(vs.mean_position_error_mm < 2.0, "seed {seed}: {vs:?}");
+    }
 }
