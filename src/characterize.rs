@@ -680,8 +680,8 @@ pub fn render_table(r: &Report) -> String {
     ));
     if let Some(t) = &m.vs_truth {
         s.push_str(&format!(
-            "{} vs truth: position error mean {:.2} mm (max {:.2}), heading error mean {:.2} deg \
-             (max {:.2}), displacement error mean {:.2} mm; truth overall mean {:.2} cm\n",
+            "{} vs truth: position error mean {:.3} mm (max {:.3}), heading error mean {:.3} deg \
+             (max {:.3}), displacement error mean {:.3} mm; truth overall mean {:.2} cm\n",
             r.source,
             t.mean_position_error_mm,
             t.max_position_error_mm,
