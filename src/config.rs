@@ -153,6 +153,12 @@ impl TankConfig {
 pub struct Config {
     #[serde(default)]
     pub tank: TankConfig,
+    #[serde(default)]
+    pub link: crate::link::LinkConfig,
+    #[serde(default)]
+    pub http: crate::http::HttpConfig,
+    #[serde(default)]
+    pub recorder: crate::recorder::RecorderConfig,
     /// The directory of the file this was loaded from; relative paths inside the
     /// config (includes, state files) resolve against it.
     #[serde(skip)]
@@ -206,6 +212,19 @@ impl Config {
                 e = e.at_line(line);
             }
             return Err(e);
+        }
+        let checks = [
+            ("link", self.link.check()),
+            ("recorder", self.recorder.check()),
+        ];
+        for (table, r) in checks {
+            if let Err((key, msg)) = r {
+                let mut e = ConfigError::new(&self.file, msg).with_key(format!("{table}.{key}"));
+                if let Some(line) = find_key_line(text, Some(table), key) {
+                    e = e.at_line(line);
+                }
+                return Err(e);
+            }
         }
         Ok(())
     }

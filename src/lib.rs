@@ -15,10 +15,13 @@
 //! `vision` (camera capture).
 
 pub mod config;
+pub mod daemon;
 pub mod geometry;
+pub mod http;
 pub mod link;
 pub mod planner;
 pub mod primitives;
+pub mod recorder;
 pub mod safety;
 pub mod sim;
 pub mod vision;

@@ -1,0 +1,671 @@
+//! The HTTP API (axum): status, goal, stop and resume, manual primitives,
+//! calibration, the annotated frame, Prometheus metrics, health and readiness, and
+//! the OpenAPI document generated from the handlers' types.
+//!
+//! It owns request parsing, authentication and the mapping of every refusal to a 4xx
+//! JSON error; it must not decide anything about motion (it asks the mission actor
+//! through a [`ControlHandle`]) and must never answer a bad request with a 5xx or
+//! panic on one.
+
+pub mod api;
+pub mod metrics;
+
+use std::future::Future;
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Instant;
+
+use axum::body::{Body, Bytes};
+use axum::extract::rejection::BytesRejection;
+use axum::extract::{DefaultBodyLimit, Path, Request, State};
+use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
+use axum::middleware::{self, Next};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post, put};
+use axum::{Json, Router};
+use serde::{Deserialize, Serialize};
+use tokio::net::TcpListener;
+use tokio::sync::watch;
+use utoipa::OpenApi;
+
+use crate::daemon::mission::{ControlError, ControlHandle, FollowTarget, GoalSpec, PrimitiveInfo};
+use crate::geometry::{Rect, Vec2};
+use api::{Ack, ErrorBody, Health, Status};
+use metrics::{Gauges, Metrics};
+
+/// Environment variable that supplies (and overrides) the bearer token.
+pub const TOKEN_ENV: &str = "BRITTLESTAR_TOKEN";
+
+/// The `[http]` section.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HttpConfig {
+    /// Bearer token for mutating endpoints. Required when listening off loopback;
+    /// the environment variable `BRITTLESTAR_TOKEN` overrides it. When set, it is
+    /// enforced on loopback too.
+    pub token: Option<String>,
+    /// Largest accepted request body, bytes.
+    pub body_limit_bytes: usize,
+}
+
+impl Default for HttpConfig {
+    fn default() -> Self {
+        Self {
+            token: None,
+            body_limit_bytes: 16 * 1024,
+        }
+    }
+}
+
+impl HttpConfig {
+    /// The token in force: the environment's, else the config's (empty means none).
+    pub fn effective_token(&self) -> Option<String> {
+        std::env::var(TOKEN_ENV)
+            .ok()
+            .or_else(|| self.token.clone())
+            .filter(|t| !t.trim().is_empty())
+    }
+}
+
+/// Refusals to start the server.
+#[derive(Debug, thiserror::Error)]
+pub enum HttpError {
+    #[error(
+        "refusing to listen on {0} without a bearer token: set [http] token in the config \
+         or the {TOKEN_ENV} environment variable, or listen on 127.0.0.1"
+    )]
+    TokenRequired(SocketAddr),
+    #[error("cannot listen on {addr}: {source}")]
+    Bind {
+        addr: String,
+        source: std::io::Error,
+    },
+}
+
+/// Checks that a non-loopback bind has a token.
+pub fn check_bind(addr: SocketAddr, token: Option<&str>) -> Result<(), HttpError> {
+    if addr.ip().is_loopback() || token.is_some() {
+        Ok(())
+    } else {
+        Err(HttpError::TokenRequired(addr))
+    }
+}
+
+/// One annotated camera frame, JPEG-encoded.
+#[derive(Debug, Clone)]
+pub struct JpegFrame {
+    pub bytes: Bytes,
+    pub seq: u64,
+}
+
+/// What the mission actor publishes for `GET /status`, `/readyz` and `/metrics`.
+#[derive(Debug, Clone)]
+pub struct StatusSnapshot {
+    /// The status document; `pose.age_ms` and `camera.frame_age_ms` are filled from
+    /// the instants below at response time.
+    pub status: Status,
+    pub pose_at: Option<Instant>,
+    pub frame_at: Option<Instant>,
+    /// Decoder drops by kind, for the metrics.
+    pub decode_errors: Vec<(&'static str, u64)>,
+    /// What readiness still waits for (empty: ready).
+    pub waiting_for: Vec<String>,
+}
+
+impl StatusSnapshot {
+    /// The document as served now.
+    pub fn at(&self, now: Instant) -> Status {
+        let mut s = self.status.clone();
+        if let (Some(p), Some(at)) = (s.pose.as_mut(), self.pose_at) {
+            p.age_ms = ms_since(now, at);
+        }
+        if let Some(at) = self.frame_at {
+            s.camera.frame_age_ms = Some(ms_since(now, at));
+        }
+        s
+    }
+}
+
+fn ms_since(now: Instant, then: Instant) -> u64 {
+    u64::try_from(now.saturating_duration_since(then).as_millis()).unwrap_or(u64::MAX)
+}
+
+/// Everything the handlers need; cheap to clone.
+#[derive(Clone)]
+pub struct AppState {
+    pub control: ControlHandle,
+    pub status: watch::Receiver<StatusSnapshot>,
+    pub frame: watch::Receiver<Option<JpegFrame>>,
+    pub metrics: Arc<Metrics>,
+    /// Bearer token for mutating endpoints, if any.
+    pub token: Option<Arc<str>>,
+    /// Goals must lie inside this floor rectangle (world frame).
+    pub tank: Rect,
+    pub body_limit_bytes: usize,
+}
+
+/// A 4xx answer with a JSON body.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ApiError {
+    pub status: StatusCode,
+    pub message: String,
+}
+
+impl ApiError {
+    pub fn new(status: StatusCode, message: impl Into<String>) -> Self {
+        Self {
+            status,
+            message: message.into(),
+        }
+    }
+    fn bad_request(message: impl Into<String>) -> Self {
+        Self::new(StatusCode::BAD_REQUEST, message)
+    }
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        (
+            self.status,
+            Json(ErrorBody {
+                error: self.message,
+            }),
+        )
+            .into_response()
+    }
+}
+
+impl From<ControlError> for ApiError {
+    fn from(e: ControlError) -> Self {
+        let status = StatusCode::from_u16(e.http_status()).unwrap_or(StatusCode::CONFLICT);
+        Self::new(status, e.to_string())
+    }
+}
+
+impl From<BytesRejection> for ApiError {
+    fn from(r: BytesRejection) -> Self {
+        let status = r.status();
+        let status = if status.is_client_error() {
+            status
+        } else {
+            StatusCode::BAD_REQUEST
+        };
+        if status == StatusCode::PAYLOAD_TOO_LARGE {
+            Self::new(status, "the request body is too large")
+        } else {
+            Self::new(
+                status,
+                format!("cannot read the request body: {}", r.body_text()),
+            )
+        }
+    }
+}
+
+/// Parses a `PUT /goal` body into a goal inside `tank`.
+pub fn parse_goal(body: &[u8], tank: &Rect) -> Result<GoalSpec, ApiError> {
+    const SHAPE: &str = r#"send {"x_m": <number>, "y_m": <number>} or {"follow": "goal_marker"}"#;
+    if body.iter().all(u8::is_ascii_whitespace) {
+        return Err(ApiError::bad_request(format!("the body is empty: {SHAPE}")));
+    }
+    let value: serde_json::Value = serde_json::from_slice(body).map_err(|e| {
+        ApiError::bad_request(format!(
+            "malformed JSON at line {} column {}: {e}; {SHAPE}",
+            e.line(),
+            e.column()
+        ))
+    })?;
+    let Some(obj) = value.as_object() else {
+        return Err(ApiError::bad_request(format!(
+            "the body must be a JSON object: {SHAPE}"
+        )));
+    };
+    if let Some(follow) = obj.get("follow") {
+        if let Some(extra) = obj.keys().find(|k| *k != "follow") {
+            return Err(ApiError::bad_request(format!(
+                "unexpected key `{extra}` next to `follow`: {SHAPE}"
+            )));
+        }
+        return match follow.as_str() {
+            Some("goal_marker") => Ok(GoalSpec::Follow {
+                follow: FollowTarget::GoalMarker,
+            }),
+            _ => Err(ApiError::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                format!("cannot follow {follow}: the only target is \"goal_marker\""),
+            )),
+        };
+    }
+    if let Some(extra) = obj.keys().find(|k| *k != "x_m" && *k != "y_m") {
+        return Err(ApiError::bad_request(format!(
+            "unexpected key `{extra}`: {SHAPE}"
+        )));
+    }
+    let coord = |key: &str| -> Result<f64, ApiError> {
+        let v = obj
+            .get(key)
+            .ok_or_else(|| ApiError::bad_request(format!("missing `{key}`: {SHAPE}")))?;
+        let x = v.as_f64().ok_or_else(|| {
+            ApiError::bad_request(format!("`{key}` must be a number of metres, got {v}"))
+        })?;
+        if !x.is_finite() {
+            return Err(ApiError::bad_request(format!("`{key}` must be finite")));
+        }
+        Ok(x)
+    };
+    let (x, y) = (coord("x_m")?, coord("y_m")?);
+    if !tank.contains(Vec2::new(x, y)) {
+        return Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            format!(
+                "the goal ({x}, {y}) m is outside the tank: x_m must be in [{}, {}] and \
+                 y_m in [{}, {}]",
+                tank.min.x, tank.max.x, tank.min.y, tank.max.y
+            ),
+        ));
+    }
+    Ok(GoalSpec::Point { x_m: x, y_m: y })
+}
+
+fn ack(state: &AppState) -> Json<Ack> {
+    Json(Ack {
+        ok: true,
+        state: state.status.borrow().status.state,
+    })
+}
+
+/// The robot's state, pose, goal, link, camera, calibration and safety.
+#[utoipa::path(get, path = "/status", responses((status = 200, body = Status)))]
+async fn get_status(State(s): State<AppState>) -> Json<Status> {
+    Json(s.status.borrow().at(Instant::now()))
+}
+
+/// Sets the goal: a point in the tank (world frame, metres) or the goal marker.
+#[utoipa::path(put, path = "/goal", request_body = api::GoalRequest,
+    responses((status = 200, body = Ack), (status = 400, body = ErrorBody),
+              (status = 401, body = ErrorBody), (status = 409, body = ErrorBody),
+              (status = 422, body = ErrorBody)))]
+async fn put_goal(
+    State(s): State<AppState>,
+    body: Result<Bytes, BytesRejection>,
+) -> Result<Json<Ack>, ApiError> {
+    let goal = parse_goal(&body?, &s.tank)?;
+    s.control.set_goal(goal).await?;
+    Ok(ack(&s))
+}
+
+/// Clears the goal; the robot stops. Idempotent.
+#[utoipa::path(delete, path = "/goal", responses((status = 200, body = Ack), (status = 401, body = ErrorBody)))]
+async fn delete_goal(State(s): State<AppState>) -> Result<Json<Ack>, ApiError> {
+    s.control.clear_goal().await?;
+    Ok(ack(&s))
+}
+
+/// Latched e-stop: every SMA off until `POST /resume`.
+#[utoipa::path(post, path = "/stop", responses((status = 200, body = Ack), (status = 401, body = ErrorBody)))]
+async fn post_stop(State(s): State<AppState>) -> Result<Json<Ack>, ApiError> {
+    s.metrics.estops.inc();
+    s.control.stop().await?;
+    Ok(ack(&s))
+}
+
+/// Releases the e-stop latch (the robot stays idle until a new goal).
+#[utoipa::path(post, path = "/resume", responses((status = 200, body = Ack), (status = 409, body = ErrorBody)))]
+async fn post_resume(State(s): State<AppState>) -> Result<Json<Ack>, ApiError> {
+    s.control.resume().await?;
+    Ok(ack(&s))
+}
+
+/// The motion primitives of the library.
+#[utoipa::path(get, path = "/primitives", responses((status = 200, body = [PrimitiveInfo])))]
+async fn get_primitives(State(s): State<AppState>) -> Result<Json<Vec<PrimitiveInfo>>, ApiError> {
+    Ok(Json(s.control.primitives().await?))
+}
+
+/// Runs one primitive by hand (only when idle).
+#[utoipa::path(post, path = "/primitives/{name}/run", params(("name" = String, Path)),
+    responses((status = 200, body = Ack), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
+async fn post_run_primitive(
+    State(s): State<AppState>,
+    Path(name): Path<String>,
+) -> Result<Json<Ack>, ApiError> {
+    s.control.run_primitive(name).await?;
+    Ok(ack(&s))
+}
+
+/// Re-estimates the floor homography from the markers in view.
+#[utoipa::path(post, path = "/calibrate", responses((status = 200, body = Ack), (status = 409, body = ErrorBody)))]
+async fn post_calibrate(State(s): State<AppState>) -> Result<Json<Ack>, ApiError> {
+    s.control.calibrate().await?;
+    Ok(ack(&s))
+}
+
+/// The latest annotated camera frame.
+#[utoipa::path(get, path = "/frame.jpg", responses((status = 200, content_type = "image/jpeg"), (status = 404, body = ErrorBody)))]
+async fn get_frame(State(s): State<AppState>) -> Result<Response, ApiError> {
+    let frame = s.frame.borrow().clone();
+    let Some(frame) = frame else {
+        return Err(ApiError::new(
+            StatusCode::NOT_FOUND,
+            "no camera frame yet; try again in a moment",
+        ));
+    };
+    let mut res = Response::new(Body::from(frame.bytes));
+    let h = res.headers_mut();
+    h.insert(header::CONTENT_TYPE, HeaderValue::from_static("image/jpeg"));
+    h.insert(header::CACHE_CONTROL, HeaderValue::from_static("no-store"));
+    if let Ok(v) = HeaderValue::from_str(&frame.seq.to_string()) {
+        h.insert("x-frame-seq", v);
+    }
+    Ok(res)
+}
+
+/// Prometheus text exposition.
+#[utoipa::path(get, path = "/metrics", responses((status = 200, content_type = "text/plain")))]
+async fn get_metrics(State(s): State<AppState>) -> Response {
+    let snap = s.status.borrow().clone();
+    let st = &snap.status;
+    let g = Gauges {
+        link_up: st.link.state == "up",
+        link_frames_tx: st.link.frames_tx,
+        link_frames_rx: st.link.frames_rx,
+        link_decode_errors: snap.decode_errors.clone(),
+        link_retries: st.link.retries,
+        link_timeouts: st.link.timeouts,
+        link_reconnects: st.link.reconnects,
+        estop: st.safety.estop,
+        sma_on: st.safety.on_mask,
+        pose_age_s: snap
+            .pose_at
+            .map(|at| Instant::now().saturating_duration_since(at).as_secs_f64()),
+        state: state_str(st.state),
+    };
+    (
+        [(
+            header::CONTENT_TYPE,
+            "text/plain; version=0.0.4; charset=utf-8",
+        )],
+        s.metrics.render(&g),
+    )
+        .into_response()
+}
+
+fn state_str(s: crate::daemon::mission::MissionState) -> &'static str {
+    use crate::daemon::mission::MissionState as M;
+    match s {
+        M::Idle => "idle",
+        M::Seeking => "seeking",
+        M::Reached => "reached",
+        M::Paused => "paused",
+        M::Estop => "estop",
+        M::Fault => "fault",
+    }
+}
+
+/// Liveness: the HTTP server answers.
+#[utoipa::path(get, path = "/healthz", responses((status = 200, body = Health)))]
+async fn get_healthz() -> Json<Health> {
+    Json(Health {
+        ok: true,
+        waiting_for: Vec::new(),
+    })
+}
+
+/// Readiness: link up, camera delivering, floor calibrated.
+#[utoipa::path(get, path = "/readyz", responses((status = 200, body = Health), (status = 503, body = Health)))]
+async fn get_readyz(State(s): State<AppState>) -> Response {
+    let waiting_for = s.status.borrow().waiting_for.clone();
+    let ok = waiting_for.is_empty();
+    let code = if ok {
+        StatusCode::OK
+    } else {
+        StatusCode::SERVICE_UNAVAILABLE
+    };
+    (code, Json(Health { ok, waiting_for })).into_response()
+}
+
+#[derive(OpenApi)]
+#[openapi(
+    info(
+        title = "brittlestar",
+        description = "Closed-loop testbed of the PATRICK brittle-star robot. Mutating \
+                       endpoints need `Authorization: Bearer <token>` when a token is configured."
+    ),
+    paths(
+        get_status,
+        put_goal,
+        delete_goal,
+        post_stop,
+        post_resume,
+        get_primitives,
+        post_run_primitive,
+        post_calibrate,
+        get_frame,
+        get_metrics,
+        get_healthz,
+        get_readyz
+    ),
+    components(schemas(Status, api::GoalRequest, Ack, ErrorBody, Health, PrimitiveInfo))
+)]
+struct ApiDoc;
+
+/// The OpenAPI document, generated from the handlers' annotations and types.
+pub fn openapi() -> utoipa::openapi::OpenApi {
+    ApiDoc::openapi()
+}
+
+async fn get_openapi() -> Response {
+    match openapi().to_json() {
+        Ok(text) => ([(header::CONTENT_TYPE, "application/json")], text).into_response(),
+        Err(e) => ApiError::new(StatusCode::NOT_FOUND, format!("openapi: {e}")).into_response(),
+    }
+}
+
+fn token_matches(headers: &HeaderMap, token: &str) -> bool {
+    let Some(got) = headers
+        .get(header::AUTHORIZATION)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.strip_prefix("Bearer "))
+    else {
+        return false;
+    };
+    // Constant-time over the token's length.
+    let (a, b) = (got.trim().as_bytes(), token.as_bytes());
+    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+async fn require_token(State(s): State<AppState>, req: Request, next: Next) -> Response {
+    if let Some(token) = &s.token {
+        if !token_matches(req.headers(), token) {
+            let msg = if req.headers().contains_key(header::AUTHORIZATION) {
+                "wrong bearer token"
+            } else {
+                "this endpoint needs `Authorization: Bearer <token>` (the token from [http] \
+                 token or BRITTLESTAR_TOKEN)"
+            };
+            let mut res = ApiError::new(StatusCode::UNAUTHORIZED, msg).into_response();
+            res.headers_mut()
+                .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
+            return res;
+        }
+    }
+    next.run(req).await
+}
+
+/// Turns axum's own plain-text 4xx (405, unmatched routes...) into JSON errors, and
+/// counts client errors.
+async fn json_errors(State(s): State<AppState>, req: Request, next: Next) -> Response {
+    let method = req.method().clone();
+    let path = req.uri().path().to_string();
+    let res = next.run(req).await;
+    let status = res.status();
+    if !status.is_client_error() {
+        return res;
+    }
+    s.metrics.http_client_errors.inc();
+    let is_json = res
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .is_some_and(|v| v.as_bytes().starts_with(b"application/json"));
+    if is_json {
+        return res;
+    }
+    let msg = match status {
+        StatusCode::NOT_FOUND => {
+            format!("no such endpoint: {method} {path}; see GET /openapi.json")
+        }
+        StatusCode::METHOD_NOT_ALLOWED => {
+            format!("{method} is not allowed on {path}; see GET /openapi.json")
+        }
+        StatusCode::PAYLOAD_TOO_LARGE => "the request body is too large".to_string(),
+        _ => status
+            .canonical_reason()
+            .unwrap_or("bad request")
+            .to_string(),
+    };
+    let mut out = ApiError::new(status, msg).into_response();
+    for (k, v) in res.headers() {
+        if k != header::CONTENT_TYPE && k != header::CONTENT_LENGTH {
+            out.headers_mut().insert(k.clone(), v.clone());
+        }
+    }
+    out
+}
+
+async fn not_found() -> StatusCode {
+    StatusCode::NOT_FOUND
+}
+
+/// The full router.
+pub fn router(state: AppState) -> Router {
+    let mutating = Router::new()
+        .route("/goal", put(put_goal).delete(delete_goal))
+        .route("/stop", post(post_stop))
+        .route("/resume", post(post_resume))
+        .route("/primitives/{name}/run", post(post_run_primitive))
+        .route("/calibrate", post(post_calibrate))
+        .route_layer(middleware::from_fn_with_state(state.clone(), require_token));
+    Router::new()
+        .route("/status", get(get_status))
+        .route("/primitives", get(get_primitives))
+        .route("/frame.jpg", get(get_frame))
+        .route("/metrics", get(get_metrics))
+        .route("/healthz", get(get_healthz))
+        .route("/readyz", get(get_readyz))
+        .route("/openapi.json", get(get_openapi))
+        .merge(mutating)
+        .fallback(not_found)
+        .layer(DefaultBodyLimit::max(state.body_limit_bytes))
+        .layer(middleware::from_fn_with_state(state.clone(), json_errors))
+        .with_state(state)
+}
+
+/// Serves the API on `listener` until `shutdown` resolves.
+pub async fn serve(
+    listener: TcpListener,
+    state: AppState,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    axum::serve(listener, router(state))
+        .with_graceful_shutdown(shutdown)
+        .await
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tank() -> Rect {
+        Rect {
+            min: Vec2::new(-0.5, -0.3),
+            max: Vec2::new(0.5, 0.3),
+        }
+    }
+
+    #[test]
+    fn goal_parsing_accepts_points_and_follow() {
+        assert_eq!(
+            parse_goal(br#"{"x_m":0.15,"y_m":0.05}"#, &tank()),
+            Ok(GoalSpec::Point {
+                x_m: 0.15,
+                y_m: 0.05
+            })
+        );
+        assert_eq!(
+            parse_goal(br#" {"follow":"goal_marker"} "#, &tank()),
+            Ok(GoalSpec::Follow {
+                follow: FollowTarget::GoalMarker
+            })
+        );
+    }
+
+    #[test]
+    fn goal_parsing_refuses_every_bad_shape_with_4xx() {
+        let cases: &[(&[u8], u16, &str)] = &[
+            (b"", 400, "empty"),
+            (b"{", 400, "malformed"),
+            (b"[1,2]", 400, "object"),
+            (br#"{"x_m":1e999,"y_m":0}"#, 400, "malformed"),
+            (br#"{"x_m":NaN,"y_m":0}"#, 400, "malformed"),
+            (br#"{"x_m":"0.1","y_m":0}"#, 400, "number"),
+            (br#"{"x_m":0.1}"#, 400, "missing `y_m`"),
+            (br#"{"x_m":0.1,"y_m":0,"z_m":1}"#, 400, "z_m"),
+            (br#"{"x_m":2.0,"y_m":0}"#, 422, "outside the tank"),
+            (br#"{"follow":"duck"}"#, 422, "goal_marker"),
+            (br#"{"follow":"goal_marker","x_m":1}"#, 400, "unexpected"),
+        ];
+        for (body, code, needle) in cases {
+            let e = parse_goal(body, &tank()).unwrap_err();
+            assert_eq!(
+                e.status.as_u16(),
+                *code,
+                "{:?}: {e:?}",
+                String::from_utf8_lossy(body)
+            );
+            assert!(
+                e.message.contains(needle),
+                "{:?}: {}",
+                String::from_utf8_lossy(body),
+                e.message
+            );
+        }
+    }
+
+    #[test]
+    fn off_loopback_needs_a_token() {
+        let lo: SocketAddr = "127.0.0.1:8080".parse().unwrap();
+        let any: SocketAddr = "0.0.0.0:8080".parse().unwrap();
+        assert!(check_bind(lo, None).is_ok());
+        assert!(check_bind(any, None).is_err());
+        assert!(check_bind(any, Some("t")).is_ok());
+        assert!(check_bind("[::1]:1".parse().unwrap(), None).is_ok());
+    }
+
+    #[test]
+    fn bearer_token_comparison() {
+        let mut h = HeaderMap::new();
+        assert!(!token_matches(&h, "s3cret"));
+        h.insert(
+            header::AUTHORIZATION,
+            HeaderValue::from_static("Bearer s3cret"),
+        );
+        assert!(token_matches(&h, "s3cret"));
+        assert!(!token_matches(&h, "s3cre"));
+        assert!(!token_matches(&h, "s3cret!"));
+    }
+
+    #[test]
+    fn openapi_lists_every_endpoint() {
+        let doc = openapi().to_json().unwrap();
+        for p in [
+            "/status",
+            "/goal",
+            "/stop",
+            "/resume",
+            "/primitives/{name}/run",
+            "/frame.jpg",
+            "/readyz",
+        ] {
+            assert!(doc.contains(&format!("\"{p}\"")), "{p} missing");
+        }
+    }
+}

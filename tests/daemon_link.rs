@@ -1,0 +1,337 @@
+//! The link actor against a robot running the real onboard firmware logic
+//! (`brittlestar_onboard::OnboardLink`) at the far end of an in-memory duplex:
+//! handshake, acks with the applied mask, retries, garbage, end of file, silence,
+//! reconnection and the version check.
+
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use brittlestar::link::{self, ChannelConnector, LinkConfig, LinkError, LinkEvent, LinkState};
+use brittlestar_onboard::OnboardLink;
+use brittlestar_protocol::{
+    encode_vec, Ack, AckResult, Decoder, Frame, HostMsg, Limits, Mask, Message, RobotMsg,
+    PROTOCOL_VERSION,
+};
+use tokio::io::{split, AsyncReadExt, AsyncWriteExt, DuplexStream};
+use tokio::sync::mpsc;
+use tokio_util::sync::CancellationToken;
+
+#[derive(Clone, Default)]
+struct RobotOpts {
+    /// Drop this many `Actuate` frames before letting them through.
+    drop_actuates: usize,
+    /// Write this garbage before every reply.
+    garbage: Vec<u8>,
+    /// Stop answering (but keep the stream open) after this many host frames.
+    mute_after: Option<usize>,
+}
+
+/// What the robot's MOSFETs are, shared with the test.
+type Gates = Arc<Mutex<Mask>>;
+
+/// A robot: the real onboard logic behind a byte stream, clocked by tokio time.
+async fn robot(stream: DuplexStream, opts: RobotOpts, gates: Gates, stop: CancellationToken) {
+    let (mut rd, mut wr) = split(stream);
+    let mut link = OnboardLink::new(Limits::DEFAULT);
+    let mut filter = Decoder::new();
+    let t0 = tokio::time::Instant::now();
+    let mut dropped = 0;
+    let mut seen = 0;
+    let mut buf = [0u8; 1024];
+    let mut tick = tokio::time::interval(Duration::from_millis(5));
+    loop {
+        let mut out = Vec::new();
+        let now = || t0.elapsed().as_millis() as u64;
+        tokio::select! {
+            () = stop.cancelled() => return,
+            r = rd.read(&mut buf) => {
+                let n = match r { Ok(0) | Err(_) => return, Ok(n) => n };
+                // Re-frame the host's bytes so frames can be dropped on purpose.
+                for f in filter.push(&buf[..n]).flatten() {
+                    seen += 1;
+                    if matches!(f.msg, Message::Host(HostMsg::Actuate { .. })) && dropped < opts.drop_actuates {
+                        dropped += 1;
+                        continue;
+                    }
+                    link.receive(now(), &encode_vec(&f), &mut |b| out.extend_from_slice(b));
+                }
+            }
+            _ = tick.tick() => link.tick(now(), &mut |b| out.extend_from_slice(b)),
+        }
+        *gates.lock().unwrap() = link.gates();
+        if opts.mute_after.is_some_and(|m| seen > m) {
+            continue;
+        }
+        if !out.is_empty() {
+            let mut bytes = opts.garbage.clone();
+            bytes.extend_from_slice(&out);
+            if wr.write_all(&bytes).await.is_err() {
+                return;
+            }
+        }
+    }
+}
+
+fn fast_config() -> LinkConfig {
+    LinkConfig {
+        port: "duplex".into(),
+        heartbeat_ms: 50,
+        ack_timeout_ms: 60,
+        retries: 2,
+        silence_ms: 400,
+        handshake_timeout_ms: 800,
+        reconnect_min_ms: 20,
+        reconnect_max_ms: 200,
+        ..LinkConfig::default()
+    }
+}
+
+struct Rig {
+    handle: link::LinkHandle,
+    streams: mpsc::Sender<DuplexStream>,
+    cancel: CancellationToken,
+    task: tokio::task::JoinHandle<()>,
+}
+
+fn rig(config: LinkConfig) -> Rig {
+    let (streams, rx) = mpsc::channel(4);
+    let cancel = CancellationToken::new();
+    let (handle, task) = link::spawn(
+        config,
+        ChannelConnector::new(rx, "duplex"),
+        None,
+        cancel.clone(),
+    );
+    Rig {
+        handle,
+        streams,
+        cancel,
+        task,
+    }
+}
+
+/// Plugs in a new robot; returns its gates and its stop token.
+async fn plug(rig: &Rig, opts: RobotOpts) -> (Gates, CancellationToken) {
+    let (host_end, robot_end) = tokio::io::duplex(4096);
+    let gates = Gates::default();
+    let stop = CancellationToken::new();
+    tokio::spawn(robot(robot_end, opts, gates.clone(), stop.clone()));
+    rig.streams.send(host_end).await.unwrap();
+    (gates, stop)
+}
+
+fn limb0() -> Mask {
+    Mask::limb(0).unwrap()
+}
+
+#[tokio::test]
+async fn handshake_then_ack_carries_the_applied_mask() {
+    let rig = rig(fast_config());
+    let (gates, _stop) = plug(&rig, RobotOpts::default()).await;
+    assert!(
+        rig.handle.wait_up(Duration::from_secs(3)).await,
+        "link never came up"
+    );
+    let st = rig.handle.status().borrow().clone();
+    assert_eq!(st.robot_version, Some(PROTOCOL_VERSION));
+    let ack = rig.handle.actuate(limb0(), 500).await.unwrap();
+    assert_eq!(ack.result, AckResult::Ok);
+    assert_eq!(ack.applied, limb0());
+    assert_eq!(
+        *gates.lock().unwrap(),
+        limb0(),
+        "the robot's gates follow the command"
+    );
+    let ack = rig.handle.all_off().await.unwrap();
+    assert!(ack.applied.is_empty());
+    assert!(gates.lock().unwrap().is_empty());
+    // Heartbeats were acked and timed.
+    tokio::time::sleep(Duration::from_millis(150)).await;
+    let st = rig.handle.status().borrow().clone();
+    assert!(st.rtt.is_some());
+    assert!(
+        st.counters.frames_rx > 3 && st.counters.frames_tx > 3,
+        "{:?}",
+        st.counters
+    );
+    let status = rig.handle.robot_status().await.unwrap();
+    assert!(status.session);
+    rig.cancel.cancel();
+    rig.task.await.unwrap();
+}
+
+#[tokio::test]
+async fn lost_command_is_retried_until_acked() {
+    let rig = rig(fast_config());
+    let (gates, _stop) = plug(
+        &rig,
+        RobotOpts {
+            drop_actuates: 1,
+            ..RobotOpts::default()
+        },
+    )
+    .await;
+    assert!(rig.handle.wait_up(Duration::from_secs(3)).await);
+    let ack = rig.handle.actuate(limb0(), 500).await.unwrap();
+    assert_eq!(ack.applied, limb0());
+    assert_eq!(*gates.lock().unwrap(), limb0());
+    assert_eq!(rig.handle.status().borrow().counters.retries, 1);
+}
+
+#[tokio::test]
+async fn garbage_on_the_line_is_counted_and_survived() {
+    let rig = rig(fast_config());
+    // Three corrupt frames per reply: random bytes, a short COBS run, a bad CRC.
+    let garbage = vec![
+        0x13, 0x37, 0xFF, 0x00, 0x05, 0x11, 0x22, 0x00, 0x08, 1, 2, 3, 4, 5, 6, 7, 0x00,
+    ];
+    let (_gates, _stop) = plug(
+        &rig,
+        RobotOpts {
+            garbage,
+            ..RobotOpts::default()
+        },
+    )
+    .await;
+    assert!(rig.handle.wait_up(Duration::from_secs(3)).await);
+    for _ in 0..5 {
+        let ack = rig.handle.actuate(limb0(), 300).await.unwrap();
+        assert_eq!(ack.applied, limb0());
+    }
+    let st = rig.handle.status().borrow().clone();
+    assert!(
+        st.counters.decode.dropped() >= 5,
+        "{:?}",
+        st.counters.decode
+    );
+    assert_eq!(st.state, LinkState::Up);
+}
+
+#[tokio::test]
+async fn end_of_file_cuts_off_then_reconnects() {
+    let rig = rig(fast_config());
+    let mut events = rig.handle.events();
+    let (gates, stop) = plug(&rig, RobotOpts::default()).await;
+    assert!(rig.handle.wait_up(Duration::from_secs(3)).await);
+    rig.handle.actuate(limb0(), 1500).await.unwrap();
+    assert_eq!(*gates.lock().unwrap(), limb0());
+    stop.cancel(); // the robot end closes: EOF on the host side
+    let lost = tokio::time::timeout(Duration::from_secs(2), async {
+        loop {
+            if let Ok(LinkEvent::Lost { reason }) = events.recv().await {
+                return reason;
+            }
+        }
+    })
+    .await
+    .expect("no cut-off event");
+    assert!(lost.contains("end of file"), "{lost}");
+    let err = rig.handle.actuate(limb0(), 300).await.unwrap_err();
+    assert!(matches!(err, LinkError::Down(_)), "{err:?}");
+    // Plug a fresh robot: the link reopens, starts with an AllOff, and goes on.
+    let (gates2, _stop2) = plug(&rig, RobotOpts::default()).await;
+    assert!(rig.handle.wait_up(Duration::from_secs(3)).await);
+    assert!(gates2.lock().unwrap().is_empty());
+    let ack = rig.handle.actuate(limb0(), 300).await.unwrap();
+    assert_eq!(ack.applied, limb0());
+    assert_eq!(rig.handle.status().borrow().counters.reconnects, 1);
+}
+
+#[tokio::test]
+async fn silence_is_a_lost_link() {
+    let rig = rig(fast_config());
+    let mut events = rig.handle.events();
+    let (_gates, _stop) = plug(
+        &rig,
+        RobotOpts {
+            mute_after: Some(4),
+            ..RobotOpts::default()
+        },
+    )
+    .await;
+    let reason = tokio::time::timeout(Duration::from_secs(3), async {
+        loop {
+            if let Ok(LinkEvent::Lost { reason }) = events.recv().await {
+                return reason;
+            }
+        }
+    })
+    .await
+    .expect("silence was not detected");
+    assert!(reason.contains("no frame"), "{reason}");
+    let st = rig.handle.status();
+    let st = st.borrow();
+    assert_ne!(st.state, LinkState::Up);
+}
+
+#[tokio::test]
+async fn shutdown_sends_an_acknowledged_all_off() {
+    let rig = rig(fast_config());
+    let (gates, _stop) = plug(&rig, RobotOpts::default()).await;
+    assert!(rig.handle.wait_up(Duration::from_secs(3)).await);
+    rig.handle.actuate(limb0(), 1500).await.unwrap();
+    assert_eq!(*gates.lock().unwrap(), limb0());
+    rig.cancel.cancel();
+    rig.task.await.unwrap();
+    assert!(gates.lock().unwrap().is_empty(), "the robot was left on");
+}
+
+/// A robot of another protocol version (written by hand: the onboard logic only
+/// ever speaks this version).
+async fn foreign_robot(stream: DuplexStream) {
+    let (mut rd, mut wr) = split(stream);
+    let mut dec = Decoder::new();
+    let mut buf = [0u8; 256];
+    let mut seq = 0u16;
+    while let Ok(n) = rd.read(&mut buf).await {
+        if n == 0 {
+            return;
+        }
+        for f in dec.push(&buf[..n]).flatten() {
+            if let Message::Host(HostMsg::Hello { .. }) = f.msg {
+                let ack = Ack {
+                    seq: f.seq,
+                    result: AckResult::VersionMismatch,
+                    applied: Mask::EMPTY,
+                    refused: Mask::EMPTY,
+                };
+                let mut out = encode_vec(&Frame::robot(seq, RobotMsg::Ack(ack)));
+                out.extend(encode_vec(&Frame::robot(
+                    seq + 1,
+                    RobotMsg::Hello {
+                        protocol_version: PROTOCOL_VERSION + 1,
+                        uptime_ms: 5,
+                    },
+                )));
+                seq += 2;
+                if wr.write_all(&out).await.is_err() {
+                    return;
+                }
+            }
+        }
+    }
+}
+
+#[tokio::test]
+async fn version_mismatch_is_a_clear_error() {
+    let rig = rig(fast_config());
+    let (host_end, robot_end) = tokio::io::duplex(4096);
+    tokio::spawn(foreign_robot(robot_end));
+    rig.streams.send(host_end).await.unwrap();
+    let mut st = rig.handle.status();
+    let s = tokio::time::timeout(
+        Duration::from_secs(3),
+        st.wait_for(|s| s.state == LinkState::VersionMismatch),
+    )
+    .await
+    .expect("mismatch not reported")
+    .unwrap()
+    .clone();
+    let detail = s.detail.unwrap_or_default();
+    assert!(
+        detail.contains(&format!("version {}", PROTOCOL_VERSION + 1)),
+        "{detail}"
+    );
+    let err = rig.handle.actuate(limb0(), 300).await.unwrap_err();
+    assert!(matches!(err, LinkError::Down(_)), "{err:?}");
+}
