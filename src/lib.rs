@@ -26,4 +26,5 @@ pub mod primitives;
 pub mod recorder;
 pub mod safety;
 pub mod sim;
+pub mod track;
 pub mod vision;
