@@ -1,6 +1,297 @@
-//! The daemon: wires the actors of DESIGN.md together (camera, vision, mission and
-//! planner loop, executor, safety, link, recorder, HTTP) under one shutdown signal.
+//! The daemon: wires the actors of DESIGN.md together under one shutdown signal
+//! (a `CancellationToken` and a `TaskTracker`): camera thread -> vision pipeline ->
+//! pose watch -> mission/planner loop -> executor -> safety -> link; the recorder
+//! and the HTTP API beside them; the simulated robot in-process when the link port
+//! is `"sim"` (the daemon then learns about it only from its pty and rendered frames).
 //!
-//! It owns start-up order and shutdown; it must not contain the logic of any actor.
+//! It owns start-up order, fault routing and shutdown (every path ends with the
+//! robot commanded all-off and the recorder closed); it must not contain the logic
+//! of any actor.
 
 pub mod mission;
+mod pilot;
+mod vision_thread;
+
+use std::future::Future;
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::Context as _;
+use tokio::net::TcpListener;
+use tokio::sync::{mpsc, watch};
+use tokio_util::sync::CancellationToken;
+use tokio_util::task::TaskTracker;
+use tracing::{error, info, warn};
+
+use crate::config::Config;
+use crate::http::metrics::Metrics;
+use crate::http::{self, AppState, StatusSnapshot};
+use crate::link::{self, SerialConnector};
+use crate::safety::{SafetyHandle, SafetySupervisor};
+use mission::ControlHandle;
+
+/// The link port value that starts the simulated robot in-process behind a pty.
+pub const SIM_PORT: &str = "sim";
+
+/// How the daemon ended.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Outcome {
+    /// Asked to stop (SIGTERM, SIGINT, the caller's shutdown future).
+    Clean,
+    /// An actor panicked or failed; the robot was turned off first.
+    Failed(String),
+}
+
+/// A started daemon.
+pub struct Daemon {
+    addr: SocketAddr,
+    cancel: CancellationToken,
+    tracker: TaskTracker,
+    failed: watch::Receiver<Option<String>>,
+    shutdown_done: tokio::sync::oneshot::Receiver<()>,
+    sim_path: Option<String>,
+}
+
+impl Daemon {
+    /// Where the HTTP API listens.
+    pub fn addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    /// The simulated robot's pty, when the simulator runs in-process.
+    pub fn sim_serial_path(&self) -> Option<&str> {
+        self.sim_path.as_deref()
+    }
+
+    /// Runs until `shutdown` resolves or an actor fails, then shuts down.
+    pub async fn wait(mut self, shutdown: impl Future<Output = ()>) -> Outcome {
+        let outcome = tokio::select! {
+            () = shutdown => Outcome::Clean,
+            r = self.failed.wait_for(Option::is_some) => match r {
+                Ok(f) => Outcome::Failed(f.clone().unwrap_or_default()),
+                Err(_) => Outcome::Failed("the daemon's supervisor ended".into()),
+            },
+        };
+        info!(?outcome, "shutting down");
+        notify(&[sd_notify::NotifyState::Stopping]);
+        self.cancel.cancel();
+        // The mission actor turns everything off and closes the recorder before it
+        // ends; bound the whole shutdown.
+        let done = tokio::time::timeout(Duration::from_millis(1800), async {
+            let _ = (&mut self.shutdown_done).await;
+            self.tracker.close();
+            self.tracker.wait().await;
+        })
+        .await;
+        if done.is_err() {
+            warn!("shutdown did not finish within 1.8 s");
+        }
+        outcome
+    }
+}
+
+fn notify(state: &[sd_notify::NotifyState]) {
+    if std::env::var_os("NOTIFY_SOCKET").is_some() {
+        if let Err(e) = sd_notify::notify(state) {
+            warn!("sd_notify: {e}");
+        }
+    }
+}
+
+/// Starts every actor; returns once the HTTP API is bound.
+pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon> {
+    let token = config.http.effective_token();
+    http::check_bind(listen, token.as_deref())?;
+    let library = crate::primitives::validate::load_checked(&config)?;
+    let listener = TcpListener::bind(listen)
+        .await
+        .with_context(|| format!("cannot listen on {listen}"))?;
+    let addr = listener.local_addr()?;
+
+    let cancel = CancellationToken::new();
+    let tracker = TaskTracker::new();
+    let metrics = Arc::new(Metrics::new());
+    let (failed_tx, failed_rx) = watch::channel(None::<String>);
+    let failed_tx = Arc::new(failed_tx);
+
+    // The simulated robot (in-process, behind a pty) or the real port.
+    let mut sim_device = None;
+    let port_path = if config.link.port == SIM_PORT {
+        let dev =
+            crate::sim::device::SimDevice::spawn_pty(&config.sim, &config.tank, config.sim.seed)
+                .context("cannot start the simulated robot")?;
+        let path = dev
+            .serial_path()
+            .map(|p| p.display().to_string())
+            .context("the simulator has no pty")?;
+        info!(pty = %path, "simulated robot started");
+        sim_device = Some(dev);
+        path
+    } else {
+        config.link.port.clone()
+    };
+    let connector = SerialConnector {
+        path: port_path.clone(),
+        baud: config.link.baud,
+    };
+    let (link, link_task) = link::spawn(
+        config.link.clone(),
+        connector,
+        Some(metrics.clone()),
+        cancel.child_token(),
+    );
+    watch_task(&tracker, "link", link_task, failed_tx.clone());
+
+    let safety = SafetyHandle::new(SafetySupervisor::new(config.safety.clone()));
+    let (recorder, recorder_thread) = crate::recorder::spawn(crate::recorder::RecorderConfig {
+        dir: config.resolve(&config.recorder.dir),
+        ..config.recorder.clone()
+    })?;
+
+    // Camera and vision on their own thread.
+    let (frames_tx, frames_rx) = watch::channel(None);
+    let (vision_tx, vision_rx) = watch::channel(None);
+    let (recal_tx, recal_rx) = mpsc::channel(4);
+    let snapshots = sim_device.as_ref().map(|d| d.snapshots());
+    let vision_join = vision_thread::spawn(
+        &config,
+        snapshots,
+        vision_thread::Outputs {
+            vision: vision_tx,
+            frames: frames_tx,
+            recorder: recorder.clone(),
+            metrics: metrics.clone(),
+        },
+        recal_rx,
+        cancel.child_token(),
+    )?;
+
+    // The mission actor (planner loop, executor, status).
+    let (control_tx, control_rx) = mpsc::channel(32);
+    let control = ControlHandle::new(control_tx);
+    let (status_tx, status_rx) = watch::channel(StatusSnapshot {
+        status: pilot::empty_status(&port_path),
+        pose_at: None,
+        frame_at: None,
+        decode_errors: Vec::new(),
+        waiting_for: vec!["start-up".into()],
+    });
+    let (shutdown_done_tx, shutdown_done_rx) = tokio::sync::oneshot::channel();
+    let pilot = pilot::Pilot::new(
+        &config,
+        library,
+        pilot::Parts {
+            link: link.clone(),
+            safety: safety.clone(),
+            recorder: recorder.clone(),
+            metrics: metrics.clone(),
+            vision: vision_rx,
+            recalibrate: recal_tx,
+            status: status_tx,
+            control: control_rx,
+            cancel: cancel.clone(),
+        },
+    )?;
+    let pilot_task = tokio::spawn(async move {
+        pilot.run().await;
+        let _ = shutdown_done_tx.send(());
+    });
+    watch_task(&tracker, "mission", pilot_task, failed_tx.clone());
+
+    // The HTTP API.
+    let state = AppState {
+        control,
+        status: status_rx,
+        frame: frames_rx,
+        metrics: metrics.clone(),
+        token: token.map(Arc::from),
+        tank: config.tank.floor(),
+        body_limit_bytes: config.http.body_limit_bytes,
+    };
+    let http_cancel = cancel.clone();
+    let http_task = tokio::spawn(async move {
+        let stop = async move { http_cancel.cancelled().await };
+        if let Err(e) = http::serve(listener, state, stop).await {
+            error!("http server: {e}");
+        }
+    });
+    watch_task(&tracker, "http", http_task, failed_tx.clone());
+
+    // Threads (vision, recorder, simulator) are joined at the end.
+    let cancel2 = cancel.clone();
+    let failed2 = failed_tx.clone();
+    tracker.spawn(async move {
+        cancel2.cancelled().await;
+        let joined = tokio::task::spawn_blocking(move || {
+            let v = vision_join.join();
+            let _ = recorder_thread.join();
+            if let Some(dev) = sim_device {
+                dev.shutdown();
+            }
+            v
+        })
+        .await;
+        if matches!(joined, Ok(Err(_)) | Err(_)) {
+            let _ = failed2.send(Some("the vision thread panicked".into()));
+        }
+    });
+
+    // systemd: ready, and a watchdog fed while the runtime is alive.
+    notify(&[sd_notify::NotifyState::Ready]);
+    if let Some(wd) = sd_notify::watchdog_enabled() {
+        let period = wd / 2;
+        let c = cancel.clone();
+        tracker.spawn(async move {
+            let mut tick = tokio::time::interval(period);
+            loop {
+                tokio::select! {
+                    () = c.cancelled() => break,
+                    _ = tick.tick() => notify(&[sd_notify::NotifyState::Watchdog]),
+                }
+            }
+        });
+    }
+    info!("brittlestar listening on http://{addr}");
+    let sim_path = (config.link.port == SIM_PORT).then_some(port_path);
+    Ok(Daemon {
+        addr,
+        cancel,
+        tracker,
+        failed: failed_rx,
+        shutdown_done: shutdown_done_rx,
+        sim_path,
+    })
+}
+
+/// Watches an actor's task: a panic (or an end before shutdown) is a failure that
+/// takes the whole daemon down the shutdown path.
+fn watch_task(
+    tracker: &TaskTracker,
+    name: &'static str,
+    task: tokio::task::JoinHandle<()>,
+    failed: Arc<watch::Sender<Option<String>>>,
+) {
+    tracker.spawn(async move {
+        match task.await {
+            Ok(()) => {}
+            Err(e) if e.is_panic() => {
+                error!("the {name} actor panicked");
+                let _ = failed.send(Some(format!("the {name} actor panicked")));
+            }
+            Err(e) => {
+                let _ = failed.send(Some(format!("the {name} actor ended: {e}")));
+            }
+        }
+    });
+}
+
+/// `brittlestar run`: start, serve until `shutdown`, shut down.
+pub async fn run(
+    config: Config,
+    listen: SocketAddr,
+    shutdown: impl Future<Output = ()>,
+) -> anyhow::Result<Outcome> {
+    let daemon = start(config, listen).await?;
+    Ok(daemon.wait(shutdown).await)
+}

@@ -969,13 +969,20 @@ impl<C: Connector> LinkActor<C> {
                 });
             }
             Message::Robot(RobotMsg::Trip(trip)) => {
-                info!(mask = trip.mask.bits(), reason = ?trip.reason, "robot trip");
-                self.status.send_modify(|s| {
-                    s.counters.trips += 1;
-                    s.tripped = s.tripped.union(trip.mask);
-                });
-                if let Some(m) = &self.metrics {
-                    m.safety_trips.inc();
+                // An AllOff the host asked for is reported as a "trip" by the robot;
+                // only the robot's own rules count as safety trips.
+                let commanded = trip.reason == brittlestar_protocol::TripReason::AllOff;
+                if commanded {
+                    debug!(mask = trip.mask.bits(), "robot: commanded all-off");
+                } else {
+                    info!(mask = trip.mask.bits(), reason = ?trip.reason, "robot trip");
+                    self.status.send_modify(|s| {
+                        s.counters.trips += 1;
+                        s.tripped = s.tripped.union(trip.mask);
+                    });
+                    if let Some(m) = &self.metrics {
+                        m.safety_trips.inc();
+                    }
                 }
                 self.emit(LinkEvent::Trip(trip));
             }

@@ -18,6 +18,8 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// Run the daemon (the default without a subcommand).
+    Run(RunArgs),
     /// Validate a configuration file (exit 0 when valid, 2 when not).
     CheckConfig {
         /// The configuration file.
@@ -43,16 +45,106 @@ enum Command {
     Track(brittlestar::track::TrackArgs),
 }
 
+#[derive(clap::Args, Debug, Default)]
+struct RunArgs {
+    /// The configuration file.
+    #[arg(long, default_value = "config/sim.toml")]
+    config: Option<std::path::PathBuf>,
+    /// Address of the HTTP API (off loopback it needs a bearer token).
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    listen: Option<std::net::SocketAddr>,
+}
+
+fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    // Under systemd the journal adds timestamps and does not render colours.
+    if std::env::var_os("JOURNAL_STREAM").is_some() {
+        tracing_subscriber::fmt()
+            .with_env_filter(filter)
+            .with_ansi(false)
+            .without_time()
+            .with_writer(std::io::stderr)
+            .init();
+    } else {
+        tracing_subscriber::fmt()
+            .with_env_filter(filter)
+            .with_writer(std::io::stderr)
+            .init();
+    }
+}
+
+fn run_daemon(args: RunArgs) -> ExitCode {
+    let file = args
+        .config
+        .unwrap_or_else(|| std::path::PathBuf::from("config/sim.toml"));
+    let listen = args
+        .listen
+        .unwrap_or_else(|| std::net::SocketAddr::from(([127, 0, 0, 1], 8080)));
+    // A bad config stops here, before anything is opened or actuated.
+    let config = match brittlestar::config::Config::load(&file) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("brittlestar: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    if let Err(e) = brittlestar::primitives::validate::load_checked(&config) {
+        eprintln!("brittlestar: {e}");
+        return ExitCode::from(2);
+    }
+    let rt = match tokio::runtime::Runtime::new() {
+        Ok(rt) => rt,
+        Err(e) => {
+            eprintln!("brittlestar: cannot start the runtime: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let result = rt.block_on(async move {
+        let daemon = brittlestar::daemon::start(config, listen).await?;
+        let addr = daemon.addr();
+        println!("brittlestar listening on http://{addr}");
+        println!(
+            "  set a goal: curl -X PUT http://{addr}/goal -H 'content-type: application/json' -d '{{\"x_m\":0.15,\"y_m\":0.05}}'"
+        );
+        println!("  watch it:   curl http://{addr}/status");
+        Ok::<_, anyhow::Error>(daemon.wait(shutdown_signal()).await)
+    });
+    rt.shutdown_timeout(std::time::Duration::from_millis(200));
+    match result {
+        Ok(brittlestar::daemon::Outcome::Clean) => ExitCode::SUCCESS,
+        Ok(brittlestar::daemon::Outcome::Failed(why)) => {
+            eprintln!("brittlestar: stopped after a failure: {why}");
+            ExitCode::FAILURE
+        }
+        Err(e) => {
+            eprintln!("brittlestar: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+/// SIGTERM or SIGINT.
+async fn shutdown_signal() {
+    use tokio::signal::unix::{signal, SignalKind};
+    match signal(SignalKind::terminate()) {
+        Ok(mut term) => {
+            tokio::select! {
+                _ = term.recv() => {}
+                _ = tokio::signal::ctrl_c() => {}
+            }
+        }
+        Err(_) => {
+            let _ = tokio::signal::ctrl_c().await;
+        }
+    }
+}
+
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    init_tracing();
     let cli = Cli::parse();
     match cli.command {
+        Some(Command::Run(args)) => run_daemon(args),
         Some(Command::CheckConfig { file }) => {
             match brittlestar::primitives::validate::check_config_file(&file) {
                 Ok(summary) => {
@@ -85,12 +177,7 @@ fn main() -> ExitCode {
                 ExitCode::from(2)
             }
         },
-        None => {
-            eprintln!(
-                "brittlestar: the daemon (`brittlestar run`) is not built yet; see the open issues"
-            );
-            ExitCode::from(2)
-        }
+        None => run_daemon(RunArgs::default()),
     }
 }
 

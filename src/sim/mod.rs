@@ -7,10 +7,10 @@
 //! (link) and rendered frames (camera); ground truth is available only to
 //! headless benchmarks and `characterize` (which says so: `"source":"sim-truth"`).
 
+pub mod camera;
 pub mod device;
 pub mod headless;
 pub mod robot;
-pub mod camera;
 pub mod scene;
 pub mod sma;
 

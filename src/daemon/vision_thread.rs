@@ -1,0 +1,184 @@
+//! The camera and vision thread: pulls frames from the configured source (the
+//! simulator's renderer or a real camera), runs the synchronous [`VisionPipeline`]
+//! on each, and publishes latest-wins: a [`VisionSample`] for the mission, an
+//! annotated JPEG for `GET /frame.jpg`, and sampled frames and detections for the
+//! recorder.
+//!
+//! It runs off the async runtime; it must not block on any consumer (every output
+//! is a `watch` or a non-blocking recorder queue) and must not decide anything.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use opencv::core::{Vector, VectorToVec};
+use tokio::sync::{mpsc, watch};
+use tokio_util::sync::CancellationToken;
+use tracing::{debug, info, warn};
+
+use crate::config::Config;
+use crate::geometry::{Pose2, Vec2};
+use crate::http::metrics::Metrics;
+use crate::http::JpegFrame;
+use crate::recorder::{RecordEvent, RecorderHandle};
+use crate::sim::scene::SceneSnapshot;
+use crate::vision::capture::{CaptureError, FrameSource};
+use crate::vision::config::CaptureSourceConfig;
+use crate::vision::pose::Quality;
+use crate::vision::VisionPipeline;
+
+/// What one frame told the daemon.
+#[derive(Debug, Clone)]
+pub struct VisionSample {
+    pub seq: u64,
+    pub captured_at: Instant,
+    /// The robot's pose when detected or predicted, and its quality in `[0, 1]`.
+    pub robot: Option<(Pose2, f64)>,
+    /// The robot's markers were seen in this very frame.
+    pub robot_detected: bool,
+    pub goal: Option<Vec2>,
+    pub calibration_error_mm: Option<f64>,
+    pub markers_seen: u32,
+    pub source: String,
+    pub frames: u64,
+    pub fps: f64,
+}
+
+/// Where the thread publishes.
+pub struct Outputs {
+    pub vision: watch::Sender<Option<Arc<VisionSample>>>,
+    pub frames: watch::Sender<Option<JpegFrame>>,
+    pub recorder: RecorderHandle,
+    pub metrics: Arc<Metrics>,
+}
+
+/// Annotated JPEGs per second for the API (the recorder samples from these).
+const JPEG_RATE_HZ: f64 = 10.0;
+
+fn quality_value(q: Quality) -> f64 {
+    match q {
+        Quality::Detected => 1.0,
+        Quality::Predicted => 0.5,
+        Quality::Lost => 0.0,
+    }
+}
+
+/// Opens the frame source and starts the thread.
+pub fn spawn(
+    config: &Config,
+    snapshots: Option<watch::Receiver<SceneSnapshot>>,
+    out: Outputs,
+    mut recalibrate: mpsc::Receiver<()>,
+    cancel: CancellationToken,
+) -> anyhow::Result<std::thread::JoinHandle<()>> {
+    let mut source: Box<dyn FrameSource> = match &config.vision.capture.source {
+        CaptureSourceConfig::Sim => {
+            let Some(snaps) = snapshots else {
+                anyhow::bail!(
+                    "[vision.capture] source is the simulator's camera, but the simulator is not \
+                     running: set [link] port = \"sim\" or choose a real camera"
+                );
+            };
+            let renderer = crate::sim::camera::Renderer::from_config(config)?;
+            Box::new(crate::sim::camera::SimCameraSource::new(
+                renderer, snaps, true,
+            ))
+        }
+        _ => crate::vision::capture::open_configured(&config.vision.capture)?,
+    };
+    let mut pipeline = VisionPipeline::new(&config.vision);
+    let name = source.describe();
+    info!(source = %name, "camera open");
+    let thread = std::thread::Builder::new()
+        .name("vision".into())
+        .spawn(move || {
+            let jpeg_period = Duration::from_secs_f64(1.0 / JPEG_RATE_HZ);
+            let mut last_jpeg: Option<Instant> = None;
+            let mut frames = 0u64;
+            let mut fps = 0.0;
+            let mut window = (Instant::now(), 0u64);
+            while !cancel.is_cancelled() {
+                if recalibrate.try_recv().is_ok() {
+                    info!("recalibrating the floor homography");
+                    pipeline.recalibrate();
+                }
+                let want_jpeg = last_jpeg.is_none_or(|t| t.elapsed() >= jpeg_period);
+                pipeline.set_annotate(want_jpeg);
+                let frame = match source.next_frame() {
+                    Ok(f) => f,
+                    Err(CaptureError::EndOfStream) => {
+                        warn!(source = %name, "camera: end of stream");
+                        break;
+                    }
+                    Err(e) => {
+                        debug!("camera: {e}");
+                        std::thread::sleep(Duration::from_millis(50));
+                        continue;
+                    }
+                };
+                let output = pipeline.process(&frame);
+                frames += 1;
+                out.metrics.frames.inc();
+                window.1 += 1;
+                let el = window.0.elapsed();
+                if el >= Duration::from_secs(1) {
+                    fps = window.1 as f64 / el.as_secs_f64();
+                    window = (Instant::now(), 0);
+                }
+                let robot = output
+                    .robot_in_world()
+                    .map(|p| (p, quality_value(output.robot.quality)));
+                let robot_detected = output.robot.quality == Quality::Detected;
+                if !robot_detected {
+                    out.metrics.frames_without_pose.inc();
+                }
+                let markers_seen = pipeline
+                    .calibration()
+                    .map(|c| c.markers.len() as u32)
+                    .unwrap_or(0);
+                let sample = VisionSample {
+                    seq: output.seq,
+                    captured_at: output.captured_at,
+                    robot,
+                    robot_detected,
+                    goal: output.goal_in_world(),
+                    calibration_error_mm: output.world_from_image_error_mm,
+                    markers_seen,
+                    source: name.clone(),
+                    frames,
+                    fps,
+                };
+                tracing::trace!(seq = sample.seq, ?robot, "vision sample");
+                out.vision.send_replace(Some(Arc::new(sample)));
+                if let Some(img) = output.annotated.as_ref() {
+                    last_jpeg = Some(Instant::now());
+                    let mut buf = Vector::<u8>::new();
+                    let params = Vector::<i32>::from_slice(&[opencv::imgcodecs::IMWRITE_JPEG_QUALITY, 80]);
+                    match opencv::imgcodecs::imencode(".jpg", img, &mut buf, &params) {
+                        Ok(true) => {
+                            let bytes = buf.to_vec();
+                            out.recorder.record(RecordEvent::Frame {
+                                jpeg: Arc::new(bytes.clone()),
+                                seq: output.seq,
+                            });
+                            out.frames.send_replace(Some(JpegFrame {
+                                bytes: bytes.into(),
+                                seq: output.seq,
+                            }));
+                        }
+                        Ok(false) => debug!("jpeg encoding refused the frame"),
+                        Err(e) => debug!("jpeg encoding failed: {e}"),
+                    }
+                    out.recorder.record(RecordEvent::Detections(serde_json::json!({
+                        "seq": output.seq,
+                        "classes": output.detections.classes.iter().map(|c| serde_json::json!({
+                            "name": c.name,
+                            "blobs": c.blobs.iter().map(|b| [b.x_px, b.y_px, f64::from(b.area_px)]).collect::<Vec<_>>(),
+                        })).collect::<Vec<_>>(),
+                        "calibration_error_mm": output.world_from_image_error_mm,
+                    })));
+                }
+            }
+            info!("vision thread stopped");
+        })?;
+    Ok(thread)
+}
