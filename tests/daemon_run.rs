@@ -1,0 +1,390 @@
+//! The whole daemon on the simulator: robot behind a pty (the real serial code),
+//! frames rendered and read by the real tracker, HTTP on port 0. Covers a goal
+//! reached over HTTP, the e-stop, every bad input of the API, the metrics and the
+//! recording (read back with the Python `mcap` reader).
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use brittlestar::config::Config;
+use serde_json::Value;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
+struct Reply {
+    status: u16,
+    headers: String,
+    body: Vec<u8>,
+}
+
+impl Reply {
+    fn json(&self) -> Value {
+        serde_json::from_slice(&self.body).unwrap_or(Value::Null)
+    }
+}
+
+/// A minimal HTTP/1.1 client (one request per connection).
+async fn http(
+    addr: std::net::SocketAddr,
+    method: &str,
+    path: &str,
+    body: Option<&[u8]>,
+    extra: &str,
+) -> Reply {
+    let mut s = tokio::net::TcpStream::connect(addr).await.expect("connect");
+    let body = body.unwrap_or(b"");
+    let head = format!(
+        "{method} {path} HTTP/1.1\r\nHost: test\r\nConnection: close\r\ncontent-type: application/json\r\ncontent-length: {}\r\n{extra}\r\n",
+        body.len()
+    );
+    s.write_all(head.as_bytes()).await.unwrap();
+    s.write_all(body).await.unwrap();
+    let mut buf = Vec::new();
+    s.read_to_end(&mut buf).await.unwrap();
+    let split = buf
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .expect("no header end");
+    let headers = String::from_utf8_lossy(&buf[..split]).to_string();
+    let status: u16 = headers
+        .split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .expect("status");
+    let mut body = buf[split + 4..].to_vec();
+    if headers
+        .to_ascii_lowercase()
+        .contains("transfer-encoding: chunked")
+    {
+        body = dechunk(&body);
+    }
+    Reply {
+        status,
+        headers,
+        body,
+    }
+}
+
+fn dechunk(mut b: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
+    loop {
+        let Some(eol) = b.windows(2).position(|w| w == b"\r\n") else {
+            return out;
+        };
+        let n = usize::from_str_radix(String::from_utf8_lossy(&b[..eol]).trim(), 16).unwrap_or(0);
+        if n == 0 {
+            return out;
+        }
+        out.extend_from_slice(&b[eol + 2..eol + 2 + n]);
+        b = &b[eol + 2 + n + 2..];
+    }
+}
+
+fn test_config(recordings: &Path) -> Config {
+    let mut c = Config::load(Path::new("config/sim.toml")).expect("config/sim.toml loads");
+    // A smaller camera keeps the tests light; the field of view is unchanged.
+    c.camera.width_px = 640;
+    c.camera.height_px = 480;
+    c.camera.fx_px /= 2.0;
+    c.camera.fy_px /= 2.0;
+    c.recorder.dir = recordings.to_path_buf();
+    c
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("bs-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+async fn status(addr: std::net::SocketAddr) -> Value {
+    http(addr, "GET", "/status", None, "").await.json()
+}
+
+async fn wait_for(
+    addr: std::net::SocketAddr,
+    within: Duration,
+    what: &str,
+    f: impl Fn(&Value) -> bool,
+) -> Value {
+    let t0 = Instant::now();
+    loop {
+        let s = status(addr).await;
+        if f(&s) {
+            return s;
+        }
+        assert!(
+            t0.elapsed() < within,
+            "timed out waiting for {what}; last status {s}"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn goal_over_http_is_reached_and_recorded() {
+    let rec = temp_dir("reach");
+    let cfg = test_config(&rec);
+    let tolerance = cfg.planner.tolerance_m;
+    let daemon = brittlestar::daemon::start(cfg, "127.0.0.1:0".parse().unwrap())
+        .await
+        .unwrap();
+    let addr = daemon.addr();
+    wait_for(
+        addr,
+        Duration::from_secs(20),
+        "link, camera and calibration",
+        |s| {
+            s["link"]["state"] == "up"
+                && s["camera"]["state"] == "ok"
+                && s["calibration"]["state"] == "ok"
+                && !s["pose"].is_null()
+        },
+    )
+    .await;
+    let ready = http(addr, "GET", "/readyz", None, "").await;
+    assert_eq!(
+        ready.status,
+        200,
+        "{}",
+        String::from_utf8_lossy(&ready.body)
+    );
+    let r = http(
+        addr,
+        "PUT",
+        "/goal",
+        Some(br#"{"x_m":0.07,"y_m":0.02}"#),
+        "",
+    )
+    .await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    let s = wait_for(addr, Duration::from_secs(120), "reached", |s| {
+        s["state"] == "reached"
+    })
+    .await;
+    let d = s["distance_m"].as_f64().unwrap();
+    assert!(
+        d <= tolerance + 1e-9,
+        "reached at {d} m, tolerance {tolerance}"
+    );
+    assert!(s["primitives_run"].as_u64().unwrap() >= 1);
+    assert!(s["last_primitive"]["name"].is_string());
+
+    let metrics = String::from_utf8(http(addr, "GET", "/metrics", None, "").await.body).unwrap();
+    for name in [
+        "brittlestar_frame_to_mask_latency_seconds_count",
+        "brittlestar_link_rtt_seconds_bucket",
+        "brittlestar_primitives_run_total",
+        "brittlestar_link_decode_errors_total{kind=\"crc\"}",
+    ] {
+        assert!(metrics.contains(name), "{name} missing from /metrics");
+    }
+    let frame = http(addr, "GET", "/frame.jpg", None, "").await;
+    assert_eq!(frame.status, 200);
+    assert!(frame.headers.contains("image/jpeg"));
+    assert_eq!(&frame.body[..2], &[0xFF, 0xD8], "not a JPEG");
+    for line in metrics
+        .lines()
+        .filter(|l| l.starts_with("brittlestar_frame_to_mask_latency_seconds_"))
+    {
+        eprintln!("{line}");
+    }
+
+    assert_eq!(
+        daemon.wait(async {}).await,
+        brittlestar::daemon::Outcome::Clean
+    );
+    // The run was recorded; both files read back.
+    let runs: Vec<PathBuf> = std::fs::read_dir(&rec)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert_eq!(runs.len(), 1, "{runs:?}");
+    let csv = std::fs::read_to_string(runs[0].join("trajectory.csv")).unwrap();
+    assert!(csv.lines().count() > 10, "{csv}");
+    read_mcap_with_python(
+        &runs[0].join("run.mcap"),
+        &[
+            "/robot/pose",
+            "/primitives",
+            "/link/masks",
+            "/goal",
+            "/camera/annotated",
+        ],
+    );
+}
+
+/// Reads an MCAP file with the Python `mcap` package and checks the topics.
+pub fn read_mcap_with_python(path: &Path, topics: &[&str]) {
+    let script = r#"
+import sys, json
+from collections import Counter
+from mcap.reader import make_reader
+with open(sys.argv[1], "rb") as f:
+    c = Counter(ch.topic for _, ch, _ in make_reader(f).iter_messages())
+print(json.dumps(c))
+"#;
+    let out = match std::process::Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .arg(path)
+        .output()
+    {
+        Ok(o) => o,
+        Err(e) => {
+            eprintln!("SKIPPED the Python mcap check: python3 is not available ({e})");
+            return;
+        }
+    };
+    assert!(
+        out.status.success(),
+        "the Python mcap reader failed (pip install mcap): {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let counts: Value = serde_json::from_slice(&out.stdout).unwrap();
+    for t in topics {
+        assert!(
+            counts[t].as_u64().unwrap_or(0) > 0,
+            "topic {t} empty in {counts}"
+        );
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_inputs_get_4xx_json_errors_and_estop_turns_all_off() {
+    let rec = temp_dir("bad");
+    let daemon = brittlestar::daemon::start(test_config(&rec), "127.0.0.1:0".parse().unwrap())
+        .await
+        .unwrap();
+    let addr = daemon.addr();
+    wait_for(addr, Duration::from_secs(20), "pose", |s| {
+        s["link"]["state"] == "up" && !s["pose"].is_null()
+    })
+    .await;
+
+    let big = vec![b' '; 64 * 1024];
+    let cases: Vec<(&str, &str, Option<&[u8]>, u16)> = vec![
+        ("PUT", "/goal", Some(b"{not json"), 400),
+        ("PUT", "/goal", Some(br#"{"x_m":NaN,"y_m":0}"#), 400),
+        ("PUT", "/goal", Some(br#"{"x_m":1e400,"y_m":0}"#), 400),
+        ("PUT", "/goal", Some(br#"{"x_m":5.0,"y_m":0}"#), 422),
+        ("PUT", "/goal", Some(br#"{"follow":"cat"}"#), 422),
+        ("PUT", "/goal", Some(b""), 400),
+        ("PUT", "/goal", Some(&big), 413),
+        ("POST", "/primitives/no_such/run", None, 404),
+        ("POST", "/resume", None, 409),
+        ("GET", "/goal", None, 405),
+        ("GET", "/nowhere", None, 404),
+    ];
+    for (method, path, body, code) in cases {
+        let r = http(addr, method, path, body, "").await;
+        assert_eq!(
+            r.status,
+            code,
+            "{method} {path}: {}",
+            String::from_utf8_lossy(&r.body)
+        );
+        let msg = r.json()["error"].as_str().map(str::to_owned);
+        assert!(
+            msg.is_some_and(|m| m.len() > 5),
+            "{method} {path}: no JSON error: {:?}",
+            String::from_utf8_lossy(&r.body)
+        );
+    }
+    let prims = http(addr, "GET", "/primitives", None, "").await.json();
+    let first = prims[0]["name"].as_str().unwrap().to_string();
+    let api = http(addr, "GET", "/openapi.json", None, "").await;
+    assert_eq!(api.status, 200);
+    assert!(api.json()["paths"]["/goal"].is_object());
+
+    // Seeking: a manual primitive is refused (409), then e-stop mid-primitive.
+    let r = http(
+        addr,
+        "PUT",
+        "/goal",
+        Some(br#"{"x_m":0.25,"y_m":-0.1}"#),
+        "",
+    )
+    .await;
+    assert_eq!(r.status, 200);
+    let r = http(addr, "POST", &format!("/primitives/{first}/run"), None, "").await;
+    assert_eq!(r.status, 409, "{}", String::from_utf8_lossy(&r.body));
+    wait_for(addr, Duration::from_secs(20), "SMAs on", |s| {
+        s["safety"]["on_mask"].as_u64().unwrap_or(0) != 0
+    })
+    .await;
+    let r = http(addr, "POST", "/stop", None, "").await;
+    assert_eq!(r.status, 200);
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let s = status(addr).await;
+    assert_eq!(
+        s["safety"]["on_mask"], 0,
+        "SMAs still on 200 ms after the e-stop: {s}"
+    );
+    assert_eq!(s["state"], "estop");
+    // Latched: goals refused until resume.
+    let r = http(addr, "PUT", "/goal", Some(br#"{"x_m":0.1,"y_m":0.0}"#), "").await;
+    assert_eq!(r.status, 409);
+    assert_eq!(http(addr, "POST", "/resume", None, "").await.status, 200);
+    assert_eq!(status(addr).await["state"], "idle");
+    // Still up after all that.
+    assert_eq!(http(addr, "GET", "/healthz", None, "").await.status, 200);
+    assert_eq!(
+        daemon.wait(async {}).await,
+        brittlestar::daemon::Outcome::Clean
+    );
+}
+
+#[tokio::test]
+async fn off_loopback_without_a_token_is_refused() {
+    let rec = temp_dir("tok");
+    let mut cfg = test_config(&rec);
+    cfg.http.token = None;
+    if std::env::var_os(brittlestar::http::TOKEN_ENV).is_some() {
+        eprintln!(
+            "SKIPPED: {} is set in the environment",
+            brittlestar::http::TOKEN_ENV
+        );
+        return;
+    }
+    let err = brittlestar::daemon::start(cfg, "0.0.0.0:0".parse().unwrap())
+        .await
+        .err()
+        .expect("must refuse");
+    assert!(err.to_string().contains("token"), "{err}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn with_a_token_mutations_need_it() {
+    let rec = temp_dir("auth");
+    let mut cfg = test_config(&rec);
+    cfg.http.token = Some("s3cret".into());
+    let daemon = brittlestar::daemon::start(cfg, "127.0.0.1:0".parse().unwrap())
+        .await
+        .unwrap();
+    let addr = daemon.addr();
+    let r = http(addr, "POST", "/stop", None, "").await;
+    assert_eq!(r.status, 401);
+    let r = http(
+        addr,
+        "POST",
+        "/stop",
+        None,
+        "authorization: Bearer wrong\r\n",
+    )
+    .await;
+    assert_eq!(r.status, 401);
+    assert!(r.json()["error"].as_str().unwrap().contains("wrong"));
+    let r = http(
+        addr,
+        "POST",
+        "/stop",
+        None,
+        "authorization: Bearer s3cret\r\n",
+    )
+    .await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    // Reads stay open.
+    assert_eq!(http(addr, "GET", "/status", None, "").await.status, 200);
+    daemon.wait(async {}).await;
+}
