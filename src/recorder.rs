@@ -372,6 +372,70 @@ fn dir_size(p: &Path) -> u64 {
         .unwrap_or(0)
 }
 
+/// The MCAP file behind the writer: records are held in memory between flushes;
+/// each flush writes them in one call at the end of the committed data, followed
+/// by a provisional end (`DataEnd` + a `Footer` without summary + the magic), which
+/// the next flush overwrites. So the file on disk is at every moment a complete
+/// MCAP file a reader opens (linearly, as it has no index) holding everything up
+/// to the last flush; only [`McapFile::finish`] ends it with the real summary.
+struct McapFile {
+    file: File,
+    path: PathBuf,
+    committed: u64,
+    pending: Vec<u8>,
+    finished: bool,
+}
+
+/// DataEnd (crc 0: not computed), Footer (no summary), magic.
+fn provisional_end() -> Vec<u8> {
+    let mut v = Vec::with_capacity(9 + 4 + 9 + 20 + 8);
+    v.push(0x0F);
+    v.extend_from_slice(&4u64.to_le_bytes());
+    v.extend_from_slice(&0u32.to_le_bytes());
+    v.push(0x02);
+    v.extend_from_slice(&20u64.to_le_bytes());
+    v.extend_from_slice(&0u64.to_le_bytes()); // summary_start: none
+    v.extend_from_slice(&0u64.to_le_bytes()); // summary_offset_start: none
+    v.extend_from_slice(&0u32.to_le_bytes()); // summary_crc
+    v.extend_from_slice(b"\x89MCAP0\r\n");
+    v
+}
+
+impl McapFile {
+    fn commit(&mut self, with_tail: bool) -> io::Result<()> {
+        use std::io::{Seek, SeekFrom};
+        let mut out = std::mem::take(&mut self.pending);
+        let body = out.len() as u64;
+        if with_tail {
+            out.extend_from_slice(&provisional_end());
+        }
+        self.file.seek(SeekFrom::Start(self.committed))?;
+        self.file.write_all(&out)?;
+        self.file.set_len(self.committed + out.len() as u64)?;
+        self.committed += body;
+        Ok(())
+    }
+
+    /// Writes what is pending with no provisional end (after `Writer::finish`).
+    fn finish(&mut self) -> io::Result<()> {
+        self.finished = true;
+        self.commit(false)
+    }
+}
+
+impl Write for McapFile {
+    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+        self.pending.extend_from_slice(buf);
+        Ok(buf.len())
+    }
+    fn flush(&mut self) -> io::Result<()> {
+        if self.finished {
+            return self.commit(false);
+        }
+        self.commit(true)
+    }
+}
+
 /// A writer that counts the bytes passing through it.
 struct Counting<W> {
     inner: W,
@@ -489,7 +553,7 @@ impl Topic {
 /// One run's open files.
 struct RunWriter {
     dir: PathBuf,
-    mcap: mcap::Writer<NoSeek<Counting<BufWriter<File>>>>,
+    mcap: Option<mcap::Writer<NoSeek<McapFile>>>,
     csv: Counting<BufWriter<File>>,
     channels: BTreeMap<Topic, u16>,
     seq: u32,
@@ -543,7 +607,18 @@ impl RunWriter {
             .profile("")
             .disable_seeking(true)
             .chunk_size(Some(512 * 1024));
-        let mut mcap = opts.create(NoSeek::new(open("run.mcap")?))?;
+        let mcap_path = dir.join("run.mcap");
+        let file = File::create(&mcap_path).map_err(|source| RecorderError::Io {
+            path: mcap_path.clone(),
+            source,
+        })?;
+        let mut mcap = opts.create(NoSeek::new(McapFile {
+            file,
+            path: mcap_path,
+            committed: 0,
+            pending: Vec::new(),
+            finished: false,
+        }))?;
         let mut channels = BTreeMap::new();
         for t in Topic::ALL {
             let (name, schema) = t.schema();
@@ -571,7 +646,7 @@ impl RunWriter {
             (frame_rate_hz > 0.0).then(|| Duration::from_secs_f64(1.0 / frame_rate_hz));
         Ok(RunWriter {
             dir,
-            mcap,
+            mcap: Some(mcap),
             csv,
             channels,
             seq: 0,
@@ -608,7 +683,10 @@ impl RunWriter {
             log_time: t,
             publish_time: t,
         };
-        if let Err(e) = self.mcap.write_to_known_channel(&header, &data) {
+        let Some(mcap) = self.mcap.as_mut() else {
+            return;
+        };
+        if let Err(e) = mcap.write_to_known_channel(&header, &data) {
             stats.write_errors.fetch_add(1, Ordering::Relaxed);
             warn!("recorder: mcap write failed: {e}");
         }
@@ -727,7 +805,9 @@ impl RunWriter {
     }
 
     fn flush(&mut self) -> Result<(), RecorderError> {
-        self.mcap.flush()?;
+        if let Some(m) = self.mcap.as_mut() {
+            m.flush()?;
+        }
         self.csv.flush().map_err(|source| RecorderError::Io {
             path: self.dir.join("trajectory.csv"),
             source,
@@ -739,7 +819,14 @@ impl RunWriter {
     }
 
     fn finish(mut self) -> Result<u64, RecorderError> {
-        self.mcap.finish()?;
+        if let Some(mut m) = self.mcap.take() {
+            m.finish()?;
+            let mut file = m.into_inner().into_inner();
+            file.finish().map_err(|source| RecorderError::Io {
+                path: file.path.clone(),
+                source,
+            })?;
+        }
         self.csv.flush().map_err(|source| RecorderError::Io {
             path: self.dir.join("trajectory.csv"),
             source,

@@ -135,3 +135,77 @@ fn sigterm_mid_primitive_exits_cleanly_after_an_acknowledged_all_off() {
         "no acknowledged all-off in the log:\n{err}"
     );
 }
+
+#[test]
+fn a_run_cut_by_sigkill_still_reads_in_the_python_mcap_reader() {
+    let started = std::time::SystemTime::now();
+    let mut d = start();
+    wait_status(&d.addr, Duration::from_secs(30), |s| {
+        s["link"]["state"] == "up" && !s["pose"].is_null()
+    });
+    get(&d.addr, "PUT", "/goal", r#"{"x_m":-0.3,"y_m":0.1}"#);
+    wait_status(&d.addr, Duration::from_secs(30), |s| {
+        s["primitives_run"].as_u64().unwrap_or(0) >= 1
+    });
+    // More than one flush interval after the first primitive, then no goodbye.
+    std::thread::sleep(Duration::from_millis(1500));
+    d.child.kill().unwrap(); // SIGKILL
+    d.child.wait().unwrap();
+    // This test's run (config/sim.toml records to ./recordings; other tests may
+    // record there at the same time, so pick it by its goal).
+    let run = std::fs::read_dir("recordings")
+        .unwrap()
+        .filter_map(Result::ok)
+        .filter(|e| {
+            e.metadata()
+                .and_then(|m| m.modified())
+                .is_ok_and(|t| t >= started)
+        })
+        .map(|e| e.path())
+        .filter(|p| {
+            std::fs::read_to_string(p.join("trajectory.csv"))
+                .is_ok_and(|c| c.contains(",-0.30000,0.10000,"))
+        })
+        .max()
+        .expect("no run recorded");
+    let csv = std::fs::read_to_string(run.join("trajectory.csv")).unwrap();
+    assert!(csv.lines().count() > 5, "trajectory lost: {csv}");
+    let script = r#"
+import sys, json
+from collections import Counter
+from mcap.reader import make_reader
+c = Counter()
+with open(sys.argv[1], "rb") as f:
+    try:
+        for _, ch, _ in make_reader(f).iter_messages():
+            c[ch.topic] += 1
+    except Exception as e:  # a torn last record: what came before still counts
+        c["_error"] = 1
+print(json.dumps(c))
+"#;
+    let out = match Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .arg(run.join("run.mcap"))
+        .output()
+    {
+        Ok(o) => o,
+        Err(e) => {
+            eprintln!("SKIPPED the Python mcap check: python3 is not available ({e})");
+            return;
+        }
+    };
+    assert!(
+        out.status.success(),
+        "python: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let counts: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    eprintln!("after SIGKILL: {counts}");
+    assert!(counts["/robot/pose"].as_u64().unwrap_or(0) > 10, "{counts}");
+    assert!(counts["/primitives"].as_u64().unwrap_or(0) >= 1, "{counts}");
+    assert!(
+        counts.get("_error").is_none(),
+        "the file does not read to its end: {counts}"
+    );
+}
