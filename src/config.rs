@@ -173,6 +173,7 @@ pub struct Config {
     /// The simulator (`[sim]`): robot physics, link impairments, start pose.
     #[serde(default)]
     pub sim: crate::sim::SimConfig,
+    #[serde(default)]
     pub vision: VisionConfig,
     #[serde(default)]
     pub camera: CameraConfig,
