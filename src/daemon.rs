@@ -47,6 +47,7 @@ pub enum Outcome {
 pub struct Daemon {
     addr: SocketAddr,
     cancel: CancellationToken,
+    link_cancel: CancellationToken,
     tracker: TaskTracker,
     failed: watch::Receiver<Option<String>>,
     shutdown_done: tokio::sync::oneshot::Receiver<()>,
@@ -80,6 +81,7 @@ impl Daemon {
         // ends; bound the whole shutdown.
         let done = tokio::time::timeout(Duration::from_millis(1800), async {
             let _ = (&mut self.shutdown_done).await;
+            self.link_cancel.cancel();
             self.tracker.close();
             self.tracker.wait().await;
         })
@@ -87,6 +89,7 @@ impl Daemon {
         if done.is_err() {
             warn!("shutdown did not finish within 1.8 s");
         }
+        self.link_cancel.cancel();
         outcome
     }
 }
@@ -110,6 +113,9 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
     let addr = listener.local_addr()?;
 
     let cancel = CancellationToken::new();
+    // The link outlives the other actors at shutdown: the pilot's all-off goes
+    // through it, then it is stopped (and sends its own final AllOff).
+    let link_cancel = CancellationToken::new();
     let tracker = TaskTracker::new();
     let metrics = Arc::new(Metrics::new());
     let (failed_tx, failed_rx) = watch::channel(None::<String>);
@@ -139,7 +145,7 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
         config.link.clone(),
         connector,
         Some(metrics.clone()),
-        cancel.child_token(),
+        link_cancel.clone(),
     );
     watch_task(&tracker, "link", link_task, failed_tx.clone());
 
@@ -257,6 +263,7 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
     Ok(Daemon {
         addr,
         cancel,
+        link_cancel,
         tracker,
         failed: failed_rx,
         shutdown_done: shutdown_done_rx,

@@ -54,18 +54,22 @@ pub struct LinkSink {
     link: LinkHandle,
     metrics: Arc<Metrics>,
     recorder: RecorderHandle,
-    /// Capture time of the frame the current decision was made on; taken by the
-    /// first acknowledged mask.
-    decided_on: Arc<Mutex<Option<Instant>>>,
+    /// Capture time of the frame the current decision was made on and the time of
+    /// the decision; taken by the first acknowledged mask.
+    decided_on: Arc<Mutex<Option<(Instant, Instant)>>>,
 }
 
 impl MaskSink for LinkSink {
     async fn actuate(&mut self, mask: Mask, lease_ms: u32) -> Result<SinkAck, SinkError> {
+        let sent = Instant::now();
         let r = self.link.actuate(mask, lease_ms).await;
         if let Ok(ack) = &r {
             let taken = self.decided_on.lock().map(|mut g| g.take()).unwrap_or(None);
-            if let Some(at) = taken {
-                self.metrics.frame_to_mask.observe(at.elapsed());
+            if let Some((captured, decided)) = taken {
+                // Frame capture to decision, plus the mask's send to ack: the
+                // pipeline's latency, without the executor's deliberate cooling wait.
+                let latency = decided.saturating_duration_since(captured) + sent.elapsed();
+                self.metrics.frame_to_mask.observe(latency);
             }
             self.recorder.record(RecordEvent::Mask {
                 seq: ack.seq,
@@ -138,7 +142,7 @@ pub struct Pilot {
     library: PrimitiveLibrary,
     navigator: Navigator,
     executor: Option<Executor<LinkSink>>,
-    decided_on: Arc<Mutex<Option<Instant>>>,
+    decided_on: Arc<Mutex<Option<(Instant, Instant)>>>,
     flight: Option<Flight>,
     awaiting_measure: Option<Measured>,
     parts: Parts,
@@ -423,6 +427,17 @@ impl Pilot {
     }
 
     async fn on_command(&mut self, cmd: ControlCmd) {
+        self.handle_command(cmd).await;
+    }
+
+    /// Publishes the status, then answers: the caller's next `GET /status` (and the
+    /// command's own answer) already shows the command's effect.
+    fn reply<T>(&self, reply: tokio::sync::oneshot::Sender<T>, value: T) {
+        self.publish();
+        let _ = reply.send(value);
+    }
+
+    async fn handle_command(&mut self, cmd: ControlCmd) {
         match cmd {
             ControlCmd::SetGoal(goal, reply) => {
                 let r = self.mission.set_goal(goal);
@@ -434,12 +449,12 @@ impl Pilot {
                     }
                     Err(e) => Err(e),
                 };
-                let _ = reply.send(r);
+                self.reply(reply, r);
             }
             ControlCmd::ClearGoal(reply) => {
                 let fx = self.mission.clear_goal();
                 self.apply(fx).await;
-                let _ = reply.send(Ok(()));
+                self.reply(reply, Ok(()));
             }
             ControlCmd::Stop(reply) => {
                 warn!("e-stop");
@@ -461,14 +476,14 @@ impl Pilot {
                         warn!("e-stop all-off: {e}");
                     }
                 });
-                let _ = reply.send(Ok(()));
+                self.reply(reply, Ok(()));
             }
             ControlCmd::Resume(reply) => {
                 let r = self.mission.resume().map(|_| {
                     self.parts.safety.resume();
                     info!("e-stop released");
                 });
-                let _ = reply.send(r);
+                self.reply(reply, r);
             }
             ControlCmd::RunPrimitive(name, reply) => {
                 let Some(index) = self.library.primitives.iter().position(|p| p.name == name)
@@ -479,24 +494,30 @@ impl Pilot {
                         .iter()
                         .map(|p| p.name.as_str())
                         .collect();
-                    let _ = reply.send(Err(ControlError::UnknownPrimitive {
-                        name,
-                        known: known.join(", "),
-                    }));
+                    self.reply(
+                        reply,
+                        Err(ControlError::UnknownPrimitive {
+                            name,
+                            known: known.join(", "),
+                        }),
+                    );
                     return;
                 };
                 if self.flight.is_some() {
-                    let _ = reply.send(Err(ControlError::Busy));
+                    self.reply(reply, Err(ControlError::Busy));
                     return;
                 }
                 if self.parts.link.status().borrow().state != LinkState::Up {
-                    let _ = reply.send(Err(ControlError::Unavailable(
-                        "the link to the robot is down".into(),
-                    )));
+                    self.reply(
+                        reply,
+                        Err(ControlError::Unavailable(
+                            "the link to the robot is down".into(),
+                        )),
+                    );
                     return;
                 }
                 if let Err(e) = self.mission.begin_manual() {
-                    let _ = reply.send(Err(e));
+                    self.reply(reply, Err(e));
                     return;
                 }
                 self.parts.recorder.record(RecordEvent::RunStart {
@@ -505,16 +526,16 @@ impl Pilot {
                 });
                 let before = self.last_pose.map(|p| p.0).unwrap_or_default();
                 self.launch(index, before, before, true);
-                let _ = reply.send(Ok(()));
+                self.reply(reply, Ok(()));
             }
             ControlCmd::Calibrate(reply) => {
                 let r = self.parts.recalibrate.try_send(()).map_err(|_| {
                     ControlError::Unavailable("a recalibration is already pending".into())
                 });
-                let _ = reply.send(r);
+                self.reply(reply, r);
             }
             ControlCmd::ListPrimitives(reply) => {
-                let _ = reply.send(self.primitive_infos());
+                self.reply(reply, self.primitive_infos());
             }
         }
     }
@@ -689,7 +710,7 @@ impl Pilot {
             }
             Next::Execute(choice) => {
                 if let Ok(mut g) = self.decided_on.lock() {
-                    *g = Some(at);
+                    *g = Some((at, Instant::now()));
                 }
                 self.launch(
                     choice.primitive,
