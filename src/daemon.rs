@@ -48,6 +48,7 @@ pub struct Daemon {
     addr: SocketAddr,
     cancel: CancellationToken,
     link_cancel: CancellationToken,
+    link: link::LinkHandle,
     tracker: TaskTracker,
     failed: watch::Receiver<Option<String>>,
     shutdown_done: tokio::sync::oneshot::Receiver<()>,
@@ -81,6 +82,14 @@ impl Daemon {
         // ends; bound the whole shutdown.
         let done = tokio::time::timeout(Duration::from_millis(1800), async {
             let _ = (&mut self.shutdown_done).await;
+            // The pilot turned everything off unless it was the actor that failed:
+            // either way, one more (idempotent) acknowledged all-off before the link
+            // stops.
+            match tokio::time::timeout(Duration::from_millis(500), self.link.all_off()).await {
+                Ok(Ok(ack)) => info!(applied = ack.applied.bits(), "final all-off acknowledged"),
+                Ok(Err(e)) => warn!("final all-off: {e}"),
+                Err(_) => warn!("final all-off: no ack in time"),
+            }
             self.link_cancel.cancel();
             self.tracker.close();
             self.tracker.wait().await;
@@ -264,6 +273,7 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
         addr,
         cancel,
         link_cancel,
+        link: link.clone(),
         tracker,
         failed: failed_rx,
         shutdown_done: shutdown_done_rx,
