@@ -155,10 +155,19 @@ impl TankConfig {
 pub struct Config {
     #[serde(default)]
     pub tank: TankConfig,
+    /// The serial link to the central board, or `port = "sim"`.
+    #[serde(default)]
+    pub link: crate::link::LinkConfig,
+    /// How the daemon sees: capture, colour classes, floor calibration, pose.
     #[serde(default)]
     pub vision: VisionConfig,
+    /// The simulator's camera (renderer): resolution, intrinsics, placement.
     #[serde(default)]
     pub camera: CameraConfig,
+    #[serde(default)]
+    pub http: crate::http::HttpConfig,
+    #[serde(default)]
+    pub recorder: crate::recorder::RecorderConfig,
     /// Host-side safety limits (`src/safety.rs`).
     #[serde(default)]
     pub safety: crate::safety::SafetyConfig,
@@ -228,6 +237,8 @@ impl Config {
         self.sim
             .validate()
             .map_err(|m| ConfigError::new(&self.file, m).with_key("sim"))?;
+        section_check(&self.file, text, "link", self.link.check())?;
+        section_check(&self.file, text, "recorder", self.recorder.check())?;
         section_check(&self.file, text, "safety", self.safety.check())?;
         section_check(&self.file, text, "planner", self.planner.check())?;
         Ok(())

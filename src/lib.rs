@@ -17,10 +17,13 @@
 
 pub mod characterize;
 pub mod config;
+pub mod daemon;
 pub mod geometry;
+pub mod http;
 pub mod link;
 pub mod planner;
 pub mod primitives;
+pub mod recorder;
 pub mod safety;
 pub mod sim;
 pub mod sim_bench;
