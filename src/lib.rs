@@ -10,6 +10,8 @@
 //! - [`safety`]: the host-side safety supervisor in front of the link.
 //! - [`link`]: the serial link to the central board (or the simulator's pty).
 //! - [`sim`]: the simulated robot, tank and camera.
+//! - [`web`]: the live page's assets and its status event stream.
+//! - [`report`]: a recorded run turned into the paper's plots and a summary.
 //!
 //! This crate must not talk to hardware except through `link` (serial) and
 //! `vision` (camera capture).
@@ -19,6 +21,8 @@ pub mod geometry;
 pub mod link;
 pub mod planner;
 pub mod primitives;
+pub mod report;
 pub mod safety;
 pub mod sim;
 pub mod vision;
+pub mod web;

@@ -23,6 +23,14 @@ enum Command {
         /// The configuration file.
         file: std::path::PathBuf,
     },
+    /// Plot a recorded run (trajectory, distance to goal, displacement per primitive).
+    Report {
+        /// The run directory (or its trajectory CSV) written by the recorder.
+        run: std::path::PathBuf,
+        /// Output directory (default: RUN/report).
+        #[arg(long)]
+        out: Option<std::path::PathBuf>,
+    },
 }
 
 fn main() -> ExitCode {
@@ -45,6 +53,20 @@ fn main() -> ExitCode {
                 ExitCode::from(2)
             }
         },
+        Some(Command::Report { run, out }) => {
+            match brittlestar::report::report(&run, out.as_deref()) {
+                Ok(written) => {
+                    for f in &written.files {
+                        println!("{}", f.display());
+                    }
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("brittlestar report: {e}");
+                    ExitCode::from(2)
+                }
+            }
+        }
         None => {
             eprintln!(
                 "brittlestar: the daemon (`brittlestar run`) is not built yet; see the open issues"

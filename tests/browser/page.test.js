@@ -1,0 +1,183 @@
+// Drives brittlestar's live page in Debian's headless Chromium through playwright-core.
+//
+//   BRITTLESTAR_URL=http://127.0.0.1:8080 node tests/browser/page.test.js
+//
+// Environment:
+//   BRITTLESTAR_URL         the daemon (required)
+//   BRITTLESTAR_TOKEN       API token, typed into the page's token field when set
+//   BRITTLESTAR_SCREENSHOT  write a PNG of the page while a primitive runs
+//   BRITTLESTAR_GOAL        "x,y" in metres for the click test (default 0.15,0.05)
+//   CHROMIUM                browser binary (default /usr/bin/chromium)
+//
+// Checks: the page loads without console errors; a camera frame is shown; status
+// arrives (SSE, or the polling fallback); a click on the floor view sets a goal that
+// GET /status then reports; the SMA lamps light up while a primitive runs by hand and
+// go dark after it. Exits 0 only when every check passed.
+'use strict';
+
+const fs = require('fs');
+const os = require('os');
+const path = require('path');
+const { chromium } = require('playwright-core');
+
+const BASE = (process.env.BRITTLESTAR_URL || '').replace(/\/$/, '');
+const TOKEN = process.env.BRITTLESTAR_TOKEN || '';
+const SHOT = process.env.BRITTLESTAR_SCREENSHOT || '';
+const [GX, GY] = (process.env.BRITTLESTAR_GOAL || '0.15,0.05').split(',').map(Number);
+const EXE = process.env.CHROMIUM || '/usr/bin/chromium';
+
+if (!BASE) {
+  console.error('set BRITTLESTAR_URL to the daemon, e.g. http://127.0.0.1:8080');
+  process.exit(2);
+}
+
+const results = [];
+function check(name, ok, detail = '') {
+  results.push({ name, ok });
+  console.log(`${ok ? 'ok  ' : 'FAIL'} ${name}${detail ? ' — ' + detail : ''}`);
+}
+
+async function api(method, p, body) {
+  const headers = { accept: 'application/json' };
+  if (TOKEN) headers.authorization = `Bearer ${TOKEN}`;
+  if (body !== undefined) headers['content-type'] = 'application/json';
+  const res = await fetch(BASE + p, { method, headers, body: body === undefined ? undefined : JSON.stringify(body) });
+  const text = await res.text();
+  let data = null;
+  try { data = text ? JSON.parse(text) : null; } catch (_) { data = text; }
+  return { status: res.status, data };
+}
+
+async function until(what, fn, timeoutMs, everyMs = 100) {
+  const end = Date.now() + timeoutMs;
+  let last;
+  while (Date.now() < end) {
+    try {
+      last = await fn();
+      if (last) return last;
+    } catch (e) {
+      last = e;
+    }
+    await new Promise((r) => setTimeout(r, everyMs));
+  }
+  throw new Error(`timed out after ${timeoutMs} ms waiting for ${what}${last instanceof Error ? ': ' + last.message : ''}`);
+}
+
+async function main() {
+  const userDataDir = fs.mkdtempSync(path.join(os.tmpdir(), 'brittlestar-chromium-'));
+  // A fresh profile each run (playwright passes it as --user-data-dir).
+  const browser = await chromium.launchPersistentContext(userDataDir, {
+    executablePath: EXE,
+    headless: true,
+    viewport: { width: 1440, height: 940 },
+    args: [
+      '--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run',
+      '--disable-background-networking', '--disable-component-update', '--disable-sync',
+    ],
+  });
+  const consoleErrors = [];
+  try {
+    const page = browser.pages()[0] || await browser.newPage();
+    page.on('console', (msg) => { if (msg.type() === 'error') consoleErrors.push(`console: ${msg.text()}`); });
+    page.on('pageerror', (err) => consoleErrors.push(`page error: ${err.message}`));
+    page.on('requestfailed', (req) => {
+      // A frame fetch cut short by navigation/close is not a page fault.
+      const f = req.failure();
+      if (f && !/ERR_ABORTED/.test(f.errorText)) consoleErrors.push(`request failed: ${req.url()} ${f.errorText}`);
+    });
+
+    const res = await page.goto(BASE + '/', { waitUntil: 'load' });
+    check('GET / serves the page', res && res.status() === 200, `status ${res && res.status()}`);
+    if (TOKEN) {
+      await page.fill('#token', TOKEN);
+      await page.dispatchEvent('#token', 'change');
+    }
+
+    // Status arrives, by SSE or the polling fallback.
+    const transport = await until('a status update in the page',
+      () => page.evaluate(() => window.brittlestar.statusCount > 0 && window.brittlestar.transport), 10000);
+    check('status reaches the page', !!transport, `transport: ${transport}`);
+
+    // A camera frame is shown.
+    const frame = await until('a decoded camera frame',
+      () => page.evaluate(() => {
+        const img = document.getElementById('frame');
+        return window.brittlestar.framesLoaded > 0 && img.naturalWidth > 0 ? `${img.naturalWidth}x${img.naturalHeight}` : false;
+      }), 15000);
+    check('a camera frame is shown', !!frame, frame);
+
+    // A click on the floor view at (GX, GY) sets that goal.
+    const target = await page.evaluate(([x, y]) => {
+      const v = window.brittlestar.view;
+      const r = document.getElementById('floor').getBoundingClientRect();
+      const [px, py] = v.toCanvas(x, y);
+      return { x: r.left + px, y: r.top + py, m_per_px: 1 / v.scale };
+    }, [GX, GY]);
+    await page.mouse.click(target.x, target.y);
+    const tol = target.m_per_px + 0.0015; // one pixel, plus the page's mm rounding
+    const goal = await until('GET /status to report the clicked goal', async () => {
+      const s = await api('GET', '/status');
+      const g = s.data && s.data.goal;
+      return g && Math.abs(g.x_m - GX) <= tol && Math.abs(g.y_m - GY) <= tol ? g : false;
+    }, 5000);
+    check('a click on the floor sets the goal', !!goal, `clicked (${GX}, ${GY}) m, /status goal (${goal.x_m}, ${goal.y_m}) m`);
+    await until('the page to show the goal', () => page.evaluate(() => /x 0\.\d+ m/.test(document.getElementById('goal').textContent)), 5000);
+
+    // Let it seek for a moment so the floor view has a path, then clear the goal and
+    // wait for idle: a primitive runs by hand only when idle.
+    await page.waitForTimeout(1500);
+    await page.click('#clear-goal');
+    await until('state idle after clearing the goal', async () => {
+      const s = await api('GET', '/status');
+      return s.data && s.data.goal === null && s.data.state === 'idle';
+    }, 20000, 200);
+    await until('the page to show no lamp on', () => page.evaluate(() => document.querySelectorAll('#lamps .lamp.on').length === 0), 10000);
+
+    // Watch the lamps from inside the page, run the first primitive, see them change.
+    await page.evaluate(() => {
+      const seen = (window.__lampLog = []);
+      const sample = () => {
+        const on = [...document.querySelectorAll('#lamps .lamp.on')].map((e) => Number(e.dataset.sma));
+        const key = on.join(',');
+        if (!seen.length || seen[seen.length - 1] !== key) seen.push(key);
+        window.__lampRaf = requestAnimationFrame(sample);
+      };
+      sample();
+    });
+    const prim = await until('the primitive list', () => page.evaluate(() => {
+      const sel = document.getElementById('prim-select');
+      return sel.value ? sel.value : false;
+    }), 5000);
+    await page.click('#prim-run');
+    await until('an SMA lamp to light', () => page.evaluate(() => document.querySelectorAll('#lamps .lamp.on').length > 0), 10000, 20);
+    if (SHOT) {
+      fs.mkdirSync(path.dirname(SHOT), { recursive: true });
+      await page.screenshot({ path: SHOT, fullPage: true });
+      console.log(`screenshot: ${SHOT}`);
+    }
+    await until('every lamp dark after the primitive', () => page.evaluate(() => {
+      const log = window.__lampLog;
+      return log.length >= 3 && log[log.length - 1] === '' ? true : false;
+    }), 20000, 50);
+    const lampLog = await page.evaluate(() => { cancelAnimationFrame(window.__lampRaf); return window.__lampLog; });
+    const distinctOn = new Set(lampLog.filter((k) => k)).size;
+    check('the SMA lamps change while a primitive runs', distinctOn >= 1,
+      `${prim}: ${lampLog.length} lamp states, ${distinctOn} distinct with SMAs on (first: ${lampLog.find((k) => k)})`);
+
+    const status = await api('GET', '/status');
+    check('GET /status after the primitive reports it', status.status === 200 && status.data && status.data.primitives_run >= 1,
+      `primitives_run ${status.data && status.data.primitives_run}, last ${JSON.stringify(status.data && status.data.last_primitive)}`);
+  } finally {
+    await browser.close();
+    fs.rmSync(userDataDir, { recursive: true, force: true });
+  }
+  check('no console errors, page errors or failed requests', consoleErrors.length === 0, consoleErrors.join(' | '));
+}
+
+main()
+  .catch((e) => check('browser test ran to the end', false, e.stack || String(e)))
+  .finally(() => {
+    const failed = results.filter((r) => !r.ok).length;
+    console.log(`${results.length - failed} passed, ${failed} failed`);
+    process.exit(failed ? 1 : 0);
+  });

@@ -1,0 +1,417 @@
+//! The live page in a real headless Chromium (Debian's /usr/bin/chromium, driven by
+//! playwright-core from tests/browser/page.test.js).
+//!
+//! `page_against_fake_daemon` serves the real page (`web::routes()`, `web::events_route`)
+//! next to `FakeDaemon`, a clearly-labelled test double of the daemon's JSON API
+//! (status, goal, primitives, stop/resume, an annotated frame), so the page's own
+//! behaviour is tested without the actors. `page_against_sim_daemon` runs the same
+//! script against the real `brittlestar run` on the simulator.
+//!
+//! Needs: chromium (`scripts/install-deps.sh browser`), node and npm; the test runs
+//! `npm ci` in tests/browser/ when node_modules is missing. Set
+//! `BRITTLESTAR_SCREENSHOT=/abs/path.png` to keep a screenshot of the page.
+
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use axum::extract::{Path as UrlPath, State};
+use axum::http::{header, StatusCode};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use axum::{Json, Router};
+use brittlestar::web;
+use serde_json::{json, Value};
+use tokio::sync::watch;
+
+const CHROMIUM: &str = "/usr/bin/chromium";
+const TANK: ([f64; 2], [f64; 2]) = ([-0.5, -0.3], [0.5, 0.3]);
+/// The fake camera: 640x480, 600 px per metre, world origin at the image centre.
+const PX_PER_M: f64 = 600.0;
+const PHI_DEG: [f64; 5] = [90.0, 18.0, 306.0, 234.0, 162.0];
+
+fn browser_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/browser")
+}
+
+/// Makes sure chromium and the node packages are there; a missing browser is a clear
+/// failure, not a skip.
+async fn prepare() {
+    assert!(
+        Path::new(CHROMIUM).exists(),
+        "{CHROMIUM} is missing: install it with `scripts/install-deps.sh browser` (Debian's chromium)"
+    );
+    let dir = browser_dir();
+    if !dir.join("node_modules/playwright-core").exists() {
+        let out = tokio::process::Command::new("npm")
+            .args(["ci", "--no-audit", "--no-fund"])
+            .current_dir(&dir)
+            .output()
+            .await
+            .expect("npm runs (install node and npm)");
+        assert!(
+            out.status.success(),
+            "npm ci in tests/browser failed:\n{}\n{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+}
+
+/// Runs the page script against `base`; panics with its whole output on failure.
+async fn run_page_script(base: &str, token: Option<&str>) {
+    let mut cmd = tokio::process::Command::new("node");
+    cmd.arg("page.test.js")
+        .current_dir(browser_dir())
+        .env("BRITTLESTAR_URL", base)
+        .kill_on_drop(true);
+    if let Some(t) = token {
+        cmd.env("BRITTLESTAR_TOKEN", t);
+    }
+    let out = tokio::time::timeout(Duration::from_secs(120), cmd.output())
+        .await
+        .expect("the browser script finishes within 120 s")
+        .expect("node runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    println!("{stdout}");
+    eprintln!("{stderr}");
+    assert!(
+        out.status.success(),
+        "browser checks failed:\n{stdout}\n{stderr}"
+    );
+    assert!(stdout.contains(" passed, 0 failed"), "{stdout}");
+}
+
+// ---- FakeDaemon: a test double of the daemon's HTTP API --------------------------------
+
+#[derive(Debug, Clone)]
+struct FakeState {
+    x: f64,
+    y: f64,
+    theta_deg: f64,
+    goal: Option<(f64, f64)>,
+    state: &'static str,
+    on_mask: u32,
+    primitives_run: u32,
+    last_primitive: Option<Value>,
+    estop: bool,
+    /// A primitive being played: (leading limb, elapsed ticks).
+    playing: Option<(usize, u32)>,
+    by_hand: bool,
+}
+
+/// Test double of the daemon: the real page and the real SSE endpoint, in front of a
+/// scripted robot that moves 2 cm per "primitive" and plays SMA masks while it does.
+#[derive(Clone)]
+struct FakeDaemon {
+    s: Arc<Mutex<FakeState>>,
+    tx: Arc<watch::Sender<Value>>,
+}
+
+const TICK: Duration = Duration::from_millis(50);
+/// Ticks per fake primitive (1.5 s).
+const PRIMITIVE_TICKS: u32 = 30;
+
+impl FakeDaemon {
+    fn new() -> (Self, watch::Receiver<Value>) {
+        let s = FakeState {
+            x: -0.15,
+            y: -0.05,
+            theta_deg: 10.0,
+            goal: None,
+            state: "idle",
+            on_mask: 0,
+            primitives_run: 0,
+            last_primitive: None,
+            estop: false,
+            playing: None,
+            by_hand: false,
+        };
+        let (tx, rx) = watch::channel(Value::Null);
+        let d = Self {
+            s: Arc::new(Mutex::new(s)),
+            tx: Arc::new(tx),
+        };
+        d.publish();
+        (d, rx)
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, FakeState> {
+        self.s.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn status(&self) -> Value {
+        let s = self.lock().clone();
+        let distance = s.goal.map(|(gx, gy)| (gx - s.x).hypot(gy - s.y));
+        json!({
+            "state": s.state,
+            "pose": {"x_m": s.x, "y_m": s.y, "theta_deg": s.theta_deg, "age_ms": 40, "quality": 0.97},
+            "goal": s.goal.map(|(x, y)| json!({"x_m": x, "y_m": y})),
+            "distance_m": distance,
+            "tolerance_m": 0.02,
+            "primitives_run": s.primitives_run,
+            "last_primitive": s.last_primitive,
+            "link": {"connected": true, "rtt_ms": 4.2, "errors": 0, "fake": true},
+            "camera": {"ok": true, "fps": 20.0, "fake": true},
+            "calibration": {
+                "rms_error_m": 0.0012,
+                "image_from_world": [[PX_PER_M, 0.0, 320.0], [0.0, -PX_PER_M, 240.0], [0.0, 0.0, 1.0]]
+            },
+            "safety": {"on_mask": s.on_mask, "estop": s.estop, "trips": 0},
+            "tank": {"min_m": TANK.0, "max_m": TANK.1},
+        })
+    }
+
+    fn publish(&self) {
+        let v = self.status();
+        self.tx.send_replace(v);
+    }
+
+    fn tick(&self) {
+        {
+            let mut s = self.lock();
+            if s.estop {
+                s.on_mask = 0;
+                s.playing = None;
+            } else if let Some((limb, t)) = s.playing {
+                // Swing-stance pattern: the two limbs either side of the leader, in two phases.
+                let left = (limb + 1) % 5;
+                let right = (limb + 4) % 5;
+                let phase = t * 4 / PRIMITIVE_TICKS;
+                s.on_mask = match phase {
+                    0 => (0b0011 << (left * 4)) | (0b0011 << (right * 4)),
+                    1 => (0b1100 << (left * 4)) | (0b1100 << (right * 4)),
+                    2 => 0b0101 << (limb * 4),
+                    _ => 0,
+                };
+                if t + 1 >= PRIMITIVE_TICKS {
+                    let dir = (s.theta_deg + PHI_DEG[limb]).to_radians();
+                    let (sx, sy) = (s.x, s.y);
+                    s.x = (s.x + 0.023 * dir.cos()).clamp(TANK.0[0], TANK.1[0]);
+                    s.y = (s.y + 0.023 * dir.sin()).clamp(TANK.0[1], TANK.1[1]);
+                    s.theta_deg += 1.5;
+                    s.primitives_run += 1;
+                    s.last_primitive = Some(json!({
+                        "name": format!("lead{limb}"),
+                        "measured_m": ((s.x - sx).hypot(s.y - sy) * 1000.0).round() / 1000.0,
+                        "predicted_m": 0.05
+                    }));
+                    s.playing = None;
+                    s.on_mask = 0;
+                    if s.by_hand {
+                        s.state = "idle";
+                    }
+                } else {
+                    s.playing = Some((limb, t + 1));
+                }
+            } else if let Some((gx, gy)) = s.goal {
+                let d = (gx - s.x).hypot(gy - s.y);
+                if d < 0.02 {
+                    s.state = "reached";
+                } else {
+                    // Greedy: the leading limb whose direction points closest to the goal.
+                    let want = (gy - s.y).atan2(gx - s.x);
+                    let limb = (0..5)
+                        .min_by(|&a, &b| {
+                            let da = angle_diff(want, (s.theta_deg + PHI_DEG[a]).to_radians());
+                            let db = angle_diff(want, (s.theta_deg + PHI_DEG[b]).to_radians());
+                            da.total_cmp(&db)
+                        })
+                        .unwrap_or(0);
+                    s.state = "seeking";
+                    s.by_hand = false;
+                    s.playing = Some((limb, 0));
+                }
+            }
+        }
+        self.publish();
+    }
+
+    fn frame_jpeg(&self) -> Vec<u8> {
+        let s = self.lock().clone();
+        let mut img = image::RgbImage::from_pixel(640, 480, image::Rgb([38, 70, 96]));
+        let to_px = |x: f64, y: f64| (320.0 + PX_PER_M * x, 240.0 - PX_PER_M * y);
+        // Uneven light, so the frame is not flat.
+        for (u, v, p) in img.enumerate_pixels_mut() {
+            let shade = (f64::from(u) / 640.0 * 30.0 + f64::from(v) / 480.0 * 20.0) as u8;
+            p.0 = [38 + shade, 70 + shade, 96 + shade];
+        }
+        let mut disc = |cx: f64, cy: f64, r: f64, c: [u8; 3]| {
+            for v in (cy - r).max(0.0) as u32..((cy + r).min(479.0) as u32) {
+                for u in (cx - r).max(0.0) as u32..((cx + r).min(639.0) as u32) {
+                    if (f64::from(u) - cx).hypot(f64::from(v) - cy) <= r {
+                        img.put_pixel(u, v, image::Rgb(c));
+                    }
+                }
+            }
+        };
+        if let Some((gx, gy)) = s.goal {
+            let (u, v) = to_px(gx, gy);
+            disc(u, v, 9.0, [240, 210, 20]);
+        }
+        let (u, v) = to_px(s.x, s.y);
+        disc(u, v, 18.0, [220, 110, 150]);
+        let th = s.theta_deg.to_radians();
+        disc(u + 10.0 * th.cos(), v - 10.0 * th.sin(), 4.0, [30, 200, 60]);
+        disc(u - 10.0 * th.cos(), v + 10.0 * th.sin(), 4.0, [200, 30, 30]);
+        let mut out = Vec::new();
+        let enc = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 80);
+        img.write_with_encoder(enc).expect("JPEG encodes in memory");
+        out
+    }
+
+    fn router(self, rx: watch::Receiver<Value>) -> Router {
+        let api = Router::new()
+            .route(
+                "/status",
+                get(|State(d): State<FakeDaemon>| async move { Json(d.status()) }),
+            )
+            .route("/goal", axum::routing::put(put_goal).delete(delete_goal))
+            .route("/stop", post(stop))
+            .route("/resume", post(resume))
+            .route("/primitives", get(primitives))
+            .route("/primitives/{name}/run", post(run_primitive))
+            .route("/frame.jpg", get(frame))
+            .with_state(self);
+        api.merge(web::routes()).merge(web::events_route(rx))
+    }
+}
+
+fn angle_diff(a: f64, b: f64) -> f64 {
+    let d = (a - b).rem_euclid(std::f64::consts::TAU);
+    d.min(std::f64::consts::TAU - d)
+}
+
+fn bad(status: StatusCode, msg: &str) -> Response {
+    (
+        status,
+        Json(json!({"error": "bad_request", "message": msg})),
+    )
+        .into_response()
+}
+
+async fn put_goal(State(d): State<FakeDaemon>, body: Json<Value>) -> Response {
+    let (Some(x), Some(y)) = (body["x_m"].as_f64(), body["y_m"].as_f64()) else {
+        return bad(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "goal needs x_m and y_m (metres)",
+        );
+    };
+    if !(TANK.0[0]..=TANK.1[0]).contains(&x) || !(TANK.0[1]..=TANK.1[1]).contains(&y) {
+        return bad(StatusCode::UNPROCESSABLE_ENTITY, "goal outside the tank");
+    }
+    {
+        let mut s = d.lock();
+        s.goal = Some((x, y));
+        s.state = "seeking";
+    }
+    d.publish();
+    Json(d.status()).into_response()
+}
+
+async fn delete_goal(State(d): State<FakeDaemon>) -> Response {
+    {
+        let mut s = d.lock();
+        s.goal = None;
+        if !s.estop {
+            // The primitive in flight finishes first (as the real executor does).
+            s.by_hand = true;
+            if s.playing.is_none() {
+                s.state = "idle";
+            }
+        }
+    }
+    d.publish();
+    StatusCode::NO_CONTENT.into_response()
+}
+
+async fn stop(State(d): State<FakeDaemon>) -> Response {
+    {
+        let mut s = d.lock();
+        s.estop = true;
+        s.state = "estop";
+        s.on_mask = 0;
+        s.playing = None;
+    }
+    d.publish();
+    Json(json!({"message": "e-stop latched, all SMAs off"})).into_response()
+}
+
+async fn resume(State(d): State<FakeDaemon>) -> Response {
+    {
+        let mut s = d.lock();
+        s.estop = false;
+        s.state = if s.goal.is_some() { "seeking" } else { "idle" };
+    }
+    d.publish();
+    Json(json!({"message": "resumed"})).into_response()
+}
+
+async fn primitives() -> Json<Value> {
+    Json(json!((0..5)
+        .map(|i| json!({"name": format!("lead{i}"), "phi_deg": PHI_DEG[i], "duration_ms": 1500}))
+        .collect::<Vec<_>>()))
+}
+
+async fn run_primitive(State(d): State<FakeDaemon>, UrlPath(name): UrlPath<String>) -> Response {
+    let Some(limb) = name
+        .strip_prefix("lead")
+        .and_then(|n| n.parse::<usize>().ok())
+        .filter(|&n| n < 5)
+    else {
+        return bad(StatusCode::NOT_FOUND, "unknown primitive");
+    };
+    {
+        let mut s = d.lock();
+        if s.state != "idle" || s.playing.is_some() {
+            return bad(
+                StatusCode::CONFLICT,
+                "a primitive runs by hand only when idle",
+            );
+        }
+        s.state = "seeking";
+        s.by_hand = true;
+        s.playing = Some((limb, 0));
+    }
+    d.publish();
+    (
+        StatusCode::ACCEPTED,
+        Json(json!({"message": format!("running {name}")})),
+    )
+        .into_response()
+}
+
+async fn frame(State(d): State<FakeDaemon>) -> Response {
+    (
+        [
+            (header::CONTENT_TYPE, "image/jpeg"),
+            (header::CACHE_CONTROL, "no-store"),
+        ],
+        d.frame_jpeg(),
+    )
+        .into_response()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn page_against_fake_daemon() {
+    prepare().await;
+    let (daemon, rx) = FakeDaemon::new();
+    let ticker = daemon.clone();
+    let tick_task = tokio::spawn(async move {
+        let mut iv = tokio::time::interval(TICK);
+        loop {
+            iv.tick().await;
+            ticker.tick();
+        }
+    });
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+        .await
+        .expect("bind loopback");
+    let addr = listener.local_addr().expect("local addr");
+    let app = daemon.router(rx);
+    let server = tokio::spawn(async move { axum::serve(listener, app).await });
+    run_page_script(&format!("http://{addr}"), None).await;
+    tick_task.abort();
+    server.abort();
+}
