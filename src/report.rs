@@ -116,6 +116,8 @@ pub struct RunData {
     /// Sorted by time.
     pub goals: Vec<GoalSample>,
     pub primitives: Vec<PrimitiveRecord>,
+    /// Primitives recorded without a measurement (pose lost, stopped midway).
+    pub unmeasured_primitives: usize,
 }
 
 impl RunData {
@@ -314,6 +316,8 @@ fn draw_trajectory<DB: DrawingBackend>(
         .configure_mesh()
         .x_desc("x [m]")
         .y_desc("y [m]")
+        .x_label_formatter(&|v| tick(*v, 1))
+        .y_label_formatter(&|v| tick(*v, 1))
         .label_style((FAMILY, 14))
         .axis_desc_style((FAMILY, 16))
         .light_line_style(RGBColor(235, 238, 242))
@@ -417,6 +421,16 @@ fn draw_trajectory<DB: DrawingBackend>(
     Ok(())
 }
 
+/// A tick label with `digits` decimals and no "-0".
+fn tick(v: f64, digits: usize) -> String {
+    let s = format!("{v:.digits$}");
+    if s.starts_with('-') && s[1..].chars().all(|c| c == '0' || c == '.') {
+        s[1..].to_string()
+    } else {
+        s
+    }
+}
+
 fn dedup(points: &[(f64, f64)]) -> Vec<(f64, f64)> {
     let mut out: Vec<(f64, f64)> = Vec::new();
     for &p in points {
@@ -462,6 +476,8 @@ fn draw_distance<DB: DrawingBackend>(
         .configure_mesh()
         .x_desc("time [s]")
         .y_desc("distance to goal [cm]")
+        .x_label_formatter(&|v| tick(*v, 0))
+        .y_label_formatter(&|v| tick(*v, 0))
         .label_style((FAMILY, 14))
         .axis_desc_style((FAMILY, 16))
         .light_line_style(RGBColor(235, 238, 242))
@@ -537,7 +553,10 @@ fn draw_displacement<DB: DrawingBackend>(
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
     root.fill(&WHITE).map_err(e)?;
     let area = root
-        .titled("Measured displacement per primitive", (FAMILY, 22))
+        .titled(
+            &format!("Displacement per primitive: {}", run.name),
+            (FAMILY, 22),
+        )
         .map_err(e)?;
     let by = run.displacement_by_primitive();
     if by.is_empty() {
@@ -566,7 +585,11 @@ fn draw_displacement<DB: DrawingBackend>(
         .margin(15)
         .x_label_area_size(45)
         .y_label_area_size(60)
-        .build_cartesian_2d((0..n).into_segmented(), (lo - pad)..(hi + pad))
+        // Integer ranges are inclusive in plotters: 0..n-1 gives n slots.
+        .build_cartesian_2d(
+            (0..n.saturating_sub(1).max(1)).into_segmented(),
+            (lo - pad)..(hi + pad),
+        )
         .map_err(e)?;
     let label_names = names.clone();
     chart
@@ -638,7 +661,15 @@ pub fn summary_markdown(run: &RunData) -> String {
         "| duration | {dur:.1} s ({} pose samples) |",
         run.trajectory.len()
     );
-    let _ = writeln!(s, "| primitives run | {n} |");
+    if run.unmeasured_primitives > 0 {
+        let _ = writeln!(
+            s,
+            "| primitives run | {} ({n} measured) |",
+            n + run.unmeasured_primitives
+        );
+    } else {
+        let _ = writeln!(s, "| primitives run | {n} |");
+    }
     if n > 0 {
         let per: Vec<f64> = run
             .primitives

@@ -1,10 +1,22 @@
-//! Reads one recorded run into [`RunData`]: the recorder's trajectory CSV (poses and
-//! goals by column name). It only reads; it never changes a recording.
+//! Reads one recorded run into [`RunData`]. A run directory (see `recorder`) holds
+//! `run.mcap` (JSON messages on `/run`, `/robot/pose`, `/goal`, `/primitives`, ...)
+//! and `trajectory.csv`. Poses, goals and primitives come from the MCAP file; when it
+//! is missing or holds no pose, the trajectory comes from the CSV. A recording cut
+//! short by a crash (no MCAP footer, a torn last record) is read up to the damage.
+//! It only reads; it never changes a recording.
 
 use std::path::{Path, PathBuf};
 
-use super::{GoalSample, PoseSample, RunData};
-use crate::geometry::Vec2;
+use serde_json::Value;
+
+use super::{GoalSample, PoseSample, PrimitiveRecord, RunData};
+use crate::geometry::{Rect, Vec2};
+
+/// MCAP topics the report reads (written by the recorder).
+pub const TOPIC_RUN: &str = "/run";
+pub const TOPIC_POSE: &str = "/robot/pose";
+pub const TOPIC_GOAL: &str = "/goal";
+pub const TOPIC_PRIMITIVE: &str = "/primitives";
 
 /// A recording that cannot be read, with the file and what is wrong.
 #[derive(Debug, thiserror::Error)]
@@ -18,6 +30,8 @@ pub enum ReadError {
         "{path}: not a recording (expected a run directory with trajectory.csv, or the CSV itself)"
     )]
     NotARecording { path: PathBuf },
+    #[error("{path}: not an MCAP file: {message}")]
+    Mcap { path: PathBuf, message: String },
     #[error("{path}:{line}: {message}")]
     Csv {
         path: PathBuf,
@@ -26,25 +40,187 @@ pub enum ReadError {
     },
 }
 
-/// Reads the run at `path`: a run directory or its trajectory CSV.
+/// Reads the run at `path`: a run directory, its `run.mcap`, or its trajectory CSV.
 pub fn read_run(path: &Path) -> Result<RunData, ReadError> {
-    let csv = if path.is_dir() {
-        path.join("trajectory.csv")
+    let (mcap, csv) = if path.is_dir() {
+        (
+            Some(path.join("run.mcap")).filter(|p| p.is_file()),
+            Some(path.join("trajectory.csv")).filter(|p| p.is_file()),
+        )
+    } else if path.extension().is_some_and(|e| e == "mcap") && path.is_file() {
+        (Some(path.to_path_buf()), None)
+    } else if path.is_file() {
+        (None, Some(path.to_path_buf()))
     } else {
-        path.to_path_buf()
+        (None, None)
     };
-    if !csv.is_file() {
+    if mcap.is_none() && csv.is_none() {
         return Err(ReadError::NotARecording {
             path: path.to_path_buf(),
         });
     }
-    let text = std::fs::read_to_string(&csv).map_err(|source| ReadError::Io {
-        path: csv.clone(),
-        source,
-    })?;
-    let mut run = parse_trajectory_csv(&csv, &text)?;
+    let mut run = match &mcap {
+        Some(m) => {
+            let bytes = std::fs::read(m).map_err(|source| ReadError::Io {
+                path: m.clone(),
+                source,
+            })?;
+            parse_mcap(m, &bytes)?
+        }
+        None => RunData::default(),
+    };
+    if run.trajectory.is_empty() {
+        if let Some(c) = &csv {
+            let text = std::fs::read_to_string(c).map_err(|source| ReadError::Io {
+                path: c.clone(),
+                source,
+            })?;
+            let from_csv = parse_trajectory_csv(c, &text)?;
+            run.trajectory = from_csv.trajectory;
+            if run.goals.is_empty() {
+                run.goals = from_csv.goals;
+            }
+        }
+    }
     run.name = run_name(path);
     Ok(run)
+}
+
+/// Reads the recorder's MCAP messages (JSON encoded). Messages on other topics are
+/// skipped; a malformed message on a known topic is skipped and counted in the log.
+pub fn parse_mcap(path: &Path, bytes: &[u8]) -> Result<RunData, ReadError> {
+    if !bytes.starts_with(mcap::MAGIC) {
+        return Err(ReadError::Mcap {
+            path: path.to_path_buf(),
+            message: "it does not start with the MCAP magic bytes".into(),
+        });
+    }
+    let stream =
+        mcap::MessageStream::new_with_options(bytes, mcap::read::Options::IgnoreEndMagic.into())
+            .map_err(|e| ReadError::Mcap {
+                path: path.to_path_buf(),
+                message: e.to_string(),
+            })?;
+    let mut run = RunData::default();
+    let mut t0: Option<u64> = None;
+    let mut skipped = 0usize;
+    for msg in stream {
+        let msg = match msg {
+            Ok(m) => m,
+            Err(e) => {
+                // A crash leaves a torn tail: keep everything before it.
+                tracing::warn!(path = %path.display(), "recording ends early: {e}");
+                break;
+            }
+        };
+        let t0 = *t0.get_or_insert(msg.log_time);
+        let t_s = msg.log_time.saturating_sub(t0) as f64 / 1e9;
+        let topic = msg.channel.topic.as_str();
+        if ![TOPIC_RUN, TOPIC_POSE, TOPIC_GOAL, TOPIC_PRIMITIVE].contains(&topic) {
+            continue;
+        }
+        let Ok(v) = serde_json::from_slice::<Value>(&msg.data) else {
+            skipped += 1;
+            continue;
+        };
+        let ok = match topic {
+            TOPIC_RUN => {
+                read_run_event(&mut run, t_s, &v);
+                true
+            }
+            TOPIC_POSE => match (num(&v, "x_m"), num(&v, "y_m")) {
+                (Some(x), Some(y)) => {
+                    run.trajectory.push(PoseSample {
+                        t_s,
+                        robot_in_world: Vec2::new(x, y),
+                        theta_rad: num(&v, "theta_deg").unwrap_or(0.0).to_radians(),
+                    });
+                    true
+                }
+                _ => false,
+            },
+            TOPIC_GOAL => match (num(&v, "x_m"), num(&v, "y_m")) {
+                (Some(x), Some(y)) => {
+                    run.goals.push(GoalSample {
+                        t_s,
+                        goal_in_world: Some(Vec2::new(x, y)),
+                    });
+                    true
+                }
+                _ => false,
+            },
+            TOPIC_PRIMITIVE => {
+                if let Some(p) = read_primitive(t_s, &v) {
+                    run.primitives.push(p);
+                } else {
+                    run.unmeasured_primitives += 1;
+                }
+                true
+            }
+            _ => true,
+        };
+        if !ok {
+            skipped += 1;
+        }
+    }
+    if skipped > 0 {
+        tracing::warn!(path = %path.display(), skipped, "messages without the expected fields were skipped");
+    }
+    run.trajectory.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
+    run.goals.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
+    Ok(run)
+}
+
+fn num(v: &Value, key: &str) -> Option<f64> {
+    v.get(key).and_then(Value::as_f64).filter(|x| x.is_finite())
+}
+
+fn pair(v: &Value, key: &str) -> Option<Vec2> {
+    let a = v.get(key)?.as_array()?;
+    let x = a.first()?.as_f64()?;
+    let y = a.get(1)?.as_f64()?;
+    (x.is_finite() && y.is_finite()).then(|| Vec2::new(x, y))
+}
+
+/// `/run` start messages may carry the goal, the tank and the tolerance.
+fn read_run_event(run: &mut RunData, t_s: f64, v: &Value) {
+    let carriers = [Some(v), v.get("goal")];
+    for c in carriers.into_iter().flatten() {
+        if let Some(t) = c.get("tank") {
+            if let (Some(lo), Some(hi)) = (pair(t, "min_m"), pair(t, "max_m")) {
+                run.tank = Some(Rect { min: lo, max: hi });
+            }
+        }
+        if let Some(tol) = num(c, "tolerance_m") {
+            run.tolerance_m = Some(tol);
+        }
+    }
+    if let Some(g) = v.get("goal") {
+        if let (Some(x), Some(y)) = (num(g, "x_m"), num(g, "y_m")) {
+            run.goals.push(GoalSample {
+                t_s,
+                goal_in_world: Some(Vec2::new(x, y)),
+            });
+        }
+    }
+}
+
+/// A `/primitives` message; `None` when it has no measurement (pose lost, stopped).
+fn read_primitive(t_s: f64, v: &Value) -> Option<PrimitiveRecord> {
+    let name = v.get("name")?.as_str()?.to_string();
+    let measured = pair(v, "measured_m")?;
+    let start = pair(v, "start")?;
+    let end = pair(v, "end").unwrap_or(start + measured);
+    let duration = num(v, "duration_s").unwrap_or(0.0).max(0.0);
+    Some(PrimitiveRecord {
+        name,
+        t_start_s: (t_s - duration).max(0.0),
+        t_end_s: t_s,
+        start_in_world: start,
+        end_in_world: end,
+        predicted_m: pair(v, "predicted_m").unwrap_or_default(),
+        measured_m: measured,
+    })
 }
 
 fn run_name(path: &Path) -> String {
@@ -139,6 +315,116 @@ pub fn parse_trajectory_csv(path: &Path, text: &str) -> Result<RunData, ReadErro
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::collections::BTreeMap;
+
+    /// An MCAP file laid out as the recorder writes it (JSON channels, no compression).
+    fn mcap_fixture() -> Vec<u8> {
+        let mut out = Vec::new();
+        {
+            let mut w = mcap::WriteOptions::new()
+                .compression(None)
+                .chunk_size(Some(1024))
+                .create(std::io::Cursor::new(&mut out))
+                .expect("writer");
+            let mut ch = BTreeMap::new();
+            for topic in [
+                TOPIC_RUN,
+                TOPIC_POSE,
+                TOPIC_GOAL,
+                TOPIC_PRIMITIVE,
+                "/link/masks",
+            ] {
+                let sid = w.add_schema(topic, "jsonschema", b"{}").expect("schema");
+                ch.insert(
+                    topic,
+                    w.add_channel(sid, topic, "json", &BTreeMap::new())
+                        .expect("channel"),
+                );
+            }
+            let t0 = 1_700_000_000_000_000_000u64;
+            let mut seq = 0;
+            let mut put = |w: &mut mcap::Writer<_>, topic: &str, t_s: f64, v: Value| {
+                seq += 1;
+                let t = t0 + (t_s * 1e9) as u64;
+                let h = mcap::records::MessageHeader {
+                    channel_id: ch[topic],
+                    sequence: seq,
+                    log_time: t,
+                    publish_time: t,
+                };
+                w.write_to_known_channel(&h, &serde_json::to_vec(&v).expect("json"))
+                    .expect("write");
+            };
+            put(
+                &mut w,
+                TOPIC_RUN,
+                0.0,
+                serde_json::json!({"event": "start", "label": "goal", "goal": {"x_m": 0.1, "y_m": 0.0}, "tank": {"min_m": [-0.5, -0.3], "max_m": [0.5, 0.3]}, "tolerance_m": 0.02}),
+            );
+            for i in 0..5 {
+                let t = f64::from(i);
+                put(
+                    &mut w,
+                    TOPIC_POSE,
+                    t,
+                    serde_json::json!({"x_m": 0.02 * t, "y_m": 0.0, "theta_deg": 90.0, "quality": 1.0, "state": "seeking"}),
+                );
+                put(
+                    &mut w,
+                    "/link/masks",
+                    t,
+                    serde_json::json!({"seq": i, "mask": 3}),
+                );
+            }
+            put(
+                &mut w,
+                TOPIC_PRIMITIVE,
+                2.0,
+                serde_json::json!({"name": "lead1", "predicted_m": [0.05, 0.0], "measured_m": [0.04, 0.0], "start": [0.0, 0.0, 90.0], "end": [0.04, 0.0, 90.0], "duration_s": 2.0, "outcome": "done"}),
+            );
+            put(
+                &mut w,
+                TOPIC_PRIMITIVE,
+                4.0,
+                serde_json::json!({"name": "lead1", "predicted_m": [0.05, 0.0], "measured_m": null, "start": [0.04, 0.0, 90.0], "end": null, "duration_s": 1.0, "outcome": "stopped"}),
+            );
+            put(
+                &mut w,
+                TOPIC_GOAL,
+                4.5,
+                serde_json::json!({"x_m": 0.12, "y_m": 0.0, "follow": true}),
+            );
+            w.finish().expect("finish");
+        }
+        out
+    }
+
+    #[test]
+    fn mcap_gives_poses_goals_primitives_tank_and_tolerance() {
+        let r = parse_mcap(Path::new("run.mcap"), &mcap_fixture()).expect("reads");
+        assert_eq!(r.trajectory.len(), 5);
+        assert!((r.trajectory[4].t_s - 4.0).abs() < 1e-6);
+        assert_eq!(r.goals.len(), 2, "the start goal and the moved goal");
+        assert_eq!(r.goal_at(4.6), Some(Vec2::new(0.12, 0.0)));
+        assert_eq!(r.primitives.len(), 1);
+        assert_eq!(r.unmeasured_primitives, 1);
+        let p = &r.primitives[0];
+        assert!((p.t_start_s - 0.0).abs() < 1e-6 && (p.t_end_s - 2.0).abs() < 1e-6);
+        assert!((p.displacement_along_m() - 0.04).abs() < 1e-12);
+        assert_eq!(r.tolerance_m, Some(0.02));
+        assert_eq!(r.tank.map(|t| t.max), Some(Vec2::new(0.5, 0.3)));
+    }
+
+    #[test]
+    fn a_torn_mcap_reads_up_to_the_damage() {
+        let full = mcap_fixture();
+        // Cut in the middle: no footer, no summary, a partial record at the end.
+        let cut = &full[..full.len() * 2 / 3];
+        let r = parse_mcap(Path::new("run.mcap"), cut).expect("reads what is there");
+        assert!(!r.trajectory.is_empty(), "poses before the cut survive");
+        let e = parse_mcap(Path::new("x.mcap"), b"not an mcap at all").expect_err("bad magic");
+        assert!(e.to_string().contains("x.mcap"), "{e}");
+    }
 
     #[test]
     fn csv_with_goal_changes() {
