@@ -90,6 +90,33 @@ pub fn events_route<S: Clone + Send + Sync + 'static>(status: watch::Receiver<Va
     )
 }
 
+/// `GET /events` from a watch channel of any status type: `to_json` turns the latest
+/// value into the status JSON (e.g. filling in ages at send time).
+///
+/// ```ignore
+/// .merge(web::events_route_map(state.status.clone(), |s: &StatusSnapshot| {
+///     serde_json::to_value(s.at(std::time::Instant::now())).unwrap_or_default()
+/// }))
+/// ```
+pub fn events_route_map<S, T, F>(status: watch::Receiver<T>, to_json: F) -> Router<S>
+where
+    S: Clone + Send + Sync + 'static,
+    T: Send + Sync + 'static,
+    F: Fn(&T) -> Value + Clone + Send + Sync + 'static,
+{
+    Router::new().route(
+        "/events",
+        get(move || {
+            let rx = status.clone();
+            let to_json = to_json.clone();
+            async move {
+                Sse::new(mapped_stream(rx, to_json, MIN_EVENT_INTERVAL))
+                    .keep_alive(KeepAlive::default())
+            }
+        }),
+    )
+}
+
 /// `GET /events` for a daemon that has no status channel: `status` is called every
 /// `period` and an event goes out whenever its value changed.
 pub fn events_route_polling<S, F, Fut>(period: Duration, status: F) -> Router<S>
@@ -135,20 +162,34 @@ pub fn events(
 }
 
 fn status_stream(
-    mut rx: watch::Receiver<Value>,
+    rx: watch::Receiver<Value>,
     min_interval: Duration,
 ) -> impl Stream<Item = Result<Event, Infallible>> {
+    mapped_stream(rx, |v: &Value| v.clone(), min_interval)
+}
+
+fn mapped_stream<T, F>(
+    mut rx: watch::Receiver<T>,
+    to_json: F,
+    min_interval: Duration,
+) -> impl Stream<Item = Result<Event, Infallible>>
+where
+    F: Fn(&T) -> Value,
+{
     rx.mark_changed();
-    futures_util::stream::unfold((rx, true), move |(mut rx, first)| async move {
-        if !first {
-            tokio::time::sleep(min_interval).await;
-        }
-        // An error means the sender is gone: the stream ends.
-        rx.changed().await.ok()?;
-        let data = rx.borrow_and_update().to_string();
-        tracing::trace!(bytes = data.len(), "status event");
-        Some((Ok(Event::default().data(data)), (rx, false)))
-    })
+    futures_util::stream::unfold(
+        (rx, to_json, true),
+        move |(mut rx, to_json, first)| async move {
+            if !first {
+                tokio::time::sleep(min_interval).await;
+            }
+            // An error means the sender is gone: the stream ends.
+            rx.changed().await.ok()?;
+            let data = to_json(&rx.borrow_and_update()).to_string();
+            tracing::trace!(bytes = data.len(), "status event");
+            Some((Ok(Event::default().data(data)), (rx, to_json, false)))
+        },
+    )
 }
 
 async fn index(headers: HeaderMap) -> Response {
@@ -321,6 +362,25 @@ mod tests {
         assert!(
             body.next().await.is_none(),
             "the stream ends with the sender"
+        );
+    }
+
+    #[tokio::test]
+    async fn mapped_events_convert_each_value() {
+        let (tx, rx) = watch::channel(3u32);
+        let app: Router = events_route_map(rx, |n: &u32| serde_json::json!({ "n": n * 2 }));
+        let res = get(app, "/events", None).await;
+        let mut body = res.into_body().into_data_stream();
+        let a = body.next().await.expect("event").expect("bytes");
+        assert_eq!(
+            std::str::from_utf8(&a).expect("utf-8"),
+            "data: {\"n\":6}\n\n"
+        );
+        tx.send(5).expect("receiver alive");
+        let b = body.next().await.expect("event").expect("bytes");
+        assert_eq!(
+            std::str::from_utf8(&b).expect("utf-8"),
+            "data: {\"n\":10}\n\n"
         );
     }
 

@@ -415,3 +415,73 @@ async fn page_against_fake_daemon() {
     tick_task.abort();
     server.abort();
 }
+
+// ---- the real daemon on the simulator ------------------------------------------------
+
+/// `GET path` on `addr` with a bare HTTP/1.1 request; returns the status code.
+async fn http_status(addr: std::net::SocketAddr, path: &str) -> std::io::Result<u16> {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let mut s = tokio::net::TcpStream::connect(addr).await?;
+    s.write_all(
+        format!("GET {path} HTTP/1.1\r\nhost: {addr}\r\nconnection: close\r\n\r\n").as_bytes(),
+    )
+    .await?;
+    let mut buf = Vec::new();
+    s.read_to_end(&mut buf).await?;
+    let head = String::from_utf8_lossy(&buf);
+    head.split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .ok_or_else(|| std::io::Error::other(format!("not an HTTP answer: {head:.80}")))
+}
+
+/// The page against `brittlestar run` on the simulator (config/sim.toml).
+///
+/// Ignored until the daemon (issue 6) is wired and mounts the page: its router must
+/// merge `web::routes()` and `web::events_route_map(...)` (see src/web.rs). Run with
+/// `cargo test --test browser_page -- --ignored page_against_sim_daemon`; set
+/// `BRITTLESTAR_SCREENSHOT=$PWD/docs/page.png` to refresh the committed screenshot.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs the wired daemon (`brittlestar run`, issue 6) serving web::routes() and /events"]
+async fn page_against_sim_daemon() {
+    prepare().await;
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("a free loopback port")
+        .port();
+    let addr = std::net::SocketAddr::from(([127, 0, 0, 1], port));
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let rec = Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("browser-recordings-{}", std::process::id()));
+    let mut child = tokio::process::Command::new(env!("CARGO_BIN_EXE_brittlestar"))
+        .args(["run", "--config"])
+        .arg(root.join("config/sim.toml"))
+        .arg("--listen")
+        .arg(addr.to_string())
+        .kill_on_drop(true)
+        .spawn()
+        .expect("brittlestar run starts");
+    // Ready: frames flowing, link up, calibrated.
+    let mut ready = false;
+    for _ in 0..300 {
+        if let Ok(Some(status)) = child.try_wait() {
+            panic!("the daemon exited early: {status}");
+        }
+        if matches!(http_status(addr, "/readyz").await, Ok(200)) {
+            ready = true;
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    assert!(
+        ready,
+        "the daemon did not become ready on {addr} within 60 s"
+    );
+    run_page_script(&format!("http://{addr}"), None).await;
+    if let Some(pid) = child.id() {
+        let _ = std::process::Command::new("kill")
+            .args(["-TERM", &pid.to_string()])
+            .status();
+    }
+    let _ = tokio::time::timeout(Duration::from_secs(5), child.wait()).await;
+}

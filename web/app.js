@@ -260,7 +260,8 @@
     let head = '';
     if (mKey) { head = `error ${(c[mKey] * 1000).toFixed(1)} mm · `; skip.push(mKey); }
     else if (pxKey) { head = `error ${c[pxKey].toFixed(2)} px · `; skip.push(pxKey); }
-    el.textContent = head + fmtObject(c, skip);
+    const rest = fmtObject(c, skip);
+    el.textContent = rest === '—' && head ? head.replace(/ · $/, '') : head + rest;
   }
 
   function renderSafety(sf) {

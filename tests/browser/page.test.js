@@ -7,6 +7,7 @@
 //   BRITTLESTAR_TOKEN       API token, typed into the page's token field when set
 //   BRITTLESTAR_SCREENSHOT  write a PNG of the page while a primitive runs
 //   BRITTLESTAR_GOAL        "x,y" in metres for the click test (default 0.15,0.05)
+//   BRITTLESTAR_SEEK_MS     how long to let it seek the clicked goal (default 1500)
 //   CHROMIUM                browser binary (default /usr/bin/chromium)
 //
 // Checks: the page loads without console errors; a camera frame is shown; status
@@ -25,6 +26,7 @@ const TOKEN = process.env.BRITTLESTAR_TOKEN || '';
 const SHOT = process.env.BRITTLESTAR_SCREENSHOT || '';
 const [GX, GY] = (process.env.BRITTLESTAR_GOAL || '0.15,0.05').split(',').map(Number);
 const EXE = process.env.CHROMIUM || '/usr/bin/chromium';
+const SEEK_MS = Number(process.env.BRITTLESTAR_SEEK_MS || 1500);
 
 if (!BASE) {
   console.error('set BRITTLESTAR_URL to the daemon, e.g. http://127.0.0.1:8080');
@@ -125,7 +127,15 @@ async function main() {
 
     // Let it seek for a moment so the floor view has a path, then clear the goal and
     // wait for idle: a primitive runs by hand only when idle.
-    await page.waitForTimeout(1500);
+    await page.waitForTimeout(SEEK_MS);
+    if (SHOT) {
+      // The picture for the docs: seeking the clicked goal, SMAs lit mid-primitive.
+      await until('a lamp lit while seeking', () => page.evaluate(() => document.querySelectorAll('#lamps .lamp.on').length > 0), 10000, 20)
+        .catch(() => console.log('(screenshot taken with every lamp dark)'));
+      fs.mkdirSync(path.dirname(SHOT), { recursive: true });
+      await page.screenshot({ path: SHOT, fullPage: true });
+      console.log(`screenshot: ${SHOT}`);
+    }
     await page.click('#clear-goal');
     await until('state idle after clearing the goal', async () => {
       const s = await api('GET', '/status');
@@ -150,11 +160,6 @@ async function main() {
     }), 5000);
     await page.click('#prim-run');
     await until('an SMA lamp to light', () => page.evaluate(() => document.querySelectorAll('#lamps .lamp.on').length > 0), 10000, 20);
-    if (SHOT) {
-      fs.mkdirSync(path.dirname(SHOT), { recursive: true });
-      await page.screenshot({ path: SHOT, fullPage: true });
-      console.log(`screenshot: ${SHOT}`);
-    }
     await until('every lamp dark after the primitive', () => page.evaluate(() => {
       const log = window.__lampLog;
       return log.length >= 3 && log[log.length - 1] === '' ? true : false;
