@@ -59,11 +59,12 @@ async fn prepare() {
 }
 
 /// Runs the page script against `base`; panics with its whole output on failure.
-async fn run_page_script(base: &str, token: Option<&str>) {
+async fn run_page_script(base: &str, token: Option<&str>, env: &[(&str, &str)]) {
     let mut cmd = tokio::process::Command::new("node");
     cmd.arg("page.test.js")
         .current_dir(browser_dir())
         .env("BRITTLESTAR_URL", base)
+        .envs(env.iter().copied())
         .kill_on_drop(true);
     if let Some(t) = token {
         cmd.env("BRITTLESTAR_TOKEN", t);
@@ -261,20 +262,53 @@ impl FakeDaemon {
         out
     }
 
-    fn router(self, rx: watch::Receiver<Value>) -> Router {
+    /// The fake API plus the real page. `token`: mutating endpoints need
+    /// `Authorization: Bearer <token>` (401 otherwise), as the daemon off loopback.
+    /// `events`: mount the real `/events` stream (without it the page must poll).
+    fn router(
+        self,
+        rx: watch::Receiver<Value>,
+        token: Option<&'static str>,
+        events: bool,
+    ) -> Router {
+        let mutating = Router::new()
+            .route("/goal", axum::routing::put(put_goal).delete(delete_goal))
+            .route("/stop", post(stop))
+            .route("/resume", post(resume))
+            .route("/primitives/{name}/run", post(run_primitive))
+            .route_layer(axum::middleware::from_fn(
+                move |req: axum::extract::Request, next: axum::middleware::Next| async move {
+                    let ok = token.is_none_or(|t| {
+                        req.headers()
+                            .get(header::AUTHORIZATION)
+                            .and_then(|v| v.to_str().ok())
+                            .is_some_and(|v| v == format!("Bearer {t}"))
+                    });
+                    if ok {
+                        next.run(req).await
+                    } else {
+                        bad(
+                            StatusCode::UNAUTHORIZED,
+                            "this endpoint needs Authorization: Bearer <token>",
+                        )
+                    }
+                },
+            ));
         let api = Router::new()
             .route(
                 "/status",
                 get(|State(d): State<FakeDaemon>| async move { Json(d.status()) }),
             )
-            .route("/goal", axum::routing::put(put_goal).delete(delete_goal))
-            .route("/stop", post(stop))
-            .route("/resume", post(resume))
             .route("/primitives", get(primitives))
-            .route("/primitives/{name}/run", post(run_primitive))
             .route("/frame.jpg", get(frame))
+            .merge(mutating)
             .with_state(self);
-        api.merge(web::routes()).merge(web::events_route(rx))
+        let app = api.merge(web::routes());
+        if events {
+            app.merge(web::events_route(rx))
+        } else {
+            app
+        }
     }
 }
 
@@ -393,9 +427,19 @@ async fn frame(State(d): State<FakeDaemon>) -> Response {
         .into_response()
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn page_against_fake_daemon() {
-    prepare().await;
+/// Serves a fresh FakeDaemon on a loopback port; its tasks end when this is dropped.
+struct FakeServer {
+    base: String,
+    tasks: Vec<tokio::task::JoinHandle<()>>,
+}
+
+impl Drop for FakeServer {
+    fn drop(&mut self) {
+        self.tasks.iter().for_each(tokio::task::JoinHandle::abort);
+    }
+}
+
+async fn serve_fake(token: Option<&'static str>, events: bool) -> FakeServer {
     let (daemon, rx) = FakeDaemon::new();
     let ticker = daemon.clone();
     let tick_task = tokio::spawn(async move {
@@ -409,11 +453,53 @@ async fn page_against_fake_daemon() {
         .await
         .expect("bind loopback");
     let addr = listener.local_addr().expect("local addr");
-    let app = daemon.router(rx);
-    let server = tokio::spawn(async move { axum::serve(listener, app).await });
-    run_page_script(&format!("http://{addr}"), None).await;
-    tick_task.abort();
-    server.abort();
+    let app = daemon.router(rx, token, events);
+    let server = tokio::spawn(async move {
+        let _ = axum::serve(listener, app).await;
+    });
+    FakeServer {
+        base: format!("http://{addr}"),
+        tasks: vec![tick_task, server],
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn page_against_fake_daemon() {
+    prepare().await;
+    let fake = serve_fake(None, true).await;
+    run_page_script(&fake.base, None, &[("BRITTLESTAR_EXPECT_TRANSPORT", "sse")]).await;
+}
+
+/// With a token configured, every mutating call the page makes carries it (the fake
+/// answers 401 otherwise, and the goal click would not show up in /status).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn page_sends_the_bearer_token() {
+    prepare().await;
+    let fake = serve_fake(Some("s3cret-token"), true).await;
+    run_page_script(
+        &fake.base,
+        Some("s3cret-token"),
+        &[("BRITTLESTAR_SEEK_MS", "500")],
+    )
+    .await;
+}
+
+/// Without `/events` the page falls back to polling `/status` and still works.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn page_polls_when_there_is_no_event_stream() {
+    prepare().await;
+    let fake = serve_fake(None, false).await;
+    run_page_script(
+        &fake.base,
+        None,
+        &[
+            ("BRITTLESTAR_EXPECT_TRANSPORT", "poll"),
+            ("BRITTLESTAR_SEEK_MS", "500"),
+            // Chromium reports the refused event stream on the console: expected here.
+            ("BRITTLESTAR_ALLOW_CONSOLE", "/events|EventSource"),
+        ],
+    )
+    .await;
 }
 
 // ---- the real daemon on the simulator ------------------------------------------------
@@ -451,8 +537,6 @@ async fn page_against_sim_daemon() {
         .port();
     let addr = std::net::SocketAddr::from(([127, 0, 0, 1], port));
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let rec = Path::new(env!("CARGO_TARGET_TMPDIR"))
-        .join(format!("browser-recordings-{}", std::process::id()));
     let mut child = tokio::process::Command::new(env!("CARGO_BIN_EXE_brittlestar"))
         .args(["run", "--config"])
         .arg(root.join("config/sim.toml"))
@@ -477,7 +561,7 @@ async fn page_against_sim_daemon() {
         ready,
         "the daemon did not become ready on {addr} within 60 s"
     );
-    run_page_script(&format!("http://{addr}"), None).await;
+    run_page_script(&format!("http://{addr}"), None, &[]).await;
     if let Some(pid) = child.id() {
         let _ = std::process::Command::new("kill")
             .args(["-TERM", &pid.to_string()])

@@ -8,6 +8,8 @@
 //   BRITTLESTAR_SCREENSHOT  write a PNG of the page while a primitive runs
 //   BRITTLESTAR_GOAL        "x,y" in metres for the click test (default 0.15,0.05)
 //   BRITTLESTAR_SEEK_MS     how long to let it seek the clicked goal (default 1500)
+//   BRITTLESTAR_EXPECT_TRANSPORT  "sse" or "poll": how status must reach the page
+//   BRITTLESTAR_ALLOW_CONSOLE     a regex of console errors that are expected
 //   CHROMIUM                browser binary (default /usr/bin/chromium)
 //
 // Checks: the page loads without console errors; a camera frame is shown; status
@@ -27,6 +29,8 @@ const SHOT = process.env.BRITTLESTAR_SCREENSHOT || '';
 const [GX, GY] = (process.env.BRITTLESTAR_GOAL || '0.15,0.05').split(',').map(Number);
 const EXE = process.env.CHROMIUM || '/usr/bin/chromium';
 const SEEK_MS = Number(process.env.BRITTLESTAR_SEEK_MS || 1500);
+const EXPECT_TRANSPORT = process.env.BRITTLESTAR_EXPECT_TRANSPORT || '';
+const ALLOW_CONSOLE = process.env.BRITTLESTAR_ALLOW_CONSOLE ? new RegExp(process.env.BRITTLESTAR_ALLOW_CONSOLE) : null;
 
 if (!BASE) {
   console.error('set BRITTLESTAR_URL to the daemon, e.g. http://127.0.0.1:8080');
@@ -80,7 +84,11 @@ async function main() {
   const consoleErrors = [];
   try {
     const page = browser.pages()[0] || await browser.newPage();
-    page.on('console', (msg) => { if (msg.type() === 'error') consoleErrors.push(`console: ${msg.text()}`); });
+    page.on('console', (msg) => {
+      if (msg.type() !== 'error') return;
+      const at = msg.location() && msg.location().url;
+      consoleErrors.push(`console: ${msg.text()}${at ? ` (${at})` : ''}`);
+    });
     page.on('pageerror', (err) => consoleErrors.push(`page error: ${err.message}`));
     page.on('requestfailed', (req) => {
       // A frame fetch cut short by navigation/close is not a page fault.
@@ -98,7 +106,8 @@ async function main() {
     // Status arrives, by SSE or the polling fallback.
     const transport = await until('a status update in the page',
       () => page.evaluate(() => window.brittlestar.statusCount > 0 && window.brittlestar.transport), 10000);
-    check('status reaches the page', !!transport, `transport: ${transport}`);
+    check('status reaches the page', !!transport && (!EXPECT_TRANSPORT || transport === EXPECT_TRANSPORT),
+      `transport: ${transport}${EXPECT_TRANSPORT ? ` (expected ${EXPECT_TRANSPORT})` : ''}`);
 
     // A camera frame is shown.
     const frame = await until('a decoded camera frame',
@@ -176,7 +185,10 @@ async function main() {
     await browser.close();
     fs.rmSync(userDataDir, { recursive: true, force: true });
   }
-  check('no console errors, page errors or failed requests', consoleErrors.length === 0, consoleErrors.join(' | '));
+  const allowed = consoleErrors.filter((e) => ALLOW_CONSOLE && ALLOW_CONSOLE.test(e));
+  const unexpected = consoleErrors.filter((e) => !allowed.includes(e));
+  check('no console errors, page errors or failed requests', unexpected.length === 0,
+    unexpected.join(' | ') + (allowed.length ? ` (${allowed.length} expected: ${allowed[0]})` : ''));
 }
 
 main()
