@@ -30,6 +30,9 @@ enum Command {
         /// Output directory (default: RUN/report).
         #[arg(long)]
         out: Option<std::path::PathBuf>,
+        /// The daemon's config, for the tank outline when the recording lacks it.
+        #[arg(long)]
+        config: Option<std::path::PathBuf>,
     },
 }
 
@@ -53,24 +56,40 @@ fn main() -> ExitCode {
                 ExitCode::from(2)
             }
         },
-        Some(Command::Report { run, out }) => {
-            match brittlestar::report::report(&run, out.as_deref()) {
-                Ok(written) => {
-                    for f in &written.files {
-                        println!("{}", f.display());
-                    }
-                    ExitCode::SUCCESS
-                }
-                Err(e) => {
-                    eprintln!("brittlestar report: {e}");
-                    ExitCode::from(2)
-                }
-            }
+        Some(Command::Report { run, out, config }) => {
+            report(&run, out.as_deref(), config.as_deref())
         }
         None => {
             eprintln!(
                 "brittlestar: the daemon (`brittlestar run`) is not built yet; see the open issues"
             );
+            ExitCode::from(2)
+        }
+    }
+}
+
+/// `brittlestar report`: exit 0 with the written files listed, 2 with the reason.
+fn report(
+    run: &std::path::Path,
+    out: Option<&std::path::Path>,
+    config: Option<&std::path::Path>,
+) -> ExitCode {
+    let tank = match config.map(brittlestar::config::Config::load).transpose() {
+        Ok(c) => c.map(|c| c.tank.floor()),
+        Err(e) => {
+            eprintln!("{e}");
+            return ExitCode::from(2);
+        }
+    };
+    match brittlestar::report::report(run, out, tank) {
+        Ok(written) => {
+            for f in &written.files {
+                println!("{}", f.display());
+            }
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("brittlestar report: {e}");
             ExitCode::from(2)
         }
     }

@@ -168,8 +168,16 @@ pub struct ReportFiles {
 
 /// Reads the recording at `run` and writes the report into `out` (default: a
 /// `report/` directory inside the run directory, or `<file>-report/` next to a file).
-pub fn report(run: &Path, out: Option<&Path>) -> Result<ReportFiles, ReportError> {
-    let data = reader::read_run(run)?;
+/// `tank` (from the daemon's config) is drawn when the recording does not say.
+pub fn report(
+    run: &Path,
+    out: Option<&Path>,
+    tank: Option<Rect>,
+) -> Result<ReportFiles, ReportError> {
+    let mut data = reader::read_run(run)?;
+    if data.tank.is_none() {
+        data.tank = tank;
+    }
     let out_dir = match out {
         Some(o) => o.to_path_buf(),
         None if run.is_dir() => run.join("report"),

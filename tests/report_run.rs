@@ -224,14 +224,27 @@ fn report_on_a_recorded_run_writes_decodable_plots_and_a_summary() {
     assert!(md.contains("| lead"), "per-primitive table: {md}");
     assert!(md.contains("![trajectory](trajectory.png)"), "{md}");
 
-    // The CSV alone (no MCAP) still gives the trajectory and distance plots.
+    // The CSV alone (no MCAP) still gives the trajectory and distance plots; the tank
+    // then comes from the daemon's config.
     std::fs::remove_file(run.join("run.mcap")).expect("rm mcap");
-    let res = report(&run.join("trajectory.csv"), &root.join("report-csv"));
+    let cfg = root.join("rig.toml");
+    std::fs::write(&cfg, "[tank]\nmin_m = [-0.4, -0.25]\nmax_m = [0.4, 0.25]\n").expect("config");
+    let res = Command::new(env!("CARGO_BIN_EXE_brittlestar"))
+        .arg("report")
+        .arg(run.join("trajectory.csv"))
+        .arg("--out")
+        .arg(root.join("report-csv"))
+        .arg("--config")
+        .arg(&cfg)
+        .output()
+        .expect("the brittlestar binary runs");
     assert!(
         res.status.success(),
         "report from CSV failed: {}",
         String::from_utf8_lossy(&res.stderr)
     );
+    let svg = std::fs::read_to_string(root.join("report-csv/trajectory.svg")).expect("svg");
+    assert!(svg.contains("tank floor"), "the config's tank is drawn");
     check_png(&root.join("report-csv/trajectory.png"), TRAJECTORY_SIZE);
     check_png(&root.join("report-csv/distance.png"), DISTANCE_SIZE);
 }
