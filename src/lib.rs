@@ -12,10 +12,12 @@
 //! - [`sim`]: the simulated robot, tank and camera.
 //! - [`web`]: the live page's assets and its status event stream.
 //! - [`report`]: a recorded run turned into the paper's plots and a summary.
+//! - [`characterize`]: the paper's Fig. 4B measurement of each primitive.
 //!
 //! This crate must not talk to hardware except through `link` (serial) and
 //! `vision` (camera capture).
 
+pub mod characterize;
 pub mod config;
 pub mod geometry;
 pub mod link;

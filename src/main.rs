@@ -34,6 +34,22 @@ enum Command {
         #[arg(long)]
         config: Option<std::path::PathBuf>,
     },
+    /// Run each primitive N times from rest on the headless simulator and report
+    /// displacement, direction error, rotation and duration (the paper's Fig. 4B).
+    Characterize {
+        /// The configuration file.
+        #[arg(long, default_value = "config/sim.toml")]
+        config: std::path::PathBuf,
+        /// Runs per primitive.
+        #[arg(long, default_value_t = 20)]
+        repeats: usize,
+        /// Seed of the simulated robot and its noise (default: the config's).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Print one JSON object instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 fn main() -> ExitCode {
@@ -59,6 +75,18 @@ fn main() -> ExitCode {
         Some(Command::Report { run, out, config }) => {
             report(&run, out.as_deref(), config.as_deref())
         }
+        Some(Command::Characterize {
+            config,
+            repeats,
+            seed,
+            json,
+        }) => match characterize(&config, repeats, seed, json) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("brittlestar characterize: {e:#}");
+                ExitCode::from(2)
+            }
+        },
         None => {
             eprintln!(
                 "brittlestar: the daemon (`brittlestar run`) is not built yet; see the open issues"
@@ -93,4 +121,25 @@ fn report(
             ExitCode::from(2)
         }
     }
+}
+
+fn characterize(
+    config: &std::path::Path,
+    repeats: usize,
+    seed: Option<u64>,
+    json: bool,
+) -> anyhow::Result<()> {
+    use brittlestar::characterize as ch;
+    let cfg = brittlestar::config::Config::load(config)?;
+    let opts = ch::Options {
+        repeats,
+        seed: seed.unwrap_or(cfg.sim.seed),
+    };
+    let report = ch::run(&cfg, opts, &mut ch::SimTruth)?;
+    if json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        print!("{}", ch::render_table(&report));
+    }
+    Ok(())
 }
