@@ -10,6 +10,8 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 
 use crate::geometry::{Rect, Vec2};
+use crate::sim::camera::CameraConfig;
+use crate::vision::config::VisionConfig;
 
 /// A configuration problem a person can act on: which file, which line, which key.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -153,12 +155,21 @@ impl TankConfig {
 pub struct Config {
     #[serde(default)]
     pub tank: TankConfig,
+    #[serde(default)]
+    pub link: crate::link::LinkConfig,
+    #[serde(default)]
+    pub http: crate::http::HttpConfig,
+    #[serde(default)]
+    pub recorder: crate::recorder::RecorderConfig,
     /// Where the motion-primitive library is (`[primitives] include = "..."`).
     #[serde(default)]
     pub primitives: crate::primitives::PrimitivesSection,
     /// The simulator (`[sim]`): robot physics, link impairments, start pose.
     #[serde(default)]
     pub sim: crate::sim::SimConfig,
+    pub vision: VisionConfig,
+    #[serde(default)]
+    pub camera: CameraConfig,
     /// The directory of the file this was loaded from; relative paths inside the
     /// config (includes, state files) resolve against it.
     #[serde(skip)]
@@ -212,6 +223,19 @@ impl Config {
                 e = e.at_line(line);
             }
             return Err(e);
+        }
+        let checks = [
+            ("link", self.link.check()),
+            ("recorder", self.recorder.check()),
+        ];
+        for (table, r) in checks {
+            if let Err((key, msg)) = r {
+                let mut e = ConfigError::new(&self.file, msg).with_key(format!("{table}.{key}"));
+                if let Some(line) = find_key_line(text, Some(table), key) {
+                    e = e.at_line(line);
+                }
+                return Err(e);
+            }
         }
         Ok(())
     }

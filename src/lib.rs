@@ -19,12 +19,16 @@
 
 pub mod characterize;
 pub mod config;
+pub mod daemon;
 pub mod geometry;
+pub mod http;
 pub mod link;
 pub mod planner;
 pub mod primitives;
+pub mod recorder;
 pub mod report;
 pub mod safety;
 pub mod sim;
+pub mod track;
 pub mod vision;
 pub mod web;

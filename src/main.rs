@@ -50,6 +50,8 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Track markers, calibrate and estimate poses on an image, image directory or video.
+    Track(brittlestar::track::TrackArgs),
 }
 
 fn main() -> ExitCode {
@@ -84,6 +86,14 @@ fn main() -> ExitCode {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
                 eprintln!("brittlestar characterize: {e:#}");
+                ExitCode::from(2)
+            }
+        },
+        Some(Command::Track(args)) => match brittlestar::track::run(&args) {
+            Ok(0) => ExitCode::SUCCESS,
+            Ok(_) => ExitCode::from(1),
+            Err(e) => {
+                eprintln!("brittlestar track: {e:#}");
                 ExitCode::from(2)
             }
         },

@@ -10,6 +10,7 @@
 pub mod device;
 pub mod headless;
 pub mod robot;
+pub mod camera;
 pub mod scene;
 pub mod sma;
 
