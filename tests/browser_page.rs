@@ -153,10 +153,15 @@ impl FakeDaemon {
             "tolerance_m": 0.02,
             "primitives_run": s.primitives_run,
             "last_primitive": s.last_primitive,
-            "link": {"connected": true, "rtt_ms": 4.2, "errors": 0, "fake": true},
-            "camera": {"ok": true, "fps": 20.0, "fake": true},
+            // Shapes as the daemon's src/http/api.rs; `tank`, `tolerance_m` and
+            // `calibration.image_from_world` are the additions the page asks for.
+            "link": {"state": "up", "detail": null, "port": "fake", "rtt_ms": 4.2, "reconnects": 0,
+                     "frames_tx": 100, "frames_rx": 100, "frames_dropped": 0, "retries": 0, "timeouts": 0},
+            "camera": {"state": "ok", "source": "test double", "frames": 100, "fps": 20.0, "frame_age_ms": 30},
             "calibration": {
-                "rms_error_m": 0.0012,
+                "state": "ok",
+                "error_m": 0.0012,
+                "markers_seen": 4,
                 "image_from_world": [[PX_PER_M, 0.0, 320.0], [0.0, -PX_PER_M, 240.0], [0.0, 0.0, 1.0]]
             },
             "safety": {"on_mask": s.on_mask, "estop": s.estop, "trips": 0},
@@ -193,10 +198,13 @@ impl FakeDaemon {
                     s.y = (s.y + 0.023 * dir.sin()).clamp(TANK.0[1], TANK.1[1]);
                     s.theta_deg += 1.5;
                     s.primitives_run += 1;
+                    let (mx, my) = (s.x - sx, s.y - sy);
                     s.last_primitive = Some(json!({
                         "name": format!("lead{limb}"),
-                        "measured_m": ((s.x - sx).hypot(s.y - sy) * 1000.0).round() / 1000.0,
-                        "predicted_m": 0.05
+                        "predicted_m": [0.05 * dir.cos(), 0.05 * dir.sin()],
+                        "measured_m": [mx, my],
+                        "outcome": "completed",
+                        "duration_s": 1.5
                     }));
                     s.playing = None;
                     s.on_mask = 0;
@@ -369,7 +377,7 @@ async fn stop(State(d): State<FakeDaemon>) -> Response {
         s.playing = None;
     }
     d.publish();
-    Json(json!({"message": "e-stop latched, all SMAs off"})).into_response()
+    Json(json!({"ok": true, "state": "estop"})).into_response()
 }
 
 async fn resume(State(d): State<FakeDaemon>) -> Response {
@@ -379,12 +387,12 @@ async fn resume(State(d): State<FakeDaemon>) -> Response {
         s.state = if s.goal.is_some() { "seeking" } else { "idle" };
     }
     d.publish();
-    Json(json!({"message": "resumed"})).into_response()
+    Json(json!({"ok": true, "state": d.lock().state})).into_response()
 }
 
 async fn primitives() -> Json<Value> {
     Json(json!((0..5)
-        .map(|i| json!({"name": format!("lead{i}"), "phi_deg": PHI_DEG[i], "duration_ms": 1500}))
+        .map(|i| json!({"name": format!("lead{i}"), "phi_deg": PHI_DEG[i], "displacement_m": 0.05, "duration_s": 1.5, "steps": 4}))
         .collect::<Vec<_>>()))
 }
 
@@ -411,7 +419,7 @@ async fn run_primitive(State(d): State<FakeDaemon>, UrlPath(name): UrlPath<Strin
     d.publish();
     (
         StatusCode::ACCEPTED,
-        Json(json!({"message": format!("running {name}")})),
+        Json(json!({"ok": true, "state": "seeking"})),
     )
         .into_response()
 }
@@ -568,4 +576,18 @@ async fn page_against_sim_daemon() {
             .status();
     }
     let _ = tokio::time::timeout(Duration::from_secs(5), child.wait()).await;
+}
+
+/// The one-line mount the daemon's router needs type-checks against its real types
+/// (`http::AppState`, `http::StatusSnapshot`). Not called: compiling is the test.
+#[allow(dead_code)]
+fn mounts_on_the_daemon_router(
+    status: watch::Receiver<brittlestar::http::StatusSnapshot>,
+) -> Router<brittlestar::http::AppState> {
+    web::routes().merge(web::events_route_map(
+        status,
+        |s: &brittlestar::http::StatusSnapshot| {
+            serde_json::to_value(s.at(std::time::Instant::now())).unwrap_or(Value::Null)
+        },
+    ))
 }

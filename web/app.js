@@ -227,10 +227,7 @@
 
     $('distance').textContent = isNum(s.distance_m) ? `${(s.distance_m * 100).toFixed(1)} cm` : '—';
     $('primitives-run').textContent = fmtValue(s.primitives_run);
-    const lp = s.last_primitive;
-    $('last-primitive').textContent = lp && typeof lp === 'object'
-      ? `${lp.name !== undefined ? lp.name : (lp.index !== undefined ? '#' + lp.index : '')} ${fmtObject(lp, ['name'])}`.trim()
-      : fmtValue(lp);
+    $('last-primitive').textContent = fmtPrimitive(s.last_primitive);
 
     renderHealth('link', s.link, ['connected', 'up', 'ok', 'alive']);
     renderHealth('camera', s.camera, ['ok', 'live', 'connected', 'up']);
@@ -241,13 +238,37 @@
     drawOverlay();
   }
 
+  // Fields shown first for each section (the rest go to the tooltip).
+  const SUMMARY_KEYS = {
+    link: ['state', 'detail', 'rtt_ms', 'reconnects', 'frames_dropped', 'timeouts', 'connected', 'errors'],
+    camera: ['state', 'fps', 'frame_age_ms', 'frames', 'source', 'ok'],
+  };
+
+  // "lead1 · 2.3 cm measured (5.0 cm predicted) · completed · 1.50 s"
+  function fmtPrimitive(lp) {
+    if (!lp || typeof lp !== 'object') return fmtValue(lp);
+    const norm = (v) => (Array.isArray(v) && v.length >= 2 && v.every(isNum) ? Math.hypot(v[0], v[1]) : isNum(v) ? v : null);
+    const parts = [lp.name !== undefined ? String(lp.name) : '?'];
+    const m = norm(lp.measured_m);
+    const p = norm(lp.predicted_m);
+    if (m !== null || p !== null) {
+      parts.push(`${m !== null ? (m * 100).toFixed(1) + ' cm measured' : 'not measured'}${p !== null ? ` (${(p * 100).toFixed(1)} cm predicted)` : ''}`);
+    }
+    if (lp.outcome) parts.push(String(lp.outcome));
+    if (isNum(lp.duration_s)) parts.push(`${lp.duration_s.toFixed(2)} s`);
+    return parts.join(' · ');
+  }
+
   function renderHealth(id, o, okKeys) {
     const el = $(id);
-    if (!o || typeof o !== 'object') { el.textContent = fmtValue(o); el.className = 'mono'; return; }
+    if (!o || typeof o !== 'object') { el.textContent = fmtValue(o); el.className = 'mono'; el.title = ''; return; }
     let healthy = null;
     for (const k of okKeys) if (typeof o[k] === 'boolean') { healthy = o[k]; break; }
-    if (healthy === null && typeof o.state === 'string') healthy = /^(up|connected|ok|live|running)$/i.test(o.state);
-    el.textContent = fmtObject(o);
+    if (healthy === null && typeof o.state === 'string') healthy = /^(up|connected|ok|live|running|streaming)$/i.test(o.state);
+    const keys = (SUMMARY_KEYS[id] || []).filter((k) => o[k] !== undefined && o[k] !== null);
+    const shown = keys.length ? Object.fromEntries(keys.map((k) => [k, o[k]])) : o;
+    el.textContent = fmtObject(shown);
+    el.title = JSON.stringify(o, null, 1);
     el.className = `mono ${healthy === null ? '' : healthy ? 'ok' : 'bad'}`;
   }
 
@@ -261,6 +282,8 @@
     if (mKey) { head = `error ${(c[mKey] * 1000).toFixed(1)} mm · `; skip.push(mKey); }
     else if (pxKey) { head = `error ${c[pxKey].toFixed(2)} px · `; skip.push(pxKey); }
     const rest = fmtObject(c, skip);
+    el.title = JSON.stringify(c, null, 1);
+    el.className = `mono ${c.state === 'ok' ? 'ok' : typeof c.state === 'string' && c.state !== 'ok' ? 'warn' : ''}`;
     el.textContent = rest === '—' && head ? head.replace(/ · $/, '') : head + rest;
   }
 
