@@ -161,6 +161,12 @@ pub struct Config {
     pub http: crate::http::HttpConfig,
     #[serde(default)]
     pub recorder: crate::recorder::RecorderConfig,
+    /// Host-side safety limits (`src/safety.rs`).
+    #[serde(default)]
+    pub safety: crate::safety::SafetyConfig,
+    /// Planner choice and its limits (`src/planner.rs`).
+    #[serde(default)]
+    pub planner: crate::planner::PlannerConfig,
     /// Where the motion-primitive library is (`[primitives] include = "..."`).
     #[serde(default)]
     pub primitives: crate::primitives::PrimitivesSection,
@@ -224,21 +230,34 @@ impl Config {
             }
             return Err(e);
         }
-        let checks = [
-            ("link", self.link.check()),
-            ("recorder", self.recorder.check()),
-        ];
-        for (table, r) in checks {
-            if let Err((key, msg)) = r {
-                let mut e = ConfigError::new(&self.file, msg).with_key(format!("{table}.{key}"));
-                if let Some(line) = find_key_line(text, Some(table), key) {
-                    e = e.at_line(line);
-                }
-                return Err(e);
-            }
-        }
+        section_check(&self.file, text, "link", self.link.check())?;
+        section_check(&self.file, text, "recorder", self.recorder.check())?;
+        section_check(&self.file, text, "safety", self.safety.check())?;
+        section_check(&self.file, text, "planner", self.planner.check())?;
         Ok(())
     }
+}
+
+/// Turns a section's `check()` result (key within the section, message) into a
+/// [`ConfigError`] with the key's line.
+pub fn section_check(
+    file: &Path,
+    text: &str,
+    section: &str,
+    result: Result<(), (&'static str, String)>,
+) -> Result<(), ConfigError> {
+    let Err((key, message)) = result else {
+        return Ok(());
+    };
+    let (table, leaf) = match key.rsplit_once('.') {
+        Some((sub, leaf)) => (format!("{section}.{sub}"), leaf),
+        None => (section.to_string(), key),
+    };
+    let mut e = ConfigError::new(file, message).with_key(format!("{section}.{key}"));
+    if let Some(line) = find_key_line(text, Some(&table), leaf) {
+        e = e.at_line(line);
+    }
+    Err(e)
 }
 
 #[cfg(test)]
