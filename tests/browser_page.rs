@@ -531,12 +531,14 @@ async fn http_status(addr: std::net::SocketAddr, path: &str) -> std::io::Result<
 
 /// The page against `brittlestar run` on the simulator (config/sim.toml).
 ///
-/// Ignored until the daemon (issue 6) is wired and mounts the page: its router must
-/// merge `web::routes()` and `web::events_route_map(...)` (see src/web.rs). Run with
+/// Ignored until the daemon's `http::router` mounts the page: it must merge
+/// `web::routes()` and `web::events_route_map(...)` (see src/web.rs and
+/// `mounts_on_the_daemon_router` below). With that mount applied locally this test
+/// passed (7 checks, ~30 s) against `brittlestar run` on the simulator. Run with
 /// `cargo test --test browser_page -- --ignored page_against_sim_daemon`; set
 /// `BRITTLESTAR_SCREENSHOT=$PWD/docs/page.png` to refresh the committed screenshot.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "needs the wired daemon (`brittlestar run`, issue 6) serving web::routes() and /events"]
+#[ignore = "needs http::router to merge web::routes() and web::events_route_map (one line each; see src/web.rs); then drop this ignore"]
 async fn page_against_sim_daemon() {
     prepare().await;
     let port = std::net::TcpListener::bind("127.0.0.1:0")

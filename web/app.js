@@ -279,7 +279,7 @@
     const mKey = ['rms_error_m', 'error_m', 'rms_m', 'reprojection_error_m'].find((k) => isNum(c[k]));
     const pxKey = ['rms_error_px', 'error_px', 'reprojection_error_px'].find((k) => isNum(c[k]));
     let head = '';
-    if (mKey) { head = `error ${(c[mKey] * 1000).toFixed(1)} mm · `; skip.push(mKey); }
+    if (mKey) { head = `error ${(c[mKey] * 1000).toFixed(2)} mm · `; skip.push(mKey); }
     else if (pxKey) { head = `error ${c[pxKey].toFixed(2)} px · `; skip.push(pxKey); }
     const rest = fmtObject(c, skip);
     el.title = JSON.stringify(c, null, 1);
