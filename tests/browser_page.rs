@@ -529,6 +529,44 @@ async fn http_status(addr: std::net::SocketAddr, path: &str) -> std::io::Result<
         .ok_or_else(|| std::io::Error::other(format!("not an HTTP answer: {head:.80}")))
 }
 
+/// config/sim.toml with its recordings sent to a scratch directory (not the work tree)
+/// and its relative include made absolute.
+fn sim_config_with_scratch_recordings() -> PathBuf {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(root.join("config/sim.toml")).expect("config/sim.toml");
+    let dir =
+        Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("browser-sim-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("scratch dir");
+    let mut out = String::new();
+    let (mut include, mut recordings) = (false, false);
+    for line in text.lines() {
+        let key = line.split('=').next().unwrap_or("").trim();
+        if key == "include" && !include {
+            out.push_str(&format!(
+                "include = {:?}\n",
+                root.join("config/primitives.toml").display().to_string()
+            ));
+            include = true;
+        } else if key == "dir" && line.contains("recordings") && !recordings {
+            out.push_str(&format!(
+                "dir = {:?}\n",
+                dir.join("recordings").display().to_string()
+            ));
+            recordings = true;
+        } else {
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+    assert!(
+        include && recordings,
+        "config/sim.toml changed shape: update this test's rewrite"
+    );
+    let file = dir.join("sim.toml");
+    std::fs::write(&file, out).expect("write scratch config");
+    file
+}
+
 /// The page against `brittlestar run` on the simulator (config/sim.toml).
 ///
 /// Ignored until the daemon's `http::router` mounts the page: it must merge
@@ -546,10 +584,10 @@ async fn page_against_sim_daemon() {
         .expect("a free loopback port")
         .port();
     let addr = std::net::SocketAddr::from(([127, 0, 0, 1], port));
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let config = sim_config_with_scratch_recordings();
     let mut child = tokio::process::Command::new(env!("CARGO_BIN_EXE_brittlestar"))
         .args(["run", "--config"])
-        .arg(root.join("config/sim.toml"))
+        .arg(&config)
         .arg("--listen")
         .arg(addr.to_string())
         .kill_on_drop(true)
