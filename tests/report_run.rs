@@ -227,8 +227,7 @@ fn report_on_a_recorded_run_writes_decodable_plots_and_a_summary() {
     // The CSV alone (no MCAP) still gives the trajectory and distance plots; the tank
     // then comes from the daemon's config.
     std::fs::remove_file(run.join("run.mcap")).expect("rm mcap");
-    let cfg = root.join("rig.toml");
-    std::fs::write(&cfg, "[tank]\nmin_m = [-0.4, -0.25]\nmax_m = [0.4, 0.25]\n").expect("config");
+    let cfg = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/sim.toml");
     let res = Command::new(env!("CARGO_BIN_EXE_brittlestar"))
         .arg("report")
         .arg(run.join("trajectory.csv"))
