@@ -553,6 +553,14 @@ pub fn router(state: AppState) -> Router {
         .route("/readyz", get(get_readyz))
         .route("/openapi.json", get(get_openapi))
         .merge(mutating)
+        // The live page (`GET /`, its assets) and its server-sent status events.
+        .merge(crate::web::routes())
+        .merge(crate::web::events_route_map(
+            state.status.clone(),
+            |s: &StatusSnapshot| {
+                serde_json::to_value(s.at(Instant::now())).unwrap_or(serde_json::Value::Null)
+            },
+        ))
         .fallback(not_found)
         .layer(DefaultBodyLimit::max(state.body_limit_bytes))
         .layer(middleware::from_fn_with_state(state.clone(), json_errors))

@@ -25,6 +25,17 @@ enum Command {
         /// The configuration file.
         file: std::path::PathBuf,
     },
+    /// Plot a recorded run (trajectory, distance to goal, displacement per primitive).
+    Report {
+        /// The run directory (or its trajectory CSV) written by the recorder.
+        run: std::path::PathBuf,
+        /// Output directory (default: RUN/report).
+        #[arg(long)]
+        out: Option<std::path::PathBuf>,
+        /// The daemon's config, for the tank outline when the recording lacks it.
+        #[arg(long)]
+        config: Option<std::path::PathBuf>,
+    },
     /// Track markers, calibrate and estimate poses on an image, image directory or video.
     Track(brittlestar::track::TrackArgs),
     /// Compare planners over seeded episodes in the headless simulator.
@@ -168,6 +179,9 @@ fn main() -> ExitCode {
                 }
             }
         }
+        Some(Command::Report { run, out, config }) => {
+            report(&run, out.as_deref(), config.as_deref())
+        }
         Some(Command::Track(args)) => match brittlestar::track::run(&args) {
             Ok(0) => ExitCode::SUCCESS,
             Ok(_) => ExitCode::from(1),
@@ -209,6 +223,33 @@ fn main() -> ExitCode {
             }
         }
         None => run_daemon(RunArgs::default()),
+    }
+}
+
+/// `brittlestar report`: exit 0 with the written files listed, 2 with the reason.
+fn report(
+    run: &std::path::Path,
+    out: Option<&std::path::Path>,
+    config: Option<&std::path::Path>,
+) -> ExitCode {
+    let tank = match config.map(brittlestar::config::Config::load).transpose() {
+        Ok(c) => c.map(|c| c.tank.floor()),
+        Err(e) => {
+            eprintln!("{e}");
+            return ExitCode::from(2);
+        }
+    };
+    match brittlestar::report::report(run, out, tank) {
+        Ok(written) => {
+            for f in &written.files {
+                println!("{}", f.display());
+            }
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("brittlestar report: {e}");
+            ExitCode::from(2)
+        }
     }
 }
 
