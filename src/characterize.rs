@@ -16,6 +16,7 @@
 //! daemon and the link. This module must not tune anything: it measures what the
 //! primitives and the physics give.
 
+use crate::stats::{mean, std_dev};
 use std::time::Instant;
 
 use rand::{RngExt, SeedableRng};
@@ -385,22 +386,6 @@ pub enum CharacterizeError {
     NeedsRig { file: String, camera: String },
     #[error("--source sim-truth needs the simulator; {file} is a rig config")]
     NoTruthOnRig { file: String },
-}
-
-fn mean(v: &[f64]) -> f64 {
-    if v.is_empty() {
-        0.0
-    } else {
-        v.iter().sum::<f64>() / v.len() as f64
-    }
-}
-
-fn std_dev(v: &[f64]) -> f64 {
-    if v.len() < 2 {
-        return 0.0;
-    }
-    let m = mean(v);
-    (v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (v.len() - 1) as f64).sqrt()
 }
 
 /// Whether a config describes the simulator (its camera is the renderer).

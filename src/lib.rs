@@ -30,6 +30,7 @@ pub mod report;
 pub mod safety;
 pub mod sim;
 pub mod sim_bench;
+pub mod stats;
 pub mod track;
 pub mod vision;
 pub mod web;

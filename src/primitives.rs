@@ -349,6 +349,23 @@ impl Primitive {
             .fold(Mask::EMPTY, |m, s| m.union(s.mask()))
     }
 
+    /// Per spring the primitive uses, when it first turns on (from the primitive's
+    /// start): what a cooling wait before the primitive must cover.
+    pub fn first_on(&self) -> Vec<(usize, std::time::Duration)> {
+        let mut first: Vec<Option<u32>> = vec![None; SMA_COUNT];
+        for run in self.on_runs() {
+            let i = run.actuator.index();
+            if first[i].is_none_or(|t| run.start_ms < t) {
+                first[i] = Some(run.start_ms);
+            }
+        }
+        first
+            .iter()
+            .enumerate()
+            .filter_map(|(i, t)| t.map(|t| (i, std::time::Duration::from_millis(u64::from(t)))))
+            .collect()
+    }
+
     /// Per actuator, the merged intervals it is on (touching steps merge): what
     /// on-time, off-time and duty-cycle checks need. Sorted by actuator, then time.
     pub fn on_runs(&self) -> Vec<OnRun> {

@@ -10,6 +10,7 @@
 
 pub mod reader;
 
+use crate::stats::{mean, std_dev};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -638,22 +639,6 @@ fn draw_displacement<DB: DrawingBackend>(
         }))
         .map_err(e)?;
     Ok(())
-}
-
-fn mean(v: &[f64]) -> f64 {
-    if v.is_empty() {
-        0.0
-    } else {
-        v.iter().sum::<f64>() / v.len() as f64
-    }
-}
-
-fn std_dev(v: &[f64]) -> f64 {
-    if v.len() < 2 {
-        return 0.0;
-    }
-    let m = mean(v);
-    (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() - 1) as f64).sqrt()
 }
 
 /// The markdown summary: primitives run, time, distances, per-primitive means.

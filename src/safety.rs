@@ -131,6 +131,18 @@ impl SafetyConfig {
         if self.min_lease_ms == 0 || self.min_lease_ms > self.max_lease_ms {
             return Err(("min_lease_ms", "must be 1..=max_lease_ms".into()));
         }
+        if self.duty_budget() < Duration::from_millis(u64::from(self.min_lease_ms)) {
+            return Err((
+                "max_duty_percent",
+                format!(
+                    "leaves {} ms of on-time per {} ms window, less than min_lease_ms ({}): \
+                     no SMA could ever be switched on",
+                    self.duty_budget().as_millis(),
+                    self.duty_window_ms,
+                    self.min_lease_ms
+                ),
+            ));
+        }
         Ok(())
     }
 

@@ -223,7 +223,7 @@ impl Rig {
     /// including the wait (s).
     fn run(&mut self, p: &Primitive) -> (crate::sim::headless::PrimitiveOutcome, f64) {
         let t_before = self.sim.now_s();
-        let needs: Vec<(usize, Duration)> = first_on(p);
+        let needs = p.first_on();
         let now = self.now();
         self.safety.pose_seen(now);
         self.safety.link_heard(now);
@@ -245,21 +245,6 @@ impl Rig {
         let outcome = self.sim.run_primitive(p);
         (outcome, self.sim.now_s() - t_before)
     }
-}
-
-fn first_on(p: &Primitive) -> Vec<(usize, Duration)> {
-    let mut first: Vec<Option<u32>> = vec![None; brittlestar_protocol::SMA_COUNT];
-    for run in p.on_runs() {
-        let i = run.actuator.index();
-        if first[i].is_none_or(|t| run.start_ms < t) {
-            first[i] = Some(run.start_ms);
-        }
-    }
-    first
-        .iter()
-        .enumerate()
-        .filter_map(|(i, t)| t.map(|t| (i, Duration::from_millis(t as u64))))
-        .collect()
 }
 
 /// The library's nominal models for the planners.
@@ -612,7 +597,7 @@ mod tests {
             let p = &lib.primitives[i];
             sup.pose_seen(now);
             sup.link_heard(now);
-            let wait = sup.cooling_wait(now, &first_on(p));
+            let wait = sup.cooling_wait(now, &p.first_on());
             now += wait;
             for cmd in p.schedule() {
                 let t = now + Duration::from_millis(cmd.t_ms as u64);

@@ -129,6 +129,9 @@ fn keep_alive(period: u64, until: u64, gap: (u64, u64)) -> Vec<(u64, Op)> {
 struct Checker {
     /// Output commands (time, mask, lease).
     outputs: Vec<(u64, u32, u32)>,
+    /// Index in `outputs` of the shutdown's own all-off, if shut down: ordering,
+    /// not time, says what came after (a request may share the shutdown's ms).
+    shutdown_output: Option<usize>,
 }
 
 struct FaultModel {
@@ -213,6 +216,7 @@ fn run(cfg: &SafetyConfig, mut ops: Vec<(u64, Op)>) -> Result<Checker, TestCaseE
             }
             Op::Shutdown => {
                 faults.shutdown = true;
+                chk.shutdown_output.get_or_insert(chk.outputs.len());
                 Some(sup.shutdown(now))
             }
         };
@@ -356,11 +360,13 @@ proptest! {
         }
         let chk = run(&cfg, ops)?;
         check_limits(&cfg, &chk)?;
-        if let Some(t) = shutdown_at {
-            // Nothing on after shutdown.
-            for &(at, mask, _) in &chk.outputs {
-                prop_assert!(at < t || mask == 0, "on after shutdown at {at}");
+        if let Some(first) = chk.shutdown_output {
+            // The shutdown's own output and everything after it: all off.
+            for &(at, mask, _) in &chk.outputs[first..] {
+                prop_assert!(mask == 0, "on after shutdown, at {at}");
             }
+        } else {
+            prop_assert!(shutdown_at.is_none(), "a shutdown produced no output");
         }
     }
 
@@ -368,6 +374,9 @@ proptest! {
     /// limit passes whole (the supervisor is not a wall that stops everything).
     #[test]
     fn a_harmless_request_passes(cfg in config(), bits in prop::collection::btree_set(0usize..SMA_COUNT, 1..=8)) {
+        // Only configurations the daemon would load (`check-config` refuses one
+        // whose duty budget is below the minimum lease: nothing could ever run).
+        prop_assume!(cfg.check().is_ok());
         let mut sup = SafetySupervisor::new(cfg.clone());
         sup.pose_seen(Duration::ZERO);
         sup.link_heard(Duration::ZERO);
@@ -384,10 +393,12 @@ fn checker_catches_a_too_long_on_period() {
     let cfg = SafetyConfig::default();
     let chk = Checker {
         outputs: vec![(0, 1, 1000), (900, 1, 1000), (1800, 1, 1000), (2700, 0, 0)],
+        shutdown_output: None,
     };
     assert!(check_limits(&cfg, &chk).is_err());
     let chk = Checker {
         outputs: vec![(0, 1, 100), (300, 1, 100)],
+        shutdown_output: None,
     };
     assert!(check_limits(&cfg, &chk).is_err(), "min off-time");
 }

@@ -175,20 +175,7 @@ impl<S: MaskSink> Executor<S> {
         cancel: &CancellationToken,
     ) -> ExecutionReport {
         let schedule = primitive.schedule();
-        let needs: Vec<(usize, Duration)> = {
-            let mut first: Vec<Option<u32>> = vec![None; brittlestar_protocol::SMA_COUNT];
-            for run in primitive.on_runs() {
-                let i = run.actuator.index();
-                if first[i].is_none_or(|t| run.start_ms < t) {
-                    first[i] = Some(run.start_ms);
-                }
-            }
-            first
-                .iter()
-                .enumerate()
-                .filter_map(|(i, t)| t.map(|t| (i, Duration::from_millis(t as u64))))
-                .collect()
-        };
+        let needs = primitive.first_on();
         let mut report = ExecutionReport {
             primitive: primitive.name.clone(),
             started_ms: self.safety.now().as_millis() as u64,
