@@ -12,7 +12,9 @@ apt_pkgs=()
 for g in "${groups[@]}"; do
   case "$g" in
     host) apt_pkgs+=(pkg-config clang libclang-dev libopencv-dev) ;;
-    firmware) apt_pkgs+=(rustc-web cargo-web rust-web-src lld-22 qemu-system-arm libclang-dev) ;;
+    # rust-web-llvm brings /usr/bin/rust-lld (the linker) and llvm-22 the objdump/nm/size
+    # that scripts/firmware.sh checks the images with; both are only "Recommends".
+    firmware) apt_pkgs+=(rustc-web cargo-web rust-web-src rust-web-llvm llvm-22 lld-22 qemu-system-arm libclang-dev) ;;
     browser) apt_pkgs+=(chromium chromium-driver) ;;
     python) command -v python3 >/dev/null 2>&1 || apt_pkgs+=(python3 python3-pip) ;;
     *) echo "install-deps: unknown group '$g' (host, firmware, browser, python)" >&2; exit 2 ;;
