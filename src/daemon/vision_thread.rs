@@ -79,8 +79,19 @@ pub fn spawn(
                 );
             };
             let renderer = crate::sim::camera::Renderer::from_config(config)?;
+            // The physics knows nothing of the floating goal: the ball the camera
+            // sees follows `[camera.goal_path]` on the simulation clock.
+            let goal_path = config.camera.goal_path.clone();
+            let mut snaps = snaps;
+            let feed = move || {
+                let mut snap = crate::sim::camera::SceneFeed::snapshot(&mut snaps)?;
+                if let Some(path) = &goal_path {
+                    snap.goal_in_world = Some(path.goal_at(snap.t_s));
+                }
+                Some(snap)
+            };
             Box::new(crate::sim::camera::SimCameraSource::new(
-                renderer, snaps, true,
+                renderer, feed, true,
             ))
         }
         _ => crate::vision::capture::open_configured(&config.vision.capture)?,

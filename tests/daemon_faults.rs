@@ -1,0 +1,146 @@
+//! Faults and the floating goal against the real daemon on the simulator (robot
+//! behind a pty, frames rendered and read by the real tracker, HTTP on port 0):
+//! a goal ball moving along `[camera.goal_path]` is followed.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use brittlestar::config::Config;
+use brittlestar::sim::camera::GoalPath;
+use serde_json::Value;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
+/// One request per connection; returns the status code and the JSON body.
+async fn http(addr: std::net::SocketAddr, method: &str, path: &str, body: &[u8]) -> (u16, Value) {
+    let mut s = tokio::net::TcpStream::connect(addr).await.expect("connect");
+    let head = format!(
+        "{method} {path} HTTP/1.1\r\nHost: test\r\nConnection: close\r\ncontent-type: application/json\r\ncontent-length: {}\r\n\r\n",
+        body.len()
+    );
+    s.write_all(head.as_bytes()).await.unwrap();
+    s.write_all(body).await.unwrap();
+    let mut buf = Vec::new();
+    s.read_to_end(&mut buf).await.unwrap();
+    let split = buf
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .expect("no header end");
+    let headers = String::from_utf8_lossy(&buf[..split]).to_string();
+    let code: u16 = headers
+        .split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .expect("status");
+    assert!(
+        !headers
+            .to_ascii_lowercase()
+            .contains("transfer-encoding: chunked"),
+        "chunked replies are not expected from these endpoints"
+    );
+    let json = serde_json::from_slice(&buf[split + 4..]).unwrap_or(Value::Null);
+    (code, json)
+}
+
+fn test_config(recordings: &Path) -> Config {
+    let mut c = Config::load(Path::new("config/sim.toml")).expect("config/sim.toml loads");
+    // A smaller camera keeps the tests light; the field of view is unchanged.
+    c.camera.width_px = 640;
+    c.camera.height_px = 480;
+    c.camera.fx_px /= 2.0;
+    c.camera.fy_px /= 2.0;
+    c.recorder.dir = recordings.to_path_buf();
+    c
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("bs-faults-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+async fn status(addr: std::net::SocketAddr) -> Value {
+    http(addr, "GET", "/status", b"").await.1
+}
+
+async fn wait_for(
+    addr: std::net::SocketAddr,
+    within: Duration,
+    what: &str,
+    f: impl Fn(&Value) -> bool,
+) -> Value {
+    let t0 = Instant::now();
+    loop {
+        let s = status(addr).await;
+        if f(&s) {
+            return s;
+        }
+        assert!(
+            t0.elapsed() < within,
+            "timed out waiting for {what}; last status {s}"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+/// The goal ball drifts slowly along a line ahead of the robot; with
+/// `{"follow":"goal_marker"}` the daemon sees it only in the rendered frames (the
+/// distance is null until the tracker finds the ball) and closes in on it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_floating_goal_is_followed() {
+    let rec = temp_dir("follow");
+    let mut cfg = test_config(&rec);
+    cfg.camera.goal_path = Some(GoalPath::Line {
+        from_m: [0.11, 0.03],
+        to_m: [0.17, 0.03],
+        speed_m_s: 0.004,
+        back_and_forth: true,
+    });
+    let tolerance = cfg.planner.tolerance_m;
+    let daemon = brittlestar::daemon::start(cfg, "127.0.0.1:0".parse().unwrap())
+        .await
+        .unwrap();
+    let addr = daemon.addr();
+    wait_for(addr, Duration::from_secs(20), "link, camera, pose", |s| {
+        s["link"]["state"] == "up" && s["camera"]["state"] == "ok" && !s["pose"].is_null()
+    })
+    .await;
+    let (code, body) = http(addr, "PUT", "/goal", br#"{"follow":"goal_marker"}"#).await;
+    assert_eq!(code, 200, "{body}");
+    let first = wait_for(addr, Duration::from_secs(10), "the ball seen", |s| {
+        s["distance_m"].is_f64()
+    })
+    .await;
+    assert_eq!(
+        first["goal"],
+        serde_json::json!({"follow":"goal_marker"}),
+        "{first}"
+    );
+    let d0 = first["distance_m"].as_f64().unwrap();
+    assert!(d0 > 0.08, "the ball starts ahead of the robot: {first}");
+    let progress = 0.03;
+    let s = wait_for(
+        addr,
+        Duration::from_secs(75),
+        "the robot closing in on the moving ball",
+        |s| s["state"] == "reached" || s["distance_m"].as_f64().is_some_and(|d| d <= d0 - progress),
+    )
+    .await;
+    eprintln!(
+        "follow: {d0:.3} m -> {} m after {} primitives, state {}",
+        s["distance_m"], s["primitives_run"], s["state"]
+    );
+    assert_eq!(
+        s["goal"],
+        serde_json::json!({"follow":"goal_marker"}),
+        "{s}"
+    );
+    assert!(s["primitives_run"].as_u64().unwrap_or(0) >= 1, "{s}");
+    if s["state"] == "reached" {
+        assert!(s["distance_m"].as_f64().unwrap() <= tolerance + 1e-9, "{s}");
+    }
+    assert_eq!(
+        daemon.wait(async {}).await,
+        brittlestar::daemon::Outcome::Clean
+    );
+}
