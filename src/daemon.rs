@@ -53,6 +53,7 @@ pub struct Daemon {
     failed: watch::Receiver<Option<String>>,
     shutdown_done: tokio::sync::oneshot::Receiver<()>,
     sim_path: Option<String>,
+    sim_faults: Option<crate::sim::device::SimFaults>,
 }
 
 impl Daemon {
@@ -64,6 +65,11 @@ impl Daemon {
     /// The simulated robot's pty, when the simulator runs in-process.
     pub fn sim_serial_path(&self) -> Option<&str> {
         self.sim_path.as_deref()
+    }
+
+    /// Fault injection on the in-process simulated robot (tests).
+    pub fn sim_faults(&self) -> Option<&crate::sim::device::SimFaults> {
+        self.sim_faults.as_ref()
     }
 
     /// Runs until `shutdown` resolves or an actor fails, then shuts down.
@@ -169,6 +175,7 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
     let (vision_tx, vision_rx) = watch::channel(None);
     let (recal_tx, recal_rx) = mpsc::channel(4);
     let snapshots = sim_device.as_ref().map(|d| d.snapshots());
+    let sim_faults = sim_device.as_ref().map(|d| d.faults());
     let vision_join = vision_thread::spawn(
         &config,
         snapshots,
@@ -278,6 +285,7 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
         failed: failed_rx,
         shutdown_done: shutdown_done_rx,
         sim_path,
+        sim_faults,
     })
 }
 

@@ -1,6 +1,7 @@
 //! Faults and the floating goal against the real daemon on the simulator (robot
 //! behind a pty, frames rendered and read by the real tracker, HTTP on port 0):
-//! a goal ball moving along `[camera.goal_path]` is followed.
+//! a goal ball moving along `[camera.goal_path]` is followed; a link cut
+//! mid-primitive leaves the robot all-off, then reconnects and the run goes on.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -139,6 +140,81 @@ async fn a_floating_goal_is_followed() {
     if s["state"] == "reached" {
         assert!(s["distance_m"].as_f64().unwrap() <= tolerance + 1e-9, "{s}");
     }
+    assert_eq!(
+        daemon.wait(async {}).await,
+        brittlestar::daemon::Outcome::Clean
+    );
+}
+
+/// The robot's cable is pulled mid-primitive (no bytes either way): the robot's
+/// own lease turns its gates off, the daemon sees the silence and reports the link
+/// down; plugged back, the link comes up again and the run goes on.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_link_cut_mid_run_ends_all_off_then_reconnects_and_the_run_goes_on() {
+    let rec = temp_dir("cut");
+    let daemon = brittlestar::daemon::start(test_config(&rec), "127.0.0.1:0".parse().unwrap())
+        .await
+        .unwrap();
+    let addr = daemon.addr();
+    let faults = daemon.sim_faults().expect("in-process simulator").clone();
+    wait_for(addr, Duration::from_secs(20), "link, camera, pose", |s| {
+        s["link"]["state"] == "up" && s["camera"]["state"] == "ok" && !s["pose"].is_null()
+    })
+    .await;
+    let (code, body) = http(addr, "PUT", "/goal", br#"{"x_m":0.25,"y_m":-0.1}"#).await;
+    assert_eq!(code, 200, "{body}");
+    wait_for(addr, Duration::from_secs(20), "SMAs on", |s| {
+        s["safety"]["on_mask"].as_u64().unwrap_or(0) != 0
+    })
+    .await;
+    // The device publishes its gates every 10 ms: poll, bounded.
+    let t0 = Instant::now();
+    while faults.gates().is_empty() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(2),
+            "the robot's gates never followed the host"
+        );
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    faults.unplug();
+    // The robot alone: its lease runs out with nobody renewing it.
+    let t0 = Instant::now();
+    while !faults.gates().is_empty() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(4),
+            "the robot kept SMAs on with its host gone: {:?}",
+            faults.gates()
+        );
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    let down = wait_for(
+        addr,
+        Duration::from_secs(6),
+        "the link reported down",
+        |s| s["link"]["state"] != "up",
+    )
+    .await;
+    // (`safety.on_mask` is the last mask the robot acknowledged; while the link
+    // is down it is not updated, so the robot's own gates are the ground truth.)
+    assert!(faults.gates().is_empty(), "the robot is on again: {down}");
+    let before = down["primitives_run"].as_u64().unwrap_or(0);
+    faults.plug();
+    wait_for(addr, Duration::from_secs(15), "the link back up", |s| {
+        s["link"]["state"] == "up"
+    })
+    .await;
+    let s = wait_for(addr, Duration::from_secs(40), "the run going on", |s| {
+        s["state"] == "reached" || s["primitives_run"].as_u64().unwrap_or(0) > before + 1
+    })
+    .await;
+    assert!(
+        s["link"]["reconnects"].as_u64().unwrap_or(0) >= 1,
+        "no reconnect counted: {s}"
+    );
+    eprintln!(
+        "after the cut: {} primitives (was {before}), state {}, link {}",
+        s["primitives_run"], s["state"], s["link"]
+    );
     assert_eq!(
         daemon.wait(async {}).await,
         brittlestar::daemon::Outcome::Clean

@@ -316,6 +316,7 @@ struct Shared {
 /// [`SimDevice::shutdown`]) stops the thread.
 pub struct SimDevice {
     stop: Arc<AtomicBool>,
+    unplugged: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
     shared: Arc<Mutex<Shared>>,
     snapshots: tokio::sync::watch::Receiver<SceneSnapshot>,
@@ -365,6 +366,7 @@ impl SimDevice {
 
     fn spawn(core: DeviceCore, transport: Transport) -> Result<SimDevice, SimError> {
         let stop = Arc::new(AtomicBool::new(false));
+        let unplugged = Arc::new(AtomicBool::new(false));
         let shared = Arc::new(Mutex::new(Shared {
             snapshot: core.snapshot(),
             decode: core.robot_decode_stats(),
@@ -376,18 +378,28 @@ impl SimDevice {
             .name("sim-device".into())
             .spawn({
                 let stop = stop.clone();
+                let unplugged = unplugged.clone();
                 let shared = shared.clone();
-                move || run_device(core, transport, stop, shared, tx)
+                move || run_device(core, transport, stop, unplugged, shared, tx)
             })
             .map_err(SimError::Thread)?;
         Ok(SimDevice {
             stop,
+            unplugged,
             thread: Some(thread),
             shared,
             snapshots: rx,
             serial_path: None,
             _slave: None,
         })
+    }
+
+    /// A handle for fault tests: pull the robot's cable and plug it back.
+    pub fn faults(&self) -> SimFaults {
+        SimFaults {
+            unplugged: self.unplugged.clone(),
+            shared: self.shared.clone(),
+        }
     }
 
     /// The pty slave path (pty devices only).
@@ -440,6 +452,30 @@ impl SimDevice {
     }
 }
 
+/// Fault injection on a running [`SimDevice`] (tests only; the daemon never
+/// actuates through it). An unplugged robot neither hears the host nor is heard:
+/// bytes both ways are lost, as on a pulled cable, and its own watchdog acts.
+#[derive(Clone)]
+pub struct SimFaults {
+    unplugged: Arc<AtomicBool>,
+    shared: Arc<Mutex<Shared>>,
+}
+
+impl SimFaults {
+    pub fn unplug(&self) {
+        self.unplugged.store(true, Ordering::SeqCst);
+    }
+
+    pub fn plug(&self) {
+        self.unplugged.store(false, Ordering::SeqCst);
+    }
+
+    /// The gates the onboard logic holds now (ground truth).
+    pub fn gates(&self) -> Mask {
+        self.shared.lock().unwrap_or_else(|p| p.into_inner()).gates
+    }
+}
+
 impl Drop for SimDevice {
     fn drop(&mut self) {
         self.stop_now();
@@ -450,6 +486,7 @@ fn run_device(
     mut core: DeviceCore,
     mut transport: Transport,
     stop: Arc<AtomicBool>,
+    unplugged: Arc<AtomicBool>,
     shared: Arc<Mutex<Shared>>,
     snapshots: tokio::sync::watch::Sender<SceneSnapshot>,
 ) {
@@ -463,6 +500,9 @@ fn run_device(
             loop {
                 match transport.read_now(&mut buf) {
                     Ok(0) => break,
+                    Ok(n) if unplugged.load(Ordering::SeqCst) => {
+                        tracing::trace!(bytes = n, "sim device: unplugged, host bytes lost");
+                    }
                     Ok(n) => core.host_write(&buf[..n]),
                     Err(e) => {
                         // The host end is gone for good: the robot keeps running
@@ -480,7 +520,7 @@ fn run_device(
         let target = target.min(core.now_ms() + 100);
         core.advance_to(target);
         let out = core.host_read();
-        if !out.is_empty() && !host_gone {
+        if !out.is_empty() && !host_gone && !unplugged.load(Ordering::SeqCst) {
             if let Err(e) = transport.write_now(&out) {
                 tracing::debug!("sim device: write failed: {e}");
             }
