@@ -1,7 +1,8 @@
 //! Faults and the floating goal against the real daemon on the simulator (robot
 //! behind a pty, frames rendered and read by the real tracker, HTTP on port 0):
 //! a goal ball moving along `[camera.goal_path]` is followed; a link cut
-//! mid-primitive leaves the robot all-off, then reconnects and the run goes on.
+//! mid-primitive leaves the robot all-off, then reconnects and the run goes on; a
+//! hand over the robot (pose lost) pauses with all-off and the run resumes.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -214,6 +215,60 @@ async fn a_link_cut_mid_run_ends_all_off_then_reconnects_and_the_run_goes_on() {
     eprintln!(
         "after the cut: {} primitives (was {before}), state {}, link {}",
         s["primitives_run"], s["state"], s["link"]
+    );
+    assert_eq!(
+        daemon.wait(async {}).await,
+        brittlestar::daemon::Outcome::Clean
+    );
+}
+
+/// A hand covers the robot mid-run: the tracker loses its dots, the daemon pauses
+/// and the robot ends all-off; uncovered, the run resumes.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_lost_pose_pauses_all_off_and_the_run_resumes() {
+    let rec = temp_dir("cover");
+    let daemon = brittlestar::daemon::start(test_config(&rec), "127.0.0.1:0".parse().unwrap())
+        .await
+        .unwrap();
+    let addr = daemon.addr();
+    let faults = daemon.sim_faults().expect("in-process simulator").clone();
+    wait_for(addr, Duration::from_secs(20), "link, camera, pose", |s| {
+        s["link"]["state"] == "up" && s["camera"]["state"] == "ok" && !s["pose"].is_null()
+    })
+    .await;
+    let (code, body) = http(addr, "PUT", "/goal", br#"{"x_m":0.25,"y_m":-0.1}"#).await;
+    assert_eq!(code, 200, "{body}");
+    wait_for(addr, Duration::from_secs(20), "SMAs on", |s| {
+        s["safety"]["on_mask"].as_u64().unwrap_or(0) != 0
+    })
+    .await;
+    faults.cover_robot();
+    let paused = wait_for(addr, Duration::from_secs(5), "paused", |s| {
+        s["state"] == "paused"
+    })
+    .await;
+    let t0 = Instant::now();
+    while !faults.gates().is_empty() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(4),
+            "SMAs still on with the robot out of sight: {:?}",
+            faults.gates()
+        );
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    wait_for(addr, Duration::from_secs(4), "all-off acknowledged", |s| {
+        s["safety"]["on_mask"] == 0 && s["state"] == "paused"
+    })
+    .await;
+    let before = paused["primitives_run"].as_u64().unwrap_or(0);
+    faults.uncover();
+    let s = wait_for(addr, Duration::from_secs(40), "the run resumed", |s| {
+        s["state"] == "reached" || s["primitives_run"].as_u64().unwrap_or(0) > before + 1
+    })
+    .await;
+    eprintln!(
+        "after the hand: {} primitives (was {before}), state {}",
+        s["primitives_run"], s["state"]
     );
     assert_eq!(
         daemon.wait(async {}).await,

@@ -317,6 +317,7 @@ struct Shared {
 pub struct SimDevice {
     stop: Arc<AtomicBool>,
     unplugged: Arc<AtomicBool>,
+    covered: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
     shared: Arc<Mutex<Shared>>,
     snapshots: tokio::sync::watch::Receiver<SceneSnapshot>,
@@ -367,6 +368,7 @@ impl SimDevice {
     fn spawn(core: DeviceCore, transport: Transport) -> Result<SimDevice, SimError> {
         let stop = Arc::new(AtomicBool::new(false));
         let unplugged = Arc::new(AtomicBool::new(false));
+        let covered = Arc::new(AtomicBool::new(false));
         let shared = Arc::new(Mutex::new(Shared {
             snapshot: core.snapshot(),
             decode: core.robot_decode_stats(),
@@ -378,14 +380,15 @@ impl SimDevice {
             .name("sim-device".into())
             .spawn({
                 let stop = stop.clone();
-                let unplugged = unplugged.clone();
+                let faults = (unplugged.clone(), covered.clone());
                 let shared = shared.clone();
-                move || run_device(core, transport, stop, unplugged, shared, tx)
+                move || run_device(core, transport, stop, faults, shared, tx)
             })
             .map_err(SimError::Thread)?;
         Ok(SimDevice {
             stop,
             unplugged,
+            covered,
             thread: Some(thread),
             shared,
             snapshots: rx,
@@ -398,6 +401,7 @@ impl SimDevice {
     pub fn faults(&self) -> SimFaults {
         SimFaults {
             unplugged: self.unplugged.clone(),
+            covered: self.covered.clone(),
             shared: self.shared.clone(),
         }
     }
@@ -458,6 +462,7 @@ impl SimDevice {
 #[derive(Clone)]
 pub struct SimFaults {
     unplugged: Arc<AtomicBool>,
+    covered: Arc<AtomicBool>,
     shared: Arc<Mutex<Shared>>,
 }
 
@@ -468,6 +473,16 @@ impl SimFaults {
 
     pub fn plug(&self) {
         self.unplugged.store(false, Ordering::SeqCst);
+    }
+
+    /// A hand held over the robot (in the scene the camera renders) until
+    /// [`SimFaults::uncover`]: the tracker loses the robot's dots.
+    pub fn cover_robot(&self) {
+        self.covered.store(true, Ordering::SeqCst);
+    }
+
+    pub fn uncover(&self) {
+        self.covered.store(false, Ordering::SeqCst);
     }
 
     /// The gates the onboard logic holds now (ground truth).
@@ -486,7 +501,7 @@ fn run_device(
     mut core: DeviceCore,
     mut transport: Transport,
     stop: Arc<AtomicBool>,
-    unplugged: Arc<AtomicBool>,
+    (unplugged, covered): (Arc<AtomicBool>, Arc<AtomicBool>),
     shared: Arc<Mutex<Shared>>,
     snapshots: tokio::sync::watch::Sender<SceneSnapshot>,
 ) {
@@ -527,7 +542,14 @@ fn run_device(
         }
         if core.now_ms() >= last_publish + 10 {
             last_publish = core.now_ms();
-            let snap = core.snapshot();
+            let mut snap = core.snapshot();
+            if covered.load(Ordering::SeqCst) {
+                snap.occluders.push(crate::sim::scene::Occluder::Disc {
+                    center_in_world: snap.robot_in_world.position,
+                    radius_m: 0.06,
+                    height_m: 0.15,
+                });
+            }
             {
                 let mut s = shared.lock().unwrap_or_else(|p| p.into_inner());
                 s.snapshot = snap.clone();
