@@ -316,6 +316,8 @@ struct Shared {
 /// [`SimDevice::shutdown`]) stops the thread.
 pub struct SimDevice {
     stop: Arc<AtomicBool>,
+    unplugged: Arc<AtomicBool>,
+    covered: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
     shared: Arc<Mutex<Shared>>,
     snapshots: tokio::sync::watch::Receiver<SceneSnapshot>,
@@ -365,6 +367,8 @@ impl SimDevice {
 
     fn spawn(core: DeviceCore, transport: Transport) -> Result<SimDevice, SimError> {
         let stop = Arc::new(AtomicBool::new(false));
+        let unplugged = Arc::new(AtomicBool::new(false));
+        let covered = Arc::new(AtomicBool::new(false));
         let shared = Arc::new(Mutex::new(Shared {
             snapshot: core.snapshot(),
             decode: core.robot_decode_stats(),
@@ -376,18 +380,30 @@ impl SimDevice {
             .name("sim-device".into())
             .spawn({
                 let stop = stop.clone();
+                let faults = (unplugged.clone(), covered.clone());
                 let shared = shared.clone();
-                move || run_device(core, transport, stop, shared, tx)
+                move || run_device(core, transport, stop, faults, shared, tx)
             })
             .map_err(SimError::Thread)?;
         Ok(SimDevice {
             stop,
+            unplugged,
+            covered,
             thread: Some(thread),
             shared,
             snapshots: rx,
             serial_path: None,
             _slave: None,
         })
+    }
+
+    /// A handle for fault tests: pull the robot's cable and plug it back.
+    pub fn faults(&self) -> SimFaults {
+        SimFaults {
+            unplugged: self.unplugged.clone(),
+            covered: self.covered.clone(),
+            shared: self.shared.clone(),
+        }
     }
 
     /// The pty slave path (pty devices only).
@@ -440,6 +456,41 @@ impl SimDevice {
     }
 }
 
+/// Fault injection on a running [`SimDevice`] (tests only; the daemon never
+/// actuates through it). An unplugged robot neither hears the host nor is heard:
+/// bytes both ways are lost, as on a pulled cable, and its own watchdog acts.
+#[derive(Clone)]
+pub struct SimFaults {
+    unplugged: Arc<AtomicBool>,
+    covered: Arc<AtomicBool>,
+    shared: Arc<Mutex<Shared>>,
+}
+
+impl SimFaults {
+    pub fn unplug(&self) {
+        self.unplugged.store(true, Ordering::SeqCst);
+    }
+
+    pub fn plug(&self) {
+        self.unplugged.store(false, Ordering::SeqCst);
+    }
+
+    /// A hand held over the robot (in the scene the camera renders) until
+    /// [`SimFaults::uncover`]: the tracker loses the robot's dots.
+    pub fn cover_robot(&self) {
+        self.covered.store(true, Ordering::SeqCst);
+    }
+
+    pub fn uncover(&self) {
+        self.covered.store(false, Ordering::SeqCst);
+    }
+
+    /// The gates the onboard logic holds now (ground truth).
+    pub fn gates(&self) -> Mask {
+        self.shared.lock().unwrap_or_else(|p| p.into_inner()).gates
+    }
+}
+
 impl Drop for SimDevice {
     fn drop(&mut self) {
         self.stop_now();
@@ -450,6 +501,7 @@ fn run_device(
     mut core: DeviceCore,
     mut transport: Transport,
     stop: Arc<AtomicBool>,
+    (unplugged, covered): (Arc<AtomicBool>, Arc<AtomicBool>),
     shared: Arc<Mutex<Shared>>,
     snapshots: tokio::sync::watch::Sender<SceneSnapshot>,
 ) {
@@ -463,6 +515,9 @@ fn run_device(
             loop {
                 match transport.read_now(&mut buf) {
                     Ok(0) => break,
+                    Ok(n) if unplugged.load(Ordering::SeqCst) => {
+                        tracing::trace!(bytes = n, "sim device: unplugged, host bytes lost");
+                    }
                     Ok(n) => core.host_write(&buf[..n]),
                     Err(e) => {
                         // The host end is gone for good: the robot keeps running
@@ -480,14 +535,21 @@ fn run_device(
         let target = target.min(core.now_ms() + 100);
         core.advance_to(target);
         let out = core.host_read();
-        if !out.is_empty() && !host_gone {
+        if !out.is_empty() && !host_gone && !unplugged.load(Ordering::SeqCst) {
             if let Err(e) = transport.write_now(&out) {
                 tracing::debug!("sim device: write failed: {e}");
             }
         }
         if core.now_ms() >= last_publish + 10 {
             last_publish = core.now_ms();
-            let snap = core.snapshot();
+            let mut snap = core.snapshot();
+            if covered.load(Ordering::SeqCst) {
+                snap.occluders.push(crate::sim::scene::Occluder::Disc {
+                    center_in_world: snap.robot_in_world.position,
+                    radius_m: 0.06,
+                    height_m: 0.15,
+                });
+            }
             {
                 let mut s = shared.lock().unwrap_or_else(|p| p.into_inner());
                 s.snapshot = snap.clone();

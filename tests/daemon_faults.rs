@@ -1,0 +1,277 @@
+//! Faults and the floating goal against the real daemon on the simulator (robot
+//! behind a pty, frames rendered and read by the real tracker, HTTP on port 0):
+//! a goal ball moving along `[camera.goal_path]` is followed; a link cut
+//! mid-primitive leaves the robot all-off, then reconnects and the run goes on; a
+//! hand over the robot (pose lost) pauses with all-off and the run resumes.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use brittlestar::config::Config;
+use brittlestar::sim::camera::GoalPath;
+use serde_json::Value;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
+/// One request per connection; returns the status code and the JSON body.
+async fn http(addr: std::net::SocketAddr, method: &str, path: &str, body: &[u8]) -> (u16, Value) {
+    let mut s = tokio::net::TcpStream::connect(addr).await.expect("connect");
+    let head = format!(
+        "{method} {path} HTTP/1.1\r\nHost: test\r\nConnection: close\r\ncontent-type: application/json\r\ncontent-length: {}\r\n\r\n",
+        body.len()
+    );
+    s.write_all(head.as_bytes()).await.unwrap();
+    s.write_all(body).await.unwrap();
+    let mut buf = Vec::new();
+    s.read_to_end(&mut buf).await.unwrap();
+    let split = buf
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .expect("no header end");
+    let headers = String::from_utf8_lossy(&buf[..split]).to_string();
+    let code: u16 = headers
+        .split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .expect("status");
+    assert!(
+        !headers
+            .to_ascii_lowercase()
+            .contains("transfer-encoding: chunked"),
+        "chunked replies are not expected from these endpoints"
+    );
+    let json = serde_json::from_slice(&buf[split + 4..]).unwrap_or(Value::Null);
+    (code, json)
+}
+
+fn test_config(recordings: &Path) -> Config {
+    let mut c = Config::load(Path::new("config/sim.toml")).expect("config/sim.toml loads");
+    // A smaller camera keeps the tests light; the field of view is unchanged.
+    c.camera.width_px = 640;
+    c.camera.height_px = 480;
+    c.camera.fx_px /= 2.0;
+    c.camera.fy_px /= 2.0;
+    c.recorder.dir = recordings.to_path_buf();
+    c
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("bs-faults-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+async fn status(addr: std::net::SocketAddr) -> Value {
+    http(addr, "GET", "/status", b"").await.1
+}
+
+async fn wait_for(
+    addr: std::net::SocketAddr,
+    within: Duration,
+    what: &str,
+    f: impl Fn(&Value) -> bool,
+) -> Value {
+    let t0 = Instant::now();
+    loop {
+        let s = status(addr).await;
+        if f(&s) {
+            return s;
+        }
+        assert!(
+            t0.elapsed() < within,
+            "timed out waiting for {what}; last status {s}"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+/// The goal ball drifts slowly along a line ahead of the robot; with
+/// `{"follow":"goal_marker"}` the daemon sees it only in the rendered frames (the
+/// distance is null until the tracker finds the ball) and closes in on it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_floating_goal_is_followed() {
+    let rec = temp_dir("follow");
+    let mut cfg = test_config(&rec);
+    cfg.camera.goal_path = Some(GoalPath::Line {
+        from_m: [0.11, 0.03],
+        to_m: [0.17, 0.03],
+        speed_m_s: 0.004,
+        back_and_forth: true,
+    });
+    let tolerance = cfg.planner.tolerance_m;
+    let daemon = brittlestar::daemon::start(cfg, "127.0.0.1:0".parse().unwrap())
+        .await
+        .unwrap();
+    let addr = daemon.addr();
+    wait_for(addr, Duration::from_secs(20), "link, camera, pose", |s| {
+        s["link"]["state"] == "up" && s["camera"]["state"] == "ok" && !s["pose"].is_null()
+    })
+    .await;
+    let (code, body) = http(addr, "PUT", "/goal", br#"{"follow":"goal_marker"}"#).await;
+    assert_eq!(code, 200, "{body}");
+    let first = wait_for(addr, Duration::from_secs(10), "the ball seen", |s| {
+        s["distance_m"].is_f64()
+    })
+    .await;
+    assert_eq!(
+        first["goal"],
+        serde_json::json!({"follow":"goal_marker"}),
+        "{first}"
+    );
+    let d0 = first["distance_m"].as_f64().unwrap();
+    assert!(d0 > 0.08, "the ball starts ahead of the robot: {first}");
+    let progress = 0.03;
+    let s = wait_for(
+        addr,
+        Duration::from_secs(75),
+        "the robot closing in on the moving ball",
+        |s| s["state"] == "reached" || s["distance_m"].as_f64().is_some_and(|d| d <= d0 - progress),
+    )
+    .await;
+    eprintln!(
+        "follow: {d0:.3} m -> {} m after {} primitives, state {}",
+        s["distance_m"], s["primitives_run"], s["state"]
+    );
+    assert_eq!(
+        s["goal"],
+        serde_json::json!({"follow":"goal_marker"}),
+        "{s}"
+    );
+    assert!(s["primitives_run"].as_u64().unwrap_or(0) >= 1, "{s}");
+    if s["state"] == "reached" {
+        assert!(s["distance_m"].as_f64().unwrap() <= tolerance + 1e-9, "{s}");
+    }
+    assert_eq!(
+        daemon.wait(async {}).await,
+        brittlestar::daemon::Outcome::Clean
+    );
+}
+
+/// The robot's cable is pulled mid-primitive (no bytes either way): the robot's
+/// own lease turns its gates off, the daemon sees the silence and reports the link
+/// down; plugged back, the link comes up again and the run goes on.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_link_cut_mid_run_ends_all_off_then_reconnects_and_the_run_goes_on() {
+    let rec = temp_dir("cut");
+    let daemon = brittlestar::daemon::start(test_config(&rec), "127.0.0.1:0".parse().unwrap())
+        .await
+        .unwrap();
+    let addr = daemon.addr();
+    let faults = daemon.sim_faults().expect("in-process simulator").clone();
+    wait_for(addr, Duration::from_secs(20), "link, camera, pose", |s| {
+        s["link"]["state"] == "up" && s["camera"]["state"] == "ok" && !s["pose"].is_null()
+    })
+    .await;
+    let (code, body) = http(addr, "PUT", "/goal", br#"{"x_m":0.25,"y_m":-0.1}"#).await;
+    assert_eq!(code, 200, "{body}");
+    wait_for(addr, Duration::from_secs(20), "SMAs on", |s| {
+        s["safety"]["on_mask"].as_u64().unwrap_or(0) != 0
+    })
+    .await;
+    // The device publishes its gates every 10 ms: poll, bounded.
+    let t0 = Instant::now();
+    while faults.gates().is_empty() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(2),
+            "the robot's gates never followed the host"
+        );
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    faults.unplug();
+    // The robot alone: its lease runs out with nobody renewing it.
+    let t0 = Instant::now();
+    while !faults.gates().is_empty() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(4),
+            "the robot kept SMAs on with its host gone: {:?}",
+            faults.gates()
+        );
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    let down = wait_for(
+        addr,
+        Duration::from_secs(6),
+        "the link reported down",
+        |s| s["link"]["state"] != "up",
+    )
+    .await;
+    // (`safety.on_mask` is the last mask the robot acknowledged; while the link
+    // is down it is not updated, so the robot's own gates are the ground truth.)
+    assert!(faults.gates().is_empty(), "the robot is on again: {down}");
+    let before = down["primitives_run"].as_u64().unwrap_or(0);
+    faults.plug();
+    wait_for(addr, Duration::from_secs(15), "the link back up", |s| {
+        s["link"]["state"] == "up"
+    })
+    .await;
+    let s = wait_for(addr, Duration::from_secs(40), "the run going on", |s| {
+        s["state"] == "reached" || s["primitives_run"].as_u64().unwrap_or(0) > before + 1
+    })
+    .await;
+    assert!(
+        s["link"]["reconnects"].as_u64().unwrap_or(0) >= 1,
+        "no reconnect counted: {s}"
+    );
+    eprintln!(
+        "after the cut: {} primitives (was {before}), state {}, link {}",
+        s["primitives_run"], s["state"], s["link"]
+    );
+    assert_eq!(
+        daemon.wait(async {}).await,
+        brittlestar::daemon::Outcome::Clean
+    );
+}
+
+/// A hand covers the robot mid-run: the tracker loses its dots, the daemon pauses
+/// and the robot ends all-off; uncovered, the run resumes.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_lost_pose_pauses_all_off_and_the_run_resumes() {
+    let rec = temp_dir("cover");
+    let daemon = brittlestar::daemon::start(test_config(&rec), "127.0.0.1:0".parse().unwrap())
+        .await
+        .unwrap();
+    let addr = daemon.addr();
+    let faults = daemon.sim_faults().expect("in-process simulator").clone();
+    wait_for(addr, Duration::from_secs(20), "link, camera, pose", |s| {
+        s["link"]["state"] == "up" && s["camera"]["state"] == "ok" && !s["pose"].is_null()
+    })
+    .await;
+    let (code, body) = http(addr, "PUT", "/goal", br#"{"x_m":0.25,"y_m":-0.1}"#).await;
+    assert_eq!(code, 200, "{body}");
+    wait_for(addr, Duration::from_secs(20), "SMAs on", |s| {
+        s["safety"]["on_mask"].as_u64().unwrap_or(0) != 0
+    })
+    .await;
+    faults.cover_robot();
+    let paused = wait_for(addr, Duration::from_secs(5), "paused", |s| {
+        s["state"] == "paused"
+    })
+    .await;
+    let t0 = Instant::now();
+    while !faults.gates().is_empty() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(4),
+            "SMAs still on with the robot out of sight: {:?}",
+            faults.gates()
+        );
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    wait_for(addr, Duration::from_secs(4), "all-off acknowledged", |s| {
+        s["safety"]["on_mask"] == 0 && s["state"] == "paused"
+    })
+    .await;
+    let before = paused["primitives_run"].as_u64().unwrap_or(0);
+    faults.uncover();
+    let s = wait_for(addr, Duration::from_secs(40), "the run resumed", |s| {
+        s["state"] == "reached" || s["primitives_run"].as_u64().unwrap_or(0) > before + 1
+    })
+    .await;
+    eprintln!(
+        "after the hand: {} primitives (was {before}), state {}",
+        s["primitives_run"], s["state"]
+    );
+    assert_eq!(
+        daemon.wait(async {}).await,
+        brittlestar::daemon::Outcome::Clean
+    );
+}
