@@ -209,7 +209,9 @@ pub struct LinkStatus {
     pub robot_uptime_ms: Option<u32>,
     /// Latest acknowledged round trip.
     pub rtt: Option<Duration>,
-    /// SMAs the robot reports on (latest ack or heartbeat).
+    /// SMAs the robot reports on (latest ack or heartbeat). Empty while the link is
+    /// not up: the last report is stale then, and the robot's own host watchdog
+    /// turns everything off within `host_watchdog_ms` of losing us.
     pub on: Mask,
     pub tripped: Mask,
     pub limits: Option<Limits>,
@@ -509,6 +511,7 @@ impl<C: Connector> LinkActor<C> {
             s.detail = detail;
             if state != LinkState::Up {
                 s.rtt = None;
+                s.on = Mask::EMPTY;
             }
         });
     }
