@@ -62,6 +62,21 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Run the simulated robot, tank and camera as a process of their own: the robot
+    /// behind a pty, the camera as frames on a Unix socket. Prints JSON lines
+    /// (`ready`, then the robot's own state whenever it changes).
+    Sim {
+        /// The configuration file (its [sim], [tank] and [camera] sections).
+        #[arg(long, default_value = "config/sim.toml")]
+        config: std::path::PathBuf,
+        /// Create this symlink to the robot's pty (use it as the daemon's [link] port).
+        #[arg(long)]
+        link: Option<std::path::PathBuf>,
+        /// Serve camera frames on this Unix socket (the daemon's
+        /// [vision.capture] source = { kind = "frame_stream", path = "..." }).
+        #[arg(long)]
+        frames: Option<std::path::PathBuf>,
+    },
     /// Run each primitive N times from rest on the headless simulator and report
     /// displacement, direction error, rotation and duration (the paper's Fig. 4B).
     Characterize(brittlestar::characterize::CharacterizeArgs),
@@ -222,6 +237,17 @@ fn main() -> ExitCode {
                 }
             }
         }
+        Some(Command::Sim {
+            config,
+            link,
+            frames,
+        }) => match sim_process(&config, link, frames) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("brittlestar sim: {e:#}");
+                ExitCode::from(2)
+            }
+        },
         None => run_daemon(RunArgs::default()),
     }
 }
@@ -250,6 +276,45 @@ fn report(
             eprintln!("brittlestar report: {e}");
             ExitCode::from(2)
         }
+    }
+}
+
+/// `brittlestar sim`: until SIGTERM or SIGINT.
+fn sim_process(
+    config: &std::path::Path,
+    link: Option<std::path::PathBuf>,
+    frames: Option<std::path::PathBuf>,
+) -> anyhow::Result<()> {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let cfg = brittlestar::config::Config::load(config)?;
+    let opts = brittlestar::sim::standalone::StandaloneOptions { link, frames };
+    let stop = std::sync::Arc::new(AtomicBool::new(false));
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    let sim = {
+        let stop = stop.clone();
+        std::thread::Builder::new()
+            .name("sim".into())
+            .spawn(move || {
+                brittlestar::sim::standalone::run(&cfg, &opts, stop, std::io::stdout())
+            })?
+    };
+    rt.block_on(async {
+        tokio::select! {
+            () = shutdown_signal() => {}
+            // The simulator failed to start: stop waiting for a signal.
+            () = async {
+                while !sim.is_finished() {
+                    tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+                }
+            } => {}
+        }
+    });
+    stop.store(true, Ordering::SeqCst);
+    match sim.join() {
+        Ok(r) => Ok(r?),
+        Err(_) => anyhow::bail!("the simulator thread panicked"),
     }
 }
 

@@ -1,6 +1,9 @@
 //! The real `brittlestar` binary: a bad config exits 2 naming file, line and key
 //! before anything starts; SIGTERM during a run exits 0 after an acknowledged
-//! all-off; a recording cut by SIGKILL still reads in the Python `mcap` reader.
+//! all-off; a recording cut by SIGKILL still reads in the Python `mcap` reader;
+//! with the simulator in its own process (`brittlestar sim`), a daemon killed
+//! mid-primitive leaves the robot to its own watchdog, and a new daemon picks the
+//! robot up again.
 
 use std::io::{BufRead, BufReader, Read};
 use std::process::{Command, Stdio};
@@ -44,14 +47,15 @@ struct Child {
 }
 
 fn start() -> Child {
+    start_with(std::path::Path::new("config/sim.toml"))
+}
+
+fn start_with(config: &std::path::Path) -> Child {
     let mut child = Command::new(bin())
-        .args([
-            "run",
-            "--config",
-            "config/sim.toml",
-            "--listen",
-            "127.0.0.1:0",
-        ])
+        .arg("run")
+        .arg("--config")
+        .arg(config)
+        .args(["--listen", "127.0.0.1:0"])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -208,4 +212,190 @@ print(json.dumps(c))
         counts.get("_error").is_none(),
         "the file does not read to its end: {counts}"
     );
+}
+
+/// `brittlestar sim` in its own process; its JSON lines arrive on `events`.
+struct SimProcess {
+    child: std::process::Child,
+    events: std::sync::mpsc::Receiver<(Instant, serde_json::Value)>,
+}
+
+impl SimProcess {
+    fn start(link: &std::path::Path, frames: &std::path::Path) -> SimProcess {
+        let mut child = Command::new(bin())
+            .args(["sim", "--config", "config/sim.toml", "--link"])
+            .arg(link)
+            .arg("--frames")
+            .arg(frames)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        let stdout = child.stdout.take().unwrap();
+        let (tx, events) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                let v: serde_json::Value = serde_json::from_str(&line)
+                    .unwrap_or_else(|e| panic!("not a JSON line from the simulator ({e}): {line}"));
+                if tx.send((Instant::now(), v)).is_err() {
+                    break;
+                }
+            }
+        });
+        SimProcess { child, events }
+    }
+
+    /// The first event (after those already read) that satisfies `f`.
+    fn wait_event(
+        &self,
+        within: Duration,
+        f: impl Fn(&serde_json::Value) -> bool,
+    ) -> (Instant, serde_json::Value) {
+        let end = Instant::now() + within;
+        loop {
+            let left = end.saturating_duration_since(Instant::now());
+            match self.events.recv_timeout(left) {
+                Ok((t, v)) if f(&v) => return (t, v),
+                Ok(_) => {}
+                Err(e) => panic!("no such simulator event within {within:?}: {e}"),
+            }
+        }
+    }
+}
+
+impl Drop for SimProcess {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+#[test]
+fn after_sigkill_the_simulated_robots_own_watchdog_turns_everything_off() {
+    let dir = std::env::temp_dir().join(format!("bs-simproc-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let (link, frames) = (dir.join("robot.tty"), dir.join("camera.sock"));
+    let sim = SimProcess::start(&link, &frames);
+    let (_, ready) = sim.wait_event(Duration::from_secs(20), |v| v["event"] == "ready");
+    assert_eq!(ready["link"], link.display().to_string(), "{ready}");
+    assert!(std::fs::read_link(&link).is_ok(), "no symlink to the pty");
+
+    // The daemon's config: the same rig, but the robot at the symlink and the
+    // camera at the socket (what a lab would write for a separate simulator).
+    let here = std::env::current_dir().unwrap();
+    let text = std::fs::read_to_string("config/sim.toml").unwrap();
+    let edits = [
+        ("port = \"sim\"", format!("port = \"{}\"", link.display())),
+        (
+            "source = { kind = \"sim\" }",
+            format!(
+                "source = {{ kind = \"frame_stream\", path = \"{}\" }}",
+                frames.display()
+            ),
+        ),
+        (
+            "include = \"primitives.toml\"",
+            format!(
+                "include = \"{}\"",
+                here.join("config/primitives.toml").display()
+            ),
+        ),
+        (
+            "dir = \"../recordings\"",
+            format!("dir = \"{}\"", dir.join("recordings").display()),
+        ),
+    ];
+    let mut cfg = text.clone();
+    for (from, to) in &edits {
+        assert!(cfg.contains(from), "config/sim.toml has no `{from}`");
+        cfg = cfg.replacen(from, to, 1);
+    }
+    let cfg_path = dir.join("daemon.toml");
+    std::fs::write(&cfg_path, cfg).unwrap();
+
+    let mut d = start_with(&cfg_path);
+    let s = wait_status(&d.addr, Duration::from_secs(60), |s| {
+        s["link"]["state"] == "up" && !s["pose"].is_null()
+    });
+    assert!(
+        s["camera"].to_string().contains("frame stream"),
+        "the daemon does not read the simulator's socket: {s}"
+    );
+    get(&d.addr, "PUT", "/goal", r#"{"x_m":0.3,"y_m":0.1}"#);
+    // The robot's own report that springs are on (not the daemon's view).
+    let (_, on) = sim.wait_event(Duration::from_secs(30), |v| {
+        v["event"] == "robot" && v["on_mask"].as_u64().unwrap_or(0) != 0
+    });
+    d.child.kill().unwrap(); // SIGKILL: no goodbye, no all-off from the host
+    let killed = Instant::now();
+    d.child.wait().unwrap();
+    // Until the robot reports everything off and its host watchdog lapsed
+    // (possibly in the same event).
+    let mut off_at = None;
+    let silent = loop {
+        let (t, v) = sim.wait_event(Duration::from_secs(10), |v| v["event"] == "robot");
+        eprintln!("robot after SIGKILL: {v}");
+        if v["on_mask"] == 0 && off_at.is_none() {
+            off_at = Some(t);
+        }
+        if off_at.is_some() && v["host_silent"] == true {
+            break v;
+        }
+    };
+    let off_after = off_at.unwrap().saturating_duration_since(killed);
+    eprintln!(
+        "on {} -> all off {off_after:?} after SIGKILL",
+        on["on_mask"]
+    );
+    // The robot turned everything off by itself, by its own timers: the host
+    // watchdog (1000 ms, Limits::DEFAULT) or an earlier lease end. The bound
+    // allows 1 s on top of the watchdog for a loaded test machine.
+    assert!(
+        off_after <= Duration::from_millis(2000),
+        "SMAs still on {off_after:?} after the daemon died"
+    );
+    for (sma, why) in silent["trip_reasons"].as_object().unwrap() {
+        assert!(
+            why == "HostWatchdog" || why == "LeaseExpired",
+            "SMA {sma} turned off for {why}, not by the robot's own timers: {silent}"
+        );
+    }
+
+    // systemd would restart the daemon: the new one finds the robot again.
+    let d2 = start_with(&cfg_path);
+    wait_status(&d2.addr, Duration::from_secs(60), |s| {
+        s["link"]["state"] == "up" && !s["pose"].is_null()
+    });
+    sim.wait_event(Duration::from_secs(10), |v| {
+        v["event"] == "robot" && v["session"] == true && v["host_silent"] == false
+    });
+    let mut d2 = d2;
+    let pid = d2.child.id().to_string();
+    assert!(Command::new("kill")
+        .args(["-TERM", &pid])
+        .status()
+        .unwrap()
+        .success());
+    assert_eq!(d2.child.wait().unwrap().code(), Some(0));
+
+    // The simulator stops on SIGTERM and removes its symlink and socket.
+    let mut sim = sim;
+    let pid = sim.child.id().to_string();
+    assert!(Command::new("kill")
+        .args(["-TERM", &pid])
+        .status()
+        .unwrap()
+        .success());
+    sim.wait_event(Duration::from_secs(10), |v| v["event"] == "stopped");
+    assert_eq!(sim.child.wait().unwrap().code(), Some(0));
+    assert!(
+        std::fs::symlink_metadata(&link).is_err(),
+        "symlink left behind"
+    );
+    assert!(
+        std::fs::symlink_metadata(&frames).is_err(),
+        "socket left behind"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
 }

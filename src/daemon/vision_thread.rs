@@ -74,25 +74,13 @@ pub fn spawn(
         CaptureSourceConfig::Sim => {
             let Some(snaps) = snapshots else {
                 anyhow::bail!(
-                    "[vision.capture] source is the simulator's camera, but the simulator is not \
-                     running: set [link] port = \"sim\" or choose a real camera"
+                    "[vision.capture] source is the in-process simulator's camera, but the \
+                     simulator is not running: set [link] port = \"sim\", or read a separate \
+                     `brittlestar sim --frames PATH` with source = {{ kind = \"frame_stream\", \
+                     path = \"PATH\" }}, or choose a real camera"
                 );
             };
-            let renderer = crate::sim::camera::Renderer::from_config(config)?;
-            // The physics knows nothing of the floating goal: the ball the camera
-            // sees follows `[camera.goal_path]` on the simulation clock.
-            let goal_path = config.camera.goal_path.clone();
-            let mut snaps = snaps;
-            let feed = move || {
-                let mut snap = crate::sim::camera::SceneFeed::snapshot(&mut snaps)?;
-                if let Some(path) = &goal_path {
-                    snap.goal_in_world = Some(path.goal_at(snap.t_s));
-                }
-                Some(snap)
-            };
-            Box::new(crate::sim::camera::SimCameraSource::new(
-                renderer, feed, true,
-            ))
+            Box::new(crate::sim::camera::device_camera(config, snaps)?)
         }
         _ => crate::vision::capture::open_configured(&config.vision.capture)?,
     };

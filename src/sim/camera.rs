@@ -1148,6 +1148,27 @@ impl<F: FnMut() -> Option<SceneSnapshot> + Send> SceneFeed for F {
     }
 }
 
+/// The camera over a running simulated device: renders its latest snapshots,
+/// with the goal ball on `[camera.goal_path]` (the physics knows nothing of the
+/// floating goal; the ball follows the path on the simulation clock). Paced at
+/// the camera's frame rate. Used by the daemon (simulator in-process) and by
+/// `brittlestar sim` (simulator in its own process, frames over a socket).
+pub fn device_camera(
+    config: &Config,
+    mut snapshots: tokio::sync::watch::Receiver<SceneSnapshot>,
+) -> Result<SimCameraSource<impl SceneFeed>, CameraError> {
+    let renderer = Renderer::from_config(config)?;
+    let goal_path = config.camera.goal_path.clone();
+    let feed = move || {
+        let mut snap = SceneFeed::snapshot(&mut snapshots)?;
+        if let Some(path) = &goal_path {
+            snap.goal_in_world = Some(path.goal_at(snap.t_s));
+        }
+        Some(snap)
+    };
+    Ok(SimCameraSource::new(renderer, feed, true))
+}
+
 /// The simulator's camera as a capture source: renders whatever the feed says,
 /// paced at the camera's frame rate (or as fast as asked when `paced` is false).
 pub struct SimCameraSource<F: SceneFeed> {

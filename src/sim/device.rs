@@ -310,6 +310,8 @@ struct Shared {
     decode: DecodeStats,
     impair: (ImpairStats, ImpairStats),
     gates: Mask,
+    /// The onboard logic's own status report (what it would send as `Status`).
+    status: brittlestar_protocol::Status,
 }
 
 /// The simulated robot running in real time on its own thread. Dropping it (or
@@ -374,6 +376,7 @@ impl SimDevice {
             decode: core.robot_decode_stats(),
             impair: core.impair_stats(),
             gates: Mask::EMPTY,
+            status: core.onboard().status(core.now_ms()),
         }));
         let (tx, rx) = tokio::sync::watch::channel(core.snapshot());
         let thread = std::thread::Builder::new()
@@ -429,6 +432,12 @@ impl SimDevice {
     /// The robot decoder's counters.
     pub fn robot_decode_stats(&self) -> DecodeStats {
         self.lock().decode
+    }
+
+    /// The onboard logic's status (gates, trips and their reasons, whether the
+    /// host watchdog lapsed), as of the last 10 ms publication.
+    pub fn robot_status(&self) -> brittlestar_protocol::Status {
+        self.lock().status
     }
 
     pub fn impair_stats(&self) -> (ImpairStats, ImpairStats) {
@@ -556,6 +565,7 @@ fn run_device(
                 s.decode = core.robot_decode_stats();
                 s.impair = core.impair_stats();
                 s.gates = core.gates();
+                s.status = core.onboard().status(core.now_ms());
             }
             snapshots.send_replace(snap);
         }

@@ -1,7 +1,8 @@
 //! The simulator that stands in for PATRICK, its tank and the camera: physics of the
 //! SMA-driven limbs and body ([`robot`], [`sma`]), the simulated device speaking the
 //! wire protocol through the real onboard logic ([`device`]), the fast headless
-//! mode for benchmarks ([`headless`]), and a renderer of camera frames (`camera`).
+//! mode for benchmarks ([`headless`]), a renderer of camera frames (`camera`), and
+//! the simulator as a process of its own ([`standalone`], `brittlestar sim`).
 //!
 //! It must not offer the daemon any path to its state other than the byte stream
 //! (link) and rendered frames (camera); ground truth is available only to
@@ -13,6 +14,7 @@ pub mod headless;
 pub mod robot;
 pub mod scene;
 pub mod sma;
+pub mod standalone;
 
 use serde::{Deserialize, Serialize};
 

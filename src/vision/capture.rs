@@ -460,6 +460,13 @@ pub fn open_configured(config: &CaptureConfig) -> Result<Box<dyn FrameSource>, C
         CaptureSourceConfig::Images { dir, timing } => {
             Box::new(ImageSequence::from_dir(Path::new(dir), config.fps, *timing)?)
         }
+        CaptureSourceConfig::FrameStream { path } => {
+            Box::new(super::frame_stream::FrameStreamSource::new(
+                path,
+                Duration::from_millis(config.reconnect_min_ms),
+                Duration::from_millis(config.reconnect_max_ms),
+            ))
+        }
     })
 }
 

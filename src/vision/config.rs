@@ -258,6 +258,9 @@ pub enum CaptureSourceConfig {
         #[serde(default)]
         timing: ReplayTiming,
     },
+    /// Raw frames from a Unix socket (`vision::frame_stream`): the simulator's
+    /// camera when the simulator runs as its own process (`brittlestar sim`).
+    FrameStream { path: String },
 }
 
 /// Replay pace.

@@ -2,6 +2,8 @@
 //!
 //! - [`capture`]: frame sources behind [`capture::FrameSource`] (OpenCV capture,
 //!   replay); the simulator's camera implements the same trait in `sim::camera`.
+//! - [`frame_stream`]: raw frames over a Unix socket, from a simulator in its own
+//!   process (`brittlestar sim --frames`).
 //! - [`tracker`]: the HSV colour-class tracker (lookup table, coarse grid, flood
 //!   fill, sub-pixel centroids), and annotated frames.
 //! - [`calibration`]: the floor homography (normalised DLT + RANSAC) from floor
@@ -15,6 +17,7 @@
 pub mod calibration;
 pub mod capture;
 pub mod config;
+pub mod frame_stream;
 pub mod linalg;
 pub mod pose;
 pub mod tracker;
