@@ -121,7 +121,7 @@ fn notify(state: &[sd_notify::NotifyState]) {
 pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon> {
     let token = config.http.effective_token();
     http::check_bind(listen, token.as_deref())?;
-    let library = crate::primitives::validate::load_checked(&config)?;
+    let store = crate::primitives::validate::PrimitiveStore::load(&config)?;
     let listener = TcpListener::bind(listen)
         .await
         .with_context(|| format!("cannot listen on {listen}"))?;
@@ -202,7 +202,7 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
     let (shutdown_done_tx, shutdown_done_rx) = tokio::sync::oneshot::channel();
     let pilot = pilot::Pilot::new(
         &config,
-        library,
+        store,
         pilot::Parts {
             link: link.clone(),
             safety: safety.clone(),
@@ -220,6 +220,30 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
         let _ = shutdown_done_tx.send(());
     });
     watch_task(&tracker, "mission", pilot_task, failed_tx.clone());
+
+    // SIGHUP: reload the primitive library (the pilot refuses while one runs).
+    match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::hangup()) {
+        Ok(mut hup) => {
+            let control = control.clone();
+            let c = cancel.clone();
+            tracker.spawn(async move {
+                loop {
+                    tokio::select! {
+                        () = c.cancelled() => break,
+                        got = hup.recv() => {
+                            if got.is_none() { break; }
+                            match control.reload_primitives().await {
+                                Ok(Ok(n)) => info!(primitives = n, "SIGHUP: primitive library reloaded"),
+                                Ok(Err(e)) => warn!("SIGHUP: {e}"),
+                                Err(e) => warn!("SIGHUP: {e}"),
+                            }
+                        }
+                    }
+                }
+            });
+        }
+        Err(e) => warn!("cannot handle SIGHUP (no primitive reloads): {e}"),
+    }
 
     // The HTTP API.
     let state = AppState {

@@ -51,6 +51,8 @@ fn test_config(recordings: &Path) -> Config {
     c.camera.fx_px /= 2.0;
     c.camera.fy_px /= 2.0;
     c.recorder.dir = recordings.to_path_buf();
+    // The learned estimate persists beside the test's recordings, not in the tree.
+    c.planner.learned_state_file = Some(recordings.join("learned-primitives.json"));
     c
 }
 

@@ -1,6 +1,8 @@
 //! The real `brittlestar` binary: a bad config exits 2 naming file, line and key
 //! before anything starts; SIGTERM during a run exits 0 after an acknowledged
 //! all-off; a recording cut by SIGKILL still reads in the Python `mcap` reader;
+//! SIGHUP reloads the primitive library, keeps the old one when the new file is
+//! invalid and refuses while a primitive runs;
 //! with the simulator in its own process (`brittlestar sim`), a daemon killed
 //! mid-primitive leaves the robot to its own watchdog, and a new daemon picks the
 //! robot up again.
@@ -397,5 +399,156 @@ fn after_sigkill_the_simulated_robots_own_watchdog_turns_everything_off() {
         std::fs::symlink_metadata(&frames).is_err(),
         "socket left behind"
     );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A daemon whose stderr is collected (a long test must not fill the pipe).
+struct LoggedChild {
+    child: std::process::Child,
+    addr: String,
+    log: std::sync::Arc<std::sync::Mutex<String>>,
+}
+
+fn start_logged(config: &std::path::Path) -> LoggedChild {
+    let mut c = start_with(config);
+    let stderr = c.child.stderr.take().unwrap();
+    let log = std::sync::Arc::new(std::sync::Mutex::new(String::new()));
+    let sink = log.clone();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            let mut l = sink.lock().unwrap();
+            l.push_str(&line);
+            l.push('\n');
+        }
+    });
+    LoggedChild {
+        child: c.child,
+        addr: c.addr,
+        log,
+    }
+}
+
+fn signal(child: &std::process::Child, sig: &str) {
+    let pid = child.id().to_string();
+    assert!(Command::new("kill")
+        .args([sig, &pid])
+        .status()
+        .unwrap()
+        .success());
+}
+
+fn lead0_duration_s(addr: &str) -> f64 {
+    let list = json_body(&get(addr, "GET", "/primitives", ""));
+    list.as_array()
+        .and_then(|a| a.iter().find(|p| p["name"] == "lead0"))
+        .and_then(|p| p["duration_s"].as_f64())
+        .unwrap_or_else(|| panic!("no lead0 in {list}"))
+}
+
+fn reloads(addr: &str, result: &str) -> u64 {
+    let metrics = get(addr, "GET", "/metrics", "");
+    let key = format!("brittlestar_primitive_reloads_total{{result=\"{result}\"}} ");
+    metrics
+        .lines()
+        .find_map(|l| l.strip_prefix(&key))
+        .and_then(|v| v.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no {key} in /metrics"))
+}
+
+fn wait_until(within: Duration, what: &str, f: impl Fn() -> bool) {
+    let t0 = Instant::now();
+    while !f() {
+        assert!(t0.elapsed() < within, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn sighup_reloads_primitives_keeps_the_old_library_on_error_and_refuses_mid_primitive() {
+    let dir = std::env::temp_dir().join(format!("bs-sighup-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let prims = dir.join("primitives.toml");
+    let original = std::fs::read_to_string("config/primitives.toml").unwrap();
+    std::fs::write(&prims, &original).unwrap();
+    let mut cfg = std::fs::read_to_string("config/sim.toml").unwrap();
+    for (from, to) in [
+        (
+            "dir = \"../recordings\"",
+            "dir = \"recordings\"".to_string(),
+        ),
+        (
+            "learned_state_file = \"../state/learned-primitives.json\"",
+            "learned_state_file = \"learned.json\"".to_string(),
+        ),
+    ] {
+        assert!(cfg.contains(from), "config/sim.toml has no `{from}`");
+        cfg = cfg.replacen(from, &to, 1);
+    }
+    let cfg_path = dir.join("brittlestar.toml");
+    std::fs::write(&cfg_path, cfg).unwrap();
+
+    let mut d = start_logged(&cfg_path);
+    wait_status(&d.addr, Duration::from_secs(60), |s| {
+        s["link"]["state"] == "up" && !s["pose"].is_null()
+    });
+    let before = lead0_duration_s(&d.addr);
+
+    // A longer settle time: applied on SIGHUP, without a restart.
+    assert!(original.contains("settle_ms = 520"));
+    std::fs::write(
+        &prims,
+        original.replace("settle_ms = 520", "settle_ms = 820"),
+    )
+    .unwrap();
+    signal(&d.child, "-HUP");
+    wait_until(Duration::from_secs(10), "the reload", || {
+        (lead0_duration_s(&d.addr) - (before + 0.3)).abs() < 1e-6
+    });
+    assert_eq!(reloads(&d.addr, "applied"), 1);
+
+    // A spring held on past the 3 s limit: refused, named, old library kept.
+    let bad = original.replacen("duration_ms = 900", "duration_ms = 4900", 1);
+    // The validator names the step's table (`[[template.steps]]` of stance-press).
+    let lines: Vec<&str> = bad.lines().collect();
+    let id = lines
+        .iter()
+        .position(|l| l.starts_with("id = \"stance-press\""))
+        .unwrap();
+    let line = id; // the header is the line before `id`, numbered from 1
+    assert!(lines[id - 1].starts_with("[[template.steps]]"));
+    std::fs::write(&prims, bad).unwrap();
+    signal(&d.child, "-HUP");
+    wait_until(Duration::from_secs(10), "the refused reload", || {
+        reloads(&d.addr, "invalid") == 1
+    });
+    assert!((lead0_duration_s(&d.addr) - (before + 0.3)).abs() < 1e-6);
+    let log = d.log.lock().unwrap().clone();
+    assert!(
+        log.contains(&format!("primitives.toml:{line}")),
+        "the error does not name the file and line {line}:\n{log}"
+    );
+
+    // A valid file, but a primitive is running: refused, applied once it ended.
+    std::fs::write(&prims, &original).unwrap();
+    let r = get(&d.addr, "POST", "/primitives/lead0/run", "");
+    assert!(r.starts_with("HTTP/1.1 2"), "{r}");
+    signal(&d.child, "-HUP");
+    wait_until(Duration::from_secs(10), "the busy refusal", || {
+        reloads(&d.addr, "refused") == 1
+    });
+    assert!((lead0_duration_s(&d.addr) - (before + 0.3)).abs() < 1e-6);
+    wait_status(&d.addr, Duration::from_secs(30), |s| {
+        s["primitives_run"].as_u64().unwrap_or(0) >= 1 && s["state"] == "idle"
+    });
+    std::thread::sleep(Duration::from_millis(200));
+    signal(&d.child, "-HUP");
+    wait_until(Duration::from_secs(10), "the second reload", || {
+        (lead0_duration_s(&d.addr) - before).abs() < 1e-6
+    });
+    assert_eq!(reloads(&d.addr, "applied"), 2);
+
+    signal(&d.child, "-TERM");
+    assert_eq!(d.child.wait().unwrap().code(), Some(0));
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -87,6 +87,8 @@ fn test_config(recordings: &Path) -> Config {
     c.camera.fx_px /= 2.0;
     c.camera.fy_px /= 2.0;
     c.recorder.dir = recordings.to_path_buf();
+    // The learned estimate persists beside the test's recordings, not in the tree.
+    c.planner.learned_state_file = Some(recordings.join("learned-primitives.json"));
     c
 }
 
@@ -194,10 +196,28 @@ async fn goal_over_http_is_reached_and_recorded() {
         daemon.wait(async {}).await,
         brittlestar::daemon::Outcome::Clean
     );
+    // The learned planner's estimate persisted, with what this run measured.
+    let learned: Value = serde_json::from_str(
+        &std::fs::read_to_string(rec.join("learned-primitives.json"))
+            .expect("no learned estimate saved"),
+    )
+    .unwrap();
+    let seen: u64 = learned["observations"]
+        .as_array()
+        .expect("observations")
+        .iter()
+        .filter_map(Value::as_u64)
+        .sum();
+    assert!(
+        seen >= 1 && seen <= s["primitives_run"].as_u64().unwrap(),
+        "{seen} observations saved after {} primitives",
+        s["primitives_run"]
+    );
     // The run was recorded; both files read back.
     let runs: Vec<PathBuf> = std::fs::read_dir(&rec)
         .unwrap()
         .map(|e| e.unwrap().path())
+        .filter(|p| p.is_dir())
         .collect();
     assert_eq!(runs.len(), 1, "{runs:?}");
     let csv = std::fs::read_to_string(runs[0].join("trajectory.csv")).unwrap();

@@ -350,6 +350,8 @@ pub enum ControlCmd {
     RunPrimitive(String, oneshot::Sender<Result<(), ControlError>>),
     Calibrate(oneshot::Sender<Result<(), ControlError>>),
     ListPrimitives(oneshot::Sender<Vec<PrimitiveInfo>>),
+    /// Re-read the primitive library (SIGHUP); refused while a primitive runs.
+    ReloadPrimitives(oneshot::Sender<Result<usize, crate::primitives::validate::ReloadError>>),
 }
 
 /// One primitive as `GET /primitives` lists it.
@@ -409,6 +411,13 @@ impl ControlHandle {
     }
     pub async fn primitives(&self) -> Result<Vec<PrimitiveInfo>, ControlError> {
         self.ask(ControlCmd::ListPrimitives).await
+    }
+    /// Reloads the primitive library from its file; the number of primitives now
+    /// in use, or why the old library stays.
+    pub async fn reload_primitives(
+        &self,
+    ) -> Result<Result<usize, crate::primitives::validate::ReloadError>, ControlError> {
+        self.ask(ControlCmd::ReloadPrimitives).await
     }
 }
 

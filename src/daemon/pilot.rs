@@ -4,10 +4,17 @@
 //! answers the HTTP API's commands, holds the robot (all-off) when the camera, the
 //! pose or the link is lost, publishes the status document, and feeds the recorder.
 //!
+//! It swaps in a reloaded primitive library (SIGHUP, through the
+//! [`PrimitiveStore`], refused while a primitive runs) and persists the learned
+//! planner's estimate after every measured primitive, so the next run starts
+//! from it.
+//!
 //! At shutdown it cancels the primitive in flight, commands all-off through the
-//! link (acknowledged) and closes the recorder. It must not touch the port, the
-//! camera or the disk itself.
+//! link (acknowledged) and closes the recorder. It must not touch the port or
+//! the camera; its only files are the library it reloads and the learned
+//! estimate.
 
+use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -28,10 +35,11 @@ use crate::http::api::{
 use crate::http::metrics::Metrics;
 use crate::http::StatusSnapshot;
 use crate::link::{LinkEvent, LinkHandle, LinkState, LinkStatus};
-use crate::planner::{self, Navigator, Next};
+use crate::planner::{self, LearnedModel, Navigator, Next, NominalModel, PlannerKind};
 use crate::primitives::executor::{
     ExecutionReport, Executor, ExecutorConfig, MaskSink, RunOutcome, SinkAck, SinkError,
 };
+use crate::primitives::validate::{PrimitiveStore, ReloadError, RunGuard};
 use crate::primitives::{Primitive, PrimitiveLibrary};
 use crate::recorder::{RecordEvent, RecorderHandle};
 use crate::safety::SafetyHandle;
@@ -125,6 +133,8 @@ struct Flight {
     predicted: Pose2,
     manual: bool,
     started: Instant,
+    /// Keeps library reloads out while the primitive runs.
+    _guard: Option<RunGuard>,
 }
 
 struct Measured {
@@ -139,8 +149,12 @@ struct Measured {
 /// The mission actor.
 pub struct Pilot {
     mission: Mission,
-    library: PrimitiveLibrary,
+    store: PrimitiveStore,
+    library: Arc<PrimitiveLibrary>,
     navigator: Navigator,
+    planner_config: planner::PlannerConfig,
+    /// Where the learned estimate persists (`learned` planner only).
+    learned_state: Option<PathBuf>,
     executor: Option<Executor<LinkSink>>,
     decided_on: Arc<Mutex<Option<(Instant, Instant)>>>,
     flight: Option<Flight>,
@@ -185,14 +199,42 @@ pub fn empty_status(port: &str) -> Status {
 }
 
 impl Pilot {
-    pub fn new(config: &Config, library: PrimitiveLibrary, parts: Parts) -> anyhow::Result<Self> {
-        let nominal: Vec<planner::NominalModel> = library
-            .primitives
-            .iter()
-            .map(|p| planner::NominalModel::from_deg(p.nominal.r_m, p.nominal.phi_deg))
-            .collect();
-        let planner = planner::build(config.planner.kind, &nominal, &config.planner, None, None)
-            .map_err(|e| anyhow::anyhow!("planner: {e}"))?;
+    /// The pilot over `store`'s library. With the `learned` planner and a
+    /// `learned_state_file`, the estimate starts from that file (the nominal
+    /// prior if there is none yet); a file that does not fit the library stops
+    /// the start-up rather than being overwritten.
+    pub fn new(config: &Config, store: PrimitiveStore, parts: Parts) -> anyhow::Result<Self> {
+        let library = store.library();
+        let nominal = nominal_of(&library);
+        let learned_state = match (config.planner.kind, &config.planner.learned_state_file) {
+            (PlannerKind::Learned, Some(f)) => Some(config.resolve(f)),
+            _ => None,
+        };
+        let learned_start = match &learned_state {
+            Some(path) => Some(
+                LearnedModel::load_or_prior(path, &nominal, &config.planner.learned).map_err(
+                    |e| {
+                        anyhow::anyhow!(
+                            "planner.learned_state_file: {e} (move the file away to start \
+                             learning afresh)"
+                        )
+                    },
+                )?,
+            ),
+            None => None,
+        };
+        if let (Some(path), Some(m)) = (&learned_state, &learned_start) {
+            let seen: u32 = (0..m.len()).map(|i| m.observations(i)).sum();
+            info!(file = %path.display(), observations = seen, "learned estimate loaded");
+        }
+        let planner = planner::build(
+            config.planner.kind,
+            &nominal,
+            &config.planner,
+            learned_start,
+            None,
+        )
+        .map_err(|e| anyhow::anyhow!("planner: {e}"))?;
         let navigator = Navigator::new(planner, &config.planner, config.tank.floor());
         let decided_on = Arc::new(Mutex::new(None));
         let sink = LinkSink {
@@ -205,8 +247,11 @@ impl Pilot {
         let port = parts.link.status().borrow().port.clone();
         Ok(Self {
             mission: Mission::new(),
+            store,
             library,
             navigator,
+            planner_config: config.planner.clone(),
+            learned_state,
             executor: Some(executor),
             decided_on,
             flight: None,
@@ -537,6 +582,90 @@ impl Pilot {
             ControlCmd::ListPrimitives(reply) => {
                 self.reply(reply, self.primitive_infos());
             }
+            ControlCmd::ReloadPrimitives(reply) => {
+                let r = self.reload();
+                self.reply(reply, r);
+            }
+        }
+    }
+
+    /// Re-reads the library; refused while a primitive runs. When the nominal
+    /// models changed, the planner starts again from them (a learned estimate of
+    /// the old primitives no longer applies: its file is kept aside, not lost).
+    fn reload(&mut self) -> Result<usize, ReloadError> {
+        if self.flight.is_some() {
+            self.parts.metrics.reloads_refused.inc();
+            return Err(ReloadError::Busy);
+        }
+        let lib = match self.store.reload_default() {
+            Ok(lib) => lib,
+            Err(e) => {
+                match e {
+                    ReloadError::Busy => self.parts.metrics.reloads_refused.inc(),
+                    ReloadError::Invalid(_) => self.parts.metrics.reloads_invalid.inc(),
+                }
+                return Err(e);
+            }
+        };
+        self.parts.metrics.reloads_applied.inc();
+        let (old, new) = (nominal_of(&self.library), nominal_of(&lib));
+        self.library = lib;
+        if old != new {
+            if let Some(path) = &self.learned_state {
+                if path.exists() {
+                    let stamp = std::time::SystemTime::now()
+                        .duration_since(std::time::UNIX_EPOCH)
+                        .map(|d| d.as_secs())
+                        .unwrap_or(0);
+                    let mut aside = path.as_os_str().to_owned();
+                    aside.push(format!(".before-reload-{stamp}"));
+                    match std::fs::rename(path, &aside) {
+                        Ok(()) => {
+                            info!(kept = %PathBuf::from(&aside).display(), "the learned estimate of the old primitives was set aside")
+                        }
+                        Err(e) => {
+                            warn!(file = %path.display(), "cannot set the old learned estimate aside: {e}")
+                        }
+                    }
+                }
+            }
+            let learned_start = (self.planner_config.kind == PlannerKind::Learned)
+                .then(|| LearnedModel::new(&new, &self.planner_config.learned));
+            match planner::build(
+                self.planner_config.kind,
+                &new,
+                &self.planner_config,
+                learned_start,
+                None,
+            ) {
+                Ok(p) => {
+                    self.navigator = Navigator::new(p, &self.planner_config, self.tank);
+                    info!("planner restarted from the new nominal models");
+                }
+                Err(e) => warn!("planner kept: {e}"),
+            }
+        }
+        Ok(self.library.primitives.len())
+    }
+
+    /// Persists the learned estimate (atomically); a failure is logged, the
+    /// estimate in memory goes on.
+    fn save_learned(&self) {
+        let (Some(path), Some(model)) = (
+            &self.learned_state,
+            self.navigator.planner().learned_model(),
+        ) else {
+            return;
+        };
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            if let Err(e) = std::fs::create_dir_all(dir) {
+                warn!(dir = %dir.display(), "learned estimate not saved: {e}");
+                return;
+            }
+        }
+        match model.save(path) {
+            Ok(()) => tracing::debug!(file = %path.display(), "learned estimate saved"),
+            Err(e) => warn!("learned estimate not saved: {e}"),
         }
     }
 
@@ -562,6 +691,7 @@ impl Pilot {
             predicted,
             manual,
             started: Instant::now(),
+            _guard: self.store.begin_run(),
         });
     }
 
@@ -644,6 +774,7 @@ impl Pilot {
             let manual = self.mission.goal().is_none();
             if !manual {
                 self.navigator.observe(m.primitive, m.before, pose);
+                self.save_learned();
             }
             let name = self
                 .library
@@ -825,4 +956,12 @@ fn state_str(s: MissionState) -> &'static str {
         MissionState::Estop => "estop",
         MissionState::Fault => "fault",
     }
+}
+
+fn nominal_of(library: &PrimitiveLibrary) -> Vec<NominalModel> {
+    library
+        .primitives
+        .iter()
+        .map(|p| NominalModel::from_deg(p.nominal.r_m, p.nominal.phi_deg))
+        .collect()
 }

@@ -124,6 +124,11 @@ pub struct Metrics {
     pub estops: Counter,
     pub http_client_errors: Counter,
     pub recorder_bytes: Counter,
+    /// Primitive-library reloads (SIGHUP): applied, refused (a primitive was
+    /// running), invalid (the new file failed validation; the old one stays).
+    pub reloads_applied: Counter,
+    pub reloads_refused: Counter,
+    pub reloads_invalid: Counter,
 }
 
 impl Default for Metrics {
@@ -163,6 +168,9 @@ impl Metrics {
             estops: Counter::default(),
             http_client_errors: Counter::default(),
             recorder_bytes: Counter::default(),
+            reloads_applied: Counter::default(),
+            reloads_refused: Counter::default(),
+            reloads_invalid: Counter::default(),
         }
     }
 
@@ -264,6 +272,18 @@ impl Metrics {
                 out,
                 "# HELP {name} {help}\n# TYPE {name} counter\n{name} {v}"
             );
+        }
+        let name = "brittlestar_primitive_reloads_total";
+        let _ = writeln!(
+            out,
+            "# HELP {name} Primitive-library reloads (SIGHUP), by result.\n# TYPE {name} counter"
+        );
+        for (result, c) in [
+            ("applied", &self.reloads_applied),
+            ("refused", &self.reloads_refused),
+            ("invalid", &self.reloads_invalid),
+        ] {
+            let _ = writeln!(out, "{name}{{result=\"{result}\"}} {}", c.get());
         }
         let name = "brittlestar_link_decode_errors_total";
         let _ = writeln!(
