@@ -54,6 +54,7 @@ pub struct Daemon {
     shutdown_done: tokio::sync::oneshot::Receiver<()>,
     sim_path: Option<String>,
     sim_faults: Option<crate::sim::device::SimFaults>,
+    control: ControlHandle,
 }
 
 impl Daemon {
@@ -70,6 +71,12 @@ impl Daemon {
     /// Fault injection on the in-process simulated robot (tests).
     pub fn sim_faults(&self) -> Option<&crate::sim::device::SimFaults> {
         self.sim_faults.as_ref()
+    }
+
+    /// Fault injection (tests): the mission actor panics; the daemon must then
+    /// turn the robot off and end as [`Outcome::Failed`].
+    pub async fn inject_mission_panic(&self) {
+        self.control.inject_panic().await;
     }
 
     /// Runs until `shutdown` resolves or an actor fails, then shuts down.
@@ -247,7 +254,7 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
 
     // The HTTP API.
     let state = AppState {
-        control,
+        control: control.clone(),
         status: status_rx,
         frame: frames_rx,
         metrics: metrics.clone(),
@@ -310,6 +317,7 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
         shutdown_done: shutdown_done_rx,
         sim_path,
         sim_faults,
+        control,
     })
 }
 

@@ -2,7 +2,9 @@
 //! behind a pty, frames rendered and read by the real tracker, HTTP on port 0):
 //! a goal ball moving along `[camera.goal_path]` is followed; a link cut
 //! mid-primitive leaves the robot all-off, then reconnects and the run goes on; a
-//! hand over the robot (pose lost) pauses with all-off and the run resumes.
+//! hand over the robot (pose lost) pauses with all-off and the run resumes; a
+//! panicking actor takes the shutdown path (all-off acknowledged) and the daemon
+//! ends as failed.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -276,4 +278,52 @@ async fn a_lost_pose_pauses_all_off_and_the_run_resumes() {
         daemon.wait(async {}).await,
         brittlestar::daemon::Outcome::Clean
     );
+}
+
+/// A panic in the mission actor mid-primitive (injected): the supervisor takes the
+/// shutdown path, the robot acknowledges all-off, and the daemon ends as failed
+/// (the binary maps that to a non-zero exit).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_panicking_actor_ends_the_daemon_all_off_as_failed() {
+    let rec = temp_dir("panic");
+    let daemon = brittlestar::daemon::start(test_config(&rec), "127.0.0.1:0".parse().unwrap())
+        .await
+        .unwrap();
+    let addr = daemon.addr();
+    let faults = daemon.sim_faults().expect("in-process simulator").clone();
+    wait_for(addr, Duration::from_secs(20), "link, camera, pose", |s| {
+        s["link"]["state"] == "up" && s["camera"]["state"] == "ok" && !s["pose"].is_null()
+    })
+    .await;
+    let (code, body) = http(addr, "PUT", "/goal", br#"{"x_m":0.25,"y_m":-0.1}"#).await;
+    assert_eq!(code, 200, "{body}");
+    let t0 = Instant::now();
+    while faults.gates().is_empty() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "the robot never turned an SMA on"
+        );
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    let on = faults.gates();
+    daemon.inject_mission_panic().await;
+    let outcome = tokio::time::timeout(
+        Duration::from_secs(5),
+        daemon.wait(std::future::pending::<()>()),
+    )
+    .await
+    .expect("the daemon did not shut down after the panic");
+    match &outcome {
+        brittlestar::daemon::Outcome::Failed(why) => {
+            assert!(why.contains("mission"), "{why}")
+        }
+        other => panic!("a panic ended the daemon as {other:?}"),
+    }
+    assert!(
+        faults.gates().is_empty(),
+        "SMAs {:?} left on after the panic (were {on:?})",
+        faults.gates()
+    );
+    // The HTTP API is gone with the rest.
+    assert!(tokio::net::TcpStream::connect(addr).await.is_err());
 }

@@ -350,6 +350,9 @@ pub enum ControlCmd {
     RunPrimitive(String, oneshot::Sender<Result<(), ControlError>>),
     Calibrate(oneshot::Sender<Result<(), ControlError>>),
     ListPrimitives(oneshot::Sender<Vec<PrimitiveInfo>>),
+    /// Fault injection (tests only, not reachable from the API): the mission
+    /// actor panics, to exercise the daemon's failure path.
+    InjectPanic,
     /// Re-read the primitive library (SIGHUP); refused while a primitive runs.
     ReloadPrimitives(oneshot::Sender<Result<usize, crate::primitives::validate::ReloadError>>),
 }
@@ -411,6 +414,10 @@ impl ControlHandle {
     }
     pub async fn primitives(&self) -> Result<Vec<PrimitiveInfo>, ControlError> {
         self.ask(ControlCmd::ListPrimitives).await
+    }
+    /// Fault injection for tests: makes the mission actor panic.
+    pub async fn inject_panic(&self) {
+        let _ = self.tx.send(ControlCmd::InjectPanic).await;
     }
     /// Reloads the primitive library from its file; the number of primitives now
     /// in use, or why the old library stays.

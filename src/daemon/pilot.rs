@@ -582,6 +582,10 @@ impl Pilot {
             ControlCmd::ListPrimitives(reply) => {
                 self.reply(reply, self.primitive_infos());
             }
+            ControlCmd::InjectPanic => {
+                // The daemon's supervisor must take the all-off shutdown path.
+                panic!("injected fault: the mission actor panics");
+            }
             ControlCmd::ReloadPrimitives(reply) => {
                 let r = self.reload();
                 self.reply(reply, r);

@@ -581,4 +581,8 @@ fn run_device(
             std::thread::sleep(step);
         }
     }
+    // The state the robot was left in, for whoever asks after the stop.
+    let mut s = shared.lock().unwrap_or_else(|p| p.into_inner());
+    s.gates = core.gates();
+    s.status = core.onboard().status(core.now_ms());
 }
