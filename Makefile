@@ -46,7 +46,7 @@ deps:
 	@scripts/install-deps.sh host
 
 deps-all:
-	@scripts/install-deps.sh host firmware browser python
+	@scripts/install-deps.sh host firmware browser deploy python
 
 fmt:
 	$(CARGO) fmt --all

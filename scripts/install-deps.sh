@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Installs what a fresh machine lacks for brittlestar, skipping what is present.
-# Usage: scripts/install-deps.sh [host] [firmware] [browser] [python]
+# Usage: scripts/install-deps.sh [host] [firmware] [browser] [deploy] [python]
 # Debian packages go through apt (with sudo when not root); nothing is downloaded
 # from anywhere but the Debian, PyPI and npm registries.
 set -euo pipefail
@@ -16,8 +16,10 @@ for g in "${groups[@]}"; do
     # that scripts/firmware.sh checks the images with; both are only "Recommends".
     firmware) apt_pkgs+=(rustc-web cargo-web rust-web-src rust-web-llvm llvm-22 lld-22 qemu-system-arm libclang-dev) ;;
     browser) apt_pkgs+=(chromium chromium-driver) ;;
+    # systemd-analyze, to verify deploy/brittlestar.service (tests/deploy_unit.rs).
+    deploy) apt_pkgs+=(systemd) ;;
     python) command -v python3 >/dev/null 2>&1 || apt_pkgs+=(python3 python3-pip) ;;
-    *) echo "install-deps: unknown group '$g' (host, firmware, browser, python)" >&2; exit 2 ;;
+    *) echo "install-deps: unknown group '$g' (host, firmware, browser, deploy, python)" >&2; exit 2 ;;
   esac
 done
 
