@@ -6,87 +6,18 @@
 //! panicking actor takes the shutdown path (all-off acknowledged) and the daemon
 //! ends as failed.
 
-use std::path::{Path, PathBuf};
+mod daemon_common;
+
 use std::time::{Duration, Instant};
 
-use brittlestar::config::Config;
 use brittlestar::sim::camera::GoalPath;
+use daemon_common::{http, temp_dir, test_config, wait_for};
 use serde_json::Value;
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
-/// One request per connection; returns the status code and the JSON body.
-async fn http(addr: std::net::SocketAddr, method: &str, path: &str, body: &[u8]) -> (u16, Value) {
-    let mut s = tokio::net::TcpStream::connect(addr).await.expect("connect");
-    let head = format!(
-        "{method} {path} HTTP/1.1\r\nHost: test\r\nConnection: close\r\ncontent-type: application/json\r\ncontent-length: {}\r\n\r\n",
-        body.len()
-    );
-    s.write_all(head.as_bytes()).await.unwrap();
-    s.write_all(body).await.unwrap();
-    let mut buf = Vec::new();
-    s.read_to_end(&mut buf).await.unwrap();
-    let split = buf
-        .windows(4)
-        .position(|w| w == b"\r\n\r\n")
-        .expect("no header end");
-    let headers = String::from_utf8_lossy(&buf[..split]).to_string();
-    let code: u16 = headers
-        .split_whitespace()
-        .nth(1)
-        .and_then(|c| c.parse().ok())
-        .expect("status");
-    assert!(
-        !headers
-            .to_ascii_lowercase()
-            .contains("transfer-encoding: chunked"),
-        "chunked replies are not expected from these endpoints"
-    );
-    let json = serde_json::from_slice(&buf[split + 4..]).unwrap_or(Value::Null);
-    (code, json)
-}
-
-fn test_config(recordings: &Path) -> Config {
-    let mut c = Config::load(Path::new("config/sim.toml")).expect("config/sim.toml loads");
-    // A smaller camera keeps the tests light; the field of view is unchanged.
-    c.camera.width_px = 640;
-    c.camera.height_px = 480;
-    c.camera.fx_px /= 2.0;
-    c.camera.fy_px /= 2.0;
-    c.recorder.dir = recordings.to_path_buf();
-    // The learned estimate persists beside the test's recordings, not in the tree.
-    c.planner.learned_state_file = Some(recordings.join("learned-primitives.json"));
-    c
-}
-
-fn temp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("bs-faults-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-async fn status(addr: std::net::SocketAddr) -> Value {
-    http(addr, "GET", "/status", b"").await.1
-}
-
-async fn wait_for(
-    addr: std::net::SocketAddr,
-    within: Duration,
-    what: &str,
-    f: impl Fn(&Value) -> bool,
-) -> Value {
-    let t0 = Instant::now();
-    loop {
-        let s = status(addr).await;
-        if f(&s) {
-            return s;
-        }
-        assert!(
-            t0.elapsed() < within,
-            "timed out waiting for {what}; last status {s}"
-        );
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
+/// One request; the status code and the JSON body.
+async fn call(addr: std::net::SocketAddr, method: &str, path: &str, body: &[u8]) -> (u16, Value) {
+    let r = http(addr, method, path, Some(body), "").await;
+    (r.status, r.json())
 }
 
 /// The goal ball drifts slowly along a line ahead of the robot; with
@@ -111,7 +42,7 @@ async fn a_floating_goal_is_followed() {
         s["link"]["state"] == "up" && s["camera"]["state"] == "ok" && !s["pose"].is_null()
     })
     .await;
-    let (code, body) = http(addr, "PUT", "/goal", br#"{"follow":"goal_marker"}"#).await;
+    let (code, body) = call(addr, "PUT", "/goal", br#"{"follow":"goal_marker"}"#).await;
     assert_eq!(code, 200, "{body}");
     let first = wait_for(addr, Duration::from_secs(10), "the ball seen", |s| {
         s["distance_m"].is_f64()
@@ -166,7 +97,7 @@ async fn a_link_cut_mid_run_ends_all_off_then_reconnects_and_the_run_goes_on() {
         s["link"]["state"] == "up" && s["camera"]["state"] == "ok" && !s["pose"].is_null()
     })
     .await;
-    let (code, body) = http(addr, "PUT", "/goal", br#"{"x_m":0.25,"y_m":-0.1}"#).await;
+    let (code, body) = call(addr, "PUT", "/goal", br#"{"x_m":0.25,"y_m":-0.1}"#).await;
     assert_eq!(code, 200, "{body}");
     wait_for(addr, Duration::from_secs(20), "SMAs on", |s| {
         s["safety"]["on_mask"].as_u64().unwrap_or(0) != 0
@@ -240,7 +171,7 @@ async fn a_lost_pose_pauses_all_off_and_the_run_resumes() {
         s["link"]["state"] == "up" && s["camera"]["state"] == "ok" && !s["pose"].is_null()
     })
     .await;
-    let (code, body) = http(addr, "PUT", "/goal", br#"{"x_m":0.25,"y_m":-0.1}"#).await;
+    let (code, body) = call(addr, "PUT", "/goal", br#"{"x_m":0.25,"y_m":-0.1}"#).await;
     assert_eq!(code, 200, "{body}");
     wait_for(addr, Duration::from_secs(20), "SMAs on", |s| {
         s["safety"]["on_mask"].as_u64().unwrap_or(0) != 0
@@ -295,7 +226,7 @@ async fn a_panicking_actor_ends_the_daemon_all_off_as_failed() {
         s["link"]["state"] == "up" && s["camera"]["state"] == "ok" && !s["pose"].is_null()
     })
     .await;
-    let (code, body) = http(addr, "PUT", "/goal", br#"{"x_m":0.25,"y_m":-0.1}"#).await;
+    let (code, body) = call(addr, "PUT", "/goal", br#"{"x_m":0.25,"y_m":-0.1}"#).await;
     assert_eq!(code, 200, "{body}");
     let t0 = Instant::now();
     while faults.gates().is_empty() {

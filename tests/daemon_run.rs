@@ -3,125 +3,13 @@
 //! reached over HTTP, the e-stop, every bad input of the API, the metrics and the
 //! recording (read back with the Python `mcap` reader).
 
+mod daemon_common;
+
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use brittlestar::config::Config;
+use daemon_common::{http, status, temp_dir, test_config, wait_for};
 use serde_json::Value;
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
-
-struct Reply {
-    status: u16,
-    headers: String,
-    body: Vec<u8>,
-}
-
-impl Reply {
-    fn json(&self) -> Value {
-        serde_json::from_slice(&self.body).unwrap_or(Value::Null)
-    }
-}
-
-/// A minimal HTTP/1.1 client (one request per connection).
-async fn http(
-    addr: std::net::SocketAddr,
-    method: &str,
-    path: &str,
-    body: Option<&[u8]>,
-    extra: &str,
-) -> Reply {
-    let mut s = tokio::net::TcpStream::connect(addr).await.expect("connect");
-    let body = body.unwrap_or(b"");
-    let head = format!(
-        "{method} {path} HTTP/1.1\r\nHost: test\r\nConnection: close\r\ncontent-type: application/json\r\ncontent-length: {}\r\n{extra}\r\n",
-        body.len()
-    );
-    s.write_all(head.as_bytes()).await.unwrap();
-    s.write_all(body).await.unwrap();
-    let mut buf = Vec::new();
-    s.read_to_end(&mut buf).await.unwrap();
-    let split = buf
-        .windows(4)
-        .position(|w| w == b"\r\n\r\n")
-        .expect("no header end");
-    let headers = String::from_utf8_lossy(&buf[..split]).to_string();
-    let status: u16 = headers
-        .split_whitespace()
-        .nth(1)
-        .and_then(|c| c.parse().ok())
-        .expect("status");
-    let mut body = buf[split + 4..].to_vec();
-    if headers
-        .to_ascii_lowercase()
-        .contains("transfer-encoding: chunked")
-    {
-        body = dechunk(&body);
-    }
-    Reply {
-        status,
-        headers,
-        body,
-    }
-}
-
-fn dechunk(mut b: &[u8]) -> Vec<u8> {
-    let mut out = Vec::new();
-    loop {
-        let Some(eol) = b.windows(2).position(|w| w == b"\r\n") else {
-            return out;
-        };
-        let n = usize::from_str_radix(String::from_utf8_lossy(&b[..eol]).trim(), 16).unwrap_or(0);
-        if n == 0 {
-            return out;
-        }
-        out.extend_from_slice(&b[eol + 2..eol + 2 + n]);
-        b = &b[eol + 2 + n + 2..];
-    }
-}
-
-fn test_config(recordings: &Path) -> Config {
-    let mut c = Config::load(Path::new("config/sim.toml")).expect("config/sim.toml loads");
-    // A smaller camera keeps the tests light; the field of view is unchanged.
-    c.camera.width_px = 640;
-    c.camera.height_px = 480;
-    c.camera.fx_px /= 2.0;
-    c.camera.fy_px /= 2.0;
-    c.recorder.dir = recordings.to_path_buf();
-    // The learned estimate persists beside the test's recordings, not in the tree.
-    c.planner.learned_state_file = Some(recordings.join("learned-primitives.json"));
-    c
-}
-
-fn temp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("bs-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-async fn status(addr: std::net::SocketAddr) -> Value {
-    http(addr, "GET", "/status", None, "").await.json()
-}
-
-async fn wait_for(
-    addr: std::net::SocketAddr,
-    within: Duration,
-    what: &str,
-    f: impl Fn(&Value) -> bool,
-) -> Value {
-    let t0 = Instant::now();
-    loop {
-        let s = status(addr).await;
-        if f(&s) {
-            return s;
-        }
-        assert!(
-            t0.elapsed() < within,
-            "timed out waiting for {what}; last status {s}"
-        );
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn goal_over_http_is_reached_and_recorded() {
