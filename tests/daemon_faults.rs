@@ -20,6 +20,30 @@ async fn call(addr: std::net::SocketAddr, method: &str, path: &str, body: &[u8])
     (r.status, r.json())
 }
 
+/// A daemon on the simulator, seeking the goal (0.25, -0.1) once it sees the
+/// robot; with the in-process simulator's fault hooks.
+async fn seeking(
+    name: &str,
+) -> (
+    brittlestar::daemon::Daemon,
+    std::net::SocketAddr,
+    brittlestar::sim::device::SimFaults,
+) {
+    let rec = temp_dir(name);
+    let daemon = brittlestar::daemon::start(test_config(&rec), "127.0.0.1:0".parse().unwrap())
+        .await
+        .unwrap();
+    let addr = daemon.addr();
+    let faults = daemon.sim_faults().expect("in-process simulator").clone();
+    wait_for(addr, Duration::from_secs(20), "link, camera, pose", |s| {
+        s["link"]["state"] == "up" && s["camera"]["state"] == "ok" && !s["pose"].is_null()
+    })
+    .await;
+    let (code, body) = call(addr, "PUT", "/goal", br#"{"x_m":0.25,"y_m":-0.1}"#).await;
+    assert_eq!(code, 200, "{body}");
+    (daemon, addr, faults)
+}
+
 /// The goal ball drifts slowly along a line ahead of the robot; with
 /// `{"follow":"goal_marker"}` the daemon sees it only in the rendered frames (the
 /// distance is null until the tracker finds the ball) and closes in on it.
@@ -87,18 +111,7 @@ async fn a_floating_goal_is_followed() {
 /// down; plugged back, the link comes up again and the run goes on.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_link_cut_mid_run_ends_all_off_then_reconnects_and_the_run_goes_on() {
-    let rec = temp_dir("cut");
-    let daemon = brittlestar::daemon::start(test_config(&rec), "127.0.0.1:0".parse().unwrap())
-        .await
-        .unwrap();
-    let addr = daemon.addr();
-    let faults = daemon.sim_faults().expect("in-process simulator").clone();
-    wait_for(addr, Duration::from_secs(20), "link, camera, pose", |s| {
-        s["link"]["state"] == "up" && s["camera"]["state"] == "ok" && !s["pose"].is_null()
-    })
-    .await;
-    let (code, body) = call(addr, "PUT", "/goal", br#"{"x_m":0.25,"y_m":-0.1}"#).await;
-    assert_eq!(code, 200, "{body}");
+    let (daemon, addr, faults) = seeking("cut").await;
     wait_for(addr, Duration::from_secs(20), "SMAs on", |s| {
         s["safety"]["on_mask"].as_u64().unwrap_or(0) != 0
     })
@@ -161,18 +174,7 @@ async fn a_link_cut_mid_run_ends_all_off_then_reconnects_and_the_run_goes_on() {
 /// and the robot ends all-off; uncovered, the run resumes.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_lost_pose_pauses_all_off_and_the_run_resumes() {
-    let rec = temp_dir("cover");
-    let daemon = brittlestar::daemon::start(test_config(&rec), "127.0.0.1:0".parse().unwrap())
-        .await
-        .unwrap();
-    let addr = daemon.addr();
-    let faults = daemon.sim_faults().expect("in-process simulator").clone();
-    wait_for(addr, Duration::from_secs(20), "link, camera, pose", |s| {
-        s["link"]["state"] == "up" && s["camera"]["state"] == "ok" && !s["pose"].is_null()
-    })
-    .await;
-    let (code, body) = call(addr, "PUT", "/goal", br#"{"x_m":0.25,"y_m":-0.1}"#).await;
-    assert_eq!(code, 200, "{body}");
+    let (daemon, addr, faults) = seeking("cover").await;
     wait_for(addr, Duration::from_secs(20), "SMAs on", |s| {
         s["safety"]["on_mask"].as_u64().unwrap_or(0) != 0
     })
@@ -216,18 +218,7 @@ async fn a_lost_pose_pauses_all_off_and_the_run_resumes() {
 /// (the binary maps that to a non-zero exit).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_panicking_actor_ends_the_daemon_all_off_as_failed() {
-    let rec = temp_dir("panic");
-    let daemon = brittlestar::daemon::start(test_config(&rec), "127.0.0.1:0".parse().unwrap())
-        .await
-        .unwrap();
-    let addr = daemon.addr();
-    let faults = daemon.sim_faults().expect("in-process simulator").clone();
-    wait_for(addr, Duration::from_secs(20), "link, camera, pose", |s| {
-        s["link"]["state"] == "up" && s["camera"]["state"] == "ok" && !s["pose"].is_null()
-    })
-    .await;
-    let (code, body) = call(addr, "PUT", "/goal", br#"{"x_m":0.25,"y_m":-0.1}"#).await;
-    assert_eq!(code, 200, "{body}");
+    let (daemon, addr, faults) = seeking("panic").await;
     let t0 = Instant::now();
     while faults.gates().is_empty() {
         assert!(
