@@ -200,7 +200,7 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
     let (control_tx, control_rx) = mpsc::channel(32);
     let control = ControlHandle::new(control_tx);
     let (status_tx, status_rx) = watch::channel(StatusSnapshot {
-        status: pilot::empty_status(&port_path),
+        status: pilot::empty_status(&port_path, config.tank.floor()),
         pose_at: None,
         frame_at: None,
         decode_errors: Vec::new(),

@@ -32,6 +32,32 @@ async fn goal_over_http_is_reached_and_recorded() {
         },
     )
     .await;
+    // What the page needs for its floor view and camera overlay: the tank, and
+    // the floor homography, which must put the robot inside the 640x480 frame.
+    let s = status(addr).await;
+    assert_eq!(
+        s["tank"],
+        serde_json::json!({"min_m": [-0.5, -0.3], "max_m": [0.5, 0.3]})
+    );
+    let h: Vec<f64> = s["calibration"]["image_from_world"]
+        .as_array()
+        .expect("image_from_world once calibrated")
+        .iter()
+        .flat_map(|row| row.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()))
+        .collect();
+    let (x, y) = (
+        s["pose"]["x_m"].as_f64().unwrap(),
+        s["pose"]["y_m"].as_f64().unwrap(),
+    );
+    let w = h[6] * x + h[7] * y + h[8];
+    let (u, v) = (
+        (h[0] * x + h[1] * y + h[2]) / w,
+        (h[3] * x + h[4] * y + h[5]) / w,
+    );
+    assert!(
+        (0.0..640.0).contains(&u) && (0.0..480.0).contains(&v),
+        "robot at ({u}, {v}) px"
+    );
     let ready = http(addr, "GET", "/readyz", None, "").await;
     assert_eq!(
         ready.status,

@@ -30,7 +30,7 @@ use super::vision_thread::VisionSample;
 use crate::config::Config;
 use crate::geometry::{Pose2, Vec2};
 use crate::http::api::{
-    CalibrationView, CameraView, LinkView, PoseView, PrimitiveRun, SafetyView, Status,
+    CalibrationView, CameraView, LinkView, PoseView, PrimitiveRun, SafetyView, Status, TankView,
 };
 use crate::http::metrics::Metrics;
 use crate::http::StatusSnapshot;
@@ -173,7 +173,7 @@ pub struct Pilot {
 }
 
 /// The status document before anything is known.
-pub fn empty_status(port: &str) -> Status {
+pub fn empty_status(port: &str, tank: crate::geometry::Rect) -> Status {
     Status {
         state: MissionState::Idle,
         pose: None,
@@ -195,6 +195,10 @@ pub fn empty_status(port: &str) -> Status {
             ..CalibrationView::default()
         },
         safety: SafetyView::default(),
+        tank: TankView {
+            min_m: [tank.min.x, tank.min.y],
+            max_m: [tank.max.x, tank.max.y],
+        },
     }
 }
 
@@ -933,11 +937,16 @@ impl Pilot {
                 .into(),
                 error_m: calib.map(|mm| mm / 1000.0),
                 markers_seen: sample.map(|s| s.markers_seen).unwrap_or(0),
+                image_from_world: sample.and_then(|s| s.image_from_world),
             },
             safety: SafetyView {
                 on_mask: link.on.bits(),
                 estop: self.mission.estop(),
                 trips,
+            },
+            tank: TankView {
+                min_m: [self.tank.min.x, self.tank.min.y],
+                max_m: [self.tank.max.x, self.tank.max.y],
             },
         };
         self.parts.status.send_replace(StatusSnapshot {
@@ -947,7 +956,6 @@ impl Pilot {
             decode_errors: link.counters.decode.by_kind(),
             waiting_for,
         });
-        let _ = self.tank;
     }
 }
 

@@ -37,6 +37,8 @@ pub struct VisionSample {
     pub robot_detected: bool,
     pub goal: Option<Vec2>,
     pub calibration_error_mm: Option<f64>,
+    /// Pixels from world metres, when calibrated.
+    pub image_from_world: Option<[[f64; 3]; 3]>,
     pub markers_seen: u32,
     pub source: String,
     pub frames: u64,
@@ -141,6 +143,7 @@ pub fn spawn(
                     robot_detected,
                     goal: output.goal_in_world(),
                     calibration_error_mm: output.world_from_image_error_mm,
+                    image_from_world: pipeline.calibration().map(|c| c.image_from_world.0),
                     markers_seen,
                     source: name.clone(),
                     frames,

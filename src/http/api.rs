@@ -23,6 +23,15 @@ pub struct Status {
     pub camera: CameraView,
     pub calibration: CalibrationView,
     pub safety: SafetyView,
+    /// The tank floor (world frame): goals must lie inside it.
+    pub tank: TankView,
+}
+
+/// The tank floor's corners in the world frame, metres.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema, Default)]
+pub struct TankView {
+    pub min_m: [f64; 2],
+    pub max_m: [f64; 2],
 }
 
 /// The robot's pose in the world frame.
@@ -93,6 +102,9 @@ pub struct CalibrationView {
     /// RMS reprojection error of the floor markers, metres.
     pub error_m: Option<f64>,
     pub markers_seen: u32,
+    /// The floor homography, pixels from world metres (row-major 3x3:
+    /// `point_in_image ~ image_from_world * [x_m, y_m, 1]`), when calibrated.
+    pub image_from_world: Option<[[f64; 3]; 3]>,
 }
 
 /// The safety supervisor.
