@@ -59,6 +59,79 @@ impl NominalModel {
     }
 }
 
+/// What each primitive does, depending on what ran just before it: the springs of
+/// the last primitive are still warm and its limbs still bent when the next one
+/// starts (the executor waits only for the safety cooling), so a primitive right
+/// after another is not the primitive from rest. Row 0 is "from rest" (or after
+/// an unknown past), row `1 + j` is "right after primitive `j`".
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SequenceEffects {
+    rows: Vec<Vec<Effect>>,
+}
+
+impl SequenceEffects {
+    /// The same effects in every context (a model without sequence effects).
+    pub fn uniform(effects: Vec<Effect>) -> Self {
+        let n = effects.len();
+        Self {
+            rows: vec![effects; n + 1],
+        }
+    }
+
+    /// From `n + 1` rows of `n` effects (row 0 from rest, row `1 + j` after `j`).
+    pub fn new(rows: Vec<Vec<Effect>>) -> Result<Self, String> {
+        let n = rows.len().saturating_sub(1);
+        if rows.is_empty() || rows.iter().any(|r| r.len() != n) {
+            return Err(format!(
+                "sequence effects need n + 1 rows of n effects, got {} rows",
+                rows.len()
+            ));
+        }
+        Ok(Self { rows })
+    }
+
+    /// Number of primitives.
+    pub fn len(&self) -> usize {
+        self.rows.len().saturating_sub(1)
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Every primitive's effect after `prev` (`None`: from rest). An unknown
+    /// `prev` counts as from rest.
+    pub fn after(&self, prev: Option<usize>) -> &[Effect] {
+        let row = prev.map_or(0, |j| j + 1);
+        self.rows.get(row).unwrap_or(&self.rows[0])
+    }
+
+    /// Every row: from rest first, then after each primitive.
+    pub fn rows(&self) -> &[Vec<Effect>] {
+        &self.rows
+    }
+
+    /// Each primitive's effect averaged over the contexts that follow another
+    /// primitive (what it does in operation, on average).
+    pub fn chained_means(&self) -> Vec<Effect> {
+        let n = self.len();
+        (0..n)
+            .map(|i| {
+                let k = n.max(1) as f64;
+                let (d, r) = self.rows[1..]
+                    .iter()
+                    .fold((Vec2::ZERO, 0.0), |(d, r), row| {
+                        (d + row[i].displacement_in_body, r + row[i].rotation_rad)
+                    });
+                Effect {
+                    displacement_in_body: d * (1.0 / k),
+                    rotation_rad: r / k,
+                }
+            })
+            .collect()
+    }
+}
+
 /// What one execution of a primitive does to the robot, in the body frame of the
 /// pose it started from.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
@@ -270,6 +343,10 @@ pub trait Planner: Send {
     fn learned_model(&self) -> Option<&LearnedModel> {
         None
     }
+
+    /// The robot has rested since the last primitive (a new attempt): the next
+    /// primitive starts from cool springs, not right after the last one.
+    fn rested(&mut self) {}
 }
 
 /// Why an attempt ended without reaching the goal.
@@ -349,6 +426,7 @@ impl Navigator {
     pub fn restart(&mut self) {
         self.executed = 0;
         self.distances.clear();
+        self.planner.rested();
     }
 
     /// The decision for the measured pose and the goal as it is now.
@@ -393,14 +471,14 @@ impl Navigator {
     }
 }
 
-/// Builds the planner a config asks for. `oracle` needs the true mean effects
-/// (only a simulator knows them) and is refused without them.
+/// Builds the planner a config asks for. `oracle` needs the true mean effects in
+/// every sequence context (only a simulator knows them) and is refused without them.
 pub fn build(
     kind: PlannerKind,
     nominal: &[NominalModel],
     config: &PlannerConfig,
     learned_start: Option<LearnedModel>,
-    true_effects: Option<Vec<Effect>>,
+    true_effects: Option<SequenceEffects>,
 ) -> Result<Box<dyn Planner>, String> {
     Ok(match kind {
         PlannerKind::Greedy => Box::new(GreedyPlanner::new(nominal.to_vec())),
@@ -414,7 +492,14 @@ pub fn build(
                 "the oracle planner knows the true primitive effects, which only the simulator has"
                     .to_string()
             })?;
-            Box::new(LookaheadPlanner::fixed(
+            if effects.len() != nominal.len() {
+                return Err(format!(
+                    "the oracle's true effects cover {} primitives, the library has {}",
+                    effects.len(),
+                    nominal.len()
+                ));
+            }
+            Box::new(LookaheadPlanner::fixed_sequence(
                 "oracle",
                 effects,
                 config.lookahead_depth,

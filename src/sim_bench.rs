@@ -18,9 +18,12 @@
 //! not the last robot's quirks. `--learned-fresh` starts every episode from the
 //! nominal prior instead.
 //!
-//! `oracle` knows each primitive's true mean effect on that episode's robot,
-//! measured by running every primitive `oracle_repeats` times from rest on a clone
-//! of it (same seed), with true poses.
+//! `oracle` knows each primitive's true mean effect on that episode's robot in
+//! every sequence context (from rest, and right after each primitive: a primitive
+//! started while the last one's springs are still warm moves the robot much less
+//! when it reuses them), measured on a clone of it (same seed) with true poses,
+//! back to back with the executor's cooling wait as in an episode
+//! ([`measure_true_effects`]).
 //!
 //! This module must not touch the link or real hardware.
 
@@ -34,7 +37,8 @@ use serde::Serialize;
 use crate::config::Config;
 use crate::geometry::{wrap_angle, Pose2, Vec2};
 use crate::planner::{
-    self, Effect, LearnedModel, Navigator, Next, NominalModel, PlannerKind, StopReason,
+    self, Effect, LearnedModel, Navigator, Next, NominalModel, PlannerKind, SequenceEffects,
+    StopReason,
 };
 use crate::primitives::{Primitive, PrimitiveLibrary};
 use crate::safety::SafetySupervisor;
@@ -50,6 +54,7 @@ pub struct BenchOptions {
     pub camera_sigma_deg: f64,
     pub goal_min_m: f64,
     pub goal_max_m: f64,
+    /// Measurements of each primitive in each sequence context for the oracle.
     pub oracle_repeats: usize,
     /// Start every learned episode from the nominal prior.
     pub learned_fresh: bool,
@@ -71,7 +76,7 @@ impl Default for BenchOptions {
             camera_sigma_deg: 1.0,
             goal_min_m: 0.30,
             goal_max_m: 0.60,
-            oracle_repeats: 5,
+            oracle_repeats: 4,
             learned_fresh: false,
             learned_state: None,
         }
@@ -256,55 +261,112 @@ pub fn nominal_models(library: &PrimitiveLibrary) -> Vec<NominalModel> {
         .collect()
 }
 
-/// The true mean effect of each primitive on the robot of `seed`, as it acts in
-/// operation: a clone of the robot plays every primitive `repeats` times, back to
-/// back in a shuffled order (each one preceded by others, as during an episode),
-/// from the tank centre (re-placed there whenever it nears a wall), measured with
-/// true poses.
+/// A sequence of primitive indices `0..n` in which every ordered pair `(j, i)`
+/// (repeats `(i, i)` included) follows `repeats` times: an Eulerian circuit of the
+/// complete directed graph with loops, edges taken in a shuffled order.
+pub fn transition_cover(n: usize, repeats: usize, rng: &mut ChaCha8Rng) -> Vec<usize> {
+    if n == 0 {
+        return Vec::new();
+    }
+    // Outgoing edges per node, shuffled.
+    let mut out: Vec<Vec<usize>> = (0..n)
+        .map(|_| {
+            let mut v: Vec<usize> = (0..repeats.max(1)).flat_map(|_| 0..n).collect();
+            for k in (1..v.len()).rev() {
+                let j = (rng.random::<u64>() % (k as u64 + 1)) as usize;
+                v.swap(k, j);
+            }
+            v
+        })
+        .collect();
+    // Hierholzer.
+    let start = (rng.random::<u64>() % n as u64) as usize;
+    let mut stack = vec![start];
+    let mut circuit = Vec::with_capacity(n * n * repeats.max(1) + 1);
+    while let Some(&v) = stack.last() {
+        if let Some(w) = out[v].pop() {
+            stack.push(w);
+        } else {
+            circuit.push(v);
+            stack.pop();
+        }
+    }
+    circuit.reverse();
+    circuit
+}
+
+/// The true mean effect of each primitive on the robot of `seed` in every
+/// sequence context, as it acts in operation: a clone of the robot plays a
+/// sequence in which every primitive follows every primitive `repeats` times
+/// ([`transition_cover`]), back to back with the executor's cooling wait, from the
+/// tank centre (re-placed there whenever it nears a wall); and, for "from rest",
+/// every primitive `repeats` times after the springs have cooled. Measured with
+/// true poses. Nothing but the simulator's truth on a clone goes in.
 pub fn measure_true_effects(
     config: &Config,
     library: &PrimitiveLibrary,
     seed: u64,
     repeats: usize,
-) -> Result<Vec<Effect>, BenchError> {
+) -> Result<SequenceEffects, BenchError> {
     let mut rig = Rig::new(config, seed)?;
     let floor = config.tank.floor();
     let centre = floor.min + (floor.max - floor.min) * 0.5;
     let n = library.primitives.len();
-    let mut order: Vec<usize> = (0..repeats.max(1)).flat_map(|_| 0..n).collect();
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x000a_11ce);
-    for i in (1..order.len()).rev() {
-        let j = (rng.random::<u64>() % (i as u64 + 1)) as usize;
-        order.swap(i, j);
-    }
     rig.sim.set_pose(Pose2 {
         position: centre,
         theta_rad: 0.0,
     });
-    let mut sums = vec![(Vec2::ZERO, 0.0, 0usize); n];
-    for &i in &order {
+    // sums[context][primitive]: context 0 from rest, 1 + j after j.
+    let mut sums = vec![vec![(Vec2::ZERO, 0.0, 0usize); n]; n + 1];
+    let recentre = |rig: &mut Rig| {
         if !floor.contains_with_margin(rig.sim.true_pose().position, config.planner.tank_margin_m) {
             rig.sim.set_pose(Pose2 {
                 position: centre,
                 theta_rad: rig.sim.true_pose().theta_rad,
             });
         }
-        let (o, _) = rig.run(&library.primitives[i]);
+    };
+    let mut add = |ctx: usize, i: usize, o: &crate::sim::headless::PrimitiveOutcome| {
         let e = Effect::between(&o.start, &o.end);
-        sums[i].0 = sums[i].0 + e.displacement_in_body;
-        sums[i].1 += e.rotation_rad;
-        sums[i].2 += 1;
+        let s = &mut sums[ctx][i];
+        s.0 = s.0 + e.displacement_in_body;
+        s.1 += e.rotation_rad;
+        s.2 += 1;
+    };
+    for _ in 0..repeats.max(1) {
+        for i in 0..n {
+            recentre(&mut rig);
+            rig.sim.settle(20_000);
+            let (o, _) = rig.run(&library.primitives[i]);
+            add(0, i, &o);
+        }
     }
-    Ok(sums
+    let order = transition_cover(n, repeats, &mut rng);
+    let mut prev: Option<usize> = None;
+    for &i in &order {
+        recentre(&mut rig);
+        let (o, _) = rig.run(&library.primitives[i]);
+        if let Some(j) = prev {
+            add(1 + j, i, &o);
+        }
+        prev = Some(i);
+    }
+    let rows = sums
         .into_iter()
-        .map(|(d, r, k)| {
-            let k = k.max(1) as f64;
-            Effect {
-                displacement_in_body: d * (1.0 / k),
-                rotation_rad: r / k,
-            }
+        .map(|row| {
+            row.into_iter()
+                .map(|(d, r, k)| {
+                    let k = k.max(1) as f64;
+                    Effect {
+                        displacement_in_body: d * (1.0 / k),
+                        rotation_rad: r / k,
+                    }
+                })
+                .collect()
         })
-        .collect())
+        .collect();
+    SequenceEffects::new(rows).map_err(BenchError::Setup)
 }
 
 struct Camera {
@@ -366,6 +428,9 @@ fn run_episode(
                     goal_x = ep.goal.x,
                     goal_y = ep.goal.y,
                     primitive = choice.primitive,
+                    distance_m = measured.position.distance(ep.goal),
+                    predicted_distance_m =
+                        choice.predicted_robot_in_world.position.distance(ep.goal),
                     "choice"
                 );
                 let (outcome, dt) = rig.run(p);
@@ -490,21 +555,44 @@ pub fn run(
                 _ => None,
             };
             if let Some(t) = &truth {
-                for (i, e) in t.iter().enumerate() {
-                    tracing::trace!(
-                        episode = ep.index,
-                        primitive = i,
-                        dx = e.displacement_in_body.x,
-                        dy = e.displacement_in_body.y,
-                        rot_deg = e.rotation_rad.to_degrees(),
-                        "true effect"
-                    );
+                for (c, row) in t.rows().iter().enumerate() {
+                    for (i, e) in row.iter().enumerate() {
+                        tracing::trace!(
+                            episode = ep.index,
+                            after = c as i64 - 1,
+                            primitive = i,
+                            dx = e.displacement_in_body.x,
+                            dy = e.displacement_in_body.y,
+                            rot_deg = e.rotation_rad.to_degrees(),
+                            "true effect"
+                        );
+                    }
                 }
             }
             let start_model = match (kind, &carried) {
                 (PlannerKind::Learned, Some(m)) if !opts.learned_fresh => Some(m.relaxed()),
                 _ => None,
             };
+            if let Some(m) = &start_model {
+                for (c, row) in m.sequence_effects().rows().iter().enumerate() {
+                    tracing::trace!(
+                        episode = ep.index,
+                        after = c as i64 - 1,
+                        effects = ?row
+                            .iter()
+                            .map(|e| {
+                                let d = e.displacement_in_body;
+                                (
+                                    (1000.0 * d.norm()).round() / 10.0,
+                                    d.y.atan2(d.x).to_degrees().round(),
+                                    (10.0 * e.rotation_rad.to_degrees()).round() / 10.0,
+                                )
+                            })
+                            .collect::<Vec<_>>(),
+                        "learned start (cm, deg, rot deg)"
+                    );
+                }
+            }
             let p = planner::build(kind, &nominal, &config.planner, start_model, truth)
                 .map_err(BenchError::Setup)?;
             let (r, p) = run_episode(config, library, opts, ep, p)?;

@@ -9,6 +9,14 @@
 //!   deviation (limbs differ). Prior `s ~ N(1, scale_sigma^2)`, `e_i ~ N(0,
 //!   deviation_sigma_m^2 I)`: the nominal model is the prior mean, and one primitive
 //!   measured short makes the unmeasured ones expected shorter too.
+//! - sequence effects: a primitive that starts while the previous one's springs are
+//!   still warm and its limbs still bent does not do what it does from rest. The
+//!   displacement gains `t_c * u_i` along the primitive's nominal direction `u_i`,
+//!   where the context `c` is "from rest" or the index offset `(i - j) mod n` from
+//!   the previous primitive `j`. For a library rotated from one gait template
+//!   (primitives in leader order, as `config/primitives.toml`) the offset is the
+//!   gait's symmetry: "the same leader again", "the next one clockwise", ... so
+//!   the terms are shared by every primitive. Prior `t_c ~ N(0, transition_sigma_m^2)`.
 //! - rotation of primitive `i`: `w_i = b + v_i`, a shared drift `b` plus each one's own.
 //! - each measurement (poses before and after, from the camera) sees `d_i` and `w_i`
 //!   with noise `obs_sigma_m` / `obs_rotation_sigma_deg` (camera noise plus the
@@ -22,7 +30,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::{Effect, NominalModel};
+use super::{Effect, NominalModel, SequenceEffects};
 use crate::geometry::Vec2;
 
 /// Prior and noise of the learned model (config `[planner.learned]`).
@@ -31,11 +39,12 @@ use crate::geometry::Vec2;
 pub struct LearnedPriors {
     /// Std of the shared scale on the nominal displacement (1 = nominal).
     pub scale_sigma: f64,
-    /// Std of each primitive's own deviation from the scaled nominal, per axis.
+    /// Std of each primitive's own deviation from the scaled nominal, per axis
+    /// (how much primitives differ from robot to robot of one build).
     pub deviation_sigma_m: f64,
     /// Std of the shared rotation drift per primitive.
     pub rotation_bias_sigma_deg: f64,
-    /// Std of each primitive's own rotation.
+    /// Std of each primitive's own rotation (from robot to robot).
     pub rotation_sigma_deg: f64,
     /// Measurement noise of one displacement (camera noise and the primitive's scatter).
     pub obs_sigma_m: f64,
@@ -45,6 +54,9 @@ pub struct LearnedPriors {
     pub process_sigma_m: f64,
     /// A measured displacement longer than this is not a primitive's doing: ignored.
     pub outlier_m: f64,
+    /// Std of each sequence-context term (from rest; after the same primitive, the
+    /// next one, ...), along the primitive's nominal direction.
+    pub transition_sigma_m: f64,
     /// Planning is optimistic by this many standard deviations along each
     /// primitive's mean direction (explores primitives it knows little about; the
     /// optimism fades as the estimate tightens). 0: plan with the plain means.
@@ -55,21 +67,22 @@ impl Default for LearnedPriors {
     fn default() -> Self {
         Self {
             scale_sigma: 0.5,
-            deviation_sigma_m: 0.015,
+            deviation_sigma_m: 0.01,
             rotation_bias_sigma_deg: 5.0,
-            rotation_sigma_deg: 5.0,
+            rotation_sigma_deg: 3.0,
             obs_sigma_m: 0.006,
             obs_rotation_sigma_deg: 2.0,
             process_sigma_m: 0.0002,
             outlier_m: 0.15,
-            optimism_sigmas: 1.0,
+            transition_sigma_m: 0.01,
+            optimism_sigmas: 0.5,
         }
     }
 }
 
 impl LearnedPriors {
     pub fn check(&self) -> Result<(), (&'static str, String)> {
-        let fields: [(&'static str, f64, bool); 9] = [
+        let fields: [(&'static str, f64, bool); 10] = [
             ("learned.scale_sigma", self.scale_sigma, false),
             ("learned.deviation_sigma_m", self.deviation_sigma_m, false),
             (
@@ -86,6 +99,7 @@ impl LearnedPriors {
             ),
             ("learned.process_sigma_m", self.process_sigma_m, true),
             ("learned.outlier_m", self.outlier_m, false),
+            ("learned.transition_sigma_m", self.transition_sigma_m, false),
             ("learned.optimism_sigmas", self.optimism_sigmas, true),
         ];
         for (key, v, zero_ok) in fields {
@@ -99,7 +113,7 @@ impl LearnedPriors {
 }
 
 /// One row of an observation matrix: (state index, coefficient) pairs.
-type SparseRow = [(usize, f64); 2];
+type SparseRow = [(usize, f64); 3];
 
 /// A multivariate Gaussian with dense covariance (small: at most 11 dimensions).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -197,6 +211,22 @@ impl Gaussian {
         Some(d2)
     }
 
+    /// The same Gaussian with `k` more independent dimensions (mean 0, variance `var`).
+    fn extended(&self, k: usize, var: f64) -> Self {
+        let n = self.n();
+        let m = n + k;
+        let mut cov = vec![0.0; m * m];
+        for i in 0..n {
+            cov[i * m..i * m + n].copy_from_slice(&self.cov[i * n..(i + 1) * n]);
+        }
+        for i in n..m {
+            cov[i * m + i] = var;
+        }
+        let mut mean = self.mean.clone();
+        mean.resize(m, 0.0);
+        Self { mean, cov }
+    }
+
     fn add_variance(&mut self, i: usize, v: f64) {
         let n = self.n();
         self.cov[i * n + i] += v;
@@ -240,7 +270,9 @@ pub enum LearnedError {
     Mismatch { path: String, detail: String },
 }
 
-const FORMAT_VERSION: u32 = 1;
+/// Version 2 added the sequence-context terms; a version-1 file loads with them
+/// at their prior.
+const FORMAT_VERSION: u32 = 2;
 
 /// The online estimate of every primitive's effect.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -248,7 +280,7 @@ pub struct LearnedModel {
     version: u32,
     nominal: Vec<NominalModel>,
     priors: LearnedPriors,
-    /// `[s, e0x, e0y, e1x, e1y, ...]`
+    /// `[s, e0x, e0y, e1x, e1y, ..., t_rest, t_0, ..., t_{n-1}]`
     displacement: Gaussian,
     /// `[b, v0, v1, ...]` in radians.
     rotation: Gaussian,
@@ -256,16 +288,25 @@ pub struct LearnedModel {
     observations: Vec<u32>,
     /// Measurements ignored as outliers, per primitive.
     rejected: Vec<u32>,
+    /// The primitive observed last (the context of the next [`observe`]); not
+    /// persisted: a new run starts from rest.
+    ///
+    /// [`observe`]: LearnedModel::observe
+    #[serde(skip)]
+    last: Option<usize>,
 }
 
 impl LearnedModel {
     /// The prior: the nominal model, with the configured uncertainty.
     pub fn new(nominal: &[NominalModel], priors: &LearnedPriors) -> Self {
         let n = nominal.len();
-        let mut dmean = vec![0.0; 1 + 2 * n];
+        let mut dmean = vec![0.0; 3 * n + 2];
         dmean[0] = 1.0;
-        let mut dvar = vec![priors.deviation_sigma_m.powi(2); 1 + 2 * n];
+        let mut dvar = vec![priors.deviation_sigma_m.powi(2); 3 * n + 2];
         dvar[0] = priors.scale_sigma.powi(2);
+        for v in &mut dvar[1 + 2 * n..] {
+            *v = priors.transition_sigma_m.powi(2);
+        }
         let mut rvar = vec![priors.rotation_sigma_deg.to_radians().powi(2); 1 + n];
         rvar[0] = priors.rotation_bias_sigma_deg.to_radians().powi(2);
         Self {
@@ -276,6 +317,7 @@ impl LearnedModel {
             rotation: Gaussian::diag(vec![0.0; 1 + n], &rvar),
             observations: vec![0; n],
             rejected: vec![0; n],
+            last: None,
         }
     }
 
@@ -287,17 +329,32 @@ impl LearnedModel {
         self.nominal.is_empty()
     }
 
-    fn rows(&self, i: usize) -> (SparseRow, SparseRow) {
-        let n = self.nominal[i].effect().displacement_in_body;
-        ([(0, n.x), (1 + 2 * i, 1.0)], [(0, n.y), (2 + 2 * i, 1.0)])
+    /// State index of the sequence-context term of primitive `i` after `prev`.
+    fn context_index(&self, prev: Option<usize>, i: usize) -> usize {
+        let n = self.len();
+        match prev {
+            Some(j) if j < n => 2 + 2 * n + (i + n - j) % n,
+            _ => 1 + 2 * n,
+        }
     }
 
-    /// The mean effect of primitive `i` (`None`: no such primitive).
-    pub fn mean(&self, i: usize) -> Option<Effect> {
+    fn rows(&self, prev: Option<usize>, i: usize) -> (SparseRow, SparseRow) {
+        let n = self.nominal[i].effect().displacement_in_body;
+        let u = Vec2::from_angle(self.nominal[i].phi_rad);
+        let c = self.context_index(prev, i);
+        (
+            [(0, n.x), (1 + 2 * i, 1.0), (c, u.x)],
+            [(0, n.y), (2 + 2 * i, 1.0), (c, u.y)],
+        )
+    }
+
+    /// The mean effect of primitive `i` right after `prev` (`None`: from rest);
+    /// `None` for no such primitive.
+    pub fn mean_after(&self, prev: Option<usize>, i: usize) -> Option<Effect> {
         if i >= self.len() {
             return None;
         }
-        let (hx, hy) = self.rows(i);
+        let (hx, hy) = self.rows(prev, i);
         let rot = self.rotation.project(&[(0, 1.0), (1 + i, 1.0)]);
         Some(Effect {
             displacement_in_body: Vec2::new(
@@ -308,24 +365,38 @@ impl LearnedModel {
         })
     }
 
-    /// Mean effects of all primitives.
-    pub fn means(&self) -> Vec<Effect> {
-        (0..self.len()).filter_map(|i| self.mean(i)).collect()
+    /// The mean effect of primitive `i` in operation: right after the primitive
+    /// observed last (from rest before any). `None`: no such primitive.
+    pub fn mean(&self, i: usize) -> Option<Effect> {
+        self.mean_after(self.last, i)
     }
 
-    /// The effects to plan with: each mean displacement lengthened by
+    /// Mean effects of all primitives, right after the primitive observed last.
+    pub fn means(&self) -> Vec<Effect> {
+        self.means_after(self.last)
+    }
+
+    /// Mean effects of all primitives right after `prev`.
+    pub fn means_after(&self, prev: Option<usize>) -> Vec<Effect> {
+        (0..self.len())
+            .filter_map(|i| self.mean_after(prev, i))
+            .collect()
+    }
+
+    /// The effects to plan with, after `prev`: each mean displacement lengthened by
     /// `optimism_sigmas` standard deviations along its own direction.
-    pub fn planning_effects(&self) -> Vec<Effect> {
+    pub fn planning_effects_after(&self, prev: Option<usize>) -> Vec<Effect> {
         let k = self.priors.optimism_sigmas;
         (0..self.len())
             .filter_map(|i| {
-                let mut e = self.mean(i)?;
-                let c = self.displacement_covariance(i)?;
+                let mut e = self.mean_after(prev, i)?;
+                let (hx, hy) = self.rows(prev, i);
+                let (_, c) = self.displacement.marginal(&[&hx, &hy]);
                 let d = e.displacement_in_body;
                 let len = d.norm();
                 if k > 0.0 && len > 1e-9 {
                     let u = d * (1.0 / len);
-                    let var = u.x * u.x * c[0][0] + 2.0 * u.x * u.y * c[0][1] + u.y * u.y * c[1][1];
+                    let var = u.x * u.x * c[0] + 2.0 * u.x * u.y * c[1] + u.y * u.y * c[3];
                     e.displacement_in_body = u * (len + k * var.max(0.0).sqrt());
                 }
                 Some(e)
@@ -333,30 +404,67 @@ impl LearnedModel {
             .collect()
     }
 
-    /// The same means with the prior's uncertainty: the start of a run on a robot
-    /// that may have changed since the estimate was made (the estimate becomes the
-    /// prior mean). Observation counts are kept.
+    /// The planning effects right after the primitive observed last.
+    pub fn planning_effects(&self) -> Vec<Effect> {
+        self.planning_effects_after(self.last)
+    }
+
+    /// The planning effects in every sequence context (from rest, after each).
+    pub fn planning_sequence_effects(&self) -> SequenceEffects {
+        let rows = std::iter::once(None)
+            .chain((0..self.len()).map(Some))
+            .map(|prev| self.planning_effects_after(prev))
+            .collect();
+        SequenceEffects::new(rows).unwrap_or_else(|_| SequenceEffects::uniform(Vec::new()))
+    }
+
+    /// The mean effects in every sequence context (from rest, after each).
+    pub fn sequence_effects(&self) -> SequenceEffects {
+        let rows = std::iter::once(None)
+            .chain((0..self.len()).map(Some))
+            .map(|prev| self.means_after(prev))
+            .collect();
+        SequenceEffects::new(rows).unwrap_or_else(|_| SequenceEffects::uniform(Vec::new()))
+    }
+
+    /// The start of a run on another robot of the same build (or one that may have
+    /// changed since the estimate was made): a Kalman prediction step in which
+    /// what is the robot's own (each primitive's deviation and rotation) may have
+    /// changed by the prior's spread (`deviation_sigma_m`, `rotation_sigma_deg`),
+    /// while what is the build's (the shared scale, the sequence terms, the
+    /// rotation drift) carries over as it is. The means are kept: the estimate
+    /// becomes a prior that a few measurements of the new robot correct.
+    /// Observation counts are kept; the next primitive is from rest.
     pub fn relaxed(&self) -> Self {
-        let fresh = Self::new(&self.nominal, &self.priors);
-        Self {
-            displacement: Gaussian {
-                mean: self.displacement.mean.clone(),
-                cov: fresh.displacement.cov,
-            },
-            rotation: Gaussian {
-                mean: self.rotation.mean.clone(),
-                cov: fresh.rotation.cov,
-            },
-            ..self.clone()
+        let n = self.len();
+        let mut m = self.clone();
+        let dv = self.priors.deviation_sigma_m.powi(2);
+        for i in 1..1 + 2 * n {
+            m.displacement.add_variance(i, dv);
         }
+        let rv = self.priors.rotation_sigma_deg.to_radians().powi(2);
+        for i in 1..1 + n {
+            m.rotation.add_variance(i, rv);
+        }
+        m.last = None;
+        m
     }
 
     /// Covariance `[[xx, xy], [yx, yy]]` of primitive `i`'s mean displacement (m^2).
     pub fn displacement_covariance(&self, i: usize) -> Option<[[f64; 2]; 2]> {
+        self.displacement_covariance_after(self.last, i)
+    }
+
+    /// Covariance of primitive `i`'s mean displacement right after `prev`.
+    pub fn displacement_covariance_after(
+        &self,
+        prev: Option<usize>,
+        i: usize,
+    ) -> Option<[[f64; 2]; 2]> {
         if i >= self.len() {
             return None;
         }
-        let (hx, hy) = self.rows(i);
+        let (hx, hy) = self.rows(prev, i);
         let (_, s) = self.displacement.marginal(&[&hx, &hy]);
         Some([[s[0], s[1]], [s[2], s[3]]])
     }
@@ -371,12 +479,25 @@ impl LearnedModel {
         self.rejected.get(i).copied().unwrap_or(0)
     }
 
-    /// Bayesian update with one measured effect of primitive `i`. Returns whether it
-    /// was used (false: unknown primitive, non-finite, or an outlier).
+    /// Bayesian update with one measured effect of primitive `i`, executed right
+    /// after the primitive observed last (from rest before any). Returns whether
+    /// it was used (false: unknown primitive, non-finite, or an outlier).
     pub fn observe(&mut self, i: usize, measured: &Effect) -> bool {
+        self.observe_after(self.last, i, measured)
+    }
+
+    /// The robot has rested: the next primitive starts from cool springs.
+    pub fn rested(&mut self) {
+        self.last = None;
+    }
+
+    /// Bayesian update with one measured effect of primitive `i` executed right
+    /// after `prev` (`None`: from rest). Returns whether it was used.
+    pub fn observe_after(&mut self, prev: Option<usize>, i: usize, measured: &Effect) -> bool {
         if i >= self.len() {
             return false;
         }
+        self.last = Some(i);
         let z = measured.displacement_in_body;
         if !(z.is_finite() && measured.rotation_rad.is_finite()) || z.norm() > self.priors.outlier_m
         {
@@ -386,7 +507,7 @@ impl LearnedModel {
         let q = self.priors.process_sigma_m.powi(2);
         self.displacement.add_variance(1 + 2 * i, q);
         self.displacement.add_variance(2 + 2 * i, q);
-        let (hx, hy) = self.rows(i);
+        let (hx, hy) = self.rows(prev, i);
         let r = self.priors.obs_sigma_m.powi(2);
         if self
             .displacement
@@ -426,9 +547,15 @@ impl LearnedModel {
                 source,
             })?;
         let n = m.nominal.len();
+        if m.version == 1 && m.displacement.mean.len() == 1 + 2 * n {
+            // Version 1 had no sequence terms: add them at their prior.
+            let t = priors.transition_sigma_m.powi(2);
+            m.displacement = m.displacement.extended(n + 1, t);
+            m.version = FORMAT_VERSION;
+        }
         let shapes_ok = m.version == FORMAT_VERSION
-            && m.displacement.mean.len() == 1 + 2 * n
-            && m.displacement.cov.len() == (1 + 2 * n).pow(2)
+            && m.displacement.mean.len() == 3 * n + 2
+            && m.displacement.cov.len() == (3 * n + 2).pow(2)
             && m.rotation.mean.len() == 1 + n
             && m.rotation.cov.len() == (1 + n).pow(2)
             && m.observations.len() == n
@@ -552,11 +679,14 @@ mod tests {
             assert!(m.observe(i, &z), "observation {k} rejected");
         }
         for (i, t) in truth.iter().enumerate() {
-            let e = m.mean(i).unwrap();
+            // Observed in one context only: right after the primitive before it.
+            let e = m.mean_after(Some((i + 4) % 5), i).unwrap();
             let err = (e.displacement_in_body - t.displacement_in_body).norm();
             assert!(err < 0.0015, "primitive {i}: error {err} m");
             assert!((e.rotation_rad - t.rotation_rad).abs() < 0.5f64.to_radians());
-            let c = m.displacement_covariance(i).unwrap();
+            let c = m
+                .displacement_covariance_after(Some((i + 4) % 5), i)
+                .unwrap();
             assert!(c[0][0].sqrt() < 0.002 && c[1][1].sqrt() < 0.002, "{c:?}");
             assert_eq!(m.observations(i), 80);
         }
@@ -612,7 +742,7 @@ mod tests {
         );
         m.save(&path).unwrap();
         let back = LearnedModel::load(&path, &nominal, &priors).unwrap();
-        assert_eq!(back.means(), m.means());
+        assert_eq!(back.sequence_effects(), m.sequence_effects());
         assert_eq!(back.observations(2), 1);
         // No temporary file left behind.
         let names: Vec<_> = std::fs::read_dir(&dir).unwrap().collect();

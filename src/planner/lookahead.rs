@@ -1,22 +1,23 @@
 //! A short-horizon search over primitive sequences: every sequence of up to `depth`
 //! primitives is predicted with a model's mean effects (displacement in the body
-//! frame *and* rotation, so later steps use the heading the earlier ones leave), and
-//! scored by the number of primitives it is expected to need in all: the steps taken,
-//! plus, where it does not reach the tolerance, the steps a one-step greedy rollout
-//! on the same model needs from there (rotation included: primitives turn the body
-//! by a degree or more each, which adds up over a path). Only the
-//! first primitive of the best sequence is executed; the planner replans after every
-//! primitive with the fresh pose.
+//! frame *and* rotation, so later steps use the heading the earlier ones leave, and
+//! each step's effect in the context of the one before it: a primitive right after
+//! another that reuses its still-warm springs moves the robot much less), and
+//! scored by the number of primitives it is expected to need in all: the steps
+//! taken, plus, where it does not reach the tolerance, the distance left over the
+//! model's expected progress per primitive. Only the first primitive of the best
+//! sequence is executed; the planner replans after every primitive with the fresh
+//! pose. Ties go to the sequence that ends closer to the goal.
 //!
 //! The same search drives `learned` (means from [`LearnedModel`], updated after every
 //! primitive) and `oracle` (the true means, fixed). It must not read clocks or do I/O.
 
-use super::{Choice, Effect, LearnedModel, Observation, PlanContext, Planner};
+use super::{Choice, Effect, LearnedModel, Observation, PlanContext, Planner, SequenceEffects};
 use crate::geometry::{Pose2, Vec2};
 
 enum Model {
     Learned(Box<LearnedModel>),
-    Fixed(Vec<Effect>),
+    Fixed(SequenceEffects),
 }
 
 /// Lookahead planner over a learned or a fixed model.
@@ -24,13 +25,12 @@ pub struct LookaheadPlanner {
     name: String,
     model: Model,
     depth: usize,
+    /// The primitive executed last (`None`: the robot has rested since).
+    last: Option<usize>,
 }
 
 /// Penalty (in primitives) for a sequence that cannot be continued inside the tank.
 const DEAD_END_PENALTY: f64 = 3.0;
-
-/// Longest greedy rollout from a search leaf (primitives).
-const ROLLOUT_CAP: usize = 120;
 
 impl LookaheadPlanner {
     /// The `learned` planner, starting from `model` (prior or persisted).
@@ -39,21 +39,29 @@ impl LookaheadPlanner {
             name: "learned".into(),
             model: Model::Learned(Box::new(model)),
             depth: depth.max(1),
+            last: None,
         }
     }
 
-    /// A planner over known, fixed effects (`oracle`).
+    /// A planner over known, fixed effects, the same in every sequence context.
     pub fn fixed(name: &str, effects: Vec<Effect>, depth: usize) -> Self {
+        Self::fixed_sequence(name, SequenceEffects::uniform(effects), depth)
+    }
+
+    /// A planner over known, fixed effects that depend on the previous primitive
+    /// (`oracle`).
+    pub fn fixed_sequence(name: &str, effects: SequenceEffects, depth: usize) -> Self {
         Self {
             name: name.into(),
             model: Model::Fixed(effects),
             depth: depth.max(1),
+            last: None,
         }
     }
 
-    fn effects(&self) -> Vec<Effect> {
+    fn effects(&self) -> SequenceEffects {
         match &self.model {
-            Model::Learned(m) => m.planning_effects(),
+            Model::Learned(m) => m.planning_sequence_effects(),
             Model::Fixed(e) => e.clone(),
         }
     }
@@ -101,86 +109,71 @@ pub fn steps_to_cover(remaining: Vec2, steps: &[Vec2]) -> f64 {
 
 struct Search<'a> {
     ctx: &'a PlanContext,
-    effects: &'a [Effect],
+    effects: &'a SequenceEffects,
+    /// Expected progress towards a far goal per primitive (m), for the leaves.
+    progress_per_step_m: f64,
     depth: usize,
 }
 
 impl Search<'_> {
-    /// Estimated total primitives from `pose` (already `taken` steps in): a
-    /// rollout of the one-step greedy policy on the same model (rotation included,
-    /// so a heading the sequence buys is paid for over the rest of the path) until
-    /// within tolerance; past `ROLLOUT_CAP` steps the rest is estimated by
-    /// [`steps_to_cover`].
-    fn leaf_cost(&self, pose: &Pose2, taken: usize) -> f64 {
-        let mut pose = *pose;
-        let mut steps = taken as f64;
-        for _ in 0..ROLLOUT_CAP {
-            let d = pose.position.distance(self.ctx.goal_in_world);
-            if d <= self.ctx.tolerance_m {
-                return steps;
-            }
-            let mut best: Option<(f64, Pose2)> = None;
-            for e in self.effects {
-                let next = e.apply(&pose);
-                if !self.ctx.admissible(pose.position, next.position) {
-                    continue;
-                }
-                let c = next.position.distance(self.ctx.goal_in_world);
-                if best.is_none_or(|(b, _)| c < b) {
-                    best = Some((c, next));
-                }
-            }
-            match best {
-                // Progress stops (the model cannot get closer): the rest is far.
-                Some((c, next)) if c < d - 1e-6 => {
-                    pose = next;
-                    steps += 1.0;
-                }
-                _ => return steps + DEAD_END_PENALTY + self.cover(&pose),
-            }
-        }
-        steps + self.cover(&pose)
+    /// Estimated primitives still needed from a leaf at `pose`: the distance left
+    /// beyond the tolerance over the expected progress per primitive. It does not
+    /// depend on the leaf's heading on purpose: a heading only pays if the
+    /// sequence itself turns it into progress (scoring headings by a cover or
+    /// rollout estimate made the planner buy headings by walking away, on a model
+    /// whose rotations are the least certain part).
+    fn leaf_cost(&self, pose: &Pose2) -> f64 {
+        let d = pose.position.distance(self.ctx.goal_in_world);
+        (d - self.ctx.tolerance_m).max(0.0) / self.progress_per_step_m
     }
 
-    /// [`steps_to_cover`] from `pose` to the tolerance ball, at `pose`'s heading.
-    fn cover(&self, pose: &Pose2) -> f64 {
-        let to_goal = self.ctx.goal_in_world - pose.position;
-        let d = to_goal.norm();
-        let shortened = if d > self.ctx.tolerance_m {
-            to_goal * (1.0 - self.ctx.tolerance_m / d)
-        } else {
-            Vec2::ZERO
-        };
-        let steps: Vec<Vec2> = self
-            .effects
-            .iter()
-            .map(|e| e.displacement_in_body.rotated(pose.theta_rad))
-            .collect();
-        steps_to_cover(shortened, &steps)
-    }
-
-    /// Best (cost, final distance) below `pose`.
-    fn best(&self, pose: &Pose2, taken: usize) -> (f64, f64) {
+    /// Best (cost, final distance) below `pose`, reached by `prev` after `taken`
+    /// primitives: the primitives to the tolerance if the sequence gets there,
+    /// else the primitives taken plus the leaf estimate.
+    fn best(&self, pose: &Pose2, prev: Option<usize>, taken: usize) -> (f64, f64) {
         let dist = pose.position.distance(self.ctx.goal_in_world);
         if taken > 0 && dist <= self.ctx.tolerance_m {
             return (taken as f64, dist);
         }
         if taken == self.depth {
-            return (self.leaf_cost(pose, taken), dist);
+            return (taken as f64 + self.leaf_cost(pose), dist);
         }
         let mut best: Option<(f64, f64)> = None;
-        for e in self.effects {
+        for (i, e) in self.effects.after(prev).iter().enumerate() {
             let next = e.apply(pose);
             if !self.ctx.admissible(pose.position, next.position) {
                 continue;
             }
-            let c = self.best(&next, taken + 1);
+            let c = self.best(&next, Some(i), taken + 1);
             if best.is_none_or(|b| better(c, b)) {
                 best = Some(c);
             }
         }
-        best.unwrap_or((self.leaf_cost(pose, taken) + DEAD_END_PENALTY, dist))
+        best.unwrap_or((taken as f64 + DEAD_END_PENALTY + self.leaf_cost(pose), dist))
     }
+}
+
+/// Expected progress per primitive towards a far goal: the mean chained step
+/// length times the mean efficiency of zigzagging between the two primitives that
+/// bracket the goal direction (for `n` evenly spread primitives, the mean of
+/// `cos(pi/n) / cos(pi/n - a)` over `a` in `[0, pi/n]`; about 0.90 for five).
+fn progress_per_step(chained: &[Effect]) -> f64 {
+    let n = chained.len().max(1);
+    let mean = chained
+        .iter()
+        .map(|e| e.displacement_in_body.norm())
+        .sum::<f64>()
+        / n as f64;
+    let half = std::f64::consts::PI / n as f64;
+    let k = 32;
+    let eff = (0..k)
+        .map(|j| {
+            let a = half * (j as f64 + 0.5) / k as f64;
+            half.cos() / (half - a).cos()
+        })
+        .sum::<f64>()
+        / k as f64;
+    (mean * if n >= 3 { eff } else { 1.0 }).max(1e-3)
 }
 
 fn better(a: (f64, f64), b: (f64, f64)) -> bool {
@@ -196,17 +189,18 @@ impl Planner for LookaheadPlanner {
         let effects = self.effects();
         let search = Search {
             ctx,
+            progress_per_step_m: progress_per_step(&effects.chained_means()),
             effects: &effects,
             depth: self.depth,
         };
         let x = ctx.robot_in_world;
         let mut best: Option<((f64, f64), Choice)> = None;
-        for (i, e) in effects.iter().enumerate() {
+        for (i, e) in effects.after(self.last).iter().enumerate() {
             let next = e.apply(&x);
             if !ctx.admissible(x.position, next.position) {
                 continue;
             }
-            let c = search.best(&next, 1);
+            let c = search.best(&next, Some(i), 1);
             if best.as_ref().is_none_or(|(b, _)| better(c, *b)) {
                 best = Some((
                     c,
@@ -223,13 +217,18 @@ impl Planner for LookaheadPlanner {
     fn observe(&mut self, obs: &Observation) {
         if let Model::Learned(m) = &mut self.model {
             let measured = Effect::between(&obs.before, &obs.after);
-            if !m.observe(obs.primitive, &measured) {
+            if !m.observe_after(self.last, obs.primitive, &measured) {
                 tracing::debug!(
                     primitive = obs.primitive,
                     "measured effect ignored as an outlier"
                 );
             }
         }
+        self.last = Some(obs.primitive);
+    }
+
+    fn rested(&mut self) {
+        self.last = None;
     }
 
     fn learned_model(&self) -> Option<&LearnedModel> {
@@ -241,8 +240,8 @@ impl Planner for LookaheadPlanner {
 
     fn model(&self) -> Vec<Effect> {
         match &self.model {
-            Model::Learned(m) => m.means(),
-            Model::Fixed(e) => e.clone(),
+            Model::Learned(m) => m.means_after(self.last),
+            Model::Fixed(e) => e.after(self.last).to_vec(),
         }
     }
 }
