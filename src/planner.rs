@@ -653,6 +653,35 @@ mod tests {
     }
 
     #[test]
+    fn sequence_effects_rows_and_contexts() {
+        let e = |x: f64| Effect {
+            displacement_in_body: Vec2::new(x, 0.0),
+            rotation_rad: 0.0,
+        };
+        assert!(SequenceEffects::new(vec![vec![e(1.0)]; 3]).is_err());
+        assert!(SequenceEffects::new(vec![]).is_err());
+        // Two primitives: from rest, after 0, after 1.
+        let s = SequenceEffects::new(vec![
+            vec![e(0.03), e(0.02)],
+            vec![e(0.01), e(0.02)],
+            vec![e(0.03), e(0.04)],
+        ])
+        .unwrap();
+        assert_eq!(s.len(), 2);
+        assert_eq!(s.after(None)[0], e(0.03));
+        assert_eq!(s.after(Some(0))[0], e(0.01));
+        assert_eq!(s.after(Some(1))[1], e(0.04));
+        // An unknown previous primitive counts as from rest.
+        assert_eq!(s.after(Some(7)), s.after(None));
+        let m = s.chained_means();
+        assert!((m[0].displacement_in_body.x - 0.02).abs() < 1e-12);
+        assert!((m[1].displacement_in_body.x - 0.03).abs() < 1e-12);
+        let u = SequenceEffects::uniform(vec![e(0.02); 5]);
+        assert_eq!(u.rows().len(), 6);
+        assert_eq!(u.after(Some(3)), u.after(None));
+    }
+
+    #[test]
     fn planner_kind_parses() {
         assert_eq!("learned".parse::<PlannerKind>(), Ok(PlannerKind::Learned));
         assert!("astar".parse::<PlannerKind>().is_err());

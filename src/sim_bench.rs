@@ -669,6 +669,21 @@ pub fn render_table(r: &BenchReport) -> String {
 mod tests {
     use super::*;
 
+    #[test]
+    fn transition_cover_has_every_ordered_pair_repeats_times() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        for (n, r) in [(5, 1), (5, 4), (3, 2), (1, 3)] {
+            let seq = transition_cover(n, r, &mut rng);
+            assert_eq!(seq.len(), n * n * r + 1);
+            let mut count = vec![0usize; n * n];
+            for w in seq.windows(2) {
+                count[w[0] * n + w[1]] += 1;
+            }
+            assert!(count.iter().all(|&c| c == r), "n {n} r {r}: {count:?}");
+        }
+        assert!(transition_cover(0, 3, &mut rng).is_empty());
+    }
+
     /// The host books of back-to-back primitives with the cooling wait never clip.
     #[test]
     fn cooling_wait_then_schedule_never_clips() {

@@ -692,6 +692,98 @@ mod tests {
         }
     }
 
+    /// A robot whose primitives move half as far when the previous leader was two
+    /// or three limbs away (the springs they reuse are still warm): the model
+    /// learns it from measurements in random order, for every primitive.
+    #[test]
+    fn learns_a_sequence_effect() {
+        let nominal = NominalModel::paper();
+        let base = |i: usize| Vec2::from_angle(nominal[i].phi_rad) * 0.018;
+        let truth = |prev: Option<usize>, i: usize| match prev {
+            None => base(i) * 1.3,
+            Some(j) if matches!((i + 5 - j) % 5, 2 | 3) => base(i) * 0.5,
+            Some(_) => base(i),
+        };
+        let mut m = LearnedModel::new(&nominal, &LearnedPriors::default());
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut prev = None;
+        for k in 0..600 {
+            if k % 50 == 0 {
+                m.rested();
+                prev = None;
+            }
+            let i = (rng.random::<u64>() % 5) as usize;
+            let z = Effect {
+                displacement_in_body: truth(prev, i)
+                    + Vec2::new(gauss(&mut rng), gauss(&mut rng)) * 0.004,
+                rotation_rad: 0.0,
+            };
+            assert!(m.observe(i, &z), "observation {k} rejected");
+            prev = Some(i);
+        }
+        for i in 0..5 {
+            for prev in std::iter::once(None).chain((0..5).map(Some)) {
+                let e = m.mean_after(prev, i).unwrap().displacement_in_body;
+                let err = (e - truth(prev, i)).norm();
+                assert!(err < 0.002, "primitive {i} after {prev:?}: error {err} m");
+            }
+        }
+        // `observe` used the context it tracks: `means` is the context of now.
+        assert_eq!(m.means(), m.means_after(prev));
+    }
+
+    /// A version-1 file (no sequence terms) loads with the terms at their prior.
+    #[test]
+    fn loads_a_version_1_file() {
+        let dir = std::env::temp_dir().join(format!("bs-learned-v1-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("learned.json");
+        let nominal = NominalModel::paper();
+        let priors = LearnedPriors::default();
+        let mut m = LearnedModel::new(&nominal, &priors);
+        m.observe(
+            1,
+            &Effect {
+                displacement_in_body: Vec2::new(0.015, 0.004),
+                rotation_rad: 0.0,
+            },
+        );
+        let mut v = serde_json::to_value(&m).unwrap();
+        let n1 = 1 + 2 * nominal.len();
+        let n2 = 3 * nominal.len() + 2;
+        v["version"] = 1.into();
+        let mean: Vec<f64> = serde_json::from_value(v["displacement"]["mean"].clone()).unwrap();
+        let cov: Vec<f64> = serde_json::from_value(v["displacement"]["cov"].clone()).unwrap();
+        let cov1: Vec<f64> = (0..n1)
+            .flat_map(|i| cov[i * n2..i * n2 + n1].to_vec())
+            .collect();
+        v["displacement"]["mean"] = serde_json::to_value(&mean[..n1]).unwrap();
+        v["displacement"]["cov"] = serde_json::to_value(&cov1).unwrap();
+        std::fs::write(&path, serde_json::to_string(&v).unwrap()).unwrap();
+        let back = LearnedModel::load(&path, &nominal, &priors).unwrap();
+        // From rest the terms are at their prior mean (0): the v1 means.
+        for i in 0..5 {
+            let a = back.mean_after(None, i).unwrap().displacement_in_body;
+            let b = LearnedModel {
+                displacement: Gaussian {
+                    mean: {
+                        let mut x = mean[..n1].to_vec();
+                        x.resize(n2, 0.0);
+                        x
+                    },
+                    cov: m.displacement.cov.clone(),
+                },
+                ..m.clone()
+            }
+            .mean_after(None, i)
+            .unwrap()
+            .displacement_in_body;
+            assert!((a - b).norm() < 1e-12);
+        }
+        assert_eq!(back.observations(1), 1);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
     #[test]
     fn one_short_primitive_makes_the_others_expected_shorter() {
         let nominal = NominalModel::paper();

@@ -250,7 +250,9 @@ impl Planner for LookaheadPlanner {
 mod tests {
     use super::*;
     use crate::geometry::Rect;
-    use crate::planner::{Bounds, LearnedPriors, Navigator, Next, NominalModel, PlannerConfig};
+    use crate::planner::{
+        Bounds, LearnedPriors, Navigator, Next, NominalModel, PlannerConfig, SequenceEffects,
+    };
 
     fn floor() -> Rect {
         Rect {
@@ -343,6 +345,75 @@ mod tests {
         assert!(
             learned as f64 <= oracle as f64 * 1.15,
             "learned {learned} oracle {oracle}"
+        );
+    }
+
+    /// A (synthetic) robot whose primitives move a third as far when repeated.
+    /// A planner that knows it interleaves neighbours instead of repeating; one
+    /// with the context-averaged effects repeats; both run the same goals.
+    #[test]
+    fn knowing_sequence_effects_avoids_weak_transitions() {
+        let base: Vec<Effect> = NominalModel::paper()
+            .iter()
+            .map(|n| Effect {
+                displacement_in_body: Vec2::from_angle(n.phi_rad) * 0.02,
+                rotation_rad: 0.0,
+            })
+            .collect();
+        let rows: Vec<Vec<Effect>> = std::iter::once(None)
+            .chain((0..5).map(Some))
+            .map(|prev: Option<usize>| {
+                (0..5)
+                    .map(|i| {
+                        let weak = prev == Some(i);
+                        Effect {
+                            displacement_in_body: base[i].displacement_in_body
+                                * if weak { 0.33 } else { 1.0 },
+                            rotation_rad: 0.0,
+                        }
+                    })
+                    .collect()
+            })
+            .collect();
+        let truth = SequenceEffects::new(rows).unwrap();
+        let run_seq = |planner: Box<dyn Planner>, start: Pose2, goal: Vec2| {
+            let cfg = PlannerConfig::default();
+            let mut nav = Navigator::new(planner, &cfg, floor());
+            let mut pose = start;
+            let mut prev = None;
+            for _ in 0..300 {
+                match nav.next(pose, goal) {
+                    Next::Execute(c) => {
+                        let after = truth.after(prev)[c.primitive].apply(&pose);
+                        nav.observe(c.primitive, pose, after);
+                        prev = Some(c.primitive);
+                        pose = after;
+                    }
+                    Next::Reached { .. } => return nav.executed(),
+                    Next::Stop(r) => panic!("stopped: {r}"),
+                }
+            }
+            panic!("never reached");
+        };
+        let (mut aware, mut averaged) = (0, 0);
+        for k in 0..12 {
+            let a = k as f64 * 0.55;
+            let start = Pose2::new(0.0, 0.0, a);
+            let goal = Vec2::from_angle(a * 1.7 + 0.3) * 0.15;
+            aware += run_seq(
+                Box::new(LookaheadPlanner::fixed_sequence("oracle", truth.clone(), 3)),
+                start,
+                goal,
+            );
+            averaged += run_seq(
+                Box::new(LookaheadPlanner::fixed("avg", truth.chained_means(), 3)),
+                start,
+                goal,
+            );
+        }
+        assert!(
+            (aware as f64) < 0.95 * averaged as f64,
+            "aware {aware} averaged {averaged}"
         );
     }
 
