@@ -72,3 +72,94 @@ fn a_short_bench_prints_the_issue_json() {
     }
     assert_eq!(report.planners["greedy"].success_rate, 1.0);
 }
+
+/// How much any planner can gain over Algorithm 1 with five primitives 72 deg
+/// apart, on a kinematic robot (no physics: each primitive a fixed mean effect
+/// plus Gaussian scatter) whose primitives differ by `spread` in length (relative
+/// std), `dir_deg` in direction and `rot_deg` in rotation: the oracle (lookahead
+/// over the true effects) against greedy (nominal model), mean primitives over
+/// the same 300 goals. Prints the ratios; the evidence for the bench's
+/// `oracle_over_greedy` near 1 (closed-loop greedy already zigzags between the two
+/// primitives that bracket the goal, which is what the geometry allows).
+/// `cargo test --release --test planning_bench -- --ignored --nocapture`
+#[test]
+#[ignore]
+fn planning_headroom_on_a_five_primitive_star() {
+    use brittlestar::geometry::{Pose2, Rect, Vec2};
+    use brittlestar::planner::{
+        Effect, GreedyPlanner, LookaheadPlanner, Navigator, Next, NominalModel, Planner,
+        PlannerConfig,
+    };
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+    fn gauss(r: &mut ChaCha8Rng) -> f64 {
+        let u1: f64 = r.random::<f64>().max(1e-12);
+        let u2: f64 = r.random();
+        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+    }
+    fn run(p: Box<dyn Planner>, truth: &[Effect], start: Pose2, goal: Vec2, seed: u64) -> usize {
+        let floor = Rect {
+            min: Vec2::new(-0.5, -0.3),
+            max: Vec2::new(0.5, 0.3),
+        };
+        let mut nav = Navigator::new(p, &PlannerConfig::default(), floor);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut pose = start;
+        for _ in 0..400 {
+            match nav.next(pose, goal) {
+                Next::Execute(c) => {
+                    let mut e = truth[c.primitive];
+                    e.displacement_in_body = e.displacement_in_body
+                        + Vec2::new(gauss(&mut rng), gauss(&mut rng)) * 0.004;
+                    let after = e.apply(&pose);
+                    nav.observe(c.primitive, pose, after);
+                    pose = after;
+                }
+                _ => break,
+            }
+        }
+        nav.executed()
+    }
+    for (spread, dir_deg, rot_deg) in [(0.1, 3.0, 2.0), (0.3, 10.0, 5.0), (0.5, 10.0, 5.0)] {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let (mut g, mut o) = (0usize, 0usize);
+        for _ in 0..300 {
+            let truth: Vec<Effect> = NominalModel::paper()
+                .iter()
+                .map(|n| Effect {
+                    displacement_in_body: Vec2::from_angle(
+                        n.phi_rad + (dir_deg * gauss(&mut rng)).to_radians(),
+                    ) * (0.017 * (1.0 + spread * gauss(&mut rng)).max(0.2)),
+                    rotation_rad: (rot_deg * gauss(&mut rng)).to_radians(),
+                })
+                .collect();
+            let start = Pose2::new(
+                -0.2 + 0.4 * rng.random::<f64>(),
+                -0.1 + 0.2 * rng.random::<f64>(),
+                6.28 * rng.random::<f64>(),
+            );
+            let goal = Vec2::from_angle(6.28 * rng.random::<f64>()) * 0.17;
+            let seed: u64 = rng.random();
+            g += run(
+                Box::new(GreedyPlanner::new(NominalModel::paper())),
+                &truth,
+                start,
+                goal,
+                seed,
+            );
+            o += run(
+                Box::new(LookaheadPlanner::fixed("oracle", truth.clone(), 3)),
+                &truth,
+                start,
+                goal,
+                seed,
+            );
+        }
+        let ratio = o as f64 / g as f64;
+        println!(
+            "length spread {spread}, direction {dir_deg} deg, rotation {rot_deg} deg: \
+             oracle {o} greedy {g} primitives, oracle/greedy {ratio:.3}"
+        );
+        assert!(ratio < 1.03, "the oracle lost to greedy: {ratio}");
+    }
+}
