@@ -136,9 +136,9 @@ fn planning_headroom_on_a_five_primitive_star() {
             let start = Pose2::new(
                 -0.2 + 0.4 * rng.random::<f64>(),
                 -0.1 + 0.2 * rng.random::<f64>(),
-                6.28 * rng.random::<f64>(),
+                std::f64::consts::TAU * rng.random::<f64>(),
             );
-            let goal = Vec2::from_angle(6.28 * rng.random::<f64>()) * 0.17;
+            let goal = Vec2::from_angle(std::f64::consts::TAU * rng.random::<f64>()) * 0.17;
             let seed: u64 = rng.random();
             g += run(
                 Box::new(GreedyPlanner::new(NominalModel::paper())),
