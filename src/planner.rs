@@ -183,6 +183,57 @@ pub struct PlannerConfig {
     pub learned_state_file: Option<std::path::PathBuf>,
     /// Prior and noise of the learned model.
     pub learned: LearnedPriors,
+    /// What the `learned` and `oracle` planners minimise: `primitives` (SMA
+    /// energy: every primitive costs the same charge of the pack, so fewer
+    /// primitives is a longer mission) or `time` (time to the goal).
+    pub objective: Objective,
+    /// The dwell (ms) the lookahead planners may insert before a primitive so the
+    /// springs of the last one cool and it moves as from rest; 0: never rest.
+    /// Greedy (Algorithm 1) never rests.
+    pub rest_ms: u32,
+    /// Time one primitive takes including the executor's cooling wait (s): what a
+    /// rest is weighed against under `objective = "time"`.
+    pub primitive_time_s: f64,
+}
+
+/// What the lookahead planners minimise.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Objective {
+    /// Primitives (energy). A rest costs no primitive, only a tie-break.
+    Primitives,
+    /// Time: a rest costs `rest_ms / primitive_time_s` primitives.
+    Time,
+}
+
+/// Tie-break cost (primitives) of a rest under the `primitives` objective: go now
+/// unless resting saves something.
+const REST_TIE_BREAK: f64 = 1e-3;
+
+impl PlannerConfig {
+    /// The rest option of the lookahead planners: the dwell and its cost in
+    /// primitives under the configured objective (`None`: resting is off).
+    pub fn rest_option(&self) -> Option<RestOption> {
+        if self.rest_ms == 0 {
+            return None;
+        }
+        let cost_primitives = match self.objective {
+            Objective::Primitives => REST_TIE_BREAK,
+            Objective::Time => self.rest_ms as f64 / 1000.0 / self.primitive_time_s,
+        };
+        Some(RestOption {
+            rest_ms: self.rest_ms,
+            cost_primitives,
+        })
+    }
+}
+
+/// A dwell the planner may insert before a primitive, and what it costs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RestOption {
+    pub rest_ms: u32,
+    /// The cost of one rest in primitive-equivalents.
+    pub cost_primitives: f64,
 }
 
 impl Default for PlannerConfig {
@@ -197,6 +248,9 @@ impl Default for PlannerConfig {
             lookahead_depth: 3,
             learned_state_file: None,
             learned: LearnedPriors::default(),
+            objective: Objective::Primitives,
+            rest_ms: 0,
+            primitive_time_s: 2.0,
         }
     }
 }
@@ -230,6 +284,18 @@ impl PlannerConfig {
             return Err((
                 "lookahead_depth",
                 "must be 1 to 5 (the search is exhaustive: 5^depth sequences)".into(),
+            ));
+        }
+        if self.rest_ms > 60_000 {
+            return Err((
+                "rest_ms",
+                "must be 0 (never rest) to 60000 ms (the springs cool in about 1.5 s)".into(),
+            ));
+        }
+        if !pos(self.primitive_time_s) {
+            return Err((
+                "primitive_time_s",
+                "must be a positive time in seconds".into(),
             ));
         }
         self.learned.check()
@@ -313,6 +379,9 @@ pub struct Choice {
     pub primitive: usize,
     /// Where the planner's model says the robot will be after it.
     pub predicted_robot_in_world: Pose2,
+    /// Dwell before starting it (ms) so the springs cool: 0 = go now. The caller
+    /// must honour it (the planner learns the primitive as "from rest").
+    pub rest_ms: u32,
 }
 
 /// One executed primitive, measured.
@@ -485,7 +554,10 @@ pub fn build(
         PlannerKind::Learned => {
             let model =
                 learned_start.unwrap_or_else(|| LearnedModel::new(nominal, &config.learned));
-            Box::new(LookaheadPlanner::learned(model, config.lookahead_depth))
+            Box::new(
+                LookaheadPlanner::learned(model, config.lookahead_depth)
+                    .with_rest(config.rest_option()),
+            )
         }
         PlannerKind::Oracle => {
             let effects = true_effects.ok_or_else(|| {
@@ -499,11 +571,10 @@ pub fn build(
                     nominal.len()
                 ));
             }
-            Box::new(LookaheadPlanner::fixed_sequence(
-                "oracle",
-                effects,
-                config.lookahead_depth,
-            ))
+            Box::new(
+                LookaheadPlanner::fixed_sequence("oracle", effects, config.lookahead_depth)
+                    .with_rest(config.rest_option()),
+            )
         }
     })
 }
@@ -529,6 +600,7 @@ mod tests {
             Some(Choice {
                 primitive: 0,
                 predicted_robot_in_world: ctx.robot_in_world,
+                rest_ms: 0,
             })
         }
         fn model(&self) -> Vec<Effect> {

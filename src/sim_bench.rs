@@ -107,7 +107,10 @@ pub struct EpisodeResult {
     pub episode: usize,
     pub success: bool,
     pub primitives: usize,
+    /// Wall time including cooling waits and the planner's rests.
     pub time_s: f64,
+    /// Primitives the planner rested before (dwell of `planner.rest_ms`).
+    pub rests: usize,
     /// True path length and straight start-goal distance.
     pub path_m: f64,
     pub straight_m: f64,
@@ -127,6 +130,8 @@ pub struct PlannerSummary {
     pub median_primitives: f64,
     pub p90_primitives: f64,
     pub median_time_s: f64,
+    /// Fraction of primitives the planner rested before.
+    pub rest_fraction: f64,
     pub path_efficiency: f64,
     pub mean_step_m: f64,
     pub monotonic_fraction: f64,
@@ -408,6 +413,7 @@ fn run_episode(
     let mut path_m = 0.0;
     let mut falls = 0usize;
     let mut refusals = 0u32;
+    let mut rests = 0usize;
     let (success, stop) = loop {
         match nav.next(measured, ep.goal) {
             Next::Reached { .. } => break (true, None),
@@ -433,6 +439,13 @@ fn run_episode(
                         choice.predicted_robot_in_world.position.distance(ep.goal),
                     "choice"
                 );
+                if choice.rest_ms > 0 {
+                    // The planner chose to let the springs cool first.
+                    let t = rig.sim.now_s();
+                    rig.sim.idle(u64::from(choice.rest_ms));
+                    time_s += rig.sim.now_s() - t;
+                    rests += 1;
+                }
                 let (outcome, dt) = rig.run(p);
                 refusals += outcome.refused.count();
                 time_s += dt;
@@ -455,6 +468,7 @@ fn run_episode(
             success,
             primitives: n,
             time_s,
+            rests,
             path_m,
             straight_m: ep.start.position.distance(ep.goal),
             monotonic_fraction: if n == 0 { 1.0 } else { falls as f64 / n as f64 },
@@ -492,6 +506,8 @@ fn summarise(results: &[EpisodeResult]) -> PlannerSummary {
         median_primitives: quantile(&prims, 0.5),
         p90_primitives: quantile(&prims, 0.9),
         median_time_s: median_of(ok.iter().map(|r| r.time_s).collect()),
+        rest_fraction: results.iter().map(|r| r.rests).sum::<usize>() as f64
+            / total_prims.max(1) as f64,
         path_efficiency: median_of(
             ok.iter()
                 .filter(|r| r.path_m > 0.0)
@@ -716,6 +732,42 @@ mod tests {
                 );
             }
             now += Duration::from_millis(p.duration_ms() as u64);
+        }
+    }
+}
+
+#[cfg(test)]
+mod rest_measurement {
+    use super::*;
+
+    /// How long the springs need to give back the "from rest" step: the step of
+    /// primitive 0 right after primitive 1 (with the executor's cooling wait),
+    /// after an extra dwell of 0 .. 5000 ms, against the step after a full settle.
+    /// Run: `cargo test --release --lib sim_bench::rest_measurement -- --ignored --nocapture`
+    #[test]
+    #[ignore]
+    fn step_length_against_dwell() {
+        let cfg = Config::load(std::path::Path::new("config/sim.toml")).unwrap();
+        let lib = PrimitiveLibrary::load(std::path::Path::new("config/primitives.toml")).unwrap();
+        for dwell in [0u64, 250, 500, 1000, 1500, 2000, 2500, 3000, 5000, 20_000] {
+            let mut total = 0.0;
+            let k = 5;
+            for s in 0..k {
+                let mut rig = Rig::new(&cfg, 100 + s).unwrap();
+                rig.sim.set_pose(Pose2::default());
+                for (a, b) in [(1usize, 0usize), (2, 1), (3, 2), (4, 3), (0, 4)] {
+                    rig.sim.set_pose(Pose2::default());
+                    rig.sim.settle(20_000);
+                    rig.run(&lib.primitives[a]);
+                    rig.sim.idle(dwell);
+                    let (o, _) = rig.run(&lib.primitives[b]);
+                    total += o.start.position.distance(o.end.position);
+                }
+            }
+            println!(
+                "dwell {dwell} ms: step {:.2} cm",
+                100.0 * total / (5 * k) as f64
+            );
         }
     }
 }

@@ -170,6 +170,8 @@ pub struct Pilot {
     port: String,
     started: Instant,
     tolerance_m: f64,
+    /// The planner chose to rest before this primitive: launch it then.
+    resting: Option<(planner::Choice, Instant)>,
 }
 
 /// The status document before anything is known.
@@ -273,6 +275,7 @@ impl Pilot {
             port,
             started: Instant::now(),
             tolerance_m: config.planner.tolerance_m,
+            resting: None,
         })
     }
 
@@ -816,8 +819,12 @@ impl Pilot {
             }
         }
         let Some(goal) = self.goal_point() else {
+            self.resting = None;
             return;
         };
+        if self.mission.state() != MissionState::Seeking {
+            self.resting = None;
+        }
         match self.mission.state() {
             MissionState::Reached => {
                 // A followed goal that moved away: seek again.
@@ -828,6 +835,22 @@ impl Pilot {
             }
             MissionState::Seeking => {}
             _ => return,
+        }
+        if let Some((choice, not_before)) = self.resting {
+            if Instant::now() >= not_before {
+                self.resting = None;
+                // The latency is from this frame: the rest was chosen, not waited on.
+                if let Ok(mut g) = self.decided_on.lock() {
+                    *g = Some((at, Instant::now()));
+                }
+                self.launch(
+                    choice.primitive,
+                    pose,
+                    choice.predicted_robot_in_world,
+                    false,
+                );
+            }
+            return;
         }
         if let Some(GoalSpec::Follow { .. }) = self.mission.goal() {
             self.parts.recorder.record(RecordEvent::Goal {
@@ -848,6 +871,11 @@ impl Pilot {
                 self.apply(fx).await;
             }
             Next::Execute(choice) => {
+                if choice.rest_ms > 0 {
+                    let rest = Duration::from_millis(u64::from(choice.rest_ms));
+                    self.resting = Some((choice, Instant::now() + rest));
+                    return;
+                }
                 if let Ok(mut g) = self.decided_on.lock() {
                     *g = Some((at, Instant::now()));
                 }

@@ -42,6 +42,8 @@ impl Planner for GreedyPlanner {
                     Choice {
                         primitive: i,
                         predicted_robot_in_world: predicted,
+                        // Algorithm 1 never rests.
+                        rest_ms: 0,
                     },
                 ));
             }

@@ -9,10 +9,18 @@
 //! sequence is executed; the planner replans after every primitive with the fresh
 //! pose. Ties go to the sequence that ends closer to the goal.
 //!
+//! With a [`RestOption`] every step has a second form: rest first (a dwell that
+//! lets the springs cool), then the primitive with its "from rest" effect. A rest
+//! costs what the objective says (`primitives`: nothing but a tie-break, since the
+//! SMA energy is per primitive; `time`: the dwell in primitive-equivalents), so the
+//! planner rests exactly where the model says it pays.
+//!
 //! The same search drives `learned` (means from [`LearnedModel`], updated after every
 //! primitive) and `oracle` (the true means, fixed). It must not read clocks or do I/O.
 
-use super::{Choice, Effect, LearnedModel, Observation, PlanContext, Planner, SequenceEffects};
+use super::{
+    Choice, Effect, LearnedModel, Observation, PlanContext, Planner, RestOption, SequenceEffects,
+};
 use crate::geometry::{Pose2, Vec2};
 
 enum Model {
@@ -27,6 +35,10 @@ pub struct LookaheadPlanner {
     depth: usize,
     /// The primitive executed last (`None`: the robot has rested since).
     last: Option<usize>,
+    /// The rest the planner may insert (`None`: never).
+    rest: Option<RestOption>,
+    /// The last choice rested: the primitive observed next ran from rest.
+    rest_chosen: bool,
 }
 
 /// Penalty (in primitives) for a sequence that cannot be continued inside the tank.
@@ -40,6 +52,8 @@ impl LookaheadPlanner {
             model: Model::Learned(Box::new(model)),
             depth: depth.max(1),
             last: None,
+            rest: None,
+            rest_chosen: false,
         }
     }
 
@@ -56,7 +70,15 @@ impl LookaheadPlanner {
             model: Model::Fixed(effects),
             depth: depth.max(1),
             last: None,
+            rest: None,
+            rest_chosen: false,
         }
+    }
+
+    /// Lets the planner rest before a primitive (`None`: never).
+    pub fn with_rest(mut self, rest: Option<RestOption>) -> Self {
+        self.rest = rest;
+        self
     }
 
     fn effects(&self) -> SequenceEffects {
@@ -110,9 +132,12 @@ pub fn steps_to_cover(remaining: Vec2, steps: &[Vec2]) -> f64 {
 struct Search<'a> {
     ctx: &'a PlanContext,
     effects: &'a SequenceEffects,
-    /// Expected progress towards a far goal per primitive (m), for the leaves.
+    /// Expected progress towards a far goal per primitive-equivalent of cost
+    /// (m), for the leaves.
     progress_per_step_m: f64,
     depth: usize,
+    /// Cost of a rest (primitives); `None`: resting is off.
+    rest_cost: Option<f64>,
 }
 
 impl Search<'_> {
@@ -127,29 +152,56 @@ impl Search<'_> {
         (d - self.ctx.tolerance_m).max(0.0) / self.progress_per_step_m
     }
 
+    /// The steps from `pose` after `prev`: go now (the effect after `prev`) and,
+    /// with resting on and warm springs, rest first (the effect from rest).
+    fn options(&self, prev: Option<usize>) -> impl Iterator<Item = (bool, usize, &Effect)> + '_ {
+        let now = self
+            .effects
+            .after(prev)
+            .iter()
+            .enumerate()
+            .map(|(i, e)| (false, i, e));
+        let rest = self
+            .rest_cost
+            .filter(|_| prev.is_some())
+            .into_iter()
+            .flat_map(|_| self.effects.after(None).iter().enumerate())
+            .map(|(i, e)| (true, i, e));
+        now.chain(rest)
+    }
+
     /// Best (cost, final distance) below `pose`, reached by `prev` after `taken`
-    /// primitives: the primitives to the tolerance if the sequence gets there,
-    /// else the primitives taken plus the leaf estimate.
-    fn best(&self, pose: &Pose2, prev: Option<usize>, taken: usize) -> (f64, f64) {
+    /// primitives at cost `cost`: the cost to the tolerance if the sequence gets
+    /// there, else the cost so far plus the leaf estimate.
+    fn best(&self, pose: &Pose2, prev: Option<usize>, taken: usize, cost: f64) -> (f64, f64) {
         let dist = pose.position.distance(self.ctx.goal_in_world);
         if taken > 0 && dist <= self.ctx.tolerance_m {
-            return (taken as f64, dist);
+            return (cost, dist);
         }
         if taken == self.depth {
-            return (taken as f64 + self.leaf_cost(pose), dist);
+            return (cost + self.leaf_cost(pose), dist);
         }
         let mut best: Option<(f64, f64)> = None;
-        for (i, e) in self.effects.after(prev).iter().enumerate() {
+        for (rest, i, e) in self.options(prev) {
             let next = e.apply(pose);
             if !self.ctx.admissible(pose.position, next.position) {
                 continue;
             }
-            let c = self.best(&next, Some(i), taken + 1);
+            let c = self.best(&next, Some(i), taken + 1, cost + self.step_cost(rest));
             if best.is_none_or(|b| better(c, b)) {
                 best = Some(c);
             }
         }
-        best.unwrap_or((taken as f64 + DEAD_END_PENALTY + self.leaf_cost(pose), dist))
+        best.unwrap_or((cost + DEAD_END_PENALTY + self.leaf_cost(pose), dist))
+    }
+
+    /// One primitive, plus a rest before it if `rest`.
+    fn step_cost(&self, rest: bool) -> f64 {
+        1.0 + if rest {
+            self.rest_cost.unwrap_or(0.0)
+        } else {
+            0.0
+        }
     }
 }
 
@@ -187,37 +239,54 @@ impl Planner for LookaheadPlanner {
 
     fn choose(&mut self, ctx: &PlanContext) -> Option<Choice> {
         let effects = self.effects();
+        let rest_cost = self.rest.map(|r| r.cost_primitives);
+        // Leaves: the better of chaining and resting before every primitive, per
+        // unit of cost.
+        let chained = progress_per_step(&effects.chained_means());
+        let rested = rest_cost.map_or(0.0, |c| progress_per_step(effects.after(None)) / (1.0 + c));
         let search = Search {
             ctx,
-            progress_per_step_m: progress_per_step(&effects.chained_means()),
+            progress_per_step_m: chained.max(rested),
             effects: &effects,
             depth: self.depth,
+            rest_cost,
         };
         let x = ctx.robot_in_world;
         let mut best: Option<((f64, f64), Choice)> = None;
-        for (i, e) in effects.after(self.last).iter().enumerate() {
+        for (rest, i, e) in search.options(self.last) {
             let next = e.apply(&x);
             if !ctx.admissible(x.position, next.position) {
                 continue;
             }
-            let c = search.best(&next, Some(i), 1);
+            let c = search.best(&next, Some(i), 1, search.step_cost(rest));
             if best.as_ref().is_none_or(|(b, _)| better(c, *b)) {
                 best = Some((
                     c,
                     Choice {
                         primitive: i,
                         predicted_robot_in_world: next,
+                        rest_ms: match (rest, self.rest) {
+                            (true, Some(r)) => r.rest_ms,
+                            _ => 0,
+                        },
                     },
                 ));
             }
         }
+        self.rest_chosen = best.as_ref().is_some_and(|(_, c)| c.rest_ms > 0);
         best.map(|(_, c)| c)
     }
 
     fn observe(&mut self, obs: &Observation) {
+        // A rested primitive ran from rest: that is the context it teaches.
+        let prev = if std::mem::take(&mut self.rest_chosen) {
+            None
+        } else {
+            self.last
+        };
         if let Model::Learned(m) = &mut self.model {
             let measured = Effect::between(&obs.before, &obs.after);
-            if !m.observe_after(self.last, obs.primitive, &measured) {
+            if !m.observe_after(prev, obs.primitive, &measured) {
                 tracing::debug!(
                     primitive = obs.primitive,
                     "measured effect ignored as an outlier"
@@ -229,6 +298,7 @@ impl Planner for LookaheadPlanner {
 
     fn rested(&mut self) {
         self.last = None;
+        self.rest_chosen = false;
     }
 
     fn learned_model(&self) -> Option<&LearnedModel> {
@@ -479,5 +549,114 @@ mod tests {
             }
         }
         assert!(reached);
+    }
+
+    /// A synthetic robot like the simulated one: 2.25 cm from rest, 1.65 cm
+    /// chained. Runs a planner; a rest before a primitive gives the from-rest row.
+    fn run_warm(planner: Box<dyn Planner>, cfg: &PlannerConfig, goal: Vec2) -> (usize, usize) {
+        let row = |r: f64| -> Vec<Effect> {
+            NominalModel::paper()
+                .iter()
+                .map(|n| Effect {
+                    displacement_in_body: Vec2::from_angle(n.phi_rad) * r,
+                    rotation_rad: 0.0,
+                })
+                .collect()
+        };
+        let truth = SequenceEffects::new(
+            std::iter::once(row(0.0225))
+                .chain((0..5).map(|_| row(0.0165)))
+                .collect(),
+        )
+        .unwrap();
+        let mut nav = Navigator::new(planner, cfg, floor());
+        let mut pose = Pose2::new(-0.2, -0.1, 0.4);
+        let (mut prev, mut rests) = (None, 0);
+        for _ in 0..200 {
+            match nav.next(pose, goal) {
+                Next::Execute(c) => {
+                    if c.rest_ms > 0 {
+                        prev = None;
+                        rests += 1;
+                    }
+                    let after = truth.after(prev)[c.primitive].apply(&pose);
+                    nav.observe(c.primitive, pose, after);
+                    prev = Some(c.primitive);
+                    pose = after;
+                }
+                Next::Reached { .. } => return (nav.executed(), rests),
+                Next::Stop(r) => panic!("stopped: {r}"),
+            }
+        }
+        panic!("never reached");
+    }
+
+    fn learned_with(cfg: &PlannerConfig) -> Box<dyn Planner> {
+        crate::planner::build(
+            crate::planner::PlannerKind::Learned,
+            &NominalModel::paper(),
+            cfg,
+            None,
+            None,
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn resting_saves_primitives_when_energy_is_the_objective() {
+        let goal = Vec2::new(0.25, 0.12);
+        let go = PlannerConfig::default();
+        assert_eq!(go.rest_ms, 0);
+        let rest = PlannerConfig {
+            rest_ms: 1500,
+            ..PlannerConfig::default()
+        };
+        // Learned from the prior and its own measurements only.
+        let (n_go, r_go) = run_warm(learned_with(&go), &go, goal);
+        let (n_rest, r_rest) = run_warm(learned_with(&rest), &rest, goal);
+        assert_eq!(r_go, 0);
+        assert!(r_rest > n_rest / 2, "rested {r_rest} of {n_rest}");
+        assert!(
+            (n_rest as f64) < 0.85 * n_go as f64,
+            "rest {n_rest} go {n_go}"
+        );
+    }
+
+    #[test]
+    fn resting_is_refused_when_it_does_not_pay_in_time() {
+        // 1.5 s rest for 2.25 instead of 1.65 cm, against 2.55 s per primitive:
+        // 4.05 s per 2.25 cm is slower than 2.55 s per 1.65 cm.
+        let cfg = PlannerConfig {
+            rest_ms: 1500,
+            objective: crate::planner::Objective::Time,
+            primitive_time_s: 2.55,
+            ..PlannerConfig::default()
+        };
+        let (n, rests) = run_warm(learned_with(&cfg), &cfg, Vec2::new(0.25, 0.12));
+        // At most once, at the end, where one longer rested step saves a whole
+        // primitive (4.05 s instead of 2 x 2.55 s): that is time well spent.
+        assert!(rests <= 1, "rested {rests} of {n} primitives");
+        // A cheap rest (fast primitives are the slow part) pays in time too.
+        let cheap = PlannerConfig {
+            rest_ms: 200,
+            primitive_time_s: 10.0,
+            ..cfg
+        };
+        let (n, rests) = run_warm(learned_with(&cheap), &cheap, Vec2::new(0.25, 0.12));
+        assert!(rests > n / 2, "rested {rests} of {n}");
+    }
+
+    #[test]
+    fn greedy_never_rests() {
+        let cfg = PlannerConfig {
+            rest_ms: 1500,
+            ..PlannerConfig::default()
+        };
+        let (_, rests) = run_warm(
+            Box::new(super::super::GreedyPlanner::new(NominalModel::paper())),
+            &cfg,
+            Vec2::new(0.25, 0.12),
+        );
+        assert_eq!(rests, 0);
     }
 }
