@@ -43,9 +43,19 @@ fn bad_config_exits_2_with_file_line_and_key() {
     );
 }
 
+/// A daemon process; killed when dropped, so a failing test leaves none behind.
 struct Child {
     child: std::process::Child,
     addr: String,
+    /// Its stderr, when collected (`start_logged`).
+    log: std::sync::Arc<std::sync::Mutex<String>>,
+}
+
+impl Drop for Child {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
 }
 
 fn start() -> Child {
@@ -67,7 +77,11 @@ fn start_with(config: &std::path::Path) -> Child {
     let first = lines.next().unwrap().unwrap();
     let addr = first.rsplit("http://").next().unwrap().trim().to_string();
     std::thread::spawn(move || for _ in lines {});
-    Child { child, addr }
+    Child {
+        child,
+        addr,
+        log: Default::default(),
+    }
 }
 
 fn get(addr: &str, method: &str, path: &str, body: &str) -> String {
@@ -403,17 +417,10 @@ fn after_sigkill_the_simulated_robots_own_watchdog_turns_everything_off() {
 }
 
 /// A daemon whose stderr is collected (a long test must not fill the pipe).
-struct LoggedChild {
-    child: std::process::Child,
-    addr: String,
-    log: std::sync::Arc<std::sync::Mutex<String>>,
-}
-
-fn start_logged(config: &std::path::Path) -> LoggedChild {
+fn start_logged(config: &std::path::Path) -> Child {
     let mut c = start_with(config);
     let stderr = c.child.stderr.take().unwrap();
-    let log = std::sync::Arc::new(std::sync::Mutex::new(String::new()));
-    let sink = log.clone();
+    let sink = c.log.clone();
     std::thread::spawn(move || {
         for line in BufReader::new(stderr).lines().map_while(Result::ok) {
             let mut l = sink.lock().unwrap();
@@ -421,11 +428,7 @@ fn start_logged(config: &std::path::Path) -> LoggedChild {
             l.push('\n');
         }
     });
-    LoggedChild {
-        child: c.child,
-        addr: c.addr,
-        log,
-    }
+    c
 }
 
 fn signal(child: &std::process::Child, sig: &str) {
