@@ -840,15 +840,7 @@ impl Pilot {
             if Instant::now() >= not_before {
                 self.resting = None;
                 // The latency is from this frame: the rest was chosen, not waited on.
-                if let Ok(mut g) = self.decided_on.lock() {
-                    *g = Some((at, Instant::now()));
-                }
-                self.launch(
-                    choice.primitive,
-                    pose,
-                    choice.predicted_robot_in_world,
-                    false,
-                );
+                self.launch_planned(&choice, pose, at);
             }
             return;
         }
@@ -876,17 +868,23 @@ impl Pilot {
                     self.resting = Some((choice, Instant::now() + rest));
                     return;
                 }
-                if let Ok(mut g) = self.decided_on.lock() {
-                    *g = Some((at, Instant::now()));
-                }
-                self.launch(
-                    choice.primitive,
-                    pose,
-                    choice.predicted_robot_in_world,
-                    false,
-                );
+                self.launch_planned(&choice, pose, at);
             }
         }
+    }
+
+    /// Launches the planner's choice from `pose`, measured on the frame captured
+    /// at `captured` (the start of the frame-to-mask latency).
+    fn launch_planned(&mut self, choice: &planner::Choice, pose: Pose2, captured: Instant) {
+        if let Ok(mut g) = self.decided_on.lock() {
+            *g = Some((captured, Instant::now()));
+        }
+        self.launch(
+            choice.primitive,
+            pose,
+            choice.predicted_robot_in_world,
+            false,
+        );
     }
 
     fn tolerance(&self) -> f64 {
