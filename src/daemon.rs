@@ -271,22 +271,26 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
     });
     watch_task(&tracker, "http", http_task, failed_tx.clone());
 
-    // Threads (vision, recorder, simulator) are joined at the end.
+    // Threads (vision, recorder, simulator) are joined at the end; the simulated
+    // robot last, once the link has stopped (after the final all-off reached it:
+    // when the mission actor panicked, nothing else holds the shutdown back).
     let cancel2 = cancel.clone();
+    let link_done = link_cancel.clone();
     let failed2 = failed_tx.clone();
     tracker.spawn(async move {
         cancel2.cancelled().await;
         let joined = tokio::task::spawn_blocking(move || {
             let v = vision_join.join();
             let _ = recorder_thread.join();
-            if let Some(dev) = sim_device {
-                dev.shutdown();
-            }
             v
         })
         .await;
         if matches!(joined, Ok(Err(_)) | Err(_)) {
             let _ = failed2.send(Some("the vision thread panicked".into()));
+        }
+        link_done.cancelled().await;
+        if let Some(dev) = sim_device {
+            let _ = tokio::task::spawn_blocking(move || dev.shutdown()).await;
         }
     });
 
