@@ -86,9 +86,13 @@ fn clear_path(path: &Path, want_socket: bool) -> Result<(), StandaloneError> {
     }
 }
 
-/// The robot's state as one `robot` event line, and the part that decides
-/// whether it changed.
-fn robot_event(s: &Status) -> (impl PartialEq, serde_json::Value) {
+/// What decides whether the robot's state changed (polled every 5 ms).
+fn robot_key(s: &Status) -> (u32, u32, bool, bool) {
+    (s.on.bits(), s.tripped.bits(), s.session, s.host_silent)
+}
+
+/// The robot's state as one `robot` event line (built only when it changed).
+fn robot_event(s: &Status) -> serde_json::Value {
     let reasons: serde_json::Map<String, serde_json::Value> = s
         .trip_reasons
         .iter()
@@ -96,8 +100,7 @@ fn robot_event(s: &Status) -> (impl PartialEq, serde_json::Value) {
         .filter(|(i, _)| s.tripped.contains(*i))
         .filter_map(|(i, r)| r.map(|r| (i.to_string(), json!(format!("{r:?}")))))
         .collect();
-    let key = (s.on.bits(), s.tripped.bits(), s.session, s.host_silent);
-    let v = json!({
+    json!({
         "event": "robot",
         "t_ms": s.uptime_ms,
         "on_mask": s.on.bits(),
@@ -107,8 +110,7 @@ fn robot_event(s: &Status) -> (impl PartialEq, serde_json::Value) {
         "trip_reasons": reasons,
         "rx_frames": s.counters.rx_frames,
         "rx_errors": s.counters.rx_errors,
-    });
-    (key, v)
+    })
 }
 
 fn emit(out: &mut impl Write, v: &serde_json::Value) {
@@ -158,9 +160,10 @@ pub fn run(
     tracing::info!(pty = %pty.display(), "simulated robot running");
     let mut last = None;
     while !stop.load(Ordering::SeqCst) {
-        let (key, v) = robot_event(&device.robot_status());
-        if last.as_ref() != Some(&key) {
-            emit(&mut out, &v);
+        let status = device.robot_status();
+        let key = robot_key(&status);
+        if last != Some(key) {
+            emit(&mut out, &robot_event(&status));
             last = Some(key);
         }
         std::thread::sleep(Duration::from_millis(5));
