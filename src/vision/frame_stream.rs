@@ -133,8 +133,9 @@ fn write_image(
     Ok(())
 }
 
-/// Reads one record (blocking). `Ok(None)`: the server closed between records.
-pub fn read_frame(input: &mut impl Read) -> Result<Option<(FrameHeader, Vec<u8>)>, CaptureError> {
+/// Reads one record (blocking), the pixels straight into a BGR `Mat` (one copy
+/// per frame). `Ok(None)`: the server closed between records.
+pub fn read_frame(input: &mut impl Read) -> Result<Option<(FrameHeader, Mat)>, CaptureError> {
     let mut h = [0u8; HEADER_LEN];
     match read_full(input, &mut h) {
         Ok(true) => {}
@@ -142,11 +143,20 @@ pub fn read_frame(input: &mut impl Read) -> Result<Option<(FrameHeader, Vec<u8>)
         Err(e) => return Err(CaptureError::Read(e.to_string())),
     }
     let header = FrameHeader::decode(&h).map_err(|e| CaptureError::Read(e.to_string()))?;
-    let mut pixels = vec![0u8; header.pixel_bytes()];
+    let cv = |e: opencv::Error| CaptureError::Read(e.to_string());
+    let mut image = Mat::new_rows_cols_with_default(
+        header.height as i32,
+        header.width as i32,
+        CV_8UC3,
+        opencv::core::Scalar::all(0.0),
+    )
+    .map_err(cv)?;
+    let pixels = image.data_bytes_mut().map_err(cv)?;
+    debug_assert_eq!(pixels.len(), header.pixel_bytes());
     input
-        .read_exact(&mut pixels)
+        .read_exact(pixels)
         .map_err(|e| CaptureError::Read(format!("frame {} cut short: {e}", header.seq)))?;
-    Ok(Some((header, pixels)))
+    Ok(Some((header, image)))
 }
 
 /// `read_exact`, except that EOF before the first byte is `Ok(false)`.
@@ -162,16 +172,6 @@ fn read_full(input: &mut impl Read, buf: &mut [u8]) -> io::Result<bool> {
         }
     }
     Ok(true)
-}
-
-fn to_mat(header: &FrameHeader, pixels: &[u8]) -> Result<Mat, CaptureError> {
-    let flat = Mat::from_slice(pixels).map_err(|e| CaptureError::Read(e.to_string()))?;
-    let shaped = flat
-        .reshape(3, header.height as i32)
-        .map_err(|e| CaptureError::Read(e.to_string()))?;
-    shaped
-        .try_clone()
-        .map_err(|e| CaptureError::Read(e.to_string()))
 }
 
 /// The daemon's end: a camera at a Unix socket.
@@ -228,9 +228,8 @@ impl FrameSource for FrameStreamSource {
             return Err(self.disconnected("no stream"));
         };
         match read_frame(stream) {
-            Ok(Some((header, pixels))) => {
+            Ok(Some((header, image))) => {
                 self.backoff.reset();
-                let image = to_mat(&header, &pixels)?;
                 let frame = Frame {
                     image,
                     seq: self.seq,
@@ -272,10 +271,9 @@ mod tests {
         let mut buf = Vec::new();
         write_frame(&mut buf, &f).unwrap();
         assert_eq!(buf.len(), HEADER_LEN + 7 * 5 * 3);
-        let (h, px) = read_frame(&mut buf.as_slice()).unwrap().unwrap();
+        let (h, m) = read_frame(&mut buf.as_slice()).unwrap().unwrap();
         assert_eq!((h.width, h.height, h.seq), (7, 5, 3));
         assert_eq!(h.timestamp_us, 100_000);
-        let m = to_mat(&h, &px).unwrap();
         assert_eq!(
             m.at_2d::<Vec3b>(4, 6).unwrap(),
             f.image.at_2d::<Vec3b>(4, 6).unwrap()
@@ -295,8 +293,8 @@ mod tests {
         assert!(!view.is_continuous());
         let mut buf = Vec::new();
         write_image(&mut buf, &view, 0, 0.0).unwrap();
-        let (h, px) = read_frame(&mut buf.as_slice()).unwrap().unwrap();
-        assert_eq!(px, roi.data_bytes().unwrap());
+        let (h, m) = read_frame(&mut buf.as_slice()).unwrap().unwrap();
+        assert_eq!(m.data_bytes().unwrap(), roi.data_bytes().unwrap());
         assert_eq!((h.width, h.height), (4, 3));
     }
 
