@@ -8,7 +8,6 @@
 //! robot commanded all-off and the recorder closed); it must not contain the logic
 //! of any actor.
 
-pub mod mission;
 mod pilot;
 mod vision_thread;
 
@@ -25,11 +24,11 @@ use tokio_util::task::TaskTracker;
 use tracing::{error, info, warn};
 
 use crate::config::Config;
+use crate::control::ControlHandle;
 use crate::http::metrics::Metrics;
 use crate::http::{self, AppState, StatusSnapshot};
 use crate::link::{self, SerialConnector};
 use crate::safety::{SafetyHandle, SafetySupervisor};
-use mission::ControlHandle;
 
 /// The link port value that starts the simulated robot in-process behind a pty.
 pub const SIM_PORT: &str = "sim";

@@ -28,7 +28,7 @@ use tokio::net::TcpListener;
 use tokio::sync::watch;
 use utoipa::OpenApi;
 
-use crate::daemon::mission::{ControlError, ControlHandle, FollowTarget, GoalSpec, PrimitiveInfo};
+use crate::control::{ControlError, ControlHandle, FollowTarget, GoalSpec, PrimitiveInfo};
 use crate::geometry::{Rect, Vec2};
 use api::{Ack, ErrorBody, Health, Status};
 use metrics::{Gauges, Metrics};
@@ -389,8 +389,8 @@ async fn get_metrics(State(s): State<AppState>) -> Response {
         .into_response()
 }
 
-fn state_str(s: crate::daemon::mission::MissionState) -> &'static str {
-    use crate::daemon::mission::MissionState as M;
+fn state_str(s: crate::control::MissionState) -> &'static str {
+    use crate::control::MissionState as M;
     match s {
         M::Idle => "idle",
         M::Seeking => "seeking",

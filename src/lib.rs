@@ -19,6 +19,7 @@
 
 pub mod characterize;
 pub mod config;
+pub mod control;
 pub mod daemon;
 pub mod geometry;
 pub mod http;

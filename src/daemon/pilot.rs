@@ -23,11 +23,11 @@ use tokio::sync::{mpsc, watch};
 use tokio_util::sync::CancellationToken;
 use tracing::{info, warn};
 
-use super::mission::{
-    ControlCmd, ControlError, GoalSpec, HoldReason, Mission, MissionState, PrimitiveInfo,
-};
 use super::vision_thread::VisionSample;
 use crate::config::Config;
+use crate::control::{
+    ControlCmd, ControlError, GoalSpec, HoldReason, Mission, MissionState, PrimitiveInfo,
+};
 use crate::geometry::{Pose2, Vec2};
 use crate::http::api::{
     CalibrationView, CameraView, LinkView, PoseView, PrimitiveRun, SafetyView, Status, TankView,
@@ -439,7 +439,7 @@ impl Pilot {
     }
 
     /// Applies a transition's effects.
-    async fn apply(&mut self, fx: super::mission::Effects) {
+    async fn apply(&mut self, fx: crate::control::Effects) {
         if let Some(end) = fx.run_ended {
             self.parts.recorder.record(RecordEvent::RunEnd {
                 reason: format!("{end:?}").to_lowercase(),
@@ -515,7 +515,7 @@ impl Pilot {
                 if self.flight.is_some() {
                     self.apply(fx).await;
                 } else {
-                    self.apply(super::mission::Effects {
+                    self.apply(crate::control::Effects {
                         all_off: false,
                         ..fx
                     })

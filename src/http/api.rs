@@ -5,7 +5,7 @@
 use serde::Serialize;
 use utoipa::ToSchema;
 
-use crate::daemon::mission::{GoalSpec, MissionState};
+use crate::control::{GoalSpec, MissionState};
 
 /// `GET /status`.
 #[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
@@ -148,6 +148,6 @@ pub enum GoalRequest {
     Point { x_m: f64, y_m: f64 },
     /// `{"follow": "goal_marker"}`.
     Follow {
-        follow: crate::daemon::mission::FollowTarget,
+        follow: crate::control::FollowTarget,
     },
 }
