@@ -29,6 +29,21 @@ pub enum MissionState {
     Fault,
 }
 
+impl MissionState {
+    /// The state's name: the `state` string of `GET /status`, the metrics' `state`
+    /// label and the recorder's pose records.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            MissionState::Idle => "idle",
+            MissionState::Seeking => "seeking",
+            MissionState::Reached => "reached",
+            MissionState::Paused => "paused",
+            MissionState::Estop => "estop",
+            MissionState::Fault => "fault",
+        }
+    }
+}
+
 /// What to follow.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
@@ -505,6 +520,22 @@ mod tests {
         assert_eq!(m.state(), MissionState::Reached);
         m.mark_unreached();
         assert_eq!(m.state(), MissionState::Seeking);
+    }
+
+    #[test]
+    fn state_names_are_the_status_documents_strings() {
+        use MissionState as S;
+        for s in [
+            S::Idle,
+            S::Seeking,
+            S::Reached,
+            S::Paused,
+            S::Estop,
+            S::Fault,
+        ] {
+            let json = serde_json::to_value(s).unwrap();
+            assert_eq!(json.as_str(), Some(s.as_str()), "{s:?}");
+        }
     }
 
     #[test]

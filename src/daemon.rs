@@ -26,9 +26,10 @@ use tracing::{error, info, warn};
 use crate::config::Config;
 use crate::control::ControlHandle;
 use crate::http::metrics::Metrics;
-use crate::http::{self, AppState, StatusSnapshot};
+use crate::http::{self, AppState};
 use crate::link::{self, SerialConnector};
 use crate::safety::{SafetyHandle, SafetySupervisor};
+use crate::status::StatusSnapshot;
 
 /// The link port value that starts the simulated robot in-process behind a pty.
 pub const SIM_PORT: &str = "sim";

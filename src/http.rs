@@ -30,7 +30,8 @@ use utoipa::OpenApi;
 
 use crate::control::{ControlError, ControlHandle, FollowTarget, GoalSpec, PrimitiveInfo};
 use crate::geometry::{Rect, Vec2};
-use api::{Ack, ErrorBody, Health, Status};
+use crate::status::{Status, StatusSnapshot};
+use api::{Ack, ErrorBody, Health};
 use metrics::{Gauges, Metrics};
 
 /// Environment variable that supplies (and overrides) the bearer token.
@@ -96,38 +97,6 @@ pub fn check_bind(addr: SocketAddr, token: Option<&str>) -> Result<(), HttpError
 pub struct JpegFrame {
     pub bytes: Bytes,
     pub seq: u64,
-}
-
-/// What the mission actor publishes for `GET /status`, `/readyz` and `/metrics`.
-#[derive(Debug, Clone)]
-pub struct StatusSnapshot {
-    /// The status document; `pose.age_ms` and `camera.frame_age_ms` are filled from
-    /// the instants below at response time.
-    pub status: Status,
-    pub pose_at: Option<Instant>,
-    pub frame_at: Option<Instant>,
-    /// Decoder drops by kind, for the metrics.
-    pub decode_errors: Vec<(&'static str, u64)>,
-    /// What readiness still waits for (empty: ready).
-    pub waiting_for: Vec<String>,
-}
-
-impl StatusSnapshot {
-    /// The document as served now.
-    pub fn at(&self, now: Instant) -> Status {
-        let mut s = self.status.clone();
-        if let (Some(p), Some(at)) = (s.pose.as_mut(), self.pose_at) {
-            p.age_ms = ms_since(now, at);
-        }
-        if let Some(at) = self.frame_at {
-            s.camera.frame_age_ms = Some(ms_since(now, at));
-        }
-        s
-    }
-}
-
-fn ms_since(now: Instant, then: Instant) -> u64 {
-    u64::try_from(now.saturating_duration_since(then).as_millis()).unwrap_or(u64::MAX)
 }
 
 /// Everything the handlers need; cheap to clone.
@@ -377,7 +346,7 @@ async fn get_metrics(State(s): State<AppState>) -> Response {
         pose_age_s: snap
             .pose_at
             .map(|at| Instant::now().saturating_duration_since(at).as_secs_f64()),
-        state: state_str(st.state),
+        state: st.state.as_str(),
     };
     (
         [(
@@ -387,18 +356,6 @@ async fn get_metrics(State(s): State<AppState>) -> Response {
         s.metrics.render(&g),
     )
         .into_response()
-}
-
-fn state_str(s: crate::control::MissionState) -> &'static str {
-    use crate::control::MissionState as M;
-    match s {
-        M::Idle => "idle",
-        M::Seeking => "seeking",
-        M::Reached => "reached",
-        M::Paused => "paused",
-        M::Estop => "estop",
-        M::Fault => "fault",
-    }
 }
 
 /// Liveness: the HTTP server answers.

@@ -3,6 +3,8 @@
 //!
 //! Map of the crate (see ARCHITECTURE.md for the actors and their channels):
 //! - [`config`]: the TOML schema, defaults and validation, with file/line/key errors.
+//! - [`control`]: the mission's commands, handle, goal and state (and its rules).
+//! - [`status`]: the status document the daemon publishes and HTTP serves.
 //! - [`geometry`]: points and poses, frames named in identifiers.
 //! - [`vision`]: capture sources, the HSV marker tracker, floor homography, pose.
 //! - [`primitives`]: the motion-primitive library and the executor that plays it.
@@ -32,6 +34,7 @@ pub mod safety;
 pub mod sim;
 pub mod sim_bench;
 pub mod stats;
+pub mod status;
 pub mod track;
 pub mod vision;
 pub mod web;

@@ -615,14 +615,14 @@ async fn page_against_sim_daemon() {
 }
 
 /// The one-line mount the daemon's router needs type-checks against its real types
-/// (`http::AppState`, `http::StatusSnapshot`). Not called: compiling is the test.
+/// (`http::AppState`, `status::StatusSnapshot`). Not called: compiling is the test.
 #[allow(dead_code)]
 fn mounts_on_the_daemon_router(
-    status: watch::Receiver<brittlestar::http::StatusSnapshot>,
+    status: watch::Receiver<brittlestar::status::StatusSnapshot>,
 ) -> Router<brittlestar::http::AppState> {
     web::routes().merge(web::events_route_map(
         status,
-        |s: &brittlestar::http::StatusSnapshot| {
+        |s: &brittlestar::status::StatusSnapshot| {
             serde_json::to_value(s.at(std::time::Instant::now())).unwrap_or(Value::Null)
         },
     ))

@@ -29,11 +29,7 @@ use crate::control::{
     ControlCmd, ControlError, GoalSpec, HoldReason, Mission, MissionState, PrimitiveInfo,
 };
 use crate::geometry::{Pose2, Vec2};
-use crate::http::api::{
-    CalibrationView, CameraView, LinkView, PoseView, PrimitiveRun, SafetyView, Status, TankView,
-};
 use crate::http::metrics::Metrics;
-use crate::http::StatusSnapshot;
 use crate::link::{LinkEvent, LinkHandle, LinkState, LinkStatus};
 use crate::planner::{self, LearnedModel, Navigator, Next, NominalModel, PlannerKind};
 use crate::primitives::executor::{
@@ -43,6 +39,10 @@ use crate::primitives::validate::{PrimitiveStore, ReloadError, RunGuard};
 use crate::primitives::{Primitive, PrimitiveLibrary};
 use crate::recorder::{RecordEvent, RecorderHandle};
 use crate::safety::SafetyHandle;
+use crate::status::{
+    CalibrationView, CameraView, LinkView, PoseView, PrimitiveRun, SafetyView, Status,
+    StatusSnapshot, TankView,
+};
 
 /// Everything the pilot is connected to.
 pub struct Parts {
@@ -395,7 +395,7 @@ impl Pilot {
                     theta_deg: pose.theta_deg(),
                     quality: q,
                     goal_m: goal.map(|g| [g.x, g.y]),
-                    state: state_str(self.mission.state()),
+                    state: self.mission.state().as_str(),
                 });
             }
         }
@@ -982,17 +982,6 @@ impl Pilot {
             decode_errors: link.counters.decode.by_kind(),
             waiting_for,
         });
-    }
-}
-
-fn state_str(s: MissionState) -> &'static str {
-    match s {
-        MissionState::Idle => "idle",
-        MissionState::Seeking => "seeking",
-        MissionState::Reached => "reached",
-        MissionState::Paused => "paused",
-        MissionState::Estop => "estop",
-        MissionState::Fault => "fault",
     }
 }
 
