@@ -25,9 +25,9 @@ use tracing::{error, info, warn};
 
 use crate::config::Config;
 use crate::control::ControlHandle;
-use crate::http::metrics::Metrics;
 use crate::http::{self, AppState};
 use crate::link::{self, SerialConnector};
+use crate::metrics::Metrics;
 use crate::safety::{SafetyHandle, SafetySupervisor};
 use crate::status::StatusSnapshot;
 

@@ -8,7 +8,6 @@
 //! panic on one.
 
 pub mod api;
-pub mod metrics;
 
 use std::future::Future;
 use std::net::SocketAddr;
@@ -30,9 +29,9 @@ use utoipa::OpenApi;
 
 use crate::control::{ControlError, ControlHandle, FollowTarget, GoalSpec, PrimitiveInfo};
 use crate::geometry::{Rect, Vec2};
+use crate::metrics::{Gauges, Metrics};
 use crate::status::{Status, StatusSnapshot};
 use api::{Ack, ErrorBody, Health};
-use metrics::{Gauges, Metrics};
 
 /// Environment variable that supplies (and overrides) the bearer token.
 pub const TOKEN_ENV: &str = "BRITTLESTAR_TOKEN";

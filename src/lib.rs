@@ -4,6 +4,7 @@
 //! Map of the crate (see ARCHITECTURE.md for the actors and their channels):
 //! - [`config`]: the TOML schema, defaults and validation, with file/line/key errors.
 //! - [`control`]: the mission's commands, handle, goal and state (and its rules).
+//! - [`metrics`]: the Prometheus counters and histograms, and their rendering.
 //! - [`status`]: the status document the daemon publishes and HTTP serves.
 //! - [`geometry`]: points and poses, frames named in identifiers.
 //! - [`vision`]: capture sources, the HSV marker tracker, floor homography, pose.
@@ -26,6 +27,7 @@ pub mod daemon;
 pub mod geometry;
 pub mod http;
 pub mod link;
+pub mod metrics;
 pub mod planner;
 pub mod primitives;
 pub mod recorder;

@@ -27,7 +27,7 @@ use tokio::time::{sleep_until, timeout, Instant};
 use tokio_util::sync::CancellationToken;
 use tracing::{debug, error, info, trace, warn};
 
-use crate::http::metrics::Metrics;
+use crate::metrics::Metrics;
 
 /// The `[link]` section.
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]

@@ -29,8 +29,8 @@ use crate::control::{
     ControlCmd, ControlError, GoalSpec, HoldReason, Mission, MissionState, PrimitiveInfo,
 };
 use crate::geometry::{Pose2, Vec2};
-use crate::http::metrics::Metrics;
 use crate::link::{LinkEvent, LinkHandle, LinkState, LinkStatus};
+use crate::metrics::Metrics;
 use crate::planner::{self, LearnedModel, Navigator, Next, NominalModel, PlannerKind};
 use crate::primitives::executor::{
     ExecutionReport, Executor, ExecutorConfig, MaskSink, RunOutcome, SinkAck, SinkError,

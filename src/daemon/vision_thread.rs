@@ -17,8 +17,8 @@ use tracing::{debug, info, warn};
 
 use crate::config::Config;
 use crate::geometry::{Pose2, Vec2};
-use crate::http::metrics::Metrics;
 use crate::http::JpegFrame;
+use crate::metrics::Metrics;
 use crate::recorder::{RecordEvent, RecorderHandle};
 use crate::sim::scene::SceneSnapshot;
 use crate::vision::capture::{CaptureError, FrameSource};

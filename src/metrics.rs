@@ -1,7 +1,9 @@
 //! The daemon's Prometheus metrics: lock-free histograms and counters that the
 //! actors update, rendered as the text exposition format for `GET /metrics`.
 //!
-//! It only counts; it must not decide anything from what it counts.
+//! The link, the pilot, the vision thread and HTTP all count into one [`Metrics`];
+//! it sits below them and imports none of them. It only counts; it must not decide
+//! anything from what it counts.
 
 use std::fmt::Write as _;
 use std::sync::atomic::{AtomicU64, Ordering};
