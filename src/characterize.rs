@@ -25,7 +25,6 @@ use serde::Serialize;
 
 use crate::config::Config;
 use crate::geometry::{wrap_angle, Pose2, Vec2};
-use crate::primitives::PrimitiveLibrary;
 use crate::sim::camera::{CameraConfig, CameraError, RenderScene, Renderer};
 use crate::sim::headless::HeadlessSim;
 use crate::sim::scene::SceneSnapshot;
@@ -426,7 +425,7 @@ pub fn run(
     if opts.repeats == 0 {
         return Err(CharacterizeError::NoRepeats);
     }
-    let library = PrimitiveLibrary::load_for(config)?;
+    let library = crate::config::load_library(config)?;
     let mut sim = HeadlessSim::new(&config.sim, &config.tank, opts.seed)?;
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0xC4A2_AC7E);
     let floor = config.tank.floor();

@@ -1,7 +1,13 @@
 //! The TOML configuration: schema, defaults and validation. Each concern owns the
 //! type of its own section (in its module); this file joins them into [`Config`],
 //! loads files, and turns every parse or validation failure into a [`ConfigError`]
-//! that names the file, the line and the key.
+//! that names the file, the line and the key (the helpers for that are in
+//! [`crate::toml_source`], below every section).
+//!
+//! It also runs the checks that need the whole configuration, from the top: the
+//! included primitive library against the safety limits ([`load_checked`],
+//! [`primitive_store`]) and `check-config` ([`check_file`]). A section never
+//! imports [`Config`] back.
 //!
 //! It must not start anything or touch hardware: loading a config has no effects.
 
@@ -9,145 +15,16 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
-use crate::geometry::{Rect, Vec2};
+use crate::primitives::validate::{validate_library, PrimitiveStore};
+use crate::primitives::PrimitiveLibrary;
 use crate::sim::camera::CameraConfig;
+use crate::sim::SimSections;
 use crate::vision::config::VisionConfig;
 
-/// A configuration problem a person can act on: which file, which line, which key.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{}", self.render())]
-pub struct ConfigError {
-    pub file: PathBuf,
-    /// 1-based line, when known.
-    pub line: Option<usize>,
-    /// Dotted key path (`vision.classes[2].hue_min`), when known.
-    pub key: Option<String>,
-    pub message: String,
-}
-
-impl ConfigError {
-    pub fn new(file: impl Into<PathBuf>, message: impl Into<String>) -> Self {
-        Self {
-            file: file.into(),
-            line: None,
-            key: None,
-            message: message.into(),
-        }
-    }
-
-    pub fn at_line(mut self, line: usize) -> Self {
-        self.line = Some(line);
-        self
-    }
-
-    pub fn with_key(mut self, key: impl Into<String>) -> Self {
-        self.key = Some(key.into());
-        self
-    }
-
-    fn render(&self) -> String {
-        let mut s = self.file.display().to_string();
-        if let Some(line) = self.line {
-            s.push_str(&format!(":{line}"));
-        }
-        if let Some(key) = &self.key {
-            s.push_str(&format!(": key `{key}`"));
-        }
-        s.push_str(": ");
-        s.push_str(&self.message);
-        s
-    }
-}
-
-/// 1-based line number of a byte offset in `text`.
-pub fn line_of_offset(text: &str, offset: usize) -> usize {
-    let end = offset.min(text.len());
-    text.as_bytes()[..end]
-        .iter()
-        .filter(|&&b| b == b'\n')
-        .count()
-        + 1
-}
-
-/// 1-based line of the first line that assigns `key` (its last dotted segment) at or
-/// after the table header `[table]`, for validation errors raised after parsing.
-/// Returns `None` when the key cannot be found textually.
-pub fn find_key_line(text: &str, table: Option<&str>, key: &str) -> Option<usize> {
-    let mut in_table = table.is_none();
-    for (i, raw) in text.lines().enumerate() {
-        let line = raw.trim();
-        if line.starts_with('[') {
-            let name = line.trim_matches(|c| c == '[' || c == ']').trim();
-            in_table = table.is_none_or(|t| t == name);
-            continue;
-        }
-        if in_table {
-            if let Some((k, _)) = line.split_once('=') {
-                if k.trim().trim_matches('"') == key {
-                    return Some(i + 1);
-                }
-            }
-        }
-    }
-    None
-}
-
-/// Deserialises `text` (the contents of `file`) into `T`, mapping errors to
-/// file, line and key.
-pub fn parse_toml<T: for<'de> Deserialize<'de>>(file: &Path, text: &str) -> Result<T, ConfigError> {
-    let de = toml::Deserializer::parse(text).map_err(|e| toml_error(file, text, &e, None))?;
-    serde_path_to_error::deserialize(de).map_err(|e| {
-        let path = e.path().to_string();
-        let key = (path != "." && !path.is_empty()).then_some(path);
-        toml_error(file, text, e.inner(), key)
-    })
-}
-
-fn toml_error(file: &Path, text: &str, e: &toml::de::Error, key: Option<String>) -> ConfigError {
-    let mut err = ConfigError::new(file, e.message().trim().to_string());
-    if let Some(span) = e.span() {
-        err = err.at_line(line_of_offset(text, span.start));
-    }
-    if let Some(key) = key {
-        err = err.with_key(key);
-    }
-    err
-}
-
-/// Reads and parses a TOML file into `T`.
-pub fn load_toml<T: for<'de> Deserialize<'de>>(file: &Path) -> Result<T, ConfigError> {
-    let text = std::fs::read_to_string(file)
-        .map_err(|e| ConfigError::new(file, format!("cannot read the file: {e}")))?;
-    parse_toml(file, &text)
-}
-
-/// The tank: the floor rectangle in the world frame, in metres.
-#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
-#[serde(deny_unknown_fields)]
-pub struct TankConfig {
-    /// Floor corners `[x_m, y_m]` (world frame, origin where the floor markers say).
-    pub min_m: [f64; 2],
-    pub max_m: [f64; 2],
-}
-
-impl Default for TankConfig {
-    fn default() -> Self {
-        // A 1.0 m x 0.6 m tank centred on the world origin.
-        Self {
-            min_m: [-0.5, -0.3],
-            max_m: [0.5, 0.3],
-        }
-    }
-}
-
-impl TankConfig {
-    pub fn floor(&self) -> Rect {
-        Rect {
-            min: Vec2::new(self.min_m[0], self.min_m[1]),
-            max: Vec2::new(self.max_m[0], self.max_m[1]),
-        }
-    }
-}
+pub use crate::tank::TankConfig;
+pub use crate::toml_source::{
+    find_key_line, line_of_offset, load_toml, parse_toml, section_check, ConfigError,
+};
 
 /// The whole configuration file. Each section's type lives with its concern.
 #[derive(Debug, Clone, Deserialize)]
@@ -219,21 +96,7 @@ impl Config {
     }
 
     fn validate(&self, text: &str) -> Result<(), ConfigError> {
-        let t = &self.tank;
-        let ok = t.min_m.iter().chain(&t.max_m).all(|v| v.is_finite())
-            && t.max_m[0] > t.min_m[0]
-            && t.max_m[1] > t.min_m[1];
-        if !ok {
-            let mut e = ConfigError::new(
-                &self.file,
-                "the tank must have finite corners with max_m greater than min_m on both axes",
-            )
-            .with_key("tank.max_m");
-            if let Some(line) = find_key_line(text, Some("tank"), "max_m") {
-                e = e.at_line(line);
-            }
-            return Err(e);
-        }
+        section_check(&self.file, text, "tank", self.tank.check())?;
         self.sim
             .validate()
             .map_err(|m| ConfigError::new(&self.file, m).with_key("sim"))?;
@@ -245,26 +108,76 @@ impl Config {
     }
 }
 
-/// Turns a section's `check()` result (key within the section, message) into a
-/// [`ConfigError`] with the key's line.
-pub fn section_check(
-    file: &Path,
-    text: &str,
-    section: &str,
-    result: Result<(), (&'static str, String)>,
-) -> Result<(), ConfigError> {
-    let Err((key, message)) = result else {
-        return Ok(());
-    };
-    let (table, leaf) = match key.rsplit_once('.') {
-        Some((sub, leaf)) => (format!("{section}.{sub}"), leaf),
-        None => (section.to_string(), key),
-    };
-    let mut e = ConfigError::new(file, message).with_key(format!("{section}.{key}"));
-    if let Some(line) = find_key_line(text, Some(&table), leaf) {
-        e = e.at_line(line);
+/// What the simulator reads of a config (it never sees [`Config`] itself).
+impl<'a> From<&'a Config> for SimSections<'a> {
+    fn from(c: &'a Config) -> Self {
+        SimSections {
+            sim: &c.sim,
+            tank: &c.tank,
+            vision: &c.vision,
+            camera: &c.camera,
+        }
     }
-    Err(e)
+}
+
+/// The primitive library `config` includes (`[primitives] include`, resolved
+/// against the config file's directory), structurally checked.
+pub fn load_library(config: &Config) -> Result<PrimitiveLibrary, ConfigError> {
+    let path = config.resolve(&config.primitives.include);
+    PrimitiveLibrary::load(&path).map_err(|mut e| {
+        if e.file == path && e.message.starts_with("cannot read") {
+            e.message = format!(
+                "{} (included by {} as primitives.include)",
+                e.message,
+                config.file.display()
+            );
+        }
+        e
+    })
+}
+
+/// The library `config` includes, checked against the config's safety limits:
+/// what the daemon, `check-config` and a reload use.
+pub fn load_checked(config: &Config) -> Result<PrimitiveLibrary, ConfigError> {
+    let lib = load_library(config)?;
+    validate_library(&lib, &config.safety)?;
+    Ok(lib)
+}
+
+/// The daemon's primitive store: the checked library, reloadable from its file
+/// against the same safety limits.
+pub fn primitive_store(config: &Config) -> Result<PrimitiveStore, ConfigError> {
+    let lib = load_checked(config)?;
+    let path = config.resolve(&config.primitives.include);
+    Ok(PrimitiveStore::new(lib, config.safety.clone(), path))
+}
+
+/// `brittlestar check-config FILE`: every section, the included primitive library
+/// against the safety limits, and the learned planner's state file when present.
+/// Returns a one-line summary.
+pub fn check_file(file: &Path) -> Result<String, ConfigError> {
+    let config = Config::load(file)?;
+    let lib = load_checked(&config)?;
+    if let Some(state) = &config.planner.learned_state_file {
+        let path = config.resolve(state);
+        if path.exists() {
+            crate::planner::LearnedModel::load(
+                &path,
+                &lib.nominal_models(),
+                &config.planner.learned,
+            )
+            .map_err(|e| {
+                ConfigError::new(&config.file, e.to_string()).with_key("planner.learned_state_file")
+            })?;
+        }
+    }
+    Ok(format!(
+        "{}: ok ({} primitives from {}, planner {})",
+        file.display(),
+        lib.primitives.len(),
+        lib.file.display(),
+        config.planner.kind.as_str()
+    ))
 }
 
 #[cfg(test)]

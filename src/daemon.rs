@@ -128,7 +128,7 @@ fn notify(state: &[sd_notify::NotifyState]) {
 pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon> {
     let token = config.http.effective_token();
     http::check_bind(listen, token.as_deref())?;
-    let store = crate::primitives::validate::PrimitiveStore::load(&config)?;
+    let store = crate::config::primitive_store(&config)?;
     let listener = TcpListener::bind(listen)
         .await
         .with_context(|| format!("cannot listen on {listen}"))?;

@@ -3,9 +3,11 @@
 //!
 //! Map of the crate (see ARCHITECTURE.md for the actors and their channels):
 //! - [`config`]: the TOML schema, defaults and validation, with file/line/key errors.
+//! - [`toml_source`]: TOML parsing and file/line/key errors, below every section.
 //! - [`control`]: the mission's commands, handle, goal and state (and its rules).
 //! - [`metrics`]: the Prometheus counters and histograms, and their rendering.
 //! - [`status`]: the status document the daemon publishes and HTTP serves.
+//! - [`tank`]: the `[tank]` section (the floor rectangle).
 //! - [`geometry`]: points and poses, frames named in identifiers.
 //! - [`vision`]: capture sources, the HSV marker tracker, floor homography, pose.
 //! - [`primitives`]: the motion-primitive library and the executor that plays it.
@@ -37,6 +39,8 @@ pub mod sim;
 pub mod sim_bench;
 pub mod stats;
 pub mod status;
+pub mod tank;
+pub mod toml_source;
 pub mod track;
 pub mod vision;
 pub mod web;

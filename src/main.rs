@@ -126,7 +126,7 @@ fn run_daemon(args: RunArgs) -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    if let Err(e) = brittlestar::primitives::validate::load_checked(&config) {
+    if let Err(e) = brittlestar::config::load_checked(&config) {
         eprintln!("brittlestar: {e}");
         return ExitCode::from(2);
     }
@@ -182,18 +182,16 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
         Some(Command::Run(args)) => run_daemon(args),
-        Some(Command::CheckConfig { file }) => {
-            match brittlestar::primitives::validate::check_config_file(&file) {
-                Ok(summary) => {
-                    println!("{summary}");
-                    ExitCode::SUCCESS
-                }
-                Err(e) => {
-                    eprintln!("{e}");
-                    ExitCode::from(2)
-                }
+        Some(Command::CheckConfig { file }) => match brittlestar::config::check_file(&file) {
+            Ok(summary) => {
+                println!("{summary}");
+                ExitCode::SUCCESS
             }
-        }
+            Err(e) => {
+                eprintln!("{e}");
+                ExitCode::from(2)
+            }
+        },
         Some(Command::Report { run, out, config }) => {
             report(&run, out.as_deref(), config.as_deref())
         }
@@ -324,7 +322,7 @@ fn sim_bench(
     json: bool,
 ) -> anyhow::Result<()> {
     let cfg = brittlestar::config::Config::load(config)?;
-    let lib = brittlestar::primitives::validate::load_checked(&cfg)?;
+    let lib = brittlestar::config::load_checked(&cfg)?;
     let report = brittlestar::sim_bench::run(&cfg, &lib, opts)?;
     if json {
         println!("{}", serde_json::to_string(&report)?);

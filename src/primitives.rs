@@ -83,7 +83,7 @@ use brittlestar_protocol::{Mask, LIMB_COUNT, SMA_COUNT, SPRINGS_PER_LIMB};
 use serde::{Deserialize, Serialize};
 use toml::Spanned;
 
-use crate::config::{line_of_offset, parse_toml, ConfigError};
+use crate::toml_source::{line_of_offset, parse_toml, ConfigError};
 
 pub mod executor;
 pub mod validate;
@@ -252,12 +252,21 @@ impl Step {
     }
 }
 
-/// The planner's nominal transition model of a primitive: displacement `r_m` in
-/// direction `theta + phi_deg` (the paper's `[r^i, phi^i]`), no rotation.
+/// The nominal displacement a primitive declares in the library (`r_m`,
+/// `phi_deg`): `r_m` metres in direction `theta + phi_deg` (the paper's
+/// `[r^i, phi^i]`), no rotation. The planners use it as a
+/// [`crate::planner::NominalModel`] (radians, with its body-frame effect): the one
+/// conversion is the `From` below ([`PrimitiveLibrary::nominal_models`]).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct NominalModel {
+pub struct NominalDisplacement {
     pub r_m: f64,
     pub phi_deg: f64,
+}
+
+impl From<NominalDisplacement> for crate::planner::NominalModel {
+    fn from(n: NominalDisplacement) -> Self {
+        crate::planner::NominalModel::from_deg(n.r_m, n.phi_deg)
+    }
 }
 
 /// Timing rules of the schedule shared by every primitive.
@@ -309,7 +318,7 @@ pub struct Primitive {
     pub name: String,
     /// The leading limb (0..5); the template was rotated to it.
     pub leader: usize,
-    pub nominal: NominalModel,
+    pub nominal: NominalDisplacement,
     /// Steps sorted by start time.
     pub steps: Vec<Step>,
     /// All-off tail after the last step, in ms (already scaled).
@@ -494,22 +503,6 @@ impl Default for PrimitivesSection {
 }
 
 impl PrimitiveLibrary {
-    /// Loads the library a main config includes (its path resolved against the
-    /// config file's directory).
-    pub fn load_for(config: &crate::config::Config) -> Result<PrimitiveLibrary, ConfigError> {
-        let path = config.resolve(&config.primitives.include);
-        Self::load(&path).map_err(|mut e| {
-            if e.file == path && e.message.starts_with("cannot read") {
-                e.message = format!(
-                    "{} (included by {} as primitives.include)",
-                    e.message,
-                    config.file.display()
-                );
-            }
-            e
-        })
-    }
-
     pub fn load(file: &Path) -> Result<PrimitiveLibrary, ConfigError> {
         let text = std::fs::read_to_string(file)
             .map_err(|e| ConfigError::new(file, format!("cannot read the file: {e}")))?;
@@ -650,7 +643,7 @@ impl PrimitiveLibrary {
             let prim = Primitive {
                 name: rp.name.clone(),
                 leader,
-                nominal: NominalModel {
+                nominal: NominalDisplacement {
                     r_m: rp.r_m,
                     phi_deg: rp.phi_deg,
                 },
@@ -671,6 +664,11 @@ impl PrimitiveLibrary {
 
     pub fn get(&self, name: &str) -> Option<&Primitive> {
         self.primitives.iter().find(|p| p.name == name)
+    }
+
+    /// Every primitive's nominal model for the planners, in library order.
+    pub fn nominal_models(&self) -> Vec<crate::planner::NominalModel> {
+        self.primitives.iter().map(|p| p.nominal.into()).collect()
     }
 }
 
@@ -1071,5 +1069,24 @@ timing_scale = 0.5
                 .iter()
                 .all(|s| s.actuators.iter().all(|a| a.limb as usize != k)));
         }
+    }
+
+    #[test]
+    fn nominal_models_convert_degrees_to_the_planners_radians() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/primitives.toml");
+        let lib = PrimitiveLibrary::load(&path).unwrap();
+        let models = lib.nominal_models();
+        let paper = crate::planner::NominalModel::paper();
+        assert_eq!(models.len(), paper.len());
+        for (m, p) in models.iter().zip(&paper) {
+            assert!((m.r_m - p.r_m).abs() < 1e-12, "{m:?} vs {p:?}");
+            assert!((m.phi_rad - p.phi_rad).abs() < 1e-12, "{m:?} vs {p:?}");
+        }
+        let lead1 = crate::planner::NominalModel::from(NominalDisplacement {
+            r_m: 0.02,
+            phi_deg: 180.0,
+        });
+        assert!((lead1.phi_rad - std::f64::consts::PI).abs() < 1e-12);
+        assert_eq!(lead1.r_m, 0.02);
     }
 }

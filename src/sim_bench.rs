@@ -259,11 +259,7 @@ impl Rig {
 
 /// The library's nominal models for the planners.
 pub fn nominal_models(library: &PrimitiveLibrary) -> Vec<NominalModel> {
-    library
-        .primitives
-        .iter()
-        .map(|p| NominalModel::from_deg(p.nominal.r_m, p.nominal.phi_deg))
-        .collect()
+    library.nominal_models()
 }
 
 /// A sequence of primitive indices `0..n` in which every ordered pair `(j, i)`

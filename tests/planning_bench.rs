@@ -3,9 +3,9 @@
 
 use std::path::Path;
 
+use brittlestar::config::load_checked;
 use brittlestar::config::Config;
 use brittlestar::planner::PlannerKind;
-use brittlestar::primitives::validate::load_checked;
 use brittlestar::sim_bench::{episodes, run, BenchOptions};
 
 #[test]

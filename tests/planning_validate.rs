@@ -5,9 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use brittlestar::config::Config;
-use brittlestar::primitives::validate::{
-    check_library, validate_library, PrimitiveStore, ReloadError,
-};
+use brittlestar::primitives::validate::{check_library, validate_library, ReloadError};
 use brittlestar::primitives::PrimitiveLibrary;
 use brittlestar::safety::SafetyConfig;
 
@@ -260,7 +258,7 @@ fn reload_is_refused_while_running_and_keeps_the_old_library_on_error() {
     let good = library_text(&[("a", &["limb1.lift"], 0, 500)], 900);
     let cfg_path = write_config(&dir, &good, "");
     let config = Config::load(&cfg_path).unwrap();
-    let store = PrimitiveStore::load(&config).unwrap();
+    let store = brittlestar::config::primitive_store(&config).unwrap();
     let before = store.library();
 
     // Busy: refused.

@@ -13,7 +13,6 @@ use std::process::Command;
 
 use brittlestar::config::Config;
 use brittlestar::geometry::Vec2;
-use brittlestar::primitives::PrimitiveLibrary;
 use brittlestar::report::{DISPLACEMENT_SIZE, DISTANCE_SIZE, TRAJECTORY_SIZE};
 use brittlestar::sim::headless::HeadlessSim;
 use brittlestar_protocol::HostMsg;
@@ -32,7 +31,7 @@ struct Recording {
 /// Runs greedy goal seeking on the headless simulator until within tolerance (or 40
 /// primitives), sampling the true pose every 100 ms of simulated time.
 fn closed_loop_run(cfg: &Config) -> Recording {
-    let lib = PrimitiveLibrary::load_for(cfg).expect("the sim's primitive library loads");
+    let lib = brittlestar::config::load_library(cfg).expect("the sim's primitive library loads");
     let mut sim = HeadlessSim::new(&cfg.sim, &cfg.tank, cfg.sim.seed).expect("simulator");
     let t0 = sim.now_s();
     let goal = Vec2::new(GOAL.0, GOAL.1);

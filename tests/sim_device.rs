@@ -440,7 +440,7 @@ fn the_default_config_loads_with_its_library() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/sim.toml");
     let cfg = Config::load(&path).expect("config/sim.toml loads");
     cfg.sim.validate().expect("valid sim section");
-    let lib = PrimitiveLibrary::load_for(&cfg).expect("library loads");
+    let lib = brittlestar::config::load_library(&cfg).expect("library loads");
     assert_eq!(lib.primitives.len(), 5);
 }
 

@@ -31,7 +31,7 @@ use crate::control::{
 use crate::geometry::{Pose2, Vec2};
 use crate::link::{LinkEvent, LinkHandle, LinkState, LinkStatus};
 use crate::metrics::Metrics;
-use crate::planner::{self, LearnedModel, Navigator, Next, NominalModel, PlannerKind};
+use crate::planner::{self, LearnedModel, Navigator, Next, PlannerKind};
 use crate::primitives::executor::{
     ExecutionReport, Executor, ExecutorConfig, MaskSink, RunOutcome, SinkAck, SinkError,
 };
@@ -211,7 +211,7 @@ impl Pilot {
     /// the start-up rather than being overwritten.
     pub fn new(config: &Config, store: PrimitiveStore, parts: Parts) -> anyhow::Result<Self> {
         let library = store.library();
-        let nominal = nominal_of(&library);
+        let nominal = library.nominal_models();
         let learned_state = match (config.planner.kind, &config.planner.learned_state_file) {
             (PlannerKind::Learned, Some(f)) => Some(config.resolve(f)),
             _ => None,
@@ -619,7 +619,7 @@ impl Pilot {
             }
         };
         self.parts.metrics.reloads_applied.inc();
-        let (old, new) = (nominal_of(&self.library), nominal_of(&lib));
+        let (old, new) = (self.library.nominal_models(), lib.nominal_models());
         self.library = lib;
         if old != new {
             if let Some(path) = &self.learned_state {
@@ -983,12 +983,4 @@ impl Pilot {
             waiting_for,
         });
     }
-}
-
-fn nominal_of(library: &PrimitiveLibrary) -> Vec<NominalModel> {
-    library
-        .primitives
-        .iter()
-        .map(|p| NominalModel::from_deg(p.nominal.r_m, p.nominal.phi_deg))
-        .collect()
 }

@@ -82,7 +82,7 @@ pub fn spawn(
                      path = \"PATH\" }}, or choose a real camera"
                 );
             };
-            Box::new(crate::sim::camera::device_camera(config, snaps)?)
+            Box::new(crate::sim::camera::device_camera(config.into(), snaps)?)
         }
         _ => crate::vision::capture::open_configured(&config.vision.capture)?,
     };

@@ -20,8 +20,10 @@
 //! the springs the next primitive needs have cooled (see
 //! [`crate::primitives::executor`]).
 //!
-//! Every error is a [`ConfigError`] naming the file, line, primitive and step. This
-//! module must not talk to the link.
+//! Every error is a [`ConfigError`] naming the file, line, primitive and step. The
+//! checks that need the whole configuration (which library, which limits) run from
+//! [`crate::config`] ([`crate::config::load_checked`]); this module sees only the
+//! library and the [`SafetyConfig`], never `Config`. It must not talk to the link.
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -30,8 +32,8 @@ use std::sync::{Arc, RwLock};
 use brittlestar_protocol::SMA_COUNT;
 
 use super::{Actuator, Primitive, PrimitiveLibrary};
-use crate::config::{find_key_line, Config, ConfigError};
 use crate::safety::SafetyConfig;
+use crate::toml_source::{find_key_line, ConfigError};
 
 fn step_error(p: &Primitive, step: usize, message: String) -> ConfigError {
     match p.steps.get(step) {
@@ -273,14 +275,6 @@ fn check_duty(lib: &PrimitiveLibrary, limits: &SafetyConfig, errors: &mut Vec<Co
     }
 }
 
-/// Loads the library a config includes and checks it against the config's safety
-/// limits: what the daemon, `check-config` and a reload use.
-pub fn load_checked(config: &Config) -> Result<PrimitiveLibrary, ConfigError> {
-    let lib = PrimitiveLibrary::load_for(config)?;
-    validate_library(&lib, &config.safety)?;
-    Ok(lib)
-}
-
 /// Why a reload did not happen.
 #[derive(Debug, thiserror::Error)]
 pub enum ReloadError {
@@ -329,13 +323,6 @@ impl PrimitiveStore {
                 busy: AtomicBool::new(false),
             }),
         }
-    }
-
-    /// Loads and validates the library `config` includes.
-    pub fn load(config: &Config) -> Result<Self, ConfigError> {
-        let lib = load_checked(config)?;
-        let path = config.resolve(&config.primitives.include);
-        Ok(Self::new(lib, config.safety.clone(), path))
     }
 
     /// The library in use (a snapshot: a reload does not change it under you).
@@ -398,35 +385,4 @@ impl PrimitiveStore {
         let path = self.inner.path.clone();
         self.reload(&path)
     }
-}
-
-/// `brittlestar check-config FILE`: every section, the included primitive library
-/// against the safety limits, and the learned planner's state file when present.
-/// Returns a one-line summary.
-pub fn check_config_file(file: &Path) -> Result<String, ConfigError> {
-    let config = Config::load(file)?;
-    let lib = load_checked(&config)?;
-    if let Some(state) = &config.planner.learned_state_file {
-        let path = config.resolve(state);
-        if path.exists() {
-            let nominal: Vec<crate::planner::NominalModel> = lib
-                .primitives
-                .iter()
-                .map(|p| crate::planner::NominalModel::from_deg(p.nominal.r_m, p.nominal.phi_deg))
-                .collect();
-            crate::planner::LearnedModel::load(&path, &nominal, &config.planner.learned).map_err(
-                |e| {
-                    ConfigError::new(&config.file, e.to_string())
-                        .with_key("planner.learned_state_file")
-                },
-            )?;
-        }
-    }
-    Ok(format!(
-        "{}: ok ({} primitives from {}, planner {})",
-        file.display(),
-        lib.primitives.len(),
-        lib.file.display(),
-        config.planner.kind.as_str()
-    ))
 }

@@ -20,9 +20,10 @@ use opencv::core::{Mat, Scalar, CV_8UC3};
 use opencv::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::config::{Config, TankConfig};
 use crate::geometry::{Rect, Vec2};
 use crate::sim::scene::{Occluder, SceneSnapshot};
+use crate::sim::SimSections;
+use crate::tank::TankConfig;
 use crate::vision::capture::{CaptureError, Frame, FrameSource};
 use crate::vision::config::VisionConfig;
 use crate::vision::linalg::{self, Mat3};
@@ -419,9 +420,10 @@ impl RenderScene {
         })
     }
 
-    /// [`RenderScene::from_parts`] of a loaded config.
-    pub fn from_config(config: &Config) -> Result<Self, CameraError> {
-        Self::from_parts(&config.tank, &config.vision, &config.camera)
+    /// [`RenderScene::from_parts`] of a loaded config (`&Config` or its [`SimSections`]).
+    pub fn from_config<'a>(config: impl Into<SimSections<'a>>) -> Result<Self, CameraError> {
+        let c = config.into();
+        Self::from_parts(c.tank, c.vision, c.camera)
     }
 }
 
@@ -599,9 +601,10 @@ impl Renderer {
         Ok(r)
     }
 
-    /// A renderer for a loaded config.
-    pub fn from_config(config: &Config) -> Result<Self, CameraError> {
-        Self::new(&config.camera, RenderScene::from_config(config)?)
+    /// A renderer for a loaded config (`&Config` or its [`SimSections`]).
+    pub fn from_config<'a>(config: impl Into<SimSections<'a>>) -> Result<Self, CameraError> {
+        let c = config.into();
+        Self::new(c.camera, RenderScene::from_config(c)?)
     }
 
     pub fn camera(&self) -> &PinholeCamera {
@@ -1154,9 +1157,9 @@ impl<F: FnMut() -> Option<SceneSnapshot> + Send> SceneFeed for F {
 /// the camera's frame rate. Used by the daemon (simulator in-process) and by
 /// `brittlestar sim` (simulator in its own process, frames over a socket).
 pub fn device_camera(
-    config: &Config,
+    config: SimSections<'_>,
     mut snapshots: tokio::sync::watch::Receiver<SceneSnapshot>,
-) -> Result<SimCameraSource<impl SceneFeed>, CameraError> {
+) -> Result<SimCameraSource<impl SceneFeed + use<>>, CameraError> {
     let renderer = Renderer::from_config(config)?;
     let goal_path = config.camera.goal_path.clone();
     let feed = move || {

@@ -32,8 +32,8 @@ use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
 use super::robot::RobotSim;
 use super::scene::SceneSnapshot;
 use super::{LinkConfig, SimConfig};
-use crate::config::TankConfig;
 use crate::geometry::Pose2;
+use crate::tank::TankConfig;
 
 /// Why the simulator could not start.
 #[derive(Debug, thiserror::Error)]

@@ -20,9 +20,9 @@ use brittlestar_protocol::{
 use super::device::{DeviceCore, SimError};
 use super::scene::SceneSnapshot;
 use super::SimConfig;
-use crate::config::TankConfig;
 use crate::geometry::Pose2;
 use crate::primitives::Primitive;
+use crate::tank::TankConfig;
 
 /// What one primitive did.
 #[derive(Debug, Clone, PartialEq)]

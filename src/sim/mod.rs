@@ -20,6 +20,17 @@ use serde::{Deserialize, Serialize};
 
 pub use robot::{RobotParams, RobotSim};
 
+/// The config sections the simulator reads, borrowed from a loaded config
+/// (`impl From<&Config>` is in [`crate::config`]): the simulator takes these, never
+/// the whole `Config`, so `config` can hold the simulator's sections without a cycle.
+#[derive(Debug, Clone, Copy)]
+pub struct SimSections<'a> {
+    pub sim: &'a SimConfig,
+    pub tank: &'a crate::tank::TankConfig,
+    pub vision: &'a crate::vision::config::VisionConfig,
+    pub camera: &'a camera::CameraConfig,
+}
+
 /// The `[sim]` section of the config.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]

@@ -672,7 +672,7 @@ mod tests {
     use super::*;
 
     fn tank() -> Rect {
-        crate::config::TankConfig::default().floor()
+        crate::tank::TankConfig::default().floor()
     }
 
     fn run(robot: &mut RobotSim, secs: f64, on: u32) {

@@ -23,7 +23,6 @@ use brittlestar_protocol::Status;
 use serde_json::json;
 
 use super::device::{SimDevice, SimError};
-use crate::config::Config;
 use crate::vision::capture::FrameSource;
 use crate::vision::frame_stream::write_frame;
 
@@ -119,13 +118,14 @@ fn emit(out: &mut impl Write, v: &serde_json::Value) {
 }
 
 /// Runs the simulator until `stop` is set. Events go to `out`.
-pub fn run(
-    config: &Config,
+pub fn run<'a>(
+    config: impl Into<super::SimSections<'a>>,
     opts: &StandaloneOptions,
     stop: Arc<AtomicBool>,
     mut out: impl Write,
 ) -> Result<(), StandaloneError> {
-    let device = SimDevice::spawn_pty(&config.sim, &config.tank, config.sim.seed)?;
+    let config = config.into();
+    let device = SimDevice::spawn_pty(config.sim, config.tank, config.sim.seed)?;
     let pty = device
         .serial_path()
         .ok_or(StandaloneError::NoPty)?
