@@ -6,20 +6,26 @@ CARGO ?= cargo
 CONFIG ?= config/sim.toml
 LISTEN ?= 127.0.0.1:8080
 
-.PHONY: run test deps deps-all fmt clippy host-test qemu-test firmware bench \
+.PHONY: run test deps deps-all fmt clippy host-test qemu-test firmware bench module-check \
         flash-onboard flash-central
 
 ## The daemon on the simulator.
 run: deps
 	$(CARGO) run --release --bin brittlestar -- run --config $(CONFIG) --listen $(LISTEN)
 
-## Everything CI checks: format, lints, host tests, QEMU tests, firmware images.
+## Everything CI checks: format, module cycles, lints, host tests, QEMU tests, firmware images.
 test: deps-all
 	$(CARGO) fmt --all --check
+	$(MAKE) --no-print-directory module-check
 	$(CARGO) clippy --workspace --all-targets -- -D warnings
 	$(MAKE) --no-print-directory firmware
 	$(MAKE) --no-print-directory host-test
 	$(MAKE) --no-print-directory qemu-test
+
+## The dependency graph among the crate's top-level modules; fails on a cycle
+## through config, http, daemon, link, sim, primitives, control, status or metrics.
+module-check:
+	python3 scripts/module-graph.py
 
 host-test:
 	$(CARGO) test --workspace
