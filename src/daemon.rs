@@ -8,7 +8,9 @@
 //! robot commanded all-off and the recorder closed); it must not contain the logic
 //! of any actor.
 
+mod learned_store;
 mod pilot;
+mod status_view;
 mod vision_thread;
 
 use std::future::Future;
@@ -200,7 +202,7 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
     let (control_tx, control_rx) = mpsc::channel(32);
     let control = ControlHandle::new(control_tx);
     let (status_tx, status_rx) = watch::channel(StatusSnapshot {
-        status: pilot::empty_status(&port_path, config.tank.floor()),
+        status: status_view::empty_status(&port_path, config.tank.floor()),
         pose_at: None,
         frame_at: None,
         decode_errors: Vec::new(),

@@ -1,0 +1,172 @@
+//! Where the learned planner's estimate persists (`planner.learned_state_file`,
+//! `learned` planner only): loaded at start (the nominal prior when there is no
+//! file yet; a file that does not fit the library stops the start-up rather than
+//! being overwritten), saved after every measured primitive, and set aside when a
+//! reload changes the primitives' nominal models (kept as
+//! `<file>.before-reload-<unix seconds>`, not lost).
+//!
+//! It owns only that file. A failed save or set-aside is logged and the estimate
+//! in memory goes on; it must not decide anything about planning.
+
+use std::path::PathBuf;
+
+use tracing::{info, warn};
+
+use crate::config::Config;
+use crate::planner::{LearnedModel, LearnedPriors, NominalModel, PlannerKind};
+
+/// The learned estimate's file.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LearnedStore {
+    path: PathBuf,
+}
+
+impl LearnedStore {
+    /// The store `config` asks for: only with the `learned` planner and a
+    /// `learned_state_file` (resolved against the config's directory).
+    pub fn for_config(config: &Config) -> Option<Self> {
+        match (config.planner.kind, &config.planner.learned_state_file) {
+            (PlannerKind::Learned, Some(f)) => Some(Self::at(config.resolve(f))),
+            _ => None,
+        }
+    }
+
+    pub fn at(path: PathBuf) -> Self {
+        Self { path }
+    }
+
+    /// The estimate in the file, or the nominal prior when there is none yet.
+    pub fn load_or_prior(
+        &self,
+        nominal: &[NominalModel],
+        priors: &LearnedPriors,
+    ) -> anyhow::Result<LearnedModel> {
+        let m = LearnedModel::load_or_prior(&self.path, nominal, priors).map_err(|e| {
+            anyhow::anyhow!(
+                "planner.learned_state_file: {e} (move the file away to start learning afresh)"
+            )
+        })?;
+        let seen: u32 = (0..m.len()).map(|i| m.observations(i)).sum();
+        info!(file = %self.path.display(), observations = seen, "learned estimate loaded");
+        Ok(m)
+    }
+
+    /// Persists the estimate (atomically, creating the directory); a failure is
+    /// logged, the estimate in memory goes on.
+    pub fn save(&self, model: &LearnedModel) {
+        let path = &self.path;
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            if let Err(e) = std::fs::create_dir_all(dir) {
+                warn!(dir = %dir.display(), "learned estimate not saved: {e}");
+                return;
+            }
+        }
+        match model.save(path) {
+            Ok(()) => tracing::debug!(file = %path.display(), "learned estimate saved"),
+            Err(e) => warn!("learned estimate not saved: {e}"),
+        }
+    }
+
+    /// Moves the file of an estimate that no longer fits the library aside to
+    /// `<file>.before-reload-<stamp>`; where it went, if there was a file.
+    pub fn set_aside(&self) -> Option<PathBuf> {
+        if !self.path.exists() {
+            return None;
+        }
+        let stamp = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0);
+        let mut aside = self.path.as_os_str().to_owned();
+        aside.push(format!(".before-reload-{stamp}"));
+        let aside = PathBuf::from(aside);
+        match std::fs::rename(&self.path, &aside) {
+            Ok(()) => {
+                info!(kept = %aside.display(), "the learned estimate of the old primitives was set aside");
+                Some(aside)
+            }
+            Err(e) => {
+                warn!(file = %self.path.display(), "cannot set the old learned estimate aside: {e}");
+                None
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    use super::*;
+
+    fn scratch(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!(
+            "brittlestar-learned-store-{}-{name}",
+            std::process::id()
+        ));
+        let _ = std::fs::remove_dir_all(&dir);
+        dir
+    }
+
+    #[test]
+    fn saves_into_a_new_directory_loads_back_and_sets_aside() {
+        let dir = scratch("roundtrip");
+        let store = LearnedStore::at(dir.join("sub/learned.json"));
+        let nominal = NominalModel::paper();
+        let priors = LearnedPriors::default();
+        let mut m = store.load_or_prior(&nominal, &priors).unwrap();
+        assert_eq!(m.observations(0), 0, "no file yet: the prior");
+        assert!(
+            m.observe(0, &nominal[0].effect()),
+            "a nominal step is accepted"
+        );
+        store.save(&m);
+        let back = store.load_or_prior(&nominal, &priors).unwrap();
+        assert_eq!(back.observations(0), 1);
+
+        let aside = store.set_aside().expect("a file to set aside");
+        assert!(!store.path.exists());
+        assert!(aside.exists());
+        assert!(aside
+            .to_string_lossy()
+            .contains("learned.json.before-reload-"));
+        assert_eq!(store.set_aside(), None, "nothing left to set aside");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_file_that_does_not_fit_the_library_stops_with_the_key_named() {
+        let dir = scratch("misfit");
+        let store = LearnedStore::at(dir.join("learned.json"));
+        let priors = LearnedPriors::default();
+        let m = store
+            .load_or_prior(&NominalModel::paper(), &priors)
+            .unwrap();
+        store.save(&m);
+        let three = vec![NominalModel::from_deg(0.05, 0.0); 3];
+        let e = store.load_or_prior(&three, &priors).unwrap_err();
+        let msg = e.to_string();
+        assert!(msg.starts_with("planner.learned_state_file: "), "{msg}");
+        assert!(msg.contains("move the file away"), "{msg}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn only_the_learned_planner_with_a_file_has_a_store() {
+        let c = Config::parse(
+            Path::new("/etc/b/x.toml"),
+            "[planner]\nkind = \"learned\"\nlearned_state_file = \"state/l.json\"\n",
+        )
+        .unwrap();
+        assert_eq!(
+            LearnedStore::for_config(&c).map(|s| s.path),
+            Some(PathBuf::from("/etc/b/state/l.json"))
+        );
+        let g = Config::parse(
+            Path::new("/etc/b/x.toml"),
+            "[planner]\nkind = \"greedy\"\nlearned_state_file = \"l.json\"\n",
+        )
+        .unwrap();
+        assert_eq!(LearnedStore::for_config(&g), None);
+    }
+}

@@ -1,0 +1,199 @@
+//! The pilot's answers to the commands HTTP (and SIGHUP) send through the
+//! [`crate::control::ControlHandle`]: goal, stop and resume, a manual primitive,
+//! recalibration, the primitive list, and the library reload. Each asks the
+//! [`crate::control::Mission`] first and applies its effects; the reply goes out
+//! after the status is published, so the caller's next `GET /status` shows it.
+//!
+//! It must not time masks or touch the link beyond an all-off (the executor
+//! and the safety supervisor do the rest).
+
+use tracing::{info, warn};
+
+use super::Pilot;
+use crate::control::{ControlCmd, ControlError, PrimitiveInfo};
+use crate::link::LinkState;
+use crate::planner::{self, LearnedModel, Navigator, PlannerKind};
+use crate::primitives::validate::ReloadError;
+use crate::recorder::RecordEvent;
+
+impl Pilot {
+    fn primitive_infos(&self) -> Vec<PrimitiveInfo> {
+        self.library
+            .primitives
+            .iter()
+            .map(|p| PrimitiveInfo {
+                name: p.name.clone(),
+                phi_deg: p.nominal.phi_deg,
+                displacement_m: p.nominal.r_m,
+                duration_s: f64::from(p.duration_ms()) / 1000.0,
+                steps: p.steps.len(),
+            })
+            .collect()
+    }
+
+    pub(super) async fn on_command(&mut self, cmd: ControlCmd) {
+        self.handle_command(cmd).await;
+    }
+
+    /// Publishes the status, then answers: the caller's next `GET /status` (and the
+    /// command's own answer) already shows the command's effect.
+    fn reply<T>(&self, reply: tokio::sync::oneshot::Sender<T>, value: T) {
+        self.publish();
+        let _ = reply.send(value);
+    }
+
+    async fn handle_command(&mut self, cmd: ControlCmd) {
+        match cmd {
+            ControlCmd::SetGoal(goal, reply) => {
+                let r = self.mission.set_goal(goal);
+                let r = match r {
+                    Ok(fx) => {
+                        info!(?goal, "goal set");
+                        self.apply(fx).await;
+                        Ok(())
+                    }
+                    Err(e) => Err(e),
+                };
+                self.reply(reply, r);
+            }
+            ControlCmd::ClearGoal(reply) => {
+                let fx = self.mission.clear_goal();
+                self.apply(fx).await;
+                self.reply(reply, Ok(()));
+            }
+            ControlCmd::Stop(reply) => {
+                warn!("e-stop");
+                self.parts.safety.estop();
+                let fx = self.mission.stop();
+                if self.flight.is_some() {
+                    self.apply(fx).await;
+                } else {
+                    self.apply(crate::control::Effects {
+                        all_off: false,
+                        ..fx
+                    })
+                    .await;
+                }
+                // Straight to the link too: the fastest path to all-off.
+                let link = self.parts.link.clone();
+                tokio::spawn(async move {
+                    if let Err(e) = link.all_off().await {
+                        warn!("e-stop all-off: {e}");
+                    }
+                });
+                self.reply(reply, Ok(()));
+            }
+            ControlCmd::Resume(reply) => {
+                let r = self.mission.resume().map(|_| {
+                    self.parts.safety.resume();
+                    info!("e-stop released");
+                });
+                self.reply(reply, r);
+            }
+            ControlCmd::RunPrimitive(name, reply) => {
+                let Some(index) = self.library.primitives.iter().position(|p| p.name == name)
+                else {
+                    let known: Vec<&str> = self
+                        .library
+                        .primitives
+                        .iter()
+                        .map(|p| p.name.as_str())
+                        .collect();
+                    self.reply(
+                        reply,
+                        Err(ControlError::UnknownPrimitive {
+                            name,
+                            known: known.join(", "),
+                        }),
+                    );
+                    return;
+                };
+                if self.flight.is_some() {
+                    self.reply(reply, Err(ControlError::Busy));
+                    return;
+                }
+                if self.parts.link.status().borrow().state != LinkState::Up {
+                    self.reply(
+                        reply,
+                        Err(ControlError::Unavailable(
+                            "the link to the robot is down".into(),
+                        )),
+                    );
+                    return;
+                }
+                if let Err(e) = self.mission.begin_manual() {
+                    self.reply(reply, Err(e));
+                    return;
+                }
+                self.parts.recorder.record(RecordEvent::RunStart {
+                    label: format!("manual-{name}"),
+                    goal: serde_json::Value::Null,
+                });
+                let before = self.last_pose.map(|p| p.0).unwrap_or_default();
+                self.launch(index, before, before, true);
+                self.reply(reply, Ok(()));
+            }
+            ControlCmd::Calibrate(reply) => {
+                let r = self.parts.recalibrate.try_send(()).map_err(|_| {
+                    ControlError::Unavailable("a recalibration is already pending".into())
+                });
+                self.reply(reply, r);
+            }
+            ControlCmd::ListPrimitives(reply) => {
+                self.reply(reply, self.primitive_infos());
+            }
+            ControlCmd::InjectPanic => {
+                // The daemon's supervisor must take the all-off shutdown path.
+                panic!("injected fault: the mission actor panics");
+            }
+            ControlCmd::ReloadPrimitives(reply) => {
+                let r = self.reload();
+                self.reply(reply, r);
+            }
+        }
+    }
+
+    /// Re-reads the library; refused while a primitive runs. When the nominal
+    /// models changed, the planner starts again from them (a learned estimate of
+    /// the old primitives no longer applies: its file is kept aside, not lost).
+    fn reload(&mut self) -> Result<usize, ReloadError> {
+        if self.flight.is_some() {
+            self.parts.metrics.reloads_refused.inc();
+            return Err(ReloadError::Busy);
+        }
+        let lib = match self.store.reload_default() {
+            Ok(lib) => lib,
+            Err(e) => {
+                match e {
+                    ReloadError::Busy => self.parts.metrics.reloads_refused.inc(),
+                    ReloadError::Invalid(_) => self.parts.metrics.reloads_invalid.inc(),
+                }
+                return Err(e);
+            }
+        };
+        self.parts.metrics.reloads_applied.inc();
+        let (old, new) = (self.library.nominal_models(), lib.nominal_models());
+        self.library = lib;
+        if old != new {
+            if let Some(store) = &self.learned_state {
+                store.set_aside();
+            }
+            let learned_start = (self.planner_config.kind == PlannerKind::Learned)
+                .then(|| LearnedModel::new(&new, &self.planner_config.learned));
+            match planner::build(
+                self.planner_config.kind,
+                &new,
+                &self.planner_config,
+                learned_start,
+                None,
+            ) {
+                Ok(p) => {
+                    self.navigator = Navigator::new(p, &self.planner_config, self.tank);
+                    info!("planner restarted from the new nominal models");
+                }
+                Err(e) => warn!("planner kept: {e}"),
+            }
+        }
+        Ok(self.library.primitives.len())
+    }
+}

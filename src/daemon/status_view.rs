@@ -1,0 +1,288 @@
+//! The status document from what the pilot knows: [`snapshot`] turns a
+//! [`PilotView`] (mission state, link status, the latest vision sample and pose,
+//! the last primitive) and `now` into the [`StatusSnapshot`] the pilot publishes,
+//! with readiness (`waiting_for`) and the camera's `starting`/`ok`/`lost` state.
+//! [`empty_status`] is the document before anything is known.
+//!
+//! It is a pure function of its inputs and the clock it is given: it must not
+//! read channels, publish, or decide anything about motion.
+
+use std::time::{Duration, Instant};
+
+use super::vision_thread::VisionSample;
+use crate::control::{GoalSpec, MissionState};
+use crate::geometry::{Pose2, Rect, Vec2};
+use crate::link::{LinkState, LinkStatus};
+use crate::status::{
+    CalibrationView, CameraView, LinkView, PoseView, PrimitiveRun, SafetyView, Status,
+    StatusSnapshot, TankView,
+};
+
+/// How long without any frame the camera counts as `starting` rather than `lost`.
+const CAMERA_STARTUP: Duration = Duration::from_secs(3);
+
+/// What the pilot knows, borrowed for one snapshot.
+#[derive(Debug, Clone, Copy)]
+pub struct PilotView<'a> {
+    pub state: MissionState,
+    pub goal: Option<GoalSpec>,
+    /// The goal as a point now (a followed marker where it was last seen).
+    pub goal_point: Option<Vec2>,
+    pub estop: bool,
+    pub link: &'a LinkStatus,
+    /// Host-side safety trips since start (the robot's come from `link`).
+    pub safety_trips: u64,
+    pub sample: Option<&'a VisionSample>,
+    /// The latest measured pose, its quality and its capture time.
+    pub last_pose: Option<(Pose2, f64, Instant)>,
+    pub primitives_run: u64,
+    pub last_primitive: Option<&'a PrimitiveRun>,
+    pub port: &'a str,
+    pub tank: Rect,
+    /// When the pilot started (the camera is `starting` for a while after).
+    pub started: Instant,
+    /// No frame for longer than this: the camera is `lost`.
+    pub camera_timeout: Duration,
+}
+
+fn tank_view(tank: Rect) -> TankView {
+    TankView {
+        min_m: [tank.min.x, tank.min.y],
+        max_m: [tank.max.x, tank.max.y],
+    }
+}
+
+/// The status document before anything is known.
+pub fn empty_status(port: &str, tank: Rect) -> Status {
+    Status {
+        state: MissionState::Idle,
+        pose: None,
+        goal: None,
+        distance_m: None,
+        primitives_run: 0,
+        last_primitive: None,
+        link: LinkView {
+            state: "connecting".into(),
+            port: port.to_string(),
+            ..LinkView::default()
+        },
+        camera: CameraView {
+            state: "starting".into(),
+            ..CameraView::default()
+        },
+        calibration: CalibrationView {
+            state: "uncalibrated".into(),
+            ..CalibrationView::default()
+        },
+        safety: SafetyView::default(),
+        tank: tank_view(tank),
+    }
+}
+
+/// The snapshot to publish at `now`.
+pub fn snapshot(v: &PilotView<'_>, now: Instant) -> StatusSnapshot {
+    let link = v.link;
+    let sample = v.sample;
+    let camera_state = match sample {
+        None if now.saturating_duration_since(v.started) < CAMERA_STARTUP => "starting",
+        None => "lost",
+        Some(s) if now.saturating_duration_since(s.captured_at) > v.camera_timeout => "lost",
+        Some(_) => "ok",
+    };
+    let calib = sample.and_then(|s| s.calibration_error_mm);
+    let pose = v.last_pose.map(|(p, q, _)| PoseView {
+        x_m: p.position.x,
+        y_m: p.position.y,
+        theta_deg: p.theta_deg(),
+        age_ms: 0,
+        quality: q,
+    });
+    let distance_m = match (v.last_pose, v.goal_point) {
+        (Some((p, _, _)), Some(g)) => Some(p.position.distance(g)),
+        _ => None,
+    };
+    let mut waiting_for = Vec::new();
+    if link.state != LinkState::Up {
+        waiting_for.push(format!("link ({})", link.state.as_str()));
+    }
+    if camera_state != "ok" {
+        waiting_for.push("camera".into());
+    }
+    if calib.is_none() {
+        waiting_for.push("calibration".into());
+    }
+    let status = Status {
+        state: v.state,
+        pose,
+        goal: v.goal,
+        distance_m,
+        primitives_run: v.primitives_run,
+        last_primitive: v.last_primitive.cloned(),
+        link: LinkView {
+            state: link.state.as_str().into(),
+            detail: link.detail.clone(),
+            port: v.port.to_string(),
+            robot_protocol_version: link.robot_version,
+            rtt_ms: link.rtt.map(|d| d.as_secs_f64() * 1000.0),
+            reconnects: link.counters.reconnects,
+            frames_tx: link.counters.frames_tx,
+            frames_rx: link.counters.frames_rx,
+            frames_dropped: link.counters.decode.dropped(),
+            retries: link.counters.retries,
+            timeouts: link.counters.timeouts,
+            robot_uptime_ms: link.robot_uptime_ms,
+        },
+        camera: CameraView {
+            state: camera_state.into(),
+            source: sample.map(|s| s.source.clone()).unwrap_or_default(),
+            frames: sample.map(|s| s.frames).unwrap_or(0),
+            fps: sample.map(|s| s.fps).unwrap_or(0.0),
+            frame_age_ms: None,
+        },
+        calibration: CalibrationView {
+            state: if calib.is_some() {
+                "ok"
+            } else {
+                "uncalibrated"
+            }
+            .into(),
+            error_m: calib.map(|mm| mm / 1000.0),
+            markers_seen: sample.map(|s| s.markers_seen).unwrap_or(0),
+            image_from_world: sample.and_then(|s| s.image_from_world),
+        },
+        safety: SafetyView {
+            on_mask: link.on.bits(),
+            estop: v.estop,
+            trips: v.safety_trips + link.counters.trips,
+        },
+        tank: tank_view(v.tank),
+    };
+    StatusSnapshot {
+        status,
+        pose_at: v.last_pose.map(|p| p.2),
+        frame_at: sample.map(|s| s.captured_at),
+        decode_errors: link.counters.decode.by_kind(),
+        waiting_for,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use brittlestar_protocol::Mask;
+
+    use super::*;
+    use crate::link::LinkCounters;
+
+    fn link(state: LinkState) -> LinkStatus {
+        LinkStatus {
+            state,
+            detail: None,
+            port: "sim".into(),
+            robot_version: Some(1),
+            robot_uptime_ms: Some(5),
+            rtt: Some(Duration::from_micros(1500)),
+            on: Mask::EMPTY.with(3),
+            tripped: Mask::EMPTY,
+            limits: None,
+            central_link_up: None,
+            counters: LinkCounters {
+                trips: 2,
+                ..LinkCounters::default()
+            },
+        }
+    }
+
+    fn sample(at: Instant, calibrated: bool) -> VisionSample {
+        VisionSample {
+            seq: 7,
+            captured_at: at,
+            robot: None,
+            robot_detected: false,
+            goal: None,
+            calibration_error_mm: calibrated.then_some(2.0),
+            image_from_world: None,
+            markers_seen: 4,
+            source: "sim".into(),
+            frames: 7,
+            fps: 30.0,
+        }
+    }
+
+    fn tank() -> Rect {
+        Rect {
+            min: Vec2::new(-0.5, -0.3),
+            max: Vec2::new(0.5, 0.3),
+        }
+    }
+
+    fn view<'a>(l: &'a LinkStatus, s: Option<&'a VisionSample>, t0: Instant) -> PilotView<'a> {
+        PilotView {
+            state: MissionState::Seeking,
+            goal: Some(GoalSpec::Point { x_m: 0.3, y_m: 0.0 }),
+            goal_point: Some(Vec2::new(0.3, 0.0)),
+            estop: false,
+            link: l,
+            safety_trips: 1,
+            sample: s,
+            last_pose: Some((Pose2::new(0.0, 0.0, 0.0), 0.9, t0)),
+            primitives_run: 3,
+            last_primitive: None,
+            port: "/dev/ttyACM0",
+            tank: tank(),
+            started: t0,
+            camera_timeout: Duration::from_millis(500),
+        }
+    }
+
+    #[test]
+    fn camera_is_starting_then_lost_without_frames_and_ok_with_fresh_ones() {
+        let t0 = Instant::now();
+        let down = link(LinkState::Down);
+        let snap = snapshot(&view(&down, None, t0), t0 + Duration::from_secs(1));
+        assert_eq!(snap.status.camera.state, "starting");
+        assert_eq!(
+            snap.waiting_for,
+            ["link (down)", "camera", "calibration"],
+            "{snap:?}"
+        );
+        let snap = snapshot(&view(&down, None, t0), t0 + Duration::from_secs(4));
+        assert_eq!(snap.status.camera.state, "lost");
+
+        let up = link(LinkState::Up);
+        let fresh = sample(t0 + Duration::from_secs(4), true);
+        let snap = snapshot(
+            &view(&up, Some(&fresh), t0),
+            t0 + Duration::from_millis(4100),
+        );
+        assert_eq!(snap.status.camera.state, "ok");
+        assert!(snap.waiting_for.is_empty(), "{:?}", snap.waiting_for);
+        assert_eq!(snap.frame_at, Some(fresh.captured_at));
+        let snap = snapshot(&view(&up, Some(&fresh), t0), t0 + Duration::from_secs(5));
+        assert_eq!(
+            snap.status.camera.state, "lost",
+            "older than camera_timeout"
+        );
+    }
+
+    #[test]
+    fn the_document_carries_link_pose_distance_safety_and_tank() {
+        let t0 = Instant::now();
+        let up = link(LinkState::Up);
+        let s = sample(t0, false);
+        let snap = snapshot(&view(&up, Some(&s), t0), t0);
+        let st = &snap.status;
+        assert_eq!(st.state, MissionState::Seeking);
+        assert_eq!(st.link.state, "up");
+        assert_eq!(st.link.port, "/dev/ttyACM0");
+        assert_eq!(st.link.rtt_ms, Some(1.5));
+        assert_eq!(st.distance_m, Some(0.3));
+        assert_eq!(st.pose.as_ref().map(|p| p.quality), Some(0.9));
+        assert_eq!(st.safety.on_mask, 1 << 3);
+        assert_eq!(st.safety.trips, 3, "host trips + robot trips");
+        assert_eq!(st.calibration.state, "uncalibrated");
+        assert_eq!(st.calibration.markers_seen, 4);
+        assert_eq!(st.tank, empty_status("x", tank()).tank);
+        assert_eq!(snap.waiting_for, ["calibration"]);
+        assert_eq!(snap.pose_at, Some(t0));
+    }
+}
