@@ -206,13 +206,38 @@ pub struct Trip {
     pub at_ms: u64,
 }
 
+/// A mask with its lease that passed [`SafetySupervisor::filter`]: the only
+/// thing the link's `actuate` and the executor's sink accept. Its fields are
+/// private and only this module makes one, so "only supervised masks reach the
+/// link" holds by type, not by convention.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SupervisedMask {
+    mask: Mask,
+    lease_ms: u32,
+}
+
+impl SupervisedMask {
+    /// Only the supervisor calls this (private to the safety module).
+    fn new(mask: Mask, lease_ms: u32) -> Self {
+        Self { mask, lease_ms }
+    }
+
+    /// The SMAs to have on (all others off). Empty: all off.
+    pub fn mask(&self) -> Mask {
+        self.mask
+    }
+
+    /// The lease of every on bit, ms (0 when the mask is empty).
+    pub fn lease_ms(&self) -> u32 {
+        self.lease_ms
+    }
+}
+
 /// What to send to the link.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Decision {
-    /// The SMAs to have on (all others off). Empty: send all-off.
-    pub mask: Mask,
-    /// The lease of every on bit (0 when `mask` is empty).
-    pub lease_ms: u32,
+    /// The SMAs to have on and their lease.
+    out: SupervisedMask,
     /// Requested bits forced off.
     pub clipped: Mask,
     /// Why, per reason.
@@ -220,8 +245,23 @@ pub struct Decision {
 }
 
 impl Decision {
+    /// The SMAs to have on (all others off). Empty: send all-off.
+    pub fn mask(&self) -> Mask {
+        self.out.mask
+    }
+
+    /// The lease of every on bit (0 when the mask is empty).
+    pub fn lease_ms(&self) -> u32 {
+        self.out.lease_ms
+    }
+
+    /// What to hand the link.
+    pub fn supervised(&self) -> SupervisedMask {
+        self.out
+    }
+
     pub fn is_all_off(&self) -> bool {
-        self.mask.is_empty()
+        self.out.mask.is_empty()
     }
 }
 
@@ -485,8 +525,7 @@ impl SafetySupervisor {
             }
         }
         Decision {
-            mask: allowed,
-            lease_ms: lease.as_millis() as u32,
+            out: SupervisedMask::new(allowed, lease.as_millis() as u32),
             clipped: requested.difference(allowed),
             trips,
         }
@@ -736,8 +775,8 @@ mod tests {
     fn passes_a_normal_request() {
         let mut s = live(SafetyConfig::default());
         let d = s.filter(t(10), m(0b1010), 500);
-        assert_eq!(d.mask, m(0b1010));
-        assert_eq!(d.lease_ms, 500);
+        assert_eq!(d.mask(), m(0b1010));
+        assert_eq!(d.lease_ms(), 500);
         assert!(d.trips.is_empty());
         assert_eq!(s.on_mask(), m(0b1010));
     }
@@ -750,14 +789,14 @@ mod tests {
         while now < 2400 {
             keep_alive(&mut s, now);
             let d = s.filter(t(now), m(1), 1000);
-            assert_eq!(d.mask, m(1));
+            assert_eq!(d.mask(), m(1));
             // Never a lease past the on-time limit.
-            assert!(now + d.lease_ms as u64 <= 2500, "{now} {}", d.lease_ms);
+            assert!(now + d.lease_ms() as u64 <= 2500, "{now} {}", d.lease_ms());
             now += 400;
         }
         keep_alive(&mut s, 2490);
         let d = s.filter(t(2490), m(1), 1000);
-        assert!(d.mask.is_empty());
+        assert!(d.mask().is_empty());
         assert_eq!(d.trips[0].reason, TripReason::MaxOnTime);
         assert_eq!(s.trip_count(TripReason::MaxOnTime), 1);
     }
@@ -771,7 +810,7 @@ mod tests {
         let d = s.filter(t(500), m(1), 300);
         assert_eq!(d.trips[0].reason, TripReason::MinOffTime);
         keep_alive(&mut s, 900);
-        assert_eq!(s.filter(t(900), m(1), 300).mask, m(1));
+        assert_eq!(s.filter(t(900), m(1), 300).mask(), m(1));
     }
 
     #[test]
@@ -780,9 +819,9 @@ mod tests {
         s.filter(t(0), m(1), 200);
         // No command at 200: the robot turned it off then; 600 ms later it may go on.
         keep_alive(&mut s, 700);
-        assert_eq!(s.filter(t(700), m(1), 100).mask, Mask::EMPTY);
+        assert_eq!(s.filter(t(700), m(1), 100).mask(), Mask::EMPTY);
         keep_alive(&mut s, 800);
-        assert_eq!(s.filter(t(800), m(1), 100).mask, m(1));
+        assert_eq!(s.filter(t(800), m(1), 100).mask(), m(1));
     }
 
     #[test]
@@ -798,7 +837,7 @@ mod tests {
         for k in 0..5u64 {
             keep_alive(&mut s, k * 2000);
             let d = s.filter(t(k * 2000), m(1), 1000);
-            on_total += d.lease_ms as u64;
+            on_total += d.lease_ms() as u64;
             s.filter(t(k * 2000 + 1000), Mask::EMPTY, 0);
         }
         assert!(on_total <= 3000, "{on_total}");
@@ -814,7 +853,7 @@ mod tests {
         let mut s = live(cfg);
         s.filter(t(0), m(0b1000), 500);
         let d = s.filter(t(100), m(0b1111), 500);
-        assert_eq!(d.mask, m(0b1001));
+        assert_eq!(d.mask(), m(0b1001));
         assert_eq!(d.clipped, m(0b0110));
         assert_eq!(d.trips[0].reason, TripReason::TooManyOn);
     }
@@ -822,18 +861,18 @@ mod tests {
     #[test]
     fn stale_pose_and_lost_link_cut_off() {
         let mut s = live(SafetyConfig::default());
-        assert_eq!(s.filter(t(100), m(1), 500).mask, m(1));
+        assert_eq!(s.filter(t(100), m(1), 500).mask(), m(1));
         s.link_heard(t(500));
-        assert_eq!(s.filter(t(500), m(1), 900).mask, m(1));
+        assert_eq!(s.filter(t(500), m(1), 900).mask(), m(1));
         // No pose since 0: at 1001 it is stale; tick turns everything off.
         assert!(s.tick(t(1000)).is_none());
         s.link_heard(t(1100));
         let d = s.tick(t(1101)).expect("all-off");
         assert!(d.is_all_off());
         assert_eq!(d.trips[0].reason, TripReason::StalePose);
-        assert!(s.filter(t(1200), m(2), 500).mask.is_empty());
+        assert!(s.filter(t(1200), m(2), 500).mask().is_empty());
         s.pose_seen(t(1300));
-        assert_eq!(s.filter(t(1300), m(2), 500).mask, m(2));
+        assert_eq!(s.filter(t(1300), m(2), 500).mask(), m(2));
         let d = s.link_lost(t(1400));
         assert!(d.is_all_off());
         assert_eq!(
@@ -842,7 +881,7 @@ mod tests {
         );
         s.link_heard(t(1600));
         s.pose_seen(t(1600));
-        assert_eq!(s.filter(t(2200), m(2), 500).mask, m(2));
+        assert_eq!(s.filter(t(2200), m(2), 500).mask(), m(2));
     }
 
     #[test]
@@ -853,15 +892,15 @@ mod tests {
         assert!(d.is_all_off());
         assert_eq!(s.on_mask(), Mask::EMPTY);
         keep_alive(&mut s, 1000);
-        assert!(s.filter(t(1000), m(2), 500).mask.is_empty());
+        assert!(s.filter(t(1000), m(2), 500).mask().is_empty());
         assert!(s.status(t(1000)).estop);
         assert!(s.resume());
-        assert_eq!(s.filter(t(1000), m(2), 500).mask, m(2));
+        assert_eq!(s.filter(t(1000), m(2), 500).mask(), m(2));
         let d = s.shutdown(t(1100));
         assert!(d.is_all_off());
         assert!(!s.resume());
         keep_alive(&mut s, 5000);
-        assert!(s.filter(t(5000), m(2), 500).mask.is_empty());
+        assert!(s.filter(t(5000), m(2), 500).mask().is_empty());
         let st = s.status(t(5000));
         assert!(st.shutdown);
         assert!(st.trips["estop"] >= 1 && st.trips["shutdown"] >= 1);

@@ -7,6 +7,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use brittlestar::link::{self, ChannelConnector, LinkConfig, LinkError, LinkEvent, LinkState};
+use brittlestar::safety::{SafetyConfig, SafetySupervisor, SupervisedMask};
 use brittlestar_onboard::OnboardLink;
 use brittlestar_protocol::{
     encode_vec, Ack, AckResult, Decoder, Frame, HostMsg, Limits, Mask, Message, RobotMsg,
@@ -124,6 +125,17 @@ fn limb0() -> Mask {
     Mask::limb(0).unwrap()
 }
 
+/// `mask` for `lease_ms` as a fresh safety supervisor lets it out (pose and link
+/// just seen): the only kind of mask the link accepts.
+fn supervised(mask: Mask, lease_ms: u32) -> SupervisedMask {
+    let mut sup = SafetySupervisor::new(SafetyConfig::default());
+    sup.pose_seen(Duration::ZERO);
+    sup.link_heard(Duration::ZERO);
+    let d = sup.filter(Duration::ZERO, mask, lease_ms);
+    assert_eq!((d.mask(), d.lease_ms()), (mask, lease_ms), "the supervisor clipped it");
+    d.supervised()
+}
+
 #[tokio::test]
 async fn handshake_then_ack_carries_the_applied_mask() {
     let rig = rig(fast_config());
@@ -134,7 +146,7 @@ async fn handshake_then_ack_carries_the_applied_mask() {
     );
     let st = rig.handle.status().borrow().clone();
     assert_eq!(st.robot_version, Some(PROTOCOL_VERSION));
-    let ack = rig.handle.actuate(limb0(), 500).await.unwrap();
+    let ack = rig.handle.actuate(supervised(limb0(), 500)).await.unwrap();
     assert_eq!(ack.result, AckResult::Ok);
     assert_eq!(ack.applied, limb0());
     assert_eq!(
@@ -172,7 +184,7 @@ async fn lost_command_is_retried_until_acked() {
     )
     .await;
     assert!(rig.handle.wait_up(Duration::from_secs(3)).await);
-    let ack = rig.handle.actuate(limb0(), 500).await.unwrap();
+    let ack = rig.handle.actuate(supervised(limb0(), 500)).await.unwrap();
     assert_eq!(ack.applied, limb0());
     assert_eq!(*gates.lock().unwrap(), limb0());
     assert_eq!(rig.handle.status().borrow().counters.retries, 1);
@@ -195,7 +207,7 @@ async fn garbage_on_the_line_is_counted_and_survived() {
     .await;
     assert!(rig.handle.wait_up(Duration::from_secs(3)).await);
     for _ in 0..5 {
-        let ack = rig.handle.actuate(limb0(), 300).await.unwrap();
+        let ack = rig.handle.actuate(supervised(limb0(), 300)).await.unwrap();
         assert_eq!(ack.applied, limb0());
     }
     let st = rig.handle.status().borrow().clone();
@@ -213,7 +225,7 @@ async fn end_of_file_cuts_off_then_reconnects() {
     let mut events = rig.handle.events();
     let (gates, stop) = plug(&rig, RobotOpts::default()).await;
     assert!(rig.handle.wait_up(Duration::from_secs(3)).await);
-    rig.handle.actuate(limb0(), 1500).await.unwrap();
+    rig.handle.actuate(supervised(limb0(), 1500)).await.unwrap();
     assert_eq!(*gates.lock().unwrap(), limb0());
     stop.cancel(); // the robot end closes: EOF on the host side
     let lost = tokio::time::timeout(Duration::from_secs(2), async {
@@ -226,13 +238,13 @@ async fn end_of_file_cuts_off_then_reconnects() {
     .await
     .expect("no cut-off event");
     assert!(lost.contains("end of file"), "{lost}");
-    let err = rig.handle.actuate(limb0(), 300).await.unwrap_err();
+    let err = rig.handle.actuate(supervised(limb0(), 300)).await.unwrap_err();
     assert!(matches!(err, LinkError::Down(_)), "{err:?}");
     // Plug a fresh robot: the link reopens, starts with an AllOff, and goes on.
     let (gates2, _stop2) = plug(&rig, RobotOpts::default()).await;
     assert!(rig.handle.wait_up(Duration::from_secs(3)).await);
     assert!(gates2.lock().unwrap().is_empty());
-    let ack = rig.handle.actuate(limb0(), 300).await.unwrap();
+    let ack = rig.handle.actuate(supervised(limb0(), 300)).await.unwrap();
     assert_eq!(ack.applied, limb0());
     assert_eq!(rig.handle.status().borrow().counters.reconnects, 1);
 }
@@ -269,7 +281,7 @@ async fn shutdown_sends_an_acknowledged_all_off() {
     let rig = rig(fast_config());
     let (gates, _stop) = plug(&rig, RobotOpts::default()).await;
     assert!(rig.handle.wait_up(Duration::from_secs(3)).await);
-    rig.handle.actuate(limb0(), 1500).await.unwrap();
+    rig.handle.actuate(supervised(limb0(), 1500)).await.unwrap();
     assert_eq!(*gates.lock().unwrap(), limb0());
     rig.cancel.cancel();
     rig.task.await.unwrap();
@@ -332,6 +344,6 @@ async fn version_mismatch_is_a_clear_error() {
         detail.contains(&format!("version {}", PROTOCOL_VERSION + 1)),
         "{detail}"
     );
-    let err = rig.handle.actuate(limb0(), 300).await.unwrap_err();
+    let err = rig.handle.actuate(supervised(limb0(), 300)).await.unwrap_err();
     assert!(matches!(err, LinkError::Down(_)), "{err:?}");
 }

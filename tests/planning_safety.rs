@@ -174,7 +174,7 @@ fn run(cfg: &SafetyConfig, mut ops: Vec<(u64, Op)>) -> Result<Checker, TestCaseE
                 let faulted = faults.faulted(t, cfg);
                 let d = sup.filter(now, Mask::from_bits_truncate(m), lease);
                 if faulted {
-                    prop_assert!(d.mask.is_empty(), "on during a fault at {t}: {d:?}");
+                    prop_assert!(d.mask().is_empty(), "on during a fault at {t}: {d:?}");
                 }
                 Some(d)
             }
@@ -207,7 +207,7 @@ fn run(cfg: &SafetyConfig, mut ops: Vec<(u64, Op)>) -> Result<Checker, TestCaseE
                 let faulted = faults.faulted(t, cfg);
                 let d = sup.tick(now);
                 if let Some(d) = &d {
-                    prop_assert!(d.mask.is_empty(), "tick turned something on");
+                    prop_assert!(d.mask().is_empty(), "tick turned something on");
                 }
                 if faulted {
                     prop_assert!(sup.on_mask().is_empty(), "still on after a fault tick");
@@ -222,18 +222,18 @@ fn run(cfg: &SafetyConfig, mut ops: Vec<(u64, Op)>) -> Result<Checker, TestCaseE
         };
         if let Some(d) = out {
             prop_assert!(
-                d.lease_ms <= cfg.max_lease_ms,
+                d.lease_ms() <= cfg.max_lease_ms,
                 "lease {} too long",
-                d.lease_ms
+                d.lease_ms()
             );
             prop_assert_eq!(
-                d.mask.is_empty(),
-                d.lease_ms == 0,
+                d.mask().is_empty(),
+                d.lease_ms() == 0,
                 "lease {} for {:?}",
-                d.lease_ms,
-                d.mask
+                d.lease_ms(),
+                d.mask()
             );
-            chk.outputs.push((t, d.mask.bits(), d.lease_ms));
+            chk.outputs.push((t, d.mask().bits(), d.lease_ms()));
         }
     }
     Ok(chk)
@@ -382,7 +382,7 @@ proptest! {
         sup.link_heard(Duration::ZERO);
         let want: Mask = bits.iter().copied().take(cfg.max_simultaneous as usize).collect();
         let d = sup.filter(Duration::from_millis(1), want, cfg.max_lease_ms);
-        prop_assert_eq!(d.mask, want);
+        prop_assert_eq!(d.mask(), want);
         prop_assert!(d.trips.is_empty());
     }
 }

@@ -68,9 +68,13 @@ pub struct LinkSink {
 }
 
 impl MaskSink for LinkSink {
-    async fn actuate(&mut self, mask: Mask, lease_ms: u32) -> Result<SinkAck, SinkError> {
+    async fn actuate(
+        &mut self,
+        supervised: crate::safety::SupervisedMask,
+    ) -> Result<SinkAck, SinkError> {
+        let (mask, lease_ms): (Mask, u32) = (supervised.mask(), supervised.lease_ms());
         let sent = Instant::now();
-        let r = self.link.actuate(mask, lease_ms).await;
+        let r = self.link.actuate(supervised).await;
         if let Ok(ack) = &r {
             let taken = self.decided_on.lock().map(|mut g| g.take()).unwrap_or(None);
             if let Some((captured, decided)) = taken {

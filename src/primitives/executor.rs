@@ -21,7 +21,7 @@ use tokio::time::Instant;
 use tokio_util::sync::CancellationToken;
 
 use super::Primitive;
-use crate::safety::{Decision, SafetyHandle, Trip, TripReason};
+use crate::safety::{Decision, SafetyHandle, SupervisedMask, Trip, TripReason};
 
 /// The robot's answer to one command.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -46,11 +46,11 @@ pub enum SinkError {
 /// Where the executor's masks go: the link handle implements it (send a leased
 /// mask, return the robot's ack; an idempotent all-off).
 pub trait MaskSink: Send {
-    /// Exactly `mask` on (all others off), each on bit with `lease_ms`.
+    /// Exactly the supervised mask on (all others off), each on bit with its
+    /// lease. Only the safety supervisor makes a [`SupervisedMask`].
     fn actuate(
         &mut self,
-        mask: Mask,
-        lease_ms: u32,
+        mask: SupervisedMask,
     ) -> impl Future<Output = Result<SinkAck, SinkError>> + Send;
 
     /// Everything off.
@@ -240,26 +240,26 @@ impl<S: MaskSink> Executor<S> {
                 return self.finish(report).await;
             }
             let sent_ms = start.elapsed().as_millis() as u64;
-            let result = if d.mask.is_empty() {
+            let result = if d.is_all_off() {
                 self.sink.all_off().await
             } else {
-                self.sink.actuate(d.mask, d.lease_ms).await
+                self.sink.actuate(d.supervised()).await
             };
             match result {
                 Ok(ack) => {
                     self.safety.link_heard();
-                    if !ack.applied.is_subset(d.mask) {
-                        tracing::error!(sent = %d.mask, applied = %ack.applied, "robot has springs on that were not commanded");
+                    if !ack.applied.is_subset(d.mask()) {
+                        tracing::error!(sent = %d.mask(), applied = %ack.applied, "robot has springs on that were not commanded");
                     }
                     report.commands.push(SentCommand {
                         planned_ms: cmd.t_ms,
                         sent_ms,
                         requested: cmd.mask,
-                        sent: d.mask,
-                        lease_ms: d.lease_ms,
+                        sent: d.mask(),
+                        lease_ms: d.lease_ms(),
                         ack: Some(ack),
                     });
-                    if !ack.applied.is_subset(d.mask) {
+                    if !ack.applied.is_subset(d.mask()) {
                         report.outcome =
                             RunOutcome::SinkFailed("robot applied bits that were not sent".into());
                         return self.finish(report).await;
@@ -270,8 +270,8 @@ impl<S: MaskSink> Executor<S> {
                         planned_ms: cmd.t_ms,
                         sent_ms,
                         requested: cmd.mask,
-                        sent: d.mask,
-                        lease_ms: d.lease_ms,
+                        sent: d.mask(),
+                        lease_ms: d.lease_ms(),
                         ack: None,
                     });
                     report.outcome = RunOutcome::SinkFailed(e.to_string());
@@ -336,10 +336,9 @@ impl RecordingSink {
 impl MaskSink for RecordingSink {
     fn actuate(
         &mut self,
-        mask: Mask,
-        lease_ms: u32,
+        mask: SupervisedMask,
     ) -> impl Future<Output = Result<SinkAck, SinkError>> + Send {
-        let r = self.record(mask, lease_ms);
+        let r = self.record(mask.mask(), mask.lease_ms());
         async move { r }
     }
 

@@ -1,0 +1,277 @@
+//! The link actor: a thin tokio shell around [`Session`]. It owns the port (opened
+//! by a [`Connector`]), feeds the session the bytes it reads, the commands it
+//! receives and the time, performs the session's outputs (writes with a bounded
+//! wait, replies, events, metrics, the published status) and reconnects with
+//! backoff.
+//!
+//! It must not make protocol decisions (those are the session's) nor decide what
+//! to actuate: it forwards exactly the commands its handle gives it.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+use std::time::Duration;
+
+use brittlestar_protocol::{Ack, HostMsg, Status};
+use tokio::io::{AsyncReadExt, AsyncWrite, AsyncWriteExt};
+use tokio::sync::{broadcast, mpsc, oneshot, watch};
+use tokio::time::{sleep_until, timeout, Instant};
+use tokio_util::sync::CancellationToken;
+use tracing::debug;
+
+use super::connector::Connector;
+use super::session::{Metric, Output, ReqId, Session, SessionEnd};
+use super::types::{LinkConfig, LinkError, LinkEvent, LinkStatus};
+use crate::http::metrics::Metrics;
+
+/// What the handle asks of the actor.
+pub(super) enum LinkCmd {
+    Send {
+        msg: HostMsg,
+        reply: oneshot::Sender<Result<Ack, LinkError>>,
+    },
+    Status {
+        reply: oneshot::Sender<Result<Status, LinkError>>,
+    },
+}
+
+impl std::fmt::Debug for LinkCmd {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            LinkCmd::Send { msg, .. } => write!(f, "Send({msg:?})"),
+            LinkCmd::Status { .. } => f.write_str("Status"),
+        }
+    }
+}
+
+pub(super) struct LinkActor<C> {
+    config: LinkConfig,
+    connector: C,
+    metrics: Option<Arc<Metrics>>,
+    cancel: CancellationToken,
+    rx: mpsc::Receiver<LinkCmd>,
+    status: watch::Sender<LinkStatus>,
+    events: broadcast::Sender<LinkEvent>,
+    session: Session,
+    next_id: ReqId,
+    replies: HashMap<ReqId, oneshot::Sender<Result<Ack, LinkError>>>,
+    status_replies: HashMap<ReqId, oneshot::Sender<Result<Status, LinkError>>>,
+}
+
+/// The session clock: tokio's (so paused test time works), as a std instant.
+fn now() -> std::time::Instant {
+    Instant::now().into_std()
+}
+
+impl<C: Connector> LinkActor<C> {
+    pub(super) fn new(
+        config: LinkConfig,
+        connector: C,
+        metrics: Option<Arc<Metrics>>,
+        cancel: CancellationToken,
+        rx: mpsc::Receiver<LinkCmd>,
+        status: watch::Sender<LinkStatus>,
+        events: broadcast::Sender<LinkEvent>,
+    ) -> Self {
+        let session = Session::new(config.clone(), connector.describe());
+        Self {
+            config,
+            connector,
+            metrics,
+            cancel,
+            rx,
+            status,
+            events,
+            session,
+            next_id: 0,
+            replies: HashMap::new(),
+            status_replies: HashMap::new(),
+        }
+    }
+
+    fn publish(&self) {
+        let current = self.session.status();
+        self.status.send_if_modified(|s| {
+            if s == current {
+                false
+            } else {
+                s.clone_from(current);
+                true
+            }
+        });
+    }
+
+    pub(super) async fn run(mut self) {
+        let min = Duration::from_millis(self.config.reconnect_min_ms);
+        let max = Duration::from_millis(self.config.reconnect_max_ms);
+        let mut backoff = min;
+        let name = self.connector.describe();
+        loop {
+            if self.cancel.is_cancelled() {
+                break;
+            }
+            self.session.connecting();
+            self.publish();
+            let opened = tokio::select! {
+                () = self.cancel.cancelled() => break,
+                r = self.connector.connect() => r,
+            };
+            let wait = match opened {
+                Ok(stream) => {
+                    debug!(port = %name, "link: port open");
+                    match self.run_stream(stream).await {
+                        SessionEnd::Cancelled => break,
+                        SessionEnd::Lost(reason) => {
+                            backoff = min;
+                            reason
+                        }
+                        SessionEnd::VersionMismatch(robot) => {
+                            backoff = max;
+                            LinkError::VersionMismatch {
+                                host: brittlestar_protocol::PROTOCOL_VERSION,
+                                robot,
+                            }
+                            .to_string()
+                        }
+                    }
+                }
+                Err(e) => {
+                    let reason = format!("cannot open {name}: {e}");
+                    debug!("link: {reason}");
+                    reason
+                }
+            };
+            self.session.down(wait.clone());
+            self.publish();
+            // Wait out the backoff, refusing commands meanwhile.
+            let until = Instant::now() + backoff;
+            loop {
+                tokio::select! {
+                    () = self.cancel.cancelled() => return,
+                    () = sleep_until(until) => break,
+                    cmd = self.rx.recv() => match cmd {
+                        Some(cmd) => refuse(cmd, &wait),
+                        None => return,
+                    },
+                }
+            }
+            backoff = (backoff * 2).min(max);
+        }
+        self.session.stopped();
+        self.publish();
+    }
+
+    /// One stream, from the handshake to the end of its session.
+    async fn run_stream(&mut self, stream: C::Stream) -> SessionEnd {
+        let (mut rd, mut wr) = tokio::io::split(stream);
+        let mut buf = vec![0u8; 4096];
+        self.session.open(now());
+        loop {
+            if let Some(end) = self.perform(&mut wr).await {
+                return end;
+            }
+            let wake = self
+                .session
+                .next_deadline()
+                .map_or_else(|| Instant::now() + Duration::from_secs(3600), Instant::from_std);
+            let shutting_down = self.cancel.is_cancelled();
+            let commands = self.session.accepts_commands() && !shutting_down;
+            tokio::select! {
+                biased;
+                () = self.cancel.cancelled(), if !shutting_down => self.session.shutdown(now()),
+                r = rd.read(&mut buf) => match r {
+                    Ok(0) => self.session.on_eof(),
+                    Ok(n) => self.session.on_bytes(now(), &buf[..n]),
+                    Err(e) => self.session.on_io_error(format!("read failed: {e}")),
+                },
+                cmd = self.rx.recv(), if commands => {
+                    // Every handle is gone: nothing can be asked any more.
+                    let Some(cmd) = cmd else {
+                        return SessionEnd::Cancelled;
+                    };
+                    self.next_id += 1;
+                    let id = self.next_id;
+                    match cmd {
+                        LinkCmd::Send { msg, reply } => {
+                            self.replies.insert(id, reply);
+                            self.session.command(now(), id, msg);
+                        }
+                        LinkCmd::Status { reply } => {
+                            self.status_replies.insert(id, reply);
+                            self.session.status_request(now(), id);
+                        }
+                    }
+                }
+                () = sleep_until(wake) => self.session.tick(now()),
+            }
+        }
+    }
+
+    /// Performs the session's outputs; the session's end, once it ended.
+    async fn perform<W: AsyncWrite + Unpin>(&mut self, wr: &mut W) -> Option<SessionEnd> {
+        let mut ended = None;
+        while let Some(out) = self.session.poll_output() {
+            // Whoever hears of an event or a reply sees the status it left.
+            self.publish();
+            match out {
+                Output::Write(bytes) => match self.write_frame(wr, &bytes).await {
+                    Ok(()) => self.session.on_written(),
+                    Err(e) => self.session.on_io_error(e),
+                },
+                Output::Reply { id, result } => {
+                    if let Some(r) = self.replies.remove(&id) {
+                        let _ = r.send(result);
+                    }
+                }
+                Output::StatusReply { id, result } => {
+                    if let Some(r) = self.status_replies.remove(&id) {
+                        let _ = r.send(result);
+                    }
+                }
+                Output::Event(ev) => {
+                    let _ = self.events.send(ev);
+                }
+                Output::Metric(m) => {
+                    if let Some(metrics) = &self.metrics {
+                        match m {
+                            Metric::MaskSent => metrics.masks_sent.inc(),
+                            Metric::Rtt(rtt) => metrics.link_rtt.observe(rtt),
+                            Metric::SafetyTrip => metrics.safety_trips.inc(),
+                        }
+                    }
+                }
+                Output::Ended(end) => ended = Some(end),
+            }
+        }
+        self.publish();
+        ended
+    }
+
+    async fn write_frame<W: AsyncWrite + Unpin>(
+        &self,
+        w: &mut W,
+        bytes: &[u8],
+    ) -> Result<(), String> {
+        let limit = Duration::from_millis(self.config.ack_timeout_ms.max(200));
+        match timeout(limit, async {
+            w.write_all(bytes).await?;
+            w.flush().await
+        })
+        .await
+        {
+            Ok(Ok(())) => Ok(()),
+            Ok(Err(e)) => Err(format!("write failed: {e}")),
+            Err(_) => Err("write timed out (is the other end reading?)".into()),
+        }
+    }
+}
+
+fn refuse(cmd: LinkCmd, why: &str) {
+    match cmd {
+        LinkCmd::Send { reply, .. } => {
+            let _ = reply.send(Err(LinkError::Down(why.to_string())));
+        }
+        LinkCmd::Status { reply } => {
+            let _ = reply.send(Err(LinkError::Down(why.to_string())));
+        }
+    }
+}
