@@ -132,7 +132,11 @@ fn supervised(mask: Mask, lease_ms: u32) -> SupervisedMask {
     sup.pose_seen(Duration::ZERO);
     sup.link_heard(Duration::ZERO);
     let d = sup.filter(Duration::ZERO, mask, lease_ms);
-    assert_eq!((d.mask(), d.lease_ms()), (mask, lease_ms), "the supervisor clipped it");
+    assert_eq!(
+        (d.mask(), d.lease_ms()),
+        (mask, lease_ms),
+        "the supervisor clipped it"
+    );
     d.supervised()
 }
 
@@ -238,7 +242,11 @@ async fn end_of_file_cuts_off_then_reconnects() {
     .await
     .expect("no cut-off event");
     assert!(lost.contains("end of file"), "{lost}");
-    let err = rig.handle.actuate(supervised(limb0(), 300)).await.unwrap_err();
+    let err = rig
+        .handle
+        .actuate(supervised(limb0(), 300))
+        .await
+        .unwrap_err();
     assert!(matches!(err, LinkError::Down(_)), "{err:?}");
     // Plug a fresh robot: the link reopens, starts with an AllOff, and goes on.
     let (gates2, _stop2) = plug(&rig, RobotOpts::default()).await;
@@ -344,6 +352,10 @@ async fn version_mismatch_is_a_clear_error() {
         detail.contains(&format!("version {}", PROTOCOL_VERSION + 1)),
         "{detail}"
     );
-    let err = rig.handle.actuate(supervised(limb0(), 300)).await.unwrap_err();
+    let err = rig
+        .handle
+        .actuate(supervised(limb0(), 300))
+        .await
+        .unwrap_err();
     assert!(matches!(err, LinkError::Down(_)), "{err:?}");
 }

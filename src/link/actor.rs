@@ -169,10 +169,10 @@ impl<C: Connector> LinkActor<C> {
             if let Some(end) = self.perform(&mut wr).await {
                 return end;
             }
-            let wake = self
-                .session
-                .next_deadline()
-                .map_or_else(|| Instant::now() + Duration::from_secs(3600), Instant::from_std);
+            let wake = self.session.next_deadline().map_or_else(
+                || Instant::now() + Duration::from_secs(3600),
+                Instant::from_std,
+            );
             let shutting_down = self.cancel.is_cancelled();
             let commands = self.session.accepts_commands() && !shutting_down;
             tokio::select! {

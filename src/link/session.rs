@@ -281,7 +281,9 @@ impl Session {
         match self.phase {
             Phase::Idle => {}
             Phase::ShuttingDown(_) => self.finish_shutdown(),
-            Phase::Handshake(_) => self.end(SessionEnd::Lost("end of file during handshake".into())),
+            Phase::Handshake(_) => {
+                self.end(SessionEnd::Lost("end of file during handshake".into()))
+            }
             Phase::Open(_) => {
                 self.fail_all("end of file");
                 self.end(SessionEnd::Lost(
@@ -406,7 +408,11 @@ impl Session {
     /// A caller's command `msg` at `now`; answered by an [`Output::Reply`] with `id`.
     pub fn command(&mut self, now: Instant, id: ReqId, msg: HostMsg) {
         if !self.accepts_commands() {
-            let why = self.status.detail.clone().unwrap_or_else(|| "no session".into());
+            let why = self
+                .status
+                .detail
+                .clone()
+                .unwrap_or_else(|| "no session".into());
             self.out.push_back(Output::Reply {
                 id,
                 result: Err(LinkError::Down(why)),
@@ -442,7 +448,11 @@ impl Session {
     /// [`Output::StatusReply`] with `id`.
     pub fn status_request(&mut self, now: Instant, id: ReqId) {
         if !self.accepts_commands() {
-            let why = self.status.detail.clone().unwrap_or_else(|| "no session".into());
+            let why = self
+                .status
+                .detail
+                .clone()
+                .unwrap_or_else(|| "no session".into());
             self.out.push_back(Output::StatusReply {
                 id,
                 result: Err(LinkError::Down(why)),
@@ -604,7 +614,10 @@ impl Session {
                     });
                 }
                 if let Some(id) = p.waiter {
-                    self.out.push_back(Output::Reply { id, result: Ok(ack) });
+                    self.out.push_back(Output::Reply {
+                        id,
+                        result: Ok(ack),
+                    });
                 }
                 if ack.result == AckResult::NoSession {
                     return Some("the robot has no session (it rebooted?); re-opening".into());
@@ -646,7 +659,8 @@ impl Session {
                 self.status.tripped = st.tripped;
                 self.status.robot_uptime_ms = Some(st.uptime_ms);
                 for id in self.status_waiters.drain(..) {
-                    self.out.push_back(Output::StatusReply { id, result: Ok(st) });
+                    self.out
+                        .push_back(Output::StatusReply { id, result: Ok(st) });
                 }
             }
             Message::Robot(RobotMsg::Limits { effective, .. }) => {
@@ -936,7 +950,10 @@ mod tests {
         }
 
         fn last_sent_seq(&self) -> u16 {
-            self.sent.last().map(|(_, f)| f.seq).expect("something was sent")
+            self.sent
+                .last()
+                .map(|(_, f)| f.seq)
+                .expect("something was sent")
         }
 
         fn reply(&self, id: ReqId) -> Option<&Result<Ack, LinkError>> {
@@ -978,7 +995,10 @@ mod tests {
             robot_version: PROTOCOL_VERSION
         }));
         // The delimiter, the Hello, then the start-up AllOff, acknowledged.
-        assert!(matches!(r.sent[0].1.msg, Message::Host(HostMsg::Hello { .. })));
+        assert!(matches!(
+            r.sent[0].1.msg,
+            Message::Host(HostMsg::Hello { .. })
+        ));
         assert!(matches!(r.sent[1].1.msg, Message::Host(HostMsg::AllOff)));
         assert!(r.s.pending.is_empty(), "the AllOff was acked");
         assert!(r.s.accepts_commands());
@@ -1045,10 +1065,13 @@ mod tests {
         assert_eq!(r.s.status().on, limb0());
         assert_eq!(r.s.status().rtt, Some(Duration::ZERO));
         assert!(r.metrics.contains(&Metric::MaskSent));
-        assert!(r
-            .events
-            .iter()
-            .any(|e| matches!(e, LinkEvent::Acked { sent: HostMsg::Actuate { .. }, .. })));
+        assert!(r.events.iter().any(|e| matches!(
+            e,
+            LinkEvent::Acked {
+                sent: HostMsg::Actuate { .. },
+                ..
+            }
+        )));
     }
 
     #[test]
@@ -1130,7 +1153,11 @@ mod tests {
         r.advance(1);
         let beats = r.sent_where(|m| matches!(m, HostMsg::Heartbeat));
         assert_eq!(beats.last().map(|b| b.0), Some(270));
-        assert_eq!(r.s.status().counters.timeouts, 0, "every heartbeat was acked");
+        assert_eq!(
+            r.s.status().counters.timeouts,
+            0,
+            "every heartbeat was acked"
+        );
     }
 
     #[test]
@@ -1226,7 +1253,9 @@ mod tests {
         let seq = r.command(1, actuate(limb0(), 500));
         r.inject(&ack(seq, AckResult::NoSession));
         assert!(matches!(r.reply(1), Some(Ok(a)) if a.result == AckResult::NoSession));
-        assert!(matches!(r.ended.as_slice(), [(_, SessionEnd::Lost(w))] if w.contains("no session")));
+        assert!(
+            matches!(r.ended.as_slice(), [(_, SessionEnd::Lost(w))] if w.contains("no session"))
+        );
     }
 
     #[test]
@@ -1237,7 +1266,9 @@ mod tests {
         r.s.on_eof();
         r.pump();
         assert!(matches!(r.reply(1), Some(Err(LinkError::Down(w))) if w == "end of file"));
-        assert!(matches!(r.ended.as_slice(), [(_, SessionEnd::Lost(w))] if w.contains("end of file")));
+        assert!(
+            matches!(r.ended.as_slice(), [(_, SessionEnd::Lost(w))] if w.contains("end of file"))
+        );
         let dropped = r.s.status().counters.decode;
 
         // A new robot on a new stream.
@@ -1247,13 +1278,19 @@ mod tests {
         let from = r.sent.len();
         r.open();
         assert_eq!(r.s.status().state, LinkState::Up);
-        assert!(matches!(r.sent[from].1.msg, Message::Host(HostMsg::Hello { .. })));
+        assert!(matches!(
+            r.sent[from].1.msg,
+            Message::Host(HostMsg::Hello { .. })
+        ));
         assert!(r.sent[from].1.seq > old, "sequence numbers carry on");
         let c = r.s.status().counters;
         assert_eq!((c.sessions, c.reconnects), (2, 1));
         assert_eq!(c.decode.dropped(), dropped.dropped());
         assert!(c.decode.bytes > dropped.bytes, "decode totals carry over");
-        assert!(r.s.pending.is_empty(), "nothing of the old session is retried");
+        assert!(
+            r.s.pending.is_empty(),
+            "nothing of the old session is retried"
+        );
         // A late ack of the old session's frame is a stray.
         r.inject(&ack(old, AckResult::Ok));
         assert_eq!(r.replies.len(), 1);
