@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 
 use crate::geometry::{Rect, Vec2};
-use crate::sim::camera::CameraConfig;
+use crate::sim::CameraConfig;
 use crate::vision::config::VisionConfig;
 
 /// A configuration problem a person can act on: which file, which line, which key.

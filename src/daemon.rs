@@ -1,8 +1,9 @@
 //! The daemon: wires the actors of DESIGN.md together under one shutdown signal
 //! (a `CancellationToken` and a `TaskTracker`): camera thread -> vision pipeline ->
 //! pose watch -> mission/planner loop -> executor -> safety -> link; the recorder
-//! and the HTTP API beside them; the simulated robot in-process when the link port
-//! is `"sim"` (the daemon then learns about it only from its pty and rendered frames).
+//! and the HTTP API beside them. The link's port and the camera come from one call,
+//! [`crate::sim::attach()`]: the simulated robot in-process when the link port is
+//! `"sim"` (the daemon then learns about it only from its pty and rendered frames).
 //!
 //! It owns start-up order, fault routing and shutdown (every path ends with the
 //! robot commanded all-off and the recorder closed); it must not contain the logic
@@ -31,9 +32,6 @@ use crate::link::{self, SerialConnector};
 use crate::safety::{SafetyHandle, SafetySupervisor};
 use mission::ControlHandle;
 
-/// The link port value that starts the simulated robot in-process behind a pty.
-pub const SIM_PORT: &str = "sim";
-
 /// How the daemon ended.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Outcome {
@@ -53,7 +51,7 @@ pub struct Daemon {
     failed: watch::Receiver<Option<String>>,
     shutdown_done: tokio::sync::oneshot::Receiver<()>,
     sim_path: Option<String>,
-    sim_faults: Option<crate::sim::device::SimFaults>,
+    sim_faults: Option<crate::sim::SimFaults>,
     control: ControlHandle,
 }
 
@@ -69,7 +67,7 @@ impl Daemon {
     }
 
     /// Fault injection on the in-process simulated robot (tests).
-    pub fn sim_faults(&self) -> Option<&crate::sim::device::SimFaults> {
+    pub fn sim_faults(&self) -> Option<&crate::sim::SimFaults> {
         self.sim_faults.as_ref()
     }
 
@@ -143,22 +141,15 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
     let (failed_tx, failed_rx) = watch::channel(None::<String>);
     let failed_tx = Arc::new(failed_tx);
 
-    // The simulated robot (in-process, behind a pty) or the real port.
-    let mut sim_device = None;
-    let port_path = if config.link.port == SIM_PORT {
-        let dev =
-            crate::sim::device::SimDevice::spawn_pty(&config.sim, &config.tank, config.sim.seed)
-                .context("cannot start the simulated robot")?;
-        let path = dev
-            .serial_path()
-            .map(|p| p.display().to_string())
-            .context("the simulator has no pty")?;
-        info!(pty = %path, "simulated robot started");
-        sim_device = Some(dev);
-        path
-    } else {
-        config.link.port.clone()
-    };
+    // The link's port and the camera: the simulated robot (in-process, behind a
+    // pty) and its rendered frames, or the real port and camera.
+    let crate::sim::Attachment {
+        port_path,
+        frames: camera,
+        robot: sim_robot,
+    } = crate::sim::attach(&config)?;
+    let sim_path = sim_robot.as_ref().map(|r| r.serial_path().to_string());
+    let sim_faults = sim_robot.as_ref().map(|r| r.faults());
     let connector = SerialConnector {
         path: port_path.clone(),
         baud: config.link.baud,
@@ -181,11 +172,9 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
     let (frames_tx, frames_rx) = watch::channel(None);
     let (vision_tx, vision_rx) = watch::channel(None);
     let (recal_tx, recal_rx) = mpsc::channel(4);
-    let snapshots = sim_device.as_ref().map(|d| d.snapshots());
-    let sim_faults = sim_device.as_ref().map(|d| d.faults());
     let vision_join = vision_thread::spawn(
         &config,
-        snapshots,
+        camera,
         vision_thread::Outputs {
             vision: vision_tx,
             frames: frames_tx,
@@ -289,8 +278,8 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
             let _ = failed2.send(Some("the vision thread panicked".into()));
         }
         link_done.cancelled().await;
-        if let Some(dev) = sim_device {
-            let _ = tokio::task::spawn_blocking(move || dev.shutdown()).await;
+        if let Some(robot) = sim_robot {
+            let _ = tokio::task::spawn_blocking(move || robot.shutdown()).await;
         }
     });
 
@@ -310,7 +299,6 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
         });
     }
     info!("brittlestar listening on http://{addr}");
-    let sim_path = (config.link.port == SIM_PORT).then_some(port_path);
     Ok(Daemon {
         addr,
         cancel,

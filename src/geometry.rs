@@ -2,10 +2,15 @@
 //! rigid 2-D poses, with frames named in identifiers (`robot_in_world`).
 //!
 //! Units are SI (metres, radians) inside the code; degrees appear only at the edges
-//! (config, API, CLI output). This module must not know about robots or cameras.
+//! (config, API, CLI output). The linear algebra is nalgebra's: `Vec2` and `Pose2`
+//! convert to its `Vector2` and `Isometry2`, and plane homographies (3x3, used by
+//! vision's calibration and the simulated camera) are its `Matrix3`. This module
+//! must not know about robots or cameras.
 
 use std::f64::consts::PI;
 use std::ops::{Add, Mul, Neg, Sub};
+
+use nalgebra::{Isometry2, Matrix3, Point2, Rotation2, Vector2, Vector3};
 
 /// A point or vector in a plane, in metres unless a name says otherwise.
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
@@ -45,8 +50,7 @@ impl Vec2 {
     }
 
     pub fn rotated(self, angle_rad: f64) -> Self {
-        let (s, c) = angle_rad.sin_cos();
-        Self::new(c * self.x - s * self.y, s * self.x + c * self.y)
+        (Rotation2::new(angle_rad) * Vector2::from(self)).into()
     }
 
     pub fn distance(self, other: Vec2) -> f64 {
@@ -55,6 +59,18 @@ impl Vec2 {
 
     pub fn is_finite(self) -> bool {
         self.x.is_finite() && self.y.is_finite()
+    }
+}
+
+impl From<Vec2> for Vector2<f64> {
+    fn from(v: Vec2) -> Self {
+        Vector2::new(v.x, v.y)
+    }
+}
+
+impl From<Vector2<f64>> for Vec2 {
+    fn from(v: Vector2<f64>) -> Self {
+        Vec2::new(v.x, v.y)
     }
 }
 
@@ -106,12 +122,22 @@ impl Pose2 {
     /// `point_in_world = world_from_body.transform(point_in_body)`, where `self` is
     /// the body's pose in the world.
     pub fn transform(&self, point_in_body: Vec2) -> Vec2 {
-        self.position + point_in_body.rotated(self.theta_rad)
+        (self.isometry() * Point2::from(Vector2::from(point_in_body)))
+            .coords
+            .into()
     }
 
     /// The inverse of [`Pose2::transform`].
     pub fn inverse_transform(&self, point_in_world: Vec2) -> Vec2 {
-        (point_in_world - self.position).rotated(-self.theta_rad)
+        self.isometry()
+            .inverse_transform_point(&Point2::from(Vector2::from(point_in_world)))
+            .coords
+            .into()
+    }
+
+    /// The pose as a rigid transform, `world_from_body`.
+    pub fn isometry(&self) -> Isometry2<f64> {
+        Isometry2::new(self.position.into(), self.theta_rad)
     }
 
     pub fn theta_deg(&self) -> f64 {
@@ -133,6 +159,26 @@ pub fn wrap_angle(angle_rad: f64) -> f64 {
 /// Wraps an angle in degrees to (-180, 180].
 pub fn wrap_deg(angle_deg: f64) -> f64 {
     wrap_angle(angle_deg.to_radians()).to_degrees()
+}
+
+/// Applies a plane homography to a point; `None` at or behind the line at infinity.
+pub fn apply_homography(h: &Matrix3<f64>, p: Vec2) -> Option<Vec2> {
+    let q = h * Vector3::new(p.x, p.y, 1.0);
+    if q.z.abs() < 1e-12 || !q.z.is_finite() {
+        return None;
+    }
+    Some(Vec2::new(q.x / q.z, q.y / q.z))
+}
+
+/// The inverse of a 3x3 transform, or `None` when it is numerically singular
+/// (its determinant negligible against its largest entry cubed).
+pub fn try_inverse3(m: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+    let d = m.determinant();
+    let scale = m.amax();
+    if !d.is_finite() || scale == 0.0 || d.abs() <= 1e-14 * scale * scale * scale {
+        return None;
+    }
+    m.try_inverse()
 }
 
 /// An axis-aligned rectangle in the world: the tank floor.
@@ -182,6 +228,36 @@ mod tests {
         let leg0_in_body = Vec2::from_angle(90f64.to_radians()) * 0.1;
         let p = Pose2::new(0.0, 0.0, 0.0).transform(leg0_in_body);
         assert!(p.x.abs() < 1e-12 && (p.y - 0.1).abs() < 1e-12);
+    }
+
+    #[test]
+    fn homographies_invert_and_refuse_singular_ones() {
+        #[rustfmt::skip]
+        let h = Matrix3::new(
+            2.0, 0.3, -1.0,
+            0.1, 1.5, 0.2,
+            0.0, -0.4, 3.0,
+        );
+        let inv = try_inverse3(&h).unwrap();
+        assert!((h * inv - Matrix3::identity()).amax() < 1e-12);
+        let p = Vec2::new(0.3, -0.7);
+        let back = apply_homography(&inv, apply_homography(&h, p).unwrap()).unwrap();
+        assert!((back - p).norm() < 1e-12);
+        #[rustfmt::skip]
+        let singular = Matrix3::new(
+            1.0, 2.0, 3.0,
+            2.0, 4.0, 6.0,
+            0.0, 0.0, 1.0,
+        );
+        assert!(try_inverse3(&singular).is_none());
+        // A point that maps to the line at infinity has no image.
+        #[rustfmt::skip]
+        let to_infinity = Matrix3::new(
+            1.0, 0.0, 0.0,
+            0.0, 1.0, 0.0,
+            1.0, 0.0, 0.0,
+        );
+        assert!(apply_homography(&to_infinity, Vec2::new(0.0, 5.0)).is_none());
     }
 
     #[test]

@@ -1,7 +1,7 @@
 //! Vision: from camera frames to the robot's and the goal's poses in the world.
 //!
 //! - [`capture`]: frame sources behind [`capture::FrameSource`] (OpenCV capture,
-//!   replay); the simulator's camera implements the same trait in `sim::camera`.
+//!   replay); the simulator's camera implements the same trait in `sim::source`.
 //! - [`frame_stream`]: raw frames over a Unix socket, from a simulator in its own
 //!   process (`brittlestar sim --frames`).
 //! - [`tracker`]: the HSV colour-class tracker (lookup table, coarse grid, flood
@@ -18,7 +18,6 @@ pub mod calibration;
 pub mod capture;
 pub mod config;
 pub mod frame_stream;
-pub mod linalg;
 pub mod pose;
 pub mod tracker;
 

@@ -15,8 +15,8 @@ use brittlestar::characterize::{
 };
 use brittlestar::config::Config;
 use brittlestar::geometry::Pose2;
-use brittlestar::sim::camera::RenderScene;
 use brittlestar::sim::scene::{Occluder, SceneSnapshot};
+use brittlestar::sim::RenderScene;
 
 fn path(rel: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(rel)

@@ -10,7 +10,7 @@ mod daemon_common;
 
 use std::time::{Duration, Instant};
 
-use brittlestar::sim::camera::GoalPath;
+use brittlestar::sim::GoalPath;
 use daemon_common::{http, temp_dir, test_config, wait_for};
 use serde_json::Value;
 

@@ -183,7 +183,7 @@ fn occluded_dot_is_predicted_then_lost_and_a_departed_robot_is_lost() {
     let dt = 1.0 / 30.0;
     let mut t = 0.0;
     let mut seq = 0;
-    let mut step = |r: &mut brittlestar::sim::camera::Renderer,
+    let mut step = |r: &mut brittlestar::sim::Renderer,
                     pipe: &mut VisionPipeline,
                     snap: brittlestar::sim::scene::SceneSnapshot| {
         let out = pipe.process(&Frame::new(r.render(&snap).unwrap(), seq, snap.t_s));

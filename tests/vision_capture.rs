@@ -7,8 +7,8 @@ mod vision_common;
 use std::time::Instant;
 
 use brittlestar::geometry::Pose2;
-use brittlestar::sim::camera::SimCameraSource;
 use brittlestar::sim::scene::SceneSnapshot;
+use brittlestar::sim::SimCameraSource;
 use brittlestar::vision::capture::{
     CaptureError, CaptureSpec, FrameSource, ImageSequence, OpenCvCapture,
 };

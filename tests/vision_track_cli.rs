@@ -9,7 +9,7 @@ use std::process::Command;
 
 use brittlestar::config::Config;
 use brittlestar::geometry::{Pose2, Vec2};
-use brittlestar::sim::camera::Renderer;
+use brittlestar::sim::Renderer;
 use opencv::core::{Size, Vector};
 use opencv::prelude::*;
 use opencv::videoio::VideoWriter;

@@ -1,5 +1,5 @@
-//! The camera and vision thread: pulls frames from the configured source (the
-//! simulator's renderer or a real camera), runs the synchronous [`VisionPipeline`]
+//! The camera and vision thread: pulls frames from the source it is given (the
+//! simulator's renderer or a real camera, opened by `sim::attach`), runs the synchronous [`VisionPipeline`]
 //! on each, and publishes latest-wins: a [`VisionSample`] for the mission, an
 //! annotated JPEG for `GET /frame.jpg`, and sampled frames and detections for the
 //! recorder.
@@ -20,9 +20,7 @@ use crate::geometry::{Pose2, Vec2};
 use crate::http::metrics::Metrics;
 use crate::http::JpegFrame;
 use crate::recorder::{RecordEvent, RecorderHandle};
-use crate::sim::scene::SceneSnapshot;
 use crate::vision::capture::{CaptureError, FrameSource};
-use crate::vision::config::CaptureSourceConfig;
 use crate::vision::pose::Quality;
 use crate::vision::VisionPipeline;
 
@@ -64,28 +62,14 @@ fn quality_value(q: Quality) -> f64 {
     }
 }
 
-/// Opens the frame source and starts the thread.
+/// Starts the thread on an opened frame source.
 pub fn spawn(
     config: &Config,
-    snapshots: Option<watch::Receiver<SceneSnapshot>>,
+    mut source: Box<dyn FrameSource>,
     out: Outputs,
     mut recalibrate: mpsc::Receiver<()>,
     cancel: CancellationToken,
 ) -> anyhow::Result<std::thread::JoinHandle<()>> {
-    let mut source: Box<dyn FrameSource> = match &config.vision.capture.source {
-        CaptureSourceConfig::Sim => {
-            let Some(snaps) = snapshots else {
-                anyhow::bail!(
-                    "[vision.capture] source is the in-process simulator's camera, but the \
-                     simulator is not running: set [link] port = \"sim\", or read a separate \
-                     `brittlestar sim --frames PATH` with source = {{ kind = \"frame_stream\", \
-                     path = \"PATH\" }}, or choose a real camera"
-                );
-            };
-            Box::new(crate::sim::camera::device_camera(config, snaps)?)
-        }
-        _ => crate::vision::capture::open_configured(&config.vision.capture)?,
-    };
     let mut pipeline = VisionPipeline::new(&config.vision);
     let name = source.describe();
     info!(source = %name, "camera open");
@@ -143,7 +127,7 @@ pub fn spawn(
                     robot_detected,
                     goal: output.goal_in_world(),
                     calibration_error_mm: output.world_from_image_error_mm,
-                    image_from_world: pipeline.calibration().map(|c| c.image_from_world.0),
+                    image_from_world: pipeline.calibration().map(|c| c.image_from_world.to_rows()),
                     markers_seen,
                     source: name.clone(),
                     frames,

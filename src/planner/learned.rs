@@ -28,6 +28,7 @@
 
 use std::path::Path;
 
+use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
 use super::{Effect, NominalModel, SequenceEffects};
@@ -115,12 +116,48 @@ impl LearnedPriors {
 /// One row of an observation matrix: (state index, coefficient) pairs.
 type SparseRow = [(usize, f64); 3];
 
-/// A multivariate Gaussian with dense covariance (small: at most 11 dimensions).
+/// A multivariate Gaussian with dense covariance (small: at most 17 dimensions).
+/// Persisted as `{ mean, cov }` with `cov` row-major.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(into = "GaussianFile", try_from = "GaussianFile")]
 struct Gaussian {
+    mean: DVector<f64>,
+    cov: DMatrix<f64>,
+}
+
+/// [`Gaussian`] as written to the state file.
+#[derive(Serialize, Deserialize)]
+struct GaussianFile {
     mean: Vec<f64>,
     /// Row-major `n x n`.
     cov: Vec<f64>,
+}
+
+impl From<Gaussian> for GaussianFile {
+    fn from(g: Gaussian) -> Self {
+        Self {
+            mean: g.mean.as_slice().to_vec(),
+            cov: g.cov.transpose().as_slice().to_vec(),
+        }
+    }
+}
+
+impl TryFrom<GaussianFile> for Gaussian {
+    type Error = String;
+    fn try_from(f: GaussianFile) -> Result<Self, String> {
+        let n = f.mean.len();
+        if f.cov.len() != n * n {
+            return Err(format!(
+                "the covariance has {} entries, a {n}-dimensional mean needs {}",
+                f.cov.len(),
+                n * n
+            ));
+        }
+        Ok(Self {
+            cov: DMatrix::from_row_slice(n, n, &f.cov),
+            mean: DVector::from_vec(f.mean),
+        })
+    }
 }
 
 impl Gaussian {
@@ -129,12 +166,10 @@ impl Gaussian {
     }
 
     fn diag(mean: Vec<f64>, var: &[f64]) -> Self {
-        let n = mean.len();
-        let mut cov = vec![0.0; n * n];
-        for (i, v) in var.iter().enumerate() {
-            cov[i * n + i] = *v;
+        Self {
+            mean: DVector::from_vec(mean),
+            cov: DMatrix::from_diagonal(&DVector::from_column_slice(var)),
         }
-        Self { mean, cov }
     }
 
     /// `H x` for a sparse row `h` (pairs of index and coefficient).
@@ -142,26 +177,21 @@ impl Gaussian {
         h.iter().map(|&(j, c)| c * self.mean[j]).sum()
     }
 
-    /// `P h^T` for a sparse row.
-    fn p_h(&self, h: &[(usize, f64)]) -> Vec<f64> {
-        let n = self.n();
-        (0..n)
-            .map(|i| h.iter().map(|&(j, c)| c * self.cov[i * n + j]).sum())
-            .collect()
-    }
-
-    /// Mean and covariance of `H x` for up to two sparse rows.
-    fn marginal(&self, rows: &[&[(usize, f64)]]) -> (Vec<f64>, Vec<f64>) {
-        let m: Vec<f64> = rows.iter().map(|h| self.project(h)).collect();
-        let k = rows.len();
-        let mut s = vec![0.0; k * k];
-        for (a, ha) in rows.iter().enumerate() {
-            let pha = self.p_h(ha);
-            for (b, hb) in rows.iter().enumerate() {
-                s[a * k + b] = hb.iter().map(|&(j, c)| c * pha[j]).sum();
+    /// The observation matrix of sparse rows (`k x n`).
+    fn observation(&self, rows: &[&[(usize, f64)]]) -> DMatrix<f64> {
+        let mut h = DMatrix::zeros(rows.len(), self.n());
+        for (a, row) in rows.iter().enumerate() {
+            for &(j, c) in row.iter() {
+                h[(a, j)] += c;
             }
         }
-        (m, s)
+        h
+    }
+
+    /// Mean and covariance of `H x` for sparse rows.
+    fn marginal(&self, rows: &[&[(usize, f64)]]) -> (DVector<f64>, DMatrix<f64>) {
+        let h = self.observation(rows);
+        (&h * &self.mean, &h * &self.cov * h.transpose())
     }
 
     /// Kalman update with `k` (1 or 2) sparse observation rows, measurement `z`,
@@ -169,45 +199,26 @@ impl Gaussian {
     /// innovation; when it exceeds `gate` the update is skipped.
     fn update(&mut self, rows: &[&[(usize, f64)]], z: &[f64], r: f64, gate: f64) -> Option<f64> {
         let k = rows.len();
-        let (m, mut s) = self.marginal(rows);
-        for a in 0..k {
-            s[a * k + a] += r;
+        let h = self.observation(rows);
+        // P H^T (n x k); S = H P H^T + R (k x k).
+        let ph = &self.cov * h.transpose();
+        let s = &h * &ph + DMatrix::<f64>::identity(k, k) * r;
+        let det = s.determinant();
+        if det.is_nan() || det.abs() <= 1e-300 {
+            return None;
         }
-        let inv = invert_small(&s, k)?;
-        let y: Vec<f64> = (0..k).map(|a| z[a] - m[a]).collect();
-        let d2: f64 = (0..k)
-            .map(|a| (0..k).map(|b| y[a] * inv[a * k + b] * y[b]).sum::<f64>())
-            .sum();
+        let s_inv = s.try_inverse()?;
+        let y = DVector::from_column_slice(z) - &h * &self.mean;
+        let d2 = (y.transpose() * &s_inv * &y)[(0, 0)];
         if !(d2.is_finite() && d2 <= gate) {
             return None;
         }
-        let n = self.n();
-        let ph: Vec<Vec<f64>> = rows.iter().map(|h| self.p_h(h)).collect();
-        // K = P H^T S^-1 (n x k)
-        let gain: Vec<Vec<f64>> = (0..n)
-            .map(|i| {
-                (0..k)
-                    .map(|b| (0..k).map(|a| ph[a][i] * inv[a * k + b]).sum())
-                    .collect()
-            })
-            .collect();
-        for (i, g) in gain.iter().enumerate() {
-            self.mean[i] += (0..k).map(|b| g[b] * y[b]).sum::<f64>();
-        }
-        // P <- P - K (H P) ; (H P)[b][j] = ph[b][j] since P is symmetric.
-        for (i, g) in gain.iter().enumerate() {
-            for (j, c) in self.cov[i * n..(i + 1) * n].iter_mut().enumerate() {
-                *c -= (0..k).map(|b| g[b] * ph[b][j]).sum::<f64>();
-            }
-        }
+        let gain = &ph * s_inv;
+        self.mean += &gain * y;
+        // P <- P - K (H P), with H P = (P H^T)^T since P is symmetric.
+        self.cov -= gain * ph.transpose();
         // Keep it symmetric against round-off.
-        for i in 0..n {
-            for j in (i + 1)..n {
-                let v = 0.5 * (self.cov[i * n + j] + self.cov[j * n + i]);
-                self.cov[i * n + j] = v;
-                self.cov[j * n + i] = v;
-            }
-        }
+        self.cov = (&self.cov + self.cov.transpose()) * 0.5;
         Some(d2)
     }
 
@@ -215,32 +226,19 @@ impl Gaussian {
     fn extended(&self, k: usize, var: f64) -> Self {
         let n = self.n();
         let m = n + k;
-        let mut cov = vec![0.0; m * m];
-        for i in 0..n {
-            cov[i * m..i * m + n].copy_from_slice(&self.cov[i * n..(i + 1) * n]);
-        }
+        let mut cov = DMatrix::zeros(m, m);
+        cov.view_mut((0, 0), (n, n)).copy_from(&self.cov);
         for i in n..m {
-            cov[i * m + i] = var;
+            cov[(i, i)] = var;
         }
-        let mut mean = self.mean.clone();
-        mean.resize(m, 0.0);
-        Self { mean, cov }
+        Self {
+            mean: self.mean.clone().resize_vertically(m, 0.0),
+            cov,
+        }
     }
 
     fn add_variance(&mut self, i: usize, v: f64) {
-        let n = self.n();
-        self.cov[i * n + i] += v;
-    }
-}
-
-fn invert_small(s: &[f64], k: usize) -> Option<Vec<f64>> {
-    match k {
-        1 => (s[0].abs() > 1e-300).then(|| vec![1.0 / s[0]]),
-        2 => {
-            let det = s[0] * s[3] - s[1] * s[2];
-            (det.abs() > 1e-300).then(|| vec![s[3] / det, -s[1] / det, -s[2] / det, s[0] / det])
-        }
-        _ => None,
+        self.cov[(i, i)] += v;
     }
 }
 
@@ -396,7 +394,8 @@ impl LearnedModel {
                 let len = d.norm();
                 if k > 0.0 && len > 1e-9 {
                     let u = d * (1.0 / len);
-                    let var = u.x * u.x * c[0] + 2.0 * u.x * u.y * c[1] + u.y * u.y * c[3];
+                    let var =
+                        u.x * u.x * c[(0, 0)] + 2.0 * u.x * u.y * c[(0, 1)] + u.y * u.y * c[(1, 1)];
                     e.displacement_in_body = u * (len + k * var.max(0.0).sqrt());
                 }
                 Some(e)
@@ -466,7 +465,7 @@ impl LearnedModel {
         }
         let (hx, hy) = self.rows(prev, i);
         let (_, s) = self.displacement.marginal(&[&hx, &hy]);
-        Some([[s[0], s[1]], [s[2], s[3]]])
+        Some([[s[(0, 0)], s[(0, 1)]], [s[(1, 0)], s[(1, 1)]]])
     }
 
     /// Accepted measurements of primitive `i`.
@@ -769,7 +768,7 @@ mod tests {
                     mean: {
                         let mut x = mean[..n1].to_vec();
                         x.resize(n2, 0.0);
-                        x
+                        DVector::from_vec(x)
                     },
                     cov: m.displacement.cov.clone(),
                 },

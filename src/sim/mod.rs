@@ -1,24 +1,39 @@
 //! The simulator that stands in for PATRICK, its tank and the camera: physics of the
 //! SMA-driven limbs and body ([`robot`], [`sma`]), the simulated device speaking the
 //! wire protocol through the real onboard logic ([`device`]), the fast headless
-//! mode for benchmarks ([`headless`]), a renderer of camera frames (`camera`), and
-//! the simulator as a process of its own ([`standalone`], `brittlestar sim`).
+//! mode for benchmarks ([`headless`]), the camera ([`scenario`]: the goal's path
+//! and occluders; [`pinhole`]: camera maths; [`raster`]: the renderer and its
+//! `[camera]` section; [`source`]: frames as a capture source), the daemon's one
+//! entry point ([`attach`]), and the simulator as a process of its own
+//! ([`standalone`], `brittlestar sim`).
 //!
 //! It must not offer the daemon any path to its state other than the byte stream
-//! (link) and rendered frames (camera); ground truth is available only to
-//! headless benchmarks and `characterize` (which says so: `"source":"sim-truth"`).
+//! (link) and rendered frames (camera), both handed over by [`attach()`]; ground
+//! truth is available only to headless benchmarks and `characterize` (which says
+//! so: `"source":"sim-truth"`).
 
-pub mod camera;
+pub mod attach;
 pub mod device;
 pub mod headless;
+pub mod pinhole;
+pub mod raster;
 pub mod robot;
+pub mod scenario;
 pub mod scene;
 pub mod sma;
+pub mod source;
 pub mod standalone;
 
 use serde::{Deserialize, Serialize};
 
+pub use attach::{attach, AttachError, Attachment, SimRobot, SIM_PORT};
+pub use device::SimFaults;
+pub use raster::{
+    CameraConfig, CameraError, Clutter, DotPaint, PaintedDisc, RenderScene, Renderer,
+};
 pub use robot::{RobotParams, RobotSim};
+pub use scenario::{GoalPath, OccluderKind, OccluderSchedule};
+pub use source::{device_camera, SceneFeed, SimCameraSource};
 
 /// The `[sim]` section of the config.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -1,4 +1,5 @@
-//! The simulated camera: a pinhole perspective renderer of the tank into BGR
+//! The simulated camera's renderer and its `[camera]` section: a pinhole
+//! perspective renderer ([`crate::sim::pinhole`]) of the tank into BGR
 //! `opencv::core::Mat` frames (CV_8UC3, the type OpenCV capture gives). It draws a
 //! textured floor and tank walls, the floor markers and any clutter, the robot's hub,
 //! bent limbs and two dots, the goal ball and occluders, under uneven light
@@ -11,21 +12,21 @@
 //! robot, and a noise pass.
 //!
 //! It draws only what a [`SceneSnapshot`] says; it must not read simulator state by
-//! any other path, and it hands the daemon nothing but pixels ([`SimCameraSource`]).
+//! any other path, and it makes pixels only (`sim::source` hands them out).
 
 use std::collections::BTreeMap;
-use std::time::{Duration, Instant};
 
 use opencv::core::{Mat, Scalar, CV_8UC3};
 use opencv::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::config::{Config, TankConfig};
-use crate::geometry::{Rect, Vec2};
+use crate::geometry::{self, Rect, Vec2};
+use crate::sim::pinhole::{conic_center, Mount, PinholeCamera};
+use crate::sim::scenario::{GoalPath, OccluderSchedule, SplitMix};
 use crate::sim::scene::{Occluder, SceneSnapshot};
-use crate::vision::capture::{CaptureError, Frame, FrameSource};
 use crate::vision::config::VisionConfig;
-use crate::vision::linalg::{self, Mat3};
+use nalgebra::Matrix3;
 
 /// A failure to set up or run the renderer.
 #[derive(Debug, thiserror::Error)]
@@ -134,6 +135,22 @@ impl CameraConfig {
         self.cy_px.unwrap_or((self.height_px as f64 - 1.0) / 2.0)
     }
 
+    /// The camera's geometry.
+    pub fn pinhole(&self) -> PinholeCamera {
+        PinholeCamera::mounted(
+            self.fx_px,
+            self.fy_px,
+            self.cx(),
+            self.cy(),
+            &Mount {
+                height_m: self.height_m,
+                tilt_deg: self.tilt_deg,
+                azimuth_deg: self.azimuth_deg,
+                look_at_m: self.look_at_m,
+            },
+        )
+    }
+
     fn validate(&self) -> Result<(), CameraError> {
         let bad = |m: &str| Err(CameraError::Config(m.to_string()));
         if !(16..=8192).contains(&self.width_px) || !(16..=8192).contains(&self.height_px) {
@@ -152,175 +169,6 @@ impl CameraConfig {
             return bad("noise_sigma, blur_sigma_px >= 0 and brightness > 0 are required");
         }
         Ok(())
-    }
-}
-
-/// Occasional occluders drawn by the camera over the scene: every `every_s`
-/// seconds, for `duration_s`, a hand or a cable at a seeded place.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct OccluderSchedule {
-    /// 0: never.
-    pub every_s: f64,
-    pub duration_s: f64,
-    pub kind: OccluderKind,
-}
-
-impl Default for OccluderSchedule {
-    fn default() -> Self {
-        Self {
-            every_s: 0.0,
-            duration_s: 1.5,
-            kind: OccluderKind::Hand,
-        }
-    }
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum OccluderKind {
-    Hand,
-    Cable,
-}
-
-impl OccluderSchedule {
-    /// The scheduled occluder at time `t_s`, if one is in view.
-    pub fn occluder_at(&self, t_s: f64, tank: &Rect, seed: u64) -> Option<Occluder> {
-        if self.every_s <= 0.0 || !t_s.is_finite() || t_s < 0.0 {
-            return None;
-        }
-        let n = (t_s / self.every_s).floor();
-        if t_s - n * self.every_s >= self.duration_s {
-            return None;
-        }
-        let mut rng = SplitMix(seed ^ (n as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-        let mut pick = |lo: f64, hi: f64| lo + (hi - lo) * rng.next_f64();
-        let p = Vec2::new(pick(tank.min.x, tank.max.x), pick(tank.min.y, tank.max.y));
-        Some(match self.kind {
-            OccluderKind::Hand => Occluder::Disc {
-                center_in_world: p,
-                radius_m: 0.05,
-                height_m: 0.15,
-            },
-            OccluderKind::Cable => {
-                let a = pick(0.0, std::f64::consts::PI);
-                let d = Vec2::from_angle(a) * 2.0;
-                Occluder::Cable {
-                    from_in_world: p - d,
-                    to_in_world: p + d,
-                    half_width_m: 0.004,
-                    height_m: 0.06,
-                }
-            }
-        })
-    }
-}
-
-/// The path of the floating goal ball (the paper's "floating goal").
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
-pub enum GoalPath {
-    Fixed {
-        x_m: f64,
-        y_m: f64,
-    },
-    /// From `from_m` to `to_m` at `speed_m_s`, then back if `back_and_forth`
-    /// (otherwise it stays at `to_m`).
-    Line {
-        from_m: [f64; 2],
-        to_m: [f64; 2],
-        speed_m_s: f64,
-        #[serde(default)]
-        back_and_forth: bool,
-    },
-    Circle {
-        center_m: [f64; 2],
-        radius_m: f64,
-        period_s: f64,
-    },
-    /// Through the points at `speed_m_s`; `looped` returns to the first point.
-    Waypoints {
-        points_m: Vec<[f64; 2]>,
-        speed_m_s: f64,
-        #[serde(default)]
-        looped: bool,
-    },
-}
-
-impl GoalPath {
-    /// Where the goal is at time `t_s`.
-    pub fn goal_at(&self, t_s: f64) -> Vec2 {
-        let v = |p: [f64; 2]| Vec2::new(p[0], p[1]);
-        let t = t_s.max(0.0);
-        match self {
-            GoalPath::Fixed { x_m, y_m } => Vec2::new(*x_m, *y_m),
-            GoalPath::Line {
-                from_m,
-                to_m,
-                speed_m_s,
-                back_and_forth,
-            } => {
-                let (a, b) = (v(*from_m), v(*to_m));
-                let len = a.distance(b);
-                if len <= 0.0 || *speed_m_s <= 0.0 {
-                    return a;
-                }
-                let mut s = t * speed_m_s;
-                if *back_and_forth {
-                    s %= 2.0 * len;
-                    if s > len {
-                        s = 2.0 * len - s;
-                    }
-                } else {
-                    s = s.min(len);
-                }
-                a + (b - a) * (s / len)
-            }
-            GoalPath::Circle {
-                center_m,
-                radius_m,
-                period_s,
-            } => {
-                let phase = if *period_s > 0.0 {
-                    2.0 * std::f64::consts::PI * t / period_s
-                } else {
-                    0.0
-                };
-                v(*center_m) + Vec2::from_angle(phase) * *radius_m
-            }
-            GoalPath::Waypoints {
-                points_m,
-                speed_m_s,
-                looped,
-            } => {
-                let pts: Vec<Vec2> = points_m.iter().map(|p| v(*p)).collect();
-                let Some(&first) = pts.first() else {
-                    return Vec2::ZERO;
-                };
-                let mut legs: Vec<(Vec2, Vec2)> = pts.windows(2).map(|w| (w[0], w[1])).collect();
-                if *looped && pts.len() > 1 {
-                    legs.push((pts[pts.len() - 1], first));
-                }
-                let total: f64 = legs.iter().map(|(a, b)| a.distance(*b)).sum();
-                if total <= 0.0 || *speed_m_s <= 0.0 {
-                    return first;
-                }
-                let mut s = t * speed_m_s;
-                if *looped {
-                    s %= total;
-                } else if s >= total {
-                    return pts[pts.len() - 1];
-                }
-                for (a, b) in legs {
-                    let l = a.distance(b);
-                    if s <= l {
-                        return a + (b - a) * (s / l.max(1e-12));
-                    }
-                    s -= l;
-                }
-                pts[pts.len() - 1]
-            }
-        }
     }
 }
 
@@ -425,143 +273,6 @@ impl RenderScene {
     }
 }
 
-/// The camera's geometry: intrinsics and its pose over the floor (world Z up).
-#[derive(Debug, Clone, PartialEq)]
-pub struct PinholeCamera {
-    pub fx: f64,
-    pub fy: f64,
-    pub cx: f64,
-    pub cy: f64,
-    /// Rows: the camera's x (right), y (down) and z (forward) axes in the world.
-    pub cam_from_world: Mat3,
-    /// Camera centre in the world.
-    pub center_in_world: [f64; 3],
-}
-
-impl PinholeCamera {
-    pub fn from_config(c: &CameraConfig) -> Self {
-        let tilt = c.tilt_deg.to_radians();
-        let az = c.azimuth_deg.to_radians();
-        // Horizontal viewing direction: +Y rotated by the azimuth.
-        let dir = [-az.sin(), az.cos(), 0.0];
-        let look = [c.look_at_m[0], c.look_at_m[1], 0.0];
-        let back = c.height_m * tilt.tan();
-        let center = [look[0] - dir[0] * back, look[1] - dir[1] * back, c.height_m];
-        let z = linalg::normalized([look[0] - center[0], look[1] - center[1], -center[2]]);
-        let x = linalg::normalized(linalg::cross(dir, [0.0, 0.0, 1.0]));
-        let y = linalg::cross(z, x);
-        Self {
-            fx: c.fx_px,
-            fy: c.fy_px,
-            cx: c.cx(),
-            cy: c.cy(),
-            cam_from_world: [x, y, z],
-            center_in_world: center,
-        }
-    }
-
-    pub fn k(&self) -> Mat3 {
-        [
-            [self.fx, 0.0, self.cx],
-            [0.0, self.fy, self.cy],
-            [0.0, 0.0, 1.0],
-        ]
-    }
-
-    pub fn k_inv(&self) -> Mat3 {
-        [
-            [1.0 / self.fx, 0.0, -self.cx / self.fx],
-            [0.0, 1.0 / self.fy, -self.cy / self.fy],
-            [0.0, 0.0, 1.0],
-        ]
-    }
-
-    pub fn to_camera(&self, p: [f64; 3]) -> [f64; 3] {
-        let d = [
-            p[0] - self.center_in_world[0],
-            p[1] - self.center_in_world[1],
-            p[2] - self.center_in_world[2],
-        ];
-        linalg::mul_vec(&self.cam_from_world, d)
-    }
-
-    /// Pixel of a world point (x right, y down; integer values are pixel centres),
-    /// or `None` behind the camera.
-    pub fn project(&self, p: [f64; 3]) -> Option<(f64, f64)> {
-        let c = self.to_camera(p);
-        if c[2] <= 1e-9 {
-            return None;
-        }
-        Some((
-            self.fx * c[0] / c[2] + self.cx,
-            self.fy * c[1] / c[2] + self.cy,
-        ))
-    }
-
-    /// The homography from points `(X, Y)` of the plane `Z = height_m` to pixels.
-    pub fn image_from_plane(&self, height_m: f64) -> Mat3 {
-        let r = &self.cam_from_world;
-        let col = |j: usize| [r[0][j], r[1][j], r[2][j]];
-        let (r1, r2, r3) = (col(0), col(1), col(2));
-        let rc = linalg::mul_vec(r, self.center_in_world);
-        let t = [
-            height_m * r3[0] - rc[0],
-            height_m * r3[1] - rc[1],
-            height_m * r3[2] - rc[2],
-        ];
-        let m = [
-            [r1[0], r2[0], t[0]],
-            [r1[1], r2[1], t[1]],
-            [r1[2], r2[2], t[2]],
-        ];
-        linalg::mul(&self.k(), &m)
-    }
-
-    /// The image conic (inside negative) of a horizontal disc.
-    pub fn disc_conic(&self, center: Vec2, radius_m: f64, height_m: f64) -> Option<Mat3> {
-        let g_inv = linalg::inverse(&self.image_from_plane(height_m))?;
-        let (a, b) = (center.x, center.y);
-        let c0 = [
-            [1.0, 0.0, -a],
-            [0.0, 1.0, -b],
-            [-a, -b, a * a + b * b - radius_m * radius_m],
-        ];
-        Some(linalg::mul(
-            &linalg::transpose(&g_inv),
-            &linalg::mul(&c0, &g_inv),
-        ))
-    }
-
-    /// The image conic (inside negative) of a sphere's silhouette.
-    pub fn sphere_conic(&self, center: [f64; 3], radius_m: f64) -> Option<Mat3> {
-        let s = self.to_camera(center);
-        let s2 = linalg::dot(s, s);
-        if s[2] <= radius_m || s2 <= radius_m * radius_m {
-            return None;
-        }
-        let k = s2 - radius_m * radius_m;
-        let mut q = [[0.0; 3]; 3];
-        for i in 0..3 {
-            for j in 0..3 {
-                q[i][j] = -(s[i] * s[j] - if i == j { k } else { 0.0 });
-            }
-        }
-        let ki = self.k_inv();
-        Some(linalg::mul(&linalg::transpose(&ki), &linalg::mul(&q, &ki)))
-    }
-}
-
-/// Centre of an image conic (the centroid of the ellipse it bounds).
-pub fn conic_center(q: &Mat3) -> Option<(f64, f64)> {
-    let d = q[0][0] * q[1][1] - q[0][1] * q[0][1];
-    if d.abs() < 1e-300 {
-        return None;
-    }
-    let x = (-q[0][2] * q[1][1] + q[1][2] * q[0][1]) / d;
-    let y = (-q[1][2] * q[0][0] + q[0][2] * q[0][1]) / d;
-    Some((x, y))
-}
-
 /// The renderer. Build once per camera and scene; call [`Renderer::render`] per frame.
 pub struct Renderer {
     cfg: CameraConfig,
@@ -580,7 +291,7 @@ pub struct Renderer {
 impl Renderer {
     pub fn new(cfg: &CameraConfig, scene: RenderScene) -> Result<Self, CameraError> {
         cfg.validate()?;
-        let cam = PinholeCamera::from_config(cfg);
+        let cam = cfg.pinhole();
         let (w, h) = (cfg.width_px as usize, cfg.height_px as usize);
         let mut r = Self {
             cfg: cfg.clone(),
@@ -642,7 +353,7 @@ impl Renderer {
     }
 
     fn build_light(&mut self) {
-        let floor = linalg::inverse(&self.cam.image_from_plane(0.0));
+        let floor = geometry::try_inverse3(&self.cam.image_from_plane(0.0));
         let (cx, cy) = (self.cam.cx, self.cam.cy);
         let rmax2 = cx.max(self.w as f64 - cx).powi(2) + cy.max(self.h as f64 - cy).powi(2);
         let half = ((self.scene.tank.max.x - self.scene.tank.min.x) / 2.0).max(1e-3);
@@ -651,9 +362,9 @@ impl Renderer {
             for u in 0..self.w {
                 let r2 = (u as f64 - cx).powi(2) + (v as f64 - cy).powi(2);
                 let mut l = self.cfg.brightness * (1.0 - self.cfg.vignetting * r2 / rmax2);
-                if let Some((x, _)) = floor
+                if let Some(Vec2 { x, .. }) = floor
                     .as_ref()
-                    .and_then(|f| linalg::apply_h(f, u as f64, v as f64))
+                    .and_then(|f| geometry::apply_homography(f, Vec2::new(u as f64, v as f64)))
                 {
                     l *= 1.0 + self.cfg.light_gradient * ((x - mid) / half).clamp(-1.5, 1.5) * 0.5;
                 }
@@ -664,7 +375,7 @@ impl Renderer {
 
     #[allow(clippy::needless_range_loop)]
     fn build_background(&mut self) {
-        let floor_from_image = linalg::inverse(&self.cam.image_from_plane(0.0));
+        let floor_from_image = geometry::try_inverse3(&self.cam.image_from_plane(0.0));
         let tank = self.scene.tank;
         let seed = self.cfg.seed;
         let (fb, wb) = (self.cfg.floor_bgr, self.cfg.wall_bgr);
@@ -673,18 +384,17 @@ impl Renderer {
                 let i = v * self.w + u;
                 let p = floor_from_image.as_ref().and_then(|f| {
                     // Only rays that go down meet the floor.
-                    let d = self.ray_down(u as f64, v as f64);
-                    if d {
-                        linalg::apply_h(f, u as f64, v as f64)
+                    if self.cam.ray_goes_down(u as f64, v as f64) {
+                        geometry::apply_homography(f, Vec2::new(u as f64, v as f64))
                     } else {
                         None
                     }
                 });
                 let (base, tex) = match p {
-                    Some((x, y)) if tank.contains(Vec2::new(x, y)) => {
-                        (fb, floor_texture(x, y, seed))
+                    Some(q) if tank.contains(q) => (fb, floor_texture(q.x, q.y, seed)),
+                    Some(Vec2 { x, y }) => {
+                        (wb, 0.9 + 0.1 * value_noise(x * 40.0, y * 40.0, seed ^ 7))
                     }
-                    Some((x, y)) => (wb, 0.9 + 0.1 * value_noise(x * 40.0, y * 40.0, seed ^ 7)),
                     None => (wb, 0.6),
                 };
                 let l = self.light[i] as f32 / 256.0 * tex as f32;
@@ -722,14 +432,6 @@ impl Renderer {
         for m in &markers {
             draw_disc(&mut canvas, &self.cam, m, None);
         }
-    }
-
-    fn ray_down(&self, u: f64, v: f64) -> bool {
-        let d = linalg::mul_vec(&self.cam.k_inv(), [u, v, 1.0]);
-        let r = &self.cam.cam_from_world;
-        // World z component of the ray: R^T d.
-        let z = r[0][2] * d[0] + r[1][2] * d[1] + r[2][2] * d[2];
-        z < -1e-9
     }
 
     fn build_noise(&mut self) {
@@ -936,10 +638,10 @@ fn bgr_f(c: [u8; 3]) -> [f32; 3] {
 
 /// Coverage of a pixel from the conic's value and gradient there.
 #[inline]
-fn conic_coverage(q: &Mat3, u: f64, v: f64) -> (f64, f64) {
-    let p0 = q[0][0] * u + q[0][1] * v + q[0][2];
-    let p1 = q[1][0] * u + q[1][1] * v + q[1][2];
-    let p2 = q[2][0] * u + q[2][1] * v + q[2][2];
+fn conic_coverage(q: &Matrix3<f64>, u: f64, v: f64) -> (f64, f64) {
+    let p0 = q[(0, 0)] * u + q[(0, 1)] * v + q[(0, 2)];
+    let p1 = q[(1, 0)] * u + q[(1, 1)] * v + q[(1, 2)];
+    let p2 = q[(2, 0)] * u + q[(2, 1)] * v + q[(2, 2)];
     let val = u * p0 + v * p1 + p2;
     let g = 2.0 * p0.hypot(p1);
     if g <= 0.0 {
@@ -950,7 +652,7 @@ fn conic_coverage(q: &Mat3, u: f64, v: f64) -> (f64, f64) {
 
 fn draw_conic(
     canvas: &mut Canvas,
-    q: &Mat3,
+    q: &Matrix3<f64>,
     bbox: (f64, f64, f64, f64),
     bgr: [u8; 3],
     shade: Option<&dyn Fn(f64, f64) -> f32>,
@@ -1110,124 +812,6 @@ fn value_noise(x: f64, y: f64, seed: u64) -> f64 {
     (a + (b - a) * sx) + ((c + (d - c) * sx) - (a + (b - a) * sx)) * sy
 }
 
-/// SplitMix64: a small, fast, seedable generator for noise and schedules.
-#[derive(Debug, Clone)]
-struct SplitMix(u64);
-
-impl SplitMix {
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    fn next_f64(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-}
-
-/// Where a [`SimCameraSource`] gets the scene from: the physics' latest snapshot.
-pub trait SceneFeed: Send {
-    /// The latest snapshot, or `None` when the simulation has ended.
-    fn snapshot(&mut self) -> Option<SceneSnapshot>;
-}
-
-impl SceneFeed for tokio::sync::watch::Receiver<SceneSnapshot> {
-    fn snapshot(&mut self) -> Option<SceneSnapshot> {
-        if self.has_changed().is_err() {
-            return None;
-        }
-        Some(self.borrow_and_update().clone())
-    }
-}
-
-impl<F: FnMut() -> Option<SceneSnapshot> + Send> SceneFeed for F {
-    fn snapshot(&mut self) -> Option<SceneSnapshot> {
-        self()
-    }
-}
-
-/// The camera over a running simulated device: renders its latest snapshots,
-/// with the goal ball on `[camera.goal_path]` (the physics knows nothing of the
-/// floating goal; the ball follows the path on the simulation clock). Paced at
-/// the camera's frame rate. Used by the daemon (simulator in-process) and by
-/// `brittlestar sim` (simulator in its own process, frames over a socket).
-pub fn device_camera(
-    config: &Config,
-    mut snapshots: tokio::sync::watch::Receiver<SceneSnapshot>,
-) -> Result<SimCameraSource<impl SceneFeed>, CameraError> {
-    let renderer = Renderer::from_config(config)?;
-    let goal_path = config.camera.goal_path.clone();
-    let feed = move || {
-        let mut snap = SceneFeed::snapshot(&mut snapshots)?;
-        if let Some(path) = &goal_path {
-            snap.goal_in_world = Some(path.goal_at(snap.t_s));
-        }
-        Some(snap)
-    };
-    Ok(SimCameraSource::new(renderer, feed, true))
-}
-
-/// The simulator's camera as a capture source: renders whatever the feed says,
-/// paced at the camera's frame rate (or as fast as asked when `paced` is false).
-pub struct SimCameraSource<F: SceneFeed> {
-    renderer: Renderer,
-    feed: F,
-    seq: u64,
-    period: Option<Duration>,
-    next_due: Option<Instant>,
-}
-
-impl<F: SceneFeed> SimCameraSource<F> {
-    pub fn new(renderer: Renderer, feed: F, paced: bool) -> Self {
-        let fps = renderer.config().fps;
-        let period = (paced && fps > 0.0).then(|| Duration::from_secs_f64(1.0 / fps));
-        Self {
-            renderer,
-            feed,
-            seq: 0,
-            period,
-            next_due: None,
-        }
-    }
-
-    pub fn renderer(&self) -> &Renderer {
-        &self.renderer
-    }
-}
-
-impl<F: SceneFeed> FrameSource for SimCameraSource<F> {
-    fn next_frame(&mut self) -> Result<Frame, CaptureError> {
-        if let Some(period) = self.period {
-            let now = Instant::now();
-            let due = self.next_due.unwrap_or(now);
-            if due > now {
-                std::thread::sleep(due - now);
-            }
-            self.next_due = Some(due.max(now) + period);
-        }
-        let snap = self.feed.snapshot().ok_or(CaptureError::EndOfStream)?;
-        let image = self
-            .renderer
-            .render(&snap)
-            .map_err(|e| CaptureError::Read(e.to_string()))?;
-        let frame = Frame {
-            image,
-            seq: self.seq,
-            captured_at: Instant::now(),
-            timestamp_s: snap.t_s,
-        };
-        self.seq += 1;
-        Ok(frame)
-    }
-
-    fn describe(&self) -> String {
-        let (w, h) = self.renderer.size();
-        format!("simulated camera {w}x{h}")
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1338,43 +922,5 @@ mod tests {
         let empty = r1.render(&SceneSnapshot::default()).unwrap();
         assert_ne!(a.data_bytes().unwrap(), empty.data_bytes().unwrap());
         assert_eq!(a.typ(), CV_8UC3);
-    }
-
-    #[test]
-    fn goal_paths_move_as_configured() {
-        let line = GoalPath::Line {
-            from_m: [0.0, 0.0],
-            to_m: [0.2, 0.0],
-            speed_m_s: 0.1,
-            back_and_forth: true,
-        };
-        assert!((line.goal_at(1.0).x - 0.1).abs() < 1e-12);
-        assert!((line.goal_at(3.0).x - 0.1).abs() < 1e-12);
-        let circle = GoalPath::Circle {
-            center_m: [0.0, 0.0],
-            radius_m: 0.1,
-            period_s: 4.0,
-        };
-        assert!((circle.goal_at(1.0).y - 0.1).abs() < 1e-12);
-        let wp = GoalPath::Waypoints {
-            points_m: vec![[0.0, 0.0], [0.1, 0.0], [0.1, 0.1]],
-            speed_m_s: 0.1,
-            looped: false,
-        };
-        assert!((wp.goal_at(1.5) - Vec2::new(0.1, 0.05)).norm() < 1e-12);
-        assert!((wp.goal_at(10.0) - Vec2::new(0.1, 0.1)).norm() < 1e-12);
-    }
-
-    #[test]
-    fn occluder_schedule_is_occasional() {
-        let s = OccluderSchedule {
-            every_s: 10.0,
-            duration_s: 1.0,
-            kind: OccluderKind::Hand,
-        };
-        let tank = TankConfig::default().floor();
-        assert!(s.occluder_at(0.5, &tank, 1).is_some());
-        assert!(s.occluder_at(5.0, &tank, 1).is_none());
-        assert_eq!(s.occluder_at(10.2, &tank, 1), s.occluder_at(10.7, &tank, 1));
     }
 }

@@ -139,7 +139,7 @@ pub fn run(
         clear_path(path, true)?;
         let listener = UnixListener::bind(path).map_err(io_err(path))?;
         listener.set_nonblocking(true).map_err(io_err(path))?;
-        let source = super::camera::device_camera(config, device.snapshots())
+        let source = super::source::device_camera(config, device.snapshots())
             .map_err(|e| StandaloneError::Camera(e.to_string()))?;
         let stop = stop.clone();
         let thread = std::thread::Builder::new()

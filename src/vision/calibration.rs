@@ -1,6 +1,7 @@
 //! Floor calibration: the `world_from_image` homography from floor markers at known
-//! world positions, by normalised DLT inside RANSAC (both written here; OpenCV's
-//! `find_homography` is only the reference the tests compare against), with the
+//! world positions, by normalised DLT (nalgebra's SVD) inside RANSAC (both written
+//! here; OpenCV's `find_homography` is only the reference the tests compare
+//! against), with the
 //! reprojection error in world millimetres, refusal of degenerate or poor fits with
 //! the markers seen named, and the correction for points above the floor (the
 //! robot's dots, the goal ball) from the camera intrinsics.
@@ -9,11 +10,11 @@
 
 use std::fmt::Write as _;
 
+use nalgebra::{Dyn, Matrix2, Matrix3, OMatrix, Vector3, U9};
 use serde::Serialize;
 
-use crate::geometry::Vec2;
+use crate::geometry::{self, Vec2};
 use crate::vision::config::{CalibrationConfig, FloorMarkerConfig, IntrinsicsConfig};
-use crate::vision::linalg::{self, Mat3};
 use crate::vision::tracker::Detections;
 
 /// Why a homography was not accepted.
@@ -43,36 +44,48 @@ pub enum CalibrationError {
     Numeric(String),
 }
 
-/// A plane-to-plane homography (row-major 3x3).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Homography(pub Mat3);
+/// A plane-to-plane homography. Serialised as its rows.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Homography(pub Matrix3<f64>);
 
 impl Homography {
     pub fn apply(&self, p: Vec2) -> Option<Vec2> {
-        linalg::apply_h(&self.0, p.x, p.y).map(|(x, y)| Vec2::new(x, y))
+        geometry::apply_homography(&self.0, p)
     }
 
     pub fn inverse(&self) -> Option<Homography> {
-        linalg::inverse(&self.0).map(|m| Homography(normalize(m)))
+        geometry::try_inverse3(&self.0).map(|m| Homography(normalize(m)))
+    }
+
+    /// Row-major entries: `rows[i][j]` is row `i`, column `j`.
+    pub fn to_rows(&self) -> [[f64; 3]; 3] {
+        std::array::from_fn(|i| std::array::from_fn(|j| self.0[(i, j)]))
     }
 }
 
-fn normalize(m: Mat3) -> Mat3 {
-    let s = if m[2][2].abs() > 1e-12 {
-        m[2][2]
+impl Serialize for Homography {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        self.to_rows().serialize(s)
+    }
+}
+
+/// Scaled so that `h33 = 1` (or, when it is near 0, the largest entry is 1).
+fn normalize(m: Matrix3<f64>) -> Matrix3<f64> {
+    let s = if m[(2, 2)].abs() > 1e-12 {
+        m[(2, 2)]
     } else {
-        m.iter()
-            .flatten()
+        m.transpose()
+            .iter()
             .fold(0.0f64, |a, v| if v.abs() > a.abs() { *v } else { a })
     };
     if s == 0.0 {
         return m;
     }
-    m.map(|r| r.map(|v| v / s))
+    m / s
 }
 
 /// Hartley normalisation: centroid to the origin, mean distance sqrt(2).
-fn normalizer(pts: &[Vec2]) -> Mat3 {
+fn normalizer(pts: &[Vec2]) -> Matrix3<f64> {
     let n = pts.len() as f64;
     let c = pts.iter().fold(Vec2::ZERO, |a, p| a + *p) * (1.0 / n);
     let d = pts.iter().map(|p| p.distance(c)).sum::<f64>() / n;
@@ -81,7 +94,7 @@ fn normalizer(pts: &[Vec2]) -> Mat3 {
     } else {
         1.0
     };
-    [[s, 0.0, -s * c.x], [0.0, s, -s * c.y], [0.0, 0.0, 1.0]]
+    Matrix3::new(s, 0.0, -s * c.x, 0.0, s, -s * c.y, 0.0, 0.0, 1.0)
 }
 
 /// Whether a point set spans the plane (not all on one line), relative to its size.
@@ -98,9 +111,8 @@ pub fn is_degenerate(pts: &[Vec2]) -> bool {
         syy += d.y * d.y;
         sxy += d.x * d.y;
     }
-    let tr = sxx + syy;
-    let dis = ((sxx - syy).powi(2) + 4.0 * sxy * sxy).sqrt();
-    let (l1, l2) = ((tr + dis) / 2.0, (tr - dis) / 2.0);
+    let ev = Matrix2::new(sxx, sxy, sxy, syy).symmetric_eigenvalues();
+    let (l1, l2) = (ev.max(), ev.min());
     l1 <= 0.0 || l2 / l1 < 1e-4
 }
 
@@ -136,33 +148,31 @@ pub fn fit_homography_dlt(src: &[Vec2], dst: &[Vec2]) -> Result<Homography, Cali
     }
     let ts = normalizer(src);
     let td = normalizer(dst);
-    let mut ata = [[0.0f64; 9]; 9];
-    for (s, d) in src.iter().zip(dst) {
-        let (x, y) = linalg::apply_h(&ts, s.x, s.y).unwrap_or((s.x, s.y));
-        let (u, v) = linalg::apply_h(&td, d.x, d.y).unwrap_or((d.x, d.y));
+    // A h = 0, two rows per pair; at least 9 rows (zero rows pad 4 pairs) so that
+    // the SVD's V has all nine right singular vectors.
+    let mut a = OMatrix::<f64, Dyn, U9>::zeros((2 * src.len()).max(9));
+    for (k, (s, d)) in src.iter().zip(dst).enumerate() {
+        let p = geometry::apply_homography(&ts, *s).unwrap_or(*s);
+        let q = geometry::apply_homography(&td, *d).unwrap_or(*d);
+        let (x, y, u, v) = (p.x, p.y, q.x, q.y);
         let r1 = [-x, -y, -1.0, 0.0, 0.0, 0.0, u * x, u * y, u];
         let r2 = [0.0, 0.0, 0.0, -x, -y, -1.0, v * x, v * y, v];
-        for r in [r1, r2] {
-            for i in 0..9 {
-                for j in 0..9 {
-                    ata[i][j] += r[i] * r[j];
-                }
-            }
+        for j in 0..9 {
+            a[(2 * k, j)] = r1[j];
+            a[(2 * k + 1, j)] = r2[j];
         }
     }
-    let (vals, vecs) = linalg::symmetric_eigen(&ata);
-    let k = (0..9)
-        .min_by(|&a, &b| vals[a].total_cmp(&vals[b]))
-        .unwrap_or(8);
-    let hn = [
-        [vecs[0][k], vecs[1][k], vecs[2][k]],
-        [vecs[3][k], vecs[4][k], vecs[5][k]],
-        [vecs[6][k], vecs[7][k], vecs[8][k]],
-    ];
-    let td_inv = linalg::inverse(&td)
+    let svd = a.svd(false, true);
+    let v_t = svd
+        .v_t
+        .ok_or_else(|| CalibrationError::Numeric("the SVD gave no right vectors".into()))?;
+    // The right singular vector of the smallest singular value.
+    let k = svd.singular_values.argmin().0;
+    let hn = Matrix3::from_row_iterator(v_t.row(k).iter().copied());
+    let td_inv = geometry::try_inverse3(&td)
         .ok_or_else(|| CalibrationError::Numeric("singular normaliser".into()))?;
-    let h = normalize(linalg::mul(&td_inv, &linalg::mul(&hn, &ts)));
-    if h.iter().flatten().any(|v| !v.is_finite()) || linalg::inverse(&h).is_none() {
+    let h = normalize(td_inv * hn * ts);
+    if h.iter().any(|v| !v.is_finite()) || geometry::try_inverse3(&h).is_none() {
         return Err(CalibrationError::Numeric("singular homography".into()));
     }
     Ok(Homography(h))
@@ -298,7 +308,7 @@ pub struct Calibration {
     pub markers: Vec<MarkerResidual>,
     /// Camera extrinsics recovered from the homography with the intrinsics:
     /// `[r1 r2 r3 t]` columns (world axes and origin in camera coordinates).
-    camera: Option<(Mat3, [f64; 3], Mat3)>,
+    camera: Option<(Matrix3<f64>, Vector3<f64>, Matrix3<f64>)>,
 }
 
 impl Calibration {
@@ -318,20 +328,10 @@ impl Calibration {
             return self.world_from_pixel(p);
         }
         // image_from_plane(h) = K [r1 r2 (t + h r3)]
-        let col = |j: usize| [r[0][j], r[1][j], r[2][j]];
-        let (r1, r2, r3) = (col(0), col(1), col(2));
-        let t = [
-            t[0] + height_m * r3[0],
-            t[1] + height_m * r3[1],
-            t[2] + height_m * r3[2],
-        ];
-        let m = [
-            [r1[0], r2[0], t[0]],
-            [r1[1], r2[1], t[1]],
-            [r1[2], r2[2], t[2]],
-        ];
-        let g = linalg::mul(k, &m);
-        Homography(linalg::inverse(&g)?).apply(p)
+        let t = t + r.column(2) * height_m;
+        let g =
+            k * Matrix3::from_columns(&[r.column(0).clone_owned(), r.column(1).clone_owned(), t]);
+        Homography(geometry::try_inverse3(&g)?).apply(p)
     }
 
     /// Whether the height correction is available.
@@ -349,32 +349,31 @@ impl Calibration {
     }
 }
 
+/// Camera pose from the floor homography: `(K, t, [r1 r2 r3])`.
+type CameraPose = (Matrix3<f64>, Vector3<f64>, Matrix3<f64>);
+
 /// Recovers `(K, t, [r1 r2 r3])` from `image_from_world` at Z = 0 given K.
-fn decompose(image_from_world: &Mat3, k: &IntrinsicsConfig) -> Option<(Mat3, [f64; 3], Mat3)> {
-    let km = [
-        [k.fx_px, 0.0, k.cx_px],
-        [0.0, k.fy_px, k.cy_px],
-        [0.0, 0.0, 1.0],
-    ];
-    let m = linalg::mul(&linalg::inverse(&km)?, image_from_world);
-    let col = |j: usize| [m[0][j], m[1][j], m[2][j]];
-    let (m1, m2, m3) = (col(0), col(1), col(2));
-    let s = 2.0 / (linalg::norm(m1) + linalg::norm(m2));
+fn decompose(image_from_world: &Matrix3<f64>, k: &IntrinsicsConfig) -> Option<CameraPose> {
+    #[rustfmt::skip]
+    let km = Matrix3::new(
+        k.fx_px, 0.0, k.cx_px,
+        0.0, k.fy_px, k.cy_px,
+        0.0, 0.0, 1.0,
+    );
+    let m = geometry::try_inverse3(&km)? * image_from_world;
+    let (m1, m2, m3) = (m.column(0), m.column(1), m.column(2));
+    let s = 2.0 / (m1.norm() + m2.norm());
     // Points in front of the camera: t_z > 0.
     let s = if m3[2] * s < 0.0 { -s } else { s };
-    let r1 = m1.map(|v| v * s);
-    let r2 = m2.map(|v| v * s);
-    let t = m3.map(|v| v * s);
+    let r1: Vector3<f64> = m1 * s;
+    let r2: Vector3<f64> = m2 * s;
+    let t: Vector3<f64> = m3 * s;
     // Orthonormalise r1, r2 symmetrically, then r3 = r1 x r2.
-    let r1n = linalg::normalized(r1);
-    let r2n = linalg::normalized(linalg::cross(linalg::cross(r1n, r2), r1n));
-    let r3 = linalg::cross(r1n, r2n);
-    let r = [
-        [r1n[0], r2n[0], r3[0]],
-        [r1n[1], r2n[1], r3[1]],
-        [r1n[2], r2n[2], r3[2]],
-    ];
-    if r.iter().flatten().chain(t.iter()).any(|v| !v.is_finite()) {
+    let r1n = r1.normalize();
+    let r2n = r1n.cross(&r2).cross(&r1n).normalize();
+    let r3 = r1n.cross(&r2n);
+    let r = Matrix3::from_columns(&[r1n, r2n, r3]);
+    if r.iter().chain(t.iter()).any(|v| !v.is_finite()) {
         return None;
     }
     Some((km, t, r))
@@ -713,16 +712,18 @@ mod tests {
     use crate::vision::config::{default_classes, CalibrationConfig};
     use crate::vision::tracker::{ClassDetections, Detection, PixelBox};
 
-    fn h_true() -> Mat3 {
-        [
-            [0.0011, 0.00002, -0.7],
-            [0.00001, -0.00105, 0.38],
-            [0.00001, 0.00002, 1.0],
-        ]
+    fn h_true() -> Matrix3<f64> {
+        #[rustfmt::skip]
+        let h = Matrix3::new(
+            0.0011, 0.00002, -0.7,
+            0.00001, -0.00105, 0.38,
+            0.00001, 0.00002, 1.0,
+        );
+        h
     }
 
     fn img_of(world: Vec2) -> Vec2 {
-        Homography(linalg::inverse(&h_true()).unwrap())
+        Homography(geometry::try_inverse3(&h_true()).unwrap())
             .apply(world)
             .unwrap()
     }
@@ -760,7 +761,7 @@ mod tests {
         for i in 0..3 {
             for j in 0..3 {
                 let a = *cv.at_2d::<f64>(i, j).unwrap();
-                let b = h.0[i as usize][j as usize];
+                let b = h.0[(i as usize, j as usize)];
                 assert!(
                     (a - b).abs() < 1e-5 * (1.0 + b.abs()),
                     "H[{i}][{j}] opencv {a} ours {b}"

@@ -1,7 +1,7 @@
 //! Capture sources behind one trait, [`FrameSource`]: OpenCV `VideoCapture` (a V4L2
 //! device by index or path, a GStreamer pipeline, a video file), replay of a video
 //! file or an image directory at original timing or as fast as possible, and a single
-//! image. The simulator's camera implements the same trait in `sim::camera`.
+//! image. The simulator's camera implements the same trait in `sim::source`.
 //!
 //! A camera that disconnects is a reported state ([`CaptureError::Disconnected`]),
 //! retried with exponential backoff on the next calls; the end of a file is
@@ -430,18 +430,18 @@ impl FrameSource for ImageSequence {
 }
 
 /// Opens the source a `[vision.capture]` section names. `Sim` is not handled here
-/// (the simulator's camera lives in `sim::camera`); it is an error to ask.
+/// (the simulator's camera lives in `sim::source`); it is an error to ask.
 pub fn open_configured(config: &CaptureConfig) -> Result<Box<dyn FrameSource>, CaptureError> {
     Ok(match &config.source {
-        CaptureSourceConfig::Sim => {
-            return Err(CaptureError::Open(
-                "capture source `sim` is the simulator's camera; build it with sim::camera::SimCameraSource"
-                    .into(),
-            ))
-        }
-        CaptureSourceConfig::Device { index } => {
-            Box::new(OpenCvCapture::open(CaptureSpec::Device(*index), config, ReplayTiming::Original)?)
-        }
+        CaptureSourceConfig::Sim => return Err(CaptureError::Open(
+            "capture source `sim` is the simulator's camera; build it with sim::SimCameraSource"
+                .into(),
+        )),
+        CaptureSourceConfig::Device { index } => Box::new(OpenCvCapture::open(
+            CaptureSpec::Device(*index),
+            config,
+            ReplayTiming::Original,
+        )?),
         CaptureSourceConfig::V4l2 { path } => Box::new(OpenCvCapture::open(
             CaptureSpec::V4l2Path(path.clone()),
             config,
@@ -457,9 +457,11 @@ pub fn open_configured(config: &CaptureConfig) -> Result<Box<dyn FrameSource>, C
             config,
             *timing,
         )?),
-        CaptureSourceConfig::Images { dir, timing } => {
-            Box::new(ImageSequence::from_dir(Path::new(dir), config.fps, *timing)?)
-        }
+        CaptureSourceConfig::Images { dir, timing } => Box::new(ImageSequence::from_dir(
+            Path::new(dir),
+            config.fps,
+            *timing,
+        )?),
         CaptureSourceConfig::FrameStream { path } => {
             Box::new(super::frame_stream::FrameStreamSource::new(
                 path,

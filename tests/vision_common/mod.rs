@@ -4,8 +4,8 @@
 
 use brittlestar::config::{Config, TankConfig};
 use brittlestar::geometry::{Pose2, Vec2};
-use brittlestar::sim::camera::{CameraConfig, Clutter, PaintedDisc, RenderScene, Renderer};
 use brittlestar::sim::scene::{LimbShape, SceneSnapshot, LIMBS};
+use brittlestar::sim::{CameraConfig, Clutter, PaintedDisc, RenderScene, Renderer};
 use brittlestar::vision::config::VisionConfig;
 
 /// A camera variant for a test.
