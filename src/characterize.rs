@@ -25,9 +25,10 @@ use serde::Serialize;
 
 use crate::config::Config;
 use crate::geometry::{wrap_angle, Pose2, Vec2};
-use crate::sim::camera::{CameraConfig, CameraError, RenderScene, Renderer};
+use crate::primitives::PrimitiveLibrary;
 use crate::sim::headless::HeadlessSim;
 use crate::sim::scene::SceneSnapshot;
+use crate::sim::{CameraConfig, CameraError, RenderScene, Renderer};
 use crate::vision::capture::Frame;
 use crate::vision::config::{CalibrationMode, CaptureSourceConfig, VisionConfig};
 use crate::vision::pose::Quality;

@@ -17,7 +17,7 @@ use serde::Deserialize;
 
 use crate::primitives::validate::{validate_library, PrimitiveStore};
 use crate::primitives::PrimitiveLibrary;
-use crate::sim::camera::CameraConfig;
+use crate::sim::CameraConfig;
 use crate::sim::SimSections;
 use crate::vision::config::VisionConfig;
 
