@@ -25,7 +25,6 @@ use serde::Serialize;
 
 use crate::config::Config;
 use crate::geometry::{wrap_angle, Pose2, Vec2};
-use crate::primitives::PrimitiveLibrary;
 use crate::sim::headless::HeadlessSim;
 use crate::sim::scene::SceneSnapshot;
 use crate::sim::{CameraConfig, CameraError, RenderScene, Renderer};
