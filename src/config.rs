@@ -238,6 +238,7 @@ impl Config {
             .validate()
             .map_err(|m| ConfigError::new(&self.file, m).with_key("sim"))?;
         section_check(&self.file, text, "link", self.link.check())?;
+        section_check(&self.file, text, "http", self.http.check())?;
         section_check(&self.file, text, "recorder", self.recorder.check())?;
         section_check(&self.file, text, "safety", self.safety.check())?;
         section_check(&self.file, text, "planner", self.planner.check())?;

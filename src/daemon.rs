@@ -128,6 +128,7 @@ fn notify(state: &[sd_notify::NotifyState]) {
 pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon> {
     let token = config.http.effective_token();
     http::check_bind(listen, token.as_deref())?;
+    http::check_read_token(&config.http, token.as_deref())?;
     let store = crate::primitives::validate::PrimitiveStore::load(&config)?;
     let listener = TcpListener::bind(listen)
         .await
@@ -261,6 +262,12 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
         token: token.map(Arc::from),
         tank: config.tank.floor(),
         body_limit_bytes: config.http.body_limit_bytes,
+        read_requires_token: config.http.read_requires_token,
+        allowed_hosts: Arc::new(http::guard::AllowedHosts::new(
+            addr,
+            &config.http.allowed_hosts,
+        )),
+        limits: config.http.limits(),
     };
     let http_cancel = cancel.clone();
     let http_task = tokio::spawn(async move {

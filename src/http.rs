@@ -8,17 +8,19 @@
 //! panic on one.
 
 pub mod api;
+pub mod guard;
 pub mod metrics;
+pub mod serve;
 
 use std::future::Future;
 use std::net::SocketAddr;
 use std::sync::Arc;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use axum::body::{Body, Bytes};
 use axum::extract::rejection::BytesRejection;
 use axum::extract::{DefaultBodyLimit, Path, Request, State};
-use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
+use axum::http::{header, HeaderValue, StatusCode};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post, put};
@@ -44,8 +46,26 @@ pub struct HttpConfig {
     /// the environment variable `BRITTLESTAR_TOKEN` overrides it. When set, it is
     /// enforced on loopback too.
     pub token: Option<String>,
-    /// Largest accepted request body, bytes.
+    /// Largest accepted request body, bytes. A larger `Content-Length` gets 413 at
+    /// once.
     pub body_limit_bytes: usize,
+    /// With a token: reads (`/status`, `/events`, `/frame.jpg`, `/primitives`,
+    /// `/metrics`) need it too. `/healthz`, `/readyz`, the page and the OpenAPI
+    /// document stay open.
+    pub read_requires_token: bool,
+    /// Host names (or `name:port`; no port means the listening port) requests may
+    /// use besides the listen address, `localhost`, `127.0.0.1` and `[::1]` on the
+    /// listening port. Any other `Host` gets 421 (DNS rebinding), and a mutating
+    /// request from another `Origin` gets 403.
+    pub allowed_hosts: Vec<String>,
+    /// Open connections at most; keep it well under the unit's `LimitNOFILE`.
+    pub max_connections: usize,
+    /// Of those, slots only `POST /stop` and `GET /status` may use.
+    pub reserved_connections: usize,
+    /// A request's headers must arrive within this, milliseconds.
+    pub header_read_timeout_ms: u64,
+    /// A connection that moves no byte for this long is closed, milliseconds.
+    pub idle_timeout_ms: u64,
 }
 
 impl Default for HttpConfig {
@@ -53,17 +73,75 @@ impl Default for HttpConfig {
         Self {
             token: None,
             body_limit_bytes: 16 * 1024,
+            read_requires_token: false,
+            allowed_hosts: Vec::new(),
+            max_connections: 256,
+            reserved_connections: 16,
+            header_read_timeout_ms: 10_000,
+            idle_timeout_ms: 60_000,
         }
     }
 }
 
 impl HttpConfig {
-    /// The token in force: the environment's, else the config's (empty means none).
+    /// The token in force: the environment's, else the config's, with surrounding
+    /// spaces trimmed (empty means none).
     pub fn effective_token(&self) -> Option<String> {
         std::env::var(TOKEN_ENV)
             .ok()
             .or_else(|| self.token.clone())
-            .filter(|t| !t.trim().is_empty())
+            .map(|t| t.trim().to_string())
+            .filter(|t| !t.is_empty())
+    }
+
+    /// The server's limits and timeouts.
+    pub fn limits(&self) -> serve::ServeLimits {
+        serve::ServeLimits {
+            max_connections: self.max_connections,
+            reserved_connections: self.reserved_connections,
+            header_read_timeout: Duration::from_millis(self.header_read_timeout_ms),
+            idle_timeout: Duration::from_millis(self.idle_timeout_ms),
+        }
+    }
+
+    /// Validation: the key within `[http]` and what is wrong with it.
+    pub fn check(&self) -> Result<(), (&'static str, String)> {
+        if let Some(t) = &self.token {
+            if t.chars().any(char::is_control) {
+                return Err((
+                    "token",
+                    "the token contains a control character, which no HTTP header can carry"
+                        .into(),
+                ));
+            }
+        }
+        if self.body_limit_bytes == 0 {
+            return Err(("body_limit_bytes", "must be at least 1".into()));
+        }
+        if self.max_connections < 2 {
+            return Err(("max_connections", "must be at least 2".into()));
+        }
+        if self.reserved_connections == 0 || self.reserved_connections >= self.max_connections {
+            return Err((
+                "reserved_connections",
+                format!(
+                    "must be at least 1 and less than max_connections ({}), so that POST /stop                      always finds a slot and other requests can run too",
+                    self.max_connections
+                ),
+            ));
+        }
+        for (key, ms) in [
+            ("header_read_timeout_ms", self.header_read_timeout_ms),
+            ("idle_timeout_ms", self.idle_timeout_ms),
+        ] {
+            if ms == 0 {
+                return Err((key, "must be at least 1 ms".into()));
+            }
+        }
+        for h in &self.allowed_hosts {
+            guard::check_allowed_host(h).map_err(|m| ("allowed_hosts", m))?;
+        }
+        Ok(())
     }
 }
 
@@ -75,11 +153,25 @@ pub enum HttpError {
          or the {TOKEN_ENV} environment variable, or listen on 127.0.0.1"
     )]
     TokenRequired(SocketAddr),
+    #[error(
+        "[http] read_requires_token is set but no token is configured: set [http] token or \
+         the {TOKEN_ENV} environment variable"
+    )]
+    ReadTokenMissing,
     #[error("cannot listen on {addr}: {source}")]
     Bind {
         addr: String,
         source: std::io::Error,
     },
+}
+
+/// Checks that `read_requires_token` has a token to require.
+pub fn check_read_token(config: &HttpConfig, token: Option<&str>) -> Result<(), HttpError> {
+    if config.read_requires_token && token.is_none() {
+        Err(HttpError::ReadTokenMissing)
+    } else {
+        Ok(())
+    }
 }
 
 /// Checks that a non-loopback bind has a token.
@@ -142,6 +234,12 @@ pub struct AppState {
     /// Goals must lie inside this floor rectangle (world frame).
     pub tank: Rect,
     pub body_limit_bytes: usize,
+    /// Reads need the token too (`[http] read_requires_token`).
+    pub read_requires_token: bool,
+    /// The hosts requests may name (`Host`, and `Origin` on mutations).
+    pub allowed_hosts: Arc<guard::AllowedHosts>,
+    /// Connection limits and timeouts.
+    pub limits: serve::ServeLimits,
 }
 
 /// A 4xx answer with a JSON body.
@@ -274,7 +372,7 @@ fn ack(state: &AppState) -> Json<Ack> {
 }
 
 /// The robot's state, pose, goal, link, camera, calibration and safety.
-#[utoipa::path(get, path = "/status", responses((status = 200, body = Status)))]
+#[utoipa::path(get, path = "/status", responses((status = 200, body = Status), (status = 401, description = "no or wrong bearer token (reads: only with read_requires_token)", body = ErrorBody), (status = 421, description = "the Host header names another server (see [http] allowed_hosts)", body = ErrorBody)))]
 async fn get_status(State(s): State<AppState>) -> Json<Status> {
     Json(s.status.borrow().at(Instant::now()))
 }
@@ -282,8 +380,8 @@ async fn get_status(State(s): State<AppState>) -> Json<Status> {
 /// Sets the goal: a point in the tank (world frame, metres) or the goal marker.
 #[utoipa::path(put, path = "/goal", request_body = api::GoalRequest,
     responses((status = 200, body = Ack), (status = 400, body = ErrorBody),
-              (status = 401, body = ErrorBody), (status = 409, body = ErrorBody),
-              (status = 422, body = ErrorBody)))]
+              (status = 401, description = "no or wrong bearer token (reads: only with read_requires_token)", body = ErrorBody), (status = 409, body = ErrorBody),
+              (status = 422, body = ErrorBody), (status = 403, description = "a cross-site request (Origin or Sec-Fetch-Site)", body = ErrorBody), (status = 413, description = "Content-Length above [http] body_limit_bytes", body = ErrorBody), (status = 421, description = "the Host header names another server (see [http] allowed_hosts)", body = ErrorBody)))]
 async fn put_goal(
     State(s): State<AppState>,
     body: Result<Bytes, BytesRejection>,
@@ -294,14 +392,14 @@ async fn put_goal(
 }
 
 /// Clears the goal; the robot stops. Idempotent.
-#[utoipa::path(delete, path = "/goal", responses((status = 200, body = Ack), (status = 401, body = ErrorBody)))]
+#[utoipa::path(delete, path = "/goal", responses((status = 200, body = Ack), (status = 401, description = "no or wrong bearer token (reads: only with read_requires_token)", body = ErrorBody), (status = 403, description = "a cross-site request (Origin or Sec-Fetch-Site)", body = ErrorBody), (status = 413, description = "Content-Length above [http] body_limit_bytes", body = ErrorBody), (status = 421, description = "the Host header names another server (see [http] allowed_hosts)", body = ErrorBody)))]
 async fn delete_goal(State(s): State<AppState>) -> Result<Json<Ack>, ApiError> {
     s.control.clear_goal().await?;
     Ok(ack(&s))
 }
 
 /// Latched e-stop: every SMA off until `POST /resume`.
-#[utoipa::path(post, path = "/stop", responses((status = 200, body = Ack), (status = 401, body = ErrorBody)))]
+#[utoipa::path(post, path = "/stop", responses((status = 200, body = Ack), (status = 401, description = "no or wrong bearer token (reads: only with read_requires_token)", body = ErrorBody), (status = 403, description = "a cross-site request (Origin or Sec-Fetch-Site)", body = ErrorBody), (status = 413, description = "Content-Length above [http] body_limit_bytes", body = ErrorBody), (status = 421, description = "the Host header names another server (see [http] allowed_hosts)", body = ErrorBody)))]
 async fn post_stop(State(s): State<AppState>) -> Result<Json<Ack>, ApiError> {
     s.metrics.estops.inc();
     s.control.stop().await?;
@@ -309,21 +407,21 @@ async fn post_stop(State(s): State<AppState>) -> Result<Json<Ack>, ApiError> {
 }
 
 /// Releases the e-stop latch (the robot stays idle until a new goal).
-#[utoipa::path(post, path = "/resume", responses((status = 200, body = Ack), (status = 409, body = ErrorBody)))]
+#[utoipa::path(post, path = "/resume", responses((status = 200, body = Ack), (status = 401, description = "no or wrong bearer token (reads: only with read_requires_token)", body = ErrorBody), (status = 409, body = ErrorBody), (status = 403, description = "a cross-site request (Origin or Sec-Fetch-Site)", body = ErrorBody), (status = 413, description = "Content-Length above [http] body_limit_bytes", body = ErrorBody), (status = 421, description = "the Host header names another server (see [http] allowed_hosts)", body = ErrorBody)))]
 async fn post_resume(State(s): State<AppState>) -> Result<Json<Ack>, ApiError> {
     s.control.resume().await?;
     Ok(ack(&s))
 }
 
 /// The motion primitives of the library.
-#[utoipa::path(get, path = "/primitives", responses((status = 200, body = [PrimitiveInfo])))]
+#[utoipa::path(get, path = "/primitives", responses((status = 200, body = [PrimitiveInfo]), (status = 401, description = "no or wrong bearer token (reads: only with read_requires_token)", body = ErrorBody), (status = 421, description = "the Host header names another server (see [http] allowed_hosts)", body = ErrorBody)))]
 async fn get_primitives(State(s): State<AppState>) -> Result<Json<Vec<PrimitiveInfo>>, ApiError> {
     Ok(Json(s.control.primitives().await?))
 }
 
 /// Runs one primitive by hand (only when idle).
 #[utoipa::path(post, path = "/primitives/{name}/run", params(("name" = String, Path)),
-    responses((status = 200, body = Ack), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
+    responses((status = 200, body = Ack), (status = 401, description = "no or wrong bearer token (reads: only with read_requires_token)", body = ErrorBody), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody), (status = 403, description = "a cross-site request (Origin or Sec-Fetch-Site)", body = ErrorBody), (status = 413, description = "Content-Length above [http] body_limit_bytes", body = ErrorBody), (status = 421, description = "the Host header names another server (see [http] allowed_hosts)", body = ErrorBody)))]
 async fn post_run_primitive(
     State(s): State<AppState>,
     Path(name): Path<String>,
@@ -333,14 +431,14 @@ async fn post_run_primitive(
 }
 
 /// Re-estimates the floor homography from the markers in view.
-#[utoipa::path(post, path = "/calibrate", responses((status = 200, body = Ack), (status = 409, body = ErrorBody)))]
+#[utoipa::path(post, path = "/calibrate", responses((status = 200, body = Ack), (status = 401, description = "no or wrong bearer token (reads: only with read_requires_token)", body = ErrorBody), (status = 409, body = ErrorBody), (status = 403, description = "a cross-site request (Origin or Sec-Fetch-Site)", body = ErrorBody), (status = 413, description = "Content-Length above [http] body_limit_bytes", body = ErrorBody), (status = 421, description = "the Host header names another server (see [http] allowed_hosts)", body = ErrorBody)))]
 async fn post_calibrate(State(s): State<AppState>) -> Result<Json<Ack>, ApiError> {
     s.control.calibrate().await?;
     Ok(ack(&s))
 }
 
 /// The latest annotated camera frame.
-#[utoipa::path(get, path = "/frame.jpg", responses((status = 200, content_type = "image/jpeg"), (status = 404, body = ErrorBody)))]
+#[utoipa::path(get, path = "/frame.jpg", responses((status = 200, content_type = "image/jpeg"), (status = 404, body = ErrorBody), (status = 401, description = "no or wrong bearer token (reads: only with read_requires_token)", body = ErrorBody), (status = 421, description = "the Host header names another server (see [http] allowed_hosts)", body = ErrorBody)))]
 async fn get_frame(State(s): State<AppState>) -> Result<Response, ApiError> {
     let frame = s.frame.borrow().clone();
     let Some(frame) = frame else {
@@ -360,7 +458,7 @@ async fn get_frame(State(s): State<AppState>) -> Result<Response, ApiError> {
 }
 
 /// Prometheus text exposition.
-#[utoipa::path(get, path = "/metrics", responses((status = 200, content_type = "text/plain")))]
+#[utoipa::path(get, path = "/metrics", responses((status = 200, content_type = "text/plain"), (status = 401, description = "no or wrong bearer token (reads: only with read_requires_token)", body = ErrorBody), (status = 421, description = "the Host header names another server (see [http] allowed_hosts)", body = ErrorBody)))]
 async fn get_metrics(State(s): State<AppState>) -> Response {
     let snap = s.status.borrow().clone();
     let st = &snap.status;
@@ -402,7 +500,7 @@ fn state_str(s: crate::daemon::mission::MissionState) -> &'static str {
 }
 
 /// Liveness: the HTTP server answers.
-#[utoipa::path(get, path = "/healthz", responses((status = 200, body = Health)))]
+#[utoipa::path(get, path = "/healthz", responses((status = 200, body = Health), (status = 421, description = "the Host header names another server (see [http] allowed_hosts)", body = ErrorBody)))]
 async fn get_healthz() -> Json<Health> {
     Json(Health {
         ok: true,
@@ -411,7 +509,7 @@ async fn get_healthz() -> Json<Health> {
 }
 
 /// Readiness: link up, camera delivering, floor calibrated.
-#[utoipa::path(get, path = "/readyz", responses((status = 200, body = Health), (status = 503, body = Health)))]
+#[utoipa::path(get, path = "/readyz", responses((status = 200, body = Health), (status = 503, body = Health), (status = 421, description = "the Host header names another server (see [http] allowed_hosts)", body = ErrorBody)))]
 async fn get_readyz(State(s): State<AppState>) -> Response {
     let waiting_for = s.status.borrow().waiting_for.clone();
     let ok = waiting_for.is_empty();
@@ -428,7 +526,11 @@ async fn get_readyz(State(s): State<AppState>) -> Response {
     info(
         title = "brittlestar",
         description = "Closed-loop testbed of the PATRICK brittle-star robot. Mutating \
-                       endpoints need `Authorization: Bearer <token>` when a token is configured."
+                       endpoints need `Authorization: Bearer <token>` when a token is configured (reads \
+                       too with `read_requires_token`). Every request's Host must be an allowed \
+                       host (else 421); mutating requests from another origin get 403; a \
+                       Content-Length above the body cap gets 413 at once; at the connection \
+                       limit only POST /stop and GET /status are served (others get 503)."
     ),
     paths(
         get_status,
@@ -458,37 +560,6 @@ async fn get_openapi() -> Response {
         Ok(text) => ([(header::CONTENT_TYPE, "application/json")], text).into_response(),
         Err(e) => ApiError::new(StatusCode::NOT_FOUND, format!("openapi: {e}")).into_response(),
     }
-}
-
-fn token_matches(headers: &HeaderMap, token: &str) -> bool {
-    let Some(got) = headers
-        .get(header::AUTHORIZATION)
-        .and_then(|v| v.to_str().ok())
-        .and_then(|v| v.strip_prefix("Bearer "))
-    else {
-        return false;
-    };
-    // Constant-time over the token's length.
-    let (a, b) = (got.trim().as_bytes(), token.as_bytes());
-    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
-}
-
-async fn require_token(State(s): State<AppState>, req: Request, next: Next) -> Response {
-    if let Some(token) = &s.token {
-        if !token_matches(req.headers(), token) {
-            let msg = if req.headers().contains_key(header::AUTHORIZATION) {
-                "wrong bearer token"
-            } else {
-                "this endpoint needs `Authorization: Bearer <token>` (the token from [http] \
-                 token or BRITTLESTAR_TOKEN)"
-            };
-            let mut res = ApiError::new(StatusCode::UNAUTHORIZED, msg).into_response();
-            res.headers_mut()
-                .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
-            return res;
-        }
-    }
-    next.run(req).await
 }
 
 /// Turns axum's own plain-text 4xx (405, unmatched routes...) into JSON errors, and
@@ -535,47 +606,65 @@ async fn not_found() -> StatusCode {
     StatusCode::NOT_FOUND
 }
 
-/// The full router.
+/// The full router. The guard (Host, cross-site, declared length) runs before
+/// routing; the token layers sit on the matched method handlers, so a wrong
+/// method is a 405 whatever the credentials.
 pub fn router(state: AppState) -> Router {
+    let auth = middleware::from_fn_with_state(state.clone(), guard::require_token);
     let mutating = Router::new()
-        .route("/goal", put(put_goal).delete(delete_goal))
-        .route("/stop", post(post_stop))
-        .route("/resume", post(post_resume))
-        .route("/primitives/{name}/run", post(post_run_primitive))
-        .route("/calibrate", post(post_calibrate))
-        .route_layer(middleware::from_fn_with_state(state.clone(), require_token));
-    Router::new()
+        .route(
+            "/goal",
+            put(put_goal)
+                .delete(delete_goal)
+                .route_layer(auth.clone()),
+        )
+        .route("/stop", post(post_stop).route_layer(auth.clone()))
+        .route("/resume", post(post_resume).route_layer(auth.clone()))
+        .route(
+            "/primitives/{name}/run",
+            post(post_run_primitive).route_layer(auth.clone()),
+        )
+        .route("/calibrate", post(post_calibrate).route_layer(auth));
+    let reads = Router::new()
         .route("/status", get(get_status))
         .route("/primitives", get(get_primitives))
         .route("/frame.jpg", get(get_frame))
         .route("/metrics", get(get_metrics))
-        .route("/healthz", get(get_healthz))
-        .route("/readyz", get(get_readyz))
-        .route("/openapi.json", get(get_openapi))
-        .merge(mutating)
-        // The live page (`GET /`, its assets) and its server-sent status events.
-        .merge(crate::web::routes())
+        // The page's server-sent status events.
         .merge(crate::web::events_route_map(
             state.status.clone(),
             |s: &StatusSnapshot| {
                 serde_json::to_value(s.at(Instant::now())).unwrap_or(serde_json::Value::Null)
             },
         ))
+        .route_layer(middleware::from_fn_with_state(
+            state.clone(),
+            guard::require_read_token,
+        ));
+    Router::new()
+        .route("/healthz", get(get_healthz))
+        .route("/readyz", get(get_readyz))
+        .route("/openapi.json", get(get_openapi))
+        .merge(reads)
+        .merge(mutating)
+        // The live page (`GET /`, its assets).
+        .merge(crate::web::routes())
         .fallback(not_found)
         .layer(DefaultBodyLimit::max(state.body_limit_bytes))
+        .layer(middleware::from_fn_with_state(state.clone(), guard::guard))
         .layer(middleware::from_fn_with_state(state.clone(), json_errors))
         .with_state(state)
 }
 
-/// Serves the API on `listener` until `shutdown` resolves.
+/// Serves the API on `listener` until `shutdown` resolves (connection limits and
+/// timeouts from `state.limits`, see [`serve::serve`]).
 pub async fn serve(
     listener: TcpListener,
     state: AppState,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
-    axum::serve(listener, router(state))
-        .with_graceful_shutdown(shutdown)
-        .await
+    let limits = state.limits;
+    serve::serve(listener, router(state), limits, shutdown).await
 }
 
 #[cfg(test)]
@@ -649,16 +738,54 @@ mod tests {
     }
 
     #[test]
-    fn bearer_token_comparison() {
-        let mut h = HeaderMap::new();
-        assert!(!token_matches(&h, "s3cret"));
-        h.insert(
-            header::AUTHORIZATION,
-            HeaderValue::from_static("Bearer s3cret"),
-        );
-        assert!(token_matches(&h, "s3cret"));
-        assert!(!token_matches(&h, "s3cre"));
-        assert!(!token_matches(&h, "s3cret!"));
+    fn http_config_errors_name_file_line_and_key() {
+        use crate::config::Config;
+        let cases = [
+            (
+                "[http]\nallowed_hosts = [\"lab.local\", \"http://evil/\"]\n",
+                "http.allowed_hosts",
+                2,
+            ),
+            (
+                "[http]\nmax_connections = 8\nreserved_connections = 8\n",
+                "http.reserved_connections",
+                3,
+            ),
+            ("[http]\ntoken = \"a\\u0007b\"\n", "http.token", 2),
+            ("[http]\nheader_read_timeout_ms = 0\n", "http.header_read_timeout_ms", 2),
+        ];
+        for (text, key, line) in cases {
+            let e = Config::parse(std::path::Path::new("lab.toml"), text).unwrap_err();
+            assert_eq!(e.key.as_deref(), Some(key), "{e}");
+            assert_eq!(e.line, Some(line), "{e}");
+            assert!(e.to_string().starts_with("lab.toml:"), "{e}");
+        }
+        let ok = Config::parse(
+            std::path::Path::new("lab.toml"),
+            "[http]\nallowed_hosts = [\"lab.local\", \"10.0.0.5:8080\"]\nread_requires_token = true\n",
+        )
+        .unwrap();
+        assert_eq!(ok.http.allowed_hosts.len(), 2);
+    }
+
+    #[test]
+    fn a_configured_token_is_trimmed_and_read_protection_needs_one() {
+        if std::env::var_os(TOKEN_ENV).is_some() {
+            return;
+        }
+        let mut c = HttpConfig {
+            token: Some("  s3cret \t".into()),
+            ..HttpConfig::default()
+        };
+        assert_eq!(c.effective_token().as_deref(), Some("s3cret"));
+        c.token = Some("   ".into());
+        assert_eq!(c.effective_token(), None);
+        c.read_requires_token = true;
+        assert!(matches!(
+            check_read_token(&c, None),
+            Err(HttpError::ReadTokenMissing)
+        ));
+        assert!(check_read_token(&c, Some("t")).is_ok());
     }
 
     #[test]
@@ -675,5 +802,14 @@ mod tests {
         ] {
             assert!(doc.contains(&format!("\"{p}\"")), "{p} missing");
         }
+        // The guard's answers are documented on the routes they can come from.
+        let v: serde_json::Value = serde_json::from_str(&doc).unwrap();
+        for code in ["401", "403", "413", "421"] {
+            assert!(
+                v["paths"]["/stop"]["post"]["responses"][code].is_object(),
+                "POST /stop lacks {code}"
+            );
+        }
+        assert!(v["paths"]["/status"]["get"]["responses"]["421"].is_object());
     }
 }

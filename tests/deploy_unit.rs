@@ -13,9 +13,21 @@ fn the_systemd_unit_verifies() {
         "Restart=on-failure",
         "StateDirectory=",
         "ExecReload=",
+        "LimitNOFILE=",
     ] {
         assert!(unit.contains(key), "the unit lacks {key}");
     }
+    // The connection limit must leave room for everything else the daemon opens.
+    let nofile: usize = unit
+        .lines()
+        .find_map(|l| l.trim().strip_prefix("LimitNOFILE="))
+        .and_then(|v| v.trim().parse().ok())
+        .expect("LimitNOFILE= is a number");
+    let max_conn = brittlestar::http::HttpConfig::default().max_connections;
+    assert!(
+        max_conn * 4 <= nofile,
+        "[http] max_connections {max_conn} is not well under LimitNOFILE={nofile}"
+    );
     let dir = std::env::temp_dir().join(format!("bs-unit-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("brittlestar.service");
