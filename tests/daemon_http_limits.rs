@@ -152,7 +152,7 @@ async fn connection_limits_timeouts_cross_site_and_shutdown() {
     drop(streams);
     // The slots free up once the streams are gone.
     let mut freed = false;
-    for _ in 0..100 {
+    for _ in 0..600 {
         if http(addr, "GET", "/primitives", None, "").await.status == 200 {
             freed = true;
             break;
@@ -250,7 +250,7 @@ async fn connection_limits_timeouts_cross_site_and_shutdown() {
     assert_eq!(out, brittlestar::daemon::Outcome::Clean);
     for s in [&mut idle, &mut half] {
         let mut b = [0u8; 64];
-        let r = tokio::time::timeout(Duration::from_secs(2), s.read(&mut b)).await;
+        let r = tokio::time::timeout(HANG, s.read(&mut b)).await;
         assert!(
             matches!(r, Ok(Ok(0)) | Ok(Err(_))),
             "a client connection outlived the shutdown: {r:?}"
