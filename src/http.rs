@@ -110,8 +110,7 @@ impl HttpConfig {
             if t.chars().any(char::is_control) {
                 return Err((
                     "token",
-                    "the token contains a control character, which no HTTP header can carry"
-                        .into(),
+                    "the token contains a control character, which no HTTP header can carry".into(),
                 ));
             }
         }
@@ -614,9 +613,7 @@ pub fn router(state: AppState) -> Router {
     let mutating = Router::new()
         .route(
             "/goal",
-            put(put_goal)
-                .delete(delete_goal)
-                .route_layer(auth.clone()),
+            put(put_goal).delete(delete_goal).route_layer(auth.clone()),
         )
         .route("/stop", post(post_stop).route_layer(auth.clone()))
         .route("/resume", post(post_resume).route_layer(auth.clone()))
@@ -752,7 +749,11 @@ mod tests {
                 3,
             ),
             ("[http]\ntoken = \"a\\u0007b\"\n", "http.token", 2),
-            ("[http]\nheader_read_timeout_ms = 0\n", "http.header_read_timeout_ms", 2),
+            (
+                "[http]\nheader_read_timeout_ms = 0\n",
+                "http.header_read_timeout_ms",
+                2,
+            ),
         ];
         for (text, key, line) in cases {
             let e = Config::parse(std::path::Path::new("lab.toml"), text).unwrap_err();

@@ -88,10 +88,18 @@ async fn open_events(addr: SocketAddr) -> TcpStream {
             .await
             .expect("an event")
             .unwrap();
-        assert!(n > 0, "event stream closed: {:?}", String::from_utf8_lossy(&got));
+        assert!(
+            n > 0,
+            "event stream closed: {:?}",
+            String::from_utf8_lossy(&got)
+        );
         got.extend_from_slice(&b[..n]);
     }
-    assert!(got.starts_with(b"HTTP/1.1 200"), "{:?}", String::from_utf8_lossy(&got));
+    assert!(
+        got.starts_with(b"HTTP/1.1 200"),
+        "{:?}",
+        String::from_utf8_lossy(&got)
+    );
     s
 }
 
@@ -201,7 +209,11 @@ async fn connection_limits_timeouts_cross_site_and_shutdown() {
                 ),
             )
             .await;
-            assert_eq!(r.status, 403, "{method} {path} with {extra:?}: {}", r.headers);
+            assert_eq!(
+                r.status, 403,
+                "{method} {path} with {extra:?}: {}",
+                r.headers
+            );
             assert!(error_of(&r).contains("cross-site"), "{}", error_of(&r));
         }
     }
@@ -224,7 +236,10 @@ async fn connection_limits_timeouts_cross_site_and_shutdown() {
     for path in ["/status", "/frame.jpg", "/events", "/"] {
         let r = raw(
             addr,
-            &format!("GET {path} HTTP/1.1\r\nHost: evil.example:{}\r\nConnection: close\r\n\r\n", addr.port()),
+            &format!(
+                "GET {path} HTTP/1.1\r\nHost: evil.example:{}\r\nConnection: close\r\n\r\n",
+                addr.port()
+            ),
         )
         .await;
         assert_eq!(r.status, 421, "{path}: {}", r.headers);
@@ -232,7 +247,10 @@ async fn connection_limits_timeouts_cross_site_and_shutdown() {
     }
     let r = raw(
         addr,
-        &format!("GET /status HTTP/1.1\r\nHost: localhost:{}\r\nConnection: close\r\n\r\n", addr.port()),
+        &format!(
+            "GET /status HTTP/1.1\r\nHost: localhost:{}\r\nConnection: close\r\n\r\n",
+            addr.port()
+        ),
     )
     .await;
     assert_eq!(r.status, 200);
@@ -277,28 +295,62 @@ async fn token_scheme_trimming_read_protection_and_405_before_401() {
     let addr = daemon.addr();
     let auth = "authorization: bearer s3cret\r\n";
     // Routing before authentication: a wrong method is 405 with or without a token.
-    for (method, path) in [("GET", "/goal"), ("GET", "/stop"), ("POST", "/status"), ("POST", "/events")] {
+    for (method, path) in [
+        ("GET", "/goal"),
+        ("GET", "/stop"),
+        ("POST", "/status"),
+        ("POST", "/events"),
+    ] {
         let r = http(addr, method, path, None, "").await;
-        assert_eq!(r.status, 405, "{method} {path}: {}", String::from_utf8_lossy(&r.body));
+        assert_eq!(
+            r.status,
+            405,
+            "{method} {path}: {}",
+            String::from_utf8_lossy(&r.body)
+        );
     }
     // Reads need the token; health, readiness, the page and the document do not.
-    for path in ["/status", "/frame.jpg", "/events", "/primitives", "/metrics"] {
+    for path in [
+        "/status",
+        "/frame.jpg",
+        "/events",
+        "/primitives",
+        "/metrics",
+    ] {
         let r = http(addr, "GET", path, None, "").await;
         assert_eq!(r.status, 401, "{path}");
-        assert!(r.headers.to_ascii_lowercase().contains("www-authenticate: bearer"));
+        assert!(r
+            .headers
+            .to_ascii_lowercase()
+            .contains("www-authenticate: bearer"));
     }
     for path in ["/healthz", "/", "/openapi.json"] {
-        assert_eq!(http(addr, "GET", path, None, "").await.status, 200, "{path}");
+        assert_eq!(
+            http(addr, "GET", path, None, "").await.status,
+            200,
+            "{path}"
+        );
     }
     // The scheme is case-insensitive and the configured token was trimmed.
     let r = http(addr, "GET", "/status", None, auth).await;
     assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
     assert!(r.json()["state"].is_string());
-    for a in [auth, "Authorization: BEARER s3cret\r\n", "authorization: Bearer  s3cret \r\n"] {
+    for a in [
+        auth,
+        "Authorization: BEARER s3cret\r\n",
+        "authorization: Bearer  s3cret \r\n",
+    ] {
         let r = http(addr, "POST", "/stop", None, a).await;
         assert_eq!(r.status, 200, "{a:?}: {}", String::from_utf8_lossy(&r.body));
     }
-    let r = http(addr, "POST", "/stop", None, "authorization: Basic s3cret\r\n").await;
+    let r = http(
+        addr,
+        "POST",
+        "/stop",
+        None,
+        "authorization: Basic s3cret\r\n",
+    )
+    .await;
     assert_eq!(r.status, 401);
     daemon.wait(async {}).await;
 }

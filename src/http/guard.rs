@@ -38,7 +38,11 @@ fn split_authority(s: &str) -> Option<(String, Option<u16>)> {
     }
     let (host, port) = if let Some(rest) = s.strip_prefix('[') {
         let (v6, after) = rest.split_once(']')?;
-        if v6.is_empty() || !v6.chars().all(|c| c.is_ascii_hexdigit() || c == ':' || c == '.') {
+        if v6.is_empty()
+            || !v6
+                .chars()
+                .all(|c| c.is_ascii_hexdigit() || c == ':' || c == '.')
+        {
             return None;
         }
         let port = match after {
@@ -348,17 +352,26 @@ mod tests {
             headers(&[("origin", "http://evil.example")]),
             headers(&[("origin", "null")]),
             headers(&[("origin", "http://127.0.0.1:8081")]),
-            headers(&[("origin", "http://evil.example"), ("content-type", "text/plain")]),
+            headers(&[
+                ("origin", "http://evil.example"),
+                ("content-type", "text/plain"),
+            ]),
             headers(&[("sec-fetch-site", "cross-site")]),
             headers(&[("sec-fetch-site", "same-site")]),
-            headers(&[("origin", "http://127.0.0.1:8080"), ("sec-fetch-site", "cross-site")]),
+            headers(&[
+                ("origin", "http://127.0.0.1:8080"),
+                ("sec-fetch-site", "cross-site"),
+            ]),
         ] {
             let e = check_cross_site(&post, &bad, &a).unwrap_err();
             assert_eq!(e.status, StatusCode::FORBIDDEN, "{bad:?}");
         }
         for ok in [
             HeaderMap::new(),
-            headers(&[("origin", "http://127.0.0.1:8080"), ("sec-fetch-site", "same-origin")]),
+            headers(&[
+                ("origin", "http://127.0.0.1:8080"),
+                ("sec-fetch-site", "same-origin"),
+            ]),
             headers(&[("origin", "http://localhost:8080")]),
             headers(&[("sec-fetch-site", "none")]),
         ] {
@@ -390,7 +403,9 @@ mod tests {
         for ok in ["robotlab.local", "10.0.0.5:9000", "[fe80::1]:8080", "[::1]"] {
             assert_eq!(check_allowed_host(ok), Ok(()), "{ok}");
         }
-        for bad in ["", "http://x", "x/y", "a b", "x:0", "x:99999", "[zz]", "::1", "x:"] {
+        for bad in [
+            "", "http://x", "x/y", "a b", "x:0", "x:99999", "[zz]", "::1", "x:",
+        ] {
             assert!(check_allowed_host(bad).is_err(), "{bad}");
         }
     }
@@ -399,7 +414,12 @@ mod tests {
     fn bearer_token_comparison() {
         let mut h = HeaderMap::new();
         assert!(!token_matches(&h, "s3cret"));
-        for ok in ["Bearer s3cret", "bearer s3cret", "BEARER  s3cret ", "Bearer\ts3cret"] {
+        for ok in [
+            "Bearer s3cret",
+            "bearer s3cret",
+            "BEARER  s3cret ",
+            "Bearer\ts3cret",
+        ] {
             h.insert(header::AUTHORIZATION, HeaderValue::from_static(ok));
             assert!(token_matches(&h, "s3cret"), "{ok}");
         }
