@@ -186,6 +186,40 @@ mod tests {
     use super::*;
 
     #[test]
+    fn http_config_errors_name_file_line_and_key() {
+        let cases = [
+            (
+                "[http]\nallowed_hosts = [\"lab.local\", \"http://evil/\"]\n",
+                "http.allowed_hosts",
+                2,
+            ),
+            (
+                "[http]\nmax_connections = 8\nreserved_connections = 8\n",
+                "http.reserved_connections",
+                3,
+            ),
+            ("[http]\ntoken = \"a\\u0007b\"\n", "http.token", 2),
+            (
+                "[http]\nheader_read_timeout_ms = 0\n",
+                "http.header_read_timeout_ms",
+                2,
+            ),
+        ];
+        for (text, key, line) in cases {
+            let e = Config::parse(std::path::Path::new("lab.toml"), text).unwrap_err();
+            assert_eq!(e.key.as_deref(), Some(key), "{e}");
+            assert_eq!(e.line, Some(line), "{e}");
+            assert!(e.to_string().starts_with("lab.toml:"), "{e}");
+        }
+        let ok = Config::parse(
+            std::path::Path::new("lab.toml"),
+            "[http]\nallowed_hosts = [\"lab.local\", \"10.0.0.5:8080\"]\nread_requires_token = true\n",
+        )
+        .unwrap();
+        assert_eq!(ok.http.allowed_hosts.len(), 2);
+    }
+
+    #[test]
     fn unknown_key_names_file_line_and_key() {
         let text = "[tank]\nmin_m = [0.0, 0.0]\nmax_m = [1.0, 1.0]\nbogus = 3\n";
         let err = Config::parse(Path::new("lab.toml"), text).unwrap_err();

@@ -353,3 +353,82 @@ pub async fn run(
     let daemon = start(config, listen).await?;
     Ok(daemon.wait(shutdown).await)
 }
+
+// `sim::attach`'s tests load the whole config, so they live here: `sim` itself
+// must not import `config` (see scripts/module-graph.py).
+#[cfg(test)]
+mod sim_attach_tests {
+    use crate::sim::attach::*;
+    use crate::vision::config::CaptureSourceConfig;
+    use crate::config::Config;
+    use opencv::prelude::*;
+    use std::path::Path;
+
+    fn config(port: &str) -> Config {
+        let mut c = Config::load(Path::new("config/sim.toml")).expect("config/sim.toml loads");
+        c.link.port = port.into();
+        c.camera.width_px = 160;
+        c.camera.height_px = 120;
+        c.camera.fx_px = 130.0;
+        c.camera.fy_px = 130.0;
+        c.camera.fps = 0.0;
+        c
+    }
+
+    #[test]
+    fn sim_port_starts_the_robot_behind_a_pty_and_renders_its_scene() {
+        let a = attach((&config(SIM_PORT)).into(), SIM_PORT).unwrap();
+        let robot = a.robot.as_ref().expect("the in-process robot");
+        assert_eq!(a.port_path, robot.serial_path());
+        assert!(Path::new(&a.port_path).exists(), "{}", a.port_path);
+        let mut frames = a.frames;
+        let f = frames.next_frame().unwrap();
+        assert_eq!((f.image.cols(), f.image.rows()), (160, 120));
+        assert!(frames.describe().contains("simulated camera 160x120"));
+        if let Some(r) = a.robot {
+            r.shutdown();
+        }
+    }
+
+    #[test]
+    fn the_simulated_camera_without_the_simulated_robot_is_refused() {
+        let e = match attach((&config("/dev/ttyACM-absent")).into(), "/dev/ttyACM-absent") {
+            Err(e) => e,
+            Ok(_) => panic!("a sim camera without the sim robot was accepted"),
+        };
+        assert!(matches!(e, AttachError::NoSimulator), "{e}");
+        assert!(e.to_string().contains("[link] port = \"sim\""), "{e}");
+    }
+
+    #[test]
+    fn a_real_port_and_camera_are_passed_through() {
+        let dir = std::env::temp_dir().join(format!("bs-attach-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let img = opencv::core::Mat::new_rows_cols_with_default(
+            48,
+            64,
+            opencv::core::CV_8UC3,
+            opencv::core::Scalar::all(90.0),
+        )
+        .unwrap();
+        let file = dir.join("0001.png");
+        assert!(opencv::imgcodecs::imwrite(
+            file.to_str().unwrap(),
+            &img,
+            &opencv::core::Vector::new()
+        )
+        .unwrap());
+        let mut c = config("/dev/ttyACM-absent");
+        c.vision.capture.source = CaptureSourceConfig::Images {
+            dir: dir.display().to_string(),
+            timing: Default::default(),
+        };
+        let a = attach((&c).into(), &c.link.port).unwrap();
+        assert_eq!(a.port_path, "/dev/ttyACM-absent");
+        assert!(a.robot.is_none());
+        let mut frames = a.frames;
+        let f = frames.next_frame().unwrap();
+        assert_eq!((f.image.cols(), f.image.rows()), (64, 48));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

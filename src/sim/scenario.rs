@@ -201,7 +201,7 @@ impl SplitMix {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::TankConfig;
+    use crate::tank::TankConfig;
 
     #[test]
     fn goal_paths_move_as_configured() {

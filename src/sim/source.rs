@@ -117,7 +117,7 @@ impl<F: SceneFeed> FrameSource for SimCameraSource<F> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::TankConfig;
+    use crate::tank::TankConfig;
     use crate::sim::raster::{CameraConfig, RenderScene};
     use crate::vision::config::VisionConfig;
     use opencv::prelude::*;
