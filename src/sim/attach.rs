@@ -134,7 +134,9 @@ mod tests {
         let f = frames.next_frame().unwrap();
         assert_eq!((f.image.cols(), f.image.rows()), (160, 120));
         assert!(frames.describe().contains("simulated camera 160x120"));
-        a.robot.map(SimRobot::shutdown);
+        if let Some(r) = a.robot {
+            r.shutdown();
+        }
     }
 
     #[test]
