@@ -1,19 +1,14 @@
 //! Links the QEMU test image with cortex-m-rt's `link.x` and this crate's
 //! `memory.x`, only when building for a bare-metal target; the host build of the
-//! (empty) binary needs neither.
+//! (empty) binary needs neither. The logic is shared:
+//! `brittlestar_firmware_common::build`.
 
-use std::env;
-use std::fs;
-use std::path::PathBuf;
+use brittlestar_firmware_common::build::{link_image, BuildError, Image};
 
-fn main() {
-    println!("cargo:rerun-if-changed=memory.x");
-    println!("cargo:rerun-if-changed=build.rs");
-    if env::var("CARGO_CFG_TARGET_OS").as_deref() != Ok("none") {
-        return;
-    }
-    let out = PathBuf::from(env::var_os("OUT_DIR").expect("cargo sets OUT_DIR"));
-    fs::copy("memory.x", out.join("memory.x")).expect("copy memory.x into OUT_DIR");
-    println!("cargo:rustc-link-search={}", out.display());
-    println!("cargo:rustc-link-arg=-Tlink.x");
+fn main() -> Result<(), BuildError> {
+    link_image(&Image {
+        name: "brittlestar-qemu-tests",
+        feature: None,
+        map: false,
+    })
 }

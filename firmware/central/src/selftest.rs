@@ -11,35 +11,16 @@ use brittlestar_protocol::{
     Mask, Message, RobotMsg, CENTRAL_SEQ, MAX_ATT_PAYLOAD, MAX_FRAME_LEN, PROTOCOL_VERSION,
 };
 
-/// Every self-test, by name.
-pub const TESTS: &[(&str, fn())] = &[
-    (
-        "central::host_frames_reach_the_robot_in_chunks",
-        host_frames_reach_the_robot_in_chunks,
-    ),
-    (
-        "central::corrupt_serial_frames_never_reach_ble",
-        corrupt_serial_frames_never_reach_ble,
-    ),
-    (
-        "central::robot_frames_reach_the_host",
-        robot_frames_reach_the_host,
-    ),
-    (
-        "central::ble_loss_is_reported_and_flushes",
-        ble_loss_is_reported_and_flushes,
-    ),
-    (
-        "central::host_silence_sends_all_off_once",
-        host_silence_sends_all_off_once,
-    ),
-    ("central::all_off_jumps_the_queue", all_off_jumps_the_queue),
-    ("central::queues_are_bounded", queues_are_bounded),
-    (
-        "central::answers_hello_and_status",
-        answers_hello_and_status,
-    ),
-];
+brittlestar_firmware_common::selftests!("central":
+    host_frames_reach_the_robot_in_chunks,
+    corrupt_serial_frames_never_reach_ble,
+    robot_frames_reach_the_host,
+    ble_loss_is_reported_and_flushes,
+    host_silence_sends_all_off_once,
+    all_off_jumps_the_queue,
+    queues_are_bounded,
+    answers_hello_and_status,
+);
 
 fn frame_bytes(f: &Frame, out: &mut [u8; MAX_FRAME_LEN]) -> usize {
     encode(f, out).map_or(0, |b| b.len())

@@ -1,20 +1,10 @@
 //! Runs the central `selftest::TESTS` (the same functions QEMU runs on a
-//! Cortex-M4) on the host.
-
-use brittlestar_central::selftest::TESTS;
+//! Cortex-M4) on the host, each under `catch_unwind`.
 
 #[test]
 fn every_selftest_passes() {
-    let mut failed = Vec::new();
-    for (name, test) in TESTS {
-        if std::panic::catch_unwind(test).is_err() {
-            failed.push(*name);
-        }
-    }
-    println!(
-        "central selftests: {} passed, {} failed",
-        TESTS.len() - failed.len(),
-        failed.len()
+    brittlestar_firmware_common::selftest::run_on_host(
+        "central",
+        brittlestar_central::selftest::TESTS,
     );
-    assert!(failed.is_empty(), "failed: {failed:?}");
 }

@@ -12,77 +12,28 @@ use brittlestar_protocol::{
     Trip, TripReason, CENTRAL_SEQ, PROTOCOL_VERSION, ROBOT_HEARTBEAT_MS, SMA_COUNT,
 };
 
-/// Every self-test, by name.
-pub const TESTS: &[(&str, fn())] = &[
-    ("onboard::actuate_needs_a_session", actuate_needs_a_session),
-    (
-        "onboard::version_mismatch_refused",
-        version_mismatch_refused,
-    ),
-    (
-        "onboard::hello_starts_from_all_off",
-        hello_starts_from_all_off,
-    ),
-    (
-        "onboard::lease_expires_and_is_reported_once",
-        lease_expires_and_is_reported_once,
-    ),
-    (
-        "onboard::renewal_never_extends_max_on",
-        renewal_never_extends_max_on,
-    ),
-    ("onboard::cooling_refuses_on", cooling_refuses_on),
-    (
-        "onboard::too_many_on_refused_whole",
-        too_many_on_refused_whole,
-    ),
-    (
-        "onboard::host_watchdog_turns_all_off",
-        host_watchdog_turns_all_off,
-    ),
-    (
-        "onboard::heartbeats_feed_the_watchdog",
-        heartbeats_feed_the_watchdog,
-    ),
-    (
-        "onboard::all_off_is_idempotent_and_wins",
-        all_off_is_idempotent_and_wins,
-    ),
-    (
-        "onboard::set_limits_tightens_never_loosens",
-        set_limits_tightens_never_loosens,
-    ),
-    (
-        "onboard::tightened_limits_apply_at_once",
-        tightened_limits_apply_at_once,
-    ),
-    (
-        "onboard::lease_out_of_range_rejected",
-        lease_out_of_range_rejected,
-    ),
-    ("onboard::partial_mask_changes", partial_mask_changes),
-    (
-        "onboard::status_reports_trips_and_counters",
-        status_reports_trips_and_counters,
-    ),
-    ("onboard::robot_heartbeat_period", robot_heartbeat_period),
-    (
-        "onboard::clock_never_runs_backwards",
-        clock_never_runs_backwards,
-    ),
-    (
-        "onboard::gates_at_anticipates_deadlines",
-        gates_at_anticipates_deadlines,
-    ),
-    (
-        "onboard::link_speaks_bytes_and_chunks",
-        link_speaks_bytes_and_chunks,
-    ),
-    (
-        "onboard::random_storm_keeps_every_invariant",
-        random_storm_keeps_every_invariant,
-    ),
-];
+brittlestar_firmware_common::selftests!("onboard":
+    actuate_needs_a_session,
+    version_mismatch_refused,
+    hello_starts_from_all_off,
+    lease_expires_and_is_reported_once,
+    renewal_never_extends_max_on,
+    cooling_refuses_on,
+    too_many_on_refused_whole,
+    host_watchdog_turns_all_off,
+    heartbeats_feed_the_watchdog,
+    all_off_is_idempotent_and_wins,
+    set_limits_tightens_never_loosens,
+    tightened_limits_apply_at_once,
+    lease_out_of_range_rejected,
+    partial_mask_changes,
+    status_reports_trips_and_counters,
+    robot_heartbeat_period,
+    clock_never_runs_backwards,
+    gates_at_anticipates_deadlines,
+    link_speaks_bytes_and_chunks,
+    random_storm_keeps_every_invariant,
+);
 
 const A: Mask = Mask::from_bits_truncate(0b0000_0000_0000_0000_0011);
 const B: Mask = Mask::from_bits_truncate(0b0000_0000_0000_0011_0000);

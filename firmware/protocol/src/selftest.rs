@@ -12,36 +12,17 @@ use crate::mask::{Mask, SMA_COUNT};
 use crate::msg::*;
 use crate::{CENTRAL_SEQ, PROTOCOL_VERSION};
 
-/// Every self-test, by name.
-pub const TESTS: &[(&str, fn())] = &[
-    (
-        "protocol::round_trip_every_message",
-        round_trip_every_message,
-    ),
-    (
-        "protocol::every_bit_flip_is_rejected",
-        every_bit_flip_is_rejected,
-    ),
-    ("protocol::any_chunking_decodes", any_chunking_decodes),
-    ("protocol::resync_after_garbage", resync_after_garbage),
-    (
-        "protocol::random_bytes_never_yield_bad_frames",
-        random_bytes_never_yield_bad_frames,
-    ),
-    (
-        "protocol::oversized_truncated_unknown_counted",
-        oversized_truncated_unknown_counted,
-    ),
-    (
-        "protocol::ble_chunks_round_trip_with_loss",
-        ble_chunks_round_trip_with_loss,
-    ),
-    ("protocol::mask_and_limits_rules", mask_and_limits_rules),
-    (
-        "protocol::longer_hello_still_gives_its_version",
-        longer_hello_still_gives_its_version,
-    ),
-];
+brittlestar_firmware_common::selftests!("protocol":
+    round_trip_every_message,
+    every_bit_flip_is_rejected,
+    any_chunking_decodes,
+    resync_after_garbage,
+    random_bytes_never_yield_bad_frames,
+    oversized_truncated_unknown_counted,
+    ble_chunks_round_trip_with_loss,
+    mask_and_limits_rules,
+    longer_hello_still_gives_its_version,
+);
 
 /// A small deterministic PRNG (xorshift32) for tests that must also run on the
 /// target, where proptest does not.

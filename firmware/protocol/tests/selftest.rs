@@ -1,20 +1,10 @@
-//! Runs the protocol's `selftest::TESTS` (the same functions QEMU runs on a
-//! Cortex-M4) as one host test each.
-
-use brittlestar_protocol::selftest::TESTS;
+//! Runs the protocol `selftest::TESTS` (the same functions QEMU runs on a
+//! Cortex-M4) on the host, each under `catch_unwind`.
 
 #[test]
 fn every_selftest_passes() {
-    let mut failed = Vec::new();
-    for (name, test) in TESTS {
-        if std::panic::catch_unwind(test).is_err() {
-            failed.push(*name);
-        }
-    }
-    println!(
-        "protocol selftests: {} passed, {} failed",
-        TESTS.len() - failed.len(),
-        failed.len()
+    brittlestar_firmware_common::selftest::run_on_host(
+        "protocol",
+        brittlestar_protocol::selftest::TESTS,
     );
-    assert!(failed.is_empty(), "failed: {failed:?}");
 }

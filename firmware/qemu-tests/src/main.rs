@@ -3,7 +3,8 @@
 //! (`mps2-an386`), printing each test name and the tally line
 //! `qemu: N passed, M failed` through semihosting, and exiting 0 or 1.
 //!
-//! This binary owns only the runner; the tests live in the libraries. On the host
+//! This binary owns only the runner; the tests live in the libraries and the
+//! table's shape and counting in `brittlestar_firmware_common::selftest`. On the host
 //! it is an empty `main`; `scripts/qemu-test.sh` builds it for
 //! `thumbv7em-none-eabihf` and runs it. Without unwinding a failed assertion
 //! cannot be caught, so the panic handler prints the failure and the tally and
@@ -13,12 +14,11 @@
 
 #[cfg(target_os = "none")]
 mod target {
+    use brittlestar_firmware_common::selftest::{name_at, total, Suite};
     use core::panic::PanicInfo;
     use core::sync::atomic::{AtomicUsize, Ordering};
     use cortex_m_rt::entry;
     use cortex_m_semihosting::{debug, hprintln};
-
-    type Suite = &'static [(&'static str, fn())];
 
     const SUITES: [Suite; 3] = [
         brittlestar_protocol::selftest::TESTS,
@@ -28,13 +28,9 @@ mod target {
 
     static PASSED: AtomicUsize = AtomicUsize::new(0);
 
-    fn total() -> usize {
-        SUITES.iter().map(|s| s.len()).sum()
-    }
-
     #[entry]
     fn main() -> ! {
-        hprintln!("qemu: running {} self-tests on a Cortex-M4", total());
+        hprintln!("qemu: running {} self-tests on a Cortex-M4", total(&SUITES));
         for suite in SUITES {
             for (name, test) in suite {
                 test();
@@ -52,18 +48,15 @@ mod target {
     #[panic_handler]
     fn panic(info: &PanicInfo) -> ! {
         let passed = PASSED.load(Ordering::SeqCst);
-        let mut index = 0;
-        for suite in SUITES {
-            for (name, _) in suite {
-                if index == passed {
-                    hprintln!("test {} ... FAILED", name);
-                }
-                index += 1;
-            }
+        if let Some(name) = name_at(&SUITES, passed) {
+            hprintln!("test {} ... FAILED", name);
         }
         hprintln!("{}", info);
         hprintln!("qemu: {} passed, 1 failed", passed);
-        hprintln!("qemu: {} not run after the failure", total() - passed - 1);
+        hprintln!(
+            "qemu: {} not run after the failure",
+            total(&SUITES).saturating_sub(passed + 1)
+        );
         debug::exit(debug::EXIT_FAILURE);
         loop {
             cortex_m::asm::wfi();
