@@ -13,13 +13,18 @@ LISTEN ?= 127.0.0.1:8080
 run: deps
 	$(CARGO) run --release --bin brittlestar -- run --config $(CONFIG) --listen $(LISTEN)
 
+# Runs one stage of `make test` and prints its duration (STAGE_LOG: also to a file).
+STAGE := scripts/stage.sh
+
 ## Everything CI checks: format, lints, host tests, QEMU tests, firmware images.
-test: deps-all
-	$(CARGO) fmt --all --check
-	$(CARGO) clippy --workspace --all-targets -- -D warnings
-	$(MAKE) --no-print-directory firmware
-	$(MAKE) --no-print-directory host-test
-	$(MAKE) --no-print-directory qemu-test
+## Each stage prints its duration (`stage NAME: N s`).
+test:
+	@$(STAGE) deps $(MAKE) --no-print-directory deps-all
+	@$(STAGE) fmt $(CARGO) fmt --all --check
+	@$(STAGE) clippy $(CARGO) clippy --workspace --all-targets -- -D warnings
+	@$(STAGE) firmware $(MAKE) --no-print-directory firmware
+	@$(STAGE) host-test $(MAKE) --no-print-directory host-test
+	@$(STAGE) qemu-test $(MAKE) --no-print-directory qemu-test
 
 host-test:
 	$(CARGO) test --workspace
