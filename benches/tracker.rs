@@ -4,7 +4,7 @@
 //! clutter, single-threaded, at 640x480 and 1280x720; plus both methods' centroid
 //! error against the renderer's ground truth, and the renderer's own frame time.
 
-#[path = "../tests/vision_common/mod.rs"]
+#[path = "../tests/it/vision_common.rs"]
 mod vision_common;
 
 use std::hint::black_box;

@@ -16,7 +16,7 @@ for g in "${groups[@]}"; do
     # that scripts/firmware.sh checks the images with; both are only "Recommends".
     firmware) apt_pkgs+=(rustc-web cargo-web rust-web-src rust-web-llvm llvm-22 lld-22 qemu-system-arm libclang-dev) ;;
     browser) apt_pkgs+=(chromium chromium-driver) ;;
-    # systemd-analyze, to verify deploy/brittlestar.service (tests/deploy_unit.rs).
+    # systemd-analyze, to verify deploy/brittlestar.service (tests/it/deploy_unit.rs).
     deploy) apt_pkgs+=(systemd) ;;
     python) command -v python3 >/dev/null 2>&1 || apt_pkgs+=(python3 python3-pip) ;;
     *) echo "install-deps: unknown group '$g' (host, firmware, browser, deploy, python)" >&2; exit 2 ;;

@@ -8,6 +8,8 @@
 //! text into the output directory: it must never touch the daemon, the link or the
 //! recording itself.
 
+#[doc(hidden)]
+pub mod fixture;
 pub mod reader;
 
 use crate::stats::{mean, std_dev};

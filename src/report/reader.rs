@@ -315,88 +315,45 @@ pub fn parse_trajectory_csv(path: &Path, text: &str) -> Result<RunData, ReadErro
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::collections::BTreeMap;
+    use crate::report::fixture::{McapFixture, REPORT_TOPICS};
 
     /// An MCAP file laid out as the recorder writes it (JSON channels, no compression).
     fn mcap_fixture() -> Vec<u8> {
-        let mut out = Vec::new();
-        {
-            let mut w = mcap::WriteOptions::new()
-                .compression(None)
-                .chunk_size(Some(1024))
-                .create(std::io::Cursor::new(&mut out))
-                .expect("writer");
-            let mut ch = BTreeMap::new();
-            for topic in [
-                TOPIC_RUN,
+        let mut topics = REPORT_TOPICS.to_vec();
+        topics.push("/link/masks");
+        let mut w =
+            McapFixture::new(&topics, 1_700_000_000_000_000_000, Some(1024)).expect("writer");
+        let mut put = |topic: &str, t_s: f64, v: Value| w.put(topic, t_s, &v).expect("write");
+        put(
+            TOPIC_RUN,
+            0.0,
+            serde_json::json!({"event": "start", "label": "goal", "goal": {"x_m": 0.1, "y_m": 0.0}, "tank": {"min_m": [-0.5, -0.3], "max_m": [0.5, 0.3]}, "tolerance_m": 0.02}),
+        );
+        for i in 0..5 {
+            let t = f64::from(i);
+            put(
                 TOPIC_POSE,
-                TOPIC_GOAL,
-                TOPIC_PRIMITIVE,
-                "/link/masks",
-            ] {
-                let sid = w.add_schema(topic, "jsonschema", b"{}").expect("schema");
-                ch.insert(
-                    topic,
-                    w.add_channel(sid, topic, "json", &BTreeMap::new())
-                        .expect("channel"),
-                );
-            }
-            let t0 = 1_700_000_000_000_000_000u64;
-            let mut seq = 0;
-            let mut put = |w: &mut mcap::Writer<_>, topic: &str, t_s: f64, v: Value| {
-                seq += 1;
-                let t = t0 + (t_s * 1e9) as u64;
-                let h = mcap::records::MessageHeader {
-                    channel_id: ch[topic],
-                    sequence: seq,
-                    log_time: t,
-                    publish_time: t,
-                };
-                w.write_to_known_channel(&h, &serde_json::to_vec(&v).expect("json"))
-                    .expect("write");
-            };
-            put(
-                &mut w,
-                TOPIC_RUN,
-                0.0,
-                serde_json::json!({"event": "start", "label": "goal", "goal": {"x_m": 0.1, "y_m": 0.0}, "tank": {"min_m": [-0.5, -0.3], "max_m": [0.5, 0.3]}, "tolerance_m": 0.02}),
+                t,
+                serde_json::json!({"x_m": 0.02 * t, "y_m": 0.0, "theta_deg": 90.0, "quality": 1.0, "state": "seeking"}),
             );
-            for i in 0..5 {
-                let t = f64::from(i);
-                put(
-                    &mut w,
-                    TOPIC_POSE,
-                    t,
-                    serde_json::json!({"x_m": 0.02 * t, "y_m": 0.0, "theta_deg": 90.0, "quality": 1.0, "state": "seeking"}),
-                );
-                put(
-                    &mut w,
-                    "/link/masks",
-                    t,
-                    serde_json::json!({"seq": i, "mask": 3}),
-                );
-            }
-            put(
-                &mut w,
-                TOPIC_PRIMITIVE,
-                2.0,
-                serde_json::json!({"name": "lead1", "predicted_m": [0.05, 0.0], "measured_m": [0.04, 0.0], "start": [0.0, 0.0, 90.0], "end": [0.04, 0.0, 90.0], "duration_s": 2.0, "outcome": "done"}),
-            );
-            put(
-                &mut w,
-                TOPIC_PRIMITIVE,
-                4.0,
-                serde_json::json!({"name": "lead1", "predicted_m": [0.05, 0.0], "measured_m": null, "start": [0.04, 0.0, 90.0], "end": null, "duration_s": 1.0, "outcome": "stopped"}),
-            );
-            put(
-                &mut w,
-                TOPIC_GOAL,
-                4.5,
-                serde_json::json!({"x_m": 0.12, "y_m": 0.0, "follow": true}),
-            );
-            w.finish().expect("finish");
+            put("/link/masks", t, serde_json::json!({"seq": i, "mask": 3}));
         }
-        out
+        put(
+            TOPIC_PRIMITIVE,
+            2.0,
+            serde_json::json!({"name": "lead1", "predicted_m": [0.05, 0.0], "measured_m": [0.04, 0.0], "start": [0.0, 0.0, 90.0], "end": [0.04, 0.0, 90.0], "duration_s": 2.0, "outcome": "done"}),
+        );
+        put(
+            TOPIC_PRIMITIVE,
+            4.0,
+            serde_json::json!({"name": "lead1", "predicted_m": [0.05, 0.0], "measured_m": null, "start": [0.04, 0.0, 90.0], "end": null, "duration_s": 1.0, "outcome": "stopped"}),
+        );
+        put(
+            TOPIC_GOAL,
+            4.5,
+            serde_json::json!({"x_m": 0.12, "y_m": 0.0, "follow": true}),
+        );
+        w.finish().expect("finish")
     }
 
     #[test]

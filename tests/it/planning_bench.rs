@@ -81,7 +81,7 @@ fn a_short_bench_prints_the_issue_json() {
 /// the same 300 goals. Prints the ratios; the evidence for the bench's
 /// `oracle_over_greedy` near 1 (closed-loop greedy already zigzags between the two
 /// primitives that bracket the goal, which is what the geometry allows).
-/// `cargo test --release --test planning_bench -- --ignored --nocapture`
+/// `cargo test --release --test it planning_bench:: -- --ignored --nocapture`
 #[test]
 #[ignore]
 fn planning_headroom_on_a_five_primitive_star() {

@@ -5,15 +5,17 @@
 //! `trajectory.csv`), then turned into the report by the binary.
 //!
 //! `BRITTLESTAR_REPORT_DOCS=/abs/dir` also copies the report there (how docs/report/
-//! was made: `BRITTLESTAR_REPORT_DOCS=$PWD/docs/report cargo test --test report_sim_run`).
+//! was made: `BRITTLESTAR_REPORT_DOCS=$PWD/docs/report cargo test --test it report_sim_run::`).
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use brittlestar::config::Config;
 use brittlestar::geometry::Vec2;
 use brittlestar::primitives::PrimitiveLibrary;
+use brittlestar::report::fixture::{
+    trajectory_csv_row, McapFixture, REPORT_TOPICS, TRAJECTORY_CSV_HEADER,
+};
 use brittlestar::report::{DISPLACEMENT_SIZE, DISTANCE_SIZE, TRAJECTORY_SIZE};
 use brittlestar::sim::headless::HeadlessSim;
 use brittlestar_protocol::HostMsg;
@@ -99,74 +101,40 @@ fn closed_loop_run(cfg: &Config) -> Recording {
 
 /// Writes `rec` as the recorder lays a run out on disk.
 fn write_layout(dir: &Path, rec: &Recording) {
-    let mut out = Vec::new();
-    {
-        let mut w = mcap::WriteOptions::new()
-            .compression(None)
-            .create(std::io::Cursor::new(&mut out))
-            .expect("mcap writer");
-        let mut ch = BTreeMap::new();
-        for topic in ["/run", "/robot/pose", "/goal", "/primitives"] {
-            let sid = w.add_schema(topic, "jsonschema", b"{}").expect("schema");
-            ch.insert(
-                topic,
-                w.add_channel(sid, topic, "json", &BTreeMap::new())
-                    .expect("channel"),
-            );
-        }
-        let wall0 = 1_796_990_000_000_000_000u64;
-        let mut seq = 0u32;
-        let mut msgs: Vec<(f64, &str, Value)> = vec![
-            (
-                0.0,
-                "/run",
-                json!({"event": "start", "label": "goal", "goal": {"x_m": GOAL.0, "y_m": GOAL.1},
-                "tank": {"min_m": [-0.5, -0.3], "max_m": [0.5, 0.3]}, "tolerance_m": TOLERANCE_M}),
-            ),
-            (
-                0.0,
-                "/goal",
-                json!({"x_m": GOAL.0, "y_m": GOAL.1, "follow": false}),
-            ),
-        ];
-        for &(t, x, y, th) in &rec.poses {
-            msgs.push((
-                t,
-                "/robot/pose",
-                json!({"x_m": x, "y_m": y, "theta_deg": th, "quality": 1.0, "state": "seeking"}),
-            ));
-        }
-        for (t, name, pred, meas, start, end, dur) in &rec.primitives {
-            msgs.push((*t, "/primitives", json!({"name": name, "predicted_m": [pred.x, pred.y], "measured_m": [meas.x, meas.y],
-                "start": [start.x, start.y, 0.0], "end": [end.x, end.y, 0.0], "duration_s": dur, "outcome": "completed"})));
-        }
-        msgs.sort_by(|a, b| a.0.total_cmp(&b.0));
-        for (t, topic, v) in msgs {
-            seq += 1;
-            let lt = wall0 + (t * 1e9) as u64;
-            let h = mcap::records::MessageHeader {
-                channel_id: ch[topic],
-                sequence: seq,
-                log_time: lt,
-                publish_time: lt,
-            };
-            w.write_to_known_channel(&h, &serde_json::to_vec(&v).expect("json"))
-                .expect("write");
-        }
-        w.finish().expect("finish");
-    }
-    std::fs::write(dir.join("run.mcap"), out).expect("write mcap");
-    let mut csv = String::from(
-        "t_s,unix_time_s,x_m,y_m,theta_deg,quality,goal_x_m,goal_y_m,distance_m,state\n",
-    );
+    let mut w =
+        McapFixture::new(&REPORT_TOPICS, 1_796_990_000_000_000_000, None).expect("mcap writer");
+    let mut msgs: Vec<(f64, &str, Value)> = vec![
+        (
+            0.0,
+            "/run",
+            json!({"event": "start", "label": "goal", "goal": {"x_m": GOAL.0, "y_m": GOAL.1},
+            "tank": {"min_m": [-0.5, -0.3], "max_m": [0.5, 0.3]}, "tolerance_m": TOLERANCE_M}),
+        ),
+        (
+            0.0,
+            "/goal",
+            json!({"x_m": GOAL.0, "y_m": GOAL.1, "follow": false}),
+        ),
+    ];
     for &(t, x, y, th) in &rec.poses {
-        let d = (GOAL.0 - x).hypot(GOAL.1 - y);
-        csv.push_str(&format!(
-            "{t:.4},{:.4},{x:.5},{y:.5},{th:.3},1.000,{:.5},{:.5},{d:.5},seeking\n",
-            1.79699e9 + t,
-            GOAL.0,
-            GOAL.1
+        msgs.push((
+            t,
+            "/robot/pose",
+            json!({"x_m": x, "y_m": y, "theta_deg": th, "quality": 1.0, "state": "seeking"}),
         ));
+    }
+    for (t, name, pred, meas, start, end, dur) in &rec.primitives {
+        msgs.push((*t, "/primitives", json!({"name": name, "predicted_m": [pred.x, pred.y], "measured_m": [meas.x, meas.y],
+            "start": [start.x, start.y, 0.0], "end": [end.x, end.y, 0.0], "duration_s": dur, "outcome": "completed"})));
+    }
+    msgs.sort_by(|a, b| a.0.total_cmp(&b.0));
+    for (t, topic, v) in msgs {
+        w.put(topic, t, &v).expect("write");
+    }
+    std::fs::write(dir.join("run.mcap"), w.finish().expect("finish")).expect("write mcap");
+    let mut csv = String::from(TRAJECTORY_CSV_HEADER);
+    for &(t, x, y, th) in &rec.poses {
+        csv.push_str(&trajectory_csv_row(t, 1.79699e9, (x, y, th), GOAL));
     }
     std::fs::write(dir.join("trajectory.csv"), csv).expect("write csv");
 }

@@ -1,7 +1,7 @@
 //! What the daemon integration tests share: a minimal HTTP/1.1 client over a
 //! real TCP socket, the test configuration (config/sim.toml with a 640x480
 //! camera, recordings and the learned estimate in a temporary directory), and
-//! polling of `GET /status`. Each test binary uses some of it.
+//! polling of `GET /status`. Each daemon test module uses some of it.
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};

@@ -570,7 +570,7 @@ fn sim_config_with_scratch_recordings() -> PathBuf {
 /// The page against `brittlestar run` on the simulator (config/sim.toml).
 ///
 /// The daemon's `http::router` mounts `web::routes()` and `web::events_route_map`.
-/// Run alone with `cargo test --test browser_page page_against_sim_daemon`; set
+/// Run alone with `cargo test --test it browser_page::page_against_sim_daemon`; set
 /// `BRITTLESTAR_SCREENSHOT=$PWD/docs/page.png` to refresh the committed screenshot.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn page_against_sim_daemon() {

@@ -2,10 +2,9 @@
 //! closure, replay of an image directory and of a video file (fast and at original
 //! timing), and end of stream as a reported state.
 
-mod vision_common;
-
 use std::time::Instant;
 
+use crate::vision_common::*;
 use brittlestar::geometry::Pose2;
 use brittlestar::sim::camera::SimCameraSource;
 use brittlestar::sim::scene::SceneSnapshot;
@@ -17,7 +16,6 @@ use brittlestar::vision::pose::Quality;
 use brittlestar::vision::VisionPipeline;
 use opencv::core::{Size, Vector, CV_8UC3};
 use opencv::prelude::*;
-use vision_common::*;
 
 fn small() -> brittlestar::config::Config {
     config_for(&camera(640, 480, 0.0, 1.0))

@@ -2,7 +2,7 @@
 //! written as a PNG, a directory of PNGs and an MJPG video (OpenCV VideoWriter);
 //! the built binary tracks each and its JSON lines are checked against the truth.
 
-mod vision_common;
+use crate::vision_common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -6,12 +6,10 @@
 //! panicking actor takes the shutdown path (all-off acknowledged) and the daemon
 //! ends as failed.
 
-mod daemon_common;
-
 use std::time::{Duration, Instant};
 
+use crate::daemon_common::{http, temp_dir, test_config, wait_for};
 use brittlestar::sim::camera::GoalPath;
-use daemon_common::{http, temp_dir, test_config, wait_for};
 use serde_json::Value;
 
 /// One request; the status code and the JSON body.

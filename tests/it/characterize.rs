@@ -5,7 +5,7 @@
 //!
 //! The normal run is kept to a few repeats per primitive; the five-seed sweep of
 //! the done criterion through the camera is a soak:
-//! `cargo test --test characterize -- --ignored`.
+//! `cargo test --test it characterize:: -- --ignored`.
 
 use std::path::{Path, PathBuf};
 

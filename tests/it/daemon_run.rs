@@ -3,12 +3,10 @@
 //! reached over HTTP, the e-stop, every bad input of the API, the metrics and the
 //! recording (read back with the Python `mcap` reader).
 
-mod daemon_common;
-
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use daemon_common::{http, status, temp_dir, test_config, wait_for};
+use crate::daemon_common::{http, status, temp_dir, test_config, wait_for};
 use serde_json::Value;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

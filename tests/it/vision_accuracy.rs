@@ -2,14 +2,12 @@
 //! 640x480 and 1280x720, several tilts and noise levels: centroid error (px), world
 //! position error (mm), theta error (deg); clutter; occluded and departed dots.
 
-mod vision_common;
-
+use crate::vision_common::*;
 use brittlestar::geometry::{wrap_deg, Pose2, Vec2};
 use brittlestar::sim::scene::Occluder;
 use brittlestar::vision::capture::Frame;
 use brittlestar::vision::pose::Quality;
 use brittlestar::vision::VisionPipeline;
-use vision_common::*;
 
 #[derive(Debug, Default)]
 struct Stats {

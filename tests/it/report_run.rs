@@ -3,10 +3,12 @@
 //! PNG and SVG plots that decode at the documented sizes, and a markdown summary whose
 //! numbers match the run.
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use brittlestar::report::fixture::{
+    trajectory_csv_row, McapFixture, REPORT_TOPICS, TRAJECTORY_CSV_HEADER,
+};
 use brittlestar::report::{DISPLACEMENT_SIZE, DISTANCE_SIZE, TRAJECTORY_SIZE};
 use rand::{RngExt, SeedableRng};
 use serde_json::{json, Value};
@@ -26,117 +28,74 @@ const MEAN_M: [f64; 5] = [0.026, 0.021, 0.024, 0.019, 0.025];
 /// (primitives run, final distance).
 fn write_recording(dir: &Path, goal: (f64, f64)) -> (usize, f64) {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-    let mut out = Vec::new();
-    let mut csv = String::from(
-        "t_s,unix_time_s,x_m,y_m,theta_deg,quality,goal_x_m,goal_y_m,distance_m,state\n",
-    );
+    let mut csv = String::from(TRAJECTORY_CSV_HEADER);
     let (mut x, mut y, mut th) = (-0.2_f64, -0.1_f64, 30.0_f64);
     let mut n = 0;
-    {
-        let mut w = mcap::WriteOptions::new()
-            .compression(None)
-            .create(std::io::Cursor::new(&mut out))
-            .expect("mcap writer");
-        let mut ch = BTreeMap::new();
-        for topic in ["/run", "/robot/pose", "/goal", "/primitives"] {
-            let sid = w.add_schema(topic, "jsonschema", b"{}").expect("schema");
-            ch.insert(
-                topic,
-                w.add_channel(sid, topic, "json", &BTreeMap::new())
-                    .expect("channel"),
-            );
-        }
-        let t0 = 1_796_990_000_000_000_000u64;
-        let mut seq = 0u32;
-        let mut put = |w: &mut mcap::Writer<_>, topic: &str, t_s: f64, v: Value| {
-            seq += 1;
-            let t = t0 + (t_s * 1e9) as u64;
-            let h = mcap::records::MessageHeader {
-                channel_id: ch[topic],
-                sequence: seq,
-                log_time: t,
-                publish_time: t,
-            };
-            w.write_to_known_channel(&h, &serde_json::to_vec(&v).expect("json"))
-                .expect("write");
+    let mut w =
+        McapFixture::new(&REPORT_TOPICS, 1_796_990_000_000_000_000, None).expect("mcap writer");
+    let mut put = |topic: &str, t_s: f64, v: Value| w.put(topic, t_s, &v).expect("write");
+    put(
+        "/run",
+        0.0,
+        json!({"event": "start", "label": "goal", "goal": {"x_m": goal.0, "y_m": goal.1},
+        "tank": {"min_m": [-0.5, -0.3], "max_m": [0.5, 0.3]}, "tolerance_m": 0.03}),
+    );
+    put(
+        "/goal",
+        0.0,
+        json!({"x_m": goal.0, "y_m": goal.1, "follow": false}),
+    );
+    let mut t = 0.0;
+    let pose = |t: f64, x: f64, y: f64, th: f64, csv: &mut String| {
+        csv.push_str(&trajectory_csv_row(t, 1.79699e9, (x, y, th), goal));
+        json!({"x_m": x, "y_m": y, "theta_deg": th, "quality": 1.0, "state": "seeking"})
+    };
+    let v = pose(t, x, y, th, &mut csv);
+    put("/robot/pose", t, v);
+    while (goal.0 - x).hypot(goal.1 - y) > 0.03 && n < 60 {
+        // Greedy (Algorithm 1): the primitive whose predicted position is nearest the goal.
+        let pred = |i: usize| {
+            let a = (th + PHI_DEG[i]).to_radians();
+            (0.023 * a.cos(), 0.023 * a.sin())
         };
-        put(
-            &mut w,
-            "/run",
-            0.0,
-            json!({"event": "start", "label": "goal", "goal": {"x_m": goal.0, "y_m": goal.1},
-            "tank": {"min_m": [-0.5, -0.3], "max_m": [0.5, 0.3]}, "tolerance_m": 0.03}),
-        );
-        put(
-            &mut w,
-            "/goal",
-            0.0,
-            json!({"x_m": goal.0, "y_m": goal.1, "follow": false}),
-        );
-        let mut t = 0.0;
-        let pose = |t: f64, x: f64, y: f64, th: f64, csv: &mut String| {
-            let d = (goal.0 - x).hypot(goal.1 - y);
-            csv.push_str(&format!(
-                "{t:.4},{:.4},{x:.5},{y:.5},{th:.3},1.000,{:.5},{:.5},{d:.5},seeking\n",
-                1.79699e9 + t,
-                goal.0,
-                goal.1
-            ));
-            json!({"x_m": x, "y_m": y, "theta_deg": th, "quality": 1.0, "state": "seeking"})
-        };
-        let v = pose(t, x, y, th, &mut csv);
-        put(&mut w, "/robot/pose", t, v);
-        while (goal.0 - x).hypot(goal.1 - y) > 0.03 && n < 60 {
-            // Greedy (Algorithm 1): the primitive whose predicted position is nearest the goal.
-            let pred = |i: usize| {
-                let a = (th + PHI_DEG[i]).to_radians();
-                (0.023 * a.cos(), 0.023 * a.sin())
-            };
-            let i = (0..5)
-                .min_by(|&a, &b| {
-                    let da = (goal.0 - x - pred(a).0).hypot(goal.1 - y - pred(a).1);
-                    let db = (goal.0 - x - pred(b).0).hypot(goal.1 - y - pred(b).1);
-                    da.total_cmp(&db)
-                })
-                .unwrap_or(0);
-            let (px, py) = pred(i);
-            let r = MEAN_M[i] * (1.0 + 0.25 * (rng.random::<f64>() - 0.5));
-            let a = (th + PHI_DEG[i]).to_radians() + 0.2 * (rng.random::<f64>() - 0.5);
-            let (sx, sy, sth) = (x, y, th);
-            // Poses during the primitive (camera at 4 Hz in this fixture).
-            for k in 1..=10 {
-                let f = f64::from(k) / 10.0;
-                let v = pose(
-                    t + 0.25 * f64::from(k),
-                    sx + f * r * a.cos(),
-                    sy + f * r * a.sin(),
-                    sth,
-                    &mut csv,
-                );
-                put(&mut w, "/robot/pose", t + 0.25 * f64::from(k), v);
-            }
-            x = sx + r * a.cos();
-            y = sy + r * a.sin();
-            th += 2.0 * (rng.random::<f64>() - 0.5);
-            t += 2.5;
-            n += 1;
-            put(
-                &mut w,
-                "/primitives",
-                t,
-                json!({"name": format!("lead{i}"), "predicted_m": [px, py],
-                "measured_m": [x - sx, y - sy], "predicted_norm_m": 0.023, "start": [sx, sy, sth], "end": [x, y, th],
-                "duration_s": 2.5, "outcome": "done"}),
+        let i = (0..5)
+            .min_by(|&a, &b| {
+                let da = (goal.0 - x - pred(a).0).hypot(goal.1 - y - pred(a).1);
+                let db = (goal.0 - x - pred(b).0).hypot(goal.1 - y - pred(b).1);
+                da.total_cmp(&db)
+            })
+            .unwrap_or(0);
+        let (px, py) = pred(i);
+        let r = MEAN_M[i] * (1.0 + 0.25 * (rng.random::<f64>() - 0.5));
+        let a = (th + PHI_DEG[i]).to_radians() + 0.2 * (rng.random::<f64>() - 0.5);
+        let (sx, sy, sth) = (x, y, th);
+        // Poses during the primitive (camera at 4 Hz in this fixture).
+        for k in 1..=10 {
+            let f = f64::from(k) / 10.0;
+            let v = pose(
+                t + 0.25 * f64::from(k),
+                sx + f * r * a.cos(),
+                sy + f * r * a.sin(),
+                sth,
+                &mut csv,
             );
+            put("/robot/pose", t + 0.25 * f64::from(k), v);
         }
+        x = sx + r * a.cos();
+        y = sy + r * a.sin();
+        th += 2.0 * (rng.random::<f64>() - 0.5);
+        t += 2.5;
+        n += 1;
         put(
-            &mut w,
-            "/run",
+            "/primitives",
             t,
-            json!({"event": "end", "reason": "reached"}),
+            json!({"name": format!("lead{i}"), "predicted_m": [px, py],
+            "measured_m": [x - sx, y - sy], "predicted_norm_m": 0.023, "start": [sx, sy, sth], "end": [x, y, th],
+            "duration_s": 2.5, "outcome": "done"}),
         );
-        w.finish().expect("finish");
     }
+    put("/run", t, json!({"event": "end", "reason": "reached"}));
+    let out = w.finish().expect("finish");
     std::fs::write(dir.join("run.mcap"), out).expect("write mcap");
     std::fs::write(dir.join("trajectory.csv"), csv).expect("write csv");
     (n, (goal.0 - x).hypot(goal.1 - y))
