@@ -6,12 +6,12 @@
 //! held back by idle or half-sent clients; and the token quirks (case-insensitive
 //! scheme, trimmed token, read protection, 405 before 401).
 
-mod daemon_common;
+
 
 use std::net::SocketAddr;
 use std::time::Duration;
 
-use daemon_common::{http, temp_dir, test_config, wait_for, Reply};
+use crate::daemon_common::{http, temp_dir, test_config, wait_for, Reply};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
 
