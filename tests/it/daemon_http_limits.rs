@@ -46,7 +46,7 @@ fn parse(buf: &[u8]) -> Reply {
         .to_ascii_lowercase()
         .contains("transfer-encoding: chunked")
     {
-        body = daemon_common::dechunk(&body);
+        body = crate::daemon_common::dechunk(&body);
     }
     Reply {
         status,
