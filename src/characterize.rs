@@ -1,8 +1,17 @@
 //! `brittlestar characterize`: the paper's Fig. 4B procedure. Each primitive runs
-//! N times from rest (the robot placed near the tank centre at a seeded heading,
-//! its springs cooled), and the displacement, direction error, rotation and
-//! duration of each run are measured through a [`PoseSource`]; the report gives
-//! per-primitive mean and spread and the overall means.
+//! N times, and the displacement, direction error, rotation and duration of each
+//! run are measured through a [`PoseSource`]; the report gives per-primitive mean
+//! and spread and the overall means. Every run goes through the daemon's executor
+//! and safety supervisor ([`SimRunner`]).
+//!
+//! Two modes ([`Mode`]): `sustained` (the default, the paper's procedure: the
+//! iterations run back to back as the closed loop runs them, in a seeded shuffled
+//! order of all primitives, with only the cooling wait the safety rules impose;
+//! the robot is put back near the tank centre at a seeded heading between
+//! iterations without waiting, and one uncounted iteration warms the springs
+//! first) and `rested` (each run from rest: the robot re-placed and its springs
+//! cooled first). `mean_cycle_s` is start to start: the primitive, its settle tail
+//! and every wait before it (in `rested` mode the cooling to rest as well).
 //!
 //! On the simulator the default measurement is the camera ([`CameraPoseSource`],
 //! `"source":"camera"`): the headless simulator's scene is rendered by the
@@ -27,7 +36,7 @@ use crate::config::Config;
 use crate::geometry::{wrap_angle, Pose2, Vec2};
 use crate::primitives::PrimitiveLibrary;
 use crate::sim::camera::{CameraConfig, CameraError, RenderScene, Renderer};
-use crate::sim::headless::HeadlessSim;
+use crate::sim::runner::SimRunner;
 use crate::sim::scene::SceneSnapshot;
 use crate::vision::capture::Frame;
 use crate::vision::config::{CalibrationMode, CaptureSourceConfig, VisionConfig};
@@ -243,6 +252,16 @@ pub fn mean_pose(poses: &[Pose2]) -> Option<Pose2> {
     Some(Pose2::new(p.x / n, p.y / n, s.atan2(c)))
 }
 
+/// How the iterations follow each other.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Mode {
+    /// Back to back, as the closed loop runs them (the paper's figures).
+    Sustained,
+    /// Each run from rest (springs cooled, limbs relaxed).
+    Rested,
+}
+
 /// Which source the CLI measures with.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum SourceKind {
@@ -273,6 +292,9 @@ pub struct CharacterizeArgs {
     /// Camera frames averaged per measured pose (fresh sensor noise each).
     #[arg(long, default_value_t = 3)]
     pub frames: usize,
+    /// Back to back (the paper's procedure) or each run from rest.
+    #[arg(long, value_enum, default_value_t = Mode::Sustained)]
+    pub mode: Mode,
 }
 
 /// Options of one characterization.
@@ -280,6 +302,7 @@ pub struct CharacterizeArgs {
 pub struct Options {
     pub repeats: usize,
     pub seed: u64,
+    pub mode: Mode,
 }
 
 /// One primitive's statistics.
@@ -292,7 +315,10 @@ pub struct PrimitiveStats {
     pub direction_error_deg: f64,
     /// Mean heading change (deg).
     pub rotation_deg: f64,
+    /// First command to the end of the settle tail (s).
     pub duration_s: f64,
+    /// Start to start: the run and every wait before it (s).
+    pub mean_cycle_s: f64,
     /// Trials measured (the others were dropped because the robot was not seen).
     pub trials: usize,
     /// Trials dropped: the source did not see the robot before or after.
@@ -311,6 +337,8 @@ pub struct PrimitiveStats {
 pub struct Overall {
     pub mean_cm: f64,
     pub mean_duration_s: f64,
+    /// Start to start, every wait included (s).
+    pub mean_cycle_s: f64,
 }
 
 /// The measuring source against the simulator's ground truth, over every pose
@@ -347,6 +375,7 @@ pub struct Measurement {
 /// The whole report (its JSON form is the CLI's `--json` output).
 #[derive(Debug, Clone, Serialize)]
 pub struct Report {
+    pub mode: Mode,
     pub primitives: Vec<PrimitiveStats>,
     pub overall: Overall,
     pub source: &'static str,
@@ -367,6 +396,8 @@ pub enum CharacterizeError {
     Config(#[from] crate::config::ConfigError),
     #[error(transparent)]
     Sim(#[from] crate::sim::device::SimError),
+    #[error(transparent)]
+    Runner(#[from] crate::sim::runner::RunnerError),
     #[error("measuring the pose failed: {0}")]
     Measure(#[from] MeasureError),
     #[error("--repeats must be at least 1")]
@@ -417,6 +448,34 @@ fn max(v: &[f64]) -> f64 {
     v.iter().cloned().fold(0.0, f64::max)
 }
 
+/// One primitive's measurements.
+#[derive(Default)]
+struct Trials {
+    dist: Vec<f64>,
+    truth_dist: Vec<f64>,
+    dir_err: Vec<f64>,
+    rot: Vec<f64>,
+    dur: Vec<f64>,
+    cycle: Vec<f64>,
+    body_sum: Vec2,
+    lost: usize,
+}
+
+/// The order of the runs: primitive by primitive from rest, or every primitive
+/// `repeats` times in a seeded shuffled order back to back.
+fn trial_order(n: usize, repeats: usize, mode: Mode, rng: &mut ChaCha8Rng) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..n)
+        .flat_map(|i| std::iter::repeat_n(i, repeats))
+        .collect();
+    if mode == Mode::Sustained {
+        for k in (1..order.len()).rev() {
+            let j = rng.random_range(0..=k);
+            order.swap(k, j);
+        }
+    }
+    order
+}
+
 /// Characterizes every primitive of the config's library on the headless sim.
 pub fn run(
     config: &Config,
@@ -427,7 +486,7 @@ pub fn run(
         return Err(CharacterizeError::NoRepeats);
     }
     let library = PrimitiveLibrary::load_for(config)?;
-    let mut sim = HeadlessSim::new(&config.sim, &config.tank, opts.seed)?;
+    let mut runner = SimRunner::new(&config.sim, &config.tank, &config.safety, opts.seed)?;
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0xC4A2_AC7E);
     let floor = config.tank.floor();
     let centre = Vec2::new(
@@ -435,78 +494,98 @@ pub fn run(
         0.5 * (floor.min.y + floor.max.y),
     );
     let wall_start = Instant::now();
-    let sim_start = sim.now_s();
+    let sim_start = runner.now_s();
     let mut truth = TruthTally::default();
     let (mut measurements, mut lost, mut dropped) = (0usize, 0usize, 0usize);
-    let mut stats = Vec::new();
-    for p in &library.primitives {
-        let mut dist = Vec::new();
-        let mut truth_dist = Vec::new();
-        let mut dir_err = Vec::new();
-        let mut rot = Vec::new();
-        let mut dur = Vec::new();
-        let mut body_sum = Vec2::ZERO;
-        let mut trials_lost = 0;
-        for _ in 0..opts.repeats {
-            sim.settle(10_000);
-            let theta = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
-            sim.set_pose(Pose2::new(centre.x, centre.y, theta));
-            // The source sees only the snapshot: measuring never touches the sim,
-            // so every source sees the same trials for the same seed.
-            let before = sim.snapshot();
-            let start = source.measure(&before)?;
-            let out = sim.run_primitive(p);
-            let after = sim.snapshot();
-            let end = source.measure(&after)?;
-            measurements += 2;
-            lost += usize::from(start.is_none()) + usize::from(end.is_none());
-            let (Some(start), Some(end)) = (start, end) else {
-                trials_lost += 1;
-                dropped += 1;
-                tracing::debug!(primitive = %p.name, "trial dropped: robot not seen");
-                continue;
-            };
-            let d = end.position - start.position;
-            let d_true = after.robot_in_world.position - before.robot_in_world.position;
-            if !source.is_ground_truth() {
-                truth.pose(start, before.robot_in_world);
-                truth.pose(end, after.robot_in_world);
-                truth.displacement_mm.push((d - d_true).norm() * 1000.0);
-            }
-            dist.push(d.norm() * 100.0);
-            truth_dist.push(d_true.norm() * 100.0);
-            let nominal = start.theta_rad + p.nominal.phi_deg.to_radians();
-            dir_err.push(wrap_angle(d.angle() - nominal).to_degrees());
-            rot.push(wrap_angle(end.theta_rad - start.theta_rad).to_degrees());
-            dur.push(out.duration_s);
-            body_sum = body_sum + d.rotated(-start.theta_rad);
+    let mut safety_events = 0usize;
+    let n = library.primitives.len();
+    let order = trial_order(n, opts.repeats, opts.mode, &mut rng);
+    if opts.mode == Mode::Sustained {
+        // One uncounted iteration: the counted ones all start mid-run.
+        if let Some(p) = order.last().and_then(|&i| library.primitives.get(i)) {
+            runner.sim().set_pose(Pose2::new(centre.x, centre.y, 0.0));
+            let out = runner.run(p);
+            safety_events += out.outcome.trips.len() + out.execution.trips.len();
         }
-        if dist.is_empty() {
+    }
+    let mut acc: Vec<Trials> = (0..n).map(|_| Trials::default()).collect();
+    for &i in &order {
+        let (Some(p), Some(a)) = (library.primitives.get(i), acc.get_mut(i)) else {
+            continue;
+        };
+        let t_start = runner.now_s();
+        if opts.mode == Mode::Rested {
+            runner.settle(10_000);
+        }
+        let theta = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
+        // Re-placing the robot takes no time and keeps its springs as they are.
+        runner.sim().set_pose(Pose2::new(centre.x, centre.y, theta));
+        // The source sees only the snapshot: measuring never touches the sim,
+        // so every source sees the same trials for the same seed.
+        let before = runner.sim().snapshot();
+        let start = source.measure(&before)?;
+        let out = runner.run(p);
+        safety_events += out.outcome.trips.len() + out.execution.trips.len();
+        let after = runner.sim().snapshot();
+        let cycle = runner.now_s() - t_start;
+        let end = source.measure(&after)?;
+        measurements += 2;
+        lost += usize::from(start.is_none()) + usize::from(end.is_none());
+        let (Some(start), Some(end)) = (start, end) else {
+            a.lost += 1;
+            dropped += 1;
+            tracing::debug!(primitive = %p.name, "trial dropped: robot not seen");
+            continue;
+        };
+        let d = end.position - start.position;
+        let d_true = after.robot_in_world.position - before.robot_in_world.position;
+        if !source.is_ground_truth() {
+            truth.pose(start, before.robot_in_world);
+            truth.pose(end, after.robot_in_world);
+            truth.displacement_mm.push((d - d_true).norm() * 1000.0);
+        }
+        a.dist.push(d.norm() * 100.0);
+        a.truth_dist.push(d_true.norm() * 100.0);
+        let nominal = start.theta_rad + p.nominal.phi_deg.to_radians();
+        a.dir_err.push(wrap_angle(d.angle() - nominal).to_degrees());
+        a.rot
+            .push(wrap_angle(end.theta_rad - start.theta_rad).to_degrees());
+        a.dur.push(out.outcome.duration_s);
+        a.cycle.push(cycle);
+        a.body_sum = a.body_sum + d.rotated(-start.theta_rad);
+    }
+    let mut stats = Vec::with_capacity(n);
+    for (p, a) in library.primitives.iter().zip(&acc) {
+        if a.dist.is_empty() {
             return Err(CharacterizeError::NothingMeasured {
                 primitive: p.name.clone(),
-                lost: trials_lost,
+                lost: a.lost,
             });
         }
-        let mean_dir = wrap_angle(body_sum.angle() - p.nominal.phi_deg.to_radians()).to_degrees();
+        let mean_dir =
+            wrap_angle(a.body_sum.angle() - p.nominal.phi_deg.to_radians()).to_degrees();
         stats.push(PrimitiveStats {
             name: p.name.clone(),
-            mean_cm: mean(&dist),
-            std_cm: std_dev(&dist),
-            direction_error_deg: mean(&dir_err),
-            rotation_deg: mean(&rot),
-            duration_s: mean(&dur),
-            trials: dist.len(),
-            trials_lost,
+            mean_cm: mean(&a.dist),
+            std_cm: std_dev(&a.dist),
+            direction_error_deg: mean(&a.dir_err),
+            rotation_deg: mean(&a.rot),
+            duration_s: mean(&a.dur),
+            mean_cycle_s: mean(&a.cycle),
+            trials: a.dist.len(),
+            trials_lost: a.lost,
             nominal_phi_deg: p.nominal.phi_deg,
             mean_direction_error_deg: mean_dir,
-            truth_mean_cm: mean(&truth_dist),
+            truth_mean_cm: mean(&a.truth_dist),
         });
     }
     let wall = wall_start.elapsed().as_secs_f64().max(1e-9);
-    let simulated = sim.now_s() - sim_start;
+    let simulated = runner.now_s() - sim_start;
+    let over = |f: fn(&PrimitiveStats) -> f64| mean(&stats.iter().map(f).collect::<Vec<_>>());
     let overall = Overall {
-        mean_cm: mean(&stats.iter().map(|s| s.mean_cm).collect::<Vec<_>>()),
-        mean_duration_s: mean(&stats.iter().map(|s| s.duration_s).collect::<Vec<_>>()),
+        mean_cm: over(|s| s.mean_cm),
+        mean_duration_s: over(|s| s.duration_s),
+        mean_cycle_s: over(|s| s.mean_cycle_s),
     };
     let vs_truth = (!source.is_ground_truth()).then(|| TruthCheck {
         mean_position_error_mm: mean(&truth.position_mm),
@@ -514,9 +593,11 @@ pub fn run(
         mean_theta_error_deg: mean(&truth.theta_deg),
         max_theta_error_deg: max(&truth.theta_deg),
         mean_displacement_error_mm: mean(&truth.displacement_mm),
-        truth_overall_mean_cm: mean(&stats.iter().map(|s| s.truth_mean_cm).collect::<Vec<_>>()),
+        truth_overall_mean_cm: over(|s| s.truth_mean_cm),
     });
+    let limb_strengths = runner.sim().limb_strengths();
     Ok(Report {
+        mode: opts.mode,
         primitives: stats,
         overall,
         source: source.source(),
@@ -530,8 +611,8 @@ pub fn run(
         seed: opts.seed,
         repeats: opts.repeats,
         speed_factor: simulated / wall,
-        limb_strengths: sim.limb_strengths(),
-        safety_events: sim.trips().len(),
+        limb_strengths,
+        safety_events,
     })
 }
 
@@ -553,6 +634,7 @@ pub fn cli(args: &CharacterizeArgs) -> anyhow::Result<()> {
     let opts = Options {
         repeats: args.repeats,
         seed: args.seed.unwrap_or(cfg.sim.seed),
+        mode: args.mode,
     };
     let report = match args.source {
         SourceKind::SimTruth => run(&cfg, opts, &mut SimTruth)?,
@@ -569,12 +651,21 @@ pub fn cli(args: &CharacterizeArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The paper's numbers as pass/fail checks (issue 3, item 4).
+/// The paper's numbers as pass/fail checks. Sustained: its per-iteration 2.31 cm
+/// and 2.52 s (waits included), each within 10 %. Rested: a primitive from rest
+/// moves at most ~15 % more than 2.31 cm and lasts the primitive's 2.52 s.
 pub fn checks(r: &Report) -> Vec<(String, bool)> {
     let mut out = Vec::new();
+    let (lo, hi) = match r.mode {
+        Mode::Sustained => (2.31 * 0.9, 2.31 * 1.1),
+        Mode::Rested => (2.0, 2.31 * 1.15 * 1.1),
+    };
     out.push((
-        format!("overall mean {:.2} cm in [2.0, 2.6]", r.overall.mean_cm),
-        (2.0..=2.6).contains(&r.overall.mean_cm),
+        format!(
+            "overall mean {:.2} cm in [{lo:.2}, {hi:.2}]",
+            r.overall.mean_cm
+        ),
+        (lo..=hi).contains(&r.overall.mean_cm),
     ));
     out.push((
         format!(
@@ -583,6 +674,15 @@ pub fn checks(r: &Report) -> Vec<(String, bool)> {
         ),
         (2.3..=2.8).contains(&r.overall.mean_duration_s),
     ));
+    if r.mode == Mode::Sustained {
+        out.push((
+            format!(
+                "mean cycle {:.2} s (waits included) in [2.27, 2.77]",
+                r.overall.mean_cycle_s
+            ),
+            (2.52 * 0.9..=2.52 * 1.1).contains(&r.overall.mean_cycle_s),
+        ));
+    }
     for p in &r.primitives {
         out.push((
             format!(
@@ -623,8 +723,14 @@ pub fn render_table(r: &Report) -> String {
     let ss = &m.source_stats;
     let mut s = String::new();
     s.push_str(&format!(
-        "characterize: {} repeats per primitive, seed {}, measured by {}\n",
-        r.repeats, r.seed, r.source
+        "characterize: {} repeats per primitive, seed {}, {}, measured by {}\n",
+        r.repeats,
+        r.seed,
+        match r.mode {
+            Mode::Sustained => "sustained (back to back)",
+            Mode::Rested => "rested (each from rest)",
+        },
+        r.source
     ));
     if r.source == "camera" {
         s.push_str(&format!(
@@ -638,12 +744,12 @@ pub fn render_table(r: &Report) -> String {
         s.push_str("  simulator ground truth (no camera in the loop)\n");
     }
     s.push_str(&format!(
-        "{:<8} {:>7} {:>9} {:>7} {:>10} {:>9} {:>8} {:>7}\n",
-        "prim", "phi", "mean cm", "std cm", "dir err", "rot deg", "dur s", "trials"
+        "{:<8} {:>7} {:>9} {:>7} {:>10} {:>9} {:>8} {:>8} {:>7}\n",
+        "prim", "phi", "mean cm", "std cm", "dir err", "rot deg", "dur s", "cycle s", "trials"
     ));
     for p in &r.primitives {
         s.push_str(&format!(
-            "{:<8} {:>7.0} {:>9.2} {:>7.2} {:>+10.1} {:>+9.2} {:>8.2} {:>7}\n",
+            "{:<8} {:>7.0} {:>9.2} {:>7.2} {:>+10.1} {:>+9.2} {:>8.2} {:>8.2} {:>7}\n",
             p.name,
             p.nominal_phi_deg,
             p.mean_cm,
@@ -651,14 +757,22 @@ pub fn render_table(r: &Report) -> String {
             p.direction_error_deg,
             p.rotation_deg,
             p.duration_s,
+            p.mean_cycle_s,
             p.trials
         ));
     }
     s.push_str(&format!(
-        "{:<8} {:>7} {:>9.2} {:>7} {:>10} {:>9} {:>8.2}\n",
-        "overall", "", r.overall.mean_cm, "", "", "", r.overall.mean_duration_s
+        "{:<8} {:>7} {:>9.2} {:>7} {:>10} {:>9} {:>8.2} {:>8.2}\n",
+        "overall",
+        "",
+        r.overall.mean_cm,
+        "",
+        "",
+        "",
+        r.overall.mean_duration_s,
+        r.overall.mean_cycle_s
     ));
-    s.push_str("paper (Fig. 4B): 2.31 cm and 2.52 s per primitive\n");
+    s.push_str("paper (Fig. 4B): 2.31 cm and 2.52 s per iteration, back to back (sustained)\n");
     s.push_str(&format!(
         "robot not seen: {} of {} poses ({} of {} frames); {} trial(s) dropped\n",
         m.lost, m.measurements, ss.frames_lost, ss.frames, m.trials_dropped

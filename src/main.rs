@@ -58,6 +58,10 @@ enum Command {
         /// Load the learned estimate from this file if it exists; save it after.
         #[arg(long)]
         learned_state: Option<std::path::PathBuf>,
+        /// Which robots: healthy, weak-limb (one limb at 30 %), dead-sma (one
+        /// spring dead) or mixed (one of the three per episode).
+        #[arg(long, value_enum, default_value_t = brittlestar::sim_bench::Scenario::Healthy)]
+        scenario: brittlestar::sim_bench::Scenario,
         /// Print one JSON object instead of the table.
         #[arg(long)]
         json: bool,
@@ -219,6 +223,7 @@ fn main() -> ExitCode {
             planner,
             learned_fresh,
             learned_state,
+            scenario,
             json,
         }) => {
             let opts = brittlestar::sim_bench::BenchOptions {
@@ -227,6 +232,7 @@ fn main() -> ExitCode {
                 planners: planner,
                 learned_fresh,
                 learned_state,
+                scenario,
                 ..Default::default()
             };
             match sim_bench(&config, &opts, json) {

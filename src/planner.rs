@@ -194,6 +194,10 @@ pub struct PlannerConfig {
     /// Time one primitive takes including the executor's cooling wait (s): what a
     /// rest is weighed against under `objective = "time"`.
     pub primitive_time_s: f64,
+    /// The executor's mean cooling wait before a primitive (s), part of
+    /// `primitive_time_s`: a rest replaces it (the springs cool during the rest),
+    /// so under `objective = "time"` a rest costs only the time beyond it.
+    pub cooling_wait_s: f64,
 }
 
 /// What the lookahead planners minimise.
@@ -202,7 +206,9 @@ pub struct PlannerConfig {
 pub enum Objective {
     /// Primitives (energy). A rest costs no primitive, only a tie-break.
     Primitives,
-    /// Time: a rest costs `rest_ms / primitive_time_s` primitives.
+    /// Time (the default): a rest costs `(rest_ms - cooling_wait_s) /
+    /// primitive_time_s` primitives, since it also shortens the executor's own
+    /// cooling wait.
     Time,
 }
 
@@ -219,7 +225,10 @@ impl PlannerConfig {
         }
         let cost_primitives = match self.objective {
             Objective::Primitives => REST_TIE_BREAK,
-            Objective::Time => self.rest_ms as f64 / 1000.0 / self.primitive_time_s,
+            Objective::Time => {
+                let rest_s = self.rest_ms as f64 / 1000.0;
+                (rest_s - rest_s.min(self.cooling_wait_s)) / self.primitive_time_s
+            }
         };
         Some(RestOption {
             rest_ms: self.rest_ms,
@@ -248,9 +257,10 @@ impl Default for PlannerConfig {
             lookahead_depth: 3,
             learned_state_file: None,
             learned: LearnedPriors::default(),
-            objective: Objective::Primitives,
+            objective: Objective::Time,
             rest_ms: 0,
             primitive_time_s: 2.0,
+            cooling_wait_s: 0.0,
         }
     }
 }
@@ -290,6 +300,12 @@ impl PlannerConfig {
             return Err((
                 "rest_ms",
                 "must be 0 (never rest) to 60000 ms (the springs cool in about 1.5 s)".into(),
+            ));
+        }
+        if !(self.cooling_wait_s.is_finite() && self.cooling_wait_s >= 0.0) {
+            return Err((
+                "cooling_wait_s",
+                "must be zero or a positive time in seconds".into(),
             ));
         }
         if !pos(self.primitive_time_s) {

@@ -7,9 +7,8 @@
 //! planner's wall margin); every planner gets the same episodes. Poses reach the
 //! planner through a camera model (Gaussian noise, `camera_sigma_m` on each axis and
 //! `camera_sigma_deg` on the heading), never as truth; path length is measured on
-//! the true poses. Between primitives the bench waits for the springs to cool the
-//! way the daemon's executor does (host [`SafetySupervisor`] in the loop), and that
-//! wait counts in the time to goal.
+//! the true poses. Every primitive runs through the daemon's executor and safety
+//! supervisor ([`SimRunner`]): its cooling wait counts in the time to goal.
 //!
 //! Learning across episodes (`learned`): the estimate carries from one episode to
 //! the next, as a lab's persisted file does between runs, but every episode starts
@@ -28,7 +27,6 @@
 //! This module must not touch the link or real hardware.
 
 use std::path::PathBuf;
-use std::time::Duration;
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -41,8 +39,95 @@ use crate::planner::{
     StopReason,
 };
 use crate::primitives::{Primitive, PrimitiveLibrary};
-use crate::safety::SafetySupervisor;
-use crate::sim::headless::HeadlessSim;
+use crate::sim::runner::SimRunner;
+
+/// Which robots the episodes get (`--scenario`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Scenario {
+    /// The robot as built (its manufacturing spread only).
+    Healthy,
+    /// One seeded limb at 30 % of its strength.
+    WeakLimb,
+    /// One seeded SMA spring dead (conducts nothing).
+    DeadSma,
+    /// One of the three, drawn per episode.
+    Mixed,
+}
+
+impl Scenario {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Scenario::Healthy => "healthy",
+            Scenario::WeakLimb => "weak-limb",
+            Scenario::DeadSma => "dead-sma",
+            Scenario::Mixed => "mixed",
+        }
+    }
+}
+
+/// Strength left to the weak limb of `weak-limb`.
+pub const WEAK_LIMB_STRENGTH: f64 = 0.3;
+
+/// What is wrong with one episode's robot. Greedy plans with the nominal model
+/// regardless; the oracle measures its true effects on a clone with the same fault.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case", tag = "kind")]
+pub enum Fault {
+    None,
+    WeakLimb { limb: usize },
+    DeadSma { index: usize },
+}
+
+impl Fault {
+    /// The scenario name this fault belongs to.
+    pub fn scenario(self) -> Scenario {
+        match self {
+            Fault::None => Scenario::Healthy,
+            Fault::WeakLimb { .. } => Scenario::WeakLimb,
+            Fault::DeadSma { .. } => Scenario::DeadSma,
+        }
+    }
+
+    /// The episode's fault under `scenario`, drawn from its robot's seed.
+    pub fn draw(scenario: Scenario, sim_seed: u64) -> Fault {
+        let mut rng = ChaCha8Rng::seed_from_u64(sim_seed ^ 0x0fa0_17ed);
+        let kind = match scenario {
+            Scenario::Mixed => match rng.random_range(0..3u32) {
+                0 => Scenario::Healthy,
+                1 => Scenario::WeakLimb,
+                _ => Scenario::DeadSma,
+            },
+            s => s,
+        };
+        match kind {
+            Scenario::WeakLimb => Fault::WeakLimb {
+                limb: rng.random_range(0..crate::sim::scene::LIMBS),
+            },
+            Scenario::DeadSma => Fault::DeadSma {
+                index: rng.random_range(0..crate::sim::robot::SPRINGS),
+            },
+            _ => Fault::None,
+        }
+    }
+
+    /// Applies the fault to a freshly built robot.
+    fn apply(self, runner: &mut SimRunner) {
+        let mut sim = runner.sim();
+        let robot = sim.core_mut().robot_mut();
+        match self {
+            Fault::None => {}
+            Fault::WeakLimb { limb } => {
+                let mut st = robot.limb_strengths();
+                if let Some(v) = st.get_mut(limb) {
+                    *v *= WEAK_LIMB_STRENGTH;
+                }
+                robot.set_limb_strengths(st);
+            }
+            Fault::DeadSma { index } => robot.kill_spring(index),
+        }
+    }
+}
 
 /// Bench settings.
 #[derive(Debug, Clone)]
@@ -60,6 +145,8 @@ pub struct BenchOptions {
     pub learned_fresh: bool,
     /// Load the learned estimate from here (if it exists) and save it at the end.
     pub learned_state: Option<PathBuf>,
+    /// Which robots the episodes get.
+    pub scenario: Scenario,
 }
 
 impl Default for BenchOptions {
@@ -79,6 +166,7 @@ impl Default for BenchOptions {
             oracle_repeats: 4,
             learned_fresh: false,
             learned_state: None,
+            scenario: Scenario::Healthy,
         }
     }
 }
@@ -99,6 +187,8 @@ pub struct Episode {
     pub sim_seed: u64,
     pub start: Pose2,
     pub goal: Vec2,
+    /// What is wrong with this episode's robot.
+    pub fault: Fault,
 }
 
 /// What one planner did in one episode.
@@ -130,6 +220,7 @@ pub struct PlannerSummary {
     pub median_primitives: f64,
     pub p90_primitives: f64,
     pub median_time_s: f64,
+    pub p90_time_s: f64,
     /// Fraction of primitives the planner rested before.
     pub rest_fraction: f64,
     pub path_efficiency: f64,
@@ -146,7 +237,12 @@ pub struct PlannerSummary {
 pub struct BenchReport {
     pub episodes: usize,
     pub seed: u64,
+    pub scenario: Scenario,
     pub planners: std::collections::BTreeMap<String, PlannerSummary>,
+    /// The same summaries per scenario of the episodes' robots (under `mixed`,
+    /// each of the three; otherwise the one), per planner.
+    pub scenarios:
+        std::collections::BTreeMap<String, std::collections::BTreeMap<String, PlannerSummary>>,
     pub ratios: std::collections::BTreeMap<String, f64>,
     #[serde(skip)]
     pub results: std::collections::BTreeMap<String, Vec<EpisodeResult>>,
@@ -192,6 +288,7 @@ pub fn episodes(config: &Config, opts: &BenchOptions) -> Result<Vec<Episode>, Be
                         theta_rad: theta,
                     },
                     goal,
+                    fault: Fault::draw(opts.scenario, sim_seed),
                 });
                 break;
             }
@@ -206,54 +303,44 @@ pub fn episodes(config: &Config, opts: &BenchOptions) -> Result<Vec<Episode>, Be
     Ok(out)
 }
 
-/// The simulated robot with the host-side cooling rule of the daemon's executor.
+/// The simulated robot driven by the daemon's executor and supervisor
+/// ([`SimRunner`]), with the count of the supervisor's clips.
 struct Rig {
-    sim: HeadlessSim,
-    safety: SafetySupervisor,
+    runner: SimRunner,
     clips: u64,
 }
 
 impl Rig {
-    fn new(config: &Config, seed: u64) -> Result<Self, BenchError> {
-        let sim = HeadlessSim::new(&config.sim, &config.tank, seed)
+    fn new(config: &Config, seed: u64, fault: Fault) -> Result<Self, BenchError> {
+        let mut runner = SimRunner::new(&config.sim, &config.tank, &config.safety, seed)
             .map_err(|e| BenchError::Sim(e.to_string()))?;
-        Ok(Self {
-            sim,
-            safety: SafetySupervisor::new(config.safety.clone()),
-            clips: 0,
-        })
+        fault.apply(&mut runner);
+        Ok(Self { runner, clips: 0 })
     }
 
-    fn now(&self) -> Duration {
-        Duration::from_millis(self.sim.core().now_ms())
+    fn set_pose(&mut self, pose: Pose2) {
+        self.runner.sim().set_pose(pose);
     }
 
-    /// Cooling wait, then the primitive; the host supervisor sees every command
-    /// (so a clip would be counted). Returns the outcome and the wall time it took
-    /// including the wait (s).
+    fn true_pose(&self) -> Pose2 {
+        self.runner.sim().true_pose()
+    }
+
+    /// The primitive through the executor (its cooling wait first). Returns the
+    /// outcome and the time it took including the wait (s).
     fn run(&mut self, p: &Primitive) -> (crate::sim::headless::PrimitiveOutcome, f64) {
-        let t_before = self.sim.now_s();
-        let needs = p.first_on();
-        let now = self.now();
-        self.safety.pose_seen(now);
-        self.safety.link_heard(now);
-        let wait = self.safety.cooling_wait(now, &needs);
-        if !wait.is_zero() {
-            self.sim.idle(wait.as_millis() as u64);
+        let r = self.runner.run(p);
+        let clipped = r
+            .execution
+            .commands
+            .iter()
+            .filter(|c| c.sent != c.requested)
+            .count();
+        if clipped > 0 {
+            self.clips += clipped as u64;
+            tracing::warn!(primitive = %p.name, trips = ?r.execution.trips, "host supervisor clipped a bench command");
         }
-        let t0 = self.now();
-        for cmd in p.schedule() {
-            let t = t0 + Duration::from_millis(cmd.t_ms as u64);
-            self.safety.pose_seen(t);
-            self.safety.link_heard(t);
-            let d = self.safety.filter(t, cmd.mask, cmd.lease_ms);
-            if !d.clipped.is_empty() {
-                self.clips += 1;
-                tracing::warn!(primitive = %p.name, t_ms = cmd.t_ms, t0_ms = t0.as_millis() as u64, wait_ms = wait.as_millis() as u64, needs = ?needs, trips = ?d.trips, "host supervisor clipped a bench command");
-            }
-        }
-        let outcome = self.sim.run_primitive(p);
-        (outcome, self.sim.now_s() - t_before)
+        (r.outcome, r.cycle_s)
     }
 }
 
@@ -311,24 +398,25 @@ pub fn measure_true_effects(
     config: &Config,
     library: &PrimitiveLibrary,
     seed: u64,
+    fault: Fault,
     repeats: usize,
 ) -> Result<SequenceEffects, BenchError> {
-    let mut rig = Rig::new(config, seed)?;
+    let mut rig = Rig::new(config, seed, fault)?;
     let floor = config.tank.floor();
     let centre = floor.min + (floor.max - floor.min) * 0.5;
     let n = library.primitives.len();
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x000a_11ce);
-    rig.sim.set_pose(Pose2 {
+    rig.set_pose(Pose2 {
         position: centre,
         theta_rad: 0.0,
     });
     // sums[context][primitive]: context 0 from rest, 1 + j after j.
     let mut sums = vec![vec![(Vec2::ZERO, 0.0, 0usize); n]; n + 1];
     let recentre = |rig: &mut Rig| {
-        if !floor.contains_with_margin(rig.sim.true_pose().position, config.planner.tank_margin_m) {
-            rig.sim.set_pose(Pose2 {
+        if !floor.contains_with_margin(rig.true_pose().position, config.planner.tank_margin_m) {
+            rig.set_pose(Pose2 {
                 position: centre,
-                theta_rad: rig.sim.true_pose().theta_rad,
+                theta_rad: rig.true_pose().theta_rad,
             });
         }
     };
@@ -342,7 +430,7 @@ pub fn measure_true_effects(
     for _ in 0..repeats.max(1) {
         for i in 0..n {
             recentre(&mut rig);
-            rig.sim.settle(20_000);
+            rig.runner.settle(20_000);
             let (o, _) = rig.run(&library.primitives[i]);
             add(0, i, &o);
         }
@@ -399,15 +487,15 @@ fn run_episode(
     ep: &Episode,
     planner: Box<dyn planner::Planner>,
 ) -> Result<(EpisodeResult, Box<dyn planner::Planner>), BenchError> {
-    let mut rig = Rig::new(config, ep.sim_seed)?;
-    rig.sim.set_pose(ep.start);
+    let mut rig = Rig::new(config, ep.sim_seed, ep.fault)?;
+    rig.set_pose(ep.start);
     let mut camera = Camera {
         rng: ChaCha8Rng::seed_from_u64(ep.sim_seed ^ 0x00ca_3e7a),
         sigma_m: opts.camera_sigma_m,
         sigma_rad: opts.camera_sigma_deg.to_radians(),
     };
     let mut nav = Navigator::new(planner, &config.planner, config.tank.floor());
-    let mut truth = rig.sim.true_pose();
+    let mut truth = rig.true_pose();
     let mut measured = camera.measure(truth);
     let mut time_s = 0.0;
     let mut path_m = 0.0;
@@ -441,9 +529,9 @@ fn run_episode(
                 );
                 if choice.rest_ms > 0 {
                     // The planner chose to let the springs cool first.
-                    let t = rig.sim.now_s();
-                    rig.sim.idle(u64::from(choice.rest_ms));
-                    time_s += rig.sim.now_s() - t;
+                    let t = rig.runner.now_s();
+                    rig.runner.idle(u64::from(choice.rest_ms));
+                    time_s += rig.runner.now_s() - t;
                     rests += 1;
                 }
                 let (outcome, dt) = rig.run(p);
@@ -497,6 +585,8 @@ fn median_of(mut v: Vec<f64>) -> f64 {
 
 fn summarise(results: &[EpisodeResult]) -> PlannerSummary {
     let ok: Vec<&EpisodeResult> = results.iter().filter(|r| r.success).collect();
+    let mut times: Vec<f64> = ok.iter().map(|r| r.time_s).collect();
+    times.sort_by(|a, b| a.total_cmp(b));
     let mut prims: Vec<f64> = ok.iter().map(|r| r.primitives as f64).collect();
     prims.sort_by(|a, b| a.total_cmp(b));
     let total_prims: usize = results.iter().map(|r| r.primitives).sum();
@@ -505,7 +595,8 @@ fn summarise(results: &[EpisodeResult]) -> PlannerSummary {
         success_rate: ok.len() as f64 / results.len().max(1) as f64,
         median_primitives: quantile(&prims, 0.5),
         p90_primitives: quantile(&prims, 0.9),
-        median_time_s: median_of(ok.iter().map(|r| r.time_s).collect()),
+        median_time_s: quantile(&times, 0.5),
+        p90_time_s: quantile(&times, 0.9),
         rest_fraction: results.iter().map(|r| r.rests).sum::<usize>() as f64
             / total_prims.max(1) as f64,
         path_efficiency: median_of(
@@ -530,11 +621,16 @@ fn summarise(results: &[EpisodeResult]) -> PlannerSummary {
 
 /// Median primitives of `a` over median of `b`, over the episodes both reached.
 fn ratio(a: &[EpisodeResult], b: &[EpisodeResult]) -> f64 {
+    ratio_of(a, b, |r| r.primitives as f64)
+}
+
+/// Median `f` of `a` over median `f` of `b`, over the episodes both reached.
+fn ratio_of(a: &[EpisodeResult], b: &[EpisodeResult], f: fn(&EpisodeResult) -> f64) -> f64 {
     let pairs: Vec<(f64, f64)> = a
         .iter()
         .zip(b)
         .filter(|(x, y)| x.success && y.success)
-        .map(|(x, y)| (x.primitives as f64, y.primitives as f64))
+        .map(|(x, y)| (f(x), f(y)))
         .collect();
     let ma = median_of(pairs.iter().map(|p| p.0).collect());
     let mb = median_of(pairs.iter().map(|p| p.1).collect());
@@ -566,6 +662,7 @@ pub fn run(
                     config,
                     library,
                     ep.sim_seed,
+                    ep.fault,
                     opts.oracle_repeats,
                 )?),
                 _ => None,
@@ -633,20 +730,50 @@ pub fn run(
         .iter()
         .map(|(k, v)| (k.clone(), summarise(v)))
         .collect();
+    let mut scenarios = std::collections::BTreeMap::new();
+    for sc in [Scenario::Healthy, Scenario::WeakLimb, Scenario::DeadSma] {
+        let idx: Vec<usize> = eps
+            .iter()
+            .enumerate()
+            .filter(|(_, e)| e.fault.scenario() == sc)
+            .map(|(i, _)| i)
+            .collect();
+        if idx.is_empty() {
+            continue;
+        }
+        let per: std::collections::BTreeMap<String, PlannerSummary> = results
+            .iter()
+            .map(|(k, v)| {
+                let sub: Vec<EpisodeResult> =
+                    idx.iter().filter_map(|&i| v.get(i).cloned()).collect();
+                (k.clone(), summarise(&sub))
+            })
+            .collect();
+        scenarios.insert(sc.as_str().to_string(), per);
+    }
     let mut ratios = std::collections::BTreeMap::new();
+    let time = |r: &EpisodeResult| r.time_s;
+    let prims = |r: &EpisodeResult| r.primitives as f64;
     if let (Some(l), Some(g)) = (results.get("learned"), results.get("greedy")) {
         ratios.insert("learned_over_greedy".into(), ratio(l, g));
+        ratios.insert("primitives_learned_over_greedy".into(), ratio_of(l, g, prims));
+        ratios.insert("time_learned_over_greedy".into(), ratio_of(l, g, time));
     }
     if let (Some(l), Some(o)) = (results.get("learned"), results.get("oracle")) {
         ratios.insert("learned_over_oracle".into(), ratio(l, o));
+        ratios.insert("primitives_learned_over_oracle".into(), ratio_of(l, o, prims));
+        ratios.insert("time_learned_over_oracle".into(), ratio_of(l, o, time));
     }
     if let (Some(o), Some(g)) = (results.get("oracle"), results.get("greedy")) {
         ratios.insert("oracle_over_greedy".into(), ratio(o, g));
+        ratios.insert("time_oracle_over_greedy".into(), ratio_of(o, g, time));
     }
     Ok(BenchReport {
         episodes: eps.len(),
         seed: opts.seed,
+        scenario: opts.scenario,
         planners,
+        scenarios,
         ratios,
         results,
         wall_s: started.elapsed().as_secs_f64(),
@@ -656,20 +783,22 @@ pub fn run(
 /// The human-readable table.
 pub fn render_table(r: &BenchReport) -> String {
     let mut s = format!(
-        "sim-bench: {} episodes, seed {}, {:.1} s wall\n{:<8} {:>8} {:>8} {:>8} {:>9} {:>8} {:>8} {:>8}\n",
-        r.episodes, r.seed, r.wall_s, "planner", "success", "med n", "p90 n", "med t(s)", "path eff", "step cm", "monoton"
+        "sim-bench: {} episodes, seed {}, scenario {}, {:.1} s wall\n{:<8} {:>8} {:>8} {:>8} {:>9} {:>9} {:>8} {:>8} {:>8} {:>7}\n",
+        r.episodes, r.seed, r.scenario.as_str(), r.wall_s, "planner", "success", "med n", "p90 n", "med t(s)", "p90 t(s)", "path eff", "step cm", "monoton", "rests"
     );
     for (k, p) in &r.planners {
         s.push_str(&format!(
-            "{:<8} {:>7.1}% {:>8.1} {:>8.1} {:>9.1} {:>8.3} {:>8.2} {:>8.2}\n",
+            "{:<8} {:>7.1}% {:>8.1} {:>8.1} {:>9.1} {:>9.1} {:>8.3} {:>8.2} {:>8.2} {:>6.1}%\n",
             k,
             100.0 * p.success_rate,
             p.median_primitives,
             p.p90_primitives,
             p.median_time_s,
+            p.p90_time_s,
             p.path_efficiency,
             100.0 * p.mean_step_m,
-            p.monotonic_fraction
+            p.monotonic_fraction,
+            100.0 * p.rest_fraction
         ));
         if !p.failures.is_empty() {
             s.push_str(&format!("         failures: {:?}\n", p.failures));
@@ -684,6 +813,7 @@ pub fn render_table(r: &BenchReport) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::time::Duration;
 
     #[test]
     fn transition_cover_has_every_ordered_pair_repeats_times() {
@@ -704,7 +834,7 @@ mod tests {
     #[test]
     fn cooling_wait_then_schedule_never_clips() {
         let lib = PrimitiveLibrary::load(std::path::Path::new("config/primitives.toml")).unwrap();
-        let mut sup = SafetySupervisor::new(crate::safety::SafetyConfig::default());
+        let mut sup = crate::safety::SafetySupervisor::new(crate::safety::SafetyConfig::default());
         let mut now = Duration::from_millis(1);
         let n = lib.primitives.len();
         // Every ordered pair, and repeats.
@@ -753,13 +883,13 @@ mod rest_measurement {
             let mut total = 0.0;
             let k = 5;
             for s in 0..k {
-                let mut rig = Rig::new(&cfg, 100 + s).unwrap();
-                rig.sim.set_pose(Pose2::default());
+                let mut rig = Rig::new(&cfg, 100 + s, Fault::None).unwrap();
+                rig.set_pose(Pose2::default());
                 for (a, b) in [(1usize, 0usize), (2, 1), (3, 2), (4, 3), (0, 4)] {
-                    rig.sim.set_pose(Pose2::default());
-                    rig.sim.settle(20_000);
+                    rig.set_pose(Pose2::default());
+                    rig.runner.settle(20_000);
                     rig.run(&lib.primitives[a]);
-                    rig.sim.idle(dwell);
+                    rig.runner.idle(dwell);
                     let (o, _) = rig.run(&lib.primitives[b]);
                     total += o.start.position.distance(o.end.position);
                 }

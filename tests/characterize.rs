@@ -4,14 +4,14 @@
 //! cannot see instead of inventing a pose, and refuses a rig config.
 //!
 //! The normal run is kept to a few repeats per primitive; the five-seed sweep of
-//! the done criterion through the camera is a soak:
-//! `cargo test --test characterize -- --ignored`.
+//! the done criterion (sustained, 20 repeats, seeds 1..5) through the camera is a
+//! soak: `cargo test --release --test characterize -- --ignored`.
 
 use std::path::{Path, PathBuf};
 
 use brittlestar::characterize::{
     checks, cli, is_simulator, run, CameraPoseSource, CharacterizeArgs, CharacterizeError,
-    MeasureError, Options, PoseSource, SimTruth, SourceKind, SourceStats,
+    MeasureError, Mode, Options, PoseSource, SimTruth, SourceKind, SourceStats,
 };
 use brittlestar::config::Config;
 use brittlestar::geometry::Pose2;
@@ -42,11 +42,14 @@ fn assert_meets_the_paper(report: &brittlestar::characterize::Report) {
         "direction_error_deg",
         "rotation_deg",
         "duration_s",
+        "mean_cycle_s",
     ] {
         assert!(json["primitives"][0][key].is_number(), "{key}");
     }
     assert!(json["overall"]["mean_cm"].is_number());
     assert!(json["overall"]["mean_duration_s"].is_number());
+    assert!(json["overall"]["mean_cycle_s"].is_number());
+    assert!(json["mode"].is_string());
     assert_eq!(json["source"], report.source);
 }
 
@@ -58,6 +61,7 @@ fn seed_one_meets_the_paper_by_truth() {
         Options {
             repeats: 20,
             seed: 1,
+            mode: Mode::Sustained,
         },
         &mut SimTruth,
     )
@@ -65,6 +69,33 @@ fn seed_one_meets_the_paper_by_truth() {
     assert_eq!(report.source, "sim-truth");
     assert!(report.measurement.vs_truth.is_none());
     assert_meets_the_paper(&report);
+}
+
+/// From rest a primitive moves at most ~15 % more than back to back (the paper's
+/// figures are sustained ones), and waits only for its own springs to cool.
+#[test]
+fn seed_one_from_rest_moves_at_most_fifteen_percent_more() {
+    let cfg = config();
+    let opts = |mode| Options {
+        repeats: 10,
+        seed: 1,
+        mode,
+    };
+    let rested = run(&cfg, opts(Mode::Rested), &mut SimTruth).expect("runs");
+    let sustained = run(&cfg, opts(Mode::Sustained), &mut SimTruth).expect("runs");
+    assert_eq!(rested.mode, Mode::Rested);
+    assert_meets_the_paper(&rested);
+    let ratio = rested.overall.mean_cm / sustained.overall.mean_cm;
+    assert!(
+        (0.9..=1.15).contains(&ratio),
+        "rested {:.2} cm / sustained {:.2} cm = {ratio:.3}",
+        rested.overall.mean_cm,
+        sustained.overall.mean_cm
+    );
+    // Rested cycles include the cooling to rest; sustained ones only the
+    // supervisor's cooling wait.
+    assert!(rested.overall.mean_cycle_s > sustained.overall.mean_cycle_s);
+    assert!(sustained.overall.mean_cycle_s < 2.77, "{:?}", sustained.overall);
 }
 
 /// The camera sees the same trials as the truth (measuring never touches the
@@ -75,6 +106,7 @@ fn camera_agrees_with_truth_within_a_few_mm() {
     let opts = Options {
         repeats: 3,
         seed: 1,
+        mode: Mode::Sustained,
     };
     let truth = run(&cfg, opts, &mut SimTruth).expect("truth runs");
     let cam = run(&cfg, opts, &mut camera(&cfg)).expect("camera runs");
@@ -122,6 +154,7 @@ fn a_worse_camera_is_measured_not_copied() {
         Options {
             repeats: 2,
             seed: 2,
+            mode: Mode::Sustained,
         },
         &mut camera(&cfg),
     )
@@ -172,6 +205,7 @@ fn an_occluded_robot_is_counted_lost_not_invented() {
         Options {
             repeats: 3,
             seed: 1,
+            mode: Mode::Sustained,
         },
         &mut source,
     )
@@ -202,6 +236,7 @@ fn a_camera_that_never_sees_the_robot_reports_it() {
         Options {
             repeats: 1,
             seed: 1,
+            mode: Mode::Sustained,
         },
         &mut cam,
     )
@@ -223,6 +258,7 @@ fn no_floor_markers_is_a_calibration_error() {
         Options {
             repeats: 1,
             seed: 1,
+            mode: Mode::Sustained,
         },
         &mut cam,
     )
@@ -250,6 +286,7 @@ fn a_rig_config_is_refused_with_the_reason() {
             json: false,
             source,
             frames: 1,
+            mode: Mode::Sustained,
         };
         let err = cli(&args).expect_err("a rig cannot be characterized yet");
         let msg = format!("{err:#}");
@@ -272,7 +309,8 @@ fn zero_repeats_is_an_error() {
         &config(),
         Options {
             repeats: 0,
-            seed: 1
+            seed: 1,
+            mode: Mode::Sustained,
         },
         &mut SimTruth
     )
@@ -284,7 +322,11 @@ fn zero_repeats_is_an_error() {
 fn seeds_one_to_five_meet_the_paper_through_the_camera() {
     let cfg = config();
     for seed in 1..=5 {
-        let r = run(&cfg, Options { repeats: 20, seed }, &mut camera(&cfg)).expect("runs");
+        let r = run(&cfg, Options {
+                repeats: 20,
+                seed,
+                mode: Mode::Sustained,
+            }, &mut camera(&cfg)).expect("runs");
         assert_eq!(r.source, "camera");
         assert_meets_the_paper(&r);
         let vs = r.measurement.vs_truth.as_ref().expect("vs truth");

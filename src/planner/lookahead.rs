@@ -605,11 +605,14 @@ mod tests {
     #[test]
     fn resting_saves_primitives_when_energy_is_the_objective() {
         let goal = Vec2::new(0.25, 0.12);
-        let go = PlannerConfig::default();
+        let go = PlannerConfig {
+            objective: crate::planner::Objective::Primitives,
+            ..PlannerConfig::default()
+        };
         assert_eq!(go.rest_ms, 0);
         let rest = PlannerConfig {
             rest_ms: 1500,
-            ..PlannerConfig::default()
+            ..go.clone()
         };
         // Learned from the prior and its own measurements only.
         let (n_go, r_go) = run_warm(learned_with(&go), &go, goal);
@@ -640,10 +643,25 @@ mod tests {
         let cheap = PlannerConfig {
             rest_ms: 200,
             primitive_time_s: 10.0,
-            ..cfg
+            ..cfg.clone()
         };
         let (n, rests) = run_warm(learned_with(&cheap), &cheap, Vec2::new(0.25, 0.12));
         assert!(rests > n / 2, "rested {rests} of {n}");
+        // A rest no longer than the executor's cooling wait it replaces is free.
+        let replaces_wait = PlannerConfig {
+            rest_ms: 200,
+            cooling_wait_s: 0.2,
+            ..cfg.clone()
+        };
+        let opt = replaces_wait.rest_option().expect("resting is on");
+        assert_eq!(opt.cost_primitives, 0.0);
+        let longer = PlannerConfig {
+            rest_ms: 1500,
+            cooling_wait_s: 0.5,
+            ..cfg
+        };
+        let opt = longer.rest_option().expect("resting is on");
+        assert!((opt.cost_primitives - 1.0 / 2.55).abs() < 1e-12);
     }
 
     #[test]

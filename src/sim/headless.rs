@@ -8,12 +8,17 @@
 //!
 //! It owns the simulated clock; it must not be used by the daemon (which talks to
 //! a [`super::device::SimDevice`] through the link). Ground truth ([`true_pose`])
-//! is offered for measuring only.
+//! is offered for measuring only. The tools (`characterize`, `sim-bench`) do not
+//! play schedules here: they run each primitive through the daemon's executor and
+//! safety supervisor ([`super::runner::SimRunner`]), which drives this simulator
+//! with [`HeadlessSim::command`] and [`HeadlessSim::advance_to_ms`].
+//! [`HeadlessSim::run_primitive`] (the raw schedule, no host supervisor) is kept
+//! for device-level tests of the robot's own timers.
 //!
 //! [`true_pose`]: HeadlessSim::true_pose
 
 use brittlestar_protocol::{
-    encode_vec, next_host_seq, AckResult, Decoder, Frame, HostMsg, Mask, Message, RobotMsg, Trip,
+    encode_vec, next_host_seq, Ack, AckResult, Decoder, Frame, HostMsg, Mask, Message, RobotMsg, Trip,
     HOST_HEARTBEAT_MS, PROTOCOL_VERSION,
 };
 
@@ -51,6 +56,10 @@ pub struct HeadlessSim {
     trips: Vec<Trip>,
     refused: Mask,
     rejected: u32,
+    /// The last acknowledgement the robot sent.
+    last_ack: Option<Ack>,
+    /// Robot frames decoded so far (the link is alive while this grows).
+    frames_received: u64,
 }
 
 impl HeadlessSim {
@@ -67,6 +76,8 @@ impl HeadlessSim {
             trips: Vec::new(),
             refused: Mask::EMPTY,
             rejected: 0,
+            last_ack: None,
+            frames_received: 0,
         };
         sim.hello();
         Ok(sim)
@@ -134,8 +145,10 @@ impl HeadlessSim {
             let Message::Robot(msg) = frame.msg else {
                 continue;
             };
+            self.frames_received += 1;
             match msg {
                 RobotMsg::Ack(ack) => {
+                    self.last_ack = Some(ack);
                     match ack.result {
                         AckResult::Ok | AckResult::Partial => {}
                         AckResult::NoSession | AckResult::VersionMismatch => {
@@ -155,8 +168,48 @@ impl HeadlessSim {
         }
     }
 
-    /// Plays `p` from now: its schedule as `Actuate`/`AllOff` frames at their
-    /// times (heartbeats in between), then its settle tail.
+    /// Lets simulated time run (heartbeating) until `t_ms`; nothing happens when
+    /// the simulator is already there.
+    pub fn advance_to_ms(&mut self, t_ms: u64) {
+        self.run_until(t_ms, true);
+    }
+
+    /// Simulated milliseconds since start.
+    pub fn now_ms(&self) -> u64 {
+        self.core.now_ms()
+    }
+
+    /// Robot frames received so far.
+    pub fn frames_received(&self) -> u64 {
+        self.frames_received
+    }
+
+    /// Sends `msg` now and lets the simulation run until the robot acknowledges
+    /// it (at most `timeout_ms`); the robot's ack, or `None` when none came.
+    pub fn command(&mut self, msg: HostMsg, timeout_ms: u64) -> Option<Ack> {
+        if !self.session {
+            self.hello();
+        }
+        let seq = self.seq;
+        self.last_ack = None;
+        self.send(msg);
+        let deadline = self.core.now_ms() + timeout_ms;
+        loop {
+            if let Some(ack) = self.last_ack.filter(|a| a.seq == seq) {
+                return Some(ack);
+            }
+            if self.core.now_ms() >= deadline {
+                return None;
+            }
+            self.core.step();
+            self.pump();
+        }
+    }
+
+    /// Plays `p` from now, raw: its schedule as `Actuate`/`AllOff` frames at their
+    /// times (heartbeats in between), then its settle tail. No host supervisor and
+    /// no cooling wait: for device-level tests only (the tools use
+    /// [`super::runner::SimRunner`]).
     pub fn run_primitive(&mut self, p: &Primitive) -> PrimitiveOutcome {
         if !self.session {
             self.hello();
@@ -224,6 +277,16 @@ impl HeadlessSim {
 
     pub fn snapshot(&self) -> SceneSnapshot {
         self.core.snapshot()
+    }
+
+    /// SMAs the robot refused since the last [`HeadlessSim::clear_refused`].
+    pub fn refused(&self) -> Mask {
+        self.refused
+    }
+
+    /// Forgets the refusals seen so far (a new primitive starts).
+    pub fn clear_refused(&mut self) {
+        self.refused = Mask::EMPTY;
     }
 
     /// Every safety event the robot reported so far.

@@ -12,6 +12,7 @@ pub mod camera;
 pub mod device;
 pub mod headless;
 pub mod robot;
+pub mod runner;
 pub mod scene;
 pub mod sma;
 pub mod standalone;

@@ -163,7 +163,7 @@ impl Default for RobotParams {
             supply_v: 11.4,
             supply_noise_v: 0.2,
             pack_resistance_ohm: 0.12,
-            series_resistance_ohm: 0.35,
+            series_resistance_ohm: 0.10,
             water_c: 20.0,
             wall_clearance_m: 0.10,
             sma: SmaParams::flexinol_008_ht(),
@@ -255,6 +255,9 @@ pub struct RobotSim {
     last_currents: [f64; SPRINGS],
     /// Body velocity (world) and yaw rate of the last step, before noise.
     last_twist: (Vec2, f64),
+    /// Springs that conduct no current whatever their MOSFET does (a broken
+    /// wire or crimp: fault scenarios).
+    dead: u32,
 }
 
 fn gauss<R: RngExt + ?Sized>(rng: &mut R) -> f64 {
@@ -285,6 +288,7 @@ impl RobotSim {
             supply_offset_v: 0.0,
             last_currents: [0.0; SPRINGS],
             last_twist: (Vec2::ZERO, 0.0),
+            dead: 0,
             params,
             rng: ChaCha8Rng::seed_from_u64(0),
         };
@@ -328,6 +332,18 @@ impl RobotSim {
 
     pub fn limb_strengths(&self) -> [f64; LIMBS] {
         self.strength
+    }
+
+    /// Breaks spring `index` (protocol index): from now on it conducts nothing.
+    pub fn kill_spring(&mut self, index: usize) {
+        if index < SPRINGS {
+            self.dead |= 1 << index;
+        }
+    }
+
+    /// The broken springs (bit `i` = protocol index `i`).
+    pub fn dead_springs(&self) -> u32 {
+        self.dead
     }
 
     pub fn set_limb_strengths(&mut self, strengths: [f64; LIMBS]) {
@@ -444,7 +460,7 @@ impl RobotSim {
         let mut conductance = [0.0; SPRINGS];
         let mut g_total = 0.0;
         for (i, g) in conductance.iter_mut().enumerate() {
-            if on & (1 << i) != 0 {
+            if on & !self.dead & (1 << i) != 0 {
                 let r = p.sma.resistance_ohm(self.wires[i].austenite) * self.wire_resistance[i]
                     + p.series_resistance_ohm;
                 *g = 1.0 / r;

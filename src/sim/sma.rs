@@ -32,14 +32,25 @@
 //! | As, Af (heating) | 88, 98 C | Dynalloy F1140, HT alloy curve (assumed read-off) |
 //! | Ms, Mf (cooling) | 72, 62 C | Dynalloy F1140, HT alloy curve (assumed read-off) |
 //! | recommended current in air | 610 mA (1 s contraction) | Dynalloy F1140 table |
-//! | wire length per spring | 0.30 m | assumed: ~80 coils of 1.17 mm mean diameter (0.054 in outer, paper) |
-//! | drive | 11.1 V pack, 0.35 Ohm MOSFET + wiring per spring, 0.12 Ohm pack | paper (BETAFPV 11.1 V 300 mAh); resistances assumed |
-//! | convection coefficient | 450 W/(m^2 K) effective | assumed: coiled wire in a water-filled silicone channel (a bare 0.2 mm wire in water would reach several thousand; the coil and the silicone shield it); tuned so a spring contracts in ~0.7 s at the ~1.1-1.3 A the 11.1 V pack drives through it and relaxes in ~0.8 s, the timing the paper's 2.5 s gait implies |
+//! | wire length per spring | 0.20 m | assumed: ~55 coils of 1.17 mm mean diameter (0.054 in outer, paper), an 11 mm closed coil that the limb stretches to a few cm |
+//! | drive | 11.4 V pack (charged 3S), 0.12 Ohm pack, 0.10 Ohm MOSFET + wiring per spring | paper (BETAFPV 11.1 V 300 mAh 45C, SQ23xx MOSFETs: tens of mOhm on-resistance); pack and lead resistances assumed |
+//! | convection coefficient | 1000 W/(m^2 K) effective | natural convection in still water, Churchill and Chu (1975) for a horizontal cylinder ([`churchill_chu_w_m2_k`]) taken on the coil's envelope (0.054 in, paper) at the wire's mean excess of ~90 K (film ~65 C): ~2600 W/(m^2 K) on the envelope, ~975 spread over the closed coil's wire surface (envelope / wire area 0.374); the ribbed cutouts leave the springs in water ("the water helps ... cooling it faster", paper). A bare 0.2 mm wire would get ~5000 |
 //!
-//! At ~1.3 A (martensite, 7.4 Ohm) the wire dissipates ~12 W; its steady
-//! temperature in 20 C water would be ~160 C (well above Af), its thermal time
-//! constant `m c / (h A)` is ~0.6 s. (The protocol's current budget assumes
-//! ~1.0 A per spring; with the resistances above the pack drives 1.1-1.3 A.)
+//! What set the choice: the paper's gait is sustained, 2.31 cm per iteration at
+//! 2.52 s per iteration with every wait, so a spring switched off at the end of
+//! one primitive must be relaxed (below Mf, latent heat released) before the
+//! next one, ~0.5 s later. With the coefficient above the thermal time constant
+//! `m c / (h A)` is ~0.27 s and a spring relaxes in ~0.43 s after even the
+//! gait's longest (1.3 s) stroke. The earlier 450 W/(m^2 K) (time constant
+//! 0.6 s, relaxing in ~0.9 s) left the springs of the last primitive contracted
+//! and made a chained primitive move ~30 % less than one from rest, which the
+//! paper's sustained figures contradict.
+//!
+//! At ~1.9 A (martensite, 4.9 Ohm, eight springs on the pack) the wire dissipates
+//! ~18 W; its steady temperature in 20 C water would be ~110 K above the water,
+//! enough to pass Af (and its latent heat) in ~0.35 s; the pack then delivers
+//! ~15 A, inside its 75C burst rating (22 A). (The protocol's current budget
+//! assumes ~1.0 A per spring; see docs/protocol.md.)
 
 use std::f64::consts::PI;
 
@@ -74,13 +85,13 @@ impl SmaParams {
     pub fn flexinol_008_ht() -> Self {
         Self {
             diameter_m: 0.203e-3,
-            wire_length_m: 0.30,
+            wire_length_m: 0.20,
             resistivity_martensite_ohm_m: 80e-8,
             resistivity_austenite_ohm_m: 100e-8,
             density_kg_m3: 6450.0,
             specific_heat_j_kg_k: 837.0,
             latent_heat_j_kg: 24.2e3,
-            convection_w_m2_k: 450.0,
+            convection_w_m2_k: 1000.0,
             as_c: 88.0,
             af_c: 98.0,
             ms_c: 72.0,
@@ -142,6 +153,24 @@ impl SmaParams {
     fn xi_cooling(&self, t_c: f64) -> f64 {
         cosine_ramp(t_c, self.mf_c, self.ms_c)
     }
+}
+
+/// Natural-convection coefficient of a horizontal cylinder of diameter `d_m`
+/// whose surface is `excess_k` above still water at `water_c`, W/(m^2 K):
+/// Churchill and Chu (1975), `Nu = (0.6 + 0.387 Ra^(1/6) / (1 + (0.559/Pr)^(9/16))^(8/27))^2`,
+/// with water's properties at the film temperature (fits to tabulated values,
+/// 20-80 C, within a few per cent).
+pub fn churchill_chu_w_m2_k(d_m: f64, excess_k: f64, water_c: f64) -> f64 {
+    let film = water_c + 0.5 * excess_k;
+    let k = 0.569 + 0.00188 * film - 7.2e-6 * film * film;
+    let nu = 1.79e-6 / (1.0 + 0.0337 * film + 0.000221 * film * film);
+    let pr = 7.0 * (-0.0205 * (film - 20.0)).exp();
+    let beta = 2.07e-4 + 7.2e-6 * (film - 20.0);
+    let alpha = nu / pr;
+    let ra = 9.81 * beta * excess_k.max(0.0) * d_m.powi(3) / (nu * alpha);
+    let nu_d = (0.6 + 0.387 * ra.powf(1.0 / 6.0) / (1.0 + (0.559 / pr).powf(9.0 / 16.0)).powf(8.0 / 27.0))
+        .powi(2);
+    nu_d * k / d_m
 }
 
 fn cosine_ramp(t: f64, lo: f64, hi: f64) -> f64 {
@@ -258,7 +287,7 @@ mod tests {
     use super::*;
 
     const WATER: f64 = 20.0;
-    const I_ON: f64 = 1.25;
+    const I_ON: f64 = 1.9;
 
     fn run(w: &mut SmaWire, p: &SmaParams, secs: f64, current: f64) {
         let dt = 0.002;
@@ -276,14 +305,49 @@ mod tests {
         // 0.8 ohm/inch (Dynalloy table) within 5 %.
         assert!((r_per_m * 0.0254 - 0.8).abs() < 0.04);
         let tau = p.heat_capacity_j_k() / p.conductance_w_k();
-        assert!(tau > 0.3 && tau < 0.7, "{tau}");
+        assert!(tau > 0.2 && tau < 0.35, "{tau}");
+    }
+
+    /// The default convection is the correlation on the coil's envelope spread
+    /// over the closed coil's wire surface, at the wire's working excess.
+    #[test]
+    fn convection_is_churchill_chu_on_the_coil() {
+        let p = SmaParams::flexinol_008_ht();
+        let outer = 0.054 * 0.0254;
+        let mean_coil = outer - p.diameter_m;
+        let area_ratio = outer / (PI * mean_coil);
+        for excess in [80.0, 100.0] {
+            let h = churchill_chu_w_m2_k(outer, excess, WATER) * area_ratio;
+            assert!((h / p.convection_w_m2_k - 1.0).abs() < 0.1, "{excess} K: {h}");
+        }
+        // A bare wire in water: several thousand.
+        let bare = churchill_chu_w_m2_k(p.diameter_m, 90.0, WATER);
+        assert!(bare > 4000.0 && bare < 6500.0, "{bare}");
+        // It grows with the excess temperature.
+        assert!(churchill_chu_w_m2_k(outer, 20.0, WATER) < churchill_chu_w_m2_k(outer, 90.0, WATER));
+    }
+
+    /// Switched off after the gait's longest stroke (1.3 s), a spring is relaxed
+    /// (below Mf) within the settle tail (0.52 s) that separates two primitives.
+    #[test]
+    fn relaxes_between_back_to_back_primitives() {
+        let p = SmaParams::flexinol_008_ht();
+        let mut w = SmaWire::at_rest(WATER);
+        run(&mut w, &p, 1.3, I_ON);
+        assert_eq!(w.austenite, 1.0);
+        run(&mut w, &p, 0.52, 0.0);
+        assert_eq!(w.austenite, 0.0, "{w:?}");
+        // And the gait's shortest stroke (0.7 s) contracts it fully.
+        let mut w = SmaWire::at_rest(WATER);
+        run(&mut w, &p, 0.7, I_ON);
+        assert!((w.austenite - 1.0).abs() < 1e-9, "{w:?}");
     }
 
     #[test]
     fn heats_contracts_cools_and_relaxes() {
         let p = SmaParams::flexinol_008_ht();
         let mut w = SmaWire::at_rest(WATER);
-        run(&mut w, &p, 0.2, I_ON);
+        run(&mut w, &p, 0.1, I_ON);
         assert!(w.temperature_c > 40.0 && w.austenite == 0.0, "{w:?}");
         run(&mut w, &p, 1.3, I_ON);
         assert!(w.temperature_c > p.af_c, "{w:?}");
@@ -365,7 +429,7 @@ mod tests {
         };
         let a = time_to_full(&with);
         let b = time_to_full(&without);
-        assert!(a > b + 0.1, "{a} vs {b}");
+        assert!(a > b + 0.05, "{a} vs {b}");
         assert!(a < 1.5, "{a}");
     }
 }
