@@ -37,10 +37,12 @@
 //!
 //! The thermal parameters come from the Flexinol data ([`super::sma`]); the
 //! mechanical ones are plausible values for a 10 cm DragonSkin 10 limb, and two
-//! were tuned so that `brittlestar characterize --repeats 20` gives the paper's
-//! numbers for seeds 1..12 (overall mean 2.2-2.4 cm, 2.52 s, direction within
-//! 10 deg): `sweep_gain_rad` (0.65 rad of in-plane bend at full contraction; it
-//! sets the stride) and `limb_strength_spread` (0.12, clamped to 0.78..1.22,
+//! were tuned so that `brittlestar characterize --repeats 20` (sustained, the
+//! paper's procedure) gives the paper's per-iteration numbers for seeds 1..5
+//! (overall mean 2.25-2.47 cm, 2.58 s per iteration with the cooling wait,
+//! direction within 10 deg; from rest ~6-11 % more): `sweep_gain_rad` (0.71 rad
+//! of in-plane bend at full contraction; it sets the stride; 0.65 before the
+//! faster cooling of [`super::sma`], when it was tuned on primitives from rest) and `limb_strength_spread` (0.12, clamped to 0.78..1.22,
 //! which sets how much the five primitives differ, the paper's Fig. 4B). The
 //! trial-to-trial spread (~0.45 cm std) comes from the floor's friction
 //! variation, the pack voltage wander and the velocity noise.
@@ -144,7 +146,7 @@ impl Default for RobotParams {
             hub_radius_m: 0.025,
             limb_length_m: 0.10,
             limb_half_width_m: 0.0095,
-            sweep_gain_rad: 0.65,
+            sweep_gain_rad: 0.71,
             lift_gain_rad: 0.6,
             press_gain_rad: 0.5,
             press_stiffness_n_per_rad: 0.6,
