@@ -562,8 +562,7 @@ pub fn run(
                 lost: a.lost,
             });
         }
-        let mean_dir =
-            wrap_angle(a.body_sum.angle() - p.nominal.phi_deg.to_radians()).to_degrees();
+        let mean_dir = wrap_angle(a.body_sum.angle() - p.nominal.phi_deg.to_radians()).to_degrees();
         stats.push(PrimitiveStats {
             name: p.name.clone(),
             mean_cm: mean(&a.dist),

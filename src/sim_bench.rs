@@ -756,12 +756,18 @@ pub fn run(
     let prims = |r: &EpisodeResult| r.primitives as f64;
     if let (Some(l), Some(g)) = (results.get("learned"), results.get("greedy")) {
         ratios.insert("learned_over_greedy".into(), ratio(l, g));
-        ratios.insert("primitives_learned_over_greedy".into(), ratio_of(l, g, prims));
+        ratios.insert(
+            "primitives_learned_over_greedy".into(),
+            ratio_of(l, g, prims),
+        );
         ratios.insert("time_learned_over_greedy".into(), ratio_of(l, g, time));
     }
     if let (Some(l), Some(o)) = (results.get("learned"), results.get("oracle")) {
         ratios.insert("learned_over_oracle".into(), ratio(l, o));
-        ratios.insert("primitives_learned_over_oracle".into(), ratio_of(l, o, prims));
+        ratios.insert(
+            "primitives_learned_over_oracle".into(),
+            ratio_of(l, o, prims),
+        );
         ratios.insert("time_learned_over_oracle".into(), ratio_of(l, o, time));
     }
     if let (Some(o), Some(g)) = (results.get("oracle"), results.get("greedy")) {

@@ -95,7 +95,11 @@ fn seed_one_from_rest_moves_at_most_fifteen_percent_more() {
     // Rested cycles include the cooling to rest; sustained ones only the
     // supervisor's cooling wait.
     assert!(rested.overall.mean_cycle_s > sustained.overall.mean_cycle_s);
-    assert!(sustained.overall.mean_cycle_s < 2.77, "{:?}", sustained.overall);
+    assert!(
+        sustained.overall.mean_cycle_s < 2.77,
+        "{:?}",
+        sustained.overall
+    );
 }
 
 /// The camera sees the same trials as the truth (measuring never touches the
@@ -322,11 +326,16 @@ fn zero_repeats_is_an_error() {
 fn seeds_one_to_five_meet_the_paper_through_the_camera() {
     let cfg = config();
     for seed in 1..=5 {
-        let r = run(&cfg, Options {
+        let r = run(
+            &cfg,
+            Options {
                 repeats: 20,
                 seed,
                 mode: Mode::Sustained,
-            }, &mut camera(&cfg)).expect("runs");
+            },
+            &mut camera(&cfg),
+        )
+        .expect("runs");
         assert_eq!(r.source, "camera");
         assert_meets_the_paper(&r);
         let vs = r.measurement.vs_truth.as_ref().expect("vs truth");

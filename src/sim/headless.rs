@@ -18,8 +18,8 @@
 //! [`true_pose`]: HeadlessSim::true_pose
 
 use brittlestar_protocol::{
-    encode_vec, next_host_seq, Ack, AckResult, Decoder, Frame, HostMsg, Mask, Message, RobotMsg, Trip,
-    HOST_HEARTBEAT_MS, PROTOCOL_VERSION,
+    encode_vec, next_host_seq, Ack, AckResult, Decoder, Frame, HostMsg, Mask, Message, RobotMsg,
+    Trip, HOST_HEARTBEAT_MS, PROTOCOL_VERSION,
 };
 
 use super::device::{DeviceCore, SimError};

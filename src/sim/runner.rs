@@ -358,7 +358,13 @@ mod tests {
         }
         assert!((out.outcome.duration_s - f64::from(p.duration_ms()) / 1000.0).abs() < 0.02);
         assert!(out.outcome.trips.is_empty(), "{:?}", out.outcome.trips);
-        assert!(out.outcome.start.position.distance(out.outcome.end.position) > 0.005);
+        assert!(
+            out.outcome
+                .start
+                .position
+                .distance(out.outcome.end.position)
+                > 0.005
+        );
     }
 
     /// A supervisor clip reaches the simulated robot as the clipped mask.

@@ -168,8 +168,9 @@ pub fn churchill_chu_w_m2_k(d_m: f64, excess_k: f64, water_c: f64) -> f64 {
     let beta = 2.07e-4 + 7.2e-6 * (film - 20.0);
     let alpha = nu / pr;
     let ra = 9.81 * beta * excess_k.max(0.0) * d_m.powi(3) / (nu * alpha);
-    let nu_d = (0.6 + 0.387 * ra.powf(1.0 / 6.0) / (1.0 + (0.559 / pr).powf(9.0 / 16.0)).powf(8.0 / 27.0))
-        .powi(2);
+    let nu_d = (0.6
+        + 0.387 * ra.powf(1.0 / 6.0) / (1.0 + (0.559 / pr).powf(9.0 / 16.0)).powf(8.0 / 27.0))
+    .powi(2);
     nu_d * k / d_m
 }
 
@@ -318,13 +319,18 @@ mod tests {
         let area_ratio = outer / (PI * mean_coil);
         for excess in [80.0, 100.0] {
             let h = churchill_chu_w_m2_k(outer, excess, WATER) * area_ratio;
-            assert!((h / p.convection_w_m2_k - 1.0).abs() < 0.1, "{excess} K: {h}");
+            assert!(
+                (h / p.convection_w_m2_k - 1.0).abs() < 0.1,
+                "{excess} K: {h}"
+            );
         }
         // A bare wire in water: several thousand.
         let bare = churchill_chu_w_m2_k(p.diameter_m, 90.0, WATER);
         assert!(bare > 4000.0 && bare < 6500.0, "{bare}");
         // It grows with the excess temperature.
-        assert!(churchill_chu_w_m2_k(outer, 20.0, WATER) < churchill_chu_w_m2_k(outer, 90.0, WATER));
+        assert!(
+            churchill_chu_w_m2_k(outer, 20.0, WATER) < churchill_chu_w_m2_k(outer, 90.0, WATER)
+        );
     }
 
     /// Switched off after the gait's longest stroke (1.3 s), a spring is relaxed
@@ -332,8 +338,10 @@ mod tests {
     #[test]
     fn relaxes_between_back_to_back_primitives() {
         let p = SmaParams::flexinol_008_ht();
+        // In the circuit the current falls to ~1.5 A once the wire is austenite
+        // (9.6 V over 6.2 + 0.1 Ohm); 1.6 A is a little hotter than that.
         let mut w = SmaWire::at_rest(WATER);
-        run(&mut w, &p, 1.3, I_ON);
+        run(&mut w, &p, 1.3, 1.6);
         assert_eq!(w.austenite, 1.0);
         run(&mut w, &p, 0.52, 0.0);
         assert_eq!(w.austenite, 0.0, "{w:?}");
