@@ -197,6 +197,7 @@ impl PoseSource for HandOverRobotEveryThird {
     }
 }
 
+/// Rested: primitive by primitive, so the hand's rhythm loses no primitive whole.
 #[test]
 fn an_occluded_robot_is_counted_lost_not_invented() {
     let cfg = config();
@@ -209,7 +210,7 @@ fn an_occluded_robot_is_counted_lost_not_invented() {
         Options {
             repeats: 3,
             seed: 1,
-            mode: Mode::Sustained,
+            mode: Mode::Rested,
         },
         &mut source,
     )
