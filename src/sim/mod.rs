@@ -18,6 +18,7 @@ pub mod headless;
 pub mod pinhole;
 pub mod raster;
 pub mod robot;
+pub mod runner;
 pub mod scenario;
 pub mod scene;
 pub mod sma;

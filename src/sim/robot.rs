@@ -37,10 +37,12 @@
 //!
 //! The thermal parameters come from the Flexinol data ([`super::sma`]); the
 //! mechanical ones are plausible values for a 10 cm DragonSkin 10 limb, and two
-//! were tuned so that `brittlestar characterize --repeats 20` gives the paper's
-//! numbers for seeds 1..12 (overall mean 2.2-2.4 cm, 2.52 s, direction within
-//! 10 deg): `sweep_gain_rad` (0.65 rad of in-plane bend at full contraction; it
-//! sets the stride) and `limb_strength_spread` (0.12, clamped to 0.78..1.22,
+//! were tuned so that `brittlestar characterize --repeats 20` (sustained, the
+//! paper's procedure) gives the paper's per-iteration numbers for seeds 1..5
+//! (overall mean 2.25-2.47 cm, 2.58 s per iteration with the cooling wait,
+//! direction within 10 deg; from rest ~6-11 % more): `sweep_gain_rad` (0.71 rad
+//! of in-plane bend at full contraction; it sets the stride; 0.65 before the
+//! faster cooling of [`super::sma`], when it was tuned on primitives from rest) and `limb_strength_spread` (0.12, clamped to 0.78..1.22,
 //! which sets how much the five primitives differ, the paper's Fig. 4B). The
 //! trial-to-trial spread (~0.45 cm std) comes from the floor's friction
 //! variation, the pack voltage wander and the velocity noise.
@@ -144,7 +146,7 @@ impl Default for RobotParams {
             hub_radius_m: 0.025,
             limb_length_m: 0.10,
             limb_half_width_m: 0.0095,
-            sweep_gain_rad: 0.65,
+            sweep_gain_rad: 0.71,
             lift_gain_rad: 0.6,
             press_gain_rad: 0.5,
             press_stiffness_n_per_rad: 0.6,
@@ -163,7 +165,7 @@ impl Default for RobotParams {
             supply_v: 11.4,
             supply_noise_v: 0.2,
             pack_resistance_ohm: 0.12,
-            series_resistance_ohm: 0.35,
+            series_resistance_ohm: 0.10,
             water_c: 20.0,
             wall_clearance_m: 0.10,
             sma: SmaParams::flexinol_008_ht(),
@@ -255,6 +257,9 @@ pub struct RobotSim {
     last_currents: [f64; SPRINGS],
     /// Body velocity (world) and yaw rate of the last step, before noise.
     last_twist: (Vec2, f64),
+    /// Springs that conduct no current whatever their MOSFET does (a broken
+    /// wire or crimp: fault scenarios).
+    dead: u32,
 }
 
 fn gauss<R: RngExt + ?Sized>(rng: &mut R) -> f64 {
@@ -285,6 +290,7 @@ impl RobotSim {
             supply_offset_v: 0.0,
             last_currents: [0.0; SPRINGS],
             last_twist: (Vec2::ZERO, 0.0),
+            dead: 0,
             params,
             rng: ChaCha8Rng::seed_from_u64(0),
         };
@@ -328,6 +334,18 @@ impl RobotSim {
 
     pub fn limb_strengths(&self) -> [f64; LIMBS] {
         self.strength
+    }
+
+    /// Breaks spring `index` (protocol index): from now on it conducts nothing.
+    pub fn kill_spring(&mut self, index: usize) {
+        if index < SPRINGS {
+            self.dead |= 1 << index;
+        }
+    }
+
+    /// The broken springs (bit `i` = protocol index `i`).
+    pub fn dead_springs(&self) -> u32 {
+        self.dead
     }
 
     pub fn set_limb_strengths(&mut self, strengths: [f64; LIMBS]) {
@@ -444,7 +462,7 @@ impl RobotSim {
         let mut conductance = [0.0; SPRINGS];
         let mut g_total = 0.0;
         for (i, g) in conductance.iter_mut().enumerate() {
-            if on & (1 << i) != 0 {
+            if on & !self.dead & (1 << i) != 0 {
                 let r = p.sma.resistance_ohm(self.wires[i].austenite) * self.wire_resistance[i]
                     + p.series_resistance_ohm;
                 *g = 1.0 / r;
