@@ -219,7 +219,7 @@ pub fn check_declared_length(headers: &HeaderMap, limit: usize) -> Result<(), Ap
 /// surrounding spaces ignored).
 fn bearer(headers: &HeaderMap) -> Option<&str> {
     let v = headers.get(header::AUTHORIZATION)?.to_str().ok()?.trim();
-    let (scheme, rest) = v.split_once(|c: char| c == ' ' || c == '\t')?;
+    let (scheme, rest) = v.split_once([' ', '\t'])?;
     scheme
         .eq_ignore_ascii_case("bearer")
         .then(|| rest.trim())
