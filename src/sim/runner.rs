@@ -25,12 +25,12 @@ use tokio_util::sync::CancellationToken;
 
 use super::headless::{HeadlessSim, PrimitiveOutcome};
 use super::SimConfig;
-use crate::config::TankConfig;
+use crate::tank::TankConfig;
 use crate::primitives::executor::{
     ExecutionReport, Executor, ExecutorConfig, MaskSink, SinkAck, SinkError,
 };
 use crate::primitives::Primitive;
-use crate::safety::{SafetyConfig, SafetyHandle, SafetySupervisor};
+use crate::safety::{SafetyConfig, SafetyHandle, SafetySupervisor, SupervisedMask};
 
 /// How long the sink lets the robot take to acknowledge a command (simulated ms).
 const ACK_TIMEOUT_MS: u64 = 100;
@@ -122,10 +122,10 @@ impl HeadlessSink {
 impl MaskSink for HeadlessSink {
     fn actuate(
         &mut self,
-        mask: Mask,
-        lease_ms: u32,
+        supervised: SupervisedMask,
     ) -> impl Future<Output = Result<SinkAck, SinkError>> + Send {
-        // Only forwards (mask, lease_ms): what goes out is the supervisor's.
+        // What goes out is the supervisor's: only it can make a `SupervisedMask`.
+        let (mask, lease_ms) = (supervised.mask(), supervised.lease_ms());
         let r = self.apply(HostMsg::Actuate { mask, lease_ms }, mask, lease_ms);
         async move { r }
     }
