@@ -358,9 +358,9 @@ pub async fn run(
 // must not import `config` (see scripts/module-graph.py).
 #[cfg(test)]
 mod sim_attach_tests {
+    use crate::config::Config;
     use crate::sim::attach::*;
     use crate::vision::config::CaptureSourceConfig;
-    use crate::config::Config;
     use opencv::prelude::*;
     use std::path::Path;
 

@@ -8,9 +8,9 @@
 //! It must not give the daemon any simulator state: a path, frames, and (for
 //! tests) the fault-injection handle are all that cross it.
 
-use crate::sim::SimSections;
 use crate::sim::device::{SimDevice, SimError, SimFaults};
 use crate::sim::raster::CameraError;
+use crate::sim::SimSections;
 use crate::vision::capture::{CaptureError, FrameSource};
 use crate::vision::config::CaptureSourceConfig;
 
@@ -77,7 +77,7 @@ pub struct Attachment {
 /// nothing is left running.
 pub fn attach(config: SimSections<'_>, link_port: &str) -> Result<Attachment, AttachError> {
     let robot = if link_port == SIM_PORT {
-        let device = SimDevice::spawn_pty(&config.sim, &config.tank, config.sim.seed)?;
+        let device = SimDevice::spawn_pty(config.sim, config.tank, config.sim.seed)?;
         let path = device
             .serial_path()
             .map(|p| p.display().to_string())

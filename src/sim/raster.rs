@@ -20,12 +20,12 @@ use opencv::core::{Mat, Scalar, CV_8UC3};
 use opencv::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::sim::SimSections;
-use crate::tank::TankConfig;
 use crate::geometry::{self, Rect, Vec2};
 use crate::sim::pinhole::{conic_center, Mount, PinholeCamera};
 use crate::sim::scenario::{GoalPath, OccluderSchedule, SplitMix};
 use crate::sim::scene::{Occluder, SceneSnapshot};
+use crate::sim::SimSections;
+use crate::tank::TankConfig;
 use crate::vision::config::VisionConfig;
 use nalgebra::Matrix3;
 

@@ -25,12 +25,12 @@ use tokio_util::sync::CancellationToken;
 
 use super::headless::{HeadlessSim, PrimitiveOutcome};
 use super::SimConfig;
-use crate::tank::TankConfig;
 use crate::primitives::executor::{
     ExecutionReport, Executor, ExecutorConfig, MaskSink, SinkAck, SinkError,
 };
 use crate::primitives::Primitive;
 use crate::safety::{SafetyConfig, SafetyHandle, SafetySupervisor, SupervisedMask};
+use crate::tank::TankConfig;
 
 /// How long the sink lets the robot take to acknowledge a command (simulated ms).
 const ACK_TIMEOUT_MS: u64 = 100;

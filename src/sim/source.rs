@@ -8,9 +8,9 @@
 
 use std::time::{Duration, Instant};
 
-use crate::sim::SimSections;
 use crate::sim::raster::{CameraError, Renderer};
 use crate::sim::scene::SceneSnapshot;
+use crate::sim::SimSections;
 use crate::vision::capture::{CaptureError, Frame, FrameSource};
 
 /// Where a [`SimCameraSource`] gets the scene from: the physics' latest snapshot.
@@ -117,8 +117,8 @@ impl<F: SceneFeed> FrameSource for SimCameraSource<F> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::tank::TankConfig;
     use crate::sim::raster::{CameraConfig, RenderScene};
+    use crate::tank::TankConfig;
     use crate::vision::config::VisionConfig;
     use opencv::prelude::*;
 

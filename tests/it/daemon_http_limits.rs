@@ -6,8 +6,6 @@
 //! held back by idle or half-sent clients; and the token quirks (case-insensitive
 //! scheme, trimmed token, read protection, 405 before 401).
 
-
-
 use std::net::SocketAddr;
 use std::time::Duration;
 
