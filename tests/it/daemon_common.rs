@@ -41,10 +41,15 @@ pub async fn http(
     s.write_all(body).await.unwrap();
     let mut buf = Vec::new();
     s.read_to_end(&mut buf).await.unwrap();
+    parse_reply(&buf)
+}
+
+/// A raw HTTP/1.1 response: status, headers and the (de-chunked) body.
+pub fn parse_reply(buf: &[u8]) -> Reply {
     let split = buf
         .windows(4)
         .position(|w| w == b"\r\n\r\n")
-        .expect("no header end");
+        .unwrap_or_else(|| panic!("no header end in {:?}", String::from_utf8_lossy(buf)));
     let headers = String::from_utf8_lossy(&buf[..split]).to_string();
     let status: u16 = headers
         .split_whitespace()

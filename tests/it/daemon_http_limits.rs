@@ -25,32 +25,7 @@ async fn raw(addr: SocketAddr, raw: &str) -> Reply {
         .await
         .unwrap_or_else(|_| panic!("no complete reply to {raw:?}"))
         .unwrap();
-    parse(&buf)
-}
-
-fn parse(buf: &[u8]) -> Reply {
-    let split = buf
-        .windows(4)
-        .position(|w| w == b"\r\n\r\n")
-        .unwrap_or_else(|| panic!("no header end in {:?}", String::from_utf8_lossy(buf)));
-    let headers = String::from_utf8_lossy(&buf[..split]).to_string();
-    let status = headers
-        .split_whitespace()
-        .nth(1)
-        .and_then(|c| c.parse().ok())
-        .expect("status");
-    let mut body = buf[split + 4..].to_vec();
-    if headers
-        .to_ascii_lowercase()
-        .contains("transfer-encoding: chunked")
-    {
-        body = crate::daemon_common::dechunk(&body);
-    }
-    Reply {
-        status,
-        headers,
-        body,
-    }
+    crate::daemon_common::parse_reply(&buf)
 }
 
 fn error_of(r: &Reply) -> String {
