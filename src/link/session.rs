@@ -405,18 +405,17 @@ impl Session {
         });
     }
 
+    /// Why a command cannot be sent now: the link's own account, else "no session".
+    fn down_error(&self) -> LinkError {
+        let why = self.status.detail.clone();
+        LinkError::Down(why.unwrap_or_else(|| "no session".into()))
+    }
+
     /// A caller's command `msg` at `now`; answered by an [`Output::Reply`] with `id`.
     pub fn command(&mut self, now: Instant, id: ReqId, msg: HostMsg) {
         if !self.accepts_commands() {
-            let why = self
-                .status
-                .detail
-                .clone()
-                .unwrap_or_else(|| "no session".into());
-            self.out.push_back(Output::Reply {
-                id,
-                result: Err(LinkError::Down(why)),
-            });
+            let result = Err(self.down_error());
+            self.out.push_back(Output::Reply { id, result });
             return;
         }
         if is_state_command(&msg) {
@@ -448,15 +447,8 @@ impl Session {
     /// [`Output::StatusReply`] with `id`.
     pub fn status_request(&mut self, now: Instant, id: ReqId) {
         if !self.accepts_commands() {
-            let why = self
-                .status
-                .detail
-                .clone()
-                .unwrap_or_else(|| "no session".into());
-            self.out.push_back(Output::StatusReply {
-                id,
-                result: Err(LinkError::Down(why)),
-            });
+            let result = Err(self.down_error());
+            self.out.push_back(Output::StatusReply { id, result });
             return;
         }
         self.status_waiters.push(id);

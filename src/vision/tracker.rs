@@ -373,7 +373,9 @@ impl Tracker {
 
         // 1. Regions around the last known blobs.
         let forced = self.cfg.full_search_every_n_frames > 0
-            && self.frames % self.cfg.full_search_every_n_frames as u64 == 0;
+            && self
+                .frames
+                .is_multiple_of(self.cfg.full_search_every_n_frames as u64);
         let had_last = self.last.iter().any(|l| !l.is_empty());
         if had_last && !forced {
             // The same grid step as the full search: a blob that was found by the

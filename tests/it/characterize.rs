@@ -183,7 +183,7 @@ impl PoseSource for HandOverRobotEveryThird {
     fn measure(&mut self, scene: &SceneSnapshot) -> Result<Option<Pose2>, MeasureError> {
         self.calls += 1;
         let mut scene = scene.clone();
-        if self.calls % 3 == 0 {
+        if self.calls.is_multiple_of(3) {
             scene.occluders.push(Occluder::Disc {
                 center_in_world: scene.robot_in_world.position,
                 radius_m: 0.06,
