@@ -35,6 +35,10 @@ enum Command {
         /// The daemon's config, for the tank outline when the recording lacks it.
         #[arg(long)]
         config: Option<std::path::PathBuf>,
+        /// A second recording to overlay on the trajectory and distance plots and to
+        /// set beside RUN in the summary.
+        #[arg(long)]
+        compare: Option<std::path::PathBuf>,
     },
     /// Track markers, calibrate and estimate poses on an image, image directory or video.
     Track(brittlestar::track::TrackArgs),
@@ -196,9 +200,12 @@ fn main() -> ExitCode {
                 ExitCode::from(2)
             }
         },
-        Some(Command::Report { run, out, config }) => {
-            report(&run, out.as_deref(), config.as_deref())
-        }
+        Some(Command::Report {
+            run,
+            out,
+            config,
+            compare,
+        }) => report(&run, compare.as_deref(), out.as_deref(), config.as_deref()),
         Some(Command::Track(args)) => match brittlestar::track::run(&args) {
             Ok(0) => ExitCode::SUCCESS,
             Ok(_) => ExitCode::from(1),
@@ -259,6 +266,7 @@ fn main() -> ExitCode {
 /// `brittlestar report`: exit 0 with the written files listed, 2 with the reason.
 fn report(
     run: &std::path::Path,
+    compare: Option<&std::path::Path>,
     out: Option<&std::path::Path>,
     config: Option<&std::path::Path>,
 ) -> ExitCode {
@@ -269,7 +277,7 @@ fn report(
             return ExitCode::from(2);
         }
     };
-    match brittlestar::report::report(run, out, tank) {
+    match brittlestar::report::report_compare(run, compare, out, tank) {
         Ok(written) => {
             for f in &written.files {
                 println!("{}", f.display());

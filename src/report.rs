@@ -1,7 +1,13 @@
-//! `brittlestar report RUN [--out DIR]`: turns one recorded run into the paper's
-//! Fig. 4 plots (trajectory in the tank with the goal, distance to goal against time,
-//! per-primitive measured displacement as box plots), as PNG and SVG, plus a short
-//! markdown summary.
+//! `brittlestar report RUN [--out DIR] [--compare OTHER]`: turns one recorded run into
+//! the paper's Fig. 4 plots (trajectory in the tank with the goal, distance to goal
+//! against time, per-primitive measured displacement as box plots), as PNG and SVG, plus
+//! a short markdown summary. With `--compare`, a second run (e.g. the same run replayed
+//! with another config, or another planner's trial) is overlaid on the trajectory and
+//! distance plots and set beside the first in the summary.
+//!
+//! The trajectory is drawn at equal scale on both axes, with the tank floor's outline,
+//! and its ticks are in centimetres (at most two decimals, trailing zeros dropped), so
+//! a 2 cm step of the robot reads off the axes.
 //!
 //! The plots are drawn from [`RunData`], an in-memory view of a run; [`reader`] fills it
 //! from the recorder's files. This module only reads recordings and writes images and
@@ -177,9 +183,26 @@ pub fn report(
     out: Option<&Path>,
     tank: Option<Rect>,
 ) -> Result<ReportFiles, ReportError> {
+    report_compare(run, None, out, tank)
+}
+
+/// [`report`], with a second recording `compare` overlaid (its own tank outline is not
+/// drawn: the first run's is).
+pub fn report_compare(
+    run: &Path,
+    compare: Option<&Path>,
+    out: Option<&Path>,
+    tank: Option<Rect>,
+) -> Result<ReportFiles, ReportError> {
     let mut data = reader::read_run(run)?;
     if data.tank.is_none() {
         data.tank = tank;
+    }
+    let other = compare.map(reader::read_run).transpose()?;
+    if let (Some(o), Some(path)) = (&other, compare) {
+        if o.trajectory.is_empty() {
+            return Err(ReportError::NoPoses(path.to_path_buf()));
+        }
     }
     let out_dir = match out {
         Some(o) => o.to_path_buf(),
@@ -195,11 +218,21 @@ pub fn report(
     if data.trajectory.is_empty() {
         return Err(ReportError::NoPoses(run.to_path_buf()));
     }
-    write_report(&data, &out_dir)
+    write_report_compare(&data, other.as_ref(), &out_dir)
 }
 
 /// Writes the plots and the summary of `data` into `out_dir` (created if needed).
 pub fn write_report(data: &RunData, out_dir: &Path) -> Result<ReportFiles, ReportError> {
+    write_report_compare(data, None, out_dir)
+}
+
+/// [`write_report`] with `other` overlaid on the trajectory and distance plots and
+/// compared in the summary.
+pub fn write_report_compare(
+    data: &RunData,
+    other: Option<&RunData>,
+    out_dir: &Path,
+) -> Result<ReportFiles, ReportError> {
     register_font()?;
     std::fs::create_dir_all(out_dir).map_err(|source| ReportError::OutDir {
         path: out_dir.to_path_buf(),
@@ -212,7 +245,7 @@ pub fn write_report(data: &RunData, out_dir: &Path) -> Result<ReportFiles, Repor
             let png = out_dir.join(concat!($name, ".png"));
             {
                 let root = BitMapBackend::new(&png, $size).into_drawing_area();
-                $draw(data, &root)
+                $draw(data, other, &root)
                     .and_then(|()| root.present().map_err(|e| e.to_string()))
                     .map_err(|message| ReportError::Plot {
                         path: png.clone(),
@@ -223,7 +256,7 @@ pub fn write_report(data: &RunData, out_dir: &Path) -> Result<ReportFiles, Repor
             let svg = out_dir.join(concat!($name, ".svg"));
             {
                 let root = SVGBackend::new(&svg, $size).into_drawing_area();
-                $draw(data, &root)
+                $draw(data, other, &root)
                     .and_then(|()| root.present().map_err(|e| e.to_string()))
                     .map_err(|message| ReportError::Plot {
                         path: svg.clone(),
@@ -237,7 +270,11 @@ pub fn write_report(data: &RunData, out_dir: &Path) -> Result<ReportFiles, Repor
     plot!("distance", DISTANCE_SIZE, draw_distance);
     plot!("displacement", DISPLACEMENT_SIZE, draw_displacement);
     let md = out_dir.join("summary.md");
-    std::fs::write(&md, summary_markdown(data)).map_err(|source| ReportError::Write {
+    let mut summary = summary_markdown(data);
+    if let Some(o) = other {
+        summary.push_str(&comparison_markdown(data, o));
+    }
+    std::fs::write(&md, summary).map_err(|source| ReportError::Write {
         path: md.clone(),
         source,
     })?;
@@ -271,11 +308,14 @@ fn register_font() -> Result<(), ReportError> {
 const ROBOT: RGBColor = RGBColor(11, 107, 203);
 const GOAL: RGBColor = RGBColor(214, 162, 0);
 const TANK: RGBColor = RGBColor(31, 41, 51);
+/// The compared run's colour.
+const OTHER: RGBColor = RGBColor(204, 85, 0);
 
 /// Fig. 4A: the path of the robot in the tank, start and end marked, the goal (a
 /// moving goal as its path).
 fn draw_trajectory<DB: DrawingBackend>(
     run: &RunData,
+    other: Option<&RunData>,
     root: &DrawingArea<DB, Shift>,
 ) -> Result<(), String> {
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
@@ -296,6 +336,10 @@ fn draw_trajectory<DB: DrawingBackend>(
         grow(t.max);
     }
     run.trajectory.iter().for_each(|p| grow(p.robot_in_world));
+    other
+        .iter()
+        .flat_map(|o| &o.trajectory)
+        .for_each(|p| grow(p.robot_in_world));
     run.goals
         .iter()
         .filter_map(|g| g.goal_in_world)
@@ -325,10 +369,10 @@ fn draw_trajectory<DB: DrawingBackend>(
         .map_err(e)?;
     chart
         .configure_mesh()
-        .x_desc("x [m]")
-        .y_desc("y [m]")
-        .x_label_formatter(&|v| tick(*v, 1))
-        .y_label_formatter(&|v| tick(*v, 1))
+        .x_desc("x [cm]")
+        .y_desc("y [cm]")
+        .x_label_formatter(&|v| tick_cm(*v))
+        .y_label_formatter(&|v| tick_cm(*v))
         .label_style((FAMILY, 14))
         .axis_desc_style((FAMILY, 16))
         .light_line_style(RGBColor(235, 238, 242))
@@ -395,8 +439,31 @@ fn draw_trajectory<DB: DrawingBackend>(
     chart
         .draw_series(LineSeries::new(path.iter().copied(), ROBOT.stroke_width(2)))
         .map_err(e)?
-        .label("robot")
+        .label(if other.is_some() {
+            run.name.as_str()
+        } else {
+            "robot"
+        })
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], ROBOT.stroke_width(2)));
+    if let Some(o) = other {
+        chart
+            .draw_series(LineSeries::new(
+                o.trajectory
+                    .iter()
+                    .map(|p| (p.robot_in_world.x, p.robot_in_world.y)),
+                OTHER.stroke_width(2),
+            ))
+            .map_err(e)?
+            .label(o.name.as_str())
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], OTHER.stroke_width(2)));
+        chart
+            .draw_series(
+                o.primitives
+                    .iter()
+                    .map(|p| Circle::new((p.end_in_world.x, p.end_in_world.y), 3, OTHER.filled())),
+            )
+            .map_err(e)?;
+    }
     // Where each primitive ended: the planner's decision points.
     chart
         .draw_series(
@@ -432,6 +499,22 @@ fn draw_trajectory<DB: DrawingBackend>(
     Ok(())
 }
 
+/// A tick label in centimetres for a value in metres: at most two decimals, trailing
+/// zeros dropped ("15", "2.5"), and no "-0". Readable whatever step plotters picks.
+fn tick_cm(v_m: f64) -> String {
+    let s = tick(v_m * 100.0, 2);
+    let s = if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.')
+    } else {
+        s.as_str()
+    };
+    if s == "-0" {
+        "0".into()
+    } else {
+        s.into()
+    }
+}
+
 /// A tick label with `digits` decimals and no "-0".
 fn tick(v: f64, digits: usize) -> String {
     let s = format!("{v:.digits$}");
@@ -455,6 +538,7 @@ fn dedup(points: &[(f64, f64)]) -> Vec<(f64, f64)> {
 /// Fig. 4A, right: the cost (distance to goal) against time, primitive ends marked.
 fn draw_distance<DB: DrawingBackend>(
     run: &RunData,
+    other: Option<&RunData>,
     root: &DrawingArea<DB, Shift>,
 ) -> Result<(), String> {
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
@@ -463,14 +547,18 @@ fn draw_distance<DB: DrawingBackend>(
         .titled(&format!("Distance to goal: {}", run.name), (FAMILY, 22))
         .map_err(e)?;
     let series = run.distance_series();
-    let t_end = run.trajectory.last().map_or(1.0, |p| p.t_s).max(1e-3);
-    let t_start = run
-        .trajectory
-        .first()
-        .map_or(0.0, |p| p.t_s)
+    let other_series = other.map(RunData::distance_series).unwrap_or_default();
+    let runs = || std::iter::once(run).chain(other);
+    let t_end = runs()
+        .filter_map(|r| r.trajectory.last().map(|p| p.t_s))
+        .fold(1e-3, f64::max);
+    let t_start = runs()
+        .filter_map(|r| r.trajectory.first().map(|p| p.t_s))
+        .fold(f64::INFINITY, f64::min)
         .min(t_end - 1e-3);
     let d_max = series
         .iter()
+        .chain(&other_series)
         .map(|s| s.1)
         .fold(0.0_f64, f64::max)
         .max(run.tolerance_m.unwrap_or(0.0))
@@ -509,8 +597,21 @@ fn draw_distance<DB: DrawingBackend>(
             ROBOT.stroke_width(2),
         ))
         .map_err(e)?
-        .label("distance")
+        .label(match other {
+            Some(_) => run.name.as_str(),
+            None => "distance",
+        })
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], ROBOT.stroke_width(2)));
+    if let Some(o) = other.filter(|_| !other_series.is_empty()) {
+        chart
+            .draw_series(LineSeries::new(
+                other_series.iter().map(|&(t, d)| (t, d * 100.0)),
+                OTHER.stroke_width(2),
+            ))
+            .map_err(e)?
+            .label(o.name.as_str())
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], OTHER.stroke_width(2)));
+    }
     let ends: Vec<(f64, f64)> = run
         .primitives
         .iter()
@@ -559,6 +660,7 @@ fn w_center<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>) -> i32 {
 /// (median, quartiles, 1.5 IQR whiskers) over the individual runs.
 fn draw_displacement<DB: DrawingBackend>(
     run: &RunData,
+    _other: Option<&RunData>,
     root: &DrawingArea<DB, Shift>,
 ) -> Result<(), String> {
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
@@ -756,6 +858,60 @@ pub fn summary_markdown(run: &RunData) -> String {
     s
 }
 
+/// The summary's comparison section: the headline figures of both runs side by side.
+pub fn comparison_markdown(a: &RunData, b: &RunData) -> String {
+    fn figures(r: &RunData) -> [String; 5] {
+        let along: Vec<f64> = r
+            .primitives
+            .iter()
+            .map(PrimitiveRecord::displacement_along_m)
+            .collect();
+        let net = match (r.trajectory.first(), r.trajectory.last()) {
+            (Some(a), Some(b)) => a.robot_in_world.distance(b.robot_in_world),
+            _ => 0.0,
+        };
+        let dur = r.duration_s();
+        [
+            format!("{dur:.1} s"),
+            format!("{}", r.primitives.len() + r.unmeasured_primitives),
+            if along.is_empty() {
+                "-".into()
+            } else {
+                format!("{:.2} cm", mean(&along) * 100.0)
+            },
+            r.distance_series()
+                .last()
+                .map_or("-".into(), |d| format!("{:.1} cm", d.1 * 100.0)),
+            if dur > 0.0 {
+                format!("{:.2} cm/s", net / dur * 100.0)
+            } else {
+                "-".into()
+            },
+        ]
+    }
+    let (fa, fb) = (figures(a), figures(b));
+    let mut s = String::new();
+    let _ = writeln!(s, "\n## Compared with {}\n", b.name);
+    let _ = writeln!(
+        s,
+        "| quantity | {} | {} |\n| --- | ---: | ---: |",
+        a.name, b.name
+    );
+    for (i, q) in [
+        "duration",
+        "primitives run",
+        "displacement per primitive (mean)",
+        "final distance to goal",
+        "net speed",
+    ]
+    .iter()
+    .enumerate()
+    {
+        let _ = writeln!(s, "| {q} | {} | {} |", fa[i], fb[i]);
+    }
+    s
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -814,6 +970,52 @@ mod tests {
         assert_eq!(r.goal_at(4.9), Some(Vec2::new(0.2, 0.1)));
         assert_eq!(r.goal_at(5.0), None);
         assert_eq!(r.distance_series().len(), 5);
+    }
+
+    #[test]
+    fn cm_ticks_are_readable_whatever_the_step() {
+        assert_eq!(tick_cm(0.15), "15");
+        assert_eq!(tick_cm(0.025), "2.5");
+        assert_eq!(tick_cm(0.1225), "12.25");
+        assert_eq!(tick_cm(-0.0), "0");
+        assert_eq!(tick_cm(-0.000_01), "0");
+        assert_eq!(tick_cm(-0.05), "-5");
+        // The labels of a typical axis (0.1 m steps of a 1 m tank) are all distinct.
+        let labels: Vec<String> = (-5..=5).map(|i| tick_cm(f64::from(i) * 0.1)).collect();
+        let mut unique = labels.clone();
+        unique.dedup();
+        assert_eq!(labels, unique);
+    }
+
+    #[test]
+    fn comparison_sets_both_runs_side_by_side() {
+        let a = run();
+        let mut b = run();
+        b.name = "other".into();
+        b.primitives.truncate(4);
+        let md = comparison_markdown(&a, &b);
+        assert!(md.contains("| quantity | unit | other |"), "{md}");
+        assert!(md.contains("| primitives run | 10 | 4 |"), "{md}");
+    }
+
+    #[test]
+    fn a_compared_report_writes_every_plot() {
+        let dir = std::env::temp_dir().join(format!("bs-report-cmp-{}", std::process::id()));
+        let mut b = run();
+        b.name = "other".into();
+        for p in &mut b.trajectory {
+            p.robot_in_world.y += 0.05;
+        }
+        let files = write_report_compare(&run(), Some(&b), &dir).unwrap();
+        assert_eq!(files.files.len(), 7);
+        let md = std::fs::read_to_string(dir.join("summary.md")).unwrap();
+        assert!(md.contains("## Compared with other"), "{md}");
+        let svg = std::fs::read_to_string(dir.join("trajectory.svg")).unwrap();
+        let _ = std::fs::remove_dir_all(&dir);
+        assert!(
+            svg.contains("other") && svg.contains("x [cm]"),
+            "legend and axis"
+        );
     }
 
     #[test]
