@@ -24,7 +24,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use brittlestar_onboard::{Onboard, OnboardLink};
-use brittlestar_protocol::{DecodeStats, Limits, Mask};
+use brittlestar_protocol::{DecodeStats, Limits, Mask, Status, TripReason, SMA_COUNT};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
@@ -103,6 +103,93 @@ impl Impaired {
     }
 }
 
+/// The robot's transmit FIFO toward the host, in bytes.
+///
+/// A real UART or USB-CDC path back-pressures: what the reader has not taken
+/// yet waits in a FIFO, and when the FIFO is full a whole new frame is dropped
+/// (counted), never part of one. 32 KiB holds the replies to a burst of 2,000
+/// host frames.
+pub const TX_QUEUE_BYTES: usize = 32 * 1024;
+
+/// Counters of the robot's transmit path ([`SimDevice::tx_stats`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct TxStats {
+    /// Reply frames taken into the FIFO.
+    pub frames_queued: u64,
+    /// Reply frames dropped whole because the FIFO was full.
+    pub frames_dropped: u64,
+    /// Bytes the transport took.
+    pub bytes_written: u64,
+    /// Bytes waiting in the FIFO now.
+    pub queued_bytes: u64,
+}
+
+/// The transmit FIFO (sans-IO): frames in (split at their 0x00 delimiter),
+/// bytes out to whatever the transport takes; a frame that does not fit is
+/// dropped whole, so the host never sees a cut frame from back-pressure.
+#[derive(Debug)]
+struct TxQueue {
+    fifo: VecDeque<u8>,
+    cap: usize,
+    /// Bytes of a frame whose delimiter has not been produced yet.
+    partial: Vec<u8>,
+    stats: TxStats,
+}
+
+impl TxQueue {
+    fn new(cap: usize) -> Self {
+        Self {
+            fifo: VecDeque::new(),
+            cap,
+            partial: Vec::new(),
+            stats: TxStats::default(),
+        }
+    }
+
+    /// Queues the bytes of whole frames (a frame ends with its 0x00).
+    fn push(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.partial.push(b);
+            if b == 0 || self.partial.len() > self.cap {
+                if self.fifo.len() + self.partial.len() <= self.cap {
+                    self.fifo.extend(self.partial.iter().copied());
+                    self.stats.frames_queued += 1;
+                } else {
+                    self.stats.frames_dropped += 1;
+                }
+                self.partial.clear();
+            }
+        }
+        self.stats.queued_bytes = self.fifo.len() as u64;
+    }
+
+    fn is_empty(&self) -> bool {
+        self.fifo.is_empty()
+    }
+
+    /// Hands the FIFO's bytes to `write` (which returns how many it took, 0
+    /// when it takes nothing now) until it is empty or `write` stops taking.
+    fn drain_into(&mut self, mut write: impl FnMut(&[u8]) -> io::Result<usize>) -> io::Result<()> {
+        let result = loop {
+            let (front, _) = self.fifo.as_slices();
+            if front.is_empty() {
+                break Ok(());
+            }
+            match write(front) {
+                Ok(0) => break Ok(()),
+                Ok(n) => {
+                    let n = n.min(front.len());
+                    self.fifo.drain(..n);
+                    self.stats.bytes_written += n as u64;
+                }
+                Err(e) => break Err(e),
+            }
+        };
+        self.stats.queued_bytes = self.fifo.len() as u64;
+        result
+    }
+}
+
 /// The simulated robot (onboard logic + physics) in simulated time. `Clone`
 /// gives an independent copy (same state, same random stream): a look-ahead.
 #[derive(Clone)]
@@ -117,7 +204,28 @@ pub struct DeviceCore {
     scratch: Vec<u8>,
     /// Integral of the gate count over time (SMA-milliseconds), for tests.
     on_ms: u64,
+    /// When recording: every change of the robot's state, frame by frame.
+    changes: Option<Vec<Status>>,
+    last_key: Option<StateKey>,
+    changes_lost: u64,
 }
+
+/// What makes a change of the robot's state: gates, trips and their reasons,
+/// session, host watchdog (not the counters, which every frame moves).
+type StateKey = (u32, u32, [Option<TripReason>; SMA_COUNT], bool, bool);
+
+fn state_key(s: &Status) -> StateKey {
+    (
+        s.on.bits(),
+        s.tripped.bits(),
+        s.trip_reasons,
+        s.session,
+        s.host_silent,
+    )
+}
+
+/// At most this many state changes wait to be taken ([`DeviceCore::take_changes`]).
+const MAX_PENDING_CHANGES: usize = 10_000;
 
 impl DeviceCore {
     /// A robot at the config's start pose, its variation and noise from `seed`,
@@ -135,6 +243,9 @@ impl DeviceCore {
             host_rx: Vec::new(),
             scratch: Vec::new(),
             on_ms: 0,
+            changes: None,
+            last_key: None,
+            changes_lost: 0,
         })
     }
 
@@ -173,6 +284,44 @@ impl DeviceCore {
         }
     }
 
+    /// Starts (or stops) recording every change of the robot's own state
+    /// (gates, trips and reasons, session, watchdog), checked after each
+    /// received frame and each tick, so a change shorter than a physics step
+    /// is still seen. Starting records the current state first.
+    pub fn record_changes(&mut self, on: bool) {
+        self.changes = on.then(Vec::new);
+        self.last_key = None;
+    }
+
+    /// The state changes recorded since the last call (oldest first).
+    pub fn take_changes(&mut self) -> Vec<Status> {
+        self.changes
+            .as_mut()
+            .map(std::mem::take)
+            .unwrap_or_default()
+    }
+
+    /// Changes not recorded because nobody took them (more than 10,000 waiting).
+    pub fn changes_lost(&self) -> u64 {
+        self.changes_lost
+    }
+
+    fn note_change(&mut self, now: u64) {
+        let Some(changes) = self.changes.as_mut() else {
+            return;
+        };
+        let status = self.link.onboard().status(now);
+        let key = state_key(&status);
+        if self.last_key != Some(key) {
+            self.last_key = Some(key);
+            if changes.len() < MAX_PENDING_CHANGES {
+                changes.push(status);
+            } else {
+                self.changes_lost += 1;
+            }
+        }
+    }
+
     /// One physics step: deliver due bytes to the onboard logic, tick its
     /// timers, then run the physics with its gates held for the step.
     pub fn step(&mut self) {
@@ -184,8 +333,18 @@ impl DeviceCore {
             let mut out = |frame: &[u8]| replies.extend_from_slice(frame);
             if self.scratch.is_empty() {
                 self.link.tick(now, &mut out);
-            } else {
+                self.note_change(now);
+            } else if self.changes.is_none() {
                 self.link.receive(now, &self.scratch, &mut out);
+            } else {
+                // Frame by frame (each piece ends at a delimiter), noting the
+                // state after each.
+                let scratch = std::mem::take(&mut self.scratch);
+                for piece in scratch.split_inclusive(|&b| b == 0) {
+                    self.link.receive(now, piece, &mut out);
+                    self.note_change(now);
+                }
+                self.scratch = scratch;
             }
         }
         if !replies.is_empty() {
@@ -272,33 +431,26 @@ impl Transport {
         }
     }
 
-    /// Writes as much as the transport takes now; bytes it cannot take are lost
-    /// (like a UART whose reader is gone), never blocking the physics.
-    fn write_now(&mut self, mut bytes: &[u8]) -> io::Result<()> {
+    /// Writes what the transport takes now, without blocking; `Ok(0)` when it
+    /// takes nothing (full, or no reader on the pty): the caller keeps the rest.
+    fn write_now(&mut self, bytes: &[u8]) -> io::Result<usize> {
         match self {
             Transport::Pty { master } => {
                 use std::io::Write;
-                while !bytes.is_empty() {
-                    match master.write(bytes) {
-                        Ok(0) => break,
-                        Ok(n) => bytes = &bytes[n..],
-                        Err(e) if e.kind() == io::ErrorKind::WouldBlock => break,
-                        Err(e) if e.raw_os_error() == Some(nix::libc::EIO) => break,
-                        Err(e) => return Err(e),
-                    }
+                match master.write(bytes) {
+                    Ok(n) => Ok(n),
+                    Err(e) if e.kind() == io::ErrorKind::WouldBlock => Ok(0),
+                    Err(e) if e.raw_os_error() == Some(nix::libc::EIO) => Ok(0),
+                    Err(e) => Err(e),
                 }
-                Ok(())
             }
             Transport::Duplex(s) => {
                 let mut cx = Context::from_waker(Waker::noop());
-                while !bytes.is_empty() {
-                    match std::pin::Pin::new(&mut *s).poll_write(&mut cx, bytes) {
-                        Poll::Ready(Ok(0)) | Poll::Pending => break,
-                        Poll::Ready(Ok(n)) => bytes = &bytes[n..],
-                        Poll::Ready(Err(e)) => return Err(e),
-                    }
+                match std::pin::Pin::new(&mut *s).poll_write(&mut cx, bytes) {
+                    Poll::Ready(Ok(n)) => Ok(n),
+                    Poll::Pending => Ok(0),
+                    Poll::Ready(Err(e)) => Err(e),
                 }
-                Ok(())
             }
         }
     }
@@ -312,6 +464,11 @@ struct Shared {
     gates: Mask,
     /// The onboard logic's own status report (what it would send as `Status`).
     status: brittlestar_protocol::Status,
+    tx: TxStats,
+    /// Where the robot's state changes go, once someone asked for them.
+    events: Option<std::sync::mpsc::SyncSender<Status>>,
+    /// State changes the receiver was too slow for.
+    events_lost: u64,
 }
 
 /// The simulated robot running in real time on its own thread. Dropping it (or
@@ -377,6 +534,9 @@ impl SimDevice {
             impair: core.impair_stats(),
             gates: Mask::EMPTY,
             status: core.onboard().status(core.now_ms()),
+            tx: TxStats::default(),
+            events: None,
+            events_lost: 0,
         }));
         let (tx, rx) = tokio::sync::watch::channel(core.snapshot());
         let thread = std::thread::Builder::new()
@@ -442,6 +602,28 @@ impl SimDevice {
 
     pub fn impair_stats(&self) -> (ImpairStats, ImpairStats) {
         self.lock().impair
+    }
+
+    /// The robot's transmit path: frames queued, dropped whole, bytes written.
+    pub fn tx_stats(&self) -> TxStats {
+        self.lock().tx
+    }
+
+    /// Every change of the robot's own state from now on (the first item is
+    /// the state at subscription), from the device's event stream: each
+    /// received frame and each tick, not a poll. One subscriber; a later call
+    /// replaces the earlier one. If the receiver falls more than 4,096 changes
+    /// behind, the excess is counted ([`SimDevice::robot_events_lost`]).
+    pub fn robot_events(&self) -> std::sync::mpsc::Receiver<Status> {
+        let (tx, rx) = std::sync::mpsc::sync_channel(4096);
+        self.lock().events = Some(tx);
+        rx
+    }
+
+    /// State changes lost because the [`SimDevice::robot_events`] receiver
+    /// fell behind.
+    pub fn robot_events_lost(&self) -> u64 {
+        self.lock().events_lost
     }
 
     fn lock(&self) -> std::sync::MutexGuard<'_, Shared> {
@@ -519,7 +701,19 @@ fn run_device(
     let mut buf = [0u8; 4096];
     let mut last_publish = 0u64;
     let mut host_gone = false;
+    let mut tx = TxQueue::new(TX_QUEUE_BYTES);
+    let mut recording = false;
     while !stop.load(Ordering::SeqCst) {
+        if !recording
+            && shared
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .events
+                .is_some()
+        {
+            core.record_changes(true);
+            recording = true;
+        }
         if !host_gone {
             loop {
                 match transport.read_now(&mut buf) {
@@ -543,9 +737,27 @@ fn run_device(
         let target = start.elapsed().as_millis() as u64;
         let target = target.min(core.now_ms() + 100);
         core.advance_to(target);
+        if recording {
+            let changes = core.take_changes();
+            if !changes.is_empty() {
+                let mut s = shared.lock().unwrap_or_else(|p| p.into_inner());
+                for c in changes {
+                    let full = match &s.events {
+                        Some(events) => events.try_send(c).is_err(),
+                        None => false,
+                    };
+                    if full {
+                        s.events_lost += 1;
+                    }
+                }
+            }
+        }
         let out = core.host_read();
         if !out.is_empty() && !host_gone && !unplugged.load(Ordering::SeqCst) {
-            if let Err(e) = transport.write_now(&out) {
+            tx.push(&out);
+        }
+        if !host_gone && !tx.is_empty() {
+            if let Err(e) = tx.drain_into(|b| transport.write_now(b)) {
                 tracing::debug!("sim device: write failed: {e}");
             }
         }
@@ -566,15 +778,18 @@ fn run_device(
                 s.impair = core.impair_stats();
                 s.gates = core.gates();
                 s.status = core.onboard().status(core.now_ms());
+                s.tx = tx.stats;
             }
             snapshots.send_replace(snap);
         }
         if let Transport::Pty { master } = &transport {
             // Wake on host bytes or after one step, whichever comes first.
-            let mut fds = [nix::poll::PollFd::new(
-                master.as_fd(),
-                nix::poll::PollFlags::POLLIN,
-            )];
+            // A waiting reply frame also wakes it when the host can take more.
+            let mut flags = nix::poll::PollFlags::POLLIN;
+            if !tx.is_empty() {
+                flags |= nix::poll::PollFlags::POLLOUT;
+            }
+            let mut fds = [nix::poll::PollFd::new(master.as_fd(), flags)];
             let ms = step.as_millis().min(u16::MAX as u128) as u16;
             let _ = nix::poll::poll(&mut fds, nix::poll::PollTimeout::from(ms));
         } else {
@@ -585,4 +800,117 @@ fn run_device(
     let mut s = shared.lock().unwrap_or_else(|p| p.into_inner());
     s.gates = core.gates();
     s.status = core.onboard().status(core.now_ms());
+    s.tx = tx.stats;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use brittlestar_protocol::{encode_vec, Frame, HostMsg, PROTOCOL_VERSION};
+
+    fn frame(len: usize) -> Vec<u8> {
+        let mut f = vec![7u8; len - 1];
+        f.push(0);
+        f
+    }
+
+    #[test]
+    fn a_full_fifo_drops_whole_frames_and_counts_them() {
+        let mut q = TxQueue::new(10);
+        q.push(&frame(4));
+        q.push(&frame(4));
+        q.push(&frame(4)); // 12 > 10: dropped whole
+        assert_eq!(q.stats.frames_queued, 2);
+        assert_eq!(q.stats.frames_dropped, 1);
+        // The reader takes 3 bytes now, then nothing: the rest waits.
+        let mut taken = Vec::new();
+        let mut budget = 3;
+        q.drain_into(|b| {
+            let n = b.len().min(budget);
+            budget -= n;
+            taken.extend_from_slice(&b[..n]);
+            Ok(n)
+        })
+        .unwrap();
+        assert_eq!(taken.len(), 3);
+        assert_eq!(q.stats.queued_bytes, 5);
+        q.push(&frame(4)); // 5 + 4 fits now
+        q.drain_into(|b| {
+            taken.extend_from_slice(b);
+            Ok(b.len())
+        })
+        .unwrap();
+        assert!(q.is_empty());
+        // What the reader got is exactly three whole frames.
+        assert_eq!(taken, [frame(4), frame(4), frame(4)].concat());
+        assert_eq!(q.stats.bytes_written, 12);
+        assert_eq!(q.stats.frames_dropped, 1);
+    }
+
+    #[test]
+    fn a_frame_split_across_pushes_stays_whole() {
+        let mut q = TxQueue::new(100);
+        let f = frame(6);
+        q.push(&f[..2]);
+        assert!(q.is_empty(), "no part of a frame before its delimiter");
+        q.push(&f[2..]);
+        let mut got = Vec::new();
+        q.drain_into(|b| {
+            got.extend_from_slice(b);
+            Ok(b.len())
+        })
+        .unwrap();
+        assert_eq!(got, f);
+    }
+
+    /// A state that lasts less than one physics step, and a change of trip
+    /// reason alone, are both recorded (the `brittlestar sim` lines use these).
+    #[test]
+    fn short_states_and_reason_only_changes_are_recorded() {
+        let mut core =
+            DeviceCore::new(&SimConfig::default(), &TankConfig::default(), 1).expect("core");
+        core.record_changes(true);
+        core.advance(core.step_ms() as u64);
+        let first = core.take_changes();
+        assert_eq!(first.len(), 1, "the state at the start: {first:?}");
+        let sma0 = Mask::EMPTY.with(0);
+        let mut bytes = Vec::new();
+        for (seq, msg) in [
+            HostMsg::Hello {
+                protocol_version: PROTOCOL_VERSION,
+            },
+            HostMsg::Actuate {
+                mask: sma0,
+                lease_ms: 500,
+            },
+            HostMsg::AllOff,
+            // Cooling: refused, so SMA 0 stays tripped, for another reason.
+            HostMsg::Actuate {
+                mask: sma0,
+                lease_ms: 500,
+            },
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            bytes.extend_from_slice(&encode_vec(&Frame::host(seq as u16, msg)));
+        }
+        core.host_write(&bytes);
+        core.advance(20);
+        let changes = core.take_changes();
+        let on: Vec<_> = changes.iter().map(|s| s.on).collect();
+        assert!(on.contains(&sma0), "the short ON is seen: {changes:?}");
+        assert_eq!(core.gates(), Mask::EMPTY);
+        let reasons: Vec<_> = changes
+            .iter()
+            .filter(|s| s.tripped == sma0)
+            .map(|s| s.trip_reasons[0])
+            .collect();
+        assert_eq!(
+            reasons,
+            [Some(TripReason::AllOff), Some(TripReason::CoolingRefused)],
+            "{changes:?}"
+        );
+        assert_eq!(core.changes_lost(), 0);
+    }
 }

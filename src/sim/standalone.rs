@@ -6,9 +6,11 @@
 //! robot to its own safety timers, exactly as on hardware.
 //!
 //! On stdout it prints one JSON object per line: `ready` (with the paths) once,
-//! then `robot` whenever the onboard logic's gates, session, trips or watchdog
-//! state change (the robot's own view, for tests and for a person watching), and
-//! `stopped` at the end. It owns the device, the symlink and the socket file,
+//! then `robot` whenever the onboard logic's gates, session, trips, trip reasons
+//! or watchdog state change (the robot's own view, from the device's event
+//! stream, so even a change that lasts less than a physics step is printed;
+//! `events_lost` if this printer ever fell behind), and `stopped` at the end
+//! (with the reply frames sent and those the transmit FIFO dropped whole). It owns the device, the symlink and the socket file,
 //! and removes both files when it stops. It must not talk to the daemon in any
 //! other way.
 
@@ -85,11 +87,6 @@ fn clear_path(path: &Path, want_socket: bool) -> Result<(), StandaloneError> {
     }
 }
 
-/// What decides whether the robot's state changed (polled every 5 ms).
-fn robot_key(s: &Status) -> (u32, u32, bool, bool) {
-    (s.on.bits(), s.tripped.bits(), s.session, s.host_silent)
-}
-
 /// The robot's state as one `robot` event line (built only when it changed).
 fn robot_event(s: &Status) -> serde_json::Value {
     let reasons: serde_json::Map<String, serde_json::Value> = s
@@ -158,16 +155,27 @@ pub fn run<'a>(
         }),
     );
     tracing::info!(pty = %pty.display(), "simulated robot running");
-    let mut last = None;
+    // The device's own event stream: one item per change of gates, trips or
+    // their reasons, session or watchdog, however short (each received frame
+    // and each tick is checked), so no poll can miss one.
+    let events = device.robot_events();
+    let mut lost = 0;
     while !stop.load(Ordering::SeqCst) {
-        let status = device.robot_status();
-        let key = robot_key(&status);
-        if last != Some(key) {
-            emit(&mut out, &robot_event(&status));
-            last = Some(key);
+        match events.recv_timeout(Duration::from_millis(20)) {
+            Ok(status) => emit(&mut out, &robot_event(&status)),
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
         }
-        std::thread::sleep(Duration::from_millis(5));
+        let now_lost = device.robot_events_lost();
+        if now_lost != lost {
+            lost = now_lost;
+            emit(&mut out, &json!({"event": "events_lost", "count": lost}));
+        }
     }
+    while let Ok(status) = events.try_recv() {
+        emit(&mut out, &robot_event(&status));
+    }
+    let tx = device.tx_stats();
     if let Some(t) = camera {
         if t.join().is_err() {
             tracing::error!("the camera thread panicked");
@@ -177,7 +185,14 @@ pub fn run<'a>(
     for p in [&opts.link, &opts.frames].into_iter().flatten() {
         let _ = std::fs::remove_file(p);
     }
-    emit(&mut out, &json!({"event": "stopped"}));
+    emit(
+        &mut out,
+        &json!({
+            "event": "stopped",
+            "tx_frames": tx.frames_queued,
+            "tx_frames_dropped": tx.frames_dropped,
+        }),
+    );
     Ok(())
 }
 

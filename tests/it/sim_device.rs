@@ -522,3 +522,171 @@ fn a_cloned_sim_is_an_independent_fork() {
     b.run_primitive(&lib.primitives[0]);
     assert_ne!(a.true_pose(), b.true_pose());
 }
+
+/// A burst far larger than the pty can hold at once (issue 15, item 8): the
+/// robot's replies back-pressure like a UART path instead of being cut
+/// mid-frame. Every frame that arrives is intact, and every Heartbeat is either
+/// acknowledged or counted as a whole dropped reply frame by the device.
+#[test]
+fn a_burst_of_heartbeats_is_answered_by_whole_frames() {
+    const N: u16 = 1000;
+    let dev =
+        SimDevice::spawn_pty(&SimConfig::default(), &TankConfig::default(), 1).expect("pty device");
+    let path = dev.serial_path().expect("a pty path").to_path_buf();
+    let mut port = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .open(&path)
+        .expect("open the slave");
+    let mut burst = Vec::new();
+    for seq in 0..N {
+        burst.extend_from_slice(&encode_vec(&Frame::host(seq, HostMsg::Heartbeat)));
+    }
+    port.write_all(&burst).expect("write the burst");
+    let mut dec = Decoder::new();
+    let mut acked = std::collections::BTreeSet::new();
+    let mut buf = [0u8; 4096];
+    let deadline = Instant::now() + Duration::from_secs(10);
+    // Let the device answer everything before reading, as a slow host would.
+    std::thread::sleep(Duration::from_millis(300));
+    while Instant::now() < deadline {
+        let dropped = dev.tx_stats().frames_dropped;
+        if acked.len() as u64 + dropped >= N as u64 {
+            break;
+        }
+        let mut fds = [nix::poll::PollFd::new(
+            port.as_fd(),
+            nix::poll::PollFlags::POLLIN,
+        )];
+        let n = match nix::poll::poll(&mut fds, nix::poll::PollTimeout::from(50u16)) {
+            Ok(n) if n > 0 => port.read(&mut buf).unwrap_or(0),
+            _ => 0,
+        };
+        for f in dec.push_vec(&buf[..n]) {
+            if let Message::Robot(RobotMsg::Ack(a)) = f.msg {
+                assert_eq!(a.result, AckResult::Ok, "{a:?}");
+                acked.insert(a.seq);
+            }
+        }
+    }
+    let stats = *dec.stats();
+    assert_eq!(stats.errors(), 0, "a reply frame arrived cut: {stats:?}");
+    let tx = dev.tx_stats();
+    assert_eq!(
+        acked.len() as u64 + tx.frames_dropped,
+        N as u64,
+        "every Heartbeat is acked or its Ack counted as dropped: {} acked, {tx:?}",
+        acked.len()
+    );
+    // The device's queue holds a burst this size: nothing had to be dropped.
+    assert_eq!(tx.frames_dropped, 0, "{tx:?}");
+    dev.shutdown();
+}
+
+/// A `Write` that hands complete lines to a channel.
+struct LineSink {
+    buf: Vec<u8>,
+    tx: std::sync::mpsc::Sender<serde_json::Value>,
+}
+
+impl Write for LineSink {
+    fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+        self.buf.extend_from_slice(b);
+        while let Some(i) = self.buf.iter().position(|&c| c == b'\n') {
+            let line: Vec<u8> = self.buf.drain(..=i).collect();
+            if let Ok(v) = serde_json::from_slice(&line) {
+                let _ = self.tx.send(v);
+            }
+        }
+        Ok(b.len())
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+/// `brittlestar sim`'s JSON lines show a state that lasted less than one
+/// physics step (an ON cancelled by the next frame) and a change of trip
+/// reason alone (AllOff, then a cooling refusal of the same SMA), which its
+/// old 5 ms poll missed.
+#[test]
+fn sim_lines_show_short_states_and_reason_changes() {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let cfg = Config::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("config/sim.toml"))
+        .expect("config");
+    let (tx, rx) = std::sync::mpsc::channel();
+    let stop = std::sync::Arc::new(AtomicBool::new(false));
+    let sim = {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            brittlestar::sim::standalone::run(
+                &cfg,
+                &brittlestar::sim::standalone::StandaloneOptions::default(),
+                stop,
+                LineSink {
+                    buf: Vec::new(),
+                    tx,
+                },
+            )
+        })
+    };
+    let ready = rx.recv_timeout(Duration::from_secs(10)).expect("ready");
+    assert_eq!(ready["event"], "ready");
+    let mut port = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .open(ready["pty"].as_str().expect("pty path"))
+        .expect("open the pty");
+    let sma0 = Mask::EMPTY.with(0);
+    let mut bytes = Vec::new();
+    for (seq, msg) in [
+        HostMsg::Hello {
+            protocol_version: PROTOCOL_VERSION,
+        },
+        HostMsg::Actuate {
+            mask: sma0,
+            lease_ms: 500,
+        },
+        HostMsg::AllOff,
+        HostMsg::Actuate {
+            mask: sma0,
+            lease_ms: 500,
+        },
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        bytes.extend_from_slice(&encode_vec(&Frame::host(seq as u16, msg)));
+    }
+    port.write_all(&bytes).expect("write");
+    let mut lines = Vec::new();
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while Instant::now() < deadline {
+        if let Ok(v) = rx.recv_timeout(Duration::from_millis(50)) {
+            let done = v["trip_reasons"]["0"] == "CoolingRefused";
+            lines.push(v);
+            if done {
+                break;
+            }
+        }
+    }
+    stop.store(true, Ordering::SeqCst);
+    sim.join().expect("sim thread").expect("sim ran");
+    assert!(
+        lines.iter().any(|v| v["on_mask"] == 1),
+        "the short ON is printed: {lines:#?}"
+    );
+    let reasons: Vec<_> = lines
+        .iter()
+        .filter(|v| v["tripped"] == 1)
+        .map(|v| v["trip_reasons"]["0"].clone())
+        .collect();
+    assert_eq!(
+        reasons,
+        [
+            serde_json::json!("AllOff"),
+            serde_json::json!("CoolingRefused")
+        ],
+        "{lines:#?}"
+    );
+}
