@@ -57,7 +57,7 @@
 //!   off (`HostWatchdog`), reported once per silence.
 //! * **AllOff** is always accepted, idempotent, and wins over everything.
 //! * **SetLimits** may tighten the limits, never loosen them beyond the ceiling
-//!   given to `new` (`LimitsLooser`). Lowering `max_simultaneous` below the number
+//!   given to `new`, nor below `Limits::STRICTEST` (both `LimitsLooser`). Lowering `max_simultaneous` below the number
 //!   on turns all off (`LimitsChanged`); a shorter `max_on_ms` or `max_lease_ms`
 //!   applies to SMAs already on.
 //! * Every host command gets exactly one `Ack` with the applied mask; every trip

@@ -325,7 +325,9 @@ impl Onboard {
                 }
             }
             HostMsg::SetLimits(new) => {
-                if new.is_within(&self.ceiling) {
+                // Looser than the ceiling, or so strict the robot could do
+                // nothing (a zero lease, say): refused, nothing changes.
+                if new.is_within(&self.ceiling) && new.is_usable() {
                     self.limits = new;
                     let on = self.gates();
                     if on.count() > new.max_simultaneous as u32 {

@@ -24,6 +24,7 @@ brittlestar_firmware_common::selftests!("onboard":
     heartbeats_feed_the_watchdog,
     all_off_is_idempotent_and_wins,
     set_limits_tightens_never_loosens,
+    set_limits_refuses_useless_limits,
     tightened_limits_apply_at_once,
     lease_out_of_range_rejected,
     partial_mask_changes,
@@ -391,6 +392,49 @@ pub fn set_limits_tightens_never_loosens() {
     assert_eq!(r.actuate(A | B, 500).refused, B, "max_simultaneous = 2");
     // Back to the ceiling is not beyond it.
     assert_eq!(r.send(HostMsg::SetLimits(d)).result, AckResult::Ok);
+}
+
+/// `SetLimits` stricter than `Limits::STRICTEST` (zero lease, zero on-time,
+/// no SMA at all, a watchdog shorter than the host heartbeat, minutes of
+/// cooling) is refused like a looser one: the robot stays usable.
+pub fn set_limits_refuses_useless_limits() {
+    let mut r = Rig::new();
+    let d = Limits::DEFAULT;
+    for useless in [
+        Limits { max_on_ms: 0, ..d },
+        Limits {
+            max_lease_ms: 0,
+            ..d
+        },
+        Limits {
+            host_watchdog_ms: 0,
+            ..d
+        },
+        Limits {
+            max_simultaneous: 0,
+            ..d
+        },
+        Limits {
+            min_off_ms: u32::MAX,
+            ..d
+        },
+    ] {
+        let a = r.send(HostMsg::SetLimits(useless));
+        assert_eq!(a.result, AckResult::LimitsLooser);
+        assert_eq!(*r.ob.limits(), d);
+    }
+    assert_eq!(
+        r.send(HostMsg::SetLimits(Limits::STRICTEST)).result,
+        AckResult::Ok
+    );
+    assert_eq!(*r.ob.limits(), Limits::STRICTEST);
+    r.hello();
+    let one = Mask::from_bits_truncate(1);
+    assert_eq!(
+        r.actuate(one, 50).applied,
+        one,
+        "the strictest limits still work"
+    );
 }
 
 /// Tighter limits apply to SMAs already on.

@@ -59,8 +59,32 @@ impl Limits {
         max_simultaneous: 8,
     };
 
+    /// The strictest limits `SetLimits` may set: stricter than this leaves a
+    /// robot that can do nothing useful (a zero lease, on-time or simultaneous
+    /// limit refuses every ON; a watchdog shorter than the host's 200 ms
+    /// heartbeat lapses between heartbeats; a cooling of minutes locks a
+    /// spring out for the session), so it is refused like a looser one.
+    ///
+    /// * `max_on_ms >= 100`, `max_lease_ms >= 50`: the shortest useful pulse.
+    /// * `min_off_ms <= 60000`: a minute of cooling.
+    /// * `host_watchdog_ms >= 250`: above the 200 ms host heartbeat period.
+    /// * `max_simultaneous >= 1`.
+    pub const STRICTEST: Limits = Limits {
+        max_on_ms: 100,
+        min_off_ms: 60_000,
+        max_lease_ms: 50,
+        host_watchdog_ms: 250,
+        max_simultaneous: 1,
+    };
+
+    /// Whether `self` is no stricter than [`Limits::STRICTEST`] in any field.
+    pub const fn is_usable(&self) -> bool {
+        Limits::STRICTEST.is_within(self)
+    }
+
     /// Whether `self` is at least as strict as `ceiling` in every field (and
-    /// `max_simultaneous <= 20`): the test `SetLimits` must pass.
+    /// `max_simultaneous <= 20`): with [`Limits::is_usable`], the test
+    /// `SetLimits` must pass.
     pub const fn is_within(&self, ceiling: &Limits) -> bool {
         self.max_on_ms <= ceiling.max_on_ms
             && self.min_off_ms >= ceiling.min_off_ms
@@ -139,5 +163,44 @@ mod tests {
         };
         assert!(!loose.is_within(&loose), "more than 20 SMAs is never valid");
         assert_eq!(d.strictest(&tighter), tighter);
+    }
+
+    #[test]
+    fn zero_and_absurd_limits_are_not_usable() {
+        let d = Limits::DEFAULT;
+        assert!(d.is_usable());
+        assert!(Limits::STRICTEST.is_usable());
+        assert!(Limits::STRICTEST.is_within(&d));
+        for bad in [
+            Limits { max_on_ms: 0, ..d },
+            Limits { max_on_ms: 99, ..d },
+            Limits {
+                max_lease_ms: 0,
+                ..d
+            },
+            Limits {
+                host_watchdog_ms: 0,
+                ..d
+            },
+            Limits {
+                host_watchdog_ms: 200,
+                ..d
+            },
+            Limits {
+                max_simultaneous: 0,
+                ..d
+            },
+            Limits {
+                min_off_ms: 60_001,
+                ..d
+            },
+            Limits {
+                min_off_ms: u32::MAX,
+                ..d
+            },
+        ] {
+            assert!(bad.is_within(&d), "{bad:?} is stricter than the ceiling");
+            assert!(!bad.is_usable(), "{bad:?} leaves a useless robot");
+        }
     }
 }

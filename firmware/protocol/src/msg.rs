@@ -40,7 +40,8 @@ pub enum HostMsg {
     /// Turns every SMA off. Idempotent; always accepted, also without a session.
     AllOff,
     /// Replaces the effective limits. Accepted only if at least as strict as the
-    /// firmware ceiling in every field ([`Limits::is_within`]); answered by `Ack`
+    /// firmware ceiling in every field ([`Limits::is_within`]) and no stricter
+    /// than [`Limits::STRICTEST`] ([`Limits::is_usable`]); answered by `Ack`
     /// and `Limits`.
     SetLimits(Limits),
     /// Asks for a `Status` report (after the `Ack`).
@@ -115,7 +116,9 @@ pub enum AckResult {
     /// `Actuate` with a non-empty mask and a lease of 0 or above `max_lease_ms`:
     /// nothing changed.
     LeaseOutOfRange = 4,
-    /// `SetLimits` would loosen a limit beyond the firmware ceiling: nothing changed.
+    /// `SetLimits` would loosen a limit beyond the firmware ceiling, or set one
+    /// stricter than [`Limits::STRICTEST`] (a robot that could do nothing):
+    /// nothing changed.
     LimitsLooser = 5,
 }
 

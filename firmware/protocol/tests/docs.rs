@@ -156,6 +156,17 @@ fn python_client_in_the_doc_decodes_every_example() {
          got = [f for i in range(0, len(stream), 7) for f in d.push(stream[i:i + 7])]\n\
          assert len(got) == len(cases), (len(got), len(cases))\n\
          assert d.dropped == len(cases)\n\
+         hb = cases[[c[0] for c in cases].index('host.heartbeat')][2]\n\
+         d = Decoder()\n\
+         assert list(d.push(b'\\x11\\x22' + hb)) == [], 'a fragment swallows the next frame'\n\
+         assert len(list(d.push(b'\\x11\\x22\\x00' + hb))) == 1, 'a leading 0x00 saves it'\n\
+         d = Decoder()\n\
+         assert list(d.push(b'\\x55' * 100000 + b'\\x00' + hb)) != [] and d.dropped == 1\n\
+         assert len(d.buf) == 0 and not d.skipping\n\
+         d = Decoder()\n\
+         for i in range(1000):\n\
+         \x20   list(d.push(b'\\x55' * 1000))\n\
+         \x20   assert len(d.buf) <= MAX_ENCODED, 'the buffer is bounded'\n\
          print('python client: %d examples ok' % len(cases))\n",
         cases.join(", ")
     );
@@ -178,4 +189,49 @@ fn python_client_in_the_doc_decodes_every_example() {
         "python client failed:\n{stdout}\n{stderr}"
     );
     println!("{}", stdout.trim());
+}
+
+/// The doc's advice to send a leading 0x00 (Framing): a fragment without its
+/// delimiter swallows the next good frame; a 0x00 before the frame saves it.
+#[test]
+fn a_leading_delimiter_saves_the_frame_after_a_fragment() {
+    let doc = doc();
+    assert!(doc.contains("**the fragment swallows the next good frame**"));
+    let (_, hb) = SAMPLES
+        .iter()
+        .find(|(n, _)| *n == "host.heartbeat")
+        .expect("sample exists");
+    let frame = encode_vec(hb);
+    let mut d = Decoder::new();
+    let mut bytes = vec![0x11, 0x22];
+    bytes.extend_from_slice(&frame);
+    assert!(d.push_vec(&bytes).is_empty(), "swallowed");
+    assert_eq!(d.stats().errors(), 1);
+    let mut bytes = vec![0x11, 0x22, 0x00];
+    bytes.extend_from_slice(&frame);
+    assert_eq!(d.push_vec(&bytes), vec![*hb], "saved by the leading 0x00");
+}
+
+/// The accepted ranges of `SetLimits` in the doc's table are the code's:
+/// `Limits::STRICTEST` on one side, `Limits::DEFAULT` (the stock ceiling) on
+/// the other.
+#[test]
+fn setlimits_ranges_in_the_doc_are_the_codes() {
+    use brittlestar_protocol::Limits;
+    let doc = doc();
+    let (s, d) = (Limits::STRICTEST, Limits::DEFAULT);
+    for (field, lo, hi) in [
+        ("max_on_ms", s.max_on_ms, d.max_on_ms),
+        ("min_off_ms", d.min_off_ms, s.min_off_ms),
+        ("max_lease_ms", s.max_lease_ms, d.max_lease_ms),
+        ("host_watchdog_ms", s.host_watchdog_ms, d.host_watchdog_ms),
+        (
+            "max_simultaneous",
+            s.max_simultaneous as u32,
+            d.max_simultaneous as u32,
+        ),
+    ] {
+        let row = format!("| `{field}` | {lo} ..= {hi}");
+        assert!(doc.contains(&row), "docs/protocol.md should have {row:?}");
+    }
 }
