@@ -368,6 +368,9 @@ pub enum ControlCmd {
     /// Fault injection (tests only, not reachable from the API): the mission
     /// actor panics, to exercise the daemon's failure path.
     InjectPanic,
+    /// Fault injection (tests only, `BRITTLESTAR_TEST_WEDGE=mission@ms`): the
+    /// mission actor blocks for good, to exercise the health watchdog.
+    InjectWedge,
     /// Re-read the primitive library (SIGHUP); refused while a primitive runs.
     ReloadPrimitives(oneshot::Sender<Result<usize, crate::primitives::validate::ReloadError>>),
 }
@@ -433,6 +436,10 @@ impl ControlHandle {
     /// Fault injection for tests: makes the mission actor panic.
     pub async fn inject_panic(&self) {
         let _ = self.tx.send(ControlCmd::InjectPanic).await;
+    }
+    /// Fault injection (tests only): the mission actor blocks for good.
+    pub async fn inject_wedge(&self) {
+        let _ = self.tx.send(ControlCmd::InjectWedge).await;
     }
     /// Reloads the primitive library from its file; the number of primitives now
     /// in use, or why the old library stays.

@@ -9,6 +9,7 @@
 //! robot commanded all-off and the recorder closed); it must not contain the logic
 //! of any actor.
 
+pub mod health;
 mod learned_store;
 mod pilot;
 mod status_view;
@@ -175,6 +176,9 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
     let (frames_tx, frames_rx) = watch::channel(None);
     let (vision_tx, vision_rx) = watch::channel(None);
     let (recal_tx, recal_rx) = mpsc::channel(4);
+    let wedge = health::test_wedge();
+    let wedge_after = |w: health::Wedge| wedge.filter(|(x, _)| *x == w).map(|(_, d)| d);
+    let camera_beat = health::Beat::new();
     let vision_join = vision_thread::spawn(
         &config,
         camera,
@@ -183,6 +187,8 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
             frames: frames_tx,
             recorder: recorder.clone(),
             metrics: metrics.clone(),
+            beat: camera_beat.clone(),
+            wedge_after: wedge_after(health::Wedge::Vision),
         },
         recal_rx,
         cancel.child_token(),
@@ -292,20 +298,41 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
         }
     });
 
-    // systemd: ready, and a watchdog fed while the runtime is alive.
+    // systemd: ready, and a watchdog fed only while every actor is healthy
+    // (src/daemon/health.rs).
     notify(&[sd_notify::NotifyState::Ready]);
     if let Some(wd) = sd_notify::watchdog_enabled() {
         let period = wd / 2;
-        let c = cancel.clone();
-        tracker.spawn(async move {
-            let mut tick = tokio::time::interval(period);
-            loop {
-                tokio::select! {
-                    () = c.cancelled() => break,
-                    _ = tick.tick() => notify(&[sd_notify::NotifyState::Watchdog]),
-                }
+        let mut cfg = health::HealthConfig::default();
+        if let Some(d) = wedge_after(health::Wedge::Link) {
+            cfg.link_reconnect_bound = Duration::from_secs(3);
+            if let Some(faults) = sim_faults.clone() {
+                tracker.spawn(async move {
+                    tokio::time::sleep(d).await;
+                    warn!("TEST HOOK: the simulated robot is unplugged for good");
+                    faults.unplug();
+                });
             }
-        });
+        }
+        if let Some(d) = wedge_after(health::Wedge::Mission) {
+            let control = control.clone();
+            tracker.spawn(async move {
+                tokio::time::sleep(d).await;
+                control.inject_wedge().await;
+            });
+        }
+        let probes = health::Probes {
+            link: link.clone(),
+            control: control.clone(),
+            camera: camera_beat,
+        };
+        tracker.spawn(health::run(
+            cfg,
+            probes,
+            period,
+            || notify(&[sd_notify::NotifyState::Watchdog]),
+            cancel.clone(),
+        ));
     }
     info!("brittlestar listening on http://{addr}");
     Ok(Daemon {

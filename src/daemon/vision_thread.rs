@@ -49,6 +49,10 @@ pub struct Outputs {
     pub frames: watch::Sender<Option<JpegFrame>>,
     pub recorder: RecorderHandle,
     pub metrics: Arc<Metrics>,
+    /// Beaten on every loop (frame or failed read), for the health watchdog.
+    pub beat: Arc<super::health::Beat>,
+    /// Test-only hook (`BRITTLESTAR_TEST_WEDGE=vision@ms`): stop after this.
+    pub wedge_after: Option<Duration>,
 }
 
 /// Annotated JPEGs per second for the API (the recorder samples from these).
@@ -81,7 +85,17 @@ pub fn spawn(
             let mut frames = 0u64;
             let mut fps = 0.0;
             let mut window = (Instant::now(), 0u64);
+            let started = Instant::now();
             while !cancel.is_cancelled() {
+                if out.wedge_after.is_some_and(|d| started.elapsed() >= d) {
+                    // The test hook: a wedged thread (no beat, no frames).
+                    warn!("TEST HOOK: the vision thread is wedged");
+                    while !cancel.is_cancelled() {
+                        std::thread::sleep(Duration::from_millis(50));
+                    }
+                    break;
+                }
+                out.beat.beat();
                 if recalibrate.try_recv().is_ok() {
                     info!("recalibrating the floor homography");
                     pipeline.recalibrate();

@@ -4,7 +4,8 @@
 //! mid-primitive leaves the robot all-off, then reconnects and the run goes on; a
 //! hand over the robot (pose lost) pauses with all-off and the run resumes; a
 //! panicking actor takes the shutdown path (all-off acknowledged) and the daemon
-//! ends as failed.
+//! ends as failed; the systemd watchdog pings (real `NOTIFY_SOCKET` datagrams
+//! from the real binary) stop when any actor is wedged, and only then.
 
 use std::time::{Duration, Instant};
 
@@ -246,4 +247,130 @@ async fn a_panicking_actor_ends_the_daemon_all_off_as_failed() {
     );
     // The HTTP API is gone with the rest.
     assert!(tokio::net::TcpStream::connect(addr).await.is_err());
+}
+
+/// What the `brittlestar` binary sent on its `NOTIFY_SOCKET`: every datagram
+/// with the time it arrived, observed until `quiet` passed without a
+/// `WATCHDOG=1` after the first one or `give_up` ran out; and its stderr.
+fn notify_datagrams(
+    wedge: Option<&str>,
+    quiet: Duration,
+    give_up: Duration,
+) -> (Vec<(Instant, String)>, String) {
+    use std::io::Read;
+    let dir = temp_dir(&format!(
+        "notify-{}",
+        wedge.unwrap_or("none").replace('@', "-")
+    ));
+    let sock = dir.join("notify.sock");
+    let _ = std::fs::remove_file(&sock);
+    let rx = std::os::unix::net::UnixDatagram::bind(&sock).expect("bind the notify socket");
+    rx.set_read_timeout(Some(Duration::from_millis(200)))
+        .expect("timeout");
+    let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_brittlestar"));
+    cmd.args([
+        "run",
+        "--config",
+        "config/sim.toml",
+        "--listen",
+        "127.0.0.1:0",
+    ])
+    .env("NOTIFY_SOCKET", &sock)
+    .env("WATCHDOG_USEC", "1000000")
+    .env("RUST_LOG", "info")
+    .env_remove("BRITTLESTAR_TEST_WEDGE")
+    .stdout(std::process::Stdio::null())
+    .stderr(std::process::Stdio::piped());
+    if let Some(w) = wedge {
+        cmd.env("BRITTLESTAR_TEST_WEDGE", w);
+    }
+    let mut child = cmd.spawn().expect("start the daemon");
+    let mut stderr = child.stderr.take().expect("stderr");
+    let log = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = stderr.read_to_string(&mut s);
+        s
+    });
+    let start = Instant::now();
+    let mut got = Vec::new();
+    let mut last_ping: Option<Instant> = None;
+    let mut buf = [0u8; 512];
+    while start.elapsed() < give_up {
+        if last_ping.is_some_and(|t| t.elapsed() >= quiet) {
+            break;
+        }
+        if let Ok(n) = rx.recv(&mut buf) {
+            let text = String::from_utf8_lossy(&buf[..n]).to_string();
+            if text.contains("WATCHDOG=1") {
+                last_ping = Some(Instant::now());
+            }
+            got.push((Instant::now(), text));
+        }
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    let log = log.join().unwrap_or_default();
+    let _ = std::fs::remove_dir_all(&dir);
+    (got, log)
+}
+
+fn pings(got: &[(Instant, String)]) -> Vec<Instant> {
+    got.iter()
+        .filter(|(_, t)| t.contains("WATCHDOG=1"))
+        .map(|(at, _)| *at)
+        .collect()
+}
+
+/// Control: with every actor healthy the pings keep coming (so the wedge
+/// tests below can fail): no 6 s gap in 15 s.
+#[test]
+fn healthy_daemon_keeps_pinging_the_watchdog() {
+    let (got, log) = notify_datagrams(None, Duration::from_secs(6), Duration::from_secs(15));
+    assert!(
+        got.iter().any(|(_, t)| t.contains("READY=1")),
+        "{got:?}\n{log}"
+    );
+    let p = pings(&got);
+    assert!(p.len() >= 5, "{} pings: {got:?}\n{log}", p.len());
+    let last = *p.last().expect("a ping");
+    assert!(
+        last.elapsed() < Duration::from_secs(6),
+        "the pings stopped though nothing was wedged\n{log}"
+    );
+    assert!(!log.contains("health:"), "{log}");
+}
+
+fn wedged_actor_stops_the_pings(actor: &str, names: &str) {
+    let (got, log) = notify_datagrams(
+        Some(&format!("{actor}@3000")),
+        Duration::from_secs(6),
+        Duration::from_secs(60),
+    );
+    let p = pings(&got);
+    assert!(!p.is_empty(), "pings before the wedge: {got:?}\n{log}");
+    let last = *p.last().expect("a ping");
+    assert!(
+        last.elapsed() >= Duration::from_secs(6),
+        "the pings went on after the {actor} was wedged\n{log}"
+    );
+    assert!(
+        log.contains("health:") && log.contains(names),
+        "the log names the failed actor ({names}):\n{log}"
+    );
+    assert!(log.contains("health: all-off"), "all-off first:\n{log}");
+}
+
+#[test]
+fn a_wedged_vision_thread_stops_the_watchdog_pings() {
+    wedged_actor_stops_the_pings("vision", "camera thread");
+}
+
+#[test]
+fn a_wedged_mission_actor_stops_the_watchdog_pings() {
+    wedged_actor_stops_the_pings("mission", "mission actor");
+}
+
+#[test]
+fn a_link_that_never_reconnects_stops_the_watchdog_pings() {
+    wedged_actor_stops_the_pings("link", "without reconnecting");
 }

@@ -142,6 +142,13 @@ impl Pilot {
             ControlCmd::ListPrimitives(reply) => {
                 self.reply(reply, self.primitive_infos());
             }
+            ControlCmd::InjectWedge => {
+                // The health watchdog must notice (test hook only).
+                tracing::warn!("TEST HOOK: the mission actor is wedged");
+                loop {
+                    std::thread::sleep(std::time::Duration::from_secs(1));
+                }
+            }
             ControlCmd::InjectPanic => {
                 // The daemon's supervisor must take the all-off shutdown path.
                 panic!("injected fault: the mission actor panics");
