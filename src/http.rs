@@ -501,9 +501,74 @@ async fn get_readyz(State(s): State<AppState>) -> Response {
         get_healthz,
         get_readyz
     ),
-    components(schemas(Status, api::GoalRequest, Ack, ErrorBody, Health, PrimitiveInfo))
+    components(schemas(Status, api::GoalRequest, Ack, ErrorBody, Health, PrimitiveInfo)),
+    modifiers(&GuardResponses)
 )]
 struct ApiDoc;
+
+/// What the guard and the connection limit add to every operation: the
+/// bearer `securitySchemes`, 401 on every mutation (and optional security on
+/// reads, which `read_requires_token` protects), and 503 wherever the
+/// connection limit applies (all but `POST /stop` and `GET /status`).
+struct GuardResponses;
+
+impl utoipa::Modify for GuardResponses {
+    fn modify(&self, api: &mut utoipa::openapi::OpenApi) {
+        use utoipa::openapi::security::{
+            Http, HttpAuthScheme, SecurityRequirement, SecurityScheme,
+        };
+        use utoipa::openapi::{ContentBuilder, Ref, RefOr, ResponseBuilder};
+        let components = api.components.get_or_insert_with(Default::default);
+        components.add_security_scheme(
+            "bearer",
+            SecurityScheme::Http(Http::new(HttpAuthScheme::Bearer)),
+        );
+        let error = |what: &str| {
+            RefOr::T(
+                ResponseBuilder::new()
+                    .description(what)
+                    .content(
+                        "application/json",
+                        ContentBuilder::new()
+                            .schema(Some(Ref::from_schema_name("ErrorBody")))
+                            .build(),
+                    )
+                    .build(),
+            )
+        };
+        let bearer = || SecurityRequirement::new("bearer", Vec::<String>::new());
+        for (path, item) in api.paths.paths.iter_mut() {
+            let ops = [
+                ("get", item.get.as_mut()),
+                ("put", item.put.as_mut()),
+                ("post", item.post.as_mut()),
+                ("delete", item.delete.as_mut()),
+            ];
+            for (method, op) in ops {
+                let Some(op) = op else { continue };
+                let mutating = method != "get";
+                op.security = Some(if mutating {
+                    vec![bearer()]
+                } else {
+                    vec![SecurityRequirement::default(), bearer()]
+                });
+                let r = &mut op.responses.responses;
+                r.entry("401".into()).or_insert_with(|| {
+                    error("A token is configured and the request lacks it (reads: only with `read_requires_token`)")
+                });
+                let reserved =
+                    (method == "post" && path == "/stop") || (method == "get" && path == "/status");
+                if !reserved {
+                    r.entry("503".into()).or_insert_with(|| {
+                        error(
+                            "At the connection limit (only POST /stop and GET /status are served)",
+                        )
+                    });
+                }
+            }
+        }
+    }
+}
 
 /// The OpenAPI document, generated from the handlers' annotations and types.
 pub fn openapi() -> utoipa::openapi::OpenApi {
@@ -733,5 +798,30 @@ mod tests {
             );
         }
         assert!(v["paths"]["/status"]["get"]["responses"]["421"].is_object());
+        assert_eq!(
+            v["components"]["securitySchemes"]["bearer"]["scheme"], "bearer",
+            "{doc}"
+        );
+        for (path, method) in [
+            ("/resume", "post"),
+            ("/calibrate", "post"),
+            ("/primitives/{name}/run", "post"),
+            ("/goal", "put"),
+            ("/goal", "delete"),
+        ] {
+            let op = &v["paths"][path][method];
+            assert!(
+                op["responses"]["401"].is_object(),
+                "{method} {path} lacks 401"
+            );
+            assert!(
+                op["responses"]["503"].is_object(),
+                "{method} {path} lacks 503"
+            );
+            assert_eq!(op["security"][0]["bearer"], serde_json::json!([]));
+        }
+        assert!(v["paths"]["/stop"]["post"]["responses"]["503"].is_null());
+        assert!(v["paths"]["/status"]["get"]["responses"]["503"].is_null());
+        assert!(v["paths"]["/metrics"]["get"]["responses"]["503"].is_object());
     }
 }
