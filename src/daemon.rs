@@ -197,6 +197,7 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
         frame_at: None,
         decode_errors: Vec::new(),
         waiting_for: vec!["start-up".into()],
+        goals: Vec::new(),
     });
     let (shutdown_done_tx, shutdown_done_rx) = tokio::sync::oneshot::channel();
     let pilot = pilot::Pilot::new(

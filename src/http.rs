@@ -8,6 +8,7 @@
 //! panic on one.
 
 pub mod api;
+pub mod goals;
 pub mod guard;
 pub mod serve;
 
@@ -344,20 +345,6 @@ async fn get_status(State(s): State<AppState>) -> Json<Status> {
     Json(s.status.borrow().at(Instant::now()))
 }
 
-/// Sets the goal: a point in the tank (world frame, metres) or the goal marker.
-#[utoipa::path(put, path = "/goal", request_body = api::GoalRequest,
-    responses((status = 200, body = Ack), (status = 400, body = ErrorBody),
-              (status = 401, description = "no or wrong bearer token (reads: only with read_requires_token)", body = ErrorBody), (status = 409, body = ErrorBody),
-              (status = 422, body = ErrorBody), (status = 403, description = "a cross-site request (Origin or Sec-Fetch-Site)", body = ErrorBody), (status = 413, description = "Content-Length above [http] body_limit_bytes", body = ErrorBody), (status = 421, description = "the Host header names another server (see [http] allowed_hosts)", body = ErrorBody)))]
-async fn put_goal(
-    State(s): State<AppState>,
-    body: Result<Bytes, BytesRejection>,
-) -> Result<Json<Ack>, ApiError> {
-    let goal = parse_goal(&body?, &s.tank)?;
-    s.control.set_goal(goal).await?;
-    Ok(ack(&s))
-}
-
 /// Clears the goal; the robot stops. Idempotent.
 #[utoipa::path(delete, path = "/goal", responses((status = 200, body = Ack), (status = 401, description = "no or wrong bearer token (reads: only with read_requires_token)", body = ErrorBody), (status = 403, description = "a cross-site request (Origin or Sec-Fetch-Site)", body = ErrorBody), (status = 413, description = "Content-Length above [http] body_limit_bytes", body = ErrorBody), (status = 421, description = "the Host header names another server (see [http] allowed_hosts)", body = ErrorBody)))]
 async fn delete_goal(State(s): State<AppState>) -> Result<Json<Ack>, ApiError> {
@@ -489,7 +476,11 @@ async fn get_readyz(State(s): State<AppState>) -> Response {
     ),
     paths(
         get_status,
-        put_goal,
+        goals::put_goal,
+        goals::get_goal,
+        goals::get_goals,
+        goals::put_mission,
+        goals::delete_mission,
         delete_goal,
         post_stop,
         post_resume,
@@ -501,7 +492,18 @@ async fn get_readyz(State(s): State<AppState>) -> Response {
         get_healthz,
         get_readyz
     ),
-    components(schemas(Status, api::GoalRequest, Ack, ErrorBody, Health, PrimitiveInfo))
+    components(schemas(
+        Status,
+        api::GoalRequest,
+        Ack,
+        ErrorBody,
+        Health,
+        PrimitiveInfo,
+        goals::GoalAck,
+        goals::GoalView,
+        goals::GoalsView,
+        crate::control::MissionRequest
+    ))
 )]
 struct ApiDoc;
 
@@ -569,7 +571,15 @@ pub fn router(state: AppState) -> Router {
     let mutating = Router::new()
         .route(
             "/goal",
-            put(put_goal).delete(delete_goal).route_layer(auth.clone()),
+            put(goals::put_goal)
+                .delete(delete_goal)
+                .route_layer(auth.clone()),
+        )
+        .route(
+            "/mission",
+            put(goals::put_mission)
+                .delete(goals::delete_mission)
+                .route_layer(auth.clone()),
         )
         .route("/stop", post(post_stop).route_layer(auth.clone()))
         .route("/resume", post(post_resume).route_layer(auth.clone()))
@@ -580,6 +590,8 @@ pub fn router(state: AppState) -> Router {
         .route("/calibrate", post(post_calibrate).route_layer(auth));
     let reads = Router::new()
         .route("/status", get(get_status))
+        .route("/goal", get(goals::get_goal))
+        .route("/goals", get(goals::get_goals))
         .route("/primitives", get(get_primitives))
         .route("/frame.jpg", get(get_frame))
         .route("/metrics", get(get_metrics))
@@ -716,6 +728,8 @@ mod tests {
         for p in [
             "/status",
             "/goal",
+            "/goals",
+            "/mission",
             "/stop",
             "/resume",
             "/primitives/{name}/run",

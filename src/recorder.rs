@@ -110,6 +110,13 @@ pub enum RecordEvent {
     },
     /// Link up/down, trips, reconnects.
     Link { kind: String, detail: String },
+    /// A goal's lifecycle: `started`, `waypoint_reached`, `leg`, `ended` (with
+    /// its result), on the run topic of the goal's recording.
+    Lifecycle {
+        goal_id: u64,
+        event: &'static str,
+        detail: serde_json::Value,
+    },
     /// What the tracker found in one frame (free-form JSON from vision).
     Detections(serde_json::Value),
     /// An annotated frame, already JPEG-encoded (sampled by the recorder).
@@ -498,7 +505,8 @@ impl Topic {
                 "brittlestar.RunEvent",
                 obj(
                     json!({"event": {"type": "string"}, "label": {"type": "string"},
-                           "goal": {}, "reason": {"type": "string"}}),
+                           "goal": {}, "reason": {"type": "string"},
+                           "goal_id": {"type": "integer"}, "detail": {}}),
                 ),
             ),
             Topic::Pose => (
@@ -778,6 +786,16 @@ impl RunWriter {
                 Topic::Link,
                 at,
                 &json!({"kind": kind, "detail": detail}),
+                stats,
+            ),
+            RecordEvent::Lifecycle {
+                goal_id,
+                event,
+                detail,
+            } => self.write_json(
+                Topic::Run,
+                at,
+                &json!({"event": event, "goal_id": goal_id, "detail": detail}),
                 stats,
             ),
             RecordEvent::Detections(v) => self.write_json(Topic::Detections, at, &v, stats),

@@ -13,7 +13,7 @@ use std::time::Instant;
 use serde::Serialize;
 use utoipa::ToSchema;
 
-use crate::control::{GoalSpec, MissionState};
+use crate::control::{GoalFeedback, GoalRecord, GoalSpec, MissionState};
 
 /// `GET /status`.
 #[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
@@ -21,7 +21,13 @@ pub struct Status {
     pub state: MissionState,
     /// The robot's latest measured pose, or `null` when it was never seen.
     pub pose: Option<PoseView>,
+    /// The active point: the goal, or the active waypoint of a mission.
     pub goal: Option<GoalSpec>,
+    /// The active goal's id, plan, progress and (once ended) result; `null`
+    /// without a goal. The same document as `GET /goal`.
+    pub goal_feedback: Option<GoalFeedback>,
+    /// The result of the goal that ended last (kept after it is cleared).
+    pub last_goal: Option<GoalRecord>,
     /// Distance from the robot to the goal, metres.
     pub distance_m: Option<f64>,
     /// Primitives executed since the daemon started.
@@ -137,6 +143,8 @@ pub struct StatusSnapshot {
     pub decode_errors: Vec<(&'static str, u64)>,
     /// What readiness still waits for (empty: ready).
     pub waiting_for: Vec<String>,
+    /// The results of the last goals, oldest first (`GET /goals`).
+    pub goals: Vec<GoalRecord>,
 }
 
 impl StatusSnapshot {

@@ -33,7 +33,10 @@ use super::learned_store::LearnedStore;
 use super::status_view;
 use super::vision_thread::VisionSample;
 use crate::config::Config;
-use crate::control::{ControlCmd, GoalSpec, HoldReason, Mission};
+use crate::control::{
+    ControlCmd, ControlError, Effects, Event, GoalOutcome, GoalSpec, HoldReason, Mission,
+    MissionLimits,
+};
 use crate::geometry::{Pose2, Vec2};
 use crate::link::{LinkEvent, LinkHandle, LinkState, LinkStatus};
 use crate::metrics::Metrics;
@@ -154,9 +157,9 @@ pub struct Pilot {
     last_primitive: Option<PrimitiveRun>,
     port: String,
     started: Instant,
-    tolerance_m: f64,
-    /// The planner chose to rest before this primitive: launch it then.
-    resting: Option<(planner::Choice, Instant)>,
+    /// The planner chose to rest before this primitive (the mission times the
+    /// rest): launch it when the rest is over.
+    resting: Option<planner::Choice>,
 }
 
 impl Pilot {
@@ -190,8 +193,19 @@ impl Pilot {
         };
         let executor = Executor::new(sink, parts.safety.clone(), ExecutorConfig::default());
         let port = parts.link.status().borrow().port.clone();
+        let floor = config.tank.floor();
+        let m = config.planner.tank_margin_m;
+        let reachable = crate::geometry::Rect {
+            min: floor.min + Vec2::new(m, m),
+            max: floor.max - Vec2::new(m, m),
+        };
+        let limits = MissionLimits {
+            reachable: Some(reachable),
+            tolerance_m: config.planner.tolerance_m,
+            ..MissionLimits::default()
+        };
         Ok(Self {
-            mission: Mission::new(),
+            mission: Mission::with_limits(limits),
             store,
             library,
             navigator,
@@ -213,7 +227,6 @@ impl Pilot {
             last_primitive: None,
             port,
             started: Instant::now(),
-            tolerance_m: config.planner.tolerance_m,
             resting: None,
         })
     }
@@ -239,8 +252,7 @@ impl Pilot {
                     if r.is_ok() {
                         let up = link_status.borrow_and_update().state == LinkState::Up;
                         if up { self.parts.safety.link_heard(); }
-                        let fx = self.mission.set_hold(HoldReason::LinkDown, !up);
-                        self.apply(fx).await;
+                        let _ = self.decide(Event::Hold(HoldReason::LinkDown, !up)).await;
                     }
                 }
                 ev = link_events.recv() => match ev {
@@ -253,6 +265,7 @@ impl Pilot {
                 }
                 _ = tick.tick() => {
                     self.check_holds().await;
+                    let _ = self.decide(Event::Tick).await;
                 }
             }
             self.step().await;
@@ -273,10 +286,13 @@ impl Pilot {
             Ok(Err(e)) => warn!("shutdown all-off: {e}"),
             Err(_) => warn!("shutdown all-off: no answer in time"),
         }
-        if self.mission.goal().is_some() || self.mission.manual_running() {
-            self.parts.recorder.record(RecordEvent::RunEnd {
+        let manual = self.mission.manual_running();
+        match self.mission.decide(Event::Shutdown, Instant::now()) {
+            Ok(fx) if fx.goal_ended.is_some() => self.record_effects(&fx),
+            _ if manual => self.parts.recorder.record(RecordEvent::RunEnd {
                 reason: "shutdown".into(),
-            });
+            }),
+            _ => {}
         }
         self.parts.recorder.close().await;
         self.publish();
@@ -351,7 +367,6 @@ impl Pilot {
             (HoldReason::GoalUnseen, goal_unseen),
         ] {
             let before = self.mission.holds().contains(&reason);
-            let fx = self.mission.set_hold(reason, on);
             if on != before && self.mission.goal().is_some() {
                 if on {
                     warn!("holding the robot: {}", reason.as_str());
@@ -359,18 +374,87 @@ impl Pilot {
                     info!("resuming: {} cleared", reason.as_str());
                 }
             }
-            self.apply(fx).await;
+            if on != before {
+                let _ = self.decide(Event::Hold(reason, on)).await;
+            }
+        }
+    }
+
+    /// Feeds `event` to the mission at the current time and applies its effects.
+    pub(super) async fn decide(&mut self, event: Event) -> Result<(), ControlError> {
+        let fx = self.mission.decide(event, Instant::now())?;
+        self.apply(fx).await;
+        Ok(())
+    }
+
+    /// Records a transition's lifecycle: the end of a goal (and its run), the
+    /// start of a goal (a new run), a new leg, a reached waypoint.
+    fn record_effects(&self, fx: &Effects) {
+        if let Some(rec) = &fx.goal_ended {
+            let reason = match (rec.outcome, rec.reason) {
+                (GoalOutcome::Aborted, Some(r)) => format!("aborted:{}", r.as_str()),
+                (o, _) => serde_json::to_value(o)
+                    .ok()
+                    .and_then(|v| v.as_str().map(str::to_string))
+                    .unwrap_or_default(),
+            };
+            match rec.outcome {
+                GoalOutcome::Reached => info!(id = rec.id, "goal reached"),
+                _ => info!(id = rec.id, %reason, "goal ended"),
+            }
+            self.parts.recorder.record(RecordEvent::Lifecycle {
+                goal_id: rec.id,
+                event: "ended",
+                detail: serde_json::to_value(rec).unwrap_or_default(),
+            });
+            self.parts.recorder.record(RecordEvent::RunEnd { reason });
+        }
+        if let Some(st) = &fx.goal_started {
+            let mut goal = match &st.plan {
+                crate::control::GoalPlan::Goal { goal } => {
+                    serde_json::to_value(goal).unwrap_or_default()
+                }
+                crate::control::GoalPlan::Mission { .. } => serde_json::json!({}),
+            };
+            if let Some(obj) = goal.as_object_mut() {
+                obj.insert("goal_id".into(), st.id.into());
+                obj.insert(
+                    "plan".into(),
+                    serde_json::to_value(&st.plan).unwrap_or_default(),
+                );
+            }
+            self.parts.recorder.record(RecordEvent::RunStart {
+                label: st.label.clone(),
+                goal,
+            });
+            self.parts.recorder.record(RecordEvent::Lifecycle {
+                goal_id: st.id,
+                event: "started",
+                detail: serde_json::to_value(&st.plan).unwrap_or_default(),
+            });
+        }
+        let id = self.mission.goal_id().unwrap_or(0);
+        if let Some(i) = fx.waypoint_reached {
+            self.parts.recorder.record(RecordEvent::Lifecycle {
+                goal_id: id,
+                event: "waypoint_reached",
+                detail: serde_json::json!({ "waypoint": i }),
+            });
+        }
+        if let Some(p) = fx.leg_started.and_then(|g| g.point()) {
+            self.parts.recorder.record(RecordEvent::Goal {
+                x_m: p.x,
+                y_m: p.y,
+                follow: false,
+            });
         }
     }
 
     /// Applies a transition's effects.
-    async fn apply(&mut self, fx: crate::control::Effects) {
-        if let Some(end) = fx.run_ended {
-            self.parts.recorder.record(RecordEvent::RunEnd {
-                reason: format!("{end:?}").to_lowercase(),
-            });
-        }
+    async fn apply(&mut self, fx: Effects) {
+        self.record_effects(&fx);
         if fx.all_off {
+            self.resting = None;
             if let Some(f) = &self.flight {
                 // The executor ends with an acknowledged all-off.
                 f.cancel.cancel();
@@ -383,30 +467,41 @@ impl Pilot {
                 });
             }
         }
-        if let Some(goal) = fx.run_started {
+        if fx.leg_started.is_some() {
             self.navigator.restart();
-            let label = match goal {
-                GoalSpec::Point { .. } => "goal".to_string(),
-                GoalSpec::Follow { .. } => "follow".to_string(),
-            };
-            self.parts.recorder.record(RecordEvent::RunStart {
-                label,
-                goal: serde_json::to_value(goal).unwrap_or_default(),
-            });
-            if let Some(p) = goal.point() {
-                self.parts.recorder.record(RecordEvent::Goal {
-                    x_m: p.x,
-                    y_m: p.y,
-                    follow: false,
-                });
+            self.resting = None;
+        }
+        if fx.rest_over {
+            if let (Some(choice), Some((pose, _, at))) = (self.resting.take(), self.last_pose) {
+                // The latency is from this frame: the rest was chosen, not waited on.
+                self.launch_planned(&choice, pose, at);
             }
         }
+    }
+
+    /// Time to the active point from the planner's model: distance over the
+    /// best primitive's mean step, times the time one primitive takes.
+    fn eta_s(&self) -> Option<f64> {
+        let goal = self.goal_point()?;
+        let (pose, _, _) = self.last_pose?;
+        let step = self
+            .navigator
+            .planner()
+            .model()
+            .iter()
+            .map(|e| e.displacement_in_body.norm())
+            .fold(0.0_f64, f64::max);
+        let gap = (pose.position.distance(goal) - self.mission.tolerance_m()).max(0.0);
+        (step > 1e-6).then(|| (gap / step).ceil() * self.planner_config.primitive_time_s)
     }
 
     fn publish(&self) {
         let link: LinkStatus = self.parts.link.status().borrow().clone();
         let safety_trips: u64 = self.parts.safety.status().trips.values().sum();
+        let now = Instant::now();
         let view = status_view::PilotView {
+            feedback: self.mission.feedback(now, self.eta_s()),
+            goals: self.mission.history(),
             state: self.mission.state(),
             goal: self.mission.goal(),
             goal_point: self.goal_point(),
@@ -424,6 +519,6 @@ impl Pilot {
         };
         self.parts
             .status
-            .send_replace(status_view::snapshot(&view, Instant::now()));
+            .send_replace(status_view::snapshot(&view, now));
     }
 }

@@ -10,7 +10,7 @@
 use std::time::{Duration, Instant};
 
 use super::vision_thread::VisionSample;
-use crate::control::{GoalSpec, MissionState};
+use crate::control::{GoalFeedback, GoalRecord, GoalSpec, MissionState};
 use crate::geometry::{Pose2, Rect, Vec2};
 use crate::link::{LinkState, LinkStatus};
 use crate::status::{
@@ -22,9 +22,13 @@ use crate::status::{
 const CAMERA_STARTUP: Duration = Duration::from_secs(3);
 
 /// What the pilot knows, borrowed for one snapshot.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct PilotView<'a> {
     pub state: MissionState,
+    /// The active goal's feedback.
+    pub feedback: Option<GoalFeedback>,
+    /// The ended goals, oldest first.
+    pub goals: &'a std::collections::VecDeque<GoalRecord>,
     pub goal: Option<GoalSpec>,
     /// The goal as a point now (a followed marker where it was last seen).
     pub goal_point: Option<Vec2>,
@@ -58,6 +62,8 @@ pub fn empty_status(port: &str, tank: Rect) -> Status {
         state: MissionState::Idle,
         pose: None,
         goal: None,
+        goal_feedback: None,
+        last_goal: None,
         distance_m: None,
         primitives_run: 0,
         last_primitive: None,
@@ -115,6 +121,8 @@ pub fn snapshot(v: &PilotView<'_>, now: Instant) -> StatusSnapshot {
         state: v.state,
         pose,
         goal: v.goal,
+        goal_feedback: v.feedback.clone(),
+        last_goal: v.goals.back().cloned(),
         distance_m,
         primitives_run: v.primitives_run,
         last_primitive: v.last_primitive.cloned(),
@@ -163,6 +171,7 @@ pub fn snapshot(v: &PilotView<'_>, now: Instant) -> StatusSnapshot {
         frame_at: sample.map(|s| s.captured_at),
         decode_errors: link.counters.decode.by_kind(),
         waiting_for,
+        goals: v.goals.iter().cloned().collect(),
     }
 }
 
@@ -216,7 +225,11 @@ mod tests {
     }
 
     fn view<'a>(l: &'a LinkStatus, s: Option<&'a VisionSample>, t0: Instant) -> PilotView<'a> {
+        static NO_GOALS: std::sync::OnceLock<std::collections::VecDeque<GoalRecord>> =
+            std::sync::OnceLock::new();
         PilotView {
+            feedback: None,
+            goals: NO_GOALS.get_or_init(Default::default),
             state: MissionState::Seeking,
             goal: Some(GoalSpec::Point { x_m: 0.3, y_m: 0.0 }),
             goal_point: Some(Vec2::new(0.3, 0.0)),

@@ -10,7 +10,9 @@
 use tracing::{info, warn};
 
 use super::Pilot;
-use crate::control::{ControlCmd, ControlError, PrimitiveInfo};
+use std::time::Instant;
+
+use crate::control::{ControlCmd, ControlError, Effects, Event, PrimitiveInfo};
 use crate::link::LinkState;
 use crate::planner::{self, LearnedModel, Navigator, PlannerKind};
 use crate::primitives::validate::ReloadError;
@@ -44,35 +46,49 @@ impl Pilot {
 
     async fn handle_command(&mut self, cmd: ControlCmd) {
         match cmd {
-            ControlCmd::SetGoal(goal, reply) => {
-                let r = self.mission.set_goal(goal);
-                let r = match r {
-                    Ok(fx) => {
-                        info!(?goal, "goal set");
-                        self.apply(fx).await;
-                        Ok(())
-                    }
-                    Err(e) => Err(e),
-                };
+            ControlCmd::SetGoal(goal, tag, reply) => {
+                let r = self
+                    .decide(Event::SetGoal(goal, tag))
+                    .await
+                    .map(|()| self.mission.goal_id().unwrap_or(0));
+                if let Ok(id) = r {
+                    info!(?goal, id, "goal set");
+                }
+                self.reply(reply, r);
+            }
+            ControlCmd::SetMission(m, reply) => {
+                let n = m.waypoints.len();
+                let r = self
+                    .decide(Event::SetMission {
+                        waypoints: m.waypoints,
+                        looped: m.looped,
+                        tag: m.tag,
+                    })
+                    .await
+                    .map(|()| self.mission.goal_id().unwrap_or(0));
+                if let Ok(id) = r {
+                    info!(waypoints = n, id, "mission set");
+                }
                 self.reply(reply, r);
             }
             ControlCmd::ClearGoal(reply) => {
-                let fx = self.mission.clear_goal();
-                self.apply(fx).await;
-                self.reply(reply, Ok(()));
+                let r = self.decide(Event::Cancel).await;
+                self.reply(reply, r);
             }
             ControlCmd::Stop(reply) => {
                 warn!("e-stop");
                 self.parts.safety.estop();
-                let fx = self.mission.stop();
-                if self.flight.is_some() {
-                    self.apply(fx).await;
-                } else {
-                    self.apply(crate::control::Effects {
-                        all_off: false,
-                        ..fx
-                    })
-                    .await;
+                match self.mission.decide(Event::Stop, Instant::now()) {
+                    Ok(fx) if self.flight.is_some() => self.apply(fx).await,
+                    // The direct all-off below is enough.
+                    Ok(fx) => {
+                        self.apply(Effects {
+                            all_off: false,
+                            ..fx
+                        })
+                        .await
+                    }
+                    Err(e) => warn!("e-stop: {e}"),
                 }
                 // Straight to the link too: the fastest path to all-off.
                 let link = self.parts.link.clone();
@@ -84,7 +100,7 @@ impl Pilot {
                 self.reply(reply, Ok(()));
             }
             ControlCmd::Resume(reply) => {
-                let r = self.mission.resume().map(|_| {
+                let r = self.decide(Event::Resume).await.map(|()| {
                     self.parts.safety.resume();
                     info!("e-stop released");
                 });
@@ -121,7 +137,7 @@ impl Pilot {
                     );
                     return;
                 }
-                if let Err(e) = self.mission.begin_manual() {
+                if let Err(e) = self.mission.decide(Event::BeginManual, Instant::now()) {
                     self.reply(reply, Err(e));
                     return;
                 }
@@ -130,7 +146,7 @@ impl Pilot {
                     goal: serde_json::Value::Null,
                 });
                 let before = self.last_pose.map(|p| p.0).unwrap_or_default();
-                self.launch(index, before, before, true);
+                self.launch(index, before, before);
                 self.reply(reply, Ok(()));
             }
             ControlCmd::Calibrate(reply) => {
@@ -148,6 +164,10 @@ impl Pilot {
             }
             ControlCmd::ReloadPrimitives(reply) => {
                 let r = self.reload();
+                if r.is_ok() {
+                    // The planner may have changed under the goal: its leg starts afresh.
+                    let _ = self.decide(Event::Reload).await;
+                }
                 self.reply(reply, r);
             }
         }

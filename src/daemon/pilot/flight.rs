@@ -13,9 +13,9 @@ use tokio_util::sync::CancellationToken;
 use tracing::{info, warn};
 
 use super::{LinkSink, Pilot};
-use crate::control::{GoalSpec, MissionState};
+use crate::control::{AbortReason, Event, GoalSpec, MissionState};
 use crate::geometry::Pose2;
-use crate::planner::{self, Next};
+use crate::planner::{self, Next, StopReason};
 use crate::primitives::executor::{ExecutionReport, Executor, RunOutcome};
 use crate::primitives::validate::RunGuard;
 use crate::primitives::Primitive;
@@ -29,7 +29,6 @@ pub(super) struct Flight {
     pub(super) primitive: usize,
     pub(super) before: Pose2,
     pub(super) predicted: Pose2,
-    pub(super) manual: bool,
     pub(super) started: Instant,
     /// Keeps library reloads out while the primitive runs.
     pub(super) _guard: Option<RunGuard>,
@@ -56,7 +55,7 @@ impl Pilot {
         }
     }
 
-    pub(super) fn launch(&mut self, index: usize, before: Pose2, predicted: Pose2, manual: bool) {
+    pub(super) fn launch(&mut self, index: usize, before: Pose2, predicted: Pose2) {
         let Some(mut exec) = self.executor.take() else {
             return;
         };
@@ -76,7 +75,6 @@ impl Pilot {
             primitive: index,
             before,
             predicted,
-            manual,
             started: Instant::now(),
             _guard: self.store.begin_run(),
         });
@@ -93,8 +91,10 @@ impl Pilot {
             Ok(v) => v,
             Err(e) => {
                 // The executor panicked: that is a daemon fault.
-                let fx = self.mission.fault(format!("the executor failed: {e}"));
-                let _ = fx;
+                let _ = self.mission.decide(
+                    Event::Fault(format!("the executor failed: {e}")),
+                    Instant::now(),
+                );
                 std::panic::resume_unwind(Box::new(format!("executor task failed: {e}")));
             }
         };
@@ -133,9 +133,8 @@ impl Pilot {
             outcome,
             duration_s,
         });
-        if f.manual {
-            self.mission.end_manual();
-        }
+        // Ends a manual run (back to idle) or the planned primitive's flight.
+        let _ = self.mission.decide(Event::PrimitiveDone, Instant::now());
     }
 
     /// Planner step: measure the last primitive, then choose the next one.
@@ -198,26 +197,26 @@ impl Pilot {
             self.resting = None;
             return;
         };
-        if self.mission.state() != MissionState::Seeking {
-            self.resting = None;
-        }
+        let distance_m = pose.position.distance(goal);
+        let _ = self.decide(Event::Progress { distance_m }).await;
         match self.mission.state() {
             MissionState::Reached => {
                 // A followed goal that moved away: seek again.
-                if pose.position.distance(goal) > self.tolerance() * 1.5 {
-                    self.mission.mark_unreached();
+                if distance_m > self.tolerance() * 1.5 {
+                    let _ = self.decide(Event::Unreached).await;
                 }
                 return;
             }
             MissionState::Seeking => {}
             _ => return,
         }
-        if let Some((choice, not_before)) = self.resting {
-            if Instant::now() >= not_before {
-                self.resting = None;
-                // The latency is from this frame: the rest was chosen, not waited on.
-                self.launch_planned(&choice, pose, at);
-            }
+        if self.mission.resting() {
+            return; // the mission's tick ends the rest and launches the choice
+        }
+        if distance_m <= self.tolerance() {
+            // Within the active waypoint's own (wider) tolerance.
+            info!(distance_m, "waypoint reached");
+            let _ = self.decide(Event::Reached { distance_m }).await;
             return;
         }
         if let Some(GoalSpec::Follow { .. }) = self.mission.goal() {
@@ -230,18 +229,26 @@ impl Pilot {
         match self.navigator.next(pose, goal) {
             Next::Reached { distance_m } => {
                 info!(distance_m, "goal reached");
-                let fx = self.mission.mark_reached();
-                self.apply(fx).await;
+                let _ = self.decide(Event::Reached { distance_m }).await;
             }
             Next::Stop(reason) => {
                 warn!("giving up on the goal: {reason}");
-                let fx = self.mission.clear_goal();
-                self.apply(fx).await;
+                let reason = match reason {
+                    StopReason::MaxPrimitives => AbortReason::MaxPrimitives,
+                    StopReason::Stalled => AbortReason::Stall,
+                    StopReason::NoAdmissibleStep => AbortReason::TankBounds,
+                };
+                let _ = self.decide(Event::GaveUp(reason)).await;
             }
             Next::Execute(choice) => {
                 if choice.rest_ms > 0 {
                     let rest = Duration::from_millis(u64::from(choice.rest_ms));
-                    self.resting = Some((choice, Instant::now() + rest));
+                    self.resting = Some(choice);
+                    let _ = self
+                        .decide(Event::Rest {
+                            until: Instant::now() + rest,
+                        })
+                        .await;
                     return;
                 }
                 self.launch_planned(&choice, pose, at);
@@ -251,19 +258,20 @@ impl Pilot {
 
     /// Launches the planner's choice from `pose`, measured on the frame captured
     /// at `captured` (the start of the frame-to-mask latency).
-    fn launch_planned(&mut self, choice: &planner::Choice, pose: Pose2, captured: Instant) {
+    pub(super) fn launch_planned(
+        &mut self,
+        choice: &planner::Choice,
+        pose: Pose2,
+        captured: Instant,
+    ) {
         if let Ok(mut g) = self.decided_on.lock() {
             *g = Some((captured, Instant::now()));
         }
-        self.launch(
-            choice.primitive,
-            pose,
-            choice.predicted_robot_in_world,
-            false,
-        );
+        let _ = self.mission.decide(Event::Launched, Instant::now());
+        self.launch(choice.primitive, pose, choice.predicted_robot_in_world);
     }
 
     fn tolerance(&self) -> f64 {
-        self.tolerance_m
+        self.mission.tolerance_m()
     }
 }
