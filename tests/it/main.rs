@@ -15,6 +15,7 @@ mod vision_common;
 mod browser_page;
 mod characterize;
 mod daemon_faults;
+mod daemon_goals;
 mod daemon_http_limits;
 mod daemon_link;
 mod daemon_process;

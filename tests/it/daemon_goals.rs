@@ -1,0 +1,258 @@
+//! The goal lifecycle through the real daemon on the simulator over HTTP: a goal
+//! gets an id and feedback, and ends `reached`, `cancelled`, `superseded` or
+//! `aborted` (a stall, with its reason in `GET /goals` and in the recording);
+//! a goal the planner cannot reach gets 422 naming the reachable rectangle; a
+//! primitive run by hand shows as `manual`; a 3-point waypoint course finishes
+//! in order.
+
+use std::path::Path;
+use std::time::Duration;
+
+use crate::daemon_common::{http, status, temp_dir, test_config, wait_for};
+use serde_json::Value;
+
+async fn wait_ready(addr: std::net::SocketAddr) {
+    wait_for(addr, Duration::from_secs(30), "link, camera, pose", |s| {
+        s["link"]["state"] == "up"
+            && s["camera"]["state"] == "ok"
+            && s["calibration"]["state"] == "ok"
+            && !s["pose"].is_null()
+    })
+    .await;
+}
+
+async fn put(addr: std::net::SocketAddr, path: &str, body: &str) -> crate::daemon_common::Reply {
+    http(addr, "PUT", path, Some(body.as_bytes()), "").await
+}
+
+async fn goals(addr: std::net::SocketAddr) -> Vec<Value> {
+    http(addr, "GET", "/goals", None, "").await.json()["goals"]
+        .as_array()
+        .cloned()
+        .unwrap_or_default()
+}
+
+fn record(goals: &[Value], id: u64) -> Value {
+    goals
+        .iter()
+        .find(|g| g["id"] == id)
+        .cloned()
+        .unwrap_or_else(|| panic!("goal {id} not in {goals:?}"))
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn goal_lifecycle_ends_and_a_waypoint_course_runs_in_order() {
+    let rec = temp_dir("goals");
+    let cfg = test_config(&rec);
+    let margin = cfg.planner.tank_margin_m;
+    let daemon = brittlestar::daemon::start(cfg, "127.0.0.1:0".parse().unwrap())
+        .await
+        .unwrap();
+    let addr = daemon.addr();
+    wait_ready(addr).await;
+
+    // A tank corner: inside the tank, outside what the planner can reach.
+    let r = put(addr, "/goal", r#"{"x_m":0.5,"y_m":0.3}"#).await;
+    assert_eq!(r.status, 422, "{}", String::from_utf8_lossy(&r.body));
+    let err = r.json()["error"].as_str().unwrap().to_string();
+    let hi_x = format!("{}", 0.5 - margin);
+    assert!(err.contains("reach") && err.contains(&hi_x), "{err}");
+    let r = put(
+        addr,
+        "/mission",
+        r#"{"waypoints":[{"x_m":0.0,"y_m":0.0},{"x_m":0.45,"y_m":0.0}]}"#,
+    )
+    .await;
+    assert_eq!(r.status, 422, "{}", String::from_utf8_lossy(&r.body));
+    assert!(r.json()["error"].as_str().unwrap().contains("waypoint 1"));
+    let r = put(addr, "/mission", r#"{"waypoints":[],"lop":true}"#).await;
+    assert_eq!(
+        r.status,
+        400,
+        "unknown key: {}",
+        String::from_utf8_lossy(&r.body)
+    );
+    assert!(
+        goals(addr).await.is_empty(),
+        "refused goals leave no result"
+    );
+
+    // A primitive run by hand is `manual`, not `idle`.
+    let r = http(addr, "POST", "/primitives/lead0/run", None, "").await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    assert_eq!(status(addr).await["state"], "manual");
+    wait_for(
+        addr,
+        Duration::from_secs(30),
+        "the manual primitive's end",
+        |s| s["state"] == "idle",
+    )
+    .await;
+
+    // Superseded, then cancelled.
+    let r = put(addr, "/goal", r#"{"x_m":0.2,"y_m":0.0,"tag":"first"}"#).await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    let first = r.json()["goal_id"].as_u64().expect("goal_id");
+    let g = http(addr, "GET", "/goal", None, "").await.json();
+    assert_eq!(g["active"]["id"], first);
+    assert_eq!(g["active"]["tag"], "first");
+    assert_eq!(g["active"]["plan"]["kind"], "goal");
+    let r = put(addr, "/goal", r#"{"x_m":-0.2,"y_m":0.0}"#).await;
+    let second = r.json()["goal_id"].as_u64().expect("goal_id");
+    assert!(second > first);
+    let r = http(addr, "DELETE", "/goal", None, "").await;
+    assert_eq!(r.status, 200);
+    let all = goals(addr).await;
+    assert_eq!(record(&all, first)["outcome"], "superseded");
+    assert_eq!(record(&all, second)["outcome"], "cancelled");
+    assert_eq!(status(addr).await["last_goal"]["id"], second);
+
+    // Reached, with feedback on the way.
+    let r = put(addr, "/goal", r#"{"x_m":0.06,"y_m":0.01}"#).await;
+    let third = r.json()["goal_id"].as_u64().unwrap();
+    let fb = wait_for(addr, Duration::from_secs(30), "feedback", |s| {
+        s["goal_feedback"]["distance_m"].is_number()
+    })
+    .await;
+    assert_eq!(fb["goal_feedback"]["id"], third);
+    assert!(fb["goal_feedback"]["elapsed_s"].as_f64().unwrap() >= 0.0);
+    wait_for(addr, Duration::from_secs(120), "reached", |s| {
+        s["state"] == "reached"
+    })
+    .await;
+    let g = http(addr, "GET", "/goal", None, "").await.json();
+    let res = &g["active"]["result"];
+    assert_eq!(res["outcome"], "reached", "{g}");
+    assert!(res["primitives"].as_u64().unwrap() >= 1, "{g}");
+    assert!(
+        res["final_distance_m"].as_f64().unwrap() <= 0.03 + 1e-9,
+        "{g}"
+    );
+    assert_eq!(g["last"]["id"], third);
+
+    // A 3-point course near where the robot is, one point with a dwell.
+    let p = status(addr).await["pose"].clone();
+    let (x, y) = (p["x_m"].as_f64().unwrap(), p["y_m"].as_f64().unwrap());
+    let pts = [(x + 0.06, y), (x + 0.06, y + 0.06), (x, y + 0.06)];
+    let body = serde_json::json!({
+        "waypoints": pts.iter().enumerate().map(|(i, (px, py))| serde_json::json!({
+            "x_m": px, "y_m": py, "tolerance_m": 0.04, "dwell_s": if i == 0 { 1.0 } else { 0.0 }
+        })).collect::<Vec<_>>(),
+        "loop": false,
+        "tag": "course",
+    });
+    let r = put(addr, "/mission", &body.to_string()).await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    let course = r.json()["goal_id"].as_u64().unwrap();
+    assert_eq!(record(&goals(addr).await, third)["outcome"], "reached");
+    let mut seen: Vec<u64> = Vec::new();
+    let mut dwelt = false;
+    let t0 = std::time::Instant::now();
+    let done = loop {
+        let g = http(addr, "GET", "/goal", None, "").await.json();
+        let a = &g["active"];
+        if a["id"] == course {
+            let w = a["active_waypoint"].as_u64().unwrap();
+            if seen.last() != Some(&w) {
+                seen.push(w);
+            }
+            dwelt |= a["dwell_remaining_s"].as_f64().is_some_and(|d| d > 0.0);
+            if !a["result"].is_null() {
+                break a["result"].clone();
+            }
+        }
+        if g["last"]["id"] == course {
+            break g["last"].clone();
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(240),
+            "course not done; waypoints seen {seen:?}, {g}"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    assert_eq!(done["outcome"], "reached", "{done}");
+    assert_eq!(done["waypoints_reached"], 3, "{done}");
+    assert_eq!(seen, [0, 1, 2], "waypoints in order");
+    assert!(dwelt, "the first waypoint's dwell was seen");
+    let s = status(addr).await;
+    let (fx, fy) = (
+        s["pose"]["x_m"].as_f64().unwrap(),
+        s["pose"]["y_m"].as_f64().unwrap(),
+    );
+    let last = pts[2];
+    assert!(
+        ((fx - last.0).powi(2) + (fy - last.1).powi(2)).sqrt() <= 0.04 + 0.02,
+        "ended at ({fx}, {fy}), last waypoint {last:?}"
+    );
+
+    assert_eq!(
+        daemon.wait(async {}).await,
+        brittlestar::daemon::Outcome::Clean
+    );
+    let _ = std::fs::remove_dir_all(&rec);
+}
+
+/// The `/run` events of every recording under `dir`.
+fn run_events(dir: &Path) -> Vec<Value> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir).unwrap().flatten() {
+        let f = e.path().join("run.mcap");
+        let Ok(bytes) = std::fs::read(&f) else {
+            continue;
+        };
+        let stream = mcap::MessageStream::new_with_options(
+            &bytes,
+            mcap::read::Options::IgnoreEndMagic.into(),
+        )
+        .unwrap();
+        for m in stream.flatten() {
+            if m.channel.topic == "/run" {
+                out.push(serde_json::from_slice(&m.data).unwrap_or(Value::Null));
+            }
+        }
+    }
+    out
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stall_aborts_the_goal_and_is_recorded_with_its_reason() {
+    let rec = temp_dir("goal-stall");
+    let mut cfg = test_config(&rec);
+    // Stalled after one primitive: no primitive makes 0.5 m of progress.
+    cfg.planner.stall_window = 1;
+    cfg.planner.stall_min_progress_m = 0.5;
+    let daemon = brittlestar::daemon::start(cfg, "127.0.0.1:0".parse().unwrap())
+        .await
+        .unwrap();
+    let addr = daemon.addr();
+    wait_ready(addr).await;
+    let r = put(addr, "/goal", r#"{"x_m":0.25,"y_m":0.0}"#).await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    let id = r.json()["goal_id"].as_u64().unwrap();
+    let s = wait_for(addr, Duration::from_secs(60), "the stall", |s| {
+        s["last_goal"]["id"] == id
+    })
+    .await;
+    assert_eq!(s["last_goal"]["outcome"], "aborted", "{s}");
+    assert_eq!(s["last_goal"]["reason"], "stall", "{s}");
+    assert_eq!(s["state"], "idle", "{s}");
+    assert!(s["goal"].is_null());
+    assert_eq!(
+        daemon.wait(async {}).await,
+        brittlestar::daemon::Outcome::Clean
+    );
+    let events = run_events(&rec);
+    assert!(
+        events
+            .iter()
+            .any(|e| e["event"] == "end" && e["reason"] == "aborted:stall"),
+        "{events:?}"
+    );
+    assert!(
+        events
+            .iter()
+            .any(|e| e["event"] == "ended" && e["detail"]["reason"] == "stall"),
+        "{events:?}"
+    );
+    let _ = std::fs::remove_dir_all(&rec);
+}
