@@ -26,6 +26,7 @@ pub mod characterize;
 pub mod config;
 pub mod control;
 pub mod daemon;
+pub mod experiment;
 pub mod geometry;
 pub mod http;
 pub mod link;

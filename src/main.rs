@@ -84,6 +84,10 @@ enum Command {
     /// Run each primitive N times from rest on the headless simulator and report
     /// displacement, direction error, rotation and duration (the paper's Fig. 4B).
     Characterize(brittlestar::characterize::CharacterizeArgs),
+    /// Run a scripted series of trials (experiments/*.toml) against a daemon over
+    /// HTTP (--url) or a simulator daemon started here; writes results.csv and
+    /// summary.md to experiments/<name>/ (see docs/experiments.md).
+    Experiment(brittlestar::experiment::ExperimentArgs),
 }
 
 #[derive(clap::Args, Debug, Default)]
@@ -165,6 +169,25 @@ fn run_daemon(args: RunArgs) -> ExitCode {
     }
 }
 
+fn experiment(args: brittlestar::experiment::ExperimentArgs) -> ExitCode {
+    let rt = match tokio::runtime::Runtime::new() {
+        Ok(rt) => rt,
+        Err(e) => {
+            eprintln!("brittlestar: cannot start the runtime: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let r = rt.block_on(brittlestar::experiment::main(args, shutdown_signal()));
+    rt.shutdown_timeout(std::time::Duration::from_millis(200));
+    match r {
+        Ok(_) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("brittlestar experiment: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
 /// SIGTERM or SIGINT.
 async fn shutdown_signal() {
     use tokio::signal::unix::{signal, SignalKind};
@@ -186,6 +209,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
         Some(Command::Run(args)) => run_daemon(args),
+        Some(Command::Experiment(args)) => experiment(args),
         Some(Command::CheckConfig { file }) => match brittlestar::config::check_file(&file) {
             Ok(summary) => {
                 println!("{summary}");

@@ -34,7 +34,7 @@ pub const DISPLACEMENT_SIZE: (u32, u32) = (760, 460);
 /// binary (DejaVu Sans, Bitstream Vera licence: assets/fonts/) and nothing depends on
 /// the fonts installed on the machine. The SVG backend writes `<text>` elements.
 const FONT: &[u8] = include_bytes!("../assets/fonts/DejaVuSans.ttf");
-const FAMILY: &str = "sans-serif";
+pub(crate) const FAMILY: &str = "sans-serif";
 
 /// A report problem a person can act on.
 #[derive(Debug, thiserror::Error)]
@@ -248,7 +248,8 @@ pub fn write_report(data: &RunData, out_dir: &Path) -> Result<ReportFiles, Repor
     })
 }
 
-fn register_font() -> Result<(), ReportError> {
+/// Registers the bundled font under [`FAMILY`] (plots of other modules use it too).
+pub(crate) fn register_font() -> Result<(), ReportError> {
     static ONCE: Once = Once::new();
     let mut ok = true;
     ONCE.call_once(|| {

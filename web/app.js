@@ -234,6 +234,7 @@
     renderCalibration(s.calibration);
     renderSafety(s.safety);
     renderLamps(s.safety);
+    renderGoals(s, prev);
     drawFloor();
     drawOverlay();
   }
@@ -577,6 +578,8 @@
       ctx.beginPath(); ctx.moveTo(gx - 10, gy); ctx.lineTo(gx + 10, gy); ctx.moveTo(gx, gy - 10); ctx.lineTo(gx, gy + 10); ctx.stroke();
     }
 
+    drawWaypoints(ctx, v, s);
+
     // path history
     if (app.path.length > 1) {
       ctx.strokeStyle = '#0b6bcb'; ctx.lineWidth = 2;
@@ -630,6 +633,137 @@
       ctx.strokeStyle = 'rgba(31,41,51,.5)'; ctx.lineWidth = 1;
       ctx.beginPath(); ctx.arc(hx, hy, 5, 0, 2 * Math.PI); ctx.stroke();
     }
+  }
+
+  // ---- goals: lifecycle feedback, results and waypoints ------------------------------
+  // The draft waypoints (floor clicks in waypoint mode), sent with PUT /mission.
+  const wpDraft = [];
+
+  function planWaypoints(plan) {
+    if (!plan) return [];
+    if (plan.kind === 'mission' && Array.isArray(plan.waypoints)) return plan.waypoints;
+    return [];
+  }
+
+  function renderGoals(s, prev) {
+    const fb = s.goal_feedback;
+    const el = $('goal-active');
+    if (!fb) {
+      const last = s.last_goal;
+      el.textContent = last ? `no goal · last #${last.id} ${last.outcome}${last.reason ? ' (' + last.reason + ')' : ''}` : 'no goal';
+    } else {
+      const wps = planWaypoints(fb.plan);
+      const parts = [`#${fb.id} ${fb.plan.kind}${fb.tag ? ' [' + fb.tag + ']' : ''}`, fb.state];
+      if (wps.length) parts.push(`waypoint ${fb.active_waypoint + 1}/${wps.length}${fb.laps ? ` · lap ${fb.laps + 1}` : ''}`);
+      if (isNum(fb.distance_m)) parts.push(`${(fb.distance_m * 100).toFixed(1)} cm to go`);
+      parts.push(`${fb.primitives} primitives`, `${fmt(fb.elapsed_s, 1)} s`);
+      if (isNum(fb.eta_s)) parts.push(`ETA ${fmt(fb.eta_s, 0)} s`);
+      if (isNum(fb.dwell_remaining_s)) parts.push(`dwell ${fmt(fb.dwell_remaining_s, 1)} s`);
+      if (fb.result) parts.push(`ended ${fb.result.outcome}`);
+      el.textContent = parts.join(' · ');
+    }
+    const lastId = s.last_goal ? s.last_goal.id : null;
+    const prevId = prev && prev.last_goal ? prev.last_goal.id : null;
+    if (lastId !== null && (lastId !== prevId || !app.goalsLoaded)) {
+      app.goalsLoaded = true;
+      const g = s.last_goal;
+      log(`goal #${g.id} ${g.outcome}${g.reason ? ': ' + g.reason : ''} after ${g.primitives} primitives, ${fmt(g.elapsed_s, 1)} s`);
+      loadGoalResults();
+    }
+  }
+
+  async function loadGoalResults() {
+    let data;
+    try { data = await api('GET', '/goals'); } catch (e) { return; }
+    const rows = (data && Array.isArray(data.goals) ? data.goals.slice() : []).reverse();
+    const body = $('goal-results').tBodies[0];
+    body.textContent = '';
+    for (const g of rows) {
+      const tr = document.createElement('tr');
+      const cells = [
+        `#${g.id}`, g.plan ? g.plan.kind : '?', g.outcome + (g.reason ? ` (${g.reason})` : ''),
+        String(g.primitives), `${fmt(g.elapsed_s, 1)} s`,
+        isNum(g.final_distance_m) ? `${(g.final_distance_m * 100).toFixed(1)} cm` : '—',
+      ];
+      cells.forEach((c, i) => {
+        const td = document.createElement('td');
+        td.textContent = c;
+        if (i === 2) td.className = `outcome-${/^[a-z]+$/.test(g.outcome) ? g.outcome : 'unknown'}`;
+        tr.appendChild(td);
+      });
+      body.appendChild(tr);
+    }
+  }
+
+  function renderWpDraft() {
+    const ol = $('wp-list');
+    ol.textContent = '';
+    for (const w of wpDraft) {
+      const li = document.createElement('li');
+      li.textContent = `(${fmt(w.x_m)}, ${fmt(w.y_m)}) m${isNum(w.tolerance_m) ? ` ±${fmt(w.tolerance_m)}` : ''}${w.dwell_s ? ` · dwell ${w.dwell_s} s` : ''}`;
+      ol.appendChild(li);
+    }
+    $('wp-run').disabled = wpDraft.length === 0;
+  }
+
+  // In waypoint mode a floor click adds a draft waypoint instead of setting a goal.
+  function addWaypointFromClick(x, y) {
+    if (!$('wp-mode').checked) return false;
+    const w = { x_m: x, y_m: y, dwell_s: Math.max(0, Number($('wp-dwell').value) || 0) };
+    const tol = Number($('wp-tol').value);
+    if ($('wp-tol').value !== '' && isNum(tol) && tol > 0) w.tolerance_m = tol;
+    wpDraft.push(w);
+    renderWpDraft();
+    drawFloor();
+    return true;
+  }
+
+  function drawWaypoints(ctx, v, s) {
+    const fb = s && s.goal_feedback;
+    const active = fb ? planWaypoints(fb.plan) : [];
+    const draw = (wps, style, activeIdx) => {
+      if (!wps.length) return;
+      ctx.setLineDash([6, 4]); ctx.strokeStyle = style; ctx.lineWidth = 1.5;
+      polyline(ctx, v, wps.map((w) => ({ x: w.x_m, y: w.y_m })));
+      ctx.setLineDash([]);
+      wps.forEach((w, i) => {
+        const [px, py] = v.toCanvas(w.x_m, w.y_m);
+        const done = activeIdx !== null && i < activeIdx;
+        const isActive = activeIdx === i;
+        const tol = isNum(w.tolerance_m) ? w.tolerance_m : (isActive && fb ? fb.tolerance_m : null);
+        if (isNum(tol)) {
+          ctx.strokeStyle = style; ctx.lineWidth = 1;
+          ctx.beginPath(); ctx.arc(px, py, tol * v.scale, 0, 2 * Math.PI); ctx.stroke();
+        }
+        ctx.fillStyle = isActive ? '#ffd400' : done ? '#9aa5b1' : '#ffffff';
+        ctx.strokeStyle = style; ctx.lineWidth = isActive ? 2.5 : 1.5;
+        ctx.beginPath(); ctx.arc(px, py, 8, 0, 2 * Math.PI); ctx.fill(); ctx.stroke();
+        ctx.fillStyle = '#1f2933'; ctx.font = 'bold 10px system-ui, sans-serif'; ctx.textAlign = 'center';
+        ctx.fillText(String(i + 1), px, py + 3.5);
+      });
+      ctx.textAlign = 'left';
+    };
+    draw(active, '#6a3fb5', fb && !fb.result ? fb.active_waypoint : (fb ? active.length : null));
+    draw(wpDraft, 'rgba(106,63,181,.55)', null);
+    // For tests and scripts: what the floor view shows.
+    cvData(v, active);
+  }
+
+  function cvData(v, active) {
+    const cv = $('floor');
+    cv.dataset.waypoints = String(active.length);
+    cv.dataset.draftWaypoints = String(wpDraft.length);
+  }
+
+  function initGoals() {
+    $('wp-clear').addEventListener('click', () => { wpDraft.length = 0; renderWpDraft(); drawFloor(); });
+    $('wp-run').addEventListener('click', async () => {
+      if (!wpDraft.length) return;
+      const body = { waypoints: wpDraft.slice(), loop: $('wp-loop').checked };
+      const data = await action(`mission of ${wpDraft.length} waypoints`, 'PUT', '/mission', body);
+      if (data) { wpDraft.length = 0; renderWpDraft(); drawFloor(); }
+    });
+    renderWpDraft();
   }
 
   // Tick label with no "-0.0".
@@ -726,12 +860,14 @@
       if (!p.inside) { log(`(${p.x.toFixed(3)}, ${p.y.toFixed(3)}) m is outside the tank; no goal set`, true); return; }
       const x = Math.round(p.x * 1000) / 1000;
       const y = Math.round(p.y * 1000) / 1000;
+      if (addWaypointFromClick(x, y)) return;
       $('goal-x').value = x; $('goal-y').value = y;
       action(`goal (${x.toFixed(3)}, ${y.toFixed(3)}) m`, 'PUT', '/goal', { x_m: x, y_m: y });
     });
     $('grid-overlay').addEventListener('change', drawOverlay);
     window.addEventListener('resize', drawFloor);
 
+    initGoals();
     drawFloor();
     startSse();
     frameLoop();

@@ -10,6 +10,7 @@
 //   BRITTLESTAR_SEEK_MS     how long to let it seek the clicked goal (default 1500)
 //   BRITTLESTAR_EXPECT_TRANSPORT  "sse" or "poll": how status must reach the page
 //   BRITTLESTAR_ALLOW_CONSOLE     a regex of console errors that are expected
+//   BRITTLESTAR_WAYPOINTS   "1": also check the waypoint view (needs PUT /mission, GET /goal)
 //   CHROMIUM                browser binary (default /usr/bin/chromium)
 //
 // Checks: the page loads without console errors; a camera frame is shown; status
@@ -30,6 +31,7 @@ const [GX, GY] = (process.env.BRITTLESTAR_GOAL || '0.15,0.05').split(',').map(Nu
 const EXE = process.env.CHROMIUM || '/usr/bin/chromium';
 const SEEK_MS = Number(process.env.BRITTLESTAR_SEEK_MS || 1500);
 const EXPECT_TRANSPORT = process.env.BRITTLESTAR_EXPECT_TRANSPORT || '';
+const WAYPOINTS = process.env.BRITTLESTAR_WAYPOINTS === '1';
 const ALLOW_CONSOLE = process.env.BRITTLESTAR_ALLOW_CONSOLE ? new RegExp(process.env.BRITTLESTAR_ALLOW_CONSOLE) : null;
 
 if (!BASE) {
@@ -151,6 +153,53 @@ async function main() {
       return s.data && s.data.goal === null && s.data.state === 'idle';
     }, 20000, 200);
     await until('the page to show no lamp on', () => page.evaluate(() => document.querySelectorAll('#lamps .lamp.on').length === 0), 10000);
+
+    if (WAYPOINTS) {
+      // Waypoint mode: two floor clicks make a draft, "run waypoints" sends PUT /mission,
+      // and the floor view and the goals panel show the active waypoint.
+      const pts = [[GX, GY], [GX, -GY]];
+      await page.check('#wp-mode');
+      for (const [x, y] of pts) {
+        const t = await page.evaluate(([x, y]) => {
+          const v = window.brittlestar.view;
+          const r = document.getElementById('floor').getBoundingClientRect();
+          const [px, py] = v.toCanvas(x, y);
+          return { x: r.left + px, y: r.top + py };
+        }, [x, y]);
+        await page.mouse.click(t.x, t.y);
+      }
+      const draft = await page.evaluate(() => document.querySelectorAll('#wp-list li').length);
+      check('floor clicks in waypoint mode add draft waypoints', draft === 2, `${draft} in the draft`);
+      await page.click('#wp-run');
+      const g = await until('GET /goal to report the mission', async () => {
+        const r = await api('GET', '/goal');
+        const a = r.data && r.data.active;
+        return a && a.plan && a.plan.kind === 'mission' && a.plan.waypoints.length === 2 ? a : false;
+      }, 5000);
+      check('"run waypoints" starts a mission of them', !!g, g ? `goal #${g.id}` : '');
+      const shown = await until('the floor view and panel to show the waypoints', () => page.evaluate(() => {
+        const cv = document.getElementById('floor');
+        const text = document.getElementById('goal-active').textContent;
+        return cv.dataset.waypoints === '2' && /waypoint 1\/2/.test(text) ? text : false;
+      }), 5000);
+      check('the page shows the active waypoint', !!shown, shown || '');
+      await page.uncheck('#wp-mode');
+      await page.click('#clear-goal');
+      const done = await until('the mission cancelled', async () => {
+        const r = await api('GET', '/goal');
+        return r.data && r.data.active === null && r.data.last && r.data.last.outcome === 'cancelled' ? r.data.last : false;
+      }, 20000, 200);
+      check('clearing ends the mission cancelled', !!done);
+      const row = await until('the results table to list it', () => page.evaluate(() => {
+        const td = document.querySelector('#goal-results tbody tr td:nth-child(3)');
+        return td && /cancelled/.test(td.textContent) ? td.textContent : false;
+      }), 5000);
+      check('the results table shows the last goal', !!row, row || '');
+      await until('state idle again', async () => {
+        const s = await api('GET', '/status');
+        return s.data && s.data.state === 'idle';
+      }, 20000, 200);
+    }
 
     // Watch the lamps from inside the page, run the first primitive, see them change.
     await page.evaluate(() => {

@@ -605,7 +605,12 @@ async fn page_against_sim_daemon() {
         ready,
         "the daemon did not become ready on {addr} within 60 s"
     );
-    run_page_script(&format!("http://{addr}"), None, &[]).await;
+    run_page_script(
+        &format!("http://{addr}"),
+        None,
+        &[("BRITTLESTAR_WAYPOINTS", "1")],
+    )
+    .await;
     if let Some(pid) = child.id() {
         let _ = std::process::Command::new("kill")
             .args(["-TERM", &pid.to_string()])
