@@ -36,10 +36,18 @@ pub struct Health {
 #[serde(untagged)]
 #[allow(dead_code)]
 pub enum GoalRequest {
-    /// A point in the world frame, inside the tank.
-    Point { x_m: f64, y_m: f64 },
+    /// A point in the world frame, inside the area the planner can reach.
+    Point {
+        x_m: f64,
+        y_m: f64,
+        /// Names the goal's recording and result: 1 to 64 of `[A-Za-z0-9_.-]`.
+        #[serde(default)]
+        tag: Option<String>,
+    },
     /// `{"follow": "goal_marker"}`.
     Follow {
         follow: crate::control::FollowTarget,
+        #[serde(default)]
+        tag: Option<String>,
     },
 }

@@ -205,7 +205,7 @@ async fn bad_inputs_get_4xx_json_errors_and_estop_turns_all_off() {
         ("PUT", "/goal", Some(&big), 413),
         ("POST", "/primitives/no_such/run", None, 404),
         ("POST", "/resume", None, 409),
-        ("GET", "/goal", None, 405),
+        ("POST", "/goal", None, 405),
         ("GET", "/nowhere", None, 404),
     ];
     for (method, path, body, code) in cases {
