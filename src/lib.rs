@@ -22,6 +22,7 @@
 //! This crate must not talk to hardware except through `link` (serial) and
 //! `vision` (camera capture).
 
+pub mod calibrate_camera;
 pub mod characterize;
 pub mod config;
 pub mod control;

@@ -38,6 +38,9 @@ enum Command {
     },
     /// Track markers, calibrate and estimate poses on an image, image directory or video.
     Track(brittlestar::track::TrackArgs),
+    /// Camera intrinsics and lens distortion from chessboard views (images, a video
+    /// or a live camera); prints the [vision.intrinsics] TOML.
+    CalibrateCamera(brittlestar::calibrate_camera::CalibrateCameraArgs),
     /// Compare planners over seeded episodes in the headless simulator.
     SimBench {
         /// The configuration file.
@@ -204,6 +207,13 @@ fn main() -> ExitCode {
             Ok(_) => ExitCode::from(1),
             Err(e) => {
                 eprintln!("brittlestar track: {e:#}");
+                ExitCode::from(2)
+            }
+        },
+        Some(Command::CalibrateCamera(args)) => match brittlestar::calibrate_camera::cli(&args) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("brittlestar calibrate-camera: {e:#}");
                 ExitCode::from(2)
             }
         },

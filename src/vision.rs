@@ -6,6 +6,8 @@
 //!   process (`brittlestar sim --frames`).
 //! - [`tracker`]: the HSV colour-class tracker (lookup table, coarse grid, flood
 //!   fill, sub-pixel centroids), and annotated frames.
+//! - [`lens`]: the lens model (OpenCV's distortion); blob centroids are
+//!   undistorted before calibration and pose.
 //! - [`calibration`]: the floor homography (normalised DLT + RANSAC) from floor
 //!   markers, with height correction.
 //! - [`pose`]: robot pose from its two dots, goal position, quality and prediction.
@@ -18,6 +20,7 @@ pub mod calibration;
 pub mod capture;
 pub mod config;
 pub mod frame_stream;
+pub mod lens;
 pub mod pose;
 pub mod tracker;
 
@@ -88,6 +91,8 @@ pub struct VisionPipeline {
     robot: RobotEstimator,
     goal: GoalEstimator,
     annotate: bool,
+    /// Set when the intrinsics carry distortion.
+    lens: Option<lens::Lens>,
 }
 
 impl VisionPipeline {
@@ -99,6 +104,10 @@ impl VisionPipeline {
             robot: RobotEstimator::new(&cfg.robot),
             goal: GoalEstimator::new(&cfg.goal),
             annotate: false,
+            lens: cfg
+                .intrinsics
+                .filter(|k| k.has_distortion())
+                .and_then(|k| lens::Lens::new(k).ok()),
             cfg: cfg.clone(),
         }
     }
@@ -133,11 +142,18 @@ impl VisionPipeline {
             Ok(d) => (d, None),
             Err(e) => (Detections::default(), Some(e.to_string())),
         };
+        // Calibration and pose work on ideal pinhole pixels; the output keeps the
+        // image's own (distorted) pixels, which is where annotations belong.
+        let ideal = match &self.lens {
+            Some(lens) => undistort_detections(lens, &detections),
+            None => None,
+        };
+        let geo = ideal.as_ref().unwrap_or(&detections);
         let try_fit = frame_error.is_none()
             && (self.calibration.is_none()
                 || self.cfg.calibration.mode == CalibrationMode::Continuous);
         let calibration = if try_fit {
-            match self.calibrator.calibrate(&detections) {
+            match self.calibrator.calibrate(geo) {
                 Ok(c) => {
                     let error_mm = c.error_mm;
                     self.calibration = Some(c);
@@ -168,15 +184,10 @@ impl VisionPipeline {
         };
         let cal = self.calibration.as_ref();
         let rc = &self.cfg.robot;
-        let robot = self.robot.update(
-            t,
-            detections.get(&rc.center_class),
-            detections.get(&rc.leg0_class),
-            cal,
-        );
-        let goal = self
-            .goal
-            .update(t, detections.get(&self.cfg.goal.class), cal);
+        let robot = self
+            .robot
+            .update(t, geo.get(&rc.center_class), geo.get(&rc.leg0_class), cal);
+        let goal = self.goal.update(t, geo.get(&self.cfg.goal.class), cal);
         tracing::trace!(
             seq = frame.seq,
             blobs = detections.total(),
@@ -203,4 +214,28 @@ impl VisionPipeline {
             processing: started.elapsed(),
         }
     }
+}
+
+/// A copy of `dets` with every centroid moved to its ideal pinhole pixel (`None`
+/// when OpenCV fails, which it does not for finite points: then the raw pixels are
+/// used).
+fn undistort_detections(lens: &lens::Lens, dets: &Detections) -> Option<Detections> {
+    let pts: Vec<crate::geometry::Vec2> = dets
+        .classes
+        .iter()
+        .flat_map(|c| c.blobs.iter())
+        .map(|d| crate::geometry::Vec2::new(d.x_px, d.y_px))
+        .collect();
+    let ideal = lens.undistort_px(&pts).ok()?;
+    let mut out = dets.clone();
+    for (d, p) in out
+        .classes
+        .iter_mut()
+        .flat_map(|c| c.blobs.iter_mut())
+        .zip(ideal)
+    {
+        d.x_px = p.x;
+        d.y_px = p.y;
+    }
+    Some(out)
 }

@@ -30,7 +30,8 @@ use serde::{Deserialize, Serialize};
 pub use attach::{attach, AttachError, Attachment, SimRobot, SIM_PORT};
 pub use device::SimFaults;
 pub use raster::{
-    CameraConfig, CameraError, Clutter, DotPaint, PaintedDisc, RenderScene, Renderer,
+    CameraConfig, CameraError, Clutter, DotPaint, LensDistortion, PaintedDisc, RenderScene,
+    Renderer,
 };
 pub use robot::{RobotParams, RobotSim};
 pub use scenario::{GoalPath, OccluderKind, OccluderSchedule};

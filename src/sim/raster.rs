@@ -26,7 +26,8 @@ use crate::sim::scenario::{GoalPath, OccluderSchedule, SplitMix};
 use crate::sim::scene::{Occluder, SceneSnapshot};
 use crate::sim::SimSections;
 use crate::tank::TankConfig;
-use crate::vision::config::VisionConfig;
+use crate::vision::config::{IntrinsicsConfig, VisionConfig};
+use crate::vision::lens::Lens;
 use nalgebra::Matrix3;
 
 /// A failure to set up or run the renderer.
@@ -70,6 +71,10 @@ pub struct CameraConfig {
     pub brightness: f64,
     /// Gaussian blur of the optics (0: none).
     pub blur_sigma_px: f64,
+    /// Lens distortion drawn into the frames (OpenCV's model; all 0: an ideal
+    /// pinhole). The vision side undoes it with the same coefficients in
+    /// `[vision.intrinsics]`.
+    pub lens: LensDistortion,
     /// Seed of the floor texture, noise and occluder schedule.
     pub seed: u64,
     /// BGR colour of each tracker class as painted in the simulated tank.
@@ -116,6 +121,7 @@ impl Default for CameraConfig {
             light_gradient: 0.15,
             brightness: 1.0,
             blur_sigma_px: 0.0,
+            lens: LensDistortion::default(),
             seed: 1,
             paint,
             floor_bgr: [150, 160, 168],
@@ -128,7 +134,39 @@ impl Default for CameraConfig {
     }
 }
 
+/// OpenCV's distortion coefficients of the simulated lens: radial `k1, k2, k3`,
+/// tangential `p1, p2`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LensDistortion {
+    pub k1: f64,
+    pub k2: f64,
+    pub p1: f64,
+    pub p2: f64,
+    pub k3: f64,
+}
+
+impl LensDistortion {
+    pub fn is_ideal(&self) -> bool {
+        [self.k1, self.k2, self.p1, self.p2, self.k3]
+            .iter()
+            .all(|v| *v == 0.0)
+    }
+}
+
 impl CameraConfig {
+    /// The vision-side intrinsics (with distortion) of this camera.
+    pub fn intrinsics(&self) -> IntrinsicsConfig {
+        IntrinsicsConfig {
+            k1: self.lens.k1,
+            k2: self.lens.k2,
+            p1: self.lens.p1,
+            p2: self.lens.p2,
+            k3: self.lens.k3,
+            ..IntrinsicsConfig::pinhole(self.fx_px, self.fy_px, self.cx(), self.cy())
+        }
+    }
+
     pub fn cx(&self) -> f64 {
         self.cx_px.unwrap_or((self.width_px as f64 - 1.0) / 2.0)
     }
@@ -168,6 +206,13 @@ impl CameraConfig {
         }
         if !(self.noise_sigma >= 0.0 && self.blur_sigma_px >= 0.0 && self.brightness > 0.0) {
             return bad("noise_sigma, blur_sigma_px >= 0 and brightness > 0 are required");
+        }
+        let l = &self.lens;
+        if [l.k1, l.k2, l.p1, l.p2, l.k3]
+            .iter()
+            .any(|v| !v.is_finite() || v.abs() > 2.0)
+        {
+            return bad("lens: k1, k2, p1, p2, k3 must be finite and within -2..2");
         }
         Ok(())
     }
@@ -288,14 +333,113 @@ pub struct Renderer {
     light: Vec<u16>,
     noise: Vec<i16>,
     rng: SplitMix,
+    /// With a lens: the distortion step (the geometry above is then the ideal
+    /// pinhole's, on a canvas enlarged by the margins so that it covers the
+    /// distorted field of view).
+    distortion: Option<Distortion>,
+}
+
+/// Resampling of the ideal (pinhole) canvas into the distorted output frame.
+struct Distortion {
+    lens: Lens,
+    out_w: usize,
+    out_h: usize,
+    /// Ideal canvas offset of the output's pixel grid.
+    margin: (usize, usize),
+    /// Per output pixel: the ideal canvas position it shows (bilinear source).
+    map: Vec<(f32, f32)>,
+}
+
+impl Distortion {
+    /// `None` for an ideal lens. For every output pixel the ideal pixel it shows
+    /// comes from OpenCV's iterative undistortion.
+    fn new(cfg: &CameraConfig) -> Result<Option<Self>, CameraError> {
+        if cfg.lens.is_ideal() {
+            return Ok(None);
+        }
+        let lens = Lens::new(cfg.intrinsics())?;
+        let (w, h) = (cfg.width_px as usize, cfg.height_px as usize);
+        let pts: Vec<Vec2> = (0..h)
+            .flat_map(|v| (0..w).map(move |u| Vec2::new(u as f64, v as f64)))
+            .collect();
+        let ideal = lens.undistort_px(&pts)?;
+        if ideal.iter().any(|p| !p.is_finite()) {
+            return Err(CameraError::Config(
+                "lens: the distortion does not invert over the frame".into(),
+            ));
+        }
+        let (mut x0, mut y0, mut x1, mut y1) = (0.0f64, 0.0f64, (w - 1) as f64, (h - 1) as f64);
+        for p in &ideal {
+            x0 = x0.min(p.x);
+            y0 = y0.min(p.y);
+            x1 = x1.max(p.x);
+            y1 = y1.max(p.y);
+        }
+        let mx = ((-x0).max(x1 - (w - 1) as f64).max(0.0).ceil() as usize + 2).min(2 * w);
+        let my = ((-y0).max(y1 - (h - 1) as f64).max(0.0).ceil() as usize + 2).min(2 * h);
+        let map = ideal
+            .iter()
+            .map(|p| ((p.x + mx as f64) as f32, (p.y + my as f64) as f32))
+            .collect();
+        Ok(Some(Self {
+            lens,
+            out_w: w,
+            out_h: h,
+            margin: (mx, my),
+            map,
+        }))
+    }
+
+    /// Bilinear resampling of `ideal` (`iw x ih` BGR) into `out`.
+    fn remap(&self, ideal: &[u8], iw: usize, ih: usize, out: &mut [u8]) {
+        for (k, &(x, y)) in self.map.iter().enumerate() {
+            if k * 3 + 3 > out.len() {
+                break;
+            }
+            let (xf, yf) = (x.floor(), y.floor());
+            let (x0, y0) = (xf as isize, yf as isize);
+            let (fx, fy) = (x - xf, y - yf);
+            let at = |xx: isize, yy: isize, c: usize| -> f32 {
+                let xx = xx.clamp(0, iw as isize - 1) as usize;
+                let yy = yy.clamp(0, ih as isize - 1) as usize;
+                ideal[(yy * iw + xx) * 3 + c] as f32
+            };
+            for c in 0..3 {
+                let v = (1.0 - fy) * ((1.0 - fx) * at(x0, y0, c) + fx * at(x0 + 1, y0, c))
+                    + fy * ((1.0 - fx) * at(x0, y0 + 1, c) + fx * at(x0 + 1, y0 + 1, c));
+                out[k * 3 + c] = v.round().clamp(0.0, 255.0) as u8;
+            }
+        }
+    }
+
+    /// Output pixel of an ideal canvas pixel.
+    fn to_output(&self, p: (f64, f64)) -> (f64, f64) {
+        let q = self.lens.distort_px(Vec2::new(
+            p.0 - self.margin.0 as f64,
+            p.1 - self.margin.1 as f64,
+        ));
+        (q.x, q.y)
+    }
 }
 
 impl Renderer {
     pub fn new(cfg: &CameraConfig, scene: RenderScene) -> Result<Self, CameraError> {
         cfg.validate()?;
-        let cam = cfg.pinhole();
-        let (w, h) = (cfg.width_px as usize, cfg.height_px as usize);
+        let distortion = Distortion::new(cfg)?;
+        let inner = match &distortion {
+            Some(d) => CameraConfig {
+                width_px: cfg.width_px + 2 * d.margin.0 as u32,
+                height_px: cfg.height_px + 2 * d.margin.1 as u32,
+                cx_px: Some(cfg.cx() + d.margin.0 as f64),
+                cy_px: Some(cfg.cy() + d.margin.1 as f64),
+                ..cfg.clone()
+            },
+            None => cfg.clone(),
+        };
+        let cam = inner.pinhole();
+        let (w, h) = (inner.width_px as usize, inner.height_px as usize);
         let mut r = Self {
+            distortion,
             cfg: cfg.clone(),
             cam,
             scene,
@@ -334,9 +478,18 @@ impl Renderer {
         (self.w, self.h)
     }
 
-    /// Pixel of a world point `[x_m, y_m, z_m]`.
+    /// Pixel of a world point `[x_m, y_m, z_m]` in the output frame (through the
+    /// lens, when there is one).
     pub fn project(&self, p: [f64; 3]) -> Option<(f64, f64)> {
-        self.cam.project(p)
+        self.output_px(self.cam.project(p)?)
+    }
+
+    /// An ideal canvas pixel in the output frame.
+    fn output_px(&self, p: (f64, f64)) -> Option<(f64, f64)> {
+        Some(match &self.distortion {
+            Some(d) => d.to_output(p),
+            None => p,
+        })
     }
 
     /// The exact image centroid of a horizontal disc (ground truth for trackers;
@@ -347,12 +500,14 @@ impl Renderer {
         radius_m: f64,
         height_m: f64,
     ) -> Option<(f64, f64)> {
-        conic_center(&self.cam.disc_conic(center, radius_m, height_m)?)
+        self.output_px(conic_center(
+            &self.cam.disc_conic(center, radius_m, height_m)?,
+        )?)
     }
 
     /// The exact image centroid of a sphere's silhouette.
     pub fn sphere_centroid_px(&self, center: [f64; 3], radius_m: f64) -> Option<(f64, f64)> {
-        conic_center(&self.cam.sphere_conic(center, radius_m)?)
+        self.output_px(conic_center(&self.cam.sphere_conic(center, radius_m)?)?)
     }
 
     fn build_light(&mut self) {
@@ -456,12 +611,9 @@ impl Renderer {
 
     /// Renders one frame of the snapshot into a new BGR `Mat` (CV_8UC3).
     pub fn render(&mut self, snap: &SceneSnapshot) -> Result<Mat, CameraError> {
-        let mut mat = Mat::new_rows_cols_with_default(
-            self.h as i32,
-            self.w as i32,
-            CV_8UC3,
-            Scalar::all(0.0),
-        )?;
+        let (ow, oh) = self.output_size();
+        let mut mat =
+            Mat::new_rows_cols_with_default(oh as i32, ow as i32, CV_8UC3, Scalar::all(0.0))?;
         {
             let data = mat.data_bytes_mut()?;
             self.render_into(snap, data);
@@ -485,8 +637,29 @@ impl Renderer {
         Ok(mat)
     }
 
-    /// Renders the noise-free, unblurred frame into `out` (`w * h * 3` BGR bytes).
+    /// Width and height of the frames (the configured ones).
+    pub fn output_size(&self) -> (usize, usize) {
+        match &self.distortion {
+            Some(d) => (d.out_w, d.out_h),
+            None => (self.w, self.h),
+        }
+    }
+
+    /// Renders the noise-free, unblurred frame into `out` (`w * h * 3` BGR bytes
+    /// of the output size), through the lens when there is one.
     pub fn render_into(&self, snap: &SceneSnapshot, out: &mut [u8]) {
+        match &self.distortion {
+            Some(d) => {
+                let mut ideal = vec![0u8; self.w * self.h * 3];
+                self.render_ideal_into(snap, &mut ideal);
+                d.remap(&ideal, self.w, self.h, out);
+            }
+            None => self.render_ideal_into(snap, out),
+        }
+    }
+
+    /// The ideal pinhole frame of the (possibly enlarged) canvas.
+    fn render_ideal_into(&self, snap: &SceneSnapshot, out: &mut [u8]) {
         let n = out.len().min(self.background.len());
         out[..n].copy_from_slice(&self.background[..n]);
         let mut canvas = Canvas {

@@ -40,6 +40,13 @@ pub enum CalibrationError {
     NoConsensus { threshold_mm: f64, seen: String },
     #[error("calibration refused: cannot tell the {class} markers apart by layout ({seen})")]
     Ambiguous { class: String, seen: String },
+    #[error("calibration refused: the 4 markers that agree ({used}) fit any homography exactly, and the markers RANSAC rejected disagree ({rejected}): residual over all markers {error_mm:.2} mm exceeds {max_error_mm:.2} mm; is the lens distortion in [vision.intrinsics]?")]
+    Unverifiable {
+        error_mm: f64,
+        max_error_mm: f64,
+        used: String,
+        rejected: String,
+    },
     #[error("homography fit failed: {0}")]
     Numeric(String),
 }
@@ -303,9 +310,15 @@ pub struct MarkerResidual {
 pub struct Calibration {
     pub world_from_image: Homography,
     pub image_from_world: Homography,
-    /// RMS over the inlier markers of |world_from_image(marker_in_image) - marker_in_world|.
+    /// RMS over the inlier markers of |world_from_image(marker_in_image) - marker_in_world|;
+    /// over all markers seen when the inliers are only four (they fit exactly, so
+    /// their own residual says nothing).
     pub error_mm: f64,
     pub markers: Vec<MarkerResidual>,
+    /// RMS over every marker matched, RANSAC's outliers included.
+    pub all_markers_error_mm: f64,
+    /// Set when markers were rejected (named, with their errors).
+    pub warning: Option<String>,
     /// Camera extrinsics recovered from the homography with the intrinsics:
     /// `[r1 r2 r3 t]` columns (world axes and origin in camera coordinates).
     camera: Option<(Matrix3<f64>, Vector3<f64>, Matrix3<f64>)>,
@@ -377,6 +390,77 @@ fn decompose(image_from_world: &Matrix3<f64>, k: &IntrinsicsConfig) -> Option<Ca
         return None;
     }
     Some((km, t, r))
+}
+
+/// Camera pose from floor points with known intrinsics by OpenCV's `solvePnP`, on
+/// ideal (undistorted) pixels: Levenberg-Marquardt on the reprojection error,
+/// started from the homography's decomposition. (IPPE alone was tried: on a
+/// near-nadir view its two planar solutions score alike and it picked the mirrored
+/// tilt, which put the height correction on the wrong side.)
+fn pose_by_pnp(
+    img: &[Vec2],
+    world: &[Vec2],
+    k: &IntrinsicsConfig,
+    guess: &CameraPose,
+) -> Option<CameraPose> {
+    use opencv::core::{Mat, Point2d, Point3d, Vector};
+    use opencv::prelude::*;
+    if img.len() < 4 {
+        return None;
+    }
+    let obj: Vector<Point3d> = world.iter().map(|p| Point3d::new(p.x, p.y, 0.0)).collect();
+    let ip: Vector<Point2d> = img.iter().map(|p| Point2d::new(p.x, p.y)).collect();
+    let km = Mat::from_slice_2d(&[
+        [k.fx_px, 0.0, k.cx_px],
+        [0.0, k.fy_px, k.cy_px],
+        [0.0, 0.0, 1.0],
+    ])
+    .ok()?;
+    let r0 = &guess.2;
+    let rows: Vec<[f64; 3]> = (0..3)
+        .map(|i| [r0[(i, 0)], r0[(i, 1)], r0[(i, 2)]])
+        .collect();
+    let r0m = Mat::from_slice_2d(&rows).ok()?;
+    let mut rvec = Mat::default();
+    opencv::calib3d::rodrigues_def(&r0m, &mut rvec).ok()?;
+    let mut tvec = Mat::from_slice(&[guess.1[0], guess.1[1], guess.1[2]])
+        .ok()?
+        .reshape(1, 3)
+        .ok()?
+        .try_clone()
+        .ok()?;
+    let ok = opencv::calib3d::solve_pnp(
+        &obj,
+        &ip,
+        &km,
+        &Mat::default(),
+        &mut rvec,
+        &mut tvec,
+        true,
+        opencv::calib3d::SOLVEPNP_ITERATIVE,
+    )
+    .ok()?;
+    if !ok {
+        return None;
+    }
+    let mut rot = Mat::default();
+    opencv::calib3d::rodrigues_def(&rvec, &mut rot).ok()?;
+    let r = Matrix3::from_fn(|i, j| {
+        rot.at_2d::<f64>(i as i32, j as i32)
+            .copied()
+            .unwrap_or(f64::NAN)
+    });
+    let t = Vector3::from_fn(|i, _| tvec.at::<f64>(i as i32).copied().unwrap_or(f64::NAN));
+    #[rustfmt::skip]
+    let kk = Matrix3::new(
+        k.fx_px, 0.0, k.cx_px,
+        0.0, k.fy_px, k.cy_px,
+        0.0, 0.0, 1.0,
+    );
+    if r.iter().chain(t.iter()).any(|v| !v.is_finite()) || t[2] <= 0.0 {
+        return None;
+    }
+    Some((kk, t, r))
 }
 
 fn names(items: &[&FloorMarkerConfig]) -> String {
@@ -515,7 +599,38 @@ impl Calibrator {
                 inlier: fit.inliers[k],
             });
         }
-        let error_mm = (ss / n.max(1) as f64).sqrt();
+        // The residual of the markers the fit used is only a check when they
+        // over-determine it: four points fit a homography exactly (0.00 mm) however
+        // wrong it is. Then the rejected markers are the only check there is, and
+        // the residual over all markers seen is the honest figure.
+        let rejected: Vec<&MarkerResidual> = residuals.iter().filter(|r| !r.inlier).collect();
+        let all_rms = (residuals.iter().map(|r| r.error_mm.powi(2)).sum::<f64>()
+            / residuals.len().max(1) as f64)
+            .sqrt();
+        let determined = n <= 4;
+        let error_mm = if determined && !rejected.is_empty() {
+            all_rms
+        } else {
+            (ss / n.max(1) as f64).sqrt()
+        };
+        let rejected_desc = rejected
+            .iter()
+            .map(|r| format!("{} {:.1} mm", r.name, r.error_mm))
+            .collect::<Vec<_>>()
+            .join(", ");
+        if determined && !rejected.is_empty() && error_mm > self.cfg.max_error_mm {
+            return Err(CalibrationError::Unverifiable {
+                error_mm,
+                max_error_mm: self.cfg.max_error_mm,
+                used: residuals
+                    .iter()
+                    .filter(|r| r.inlier)
+                    .map(|r| r.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                rejected: rejected_desc,
+            });
+        }
         if error_mm.is_nan() || error_mm > self.cfg.max_error_mm {
             let worst = residuals
                 .iter()
@@ -532,14 +647,31 @@ impl Calibrator {
         let image_from_world = world_from_image
             .inverse()
             .ok_or_else(|| CalibrationError::Numeric("singular homography".into()))?;
-        let camera = self
-            .intrinsics
-            .as_ref()
-            .and_then(|k| decompose(&image_from_world.0, k));
+        let camera = self.intrinsics.as_ref().and_then(|k| {
+            let (img_in, world_in): (Vec<Vec2>, Vec<Vec2>) = img
+                .iter()
+                .zip(&world)
+                .zip(&fit.inliers)
+                .filter(|(_, &k)| k)
+                .map(|((a, b), _)| (*a, *b))
+                .unzip();
+            let guess = decompose(&image_from_world.0, k);
+            guess
+                .as_ref()
+                .and_then(|g| pose_by_pnp(&img_in, &world_in, k, g))
+                .or(guess)
+        });
+        let warning = (!rejected_desc.is_empty()).then(|| {
+            format!(
+                "markers rejected by RANSAC as outliers: {rejected_desc}; residual over all markers {all_rms:.2} mm"
+            )
+        });
         Ok(Calibration {
             world_from_image,
             image_from_world,
             error_mm,
+            all_markers_error_mm: all_rms,
+            warning,
             markers: residuals,
             camera,
         })

@@ -186,6 +186,15 @@ impl VisionConfig {
             if !(k.fx_px > 0.0 && k.fy_px > 0.0 && k.cx_px.is_finite() && k.cy_px.is_finite()) {
                 return Err("vision.intrinsics: fx_px, fy_px > 0 and finite cx_px, cy_px".into());
             }
+            if k.distortion()
+                .iter()
+                .any(|v| !v.is_finite() || v.abs() > 10.0)
+            {
+                return Err(
+                    "vision.intrinsics: k1, k2, p1, p2, k3 must be finite and within -10..10"
+                        .into(),
+                );
+            }
         }
         Ok(())
     }
@@ -607,7 +616,9 @@ fn default_goal_radius() -> f64 {
     0.02
 }
 
-/// Pinhole intrinsics in pixels (no distortion: undistort upstream if needed).
+/// Pinhole intrinsics in pixels and the lens distortion, in OpenCV's model
+/// (radial `k1, k2, k3`, tangential `p1, p2`; all 0: an ideal pinhole).
+/// `brittlestar calibrate-camera` writes this section.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct IntrinsicsConfig {
@@ -615,16 +626,47 @@ pub struct IntrinsicsConfig {
     pub fy_px: f64,
     pub cx_px: f64,
     pub cy_px: f64,
+    #[serde(default)]
+    pub k1: f64,
+    #[serde(default)]
+    pub k2: f64,
+    #[serde(default)]
+    pub p1: f64,
+    #[serde(default)]
+    pub p2: f64,
+    #[serde(default)]
+    pub k3: f64,
+}
+
+impl IntrinsicsConfig {
+    /// A pinhole without distortion.
+    pub fn pinhole(fx_px: f64, fy_px: f64, cx_px: f64, cy_px: f64) -> Self {
+        Self {
+            fx_px,
+            fy_px,
+            cx_px,
+            cy_px,
+            k1: 0.0,
+            k2: 0.0,
+            p1: 0.0,
+            p2: 0.0,
+            k3: 0.0,
+        }
+    }
+
+    /// OpenCV's order: `[k1, k2, p1, p2, k3]`.
+    pub fn distortion(&self) -> [f64; 5] {
+        [self.k1, self.k2, self.p1, self.p2, self.k3]
+    }
+
+    pub fn has_distortion(&self) -> bool {
+        self.distortion().iter().any(|v| *v != 0.0)
+    }
 }
 
 /// The intrinsics of the default simulated camera (1280x720, f = 1000 px).
 fn default_intrinsics() -> Option<IntrinsicsConfig> {
-    Some(IntrinsicsConfig {
-        fx_px: 1000.0,
-        fy_px: 1000.0,
-        cx_px: 639.5,
-        cy_px: 359.5,
-    })
+    Some(IntrinsicsConfig::pinhole(1000.0, 1000.0, 639.5, 359.5))
 }
 
 #[cfg(test)]

@@ -261,6 +261,18 @@ impl Moments {
     }
 }
 
+/// Summed per-channel variance above which the background around an edge pixel
+/// is not flat (sensor noise of sigma 5 gives 75).
+const LOCAL_BG_MAX_VAR: f64 = 300.0;
+
+/// Whether a blob found in a track's region agrees with the track's last blob:
+/// area within a factor of two (or 12 px, for small blobs) and roundness within 0.3.
+fn agrees_with_track(found: &Detection, last: &Detection) -> bool {
+    let (a, b) = (found.area_px as f64, last.area_px as f64);
+    let area_ok = (a - b).abs() <= 12.0 || (a / b.max(1.0) >= 0.5 && a / b.max(1.0) <= 2.0);
+    area_ok && (found.roundness - last.roundness).abs() <= 0.3
+}
+
 /// A borrowed BGR frame.
 #[derive(Clone, Copy)]
 struct Img<'a> {
@@ -370,6 +382,8 @@ impl Tracker {
         let n = self.classes.len();
         let mut found: Vec<Vec<Detection>> = vec![Vec::new(); n];
         let mut seen: Vec<Vec<PixelBox>> = vec![Vec::new(); n];
+        // Blobs found in a region that do not agree with their track.
+        let mut doubtful: Vec<Vec<Detection>> = vec![Vec::new(); n];
 
         // 1. Regions around the last known blobs.
         let forced = self.cfg.full_search_every_n_frames > 0
@@ -391,7 +405,20 @@ impl Tracker {
                         x1: (d.bbox.x1 + margin).min(w - 1),
                         y1: (d.bbox.y1 + margin).min(h - 1),
                     };
+                    let before = found[c].len();
                     self.scan(img, roi, step, 1u16 << c, &mut found, &mut seen);
+                    // A blob in the region must look like the track it continues
+                    // (size and shape); one that does not is set aside and the
+                    // class gets a full search this frame, so a small decoy near
+                    // the old place cannot hold the track.
+                    let mut k = before;
+                    while k < found[c].len() {
+                        if agrees_with_track(&found[c][k], d) {
+                            k += 1;
+                        } else {
+                            doubtful[c].push(found[c].swap_remove(k));
+                        }
+                    }
                 }
             }
             self.last = last;
@@ -400,7 +427,11 @@ impl Tracker {
         // 2. The full grid for every class still short of its count.
         let mut need = 0u16;
         for (c, cls) in self.classes.iter().enumerate() {
-            if cls.expected_count == 0 || found[c].len() < cls.expected_count || !had_last || forced
+            if cls.expected_count == 0
+                || found[c].len() < cls.expected_count
+                || !doubtful[c].is_empty()
+                || !had_last
+                || forced
             {
                 need |= 1 << c;
             }
@@ -417,8 +448,11 @@ impl Tracker {
             self.scan(img, all, k, need, &mut found, &mut seen);
         }
 
-        // 3. Expected counts: keep the largest.
+        // 3. Expected counts: keep the largest. Doubtful blobs still compete (a
+        // marker that really shrank, e.g. half occluded, is still the marker when
+        // the full search finds nothing better).
         for (c, cls) in self.classes.iter().enumerate() {
+            found[c].append(&mut doubtful[c]);
             found[c].sort_by_key(|d| std::cmp::Reverse(d.area_px));
             if cls.expected_count > 0 {
                 found[c].truncate(cls.expected_count);
@@ -679,43 +713,75 @@ impl Tracker {
             } else {
                 all.map(|v| v / mom.n as f64)
             };
-            let bg = ring.map(|v| v / n_ring as f64);
-            let dir = [m[0] - bg[0], m[1] - bg[1], m[2] - bg[2]];
-            let den = dir[0] * dir[0] + dir[1] * dir[1] + dir[2] * dir[2];
-            if den < 400.0 {
-                // Too little contrast to unmix: the binary centroid is the honest answer.
-                return binary;
-            }
-            let (mut sx, mut sy, mut sw) = (ix, iy, n_interior as f64);
-            // Second pass: edge pixels (blob edge, and outside pixels touching the blob).
+            let ring_bg = ring.map(|v| v / n_ring as f64);
+            // Outside pixels touching the blob are marked 3; the rest (0) are the
+            // unmixed background.
             for y in b.y0..=b.y1 {
                 let wy = (y - b.y0 + 1) as usize;
                 for x in b.x0..=b.x1 {
                     let k = wy * bw + (x - b.x0 + 1) as usize;
-                    let edge = match win[k] {
-                        1 => true,
-                        2 => false,
-                        _ => {
-                            (win[k - bw - 1]
-                                | win[k - bw]
-                                | win[k - bw + 1]
-                                | win[k - 1]
-                                | win[k + 1]
-                                | win[k + bw - 1]
-                                | win[k + bw]
-                                | win[k + bw + 1])
-                                != 0
+                    if win[k] == 0 {
+                        let touch = [k - bw - 1, k - bw, k - bw + 1, k - 1, k + 1]
+                            .into_iter()
+                            .chain([k + bw - 1, k + bw, k + bw + 1])
+                            .any(|j| win[j] == 1 || win[j] == 2);
+                        if touch {
+                            win[k] = 3;
                         }
-                    };
-                    if !edge {
-                        continue;
                     }
-                    let p = img.px(x, y);
-                    let f = ((p[0] as f64 - bg[0]) * dir[0]
-                        + (p[1] as f64 - bg[1]) * dir[1]
-                        + (p[2] as f64 - bg[2]) * dir[2])
-                        / den;
-                    let f = f.clamp(0.0, 1.0);
+                }
+            }
+            let (mut sx, mut sy, mut sw) = (ix, iy, n_interior as f64);
+            // Second pass: edge pixels (blob edge, and outside pixels touching the
+            // blob), each unmixed against the background around it, not the whole
+            // ring's mean: over a dark-to-light edge of the floor that mean is wrong
+            // on both sides. Where the local background is not flat either, the
+            // pixel counts by membership (the binary centroid's rule).
+            for y in b.y0..=b.y1 {
+                let wy = (y - b.y0 + 1) as usize;
+                for x in b.x0..=b.x1 {
+                    let k = wy * bw + (x - b.x0 + 1) as usize;
+                    let member = match win[k] {
+                        1 => 1.0,
+                        3 => 0.0,
+                        _ => continue,
+                    };
+                    let (mut acc, mut acc2, mut cnt) = ([0f64; 3], 0f64, 0usize);
+                    for yy in (y - 2).max(b.y0)..=(y + 2).min(b.y1) {
+                        let wyy = (yy - b.y0 + 1) as usize;
+                        for xx in (x - 2).max(b.x0)..=(x + 2).min(b.x1) {
+                            if win[wyy * bw + (xx - b.x0 + 1) as usize] != 0 {
+                                continue;
+                            }
+                            let q = img.px(xx, yy);
+                            for c in 0..3 {
+                                acc[c] += q[c] as f64;
+                                acc2 += (q[c] as f64) * (q[c] as f64);
+                            }
+                            cnt += 1;
+                        }
+                    }
+                    let (bg, flat) = if cnt >= 2 {
+                        let bg = acc.map(|v| v / cnt as f64);
+                        let var = acc2 / cnt as f64 - bg.iter().map(|v| v * v).sum::<f64>();
+                        (bg, var <= LOCAL_BG_MAX_VAR)
+                    } else {
+                        (ring_bg, true)
+                    };
+                    let dir = [m[0] - bg[0], m[1] - bg[1], m[2] - bg[2]];
+                    let den = dir[0] * dir[0] + dir[1] * dir[1] + dir[2] * dir[2];
+                    let f = if flat && den >= 400.0 {
+                        let p = img.px(x, y);
+                        (((p[0] as f64 - bg[0]) * dir[0]
+                            + (p[1] as f64 - bg[1]) * dir[1]
+                            + (p[2] as f64 - bg[2]) * dir[2])
+                            / den)
+                            .clamp(0.0, 1.0)
+                    } else {
+                        // Too little contrast to unmix, or no flat background to
+                        // unmix against: membership is the honest answer.
+                        member
+                    };
                     sx += f * x as f64;
                     sy += f * y as f64;
                     sw += f;
@@ -1003,6 +1069,170 @@ mod tests {
                 (a.1 - b.1).abs() < 1e-9 && (a.2 - b.2).abs() < 1e-9,
                 "{a:?} vs {b:?}"
             );
+        }
+    }
+
+    /// A frame drawn by 16x16 supersampling: each sub-sample takes the colour of
+    /// the first disc that covers it, else the background at its position.
+    fn supersampled(
+        w: i32,
+        h: i32,
+        background: impl Fn(f64, f64) -> [u8; 3],
+        discs: &[(f64, f64, f64, [u8; 3])],
+    ) -> Mat {
+        let mut data = vec![0u8; (w * h * 3) as usize];
+        const N: i32 = 16;
+        for y in 0..h {
+            for x in 0..w {
+                let near = discs.iter().any(|(cx, cy, r, _)| {
+                    (x as f64 - cx).abs() <= r + 1.0 && (y as f64 - cy).abs() <= r + 1.0
+                });
+                let mut acc = [0f64; 3];
+                let samples = if near { N } else { 1 };
+                for j in 0..samples {
+                    for i in 0..samples {
+                        let (sx, sy) = if near {
+                            (
+                                x as f64 - 0.5 + (i as f64 + 0.5) / N as f64,
+                                y as f64 - 0.5 + (j as f64 + 0.5) / N as f64,
+                            )
+                        } else {
+                            (x as f64, y as f64)
+                        };
+                        let c = discs
+                            .iter()
+                            .find(|(cx, cy, r, _)| (sx - cx).powi(2) + (sy - cy).powi(2) <= r * r)
+                            .map(|d| d.3)
+                            .unwrap_or_else(|| background(sx, sy));
+                        for k in 0..3 {
+                            acc[k] += c[k] as f64;
+                        }
+                    }
+                }
+                let i = ((y * w + x) * 3) as usize;
+                for k in 0..3 {
+                    data[i + k] = (acc[k] / (samples * samples) as f64).round() as u8;
+                }
+            }
+        }
+        Mat::new_rows_cols_with_data(h, w * 3, &data)
+            .unwrap()
+            .reshape(3, h)
+            .unwrap()
+            .try_clone()
+            .unwrap()
+    }
+
+    #[test]
+    fn a_small_decoy_in_the_region_does_not_hold_the_track() {
+        // The case: a large yellow disc at (100, 100); then three frames with
+        // a small yellow disc (r = 4 px) at (112, 100), near the old place, and the
+        // real large disc at (300, 200). The goal class expects one blob.
+        let classes = default_classes();
+        let mut t = Tracker::new(&classes, &TrackerConfig::default());
+        let floor = |_: f64, _: f64| [150u8, 160, 168];
+        let yellow = [20u8, 215, 215];
+        let first = supersampled(400, 300, floor, &[(100.0, 100.0, 12.7, yellow)]);
+        let d = t.process(&first).unwrap();
+        let g = d.get("goal");
+        assert_eq!(g.len(), 1);
+        assert!((g[0].x_px - 100.0).abs() < 0.1, "{g:?}");
+        let next = supersampled(
+            400,
+            300,
+            floor,
+            &[(112.0, 100.0, 4.0, yellow), (300.0, 200.0, 12.7, yellow)],
+        );
+        for k in 0..3 {
+            let d = t.process(&next).unwrap();
+            let g = d.get("goal");
+            assert_eq!(g.len(), 1, "frame {k}: {g:?}");
+            assert!(
+                (g[0].x_px - 300.0).abs() < 0.1 && (g[0].y_px - 200.0).abs() < 0.1,
+                "frame {k}: the decoy held the track: {g:?}"
+            );
+            assert!(g[0].area_px > 450, "frame {k}: {g:?}");
+        }
+        // Once the track is on the real disc, the region search keeps it (no full
+        // search needed).
+        let d = t.process(&next).unwrap();
+        assert!((d.get("goal")[0].x_px - 300.0).abs() < 0.1);
+    }
+
+    #[test]
+    fn a_marker_that_really_shrinks_is_still_found() {
+        let classes = default_classes();
+        let mut t = Tracker::new(&classes, &TrackerConfig::default());
+        let floor = |_: f64, _: f64| [150u8, 160, 168];
+        let yellow = [20u8, 215, 215];
+        t.process(&supersampled(
+            300,
+            200,
+            floor,
+            &[(100.0, 100.0, 12.0, yellow)],
+        ))
+        .unwrap();
+        let d = t
+            .process(&supersampled(
+                300,
+                200,
+                floor,
+                &[(102.0, 100.0, 5.0, yellow)],
+            ))
+            .unwrap();
+        assert!(
+            d.full_search,
+            "a blob that does not agree forces a full search"
+        );
+        let g = d.get("goal");
+        assert_eq!(g.len(), 1, "{g:?}");
+        assert!((g[0].x_px - 102.0).abs() < 0.1, "{g:?}");
+    }
+
+    #[test]
+    fn a_background_edge_under_a_marker_does_not_bias_its_centroid() {
+        // The case: a disc of r = 10 px at x = 100.3 over a dark-to-light
+        // edge of the floor at x = 100 (was found at 100.68).
+        let classes = default_classes();
+        let red = [40u8, 40, 210];
+        for (name, bg) in [
+            (
+                "edge",
+                Box::new(|x: f64, _: f64| {
+                    if x < 100.0 {
+                        [45u8, 50, 55]
+                    } else {
+                        [190, 200, 205]
+                    }
+                }) as Box<dyn Fn(f64, f64) -> [u8; 3]>,
+            ),
+            (
+                "edge light-to-dark",
+                Box::new(|x: f64, _: f64| {
+                    if x < 100.0 {
+                        [190u8, 200, 205]
+                    } else {
+                        [45, 50, 55]
+                    }
+                }),
+            ),
+            ("uniform", Box::new(|_: f64, _: f64| [150u8, 160, 168])),
+        ] {
+            for (cx, cy) in [(100.3, 80.0), (99.6, 80.4), (100.0, 79.75)] {
+                let mut t = Tracker::new(&classes, &TrackerConfig::default());
+                let m = supersampled(200, 160, &bg, &[(cx, cy, 10.0, red)]);
+                let d = t.process(&m).unwrap();
+                let r = d.get("marker_red");
+                assert_eq!(r.len(), 1, "{name}: {r:?}");
+                let e = (r[0].x_px - cx).hypot(r[0].y_px - cy);
+                let limit = if name == "uniform" { 0.02 } else { 0.08 };
+                assert!(
+                    e <= limit,
+                    "{name} at ({cx}, {cy}): found ({:.3}, {:.3}), error {e:.3} px",
+                    r[0].x_px,
+                    r[0].y_px
+                );
+            }
         }
     }
 

@@ -30,4 +30,5 @@ mod report_sim_run;
 mod sim_device;
 mod vision_accuracy;
 mod vision_capture;
+mod vision_lens;
 mod vision_track_cli;

@@ -26,10 +26,17 @@ pub fn camera(w: u32, h: u32, tilt_deg: f64, noise: f64) -> CameraConfig {
 pub fn vision_for(cam: &CameraConfig) -> VisionConfig {
     let mut v = VisionConfig {
         intrinsics: Some(brittlestar::vision::config::IntrinsicsConfig {
-            fx_px: cam.fx_px,
-            fy_px: cam.fy_px,
-            cx_px: cam.cx(),
-            cy_px: cam.cy(),
+            k1: cam.lens.k1,
+            k2: cam.lens.k2,
+            p1: cam.lens.p1,
+            p2: cam.lens.p2,
+            k3: cam.lens.k3,
+            ..brittlestar::vision::config::IntrinsicsConfig::pinhole(
+                cam.fx_px,
+                cam.fy_px,
+                cam.cx(),
+                cam.cy(),
+            )
         }),
         ..VisionConfig::default()
     };

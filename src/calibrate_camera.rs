@@ -1,0 +1,430 @@
+//! `brittlestar calibrate-camera`: the camera's intrinsics and lens distortion from
+//! views of a chessboard, by OpenCV (`findChessboardCornersSB` for sub-pixel
+//! corners, `calibrateCamera` for the fit). Input: a directory of images, an image,
+//! a video file, or a live camera (`--device N`). Output: the `[vision.intrinsics]`
+//! section as TOML (to paste or include), the reprojection RMS, and how the corners
+//! cover the image (a 3x3 grid of regions); too few views or too little coverage is
+//! refused with a message saying what to do.
+//!
+//! It must only read frames and write the TOML it was asked for: no robot, no
+//! daemon state. (A ChArUco board is not supported: that needs OpenCV's aruco
+//! module, which this build does not enable.)
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use opencv::core::{Mat, Point2f, Point3f, Size, TermCriteria, Vector};
+use opencv::prelude::*;
+
+use crate::vision::capture::{CaptureError, CaptureSpec, FrameSource, OpenCvCapture};
+use crate::vision::config::{CaptureConfig, IntrinsicsConfig, ReplayTiming};
+
+/// Arguments of `brittlestar calibrate-camera`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct CalibrateCameraArgs {
+    /// A directory of images, an image, or a video file (omit with `--device`).
+    pub path: Option<PathBuf>,
+    /// A live camera: `/dev/video{N}`.
+    #[arg(long)]
+    pub device: Option<i32>,
+    /// Inner corners of the chessboard, columns x rows (e.g. 9x6).
+    #[arg(long, default_value = "9x6")]
+    pub board: String,
+    /// Side of one square in metres (scales only the board poses, not intrinsics).
+    #[arg(long, default_value_t = 0.025)]
+    pub square_m: f64,
+    /// Views needed before a fit is tried.
+    #[arg(long, default_value_t = 10)]
+    pub min_views: usize,
+    /// Most views used from a video or a camera (every `--every`-th frame).
+    #[arg(long, default_value_t = 30)]
+    pub max_views: usize,
+    /// From a video or a camera, try every n-th frame.
+    #[arg(long, default_value_t = 10)]
+    pub every: usize,
+    /// Write the TOML snippet here (it is printed to stdout too).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// Why a calibration was refused.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum CalibrateError {
+    #[error("board `{0}`: give the inner corners as COLSxROWS, e.g. 9x6 (each >= 3)")]
+    BadBoard(String),
+    #[error("only {found} views show the whole {cols}x{rows} board; at least {needed} are needed: add views (tilted, at different distances, and covering the corners of the image)")]
+    TooFewViews {
+        found: usize,
+        needed: usize,
+        cols: i32,
+        rows: i32,
+    },
+    #[error("the board's corners do not reach these image regions: {empty}; distortion is largest there, so add views with the board in them")]
+    TooLittleCoverage { empty: String },
+    #[error("images of different sizes ({a} and {b}); calibrate one camera mode at a time")]
+    MixedSizes { a: String, b: String },
+    #[error("opencv: {0}")]
+    OpenCv(String),
+}
+
+impl From<opencv::Error> for CalibrateError {
+    fn from(e: opencv::Error) -> Self {
+        Self::OpenCv(e.to_string())
+    }
+}
+
+/// A chessboard: inner corners and square size.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Board {
+    pub cols: i32,
+    pub rows: i32,
+    pub square_m: f64,
+}
+
+impl Board {
+    pub fn parse(spec: &str, square_m: f64) -> Result<Self, CalibrateError> {
+        let bad = || CalibrateError::BadBoard(spec.to_string());
+        let (c, r) = spec.split_once(['x', 'X']).ok_or_else(bad)?;
+        let cols: i32 = c.trim().parse().map_err(|_| bad())?;
+        let rows: i32 = r.trim().parse().map_err(|_| bad())?;
+        if cols < 3 || rows < 3 || cols > 50 || rows > 50 || square_m.is_nan() || square_m <= 0.0 {
+            return Err(bad());
+        }
+        Ok(Self {
+            cols,
+            rows,
+            square_m,
+        })
+    }
+
+    fn object_points(&self) -> Vector<Point3f> {
+        (0..self.rows)
+            .flat_map(|r| (0..self.cols).map(move |c| (c, r)))
+            .map(|(c, r)| {
+                Point3f::new(
+                    (c as f64 * self.square_m) as f32,
+                    (r as f64 * self.square_m) as f32,
+                    0.0,
+                )
+            })
+            .collect()
+    }
+}
+
+/// The board's corners in one image, sub-pixel (`None`: the board is not wholly
+/// visible).
+pub fn detect_corners(
+    image: &Mat,
+    board: &Board,
+) -> Result<Option<Vector<Point2f>>, CalibrateError> {
+    let mut grey = Mat::default();
+    if image.channels() == 3 {
+        opencv::imgproc::cvt_color_def(image, &mut grey, opencv::imgproc::COLOR_BGR2GRAY)?;
+    } else {
+        grey = image.try_clone()?;
+    }
+    let mut corners: Vector<Point2f> = Vector::new();
+    let found = opencv::calib3d::find_chessboard_corners_sb(
+        &grey,
+        Size::new(board.cols, board.rows),
+        &mut corners,
+        opencv::calib3d::CALIB_CB_EXHAUSTIVE | opencv::calib3d::CALIB_CB_ACCURACY,
+    )?;
+    Ok((found && corners.len() == (board.cols * board.rows) as usize).then_some(corners))
+}
+
+/// A camera calibration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraCalibration {
+    pub intrinsics: IntrinsicsConfig,
+    pub width_px: i32,
+    pub height_px: i32,
+    /// OpenCV's RMS reprojection error over all corners of all views (pixels).
+    pub rms_px: f64,
+    pub views: usize,
+    /// Corners per region of a 3x3 grid over the image, row by row.
+    pub coverage: [[usize; 3]; 3],
+}
+
+const REGION_NAMES: [[&str; 3]; 3] = [
+    ["top-left", "top", "top-right"],
+    ["left", "centre", "right"],
+    ["bottom-left", "bottom", "bottom-right"],
+];
+
+/// Corners per region of a 3x3 grid.
+pub fn coverage(views: &[Vector<Point2f>], w: i32, h: i32) -> [[usize; 3]; 3] {
+    let mut g = [[0usize; 3]; 3];
+    for v in views {
+        for p in v.iter() {
+            let cx = ((p.x as f64 / w as f64 * 3.0) as usize).min(2);
+            let cy = ((p.y as f64 / h as f64 * 3.0) as usize).min(2);
+            g[cy][cx] += 1;
+        }
+    }
+    g
+}
+
+/// Fits intrinsics and distortion (k1, k2, p1, p2, k3) to the views' corners.
+pub fn calibrate(
+    views: &[Vector<Point2f>],
+    board: &Board,
+    width_px: i32,
+    height_px: i32,
+    min_views: usize,
+) -> Result<CameraCalibration, CalibrateError> {
+    if views.len() < min_views.max(3) {
+        return Err(CalibrateError::TooFewViews {
+            found: views.len(),
+            needed: min_views.max(3),
+            cols: board.cols,
+            rows: board.rows,
+        });
+    }
+    let cov = coverage(views, width_px, height_px);
+    let empty: Vec<&str> = (0..3)
+        .flat_map(|r| (0..3).map(move |c| (r, c)))
+        .filter(|&(r, c)| cov[r][c] == 0)
+        .map(|(r, c)| REGION_NAMES[r][c])
+        .collect();
+    if !empty.is_empty() {
+        return Err(CalibrateError::TooLittleCoverage {
+            empty: empty.join(", "),
+        });
+    }
+    let obj: Vector<Vector<Point3f>> = (0..views.len()).map(|_| board.object_points()).collect();
+    let img: Vector<Vector<Point2f>> = views.iter().cloned().collect();
+    let mut k = Mat::default();
+    let mut d = Mat::default();
+    let (mut rv, mut tv) = (Vector::<Mat>::new(), Vector::<Mat>::new());
+    let rms = opencv::calib3d::calibrate_camera(
+        &obj,
+        &img,
+        Size::new(width_px, height_px),
+        &mut k,
+        &mut d,
+        &mut rv,
+        &mut tv,
+        0,
+        TermCriteria::new(
+            opencv::core::TermCriteria_COUNT + opencv::core::TermCriteria_EPS,
+            100,
+            1e-12,
+        )?,
+    )?;
+    let at =
+        |m: &Mat, i: i32, j: i32| -> Result<f64, CalibrateError> { Ok(*m.at_2d::<f64>(i, j)?) };
+    let dist: Vec<f64> = (0..5)
+        .map(|i| {
+            if d.rows() == 1 {
+                at(&d, 0, i)
+            } else {
+                at(&d, i, 0)
+            }
+        })
+        .collect::<Result<_, _>>()?;
+    Ok(CameraCalibration {
+        intrinsics: IntrinsicsConfig {
+            fx_px: at(&k, 0, 0)?,
+            fy_px: at(&k, 1, 1)?,
+            cx_px: at(&k, 0, 2)?,
+            cy_px: at(&k, 1, 2)?,
+            k1: dist[0],
+            k2: dist[1],
+            p1: dist[2],
+            p2: dist[3],
+            k3: dist[4],
+        },
+        width_px,
+        height_px,
+        rms_px: rms,
+        views: views.len(),
+        coverage: cov,
+    })
+}
+
+impl CameraCalibration {
+    /// The `[vision.intrinsics]` section.
+    pub fn to_toml(&self) -> String {
+        let k = &self.intrinsics;
+        format!(
+            "# brittlestar calibrate-camera: {} views at {}x{}, reprojection RMS {:.3} px\n\
+             [vision.intrinsics]\n\
+             fx_px = {:.4}\nfy_px = {:.4}\ncx_px = {:.4}\ncy_px = {:.4}\n\
+             k1 = {:.6}\nk2 = {:.6}\np1 = {:.6}\np2 = {:.6}\nk3 = {:.6}\n",
+            self.views,
+            self.width_px,
+            self.height_px,
+            self.rms_px,
+            k.fx_px,
+            k.fy_px,
+            k.cx_px,
+            k.cy_px,
+            k.k1,
+            k.k2,
+            k.p1,
+            k.p2,
+            k.k3
+        )
+    }
+
+    /// Coverage as three lines of counts.
+    pub fn coverage_table(&self) -> String {
+        self.coverage
+            .iter()
+            .map(|r| format!("{:>7} {:>7} {:>7}", r[0], r[1], r[2]))
+            .collect::<Vec<_>>()
+            .join("\n")
+    }
+}
+
+/// Collects the board views from the input.
+fn collect_views(
+    args: &CalibrateCameraArgs,
+    board: &Board,
+) -> anyhow::Result<(Vec<Vector<Point2f>>, i32, i32, usize)> {
+    let mut views = Vec::new();
+    let mut size: Option<(i32, i32)> = None;
+    let mut tried = 0usize;
+    let mut take = |img: &Mat, views: &mut Vec<Vector<Point2f>>| -> anyhow::Result<()> {
+        let s = (img.cols(), img.rows());
+        if let Some(prev) = size {
+            if prev != s {
+                return Err(CalibrateError::MixedSizes {
+                    a: format!("{}x{}", prev.0, prev.1),
+                    b: format!("{}x{}", s.0, s.1),
+                }
+                .into());
+            }
+        }
+        size = Some(s);
+        tried += 1;
+        if let Some(c) = detect_corners(img, board)? {
+            views.push(c);
+        }
+        Ok(())
+    };
+    let stream_spec = match (&args.path, args.device) {
+        (Some(p), None) if p.is_dir() || crate::vision::capture::is_image_path(p) => {
+            let files: Vec<PathBuf> = if p.is_dir() {
+                let mut f: Vec<PathBuf> = std::fs::read_dir(p)
+                    .with_context(|| format!("{}", p.display()))?
+                    .filter_map(|e| e.ok().map(|e| e.path()))
+                    .filter(|p| crate::vision::capture::is_image_path(p))
+                    .collect();
+                f.sort();
+                f
+            } else {
+                vec![p.clone()]
+            };
+            for f in files {
+                let img = opencv::imgcodecs::imread(
+                    &f.to_string_lossy(),
+                    opencv::imgcodecs::IMREAD_COLOR,
+                )?;
+                if img.empty() {
+                    anyhow::bail!("{}: not an image OpenCV can read", f.display());
+                }
+                take(&img, &mut views)?;
+            }
+            None
+        }
+        (Some(p), None) => {
+            if !p.exists() {
+                anyhow::bail!("{}: no such file or directory", p.display());
+            }
+            Some(CaptureSpec::File(p.clone()))
+        }
+        (None, Some(d)) => Some(CaptureSpec::Device(d)),
+        _ => anyhow::bail!("give a PATH (image directory, image or video) or --device N, not both"),
+    };
+    if let Some(spec) = stream_spec {
+        let mut src = OpenCvCapture::open(spec, &CaptureConfig::default(), ReplayTiming::Fast)?;
+        let mut n = 0usize;
+        while views.len() < args.max_views {
+            match src.next_frame() {
+                Ok(f) => {
+                    if n.is_multiple_of(args.every.max(1)) {
+                        take(&f.image, &mut views)?;
+                        if args.device.is_some() {
+                            eprintln!("view {}: {} boards so far", n, views.len());
+                        }
+                    }
+                    n += 1;
+                }
+                Err(CaptureError::EndOfStream) => break,
+                Err(e) => return Err(e.into()),
+            }
+        }
+    }
+    let (w, h) = size.unwrap_or((0, 0));
+    Ok((views, w, h, tried))
+}
+
+/// The command.
+pub fn cli(args: &CalibrateCameraArgs) -> anyhow::Result<()> {
+    let board = Board::parse(&args.board, args.square_m)?;
+    let (views, w, h, tried) = collect_views(args, &board)?;
+    eprintln!(
+        "calibrate-camera: the {}x{} board found in {} of {} frames",
+        board.cols,
+        board.rows,
+        views.len(),
+        tried
+    );
+    let cal = calibrate(&views, &board, w, h, args.min_views)?;
+    eprintln!(
+        "calibrate-camera: reprojection RMS {:.3} px over {} views; corners per image region:\n{}",
+        cal.rms_px,
+        cal.views,
+        cal.coverage_table()
+    );
+    if cal.rms_px > 1.0 {
+        eprintln!("calibrate-camera: warning: RMS above 1 px; check focus, motion blur and that the board is flat");
+    }
+    let toml = cal.to_toml();
+    print!("{toml}");
+    if let Some(out) = &args.out {
+        std::fs::write(out, &toml).with_context(|| format!("writing {}", out.display()))?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn board_spec_is_checked() {
+        assert_eq!(
+            Board::parse("9x6", 0.02).unwrap(),
+            Board {
+                cols: 9,
+                rows: 6,
+                square_m: 0.02
+            }
+        );
+        assert!(Board::parse("9", 0.02).is_err());
+        assert!(Board::parse("2x6", 0.02).is_err());
+        assert!(Board::parse("9x6", 0.0).is_err());
+    }
+
+    #[test]
+    fn too_few_views_and_empty_regions_are_refused_by_name() {
+        let b = Board::parse("4x3", 0.02).unwrap();
+        let v: Vector<Point2f> = (0..12)
+            .map(|i| Point2f::new(10.0 + i as f32, 10.0))
+            .collect();
+        let e = calibrate(std::slice::from_ref(&v), &b, 640, 480, 10).unwrap_err();
+        assert!(
+            matches!(e, CalibrateError::TooFewViews { found: 1, .. }),
+            "{e}"
+        );
+        let e = calibrate(&vec![v; 12], &b, 640, 480, 10).unwrap_err();
+        let msg = e.to_string();
+        assert!(
+            msg.contains("bottom-right") && !msg.contains("top-left,"),
+            "{msg}"
+        );
+    }
+}

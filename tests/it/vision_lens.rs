@@ -1,0 +1,200 @@
+//! The lens model on rendered frames through a wide-angle lens (1280x720,
+//! k1 = -0.25, k2 = 0.08, 40 robot poses spread over the floor): world error with
+//! the lens model in `[vision.intrinsics]`, without it, and the calibration's
+//! honesty about a fit it cannot verify.
+
+use crate::vision_common::*;
+use brittlestar::geometry::{wrap_deg, Pose2, Vec2};
+use brittlestar::sim::LensDistortion;
+use brittlestar::vision::capture::Frame;
+use brittlestar::vision::pose::Quality;
+use brittlestar::vision::{CalibrationStatus, VisionPipeline};
+
+fn wide_angle() -> brittlestar::sim::CameraConfig {
+    let mut cam = camera(1280, 720, 0.0, 2.0);
+    cam.lens = LensDistortion {
+        k1: -0.25,
+        k2: 0.08,
+        ..LensDistortion::default()
+    };
+    cam
+}
+
+/// 40 poses on a grid over the floor: the robot's centre within 0.30 m x 0.10 m of
+/// the middle, as far out as its limbs (0.15 m) can go without covering a floor
+/// marker; goals away from it.
+fn floor_poses() -> Vec<(Pose2, Vec2)> {
+    (0..40)
+        .map(|i| {
+            let (ix, iy) = (i % 8, i / 8);
+            let x = -0.30 + 0.60 * ix as f64 / 7.0;
+            let y = -0.10 + 0.20 * iy as f64 / 4.0;
+            let pose = Pose2::new(x, y, (i as f64 * 37.0).to_radians());
+            let goal = Vec2::new(if x > 0.0 { x - 0.2 } else { x + 0.2 }, -y * 0.8);
+            (pose, goal)
+        })
+        .collect()
+}
+
+struct Errors {
+    robot_mm: Vec<f64>,
+    goal_mm: Vec<f64>,
+    theta_deg: Vec<f64>,
+    statuses: Vec<CalibrationStatus>,
+}
+
+fn run(lens_model: bool) -> Errors {
+    let cam = wide_angle();
+    let mut cfg = config_for(&cam);
+    if !lens_model {
+        let k = cfg.vision.intrinsics.as_mut().expect("intrinsics");
+        (k.k1, k.k2) = (0.0, 0.0);
+    }
+    let mut r = renderer(&cfg, false);
+    let mut e = Errors {
+        robot_mm: Vec::new(),
+        goal_mm: Vec::new(),
+        theta_deg: Vec::new(),
+        statuses: Vec::new(),
+    };
+    for (i, (pose, goal)) in floor_poses().into_iter().enumerate() {
+        // A fresh pipeline per pose: each frame is calibrated on its own, as the
+        // issue's outside frames were.
+        let mut pipe = VisionPipeline::new(&cfg.vision);
+        let snap = snapshot(i as f64 / 30.0, pose, Some(goal));
+        let out = pipe.process(&Frame::new(r.render(&snap).expect("render"), 0, snap.t_s));
+        e.statuses.push(out.calibration.clone());
+        if out.robot.quality == Quality::Detected {
+            let p = out.robot.robot_in_world;
+            e.robot_mm.push(p.position.distance(pose.position) * 1000.0);
+            e.theta_deg
+                .push(wrap_deg(p.theta_deg() - pose.theta_deg()).abs());
+        }
+        if out.goal.quality == Quality::Detected {
+            e.goal_mm
+                .push(out.goal.goal_in_world.distance(goal) * 1000.0);
+        }
+    }
+    e
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len().max(1) as f64
+}
+
+fn max(v: &[f64]) -> f64 {
+    v.iter().cloned().fold(0.0, f64::max)
+}
+
+#[test]
+fn target_wide_angle_lens_with_the_lens_model_is_within_a_millimetre() {
+    let e = run(true);
+    eprintln!(
+        "lens model on, k1 -0.25 k2 0.08, 40 poses: robot mean {:.3} max {:.3} mm | goal mean {:.3} max {:.3} mm | theta max {:.3} deg | detected {}/40",
+        mean(&e.robot_mm),
+        max(&e.robot_mm),
+        mean(&e.goal_mm),
+        max(&e.goal_mm),
+        max(&e.theta_deg),
+        e.robot_mm.len()
+    );
+    assert_eq!(e.robot_mm.len(), 40, "robot detected in every frame");
+    assert_eq!(e.goal_mm.len(), 40, "goal detected in every frame");
+    for s in &e.statuses {
+        assert!(matches!(s, CalibrationStatus::Fresh { .. }), "{s:?}");
+    }
+    assert!(
+        max(&e.robot_mm) <= 1.0,
+        "robot max {:.3} mm",
+        max(&e.robot_mm)
+    );
+    assert!(
+        mean(&e.robot_mm) <= 0.5,
+        "robot mean {:.3} mm",
+        mean(&e.robot_mm)
+    );
+    assert!(max(&e.goal_mm) <= 1.0, "goal max {:.3} mm", max(&e.goal_mm));
+    assert!(
+        max(&e.theta_deg) <= 0.3,
+        "theta max {:.3} deg",
+        max(&e.theta_deg)
+    );
+}
+
+#[test]
+fn target_without_the_lens_model_the_calibration_refuses_and_names_the_rejected_markers() {
+    let e = run(false);
+    let refused: Vec<&String> = e
+        .statuses
+        .iter()
+        .filter_map(|s| match s {
+            CalibrationStatus::Missing { reason } => Some(reason),
+            _ => None,
+        })
+        .collect();
+    let fresh: Vec<f64> = e
+        .statuses
+        .iter()
+        .filter_map(|s| match s {
+            CalibrationStatus::Fresh { error_mm } => Some(*error_mm),
+            _ => None,
+        })
+        .collect();
+    eprintln!(
+        "lens model off: {} of 40 frames refused ({:?}); accepted fits' errors {fresh:?}; robot mean {:.2} max {:.2} mm, theta max {:.2} deg over {} frames",
+        refused.len(),
+        refused.first(),
+        mean(&e.robot_mm),
+        max(&e.robot_mm),
+        max(&e.theta_deg),
+        e.robot_mm.len()
+    );
+    // Never a 0.00 mm claim on frames whose markers the fit cannot explain.
+    assert!(
+        fresh.iter().all(|&f| f >= 0.005),
+        "a fit claimed {fresh:?} mm"
+    );
+    assert_eq!(refused.len(), 40, "every frame's fit is refused");
+    for r in refused {
+        assert!(
+            r.contains("north") && r.contains("south") && r.contains("mm"),
+            "the rejected mid-side markers are named: {r}"
+        );
+    }
+}
+
+/// Without the lens model, what would the world error be if the fit were taken
+/// anyway (a generous limit lets it through): the figure the issue reports.
+#[test]
+fn without_the_lens_model_the_world_error_is_large_and_reported() {
+    let cam = wide_angle();
+    let mut cfg = config_for(&cam);
+    let k = cfg.vision.intrinsics.as_mut().expect("intrinsics");
+    (k.k1, k.k2) = (0.0, 0.0);
+    cfg.vision.calibration.max_error_mm = 100.0;
+    let mut r = renderer(&cfg, false);
+    let (mut robot, mut calib) = (Vec::new(), Vec::new());
+    for (i, (pose, goal)) in floor_poses().into_iter().enumerate() {
+        let mut pipe = VisionPipeline::new(&cfg.vision);
+        let snap = snapshot(i as f64 / 30.0, pose, Some(goal));
+        let out = pipe.process(&Frame::new(r.render(&snap).expect("render"), 0, snap.t_s));
+        if let Some(c) = out.world_from_image_error_mm {
+            calib.push(c);
+        }
+        if out.robot.quality == Quality::Detected {
+            robot.push(out.robot.robot_in_world.position.distance(pose.position) * 1000.0);
+        }
+    }
+    eprintln!(
+        "lens model off (fit forced): robot mean {:.2} max {:.2} mm; calibration reports {:.2}..{:.2} mm",
+        mean(&robot),
+        max(&robot),
+        calib.iter().cloned().fold(f64::INFINITY, f64::min),
+        max(&calib)
+    );
+    assert!(max(&robot) > 2.0, "the lens matters: {:.2} mm", max(&robot));
+    assert!(
+        calib.iter().all(|&c| c > 1.0),
+        "the reported residual is the real one, not 0.00: {calib:?}"
+    );
+}
