@@ -363,6 +363,11 @@ fn collect_views(
 
 /// The command.
 pub fn cli(args: &CalibrateCameraArgs) -> anyhow::Result<()> {
+    run(args).map(|_| ())
+}
+
+/// The command, returning the calibration it printed.
+pub fn run(args: &CalibrateCameraArgs) -> anyhow::Result<CameraCalibration> {
     let board = Board::parse(&args.board, args.square_m)?;
     let (views, w, h, tried) = collect_views(args, &board)?;
     eprintln!(
@@ -387,7 +392,7 @@ pub fn cli(args: &CalibrateCameraArgs) -> anyhow::Result<()> {
     if let Some(out) = &args.out {
         std::fs::write(out, &toml).with_context(|| format!("writing {}", out.display()))?;
     }
-    Ok(())
+    Ok(cal)
 }
 
 #[cfg(test)]

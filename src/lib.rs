@@ -43,5 +43,6 @@ pub mod status;
 pub mod tank;
 pub mod toml_source;
 pub mod track;
+pub mod tune_colors;
 pub mod vision;
 pub mod web;

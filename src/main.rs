@@ -41,6 +41,9 @@ enum Command {
     /// Camera intrinsics and lens distortion from chessboard views (images, a video
     /// or a live camera); prints the [vision.intrinsics] TOML.
     CalibrateCamera(brittlestar::calibrate_camera::CalibrateCameraArgs),
+    /// Propose a colour class's HSV thresholds from a box around a marker on a
+    /// snapshot; prints the [[vision.classes]] TOML.
+    TuneColors(brittlestar::tune_colors::TuneColorsArgs),
     /// Compare planners over seeded episodes in the headless simulator.
     SimBench {
         /// The configuration file.
@@ -214,6 +217,13 @@ fn main() -> ExitCode {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
                 eprintln!("brittlestar calibrate-camera: {e:#}");
+                ExitCode::from(2)
+            }
+        },
+        Some(Command::TuneColors(args)) => match brittlestar::tune_colors::cli(&args) {
+            Ok(_) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("brittlestar tune-colors: {e:#}");
                 ExitCode::from(2)
             }
         },
