@@ -22,6 +22,7 @@
 //! This crate must not talk to hardware except through `link` (serial) and
 //! `vision` (camera capture).
 
+pub mod calibrate_camera;
 pub mod characterize;
 pub mod config;
 pub mod control;
@@ -43,5 +44,6 @@ pub mod status;
 pub mod tank;
 pub mod toml_source;
 pub mod track;
+pub mod tune_colors;
 pub mod vision;
 pub mod web;

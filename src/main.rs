@@ -42,6 +42,12 @@ enum Command {
     },
     /// Track markers, calibrate and estimate poses on an image, image directory or video.
     Track(brittlestar::track::TrackArgs),
+    /// Camera intrinsics and lens distortion from chessboard views (images, a video
+    /// or a live camera); prints the [vision.intrinsics] TOML.
+    CalibrateCamera(brittlestar::calibrate_camera::CalibrateCameraArgs),
+    /// Propose a colour class's HSV thresholds from a box around a marker on a
+    /// snapshot; prints the [[vision.classes]] TOML.
+    TuneColors(brittlestar::tune_colors::TuneColorsArgs),
     /// Compare planners over seeded episodes in the headless simulator.
     SimBench {
         /// The configuration file.
@@ -235,6 +241,20 @@ fn main() -> ExitCode {
             Ok(_) => ExitCode::from(1),
             Err(e) => {
                 eprintln!("brittlestar track: {e:#}");
+                ExitCode::from(2)
+            }
+        },
+        Some(Command::CalibrateCamera(args)) => match brittlestar::calibrate_camera::cli(&args) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("brittlestar calibrate-camera: {e:#}");
+                ExitCode::from(2)
+            }
+        },
+        Some(Command::TuneColors(args)) => match brittlestar::tune_colors::cli(&args) {
+            Ok(_) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("brittlestar tune-colors: {e:#}");
                 ExitCode::from(2)
             }
         },
