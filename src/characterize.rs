@@ -508,7 +508,9 @@ pub fn run(
         }
     }
     let mut acc: Vec<Trials> = (0..n).map(|_| Trials::default()).collect();
+    let bar = crate::progress::bar(order.len() as u64, "characterize");
     for &i in &order {
+        bar.inc(1);
         let (Some(p), Some(a)) = (library.primitives.get(i), acc.get_mut(i)) else {
             continue;
         };
@@ -553,6 +555,7 @@ pub fn run(
         a.cycle.push(cycle);
         a.body_sum = a.body_sum + d.rotated(-start.theta_rad);
     }
+    bar.finish_and_clear();
     let mut stats = Vec::with_capacity(n);
     for (p, a) in library.primitives.iter().zip(&acc) {
         if a.dist.is_empty() {

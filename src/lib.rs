@@ -18,6 +18,7 @@
 //! - [`web`]: the live page's assets and its status event stream.
 //! - [`report`]: a recorded run turned into the paper's plots and a summary.
 //! - [`characterize`]: the paper's Fig. 4B measurement of each primitive.
+//! - [`progress`]: the tools' stderr progress bar (only on a terminal).
 //!
 //! This crate must not talk to hardware except through `link` (serial) and
 //! `vision` (camera capture).
@@ -32,6 +33,7 @@ pub mod link;
 pub mod metrics;
 pub mod planner;
 pub mod primitives;
+pub mod progress;
 pub mod recorder;
 pub mod report;
 pub mod safety;

@@ -62,6 +62,10 @@ enum Command {
         /// spring dead) or mixed (one of the three per episode).
         #[arg(long, value_enum, default_value_t = brittlestar::sim_bench::Scenario::Healthy)]
         scenario: brittlestar::sim_bench::Scenario,
+        /// Every goal this far from its start (m) instead of 0.30-0.60 m; 0.40 is
+        /// the paper's stationary-goal run (about 40 cm in about 50 s).
+        #[arg(long)]
+        distance_m: Option<f64>,
         /// Print one JSON object instead of the table.
         #[arg(long)]
         json: bool,
@@ -222,9 +226,10 @@ fn main() -> ExitCode {
             learned_fresh,
             learned_state,
             scenario,
+            distance_m,
             json,
         }) => {
-            let opts = brittlestar::sim_bench::BenchOptions {
+            let mut opts = brittlestar::sim_bench::BenchOptions {
                 episodes,
                 seed,
                 planners: planner,
@@ -233,6 +238,10 @@ fn main() -> ExitCode {
                 scenario,
                 ..Default::default()
             };
+            if let Some(d) = distance_m {
+                opts.goal_min_m = d;
+                opts.goal_max_m = d;
+            }
             match sim_bench(&config, &opts, json) {
                 Ok(()) => ExitCode::SUCCESS,
                 Err(e) => {

@@ -238,6 +238,9 @@ pub struct BenchReport {
     pub episodes: usize,
     pub seed: u64,
     pub scenario: Scenario,
+    /// The range the start-goal distances were drawn from (m).
+    pub goal_min_m: f64,
+    pub goal_max_m: f64,
     pub planners: std::collections::BTreeMap<String, PlannerSummary>,
     /// The same summaries per scenario of the episodes' robots (under `mixed`,
     /// each of the three; otherwise the one), per planner.
@@ -264,6 +267,16 @@ pub fn episodes(config: &Config, opts: &BenchOptions) -> Result<Vec<Episode>, Be
         return Err(BenchError::Setup(
             "the tank minus planner.tank_margin_m leaves no room".into(),
         ));
+    }
+    if !(opts.goal_min_m.is_finite()
+        && opts.goal_min_m > 0.0
+        && opts.goal_max_m.is_finite()
+        && opts.goal_max_m >= opts.goal_min_m)
+    {
+        return Err(BenchError::Setup(format!(
+            "goal distance {}..{} m: needs 0 < min <= max",
+            opts.goal_min_m, opts.goal_max_m
+        )));
     }
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
     let mut out = Vec::with_capacity(opts.episodes);
@@ -643,7 +656,9 @@ pub fn run(
     let eps = episodes(config, opts)?;
     let nominal = nominal_models(library);
     let mut results = std::collections::BTreeMap::new();
+    let bar = crate::progress::bar((eps.len() * opts.planners.len()) as u64, "sim-bench");
     for &kind in &opts.planners {
+        bar.set_message(kind.as_str());
         let mut rs = Vec::with_capacity(eps.len());
         let mut carried: Option<LearnedModel> = match (&opts.learned_state, kind) {
             (Some(path), PlannerKind::Learned) => Some(
@@ -716,12 +731,14 @@ pub fn run(
                 "episode"
             );
             rs.push(r);
+            bar.inc(1);
         }
         if let (Some(path), PlannerKind::Learned, Some(m)) = (&opts.learned_state, kind, &carried) {
             m.save(path).map_err(|e| BenchError::Setup(e.to_string()))?;
         }
         results.insert(kind.as_str().to_string(), rs);
     }
+    bar.finish_and_clear();
     let planners = results
         .iter()
         .map(|(k, v)| (k.clone(), summarise(v)))
@@ -774,6 +791,8 @@ pub fn run(
         episodes: eps.len(),
         seed: opts.seed,
         scenario: opts.scenario,
+        goal_min_m: opts.goal_min_m,
+        goal_max_m: opts.goal_max_m,
         planners,
         scenarios,
         ratios,
@@ -785,8 +804,8 @@ pub fn run(
 /// The human-readable table.
 pub fn render_table(r: &BenchReport) -> String {
     let mut s = format!(
-        "sim-bench: {} episodes, seed {}, scenario {}, {:.1} s wall\n{:<8} {:>8} {:>8} {:>8} {:>9} {:>9} {:>8} {:>8} {:>8} {:>7}\n",
-        r.episodes, r.seed, r.scenario.as_str(), r.wall_s, "planner", "success", "med n", "p90 n", "med t(s)", "p90 t(s)", "path eff", "step cm", "monoton", "rests"
+        "sim-bench: {} episodes, seed {}, scenario {}, goals {:.2}-{:.2} m, {:.1} s wall\n{:<8} {:>8} {:>8} {:>8} {:>9} {:>9} {:>8} {:>8} {:>8} {:>7}\n",
+        r.episodes, r.seed, r.scenario.as_str(), r.goal_min_m, r.goal_max_m, r.wall_s, "planner", "success", "med n", "p90 n", "med t(s)", "p90 t(s)", "path eff", "step cm", "monoton", "rests"
     );
     for (k, p) in &r.planners {
         s.push_str(&format!(

@@ -731,6 +731,76 @@ mod tests {
         assert_eq!(m.means(), m.means_after(prev));
     }
 
+    /// A robot with one weak primitive (30 % of the others' stride), met by an
+    /// estimate that had converged on a healthy robot and was relaxed for the new
+    /// one (as `sim-bench` and a lab's persisted file start): a handful of the weak
+    /// primitive's measurements pull its estimate well below the healthy stride,
+    /// while the strong ones stay put. Priors as `config/sim.toml`.
+    #[test]
+    fn a_weak_primitive_is_noticed_within_a_few_observations() {
+        let nominal = NominalModel::paper();
+        let priors = LearnedPriors {
+            deviation_sigma_m: 0.005,
+            ..LearnedPriors::default()
+        };
+        let stride = 0.023;
+        let healthy = |i: usize| Vec2::from_angle(nominal[i].phi_rad) * stride;
+        let mut m = LearnedModel::new(&nominal, &priors);
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let feed = |m: &mut LearnedModel, i: usize, d: Vec2, rng: &mut ChaCha8Rng| {
+            let z = Effect {
+                displacement_in_body: d + Vec2::new(gauss(rng), gauss(rng)) * 0.004,
+                rotation_rad: 0.0,
+            };
+            m.observe(i, &z)
+        };
+        for k in 0..200 {
+            assert!(feed(&mut m, k % 5, healthy(k % 5), &mut rng), "healthy {k}");
+        }
+        let mut m = m.relaxed();
+        let weak = 2;
+        // In the context the healthy robot was measured in: right after the
+        // primitive before it (the zigzag below plays the weak one after 1).
+        let len = |m: &LearnedModel, i: usize| {
+            m.mean_after(Some((i + 4) % 5), i)
+                .unwrap()
+                .displacement_in_body
+                .norm()
+        };
+        assert!(len(&m, weak) > 0.02, "starts healthy: {}", len(&m, weak));
+        let mut prev_len = len(&m, weak);
+        for k in 0..4 {
+            // The weak one, then a strong one (its neighbour in the zigzag).
+            let d = healthy(weak) * 0.3;
+            assert!(
+                feed(&mut m, weak, d, &mut rng),
+                "weak observation {k} gated out"
+            );
+            assert!(feed(&mut m, 1, healthy(1), &mut rng));
+            let now = len(&m, weak);
+            assert!(
+                now < prev_len + 0.002,
+                "estimate went up: {prev_len} -> {now}"
+            );
+            prev_len = now;
+        }
+        // After 4 measurements: well below the healthy stride and below the
+        // nominal model's scaled length; the strong primitives unchanged.
+        assert!(
+            len(&m, weak) < 0.6 * stride,
+            "weak primitive at {} m",
+            len(&m, weak)
+        );
+        for i in [0, 1, 3, 4] {
+            assert!(
+                (len(&m, i) - stride).abs() < 0.004,
+                "primitive {i}: {}",
+                len(&m, i)
+            );
+        }
+        assert_eq!(m.observations(weak), 44);
+    }
+
     /// A version-1 file (no sequence terms) loads with the terms at their prior.
     #[test]
     fn loads_a_version_1_file() {

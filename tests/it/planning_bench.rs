@@ -29,6 +29,33 @@ fn episodes_are_seeded_and_inside_the_tank() {
     assert_ne!(a, other);
 }
 
+/// `--distance-m 0.40` (the paper's stationary-goal run): every goal exactly that
+/// far from its start, inside the tank; a distance that is no distance is refused.
+#[test]
+fn a_fixed_goal_distance_puts_every_goal_there() {
+    let cfg = Config::load(Path::new("config/sim.toml")).unwrap();
+    let opts = BenchOptions {
+        episodes: 40,
+        goal_min_m: 0.40,
+        goal_max_m: 0.40,
+        ..BenchOptions::default()
+    };
+    let floor = cfg.tank.floor();
+    for e in episodes(&cfg, &opts).unwrap() {
+        let d = e.start.position.distance(e.goal);
+        assert!((d - 0.40).abs() < 1e-9, "{d}");
+        assert!(floor.contains_with_margin(e.goal, cfg.planner.tank_margin_m));
+    }
+    for (lo, hi) in [(0.0, 0.0), (-0.4, -0.4), (0.5, 0.4), (f64::NAN, 0.4)] {
+        let bad = BenchOptions {
+            goal_min_m: lo,
+            goal_max_m: hi,
+            ..opts.clone()
+        };
+        assert!(episodes(&cfg, &bad).is_err(), "{lo}..{hi} accepted");
+    }
+}
+
 #[test]
 fn a_short_bench_prints_the_issue_json() {
     let cfg = Config::load(Path::new("config/sim.toml")).unwrap();
@@ -53,7 +80,9 @@ fn a_short_bench_prints_the_issue_json() {
             "median_primitives",
             "p90_primitives",
             "median_time_s",
+            "p90_time_s",
             "path_efficiency",
+            "rest_fraction",
         ] {
             assert!(s[k].is_number(), "{p}.{k} missing: {s}");
         }
@@ -63,8 +92,19 @@ fn a_short_bench_prints_the_issue_json() {
         );
         assert_eq!(s["robot_refusals"], 0, "{p}: the robot refused a step");
     }
-    assert!(json["ratios"]["learned_over_greedy"].is_number());
-    assert!(json["ratios"]["learned_over_oracle"].is_number());
+    for k in [
+        "learned_over_greedy",
+        "learned_over_oracle",
+        "time_learned_over_greedy",
+        "time_learned_over_oracle",
+        "primitives_learned_over_greedy",
+        "primitives_learned_over_oracle",
+    ] {
+        assert!(json["ratios"][k].is_number(), "ratios.{k} missing");
+    }
+    // Per scenario (here the one, healthy), per planner.
+    assert!(json["scenarios"]["healthy"]["learned"]["median_time_s"].is_number());
+    assert_eq!(json["goal_min_m"], 0.30);
     // Every planner ran the same episodes.
     for r in report.results.values() {
         assert_eq!(r.iter().map(|e| e.episode).collect::<Vec<_>>(), vec![0, 1]);
