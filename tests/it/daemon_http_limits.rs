@@ -269,7 +269,8 @@ async fn token_scheme_trimming_read_protection_and_405_before_401() {
     let auth = "authorization: bearer s3cret\r\n";
     // Routing before authentication: a wrong method is 405 with or without a token.
     for (method, path) in [
-        ("GET", "/goal"),
+        ("POST", "/goal"),
+        ("GET", "/mission"),
         ("GET", "/stop"),
         ("POST", "/status"),
         ("POST", "/events"),
@@ -289,6 +290,8 @@ async fn token_scheme_trimming_read_protection_and_405_before_401() {
         "/events",
         "/primitives",
         "/metrics",
+        "/goal",
+        "/goals",
     ] {
         let r = http(addr, "GET", path, None, "").await;
         assert_eq!(r.status, 401, "{path}");
