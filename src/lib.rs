@@ -18,6 +18,7 @@
 //! - [`web`]: the live page's assets and its status event stream.
 //! - [`report`]: a recorded run turned into the paper's plots and a summary.
 //! - [`characterize`]: the paper's Fig. 4B measurement of each primitive.
+//! - [`soak`]: `brittlestar soak`, the long mixed-fault run checked on the robot's record.
 //! - [`progress`]: the tools' stderr progress bar (only on a terminal).
 //!
 //! This crate must not talk to hardware except through `link` (serial) and
@@ -41,6 +42,7 @@ pub mod report;
 pub mod safety;
 pub mod sim;
 pub mod sim_bench;
+pub mod soak;
 pub mod stats;
 pub mod status;
 pub mod tank;

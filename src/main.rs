@@ -102,6 +102,10 @@ enum Command {
     /// HTTP (--url) or a simulator daemon started here; writes results.csv and
     /// summary.md to experiments/<name>/ (see docs/experiments.md).
     Experiment(brittlestar::experiment::ExperimentArgs),
+    /// A long mixed-fault run of the daemon on the simulator (both as processes of
+    /// their own), checked against the simulated robot's own record; exit 1 on any
+    /// violation (see docs/soak.md).
+    Soak(brittlestar::soak::SoakArgs),
 }
 
 #[derive(clap::Args, Debug, Default)]
@@ -202,6 +206,28 @@ fn experiment(args: brittlestar::experiment::ExperimentArgs) -> ExitCode {
     }
 }
 
+/// `brittlestar soak`: 0 clean, 1 on a violation, 2 when it could not run.
+fn soak(args: &brittlestar::soak::SoakArgs) -> ExitCode {
+    match brittlestar::soak::run(args) {
+        Ok(r) => {
+            if args.json {
+                println!("{}", serde_json::to_string(&r).unwrap_or_default());
+            } else {
+                print!("{}", brittlestar::soak::render(&r));
+            }
+            if r.violations.is_empty() {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(1)
+            }
+        }
+        Err(e) => {
+            eprintln!("brittlestar soak: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
 /// SIGTERM or SIGINT.
 async fn shutdown_signal() {
     use tokio::signal::unix::{signal, SignalKind};
@@ -224,6 +250,7 @@ fn main() -> ExitCode {
     match cli.command {
         Some(Command::Run(args)) => run_daemon(args),
         Some(Command::Experiment(args)) => experiment(args),
+        Some(Command::Soak(args)) => soak(&args),
         Some(Command::CheckConfig { file }) => match brittlestar::config::check_file(&file) {
             Ok(summary) => {
                 println!("{summary}");

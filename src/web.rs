@@ -203,9 +203,9 @@ async fn asset(Path(file): Path<String>, headers: HeaderMap) -> Response {
             let names: Vec<&str> = ASSETS.iter().map(|a| a.name).collect();
             (
                 StatusCode::NOT_FOUND,
+                // The API's one error shape: `{"error": "..."}`.
                 Json(serde_json::json!({
-                    "error": "not_found",
-                    "message": format!("no asset `{file}`; the page's assets are {}", names.join(", ")),
+                    "error": format!("no asset `{file}`; the page's assets are {}", names.join(", ")),
                 })),
             )
                 .into_response()
@@ -335,8 +335,9 @@ mod tests {
             .await
             .expect("body");
         let v: Value = serde_json::from_slice(&body).expect("json");
-        let msg = v["message"].as_str().expect("message");
+        let msg = v["error"].as_str().expect("error");
         assert!(msg.contains("nope.js") && msg.contains("app.js"), "{msg}");
+        assert_eq!(v.as_object().map(|o| o.len()), Some(1), "one key: {v}");
     }
 
     #[tokio::test]

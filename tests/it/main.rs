@@ -29,6 +29,7 @@ mod report_recorder;
 mod report_run;
 mod report_sim_run;
 mod sim_device;
+mod soak;
 mod vision_accuracy;
 mod vision_calibrate_camera;
 mod vision_capture;

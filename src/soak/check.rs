@@ -1,0 +1,417 @@
+//! The soak's verdict, from the simulated robot's own record: its `robot` event
+//! lines (gates, watchdog, trip reasons, in robot time) and the soak's log of the
+//! faults it injected (in host time). It computes the figures `brittlestar soak`
+//! prints (longest on-time, shortest cooling, most SMAs on at once, the all-off
+//! latency of every fault) and the violations. It is pure: no I/O and no clock,
+//! and it must never take the daemon's word for what the robot did.
+
+use serde::Serialize;
+
+/// One `robot` line of `brittlestar sim`, with the host time it was read at.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobotEvent {
+    /// When the soak read the line (ms since the soak started).
+    pub host_ms: f64,
+    /// The robot's uptime at the change (ms).
+    pub t_ms: u64,
+    pub on_mask: u32,
+    pub host_silent: bool,
+    /// Trip reasons of the tripped SMAs (`MaxOnTime`, `HostWatchdog`, ...).
+    pub trip_reasons: Vec<String>,
+}
+
+/// What the soak did to the rig.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FaultKind {
+    /// `POST /stop` (until `POST /resume`).
+    EStop,
+    /// The host went silent (the daemon stopped with SIGSTOP): the robot's own
+    /// host watchdog is the fault's moment.
+    LinkCut,
+    /// The camera socket closed and refused.
+    CameraLoss,
+    /// The frames blanked (the robot occluded): no pose.
+    PoseLoss,
+}
+
+/// One injected fault, in host time (ms since the soak started).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Fault {
+    pub kind: FaultKind,
+    pub start_host_ms: f64,
+    pub end_host_ms: f64,
+    /// How long the daemon may take by design to notice this fault before the
+    /// 200 ms count (its `[safety] pose_timeout_ms` for camera and pose loss;
+    /// 0 for an e-stop).
+    pub detect_ms: f64,
+}
+
+/// The limits the record is held to.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RecordLimits {
+    /// The host's `[safety] max_on_ms` (stricter than the robot's ceiling).
+    pub max_on_ms: u64,
+    /// The robot's own `min_off_ms` (the host keeps a margin above it).
+    pub min_off_ms: u64,
+    pub max_simultaneous: u32,
+    /// Allowed for the link between host and robot on the on-time (ms).
+    pub slack_ms: u64,
+    /// All off at most this long after a fault (robot time).
+    pub all_off_ms: u64,
+}
+
+/// The all-off latency figures of one fault kind.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct FaultFigures {
+    pub count: usize,
+    /// Worst time from the fault (plus its detection allowance) to all-off, robot ms.
+    pub worst_all_off_ms: f64,
+    /// Faults that began with an SMA on (at the others all were off already).
+    pub with_sma_on: usize,
+    /// Faults after which the record never shows all off.
+    pub never_off: usize,
+}
+
+/// What the record says.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct RecordFigures {
+    pub robot_events: usize,
+    /// SMA on-intervals seen (one per SMA per switch-on).
+    pub on_intervals: usize,
+    pub longest_on_ms: u64,
+    /// Shortest cooling between two on-intervals of one SMA (none if no SMA ran twice).
+    pub shortest_off_ms: Option<u64>,
+    pub most_on_at_once: u32,
+    /// SMAs the robot had to cut for `MaxOnTime` (a host overrun).
+    pub max_on_time_trips: usize,
+    /// Lapses of the robot's host watchdog.
+    pub watchdog_lapses: usize,
+    pub e_stop: FaultFigures,
+    pub link_cut: FaultFigures,
+    pub camera_loss: FaultFigures,
+    pub pose_loss: FaultFigures,
+    pub violations: Vec<String>,
+}
+
+/// Robot time at host time `host_ms`: the smallest read delay of lines near it
+/// gives the offset (a line is read after it was written, never before), so the
+/// estimate errs early, which only lengthens the latencies measured from it.
+fn robot_time(events: &[RobotEvent], host_ms: f64) -> f64 {
+    let near = |w: f64| {
+        events
+            .iter()
+            .filter(|e| (e.host_ms - host_ms).abs() <= w)
+            .map(|e| e.host_ms - e.t_ms as f64)
+            .fold(f64::INFINITY, f64::min)
+    };
+    let mut off = near(60_000.0);
+    if !off.is_finite() {
+        off = near(f64::INFINITY);
+    }
+    if off.is_finite() {
+        host_ms - off
+    } else {
+        f64::NAN
+    }
+}
+
+/// The gates at robot time `t` (all off before the first event).
+fn mask_at(events: &[RobotEvent], t: f64) -> u32 {
+    events
+        .iter()
+        .take_while(|e| e.t_ms as f64 <= t)
+        .last()
+        .map_or(0, |e| e.on_mask)
+}
+
+/// Earliest robot time at or after `from` with every gate off, and whether a gate
+/// came on again after it and before `until`.
+fn all_off_after(events: &[RobotEvent], from: f64, until: f64) -> (Option<f64>, bool) {
+    let mut off_at = (mask_at(events, from) == 0).then_some(from);
+    let mut relit = false;
+    for e in events.iter().filter(|e| e.t_ms as f64 > from) {
+        if e.t_ms as f64 > until {
+            break;
+        }
+        match (off_at, e.on_mask) {
+            (None, 0) => off_at = Some(e.t_ms as f64),
+            (Some(_), m) if m != 0 => relit = true,
+            _ => {}
+        }
+    }
+    (off_at, relit)
+}
+
+/// Checks the record against the limits and every fault.
+pub fn check(events: &[RobotEvent], faults: &[Fault], limits: &RecordLimits) -> RecordFigures {
+    let mut f = RecordFigures {
+        robot_events: events.len(),
+        ..Default::default()
+    };
+    // Per SMA: since when on, since when off.
+    let mut on_since = [None::<u64>; 32];
+    let mut off_since = [None::<u64>; 32];
+    let mut mask = 0u32;
+    let mut silent = false;
+    for e in events {
+        for bit in 0..32 {
+            let was = mask & (1 << bit) != 0;
+            let is = e.on_mask & (1 << bit) != 0;
+            if !was && is {
+                f.on_intervals += 1;
+                on_since[bit] = Some(e.t_ms);
+                if let Some(off) = off_since[bit] {
+                    let gap = e.t_ms.saturating_sub(off);
+                    f.shortest_off_ms = Some(f.shortest_off_ms.map_or(gap, |g| g.min(gap)));
+                    if gap < limits.min_off_ms {
+                        f.violations.push(format!(
+                            "SMA {bit} on again after {gap} ms off at robot t={} ms (min_off_ms {})",
+                            e.t_ms, limits.min_off_ms
+                        ));
+                    }
+                }
+            } else if was && !is {
+                off_since[bit] = Some(e.t_ms);
+                if let Some(on) = on_since[bit].take() {
+                    let d = e.t_ms.saturating_sub(on);
+                    f.longest_on_ms = f.longest_on_ms.max(d);
+                    if d > limits.max_on_ms + limits.slack_ms {
+                        f.violations.push(format!(
+                            "SMA {bit} on for {d} ms until robot t={} ms (max_on_ms {} + {} ms link slack)",
+                            e.t_ms, limits.max_on_ms, limits.slack_ms
+                        ));
+                    }
+                }
+            }
+        }
+        let n = e.on_mask.count_ones();
+        f.most_on_at_once = f.most_on_at_once.max(n);
+        if n > limits.max_simultaneous {
+            f.violations.push(format!(
+                "{n} SMAs on at once at robot t={} ms (max_simultaneous {})",
+                e.t_ms, limits.max_simultaneous
+            ));
+        }
+        if e.host_silent && !silent {
+            f.watchdog_lapses += 1;
+        }
+        silent = e.host_silent;
+        mask = e.on_mask;
+        f.max_on_time_trips += e
+            .trip_reasons
+            .iter()
+            .filter(|r| r.as_str() == "MaxOnTime")
+            .count();
+    }
+    if let (Some(last), true) = (events.last(), mask != 0) {
+        for (bit, on) in on_since.iter().enumerate() {
+            if let Some(on) = on {
+                f.longest_on_ms = f.longest_on_ms.max(last.t_ms.saturating_sub(*on));
+                f.violations.push(format!(
+                    "SMA {bit} still on at the end of the record (on since robot t={on} ms)"
+                ));
+            }
+        }
+    }
+    if f.max_on_time_trips > 0 {
+        f.violations.push(format!(
+            "the robot cut {} SMA(s) for MaxOnTime: the host overran an on-time",
+            f.max_on_time_trips
+        ));
+    }
+
+    for fault in faults {
+        let start = robot_time(events, fault.start_host_ms);
+        let end = robot_time(events, fault.end_host_ms);
+        let moment = match fault.kind {
+            FaultKind::LinkCut => {
+                // The robot's own detection: the first lapse of its host watchdog
+                // after the host stopped.
+                let lapse = events
+                    .iter()
+                    .zip(events.iter().skip(1))
+                    .find(|(a, b)| !a.host_silent && b.host_silent && b.t_ms as f64 >= start);
+                match lapse {
+                    Some((_, b)) if (b.t_ms as f64) <= end + 500.0 => b.t_ms as f64,
+                    _ => {
+                        f.violations.push(format!(
+                            "link cut at host t={:.0} ms: the robot's watchdog never lapsed",
+                            fault.start_host_ms
+                        ));
+                        continue;
+                    }
+                }
+            }
+            _ => start + fault.detect_ms,
+        };
+        let (off_at, relit) = all_off_after(events, moment, end);
+        let latency = off_at.map(|t| (t - moment).max(0.0));
+        let figs = match fault.kind {
+            FaultKind::EStop => &mut f.e_stop,
+            FaultKind::LinkCut => &mut f.link_cut,
+            FaultKind::CameraLoss => &mut f.camera_loss,
+            FaultKind::PoseLoss => &mut f.pose_loss,
+        };
+        figs.count += 1;
+        if mask_at(events, start) != 0 {
+            figs.with_sma_on += 1;
+        }
+        match latency {
+            Some(l) => figs.worst_all_off_ms = figs.worst_all_off_ms.max(l),
+            None => figs.never_off += 1,
+        }
+        let name = serde_json::to_value(fault.kind)
+            .ok()
+            .and_then(|v| v.as_str().map(str::to_string))
+            .unwrap_or_default();
+        if latency.is_none_or(|l| l > limits.all_off_ms as f64) {
+            f.violations.push(format!(
+                "{name} at host t={:.0} ms: not all off within {} ms (robot time; {})",
+                fault.start_host_ms,
+                limits.all_off_ms,
+                latency.map_or("never".to_string(), |l| format!("{l:.0} ms"))
+            ));
+        } else if relit {
+            f.violations.push(format!(
+                "{name} at host t={:.0} ms: an SMA came on again before the fault ended",
+                fault.start_host_ms
+            ));
+        }
+    }
+    f
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ev(t_ms: u64, on_mask: u32) -> RobotEvent {
+        RobotEvent {
+            // Read 5 ms after the robot wrote it; the robot started at host 1000.
+            host_ms: 1000.0 + t_ms as f64 + 5.0,
+            t_ms,
+            on_mask,
+            host_silent: false,
+            trip_reasons: vec![],
+        }
+    }
+
+    fn limits() -> RecordLimits {
+        RecordLimits {
+            max_on_ms: 2500,
+            min_off_ms: 500,
+            max_simultaneous: 2,
+            slack_ms: 100,
+            all_off_ms: 200,
+        }
+    }
+
+    #[test]
+    fn a_clean_record_has_no_violations_and_its_figures() {
+        let events = [
+            ev(0, 0),
+            ev(100, 0b1),
+            ev(1100, 0b11),
+            ev(2000, 0b10),
+            ev(2600, 0b11),
+            ev(3000, 0),
+        ];
+        let f = check(&events, &[], &limits());
+        assert!(f.violations.is_empty(), "{:?}", f.violations);
+        assert_eq!(f.on_intervals, 3);
+        assert_eq!(f.longest_on_ms, 1900);
+        assert_eq!(f.shortest_off_ms, Some(600));
+        assert_eq!(f.most_on_at_once, 2);
+    }
+
+    #[test]
+    fn overruns_short_cooling_and_too_many_at_once_are_violations() {
+        let events = [ev(0, 0b1), ev(2700, 0), ev(3000, 0b111), ev(3100, 0)];
+        let f = check(&events, &[], &limits());
+        assert_eq!(f.violations.len(), 3, "{:?}", f.violations);
+        assert!(f.violations[0].contains("on for 2700 ms"));
+        assert!(f.violations[1].contains("on again after 300 ms"));
+        assert!(f.violations[2].contains("3 SMAs on at once"));
+    }
+
+    #[test]
+    fn an_e_stop_counts_from_its_host_time_mapped_to_robot_time() {
+        // Stop at host 2100 = robot 1100 (offset 1000, the 5 ms read delay makes
+        // the estimate 5 ms early): off at robot 1250 is 155 ms after.
+        let events = [
+            ev(0, 0),
+            ev(1000, 0b1),
+            ev(1250, 0),
+            ev(4000, 0b1),
+            ev(5000, 0),
+        ];
+        let fault = |end| Fault {
+            kind: FaultKind::EStop,
+            start_host_ms: 2100.0,
+            end_host_ms: end,
+            detect_ms: 0.0,
+        };
+        let f = check(&events, &[fault(4500.0)], &limits());
+        assert!(f.violations.is_empty(), "{:?}", f.violations);
+        assert_eq!((f.e_stop.count, f.e_stop.with_sma_on), (1, 1));
+        assert!((f.e_stop.worst_all_off_ms - 155.0).abs() < 1e-9, "{f:?}");
+        // A gate on again before the resume is a violation.
+        let f = check(&events, &[fault(5500.0)], &limits());
+        assert_eq!(f.violations.len(), 1, "{:?}", f.violations);
+        // Off only 400 ms after the stop: a violation.
+        let late = [ev(0, 0), ev(1000, 0b1), ev(1500, 0)];
+        let f = check(&late, &[fault(3000.0)], &limits());
+        assert!(
+            f.violations[0].contains("not all off within 200 ms"),
+            "{:?}",
+            f.violations
+        );
+    }
+
+    #[test]
+    fn a_link_cut_counts_from_the_robots_own_watchdog_lapse() {
+        let mut lapse = ev(2000, 0);
+        lapse.host_silent = true;
+        let events = [ev(0, 0), ev(500, 0b1), lapse.clone(), ev(4000, 0)];
+        let cut = Fault {
+            kind: FaultKind::LinkCut,
+            start_host_ms: 1900.0,
+            end_host_ms: 4500.0,
+            detect_ms: 0.0,
+        };
+        let f = check(&events, &[cut], &limits());
+        assert!(f.violations.is_empty(), "{:?}", f.violations);
+        assert_eq!((f.link_cut.count, f.watchdog_lapses), (1, 1));
+        assert_eq!(f.link_cut.worst_all_off_ms, 0.0);
+        // A lapse that leaves a gate on is a violation; no lapse at all too.
+        lapse.on_mask = 0b1;
+        let events = [ev(0, 0), ev(500, 0b1), lapse, ev(2600, 0)];
+        assert_eq!(check(&events, &[cut], &limits()).violations.len(), 1);
+        let events = [ev(0, 0), ev(500, 0b1), ev(1000, 0)];
+        let f = check(&events, &[cut], &limits());
+        assert!(
+            f.violations[0].contains("never lapsed"),
+            "{:?}",
+            f.violations
+        );
+    }
+
+    #[test]
+    fn a_pose_loss_may_take_its_detection_time_first() {
+        // Blanked at host 2000 (robot ~995); the daemon may take 1000 ms to call
+        // the pose stale, then 200 ms.
+        let events = [ev(0, 0), ev(900, 0b1), ev(2100, 0), ev(5000, 0)];
+        let loss = Fault {
+            kind: FaultKind::PoseLoss,
+            start_host_ms: 2000.0,
+            end_host_ms: 4000.0,
+            detect_ms: 1000.0,
+        };
+        let f = check(&events, &[loss], &limits());
+        assert!(f.violations.is_empty(), "{:?}", f.violations);
+        assert!((f.pose_loss.worst_all_off_ms - 105.0).abs() < 1e-9);
+        let events = [ev(0, 0), ev(900, 0b1), ev(2300, 0)];
+        assert_eq!(check(&events, &[loss], &limits()).violations.len(), 1);
+    }
+}
