@@ -340,20 +340,20 @@ fn ack(state: &AppState) -> Json<Ack> {
 }
 
 /// The robot's state, pose, goal, link, camera, calibration and safety.
-#[utoipa::path(get, path = "/status", responses((status = 200, body = Status), (status = 401, description = "no or wrong bearer token (reads: only with read_requires_token)", body = ErrorBody), (status = 421, description = "the Host header names another server (see [http] allowed_hosts)", body = ErrorBody)))]
+#[utoipa::path(get, path = "/status", responses((status = 200, body = Status)))]
 async fn get_status(State(s): State<AppState>) -> Json<Status> {
     Json(s.status.borrow().at(Instant::now()))
 }
 
 /// Clears the goal; the robot stops. Idempotent.
-#[utoipa::path(delete, path = "/goal", responses((status = 200, body = Ack), (status = 401, description = "no or wrong bearer token (reads: only with read_requires_token)", body = ErrorBody), (status = 403, description = "a cross-site request (Origin or Sec-Fetch-Site)", body = ErrorBody), (status = 413, description = "Content-Length above [http] body_limit_bytes", body = ErrorBody), (status = 421, description = "the Host header names another server (see [http] allowed_hosts)", body = ErrorBody)))]
+#[utoipa::path(delete, path = "/goal", responses((status = 200, body = Ack)))]
 async fn delete_goal(State(s): State<AppState>) -> Result<Json<Ack>, ApiError> {
     s.control.clear_goal().await?;
     Ok(ack(&s))
 }
 
 /// Latched e-stop: every SMA off until `POST /resume`.
-#[utoipa::path(post, path = "/stop", responses((status = 200, body = Ack), (status = 401, description = "no or wrong bearer token (reads: only with read_requires_token)", body = ErrorBody), (status = 403, description = "a cross-site request (Origin or Sec-Fetch-Site)", body = ErrorBody), (status = 413, description = "Content-Length above [http] body_limit_bytes", body = ErrorBody), (status = 421, description = "the Host header names another server (see [http] allowed_hosts)", body = ErrorBody)))]
+#[utoipa::path(post, path = "/stop", responses((status = 200, body = Ack)))]
 async fn post_stop(State(s): State<AppState>) -> Result<Json<Ack>, ApiError> {
     s.metrics.estops.inc();
     s.control.stop().await?;
@@ -361,21 +361,21 @@ async fn post_stop(State(s): State<AppState>) -> Result<Json<Ack>, ApiError> {
 }
 
 /// Releases the e-stop latch (the robot stays idle until a new goal).
-#[utoipa::path(post, path = "/resume", responses((status = 200, body = Ack), (status = 401, description = "no or wrong bearer token (reads: only with read_requires_token)", body = ErrorBody), (status = 409, body = ErrorBody), (status = 403, description = "a cross-site request (Origin or Sec-Fetch-Site)", body = ErrorBody), (status = 413, description = "Content-Length above [http] body_limit_bytes", body = ErrorBody), (status = 421, description = "the Host header names another server (see [http] allowed_hosts)", body = ErrorBody)))]
+#[utoipa::path(post, path = "/resume", responses((status = 200, body = Ack), (status = 409, body = ErrorBody)))]
 async fn post_resume(State(s): State<AppState>) -> Result<Json<Ack>, ApiError> {
     s.control.resume().await?;
     Ok(ack(&s))
 }
 
 /// The motion primitives of the library.
-#[utoipa::path(get, path = "/primitives", responses((status = 200, body = [PrimitiveInfo]), (status = 401, description = "no or wrong bearer token (reads: only with read_requires_token)", body = ErrorBody), (status = 421, description = "the Host header names another server (see [http] allowed_hosts)", body = ErrorBody)))]
+#[utoipa::path(get, path = "/primitives", responses((status = 200, body = [PrimitiveInfo])))]
 async fn get_primitives(State(s): State<AppState>) -> Result<Json<Vec<PrimitiveInfo>>, ApiError> {
     Ok(Json(s.control.primitives().await?))
 }
 
 /// Runs one primitive by hand (only when idle).
 #[utoipa::path(post, path = "/primitives/{name}/run", params(("name" = String, Path)),
-    responses((status = 200, body = Ack), (status = 401, description = "no or wrong bearer token (reads: only with read_requires_token)", body = ErrorBody), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody), (status = 403, description = "a cross-site request (Origin or Sec-Fetch-Site)", body = ErrorBody), (status = 413, description = "Content-Length above [http] body_limit_bytes", body = ErrorBody), (status = 421, description = "the Host header names another server (see [http] allowed_hosts)", body = ErrorBody)))]
+    responses((status = 200, body = Ack), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
 async fn post_run_primitive(
     State(s): State<AppState>,
     Path(name): Path<String>,
@@ -385,14 +385,14 @@ async fn post_run_primitive(
 }
 
 /// Re-estimates the floor homography from the markers in view.
-#[utoipa::path(post, path = "/calibrate", responses((status = 200, body = Ack), (status = 401, description = "no or wrong bearer token (reads: only with read_requires_token)", body = ErrorBody), (status = 409, body = ErrorBody), (status = 403, description = "a cross-site request (Origin or Sec-Fetch-Site)", body = ErrorBody), (status = 413, description = "Content-Length above [http] body_limit_bytes", body = ErrorBody), (status = 421, description = "the Host header names another server (see [http] allowed_hosts)", body = ErrorBody)))]
+#[utoipa::path(post, path = "/calibrate", responses((status = 200, body = Ack), (status = 409, body = ErrorBody)))]
 async fn post_calibrate(State(s): State<AppState>) -> Result<Json<Ack>, ApiError> {
     s.control.calibrate().await?;
     Ok(ack(&s))
 }
 
 /// The latest annotated camera frame.
-#[utoipa::path(get, path = "/frame.jpg", responses((status = 200, content_type = "image/jpeg"), (status = 404, body = ErrorBody), (status = 401, description = "no or wrong bearer token (reads: only with read_requires_token)", body = ErrorBody), (status = 421, description = "the Host header names another server (see [http] allowed_hosts)", body = ErrorBody)))]
+#[utoipa::path(get, path = "/frame.jpg", responses((status = 200, content_type = "image/jpeg"), (status = 404, body = ErrorBody)))]
 async fn get_frame(State(s): State<AppState>) -> Result<Response, ApiError> {
     let frame = s.frame.borrow().clone();
     let Some(frame) = frame else {
@@ -412,7 +412,7 @@ async fn get_frame(State(s): State<AppState>) -> Result<Response, ApiError> {
 }
 
 /// Prometheus text exposition.
-#[utoipa::path(get, path = "/metrics", responses((status = 200, content_type = "text/plain"), (status = 401, description = "no or wrong bearer token (reads: only with read_requires_token)", body = ErrorBody), (status = 421, description = "the Host header names another server (see [http] allowed_hosts)", body = ErrorBody)))]
+#[utoipa::path(get, path = "/metrics", responses((status = 200, content_type = "text/plain")))]
 async fn get_metrics(State(s): State<AppState>) -> Response {
     let snap = s.status.borrow().clone();
     let st = &snap.status;
@@ -442,7 +442,7 @@ async fn get_metrics(State(s): State<AppState>) -> Response {
 }
 
 /// Liveness: the HTTP server answers.
-#[utoipa::path(get, path = "/healthz", responses((status = 200, body = Health), (status = 421, description = "the Host header names another server (see [http] allowed_hosts)", body = ErrorBody)))]
+#[utoipa::path(get, path = "/healthz", responses((status = 200, body = Health)))]
 async fn get_healthz() -> Json<Health> {
     Json(Health {
         ok: true,
@@ -451,7 +451,7 @@ async fn get_healthz() -> Json<Health> {
 }
 
 /// Readiness: link up, camera delivering, floor calibrated.
-#[utoipa::path(get, path = "/readyz", responses((status = 200, body = Health), (status = 503, body = Health), (status = 421, description = "the Host header names another server (see [http] allowed_hosts)", body = ErrorBody)))]
+#[utoipa::path(get, path = "/readyz", responses((status = 200, body = Health), (status = 503, body = Health)))]
 async fn get_readyz(State(s): State<AppState>) -> Response {
     let waiting_for = s.status.borrow().waiting_for.clone();
     let ok = waiting_for.is_empty();
@@ -490,11 +490,17 @@ async fn get_readyz(State(s): State<AppState>) -> Response {
         get_frame,
         get_metrics,
         get_healthz,
-        get_readyz
+        get_readyz,
+        get_openapi,
+        crate::web::index,
+        crate::web::asset,
+        crate::web::events_doc
     ),
     components(schemas(
         Status,
         api::GoalRequest,
+        api::GoalPoint,
+        api::GoalFollow,
         Ack,
         ErrorBody,
         Health,
@@ -508,11 +514,25 @@ async fn get_readyz(State(s): State<AppState>) -> Response {
 )]
 struct ApiDoc;
 
-/// What the guard and the connection limit add to every operation: the
-/// bearer `securitySchemes`, 401 on every mutation (and optional security on
-/// reads, which `read_requires_token` protects), and 503 wherever the
-/// connection limit applies (all but `POST /stop` and `GET /status`).
+/// What the guard, the token layers and the connection limit add to every
+/// operation, so that no handler's annotation repeats them: the bearer
+/// `securitySchemes`; 401 on every mutation (and optional security on reads,
+/// which `read_requires_token` protects); 400 (no Host, a Content-Length that is
+/// not a number), 421 (another Host) and 413 (a declared length above the cap)
+/// everywhere; 403 (cross-site) on mutations; 503 wherever the connection limit
+/// applies (all but `POST /stop` and `GET /status`). The page, its assets, the
+/// health probes and this document need no token. An operation's own entry for
+/// a code wins.
 struct GuardResponses;
+
+/// Paths that never need the token.
+const OPEN_PATHS: [&str; 5] = [
+    "/healthz",
+    "/readyz",
+    "/openapi.json",
+    "/",
+    "/assets/{file}",
+];
 
 impl utoipa::Modify for GuardResponses {
     fn modify(&self, api: &mut utoipa::openapi::OpenApi) {
@@ -546,18 +566,54 @@ impl utoipa::Modify for GuardResponses {
                 ("post", item.post.as_mut()),
                 ("delete", item.delete.as_mut()),
             ];
+            let open = OPEN_PATHS.contains(&path.as_str());
             for (method, op) in ops {
                 let Some(op) = op else { continue };
                 let mutating = method != "get";
-                op.security = Some(if mutating {
-                    vec![bearer()]
-                } else {
-                    vec![SecurityRequirement::default(), bearer()]
-                });
                 let r = &mut op.responses.responses;
-                r.entry("401".into()).or_insert_with(|| {
-                    error("A token is configured and the request lacks it (reads: only with `read_requires_token`)")
+                if open {
+                    op.security = Some(vec![SecurityRequirement::default()]);
+                } else {
+                    op.security = Some(if mutating {
+                        vec![bearer()]
+                    } else {
+                        vec![SecurityRequirement::default(), bearer()]
+                    });
+                    r.entry("401".into()).or_insert_with(|| {
+                        error("A token is configured and the request lacks it (reads: only with `read_requires_token`)")
+                    });
+                }
+                r.entry("400".into()).or_insert_with(|| {
+                    error("No Host header, or a Content-Length that is not a number")
                 });
+                r.entry("421".into()).or_insert_with(|| {
+                    error("The Host header names another server (see `[http] allowed_hosts`)")
+                });
+                r.entry("413".into()).or_insert_with(|| {
+                    error("Content-Length above `[http] body_limit_bytes` (answered at once; the connection closes)")
+                });
+                if mutating {
+                    r.entry("403".into()).or_insert_with(|| {
+                        error("A cross-site request (`Origin` or `Sec-Fetch-Site` names another site)")
+                    });
+                }
+                // Every 4xx body is the one error shape, also where an annotation
+                // could not name it (the page's routes live below `http`).
+                for (code, resp) in r.iter_mut() {
+                    if let (true, RefOr::T(resp)) = (code.starts_with('4'), resp) {
+                        let plain = resp.content.is_empty()
+                            || resp.content.values().all(|c| c.schema.is_none());
+                        if plain {
+                            resp.content.clear();
+                            resp.content.insert(
+                                "application/json".into(),
+                                ContentBuilder::new()
+                                    .schema(Some(Ref::from_schema_name("ErrorBody")))
+                                    .build(),
+                            );
+                        }
+                    }
+                }
                 let reserved =
                     (method == "post" && path == "/stop") || (method == "get" && path == "/status");
                 if !reserved {
@@ -572,13 +628,47 @@ impl utoipa::Modify for GuardResponses {
     }
 }
 
+/// Sets the `PUT /goal` point's bounds to the floor `parse_goal` enforces (a
+/// point outside it is refused; inside the tank but beyond the planner's margin
+/// is a 422, as the operation says).
+fn goal_bounds(api: &mut utoipa::openapi::OpenApi, tank: &Rect) {
+    use utoipa::openapi::schema::{Object, Schema};
+    use utoipa::openapi::RefOr;
+    let Some(RefOr::T(Schema::Object(point))) = api
+        .components
+        .as_mut()
+        .and_then(|c| c.schemas.get_mut("GoalPoint"))
+    else {
+        return;
+    };
+    for (key, lo, hi) in [
+        ("x_m", tank.min.x, tank.max.x),
+        ("y_m", tank.min.y, tank.max.y),
+    ] {
+        if let Some(RefOr::T(Schema::Object(o))) = point.properties.get_mut(key) {
+            let o: &mut Object = o;
+            o.minimum = Some(lo.into());
+            o.maximum = Some(hi.into());
+        }
+    }
+}
+
 /// The OpenAPI document, generated from the handlers' annotations and types.
 pub fn openapi() -> utoipa::openapi::OpenApi {
     ApiDoc::openapi()
 }
 
-async fn get_openapi() -> Response {
-    match openapi().to_json() {
+/// The OpenAPI document of a daemon whose floor is `tank` (the goal's bounds).
+pub fn openapi_for(tank: &Rect) -> utoipa::openapi::OpenApi {
+    let mut api = openapi();
+    goal_bounds(&mut api, tank);
+    api
+}
+
+/// This document.
+#[utoipa::path(get, path = "/openapi.json", responses((status = 200, description = "The OpenAPI 3.1 document", content_type = "application/json")))]
+async fn get_openapi(State(s): State<AppState>) -> Response {
+    match openapi_for(&s.tank).to_json() {
         Ok(text) => ([(header::CONTENT_TYPE, "application/json")], text).into_response(),
         Err(e) => ApiError::new(StatusCode::NOT_FOUND, format!("openapi: {e}")).into_response(),
     }
@@ -785,6 +875,60 @@ mod tests {
             Err(HttpError::ReadTokenMissing)
         ));
         assert!(check_read_token(&c, Some("t")).is_ok());
+    }
+
+    #[test]
+    fn openapi_is_complete_with_one_error_shape_and_a_strict_goal() {
+        let tank = Rect {
+            min: Vec2::new(-0.5, -0.3),
+            max: Vec2::new(0.5, 0.3),
+        };
+        let v: serde_json::Value =
+            serde_json::from_str(&openapi_for(&tank).to_json().unwrap()).unwrap();
+        for (path, method) in [
+            ("/events", "get"),
+            ("/", "get"),
+            ("/assets/{file}", "get"),
+            ("/openapi.json", "get"),
+        ] {
+            assert!(
+                v["paths"][path][method].is_object(),
+                "{method} {path} missing"
+            );
+        }
+        assert_eq!(
+            v["paths"]["/events"]["get"]["responses"]["200"]["content"]["text/event-stream"]
+                .is_object(),
+            true
+        );
+        // The page and the probes need no token.
+        assert!(v["paths"]["/assets/{file}"]["get"]["responses"]["401"].is_null());
+        // Every 4xx everywhere has the one error shape.
+        for (path, item) in v["paths"].as_object().unwrap() {
+            for (method, op) in item.as_object().unwrap() {
+                for (code, r) in op["responses"].as_object().unwrap() {
+                    if code.starts_with('4') || code == "503" && path != "/readyz" {
+                        assert_eq!(
+                            r["content"]["application/json"]["schema"]["$ref"],
+                            "#/components/schemas/ErrorBody",
+                            "{method} {path} {code}"
+                        );
+                    }
+                }
+            }
+        }
+        // The goal: two alternatives that exclude each other, bounded by the tank.
+        let s = &v["components"]["schemas"];
+        assert_eq!(s["GoalRequest"]["oneOf"].as_array().map(Vec::len), Some(2));
+        for alt in ["GoalPoint", "GoalFollow"] {
+            assert_eq!(s[alt]["additionalProperties"], false, "{alt}: {}", s[alt]);
+        }
+        assert_eq!(s["GoalPoint"]["properties"]["x_m"]["minimum"], -0.5);
+        assert_eq!(s["GoalPoint"]["properties"]["y_m"]["maximum"], 0.3);
+        assert_eq!(
+            s["GoalPoint"]["required"],
+            serde_json::json!(["x_m", "y_m"])
+        );
     }
 
     #[test]

@@ -152,6 +152,12 @@ where
     )
 }
 
+/// `GET /events` for the OpenAPI document only (the route is built by
+/// [`events_route_map`] and friends, which take the status channel).
+#[utoipa::path(get, path = "/events", responses((status = 200, description = "Server-sent events: each `data:` line is one status document (as `GET /status`), first the current one, then each change, at most one per 50 ms; a keep-alive comment when nothing changes", content_type = "text/event-stream", body = String)))]
+#[allow(dead_code)]
+pub(crate) fn events_doc() {}
+
 /// The SSE response for one client: the current status, then every change, at most
 /// one event per [`MIN_EVENT_INTERVAL`]. The stream ends when the sender is dropped
 /// (the daemon shutting down); a keep-alive comment goes out when nothing changes.
@@ -192,11 +198,17 @@ where
     )
 }
 
-async fn index(headers: HeaderMap) -> Response {
+/// The live page.
+#[utoipa::path(get, path = "/", responses((status = 200, description = "The live page", content_type = "text/html"), (status = 304, description = "Unchanged since the `If-None-Match` tag")))]
+pub(crate) async fn index(headers: HeaderMap) -> Response {
     serve(&INDEX, &headers)
 }
 
-async fn asset(Path(file): Path<String>, headers: HeaderMap) -> Response {
+/// One of the page's scripts or stylesheets.
+#[utoipa::path(get, path = "/assets/{file}", params(("file" = String, Path, description = "An asset's file name, e.g. `app.js`")),
+    responses((status = 200, description = "The asset (JavaScript or CSS)", content_type = "text/javascript"), (status = 304, description = "Unchanged since the `If-None-Match` tag"),
+              (status = 404, description = "No such asset (the error lists them)", content_type = "application/json")))]
+pub(crate) async fn asset(Path(file): Path<String>, headers: HeaderMap) -> Response {
     match ASSETS.iter().find(|a| a.name == file) {
         Some(a) => serve(a, &headers),
         None => {

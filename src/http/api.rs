@@ -31,23 +31,40 @@ pub struct Health {
     pub waiting_for: Vec<String>,
 }
 
-/// The `PUT /goal` body, for the OpenAPI document (parsed by hand for precise errors).
+/// The `PUT /goal` body, for the OpenAPI document (parsed by hand for precise
+/// errors, with the same rules): a point or a target to follow, never both.
+/// Each alternative forbids other keys, so a body matches at most one.
 #[derive(Debug, Clone, serde::Deserialize, ToSchema)]
 #[serde(untagged)]
 #[allow(dead_code)]
 pub enum GoalRequest {
-    /// A point in the world frame, inside the area the planner can reach.
-    Point {
-        x_m: f64,
-        y_m: f64,
-        /// Names the goal's recording and result: 1 to 64 of `[A-Za-z0-9_.-]`.
-        #[serde(default)]
-        tag: Option<String>,
-    },
-    /// `{"follow": "goal_marker"}`.
-    Follow {
-        follow: crate::control::FollowTarget,
-        #[serde(default)]
-        tag: Option<String>,
-    },
+    Point(GoalPoint),
+    Follow(GoalFollow),
+}
+
+/// A point in the world frame, metres. The daemon's document bounds it by its
+/// tank; a point outside the area the planner can reach (the tank minus its
+/// margin) gets 422 naming that area.
+#[derive(Debug, Clone, serde::Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[allow(dead_code)]
+pub struct GoalPoint {
+    pub x_m: f64,
+    pub y_m: f64,
+    /// Names the goal's recording and result: 1 to 64 of `[A-Za-z0-9_.-]`.
+    #[serde(default)]
+    #[schema(min_length = 1, max_length = 64, pattern = "^[A-Za-z0-9_.-]{1,64}$")]
+    pub tag: Option<String>,
+}
+
+/// `{"follow": "goal_marker"}`: the goal marker, wherever the camera sees it.
+#[derive(Debug, Clone, serde::Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[allow(dead_code)]
+pub struct GoalFollow {
+    pub follow: crate::control::FollowTarget,
+    /// As for a point.
+    #[serde(default)]
+    #[schema(min_length = 1, max_length = 64, pattern = "^[A-Za-z0-9_.-]{1,64}$")]
+    pub tag: Option<String>,
 }

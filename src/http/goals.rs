@@ -69,6 +69,10 @@ fn parse_tagged_goal(
     let mut tag = None;
     if let Ok(serde_json::Value::Object(mut obj)) = serde_json::from_slice(body) {
         if let Some(t) = obj.remove("tag") {
+            let rest = serde_json::to_vec(&obj).unwrap_or_default();
+            if t.is_null() {
+                return parse_goal(&rest, tank).map(|g| (g, None));
+            }
             let Some(t) = t.as_str() else {
                 return Err(ApiError::new(
                     StatusCode::BAD_REQUEST,
@@ -77,7 +81,6 @@ fn parse_tagged_goal(
             };
             check_tag(t)?;
             tag = Some(t.to_string());
-            let rest = serde_json::to_vec(&obj).unwrap_or_default();
             return parse_goal(&rest, tank).map(|g| (g, tag));
         }
     }
@@ -97,9 +100,8 @@ fn goal_ack(s: &AppState, goal_id: GoalId) -> Json<GoalAck> {
 /// minus its margin) gets 422 naming the reachable rectangle. A goal already set
 /// ends `superseded`.
 #[utoipa::path(put, path = "/goal", request_body = super::api::GoalRequest,
-    responses((status = 200, body = GoalAck), (status = 400, body = ErrorBody),
-              (status = 401, description = "no or wrong bearer token (reads: only with read_requires_token)", body = ErrorBody), (status = 409, body = ErrorBody),
-              (status = 422, description = "outside the tank or the area the planner can reach", body = ErrorBody), (status = 403, description = "a cross-site request (Origin or Sec-Fetch-Site)", body = ErrorBody), (status = 413, description = "Content-Length above [http] body_limit_bytes", body = ErrorBody), (status = 421, description = "the Host header names another server (see [http] allowed_hosts)", body = ErrorBody)))]
+    responses((status = 200, body = GoalAck), (status = 400, body = ErrorBody), (status = 409, body = ErrorBody),
+              (status = 422, description = "outside the tank or the area the planner can reach", body = ErrorBody)))]
 pub async fn put_goal(
     State(s): State<AppState>,
     body: Result<Bytes, BytesRejection>,
@@ -111,7 +113,7 @@ pub async fn put_goal(
 
 /// The active goal's feedback (id, plan, active waypoint, distance, primitives,
 /// elapsed time, ETA) and the last goal's result.
-#[utoipa::path(get, path = "/goal", responses((status = 200, body = GoalView), (status = 401, description = "no or wrong bearer token (reads: only with read_requires_token)", body = ErrorBody), (status = 421, description = "the Host header names another server (see [http] allowed_hosts)", body = ErrorBody)))]
+#[utoipa::path(get, path = "/goal", responses((status = 200, body = GoalView)))]
 pub async fn get_goal(State(s): State<AppState>) -> Json<GoalView> {
     let st = s.status.borrow().at(Instant::now());
     Json(GoalView {
@@ -121,7 +123,7 @@ pub async fn get_goal(State(s): State<AppState>) -> Json<GoalView> {
 }
 
 /// The results of the last goals, oldest first.
-#[utoipa::path(get, path = "/goals", responses((status = 200, body = GoalsView), (status = 401, description = "no or wrong bearer token (reads: only with read_requires_token)", body = ErrorBody), (status = 421, description = "the Host header names another server (see [http] allowed_hosts)", body = ErrorBody)))]
+#[utoipa::path(get, path = "/goals", responses((status = 200, body = GoalsView)))]
 pub async fn get_goals(State(s): State<AppState>) -> Json<GoalsView> {
     Json(GoalsView {
         goals: s.status.borrow().goals.clone(),
@@ -132,9 +134,8 @@ pub async fn get_goals(State(s): State<AppState>) -> Json<GoalsView> {
 /// again at the first. Every waypoint must lie where the planner can reach
 /// (else 422). A goal already set ends `superseded`.
 #[utoipa::path(put, path = "/mission", request_body = MissionRequest,
-    responses((status = 200, body = GoalAck), (status = 400, body = ErrorBody),
-              (status = 401, description = "no or wrong bearer token (reads: only with read_requires_token)", body = ErrorBody), (status = 409, body = ErrorBody),
-              (status = 422, description = "a waypoint the planner cannot reach, a tolerance below the planner's, a dwell out of range, no or too many waypoints", body = ErrorBody), (status = 403, description = "a cross-site request (Origin or Sec-Fetch-Site)", body = ErrorBody), (status = 413, description = "Content-Length above [http] body_limit_bytes", body = ErrorBody), (status = 421, description = "the Host header names another server (see [http] allowed_hosts)", body = ErrorBody)))]
+    responses((status = 200, body = GoalAck), (status = 400, body = ErrorBody), (status = 409, body = ErrorBody),
+              (status = 422, description = "a waypoint the planner cannot reach, a tolerance below the planner's, a dwell out of range, no or too many waypoints", body = ErrorBody)))]
 pub async fn put_mission(
     State(s): State<AppState>,
     body: Result<Bytes, BytesRejection>,
@@ -155,7 +156,7 @@ pub async fn put_mission(
 }
 
 /// Cancels the goal or mission (as `DELETE /goal`); the robot stops. Idempotent.
-#[utoipa::path(delete, path = "/mission", responses((status = 200, body = super::api::Ack), (status = 401, description = "no or wrong bearer token (reads: only with read_requires_token)", body = ErrorBody), (status = 403, description = "a cross-site request (Origin or Sec-Fetch-Site)", body = ErrorBody), (status = 413, description = "Content-Length above [http] body_limit_bytes", body = ErrorBody), (status = 421, description = "the Host header names another server (see [http] allowed_hosts)", body = ErrorBody)))]
+#[utoipa::path(delete, path = "/mission", responses((status = 200, body = super::api::Ack)))]
 pub async fn delete_mission(State(s): State<AppState>) -> Result<Json<super::api::Ack>, ApiError> {
     s.control.clear_goal().await?;
     Ok(super::ack(&s))
@@ -179,6 +180,9 @@ mod tests {
         assert_eq!(g.point(), Some(Vec2::new(0.1, 0.0)));
         assert_eq!(t.as_deref(), Some("fig5-3"));
         let (_, t) = parse_tagged_goal(br#"{"x_m":0.1,"y_m":0}"#, &tank()).unwrap();
+        assert_eq!(t, None);
+        // `null` is no tag, as the OpenAPI document's optional string says.
+        let (_, t) = parse_tagged_goal(br#"{"x_m":0.1,"y_m":0,"tag":null}"#, &tank()).unwrap();
         assert_eq!(t, None);
         for bad in [
             &br#"{"x_m":0.1,"y_m":0,"tag":"../x"}"#[..],
