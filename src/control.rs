@@ -1002,6 +1002,12 @@ pub enum ControlCmd {
     InjectWedge,
     /// Re-read the primitive library (SIGHUP); refused while a primitive runs.
     ReloadPrimitives(oneshot::Sender<Result<usize, crate::primitives::validate::ReloadError>>),
+    /// `GET /planner` (`None`) or `PUT /planner` (switch; only with no goal set).
+    /// The answer is the planner in use after it.
+    Planner(
+        Option<crate::planner::PlannerKind>,
+        oneshot::Sender<Result<crate::planner::PlannerKind, ControlError>>,
+    ),
 }
 
 /// The `PUT /mission` body.
@@ -1085,6 +1091,15 @@ impl ControlHandle {
     }
     pub async fn primitives(&self) -> Result<Vec<PrimitiveInfo>, ControlError> {
         self.ask(ControlCmd::ListPrimitives).await
+    }
+    /// The planner in use; with `Some(kind)`, switches to it first (refused while
+    /// a goal is set or a primitive runs; a planner switched away from keeps what
+    /// it learned for when it is chosen again).
+    pub async fn planner(
+        &self,
+        kind: Option<crate::planner::PlannerKind>,
+    ) -> Result<crate::planner::PlannerKind, ControlError> {
+        self.ask(|r| ControlCmd::Planner(kind, r)).await?
     }
     /// Fault injection for tests: makes the mission actor panic.
     pub async fn inject_panic(&self) {

@@ -154,6 +154,7 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
     } = crate::sim::attach((&config).into(), &config.link.port)?;
     let sim_path = sim_robot.as_ref().map(|r| r.serial_path().to_string());
     let sim_faults = sim_robot.as_ref().map(|r| r.faults());
+    let sim_control = sim_robot.as_ref().map(|r| r.control());
     let connector = SerialConnector {
         path: port_path.clone(),
         baud: config.link.baud,
@@ -266,6 +267,8 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
             &config.http.allowed_hosts,
         )),
         limits: config.http.limits(),
+        experiment: Arc::default(),
+        sim: sim_control,
     };
     let http_cancel = cancel.clone();
     let http_task = tokio::spawn(async move {

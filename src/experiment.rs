@@ -1,16 +1,23 @@
 //! `brittlestar experiment FILE.toml`: a scripted series of trials run against a
 //! daemon over its HTTP API only (the same calls any lab script would make):
-//! stationary goals at a distance and bearing from where the robot stands,
-//! waypoint courses, and characterization of primitives run by hand. Each trial
-//! is repeated; its goal is tagged `<experiment>-<trial>-<repeat>`, so its
+//! stationary goals at a distance and bearing from the trial's start, waypoint
+//! courses, a floating goal (the goal ball moving along a path, followed), and
+//! characterization of primitives run by hand. Each trial is repeated, and with
+//! `planners` run once per planner from the same seeded start (planners A/B,
+//! `PUT /planner`). A trial with a start is put there first: on the simulator by
+//! `POST /sim/reset` (seeded), on a rig by the operator, who answers with the
+//! page's "ready" button, `POST /experiment/ready` or Enter in the terminal.
+//! Its goal is tagged `<experiment>-t<trial>-r<repeat>[-<planner>]`, so its
 //! recording is named after it. At the end (or at Ctrl-C/SIGTERM, which cancel
-//! the goal and mark the remaining trials `not_run`) it writes `results.csv`,
-//! `summary.md`, `trajectories.svg` and the experiment file used into the output
-//! directory.
+//! the goal and mark the remaining trials `not_run`) it writes the report
+//! ([`report`]) into the output directory.
 //!
-//! It owns the experiment file format, the HTTP client calls and the report; it
-//! must not reach into the daemon's internals: with no `--url` it starts a daemon
-//! on the simulator in-process and talks to it over loopback HTTP like any other.
+//! It owns the experiment file format, the HTTP client calls and the trial
+//! logic; it must not reach into the daemon's internals: with no `--url` it
+//! starts a daemon on the simulator in-process and talks to it over loopback
+//! HTTP like any other.
+
+pub mod report;
 
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -21,6 +28,10 @@ use serde::Deserialize;
 use serde_json::{json, Value};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
+use crate::sim::GoalPath;
+use report::opt;
+pub use report::{headline, write_report};
+
 /// The experiment file.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -29,35 +40,72 @@ pub struct ExperimentFile {
     pub name: String,
     #[serde(default)]
     pub description: String,
+    /// The seeded starts: repeat `r` of trial `i` uses seed `seed + 1000 i + r`
+    /// (the simulator's noise, and the start heading when none is given), the
+    /// same for every planner of an A/B.
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+    /// How a trial with `start_m` begins: `place` (default: `POST /sim/reset` on
+    /// the simulator, the operator's "ready" on a rig) or `drive` (drive there
+    /// first, untimed, only when the goal would not fit from where the robot is).
+    #[serde(default)]
+    pub start: StartMode,
     /// The trials, in order.
     #[serde(rename = "trial")]
     pub trials: Vec<TrialSpec>,
 }
 
-/// One trial, run `repeats` times.
+/// How a trial reaches its start.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StartMode {
+    #[default]
+    Place,
+    Drive,
+}
+
+/// One trial, run `repeats` times (times the planners).
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrialSpec {
     pub kind: TrialKind,
     #[serde(default = "one")]
     pub repeats: u32,
-    /// `stationary`: the goal's distance from the robot's position, metres.
+    /// `stationary`: the goal's distance from the start, metres.
     #[serde(default)]
     pub distance_m: f64,
     /// `stationary`: the goal's bearing in the world frame, degrees (flipped by
     /// 180 degrees when the goal would leave the reachable area).
     #[serde(default)]
     pub bearing_deg: f64,
-    /// `stationary`: where to drive first (untimed, not counted) when no goal at
-    /// `distance_m` from where the robot stands fits the reachable area.
+    /// Where the trial starts (world frame, m): see [`ExperimentFile::start`].
     #[serde(default)]
     pub start_m: Option<[f64; 2]>,
+    /// The heading at the start, degrees; absent: drawn from the trial's seed.
+    #[serde(default)]
+    pub start_theta_deg: Option<f64>,
+    /// Run every repeat once per planner (`greedy`, `learned`) from the same
+    /// seeded start; empty: the daemon's planner.
+    #[serde(default)]
+    pub planners: Vec<String>,
     /// `course`: the waypoints, relative to the robot's position at the start.
     #[serde(default)]
     pub waypoints: Vec<RelWaypoint>,
     /// `characterize`: the primitives (empty: all).
     #[serde(default)]
     pub primitives: Vec<String>,
+    /// `floating`: the goal ball's path (world frame; as `[camera.goal_path]`),
+    /// set on the simulator by `POST /sim/reset`. On a rig the operator moves
+    /// the ball.
+    #[serde(default)]
+    pub goal_path: Option<GoalPath>,
+    /// `floating`: how long the robot follows the ball, seconds.
+    #[serde(default)]
+    pub duration_s: f64,
+    /// `floating`: success is ending within this of the ball, metres (default:
+    /// the daemon's tolerance).
+    #[serde(default)]
+    pub tolerance_m: Option<f64>,
     /// Give up on one repeat after this long, seconds.
     #[serde(default = "default_timeout")]
     pub timeout_s: f64,
@@ -68,6 +116,9 @@ fn one() -> u32 {
 }
 fn default_timeout() -> f64 {
     600.0
+}
+fn default_seed() -> u64 {
+    1
 }
 
 /// A course waypoint relative to the start position.
@@ -87,7 +138,20 @@ pub struct RelWaypoint {
 pub enum TrialKind {
     Stationary,
     Course,
+    Floating,
     Characterize,
+}
+
+impl TrialKind {
+    /// The name in the TOML file and in `results.csv`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            TrialKind::Stationary => "stationary",
+            TrialKind::Course => "course",
+            TrialKind::Floating => "floating",
+            TrialKind::Characterize => "characterize",
+        }
+    }
 }
 
 impl ExperimentFile {
@@ -119,12 +183,30 @@ impl ExperimentFile {
             if !(t.timeout_s.is_finite() && t.timeout_s > 0.0) {
                 return Err(format!("trial {i}: timeout_s must be positive"));
             }
+            for p in &t.planners {
+                if p != "greedy" && p != "learned" {
+                    return Err(format!(
+                        "trial {i}: planners: unknown planner `{p}` (greedy or learned)"
+                    ));
+                }
+            }
             match t.kind {
                 TrialKind::Stationary if !(t.distance_m > 0.0 && t.distance_m < 2.0) => {
                     return Err(format!("trial {i}: distance_m must be in (0, 2) m"));
                 }
                 TrialKind::Course if t.waypoints.is_empty() => {
                     return Err(format!("trial {i}: a course needs waypoints"));
+                }
+                TrialKind::Floating if !(t.duration_s > 0.0 && t.duration_s <= t.timeout_s) => {
+                    return Err(format!(
+                        "trial {i}: a floating goal needs duration_s in (0, timeout_s]"
+                    ));
+                }
+                TrialKind::Floating if t.start_m.is_none() => {
+                    return Err(format!(
+                        "trial {i}: a floating goal needs start_m (the ball's path starts \
+                         with the trial)"
+                    ));
                 }
                 _ => {}
             }
@@ -139,9 +221,12 @@ pub struct TrialResult {
     pub trial: usize,
     pub repeat: u32,
     pub kind: TrialKind,
+    /// The planner the experiment chose (`""`: the daemon's own).
+    pub planner: String,
     pub tag: String,
     /// `reached`, `cancelled`, `aborted:<reason>`, `superseded`, `timeout`,
-    /// `completed` (characterize), `not_run` or `error: ...`.
+    /// `missed` (floating: not within tolerance at the end), `completed`
+    /// (characterize), `not_run` or `error: ...`.
     pub outcome: String,
     pub success: bool,
     pub time_s: f64,
@@ -149,12 +234,45 @@ pub struct TrialResult {
     /// Straight-line distance over the path length (1 = straight).
     pub path_efficiency: Option<f64>,
     pub final_error_m: Option<f64>,
+    /// `floating`: the mean distance to the ball over the trial.
+    pub mean_error_m: Option<f64>,
     pub start: [f64; 2],
+    /// The heading the trial was started at (placed starts only).
+    pub start_theta_deg: Option<f64>,
+    /// The seed of a placed start.
+    pub seed: Option<u64>,
     pub goal: Option<[f64; 2]>,
     pub path: Vec<[f64; 2]>,
     /// `characterize`: the measured displacement.
     pub displacement_m: Option<f64>,
     pub primitive: Option<String>,
+}
+
+impl TrialResult {
+    /// A row before the trial ran (`not_run` until it does).
+    fn new(trial: usize, repeat: u32, kind: TrialKind, planner: &str, tag: &str) -> Self {
+        Self {
+            trial,
+            repeat,
+            kind,
+            planner: planner.to_string(),
+            tag: tag.to_string(),
+            outcome: "not_run".into(),
+            success: false,
+            time_s: 0.0,
+            primitives: 0,
+            path_efficiency: None,
+            final_error_m: None,
+            mean_error_m: None,
+            start: [0.0; 2],
+            start_theta_deg: None,
+            seed: None,
+            goal: None,
+            path: Vec::new(),
+            displacement_m: None,
+            primitive: None,
+        }
+    }
 }
 
 /// A tiny HTTP/1.1 client over TCP (one request per connection).
@@ -263,9 +381,8 @@ fn pose(s: &Value) -> Option<[f64; 2]> {
     Some([s["pose"]["x_m"].as_f64()?, s["pose"]["y_m"].as_f64()?])
 }
 
-/// The rectangle the planner can reach, from a 422's wording is not needed: the
-/// status gives the tank; the margin is the daemon's. Conservative: the tank
-/// shrunk by `margin_m`.
+/// Conservative reachability: the tank shrunk by `margin_m` (the daemon's 422
+/// has the last word).
 fn inside(p: [f64; 2], tank: ([f64; 2], [f64; 2]), margin_m: f64) -> bool {
     p[0] >= tank.0[0] + margin_m
         && p[0] <= tank.1[0] - margin_m
@@ -273,30 +390,163 @@ fn inside(p: [f64; 2], tank: ([f64; 2], [f64; 2]), margin_m: f64) -> bool {
         && p[1] <= tank.1[1] - margin_m
 }
 
+/// One run of a trial: which trial, which repeat, which planner.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Planned {
+    pub trial: usize,
+    pub repeat: u32,
+    /// `""`: the daemon's planner.
+    pub planner: String,
+    pub tag: String,
+    /// The seed of the repeat's start (the same for every planner).
+    pub seed: u64,
+}
+
+/// Every run of the experiment in order: per trial, per repeat, per planner.
+pub fn plan(exp: &ExperimentFile) -> Vec<Planned> {
+    let mut out = Vec::new();
+    for (i, t) in exp.trials.iter().enumerate() {
+        for r in 0..t.repeats {
+            let seed = exp
+                .seed
+                .wrapping_add(1000 * i as u64)
+                .wrapping_add(u64::from(r));
+            let planners: Vec<&str> = if t.planners.is_empty() {
+                vec![""]
+            } else {
+                t.planners.iter().map(String::as_str).collect()
+            };
+            for p in planners {
+                let mut tag = format!("{}-t{i}-r{r}", exp.name);
+                if !p.is_empty() {
+                    tag = format!("{tag}-{p}");
+                }
+                out.push(Planned {
+                    trial: i,
+                    repeat: r,
+                    planner: p.to_string(),
+                    tag,
+                    seed,
+                });
+            }
+        }
+    }
+    out
+}
+
+/// A heading in [-180, 180) degrees drawn from `seed` (SplitMix64).
+pub fn seeded_heading_deg(seed: u64) -> f64 {
+    let mut z = seed.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^= z >> 31;
+    (z >> 11) as f64 / (1u64 << 53) as f64 * 360.0 - 180.0
+}
+
+/// The operator's "ready" on a rig: the page's button and `POST /experiment/ready`
+/// (through `GET /experiment`), or Enter in the terminal, whichever comes first.
+pub struct Operator {
+    keys: Option<tokio::sync::mpsc::Receiver<()>>,
+}
+
+impl Operator {
+    /// With `terminal`, Enter on stdin counts as ready too.
+    pub fn new(terminal: bool) -> Self {
+        if !terminal {
+            return Self { keys: None };
+        }
+        let (tx, rx) = tokio::sync::mpsc::channel(4);
+        // Blocking reads of stdin on a thread of their own; it ends with stdin.
+        let spawned = std::thread::Builder::new()
+            .name("experiment-keys".into())
+            .spawn(move || {
+                let mut line = String::new();
+                while std::io::stdin().read_line(&mut line).is_ok_and(|n| n > 0) {
+                    line.clear();
+                    if tx.blocking_send(()).is_err() {
+                        break;
+                    }
+                }
+            });
+        Self {
+            keys: spawned.ok().map(|_| rx),
+        }
+    }
+
+    async fn key(&mut self) {
+        match self.keys.as_mut() {
+            Some(k) => {
+                if k.recv().await.is_none() {
+                    self.keys = None;
+                    std::future::pending::<()>().await;
+                }
+            }
+            None => std::future::pending::<()>().await,
+        }
+    }
+
+    /// Asks for the robot at `start` and waits for the operator.
+    async fn wait(
+        &mut self,
+        client: &Client,
+        exp: &str,
+        tag: &str,
+        start: [f64; 3],
+    ) -> anyhow::Result<()> {
+        while let Some(k) = self.keys.as_mut() {
+            // Keys pressed before the question do not answer it.
+            if k.try_recv().is_err() {
+                break;
+            }
+        }
+        client
+            .ok(
+                "PUT",
+                "/experiment",
+                Some(&json!({"waiting": true, "experiment": exp, "trial": tag})),
+            )
+            .await?;
+        eprintln!(
+            "{tag}: put the robot at ({:.3}, {:.3}) m heading {:.0} deg, then press Enter \
+             here or click \"ready\" on the page (POST /experiment/ready)",
+            start[0], start[1], start[2]
+        );
+        loop {
+            tokio::select! {
+                () = self.key() => {
+                    client.ok("PUT", "/experiment", Some(&json!({"waiting": false}))).await?;
+                    return Ok(());
+                }
+                () = tokio::time::sleep(Duration::from_millis(300)) => {
+                    let v = client.ok("GET", "/experiment", None).await?;
+                    if v["ready"] == true && v["waiting_for_ready"] == false {
+                        return Ok(());
+                    }
+                }
+            }
+        }
+    }
+}
+
 /// Runs the experiment against `client`; `stop` resolving interrupts it.
 pub async fn run(
     exp: &ExperimentFile,
     client: &Client,
     margin_m: f64,
+    operator: &mut Operator,
     stop: impl std::future::Future<Output = ()>,
 ) -> Vec<TrialResult> {
     let mut results = Vec::new();
-    let mut plan = Vec::new();
-    for (i, t) in exp.trials.iter().enumerate() {
-        for r in 0..t.repeats {
-            plan.push((i, r));
-        }
-    }
     tokio::pin!(stop);
     let mut interrupted = false;
-    for (i, r) in plan {
-        let t = &exp.trials[i];
-        let tag = format!("{}-t{i}-r{r}", exp.name);
+    for p in plan(exp) {
+        let t = &exp.trials[p.trial];
+        let row = TrialResult::new(p.trial, p.repeat, t.kind, &p.planner, &p.tag);
         if interrupted {
-            results.push(not_run(i, r, t.kind, tag));
+            results.push(row);
             continue;
         }
-        let trial = run_trial(exp, t, i, r, &tag, client, margin_m);
+        let trial = run_trial(exp, t, &p, client, margin_m, operator);
         tokio::select! {
             res = trial => {
                 match res {
@@ -310,7 +560,7 @@ pub async fn run(
                         results.append(&mut rows);
                     }
                     Err(e) => {
-                        let mut row = not_run(i, r, t.kind, tag);
+                        let mut row = row;
                         row.outcome = format!("error: {e:#}");
                         eprintln!("{}: {}", row.tag, row.outcome);
                         results.push(row);
@@ -321,31 +571,12 @@ pub async fn run(
                 interrupted = true;
                 eprintln!("interrupted: stopping the robot, keeping finished trials");
                 let _ = client.call("DELETE", "/goal", None).await;
-                results.push(not_run(i, r, t.kind, tag));
+                let _ = client.call("PUT", "/experiment", Some(&json!({"waiting": false}))).await;
+                results.push(row);
             }
         }
     }
     results
-}
-
-fn not_run(trial: usize, repeat: u32, kind: TrialKind, tag: String) -> TrialResult {
-    TrialResult {
-        trial,
-        repeat,
-        kind,
-        tag,
-        outcome: "not_run".into(),
-        success: false,
-        time_s: 0.0,
-        primitives: 0,
-        path_efficiency: None,
-        final_error_m: None,
-        start: [0.0; 2],
-        goal: None,
-        path: Vec::new(),
-        displacement_m: None,
-        primitive: None,
-    }
 }
 
 async fn wait_idle(client: &Client, within: Duration) -> anyhow::Result<Value> {
@@ -362,16 +593,84 @@ async fn wait_idle(client: &Client, within: Duration) -> anyhow::Result<Value> {
     }
 }
 
+/// Puts the robot at the trial's start (see [`StartMode::Place`]): the
+/// simulator's reset, or the operator on a rig (`/sim/reset` answers 404).
+/// Returns the start pose (x, y, heading in degrees).
+async fn place_at_start(
+    exp: &ExperimentFile,
+    t: &TrialSpec,
+    p: &Planned,
+    client: &Client,
+    operator: &mut Operator,
+) -> anyhow::Result<Option<[f64; 3]>> {
+    let Some(st) = t.start_m else {
+        return Ok(None);
+    };
+    if exp.start == StartMode::Drive {
+        return Ok(None);
+    }
+    let theta = t
+        .start_theta_deg
+        .unwrap_or_else(|| seeded_heading_deg(p.seed));
+    let body = json!({
+        "x_m": st[0], "y_m": st[1], "theta_deg": theta, "seed": p.seed,
+        "goal_path": t.goal_path,
+    });
+    let (code, v) = client.call("POST", "/sim/reset", Some(&body)).await?;
+    match code {
+        200 => {
+            // The tracker sees the robot at its new place within a few frames.
+            let t0 = Instant::now();
+            loop {
+                let s = wait_idle(client, Duration::from_secs(30)).await?;
+                let near = pose(&s).is_some_and(|q| (q[0] - st[0]).hypot(q[1] - st[1]) < 0.02);
+                if near {
+                    break;
+                }
+                if t0.elapsed() > Duration::from_secs(30) {
+                    bail!(
+                        "after POST /sim/reset the robot is not seen at its start: {}",
+                        s["pose"]
+                    );
+                }
+                tokio::time::sleep(Duration::from_millis(200)).await;
+            }
+        }
+        404 => {
+            client.ok("DELETE", "/goal", None).await?;
+            operator
+                .wait(client, &exp.name, &p.tag, [st[0], st[1], theta])
+                .await?;
+        }
+        _ => bail!(
+            "POST /sim/reset: {code} {}",
+            v["error"].as_str().unwrap_or("")
+        ),
+    }
+    Ok(Some([st[0], st[1], theta]))
+}
+
+/// Sets a goal or mission; its id.
+async fn start_goal(client: &Client, path: &str, body: Value) -> anyhow::Result<u64> {
+    client.ok("PUT", path, Some(&body)).await?["goal_id"]
+        .as_u64()
+        .ok_or_else(|| anyhow!("PUT {path} gave no goal_id"))
+}
+
 async fn run_trial(
     exp: &ExperimentFile,
     t: &TrialSpec,
-    i: usize,
-    r: u32,
-    tag: &str,
+    p: &Planned,
     client: &Client,
     margin_m: f64,
+    operator: &mut Operator,
 ) -> anyhow::Result<Vec<TrialResult>> {
-    let _ = exp;
+    let placed = place_at_start(exp, t, p, client, operator).await?;
+    if !p.planner.is_empty() {
+        client
+            .ok("PUT", "/planner", Some(&json!({"kind": p.planner})))
+            .await?;
+    }
     let mut s = wait_idle(client, Duration::from_secs(60)).await?;
     let tank = (
         [
@@ -390,29 +689,32 @@ async fn run_trial(
             .into_iter()
             .find(|g| inside(*g, tank, margin_m))
     };
-    if t.kind == TrialKind::Stationary {
+    let new_row = || TrialResult::new(p.trial, p.repeat, t.kind, &p.planner, &p.tag);
+    if t.kind == TrialKind::Stationary && placed.is_none() {
         let here = pose(&s).ok_or_else(|| anyhow!("no pose"))?;
         if let (None, Some(st)) = (goal_from(here), t.start_m) {
             // Set-up: drive to the trial's start first (not part of the trial).
-            let setup = format!("{tag}-setup");
-            let id = client
-                .ok(
-                    "PUT",
-                    "/goal",
-                    Some(&json!({"x_m": st[0], "y_m": st[1], "tag": setup})),
-                )
-                .await?["goal_id"]
-                .as_u64()
-                .ok_or_else(|| anyhow!("PUT /goal gave no goal_id"))?;
-            let mut scratch = not_run(i, r, t.kind, setup);
+            let setup = format!("{}-setup", p.tag);
+            let id = start_goal(
+                client,
+                "/goal",
+                json!({"x_m": st[0], "y_m": st[1], "tag": setup}),
+            )
+            .await?;
+            let mut scratch = new_row();
             scratch.start = here;
             follow_goal(client, id, t.timeout_s, &mut scratch).await?;
             s = wait_idle(client, Duration::from_secs(60)).await?;
         }
     }
     let start = pose(&s).ok_or_else(|| anyhow!("no pose"))?;
-    let mut row = not_run(i, r, t.kind, tag.to_string());
+    let mut row = new_row();
     row.start = start;
+    if let Some(pl) = placed {
+        row.start_theta_deg = Some(pl[2]);
+        row.seed = Some(p.seed);
+    }
+    let tag = p.tag.as_str();
     match t.kind {
         TrialKind::Stationary => {
             let Some(goal) = goal_from(start) else {
@@ -424,15 +726,8 @@ async fn run_trial(
                 );
             };
             row.goal = Some(goal);
-            let id = client
-                .ok(
-                    "PUT",
-                    "/goal",
-                    Some(&json!({"x_m": goal[0], "y_m": goal[1], "tag": tag})),
-                )
-                .await?["goal_id"]
-                .as_u64()
-                .ok_or_else(|| anyhow!("PUT /goal gave no goal_id"))?;
+            let body = json!({"x_m": goal[0], "y_m": goal[1], "tag": tag});
+            let id = start_goal(client, "/goal", body).await?;
             follow_goal(client, id, t.timeout_s, &mut row).await?;
         }
         TrialKind::Course => {
@@ -447,21 +742,22 @@ async fn run_trial(
                     v
                 })
                 .collect();
-            let last = t
+            row.goal = t
                 .waypoints
                 .last()
                 .map(|w| [start[0] + w.dx_m, start[1] + w.dy_m]);
-            row.goal = last;
-            let id = client
-                .ok(
-                    "PUT",
-                    "/mission",
-                    Some(&json!({"waypoints": wps, "loop": false, "tag": tag})),
-                )
-                .await?["goal_id"]
-                .as_u64()
-                .ok_or_else(|| anyhow!("PUT /mission gave no goal_id"))?;
+            let body = json!({"waypoints": wps, "loop": false, "tag": tag});
+            let id = start_goal(client, "/mission", body).await?;
             follow_goal(client, id, t.timeout_s, &mut row).await?;
+        }
+        TrialKind::Floating => {
+            let id = start_goal(
+                client,
+                "/goal",
+                json!({"follow": "goal_marker", "tag": tag}),
+            )
+            .await?;
+            follow_floating(client, id, t, &mut row).await?;
         }
         TrialKind::Characterize => {
             let names: Vec<String> = if t.primitives.is_empty() {
@@ -502,9 +798,8 @@ async fn run_trial(
                     }
                 };
                 let end = pose(&after).unwrap_or(before);
-                let mut row = not_run(i, r, t.kind, tag.to_string());
+                let mut row = row.clone();
                 row.start = before;
-                row.goal = None;
                 row.path = vec![before, end];
                 row.primitive = Some(name.clone());
                 row.outcome = after["last_primitive"]["outcome"]
@@ -526,7 +821,41 @@ async fn run_trial(
     Ok(vec![row])
 }
 
-/// Polls `GET /goal` (and the pose) until goal `id` ends or times out.
+/// Appends the robot's pose of `s` to the row's path when it moved.
+fn track_pose(row: &mut TrialResult, s: &Value) {
+    if let Some(p) = pose(s) {
+        if row
+            .path
+            .last()
+            .is_none_or(|l| (l[0] - p[0]).hypot(l[1] - p[1]) > 0.001)
+        {
+            row.path.push(p);
+        }
+    }
+}
+
+/// Copies a goal's result (`GET /goal`'s `result`, or `last_goal`) into the row.
+fn take_result(row: &mut TrialResult, res: &Value) {
+    let outcome = res["outcome"].as_str().unwrap_or("?");
+    row.outcome = match res["reason"].as_str() {
+        Some(reason) => format!("{outcome}:{reason}"),
+        None => outcome.to_string(),
+    };
+    row.success = outcome == "reached";
+    row.time_s = res["elapsed_s"].as_f64().unwrap_or(0.0);
+    row.primitives = u32::try_from(res["primitives"].as_u64().unwrap_or(0)).unwrap_or(u32::MAX);
+    row.final_error_m = res["final_distance_m"].as_f64();
+}
+
+/// The result of goal `id` in a status document, once it ended.
+fn ended(s: &Value, id: u64) -> Option<Value> {
+    [&s["goal_feedback"]["result"], &s["last_goal"]]
+        .into_iter()
+        .find(|r| r["id"] == id)
+        .cloned()
+}
+
+/// Polls `GET /status` until goal `id` ends or times out.
 async fn follow_goal(
     client: &Client,
     id: u64,
@@ -538,30 +867,9 @@ async fn follow_goal(
     loop {
         tokio::time::sleep(Duration::from_millis(200)).await;
         let s = client.ok("GET", "/status", None).await?;
-        if let Some(p) = pose(&s) {
-            if row
-                .path
-                .last()
-                .is_none_or(|l| (l[0] - p[0]).hypot(l[1] - p[1]) > 0.001)
-            {
-                row.path.push(p);
-            }
-        }
-        let res = [&s["goal_feedback"]["result"], &s["last_goal"]]
-            .into_iter()
-            .find(|r| r["id"] == id)
-            .cloned();
-        if let Some(res) = res {
-            let outcome = res["outcome"].as_str().unwrap_or("?");
-            row.outcome = match res["reason"].as_str() {
-                Some(reason) => format!("{outcome}:{reason}"),
-                None => outcome.to_string(),
-            };
-            row.success = outcome == "reached";
-            row.time_s = res["elapsed_s"].as_f64().unwrap_or(0.0);
-            row.primitives =
-                u32::try_from(res["primitives"].as_u64().unwrap_or(0)).unwrap_or(u32::MAX);
-            row.final_error_m = res["final_distance_m"].as_f64();
+        track_pose(row, &s);
+        if let Some(res) = ended(&s, id) {
+            take_result(row, &res);
             break;
         }
         if t0.elapsed().as_secs_f64() > timeout_s {
@@ -586,166 +894,57 @@ async fn follow_goal(
     Ok(())
 }
 
-fn median(mut v: Vec<f64>) -> Option<f64> {
-    if v.is_empty() {
-        return None;
-    }
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    Some(if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        (v[n / 2 - 1] + v[n / 2]) / 2.0
-    })
-}
-
-fn opt(v: Option<f64>, d: usize) -> String {
-    v.map(|x| format!("{x:.d$}")).unwrap_or_default()
-}
-
-/// The headline figures: (successes, trials run, median time of successes,
-/// median primitives of successes).
-pub fn headline(results: &[TrialResult]) -> (usize, usize, Option<f64>, Option<f64>) {
-    let run: Vec<_> = results.iter().filter(|r| r.outcome != "not_run").collect();
-    let ok: Vec<_> = run.iter().filter(|r| r.success).collect();
-    (
-        ok.len(),
-        run.len(),
-        median(ok.iter().map(|r| r.time_s).collect()),
-        median(ok.iter().map(|r| f64::from(r.primitives)).collect()),
-    )
-}
-
-/// Writes `results.csv`, `summary.md`, `trajectories.svg` and the experiment file.
-pub fn write_report(
-    exp: &ExperimentFile,
-    file: &Path,
-    results: &[TrialResult],
-    out: &Path,
+/// A floating goal: the robot follows the goal ball for `duration_s`; the
+/// distance to it is sampled at 5 Hz. Success: within the tolerance at the end.
+/// A goal that ends on its own first (lost ball, a hold that ran out) keeps
+/// its result.
+async fn follow_floating(
+    client: &Client,
+    id: u64,
+    t: &TrialSpec,
+    row: &mut TrialResult,
 ) -> anyhow::Result<()> {
-    std::fs::create_dir_all(out).with_context(|| format!("{}", out.display()))?;
-    let mut csv = String::from(
-        "trial,repeat,kind,tag,outcome,success,time_s,primitives,path_efficiency,final_error_m,start_x_m,start_y_m,goal_x_m,goal_y_m,primitive,displacement_m\n",
-    );
-    for r in results {
-        csv.push_str(&format!(
-            "{},{},{:?},{},{},{},{:.3},{},{},{},{:.4},{:.4},{},{},{},{}\n",
-            r.trial,
-            r.repeat,
-            r.kind,
-            r.tag,
-            r.outcome.replace(',', ";"),
-            r.success,
-            r.time_s,
-            r.primitives,
-            opt(r.path_efficiency, 3),
-            opt(r.final_error_m, 4),
-            r.start[0],
-            r.start[1],
-            opt(r.goal.map(|g| g[0]), 4),
-            opt(r.goal.map(|g| g[1]), 4),
-            r.primitive.clone().unwrap_or_default(),
-            opt(r.displacement_m, 4),
-        ));
-    }
-    std::fs::write(out.join("results.csv"), csv)?;
-    std::fs::copy(file, out.join("experiment.toml"))?;
-    plot_trajectories(results, &out.join("trajectories.svg"))?;
-    let (ok, n, t, p) = headline(results);
-    let not_run = results.iter().filter(|r| r.outcome == "not_run").count();
-    let mut md = format!(
-        "# Experiment `{}`\n\n{}\n\n| | |\n|---|---|\n| trials run | {n} (not run: {not_run}) |\n| success | {ok}/{n} ({:.0} %) |\n| median time (successes) | {} s |\n| median primitives (successes) | {} |\n| median path efficiency | {} |\n| median final error | {} m |\n\n![trajectories](trajectories.svg)\n\n## Trials\n\n| tag | outcome | time (s) | primitives | path eff. | final error (m) |\n|---|---|---|---|---|---|\n",
-        exp.name,
-        exp.description,
-        if n > 0 { 100.0 * ok as f64 / n as f64 } else { 0.0 },
-        opt(t, 1),
-        opt(p, 0),
-        opt(median(results.iter().filter_map(|r| r.path_efficiency).collect()), 2),
-        opt(median(results.iter().filter_map(|r| r.final_error_m).collect()), 3),
-    );
-    for r in results {
-        md.push_str(&format!(
-            "| {} | {} | {:.1} | {} | {} | {} |\n",
-            r.tag,
-            r.outcome,
-            r.time_s,
-            r.primitives,
-            opt(r.path_efficiency, 2),
-            opt(r.final_error_m, 3)
-        ));
-    }
-    let chars: Vec<_> = results
-        .iter()
-        .filter(|r| r.displacement_m.is_some())
-        .collect();
-    if !chars.is_empty() {
-        md.push_str("\n## Characterization\n\n| primitive | runs | median displacement (m) |\n|---|---|---|\n");
-        let mut names: Vec<&str> = chars
-            .iter()
-            .filter_map(|r| r.primitive.as_deref())
-            .collect();
-        names.sort_unstable();
-        names.dedup();
-        for n in names {
-            let d: Vec<f64> = chars
-                .iter()
-                .filter(|r| r.primitive.as_deref() == Some(n))
-                .filter_map(|r| r.displacement_m)
-                .collect();
-            md.push_str(&format!("| {n} | {} | {} |\n", d.len(), opt(median(d), 4)));
+    let t0 = Instant::now();
+    row.path.push(row.start);
+    let mut errors = Vec::new();
+    let mut last = Value::Null;
+    let mut early = None;
+    while t0.elapsed().as_secs_f64() < t.duration_s {
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        let s = client.ok("GET", "/status", None).await?;
+        track_pose(row, &s);
+        if let Some(res) = ended(&s, id) {
+            early = Some(res);
+            break;
+        }
+        if s["goal_feedback"]["id"] == id {
+            if let Some(d) = s["goal_feedback"]["distance_m"].as_f64() {
+                errors.push(d);
+            }
+            last = s["goal_feedback"].clone();
         }
     }
-    md.push_str(
-        "\nThe experiment file used is `experiment.toml`; one row per trial in `results.csv`.\n",
-    );
-    std::fs::write(out.join("summary.md"), md)?;
-    Ok(())
-}
-
-fn plot_trajectories(results: &[TrialResult], path: &Path) -> anyhow::Result<()> {
-    use plotters::prelude::*;
-    crate::report::register_font().map_err(|e| anyhow!("plot: {e}"))?;
-    let pts: Vec<[f64; 2]> = results
-        .iter()
-        .flat_map(|r| r.path.iter().copied().chain(r.goal))
-        .collect();
-    let (mut lo, mut hi) = ([-0.1, -0.1], [0.1, 0.1]);
-    for p in &pts {
-        for k in 0..2 {
-            lo[k] = f64::min(lo[k], p[k] - 0.03);
-            hi[k] = f64::max(hi[k], p[k] + 0.03);
-        }
+    let _ = client.call("DELETE", "/goal", None).await;
+    let elapsed = t0.elapsed().as_secs_f64();
+    row.mean_error_m =
+        (!errors.is_empty()).then(|| errors.iter().sum::<f64>() / errors.len() as f64);
+    row.goal = t.goal_path.as_ref().map(|g| {
+        let v = g.goal_at(elapsed);
+        [v.x, v.y]
+    });
+    if let Some(res) = early {
+        take_result(row, &res);
+        return Ok(());
     }
-    let root = SVGBackend::new(path, (720, 480)).into_drawing_area();
-    let err = |e: &dyn std::fmt::Display| anyhow!("plot: {e}");
-    root.fill(&WHITE).map_err(|e| err(&e))?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption("trajectories (world frame, m)", (crate::report::FAMILY, 18))
-        .margin(10)
-        .x_label_area_size(30)
-        .y_label_area_size(40)
-        .build_cartesian_2d(lo[0]..hi[0], lo[1]..hi[1])
-        .map_err(|e| err(&e))?;
-    chart.configure_mesh().draw().map_err(|e| err(&e))?;
-    for (k, r) in results.iter().enumerate() {
-        let colour = Palette99::pick(k).to_rgba();
-        chart
-            .draw_series(LineSeries::new(
-                r.path.iter().map(|p| (p[0], p[1])),
-                colour.stroke_width(2),
-            ))
-            .map_err(|e| err(&e))?;
-        if let Some(g) = r.goal {
-            chart
-                .draw_series(std::iter::once(Cross::new(
-                    (g[0], g[1]),
-                    6,
-                    colour.stroke_width(2),
-                )))
-                .map_err(|e| err(&e))?;
-        }
-    }
-    root.present().map_err(|e| err(&e))?;
+    let tolerance = t
+        .tolerance_m
+        .or_else(|| last["tolerance_m"].as_f64())
+        .unwrap_or(0.03);
+    row.final_error_m = errors.last().copied();
+    row.success = row.final_error_m.is_some_and(|d| d <= tolerance);
+    row.outcome = if row.success { "reached" } else { "missed" }.into();
+    row.time_s = elapsed;
+    row.primitives = u32::try_from(last["primitives"].as_u64().unwrap_or(0)).unwrap_or(u32::MAX);
     Ok(())
 }
 
@@ -775,6 +974,7 @@ pub async fn main(
     args: ExperimentArgs,
     stop: impl std::future::Future<Output = ()>,
 ) -> anyhow::Result<Vec<TrialResult>> {
+    use std::io::IsTerminal as _;
     let exp = ExperimentFile::load(&args.file)?;
     let config = crate::config::Config::load(&args.config).map_err(|e| anyhow!("{e}"))?;
     let margin = config.planner.tank_margin_m;
@@ -782,10 +982,11 @@ pub async fn main(
         .out
         .clone()
         .unwrap_or_else(|| Path::new("experiments").join(&exp.name));
+    let mut operator = Operator::new(std::io::stdin().is_terminal());
     let results = match &args.url {
         Some(url) => {
             let client = Client::new(url, args.token.clone())?;
-            run(&exp, &client, margin, stop).await
+            run(&exp, &client, margin, &mut operator, stop).await
         }
         None => {
             crate::config::load_checked(&config).map_err(|e| anyhow!("{e}"))?;
@@ -795,7 +996,7 @@ pub async fn main(
             let daemon = crate::daemon::start(config, "127.0.0.1:0".parse()?).await?;
             let client = Client::from_addr(daemon.addr());
             eprintln!("simulator daemon on http://{}", daemon.addr());
-            let results = run(&exp, &client, margin, stop).await;
+            let results = run(&exp, &client, margin, &mut operator, stop).await;
             let _ = daemon.wait(async {}).await;
             results
         }
@@ -809,6 +1010,14 @@ pub async fn main(
         opt(p, 0),
         out.display()
     );
+    for name in report::planners(&results).iter().filter(|n| !n.is_empty()) {
+        let (ok, n, t, p) = report::headline_of(&results, name);
+        println!(
+            "  {name}: success {ok}/{n}, median time {} s, median primitives {}",
+            opt(t, 1),
+            opt(p, 0)
+        );
+    }
     Ok(results)
 }
 
@@ -818,7 +1027,13 @@ mod tests {
 
     #[test]
     fn the_built_in_experiments_parse() {
-        for f in ["fig5-stationary", "fig4b-characterize", "course"] {
+        for f in [
+            "fig5-stationary",
+            "fig4b-characterize",
+            "course",
+            "floating-goal",
+            "planner-ab",
+        ] {
             let p = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("experiments/{f}.toml"));
             ExperimentFile::load(&p).unwrap_or_else(|e| panic!("{e:#}"));
         }
@@ -839,11 +1054,54 @@ mod tests {
             .contains("name"));
         assert!(bad("name = \"x\"\n[[trial]]\nkind = \"jump\"\n").is_err());
         assert!(bad("name = \"x\"\nfoo = 1\n[[trial]]\nkind = \"characterize\"\n").is_err());
+        assert!(bad(
+            "name = \"x\"\n[[trial]]\nkind = \"stationary\"\ndistance_m = 0.4\nplanners = [\"oracle\"]\n"
+        )
+        .unwrap_err()
+        .contains("oracle"));
+        assert!(
+            bad("name = \"x\"\n[[trial]]\nkind = \"floating\"\nduration_s = 10\n")
+                .unwrap_err()
+                .contains("start_m")
+        );
+        assert!(
+            bad("name = \"x\"\n[[trial]]\nkind = \"floating\"\nstart_m = [0, 0]\n")
+                .unwrap_err()
+                .contains("duration_s")
+        );
     }
 
     #[test]
-    fn headline_counts_only_trials_run() {
-        let mut a = not_run(0, 0, TrialKind::Stationary, "a".into());
+    fn planners_ab_share_the_seeded_start_of_each_repeat() {
+        let exp: ExperimentFile = toml::from_str(
+            "name = \"ab\"\nseed = 7\n[[trial]]\nkind = \"stationary\"\ndistance_m = 0.4\nrepeats = 2\nplanners = [\"greedy\", \"learned\"]\n[[trial]]\nkind = \"characterize\"\n",
+        )
+        .unwrap();
+        let p = plan(&exp);
+        let tags: Vec<&str> = p.iter().map(|p| p.tag.as_str()).collect();
+        assert_eq!(
+            tags,
+            [
+                "ab-t0-r0-greedy",
+                "ab-t0-r0-learned",
+                "ab-t0-r1-greedy",
+                "ab-t0-r1-learned",
+                "ab-t1-r0"
+            ]
+        );
+        assert_eq!(p[0].seed, p[1].seed);
+        assert_eq!(p[2].seed, p[3].seed);
+        assert_ne!(p[0].seed, p[2].seed);
+        assert_eq!(p[4].seed, 7 + 1000);
+        let h = seeded_heading_deg(p[0].seed);
+        assert!((-180.0..180.0).contains(&h));
+        assert_eq!(h, seeded_heading_deg(p[1].seed));
+        assert_ne!(h, seeded_heading_deg(p[2].seed));
+    }
+
+    #[test]
+    fn headline_counts_only_trials_run_and_splits_by_planner() {
+        let mut a = TrialResult::new(0, 0, TrialKind::Stationary, "greedy", "a");
         a.outcome = "reached".into();
         a.success = true;
         a.time_s = 10.0;
@@ -851,10 +1109,70 @@ mod tests {
         let mut b = a.clone();
         b.time_s = 20.0;
         b.primitives = 6;
+        b.planner = "learned".into();
         let mut c = a.clone();
         c.success = false;
         c.outcome = "aborted:stall".into();
-        let d = not_run(0, 3, TrialKind::Stationary, "d".into());
-        assert_eq!(headline(&[a, b, c, d]), (2, 3, Some(15.0), Some(5.0)));
+        let d = TrialResult::new(0, 3, TrialKind::Stationary, "learned", "d");
+        let all = [a, b, c, d];
+        assert_eq!(headline(&all), (2, 3, Some(15.0), Some(5.0)));
+        assert_eq!(report::planners(&all), ["greedy", "learned"]);
+        assert_eq!(
+            report::headline_of(&all, "greedy"),
+            (1, 2, Some(10.0), Some(4.0))
+        );
+        assert_eq!(
+            report::headline_of(&all, "learned"),
+            (1, 1, Some(20.0), Some(6.0))
+        );
+    }
+
+    #[test]
+    fn the_report_writes_lower_case_kinds_and_per_planner_plots() {
+        let dir = std::env::temp_dir().join(format!("bs-exp-report-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("ab.toml");
+        std::fs::write(
+            &file,
+            "name = \"ab\"\n[[trial]]\nkind = \"stationary\"\ndistance_m = 0.4\nplanners = [\"greedy\", \"learned\"]\n",
+        )
+        .unwrap();
+        let exp = ExperimentFile::load(&file).unwrap();
+        let rows: Vec<TrialResult> = ["greedy", "learned"]
+            .iter()
+            .enumerate()
+            .map(|(k, p)| {
+                let mut r =
+                    TrialResult::new(0, 0, TrialKind::Stationary, p, &format!("ab-t0-r0-{p}"));
+                r.outcome = "reached".into();
+                r.success = true;
+                r.time_s = 30.0 + 10.0 * k as f64;
+                r.primitives = 12 + k as u32;
+                r.start = [-0.2, 0.0];
+                r.goal = Some([0.2, 0.0]);
+                r.path = vec![[-0.2, 0.0], [0.0, 0.01 * k as f64], [0.19, 0.0]];
+                r
+            })
+            .collect();
+        let out = dir.join("out");
+        write_report(&exp, &file, &rows, &out).unwrap();
+        let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
+        let mut lines = csv.lines();
+        assert_eq!(lines.next(), Some(report::CSV_COLUMNS));
+        let first: Vec<&str> = lines.next().unwrap().split(',').collect();
+        assert_eq!(first.len(), report::CSV_COLUMNS.split(',').count());
+        assert_eq!((first[2], first[3]), ("stationary", "greedy"));
+        let md = std::fs::read_to_string(out.join("summary.md")).unwrap();
+        assert!(md.contains("## Per planner"), "{md}");
+        assert!(md.contains("| learned | 1/1 | 40.0 | 13 |"), "{md}");
+        let svg = std::fs::read_to_string(out.join("planners.svg")).unwrap();
+        assert!(
+            svg.contains("success per planner") && svg.contains("learned"),
+            "{svg:.300}"
+        );
+        let traj = std::fs::read_to_string(out.join("trajectories.svg")).unwrap();
+        assert!(traj.contains("by planner"));
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

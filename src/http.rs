@@ -10,6 +10,7 @@
 pub mod api;
 pub mod goals;
 pub mod guard;
+pub mod lab;
 pub mod serve;
 
 use std::future::Future;
@@ -208,6 +209,11 @@ pub struct AppState {
     pub allowed_hosts: Arc<guard::AllowedHosts>,
     /// Connection limits and timeouts.
     pub limits: serve::ServeLimits,
+    /// The experiment runner's "ready" handshake (`/experiment`).
+    pub experiment: Arc<lab::ExperimentGate>,
+    /// The simulator's control port, only when the daemon runs on the
+    /// simulator (`POST /sim/reset` exists only then).
+    pub sim: Option<crate::sim::SimControl>,
 }
 
 /// A 4xx answer with a JSON body.
@@ -490,7 +496,13 @@ async fn get_readyz(State(s): State<AppState>) -> Response {
         get_frame,
         get_metrics,
         get_healthz,
-        get_readyz
+        get_readyz,
+        lab::get_planner,
+        lab::put_planner,
+        lab::get_experiment,
+        lab::put_experiment,
+        lab::post_experiment_ready,
+        lab::post_sim_reset
     ),
     components(schemas(
         Status,
@@ -502,7 +514,13 @@ async fn get_readyz(State(s): State<AppState>) -> Response {
         goals::GoalAck,
         goals::GoalView,
         goals::GoalsView,
-        crate::control::MissionRequest
+        crate::control::MissionRequest,
+        lab::PlannerView,
+        lab::PlannerChoice,
+        lab::ExperimentView,
+        lab::ExperimentWait,
+        lab::SimReset,
+        lab::SimResetAck
     )),
     modifiers(&GuardResponses)
 )]
@@ -677,6 +695,8 @@ pub fn router(state: AppState) -> Router {
         .route("/openapi.json", get(get_openapi))
         .merge(reads)
         .merge(mutating)
+        // `/experiment`, and `/sim/reset` on the simulator only.
+        .merge(lab::routes(&state))
         // The live page (`GET /`, its assets).
         .merge(crate::web::routes())
         .fallback(not_found)

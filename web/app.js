@@ -766,6 +766,28 @@
     renderWpDraft();
   }
 
+  // ---- experiment: the operator's "ready" (GET /experiment, POST /experiment/ready)
+  async function pollExperiment() {
+    let e = null;
+    try { e = await api('GET', '/experiment'); } catch (err) { e = null; }
+    const box = $('experiment-ready');
+    const waiting = !!(e && e.waiting_for_ready);
+    box.hidden = !waiting;
+    if (waiting) {
+      $('experiment-trial').textContent =
+        `experiment ${e.experiment || ''} waits: put the robot at the start of ${e.trial || 'the next trial'}`;
+    }
+  }
+
+  function initExperiment() {
+    $('ready').addEventListener('click', async () => {
+      const data = await action('ready', 'POST', '/experiment/ready');
+      if (data) $('experiment-ready').hidden = true;
+    });
+    pollExperiment();
+    setInterval(pollExperiment, 1000);
+  }
+
   // Tick label with no "-0.0".
   function axisLabel(v) {
     const s = v.toFixed(1);
@@ -868,6 +890,7 @@
     window.addEventListener('resize', drawFloor);
 
     initGoals();
+    initExperiment();
     drawFloor();
     startSse();
     frameLoop();

@@ -140,6 +140,8 @@ pub struct Pilot {
     store: PrimitiveStore,
     library: Arc<PrimitiveLibrary>,
     navigator: Navigator,
+    /// Planners switched away from (`PUT /planner`), each with what it learned.
+    parked: Vec<(planner::PlannerKind, Box<dyn planner::Planner>)>,
     planner_config: planner::PlannerConfig,
     /// Where the learned estimate persists (`learned` planner only).
     learned_state: Option<LearnedStore>,
@@ -209,6 +211,7 @@ impl Pilot {
             store,
             library,
             navigator,
+            parked: Vec::new(),
             planner_config: config.planner.clone(),
             learned_state,
             executor: Some(executor),

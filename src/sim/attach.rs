@@ -5,8 +5,9 @@
 //! `[vision.capture] source = { kind = "sim" }` the camera renders that robot's
 //! scene; otherwise it opens the real port's path and the configured camera.
 //!
-//! It must not give the daemon any simulator state: a path, frames, and (for
-//! tests) the fault-injection handle are all that cross it.
+//! It must not give the daemon any simulator state: a path, frames, the
+//! simulator's control port (placing the robot, which answers only where it
+//! put it) and (for tests) the fault-injection handle are all that cross it.
 
 use crate::sim::device::{SimDevice, SimError, SimFaults};
 use crate::sim::raster::CameraError;
@@ -53,6 +54,11 @@ impl SimRobot {
     /// Fault injection (tests): unplug the robot, cover it from the camera.
     pub fn faults(&self) -> SimFaults {
         self.device.faults()
+    }
+
+    /// The simulator's control port (`POST /sim/reset`): places the robot.
+    pub fn control(&self) -> crate::sim::SimControl {
+        self.device.control()
     }
 
     /// Stops the robot's thread and waits for it (dropping it does the same).

@@ -469,6 +469,9 @@ struct Shared {
     events: Option<std::sync::mpsc::SyncSender<Status>>,
     /// State changes the receiver was too slow for.
     events_lost: u64,
+    /// A placement asked for through [`SimControl::place`], applied by the
+    /// device thread at its next step.
+    place: Option<(Placement, tokio::sync::oneshot::Sender<Pose2>)>,
 }
 
 /// The simulated robot running in real time on its own thread. Dropping it (or
@@ -537,6 +540,7 @@ impl SimDevice {
             tx: TxStats::default(),
             events: None,
             events_lost: 0,
+            place: None,
         }));
         let (tx, rx) = tokio::sync::watch::channel(core.snapshot());
         let thread = std::thread::Builder::new()
@@ -565,6 +569,13 @@ impl SimDevice {
         SimFaults {
             unplugged: self.unplugged.clone(),
             covered: self.covered.clone(),
+            shared: self.shared.clone(),
+        }
+    }
+
+    /// The simulator's control port: put the robot somewhere (experiments).
+    pub fn control(&self) -> SimControl {
+        SimControl {
             shared: self.shared.clone(),
         }
     }
@@ -682,6 +693,39 @@ impl SimFaults {
     }
 }
 
+/// Where [`SimControl::place`] puts the robot.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Placement {
+    /// World frame; clamped inside the walls.
+    pub pose: Pose2,
+    /// Restart the robot's noise stream from this seed (same seed, same trial).
+    pub noise_seed: Option<u64>,
+    /// The floating goal ball's path from now on (its clock starts at the
+    /// placement); `None` takes the ball out of the scene (a configured
+    /// `[camera.goal_path]` still draws it).
+    pub goal_path: Option<crate::sim::scenario::GoalPath>,
+}
+
+/// The simulator's control port (experiments, `POST /sim/reset`): it moves the
+/// simulated robot and tells nothing back but where it was put. The daemon's
+/// view of the robot still comes only from the camera and the link.
+#[derive(Clone)]
+pub struct SimControl {
+    shared: Arc<Mutex<Shared>>,
+}
+
+impl SimControl {
+    /// Asks the device thread to put the robot down at rest at `placement`; the
+    /// answer is the pose it was put at (clamped inside the walls), sent once
+    /// the thread applied it (within one physics step). The gates the onboard
+    /// logic holds are not touched: clear the goal first.
+    pub fn place(&self, placement: Placement) -> tokio::sync::oneshot::Receiver<Pose2> {
+        let (tx, rx) = tokio::sync::oneshot::channel();
+        self.shared.lock().unwrap_or_else(|p| p.into_inner()).place = Some((placement, tx));
+        rx
+    }
+}
+
 impl Drop for SimDevice {
     fn drop(&mut self) {
         self.stop_now();
@@ -703,6 +747,8 @@ fn run_device(
     let mut host_gone = false;
     let mut tx = TxQueue::new(TX_QUEUE_BYTES);
     let mut recording = false;
+    // The floating goal's path set by a placement, and its start (sim seconds).
+    let mut goal: Option<(crate::sim::scenario::GoalPath, f64)> = None;
     while !stop.load(Ordering::SeqCst) {
         if !recording
             && shared
@@ -713,6 +759,19 @@ fn run_device(
         {
             core.record_changes(true);
             recording = true;
+        }
+        let place = shared
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .place
+            .take();
+        if let Some((at, done)) = place {
+            core.robot_mut().place_at_rest(at.pose, at.noise_seed);
+            goal = at.goal_path.map(|p| (p, core.robot().time_s()));
+            tracing::info!(pose = ?core.robot().pose(), "sim device: robot placed");
+            let _ = done.send(core.robot().pose());
+            // Publish the new scene at once.
+            last_publish = 0;
         }
         if !host_gone {
             loop {
@@ -764,6 +823,9 @@ fn run_device(
         if core.now_ms() >= last_publish + 10 {
             last_publish = core.now_ms();
             let mut snap = core.snapshot();
+            if let Some((path, t0)) = &goal {
+                snap.goal_in_world = Some(path.goal_at(snap.t_s - t0));
+            }
             if covered.load(Ordering::SeqCst) {
                 snap.occluders.push(crate::sim::scene::Occluder::Disc {
                     center_in_world: snap.robot_in_world.position,

@@ -28,7 +28,7 @@ pub mod standalone;
 use serde::{Deserialize, Serialize};
 
 pub use attach::{attach, AttachError, Attachment, SimRobot, SIM_PORT};
-pub use device::SimFaults;
+pub use device::{Placement, SimControl, SimFaults};
 pub use raster::{
     CameraConfig, CameraError, Clutter, DotPaint, LensDistortion, PaintedDisc, RenderScene,
     Renderer,

@@ -360,6 +360,27 @@ impl RobotSim {
         self.pose
     }
 
+    /// Puts the robot down at `pose` (clamped inside the walls) at rest: springs
+    /// at water temperature, limbs straight and in contact, no motion. Its
+    /// manufacturing variation stays; with `noise_seed` its noise stream starts
+    /// again from that seed, so trials started this way repeat.
+    pub fn place_at_rest(&mut self, pose: Pose2, noise_seed: Option<u64>) {
+        if let Some(seed) = noise_seed {
+            self.rng = ChaCha8Rng::seed_from_u64(seed);
+        }
+        self.wires = [SmaWire::at_rest(self.params.water_c); SPRINGS];
+        self.last_currents = [0.0; SPRINGS];
+        self.last_twist = (Vec2::ZERO, 0.0);
+        self.hub_mu = self.params.friction_mu;
+        self.hub_mu_travel_m = 0.0;
+        for i in 0..LIMBS {
+            self.limbs[i] = Limb::default();
+            self.limbs[i].mu = self.draw_mu();
+            self.limbs[i].in_contact = true;
+        }
+        self.set_pose(pose);
+    }
+
     /// Places the robot (clamped inside the walls).
     pub fn set_pose(&mut self, pose: Pose2) {
         self.pose = Pose2 {

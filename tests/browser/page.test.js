@@ -11,6 +11,7 @@
 //   BRITTLESTAR_EXPECT_TRANSPORT  "sse" or "poll": how status must reach the page
 //   BRITTLESTAR_ALLOW_CONSOLE     a regex of console errors that are expected
 //   BRITTLESTAR_WAYPOINTS   "1": also check the waypoint view (needs PUT /mission, GET /goal)
+//   BRITTLESTAR_READY       "1": also check the experiment's "ready" button (needs PUT /experiment)
 //   CHROMIUM                browser binary (default /usr/bin/chromium)
 //
 // Checks: the page loads without console errors; a camera frame is shown; status
@@ -32,6 +33,7 @@ const EXE = process.env.CHROMIUM || '/usr/bin/chromium';
 const SEEK_MS = Number(process.env.BRITTLESTAR_SEEK_MS || 1500);
 const EXPECT_TRANSPORT = process.env.BRITTLESTAR_EXPECT_TRANSPORT || '';
 const WAYPOINTS = process.env.BRITTLESTAR_WAYPOINTS === '1';
+const READY = process.env.BRITTLESTAR_READY === '1';
 const ALLOW_CONSOLE = process.env.BRITTLESTAR_ALLOW_CONSOLE ? new RegExp(process.env.BRITTLESTAR_ALLOW_CONSOLE) : null;
 
 if (!BASE) {
@@ -199,6 +201,28 @@ async function main() {
         const s = await api('GET', '/status');
         return s.data && s.data.state === 'idle';
       }, 20000, 200);
+    }
+
+    if (READY) {
+      // An experiment runner waits for the operator: the page shows "ready"; a click
+      // answers it (POST /experiment/ready) and the button goes away.
+      const hiddenBefore = await page.evaluate(() => document.getElementById('experiment-ready').hidden);
+      check('no ready button while nothing waits', hiddenBefore === true);
+      const w = await api('PUT', '/experiment', { waiting: true, experiment: 'pagetest', trial: 'pagetest-t0-r0' });
+      check('PUT /experiment starts a wait', w.status === 200 && w.data && w.data.waiting_for_ready === true, JSON.stringify(w.data));
+      const shown = await until('the ready button', () => page.evaluate(() => {
+        const box = document.getElementById('experiment-ready');
+        return !box.hidden && box.offsetParent !== null ? document.getElementById('experiment-trial').textContent : false;
+      }), 5000);
+      check('the page shows the ready button while an experiment waits', /pagetest-t0-r0/.test(shown || ''), shown || '');
+      await page.click('#ready');
+      const got = await until('GET /experiment to say ready', async () => {
+        const r = await api('GET', '/experiment');
+        return r.data && r.data.ready === true && r.data.waiting_for_ready === false ? r.data : false;
+      }, 5000);
+      check('the ready button answers the waiting experiment', !!got);
+      const gone = await until('the button to go away', () => page.evaluate(() => document.getElementById('experiment-ready').hidden), 5000);
+      check('the ready button hides once answered', !!gone);
     }
 
     // Watch the lamps from inside the page, run the first primitive, see them change.

@@ -309,6 +309,11 @@ impl FakeDaemon {
             )
             .route("/primitives", get(primitives))
             .route("/frame.jpg", get(frame))
+            // The page polls whether an experiment waits for "ready" (nothing does).
+            .route(
+                "/experiment",
+                get(|| async { Json(json!({"waiting_for_ready": false, "ready": false})) }),
+            )
             .merge(mutating)
             .with_state(self);
         let app = api.merge(web::routes());
@@ -608,7 +613,7 @@ async fn page_against_sim_daemon() {
     run_page_script(
         &format!("http://{addr}"),
         None,
-        &[("BRITTLESTAR_WAYPOINTS", "1")],
+        &[("BRITTLESTAR_WAYPOINTS", "1"), ("BRITTLESTAR_READY", "1")],
     )
     .await;
     if let Some(pid) = child.id() {

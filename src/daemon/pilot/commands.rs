@@ -169,6 +169,13 @@ impl Pilot {
                 // The daemon's supervisor must take the all-off shutdown path.
                 panic!("injected fault: the mission actor panics");
             }
+            ControlCmd::Planner(kind, reply) => {
+                let r = match kind {
+                    Some(k) => self.switch_planner(k),
+                    None => Ok(self.planner_config.kind),
+                };
+                self.reply(reply, r);
+            }
             ControlCmd::ReloadPrimitives(reply) => {
                 let r = self.reload();
                 if r.is_ok() {
@@ -178,6 +185,49 @@ impl Pilot {
                 self.reply(reply, r);
             }
         }
+    }
+
+    /// Switches the planner (planners A/B). Refused while a goal is set or a
+    /// primitive runs. The planner switched away from is kept, with what it
+    /// learned, for when it is chosen again; the oracle (simulator truth) is
+    /// never available to the daemon.
+    fn switch_planner(&mut self, kind: PlannerKind) -> Result<PlannerKind, ControlError> {
+        let now = self.planner_config.kind;
+        if kind == now {
+            return Ok(now);
+        }
+        if self.mission.goal_id().is_some() || self.flight.is_some() {
+            return Err(ControlError::Unavailable(format!(
+                "the planner can change only with no goal set and nothing running (planner is \
+                 {}); DELETE /goal first",
+                now.as_str()
+            )));
+        }
+        let planner = match self.parked.iter().position(|(k, _)| *k == kind) {
+            Some(i) => self.parked.swap_remove(i).1,
+            None => {
+                let nominal = self.library.nominal_models();
+                let learned_start = match (&self.learned_state, kind) {
+                    (Some(store), PlannerKind::Learned) => store
+                        .load_or_prior(&nominal, &self.planner_config.learned)
+                        .map(Some)
+                        .map_err(|e| ControlError::Unavailable(format!("{e:#}")))?,
+                    _ => None,
+                };
+                planner::build(kind, &nominal, &self.planner_config, learned_start, None)
+                    .map_err(ControlError::Unreachable)?
+            }
+        };
+        let mut config = self.planner_config.clone();
+        config.kind = kind;
+        let old = std::mem::replace(
+            &mut self.navigator,
+            Navigator::new(planner, &config, self.tank),
+        );
+        self.parked.push((now, old.into_planner()));
+        self.planner_config = config;
+        info!(from = now.as_str(), to = kind.as_str(), "planner switched");
+        Ok(kind)
     }
 
     /// Re-reads the library; refused while a primitive runs. When the nominal
@@ -202,6 +252,8 @@ impl Pilot {
         let (old, new) = (self.library.nominal_models(), lib.nominal_models());
         self.library = lib;
         if old != new {
+            // Planners kept from an A/B switch know the old primitives only.
+            self.parked.clear();
             if let Some(store) = &self.learned_state {
                 store.set_aside();
             }
