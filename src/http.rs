@@ -721,7 +721,8 @@ pub async fn serve(
 mod tests {
     use super::*;
 
-    fn tank() -> Rect {
+    /// The test tank of every HTTP unit test (`http::goals` too).
+    pub(super) fn tank() -> Rect {
         Rect {
             min: Vec2::new(-0.5, -0.3),
             max: Vec2::new(0.5, 0.3),

@@ -163,15 +163,9 @@ pub async fn delete_mission(State(s): State<AppState>) -> Result<Json<super::api
 
 #[cfg(test)]
 mod tests {
+    use super::super::tests::tank;
     use super::*;
-    use crate::geometry::{Rect, Vec2};
-
-    fn tank() -> Rect {
-        Rect {
-            min: Vec2::new(-0.5, -0.3),
-            max: Vec2::new(0.5, 0.3),
-        }
-    }
+    use crate::geometry::Vec2;
 
     #[test]
     fn a_goal_may_carry_a_tag() {

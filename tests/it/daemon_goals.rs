@@ -256,3 +256,209 @@ async fn a_stall_aborts_the_goal_and_is_recorded_with_its_reason() {
     );
     let _ = std::fs::remove_dir_all(&rec);
 }
+
+async fn post(addr: std::net::SocketAddr, path: &str, body: &str) -> crate::daemon_common::Reply {
+    http(addr, "POST", path, Some(body.as_bytes()), "").await
+}
+
+fn text(r: &crate::daemon_common::Reply) -> String {
+    String::from_utf8_lossy(&r.body).to_string()
+}
+
+/// The lab's endpoints on the simulator: `POST /sim/reset` clears the goal and
+/// the camera then sees the robot at the new place (and the goal ball on the
+/// path it was given); `PUT /planner` switches planners only with no goal set;
+/// `PUT /experiment` + `POST /experiment/ready` is the operator's handshake.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sim_reset_places_the_robot_and_the_lab_endpoints_answer() {
+    let rec = temp_dir("goals-lab");
+    let daemon = brittlestar::daemon::start(test_config(&rec), "127.0.0.1:0".parse().unwrap())
+        .await
+        .unwrap();
+    let addr = daemon.addr();
+    wait_ready(addr).await;
+
+    // Planner choice.
+    let r = http(addr, "GET", "/planner", None, "").await;
+    assert_eq!(r.status, 200, "{}", text(&r));
+    assert_eq!(r.json()["kind"], "learned", "config/sim.toml's planner");
+    let r = put(addr, "/planner", r#"{"kind":"greedy"}"#).await;
+    assert_eq!(
+        (r.status, r.json()["kind"].clone()),
+        (200, "greedy".into()),
+        "{}",
+        text(&r)
+    );
+    for (body, code) in [
+        (r#"{"kind":"oracle"}"#, 422),
+        (r#"{"kind":"astar"}"#, 422),
+        (r#"{"planner":"greedy"}"#, 400),
+    ] {
+        let r = put(addr, "/planner", body).await;
+        assert_eq!(r.status, code, "{body}: {}", text(&r));
+        assert!(r.json()["error"].is_string(), "{body}: {}", text(&r));
+    }
+
+    // A goal is set: the planner stays; the reset cancels the goal.
+    let r = put(
+        addr,
+        "/goal",
+        r#"{"x_m":0.1,"y_m":0.1,"tag":"before-reset"}"#,
+    )
+    .await;
+    assert_eq!(r.status, 200, "{}", text(&r));
+    let id = r.json()["goal_id"].as_u64().unwrap();
+    let r = put(addr, "/planner", r#"{"kind":"learned"}"#).await;
+    assert_eq!(r.status, 409, "{}", text(&r));
+    assert!(r.json()["error"].as_str().unwrap().contains("DELETE /goal"));
+    for (body, code) in [
+        (r#"{"x_m":2.0,"y_m":0.0}"#, 422),
+        (r#"{"x_m":0.1}"#, 400),
+        (r#"{"x_m":0.1,"y_m":0.0,"z_m":1}"#, 400),
+        (
+            r#"{"x_m":0.1,"y_m":0.0,"goal_path":{"kind":"fixed","x_m":3.0,"y_m":0.0}}"#,
+            422,
+        ),
+    ] {
+        let r = post(addr, "/sim/reset", body).await;
+        assert_eq!(r.status, code, "{body}: {}", text(&r));
+    }
+    let (x, y, theta) = (0.2, -0.1, 90.0);
+    let body = serde_json::json!({
+        "x_m": x, "y_m": y, "theta_deg": theta, "seed": 3,
+        "goal_path": {"kind": "fixed", "x_m": 0.05, "y_m": -0.1},
+    });
+    let r = post(addr, "/sim/reset", &body.to_string()).await;
+    assert_eq!(r.status, 200, "{}", text(&r));
+    let placed = r.json();
+    assert!(
+        (placed["x_m"].as_f64().unwrap() - x).abs() < 1e-9,
+        "{placed}"
+    );
+    assert!(
+        (placed["theta_deg"].as_f64().unwrap() - theta).abs() < 1e-6,
+        "{placed}"
+    );
+    let g = http(addr, "GET", "/goal", None, "").await.json();
+    assert!(g["active"].is_null(), "{g}");
+    assert_eq!(g["last"]["id"], id);
+    assert_eq!(g["last"]["outcome"], "cancelled", "{g}");
+    let s = wait_for(
+        addr,
+        Duration::from_secs(30),
+        "the pose at the reset place",
+        |s| {
+            let p = &s["pose"];
+            match (
+                p["x_m"].as_f64(),
+                p["y_m"].as_f64(),
+                p["theta_deg"].as_f64(),
+            ) {
+                (Some(px), Some(py), Some(pt)) => {
+                    (px - x).hypot(py - y) < 0.015
+                        && ((pt - theta + 540.0) % 360.0 - 180.0).abs() < 8.0
+                }
+                _ => false,
+            }
+        },
+    )
+    .await;
+    assert_eq!(s["state"], "idle", "{s}");
+    // The planner may change now; the goal ball is where the reset put it.
+    let r = put(addr, "/planner", r#"{"kind":"learned"}"#).await;
+    assert_eq!(r.status, 200, "{}", text(&r));
+    let r = put(addr, "/goal", r#"{"follow":"goal_marker"}"#).await;
+    assert_eq!(r.status, 200, "{}", text(&r));
+    let s = wait_for(
+        addr,
+        Duration::from_secs(20),
+        "the distance to the ball",
+        |s| s["goal_feedback"]["distance_m"].is_number(),
+    )
+    .await;
+    let d = s["goal_feedback"]["distance_m"].as_f64().unwrap();
+    assert!(
+        (d - 0.15).abs() < 0.03,
+        "robot at (0.2, -0.1), ball at (0.05, -0.1): {d}"
+    );
+    assert_eq!(http(addr, "DELETE", "/goal", None, "").await.status, 200);
+
+    // The operator's "ready".
+    let e = http(addr, "GET", "/experiment", None, "").await.json();
+    assert_eq!(e["waiting_for_ready"], false, "{e}");
+    assert_eq!(post(addr, "/experiment/ready", "").await.status, 409);
+    let r = put(
+        addr,
+        "/experiment",
+        r#"{"waiting":true,"experiment":"lab","trial":"lab-t0-r0"}"#,
+    )
+    .await;
+    assert_eq!(r.status, 200, "{}", text(&r));
+    let e = http(addr, "GET", "/experiment", None, "").await.json();
+    assert_eq!(
+        (e["waiting_for_ready"].clone(), e["trial"].clone()),
+        (true.into(), "lab-t0-r0".into())
+    );
+    let r = post(addr, "/experiment/ready", "").await;
+    assert_eq!(r.status, 200, "{}", text(&r));
+    let e = http(addr, "GET", "/experiment", None, "").await.json();
+    assert_eq!(
+        (e["waiting_for_ready"].clone(), e["ready"].clone()),
+        (false.into(), true.into()),
+        "{e}"
+    );
+    assert_eq!(
+        put(addr, "/experiment", r#"{"waiting":"yes"}"#)
+            .await
+            .status,
+        400
+    );
+
+    assert_eq!(
+        daemon.wait(async {}).await,
+        brittlestar::daemon::Outcome::Clean
+    );
+    let _ = std::fs::remove_dir_all(&rec);
+}
+
+/// On a rig (a real port, a real camera: here a port that is not there and a
+/// directory of images) there is no `/sim/reset`; the operator's handshake is.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_rig_has_no_sim_reset() {
+    let rec = temp_dir("goals-rig");
+    let images = rec.join("images");
+    std::fs::create_dir_all(&images).unwrap();
+    let img = opencv::core::Mat::new_rows_cols_with_default(
+        48,
+        64,
+        opencv::core::CV_8UC3,
+        opencv::core::Scalar::all(90.0),
+    )
+    .unwrap();
+    assert!(opencv::imgcodecs::imwrite(
+        images.join("0001.png").to_str().unwrap(),
+        &img,
+        &opencv::core::Vector::new()
+    )
+    .unwrap());
+    let mut cfg = test_config(&rec);
+    cfg.link.port = rec.join("no-such-tty").display().to_string();
+    cfg.vision.capture.source = brittlestar::vision::config::CaptureSourceConfig::Images {
+        dir: images.display().to_string(),
+        timing: Default::default(),
+    };
+    let daemon = brittlestar::daemon::start(cfg, "127.0.0.1:0".parse().unwrap())
+        .await
+        .unwrap();
+    let addr = daemon.addr();
+    let r = post(addr, "/sim/reset", r#"{"x_m":0.0,"y_m":0.0}"#).await;
+    assert_eq!(r.status, 404, "{}", text(&r));
+    assert!(r.json()["error"].is_string(), "{}", text(&r));
+    let r = http(addr, "GET", "/experiment", None, "").await;
+    assert_eq!(r.status, 200, "{}", text(&r));
+    assert_eq!(
+        daemon.wait(async {}).await,
+        brittlestar::daemon::Outcome::Clean
+    );
+    let _ = std::fs::remove_dir_all(&rec);
+}

@@ -21,6 +21,7 @@ mod daemon_link;
 mod daemon_process;
 mod daemon_run;
 mod deploy_unit;
+mod experiment;
 mod planning_bench;
 mod planning_executor;
 mod planning_safety;
