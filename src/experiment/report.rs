@@ -148,17 +148,17 @@ pub fn write_report(
     }
     md.push_str("![trajectories](trajectories.svg)\n\n## Trials\n\n| tag | planner | outcome | time (s) | primitives | path eff. | final error (m) | mean error (m) |\n|---|---|---|---|---|---|---|---|\n");
     for r in results {
-        md.push_str(&format!(
-            "| {} | {} | {} | {:.1} | {} | {} | {} | {} |\n",
-            r.tag,
-            r.planner,
-            r.outcome,
-            r.time_s,
-            r.primitives,
+        let cells = [
+            r.tag.clone(),
+            r.planner.clone(),
+            r.outcome.clone(),
+            format!("{:.1}", r.time_s),
+            r.primitives.to_string(),
             opt(r.path_efficiency, 2),
             opt(r.final_error_m, 3),
             opt(r.mean_error_m, 3),
-        ));
+        ];
+        md.push_str(&format!("| {} |\n", cells.join(" | ")));
     }
     let chars: Vec<_> = results
         .iter()

@@ -428,19 +428,8 @@ async fn a_rig_has_no_sim_reset() {
     let rec = temp_dir("goals-rig");
     let images = rec.join("images");
     std::fs::create_dir_all(&images).unwrap();
-    let img = opencv::core::Mat::new_rows_cols_with_default(
-        48,
-        64,
-        opencv::core::CV_8UC3,
-        opencv::core::Scalar::all(90.0),
-    )
-    .unwrap();
-    assert!(opencv::imgcodecs::imwrite(
-        images.join("0001.png").to_str().unwrap(),
-        &img,
-        &opencv::core::Vector::new()
-    )
-    .unwrap());
+    // Any image will do: the camera of this rig sees no robot.
+    std::fs::copy("docs/report/trajectory.png", images.join("0001.png")).unwrap();
     let mut cfg = test_config(&rec);
     cfg.link.port = rec.join("no-such-tty").display().to_string();
     cfg.vision.capture.source = brittlestar::vision::config::CaptureSourceConfig::Images {
