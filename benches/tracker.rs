@@ -3,6 +3,11 @@
 //! against a read-only pass over the frame, on one fixed set of rendered frames with
 //! clutter, single-threaded, at 640x480 and 1280x720; plus both methods' centroid
 //! error against the renderer's ground truth, and the renderer's own frame time.
+//!
+//! The frames are drawn through a wide-angle lens (k1 = -0.25, k2 = 0.08), and both
+//! timed paths end the way the pipeline does: every centroid undistorted with
+//! OpenCV's `undistortPoints` (`vision::lens`). A last line gives both methods'
+//! accuracy, misses and false detections under the realistic light preset.
 
 #[path = "../tests/it/vision_common.rs"]
 mod vision_common;
@@ -10,10 +15,11 @@ mod vision_common;
 use std::hint::black_box;
 use std::time::Instant;
 
-use brittlestar::geometry::{Pose2, Vec2};
-use brittlestar::vision::config::{ColorClassConfig, VisionConfig};
+use brittlestar::geometry::Vec2;
+use brittlestar::sim::LightPreset;
+use brittlestar::vision::lens::Lens;
 use brittlestar::vision::tracker::Tracker;
-use opencv::core::{self, Mat, Scalar};
+use opencv::core::{self, Mat};
 use opencv::imgproc;
 use opencv::prelude::*;
 use vision_common::*;
@@ -23,76 +29,6 @@ const FRAMES: usize = 24;
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     v[v.len() / 2]
-}
-
-/// `components`: connectedComponentsWithStats; otherwise findContours + moments.
-fn opencv_track(
-    img: &Mat,
-    classes: &[ColorClassConfig],
-    hsv: &mut Mat,
-    mask: &mut Mat,
-    tmp: &mut Mat,
-    components: bool,
-) -> Vec<Vec<(f64, f64)>> {
-    imgproc::cvt_color(img, hsv, imgproc::COLOR_BGR2HSV, 0).unwrap();
-    let mut out = Vec::with_capacity(classes.len());
-    for c in classes {
-        let lo = |h: u8| Scalar::new(h as f64, c.sat_min as f64, c.val_min as f64, 0.0);
-        let hi = |h: u8| Scalar::new(h as f64, c.sat_max as f64, c.val_max as f64, 0.0);
-        if c.hue_min <= c.hue_max {
-            core::in_range(hsv, &lo(c.hue_min), &hi(c.hue_max), mask).unwrap();
-        } else {
-            core::in_range(hsv, &lo(c.hue_min), &hi(179), mask).unwrap();
-            core::in_range(hsv, &lo(0), &hi(c.hue_max), tmp).unwrap();
-            let m2 = mask.clone();
-            core::bitwise_or(&m2, tmp, mask, &core::no_array()).unwrap();
-        }
-        let mut blobs = Vec::new();
-        if components {
-            let (mut labels, mut stats, mut cents) =
-                (Mat::default(), Mat::default(), Mat::default());
-            let n = imgproc::connected_components_with_stats(
-                mask,
-                &mut labels,
-                &mut stats,
-                &mut cents,
-                8,
-                core::CV_32S,
-            )
-            .unwrap();
-            for i in 1..n {
-                let area = *stats.at_2d::<i32>(i, imgproc::CC_STAT_AREA).unwrap() as f64;
-                blobs.push((
-                    area,
-                    *cents.at_2d::<f64>(i, 0).unwrap(),
-                    *cents.at_2d::<f64>(i, 1).unwrap(),
-                ));
-            }
-        } else {
-            let mut contours = core::Vector::<core::Vector<core::Point>>::new();
-            imgproc::find_contours(
-                mask,
-                &mut contours,
-                imgproc::RETR_EXTERNAL,
-                imgproc::CHAIN_APPROX_NONE,
-                core::Point::new(0, 0),
-            )
-            .unwrap();
-            for cnt in contours.iter() {
-                let m = imgproc::moments(&cnt, false).unwrap();
-                if m.m00 > 0.0 {
-                    blobs.push((m.m00, m.m10 / m.m00, m.m01 / m.m00));
-                }
-            }
-        }
-        blobs.retain(|b| b.0 >= c.min_area_px as f64 && b.0 <= c.max_area_px as f64);
-        blobs.sort_by(|a, b| b.0.total_cmp(&a.0));
-        if c.expected_count > 0 {
-            blobs.truncate(c.expected_count);
-        }
-        out.push(blobs.into_iter().map(|(_, x, y)| (x, y)).collect());
-    }
-    out
 }
 
 /// One pass that only reads the frame buffer.
@@ -110,29 +46,6 @@ fn read_floor(data: &[u8]) -> u64 {
     acc.iter().fold(rest, |a, b| a.wrapping_add(*b))
 }
 
-fn errors(
-    found: &[Vec<(f64, f64)>],
-    truth: &[(String, (f64, f64))],
-    v: &VisionConfig,
-    errs: &mut Vec<f64>,
-    missed: &mut usize,
-) {
-    for (class, (tx, ty)) in truth {
-        let Some(k) = v.class_index(class) else {
-            continue;
-        };
-        let best = found[k]
-            .iter()
-            .map(|(x, y)| (x - tx).hypot(y - ty))
-            .fold(f64::INFINITY, f64::min);
-        if best < 3.0 {
-            errs.push(best);
-        } else {
-            *missed += 1;
-        }
-    }
-}
-
 fn stats(mut e: Vec<f64>) -> (f64, f64) {
     if e.is_empty() {
         return (f64::NAN, f64::NAN);
@@ -148,18 +61,22 @@ fn main() {
     let quick = std::env::args().any(|a| a == "--quick");
     let iters = if quick { 4 } else { 24 };
     for (w, h) in [(640u32, 480u32), (1280, 720)] {
-        let cam = camera(w, h, 10.0, 2.0);
+        let mut cam = camera(w, h, 10.0, 2.0);
+        cam.lens.k1 = -0.25;
+        cam.lens.k2 = 0.08;
         let cfg = config_for(&cam);
         let v = cfg.vision.clone();
+        let lens = Lens::new(v.intrinsics.expect("intrinsics")).unwrap();
+        let undistort = |found: &[Vec<(f64, f64)>]| {
+            let pts: Vec<Vec2> = found
+                .iter()
+                .flatten()
+                .map(|(x, y)| Vec2::new(*x, *y))
+                .collect();
+            lens.undistort_px(&pts).unwrap()
+        };
         let mut r = renderer(&cfg, true);
-        // A slowly moving robot and a floating goal, as a real run would give.
-        let scenes: Vec<_> = (0..FRAMES)
-            .map(|i| {
-                let t = i as f64 / 30.0;
-                let pose = Pose2::new(-0.1 + 0.003 * i as f64, 0.02, 0.3 + 0.01 * i as f64);
-                snapshot(t, pose, Some(Vec2::new(0.2, -0.05 + 0.002 * i as f64)))
-            })
-            .collect();
+        let scenes = bench_scenes(FRAMES);
         let t_render = Instant::now();
         let frames: Vec<Mat> = scenes.iter().map(|s| r.render(s).unwrap()).collect();
         let render_ms = t_render.elapsed().as_secs_f64() * 1000.0 / FRAMES as f64;
@@ -177,13 +94,17 @@ fn main() {
         for round in 0..=iters {
             let t = Instant::now();
             for b in &bytes {
-                black_box(ours.process_bgr(b, w as i32, h as i32));
+                black_box(undistort(&centroids(
+                    &ours.process_bgr(b, w as i32, h as i32),
+                )));
             }
             let a = per_frame(t);
             let t = Instant::now();
             for b in &bytes {
                 full.reset();
-                black_box(full.process_bgr(b, w as i32, h as i32));
+                black_box(undistort(&centroids(
+                    &full.process_bgr(b, w as i32, h as i32),
+                )));
             }
             let a_full = per_frame(t);
             let t = Instant::now();
@@ -193,17 +114,17 @@ fn main() {
             let c = per_frame(t);
             let t = Instant::now();
             for f in &frames {
-                black_box(opencv_track(
+                black_box(undistort(&opencv_track(
                     f, &v.classes, &mut hsv, &mut mask, &mut tmp, false,
-                ));
+                )));
             }
             let b = per_frame(t);
             let t = Instant::now();
             if round % 4 == 0 {
                 for f in &frames {
-                    black_box(opencv_track(
+                    black_box(undistort(&opencv_track(
                         f, &v.classes, &mut hsv, &mut mask, &mut tmp, true,
-                    ));
+                    )));
                 }
             }
             let b_cc = if round % 4 == 0 {
@@ -245,25 +166,32 @@ fn main() {
         }
         let cvt_ms = median(cvt_v);
 
-        // Accuracy on the same frames.
-        let mut acc = Tracker::new(&v.classes, &v.tracker);
-        let (mut e_ours, mut e_cv) = (Vec::new(), Vec::new());
-        let (mut miss_ours, mut miss_cv) = (0, 0);
-        for (i, f) in frames.iter().enumerate() {
-            let d = acc.process_bgr(bytes[i], w as i32, h as i32);
-            let ours_found: Vec<Vec<(f64, f64)>> = d
-                .classes
-                .iter()
-                .map(|c| c.blobs.iter().map(|b| (b.x_px, b.y_px)).collect())
-                .collect();
-            errors(&ours_found, &truths[i], &v, &mut e_ours, &mut miss_ours);
-            let cv_found = opencv_track(f, &v.classes, &mut hsv, &mut mask, &mut tmp, false);
-            errors(&cv_found, &truths[i], &v, &mut e_cv, &mut miss_cv);
-        }
-        let (om, op) = stats(e_ours);
-        let (cm, cp) = stats(e_cv);
+        // Accuracy on the same frames, and on the same scenes under realistic light.
+        let accuracy = |frames: &[Mat], truths: &[Vec<(String, (f64, f64))>]| {
+            let mut acc = Tracker::new(&v.classes, &v.tracker);
+            let (mut hsv, mut mask, mut tmp) = (Mat::default(), Mat::default(), Mat::default());
+            let (mut ours, mut cv) = (Score::default(), Score::default());
+            for (f, t) in frames.iter().zip(truths) {
+                ours.add(&centroids(&acc.process(f).unwrap()), t, &v);
+                cv.add(
+                    &opencv_track(f, &v.classes, &mut hsv, &mut mask, &mut tmp, false),
+                    t,
+                    &v,
+                );
+            }
+            (ours, cv)
+        };
+        let (s_ours, s_cv) = accuracy(&frames, &truths);
+        let (om, op) = stats(s_ours.errors_px.clone());
+        let (cm, cp) = stats(s_cv.errors_px.clone());
+        let (miss_ours, miss_cv) = (s_ours.missed, s_cv.missed);
+        let mut real_cfg = cfg.clone();
+        real_cfg.camera.preset = LightPreset::Realistic;
+        let mut rr = renderer(&real_cfg, true);
+        let real_frames: Vec<Mat> = scenes.iter().map(|s| rr.render(s).unwrap()).collect();
+        let (real_ours, real_cv) = accuracy(&real_frames, &truths);
         println!(
-            "tracker {w}x{h}: ours {ours_ms:.3} ms, opencv {cv_ms:.3} ms, read-floor {floor_ms:.3} ms, speedup B/A = {:.1}, ours/floor = {:.2}",
+            "tracker {w}x{h} (+ undistortPoints): ours {ours_ms:.3} ms, opencv {cv_ms:.3} ms, read-floor {floor_ms:.3} ms, speedup B/A = {:.1}, ours/floor = {:.2}",
             ratio(2, 0),
             ratio(0, 3)
         );
@@ -278,6 +206,15 @@ fn main() {
         );
         println!(
             "  {w}x{h} centroid error vs ground truth: ours mean {om:.3} px p95 {op:.3} px (missed {miss_ours}); opencv mean {cm:.3} px p95 {cp:.3} px (missed {miss_cv})"
+        );
+        println!(
+            "  {w}x{h} realistic light (caustics, glints): ours mean {:.3} px (missed {}, false {}); opencv mean {:.3} px (missed {}, false {})",
+            real_ours.mean_px(),
+            real_ours.missed,
+            real_ours.false_detections,
+            real_cv.mean_px(),
+            real_cv.missed,
+            real_cv.false_detections
         );
         println!("  {w}x{h} opencv cvtColor(BGR2HSV) alone: {cvt_ms:.3} ms");
         println!(

@@ -294,6 +294,10 @@ pub struct CharacterizeArgs {
     /// Back to back (the paper's procedure) or each run from rest.
     #[arg(long, value_enum, default_value_t = Mode::Sustained)]
     pub mode: Mode,
+    /// The simulated camera's light (default: the config's `[camera] preset`):
+    /// `realistic` adds moving caustics and specular glints.
+    #[arg(long, value_enum)]
+    pub preset: Option<crate::sim::LightPreset>,
 }
 
 /// Options of one characterization.
@@ -620,7 +624,10 @@ pub fn run(
 /// The CLI: loads the config, picks the source, runs, prints. On a rig config it
 /// refuses with [`CharacterizeError::NeedsRig`].
 pub fn cli(args: &CharacterizeArgs) -> anyhow::Result<()> {
-    let cfg = Config::load(&args.config)?;
+    let mut cfg = Config::load(&args.config)?;
+    if let Some(p) = args.preset {
+        cfg.camera.preset = p;
+    }
     if !is_simulator(&cfg) {
         let file = args.config.display().to_string();
         if args.source == SourceKind::SimTruth {

@@ -1,7 +1,9 @@
 //! `brittlestar track PATH [--config FILE] [--json]`: runs capture, tracker,
 //! calibration and pose over an image file, a directory of images or a video file
 //! and prints one line per frame (one JSON object per line with `--json`). This is
-//! how a user checks and tunes HSV ranges on a snapshot of their tank.
+//! how a user checks and tunes HSV ranges on a snapshot of their tank. A config
+//! with colour classes alone (no robot, goal or floor markers) is enough: `track`
+//! says on stderr what it skips (calibration, world coordinates, poses).
 //!
 //! It must only read: no devices, no robot, no writes except `--annotate-dir`.
 
@@ -16,7 +18,7 @@ use crate::config::Config;
 use crate::vision::capture::{
     is_image_path, CaptureError, CaptureSpec, FrameSource, ImageSequence, OpenCvCapture,
 };
-use crate::vision::config::ReplayTiming;
+use crate::vision::config::{ReplayTiming, VisionConfig};
 use crate::vision::pose::Quality;
 use crate::vision::tracker::Detections;
 use crate::vision::{CalibrationStatus, VisionOutput, VisionPipeline};
@@ -42,15 +44,42 @@ pub struct TrackArgs {
 
 const DEFAULT_CONFIG: &str = "config/sim.toml";
 
-fn load_config(path: Option<&Path>) -> anyhow::Result<Config> {
+fn load_config(path: Option<&Path>) -> anyhow::Result<(Config, Vec<String>)> {
     match path {
-        Some(p) => Ok(Config::load(p)?),
-        None if Path::new(DEFAULT_CONFIG).exists() => Ok(Config::load(Path::new(DEFAULT_CONFIG))?),
+        Some(p) => load_for_tracking(p),
+        None if Path::new(DEFAULT_CONFIG).exists() => load_for_tracking(Path::new(DEFAULT_CONFIG)),
         None => {
             tracing::warn!("{DEFAULT_CONFIG} not found; using built-in defaults");
-            Ok(Config::parse(Path::new("<defaults>"), "")?)
+            Ok((Config::parse(Path::new("<defaults>"), "")?, Vec::new()))
         }
     }
+}
+
+/// The strict load; failing that, a file whose `[vision]` has colour classes but
+/// leaves out the robot, goal or floor markers ([`VisionConfig::for_tracking`]):
+/// `track` then only looks at blobs, and returns what it skips. Any other error
+/// is the strict load's.
+fn load_for_tracking(path: &Path) -> anyhow::Result<(Config, Vec<String>)> {
+    let strict = match Config::load(path) {
+        Ok(c) => return Ok((c, Vec::new())),
+        Err(e) => e,
+    };
+    let lenient = || -> Option<(VisionConfig, Vec<String>)> {
+        let text = std::fs::read_to_string(path).ok()?;
+        let table: toml::Table = text.parse().ok()?;
+        let vision = match table.get("vision") {
+            Some(toml::Value::Table(t)) => t.clone(),
+            _ => return None,
+        };
+        let (v, skipped) = VisionConfig::for_tracking(&vision).ok()?;
+        (!skipped.is_empty()).then_some((v, skipped))
+    };
+    let Some((vision, skipped)) = lenient() else {
+        return Err(strict.into());
+    };
+    let mut config = Config::parse(path, "")?;
+    config.vision = vision;
+    Ok((config, skipped))
 }
 
 /// Opens the right source for a path.
@@ -214,7 +243,10 @@ pub fn human_line(frame: u64, out: &VisionOutput) -> String {
 
 /// Runs the command; returns the number of frames that could not be read.
 pub fn run(args: &TrackArgs) -> anyhow::Result<usize> {
-    let config = load_config(args.config.as_deref())?;
+    let (config, skipped) = load_config(args.config.as_deref())?;
+    for s in &skipped {
+        eprintln!("track: skipping: {s}");
+    }
     let mut source = open_path(&args.path, &config, args.realtime)?;
     let mut pipeline = VisionPipeline::new(&config.vision);
     if let Some(dir) = &args.annotate_dir {

@@ -3,7 +3,8 @@
 //! wire protocol through the real onboard logic ([`device`]), the fast headless
 //! mode for benchmarks ([`headless`]), the camera ([`scenario`]: the goal's path
 //! and occluders; [`pinhole`]: camera maths; [`raster`]: the renderer and its
-//! `[camera]` section; [`source`]: frames as a capture source), the daemon's one
+//! `[camera]` section; [`light`]: its caustics, glints and light preset;
+//! [`source`]: frames as a capture source), the daemon's one
 //! entry point ([`attach`]), and the simulator as a process of its own
 //! ([`standalone`], `brittlestar sim`).
 //!
@@ -15,6 +16,7 @@
 pub mod attach;
 pub mod device;
 pub mod headless;
+pub mod light;
 pub mod pinhole;
 pub mod raster;
 pub mod robot;
@@ -29,6 +31,7 @@ use serde::{Deserialize, Serialize};
 
 pub use attach::{attach, AttachError, Attachment, SimRobot, SIM_PORT};
 pub use device::SimFaults;
+pub use light::{CausticConfig, GlintConfig, LightPreset};
 pub use raster::{
     CameraConfig, CameraError, Clutter, DotPaint, LensDistortion, PaintedDisc, RenderScene,
     Renderer,

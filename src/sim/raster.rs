@@ -3,7 +3,9 @@
 //! `opencv::core::Mat` frames (CV_8UC3, the type OpenCV capture gives). It draws a
 //! textured floor and tank walls, the floor markers and any clutter, the robot's hub,
 //! bent limbs and two dots, the goal ball and occluders, under uneven light
-//! (vignetting and a gradient), with optional blur and sensor noise.
+//! (vignetting and a gradient; with `preset = "realistic"` or their own tables also
+//! moving caustics and specular glints, [`crate::sim::light`]), with optional blur
+//! and sensor noise.
 //!
 //! Shapes are anti-aliased analytically: each disc or sphere is drawn from its exact
 //! image conic, and a pixel's coverage comes from its signed distance to the conic,
@@ -21,6 +23,7 @@ use opencv::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::geometry::{self, Rect, Vec2};
+use crate::sim::light::{self, CausticConfig, Caustics, GlintConfig, Glints, LightPreset};
 use crate::sim::pinhole::{conic_center, Mount, PinholeCamera};
 use crate::sim::scenario::{GoalPath, OccluderSchedule, SplitMix};
 use crate::sim::scene::{Occluder, SceneSnapshot};
@@ -71,6 +74,14 @@ pub struct CameraConfig {
     pub brightness: f64,
     /// Gaussian blur of the optics (0: none).
     pub blur_sigma_px: f64,
+    /// `"clean"` (default) or `"realistic"`: the latter adds caustics and glints
+    /// with [`CausticConfig::realistic`] / [`GlintConfig::realistic`] wherever
+    /// `caustics` / `glints` are not set.
+    pub preset: LightPreset,
+    /// `[camera.caustics]`: moving light ridges on the floor (`strength = 0`: off).
+    pub caustics: Option<CausticConfig>,
+    /// `[camera.glints]`: specular highlights of the surface (`count = 0`: off).
+    pub glints: Option<GlintConfig>,
     /// Lens distortion drawn into the frames (OpenCV's model; all 0: an ideal
     /// pinhole). The vision side undoes it with the same coefficients in
     /// `[vision.intrinsics]`.
@@ -121,6 +132,9 @@ impl Default for CameraConfig {
             light_gradient: 0.15,
             brightness: 1.0,
             blur_sigma_px: 0.0,
+            preset: LightPreset::Clean,
+            caustics: None,
+            glints: None,
             lens: LensDistortion::default(),
             seed: 1,
             paint,
@@ -174,6 +188,11 @@ impl CameraConfig {
         self.cy_px.unwrap_or((self.height_px as f64 - 1.0) / 2.0)
     }
 
+    /// The caustics and glints this section asks for (the preset's where unset).
+    pub fn light_effects(&self) -> (Option<CausticConfig>, Option<GlintConfig>) {
+        light::effective(self.preset, self.caustics, self.glints)
+    }
+
     /// The camera's geometry.
     pub fn pinhole(&self) -> PinholeCamera {
         PinholeCamera::mounted(
@@ -214,7 +233,7 @@ impl CameraConfig {
         {
             return bad("lens: k1, k2, p1, p2, k3 must be finite and within -2..2");
         }
-        Ok(())
+        light::validate(self.caustics.as_ref(), self.glints.as_ref()).map_err(CameraError::Config)
     }
 }
 
@@ -337,6 +356,9 @@ pub struct Renderer {
     /// pinhole's, on a canvas enlarged by the margins so that it covers the
     /// distorted field of view).
     distortion: Option<Distortion>,
+    /// The moving light of the realistic preset, over the output frame.
+    caustics: Option<Caustics>,
+    glints: Option<Glints>,
 }
 
 /// Resampling of the ideal (pinhole) canvas into the distorted output frame.
@@ -449,7 +471,34 @@ impl Renderer {
             light: vec![256; w * h],
             noise: Vec::new(),
             rng: SplitMix(cfg.seed ^ 0xD1B5_4A32_D192_ED03),
+            caustics: None,
+            glints: None,
         };
+        let (caustics, glints) = cfg.light_effects();
+        let (ow, oh) = r.output_size();
+        r.caustics = caustics.map(|c| {
+            let floor = geometry::try_inverse3(&r.cam.image_from_plane(0.0));
+            let ideal = |u: f64, v: f64| -> (f64, f64) {
+                match &r.distortion {
+                    Some(d) => {
+                        let (ui, vi) = (u.min(ow as f64 - 1.0), v.min(oh as f64 - 1.0));
+                        let m = d.map[vi as usize * ow + ui as usize];
+                        (m.0 as f64, m.1 as f64)
+                    }
+                    None => (u, v),
+                }
+            };
+            Caustics::new(c, ow, oh, cfg.seed, |u, v| {
+                let (x, y) = ideal(u, v);
+                if !r.cam.ray_goes_down(x, y) {
+                    return None;
+                }
+                floor
+                    .as_ref()
+                    .and_then(|f| geometry::apply_homography(f, Vec2::new(x, y)))
+            })
+        });
+        r.glints = glints.map(|g| Glints::new(g, cfg.seed));
         r.build_light();
         r.build_background();
         r.build_noise();
@@ -646,7 +695,8 @@ impl Renderer {
     }
 
     /// Renders the noise-free, unblurred frame into `out` (`w * h * 3` BGR bytes
-    /// of the output size), through the lens when there is one.
+    /// of the output size), through the lens when there is one, under the moving
+    /// light (caustics, then glints) at the snapshot's time.
     pub fn render_into(&self, snap: &SceneSnapshot, out: &mut [u8]) {
         match &self.distortion {
             Some(d) => {
@@ -655,6 +705,16 @@ impl Renderer {
                 d.remap(&ideal, self.w, self.h, out);
             }
             None => self.render_ideal_into(snap, out),
+        }
+        let (ow, oh) = self.output_size();
+        if out.len() < ow * oh * 3 {
+            return;
+        }
+        if let Some(c) = &self.caustics {
+            c.apply(out, ow, oh, snap.t_s);
+        }
+        if let Some(g) = &self.glints {
+            g.apply(out, ow, oh, snap.t_s);
         }
     }
 

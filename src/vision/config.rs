@@ -85,6 +85,70 @@ impl VisionConfig {
 
     /// Checks ranges and cross-references; the message names the offending key.
     pub fn validate(&self) -> Result<(), String> {
+        self.validate_parts(Parts::ALL)
+    }
+
+    /// The `[vision]` table of a file for tracking alone (`brittlestar track`):
+    /// like the strict parse, except that a `[vision.robot]`, `[vision.goal]` or
+    /// `[vision.calibration]` the table leaves out, and whose defaults name
+    /// classes it does not have, is skipped instead of refused. Returns the
+    /// config and one sentence per skipped part (empty: nothing skipped). A
+    /// skipped calibration has no markers.
+    pub fn for_tracking(vision: &toml::Table) -> Result<(Self, Vec<String>), String> {
+        let raw: RawVisionConfig = toml::Value::Table(vision.clone())
+            .try_into()
+            .map_err(|e| format!("[vision]: {e}"))?;
+        let mut c = VisionConfig {
+            capture: raw.capture,
+            classes: raw.classes,
+            tracker: raw.tracker,
+            calibration: raw.calibration,
+            robot: raw.robot,
+            goal: raw.goal,
+            intrinsics: raw.intrinsics,
+        };
+        let names: BTreeSet<&str> = c.classes.iter().map(|k| k.name.as_str()).collect();
+        let given = |k: &str| vision.contains_key(k);
+        let robot = given("robot")
+            || (names.contains(c.robot.center_class.as_str())
+                && names.contains(c.robot.leg0_class.as_str()));
+        let goal = given("goal") || names.contains(c.goal.class.as_str());
+        let calibration = given("calibration")
+            || c.calibration
+                .markers
+                .iter()
+                .all(|m| names.contains(m.class.as_str()));
+        let mut skipped = Vec::new();
+        if !calibration {
+            c.calibration.markers.clear();
+            skipped.push(
+                "no [vision.calibration] (floor markers): no floor calibration, so no world \
+                 coordinates (no robot pose, no goal position)"
+                    .to_string(),
+            );
+        }
+        if !robot {
+            skipped.push(format!(
+                "no [vision.robot] (its default classes `{}` and `{}` are not among the classes): \
+                 no robot pose",
+                c.robot.center_class, c.robot.leg0_class
+            ));
+        }
+        if !goal {
+            skipped.push(format!(
+                "no [vision.goal] (its default class `{}` is not among the classes): no goal position",
+                c.goal.class
+            ));
+        }
+        c.validate_parts(Parts {
+            robot,
+            goal,
+            calibration,
+        })?;
+        Ok((c, skipped))
+    }
+
+    fn validate_parts(&self, parts: Parts) -> Result<(), String> {
         if self.classes.is_empty() {
             return Err("vision.classes: at least one colour class is needed".into());
         }
@@ -138,9 +202,24 @@ impl VisionConfig {
                 ))
             }
         };
+        if parts.goal {
+            need("vision.goal.class", &self.goal.class)?;
+        }
+        if parts.robot {
+            self.validate_robot(&need)?;
+        }
+        if parts.calibration {
+            self.validate_calibration(&need)?;
+        }
+        self.validate_intrinsics()
+    }
+
+    fn validate_robot(
+        &self,
+        need: &dyn Fn(&str, &str) -> Result<(), String>,
+    ) -> Result<(), String> {
         need("vision.robot.center_class", &self.robot.center_class)?;
         need("vision.robot.leg0_class", &self.robot.leg0_class)?;
-        need("vision.goal.class", &self.goal.class)?;
         if self.robot.center_class == self.robot.leg0_class {
             return Err("vision.robot: center_class and leg0_class must differ".into());
         }
@@ -154,6 +233,13 @@ impl VisionConfig {
                     .into(),
             );
         }
+        Ok(())
+    }
+
+    fn validate_calibration(
+        &self,
+        need: &dyn Fn(&str, &str) -> Result<(), String>,
+    ) -> Result<(), String> {
         let cal = &self.calibration;
         let mut marker_names = BTreeSet::new();
         for (i, m) in cal.markers.iter().enumerate() {
@@ -182,6 +268,10 @@ impl VisionConfig {
                 "vision.calibration: max_error_mm and ransac_threshold_mm must be > 0".into(),
             );
         }
+        Ok(())
+    }
+
+    fn validate_intrinsics(&self) -> Result<(), String> {
         if let Some(k) = &self.intrinsics {
             if !(k.fx_px > 0.0 && k.fy_px > 0.0 && k.cx_px.is_finite() && k.cy_px.is_finite()) {
                 return Err("vision.intrinsics: fx_px, fy_px > 0 and finite cx_px, cy_px".into());
@@ -198,6 +288,22 @@ impl VisionConfig {
         }
         Ok(())
     }
+}
+
+/// Which parts of the section [`VisionConfig::validate_parts`] checks.
+#[derive(Debug, Clone, Copy)]
+struct Parts {
+    robot: bool,
+    goal: bool,
+    calibration: bool,
+}
+
+impl Parts {
+    const ALL: Parts = Parts {
+        robot: true,
+        goal: true,
+        calibration: true,
+    };
 }
 
 /// Where frames come from (the daemon's choice; `brittlestar track` takes a path).

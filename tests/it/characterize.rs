@@ -292,6 +292,7 @@ fn a_rig_config_is_refused_with_the_reason() {
             source,
             frames: 1,
             mode: Mode::Sustained,
+            preset: None,
         };
         let err = cli(&args).expect_err("a rig cannot be characterized yet");
         let msg = format!("{err:#}");

@@ -33,4 +33,5 @@ mod vision_accuracy;
 mod vision_calibrate_camera;
 mod vision_capture;
 mod vision_lens;
+mod vision_light;
 mod vision_track_cli;

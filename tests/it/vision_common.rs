@@ -6,7 +6,10 @@ use brittlestar::config::{Config, TankConfig};
 use brittlestar::geometry::{Pose2, Vec2};
 use brittlestar::sim::scene::{LimbShape, SceneSnapshot, LIMBS};
 use brittlestar::sim::{CameraConfig, Clutter, PaintedDisc, RenderScene, Renderer};
-use brittlestar::vision::config::VisionConfig;
+use brittlestar::vision::config::{ColorClassConfig, VisionConfig};
+use opencv::core::{self, Mat, Scalar};
+use opencv::imgproc;
+use opencv::prelude::*;
 
 /// A camera variant for a test.
 pub fn camera(w: u32, h: u32, tilt_deg: f64, noise: f64) -> CameraConfig {
@@ -164,6 +167,147 @@ pub fn poses(n: usize) -> Vec<(Pose2, Vec2)> {
                 goal = Vec2::new(if pose.position.x > 0.0 { -0.32 } else { 0.32 }, goal.y);
             }
             (pose, goal)
+        })
+        .collect()
+}
+
+/// The OpenCV pipeline a lab would write (cvtColor to HSV, inRange per class, then
+/// findContours + moments, or with `components` connectedComponentsWithStats), with
+/// the same area limits and expected counts as the tracker: per class, centroids.
+pub fn opencv_track(
+    img: &Mat,
+    classes: &[ColorClassConfig],
+    hsv: &mut Mat,
+    mask: &mut Mat,
+    tmp: &mut Mat,
+    components: bool,
+) -> Vec<Vec<(f64, f64)>> {
+    imgproc::cvt_color(img, hsv, imgproc::COLOR_BGR2HSV, 0).unwrap();
+    let mut out = Vec::with_capacity(classes.len());
+    for c in classes {
+        let lo = |h: u8| Scalar::new(h as f64, c.sat_min as f64, c.val_min as f64, 0.0);
+        let hi = |h: u8| Scalar::new(h as f64, c.sat_max as f64, c.val_max as f64, 0.0);
+        if c.hue_min <= c.hue_max {
+            core::in_range(hsv, &lo(c.hue_min), &hi(c.hue_max), mask).unwrap();
+        } else {
+            core::in_range(hsv, &lo(c.hue_min), &hi(179), mask).unwrap();
+            core::in_range(hsv, &lo(0), &hi(c.hue_max), tmp).unwrap();
+            let m2 = mask.clone();
+            core::bitwise_or(&m2, tmp, mask, &core::no_array()).unwrap();
+        }
+        let mut blobs = Vec::new();
+        if components {
+            let (mut labels, mut stats, mut cents) =
+                (Mat::default(), Mat::default(), Mat::default());
+            let n = imgproc::connected_components_with_stats(
+                mask,
+                &mut labels,
+                &mut stats,
+                &mut cents,
+                8,
+                core::CV_32S,
+            )
+            .unwrap();
+            for i in 1..n {
+                let area = *stats.at_2d::<i32>(i, imgproc::CC_STAT_AREA).unwrap() as f64;
+                blobs.push((
+                    area,
+                    *cents.at_2d::<f64>(i, 0).unwrap(),
+                    *cents.at_2d::<f64>(i, 1).unwrap(),
+                ));
+            }
+        } else {
+            let mut contours = core::Vector::<core::Vector<core::Point>>::new();
+            imgproc::find_contours(
+                mask,
+                &mut contours,
+                imgproc::RETR_EXTERNAL,
+                imgproc::CHAIN_APPROX_NONE,
+                core::Point::new(0, 0),
+            )
+            .unwrap();
+            for cnt in contours.iter() {
+                let m = imgproc::moments(&cnt, false).unwrap();
+                if m.m00 > 0.0 {
+                    blobs.push((m.m00, m.m10 / m.m00, m.m01 / m.m00));
+                }
+            }
+        }
+        blobs.retain(|b| b.0 >= c.min_area_px as f64 && b.0 <= c.max_area_px as f64);
+        blobs.sort_by(|a, b| b.0.total_cmp(&a.0));
+        if c.expected_count > 0 {
+            blobs.truncate(c.expected_count);
+        }
+        out.push(blobs.into_iter().map(|(_, x, y)| (x, y)).collect());
+    }
+    out
+}
+
+/// How well per-class centroids match the truth: every truth within 3 px of a
+/// found blob of its class is an error sample, the others are missed; every blob
+/// within 3 px of no truth of its class is a false detection.
+#[derive(Debug, Default, Clone)]
+pub struct Score {
+    pub errors_px: Vec<f64>,
+    pub missed: usize,
+    pub false_detections: usize,
+}
+
+impl Score {
+    pub fn add(
+        &mut self,
+        found: &[Vec<(f64, f64)>],
+        truth: &[(String, (f64, f64))],
+        v: &VisionConfig,
+    ) {
+        for (class, (tx, ty)) in truth {
+            let Some(k) = v.class_index(class) else {
+                continue;
+            };
+            let best = found[k]
+                .iter()
+                .map(|(x, y)| (x - tx).hypot(y - ty))
+                .fold(f64::INFINITY, f64::min);
+            if best < 3.0 {
+                self.errors_px.push(best);
+            } else {
+                self.missed += 1;
+            }
+        }
+        for (k, blobs) in found.iter().enumerate() {
+            let name = &v.classes[k].name;
+            for (x, y) in blobs {
+                let near = truth
+                    .iter()
+                    .any(|(c, (tx, ty))| c == name && (x - tx).hypot(y - ty) < 3.0);
+                if !near {
+                    self.false_detections += 1;
+                }
+            }
+        }
+    }
+
+    pub fn mean_px(&self) -> f64 {
+        self.errors_px.iter().sum::<f64>() / self.errors_px.len().max(1) as f64
+    }
+}
+
+/// The tracker's detections as per-class centroids (the [`opencv_track`] shape).
+pub fn centroids(d: &brittlestar::vision::tracker::Detections) -> Vec<Vec<(f64, f64)>> {
+    d.classes
+        .iter()
+        .map(|c| c.blobs.iter().map(|b| (b.x_px, b.y_px)).collect())
+        .collect()
+}
+
+/// The benchmark's frames: a slowly moving robot and a floating goal, as a real
+/// run would give.
+pub fn bench_scenes(frames: usize) -> Vec<SceneSnapshot> {
+    (0..frames)
+        .map(|i| {
+            let t = i as f64 / 30.0;
+            let pose = Pose2::new(-0.1 + 0.003 * i as f64, 0.02, 0.3 + 0.01 * i as f64);
+            snapshot(t, pose, Some(Vec2::new(0.2, -0.05 + 0.002 * i as f64)))
         })
         .collect()
 }

@@ -192,3 +192,101 @@ fn a_missing_path_is_a_clear_error() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("/nonexistent/frames"), "{err}");
 }
+
+#[test]
+fn colour_classes_alone_are_enough_and_track_says_what_it_skips() {
+    let (pose, goal, img) = frames().remove(0);
+    let cfg = Config::load(&sim_config()).unwrap();
+    let r = Renderer::from_config(&cfg).unwrap();
+    let dir = temp_dir("classes-only");
+    let png = dir.join("snapshot.png");
+    assert!(opencv::imgcodecs::imwrite(&png.to_string_lossy(), &img, &Vector::new()).unwrap());
+    // Only colour classes: the goal's yellow and a class named like no default.
+    let toml = dir.join("classes.toml");
+    std::fs::write(
+        &toml,
+        r#"[[vision.classes]]
+name = "ball"
+hue_min = 24
+hue_max = 36
+expected_count = 1
+
+[[vision.classes]]
+name = "cyan_dot"
+hue_min = 80
+hue_max = 100
+"#,
+    )
+    .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_brittlestar"))
+        .arg("track")
+        .arg(&png)
+        .arg("--config")
+        .arg(&toml)
+        .arg("--json")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "track refused: {stderr}\n{stdout}");
+    for what in [
+        "[vision.calibration]",
+        "[vision.robot]",
+        "[vision.goal]",
+        "no robot pose",
+    ] {
+        assert!(
+            stderr.contains(what),
+            "stderr does not say `{what}`: {stderr}"
+        );
+    }
+    let line: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    assert!(line["robot_in_world"].is_null() && line["goal_in_world"].is_null());
+    let ball = &line["detections"]["ball"];
+    let (tx, ty) = r
+        .sphere_centroid_px(
+            [goal.x, goal.y, cfg.vision.goal.height_m],
+            cfg.vision.goal.radius_m,
+        )
+        .unwrap();
+    let (x, y) = (
+        ball[0]["x_px"].as_f64().unwrap(),
+        ball[0]["y_px"].as_f64().unwrap(),
+    );
+    assert!(
+        (x - tx).hypot(y - ty) < 1.0,
+        "ball at ({x}, {y}), truth ({tx}, {ty})"
+    );
+    // The robot's cyan dot is found as a plain blob too.
+    let c = cfg.vision.robot.leg0_offset_m;
+    let dot = pose.transform(Vec2::new(c[0], c[1]));
+    let (dx, dy) = r
+        .disc_centroid_px(
+            dot,
+            cfg.vision.robot.dot_radius_m,
+            cfg.vision.robot.dot_height_m,
+        )
+        .unwrap();
+    let found = line["detections"]["cyan_dot"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|d| (d["x_px"].as_f64().unwrap() - dx).hypot(d["y_px"].as_f64().unwrap() - dy) < 1.0);
+    assert!(found, "cyan dot at ({dx}, {dy}) not in {line}");
+    // A config that really is wrong is still refused, with the strict error.
+    std::fs::write(
+        &toml,
+        "[[vision.classes]]\nname = \"x\"\nhue_min = 200\nhue_max = 10\n",
+    )
+    .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_brittlestar"))
+        .arg("track")
+        .arg(&png)
+        .arg("--config")
+        .arg(&toml)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("hue_min"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
