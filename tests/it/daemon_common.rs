@@ -128,3 +128,38 @@ pub async fn wait_for(
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
 }
+
+/// Waits (20 s at most) until what a goal needs is up: the link, the camera, the
+/// floor calibration and a pose.
+pub async fn wait_ready(addr: std::net::SocketAddr) -> Value {
+    wait_for(
+        addr,
+        Duration::from_secs(20),
+        "link, camera and calibration",
+        |s| {
+            s["link"]["state"] == "up"
+                && s["camera"]["state"] == "ok"
+                && s["calibration"]["state"] == "ok"
+                && !s["pose"].is_null()
+        },
+    )
+    .await
+}
+
+/// `PUT /goal` with `body`, then waits (120 s at most) for `reached` within
+/// `tolerance_m` after at least one primitive; returns that status.
+pub async fn reach_goal(addr: std::net::SocketAddr, body: &[u8], tolerance_m: f64) -> Value {
+    let r = http(addr, "PUT", "/goal", Some(body), "").await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    let s = wait_for(addr, Duration::from_secs(120), "reached", |s| {
+        s["state"] == "reached"
+    })
+    .await;
+    let d = s["distance_m"].as_f64().unwrap();
+    assert!(
+        d <= tolerance_m + 1e-9,
+        "reached at {d} m, tolerance {tolerance_m}"
+    );
+    assert!(s["primitives_run"].as_u64().unwrap() >= 1);
+    s
+}

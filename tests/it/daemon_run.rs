@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use crate::daemon_common::{http, status, temp_dir, test_config, wait_for};
+use crate::daemon_common::{http, reach_goal, status, temp_dir, test_config, wait_for, wait_ready};
 use serde_json::Value;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -18,18 +18,7 @@ async fn goal_over_http_is_reached_and_recorded() {
         .await
         .unwrap();
     let addr = daemon.addr();
-    wait_for(
-        addr,
-        Duration::from_secs(20),
-        "link, camera and calibration",
-        |s| {
-            s["link"]["state"] == "up"
-                && s["camera"]["state"] == "ok"
-                && s["calibration"]["state"] == "ok"
-                && !s["pose"].is_null()
-        },
-    )
-    .await;
+    wait_ready(addr).await;
     // What the page needs for its floor view and camera overlay: the tank, and
     // the floor homography, which must put the robot inside the 640x480 frame.
     let s = status(addr).await;
@@ -63,25 +52,7 @@ async fn goal_over_http_is_reached_and_recorded() {
         "{}",
         String::from_utf8_lossy(&ready.body)
     );
-    let r = http(
-        addr,
-        "PUT",
-        "/goal",
-        Some(br#"{"x_m":0.07,"y_m":0.02}"#),
-        "",
-    )
-    .await;
-    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
-    let s = wait_for(addr, Duration::from_secs(120), "reached", |s| {
-        s["state"] == "reached"
-    })
-    .await;
-    let d = s["distance_m"].as_f64().unwrap();
-    assert!(
-        d <= tolerance + 1e-9,
-        "reached at {d} m, tolerance {tolerance}"
-    );
-    assert!(s["primitives_run"].as_u64().unwrap() >= 1);
+    let s = reach_goal(addr, br#"{"x_m":0.07,"y_m":0.02}"#, tolerance).await;
     assert!(s["last_primitive"]["name"].is_string());
 
     let metrics = String::from_utf8(http(addr, "GET", "/metrics", None, "").await.body).unwrap();

@@ -3,7 +3,7 @@
 //! position error (mm), theta error (deg); clutter; occluded and departed dots.
 
 use crate::vision_common::*;
-use brittlestar::geometry::{wrap_deg, Pose2, Vec2};
+use brittlestar::geometry::{Pose2, Vec2};
 use brittlestar::sim::scene::Occluder;
 use brittlestar::vision::capture::Frame;
 use brittlestar::vision::pose::Quality;
@@ -12,20 +12,10 @@ use brittlestar::vision::VisionPipeline;
 #[derive(Debug, Default)]
 struct Stats {
     centroid_px: Vec<f64>,
-    robot_mm: Vec<f64>,
-    theta_deg: Vec<f64>,
-    goal_mm: Vec<f64>,
+    world: WorldErrors,
     calib_mm: Vec<f64>,
     frames: usize,
     robot_detected: usize,
-}
-
-fn mean(v: &[f64]) -> f64 {
-    v.iter().sum::<f64>() / v.len().max(1) as f64
-}
-
-fn max(v: &[f64]) -> f64 {
-    v.iter().cloned().fold(0.0, f64::max)
 }
 
 fn run(w: u32, h: u32, tilt: f64, noise: f64, frames: usize, clutter: bool) -> Stats {
@@ -52,27 +42,19 @@ fn run(w: u32, h: u32, tilt: f64, noise: f64, frames: usize, clutter: bool) -> S
         if let Some(e) = out.world_from_image_error_mm {
             s.calib_mm.push(e);
         }
-        if out.robot.quality == Quality::Detected {
+        if s.world.add(&out, pose, goal) {
             s.robot_detected += 1;
-            let p = out.robot.robot_in_world;
-            s.robot_mm.push(p.position.distance(pose.position) * 1000.0);
-            s.theta_deg
-                .push(wrap_deg(p.theta_deg() - pose.theta_deg()).abs());
-        }
-        if out.goal.quality == Quality::Detected {
-            s.goal_mm
-                .push(out.goal.goal_in_world.distance(goal) * 1000.0);
         }
     }
     eprintln!(
         "{w}x{h} tilt {tilt:>4} noise {noise}: centroid mean {:.3} max {:.3} px | robot mean {:.2} max {:.2} mm | theta mean {:.2} max {:.2} deg | goal mean {:.2} mm | calib {:.2} mm | robot detected {}/{}",
         mean(&s.centroid_px),
         max(&s.centroid_px),
-        mean(&s.robot_mm),
-        max(&s.robot_mm),
-        mean(&s.theta_deg),
-        max(&s.theta_deg),
-        mean(&s.goal_mm),
+        mean(&s.world.robot_mm),
+        max(&s.world.robot_mm),
+        mean(&s.world.theta_deg),
+        max(&s.world.theta_deg),
+        mean(&s.world.goal_mm),
         mean(&s.calib_mm),
         s.robot_detected,
         s.frames
@@ -92,19 +74,19 @@ fn done_when_1280x720_noise_free_lens_is_sub_pixel_and_millimetre() {
                 mean(&s.centroid_px)
             );
             assert!(
-                max(&s.robot_mm) <= 2.0,
+                max(&s.world.robot_mm) <= 2.0,
                 "tilt {tilt} noise {noise}: robot error {:.2} mm",
-                max(&s.robot_mm)
+                max(&s.world.robot_mm)
             );
             assert!(
-                max(&s.goal_mm) <= 2.0,
+                max(&s.world.goal_mm) <= 2.0,
                 "tilt {tilt} noise {noise}: goal error {:.2} mm",
-                max(&s.goal_mm)
+                max(&s.world.goal_mm)
             );
             assert!(
-                max(&s.theta_deg) <= 1.5,
+                max(&s.world.theta_deg) <= 1.5,
                 "tilt {tilt} noise {noise}: theta error {:.2} deg",
-                max(&s.theta_deg)
+                max(&s.world.theta_deg)
             );
             assert!(
                 mean(&s.calib_mm) <= 1.0,
@@ -126,14 +108,14 @@ fn works_at_640x480_and_with_heavy_noise() {
             mean(&s.centroid_px)
         );
         assert!(
-            max(&s.robot_mm) <= 4.0,
+            max(&s.world.robot_mm) <= 4.0,
             "640x480 tilt {tilt}: {:.2} mm",
-            max(&s.robot_mm)
+            max(&s.world.robot_mm)
         );
         assert!(
-            max(&s.theta_deg) <= 4.0,
+            max(&s.world.theta_deg) <= 4.0,
             "640x480 tilt {tilt}: {:.2} deg",
-            max(&s.theta_deg)
+            max(&s.world.theta_deg)
         );
     }
     let s = run(1280, 720, 10.0, 8.0, 8, true);
@@ -144,9 +126,9 @@ fn works_at_640x480_and_with_heavy_noise() {
         mean(&s.centroid_px)
     );
     assert!(
-        max(&s.robot_mm) <= 3.0,
+        max(&s.world.robot_mm) <= 3.0,
         "noise 8: {:.2} mm",
-        max(&s.robot_mm)
+        max(&s.world.robot_mm)
     );
 }
 

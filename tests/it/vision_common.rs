@@ -311,3 +311,47 @@ pub fn bench_scenes(frames: usize) -> Vec<SceneSnapshot> {
         })
         .collect()
 }
+
+/// Mean of samples (0 for none).
+pub fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len().max(1) as f64
+}
+
+/// Largest sample (0 for none).
+pub fn max(v: &[f64]) -> f64 {
+    v.iter().cloned().fold(0.0, f64::max)
+}
+
+/// World errors of the pipeline's robot and goal against the truth, over frames.
+#[derive(Debug, Default)]
+pub struct WorldErrors {
+    pub robot_mm: Vec<f64>,
+    pub theta_deg: Vec<f64>,
+    pub goal_mm: Vec<f64>,
+}
+
+impl WorldErrors {
+    /// Adds one frame's output: the robot and the goal where they were detected.
+    /// Returns whether the robot was.
+    pub fn add(
+        &mut self,
+        out: &brittlestar::vision::VisionOutput,
+        pose: Pose2,
+        goal: Vec2,
+    ) -> bool {
+        use brittlestar::vision::pose::Quality;
+        if out.goal.quality == Quality::Detected {
+            self.goal_mm
+                .push(out.goal.goal_in_world.distance(goal) * 1000.0);
+        }
+        if out.robot.quality != Quality::Detected {
+            return false;
+        }
+        let p = out.robot.robot_in_world;
+        self.robot_mm
+            .push(p.position.distance(pose.position) * 1000.0);
+        self.theta_deg
+            .push(brittlestar::geometry::wrap_deg(p.theta_deg() - pose.theta_deg()).abs());
+        true
+    }
+}

@@ -4,7 +4,7 @@
 //! honesty about a fit it cannot verify.
 
 use crate::vision_common::*;
-use brittlestar::geometry::{wrap_deg, Pose2, Vec2};
+use brittlestar::geometry::{Pose2, Vec2};
 use brittlestar::sim::LensDistortion;
 use brittlestar::vision::capture::Frame;
 use brittlestar::vision::pose::Quality;
@@ -37,9 +37,7 @@ fn floor_poses() -> Vec<(Pose2, Vec2)> {
 }
 
 struct Errors {
-    robot_mm: Vec<f64>,
-    goal_mm: Vec<f64>,
-    theta_deg: Vec<f64>,
+    world: WorldErrors,
     statuses: Vec<CalibrationStatus>,
 }
 
@@ -52,9 +50,7 @@ fn run(lens_model: bool) -> Errors {
     }
     let mut r = renderer(&cfg, false);
     let mut e = Errors {
-        robot_mm: Vec::new(),
-        goal_mm: Vec::new(),
-        theta_deg: Vec::new(),
+        world: WorldErrors::default(),
         statuses: Vec::new(),
     };
     for (i, (pose, goal)) in floor_poses().into_iter().enumerate() {
@@ -64,26 +60,9 @@ fn run(lens_model: bool) -> Errors {
         let snap = snapshot(i as f64 / 30.0, pose, Some(goal));
         let out = pipe.process(&Frame::new(r.render(&snap).expect("render"), 0, snap.t_s));
         e.statuses.push(out.calibration.clone());
-        if out.robot.quality == Quality::Detected {
-            let p = out.robot.robot_in_world;
-            e.robot_mm.push(p.position.distance(pose.position) * 1000.0);
-            e.theta_deg
-                .push(wrap_deg(p.theta_deg() - pose.theta_deg()).abs());
-        }
-        if out.goal.quality == Quality::Detected {
-            e.goal_mm
-                .push(out.goal.goal_in_world.distance(goal) * 1000.0);
-        }
+        e.world.add(&out, pose, goal);
     }
     e
-}
-
-fn mean(v: &[f64]) -> f64 {
-    v.iter().sum::<f64>() / v.len().max(1) as f64
-}
-
-fn max(v: &[f64]) -> f64 {
-    v.iter().cloned().fold(0.0, f64::max)
 }
 
 #[test]
@@ -91,33 +70,37 @@ fn target_wide_angle_lens_with_the_lens_model_is_within_a_millimetre() {
     let e = run(true);
     eprintln!(
         "lens model on, k1 -0.25 k2 0.08, 40 poses: robot mean {:.3} max {:.3} mm | goal mean {:.3} max {:.3} mm | theta max {:.3} deg | detected {}/40",
-        mean(&e.robot_mm),
-        max(&e.robot_mm),
-        mean(&e.goal_mm),
-        max(&e.goal_mm),
-        max(&e.theta_deg),
-        e.robot_mm.len()
+        mean(&e.world.robot_mm),
+        max(&e.world.robot_mm),
+        mean(&e.world.goal_mm),
+        max(&e.world.goal_mm),
+        max(&e.world.theta_deg),
+        e.world.robot_mm.len()
     );
-    assert_eq!(e.robot_mm.len(), 40, "robot detected in every frame");
-    assert_eq!(e.goal_mm.len(), 40, "goal detected in every frame");
+    assert_eq!(e.world.robot_mm.len(), 40, "robot detected in every frame");
+    assert_eq!(e.world.goal_mm.len(), 40, "goal detected in every frame");
     for s in &e.statuses {
         assert!(matches!(s, CalibrationStatus::Fresh { .. }), "{s:?}");
     }
     assert!(
-        max(&e.robot_mm) <= 1.0,
+        max(&e.world.robot_mm) <= 1.0,
         "robot max {:.3} mm",
-        max(&e.robot_mm)
+        max(&e.world.robot_mm)
     );
     assert!(
-        mean(&e.robot_mm) <= 0.5,
+        mean(&e.world.robot_mm) <= 0.5,
         "robot mean {:.3} mm",
-        mean(&e.robot_mm)
+        mean(&e.world.robot_mm)
     );
-    assert!(max(&e.goal_mm) <= 1.0, "goal max {:.3} mm", max(&e.goal_mm));
     assert!(
-        max(&e.theta_deg) <= 0.3,
+        max(&e.world.goal_mm) <= 1.0,
+        "goal max {:.3} mm",
+        max(&e.world.goal_mm)
+    );
+    assert!(
+        max(&e.world.theta_deg) <= 0.3,
         "theta max {:.3} deg",
-        max(&e.theta_deg)
+        max(&e.world.theta_deg)
     );
 }
 
@@ -144,10 +127,10 @@ fn target_without_the_lens_model_the_calibration_refuses_and_names_the_rejected_
         "lens model off: {} of 40 frames refused ({:?}); accepted fits' errors {fresh:?}; robot mean {:.2} max {:.2} mm, theta max {:.2} deg over {} frames",
         refused.len(),
         refused.first(),
-        mean(&e.robot_mm),
-        max(&e.robot_mm),
-        max(&e.theta_deg),
-        e.robot_mm.len()
+        mean(&e.world.robot_mm),
+        max(&e.world.robot_mm),
+        max(&e.world.theta_deg),
+        e.world.robot_mm.len()
     );
     // Never a 0.00 mm claim on frames whose markers the fit cannot explain.
     assert!(

@@ -4,9 +4,7 @@
 //! OpenCV pipeline on the same frames; and the whole daemon must still reach a
 //! goal through the real camera path under that light.
 
-use std::time::Duration;
-
-use crate::daemon_common::{http, temp_dir, test_config, wait_for};
+use crate::daemon_common::{reach_goal, temp_dir, test_config, wait_ready};
 use crate::vision_common::*;
 use brittlestar::sim::LightPreset;
 use brittlestar::vision::tracker::Tracker;
@@ -77,37 +75,8 @@ async fn daemon_reaches_a_goal_under_realistic_light() {
         .await
         .unwrap();
     let addr = daemon.addr();
-    wait_for(
-        addr,
-        Duration::from_secs(20),
-        "camera, calibration and pose",
-        |s| {
-            s["link"]["state"] == "up"
-                && s["camera"]["state"] == "ok"
-                && s["calibration"]["state"] == "ok"
-                && !s["pose"].is_null()
-        },
-    )
-    .await;
-    let r = http(
-        addr,
-        "PUT",
-        "/goal",
-        Some(br#"{"x_m":0.07,"y_m":0.02}"#),
-        "",
-    )
-    .await;
-    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
-    let s = wait_for(addr, Duration::from_secs(120), "reached", |s| {
-        s["state"] == "reached"
-    })
-    .await;
-    let d = s["distance_m"].as_f64().unwrap();
-    assert!(
-        d <= tolerance + 1e-9,
-        "reached at {d} m, tolerance {tolerance}"
-    );
-    assert!(s["primitives_run"].as_u64().unwrap() >= 1);
+    wait_ready(addr).await;
+    reach_goal(addr, br#"{"x_m":0.07,"y_m":0.02}"#, tolerance).await;
     assert_eq!(
         daemon.wait(async {}).await,
         brittlestar::daemon::Outcome::Clean

@@ -218,14 +218,17 @@ hue_max = 100
 "#,
     )
     .unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_brittlestar"))
-        .arg("track")
-        .arg(&png)
-        .arg("--config")
-        .arg(&toml)
-        .arg("--json")
-        .output()
-        .unwrap();
+    let track_with = |toml: &Path| {
+        Command::new(env!("CARGO_BIN_EXE_brittlestar"))
+            .arg("track")
+            .arg(&png)
+            .arg("--config")
+            .arg(toml)
+            .arg("--json")
+            .output()
+            .unwrap()
+    };
+    let out = track_with(&toml);
     let stderr = String::from_utf8_lossy(&out.stderr);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "track refused: {stderr}\n{stdout}");
@@ -279,13 +282,7 @@ hue_max = 100
         "[[vision.classes]]\nname = \"x\"\nhue_min = 200\nhue_max = 10\n",
     )
     .unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_brittlestar"))
-        .arg("track")
-        .arg(&png)
-        .arg("--config")
-        .arg(&toml)
-        .output()
-        .unwrap();
+    let out = track_with(&toml);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("hue_min"));
     let _ = std::fs::remove_dir_all(&dir);
