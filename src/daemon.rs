@@ -167,10 +167,29 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
     watch_task(&tracker, "link", link_task, failed_tx.clone());
 
     let safety = SafetyHandle::new(SafetySupervisor::new(config.safety.clone()));
-    let (recorder, recorder_thread) = crate::recorder::spawn(crate::recorder::RecorderConfig {
-        dir: config.resolve(&config.recorder.dir),
-        ..config.recorder.clone()
-    })?;
+    let (recorder, recorder_thread) = crate::recorder::spawn_with(
+        crate::recorder::RecorderConfig {
+            dir: config.resolve(&config.recorder.dir),
+            ..config.recorder.clone()
+        },
+        crate::recorder::RunScene {
+            tank: Some(config.tank.floor()),
+            markers: config
+                .vision
+                .calibration
+                .markers
+                .iter()
+                .map(|m| crate::recorder::channels::FloorMarker {
+                    name: m.name.clone(),
+                    x_m: m.x_m,
+                    y_m: m.y_m,
+                    radius_m: m.radius_m,
+                })
+                .collect(),
+            intrinsics: config.vision.intrinsics,
+            vision_config: serde_json::to_value(&config.vision).ok(),
+        },
+    )?;
 
     // Camera and vision on their own thread.
     let (frames_tx, frames_rx) = watch::channel(None);

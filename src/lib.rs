@@ -16,6 +16,7 @@
 //! - [`link`]: the serial link to the central board (or the simulator's pty).
 //! - [`sim`]: the simulated robot, tank and camera.
 //! - [`web`]: the live page's assets and its status event stream.
+//! - [`replay`]: the vision pipeline re-run on a recording's raw frames.
 //! - [`report`]: a recorded run turned into the paper's plots and a summary.
 //! - [`characterize`]: the paper's Fig. 4B measurement of each primitive.
 //! - [`progress`]: the tools' stderr progress bar (only on a terminal).
@@ -37,6 +38,7 @@ pub mod planner;
 pub mod primitives;
 pub mod progress;
 pub mod recorder;
+pub mod replay;
 pub mod report;
 pub mod safety;
 pub mod sim;

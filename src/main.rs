@@ -40,6 +40,9 @@ enum Command {
         #[arg(long)]
         compare: Option<std::path::PathBuf>,
     },
+    /// Re-run tracker, calibration and pose on a recording's raw frames and compare
+    /// with what was recorded (per-frame differences and a summary).
+    Replay(brittlestar::replay::ReplayArgs),
     /// Track markers, calibrate and estimate poses on an image, image directory or video.
     Track(brittlestar::track::TrackArgs),
     /// Camera intrinsics and lens distortion from chessboard views (images, a video
@@ -240,6 +243,13 @@ fn main() -> ExitCode {
             config,
             compare,
         }) => report(&run, compare.as_deref(), out.as_deref(), config.as_deref()),
+        Some(Command::Replay(args)) => match brittlestar::replay::run(&args) {
+            Ok(_) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("brittlestar replay: {e}");
+                ExitCode::from(2)
+            }
+        },
         Some(Command::Track(args)) => match brittlestar::track::run(&args) {
             Ok(0) => ExitCode::SUCCESS,
             Ok(_) => ExitCode::from(1),

@@ -1,20 +1,27 @@
 //! The recorder: every run (from goal set to reached, cleared or stopped; or one
 //! primitive run by hand) written as it happens to its own directory under the
-//! configured root: `run.mcap` (JSON channels with JSON schemas, JPEG frames as
-//! `foxglove.CompressedImage`) and `trajectory.csv`. Both are flushed at least every
-//! `flush_interval_ms`, on whole MCAP chunks, so a SIGKILL loses at most that much
-//! and what remains still reads. Old runs are rotated by count and total size.
+//! configured root: `run.mcap` and `trajectory.csv`. The MCAP file carries the raw
+//! camera frames and what Foxglove's panels place (Foxglove's well-known schemas from
+//! its SDK, protobuf: image, calibration, transforms, robot pose, scene, image
+//! annotations) beside brittlestar's own typed JSON channels (run lifecycle, poses,
+//! goal, primitives, masks, link and safety events, per-frame vision results); the
+//! channel list is in [`channels`] and `docs/recording.md`. Both files are flushed at
+//! least every `flush_interval_ms`, on whole MCAP records, so a SIGKILL loses at most
+//! that much and what remains still reads. Old runs are rotated by count and total
+//! size.
 //!
 //! It only writes what it is told; it must never block or slow the control loop
 //! (events arrive on a bounded channel with `try_send`; overflow is counted and
-//! dropped) and must not decide anything.
+//! dropped; image encoding happens on its own thread) and must not decide anything.
+
+pub mod channels;
 
 use std::collections::BTreeMap;
 use std::fs::{self, File};
 use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use mcap::write::NoSeek;
@@ -22,6 +29,31 @@ use serde::{Deserialize, Serialize};
 use serde_json::json;
 use tokio::sync::oneshot;
 use tracing::{debug, info, warn};
+
+use crate::geometry::Rect;
+use crate::vision::config::IntrinsicsConfig;
+use channels::{Blob, FloorMarker, Topic};
+
+/// How recorded camera frames are compressed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum ImageFormat {
+    /// Lossless: `replay` sees the very pixels the daemon saw (exact replay).
+    #[default]
+    Png,
+    /// Smaller; `replay` then tracks the decoded JPEG, not the camera's pixels.
+    Jpeg,
+}
+
+impl ImageFormat {
+    /// The `foxglove.CompressedImage` format name (and OpenCV's extension).
+    pub fn name(self) -> &'static str {
+        match self {
+            ImageFormat::Png => "png",
+            ImageFormat::Jpeg => "jpeg",
+        }
+    }
+}
 
 /// The `[recorder]` section.
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
@@ -31,8 +63,13 @@ pub struct RecorderConfig {
     pub enabled: bool,
     /// Root directory of the runs (relative paths resolve against the config file).
     pub dir: PathBuf,
-    /// Camera frames stored per second (0 stores none).
+    /// Raw camera frames stored per second (0 stores none; at or above the camera's
+    /// rate, every frame).
     pub frame_rate_hz: f64,
+    /// `png` (lossless, default) or `jpeg` for the recorded frames.
+    pub image_format: ImageFormat,
+    /// JPEG quality 1..=100 (with `image_format = "jpeg"`).
+    pub jpeg_quality: u8,
     /// Longest time between two flushes to disk, ms (what a SIGKILL may lose).
     pub flush_interval_ms: u64,
     /// Keep at most this many runs (oldest removed first; 0: no limit).
@@ -47,6 +84,8 @@ impl Default for RecorderConfig {
             enabled: true,
             dir: PathBuf::from("recordings"),
             frame_rate_hz: 2.0,
+            image_format: ImageFormat::Png,
+            jpeg_quality: 90,
             flush_interval_ms: 1000,
             keep_runs: 50,
             max_total_mib: 2048,
@@ -60,11 +99,58 @@ impl RecorderConfig {
         if !self.frame_rate_hz.is_finite() || self.frame_rate_hz < 0.0 {
             return Err(("frame_rate_hz", "must be a finite number >= 0".into()));
         }
+        if !(1..=100).contains(&self.jpeg_quality) {
+            return Err(("jpeg_quality", "must be between 1 and 100".into()));
+        }
         if !(10..=60_000).contains(&self.flush_interval_ms) {
             return Err(("flush_interval_ms", "must be between 10 and 60000".into()));
         }
         Ok(())
     }
+}
+
+/// What a run's scene holds besides the robot: written once per run (and the
+/// vision config, so `replay` re-runs a recording with its own settings).
+#[derive(Debug, Clone, Default)]
+pub struct RunScene {
+    pub tank: Option<Rect>,
+    pub markers: Vec<FloorMarker>,
+    pub intrinsics: Option<IntrinsicsConfig>,
+    /// The `[vision]` section as JSON (MCAP metadata `brittlestar.vision`).
+    pub vision_config: Option<serde_json::Value>,
+}
+
+/// A raw camera frame (BGR, 8 bits per channel, rows packed).
+#[derive(Debug, Clone)]
+pub struct RawImage {
+    pub width: u32,
+    pub height: u32,
+    pub bgr: Vec<u8>,
+}
+
+/// What vision made of one recorded frame.
+#[derive(Debug, Clone, Default)]
+pub struct FrameVision {
+    /// The robot's pose `[x_m, y_m, theta_deg]` and quality, when detected or
+    /// predicted; `detected` when its dots were seen in this frame.
+    pub robot: Option<([f64; 3], f64)>,
+    pub robot_detected: bool,
+    pub goal: Option<[f64; 2]>,
+    pub calibration_error_mm: Option<f64>,
+    pub markers_seen: u32,
+    /// The camera's extrinsics `(r, t)` (`p_cam = r p_world + t`), when known.
+    pub camera_from_world: Option<([[f64; 3]; 3], [f64; 3])>,
+    pub blobs: Vec<Blob>,
+}
+
+/// One raw frame for the recording, with what vision made of it.
+#[derive(Debug, Clone)]
+pub struct FrameRecord {
+    pub image: RawImage,
+    pub seq: u64,
+    /// The source's clock (seconds since its stream started), as the pipeline saw it.
+    pub timestamp_s: f64,
+    pub vision: FrameVision,
 }
 
 /// One thing that happened, for the recording.
@@ -117,10 +203,8 @@ pub enum RecordEvent {
         event: &'static str,
         detail: serde_json::Value,
     },
-    /// What the tracker found in one frame (free-form JSON from vision).
-    Detections(serde_json::Value),
-    /// An annotated frame, already JPEG-encoded (sampled by the recorder).
-    Frame { jpeg: Arc<Vec<u8>>, seq: u64 },
+    /// A raw camera frame and its vision result (taken when [`RecorderHandle::frame_due`]).
+    Frame(Box<FrameRecord>),
 }
 
 /// Statistics of the recorder.
@@ -137,11 +221,20 @@ enum Cmd {
     Close(oneshot::Sender<()>),
 }
 
+/// When the next frame is wanted: only while a run records, at `frame_rate_hz`.
+#[derive(Debug)]
+struct FrameGate {
+    period: Option<Duration>,
+    recording: AtomicBool,
+    last: Mutex<Option<Instant>>,
+}
+
 /// The cloneable handle; recording never blocks the caller.
 #[derive(Clone, Debug)]
 pub struct RecorderHandle {
     tx: std::sync::mpsc::SyncSender<Cmd>,
     stats: Arc<RecorderStats>,
+    gate: Arc<FrameGate>,
 }
 
 impl std::fmt::Debug for Cmd {
@@ -156,6 +249,27 @@ impl RecorderHandle {
         if self.tx.try_send(Cmd::Event(ev, Instant::now())).is_err() {
             self.stats.dropped_events.fetch_add(1, Ordering::Relaxed);
         }
+    }
+
+    /// Whether the camera should hand over the frame it has now (a run is being
+    /// recorded and a frame period has passed); a `true` takes the slot. Callers
+    /// copy pixels only then.
+    pub fn frame_due(&self, now: Instant) -> bool {
+        let Some(period) = self.gate.period else {
+            return false;
+        };
+        if !self.gate.recording.load(Ordering::Relaxed) {
+            return false;
+        }
+        let Ok(mut last) = self.gate.last.lock() else {
+            return false;
+        };
+        // A little slack so a frame rate equal to the camera's takes every frame.
+        if last.is_some_and(|t| now.saturating_duration_since(t) < period.mul_f64(0.9)) {
+            return false;
+        }
+        *last = Some(now);
+        true
     }
 
     /// Ends the current run (if any), flushes and closes the files; waits for it.
@@ -192,11 +306,19 @@ pub enum RecorderError {
     Mcap(#[from] mcap::McapError),
 }
 
+/// [`spawn_with`] without a scene (no tank, markers, intrinsics or vision config).
+pub fn spawn(
+    config: RecorderConfig,
+) -> Result<(RecorderHandle, std::thread::JoinHandle<()>), RecorderError> {
+    spawn_with(config, RunScene::default())
+}
+
 /// Starts the recorder on a blocking thread (disk writes stay off the runtime).
 /// Returns the handle and the thread's join handle (ends after [`RecorderHandle::close`]
 /// or when every handle is dropped).
-pub fn spawn(
+pub fn spawn_with(
     config: RecorderConfig,
+    scene: RunScene,
 ) -> Result<(RecorderHandle, std::thread::JoinHandle<()>), RecorderError> {
     if config.enabled {
         fs::create_dir_all(&config.dir).map_err(|source| RecorderError::Dir {
@@ -206,13 +328,20 @@ pub fn spawn(
     }
     let (tx, rx) = std::sync::mpsc::sync_channel(4096);
     let stats = Arc::new(RecorderStats::default());
+    let gate = Arc::new(FrameGate {
+        period: (config.enabled && config.frame_rate_hz > 0.0)
+            .then(|| Duration::from_secs_f64(1.0 / config.frame_rate_hz)),
+        recording: AtomicBool::new(false),
+        last: Mutex::new(None),
+    });
     let handle = RecorderHandle {
         tx,
         stats: stats.clone(),
+        gate: gate.clone(),
     };
     let thread = std::thread::Builder::new()
         .name("recorder".into())
-        .spawn(move || run_thread(config, rx, stats))
+        .spawn(move || run_thread(config, scene, rx, stats, gate))
         .map_err(|source| RecorderError::Io {
             path: PathBuf::from("<recorder thread>"),
             source,
@@ -222,8 +351,10 @@ pub fn spawn(
 
 fn run_thread(
     config: RecorderConfig,
+    scene: RunScene,
     rx: std::sync::mpsc::Receiver<Cmd>,
     stats: Arc<RecorderStats>,
+    gate: Arc<FrameGate>,
 ) {
     use std::sync::mpsc::RecvTimeoutError;
     let flush_every = Duration::from_millis(config.flush_interval_ms);
@@ -234,7 +365,8 @@ fn run_thread(
         match rx.recv_timeout(wait) {
             Ok(Cmd::Event(ev, at)) => {
                 if config.enabled {
-                    handle_event(&config, &mut run, ev, at, &stats);
+                    handle_event(&config, &scene, &mut run, ev, at, &stats);
+                    gate.recording.store(run.is_some(), Ordering::Relaxed);
                 }
             }
             Ok(Cmd::Close(reply)) => {
@@ -269,6 +401,7 @@ fn run_thread(
 
 fn handle_event(
     config: &RecorderConfig,
+    scene: &RunScene,
     run: &mut Option<RunWriter>,
     ev: RecordEvent,
     at: Instant,
@@ -284,12 +417,13 @@ fn handle_event(
                 config.keep_runs.saturating_sub(1),
                 config.max_total_mib,
             );
-            match RunWriter::create(&config.dir, &label, config.frame_rate_hz) {
+            match RunWriter::create(config, scene, &label) {
                 Ok(mut r) => {
                     info!(dir = %r.dir.display(), "recording a run");
                     stats.runs.fetch_add(1, Ordering::Relaxed);
                     let g = json!({"label": label, "goal": goal, "event": "start"});
                     r.write_json(Topic::Run, at, &g, stats);
+                    r.write_scene(at, scene, stats);
                     *run = Some(r);
                 }
                 Err(e) => {
@@ -460,104 +594,6 @@ impl<W: Write> Write for Counting<W> {
     }
 }
 
-#[derive(Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Debug)]
-enum Topic {
-    Run,
-    Pose,
-    Goal,
-    Primitive,
-    Mask,
-    Link,
-    Detections,
-    Frame,
-}
-
-impl Topic {
-    const ALL: [Topic; 8] = [
-        Topic::Run,
-        Topic::Pose,
-        Topic::Goal,
-        Topic::Primitive,
-        Topic::Mask,
-        Topic::Link,
-        Topic::Detections,
-        Topic::Frame,
-    ];
-
-    fn topic(self) -> &'static str {
-        match self {
-            Topic::Run => "/run",
-            Topic::Pose => "/robot/pose",
-            Topic::Goal => "/goal",
-            Topic::Primitive => "/primitives",
-            Topic::Mask => "/link/masks",
-            Topic::Link => "/link/events",
-            Topic::Detections => "/vision/detections",
-            Topic::Frame => "/camera/annotated",
-        }
-    }
-
-    fn schema(self) -> (&'static str, serde_json::Value) {
-        let num = json!({"type": "number"});
-        let obj = |props: serde_json::Value| json!({"type": "object", "properties": props});
-        match self {
-            Topic::Run => (
-                "brittlestar.RunEvent",
-                obj(
-                    json!({"event": {"type": "string"}, "label": {"type": "string"},
-                           "goal": {}, "reason": {"type": "string"},
-                           "goal_id": {"type": "integer"}, "detail": {}}),
-                ),
-            ),
-            Topic::Pose => (
-                "brittlestar.Pose",
-                obj(
-                    json!({"x_m": num, "y_m": num, "theta_deg": num, "quality": num,
-                           "state": {"type": "string"}}),
-                ),
-            ),
-            Topic::Goal => (
-                "brittlestar.Goal",
-                obj(json!({"x_m": num, "y_m": num, "follow": {"type": "boolean"}})),
-            ),
-            Topic::Primitive => (
-                "brittlestar.Primitive",
-                obj(json!({"name": {"type": "string"},
-                           "predicted_m": {"type": "array", "items": num},
-                           "measured_m": {"type": ["array", "null"], "items": num},
-                           "predicted_norm_m": num, "measured_norm_m": {"type": ["number", "null"]},
-                           "start": {"type": "array", "items": num},
-                           "end": {"type": ["array", "null"], "items": num},
-                           "duration_s": num, "outcome": {"type": "string"}})),
-            ),
-            Topic::Mask => (
-                "brittlestar.Mask",
-                obj(
-                    json!({"seq": {"type": "integer"}, "mask": {"type": "integer"},
-                           "lease_ms": {"type": "integer"},
-                           "applied": {"type": ["integer", "null"]},
-                           "refused": {"type": ["integer", "null"]},
-                           "result": {"type": "string"}}),
-                ),
-            ),
-            Topic::Link => (
-                "brittlestar.LinkEvent",
-                obj(json!({"kind": {"type": "string"}, "detail": {"type": "string"}})),
-            ),
-            Topic::Detections => ("brittlestar.Detections", json!({"type": "object"})),
-            Topic::Frame => (
-                "foxglove.CompressedImage",
-                obj(json!({
-                    "timestamp": obj(json!({"sec": {"type": "integer"}, "nsec": {"type": "integer"}})),
-                    "frame_id": {"type": "string"},
-                    "data": {"type": "string", "contentEncoding": "base64"},
-                    "format": {"type": "string"}
-                })),
-            ),
-        }
-    }
-}
-
 /// One run's open files.
 struct RunWriter {
     dir: PathBuf,
@@ -568,13 +604,20 @@ struct RunWriter {
     /// Wall clock at `t0`, ns since the UNIX epoch; log times are `wall0 + (at - t0)`.
     wall0_ns: u64,
     t0: Instant,
-    frame_period: Option<Duration>,
-    last_frame: Option<Instant>,
+    image_format: ImageFormat,
+    jpeg_quality: u8,
+    intrinsics: Option<IntrinsicsConfig>,
     goal_m: Option<[f64; 2]>,
+    last_pose: Option<[f64; 2]>,
 }
 
 impl RunWriter {
-    fn create(root: &Path, label: &str, frame_rate_hz: f64) -> Result<RunWriter, RecorderError> {
+    fn create(
+        config: &RecorderConfig,
+        scene: &RunScene,
+        label: &str,
+    ) -> Result<RunWriter, RecorderError> {
+        let root = config.dir.as_path();
         let now = SystemTime::now();
         let wall0_ns = now
             .duration_since(UNIX_EPOCH)
@@ -613,6 +656,7 @@ impl RunWriter {
         let opts = mcap::WriteOptions::new()
             .compression(None)
             .profile("")
+            .library(format!("brittlestar {}", env!("CARGO_PKG_VERSION")))
             .disable_seeking(true)
             .chunk_size(Some(512 * 1024));
         let mcap_path = dir.join("run.mcap");
@@ -629,11 +673,23 @@ impl RunWriter {
         }))?;
         let mut channels = BTreeMap::new();
         for t in Topic::ALL {
-            let (name, schema) = t.schema();
-            let data = serde_json::to_vec(&schema).unwrap_or_default();
-            let sid = mcap.add_schema(name, "jsonschema", &data)?;
-            let cid = mcap.add_channel(sid, t.topic(), "json", &BTreeMap::new())?;
+            let spec = t.spec();
+            let sid = mcap.add_schema(&spec.schema_name, &spec.schema_encoding, &spec.schema)?;
+            let cid =
+                mcap.add_channel(sid, spec.topic, &spec.message_encoding, &BTreeMap::new())?;
             channels.insert(t, cid);
+        }
+        if let Some(v) = &scene.vision_config {
+            let mut m = BTreeMap::new();
+            m.insert("vision".to_string(), v.to_string());
+            m.insert(
+                "image_format".to_string(),
+                config.image_format.name().to_string(),
+            );
+            mcap.write_metadata(&mcap::records::Metadata {
+                name: "brittlestar".into(),
+                metadata: m,
+            })?;
         }
         let mut csv = open("trajectory.csv")?;
         writeln!(
@@ -650,8 +706,6 @@ impl RunWriter {
             path: dir.join("trajectory.csv"),
             source,
         })?;
-        let frame_period =
-            (frame_rate_hz > 0.0).then(|| Duration::from_secs_f64(1.0 / frame_rate_hz));
         Ok(RunWriter {
             dir,
             mcap: Some(mcap),
@@ -660,9 +714,11 @@ impl RunWriter {
             seq: 0,
             wall0_ns,
             t0: Instant::now(),
-            frame_period,
-            last_frame: None,
+            image_format: config.image_format,
+            jpeg_quality: config.jpeg_quality,
+            intrinsics: scene.intrinsics,
             goal_m: None,
+            last_pose: None,
         })
     }
 
@@ -679,10 +735,14 @@ impl RunWriter {
         value: &serde_json::Value,
         stats: &RecorderStats,
     ) {
+        let data = serde_json::to_vec(value).unwrap_or_default();
+        self.write_bytes(topic, at, &data, stats);
+    }
+
+    fn write_bytes(&mut self, topic: Topic, at: Instant, data: &[u8], stats: &RecorderStats) {
         let Some(&channel_id) = self.channels.get(&topic) else {
             return;
         };
-        let data = serde_json::to_vec(value).unwrap_or_default();
         self.seq = self.seq.wrapping_add(1);
         let t = self.log_time(at);
         let header = mcap::records::MessageHeader {
@@ -694,9 +754,29 @@ impl RunWriter {
         let Some(mcap) = self.mcap.as_mut() else {
             return;
         };
-        if let Err(e) = mcap.write_to_known_channel(&header, &data) {
+        if let Err(e) = mcap.write_to_known_channel(&header, data) {
             stats.write_errors.fetch_add(1, Ordering::Relaxed);
             warn!("recorder: mcap write failed: {e}");
+        }
+    }
+
+    /// The tank and the floor markers, once at the start of the run.
+    fn write_scene(&mut self, at: Instant, scene: &RunScene, stats: &RecorderStats) {
+        if let Some(tank) = scene.tank {
+            let msg = channels::scene_fixed(self.log_time(at), tank, &scene.markers);
+            self.write_bytes(Topic::Scene, at, &msg, stats);
+        }
+    }
+
+    fn write_goal_scene(
+        &mut self,
+        at: Instant,
+        predicted_end: Option<[f64; 2]>,
+        stats: &RecorderStats,
+    ) {
+        if let Some(goal) = self.goal_m {
+            let msg = channels::scene_goal(self.log_time(at), goal, self.last_pose, predicted_end);
+            self.write_bytes(Topic::Scene, at, &msg, stats);
         }
     }
 
@@ -714,6 +794,8 @@ impl RunWriter {
                 if goal_m.is_some() {
                     self.goal_m = goal_m;
                 }
+                let first = self.last_pose.is_none();
+                self.last_pose = Some([x_m, y_m]);
                 self.write_json(
                     Topic::Pose,
                     at,
@@ -721,6 +803,12 @@ impl RunWriter {
                             "quality": quality, "state": state}),
                     stats,
                 );
+                let (pose, tf) = channels::robot_pose(self.log_time(at), x_m, y_m, theta_deg);
+                self.write_bytes(Topic::PoseInFrame, at, &pose, stats);
+                self.write_bytes(Topic::Tf, at, &tf, stats);
+                if first {
+                    self.write_goal_scene(at, None, stats);
+                }
                 let t = at.saturating_duration_since(self.t0).as_secs_f64();
                 let unix = self.log_time(at) as f64 / 1e9;
                 let (gx, gy, dist) = match self.goal_m {
@@ -746,6 +834,7 @@ impl RunWriter {
                     &json!({"x_m": x_m, "y_m": y_m, "follow": follow}),
                     stats,
                 );
+                self.write_goal_scene(at, None, stats);
             }
             RecordEvent::Primitive {
                 name,
@@ -757,16 +846,22 @@ impl RunWriter {
                 outcome,
             } => {
                 let norm = |v: [f64; 2]| (v[0] * v[0] + v[1] * v[1]).sqrt();
+                let t_end = at.saturating_duration_since(self.t0).as_secs_f64();
                 self.write_json(
                     Topic::Primitive,
                     at,
                     &json!({"name": name, "predicted_m": predicted_m, "measured_m": measured_m,
                             "predicted_norm_m": norm(predicted_m),
                             "measured_norm_m": measured_m.map(norm),
+                            "t_start_s": (t_end - duration_s).max(0.0),
                             "start": start, "end": end, "duration_s": duration_s,
                             "outcome": outcome}),
                     stats,
                 );
+                if let Some(e) = end {
+                    self.last_pose = Some([e[0], e[1]]);
+                }
+                self.write_goal_scene(at, None, stats);
             }
             RecordEvent::Mask {
                 seq,
@@ -775,19 +870,47 @@ impl RunWriter {
                 applied,
                 refused,
                 result,
-            } => self.write_json(
-                Topic::Mask,
-                at,
-                &json!({"seq": seq, "mask": mask, "lease_ms": lease_ms, "applied": applied,
-                        "refused": refused, "result": result}),
-                stats,
-            ),
-            RecordEvent::Link { kind, detail } => self.write_json(
-                Topic::Link,
-                at,
-                &json!({"kind": kind, "detail": detail}),
-                stats,
-            ),
+            } => {
+                let on: Vec<u32> = (0..32).filter(|i| mask & (1 << i) != 0).collect();
+                if refused.is_some_and(|r| r != 0) {
+                    self.write_json(
+                        Topic::Safety,
+                        at,
+                        &json!({"kind": "mask_refused",
+                                "detail": format!("mask {mask:#07x} seq {seq}: robot refused {:#07x}", refused.unwrap_or(0))}),
+                        stats,
+                    );
+                }
+                self.write_json(
+                    Topic::Mask,
+                    at,
+                    &json!({"seq": seq, "mask": mask, "lease_ms": lease_ms, "smas_on": on,
+                            "applied": applied, "refused": refused, "result": result}),
+                    stats,
+                );
+            }
+            RecordEvent::Link { kind, detail } => {
+                let safety = match kind.as_str() {
+                    "robot_trip" => Some("robot_trip"),
+                    "lost" => Some("link_lost"),
+                    "host_silent" => Some("host_silent"),
+                    _ => None,
+                };
+                if let Some(k) = safety {
+                    self.write_json(
+                        Topic::Safety,
+                        at,
+                        &json!({"kind": k, "detail": detail}),
+                        stats,
+                    );
+                }
+                self.write_json(
+                    Topic::Link,
+                    at,
+                    &json!({"kind": kind, "detail": detail}),
+                    stats,
+                );
+            }
             RecordEvent::Lifecycle {
                 goal_id,
                 event,
@@ -798,28 +921,55 @@ impl RunWriter {
                 &json!({"event": event, "goal_id": goal_id, "detail": detail}),
                 stats,
             ),
-            RecordEvent::Detections(v) => self.write_json(Topic::Detections, at, &v, stats),
-            RecordEvent::Frame { jpeg, seq } => {
-                let Some(period) = self.frame_period else {
-                    return;
-                };
-                if self
-                    .last_frame
-                    .is_some_and(|t| at.saturating_duration_since(t) < period)
-                {
-                    return;
-                }
-                self.last_frame = Some(at);
-                let t = self.log_time(at);
-                let v = json!({
-                    "timestamp": {"sec": t / 1_000_000_000, "nsec": t % 1_000_000_000},
-                    "frame_id": format!("camera/{seq}"),
-                    "data": base64(&jpeg),
-                    "format": "jpeg",
-                });
-                self.write_json(Topic::Frame, at, &v, stats);
+            RecordEvent::Frame(f) => self.write_frame(*f, at, stats),
+        }
+    }
+
+    /// The raw image (compressed here, off the camera's thread), its calibration,
+    /// the world→camera transform, the detections and the per-frame vision result.
+    fn write_frame(&mut self, f: FrameRecord, at: Instant, stats: &RecorderStats) {
+        let t = self.log_time(at);
+        match encode_image(&f.image, self.image_format, self.jpeg_quality) {
+            Ok(data) => {
+                let msg = channels::image(t, data, self.image_format.name());
+                self.write_bytes(Topic::Image, at, &msg, stats);
+            }
+            Err(e) => {
+                stats.write_errors.fetch_add(1, Ordering::Relaxed);
+                warn!("recorder: cannot encode frame {}: {e}", f.seq);
             }
         }
+        if let Some(k) = self.intrinsics {
+            let msg = channels::calibration(t, &k, f.image.width, f.image.height);
+            self.write_bytes(Topic::Calibration, at, &msg, stats);
+        }
+        let v = &f.vision;
+        if let Some((r, tr)) = &v.camera_from_world {
+            let msg = channels::camera_transform(t, r, tr);
+            self.write_bytes(Topic::Tf, at, &msg, stats);
+        }
+        let msg = channels::annotations(t, &v.blobs);
+        self.write_bytes(Topic::Annotations, at, &msg, stats);
+        let robot = v.robot.map(|(p, q)| {
+            json!({"x_m": p[0], "y_m": p[1], "theta_deg": p[2], "quality": q,
+                   "detected": v.robot_detected})
+        });
+        let goal = v.goal.map(|g| json!({"x_m": g[0], "y_m": g[1]}));
+        let dets: Vec<serde_json::Value> = v
+            .blobs
+            .iter()
+            .map(
+                |b| json!({"class": b.class, "x_px": b.x_px, "y_px": b.y_px, "area_px": b.area_px}),
+            )
+            .collect();
+        self.write_json(
+            Topic::VisionFrame,
+            at,
+            &json!({"seq": f.seq, "timestamp_s": f.timestamp_s, "robot": robot, "goal": goal,
+                    "calibration_error_mm": v.calibration_error_mm,
+                    "markers_seen": v.markers_seen, "detections": dets}),
+            stats,
+        );
     }
 
     fn flush(&mut self) -> Result<(), RecorderError> {
@@ -850,6 +1000,88 @@ impl RunWriter {
             source,
         })?;
         Ok(dir_size(&self.dir))
+    }
+}
+
+impl RawImage {
+    /// A copy of an 8-bit BGR `Mat`'s pixels.
+    pub fn from_mat(img: &opencv::core::Mat) -> Result<RawImage, String> {
+        use opencv::prelude::*;
+        if img.typ() != opencv::core::CV_8UC3 || img.empty() {
+            return Err("only non-empty 8-bit BGR frames are recorded".into());
+        }
+        let row_bytes = img.cols() as usize * 3;
+        let mut bgr = Vec::with_capacity(row_bytes * img.rows() as usize);
+        if img.is_continuous() {
+            let data = img.data_bytes().map_err(|e| e.to_string())?;
+            bgr.extend_from_slice(&data[..row_bytes * img.rows() as usize]);
+        } else {
+            for r in 0..img.rows() {
+                let row = img
+                    .row(r)
+                    .and_then(|r| r.try_clone())
+                    .map_err(|e| e.to_string())?;
+                bgr.extend_from_slice(&row.data_bytes().map_err(|e| e.to_string())?[..row_bytes]);
+            }
+        }
+        Ok(RawImage {
+            width: img.cols() as u32,
+            height: img.rows() as u32,
+            bgr,
+        })
+    }
+
+    /// The pixels as an 8-bit BGR `Mat` (one copy).
+    pub fn to_mat(&self) -> Result<opencv::core::Mat, String> {
+        use opencv::prelude::*;
+        if self.bgr.len() != self.width as usize * self.height as usize * 3 {
+            return Err(format!(
+                "{} bytes for a {}x{} BGR frame",
+                self.bgr.len(),
+                self.width,
+                self.height
+            ));
+        }
+        let h = i32::try_from(self.height).map_err(|e| e.to_string())?;
+        let w = i32::try_from(self.width).map_err(|e| e.to_string())?;
+        let mut mat = opencv::core::Mat::new_rows_cols_with_default(
+            h,
+            w,
+            opencv::core::CV_8UC3,
+            opencv::core::Scalar::all(0.0),
+        )
+        .map_err(|e| e.to_string())?;
+        mat.data_bytes_mut()
+            .map_err(|e| e.to_string())?
+            .copy_from_slice(&self.bgr);
+        Ok(mat)
+    }
+}
+
+/// PNG (fastest compression level) or JPEG of a raw BGR frame.
+pub fn encode_image(
+    img: &RawImage,
+    format: ImageFormat,
+    jpeg_quality: u8,
+) -> Result<Vec<u8>, String> {
+    use opencv::core::{Vector, VectorToVec};
+    let mat = img.to_mat()?;
+    let (ext, params) = match format {
+        ImageFormat::Png => (".png", [opencv::imgcodecs::IMWRITE_PNG_COMPRESSION, 1]),
+        ImageFormat::Jpeg => (
+            ".jpg",
+            [
+                opencv::imgcodecs::IMWRITE_JPEG_QUALITY,
+                i32::from(jpeg_quality),
+            ],
+        ),
+    };
+    let mut buf = Vector::<u8>::new();
+    let params = Vector::<i32>::from_slice(&params);
+    match opencv::imgcodecs::imencode(ext, &mat, &mut buf, &params) {
+        Ok(true) => Ok(buf.to_vec()),
+        Ok(false) => Err("the encoder refused the frame".into()),
+        Err(e) => Err(e.to_string()),
     }
 }
 

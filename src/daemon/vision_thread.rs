@@ -19,9 +19,13 @@ use crate::config::Config;
 use crate::geometry::{Pose2, Vec2};
 use crate::http::JpegFrame;
 use crate::metrics::Metrics;
-use crate::recorder::{RecordEvent, RecorderHandle};
+use crate::recorder::channels::Blob;
+use crate::recorder::{FrameRecord, FrameVision, RawImage, RecordEvent, RecorderHandle};
+use crate::vision::calibration::Calibration;
+use crate::vision::capture::Frame;
 use crate::vision::capture::{CaptureError, FrameSource};
 use crate::vision::pose::Quality;
+use crate::vision::VisionOutput;
 use crate::vision::VisionPipeline;
 
 /// What one frame told the daemon.
@@ -147,19 +151,25 @@ pub fn spawn(
                     frames,
                     fps,
                 };
+                if out.recorder.frame_due(Instant::now()) {
+                    record_frame(
+                        &out.recorder,
+                        &frame,
+                        &output,
+                        &sample,
+                        pipeline.calibration(),
+                    );
+                }
                 tracing::trace!(seq = sample.seq, ?robot, "vision sample");
                 out.vision.send_replace(Some(Arc::new(sample)));
                 if let Some(img) = output.annotated.as_ref() {
                     last_jpeg = Some(Instant::now());
                     let mut buf = Vector::<u8>::new();
-                    let params = Vector::<i32>::from_slice(&[opencv::imgcodecs::IMWRITE_JPEG_QUALITY, 80]);
+                    let params =
+                        Vector::<i32>::from_slice(&[opencv::imgcodecs::IMWRITE_JPEG_QUALITY, 80]);
                     match opencv::imgcodecs::imencode(".jpg", img, &mut buf, &params) {
                         Ok(true) => {
                             let bytes = buf.to_vec();
-                            out.recorder.record(RecordEvent::Frame {
-                                jpeg: Arc::new(bytes.clone()),
-                                seq: output.seq,
-                            });
                             out.frames.send_replace(Some(JpegFrame {
                                 bytes: bytes.into(),
                                 seq: output.seq,
@@ -168,17 +178,56 @@ pub fn spawn(
                         Ok(false) => debug!("jpeg encoding refused the frame"),
                         Err(e) => debug!("jpeg encoding failed: {e}"),
                     }
-                    out.recorder.record(RecordEvent::Detections(serde_json::json!({
-                        "seq": output.seq,
-                        "classes": output.detections.classes.iter().map(|c| serde_json::json!({
-                            "name": c.name,
-                            "blobs": c.blobs.iter().map(|b| [b.x_px, b.y_px, f64::from(b.area_px)]).collect::<Vec<_>>(),
-                        })).collect::<Vec<_>>(),
-                        "calibration_error_mm": output.world_from_image_error_mm,
-                    })));
                 }
             }
             info!("vision thread stopped");
         })?;
     Ok(thread)
+}
+
+/// Hands the recorder this frame's raw pixels and what vision made of them.
+fn record_frame(
+    recorder: &RecorderHandle,
+    frame: &Frame,
+    output: &VisionOutput,
+    sample: &VisionSample,
+    calibration: Option<&Calibration>,
+) {
+    let image = match RawImage::from_mat(&frame.image) {
+        Ok(i) => i,
+        Err(e) => {
+            debug!("recorder: frame {} not recorded: {e}", frame.seq);
+            return;
+        }
+    };
+    let blobs = output
+        .detections
+        .classes
+        .iter()
+        .flat_map(|c| {
+            c.blobs.iter().map(|b| Blob {
+                class: c.name.clone(),
+                x_px: b.x_px,
+                y_px: b.y_px,
+                area_px: f64::from(b.area_px),
+            })
+        })
+        .collect();
+    let vision = FrameVision {
+        robot: sample
+            .robot
+            .map(|(p, q)| ([p.position.x, p.position.y, p.theta_deg()], q)),
+        robot_detected: sample.robot_detected,
+        goal: sample.goal.map(|g| [g.x, g.y]),
+        calibration_error_mm: sample.calibration_error_mm,
+        markers_seen: sample.markers_seen,
+        camera_from_world: calibration.and_then(Calibration::camera_from_world),
+        blobs,
+    };
+    recorder.record(RecordEvent::Frame(Box::new(FrameRecord {
+        image,
+        seq: frame.seq,
+        timestamp_s: frame.timestamp_s,
+        vision,
+    })));
 }

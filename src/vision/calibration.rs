@@ -352,6 +352,14 @@ impl Calibration {
         self.camera.is_some()
     }
 
+    /// The camera's extrinsics, when known: `(r, t)` with `p_camera = r p_world + t`
+    /// (row-major `r`), for the recorder's world→camera transform.
+    pub fn camera_from_world(&self) -> Option<([[f64; 3]; 3], [f64; 3])> {
+        let (_, t, r) = self.camera.as_ref()?;
+        let rows = [0, 1, 2].map(|i| [r[(i, 0)], r[(i, 1)], r[(i, 2)]]);
+        Some((rows, [t[0], t[1], t[2]]))
+    }
+
     /// Names of the markers the fit used.
     pub fn markers_used(&self) -> Vec<&str> {
         self.markers

@@ -5,10 +5,11 @@
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::sync::Arc;
 use std::time::Duration;
 
-use brittlestar::recorder::{self, RecordEvent, RecorderConfig};
+use brittlestar::recorder::{
+    self, FrameRecord, FrameVision, RawImage, RecordEvent, RecorderConfig,
+};
 use brittlestar::report::{DISPLACEMENT_SIZE, DISTANCE_SIZE, TRAJECTORY_SIZE};
 use serde_json::json;
 
@@ -81,10 +82,16 @@ async fn feed(rec: &recorder::RecorderHandle) {
                 state: "seeking",
             });
             if k == 4 {
-                rec.record(RecordEvent::Frame {
-                    jpeg: Arc::new(vec![0xff, 0xd8, 0xff, 0xd9]),
+                rec.record(RecordEvent::Frame(Box::new(FrameRecord {
+                    image: RawImage {
+                        width: 8,
+                        height: 6,
+                        bgr: vec![(i * 40) as u8; 8 * 6 * 3],
+                    },
                     seq: i as u64,
-                });
+                    timestamp_s: i as f64,
+                    vision: FrameVision::default(),
+                })));
             }
             tokio::time::sleep(Duration::from_millis(20)).await;
         }

@@ -1,0 +1,592 @@
+//! The recording's channels: each topic's name, schema and encoding, and the
+//! builders of its messages. Foxglove's well-known schemas (`foxglove.*`, protobuf)
+//! come from Foxglove's SDK (the `foxglove` crate: its prost messages and their file
+//! descriptor sets); brittlestar's own channels are JSON with a JSON schema that
+//! names every field (no `Debug` strings). `docs/recording.md` lists them.
+//!
+//! It only builds bytes; it must not write files or decide anything.
+
+use foxglove::messages::{
+    CameraCalibration, CircleAnnotation, Color, CompressedImage, CubePrimitive, CylinderPrimitive,
+    FrameTransform, ImageAnnotations, LinePrimitive, Point2, Point3, Pose, PoseInFrame, Quaternion,
+    SceneEntity, SceneUpdate, SpherePrimitive, TextAnnotation, Timestamp, Vector3,
+};
+use foxglove::Encode;
+use serde_json::{json, Value};
+
+use crate::geometry::Rect;
+use crate::vision::config::IntrinsicsConfig;
+
+/// The one frame of the camera's images, calibration and annotations.
+pub const CAMERA_FRAME: &str = "camera";
+/// The world frame (the tank's floor, origin at its centre, metres, Z up).
+pub const WORLD_FRAME: &str = "world";
+/// The robot's body frame (origin at its centre dot, X along its heading).
+pub const ROBOT_FRAME: &str = "robot";
+
+/// Every channel of a recording.
+#[derive(Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Debug)]
+pub enum Topic {
+    Run,
+    Pose,
+    Goal,
+    Primitive,
+    Mask,
+    Link,
+    Safety,
+    VisionFrame,
+    Image,
+    Calibration,
+    Annotations,
+    Tf,
+    PoseInFrame,
+    Scene,
+}
+
+/// How a channel's messages are encoded, with its schema.
+pub struct ChannelSpec {
+    pub topic: &'static str,
+    pub schema_name: String,
+    pub schema_encoding: String,
+    pub schema: Vec<u8>,
+    pub message_encoding: String,
+}
+
+fn foxglove_spec<T: Encode>(topic: &'static str) -> ChannelSpec {
+    let s = T::get_schema();
+    ChannelSpec {
+        topic,
+        schema_name: s.as_ref().map(|s| s.name.clone()).unwrap_or_default(),
+        schema_encoding: s.as_ref().map(|s| s.encoding.clone()).unwrap_or_default(),
+        schema: s.map(|s| s.data.into_owned()).unwrap_or_default(),
+        message_encoding: T::get_message_encoding(),
+    }
+}
+
+fn json_spec(topic: &'static str, name: &str, schema: Value) -> ChannelSpec {
+    ChannelSpec {
+        topic,
+        schema_name: name.into(),
+        schema_encoding: "jsonschema".into(),
+        schema: serde_json::to_vec(&schema).unwrap_or_default(),
+        message_encoding: "json".into(),
+    }
+}
+
+fn obj(props: Value, required: &[&str]) -> Value {
+    json!({"type": "object", "properties": props, "required": required})
+}
+
+impl Topic {
+    pub const ALL: [Topic; 14] = [
+        Topic::Run,
+        Topic::Pose,
+        Topic::Goal,
+        Topic::Primitive,
+        Topic::Mask,
+        Topic::Link,
+        Topic::Safety,
+        Topic::VisionFrame,
+        Topic::Image,
+        Topic::Calibration,
+        Topic::Annotations,
+        Topic::Tf,
+        Topic::PoseInFrame,
+        Topic::Scene,
+    ];
+
+    pub fn topic(self) -> &'static str {
+        self.spec_topic()
+    }
+
+    fn spec_topic(self) -> &'static str {
+        match self {
+            Topic::Run => "/run",
+            Topic::Pose => "/robot/pose",
+            Topic::Goal => "/goal",
+            Topic::Primitive => "/primitives",
+            Topic::Mask => "/link/masks",
+            Topic::Link => "/link/events",
+            Topic::Safety => "/safety",
+            Topic::VisionFrame => "/vision/frame",
+            Topic::Image => "/camera/image",
+            Topic::Calibration => "/camera/calibration",
+            Topic::Annotations => "/camera/annotations",
+            Topic::Tf => "/tf",
+            Topic::PoseInFrame => "/robot/pose_in_frame",
+            Topic::Scene => "/scene",
+        }
+    }
+
+    /// The channel's schema and encodings.
+    pub fn spec(self) -> ChannelSpec {
+        let num = json!({"type": "number"});
+        let int = json!({"type": "integer"});
+        let s = json!({"type": "string"});
+        let t = self.spec_topic();
+        match self {
+            Topic::Image => foxglove_spec::<CompressedImage>(t),
+            Topic::Calibration => foxglove_spec::<CameraCalibration>(t),
+            Topic::Annotations => foxglove_spec::<ImageAnnotations>(t),
+            Topic::Tf => foxglove_spec::<FrameTransform>(t),
+            Topic::PoseInFrame => foxglove_spec::<PoseInFrame>(t),
+            Topic::Scene => foxglove_spec::<SceneUpdate>(t),
+            Topic::Run => json_spec(
+                t,
+                "brittlestar.RunEvent",
+                obj(
+                    json!({"event": {"type": "string", "enum":
+                              ["start", "end", "started", "waypoint_reached", "leg", "ended"]},
+                           "label": s, "goal": {}, "reason": s,
+                           "goal_id": int, "detail": {}}),
+                    &["event"],
+                ),
+            ),
+            Topic::Pose => json_spec(
+                t,
+                "brittlestar.Pose",
+                obj(
+                    json!({"x_m": num, "y_m": num, "theta_deg": num, "quality": num,
+                           "state": s}),
+                    &["x_m", "y_m", "theta_deg", "quality", "state"],
+                ),
+            ),
+            Topic::Goal => json_spec(
+                t,
+                "brittlestar.Goal",
+                obj(
+                    json!({"x_m": num, "y_m": num, "follow": {"type": "boolean"}}),
+                    &["x_m", "y_m", "follow"],
+                ),
+            ),
+            Topic::Primitive => {
+                let pair = json!({"type": "array", "items": num, "minItems": 2, "maxItems": 2});
+                let pose = json!({"type": "array", "items": num, "minItems": 3, "maxItems": 3});
+                json_spec(
+                    t,
+                    "brittlestar.Primitive",
+                    obj(
+                        json!({"name": s,
+                           "t_start_s": num,
+                           "predicted_m": pair,
+                           "measured_m": {"anyOf": [pair, {"type": "null"}]},
+                           "predicted_norm_m": num,
+                           "measured_norm_m": {"type": ["number", "null"]},
+                           "start": pose,
+                           "end": {"anyOf": [pose, {"type": "null"}]},
+                           "duration_s": num, "outcome": s}),
+                        &[
+                            "name",
+                            "predicted_m",
+                            "measured_m",
+                            "start",
+                            "end",
+                            "duration_s",
+                            "outcome",
+                        ],
+                    ),
+                )
+            }
+            Topic::Mask => json_spec(
+                t,
+                "brittlestar.Mask",
+                obj(
+                    json!({"seq": int, "mask": int, "lease_ms": int,
+                           "smas_on": {"type": "array", "items": int},
+                           "applied": {"type": ["integer", "null"]},
+                           "refused": {"type": ["integer", "null"]},
+                           "result": s}),
+                    &["seq", "mask", "lease_ms", "smas_on", "result"],
+                ),
+            ),
+            Topic::Link => json_spec(
+                t,
+                "brittlestar.LinkEvent",
+                obj(json!({"kind": s, "detail": s}), &["kind", "detail"]),
+            ),
+            Topic::Safety => json_spec(
+                t,
+                "brittlestar.SafetyEvent",
+                obj(
+                    json!({"kind": {"type": "string", "enum":
+                              ["robot_trip", "link_lost", "host_silent", "mask_refused"]},
+                           "detail": s}),
+                    &["kind", "detail"],
+                ),
+            ),
+            Topic::VisionFrame => {
+                let xy = |extra: Value| {
+                    let mut p = json!({"x_m": num, "y_m": num});
+                    if let (Some(m), Some(e)) = (p.as_object_mut(), extra.as_object()) {
+                        m.extend(e.clone());
+                    }
+                    json!({"anyOf": [{"type": "object", "properties": p,
+                                      "required": ["x_m", "y_m"]}, {"type": "null"}]})
+                };
+                json_spec(
+                    t,
+                    "brittlestar.VisionFrame",
+                    obj(
+                        json!({
+                            "seq": int, "timestamp_s": num,
+                            "robot": xy(json!({"theta_deg": num, "quality": num,
+                                               "detected": {"type": "boolean"}})),
+                            "goal": xy(json!({})),
+                            "calibration_error_mm": {"type": ["number", "null"]},
+                            "markers_seen": int,
+                            "detections": {"type": "array", "items": obj(
+                                json!({"class": s, "x_px": num, "y_px": num, "area_px": num}),
+                                &["class", "x_px", "y_px", "area_px"])},
+                        }),
+                        &["seq", "timestamp_s", "robot", "goal", "detections"],
+                    ),
+                )
+            }
+        }
+    }
+}
+
+/// A protobuf message's bytes.
+pub fn encode<T: Encode>(m: &T) -> Vec<u8> {
+    let mut buf = Vec::with_capacity(m.encoded_len().unwrap_or(256));
+    // A Vec grows as needed: encoding into it cannot run out of room.
+    let _ = m.encode(&mut buf);
+    buf
+}
+
+/// A Foxglove timestamp from Unix nanoseconds.
+pub fn timestamp(unix_ns: u64) -> Timestamp {
+    let sec = u32::try_from(unix_ns / 1_000_000_000).unwrap_or(u32::MAX);
+    Timestamp::new(sec, (unix_ns % 1_000_000_000) as u32)
+}
+
+fn v3(x: f64, y: f64, z: f64) -> Option<Vector3> {
+    Some(Vector3 { x, y, z })
+}
+
+fn yaw(theta_rad: f64) -> Option<Quaternion> {
+    let h = theta_rad / 2.0;
+    Some(Quaternion {
+        x: 0.0,
+        y: 0.0,
+        z: h.sin(),
+        w: h.cos(),
+    })
+}
+
+fn color(r: f64, g: f64, b: f64, a: f64) -> Option<Color> {
+    Some(Color { r, g, b, a })
+}
+
+/// Quaternion of a row-major rotation matrix.
+fn quat_of(m: &[[f64; 3]; 3]) -> Quaternion {
+    let tr = m[0][0] + m[1][1] + m[2][2];
+    let (x, y, z, w);
+    if tr > 0.0 {
+        let s = (tr + 1.0).sqrt() * 2.0;
+        w = 0.25 * s;
+        x = (m[2][1] - m[1][2]) / s;
+        y = (m[0][2] - m[2][0]) / s;
+        z = (m[1][0] - m[0][1]) / s;
+    } else if m[0][0] > m[1][1] && m[0][0] > m[2][2] {
+        let s = (1.0 + m[0][0] - m[1][1] - m[2][2]).sqrt() * 2.0;
+        w = (m[2][1] - m[1][2]) / s;
+        x = 0.25 * s;
+        y = (m[0][1] + m[1][0]) / s;
+        z = (m[0][2] + m[2][0]) / s;
+    } else if m[1][1] > m[2][2] {
+        let s = (1.0 + m[1][1] - m[0][0] - m[2][2]).sqrt() * 2.0;
+        w = (m[0][2] - m[2][0]) / s;
+        x = (m[0][1] + m[1][0]) / s;
+        y = 0.25 * s;
+        z = (m[1][2] + m[2][1]) / s;
+    } else {
+        let s = (1.0 + m[2][2] - m[0][0] - m[1][1]).sqrt() * 2.0;
+        w = (m[1][0] - m[0][1]) / s;
+        x = (m[0][2] + m[2][0]) / s;
+        y = (m[1][2] + m[2][1]) / s;
+        z = 0.25 * s;
+    }
+    Quaternion { x, y, z, w }
+}
+
+/// The robot in the world: `foxglove.PoseInFrame` and the world→robot transform.
+pub fn robot_pose(unix_ns: u64, x_m: f64, y_m: f64, theta_deg: f64) -> (Vec<u8>, Vec<u8>) {
+    let th = theta_deg.to_radians();
+    let pose = PoseInFrame {
+        timestamp: Some(timestamp(unix_ns)),
+        frame_id: WORLD_FRAME.into(),
+        pose: Some(Pose {
+            position: v3(x_m, y_m, 0.0),
+            orientation: yaw(th),
+        }),
+    };
+    let tf = FrameTransform {
+        timestamp: Some(timestamp(unix_ns)),
+        parent_frame_id: WORLD_FRAME.into(),
+        child_frame_id: ROBOT_FRAME.into(),
+        translation: v3(x_m, y_m, 0.0),
+        rotation: yaw(th),
+    };
+    (encode(&pose), encode(&tf))
+}
+
+/// world→camera from the extrinsics `p_cam = r p_world + t`: the camera's pose in
+/// the world is `(rᵀ, -rᵀ t)`.
+pub fn camera_transform(unix_ns: u64, r: &[[f64; 3]; 3], t: &[f64; 3]) -> Vec<u8> {
+    let rt = [0, 1, 2].map(|i| [r[0][i], r[1][i], r[2][i]]);
+    let pos = [0, 1, 2].map(|i| -(rt[i][0] * t[0] + rt[i][1] * t[1] + rt[i][2] * t[2]));
+    encode(&FrameTransform {
+        timestamp: Some(timestamp(unix_ns)),
+        parent_frame_id: WORLD_FRAME.into(),
+        child_frame_id: CAMERA_FRAME.into(),
+        translation: v3(pos[0], pos[1], pos[2]),
+        rotation: Some(quat_of(&rt)),
+    })
+}
+
+/// The raw camera image.
+pub fn image(unix_ns: u64, data: Vec<u8>, format: &str) -> Vec<u8> {
+    encode(&CompressedImage {
+        timestamp: Some(timestamp(unix_ns)),
+        frame_id: CAMERA_FRAME.into(),
+        data: data.into(),
+        format: format.into(),
+    })
+}
+
+/// The camera's intrinsics (OpenCV's plumb-bob model), for an image of this size.
+pub fn calibration(unix_ns: u64, k: &IntrinsicsConfig, width: u32, height: u32) -> Vec<u8> {
+    encode(&CameraCalibration {
+        timestamp: Some(timestamp(unix_ns)),
+        frame_id: CAMERA_FRAME.into(),
+        width,
+        height,
+        distortion_model: "plumb_bob".into(),
+        d: vec![k.k1, k.k2, k.p1, k.p2, k.k3],
+        k: vec![k.fx_px, 0.0, k.cx_px, 0.0, k.fy_px, k.cy_px, 0.0, 0.0, 1.0],
+        r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        p: vec![
+            k.fx_px, 0.0, k.cx_px, 0.0, 0.0, k.fy_px, k.cy_px, 0.0, 0.0, 0.0, 1.0, 0.0,
+        ],
+    })
+}
+
+/// One detected blob, in image pixels.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Blob {
+    pub class: String,
+    pub x_px: f64,
+    pub y_px: f64,
+    pub area_px: f64,
+}
+
+/// The detections drawn on the image: a circle of the blob's area and its class.
+pub fn annotations(unix_ns: u64, blobs: &[Blob]) -> Vec<u8> {
+    let ts = Some(timestamp(unix_ns));
+    let circles = blobs
+        .iter()
+        .map(|b| CircleAnnotation {
+            timestamp: ts,
+            position: Some(Point2 {
+                x: b.x_px + 0.5,
+                y: b.y_px + 0.5,
+            }),
+            diameter: 2.0 * (b.area_px.max(1.0) / std::f64::consts::PI).sqrt() + 4.0,
+            thickness: 2.0,
+            fill_color: color(0.0, 0.0, 0.0, 0.0),
+            outline_color: color(1.0, 1.0, 1.0, 1.0),
+            metadata: Vec::new(),
+        })
+        .collect();
+    let texts = blobs
+        .iter()
+        .map(|b| TextAnnotation {
+            timestamp: ts,
+            position: Some(Point2 {
+                x: b.x_px + 8.0,
+                y: b.y_px - 8.0,
+            }),
+            text: b.class.clone(),
+            font_size: 12.0,
+            text_color: color(1.0, 1.0, 1.0, 1.0),
+            background_color: color(0.0, 0.0, 0.0, 0.5),
+            metadata: Vec::new(),
+        })
+        .collect();
+    encode(&ImageAnnotations {
+        timestamp: ts,
+        circles,
+        points: Vec::new(),
+        texts,
+        metadata: Vec::new(),
+    })
+}
+
+/// A floor marker, for the 3D scene.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FloorMarker {
+    pub name: String,
+    pub x_m: f64,
+    pub y_m: f64,
+    pub radius_m: f64,
+}
+
+fn entity(unix_ns: u64, id: &str) -> SceneEntity {
+    SceneEntity {
+        timestamp: Some(timestamp(unix_ns)),
+        frame_id: WORLD_FRAME.into(),
+        id: id.into(),
+        ..SceneEntity::default()
+    }
+}
+
+fn point(x: f64, y: f64) -> Point3 {
+    Point3 { x, y, z: 0.001 }
+}
+
+fn line(points: Vec<Point3>, loop_back: bool, c: Option<Color>) -> LinePrimitive {
+    LinePrimitive {
+        r#type: if loop_back { 1 } else { 0 }, // LINE_LOOP / LINE_STRIP
+        pose: Some(Pose {
+            position: v3(0.0, 0.0, 0.0),
+            orientation: yaw(0.0),
+        }),
+        thickness: 0.004,
+        scale_invariant: false,
+        points,
+        color: c,
+        ..LinePrimitive::default()
+    }
+}
+
+/// The fixed scene: the tank's floor and walls' outline, and the floor markers.
+pub fn scene_fixed(unix_ns: u64, tank: Rect, markers: &[FloorMarker]) -> Vec<u8> {
+    let (lo, hi) = (tank.min, tank.max);
+    let mut t = entity(unix_ns, "tank");
+    t.lines.push(line(
+        vec![
+            point(lo.x, lo.y),
+            point(hi.x, lo.y),
+            point(hi.x, hi.y),
+            point(lo.x, hi.y),
+        ],
+        true,
+        color(0.2, 0.4, 0.9, 1.0),
+    ));
+    t.cubes.push(CubePrimitive {
+        pose: Some(Pose {
+            position: v3((lo.x + hi.x) / 2.0, (lo.y + hi.y) / 2.0, -0.0025),
+            orientation: yaw(0.0),
+        }),
+        size: v3(hi.x - lo.x, hi.y - lo.y, 0.005),
+        color: color(0.6, 0.75, 0.9, 0.4),
+    });
+    let mut m = entity(unix_ns, "floor_markers");
+    for fm in markers {
+        m.cylinders.push(CylinderPrimitive {
+            pose: Some(Pose {
+                position: v3(fm.x_m, fm.y_m, 0.001),
+                orientation: yaw(0.0),
+            }),
+            size: v3(2.0 * fm.radius_m, 2.0 * fm.radius_m, 0.002),
+            bottom_scale: 1.0,
+            top_scale: 1.0,
+            color: color(0.9, 0.9, 0.2, 1.0),
+        });
+    }
+    encode(&SceneUpdate {
+        deletions: Vec::new(),
+        entities: vec![t, m],
+    })
+}
+
+/// The goal (a sphere) and the planned path (from the robot to the goal, the
+/// straight line the navigator closes primitive by primitive; with the last
+/// primitive's predicted end as its first vertex after the robot when known).
+pub fn scene_goal(
+    unix_ns: u64,
+    goal: [f64; 2],
+    robot: Option<[f64; 2]>,
+    predicted_end: Option<[f64; 2]>,
+) -> Vec<u8> {
+    let mut g = entity(unix_ns, "goal");
+    g.spheres.push(SpherePrimitive {
+        pose: Some(Pose {
+            position: v3(goal[0], goal[1], 0.01),
+            orientation: yaw(0.0),
+        }),
+        size: v3(0.02, 0.02, 0.02),
+        color: color(1.0, 0.8, 0.0, 1.0),
+    });
+    let mut entities = vec![g];
+    if let Some(r) = robot {
+        let mut p = entity(unix_ns, "planned_path");
+        let mut pts = vec![point(r[0], r[1])];
+        if let Some(e) = predicted_end {
+            pts.push(point(e[0], e[1]));
+        }
+        pts.push(point(goal[0], goal[1]));
+        p.lines.push(line(pts, false, color(0.1, 0.8, 0.3, 1.0)));
+        entities.push(p);
+    }
+    encode(&SceneUpdate {
+        deletions: Vec::new(),
+        entities,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use foxglove::Decode;
+
+    #[test]
+    fn every_channel_has_a_schema_and_foxglove_ones_are_protobuf() {
+        for t in Topic::ALL {
+            let s = t.spec();
+            assert!(!s.schema.is_empty(), "{:?}", t);
+            if s.schema_name.starts_with("foxglove.") {
+                assert_eq!(
+                    (s.schema_encoding.as_str(), s.message_encoding.as_str()),
+                    ("protobuf", "protobuf")
+                );
+            } else {
+                assert_eq!(s.schema_encoding, "jsonschema");
+                let v: Value = serde_json::from_slice(&s.schema).expect("json schema");
+                assert_eq!(v["type"], "object");
+            }
+        }
+    }
+
+    #[test]
+    fn the_camera_transform_inverts_the_extrinsics() {
+        // Camera 1 m above the origin looking down: x_cam = x, y_cam = -y, z_cam = -z + 1.
+        let r = [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]];
+        let t = [0.0, 0.0, 1.0];
+        let tf = FrameTransform::decode(&camera_transform(0, &r, &t)[..]).expect("decodes");
+        let p = tf.translation.expect("translation");
+        assert!((p.x).abs() < 1e-12 && (p.y).abs() < 1e-12 && (p.z - 1.0).abs() < 1e-12);
+        let q = tf.rotation.expect("rotation");
+        // 180 degrees about X.
+        assert!(
+            (q.x.abs() - 1.0).abs() < 1e-12 && q.w.abs() < 1e-12,
+            "{q:?}"
+        );
+    }
+
+    #[test]
+    fn robot_pose_is_a_yaw_in_the_world_frame() {
+        let (p, tf) = robot_pose(1_500_000_000, 0.1, -0.2, 90.0);
+        let p = PoseInFrame::decode(&p[..]).expect("decodes");
+        assert_eq!(p.frame_id, WORLD_FRAME);
+        let q = p.pose.and_then(|p| p.orientation).expect("orientation");
+        assert!((q.z - std::f64::consts::FRAC_1_SQRT_2).abs() < 1e-12);
+        let tf = FrameTransform::decode(&tf[..]).expect("decodes");
+        assert_eq!(
+            (tf.parent_frame_id.as_str(), tf.child_frame_id.as_str()),
+            ("world", "robot")
+        );
+        assert_eq!(p.timestamp.map(|t| t.sec()), Some(1));
+    }
+}

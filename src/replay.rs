@@ -1,0 +1,582 @@
+//! `brittlestar replay RUN`: the vision pipeline (tracker, calibration, pose) run
+//! again on a recording's raw frames (`/camera/image`), with the recording's own
+//! `[vision]` section (MCAP metadata `brittlestar.vision`) or another config's, as
+//! fast as possible or at the recorded pace. Each frame's result is compared with
+//! the one recorded on `/vision/frame`: with the same config and lossless frames
+//! the robot poses are bit-for-bit the same (same code, same input). It can write
+//! the replayed run as a new recording for `report --compare`.
+//!
+//! It only reads the recording it is given and writes only under `--out`; it must
+//! not touch the daemon, the link or a recording in place.
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use foxglove::messages::CompressedImage;
+use foxglove::Decode;
+use serde::Serialize;
+use serde_json::{json, Value};
+
+use crate::recorder::channels::Topic;
+use crate::vision::capture::Frame;
+use crate::vision::config::VisionConfig;
+use crate::vision::pose::Quality;
+use crate::vision::VisionPipeline;
+
+/// How fast frames are fed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Default)]
+pub enum Pace {
+    /// The recording's own frame intervals.
+    Recorded,
+    /// As fast as the pipeline goes.
+    #[default]
+    Fast,
+}
+
+/// `brittlestar replay` arguments.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ReplayArgs {
+    /// The run directory (or its `run.mcap`).
+    pub run: PathBuf,
+    /// Use this config's `[vision]` section instead of the recording's own.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Write the replayed run here (a run directory `report` reads).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    #[arg(long, value_enum, default_value_t = Pace::Fast)]
+    pub pace: Pace,
+    /// Print every frame's comparison, not only those that differ.
+    #[arg(long)]
+    pub verbose: bool,
+}
+
+/// Why a replay could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    #[error("{path}: cannot read: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}: {message}")]
+    Recording { path: PathBuf, message: String },
+    #[error(transparent)]
+    Config(#[from] crate::config::ConfigError),
+    #[error("{path}: cannot write: {message}")]
+    Write { path: PathBuf, message: String },
+}
+
+/// One robot pose as recorded or replayed.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RobotPose {
+    pub x_m: f64,
+    pub y_m: f64,
+    pub theta_deg: f64,
+    pub quality: f64,
+    pub detected: bool,
+}
+
+/// One recorded frame with what vision made of it then.
+#[derive(Debug, Clone)]
+pub struct RecordedFrame {
+    pub log_time: u64,
+    pub seq: u64,
+    pub timestamp_s: f64,
+    pub image: Vec<u8>,
+    pub robot: Option<RobotPose>,
+    pub blobs: usize,
+}
+
+/// A channel's schema: `(name, encoding, data)`.
+pub type SchemaParts = Option<(String, String, Vec<u8>)>;
+
+/// A message of another channel, kept for `--out`.
+#[derive(Debug, Clone)]
+pub struct OtherMessage {
+    pub topic: String,
+    pub schema: SchemaParts,
+    pub encoding: String,
+    pub log_time: u64,
+    pub data: Vec<u8>,
+}
+
+/// A recording's frames and its recorded vision config.
+#[derive(Debug, Default)]
+pub struct Recording {
+    pub frames: Vec<RecordedFrame>,
+    pub vision_config: Option<Value>,
+    /// Messages of every other channel, for `--out`.
+    pub others: Vec<OtherMessage>,
+}
+
+/// The comparison over the whole replay.
+#[derive(Debug, Default, Clone, Serialize)]
+pub struct ReplaySummary {
+    pub frames: usize,
+    /// Frames whose robot pose was detected both in the recording and the replay.
+    pub poses_compared: usize,
+    /// Of those, bit-for-bit equal (x, y, theta).
+    pub poses_identical: usize,
+    pub max_pose_change_mm: f64,
+    pub mean_pose_change_mm: f64,
+    pub max_theta_change_deg: f64,
+    /// Frames detected in the replay but not in the recording, and the reverse.
+    pub detections_gained: usize,
+    pub detections_lost: usize,
+    /// Frames with a different number of blobs.
+    pub blob_count_changed: usize,
+    pub config: String,
+}
+
+fn mcap_err(path: &Path, e: impl std::fmt::Display) -> ReplayError {
+    ReplayError::Recording {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    }
+}
+
+fn robot_of(v: &Value) -> Option<RobotPose> {
+    let r = v.get("robot")?;
+    Some(RobotPose {
+        x_m: r.get("x_m")?.as_f64()?,
+        y_m: r.get("y_m")?.as_f64()?,
+        theta_deg: r.get("theta_deg")?.as_f64()?,
+        quality: r.get("quality")?.as_f64()?,
+        detected: r.get("detected")?.as_bool()?,
+    })
+}
+
+/// Reads the frames (image + recorded result, paired by log time) of a recording.
+pub fn read_recording(path: &Path) -> Result<Recording, ReplayError> {
+    let file = if path.is_dir() {
+        path.join("run.mcap")
+    } else {
+        path.to_path_buf()
+    };
+    let bytes = std::fs::read(&file).map_err(|source| ReplayError::Io {
+        path: file.clone(),
+        source,
+    })?;
+    if !bytes.starts_with(mcap::MAGIC) {
+        return Err(mcap_err(&file, "not an MCAP file"));
+    }
+    let mut rec = Recording::default();
+    // Metadata records (the recorded vision config) come before the messages.
+    let mut records = mcap::read::LinearReader::new_with_options(
+        &bytes,
+        mcap::read::Options::IgnoreEndMagic.into(),
+    )
+    .map_err(|e| mcap_err(&file, e))?;
+    for r in records.by_ref() {
+        match r {
+            Ok(mcap::records::Record::Metadata(m)) if m.name == "brittlestar" => {
+                if let Some(v) = m.metadata.get("vision") {
+                    rec.vision_config = serde_json::from_str(v).ok();
+                }
+            }
+            Ok(_) => {}
+            Err(_) => break,
+        }
+    }
+    let stream =
+        mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
+            .map_err(|e| mcap_err(&file, e))?;
+    let mut images: BTreeMap<u64, Vec<u8>> = BTreeMap::new();
+    let mut results: BTreeMap<u64, Value> = BTreeMap::new();
+    let image_topic = Topic::Image.topic();
+    let frame_topic = Topic::VisionFrame.topic();
+    for msg in stream {
+        let Ok(msg) = msg else {
+            break; // a torn tail (SIGKILL): what came before is replayed
+        };
+        let topic = msg.channel.topic.as_str();
+        if topic == image_topic {
+            let img = CompressedImage::decode(&msg.data[..])
+                .map_err(|e| mcap_err(&file, format!("{topic} at {}: {e}", msg.log_time)))?;
+            images.insert(msg.log_time, img.data.to_vec());
+        } else if topic == frame_topic {
+            if let Ok(v) = serde_json::from_slice::<Value>(&msg.data) {
+                results.insert(msg.log_time, v);
+            }
+        } else {
+            let schema = msg.channel.schema.as_ref().map(|s| {
+                (
+                    s.name.clone(),
+                    s.encoding.clone(),
+                    s.data.clone().into_owned(),
+                )
+            });
+            rec.others.push(OtherMessage {
+                topic: topic.to_string(),
+                schema,
+                encoding: msg.channel.message_encoding.clone(),
+                log_time: msg.log_time,
+                data: msg.data.into_owned(),
+            });
+        }
+    }
+    for (t, image) in images {
+        let Some(v) = results.get(&t) else {
+            continue;
+        };
+        rec.frames.push(RecordedFrame {
+            log_time: t,
+            seq: v.get("seq").and_then(Value::as_u64).unwrap_or(0),
+            timestamp_s: v.get("timestamp_s").and_then(Value::as_f64).unwrap_or(0.0),
+            image,
+            robot: robot_of(v),
+            blobs: v
+                .get("detections")
+                .and_then(Value::as_array)
+                .map_or(0, Vec::len),
+        });
+    }
+    if rec.frames.is_empty() {
+        return Err(mcap_err(
+            &file,
+            "no raw frames (/camera/image with /vision/frame): was [recorder] frame_rate_hz 0?",
+        ));
+    }
+    Ok(rec)
+}
+
+/// One replayed frame.
+#[derive(Debug, Clone)]
+pub struct ReplayedFrame {
+    pub log_time: u64,
+    pub seq: u64,
+    pub timestamp_s: f64,
+    pub robot: Option<RobotPose>,
+    pub blobs: usize,
+    pub detections: Value,
+    pub goal: Option<[f64; 2]>,
+}
+
+fn quality_value(q: Quality) -> f64 {
+    match q {
+        Quality::Detected => 1.0,
+        Quality::Predicted => 0.5,
+        Quality::Lost => 0.0,
+    }
+}
+
+/// Runs the pipeline over the frames; `on_frame` sees each result as it comes.
+pub fn replay_frames(
+    rec: &Recording,
+    vision: &VisionConfig,
+    pace: Pace,
+    mut on_frame: impl FnMut(&RecordedFrame, &ReplayedFrame),
+) -> Result<Vec<ReplayedFrame>, ReplayError> {
+    use opencv::core::Vector;
+    let mut pipeline = VisionPipeline::new(vision);
+    let mut out = Vec::with_capacity(rec.frames.len());
+    let mut prev: Option<u64> = None;
+    for f in &rec.frames {
+        if pace == Pace::Recorded {
+            if let Some(p) = prev {
+                std::thread::sleep(Duration::from_nanos(f.log_time.saturating_sub(p)));
+            }
+            prev = Some(f.log_time);
+        }
+        let buf = Vector::<u8>::from_slice(&f.image);
+        let image =
+            opencv::imgcodecs::imdecode(&buf, opencv::imgcodecs::IMREAD_COLOR).map_err(|e| {
+                ReplayError::Recording {
+                    path: PathBuf::from(format!("frame {}", f.seq)),
+                    message: format!("image does not decode: {e}"),
+                }
+            })?;
+        let output = pipeline.process(&Frame::new(image, f.seq, f.timestamp_s));
+        let robot = output.robot_in_world().map(|p| RobotPose {
+            x_m: p.position.x,
+            y_m: p.position.y,
+            theta_deg: p.theta_deg(),
+            quality: quality_value(output.robot.quality),
+            detected: output.robot.quality == Quality::Detected,
+        });
+        let dets: Vec<Value> = output
+            .detections
+            .classes
+            .iter()
+            .flat_map(|c| {
+                c.blobs.iter().map(|b| {
+                    json!({"class": c.name, "x_px": b.x_px, "y_px": b.y_px,
+                           "area_px": f64::from(b.area_px)})
+                })
+            })
+            .collect();
+        let r = ReplayedFrame {
+            log_time: f.log_time,
+            seq: f.seq,
+            timestamp_s: f.timestamp_s,
+            robot,
+            blobs: dets.len(),
+            detections: Value::Array(dets),
+            goal: output.goal_in_world().map(|g| [g.x, g.y]),
+        };
+        on_frame(f, &r);
+        out.push(r);
+    }
+    Ok(out)
+}
+
+/// The pose change of one frame (mm, deg), when both were detected.
+fn pose_change(a: &RobotPose, b: &RobotPose) -> (f64, f64) {
+    let d = ((a.x_m - b.x_m).powi(2) + (a.y_m - b.y_m).powi(2)).sqrt() * 1000.0;
+    let mut th = (a.theta_deg - b.theta_deg) % 360.0;
+    if th > 180.0 {
+        th -= 360.0;
+    } else if th < -180.0 {
+        th += 360.0;
+    }
+    (d, th.abs())
+}
+
+/// Compares replayed frames with the recorded ones.
+pub fn summarize(rec: &Recording, replayed: &[ReplayedFrame], config: &str) -> ReplaySummary {
+    let mut s = ReplaySummary {
+        frames: replayed.len(),
+        config: config.into(),
+        ..ReplaySummary::default()
+    };
+    let mut sum_mm = 0.0;
+    for (f, r) in rec.frames.iter().zip(replayed) {
+        let a = f.robot.filter(|p| p.detected);
+        let b = r.robot.filter(|p| p.detected);
+        match (a, b) {
+            (Some(a), Some(b)) => {
+                s.poses_compared += 1;
+                if a.x_m == b.x_m && a.y_m == b.y_m && a.theta_deg == b.theta_deg {
+                    s.poses_identical += 1;
+                }
+                let (mm, deg) = pose_change(&a, &b);
+                sum_mm += mm;
+                s.max_pose_change_mm = s.max_pose_change_mm.max(mm);
+                s.max_theta_change_deg = s.max_theta_change_deg.max(deg);
+            }
+            (None, Some(_)) => s.detections_gained += 1,
+            (Some(_), None) => s.detections_lost += 1,
+            (None, None) => {}
+        }
+        if f.blobs != r.blobs {
+            s.blob_count_changed += 1;
+        }
+    }
+    if s.poses_compared > 0 {
+        s.mean_pose_change_mm = sum_mm / s.poses_compared as f64;
+    }
+    s
+}
+
+/// One line for a frame: recorded vs replayed.
+pub fn frame_line(f: &RecordedFrame, r: &ReplayedFrame) -> Option<String> {
+    let show = |p: Option<RobotPose>| match p {
+        Some(p) => format!(
+            "({:.5}, {:.5}, {:.3} deg{})",
+            p.x_m,
+            p.y_m,
+            p.theta_deg,
+            if p.detected { "" } else { ", predicted" }
+        ),
+        None => "lost".into(),
+    };
+    let a = f.robot;
+    let b = r.robot;
+    let same = a == b && f.blobs == r.blobs;
+    let change = match (a.filter(|p| p.detected), b.filter(|p| p.detected)) {
+        (Some(a), Some(b)) => {
+            let (mm, deg) = pose_change(&a, &b);
+            format!(" change {mm:.3} mm {deg:.3} deg")
+        }
+        _ => String::new(),
+    };
+    (!same).then(|| {
+        format!(
+            "frame {} t={:.3}s: recorded {} blobs {} -> replayed {} blobs {}{change}",
+            f.seq,
+            f.timestamp_s,
+            show(a),
+            f.blobs,
+            show(b),
+            r.blobs
+        )
+    })
+}
+
+/// Writes the replayed run as a recording `report` reads: the run's own lifecycle,
+/// goal and primitive messages copied, and the replayed poses on `/robot/pose` and
+/// `/vision/frame` (images are not copied).
+pub fn write_run(
+    out: &Path,
+    rec: &Recording,
+    replayed: &[ReplayedFrame],
+) -> Result<(), ReplayError> {
+    let werr = |message: String| ReplayError::Write {
+        path: out.to_path_buf(),
+        message,
+    };
+    std::fs::create_dir_all(out).map_err(|e| werr(e.to_string()))?;
+    let file = std::fs::File::create(out.join("run.mcap")).map_err(|e| werr(e.to_string()))?;
+    let mut w = mcap::WriteOptions::new()
+        .compression(None)
+        .profile("")
+        .create(std::io::BufWriter::new(file))
+        .map_err(|e| werr(e.to_string()))?;
+    let mut channels: BTreeMap<String, u16> = BTreeMap::new();
+    let mut channel = |w: &mut mcap::Writer<std::io::BufWriter<std::fs::File>>,
+                       topic: &str,
+                       schema: SchemaParts,
+                       encoding: &str|
+     -> Result<u16, ReplayError> {
+        if let Some(&c) = channels.get(topic) {
+            return Ok(c);
+        }
+        let sid = match schema {
+            Some((name, enc, data)) => w
+                .add_schema(&name, &enc, &data)
+                .map_err(|e| werr(e.to_string()))?,
+            None => 0,
+        };
+        let c = w
+            .add_channel(sid, topic, encoding, &BTreeMap::new())
+            .map_err(|e| werr(e.to_string()))?;
+        channels.insert(topic.to_string(), c);
+        Ok(c)
+    };
+    let spec = |t: Topic| {
+        let s = t.spec();
+        (
+            Some((s.schema_name, s.schema_encoding, s.schema)),
+            s.message_encoding,
+        )
+    };
+    let mut msgs: Vec<OtherMessage> = rec
+        .others
+        .iter()
+        .filter(|o| {
+            [Topic::Run, Topic::Goal, Topic::Primitive]
+                .iter()
+                .any(|t| t.topic() == o.topic)
+        })
+        .cloned()
+        .collect();
+    let mut csv = String::from(
+        "t_s,unix_time_s,x_m,y_m,theta_deg,quality,goal_x_m,goal_y_m,distance_m,state\n",
+    );
+    let t0 = rec.frames.first().map_or(0, |f| f.log_time);
+    for r in replayed {
+        let (schema, enc) = spec(Topic::VisionFrame);
+        let robot = r.robot.map(|p| {
+            json!({"x_m": p.x_m, "y_m": p.y_m, "theta_deg": p.theta_deg, "quality": p.quality,
+                   "detected": p.detected})
+        });
+        let v = json!({"seq": r.seq, "timestamp_s": r.timestamp_s, "robot": robot,
+                       "goal": r.goal.map(|g| json!({"x_m": g[0], "y_m": g[1]})),
+                       "calibration_error_mm": null, "markers_seen": 0,
+                       "detections": r.detections});
+        msgs.push(OtherMessage {
+            topic: Topic::VisionFrame.topic().into(),
+            schema,
+            encoding: enc,
+            log_time: r.log_time,
+            data: v.to_string().into_bytes(),
+        });
+        if let Some(p) = r.robot.filter(|p| p.detected) {
+            let (schema, enc) = spec(Topic::Pose);
+            let v = json!({"x_m": p.x_m, "y_m": p.y_m, "theta_deg": p.theta_deg,
+                           "quality": p.quality, "state": "replayed"});
+            msgs.push(OtherMessage {
+                topic: Topic::Pose.topic().into(),
+                schema,
+                encoding: enc,
+                log_time: r.log_time,
+                data: v.to_string().into_bytes(),
+            });
+            let t = r.log_time.saturating_sub(t0) as f64 / 1e9;
+            csv.push_str(&format!(
+                "{t:.4},{:.4},{:.5},{:.5},{:.3},{:.3},,,,replayed\n",
+                r.log_time as f64 / 1e9,
+                p.x_m,
+                p.y_m,
+                p.theta_deg,
+                p.quality
+            ));
+        }
+    }
+    msgs.sort_by_key(|m| m.log_time);
+    for (seq, m) in msgs.into_iter().enumerate() {
+        let (t, data) = (m.log_time, m.data);
+        let channel_id = channel(&mut w, &m.topic, m.schema, &m.encoding)?;
+        w.write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id,
+                sequence: u32::try_from(seq + 1).unwrap_or(u32::MAX),
+                log_time: t,
+                publish_time: t,
+            },
+            &data,
+        )
+        .map_err(|e| werr(e.to_string()))?;
+    }
+    w.finish().map_err(|e| werr(e.to_string()))?;
+    std::fs::File::create(out.join("trajectory.csv"))
+        .and_then(|mut f| f.write_all(csv.as_bytes()))
+        .map_err(|e| werr(e.to_string()))?;
+    Ok(())
+}
+
+/// The command: prints differing frames and a summary (the last line, JSON).
+pub fn run(args: &ReplayArgs) -> Result<ReplaySummary, ReplayError> {
+    let rec = read_recording(&args.run)?;
+    let (vision, config_name) = match &args.config {
+        Some(file) => (
+            crate::config::Config::load(file)?.vision,
+            file.display().to_string(),
+        ),
+        None => {
+            let v = rec.vision_config.clone().ok_or_else(|| ReplayError::Recording {
+                path: args.run.clone(),
+                message: "the recording has no vision config (metadata brittlestar.vision): pass --config".into(),
+            })?;
+            let cfg: VisionConfig =
+                serde_json::from_value(v).map_err(|e| ReplayError::Recording {
+                    path: args.run.clone(),
+                    message: format!("its recorded vision config does not read: {e}"),
+                })?;
+            (cfg, "recorded".to_string())
+        }
+    };
+    let verbose = args.verbose;
+    let replayed = replay_frames(&rec, &vision, args.pace, |f, r| {
+        if let Some(line) = frame_line(f, r) {
+            println!("{line}");
+        } else if verbose {
+            println!("frame {} t={:.3}s: identical", f.seq, f.timestamp_s);
+        }
+    })?;
+    let summary = summarize(&rec, &replayed, &config_name);
+    if let Some(out) = &args.out {
+        write_run(out, &rec, &replayed)?;
+    }
+    println!(
+        "replayed {} frames with the {} config: {} poses compared, {} identical, max change {:.3} mm / {:.3} deg (mean {:.3} mm), detections gained {} lost {}, {} frames with a different blob count",
+        summary.frames,
+        summary.config,
+        summary.poses_compared,
+        summary.poses_identical,
+        summary.max_pose_change_mm,
+        summary.max_theta_change_deg,
+        summary.mean_pose_change_mm,
+        summary.detections_gained,
+        summary.detections_lost,
+        summary.blob_count_changed
+    );
+    println!(
+        "{}",
+        serde_json::to_string(&summary).unwrap_or_else(|_| "{}".into())
+    );
+    Ok(summary)
+}
