@@ -6,7 +6,7 @@ CARGO ?= cargo
 CONFIG ?= config/sim.toml
 LISTEN ?= 127.0.0.1:8080
 
-.PHONY: run test deps deps-all fmt clippy host-test qemu-test firmware bench module-check \
+.PHONY: run test deps deps-all fmt clippy host-test python-test qemu-test firmware bench module-check \
         flash-onboard flash-central
 
 ## The daemon on the simulator.
@@ -25,6 +25,7 @@ test:
 	@$(STAGE) clippy $(CARGO) clippy --workspace --all-targets -- -D warnings
 	@$(STAGE) firmware $(MAKE) --no-print-directory firmware
 	@$(STAGE) host-test $(MAKE) --no-print-directory host-test
+	@$(STAGE) python $(MAKE) --no-print-directory python-test
 	@$(STAGE) qemu-test $(MAKE) --no-print-directory qemu-test
 
 ## The dependency graph among the crate's top-level modules; fails on a cycle
@@ -38,6 +39,12 @@ host-test:
 ## The protocol, onboard and central self-tests on a Cortex-M4 under QEMU.
 qemu-test:
 	scripts/qemu-test.sh
+
+## The Python package's tests (python/tests) against the daemon binary that
+## host-test built (target/debug/brittlestar), in the venv `deps-all` made.
+PY_VENV ?= $(HOME)/.cache/brittlestar/py-venv
+python-test:
+	BRITTLESTAR_BIN=$(CURDIR)/target/debug/brittlestar $(PY_VENV)/bin/python -m pytest -q python/tests
 
 ## Both nRF52832 images (thumbv7em-none-eabihf), with their flash and RAM use.
 firmware:

@@ -18,7 +18,7 @@ for g in "${groups[@]}"; do
     browser) apt_pkgs+=(chromium chromium-driver) ;;
     # systemd-analyze, to verify deploy/brittlestar.service (tests/it/deploy_unit.rs).
     deploy) apt_pkgs+=(systemd) ;;
-    python) command -v python3 >/dev/null 2>&1 || apt_pkgs+=(python3 python3-pip) ;;
+    python) apt_pkgs+=(python3 python3-pip python3-venv) ;;
     *) echo "install-deps: unknown group '$g' (host, firmware, browser, deploy, python)" >&2; exit 2 ;;
   esac
 done
@@ -38,11 +38,23 @@ if [ ${#missing[@]} -gt 0 ]; then
   DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
 fi
 
+# The Python package's test venv (python/, `make python-test`), pinned versions.
+PY_VENV="${PY_VENV:-$HOME/.cache/brittlestar/py-venv}"
+PY_PINS=(pandas==3.1.1 matplotlib==3.11.2 pytest==9.2.0 mcap==1.6.0
+  mcap-protobuf-support==0.6.0 protobuf==7.36.2 jsonschema==4.26.0 requests==2.34.2
+  foxglove-schemas-protobuf==0.4.0)
 for g in "${groups[@]}"; do
   if [ "$g" = python ]; then
     if ! python3 -c 'import mcap' 2>/dev/null; then
       echo "install-deps: installing the Python mcap reader"
       python3 -m pip install --quiet mcap
+    fi
+    stamp="$PY_VENV/.brittlestar-pins"
+    if [ ! -x "$PY_VENV/bin/python" ] || [ "$(cat "$stamp" 2>/dev/null)" != "${PY_PINS[*]}" ]; then
+      echo "install-deps: the Python venv $PY_VENV"
+      python3 -m venv "$PY_VENV"
+      "$PY_VENV/bin/pip" install --quiet "${PY_PINS[@]}"
+      echo "${PY_PINS[*]}" > "$stamp"
     fi
   fi
 done

@@ -25,6 +25,7 @@ mod planning_bench;
 mod planning_executor;
 mod planning_safety;
 mod planning_validate;
+mod replay;
 mod report_recorder;
 mod report_run;
 mod report_sim_run;

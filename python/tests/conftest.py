@@ -1,0 +1,74 @@
+"""Starts the real daemon on the simulator (``target/debug/brittlestar run``, or
+``$BRITTLESTAR_BIN``) on port 0 with a copy of ``config/sim.toml`` that records into
+the test's temporary directory."""
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+REPO = os.path.dirname(os.path.dirname(HERE))
+sys.path.insert(0, os.path.dirname(HERE))  # the package, without installing it
+
+
+class Daemon:
+    def __init__(self, proc, url, recordings):
+        self.proc = proc
+        self.url = url
+        self.recordings = recordings
+
+    def terminate(self, timeout=30):
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            self.proc.wait(timeout=timeout)
+        return self.proc.returncode
+
+
+@pytest.fixture(scope="module")
+def daemon(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("daemon")
+    text = open(os.path.join(REPO, "config", "sim.toml")).read()
+    edits = [
+        ('include = "primitives.toml"',
+         f'include = "{os.path.join(REPO, "config", "primitives.toml")}"'),
+        ('dir = "../recordings"', f'dir = "{tmp / "recordings"}"'),
+        ("frame_rate_hz = 2.0", "frame_rate_hz = 5.0"),
+    ]
+    for a, b in edits:
+        assert a in text, f"config/sim.toml has no {a!r}"
+        text = text.replace(a, b, 1)
+    cfg = tmp / "daemon.toml"
+    cfg.write_text(text)
+    binary = os.environ.get("BRITTLESTAR_BIN", os.path.join(REPO, "target", "debug", "brittlestar"))
+    if not os.path.exists(binary):
+        pytest.fail(f"{binary} is missing: build it first (cargo build)")
+    proc = subprocess.Popen(
+        [binary, "run", "--config", str(cfg), "--listen", "127.0.0.1:0"],
+        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, cwd=str(tmp),
+    )
+    first = proc.stdout.readline()
+    m = re.search(r"(http://\S+)", first)
+    assert m, f"no listen address in {first!r}"
+    threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()
+    d = Daemon(proc, m.group(1).rstrip("/"), tmp / "recordings")
+    yield d
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+
+
+def wait_until(pred, within, what):
+    t0 = time.monotonic()
+    last = None
+    while time.monotonic() - t0 < within:
+        last = pred()
+        if last:
+            return last
+        time.sleep(0.1)
+    raise AssertionError(f"timed out waiting for {what}")

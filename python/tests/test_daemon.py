@@ -1,0 +1,102 @@
+"""The Python client against the real daemon on the simulator, then the run it
+recorded: every channel decoded with the ``mcap`` reader (JSON and protobuf), each
+JSON channel validated against its JSON schema and each Foxglove channel against
+Foxglove's own published protobuf schema (``foxglove-schemas-protobuf``), and
+``read_run``'s DataFrames."""
+
+import importlib
+import json
+import os
+
+import jsonschema
+import pytest
+from google.protobuf.json_format import MessageToDict
+
+from brittlestar import ApiError, Client, iter_decoded, read_run
+from conftest import wait_until
+
+
+def test_client_status_goal_events_stop_resume(daemon):
+    c = Client(daemon.url)
+    s = wait_until(lambda: (lambda s: s if s["link"]["state"] == "up" and s["pose"] else None)(c.status()),
+                   30, "link up and a pose")
+    assert s["state"] in ("idle", "reached", "seeking")
+    with pytest.raises(ApiError) as e:
+        c.set_goal(5.0, 5.0)  # outside the tank
+    assert 400 <= e.value.status < 500 and e.value.error
+    c.set_goal(0.15, 0.05)
+    assert c.goal() is not None
+    # The event stream pushes status documents; one shows the goal.
+    seen = None
+    for doc in c.events(timeout=20):
+        if doc.get("goal"):
+            seen = doc
+            break
+    assert seen is not None
+    wait_until(lambda: c.status().get("primitives_run", 0) >= 2, 45, "two primitives")
+    c.stop()
+    s = wait_until(lambda: (lambda s: s if s["safety"]["estop"] else None)(c.status()), 10, "e-stop")
+    assert s["safety"]["on_mask"] == 0
+    c.resume()
+    wait_until(lambda: not c.status()["safety"]["estop"], 10, "e-stop released")
+
+
+def foxglove_class(schema_name):
+    """Foxglove's published message class for ``foxglove.X``."""
+    short = schema_name.split(".", 1)[1]
+    mod = importlib.import_module(f"foxglove_schemas_protobuf.{short}_pb2")
+    return getattr(mod, short)
+
+
+def test_every_channel_decodes_and_validates(daemon):
+    assert daemon.terminate() == 0
+    runs = sorted(p for p in daemon.recordings.iterdir() if p.is_dir())
+    assert runs, "no run recorded"
+    run = runs[-1]
+    counts = {}
+    validators = {}
+    for topic, schema, message, decoded in iter_decoded(run):
+        counts[topic] = counts.get(topic, 0) + 1
+        if schema.encoding == "jsonschema":
+            v = validators.get(schema.id)
+            if v is None:
+                s = json.loads(schema.data)
+                jsonschema.Draft202012Validator.check_schema(s)
+                v = validators[schema.id] = jsonschema.Draft202012Validator(s)
+            v.validate(decoded)
+        else:
+            assert schema.encoding == "protobuf" and schema.name.startswith("foxglove."), schema.name
+            official = foxglove_class(schema.name)()
+            official.ParseFromString(message.data)
+            assert MessageToDict(official) == MessageToDict(decoded), topic
+            assert decoded.DESCRIPTOR.full_name == schema.name
+    print("messages per channel:", counts)
+    for topic in ["/run", "/robot/pose", "/goal", "/primitives", "/link/masks", "/vision/frame",
+                  "/camera/image", "/camera/calibration", "/camera/annotations", "/tf",
+                  "/robot/pose_in_frame", "/scene"]:
+        assert counts.get(topic, 0) >= 1, f"{topic} missing: {counts}"
+    # One constant frame id on the images, and the raw (lossless) frames.
+    frames = {d.frame_id for t, _, _, d in iter_decoded(run) if t == "/camera/image"}
+    formats = {d.format for t, _, _, d in iter_decoded(run) if t == "/camera/image"}
+    assert frames == {"camera"} and formats == {"png"}
+
+    r = read_run(run)
+    assert len(r.poses) > 10 and r.poses["x_m"].notna().all()
+    assert len(r.primitives) >= 2
+    assert {"name", "measured_norm_m", "predicted_norm_m"} <= set(r.primitives.columns)
+    assert "start" in set(r.events["kind"]) and "end" in set(r.events["kind"])
+
+
+def test_fig4b_example_draws_a_box_plot(daemon, tmp_path):
+    runs = sorted(p for p in daemon.recordings.iterdir() if p.is_dir())
+    out = tmp_path / "fig4b.png"
+    import runpy, sys
+    here = os.path.dirname(os.path.abspath(__file__))
+    example = os.path.join(os.path.dirname(os.path.dirname(here)), "examples", "fig4b.py")
+    argv = sys.argv
+    sys.argv = [example, str(runs[-1]), "--out", str(out)]
+    try:
+        runpy.run_path(example, run_name="__main__")
+    finally:
+        sys.argv = argv
+    assert out.stat().st_size > 1000
