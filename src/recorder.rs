@@ -20,7 +20,7 @@ use std::collections::BTreeMap;
 use std::fs::{self, File};
 use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
@@ -221,13 +221,19 @@ enum Cmd {
     Close(oneshot::Sender<()>),
 }
 
-/// When the next frame is wanted: only while a run records, at `frame_rate_hz`.
+/// When the next frame is wanted: only while a run records, at `frame_rate_hz`,
+/// and while fewer than [`FRAMES_IN_FLIGHT`] frames wait for the recorder (a slow
+/// disk or encoder drops frames instead of queueing megabytes of pixels).
 #[derive(Debug)]
 struct FrameGate {
     period: Option<Duration>,
     recording: AtomicBool,
     last: Mutex<Option<Instant>>,
+    in_flight: AtomicUsize,
 }
+
+/// Raw frames handed over but not yet written, at most.
+const FRAMES_IN_FLIGHT: usize = 2;
 
 /// The cloneable handle; recording never blocks the caller.
 #[derive(Clone, Debug)]
@@ -258,7 +264,9 @@ impl RecorderHandle {
         let Some(period) = self.gate.period else {
             return false;
         };
-        if !self.gate.recording.load(Ordering::Relaxed) {
+        if !self.gate.recording.load(Ordering::Relaxed)
+            || self.gate.in_flight.load(Ordering::Relaxed) >= FRAMES_IN_FLIGHT
+        {
             return false;
         }
         let Ok(mut last) = self.gate.last.lock() else {
@@ -269,6 +277,7 @@ impl RecorderHandle {
             return false;
         }
         *last = Some(now);
+        self.gate.in_flight.fetch_add(1, Ordering::Relaxed);
         true
     }
 
@@ -333,6 +342,7 @@ pub fn spawn_with(
             .then(|| Duration::from_secs_f64(1.0 / config.frame_rate_hz)),
         recording: AtomicBool::new(false),
         last: Mutex::new(None),
+        in_flight: AtomicUsize::new(0),
     });
     let handle = RecorderHandle {
         tx,
@@ -364,9 +374,18 @@ fn run_thread(
         let wait = (last_flush + flush_every).saturating_duration_since(Instant::now());
         match rx.recv_timeout(wait) {
             Ok(Cmd::Event(ev, at)) => {
+                let is_frame = matches!(ev, RecordEvent::Frame(_));
                 if config.enabled {
                     handle_event(&config, &scene, &mut run, ev, at, &stats);
                     gate.recording.store(run.is_some(), Ordering::Relaxed);
+                }
+                if is_frame {
+                    // Written (or dropped): the camera may hand over the next one.
+                    let _ =
+                        gate.in_flight
+                            .fetch_update(Ordering::Relaxed, Ordering::Relaxed, |n| {
+                                Some(n.saturating_sub(1))
+                            });
                 }
             }
             Ok(Cmd::Close(reply)) => {

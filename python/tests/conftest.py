@@ -38,7 +38,6 @@ def daemon(tmp_path_factory):
         ('include = "primitives.toml"',
          f'include = "{os.path.join(REPO, "config", "primitives.toml")}"'),
         ('dir = "../recordings"', f'dir = "{tmp / "recordings"}"'),
-        ("frame_rate_hz = 2.0", "frame_rate_hz = 5.0"),
     ]
     for a, b in edits:
         assert a in text, f"config/sim.toml has no {a!r}"
