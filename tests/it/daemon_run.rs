@@ -141,7 +141,10 @@ async fn goal_over_http_is_reached_and_recorded() {
             "/primitives",
             "/link/masks",
             "/goal",
-            "/camera/annotated",
+            "/camera/image",
+            "/vision/frame",
+            "/robot/pose_in_frame",
+            "/tf",
         ],
     );
 }
