@@ -76,10 +76,10 @@ def test_every_channel_decodes_and_validates(daemon):
                   "/camera/image", "/camera/calibration", "/camera/annotations", "/tf",
                   "/robot/pose_in_frame", "/scene"]:
         assert counts.get(topic, 0) >= 1, f"{topic} missing: {counts}"
-    # One constant frame id on the images, and the raw (lossless) frames.
+    # One constant frame id on the images, in the configured format.
     frames = {d.frame_id for t, _, _, d in iter_decoded(run) if t == "/camera/image"}
     formats = {d.format for t, _, _, d in iter_decoded(run) if t == "/camera/image"}
-    assert frames == {"camera"} and formats == {"png"}
+    assert frames == {"camera"} and len(formats) == 1 and formats <= {"png", "jpeg"}
 
     r = read_run(run)
     assert len(r.poses) >= 5 and r.poses["x_m"].notna().all()

@@ -222,7 +222,17 @@ print(json.dumps(c))
     );
     let counts: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     eprintln!("after SIGKILL: {counts}");
-    assert!(counts["/robot/pose"].as_u64().unwrap_or(0) > 10, "{counts}");
+    // As many poses as the CSV (flushed at the same moments) holds: nothing lost
+    // beyond the last flush. (The count itself depends on the camera's rate.)
+    let csv_poses = csv.lines().count() as u64 - 1;
+    assert!(
+        counts["/robot/pose"].as_u64().unwrap_or(0) + 2 >= csv_poses,
+        "{counts} vs {csv_poses} CSV rows"
+    );
+    assert!(
+        counts["/camera/image"].as_u64().unwrap_or(0) >= 1,
+        "{counts}"
+    );
     assert!(counts["/primitives"].as_u64().unwrap_or(0) >= 1, "{counts}");
     assert!(
         counts.get("_error").is_none(),

@@ -37,6 +37,8 @@ async fn record_a_run(root: &Path) -> PathBuf {
     let rec = root.join("recordings");
     let mut cfg = test_config(&rec);
     cfg.recorder.frame_rate_hz = 10.0;
+    // Lossless frames: the replay sees the daemon's very pixels.
+    cfg.recorder.image_format = brittlestar::recorder::ImageFormat::Png;
     cfg.recorder.flush_interval_ms = 200;
     let daemon = brittlestar::daemon::start(cfg, "127.0.0.1:0".parse().unwrap())
         .await
