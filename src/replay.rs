@@ -3,8 +3,10 @@
 //! `[vision]` section (MCAP metadata `brittlestar.vision`) or another config's, as
 //! fast as possible or at the recorded pace. Each frame's result is compared with
 //! the one recorded on `/vision/frame`: with the same config and lossless frames
-//! the robot poses are bit-for-bit the same (same code, same input). It can write
-//! the replayed run as a new recording for `report --compare`.
+//! the robot poses are the same (same code, same input; bit-for-bit, or in the last
+//! bits where the tracker's windowed search summed a blob in another order, see
+//! docs/recording.md). It can write the replayed run as a new recording for
+//! `report --compare`.
 //!
 //! It only reads the recording it is given and writes only under `--out`; it must
 //! not touch the daemon, the link or a recording in place.
