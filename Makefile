@@ -26,6 +26,7 @@ test:
 	@$(STAGE) firmware $(MAKE) --no-print-directory firmware
 	@$(STAGE) host-test $(MAKE) --no-print-directory host-test
 	@$(STAGE) qemu-test $(MAKE) --no-print-directory qemu-test
+	@$(STAGE) schemathesis scripts/schemathesis.sh
 
 ## The dependency graph among the crate's top-level modules; fails on a cycle
 ## through config, http, daemon, link, sim, primitives, control, status or metrics.

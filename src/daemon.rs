@@ -259,6 +259,14 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
         metrics: metrics.clone(),
         token: token.map(Arc::from),
         tank: config.tank.floor(),
+        reachable: {
+            let (floor, m) = (config.tank.floor(), config.planner.tank_margin_m);
+            crate::geometry::Rect {
+                min: floor.min + crate::geometry::Vec2::new(m, m),
+                max: floor.max - crate::geometry::Vec2::new(m, m),
+            }
+        },
+        tolerance_m: config.planner.tolerance_m,
         body_limit_bytes: config.http.body_limit_bytes,
         read_requires_token: config.http.read_requires_token,
         allowed_hosts: Arc::new(http::guard::AllowedHosts::new(

@@ -201,6 +201,10 @@ pub struct AppState {
     pub token: Option<Arc<str>>,
     /// Goals must lie inside this floor rectangle (world frame).
     pub tank: Rect,
+    /// What the mission accepts, for the OpenAPI document's bounds: the area the
+    /// planner reaches (the tank minus its margin) and the planner's tolerance.
+    pub reachable: Rect,
+    pub tolerance_m: f64,
     pub body_limit_bytes: usize,
     /// Reads need the token too (`[http] read_requires_token`).
     pub read_requires_token: bool,
@@ -628,27 +632,49 @@ impl utoipa::Modify for GuardResponses {
     }
 }
 
-/// Sets the `PUT /goal` point's bounds to the floor `parse_goal` enforces (a
-/// point outside it is refused; inside the tank but beyond the planner's margin
-/// is a 422, as the operation says).
-fn goal_bounds(api: &mut utoipa::openapi::OpenApi, tank: &Rect) {
+/// Sets the bounds the mission enforces in the document: a goal point and a
+/// waypoint inside `reachable` (beyond it the answer is 422, which a client can
+/// then tell from the document), a waypoint's tolerance from the planner's
+/// `tolerance_m` to 0.5 m, its dwell 0 to 3600 s, 1 to 100 waypoints, and the
+/// tag's alphabet.
+fn doc_limits(api: &mut utoipa::openapi::OpenApi, reachable: &Rect, tolerance_m: f64) {
     use utoipa::openapi::schema::{Object, Schema};
     use utoipa::openapi::RefOr;
-    let Some(RefOr::T(Schema::Object(point))) = api
-        .components
-        .as_mut()
-        .and_then(|c| c.schemas.get_mut("GoalPoint"))
-    else {
+    let Some(c) = api.components.as_mut() else {
         return;
     };
-    for (key, lo, hi) in [
-        ("x_m", tank.min.x, tank.max.x),
-        ("y_m", tank.min.y, tank.max.y),
-    ] {
-        if let Some(RefOr::T(Schema::Object(o))) = point.properties.get_mut(key) {
-            let o: &mut Object = o;
-            o.minimum = Some(lo.into());
-            o.maximum = Some(hi.into());
+    let number = |o: &mut Object, lo: f64, hi: f64| {
+        o.minimum = Some(lo.into());
+        o.maximum = Some(hi.into());
+    };
+    let tag = |o: &mut Object| {
+        o.min_length = Some(1);
+        o.max_length = Some(64);
+        o.pattern = Some("^[A-Za-z0-9_.-]{1,64}$".into());
+    };
+    let r = reachable;
+    for name in ["GoalPoint", "Waypoint", "GoalFollow", "MissionRequest"] {
+        let Some(RefOr::T(Schema::Object(obj))) = c.schemas.get_mut(name) else {
+            continue;
+        };
+        for (key, prop) in obj.properties.iter_mut() {
+            let RefOr::T(Schema::Object(o)) = prop else {
+                continue;
+            };
+            match key.as_str() {
+                "x_m" => number(o, r.min.x, r.max.x),
+                "y_m" => number(o, r.min.y, r.max.y),
+                "tolerance_m" => number(o, tolerance_m, 0.5),
+                "dwell_s" => number(o, 0.0, 3600.0),
+                "tag" => tag(o),
+                _ => {}
+            }
+        }
+        if name == "MissionRequest" {
+            if let Some(RefOr::T(Schema::Array(a))) = obj.properties.get_mut("waypoints") {
+                a.min_items = Some(1);
+                a.max_items = Some(100);
+            }
         }
     }
 }
@@ -658,17 +684,18 @@ pub fn openapi() -> utoipa::openapi::OpenApi {
     ApiDoc::openapi()
 }
 
-/// The OpenAPI document of a daemon whose floor is `tank` (the goal's bounds).
-pub fn openapi_for(tank: &Rect) -> utoipa::openapi::OpenApi {
+/// The OpenAPI document of a daemon whose planner reaches `reachable` with
+/// `tolerance_m` (the bounds of goals and waypoints).
+pub fn openapi_for(reachable: &Rect, tolerance_m: f64) -> utoipa::openapi::OpenApi {
     let mut api = openapi();
-    goal_bounds(&mut api, tank);
+    doc_limits(&mut api, reachable, tolerance_m);
     api
 }
 
 /// This document.
 #[utoipa::path(get, path = "/openapi.json", responses((status = 200, description = "The OpenAPI 3.1 document", content_type = "application/json")))]
 async fn get_openapi(State(s): State<AppState>) -> Response {
-    match openapi_for(&s.tank).to_json() {
+    match openapi_for(&s.reachable, s.tolerance_m).to_json() {
         Ok(text) => ([(header::CONTENT_TYPE, "application/json")], text).into_response(),
         Err(e) => ApiError::new(StatusCode::NOT_FOUND, format!("openapi: {e}")).into_response(),
     }
@@ -879,12 +906,12 @@ mod tests {
 
     #[test]
     fn openapi_is_complete_with_one_error_shape_and_a_strict_goal() {
-        let tank = Rect {
-            min: Vec2::new(-0.5, -0.3),
-            max: Vec2::new(0.5, 0.3),
+        let reach = Rect {
+            min: Vec2::new(-0.38, -0.18),
+            max: Vec2::new(0.38, 0.18),
         };
         let v: serde_json::Value =
-            serde_json::from_str(&openapi_for(&tank).to_json().unwrap()).unwrap();
+            serde_json::from_str(&openapi_for(&reach, 0.03).to_json().unwrap()).unwrap();
         for (path, method) in [
             ("/events", "get"),
             ("/", "get"),
@@ -923,8 +950,14 @@ mod tests {
         for alt in ["GoalPoint", "GoalFollow"] {
             assert_eq!(s[alt]["additionalProperties"], false, "{alt}: {}", s[alt]);
         }
-        assert_eq!(s["GoalPoint"]["properties"]["x_m"]["minimum"], -0.5);
-        assert_eq!(s["GoalPoint"]["properties"]["y_m"]["maximum"], 0.3);
+        assert_eq!(s["GoalPoint"]["properties"]["x_m"]["minimum"], -0.38);
+        assert_eq!(s["GoalPoint"]["properties"]["y_m"]["maximum"], 0.18);
+        assert_eq!(s["Waypoint"]["properties"]["tolerance_m"]["minimum"], 0.03);
+        assert_eq!(
+            s["MissionRequest"]["properties"]["waypoints"]["minItems"],
+            1
+        );
+        assert_eq!(s["MissionRequest"]["properties"]["tag"]["maxLength"], 64);
         assert_eq!(
             s["GoalPoint"]["required"],
             serde_json::json!(["x_m", "y_m"])

@@ -439,6 +439,11 @@ impl Soak {
             self.violations.push(format!("POST /stop: {r:?}"));
         }
         self.idle(hold);
+        self.resume(start);
+    }
+
+    /// `POST /resume`, the e-stop since `start` logged as a fault.
+    fn resume(&mut self, start: f64) {
         let end = self.now_ms();
         self.req("POST", "/resume", None);
         self.faults.push(Fault {
@@ -569,14 +574,7 @@ impl Soak {
         }
         std::thread::sleep(Duration::from_millis(1000));
         drop(held);
-        let end = self.now_ms();
-        self.req("POST", "/resume", None);
-        self.faults.push(Fault {
-            kind: FaultKind::EStop,
-            start_host_ms: start,
-            end_host_ms: end,
-            detect_ms: 0.0,
-        });
+        self.resume(start);
     }
 }
 

@@ -154,7 +154,7 @@ where
 
 /// `GET /events` for the OpenAPI document only (the route is built by
 /// [`events_route_map`] and friends, which take the status channel).
-#[utoipa::path(get, path = "/events", responses((status = 200, description = "Server-sent events: each `data:` line is one status document (as `GET /status`), first the current one, then each change, at most one per 50 ms; a keep-alive comment when nothing changes", content_type = "text/event-stream", body = String)))]
+#[utoipa::path(get, path = "/events", responses((status = 200, description = "Server-sent events: each `data:` line is one status document (as `GET /status`), first the current one, then each change, at most one per 50 ms; a keep-alive comment when nothing changes", content_type = "text/event-stream")))]
 #[allow(dead_code)]
 pub(crate) fn events_doc() {}
 

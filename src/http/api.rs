@@ -42,9 +42,9 @@ pub enum GoalRequest {
     Follow(GoalFollow),
 }
 
-/// A point in the world frame, metres. The daemon's document bounds it by its
-/// tank; a point outside the area the planner can reach (the tank minus its
-/// margin) gets 422 naming that area.
+/// A point in the world frame, metres. The daemon's document bounds it by the
+/// area the planner can reach (the tank minus its margin); a point outside it
+/// gets 422 naming that area.
 #[derive(Debug, Clone, serde::Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 #[allow(dead_code)]
@@ -53,7 +53,6 @@ pub struct GoalPoint {
     pub y_m: f64,
     /// Names the goal's recording and result: 1 to 64 of `[A-Za-z0-9_.-]`.
     #[serde(default)]
-    #[schema(min_length = 1, max_length = 64, pattern = "^[A-Za-z0-9_.-]{1,64}$")]
     pub tag: Option<String>,
 }
 
@@ -65,6 +64,5 @@ pub struct GoalFollow {
     pub follow: crate::control::FollowTarget,
     /// As for a point.
     #[serde(default)]
-    #[schema(min_length = 1, max_length = 64, pattern = "^[A-Za-z0-9_.-]{1,64}$")]
     pub tag: Option<String>,
 }
