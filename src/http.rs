@@ -923,10 +923,9 @@ mod tests {
                 "{method} {path} missing"
             );
         }
-        assert_eq!(
+        assert!(
             v["paths"]["/events"]["get"]["responses"]["200"]["content"]["text/event-stream"]
-                .is_object(),
-            true
+                .is_object()
         );
         // The page and the probes need no token.
         assert!(v["paths"]["/assets/{file}"]["get"]["responses"]["401"].is_null());
