@@ -94,25 +94,26 @@ pub struct RecordFigures {
     pub violations: Vec<String>,
 }
 
-/// Robot time at host time `host_ms`: the smallest read delay of lines near it
-/// gives the offset (a line is read after it was written, never before), so the
-/// estimate errs early, which only lengthens the latencies measured from it.
+/// Robot time at host time `host_ms`, interpolated between the robot's lines
+/// read just before and just after it (the simulator's clock may run slower
+/// than the host's under load, so one offset for the whole run would not do;
+/// the lines' read delay, milliseconds, is the error left). Before the first or
+/// after the last line: that line's offset.
 fn robot_time(events: &[RobotEvent], host_ms: f64) -> f64 {
-    let near = |w: f64| {
-        events
-            .iter()
-            .filter(|e| (e.host_ms - host_ms).abs() <= w)
-            .map(|e| e.host_ms - e.t_ms as f64)
-            .fold(f64::INFINITY, f64::min)
-    };
-    let mut off = near(60_000.0);
-    if !off.is_finite() {
-        off = near(f64::INFINITY);
-    }
-    if off.is_finite() {
-        host_ms - off
-    } else {
-        f64::NAN
+    let after = events.iter().position(|e| e.host_ms >= host_ms);
+    let offset = |e: &RobotEvent| e.host_ms - e.t_ms as f64;
+    match after {
+        Some(0) => host_ms - offset(&events[0]),
+        Some(i) => {
+            let (a, b) = (&events[i - 1], &events[i]);
+            let span = b.host_ms - a.host_ms;
+            if span <= 0.0 {
+                return host_ms - offset(b);
+            }
+            let k = (host_ms - a.host_ms) / span;
+            a.t_ms as f64 + k * (b.t_ms as f64 - a.t_ms as f64)
+        }
+        None => events.last().map_or(f64::NAN, |e| host_ms - offset(e)),
     }
 }
 
@@ -395,6 +396,23 @@ mod tests {
             "{:?}",
             f.violations
         );
+    }
+
+    #[test]
+    fn host_time_maps_to_a_robot_clock_that_runs_slow() {
+        // The robot's clock at 90 % of the host's: one offset would be off by
+        // seconds after a minute; interpolation is not.
+        let events: Vec<RobotEvent> = (0..10)
+            .map(|i: u32| RobotEvent {
+                host_ms: 1000.0 + f64::from(i) * 10_000.0,
+                t_ms: u64::from(i) * 9_000,
+                on_mask: 0,
+                host_silent: false,
+                trip_reasons: vec![],
+            })
+            .collect();
+        assert!((robot_time(&events, 56_000.0) - 49_500.0).abs() < 1e-9);
+        assert!((robot_time(&events, 500.0) - (-500.0)).abs() < 1e-9);
     }
 
     #[test]
