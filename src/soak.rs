@@ -911,7 +911,9 @@ pub fn run(args: &SoakArgs) -> anyhow::Result<SoakReport> {
         *outcomes.entry(o.clone()).or_default() += 1;
     }
     let rss_f = rss_figures(&rss);
-    if rss_f.samples >= 2 && rss_f.drift_percent.abs() > 5.0 {
+    // Within a few minutes the daemon is still filling its buffers and the
+    // learned estimate: the figure is printed, but it is judged from 5 minutes on.
+    if args.minutes >= 5.0 && rss_f.samples >= 2 && rss_f.drift_percent.abs() > 5.0 {
         violations.push(format!(
             "RSS after warm-up drifted {:.1} % ({:.1} -> {:.1} MiB)",
             rss_f.drift_percent, rss_f.first, rss_f.last
