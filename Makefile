@@ -27,6 +27,7 @@ test:
 	@$(STAGE) host-test $(MAKE) --no-print-directory host-test
 	@$(STAGE) python $(MAKE) --no-print-directory python-test
 	@$(STAGE) qemu-test $(MAKE) --no-print-directory qemu-test
+	@$(STAGE) schemathesis scripts/schemathesis.sh
 
 ## The dependency graph among the crate's top-level modules; fails on a cycle
 ## through config, http, daemon, link, sim, primitives, control, status or metrics.

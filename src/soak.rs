@@ -439,6 +439,11 @@ impl Soak {
             self.violations.push(format!("POST /stop: {r:?}"));
         }
         self.idle(hold);
+        self.resume(start);
+    }
+
+    /// `POST /resume`, the e-stop since `start` logged as a fault.
+    fn resume(&mut self, start: f64) {
         let end = self.now_ms();
         self.req("POST", "/resume", None);
         self.faults.push(Fault {
@@ -569,14 +574,7 @@ impl Soak {
         }
         std::thread::sleep(Duration::from_millis(1000));
         drop(held);
-        let end = self.now_ms();
-        self.req("POST", "/resume", None);
-        self.faults.push(Fault {
-            kind: FaultKind::EStop,
-            start_host_ms: start,
-            end_host_ms: end,
-            detect_ms: 0.0,
-        });
+        self.resume(start);
     }
 }
 
@@ -913,7 +911,9 @@ pub fn run(args: &SoakArgs) -> anyhow::Result<SoakReport> {
         *outcomes.entry(o.clone()).or_default() += 1;
     }
     let rss_f = rss_figures(&rss);
-    if rss_f.samples >= 2 && rss_f.drift_percent.abs() > 5.0 {
+    // Within a few minutes the daemon is still filling its buffers and the
+    // learned estimate: the figure is printed, but it is judged from 5 minutes on.
+    if args.minutes >= 5.0 && rss_f.samples >= 2 && rss_f.drift_percent.abs() > 5.0 {
         violations.push(format!(
             "RSS after warm-up drifted {:.1} % ({:.1} -> {:.1} MiB)",
             rss_f.drift_percent, rss_f.first, rss_f.last
