@@ -49,7 +49,7 @@ for _ in $(seq 1 300); do
   sleep 0.2
 done
 status=0
-"$VENV/bin/schemathesis" run "http://$addr/openapi.json" \
+"$VENV/bin/schemathesis" --config-file scripts/schemathesis.toml run "http://$addr/openapi.json" \
   --checks all \
   --phases coverage,fuzzing,stateful \
   --max-examples "${ST_MAX_EXAMPLES:-25}" \

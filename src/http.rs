@@ -654,8 +654,9 @@ impl utoipa::Modify for GuardResponses {
 /// waypoint inside `reachable` (beyond it the answer is 422, which a client can
 /// then tell from the document), a waypoint's tolerance from the planner's
 /// `tolerance_m` to 0.5 m, its dwell 0 to 3600 s, 1 to 100 waypoints, and the
-/// tag's alphabet.
-fn doc_limits(api: &mut utoipa::openapi::OpenApi, reachable: &Rect, tolerance_m: f64) {
+/// tag's alphabet; the lab's bodies likewise: a simulator reset inside `tank`,
+/// experiment and trial names as tags, and the planners `PUT /planner` takes.
+fn doc_limits(api: &mut utoipa::openapi::OpenApi, reachable: &Rect, tank: &Rect, tolerance_m: f64) {
     use utoipa::openapi::schema::{Object, Schema};
     use utoipa::openapi::RefOr;
     let Some(c) = api.components.as_mut() else {
@@ -670,8 +671,18 @@ fn doc_limits(api: &mut utoipa::openapi::OpenApi, reachable: &Rect, tolerance_m:
         o.max_length = Some(64);
         o.pattern = Some("^[A-Za-z0-9_.-]{1,64}$".into());
     };
-    let r = reachable;
-    for name in ["GoalPoint", "Waypoint", "GoalFollow", "MissionRequest"] {
+    for name in [
+        "GoalPoint",
+        "Waypoint",
+        "GoalFollow",
+        "MissionRequest",
+        "SimReset",
+        "ExperimentWait",
+        "PlannerChoice",
+    ] {
+        // A reset may put the robot anywhere in the tank; goals only where the
+        // planner reaches.
+        let r = if name == "SimReset" { tank } else { reachable };
         let Some(RefOr::T(Schema::Object(obj))) = c.schemas.get_mut(name) else {
             continue;
         };
@@ -684,7 +695,15 @@ fn doc_limits(api: &mut utoipa::openapi::OpenApi, reachable: &Rect, tolerance_m:
                 "y_m" => number(o, r.min.y, r.max.y),
                 "tolerance_m" => number(o, tolerance_m, 0.5),
                 "dwell_s" => number(o, 0.0, 3600.0),
-                "tag" => tag(o),
+                "tag" | "experiment" | "trial" => tag(o),
+                "kind" if name == "PlannerChoice" => {
+                    o.enum_values = Some(
+                        lab::PLANNER_CHOICES
+                            .iter()
+                            .map(|k| serde_json::Value::from(*k))
+                            .collect(),
+                    );
+                }
                 _ => {}
             }
         }
@@ -702,18 +721,18 @@ pub fn openapi() -> utoipa::openapi::OpenApi {
     ApiDoc::openapi()
 }
 
-/// The OpenAPI document of a daemon whose planner reaches `reachable` with
-/// `tolerance_m` (the bounds of goals and waypoints).
-pub fn openapi_for(reachable: &Rect, tolerance_m: f64) -> utoipa::openapi::OpenApi {
+/// The OpenAPI document of a daemon whose planner reaches `reachable` in
+/// `tank` with `tolerance_m` (the bounds of goals, waypoints and resets).
+pub fn openapi_for(reachable: &Rect, tank: &Rect, tolerance_m: f64) -> utoipa::openapi::OpenApi {
     let mut api = openapi();
-    doc_limits(&mut api, reachable, tolerance_m);
+    doc_limits(&mut api, reachable, tank, tolerance_m);
     api
 }
 
 /// This document.
 #[utoipa::path(get, path = "/openapi.json", responses((status = 200, description = "The OpenAPI 3.1 document", content_type = "application/json")))]
 async fn get_openapi(State(s): State<AppState>) -> Response {
-    match openapi_for(&s.reachable, s.tolerance_m).to_json() {
+    match openapi_for(&s.reachable, &s.tank, s.tolerance_m).to_json() {
         Ok(text) => ([(header::CONTENT_TYPE, "application/json")], text).into_response(),
         Err(e) => ApiError::new(StatusCode::NOT_FOUND, format!("openapi: {e}")).into_response(),
     }
@@ -932,7 +951,7 @@ mod tests {
             max: Vec2::new(0.38, 0.18),
         };
         let v: serde_json::Value =
-            serde_json::from_str(&openapi_for(&reach, 0.03).to_json().unwrap()).unwrap();
+            serde_json::from_str(&openapi_for(&reach, &tank(), 0.03).to_json().unwrap()).unwrap();
         for (path, method) in [
             ("/events", "get"),
             ("/", "get"),
@@ -978,6 +997,15 @@ mod tests {
             1
         );
         assert_eq!(s["MissionRequest"]["properties"]["tag"]["maxLength"], 64);
+        // The lab's bodies: what the handlers refuse is outside the document.
+        let t = tank();
+        assert_eq!(s["SimReset"]["properties"]["x_m"]["minimum"], t.min.x);
+        assert_eq!(s["SimReset"]["properties"]["y_m"]["maximum"], t.max.y);
+        assert_eq!(s["ExperimentWait"]["properties"]["trial"]["minLength"], 1);
+        assert_eq!(
+            s["PlannerChoice"]["properties"]["kind"]["enum"],
+            serde_json::json!(["greedy", "learned"])
+        );
         assert_eq!(
             s["GoalPoint"]["required"],
             serde_json::json!(["x_m", "y_m"])

@@ -117,8 +117,10 @@ pub struct SimReset {
     #[serde(default)]
     pub theta_deg: f64,
     /// Restart the simulated robot's noise from this seed (same seed, same
-    /// trial); absent: the noise goes on.
-    #[serde(default)]
+    /// trial); absent: the noise goes on. An integer in 0..=2^53-1 (the
+    /// integers every JSON client holds exactly; `7.0` is 7).
+    #[serde(default, deserialize_with = "seed_in_json_range")]
+    #[schema(minimum = 0, maximum = 9007199254740991.0)]
     pub seed: Option<u64>,
     /// The floating goal ball's path from now on (world frame; `kind` is
     /// `fixed`, `line`, `circle` or `waypoints`, as `[camera.goal_path]`), its
@@ -126,6 +128,32 @@ pub struct SimReset {
     #[serde(default)]
     #[schema(value_type = Option<Object>)]
     pub goal_path: Option<GoalPath>,
+}
+
+/// The largest seed: 2^53 - 1, the last integer a JSON number holds exactly
+/// in every client.
+pub const MAX_SEED: u64 = (1 << 53) - 1;
+
+/// A seed given as a JSON integer, or as a number with no fraction (`7.0`),
+/// in 0..=[`MAX_SEED`].
+fn seed_in_json_range<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<u64>, D::Error> {
+    use serde::de::Error;
+    let Some(n) = Option::<serde_json::Number>::deserialize(d)? else {
+        return Ok(None);
+    };
+    let seed = match (n.as_u64(), n.as_f64()) {
+        (Some(u), _) => Some(u),
+        (None, Some(f)) if f.fract() == 0.0 && (0.0..=MAX_SEED as f64).contains(&f) => {
+            Some(f as u64)
+        }
+        _ => None,
+    };
+    match seed {
+        Some(s) if s <= MAX_SEED => Ok(Some(s)),
+        _ => Err(D::Error::custom(format!(
+            "`seed` must be an integer in 0..={MAX_SEED}, got {n}"
+        ))),
+    }
 }
 
 /// The answer to `POST /sim/reset`: where the simulator put the robot (inside
@@ -156,10 +184,13 @@ pub struct PlannerChoice {
     pub kind: String,
 }
 
+/// The planners `PUT /planner` takes (the OpenAPI document's enum too).
+pub const PLANNER_CHOICES: [&str; 2] = ["greedy", "learned"];
+
 fn planner_view(kind: PlannerKind) -> Json<PlannerView> {
     Json(PlannerView {
         kind: kind.as_str().into(),
-        available: vec!["greedy".into(), "learned".into()],
+        available: PLANNER_CHOICES.iter().map(|k| k.to_string()).collect(),
     })
 }
 
@@ -259,7 +290,7 @@ pub async fn post_sim_reset(
     };
     let r: SimReset = json_body(
         body,
-        r#"send {"x_m": <m>, "y_m": <m>, "theta_deg": <deg, optional>, "seed": <u64, optional>}"#,
+        r#"send {"x_m": <m>, "y_m": <m>, "theta_deg": <deg, optional>, "seed": <integer 0..=2^53-1, optional>}"#,
     )?;
     if ![r.x_m, r.y_m, r.theta_deg].iter().all(|v| v.is_finite()) {
         return Err(ApiError::new(
@@ -372,6 +403,33 @@ pub fn routes(state: &AppState) -> Router<AppState> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_seed_is_an_exact_json_integer() {
+        let seed = |body: &str| serde_json::from_str::<SimReset>(body).map(|r| r.seed);
+        assert_eq!(seed(r#"{"x_m":0,"y_m":0,"seed":7}"#).unwrap(), Some(7));
+        assert_eq!(
+            seed(r#"{"x_m":0,"y_m":0,"seed":870914.0}"#).unwrap(),
+            Some(870914)
+        );
+        assert_eq!(seed(r#"{"x_m":0,"y_m":0,"seed":null}"#).unwrap(), None);
+        assert_eq!(seed(r#"{"x_m":0,"y_m":0}"#).unwrap(), None);
+        let max = format!(r#"{{"x_m":0,"y_m":0,"seed":{MAX_SEED}}}"#);
+        assert_eq!(seed(&max).unwrap(), Some(MAX_SEED));
+        for bad in [
+            "9007199254740992",
+            "9223372036854775808",
+            "-1",
+            "1.5",
+            "1e300",
+        ] {
+            let e = seed(&format!(r#"{{"x_m":0,"y_m":0,"seed":{bad}}}"#)).unwrap_err();
+            assert!(
+                e.to_string().contains("`seed` must be an integer"),
+                "{bad}: {e}"
+            );
+        }
+    }
 
     #[test]
     fn ready_answers_only_a_waiting_runner_and_is_forgotten_on_the_next_wait() {
