@@ -283,6 +283,94 @@ impl ControlError {
     }
 }
 
+/// Why a goal body (`PUT /goal`'s, or a Zenoh goal's) was refused: the HTTP
+/// status it maps to (400: not a goal; 422: a goal that cannot be) and the message.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{message}")]
+pub struct GoalBodyError {
+    pub status: u16,
+    pub message: String,
+}
+
+impl GoalBodyError {
+    fn bad(message: impl Into<String>) -> Self {
+        Self {
+            status: 400,
+            message: message.into(),
+        }
+    }
+    fn unprocessable(message: impl Into<String>) -> Self {
+        Self {
+            status: 422,
+            message: message.into(),
+        }
+    }
+}
+
+/// Parses a goal body (`{"x_m", "y_m"}` or `{"follow": "goal_marker"}`) into a
+/// goal inside `tank`: the one validation every transport applies (HTTP's
+/// `PUT /goal`, Zenoh's `brittlestar/<rig>/goal`) before the [`Mission`] checks
+/// reachability.
+pub fn parse_goal_body(body: &[u8], tank: &Rect) -> Result<GoalSpec, GoalBodyError> {
+    const SHAPE: &str = r#"send {"x_m": <number>, "y_m": <number>} or {"follow": "goal_marker"}"#;
+    if body.iter().all(u8::is_ascii_whitespace) {
+        return Err(GoalBodyError::bad(format!("the body is empty: {SHAPE}")));
+    }
+    let value: serde_json::Value = serde_json::from_slice(body).map_err(|e| {
+        GoalBodyError::bad(format!(
+            "malformed JSON at line {} column {}: {e}; {SHAPE}",
+            e.line(),
+            e.column()
+        ))
+    })?;
+    let Some(obj) = value.as_object() else {
+        return Err(GoalBodyError::bad(format!(
+            "the body must be a JSON object: {SHAPE}"
+        )));
+    };
+    if let Some(follow) = obj.get("follow") {
+        if let Some(extra) = obj.keys().find(|k| *k != "follow") {
+            return Err(GoalBodyError::bad(format!(
+                "unexpected key `{extra}` next to `follow`: {SHAPE}"
+            )));
+        }
+        return match follow.as_str() {
+            Some("goal_marker") => Ok(GoalSpec::Follow {
+                follow: FollowTarget::GoalMarker,
+            }),
+            _ => Err(GoalBodyError::unprocessable(format!(
+                "cannot follow {follow}: the only target is \"goal_marker\""
+            ))),
+        };
+    }
+    if let Some(extra) = obj.keys().find(|k| *k != "x_m" && *k != "y_m") {
+        return Err(GoalBodyError::bad(format!(
+            "unexpected key `{extra}`: {SHAPE}"
+        )));
+    }
+    let coord = |key: &str| -> Result<f64, GoalBodyError> {
+        let v = obj
+            .get(key)
+            .ok_or_else(|| GoalBodyError::bad(format!("missing `{key}`: {SHAPE}")))?;
+        let x = v.as_f64().ok_or_else(|| {
+            GoalBodyError::bad(format!("`{key}` must be a number of metres, got {v}"))
+        })?;
+        if !x.is_finite() {
+            return Err(GoalBodyError::bad(format!("`{key}` must be finite")));
+        }
+        Ok(x)
+    };
+    let (x, y) = (coord("x_m")?, coord("y_m")?);
+    if !tank.contains(Vec2::new(x, y)) {
+        return Err(GoalBodyError::unprocessable(format!(
+            "the goal ({x}, {y}) m is outside the tank: x_m must be in [{}, {}] and \
+             y_m in [{}, {}]",
+            tank.min.x, tank.max.x, tank.min.y, tank.max.y
+        )));
+    }
+    Ok(GoalSpec::Point { x_m: x, y_m: y })
+}
+
 /// A goal that began: its id, what it asks and the label of its recording.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GoalStarted {

@@ -31,8 +31,8 @@ use tokio::net::TcpListener;
 use tokio::sync::watch;
 use utoipa::OpenApi;
 
-use crate::control::{ControlError, ControlHandle, FollowTarget, GoalSpec, PrimitiveInfo};
-use crate::geometry::{Rect, Vec2};
+use crate::control::{ControlError, ControlHandle, GoalSpec, PrimitiveInfo};
+use crate::geometry::Rect;
 use crate::metrics::{Gauges, Metrics};
 use crate::status::{Status, StatusSnapshot};
 use api::{Ack, ErrorBody, Health};
@@ -234,9 +234,6 @@ impl ApiError {
             message: message.into(),
         }
     }
-    fn bad_request(message: impl Into<String>) -> Self {
-        Self::new(StatusCode::BAD_REQUEST, message)
-    }
 }
 
 impl IntoResponse for ApiError {
@@ -277,69 +274,13 @@ impl From<BytesRejection> for ApiError {
     }
 }
 
-/// Parses a `PUT /goal` body into a goal inside `tank`.
+/// Parses a `PUT /goal` body into a goal inside `tank` (the transports' one
+/// validation, [`crate::control::parse_goal_body`]).
 pub fn parse_goal(body: &[u8], tank: &Rect) -> Result<GoalSpec, ApiError> {
-    const SHAPE: &str = r#"send {"x_m": <number>, "y_m": <number>} or {"follow": "goal_marker"}"#;
-    if body.iter().all(u8::is_ascii_whitespace) {
-        return Err(ApiError::bad_request(format!("the body is empty: {SHAPE}")));
-    }
-    let value: serde_json::Value = serde_json::from_slice(body).map_err(|e| {
-        ApiError::bad_request(format!(
-            "malformed JSON at line {} column {}: {e}; {SHAPE}",
-            e.line(),
-            e.column()
-        ))
-    })?;
-    let Some(obj) = value.as_object() else {
-        return Err(ApiError::bad_request(format!(
-            "the body must be a JSON object: {SHAPE}"
-        )));
-    };
-    if let Some(follow) = obj.get("follow") {
-        if let Some(extra) = obj.keys().find(|k| *k != "follow") {
-            return Err(ApiError::bad_request(format!(
-                "unexpected key `{extra}` next to `follow`: {SHAPE}"
-            )));
-        }
-        return match follow.as_str() {
-            Some("goal_marker") => Ok(GoalSpec::Follow {
-                follow: FollowTarget::GoalMarker,
-            }),
-            _ => Err(ApiError::new(
-                StatusCode::UNPROCESSABLE_ENTITY,
-                format!("cannot follow {follow}: the only target is \"goal_marker\""),
-            )),
-        };
-    }
-    if let Some(extra) = obj.keys().find(|k| *k != "x_m" && *k != "y_m") {
-        return Err(ApiError::bad_request(format!(
-            "unexpected key `{extra}`: {SHAPE}"
-        )));
-    }
-    let coord = |key: &str| -> Result<f64, ApiError> {
-        let v = obj
-            .get(key)
-            .ok_or_else(|| ApiError::bad_request(format!("missing `{key}`: {SHAPE}")))?;
-        let x = v.as_f64().ok_or_else(|| {
-            ApiError::bad_request(format!("`{key}` must be a number of metres, got {v}"))
-        })?;
-        if !x.is_finite() {
-            return Err(ApiError::bad_request(format!("`{key}` must be finite")));
-        }
-        Ok(x)
-    };
-    let (x, y) = (coord("x_m")?, coord("y_m")?);
-    if !tank.contains(Vec2::new(x, y)) {
-        return Err(ApiError::new(
-            StatusCode::UNPROCESSABLE_ENTITY,
-            format!(
-                "the goal ({x}, {y}) m is outside the tank: x_m must be in [{}, {}] and \
-                 y_m in [{}, {}]",
-                tank.min.x, tank.max.x, tank.min.y, tank.max.y
-            ),
-        ));
-    }
-    Ok(GoalSpec::Point { x_m: x, y_m: y })
+    crate::control::parse_goal_body(body, tank).map_err(|e| {
+        let status = StatusCode::from_u16(e.status).unwrap_or(StatusCode::BAD_REQUEST);
+        ApiError::new(status, e.message)
+    })
 }
 
 fn ack(state: &AppState) -> Json<Ack> {
@@ -856,6 +797,8 @@ pub async fn serve(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::control::FollowTarget;
+    use crate::geometry::Vec2;
 
     /// The test tank of every HTTP unit test (`http::goals` too).
     pub(super) fn tank() -> Rect {
