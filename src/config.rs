@@ -57,6 +57,9 @@ pub struct Config {
     /// The simulator (`[sim]`): robot physics, link impairments, start pose.
     #[serde(default)]
     pub sim: crate::sim::SimConfig,
+    /// Several rigs on one Zenoh network (`src/zenoh.rs`, docs/zenoh.md).
+    #[serde(default)]
+    pub zenoh: crate::zenoh::ZenohConfig,
     /// The directory of the file this was loaded from; relative paths inside the
     /// config (includes, state files) resolve against it.
     #[serde(skip)]
@@ -105,6 +108,7 @@ impl Config {
         section_check(&self.file, text, "recorder", self.recorder.check())?;
         section_check(&self.file, text, "safety", self.safety.check())?;
         section_check(&self.file, text, "planner", self.planner.check())?;
+        section_check(&self.file, text, "zenoh", self.zenoh.check())?;
         Ok(())
     }
 }

@@ -283,6 +283,15 @@ impl ControlError {
     }
 }
 
+/// Whether `s` is a short plain name: 1 to 64 characters of `[A-Za-z0-9_.-]`
+/// (a goal's tag, a rig's name on Zenoh).
+pub fn is_short_name(s: &str) -> bool {
+    !s.is_empty()
+        && s.len() <= 64
+        && s.bytes()
+            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'_' | b'.' | b'-'))
+}
+
 /// Why a goal body (`PUT /goal`'s, or a Zenoh goal's) was refused: the HTTP
 /// status it maps to (400: not a goal; 422: a goal that cannot be) and the message.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]

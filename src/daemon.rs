@@ -271,6 +271,29 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
         Err(e) => warn!("cannot handle SIGHUP (no primitive reloads): {e}"),
     }
 
+    // Zenoh (src/zenoh.rs): this rig on the network and the fleet it hears; like
+    // HTTP it gets the status and frame watches and the control handle.
+    let zenoh_inputs = crate::zenoh::RigInputs {
+        status: status_rx.clone(),
+        frames: frames_rx.clone(),
+        control: control.clone(),
+    };
+    let fleet = crate::zenoh::start(
+        &config.zenoh,
+        config.tank.floor(),
+        zenoh_inputs,
+        cancel.clone(),
+    )
+    .await
+    .inspect_err(|_| {
+        cancel.cancel();
+        link_cancel.cancel();
+    })?
+    .map(|(fleet, task)| {
+        watch_task(&tracker, "zenoh", task, failed_tx.clone());
+        fleet
+    });
+
     // The HTTP API.
     let state = AppState {
         control: control.clone(),
@@ -296,6 +319,7 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
         limits: config.http.limits(),
         experiment: Arc::default(),
         sim: sim_control,
+        fleet,
     };
     let http_cancel = cancel.clone();
     let http_task = tokio::spawn(async move {

@@ -8,6 +8,7 @@
 //! panic on one.
 
 pub mod api;
+pub mod fleet;
 pub mod goals;
 pub mod guard;
 pub mod lab;
@@ -218,6 +219,9 @@ pub struct AppState {
     /// The simulator's control port, only when the daemon runs on the
     /// simulator (`POST /sim/reset` exists only then).
     pub sim: Option<crate::sim::SimControl>,
+    /// The rigs heard over Zenoh and a way to send them goals (`/fleet`), when
+    /// `[zenoh] enabled`.
+    pub fleet: Option<crate::fleet::FleetHandle>,
 }
 
 /// A 4xx answer with a JSON body.
@@ -451,7 +455,10 @@ async fn get_readyz(State(s): State<AppState>) -> Response {
         lab::get_experiment,
         lab::put_experiment,
         lab::post_experiment_ready,
-        lab::post_sim_reset
+        lab::post_sim_reset,
+        fleet::get_rigs,
+        fleet::put_rig_goal,
+        crate::web::fleet
     ),
     components(schemas(
         Status,
@@ -471,7 +478,11 @@ async fn get_readyz(State(s): State<AppState>) -> Response {
         lab::ExperimentView,
         lab::ExperimentWait,
         lab::SimReset,
-        lab::SimResetAck
+        lab::SimResetAck,
+        crate::fleet::FleetView,
+        crate::fleet::RigView,
+        crate::fleet::FleetPose,
+        crate::fleet::CommandReply
     )),
     modifiers(&GuardResponses)
 )]
@@ -489,12 +500,13 @@ struct ApiDoc;
 struct GuardResponses;
 
 /// Paths that never need the token.
-const OPEN_PATHS: [&str; 5] = [
+const OPEN_PATHS: [&str; 6] = [
     "/healthz",
     "/readyz",
     "/openapi.json",
     "/",
     "/assets/{file}",
+    "/fleet",
 ];
 
 impl utoipa::Modify for GuardResponses {
@@ -774,6 +786,8 @@ pub fn router(state: AppState) -> Router {
         .merge(mutating)
         // `/experiment`, and `/sim/reset` on the simulator only.
         .merge(lab::routes(&state))
+        // `/fleet`: the rigs heard over Zenoh (src/http/fleet.rs).
+        .merge(fleet::routes(&state))
         // The live page (`GET /`, its assets).
         .merge(crate::web::routes())
         .fallback(not_found)

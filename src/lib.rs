@@ -21,6 +21,8 @@
 //! - [`characterize`]: the paper's Fig. 4B measurement of each primitive.
 //! - [`soak`]: `brittlestar soak`, the long mixed-fault run checked on the robot's record.
 //! - [`progress`]: the tools' stderr progress bar (only on a terminal).
+//! - [`zenoh`]: several rigs on one Zenoh network (pose, status, goals; ROS 2 via its bridge).
+//! - [`fleet`]: the rigs one daemon hears over Zenoh, and `brittlestar fleet`'s table.
 //!
 //! This crate must not talk to hardware except through `link` (serial) and
 //! `vision` (camera capture).
@@ -31,6 +33,7 @@ pub mod config;
 pub mod control;
 pub mod daemon;
 pub mod experiment;
+pub mod fleet;
 pub mod geometry;
 pub mod http;
 pub mod link;
@@ -53,3 +56,4 @@ pub mod track;
 pub mod tune_colors;
 pub mod vision;
 pub mod web;
+pub mod zenoh;

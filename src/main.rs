@@ -20,6 +20,9 @@ struct Cli {
 enum Command {
     /// Run the daemon (the default without a subcommand).
     Run(RunArgs),
+    /// The rigs heard over Zenoh (pose, state, link), or `--goal RIG X Y` to one
+    /// (docs/zenoh.md).
+    Fleet(brittlestar::fleet::FleetArgs),
     /// Validate a configuration file (exit 0 when valid, 2 when not).
     CheckConfig {
         /// The configuration file.
@@ -140,6 +143,50 @@ fn init_tracing() {
     }
 }
 
+/// `brittlestar fleet`: joins as an observer with the config's `[zenoh]` (or a
+/// default peer) plus the command line's endpoints.
+fn fleet(args: &brittlestar::fleet::FleetArgs) -> ExitCode {
+    let base = match &args.config {
+        Some(file) => match brittlestar::config::Config::load(file) {
+            Ok(c) => c.zenoh,
+            Err(e) => {
+                eprintln!("brittlestar fleet: {e}");
+                return ExitCode::from(2);
+            }
+        },
+        None => brittlestar::zenoh::ZenohConfig::default(),
+    };
+    let cfg = match base.for_observer(&args.connect, &args.listen, args.no_scouting) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("brittlestar fleet: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let rt = match tokio::runtime::Runtime::new() {
+        Ok(rt) => rt,
+        Err(e) => {
+            eprintln!("brittlestar fleet: cannot start the runtime: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let result = rt.block_on(async move {
+        let cancel = tokio_util::sync::CancellationToken::new();
+        let (handle, task) = brittlestar::zenoh::observe(&cfg, cancel.clone()).await?;
+        let code = brittlestar::fleet::run(args, handle).await;
+        cancel.cancel();
+        let _ = task.await;
+        code
+    });
+    match result {
+        Ok(code) => ExitCode::from(code),
+        Err(e) => {
+            eprintln!("brittlestar fleet: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
 fn run_daemon(args: RunArgs) -> ExitCode {
     let file = args
         .config
@@ -253,6 +300,7 @@ fn main() -> ExitCode {
     match cli.command {
         Some(Command::Run(args)) => run_daemon(args),
         Some(Command::Experiment(args)) => experiment(args),
+        Some(Command::Fleet(args)) => fleet(&args),
         Some(Command::Soak(args)) => soak(&args),
         Some(Command::CheckConfig { file }) => match brittlestar::config::check_file(&file) {
             Ok(summary) => {

@@ -32,11 +32,23 @@ const INDEX: Asset = Asset {
     body: include_bytes!("../web/index.html"),
 };
 
+/// The fleet page (`GET /fleet`): the rigs heard over Zenoh.
+const FLEET: Asset = Asset {
+    name: "fleet.html",
+    content_type: "text/html; charset=utf-8",
+    body: include_bytes!("../web/fleet.html"),
+};
+
 const ASSETS: &[Asset] = &[
     Asset {
         name: "app.js",
         content_type: "text/javascript; charset=utf-8",
         body: include_bytes!("../web/app.js"),
+    },
+    Asset {
+        name: "fleet.js",
+        content_type: "text/javascript; charset=utf-8",
+        body: include_bytes!("../web/fleet.js"),
     },
     Asset {
         name: "style.css",
@@ -204,6 +216,12 @@ pub(crate) async fn index(headers: HeaderMap) -> Response {
     serve(&INDEX, &headers)
 }
 
+/// The fleet page: the rigs this daemon hears over Zenoh, and a goal for one.
+#[utoipa::path(get, path = "/fleet", responses((status = 200, description = "The fleet page", content_type = "text/html"), (status = 304, description = "Unchanged since the `If-None-Match` tag")))]
+pub(crate) async fn fleet(headers: HeaderMap) -> Response {
+    serve(&FLEET, &headers)
+}
+
 /// One of the page's scripts or stylesheets.
 #[utoipa::path(get, path = "/assets/{file}", params(("file" = String, Path, description = "An asset's file name, e.g. `app.js`")),
     responses((status = 200, description = "The asset (JavaScript or CSS)", content_type = "text/javascript"), (status = 304, description = "Unchanged since the `If-None-Match` tag"),
@@ -247,7 +265,7 @@ fn serve(asset: &Asset, req: &HeaderMap) -> Response {
         header::CONTENT_TYPE,
         HeaderValue::from_static(asset.content_type),
     );
-    if asset.name == INDEX.name {
+    if asset.name == INDEX.name || asset.name == FLEET.name {
         headers.insert(
             header::CONTENT_SECURITY_POLICY,
             HeaderValue::from_static(CONTENT_SECURITY_POLICY),

@@ -30,9 +30,8 @@ class Daemon:
         return self.proc.returncode
 
 
-@pytest.fixture(scope="module")
-def daemon(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("daemon")
+def sim_config(tmp, extra=""):
+    """``config/sim.toml`` made to record into ``tmp``, with ``extra`` TOML appended."""
     text = open(os.path.join(REPO, "config", "sim.toml")).read()
     edits = [
         ('include = "primitives.toml"',
@@ -42,8 +41,11 @@ def daemon(tmp_path_factory):
     for a, b in edits:
         assert a in text, f"config/sim.toml has no {a!r}"
         text = text.replace(a, b, 1)
-    cfg = tmp / "daemon.toml"
-    cfg.write_text(text)
+    return text + extra
+
+
+def spawn_daemon(tmp, cfg):
+    """``brittlestar run --config cfg`` on port 0; returns the process and its URL."""
     binary = os.environ.get("BRITTLESTAR_BIN", os.path.join(REPO, "target", "debug", "brittlestar"))
     if not os.path.exists(binary):
         pytest.fail(f"{binary} is missing: build it first (cargo build)")
@@ -55,7 +57,16 @@ def daemon(tmp_path_factory):
     m = re.search(r"(http://\S+)", first)
     assert m, f"no listen address in {first!r}"
     threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()
-    d = Daemon(proc, m.group(1).rstrip("/"), tmp / "recordings")
+    return proc, m.group(1).rstrip("/")
+
+
+@pytest.fixture(scope="module")
+def daemon(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("daemon")
+    cfg = tmp / "daemon.toml"
+    cfg.write_text(sim_config(tmp))
+    proc, url = spawn_daemon(tmp, cfg)
+    d = Daemon(proc, url, tmp / "recordings")
     yield d
     if proc.poll() is None:
         proc.kill()

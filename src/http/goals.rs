@@ -46,12 +46,7 @@ pub struct GoalsView {
 
 /// A tag names a trial in file names: short, and only `[A-Za-z0-9_.-]`.
 pub fn check_tag(tag: &str) -> Result<(), ApiError> {
-    let ok = !tag.is_empty()
-        && tag.len() <= 64
-        && tag
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'_' | b'.' | b'-'));
-    if ok {
+    if crate::control::is_short_name(tag) {
         Ok(())
     } else {
         Err(ApiError::new(

@@ -38,3 +38,5 @@ mod vision_capture;
 mod vision_lens;
 mod vision_light;
 mod vision_track_cli;
+#[cfg(feature = "zenoh")]
+mod zenoh_fleet;
