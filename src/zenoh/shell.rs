@@ -329,14 +329,7 @@ struct Observer {
     statuses: Sub<::zenoh::sample::Sample>,
     replies: Sub<::zenoh::sample::Sample>,
     alive: Sub<::zenoh::sample::Sample>,
-    pending: HashMap<
-        String,
-        (
-            Instant,
-            String,
-            oneshot::Sender<Result<CommandReply, FleetError>>,
-        ),
-    >,
+    pending: HashMap<String, Pending>,
     next_id: u64,
     id_prefix: String,
 }
