@@ -45,6 +45,9 @@ pub struct Config {
     pub http: crate::http::HttpConfig,
     #[serde(default)]
     pub recorder: crate::recorder::RecorderConfig,
+    /// The live Foxglove WebSocket server (`[foxglove] listen`; off by default).
+    #[serde(default)]
+    pub foxglove: crate::foxglove_live::FoxgloveConfig,
     /// Host-side safety limits (`src/safety.rs`).
     #[serde(default)]
     pub safety: crate::safety::SafetyConfig,

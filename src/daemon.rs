@@ -56,9 +56,15 @@ pub struct Daemon {
     sim_path: Option<String>,
     sim_faults: Option<crate::sim::SimFaults>,
     control: ControlHandle,
+    foxglove: Option<SocketAddr>,
 }
 
 impl Daemon {
+    /// Where the live Foxglove server listens (`[foxglove] listen`), if on.
+    pub fn foxglove_addr(&self) -> Option<SocketAddr> {
+        self.foxglove
+    }
+
     /// Where the HTTP API listens.
     pub fn addr(&self) -> SocketAddr {
         self.addr
@@ -130,6 +136,10 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
     let token = config.http.effective_token();
     http::check_bind(listen, token.as_deref())?;
     http::check_read_token(&config.http, token.as_deref())?;
+    if let Some(a) = config.foxglove.listen {
+        let file = config.file.display().to_string();
+        crate::foxglove_live::check_bind(&file, a, token.as_deref())?;
+    }
     let store = crate::config::primitive_store(&config)?;
     let listener = TcpListener::bind(listen)
         .await
@@ -175,18 +185,7 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
         },
         crate::recorder::RunScene {
             tank: Some(config.tank.floor()),
-            markers: config
-                .vision
-                .calibration
-                .markers
-                .iter()
-                .map(|m| crate::recorder::channels::FloorMarker {
-                    name: m.name.clone(),
-                    x_m: m.x_m,
-                    y_m: m.y_m,
-                    radius_m: m.radius_m,
-                })
-                .collect(),
+            markers: recorder_markers(&config),
             intrinsics: config.vision.intrinsics,
             vision_config: serde_json::to_value(&config.vision).ok(),
         },
@@ -297,6 +296,26 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
         experiment: Arc::default(),
         sim: sim_control,
     };
+    // The live Foxglove server (`[foxglove] listen`), beside the HTTP API.
+    let foxglove_addr = crate::foxglove_live::start(
+        &config.foxglove,
+        state.token.clone(),
+        crate::foxglove_live::Feed {
+            status: state.status.clone(),
+            control: control.clone(),
+            tank: config.tank.floor(),
+            markers: recorder_markers(&config),
+            config_file: config.file.display().to_string(),
+        },
+        cancel.clone(),
+        &tracker,
+    )
+    .await
+    .inspect_err(|_| {
+        // Nothing may outlive a failed start.
+        cancel.cancel();
+        link_cancel.cancel();
+    })?;
     let http_cancel = cancel.clone();
     let http_task = tokio::spawn(async move {
         let stop = async move { http_cancel.cancelled().await };
@@ -377,7 +396,24 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
         sim_path,
         sim_faults,
         control,
+        foxglove: foxglove_addr,
     })
+}
+
+/// The floor markers, for the recorder's and the live server's scene.
+fn recorder_markers(config: &Config) -> Vec<crate::recorder::channels::FloorMarker> {
+    config
+        .vision
+        .calibration
+        .markers
+        .iter()
+        .map(|m| crate::recorder::channels::FloorMarker {
+            name: m.name.clone(),
+            x_m: m.x_m,
+            y_m: m.y_m,
+            radius_m: m.radius_m,
+        })
+        .collect()
 }
 
 /// Watches an actor's task: a panic (or an end before shutdown) is a failure that

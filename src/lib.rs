@@ -31,6 +31,7 @@ pub mod config;
 pub mod control;
 pub mod daemon;
 pub mod experiment;
+pub mod foxglove_live;
 pub mod geometry;
 pub mod http;
 pub mod link;

@@ -175,6 +175,13 @@ pub enum RecordEvent {
     },
     /// The goal (point, or the marker's position when following).
     Goal { x_m: f64, y_m: f64, follow: bool },
+    /// A primitive starts: where from, and where its prediction puts its end
+    /// (world frame; `[x_m, y_m, theta_deg]`).
+    PrimitiveStart {
+        name: String,
+        start: [f64; 3],
+        predicted_end: [f64; 3],
+    },
     /// One primitive, with its predicted and measured displacement (world frame).
     Primitive {
         name: String,
@@ -192,10 +199,10 @@ pub enum RecordEvent {
         lease_ms: u32,
         applied: Option<u32>,
         refused: Option<u32>,
-        result: String,
+        result: brittlestar_protocol::AckResult,
     },
     /// Link up/down, trips, reconnects.
-    Link { kind: String, detail: String },
+    Link(channels::LinkRecord),
     /// A goal's lifecycle: `started`, `waypoint_reached`, `leg`, `ended` (with
     /// its result), on the run topic of the goal's recording.
     Lifecycle {
@@ -218,8 +225,13 @@ pub struct RecorderStats {
 
 enum Cmd {
     Event(RecordEvent, Instant),
+    /// A raw frame, compressed by the encoder stage (or why it could not be).
+    Frame(Box<FrameRecord>, Result<Vec<u8>, String>, Instant),
     Close(oneshot::Sender<()>),
 }
+
+/// A raw frame on its way to the encoder stage, stamped when it was handed over.
+type RawFrame = (Box<FrameRecord>, Instant);
 
 /// When the next frame is wanted: only while a run records, at `frame_rate_hz`,
 /// and while fewer than [`FRAMES_IN_FLIGHT`] frames wait for the recorder (a slow
@@ -235,10 +247,24 @@ struct FrameGate {
 /// Raw frames handed over but not yet written, at most.
 const FRAMES_IN_FLIGHT: usize = 2;
 
+impl FrameGate {
+    /// A frame was written or dropped: the camera may hand over the next one.
+    fn release(&self) {
+        let _ = self
+            .in_flight
+            .fetch_update(Ordering::Relaxed, Ordering::Relaxed, |n| {
+                Some(n.saturating_sub(1))
+            });
+    }
+}
+
 /// The cloneable handle; recording never blocks the caller.
 #[derive(Clone, Debug)]
 pub struct RecorderHandle {
     tx: std::sync::mpsc::SyncSender<Cmd>,
+    /// Raw frames go to the encoder stage first (PNG takes ~0.3 s a frame on a
+    /// loaded machine: on the recorder's own thread it would hold back the flushes).
+    frames: std::sync::mpsc::SyncSender<RawFrame>,
     stats: Arc<RecorderStats>,
     gate: Arc<FrameGate>,
 }
@@ -252,8 +278,18 @@ impl std::fmt::Debug for Cmd {
 impl RecorderHandle {
     /// Queues an event; when the queue is full it is dropped and counted.
     pub fn record(&self, ev: RecordEvent) {
-        if self.tx.try_send(Cmd::Event(ev, Instant::now())).is_err() {
-            self.stats.dropped_events.fetch_add(1, Ordering::Relaxed);
+        match ev {
+            RecordEvent::Frame(f) => {
+                if self.frames.try_send((f, Instant::now())).is_err() {
+                    self.stats.dropped_events.fetch_add(1, Ordering::Relaxed);
+                    self.gate.release();
+                }
+            }
+            ev => {
+                if self.tx.try_send(Cmd::Event(ev, Instant::now())).is_err() {
+                    self.stats.dropped_events.fetch_add(1, Ordering::Relaxed);
+                }
+            }
         }
     }
 
@@ -344,11 +380,33 @@ pub fn spawn_with(
         last: Mutex::new(None),
         in_flight: AtomicUsize::new(0),
     });
+    let (frames_tx, frames_rx) = std::sync::mpsc::sync_channel::<RawFrame>(FRAMES_IN_FLIGHT);
     let handle = RecorderHandle {
-        tx,
+        tx: tx.clone(),
+        frames: frames_tx,
         stats: stats.clone(),
         gate: gate.clone(),
     };
+    let (format, quality) = (config.image_format, config.jpeg_quality);
+    let (enc_stats, enc_gate) = (stats.clone(), gate.clone());
+    // The encoder stage: compresses raw frames and hands them to the recorder
+    // thread; it ends when every handle is dropped (then the recorder's queue
+    // disconnects too).
+    std::thread::Builder::new()
+        .name("recorder-encode".into())
+        .spawn(move || {
+            while let Ok((f, at)) = frames_rx.recv() {
+                let data = encode_image(&f.image, format, quality);
+                if tx.try_send(Cmd::Frame(f, data, at)).is_err() {
+                    enc_stats.dropped_events.fetch_add(1, Ordering::Relaxed);
+                    enc_gate.release();
+                }
+            }
+        })
+        .map_err(|source| RecorderError::Io {
+            path: PathBuf::from("<recorder encoder thread>"),
+            source,
+        })?;
     let thread = std::thread::Builder::new()
         .name("recorder".into())
         .spawn(move || run_thread(config, scene, rx, stats, gate))
@@ -374,19 +432,17 @@ fn run_thread(
         let wait = (last_flush + flush_every).saturating_duration_since(Instant::now());
         match rx.recv_timeout(wait) {
             Ok(Cmd::Event(ev, at)) => {
-                let is_frame = matches!(ev, RecordEvent::Frame(_));
                 if config.enabled {
                     handle_event(&config, &scene, &mut run, ev, at, &stats);
                     gate.recording.store(run.is_some(), Ordering::Relaxed);
                 }
-                if is_frame {
-                    // Written (or dropped): the camera may hand over the next one.
-                    let _ =
-                        gate.in_flight
-                            .fetch_update(Ordering::Relaxed, Ordering::Relaxed, |n| {
-                                Some(n.saturating_sub(1))
-                            });
+            }
+            Ok(Cmd::Frame(f, data, at)) => {
+                if let Some(r) = run.as_mut() {
+                    r.write_frame(*f, data, at, &stats);
                 }
+                // Written (or dropped): the camera may hand over the next one.
+                gate.release();
             }
             Ok(Cmd::Close(reply)) => {
                 if let Some(r) = run.take() {
@@ -624,7 +680,6 @@ struct RunWriter {
     wall0_ns: u64,
     t0: Instant,
     image_format: ImageFormat,
-    jpeg_quality: u8,
     intrinsics: Option<IntrinsicsConfig>,
     goal_m: Option<[f64; 2]>,
     last_pose: Option<[f64; 2]>,
@@ -734,7 +789,6 @@ impl RunWriter {
             wall0_ns,
             t0: Instant::now(),
             image_format: config.image_format,
-            jpeg_quality: config.jpeg_quality,
             intrinsics: scene.intrinsics,
             goal_m: None,
             last_pose: None,
@@ -754,8 +808,7 @@ impl RunWriter {
         value: &serde_json::Value,
         stats: &RecorderStats,
     ) {
-        let data = serde_json::to_vec(value).unwrap_or_default();
-        self.write_bytes(topic, at, &data, stats);
+        self.write_bytes(topic, at, &channels::json_bytes(value), stats);
     }
 
     fn write_bytes(&mut self, topic: Topic, at: Instant, data: &[u8], stats: &RecorderStats) {
@@ -815,13 +868,8 @@ impl RunWriter {
                 }
                 let first = self.last_pose.is_none();
                 self.last_pose = Some([x_m, y_m]);
-                self.write_json(
-                    Topic::Pose,
-                    at,
-                    &json!({"x_m": x_m, "y_m": y_m, "theta_deg": theta_deg,
-                            "quality": quality, "state": state}),
-                    stats,
-                );
+                let msg = channels::pose_json(x_m, y_m, theta_deg, quality, state);
+                self.write_bytes(Topic::Pose, at, &msg, stats);
                 let (pose, tf) = channels::robot_pose(self.log_time(at), x_m, y_m, theta_deg);
                 self.write_bytes(Topic::PoseInFrame, at, &pose, stats);
                 self.write_bytes(Topic::Tf, at, &tf, stats);
@@ -847,13 +895,25 @@ impl RunWriter {
             }
             RecordEvent::Goal { x_m, y_m, follow } => {
                 self.goal_m = Some([x_m, y_m]);
+                let msg = channels::goal_json(x_m, y_m, follow);
+                self.write_bytes(Topic::Goal, at, &msg, stats);
+                self.write_goal_scene(at, None, stats);
+            }
+            RecordEvent::PrimitiveStart {
+                name,
+                start,
+                predicted_end,
+            } => {
+                let predicted_m = [predicted_end[0] - start[0], predicted_end[1] - start[1]];
                 self.write_json(
-                    Topic::Goal,
+                    Topic::PrimitiveStart,
                     at,
-                    &json!({"x_m": x_m, "y_m": y_m, "follow": follow}),
+                    &json!({"name": name, "start": start, "predicted_m": predicted_m,
+                            "predicted_end": predicted_end}),
                     stats,
                 );
-                self.write_goal_scene(at, None, stats);
+                self.last_pose = Some([start[0], start[1]]);
+                self.write_goal_scene(at, Some([predicted_end[0], predicted_end[1]]), stats);
             }
             RecordEvent::Primitive {
                 name,
@@ -890,13 +950,15 @@ impl RunWriter {
                 refused,
                 result,
             } => {
-                let on: Vec<u32> = (0..32).filter(|i| mask & (1 << i) != 0).collect();
-                if refused.is_some_and(|r| r != 0) {
+                let on = channels::smas_on(mask);
+                if let Some(r) = refused.filter(|&r| r != 0) {
                     self.write_json(
                         Topic::Safety,
                         at,
                         &json!({"kind": "mask_refused",
-                                "detail": format!("mask {mask:#07x} seq {seq}: robot refused {:#07x}", refused.unwrap_or(0))}),
+                                "detail": {"seq": seq, "mask": mask, "refused": r,
+                                           "smas_refused": channels::smas_on(r),
+                                           "result": result}}),
                         stats,
                     );
                 }
@@ -908,27 +970,17 @@ impl RunWriter {
                     stats,
                 );
             }
-            RecordEvent::Link { kind, detail } => {
-                let safety = match kind.as_str() {
-                    "robot_trip" => Some("robot_trip"),
-                    "lost" => Some("link_lost"),
-                    "host_silent" => Some("host_silent"),
-                    _ => None,
-                };
-                if let Some(k) = safety {
+            RecordEvent::Link(ev) => {
+                let msg = serde_json::to_value(&ev).unwrap_or_default();
+                if let Some(k) = ev.safety_kind() {
                     self.write_json(
                         Topic::Safety,
                         at,
-                        &json!({"kind": k, "detail": detail}),
+                        &json!({"kind": k, "detail": msg["detail"]}),
                         stats,
                     );
                 }
-                self.write_json(
-                    Topic::Link,
-                    at,
-                    &json!({"kind": kind, "detail": detail}),
-                    stats,
-                );
+                self.write_json(Topic::Link, at, &msg, stats);
             }
             RecordEvent::Lifecycle {
                 goal_id,
@@ -940,15 +992,22 @@ impl RunWriter {
                 &json!({"event": event, "goal_id": goal_id, "detail": detail}),
                 stats,
             ),
-            RecordEvent::Frame(f) => self.write_frame(*f, at, stats),
+            // Frames reach the recorder thread encoded, as `Cmd::Frame`.
+            RecordEvent::Frame(_) => {}
         }
     }
 
     /// The raw image (compressed here, off the camera's thread), its calibration,
     /// the world→camera transform, the detections and the per-frame vision result.
-    fn write_frame(&mut self, f: FrameRecord, at: Instant, stats: &RecorderStats) {
+    fn write_frame(
+        &mut self,
+        f: FrameRecord,
+        encoded: Result<Vec<u8>, String>,
+        at: Instant,
+        stats: &RecorderStats,
+    ) {
         let t = self.log_time(at);
-        match encode_image(&f.image, self.image_format, self.jpeg_quality) {
+        match encoded {
             Ok(data) => {
                 let msg = channels::image(t, data, self.image_format.name());
                 self.write_bytes(Topic::Image, at, &msg, stats);
@@ -969,26 +1028,8 @@ impl RunWriter {
         }
         let msg = channels::annotations(t, &v.blobs);
         self.write_bytes(Topic::Annotations, at, &msg, stats);
-        let robot = v.robot.map(|(p, q)| {
-            json!({"x_m": p[0], "y_m": p[1], "theta_deg": p[2], "quality": q,
-                   "detected": v.robot_detected})
-        });
-        let goal = v.goal.map(|g| json!({"x_m": g[0], "y_m": g[1]}));
-        let dets: Vec<serde_json::Value> = v
-            .blobs
-            .iter()
-            .map(
-                |b| json!({"class": b.class, "x_px": b.x_px, "y_px": b.y_px, "area_px": b.area_px}),
-            )
-            .collect();
-        self.write_json(
-            Topic::VisionFrame,
-            at,
-            &json!({"seq": f.seq, "timestamp_s": f.timestamp_s, "robot": robot, "goal": goal,
-                    "calibration_error_mm": v.calibration_error_mm,
-                    "markers_seen": v.markers_seen, "detections": dets}),
-            stats,
-        );
+        let msg = channels::vision_frame_json(f.seq, f.timestamp_s, v);
+        self.write_bytes(Topic::VisionFrame, at, &msg, stats);
     }
 
     fn flush(&mut self) -> Result<(), RecorderError> {

@@ -3,10 +3,9 @@
 //! `[vision]` section (MCAP metadata `brittlestar.vision`) or another config's, as
 //! fast as possible or at the recorded pace. Each frame's result is compared with
 //! the one recorded on `/vision/frame`: with the same config and lossless frames
-//! the robot poses are the same (same code, same input; bit-for-bit, or in the last
-//! bits where the tracker's windowed search summed a blob in another order, see
-//! docs/recording.md). It can write the replayed run as a new recording for
-//! `report --compare`.
+//! the robot poses are the same, bit for bit (same code, same input). It can write
+//! the replayed run as a new recording for `report --compare`, through the
+//! recorder's own encoders.
 //!
 //! It only reads the recording it is given and writes only under `--out`; it must
 //! not touch the daemon, the link or a recording in place.
@@ -19,9 +18,10 @@ use std::time::Duration;
 use foxglove::messages::CompressedImage;
 use foxglove::Decode;
 use serde::Serialize;
-use serde_json::{json, Value};
+use serde_json::Value;
 
-use crate::recorder::channels::Topic;
+use crate::recorder::channels::{self, Blob, Topic};
+use crate::recorder::FrameVision;
 use crate::vision::capture::Frame;
 use crate::vision::config::VisionConfig;
 use crate::vision::pose::Quality;
@@ -253,7 +253,7 @@ pub struct ReplayedFrame {
     pub timestamp_s: f64,
     pub robot: Option<RobotPose>,
     pub blobs: usize,
-    pub detections: Value,
+    pub detections: Vec<Blob>,
     pub goal: Option<[f64; 2]>,
 }
 
@@ -299,24 +299,14 @@ pub fn replay_frames(
             quality: quality_value(output.robot.quality),
             detected: output.robot.quality == Quality::Detected,
         });
-        let dets: Vec<Value> = output
-            .detections
-            .classes
-            .iter()
-            .flat_map(|c| {
-                c.blobs.iter().map(|b| {
-                    json!({"class": c.name, "x_px": b.x_px, "y_px": b.y_px,
-                           "area_px": f64::from(b.area_px)})
-                })
-            })
-            .collect();
+        let dets = channels::blobs_of(&output.detections);
         let r = ReplayedFrame {
             log_time: f.log_time,
             seq: f.seq,
             timestamp_s: f.timestamp_s,
             robot,
             blobs: dets.len(),
-            detections: Value::Array(dets),
+            detections: dets,
             goal: output.goal_in_world().map(|g| [g.x, g.y]),
         };
         on_frame(f, &r);
@@ -471,31 +461,30 @@ pub fn write_run(
     let t0 = rec.frames.first().map_or(0, |f| f.log_time);
     for r in replayed {
         let (schema, enc) = spec(Topic::VisionFrame);
-        let robot = r.robot.map(|p| {
-            json!({"x_m": p.x_m, "y_m": p.y_m, "theta_deg": p.theta_deg, "quality": p.quality,
-                   "detected": p.detected})
-        });
-        let v = json!({"seq": r.seq, "timestamp_s": r.timestamp_s, "robot": robot,
-                       "goal": r.goal.map(|g| json!({"x_m": g[0], "y_m": g[1]})),
-                       "calibration_error_mm": null, "markers_seen": 0,
-                       "detections": r.detections});
+        let vision = FrameVision {
+            robot: r.robot.map(|p| ([p.x_m, p.y_m, p.theta_deg], p.quality)),
+            robot_detected: r.robot.is_some_and(|p| p.detected),
+            goal: r.goal,
+            calibration_error_mm: None,
+            markers_seen: 0,
+            camera_from_world: None,
+            blobs: r.detections.clone(),
+        };
         msgs.push(OtherMessage {
             topic: Topic::VisionFrame.topic().into(),
             schema,
             encoding: enc,
             log_time: r.log_time,
-            data: v.to_string().into_bytes(),
+            data: channels::vision_frame_json(r.seq, r.timestamp_s, &vision),
         });
         if let Some(p) = r.robot.filter(|p| p.detected) {
             let (schema, enc) = spec(Topic::Pose);
-            let v = json!({"x_m": p.x_m, "y_m": p.y_m, "theta_deg": p.theta_deg,
-                           "quality": p.quality, "state": "replayed"});
             msgs.push(OtherMessage {
                 topic: Topic::Pose.topic().into(),
                 schema,
                 encoding: enc,
                 log_time: r.log_time,
-                data: v.to_string().into_bytes(),
+                data: channels::pose_json(p.x_m, p.y_m, p.theta_deg, p.quality, "replayed"),
             });
             let t = r.log_time.saturating_sub(t0) as f64 / 1e9;
             csv.push_str(&format!(

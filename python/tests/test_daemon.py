@@ -72,7 +72,8 @@ def test_every_channel_decodes_and_validates(daemon):
             assert MessageToDict(official) == MessageToDict(decoded), topic
             assert decoded.DESCRIPTOR.full_name == schema.name
     print("messages per channel:", counts)
-    for topic in ["/run", "/robot/pose", "/goal", "/primitives", "/link/masks", "/vision/frame",
+    for topic in ["/run", "/robot/pose", "/goal", "/primitives", "/primitives/start",
+                  "/link/masks", "/vision/frame",
                   "/camera/image", "/camera/calibration", "/camera/annotations", "/tf",
                   "/robot/pose_in_frame", "/scene"]:
         assert counts.get(topic, 0) >= 1, f"{topic} missing: {counts}"

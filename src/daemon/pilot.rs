@@ -94,7 +94,7 @@ impl MaskSink for LinkSink {
                 lease_ms,
                 applied: Some(ack.applied.bits()),
                 refused: Some(ack.refused.bits()),
-                result: format!("{:?}", ack.result),
+                result: ack.result,
             });
         }
         map_ack(r)
@@ -109,7 +109,7 @@ impl MaskSink for LinkSink {
                 lease_ms: 0,
                 applied: Some(ack.applied.bits()),
                 refused: Some(ack.refused.bits()),
-                result: format!("{:?}", ack.result),
+                result: ack.result,
             });
         }
         map_ack(r)
@@ -302,8 +302,11 @@ impl Pilot {
     }
 
     async fn on_link_event(&mut self, ev: LinkEvent) {
-        let (kind, detail) = match &ev {
-            LinkEvent::Up { robot_version } => ("up", format!("robot protocol {robot_version}")),
+        use crate::recorder::channels::LinkRecord;
+        let record = match &ev {
+            LinkEvent::Up { robot_version } => LinkRecord::Up {
+                robot_version: *robot_version,
+            },
             LinkEvent::Lost { reason } => {
                 // Safety cut-off: abandon the primitive; the robot's watchdog and the
                 // next session's AllOff turn the SMAs off.
@@ -311,20 +314,18 @@ impl Pilot {
                 if let Some(f) = &self.flight {
                     f.cancel.cancel();
                 }
-                ("lost", reason.clone())
+                LinkRecord::Lost {
+                    reason: reason.clone(),
+                }
             }
-            LinkEvent::Trip(t) => (
-                "robot_trip",
-                format!("{:?} mask {:#07x}", t.reason, t.mask.bits()),
-            ),
-            LinkEvent::CentralLink { up } => ("central_link", format!("up={up}")),
-            LinkEvent::HostSilent { silent_ms } => ("host_silent", format!("{silent_ms} ms")),
+            LinkEvent::Trip(t) => LinkRecord::trip(t),
+            LinkEvent::CentralLink { up } => LinkRecord::CentralLink { up: *up },
+            LinkEvent::HostSilent { silent_ms } => LinkRecord::HostSilent {
+                silent_ms: *silent_ms,
+            },
             LinkEvent::Acked { .. } => return,
         };
-        self.parts.recorder.record(RecordEvent::Link {
-            kind: kind.into(),
-            detail,
-        });
+        self.parts.recorder.record(RecordEvent::Link(record));
     }
 
     fn on_sample(&mut self, s: Arc<VisionSample>) {

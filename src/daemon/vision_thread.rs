@@ -19,7 +19,6 @@ use crate::config::Config;
 use crate::geometry::{Pose2, Vec2};
 use crate::http::JpegFrame;
 use crate::metrics::Metrics;
-use crate::recorder::channels::Blob;
 use crate::recorder::{FrameRecord, FrameVision, RawImage, RecordEvent, RecorderHandle};
 use crate::vision::calibration::Calibration;
 use crate::vision::capture::Frame;
@@ -200,19 +199,7 @@ fn record_frame(
             return;
         }
     };
-    let blobs = output
-        .detections
-        .classes
-        .iter()
-        .flat_map(|c| {
-            c.blobs.iter().map(|b| Blob {
-                class: c.name.clone(),
-                x_px: b.x_px,
-                y_px: b.y_px,
-                area_px: f64::from(b.area_px),
-            })
-        })
-        .collect();
+    let blobs = crate::recorder::channels::blobs_of(&output.detections);
     let vision = FrameVision {
         robot: sample
             .robot

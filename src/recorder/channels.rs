@@ -6,12 +6,14 @@
 //!
 //! It only builds bytes; it must not write files or decide anything.
 
+use brittlestar_protocol::{AckResult, TripReason};
 use foxglove::messages::{
     CameraCalibration, CircleAnnotation, Color, CompressedImage, CubePrimitive, CylinderPrimitive,
     FrameTransform, ImageAnnotations, LinePrimitive, Point2, Point3, Pose, PoseInFrame, Quaternion,
     SceneEntity, SceneUpdate, SpherePrimitive, TextAnnotation, Timestamp, Vector3,
 };
 use foxglove::Encode;
+use serde::Serialize;
 use serde_json::{json, Value};
 
 use crate::geometry::Rect;
@@ -31,6 +33,7 @@ pub enum Topic {
     Pose,
     Goal,
     Primitive,
+    PrimitiveStart,
     Mask,
     Link,
     Safety,
@@ -78,11 +81,12 @@ fn obj(props: Value, required: &[&str]) -> Value {
 }
 
 impl Topic {
-    pub const ALL: [Topic; 14] = [
+    pub const ALL: [Topic; 15] = [
         Topic::Run,
         Topic::Pose,
         Topic::Goal,
         Topic::Primitive,
+        Topic::PrimitiveStart,
         Topic::Mask,
         Topic::Link,
         Topic::Safety,
@@ -105,6 +109,7 @@ impl Topic {
             Topic::Pose => "/robot/pose",
             Topic::Goal => "/goal",
             Topic::Primitive => "/primitives",
+            Topic::PrimitiveStart => "/primitives/start",
             Topic::Mask => "/link/masks",
             Topic::Link => "/link/events",
             Topic::Safety => "/safety",
@@ -195,22 +200,31 @@ impl Topic {
                            "smas_on": {"type": "array", "items": int},
                            "applied": {"type": ["integer", "null"]},
                            "refused": {"type": ["integer", "null"]},
-                           "result": s}),
+                           "result": {"type": "string", "enum": ack_results()}}),
                     &["seq", "mask", "lease_ms", "smas_on", "result"],
                 ),
             ),
-            Topic::Link => json_spec(
-                t,
-                "brittlestar.LinkEvent",
-                obj(json!({"kind": s, "detail": s}), &["kind", "detail"]),
-            ),
+            Topic::Link => json_spec(t, "brittlestar.LinkEvent", link_schema()),
+            Topic::PrimitiveStart => {
+                let pair = json!({"type": "array", "items": num, "minItems": 2, "maxItems": 2});
+                let pose = json!({"type": "array", "items": num, "minItems": 3, "maxItems": 3});
+                json_spec(
+                    t,
+                    "brittlestar.PrimitiveStart",
+                    obj(
+                        json!({"name": s, "start": pose, "predicted_m": pair,
+                               "predicted_end": pose}),
+                        &["name", "start", "predicted_m", "predicted_end"],
+                    ),
+                )
+            }
             Topic::Safety => json_spec(
                 t,
                 "brittlestar.SafetyEvent",
                 obj(
                     json!({"kind": {"type": "string", "enum":
                               ["robot_trip", "link_lost", "host_silent", "mask_refused"]},
-                           "detail": s}),
+                           "detail": {"type": "object"}}),
                     &["kind", "detail"],
                 ),
             ),
@@ -252,6 +266,142 @@ pub fn encode<T: Encode>(m: &T) -> Vec<u8> {
     // A Vec grows as needed: encoding into it cannot run out of room.
     let _ = m.encode(&mut buf);
     buf
+}
+
+/// The names of the robot's ack results (`/link/masks` `result`), as serialised.
+fn ack_results() -> Vec<Value> {
+    (0..=u8::MAX)
+        .filter_map(AckResult::from_code)
+        .filter_map(|r| serde_json::to_value(r).ok())
+        .collect()
+}
+
+/// The names of the robot's trip reasons, as serialised.
+fn trip_reasons() -> Vec<Value> {
+    (0..=u8::MAX)
+        .filter_map(TripReason::from_code)
+        .filter_map(|r| serde_json::to_value(r).ok())
+        .collect()
+}
+
+/// A link event (`/link/events`): its `kind` and a typed `detail` object.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "kind", content = "detail", rename_all = "snake_case")]
+pub enum LinkRecord {
+    /// A session opened.
+    Up { robot_version: u16 },
+    /// The link was lost (a safety cut-off).
+    Lost { reason: String },
+    /// The robot turned SMAs off or refused them by a rule.
+    RobotTrip {
+        reason: TripReason,
+        mask: u32,
+        smas: Vec<u32>,
+        uptime_ms: u32,
+    },
+    /// The central's BLE link to the robot.
+    CentralLink { up: bool },
+    /// The central turned the robot off because the host went quiet.
+    HostSilent { silent_ms: u32 },
+}
+
+impl LinkRecord {
+    /// A trip, from the robot's message.
+    pub fn trip(t: &brittlestar_protocol::Trip) -> Self {
+        LinkRecord::RobotTrip {
+            reason: t.reason,
+            mask: t.mask.bits(),
+            smas: smas_on(t.mask.bits()),
+            uptime_ms: t.uptime_ms,
+        }
+    }
+
+    /// The `/safety` kind this event also is, if any.
+    pub fn safety_kind(&self) -> Option<&'static str> {
+        match self {
+            LinkRecord::RobotTrip { .. } => Some("robot_trip"),
+            LinkRecord::Lost { .. } => Some("link_lost"),
+            LinkRecord::HostSilent { .. } => Some("host_silent"),
+            LinkRecord::Up { .. } | LinkRecord::CentralLink { .. } => None,
+        }
+    }
+}
+
+/// The SMAs on in a mask (bit numbers).
+pub fn smas_on(mask: u32) -> Vec<u32> {
+    (0..32).filter(|i| mask & (1 << i) != 0).collect()
+}
+
+fn link_schema() -> Value {
+    let int = json!({"type": "integer"});
+    let kind = |k: &str, props: Value, req: &[&str]| {
+        json!({"type": "object",
+               "properties": {"kind": {"const": k},
+                              "detail": {"type": "object", "properties": props, "required": req}},
+               "required": ["kind", "detail"]})
+    };
+    json!({"oneOf": [
+        kind("up", json!({"robot_version": int}), &["robot_version"]),
+        kind("lost", json!({"reason": {"type": "string"}}), &["reason"]),
+        kind("robot_trip",
+             json!({"reason": {"type": "string", "enum": trip_reasons()}, "mask": int,
+                    "smas": {"type": "array", "items": int}, "uptime_ms": int}),
+             &["reason", "mask", "smas", "uptime_ms"]),
+        kind("central_link", json!({"up": {"type": "boolean"}}), &["up"]),
+        kind("host_silent", json!({"silent_ms": int}), &["silent_ms"]),
+    ], "type": "object"})
+}
+
+/// The detections of a frame as the recording's blobs (class, centroid, area).
+pub fn blobs_of(d: &crate::vision::tracker::Detections) -> Vec<Blob> {
+    d.classes
+        .iter()
+        .flat_map(|c| {
+            c.blobs.iter().map(|b| Blob {
+                class: c.name.clone(),
+                x_px: b.x_px,
+                y_px: b.y_px,
+                area_px: f64::from(b.area_px),
+            })
+        })
+        .collect()
+}
+
+/// A `/vision/frame` message: what vision made of frame `seq` (the recorder and
+/// `replay --out` both write these bytes).
+pub fn vision_frame_json(seq: u64, timestamp_s: f64, v: &super::FrameVision) -> Vec<u8> {
+    let robot = v.robot.map(|(p, q)| {
+        json!({"x_m": p[0], "y_m": p[1], "theta_deg": p[2], "quality": q,
+               "detected": v.robot_detected})
+    });
+    let goal = v.goal.map(|g| json!({"x_m": g[0], "y_m": g[1]}));
+    let dets: Vec<Value> = v
+        .blobs
+        .iter()
+        .map(|b| json!({"class": b.class, "x_px": b.x_px, "y_px": b.y_px, "area_px": b.area_px}))
+        .collect();
+    json_bytes(
+        &json!({"seq": seq, "timestamp_s": timestamp_s, "robot": robot, "goal": goal,
+                       "calibration_error_mm": v.calibration_error_mm,
+                       "markers_seen": v.markers_seen, "detections": dets}),
+    )
+}
+
+/// A `/robot/pose` message (the recorder and the live Foxglove server both send
+/// these bytes).
+pub fn pose_json(x_m: f64, y_m: f64, theta_deg: f64, quality: f64, state: &str) -> Vec<u8> {
+    json_bytes(&json!({"x_m": x_m, "y_m": y_m, "theta_deg": theta_deg,
+                       "quality": quality, "state": state}))
+}
+
+/// A `/goal` message (recorder and live server).
+pub fn goal_json(x_m: f64, y_m: f64, follow: bool) -> Vec<u8> {
+    json_bytes(&json!({"x_m": x_m, "y_m": y_m, "follow": follow}))
+}
+
+/// A JSON channel's message bytes (a `Value` always serialises).
+pub fn json_bytes(v: &Value) -> Vec<u8> {
+    serde_json::to_vec(v).unwrap_or_default()
 }
 
 /// A Foxglove timestamp from Unix nanoseconds.

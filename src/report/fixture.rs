@@ -70,6 +70,11 @@ impl McapFixture {
 
     /// Writes `msg` on `topic` at `t_s` seconds after the start.
     pub fn put(&mut self, topic: &str, t_s: f64, msg: &Value) -> Result<(), FixtureError> {
+        self.put_bytes(topic, t_s, &serde_json::to_vec(msg)?)
+    }
+
+    /// Writes raw message bytes (e.g. a Foxglove protobuf) on `topic` at `t_s`.
+    pub fn put_bytes(&mut self, topic: &str, t_s: f64, data: &[u8]) -> Result<(), FixtureError> {
         let channel_id = *self
             .channels
             .get(topic)
@@ -82,8 +87,7 @@ impl McapFixture {
             log_time: t,
             publish_time: t,
         };
-        self.writer
-            .write_to_known_channel(&header, &serde_json::to_vec(msg)?)?;
+        self.writer.write_to_known_channel(&header, data)?;
         Ok(())
     }
 

@@ -17,6 +17,11 @@ pub const TOPIC_RUN: &str = "/run";
 pub const TOPIC_POSE: &str = "/robot/pose";
 pub const TOPIC_GOAL: &str = "/goal";
 pub const TOPIC_PRIMITIVE: &str = "/primitives";
+/// Foxglove channels read as fallbacks: the tank outline of the 3D scene (when the
+/// run's start message does not carry the tank) and `foxglove.PoseInFrame` (when a
+/// recording has no `/robot/pose`).
+pub const TOPIC_SCENE: &str = "/scene";
+pub const TOPIC_POSE_IN_FRAME: &str = "/robot/pose_in_frame";
 
 /// A recording that cannot be read, with the file and what is wrong.
 #[derive(Debug, thiserror::Error)]
@@ -104,6 +109,8 @@ pub fn parse_mcap(path: &Path, bytes: &[u8]) -> Result<RunData, ReadError> {
     let mut run = RunData::default();
     let mut t0: Option<u64> = None;
     let mut skipped = 0usize;
+    let mut scene_tank: Option<Rect> = None;
+    let mut foxglove_poses: Vec<PoseSample> = Vec::new();
     for msg in stream {
         let msg = match msg {
             Ok(m) => m,
@@ -116,6 +123,19 @@ pub fn parse_mcap(path: &Path, bytes: &[u8]) -> Result<RunData, ReadError> {
         let t0 = *t0.get_or_insert(msg.log_time);
         let t_s = msg.log_time.saturating_sub(t0) as f64 / 1e9;
         let topic = msg.channel.topic.as_str();
+        if topic == TOPIC_SCENE {
+            if let Some(t) = scene_tank_of(&msg.data) {
+                scene_tank = Some(t);
+            }
+            continue;
+        }
+        if topic == TOPIC_POSE_IN_FRAME {
+            match pose_in_frame_of(t_s, &msg.data) {
+                Some(p) => foxglove_poses.push(p),
+                None => skipped += 1,
+            }
+            continue;
+        }
         if ![TOPIC_RUN, TOPIC_POSE, TOPIC_GOAL, TOPIC_PRIMITIVE].contains(&topic) {
             continue;
         }
@@ -166,9 +186,56 @@ pub fn parse_mcap(path: &Path, bytes: &[u8]) -> Result<RunData, ReadError> {
     if skipped > 0 {
         tracing::warn!(path = %path.display(), skipped, "messages without the expected fields were skipped");
     }
+    if run.tank.is_none() {
+        run.tank = scene_tank;
+    }
+    if run.trajectory.is_empty() {
+        run.trajectory = foxglove_poses;
+    }
     run.trajectory.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
     run.goals.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
     Ok(run)
+}
+
+/// The tank's floor from a `foxglove.SceneUpdate`: the bounding box of the
+/// outline of its `tank` entity (world frame).
+fn scene_tank_of(data: &[u8]) -> Option<Rect> {
+    use foxglove::Decode;
+    let s = foxglove::messages::SceneUpdate::decode(data).ok()?;
+    let e = s.entities.iter().find(|e| e.id == "tank")?;
+    let pts = &e.lines.first()?.points;
+    let xs = pts.iter().map(|p| p.x);
+    let ys = pts.iter().map(|p| p.y);
+    let (x0, x1) = (
+        xs.clone().fold(f64::INFINITY, f64::min),
+        xs.fold(f64::NEG_INFINITY, f64::max),
+    );
+    let (y0, y1) = (
+        ys.clone().fold(f64::INFINITY, f64::min),
+        ys.fold(f64::NEG_INFINITY, f64::max),
+    );
+    (x0 < x1 && y0 < y1 && x1.is_finite() && y1.is_finite()).then(|| Rect {
+        min: Vec2::new(x0, y0),
+        max: Vec2::new(x1, y1),
+    })
+}
+
+/// A pose from a `foxglove.PoseInFrame` in the world frame (yaw from its
+/// quaternion about Z).
+fn pose_in_frame_of(t_s: f64, data: &[u8]) -> Option<PoseSample> {
+    use foxglove::Decode;
+    let p = foxglove::messages::PoseInFrame::decode(data).ok()?;
+    if p.frame_id != crate::recorder::channels::WORLD_FRAME {
+        return None;
+    }
+    let pose = p.pose?;
+    let (pos, q) = (pose.position?, pose.orientation?);
+    let theta = 2.0 * q.z.atan2(q.w);
+    (pos.x.is_finite() && pos.y.is_finite()).then(|| PoseSample {
+        t_s,
+        robot_in_world: Vec2::new(pos.x, pos.y),
+        theta_rad: theta,
+    })
 }
 
 fn num(v: &Value, key: &str) -> Option<f64> {
@@ -354,6 +421,46 @@ mod tests {
             serde_json::json!({"x_m": 0.12, "y_m": 0.0, "follow": true}),
         );
         w.finish().expect("finish")
+    }
+
+    #[test]
+    fn foxglove_channels_give_the_tank_and_poses_when_the_json_ones_do_not() {
+        let mut w = McapFixture::new(
+            &[TOPIC_RUN, TOPIC_SCENE, TOPIC_POSE_IN_FRAME],
+            1_700_000_000_000_000_000,
+            None,
+        )
+        .expect("writer");
+        w.put(TOPIC_RUN, 0.0, &serde_json::json!({"event": "start"}))
+            .expect("write");
+        let tank = Rect {
+            min: Vec2::new(-0.4, -0.25),
+            max: Vec2::new(0.4, 0.25),
+        };
+        let scene = crate::recorder::channels::scene_fixed(0, tank, &[]);
+        w.put_bytes(TOPIC_SCENE, 0.0, &scene).expect("write");
+        for i in 0..3 {
+            let (pif, _) =
+                crate::recorder::channels::robot_pose(0, 0.01 * f64::from(i), 0.02, 30.0);
+            w.put_bytes(TOPIC_POSE_IN_FRAME, f64::from(i), &pif)
+                .expect("write");
+        }
+        let run = parse_mcap(Path::new("fox.mcap"), &w.finish().expect("finish")).expect("reads");
+        let t = run.tank.expect("tank from /scene");
+        assert!(
+            (t.min.x + 0.4).abs() < 1e-12 && (t.max.y - 0.25).abs() < 1e-12,
+            "{t:?}"
+        );
+        assert_eq!(run.trajectory.len(), 3);
+        let p = &run.trajectory[2];
+        assert!(
+            (p.robot_in_world.x - 0.02).abs() < 1e-12 && (p.robot_in_world.y - 0.02).abs() < 1e-12
+        );
+        assert!(
+            (p.theta_rad.to_degrees() - 30.0).abs() < 1e-9,
+            "{}",
+            p.theta_rad.to_degrees()
+        );
     }
 
     #[test]

@@ -453,7 +453,15 @@ impl Tracker {
         // the full search finds nothing better).
         for (c, cls) in self.classes.iter().enumerate() {
             found[c].append(&mut doubtful[c]);
-            found[c].sort_by_key(|d| std::cmp::Reverse(d.area_px));
+            // Largest first; ties by position, so the order (and every sum over
+            // it downstream, e.g. the calibration's fit) does not depend on where
+            // the search started: a replay of one frame gives the same bits.
+            found[c].sort_by(|a, b| {
+                b.area_px
+                    .cmp(&a.area_px)
+                    .then(a.y_px.total_cmp(&b.y_px))
+                    .then(a.x_px.total_cmp(&b.x_px))
+            });
             if cls.expected_count > 0 {
                 found[c].truncate(cls.expected_count);
             }

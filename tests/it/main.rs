@@ -22,6 +22,7 @@ mod daemon_process;
 mod daemon_run;
 mod deploy_unit;
 mod experiment;
+mod foxglove_live;
 mod planning_bench;
 mod planning_executor;
 mod planning_safety;

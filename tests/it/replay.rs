@@ -1,6 +1,6 @@
 //! `brittlestar replay` on a recording the daemon made on the simulator (raw PNG
 //! frames): with the recording's own config every detected pose comes out the
-//! same (bit-for-bit, or within float rounding, 1e-9 mm); with another config (the robot's dots assumed on the
+//! same, bit for bit (compared with `==`); with another config (the robot's dots assumed on the
 //! floor) the poses move and each differing frame is printed; `--out` writes a run
 //! `report --compare` overlays on the original.
 
@@ -78,7 +78,7 @@ async fn replay_is_exact_with_its_own_config_and_reports_changes_with_another() 
     let run = record_a_run(&root).await;
 
     // 1. Its own (recorded) config: same code, same pixels, same poses.
-    let (same, _) = replay(&[run.as_os_str()]);
+    let (same, same_out) = replay(&[run.as_os_str()]);
     eprintln!("replay with the recorded config: {same}");
     let frames = same["frames"].as_u64().unwrap();
     let compared = same["poses_compared"].as_u64().unwrap();
@@ -87,15 +87,20 @@ async fn replay_is_exact_with_its_own_config_and_reports_changes_with_another() 
     assert_eq!(same["detections_lost"], 0, "{same}");
     assert_eq!(same["detections_gained"], 0, "{same}");
     assert_eq!(same["blob_count_changed"], 0, "{same}");
-    // Bit-for-bit for most frames; the rest differ in the last bits (the tracker's
-    // windowed search, which depends on frames before the run, sums a blob's pixels
-    // in another order than a fresh tracker's full search).
-    assert!(same["poses_identical"].as_u64().unwrap() >= 1, "{same}");
-    let max = same["max_pose_change_mm"].as_f64().unwrap();
-    assert!(max < 1e-9, "poses differ by more than rounding: {same}");
+    // Bit-for-bit on every frame: the tracker's blob order does not depend on
+    // where its search started (frames before the recording), so calibration and
+    // pose see the same numbers in the same order.
+    eprintln!(
+        "replay with the recorded config: {frames} frames, {compared} poses compared, {} identical",
+        same["poses_identical"]
+    );
+    assert_eq!(same["poses_identical"], same["poses_compared"], "{same}");
+    assert_eq!(same["max_pose_change_mm"].as_f64(), Some(0.0), "{same}");
+    assert_eq!(same["max_theta_change_deg"].as_f64(), Some(0.0), "{same}");
+    // No frame differs at all (predicted poses and blob counts included).
     assert!(
-        same["max_theta_change_deg"].as_f64().unwrap() < 1e-9,
-        "{same}"
+        !same_out.lines().any(|l| l.starts_with("frame ")),
+        "frames differ:\n{same_out}"
     );
 
     // 2. Another config: the dots assumed on the floor (no height correction).

@@ -63,6 +63,15 @@ impl Pilot {
             self.executor = Some(exec);
             return;
         };
+        self.parts.recorder.record(RecordEvent::PrimitiveStart {
+            name: primitive.name.clone(),
+            start: [before.position.x, before.position.y, before.theta_deg()],
+            predicted_end: [
+                predicted.position.x,
+                predicted.position.y,
+                predicted.theta_deg(),
+            ],
+        });
         let cancel = self.parts.cancel.child_token();
         let c2 = cancel.clone();
         let task = tokio::spawn(async move {
