@@ -227,11 +227,8 @@ async fn feed_loop(mut feed: Feed, live: Vec<(Topic, Arc<RawChannel>)>, cancel: 
         let goal_changed = goal != last_goal;
         if goal_changed {
             last_goal = goal;
-            match goal {
-                Some(GoalSpec::Point { x_m, y_m }) => {
-                    send(Topic::Goal, &channels::goal_json(x_m, y_m, false))
-                }
-                Some(GoalSpec::Follow { .. }) | None => {}
+            if let Some(GoalSpec::Point { x_m, y_m }) = goal {
+                send(Topic::Goal, &channels::goal_json(x_m, y_m, false));
             }
         }
         if scene_due || goal_changed {
@@ -400,20 +397,22 @@ fn head_has_token(head: &[u8], token: &str) -> bool {
         .map(|(_, q)| q)
         .unwrap_or_default()
         .split('&')
-        .find_map(|kv| kv.strip_prefix("token="));
+        .find_map(|kv| kv.strip_prefix("token="))
+        .map(str::to_owned);
     let from_header = lines.find_map(|l| {
         let (k, v) = l.split_once(':')?;
         if !k.trim().eq_ignore_ascii_case("authorization") {
             return None;
         }
         let (scheme, cred) = v.trim().split_once(' ')?;
-        scheme.eq_ignore_ascii_case("bearer").then(|| cred.trim())
+        scheme
+            .eq_ignore_ascii_case("bearer")
+            .then(|| cred.trim().to_owned())
     });
-    let found = [from_query, from_header]
+    [from_query, from_header]
         .into_iter()
         .flatten()
-        .any(|got| eq_const(got.as_bytes(), token.as_bytes()));
-    found
+        .any(|got| eq_const(got.as_bytes(), token.as_bytes()))
 }
 
 fn eq_const(a: &[u8], b: &[u8]) -> bool {

@@ -449,9 +449,14 @@ pub fn write_run(
         .others
         .iter()
         .filter(|o| {
-            [Topic::Run, Topic::Goal, Topic::Primitive]
-                .iter()
-                .any(|t| t.topic() == o.topic)
+            [
+                Topic::Run,
+                Topic::Goal,
+                Topic::Primitive,
+                Topic::PrimitiveStart,
+            ]
+            .iter()
+            .any(|t| t.topic() == o.topic)
         })
         .cloned()
         .collect();

@@ -128,6 +128,9 @@ impl Topic {
         let num = json!({"type": "number"});
         let int = json!({"type": "integer"});
         let s = json!({"type": "string"});
+        // `[dx, dy]` displacements and `[x_m, y_m, theta_deg]` poses.
+        let pair = json!({"type": "array", "items": num, "minItems": 2, "maxItems": 2});
+        let pose = json!({"type": "array", "items": num, "minItems": 3, "maxItems": 3});
         let t = self.spec_topic();
         match self {
             Topic::Image => foxglove_spec::<CompressedImage>(t),
@@ -164,14 +167,11 @@ impl Topic {
                     &["x_m", "y_m", "follow"],
                 ),
             ),
-            Topic::Primitive => {
-                let pair = json!({"type": "array", "items": num, "minItems": 2, "maxItems": 2});
-                let pose = json!({"type": "array", "items": num, "minItems": 3, "maxItems": 3});
-                json_spec(
-                    t,
-                    "brittlestar.Primitive",
-                    obj(
-                        json!({"name": s,
+            Topic::Primitive => json_spec(
+                t,
+                "brittlestar.Primitive",
+                obj(
+                    json!({"name": s,
                            "t_start_s": num,
                            "predicted_m": pair,
                            "measured_m": {"anyOf": [pair, {"type": "null"}]},
@@ -180,18 +180,17 @@ impl Topic {
                            "start": pose,
                            "end": {"anyOf": [pose, {"type": "null"}]},
                            "duration_s": num, "outcome": s}),
-                        &[
-                            "name",
-                            "predicted_m",
-                            "measured_m",
-                            "start",
-                            "end",
-                            "duration_s",
-                            "outcome",
-                        ],
-                    ),
-                )
-            }
+                    &[
+                        "name",
+                        "predicted_m",
+                        "measured_m",
+                        "start",
+                        "end",
+                        "duration_s",
+                        "outcome",
+                    ],
+                ),
+            ),
             Topic::Mask => json_spec(
                 t,
                 "brittlestar.Mask",
@@ -205,19 +204,15 @@ impl Topic {
                 ),
             ),
             Topic::Link => json_spec(t, "brittlestar.LinkEvent", link_schema()),
-            Topic::PrimitiveStart => {
-                let pair = json!({"type": "array", "items": num, "minItems": 2, "maxItems": 2});
-                let pose = json!({"type": "array", "items": num, "minItems": 3, "maxItems": 3});
-                json_spec(
-                    t,
-                    "brittlestar.PrimitiveStart",
-                    obj(
-                        json!({"name": s, "start": pose, "predicted_m": pair,
+            Topic::PrimitiveStart => json_spec(
+                t,
+                "brittlestar.PrimitiveStart",
+                obj(
+                    json!({"name": s, "start": pose, "predicted_m": pair,
                                "predicted_end": pose}),
-                        &["name", "start", "predicted_m", "predicted_end"],
-                    ),
-                )
-            }
+                    &["name", "start", "predicted_m", "predicted_end"],
+                ),
+            ),
             Topic::Safety => json_spec(
                 t,
                 "brittlestar.SafetyEvent",
