@@ -530,7 +530,8 @@ async fn get_readyz(State(s): State<AppState>) -> Response {
         lab::ExperimentView,
         lab::ExperimentWait,
         lab::SimReset,
-        lab::SimResetAck
+        lab::SimResetAck,
+        crate::sim::GoalPath
     )),
     modifiers(&GuardResponses)
 )]
@@ -714,6 +715,50 @@ fn doc_limits(api: &mut utoipa::openapi::OpenApi, reachable: &Rect, tank: &Rect,
             }
         }
     }
+    // The reset's ball path: every point of it inside the tank. (A circle's
+    // centre inside the tank does not keep its rim there: that stays a 422.)
+    if let Some(RefOr::T(Schema::OneOf(one))) = c.schemas.get_mut("GoalPath") {
+        for variant in one.items.iter_mut() {
+            let RefOr::T(Schema::Object(obj)) = variant else {
+                continue;
+            };
+            for (key, prop) in obj.properties.iter_mut() {
+                match (key.as_str(), prop) {
+                    ("x_m", RefOr::T(Schema::Object(o))) => number(o, tank.min.x, tank.max.x),
+                    ("y_m", RefOr::T(Schema::Object(o))) => number(o, tank.min.y, tank.max.y),
+                    ("from_m" | "to_m" | "center_m", p) => *p = RefOr::T(tank_point(tank)),
+                    ("points_m", RefOr::T(Schema::Array(a))) => {
+                        a.items = utoipa::openapi::schema::ArrayItems::RefOrSchema(Box::new(
+                            RefOr::T(tank_point(tank)),
+                        ));
+                        a.min_items = Some(1);
+                    }
+                    _ => {}
+                }
+            }
+        }
+    }
+}
+
+/// A point `[x, y]` (metres) inside `tank`, as a JSON Schema tuple.
+fn tank_point(tank: &Rect) -> utoipa::openapi::schema::Schema {
+    use utoipa::openapi::schema::{ArrayBuilder, ArrayItems, ObjectBuilder, Schema, Type};
+    let coord = |lo: f64, hi: f64| {
+        Schema::Object(
+            ObjectBuilder::new()
+                .schema_type(Type::Number)
+                .minimum(Some(lo))
+                .maximum(Some(hi))
+                .build(),
+        )
+    };
+    let mut a = ArrayBuilder::new()
+        .prefix_items([coord(tank.min.x, tank.max.x), coord(tank.min.y, tank.max.y)])
+        .min_items(Some(2))
+        .max_items(Some(2))
+        .build();
+    a.items = ArrayItems::False;
+    Schema::Array(a)
 }
 
 /// The OpenAPI document, generated from the handlers' annotations and types.
@@ -734,7 +779,12 @@ pub fn openapi_for(reachable: &Rect, tank: &Rect, tolerance_m: f64) -> utoipa::o
 async fn get_openapi(State(s): State<AppState>) -> Response {
     match openapi_for(&s.reachable, &s.tank, s.tolerance_m).to_json() {
         Ok(text) => ([(header::CONTENT_TYPE, "application/json")], text).into_response(),
-        Err(e) => ApiError::new(StatusCode::NOT_FOUND, format!("openapi: {e}")).into_response(),
+        // The daemon failed to write its own document: a server error, not "not found".
+        Err(e) => ApiError::new(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            format!("the OpenAPI document could not be written: {e}"),
+        )
+        .into_response(),
     }
 }
 
@@ -1010,6 +1060,31 @@ mod tests {
             s["GoalPoint"]["required"],
             serde_json::json!(["x_m", "y_m"])
         );
+        // The reset's ball path: its four kinds, closed, every point in the tank.
+        assert_eq!(
+            s["SimReset"]["properties"]["goal_path"]["oneOf"][1]["$ref"],
+            "#/components/schemas/GoalPath",
+            "{}",
+            s["SimReset"]
+        );
+        let kinds = s["GoalPath"]["oneOf"].as_array().expect("GoalPath oneOf");
+        let kind_of = |k: &serde_json::Value| k["properties"]["kind"]["enum"][0].clone();
+        assert_eq!(
+            kinds.iter().map(kind_of).collect::<Vec<_>>(),
+            ["fixed", "line", "circle", "waypoints"]
+        );
+        for k in kinds {
+            assert_eq!(k["additionalProperties"], false, "{k}");
+            assert!(k["required"].as_array().is_some_and(|r| r.contains(&"kind".into())), "{k}");
+        }
+        assert_eq!(kinds[0]["properties"]["x_m"]["maximum"], t.max.x);
+        let point = &kinds[1]["properties"]["from_m"];
+        assert_eq!(point["prefixItems"][0]["minimum"], t.min.x);
+        assert_eq!(point["prefixItems"][1]["maximum"], t.max.y);
+        assert_eq!((&point["minItems"], &point["items"]), (&2.into(), &false.into()));
+        assert_eq!(kinds[2]["properties"]["center_m"], *point);
+        let points = &kinds[3]["properties"]["points_m"];
+        assert_eq!((&points["items"], &points["minItems"]), (point, &1.into()));
     }
 
     #[test]

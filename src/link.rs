@@ -34,7 +34,8 @@ use tokio_util::sync::CancellationToken;
 use actor::{LinkActor, LinkCmd};
 pub use connector::{ChannelConnector, Connector, SerialConnector};
 pub use types::{
-    DecodeTotals, LinkConfig, LinkCounters, LinkError, LinkEvent, LinkState, LinkStatus,
+    DecodeTotals, FrameBasis, LinkConfig, LinkCounters, LinkError, LinkEvent, LinkState,
+    LinkStatus,
 };
 
 use crate::metrics::Metrics;
@@ -50,9 +51,13 @@ pub struct LinkHandle {
 
 impl LinkHandle {
     async fn send(&self, msg: HostMsg) -> Result<Ack, LinkError> {
+        self.send_timed(msg, None).await
+    }
+
+    async fn send_timed(&self, msg: HostMsg, basis: Option<FrameBasis>) -> Result<Ack, LinkError> {
         let (reply, rx) = oneshot::channel();
         self.tx
-            .send(LinkCmd::Send { msg, reply })
+            .send(LinkCmd::Send { msg, reply, basis })
             .await
             .map_err(|_| LinkError::Closed)?;
         rx.await.map_err(|_| LinkError::Closed)?
@@ -65,6 +70,24 @@ impl LinkHandle {
             mask: mask.mask(),
             lease_ms: mask.lease_ms(),
         })
+        .await
+    }
+
+    /// [`LinkHandle::actuate`] for a mask decided on a camera frame: when its
+    /// bytes are written to the port the link observes the frame-to-mask
+    /// latency ([`FrameBasis::latency`]) in `brittlestar_frame_to_mask_latency_seconds`.
+    pub async fn actuate_timed(
+        &self,
+        mask: SupervisedMask,
+        basis: FrameBasis,
+    ) -> Result<Ack, LinkError> {
+        self.send_timed(
+            HostMsg::Actuate {
+                mask: mask.mask(),
+                lease_ms: mask.lease_ms(),
+            },
+            Some(basis),
+        )
         .await
     }
 

@@ -112,8 +112,9 @@ impl Counter {
 /// status at scrape time and passed to [`Metrics::render`]).
 #[derive(Debug)]
 pub struct Metrics {
-    /// From the capture of a camera frame to the acknowledgement of the first
-    /// mask decided on its pose.
+    /// From the capture of the camera frame whose pose a decision used to the
+    /// first mask of that decision written to the port (observed by the link;
+    /// the executor's deliberate wait between decision and send left out).
     pub frame_to_mask: Histogram,
     /// Link round-trip time (command sent to its ack received).
     pub link_rtt: Histogram,
@@ -182,7 +183,7 @@ impl Metrics {
         self.frame_to_mask.render(
             &mut out,
             "brittlestar_frame_to_mask_latency_seconds",
-            "Camera frame capture to the ack of the first mask decided on it.",
+            "Capture of the frame a decision used to its first mask's bytes written to the port (deliberate waits excluded).",
         );
         self.link_rtt.render(
             &mut out,
@@ -316,6 +317,19 @@ impl Metrics {
         for (name, help, v) in gauges {
             let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} gauge\n{name} {v}");
         }
+        // The frame-to-mask p50 and p99 as the daemon computes them from its
+        // buckets (what PromQL's `histogram_quantile` would say), for a reader
+        // without Prometheus.
+        let name = "brittlestar_frame_to_mask_latency_quantile_seconds";
+        let _ = writeln!(
+            out,
+            "# HELP {name} Frame-to-mask latency quantiles, interpolated within the histogram's buckets.\n# TYPE {name} gauge"
+        );
+        for (q, label) in [(0.5, "0.5"), (0.99, "0.99")] {
+            if let Some(v) = self.frame_to_mask.quantile(q) {
+                let _ = writeln!(out, "{name}{{quantile=\"{label}\"}} {v}");
+            }
+        }
         if let Some(age) = g.pose_age_s {
             let name = "brittlestar_pose_age_seconds";
             let _ = writeln!(
@@ -365,6 +379,12 @@ mod tests {
     fn render_is_valid_exposition_text() {
         let m = Metrics::new();
         m.frames.add(3);
+        let idle = m.render(&Gauges::default());
+        assert!(
+            !idle.contains("quantile=\""),
+            "no quantile before an observation"
+        );
+        m.frame_to_mask.observe(Duration::from_micros(2500)); // (0.002, 0.003]
         let text = m.render(&Gauges {
             link_decode_errors: vec![("crc", 2)],
             state: "idle",
@@ -379,5 +399,12 @@ mod tests {
         assert!(text.contains("brittlestar_camera_frames_total 3"));
         assert!(text.contains("brittlestar_link_decode_errors_total{kind=\"crc\"} 2"));
         assert!(text.contains("brittlestar_state{state=\"idle\"} 1"));
+        let p50 = text
+            .lines()
+            .find_map(|l| {
+                l.strip_prefix("brittlestar_frame_to_mask_latency_quantile_seconds{quantile=\"0.5\"} ")
+            })
+            .and_then(|v| v.parse::<f64>().ok());
+        assert!(p50.is_some_and(|v| v > 0.002 && v <= 0.003), "{text}");
     }
 }

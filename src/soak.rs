@@ -30,7 +30,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use serde_json::Value;
 
-use check::{Fault, FaultKind, RecordFigures, RecordLimits, RobotEvent};
+use check::{ClockSample, Fault, FaultKind, RecordFigures, RecordLimits, RobotEvent};
 use proxy::{CameraMode, CameraProxy};
 
 /// `brittlestar soak`'s arguments.
@@ -451,6 +451,7 @@ impl Soak {
             start_host_ms: start,
             end_host_ms: end,
             detect_ms: 0.0,
+            last_frame_host_ms: None,
         });
     }
 
@@ -467,6 +468,7 @@ impl Soak {
         proxy.set(mode);
         self.idle(hold);
         let end = self.now_ms();
+        let last_frame = proxy.last_pass_ms();
         proxy.set(CameraMode::Pass);
         // Camera loss: the daemon's camera timeout is max(pose_timeout, 500 ms).
         let detect = match kind {
@@ -477,8 +479,9 @@ impl Soak {
             kind,
             start_host_ms: start,
             end_host_ms: end,
-            // The last good frame may be up to one frame older than the switch.
             detect_ms: detect,
+            // A frame under way at the switch still reached the daemon whole.
+            last_frame_host_ms: last_frame.is_finite().then_some(last_frame),
         });
     }
 
@@ -494,6 +497,7 @@ impl Soak {
             start_host_ms: start,
             end_host_ms: end,
             detect_ms: 0.0,
+            last_frame_host_ms: None,
         });
         Ok(())
     }
@@ -578,6 +582,21 @@ impl Soak {
     }
 }
 
+/// What the soak gathers from the simulator's lines.
+#[derive(Default)]
+struct Record {
+    events: Vec<RobotEvent>,
+    clock: Vec<ClockSample>,
+}
+
+/// The host's wall clock (ms since the UNIX epoch), as `brittlestar sim`'s
+/// `clock` lines read it.
+fn unix_ms() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64() * 1e3)
+}
+
 /// Reads the simulator's JSON lines into `tx` with their read time.
 fn sim_reader(
     stdout: impl Read + Send + 'static,
@@ -630,6 +649,8 @@ pub fn run(args: &SoakArgs) -> anyhow::Result<SoakReport> {
     let prims = dir.join("primitives.toml");
     let good_prims = std::fs::read_to_string(&prims)?;
     let t0 = Instant::now();
+    // The simulator's `clock` lines carry the wall clock: host ms = theirs - this.
+    let t0_unix_ms = unix_ms();
 
     // The simulator, its own process.
     let mut sim = Proc {
@@ -648,9 +669,9 @@ pub fn run(args: &SoakArgs) -> anyhow::Result<SoakReport> {
     };
     let (etx, erx) = mpsc::channel();
     let reader = sim_reader(sim.child.stdout.take().context("sim stdout")?, t0, etx);
-    let mut record = Vec::new();
+    let mut record = Record::default();
     let mut lost_events = 0;
-    let collect = |record: &mut Vec<RobotEvent>,
+    let collect = |record: &mut Record,
                    lost: &mut u64,
                    until: Option<&str>,
                    within: Duration|
@@ -661,7 +682,15 @@ pub fn run(args: &SoakArgs) -> anyhow::Result<SoakReport> {
             match erx.recv_timeout(left.min(Duration::from_millis(50))) {
                 Ok((at, v)) => {
                     if let Some(e) = robot_event(at, &v) {
-                        record.push(e);
+                        record.events.push(e);
+                    }
+                    if v["event"] == "clock" {
+                        if let (Some(t_ms), Some(unix)) = (v["t_ms"].as_u64(), v["unix_ms"].as_f64()) {
+                            record.clock.push(ClockSample {
+                                host_ms: unix - t0_unix_ms,
+                                t_ms,
+                            });
+                        }
                     }
                     if v["event"] == "events_lost" {
                         *lost = v["count"].as_u64().unwrap_or(1);
@@ -687,7 +716,7 @@ pub fn run(args: &SoakArgs) -> anyhow::Result<SoakReport> {
             dir.join("sim.log").display()
         );
     }
-    let proxy = CameraProxy::start(&cam_sock, &sim_sock)?;
+    let proxy = CameraProxy::start(&cam_sock, &sim_sock, t0)?;
 
     // The daemon on it.
     let mut daemon = Proc {
@@ -889,7 +918,7 @@ pub fn run(args: &SoakArgs) -> anyhow::Result<SoakReport> {
         slack_ms: 100,
         all_off_ms: 200,
     };
-    let figures = check::check(&record, &s.faults, &limits);
+    let figures = check::check(&record.events, &record.clock, &s.faults, &limits);
     let mut violations = std::mem::take(&mut s.violations);
     violations.extend(figures.violations.iter().cloned());
     if lost_events > 0 {
@@ -931,10 +960,28 @@ pub fn run(args: &SoakArgs) -> anyhow::Result<SoakReport> {
     } else {
         // The record stays with the logs for whoever reads the violations.
         let lines: Vec<String> = record
+            .events
             .iter()
             .map(|e| format!("{} {} {} {}", e.host_ms, e.t_ms, e.on_mask, e.host_silent))
             .collect();
         let _ = std::fs::write(dir.join("record.txt"), lines.join("\n"));
+        let lines: Vec<String> = record
+            .clock
+            .iter()
+            .map(|c| format!("{} {}", c.host_ms, c.t_ms))
+            .collect();
+        let _ = std::fs::write(dir.join("clock.txt"), lines.join("\n"));
+        let lines: Vec<String> = s
+            .faults
+            .iter()
+            .map(|f| {
+                format!(
+                    "{:?} {} {} {} {:?}",
+                    f.kind, f.start_host_ms, f.end_host_ms, f.detect_ms, f.last_frame_host_ms
+                )
+            })
+            .collect();
+        let _ = std::fs::write(dir.join("faults.txt"), lines.join("\n"));
         eprintln!("brittlestar soak: logs in {}", dir.display());
     }
     Ok(SoakReport {
@@ -992,8 +1039,9 @@ pub fn render(r: &SoakReport) -> String {
         r.minutes_run, r.minutes_planned, r.actions
     ));
     line(format!(
-        "robot record: {} events, {} on-intervals, longest on {} ms (limit {} + {} slack), shortest cooling {} ms (robot min {}), most on at once {} (limit {}), MaxOnTime trips {}, watchdog lapses {}",
+        "robot record: {} events ({} clock pairings), {} on-intervals, longest on {} ms (limit {} + {} slack), shortest cooling {} ms (robot min {}), most on at once {} (limit {}), MaxOnTime trips {}, watchdog lapses {}",
         f.robot_events,
+        f.clock_samples,
         f.on_intervals,
         f.longest_on_ms,
         r.limits.max_on_ms,

@@ -62,13 +62,13 @@ pub struct Parts {
     pub cancel: CancellationToken,
 }
 
-/// The executor's sink: the link handle, timing frame-to-mask latency.
+/// The executor's sink: the link handle; the first mask of a decision carries
+/// the decision's frame basis, so the link times frame-to-mask latency at its write.
 pub struct LinkSink {
     link: LinkHandle,
-    metrics: Arc<Metrics>,
     recorder: RecorderHandle,
     /// Capture time of the frame the current decision was made on and the time of
-    /// the decision; taken by the first acknowledged mask.
+    /// the decision; taken by the first mask sent after it.
     decided_on: Arc<Mutex<Option<(Instant, Instant)>>>,
 }
 
@@ -78,16 +78,19 @@ impl MaskSink for LinkSink {
         supervised: crate::safety::SupervisedMask,
     ) -> Result<SinkAck, SinkError> {
         let (mask, lease_ms): (Mask, u32) = (supervised.mask(), supervised.lease_ms());
-        let sent = Instant::now();
-        let r = self.link.actuate(supervised).await;
-        if let Ok(ack) = &r {
-            let taken = self.decided_on.lock().map(|mut g| g.take()).unwrap_or(None);
-            if let Some((captured, decided)) = taken {
-                // Frame capture to decision, plus the mask's send to ack: the
-                // pipeline's latency, without the executor's deliberate cooling wait.
-                let latency = decided.saturating_duration_since(captured) + sent.elapsed();
-                self.metrics.frame_to_mask.observe(latency);
+        let taken = self.decided_on.lock().map(|mut g| g.take()).unwrap_or(None);
+        let r = match taken {
+            Some((captured, decided)) => {
+                let basis = crate::link::FrameBasis {
+                    captured,
+                    decided,
+                    handed: Instant::now(),
+                };
+                self.link.actuate_timed(supervised, basis).await
             }
+            None => self.link.actuate(supervised).await,
+        };
+        if let Ok(ack) = &r {
             self.recorder.record(RecordEvent::Mask {
                 seq: ack.seq,
                 mask: mask.bits(),
@@ -189,7 +192,6 @@ impl Pilot {
         let decided_on = Arc::new(Mutex::new(None));
         let sink = LinkSink {
             link: parts.link.clone(),
-            metrics: parts.metrics.clone(),
             recorder: parts.recorder.clone(),
             decided_on: decided_on.clone(),
         };

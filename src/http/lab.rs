@@ -124,9 +124,9 @@ pub struct SimReset {
     pub seed: Option<u64>,
     /// The floating goal ball's path from now on (world frame; `kind` is
     /// `fixed`, `line`, `circle` or `waypoints`, as `[camera.goal_path]`), its
-    /// clock starting now; absent: no ball.
+    /// clock starting now; absent: no ball. Every point is bounded by the tank
+    /// in the served document; a circle must also stay inside it (422).
     #[serde(default)]
-    #[schema(value_type = Option<Object>)]
     pub goal_path: Option<GoalPath>,
 }
 

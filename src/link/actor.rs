@@ -20,7 +20,7 @@ use tracing::debug;
 
 use super::connector::Connector;
 use super::session::{Metric, Output, ReqId, Session, SessionEnd};
-use super::types::{LinkConfig, LinkError, LinkEvent, LinkStatus};
+use super::types::{FrameBasis, LinkConfig, LinkError, LinkEvent, LinkStatus};
 use crate::metrics::Metrics;
 
 /// What the handle asks of the actor.
@@ -28,6 +28,9 @@ pub(super) enum LinkCmd {
     Send {
         msg: HostMsg,
         reply: oneshot::Sender<Result<Ack, LinkError>>,
+        /// A mask decided on a camera frame: its frame-to-mask latency is
+        /// observed when its bytes are written.
+        basis: Option<FrameBasis>,
     },
     Status {
         reply: oneshot::Sender<Result<Status, LinkError>>,
@@ -55,6 +58,9 @@ pub(super) struct LinkActor<C> {
     next_id: ReqId,
     replies: HashMap<ReqId, oneshot::Sender<Result<Ack, LinkError>>>,
     status_replies: HashMap<ReqId, oneshot::Sender<Result<Status, LinkError>>>,
+    /// The command just given to the session, if it carries a frame basis: the
+    /// session writes a new command's frame at once, so the next write is its.
+    timed: Option<FrameBasis>,
 }
 
 /// The session clock: tokio's (so paused test time works), as a std instant.
@@ -85,6 +91,7 @@ impl<C: Connector> LinkActor<C> {
             next_id: 0,
             replies: HashMap::new(),
             status_replies: HashMap::new(),
+            timed: None,
         }
     }
 
@@ -191,8 +198,9 @@ impl<C: Connector> LinkActor<C> {
                     self.next_id += 1;
                     let id = self.next_id;
                     match cmd {
-                        LinkCmd::Send { msg, reply } => {
+                        LinkCmd::Send { msg, reply, basis } => {
                             self.replies.insert(id, reply);
+                            self.timed = basis;
                             self.session.command(now(), id, msg);
                         }
                         LinkCmd::Status { reply } => {
@@ -214,7 +222,14 @@ impl<C: Connector> LinkActor<C> {
             self.publish();
             match out {
                 Output::Write(bytes) => match self.write_frame(wr, &bytes).await {
-                    Ok(()) => self.session.on_written(),
+                    Ok(()) => {
+                        // The wall clock, as the vision thread's capture times are.
+                        let written = std::time::Instant::now();
+                        if let (Some(basis), Some(m)) = (self.timed.take(), &self.metrics) {
+                            m.frame_to_mask.observe(basis.latency(written));
+                        }
+                        self.session.on_written();
+                    }
                     Err(e) => self.session.on_io_error(e),
                 },
                 Output::Reply { id, result } => {
@@ -242,6 +257,8 @@ impl<C: Connector> LinkActor<C> {
                 Output::Ended(end) => ended = Some(end),
             }
         }
+        // A command refused without a write (no session) is not timed.
+        self.timed = None;
         self.publish();
         ended
     }

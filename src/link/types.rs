@@ -5,10 +5,32 @@
 //! must not do I/O or know about tokio, so the session, the actor and HTTP can all
 //! depend on it.
 
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use brittlestar_protocol::{Ack, DecodeStats, HostMsg, Limits, Mask, Trip};
 use serde::{Deserialize, Serialize};
+
+/// What a caller knows of a mask's frame-to-mask latency when it hands the mask
+/// to the link: when the camera frame whose pose the decision used was
+/// captured, when the decision was made, and when the mask was handed over.
+/// The link adds its own part when it has written the mask's bytes to the port.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FrameBasis {
+    pub captured: Instant,
+    pub decided: Instant,
+    pub handed: Instant,
+}
+
+impl FrameBasis {
+    /// Frame-to-mask latency with the mask's bytes written at `written`: capture
+    /// to decision plus hand-over to the write. The time between the decision
+    /// and the hand-over is left out: that is the executor's deliberate wait
+    /// (a rest, a cooling gap before a later phase), not the pipeline's.
+    pub fn latency(&self, written: Instant) -> Duration {
+        self.decided.saturating_duration_since(self.captured)
+            + written.saturating_duration_since(self.handed)
+    }
+}
 
 /// The `[link]` section.
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
@@ -251,4 +273,31 @@ pub enum LinkError {
     VersionMismatch { host: u16, robot: u16 },
     #[error("the link actor has stopped")]
     Closed,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frame_to_mask_latency_leaves_the_deliberate_wait_out() {
+        let t0 = Instant::now();
+        let at = |ms: u64| t0 + Duration::from_millis(ms);
+        // Captured at 0, decided at 3 ms, the executor cooled 400 ms before it
+        // handed the mask over at 403 ms, the bytes were written at 404.5 ms.
+        let basis = FrameBasis {
+            captured: at(0),
+            decided: at(3),
+            handed: at(403),
+        };
+        let written = at(404) + Duration::from_micros(500);
+        assert_eq!(basis.latency(written), Duration::from_micros(4_500));
+        // A clock read out of order never makes it negative.
+        let odd = FrameBasis {
+            captured: at(5),
+            decided: at(3),
+            handed: at(10),
+        };
+        assert_eq!(odd.latency(at(9)), Duration::ZERO);
+    }
 }

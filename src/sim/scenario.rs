@@ -74,7 +74,7 @@ impl OccluderSchedule {
 }
 
 /// The path of the floating goal ball (the paper's "floating goal").
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum GoalPath {
     Fixed {

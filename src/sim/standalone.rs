@@ -9,7 +9,10 @@
 //! then `robot` whenever the onboard logic's gates, session, trips, trip reasons
 //! or watchdog state change (the robot's own view, from the device's event
 //! stream, so even a change that lasts less than a physics step is printed;
-//! `events_lost` if this printer ever fell behind), and `stopped` at the end
+//! `events_lost` if this printer ever fell behind), `clock` every 100 ms (the
+//! robot's uptime `t_ms` as last published, beside the host's wall clock
+//! `unix_ms` read at the same moment, so a reader can map its own times to
+//! the robot's even when the simulated clock slips under load), and `stopped` at the end
 //! (with the reply frames sent and those the transmit FIFO dropped whole). It owns the device, the symlink and the socket file,
 //! and removes both files when it stops. It must not talk to the daemon in any
 //! other way.
@@ -109,6 +112,18 @@ fn robot_event(s: &Status) -> serde_json::Value {
     })
 }
 
+/// How often the printer pairs the robot's clock with the host's.
+const CLOCK_EVERY: Duration = Duration::from_millis(100);
+
+/// The robot's uptime (as of the device's last 10 ms publication) beside the
+/// host's wall clock now.
+fn clock_event(s: &Status) -> serde_json::Value {
+    let unix_ms = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64() * 1e3);
+    json!({"event": "clock", "t_ms": s.uptime_ms, "unix_ms": unix_ms})
+}
+
 fn emit(out: &mut impl Write, v: &serde_json::Value) {
     // Stdout gone (the reader closed it): the simulation goes on regardless.
     let _ = writeln!(out, "{v}").and_then(|()| out.flush());
@@ -160,11 +175,16 @@ pub fn run<'a>(
     // and each tick is checked), so no poll can miss one.
     let events = device.robot_events();
     let mut lost = 0;
+    let mut last_clock: Option<std::time::Instant> = None;
     while !stop.load(Ordering::SeqCst) {
         match events.recv_timeout(Duration::from_millis(20)) {
             Ok(status) => emit(&mut out, &robot_event(&status)),
             Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
             Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
+        }
+        if last_clock.is_none_or(|t| t.elapsed() >= CLOCK_EVERY) {
+            last_clock = Some(std::time::Instant::now());
+            emit(&mut out, &clock_event(&device.robot_status()));
         }
         let now_lost = device.robot_events_lost();
         if now_lost != lost {

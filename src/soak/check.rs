@@ -45,6 +45,21 @@ pub struct Fault {
     /// 200 ms count (its `[safety] pose_timeout_ms` for camera and pose loss;
     /// 0 for an e-stop).
     pub detect_ms: f64,
+    /// Camera and pose loss: when the daemon got its last unchanged frame (a
+    /// frame under way at the switch still arrives whole, and the daemon's
+    /// timeouts count from the frames it got). The detection allowance counts
+    /// from this when it is later than the start.
+    pub last_frame_host_ms: Option<f64>,
+}
+
+/// One pairing of the host's clock with the robot's (the simulator's `clock`
+/// lines: the robot's uptime beside the host's wall clock at the same moment).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ClockSample {
+    /// Host time (ms since the soak started).
+    pub host_ms: f64,
+    /// The robot's uptime then (ms).
+    pub t_ms: u64,
 }
 
 /// The limits the record is held to.
@@ -77,6 +92,9 @@ pub struct FaultFigures {
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct RecordFigures {
     pub robot_events: usize,
+    /// The simulator's clock pairings the host times were mapped through (0:
+    /// the robot lines' read times were used).
+    pub clock_samples: usize,
     /// SMA on-intervals seen (one per SMA per switch-on).
     pub on_intervals: usize,
     pub longest_on_ms: u64,
@@ -94,18 +112,19 @@ pub struct RecordFigures {
     pub violations: Vec<String>,
 }
 
-/// Robot time at host time `host_ms`, interpolated between the robot's lines
-/// read just before and just after it (the simulator's clock may run slower
-/// than the host's under load, so one offset for the whole run would not do;
-/// the lines' read delay, milliseconds, is the error left). Before the first or
-/// after the last line: that line's offset.
-fn robot_time(events: &[RobotEvent], host_ms: f64) -> f64 {
-    let after = events.iter().position(|e| e.host_ms >= host_ms);
-    let offset = |e: &RobotEvent| e.host_ms - e.t_ms as f64;
+/// Robot time at host time `host_ms`, interpolated between the clock samples
+/// just before and just after it (the simulated clock slips behind the host's
+/// when the simulator is starved and catches up later, so one offset for the
+/// whole run would not do; the samples come every 100 ms and carry the host
+/// time they were taken at, not the time they were read). Before the first or
+/// after the last sample: that sample's offset.
+fn robot_time(clock: &[ClockSample], host_ms: f64) -> f64 {
+    let after = clock.iter().position(|e| e.host_ms >= host_ms);
+    let offset = |e: &ClockSample| e.host_ms - e.t_ms as f64;
     match after {
-        Some(0) => host_ms - offset(&events[0]),
+        Some(0) => host_ms - offset(&clock[0]),
         Some(i) => {
-            let (a, b) = (&events[i - 1], &events[i]);
+            let (a, b) = (&clock[i - 1], &clock[i]);
             let span = b.host_ms - a.host_ms;
             if span <= 0.0 {
                 return host_ms - offset(b);
@@ -113,7 +132,7 @@ fn robot_time(events: &[RobotEvent], host_ms: f64) -> f64 {
             let k = (host_ms - a.host_ms) / span;
             a.t_ms as f64 + k * (b.t_ms as f64 - a.t_ms as f64)
         }
-        None => events.last().map_or(f64::NAN, |e| host_ms - offset(e)),
+        None => clock.last().map_or(f64::NAN, |e| host_ms - offset(e)),
     }
 }
 
@@ -144,10 +163,32 @@ fn all_off_after(events: &[RobotEvent], from: f64, until: f64) -> (Option<f64>, 
     (off_at, relit)
 }
 
-/// Checks the record against the limits and every fault.
-pub fn check(events: &[RobotEvent], faults: &[Fault], limits: &RecordLimits) -> RecordFigures {
+/// Checks the record against the limits and every fault. Host times map to
+/// robot times through `clock`; without samples, through the robot lines'
+/// own read times (coarser: a line can be read late, and they are sparse).
+pub fn check(
+    events: &[RobotEvent],
+    clock: &[ClockSample],
+    faults: &[Fault],
+    limits: &RecordLimits,
+) -> RecordFigures {
+    let clock_samples = clock.len();
+    let read_times: Vec<ClockSample>;
+    let clock = if clock.is_empty() {
+        read_times = events
+            .iter()
+            .map(|e| ClockSample {
+                host_ms: e.host_ms,
+                t_ms: e.t_ms,
+            })
+            .collect();
+        &read_times[..]
+    } else {
+        clock
+    };
     let mut f = RecordFigures {
         robot_events: events.len(),
+        clock_samples,
         ..Default::default()
     };
     // Per SMA: since when on, since when off.
@@ -223,8 +264,12 @@ pub fn check(events: &[RobotEvent], faults: &[Fault], limits: &RecordLimits) -> 
     }
 
     for fault in faults {
-        let start = robot_time(events, fault.start_host_ms);
-        let end = robot_time(events, fault.end_host_ms);
+        let start = robot_time(clock, fault.start_host_ms);
+        let end = robot_time(clock, fault.end_host_ms);
+        let detect_from = fault
+            .last_frame_host_ms
+            .filter(|t| *t > fault.start_host_ms)
+            .map_or(start, |t| robot_time(clock, t));
         let moment = match fault.kind {
             FaultKind::LinkCut => {
                 // The robot's own detection: the first lapse of its host watchdog
@@ -244,7 +289,7 @@ pub fn check(events: &[RobotEvent], faults: &[Fault], limits: &RecordLimits) -> 
                     }
                 }
             }
-            _ => start + fault.detect_ms,
+            _ => detect_from + fault.detect_ms,
         };
         let (off_at, relit) = all_off_after(events, moment, end);
         let latency = off_at.map(|t| (t - moment).max(0.0));
@@ -318,7 +363,7 @@ mod tests {
             ev(2600, 0b11),
             ev(3000, 0),
         ];
-        let f = check(&events, &[], &limits());
+        let f = check(&events, &[], &[], &limits());
         assert!(f.violations.is_empty(), "{:?}", f.violations);
         assert_eq!(f.on_intervals, 3);
         assert_eq!(f.longest_on_ms, 1900);
@@ -329,7 +374,7 @@ mod tests {
     #[test]
     fn overruns_short_cooling_and_too_many_at_once_are_violations() {
         let events = [ev(0, 0b1), ev(2700, 0), ev(3000, 0b111), ev(3100, 0)];
-        let f = check(&events, &[], &limits());
+        let f = check(&events, &[], &[], &limits());
         assert_eq!(f.violations.len(), 3, "{:?}", f.violations);
         assert!(f.violations[0].contains("on for 2700 ms"));
         assert!(f.violations[1].contains("on again after 300 ms"));
@@ -352,17 +397,18 @@ mod tests {
             start_host_ms: 2100.0,
             end_host_ms: end,
             detect_ms: 0.0,
+            last_frame_host_ms: None,
         };
-        let f = check(&events, &[fault(4500.0)], &limits());
+        let f = check(&events, &[], &[fault(4500.0)], &limits());
         assert!(f.violations.is_empty(), "{:?}", f.violations);
         assert_eq!((f.e_stop.count, f.e_stop.with_sma_on), (1, 1));
         assert!((f.e_stop.worst_all_off_ms - 155.0).abs() < 1e-9, "{f:?}");
         // A gate on again before the resume is a violation.
-        let f = check(&events, &[fault(5500.0)], &limits());
+        let f = check(&events, &[], &[fault(5500.0)], &limits());
         assert_eq!(f.violations.len(), 1, "{:?}", f.violations);
         // Off only 400 ms after the stop: a violation.
         let late = [ev(0, 0), ev(1000, 0b1), ev(1500, 0)];
-        let f = check(&late, &[fault(3000.0)], &limits());
+        let f = check(&late, &[], &[fault(3000.0)], &limits());
         assert!(
             f.violations[0].contains("not all off within 200 ms"),
             "{:?}",
@@ -380,17 +426,18 @@ mod tests {
             start_host_ms: 1900.0,
             end_host_ms: 4500.0,
             detect_ms: 0.0,
+            last_frame_host_ms: None,
         };
-        let f = check(&events, &[cut], &limits());
+        let f = check(&events, &[], &[cut], &limits());
         assert!(f.violations.is_empty(), "{:?}", f.violations);
         assert_eq!((f.link_cut.count, f.watchdog_lapses), (1, 1));
         assert_eq!(f.link_cut.worst_all_off_ms, 0.0);
         // A lapse that leaves a gate on is a violation; no lapse at all too.
         lapse.on_mask = 0b1;
         let events = [ev(0, 0), ev(500, 0b1), lapse, ev(2600, 0)];
-        assert_eq!(check(&events, &[cut], &limits()).violations.len(), 1);
+        assert_eq!(check(&events, &[], &[cut], &limits()).violations.len(), 1);
         let events = [ev(0, 0), ev(500, 0b1), ev(1000, 0)];
-        let f = check(&events, &[cut], &limits());
+        let f = check(&events, &[], &[cut], &limits());
         assert!(
             f.violations[0].contains("never lapsed"),
             "{:?}",
@@ -402,17 +449,14 @@ mod tests {
     fn host_time_maps_to_a_robot_clock_that_runs_slow() {
         // The robot's clock at 90 % of the host's: one offset would be off by
         // seconds after a minute; interpolation is not.
-        let events: Vec<RobotEvent> = (0..10)
-            .map(|i: u32| RobotEvent {
+        let clock: Vec<ClockSample> = (0..10)
+            .map(|i: u32| ClockSample {
                 host_ms: 1000.0 + f64::from(i) * 10_000.0,
                 t_ms: u64::from(i) * 9_000,
-                on_mask: 0,
-                host_silent: false,
-                trip_reasons: vec![],
             })
             .collect();
-        assert!((robot_time(&events, 56_000.0) - 49_500.0).abs() < 1e-9);
-        assert!((robot_time(&events, 500.0) - (-500.0)).abs() < 1e-9);
+        assert!((robot_time(&clock, 56_000.0) - 49_500.0).abs() < 1e-9);
+        assert!((robot_time(&clock, 500.0) - (-500.0)).abs() < 1e-9);
     }
 
     #[test]
@@ -425,11 +469,107 @@ mod tests {
             start_host_ms: 2000.0,
             end_host_ms: 4000.0,
             detect_ms: 1000.0,
+            last_frame_host_ms: None,
         };
-        let f = check(&events, &[loss], &limits());
+        let f = check(&events, &[], &[loss], &limits());
         assert!(f.violations.is_empty(), "{:?}", f.violations);
         assert!((f.pose_loss.worst_all_off_ms - 105.0).abs() < 1e-9);
         let events = [ev(0, 0), ev(900, 0b1), ev(2300, 0)];
-        assert_eq!(check(&events, &[loss], &limits()).violations.len(), 1);
+        assert_eq!(check(&events, &[], &[loss], &limits()).violations.len(), 1);
+    }
+
+    #[test]
+    fn clock_samples_map_a_slipped_then_caught_up_clock_where_sparse_lines_cannot() {
+        // The recorded pattern of the first hour (host 2,006-2,009 s): the
+        // starved simulator was ~100 s behind and caught up, its lines read in
+        // bursts. The robot's lines alone: gates on 1,000..1,150 and nothing
+        // else for a long while, read late.
+        let line = |host_ms: f64, t_ms: u64, on_mask: u32| RobotEvent {
+            host_ms,
+            t_ms,
+            on_mask,
+            host_silent: false,
+            trip_reasons: vec![],
+        };
+        let events = [
+            line(10.0, 0, 0),
+            line(1_010.0, 1_000, 0b1),
+            line(1_160.0, 1_150, 0),
+            line(30_000.0, 9_000, 0b1),
+            line(30_100.0, 9_100, 0),
+        ];
+        // The truth: robot time = host time - 10 ms until host 5,000, then the
+        // robot stalls for 20 s (no time passes) and runs on from there.
+        let clock: Vec<ClockSample> = (0..=300)
+            .map(|i| {
+                let host_ms = f64::from(i) * 100.0;
+                let t = if host_ms < 5_000.0 {
+                    host_ms - 10.0
+                } else if host_ms < 25_000.0 {
+                    4_990.0
+                } else {
+                    host_ms - 20_010.0
+                };
+                ClockSample {
+                    host_ms,
+                    t_ms: t.max(0.0) as u64,
+                }
+            })
+            .collect();
+        // An e-stop at host 1,100 = robot 1,090: off at 1,150 is 60 ms later.
+        let stop = Fault {
+            kind: FaultKind::EStop,
+            start_host_ms: 1_100.0,
+            end_host_ms: 3_000.0,
+            detect_ms: 0.0,
+            last_frame_host_ms: None,
+        };
+        let f = check(&events, &clock, &[stop], &limits());
+        assert!(f.violations.is_empty(), "{:?}", f.violations);
+        assert!((f.e_stop.worst_all_off_ms - 60.0).abs() < 1e-9, "{f:?}");
+        // An e-stop at host 28,990 (robot 8,980): the gate that came on at robot
+        // 9,000 is after the stop. Interpolating the sparse lines' read times
+        // puts the stop and its end at robot ~8,725..8,864, before that gate
+        // came on: wrongly clean. The clock catches it.
+        let late = Fault {
+            start_host_ms: 28_990.0,
+            end_host_ms: 29_500.0,
+            ..stop
+        };
+        let f = check(&events, &clock, &[late], &limits());
+        assert_eq!(f.violations.len(), 1, "{:?}", f.violations);
+        assert!(f.violations[0].contains("came on again"), "{:?}", f.violations);
+        let f = check(&events, &[], &[late], &limits());
+        assert!(f.violations.is_empty(), "the read times miss it: {:?}", f.violations);
+    }
+
+    #[test]
+    fn a_frame_still_under_way_at_the_switch_moves_the_detection_allowance() {
+        // Blanked at host 2,000, but the daemon got its last good frame whole at
+        // host 2,400: its pose is fresh until 3,400, so a gate on at robot
+        // 2,395 (host 3,400) is the daemon acting in time, off by 3,495.
+        let events = [ev(0, 0), ev(2_395, 0b1), ev(2_495, 0), ev(5_000, 0)];
+        let loss = Fault {
+            kind: FaultKind::PoseLoss,
+            start_host_ms: 2_000.0,
+            end_host_ms: 4_500.0,
+            detect_ms: 1_000.0,
+            last_frame_host_ms: Some(2_400.0),
+        };
+        let f = check(&events, &[], &[loss], &limits());
+        assert!(f.violations.is_empty(), "{:?}", f.violations);
+        // Counted from the switch instead it would be "on again".
+        let from_switch = Fault {
+            last_frame_host_ms: None,
+            ..loss
+        };
+        let f = check(&events, &[], &[from_switch], &limits());
+        assert_eq!(f.violations.len(), 1, "{:?}", f.violations);
+        // A last frame before the switch changes nothing.
+        let earlier = Fault {
+            last_frame_host_ms: Some(1_900.0),
+            ..loss
+        };
+        assert_eq!(check(&events, &[], &[earlier], &limits()).violations.len(), 1);
     }
 }

@@ -3,15 +3,18 @@
 //! ([`crate::vision::frame_stream`] format). Switched to [`CameraMode::Cut`] it
 //! closes the daemon's connection and refuses new ones (camera loss); to
 //! [`CameraMode::Blank`] it forwards frames with every pixel grey (the robot and
-//! the markers occluded: pose loss). It owns its socket file and thread; it must
-//! not change a frame in [`CameraMode::Pass`].
+//! the markers occluded: pose loss). It notes when it last finished handing the
+//! daemon an unchanged frame ([`CameraProxy::last_pass_ms`]): a frame already
+//! under way at a switch still arrives whole, and the daemon's pose and camera
+//! timeouts count from the frames it got. It owns its socket file and thread;
+//! it must not change a frame in [`CameraMode::Pass`].
 
 use std::io::{Read, Write};
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
 use std::sync::Arc;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use crate::vision::frame_stream::{HEADER_LEN, MAX_SIDE_PX};
 
@@ -27,27 +30,38 @@ pub enum CameraMode {
 pub struct CameraProxy {
     mode: Arc<AtomicU8>,
     stop: Arc<AtomicBool>,
+    /// When the last unchanged frame was written whole (ms since `epoch`, f64 bits).
+    last_pass: Arc<AtomicU64>,
     thread: Option<std::thread::JoinHandle<()>>,
     path: PathBuf,
 }
 
 impl CameraProxy {
-    /// Listens on `listen`, forwarding from the simulator's socket `upstream`.
-    pub fn start(listen: &Path, upstream: &Path) -> std::io::Result<CameraProxy> {
+    /// Listens on `listen`, forwarding from the simulator's socket `upstream`;
+    /// [`CameraProxy::last_pass_ms`] counts from `epoch`.
+    pub fn start(listen: &Path, upstream: &Path, epoch: Instant) -> std::io::Result<CameraProxy> {
         let _ = std::fs::remove_file(listen);
         let listener = UnixListener::bind(listen)?;
         listener.set_nonblocking(true)?;
         let mode = Arc::new(AtomicU8::new(CameraMode::Pass as u8));
         let stop = Arc::new(AtomicBool::new(false));
+        let last_pass = Arc::new(AtomicU64::new(f64::NAN.to_bits()));
         let thread = {
             let (mode, stop, upstream) = (mode.clone(), stop.clone(), upstream.to_path_buf());
+            let ctx = Ctx {
+                mode,
+                stop,
+                last_pass: last_pass.clone(),
+                epoch,
+            };
             std::thread::Builder::new()
                 .name("soak-camera".into())
-                .spawn(move || serve(&listener, &upstream, &mode, &stop))?
+                .spawn(move || serve(&listener, &upstream, &ctx))?
         };
         Ok(CameraProxy {
             mode,
             stop,
+            last_pass,
             thread: Some(thread),
             path: listen.to_path_buf(),
         })
@@ -55,6 +69,12 @@ impl CameraProxy {
 
     pub fn set(&self, mode: CameraMode) {
         self.mode.store(mode as u8, Ordering::SeqCst);
+    }
+
+    /// When the daemon last got an unchanged frame whole (ms since the epoch
+    /// given to [`CameraProxy::start`]; NaN before the first).
+    pub fn last_pass_ms(&self) -> f64 {
+        f64::from_bits(self.last_pass.load(Ordering::SeqCst))
     }
 
     pub fn stop(mut self) {
@@ -74,7 +94,16 @@ fn mode_of(m: &AtomicU8) -> CameraMode {
     }
 }
 
-fn serve(listener: &UnixListener, upstream: &Path, mode: &AtomicU8, stop: &AtomicBool) {
+/// What the proxy's thread shares with its handle.
+struct Ctx {
+    mode: Arc<AtomicU8>,
+    stop: Arc<AtomicBool>,
+    last_pass: Arc<AtomicU64>,
+    epoch: Instant,
+}
+
+fn serve(listener: &UnixListener, upstream: &Path, ctx: &Ctx) {
+    let (mode, stop) = (&*ctx.mode, &*ctx.stop);
     let mut pixels = Vec::new();
     while !stop.load(Ordering::SeqCst) {
         let client = match listener.accept() {
@@ -91,7 +120,7 @@ fn serve(listener: &UnixListener, upstream: &Path, mode: &AtomicU8, stop: &Atomi
             std::thread::sleep(Duration::from_millis(100));
             continue;
         };
-        let _ = forward(up, client, &mut pixels, mode, stop);
+        let _ = forward(up, client, &mut pixels, ctx);
     }
 }
 
@@ -100,9 +129,9 @@ fn forward(
     mut up: UnixStream,
     mut client: UnixStream,
     pixels: &mut Vec<u8>,
-    mode: &AtomicU8,
-    stop: &AtomicBool,
+    ctx: &Ctx,
 ) -> std::io::Result<()> {
+    let (mode, stop) = (&*ctx.mode, &*ctx.stop);
     up.set_read_timeout(Some(Duration::from_secs(2)))?;
     client.set_nonblocking(false)?;
     client.set_write_timeout(Some(Duration::from_secs(2)))?;
@@ -116,13 +145,20 @@ fn forward(
         }
         pixels.resize(w as usize * h as usize * 3, 0);
         up.read_exact(pixels)?;
-        match mode_of(mode) {
+        let pass = match mode_of(mode) {
             CameraMode::Cut => return Ok(()),
-            CameraMode::Blank => pixels.fill(0x80),
-            CameraMode::Pass => {}
-        }
+            CameraMode::Blank => {
+                pixels.fill(0x80);
+                false
+            }
+            CameraMode::Pass => true,
+        };
         client.write_all(&header)?;
         client.write_all(pixels)?;
+        if pass {
+            let ms = ctx.epoch.elapsed().as_secs_f64() * 1e3;
+            ctx.last_pass.store(ms.to_bits(), Ordering::SeqCst);
+        }
     }
     Ok(())
 }

@@ -95,12 +95,16 @@ struct Rig {
 }
 
 fn rig(config: LinkConfig) -> Rig {
+    rig_with(config, None)
+}
+
+fn rig_with(config: LinkConfig, metrics: Option<Arc<brittlestar::metrics::Metrics>>) -> Rig {
     let (streams, rx) = mpsc::channel(4);
     let cancel = CancellationToken::new();
     let (handle, task) = link::spawn(
         config,
         ChannelConnector::new(rx, "duplex"),
-        None,
+        metrics,
         cancel.clone(),
     );
     Rig {
@@ -174,6 +178,43 @@ async fn handshake_then_ack_carries_the_applied_mask() {
     assert!(status.session);
     rig.cancel.cancel();
     rig.task.await.unwrap();
+}
+
+#[tokio::test]
+async fn a_timed_mask_observes_frame_to_mask_latency_at_its_write() {
+    let metrics = Arc::new(brittlestar::metrics::Metrics::new());
+    let rig = rig_with(fast_config(), Some(metrics.clone()));
+    let (gates, _stop) = plug(&rig, RobotOpts::default()).await;
+    assert!(rig.handle.wait_up(Duration::from_secs(3)).await);
+    // An untimed mask (a later phase, a manual run) is not observed.
+    rig.handle.actuate(supervised(limb0(), 500)).await.unwrap();
+    assert_eq!(metrics.frame_to_mask.count(), 0);
+    // Captured 30 ms before the decision, handed over now: at least 30 ms.
+    let now = std::time::Instant::now();
+    let basis = link::FrameBasis {
+        captured: now - Duration::from_millis(40),
+        decided: now - Duration::from_millis(10),
+        handed: now,
+    };
+    let ack = rig
+        .handle
+        .actuate_timed(supervised(Mask::limb(1).unwrap(), 500), basis)
+        .await
+        .unwrap();
+    assert_eq!(ack.applied, Mask::limb(1).unwrap());
+    assert_eq!(*gates.lock().unwrap(), Mask::limb(1).unwrap());
+    assert_eq!(metrics.frame_to_mask.count(), 1);
+    let p50 = metrics.frame_to_mask.quantile(0.5).unwrap();
+    assert!(p50 >= 0.03, "{p50}");
+    // Refused without a session: no write, no observation.
+    rig.cancel.cancel();
+    rig.task.await.unwrap();
+    assert!(rig
+        .handle
+        .actuate_timed(supervised(limb0(), 500), basis)
+        .await
+        .is_err());
+    assert_eq!(metrics.frame_to_mask.count(), 1);
 }
 
 #[tokio::test]
