@@ -722,6 +722,11 @@ fn doc_limits(api: &mut utoipa::openapi::OpenApi, reachable: &Rect, tank: &Rect,
             let RefOr::T(Schema::Object(obj)) = variant else {
                 continue;
             };
+            // Closed, as the handler refuses unknown keys (utoipa leaves an
+            // internally tagged enum's variants open).
+            obj.additional_properties = Some(Box::new(
+                utoipa::openapi::schema::AdditionalProperties::FreeForm(false),
+            ));
             for (key, prop) in obj.properties.iter_mut() {
                 match (key.as_str(), prop) {
                     ("x_m", RefOr::T(Schema::Object(o))) => number(o, tank.min.x, tank.max.x),
@@ -1075,13 +1080,21 @@ mod tests {
         );
         for k in kinds {
             assert_eq!(k["additionalProperties"], false, "{k}");
-            assert!(k["required"].as_array().is_some_and(|r| r.contains(&"kind".into())), "{k}");
+            assert!(
+                k["required"]
+                    .as_array()
+                    .is_some_and(|r| r.contains(&"kind".into())),
+                "{k}"
+            );
         }
         assert_eq!(kinds[0]["properties"]["x_m"]["maximum"], t.max.x);
         let point = &kinds[1]["properties"]["from_m"];
         assert_eq!(point["prefixItems"][0]["minimum"], t.min.x);
         assert_eq!(point["prefixItems"][1]["maximum"], t.max.y);
-        assert_eq!((&point["minItems"], &point["items"]), (&2.into(), &false.into()));
+        assert_eq!(
+            (&point["minItems"], &point["items"]),
+            (&2.into(), &false.into())
+        );
         assert_eq!(kinds[2]["properties"]["center_m"], *point);
         let points = &kinds[3]["properties"]["points_m"];
         assert_eq!((&points["items"], &points["minItems"]), (point, &1.into()));

@@ -34,8 +34,7 @@ use tokio_util::sync::CancellationToken;
 use actor::{LinkActor, LinkCmd};
 pub use connector::{ChannelConnector, Connector, SerialConnector};
 pub use types::{
-    DecodeTotals, FrameBasis, LinkConfig, LinkCounters, LinkError, LinkEvent, LinkState,
-    LinkStatus,
+    DecodeTotals, FrameBasis, LinkConfig, LinkCounters, LinkError, LinkEvent, LinkState, LinkStatus,
 };
 
 use crate::metrics::Metrics;

@@ -402,7 +402,9 @@ mod tests {
         let p50 = text
             .lines()
             .find_map(|l| {
-                l.strip_prefix("brittlestar_frame_to_mask_latency_quantile_seconds{quantile=\"0.5\"} ")
+                l.strip_prefix(
+                    "brittlestar_frame_to_mask_latency_quantile_seconds{quantile=\"0.5\"} ",
+                )
             })
             .and_then(|v| v.parse::<f64>().ok());
         assert!(p50.is_some_and(|v| v > 0.002 && v <= 0.003), "{text}");

@@ -671,40 +671,39 @@ pub fn run(args: &SoakArgs) -> anyhow::Result<SoakReport> {
     let reader = sim_reader(sim.child.stdout.take().context("sim stdout")?, t0, etx);
     let mut record = Record::default();
     let mut lost_events = 0;
-    let collect = |record: &mut Record,
-                   lost: &mut u64,
-                   until: Option<&str>,
-                   within: Duration|
-     -> bool {
-        let end = Instant::now() + within;
-        loop {
-            let left = end.saturating_duration_since(Instant::now());
-            match erx.recv_timeout(left.min(Duration::from_millis(50))) {
-                Ok((at, v)) => {
-                    if let Some(e) = robot_event(at, &v) {
-                        record.events.push(e);
-                    }
-                    if v["event"] == "clock" {
-                        if let (Some(t_ms), Some(unix)) = (v["t_ms"].as_u64(), v["unix_ms"].as_f64()) {
-                            record.clock.push(ClockSample {
-                                host_ms: unix - t0_unix_ms,
-                                t_ms,
-                            });
+    let collect =
+        |record: &mut Record, lost: &mut u64, until: Option<&str>, within: Duration| -> bool {
+            let end = Instant::now() + within;
+            loop {
+                let left = end.saturating_duration_since(Instant::now());
+                match erx.recv_timeout(left.min(Duration::from_millis(50))) {
+                    Ok((at, v)) => {
+                        if let Some(e) = robot_event(at, &v) {
+                            record.events.push(e);
+                        }
+                        if v["event"] == "clock" {
+                            if let (Some(t_ms), Some(unix)) =
+                                (v["t_ms"].as_u64(), v["unix_ms"].as_f64())
+                            {
+                                record.clock.push(ClockSample {
+                                    host_ms: unix - t0_unix_ms,
+                                    t_ms,
+                                });
+                            }
+                        }
+                        if v["event"] == "events_lost" {
+                            *lost = v["count"].as_u64().unwrap_or(1);
+                        }
+                        if until.is_some_and(|u| v["event"] == u) {
+                            return true;
                         }
                     }
-                    if v["event"] == "events_lost" {
-                        *lost = v["count"].as_u64().unwrap_or(1);
-                    }
-                    if until.is_some_and(|u| v["event"] == u) {
-                        return true;
-                    }
+                    Err(mpsc::RecvTimeoutError::Timeout) if left.is_zero() => return false,
+                    Err(mpsc::RecvTimeoutError::Timeout) => {}
+                    Err(mpsc::RecvTimeoutError::Disconnected) => return false,
                 }
-                Err(mpsc::RecvTimeoutError::Timeout) if left.is_zero() => return false,
-                Err(mpsc::RecvTimeoutError::Timeout) => {}
-                Err(mpsc::RecvTimeoutError::Disconnected) => return false,
             }
-        }
-    };
+        };
     if !collect(
         &mut record,
         &mut lost_events,

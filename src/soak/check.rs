@@ -538,9 +538,17 @@ mod tests {
         };
         let f = check(&events, &clock, &[late], &limits());
         assert_eq!(f.violations.len(), 1, "{:?}", f.violations);
-        assert!(f.violations[0].contains("came on again"), "{:?}", f.violations);
+        assert!(
+            f.violations[0].contains("came on again"),
+            "{:?}",
+            f.violations
+        );
         let f = check(&events, &[], &[late], &limits());
-        assert!(f.violations.is_empty(), "the read times miss it: {:?}", f.violations);
+        assert!(
+            f.violations.is_empty(),
+            "the read times miss it: {:?}",
+            f.violations
+        );
     }
 
     #[test]
@@ -570,6 +578,9 @@ mod tests {
             last_frame_host_ms: Some(1_900.0),
             ..loss
         };
-        assert_eq!(check(&events, &[], &[earlier], &limits()).violations.len(), 1);
+        assert_eq!(
+            check(&events, &[], &[earlier], &limits()).violations.len(),
+            1
+        );
     }
 }
