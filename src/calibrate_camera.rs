@@ -1,23 +1,25 @@
 //! `brittlestar calibrate-camera`: the camera's intrinsics and lens distortion from
-//! views of a chessboard, by OpenCV (`findChessboardCornersSB` for sub-pixel
-//! corners, `calibrateCamera` for the fit). Input: a directory of images, an image,
+//! views of a chessboard or a ChArUco board, by OpenCV (`findChessboardCornersSB`
+//! for a chessboard's sub-pixel corners; the aruco module's `detectMarkers` and
+//! `interpolateCornersCharuco` for a ChArUco board's, which need not be wholly in
+//! view; `calibrateCamera` for the fit). Input: a directory of images, an image,
 //! a video file, or a live camera (`--device N`). Output: the `[vision.intrinsics]`
 //! section as TOML (to paste or include), the reprojection RMS, and how the corners
 //! cover the image (a 3x3 grid of regions); too few views or too little coverage is
 //! refused with a message saying what to do.
 //!
 //! It must only read frames and write the TOML it was asked for: no robot, no
-//! daemon state. (A ChArUco board is not supported: that needs OpenCV's aruco
-//! module, which this build does not enable.)
+//! daemon state.
 
 use std::path::PathBuf;
 
 use anyhow::Context;
-use opencv::core::{Mat, Point2f, Point3f, Size, TermCriteria, Vector};
+use opencv::aruco;
+use opencv::core::{Mat, Point2f, Point3f, Ptr, Size, TermCriteria, Vector};
 use opencv::prelude::*;
 
 use crate::vision::capture::{CaptureError, CaptureSpec, FrameSource, OpenCvCapture};
-use crate::vision::config::{CaptureConfig, IntrinsicsConfig, ReplayTiming};
+use crate::vision::config::{CaptureConfig, IntrinsicsConfig, ReplayTiming, TagDictionary};
 
 /// Arguments of `brittlestar calibrate-camera`.
 #[derive(clap::Args, Debug, Clone)]
@@ -27,7 +29,10 @@ pub struct CalibrateCameraArgs {
     /// A live camera: `/dev/video{N}`.
     #[arg(long)]
     pub device: Option<i32>,
-    /// Inner corners of the chessboard, columns x rows (e.g. 9x6).
+    /// The board: a chessboard's inner corners `COLSxROWS` (e.g. 9x6), or a ChArUco
+    /// board `charuco:COLSxROWS:MARKER_M[:DICTIONARY]` with its squares (e.g.
+    /// `charuco:11x8:0.022`; dictionary `aruco6x6_250` (default), `aruco4x4_50` or
+    /// `apriltag_36h11`).
     #[arg(long, default_value = "9x6")]
     pub board: String,
     /// Side of one square in metres (scales only the board poses, not intrinsics).
@@ -50,14 +55,13 @@ pub struct CalibrateCameraArgs {
 /// Why a calibration was refused.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum CalibrateError {
-    #[error("board `{0}`: give the inner corners as COLSxROWS, e.g. 9x6 (each >= 3)")]
+    #[error("board `{0}`: give a chessboard's inner corners as COLSxROWS, e.g. 9x6 (each >= 3), or a ChArUco board as charuco:COLSxROWS:MARKER_M[:DICTIONARY] with its squares (each >= 3), e.g. charuco:11x8:0.022, the marker smaller than --square-m, the dictionary aruco6x6_250, aruco4x4_50 or apriltag_36h11 and large enough for the board's markers")]
     BadBoard(String),
-    #[error("only {found} views show the whole {cols}x{rows} board; at least {needed} are needed: add views (tilted, at different distances, and covering the corners of the image)")]
+    #[error("only {found} views show {board}; at least {needed} are needed: add views (tilted, at different distances, and covering the corners of the image)")]
     TooFewViews {
         found: usize,
         needed: usize,
-        cols: i32,
-        rows: i32,
+        board: String,
     },
     #[error("the board's corners do not reach these image regions: {empty}; distortion is largest there, so add views with the board in them")]
     TooLittleCoverage { empty: String },
@@ -111,6 +115,189 @@ impl Board {
     }
 }
 
+/// A ChArUco board: a chessboard whose white squares hold aruco markers, so that
+/// every corner is identified and a partial view still counts.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CharucoSpec {
+    /// Squares across and down.
+    pub cols: i32,
+    pub rows: i32,
+    pub square_m: f64,
+    pub marker_m: f64,
+    pub dictionary: TagDictionary,
+}
+
+impl CharucoSpec {
+    /// Fewest interpolated corners for a view to count.
+    pub const MIN_CORNERS: usize = 8;
+
+    /// OpenCV's board.
+    pub fn board(&self) -> Result<Ptr<aruco::CharucoBoard>, CalibrateError> {
+        let dict = crate::vision::fiducials::predefined(self.dictionary)
+            .map_err(|e| CalibrateError::OpenCv(e.to_string()))?;
+        Ok(aruco::CharucoBoard::create(
+            self.cols,
+            self.rows,
+            self.square_m as f32,
+            self.marker_m as f32,
+            &dict,
+        )?)
+    }
+}
+
+/// What `--board` names.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Pattern {
+    Chessboard(Board),
+    Charuco(CharucoSpec),
+}
+
+impl Pattern {
+    pub fn parse(spec: &str, square_m: f64) -> Result<Self, CalibrateError> {
+        let Some(rest) = spec.strip_prefix("charuco:") else {
+            return Board::parse(spec, square_m).map(Pattern::Chessboard);
+        };
+        let bad = || CalibrateError::BadBoard(spec.to_string());
+        let mut parts = rest.split(':');
+        let grid = Board::parse(parts.next().ok_or_else(bad)?, square_m).map_err(|_| bad())?;
+        let marker_m: f64 = parts
+            .next()
+            .ok_or_else(bad)?
+            .trim()
+            .parse()
+            .map_err(|_| bad())?;
+        let dictionary = match parts.next().map(str::trim) {
+            None | Some("aruco6x6_250") => TagDictionary::Aruco6x6_250,
+            Some("aruco4x4_50") => TagDictionary::Aruco4x4_50,
+            Some("apriltag_36h11") => TagDictionary::Apriltag36h11,
+            Some(_) => return Err(bad()),
+        };
+        let markers = (grid.cols * grid.rows / 2) as u32 + 1;
+        if parts.next().is_some()
+            || !(marker_m > 0.0 && marker_m < square_m)
+            || markers > dictionary.size()
+        {
+            return Err(bad());
+        }
+        Ok(Pattern::Charuco(CharucoSpec {
+            cols: grid.cols,
+            rows: grid.rows,
+            square_m,
+            marker_m,
+            dictionary,
+        }))
+    }
+
+    /// For messages: `the whole 9x6 chessboard`, `8 corners of the 11x8 ChArUco board`.
+    pub fn describe(&self) -> String {
+        match self {
+            Pattern::Chessboard(b) => format!("the whole {}x{} chessboard", b.cols, b.rows),
+            Pattern::Charuco(c) => format!(
+                "at least {} corners of the {}x{} ChArUco board",
+                CharucoSpec::MIN_CORNERS,
+                c.cols,
+                c.rows
+            ),
+        }
+    }
+}
+
+/// One view's corners: image points and their board points.
+#[derive(Debug, Clone)]
+pub struct View {
+    pub image: Vector<Point2f>,
+    pub board: Vector<Point3f>,
+}
+
+/// Finds the board's corners in frames.
+pub enum Detector {
+    Chessboard(Board),
+    Charuco {
+        board: Ptr<aruco::CharucoBoard>,
+        dictionary: Ptr<aruco::Dictionary>,
+        params: Ptr<aruco::DetectorParameters>,
+    },
+}
+
+impl Detector {
+    pub fn new(p: &Pattern) -> Result<Self, CalibrateError> {
+        Ok(match p {
+            Pattern::Chessboard(b) => Detector::Chessboard(*b),
+            Pattern::Charuco(c) => Detector::Charuco {
+                board: c.board()?,
+                dictionary: crate::vision::fiducials::predefined(c.dictionary)
+                    .map_err(|e| CalibrateError::OpenCv(e.to_string()))?,
+                params: aruco::DetectorParameters::create()?,
+            },
+        })
+    }
+
+    /// The corners in one image (`None`: not enough of the board is seen).
+    pub fn detect(&self, image: &Mat) -> Result<Option<View>, CalibrateError> {
+        match self {
+            Detector::Chessboard(b) => Ok(detect_corners(image, b)?.map(|c| View {
+                image: c,
+                board: b.object_points(),
+            })),
+            Detector::Charuco {
+                board,
+                dictionary,
+                params,
+            } => {
+                let mut grey = Mat::default();
+                if image.channels() == 3 {
+                    opencv::imgproc::cvt_color_def(
+                        image,
+                        &mut grey,
+                        opencv::imgproc::COLOR_BGR2GRAY,
+                    )?;
+                } else {
+                    grey = image.try_clone()?;
+                }
+                let mut corners = Vector::<Vector<Point2f>>::new();
+                let mut ids = Vector::<i32>::new();
+                let mut rejected = Vector::<Vector<Point2f>>::new();
+                aruco::detect_markers(
+                    &grey,
+                    dictionary,
+                    &mut corners,
+                    &mut ids,
+                    params,
+                    &mut rejected,
+                )?;
+                if ids.is_empty() {
+                    return Ok(None);
+                }
+                let mut ch_corners = Vector::<Point2f>::new();
+                let mut ch_ids = Vector::<i32>::new();
+                aruco::interpolate_corners_charuco(
+                    &corners,
+                    &ids,
+                    &grey,
+                    board,
+                    &mut ch_corners,
+                    &mut ch_ids,
+                    &opencv::core::no_array(),
+                    &opencv::core::no_array(),
+                    2,
+                )?;
+                if ch_ids.len() < CharucoSpec::MIN_CORNERS {
+                    return Ok(None);
+                }
+                let all = board.chessboard_corners();
+                let obj: Vector<Point3f> = ch_ids
+                    .iter()
+                    .map(|i| all.get(i.max(0) as usize))
+                    .collect::<Result<_, _>>()?;
+                Ok(Some(View {
+                    image: ch_corners,
+                    board: obj,
+                }))
+            }
+        }
+    }
+}
+
 /// The board's corners in one image, sub-pixel (`None`: the board is not wholly
 /// visible).
 pub fn detect_corners(
@@ -153,10 +340,10 @@ const REGION_NAMES: [[&str; 3]; 3] = [
 ];
 
 /// Corners per region of a 3x3 grid.
-pub fn coverage(views: &[Vector<Point2f>], w: i32, h: i32) -> [[usize; 3]; 3] {
+pub fn coverage(views: &[View], w: i32, h: i32) -> [[usize; 3]; 3] {
     let mut g = [[0usize; 3]; 3];
     for v in views {
-        for p in v.iter() {
+        for p in v.image.iter() {
             let cx = ((p.x as f64 / w as f64 * 3.0) as usize).min(2);
             let cy = ((p.y as f64 / h as f64 * 3.0) as usize).min(2);
             g[cy][cx] += 1;
@@ -167,8 +354,8 @@ pub fn coverage(views: &[Vector<Point2f>], w: i32, h: i32) -> [[usize; 3]; 3] {
 
 /// Fits intrinsics and distortion (k1, k2, p1, p2, k3) to the views' corners.
 pub fn calibrate(
-    views: &[Vector<Point2f>],
-    board: &Board,
+    views: &[View],
+    board: &Pattern,
     width_px: i32,
     height_px: i32,
     min_views: usize,
@@ -177,8 +364,7 @@ pub fn calibrate(
         return Err(CalibrateError::TooFewViews {
             found: views.len(),
             needed: min_views.max(3),
-            cols: board.cols,
-            rows: board.rows,
+            board: board.describe(),
         });
     }
     let cov = coverage(views, width_px, height_px);
@@ -192,8 +378,8 @@ pub fn calibrate(
             empty: empty.join(", "),
         });
     }
-    let obj: Vector<Vector<Point3f>> = (0..views.len()).map(|_| board.object_points()).collect();
-    let img: Vector<Vector<Point2f>> = views.iter().cloned().collect();
+    let obj: Vector<Vector<Point3f>> = views.iter().map(|v| v.board.clone()).collect();
+    let img: Vector<Vector<Point2f>> = views.iter().map(|v| v.image.clone()).collect();
     let mut k = Mat::default();
     let mut d = Mat::default();
     let (mut rv, mut tv) = (Vector::<Mat>::new(), Vector::<Mat>::new());
@@ -281,12 +467,13 @@ impl CameraCalibration {
 /// Collects the board views from the input.
 fn collect_views(
     args: &CalibrateCameraArgs,
-    board: &Board,
-) -> anyhow::Result<(Vec<Vector<Point2f>>, i32, i32, usize)> {
+    board: &Pattern,
+) -> anyhow::Result<(Vec<View>, i32, i32, usize)> {
+    let detector = Detector::new(board)?;
     let mut views = Vec::new();
     let mut size: Option<(i32, i32)> = None;
     let mut tried = 0usize;
-    let mut take = |img: &Mat, views: &mut Vec<Vector<Point2f>>| -> anyhow::Result<()> {
+    let mut take = |img: &Mat, views: &mut Vec<View>| -> anyhow::Result<()> {
         let s = (img.cols(), img.rows());
         if let Some(prev) = size {
             if prev != s {
@@ -299,8 +486,8 @@ fn collect_views(
         }
         size = Some(s);
         tried += 1;
-        if let Some(c) = detect_corners(img, board)? {
-            views.push(c);
+        if let Some(v) = detector.detect(img)? {
+            views.push(v);
         }
         Ok(())
     };
@@ -368,12 +555,11 @@ pub fn cli(args: &CalibrateCameraArgs) -> anyhow::Result<()> {
 
 /// The command, returning the calibration it printed.
 pub fn run(args: &CalibrateCameraArgs) -> anyhow::Result<CameraCalibration> {
-    let board = Board::parse(&args.board, args.square_m)?;
+    let board = Pattern::parse(&args.board, args.square_m)?;
     let (views, w, h, tried) = collect_views(args, &board)?;
     eprintln!(
-        "calibrate-camera: the {}x{} board found in {} of {} frames",
-        board.cols,
-        board.rows,
+        "calibrate-camera: {} found in {} of {} frames",
+        board.describe(),
         views.len(),
         tried
     );
@@ -412,14 +598,37 @@ mod tests {
         assert!(Board::parse("9", 0.02).is_err());
         assert!(Board::parse("2x6", 0.02).is_err());
         assert!(Board::parse("9x6", 0.0).is_err());
+        assert_eq!(
+            Pattern::parse("charuco:11x8:0.022", 0.03).unwrap(),
+            Pattern::Charuco(CharucoSpec {
+                cols: 11,
+                rows: 8,
+                square_m: 0.03,
+                marker_m: 0.022,
+                dictionary: TagDictionary::Aruco6x6_250,
+            })
+        );
+        assert!(
+            Pattern::parse("charuco:11x8:0.04", 0.03).is_err(),
+            "marker > square"
+        );
+        assert!(Pattern::parse("charuco:11x8:0.02:aruco4x4_50", 0.03).is_ok());
+        assert!(
+            Pattern::parse("charuco:12x10:0.02:aruco4x4_50", 0.03).is_err(),
+            "61 markers > 50"
+        );
+        assert!(Pattern::parse("charuco:11x8:0.02:nope", 0.03).is_err());
     }
 
     #[test]
     fn too_few_views_and_empty_regions_are_refused_by_name() {
-        let b = Board::parse("4x3", 0.02).unwrap();
-        let v: Vector<Point2f> = (0..12)
-            .map(|i| Point2f::new(10.0 + i as f32, 10.0))
-            .collect();
+        let b = Pattern::parse("4x3", 0.02).unwrap();
+        let v = View {
+            image: (0..12)
+                .map(|i| Point2f::new(10.0 + i as f32, 10.0))
+                .collect(),
+            board: (0..12).map(|i| Point3f::new(i as f32, 0.0, 0.0)).collect(),
+        };
         let e = calibrate(std::slice::from_ref(&v), &b, 640, 480, 10).unwrap_err();
         assert!(
             matches!(e, CalibrateError::TooFewViews { found: 1, .. }),

@@ -9,7 +9,8 @@
 //! - [`lens`]: the lens model (OpenCV's distortion); blob centroids are
 //!   undistorted before calibration and pose.
 //! - [`calibration`]: the floor homography (normalised DLT + RANSAC) from floor
-//!   markers, with height correction.
+//!   markers and tag corners, with height correction.
+//! - [`fiducials`]: ArUco / AprilTag floor tags by OpenCV's aruco module.
 //! - [`pose`]: robot pose from its two dots, goal position, quality and prediction.
 //! - [`VisionPipeline`]: all of it as one synchronous `process(&Frame)` step the
 //!   daemon runs on a blocking thread.
@@ -19,6 +20,7 @@
 pub mod calibration;
 pub mod capture;
 pub mod config;
+pub mod fiducials;
 pub mod frame_stream;
 pub mod lens;
 pub mod pose;
@@ -93,13 +95,16 @@ pub struct VisionPipeline {
     annotate: bool,
     /// Set when the intrinsics carry distortion.
     lens: Option<lens::Lens>,
+    /// Set when `[vision.floor_tags]` lists tags.
+    tags: Option<fiducials::TagDetector>,
 }
 
 impl VisionPipeline {
     pub fn new(cfg: &VisionConfig) -> Self {
         Self {
             tracker: Tracker::new(&cfg.classes, &cfg.tracker),
-            calibrator: Calibrator::new(&cfg.calibration, cfg.intrinsics),
+            calibrator: Calibrator::new(&cfg.calibration, cfg.intrinsics)
+                .with_tags(&cfg.floor_tags.tags),
             calibration: None,
             robot: RobotEstimator::new(&cfg.robot),
             goal: GoalEstimator::new(&cfg.goal),
@@ -108,6 +113,13 @@ impl VisionPipeline {
                 .intrinsics
                 .filter(|k| k.has_distortion())
                 .and_then(|k| lens::Lens::new(k).ok()),
+            tags: if cfg.floor_tags.tags.is_empty() {
+                None
+            } else {
+                fiducials::TagDetector::new(cfg.floor_tags.dictionary)
+                    .map_err(|e| tracing::warn!("floor tags: no detector: {e}"))
+                    .ok()
+            },
             cfg: cfg.clone(),
         }
     }
@@ -153,7 +165,8 @@ impl VisionPipeline {
             && (self.calibration.is_none()
                 || self.cfg.calibration.mode == CalibrationMode::Continuous);
         let calibration = if try_fit {
-            match self.calibrator.calibrate(geo) {
+            let tags = self.detect_tags(&frame.image);
+            match self.calibrator.calibrate_with_tags(geo, &tags) {
                 Ok(c) => {
                     let error_mm = c.error_mm;
                     self.calibration = Some(c);
@@ -213,6 +226,32 @@ impl VisionPipeline {
             frame_error,
             processing: started.elapsed(),
         }
+    }
+}
+
+impl VisionPipeline {
+    /// The floor tags in a frame, their corners on ideal pixels (none without
+    /// configured tags; a detection failure is logged and sees none).
+    fn detect_tags(&mut self, image: &Mat) -> Vec<fiducials::TagDetection> {
+        let Some(det) = self.tags.as_mut() else {
+            return Vec::new();
+        };
+        let mut tags = match det.detect(image) {
+            Ok(t) => t,
+            Err(e) => {
+                tracing::debug!("floor tags: {e}");
+                return Vec::new();
+            }
+        };
+        if let Some(lens) = &self.lens {
+            let pts: Vec<crate::geometry::Vec2> = tags.iter().flat_map(|t| t.corners_px).collect();
+            if let Ok(ideal) = lens.undistort_px(&pts) {
+                for (t, c) in tags.iter_mut().zip(ideal.chunks_exact(4)) {
+                    t.corners_px = [c[0], c[1], c[2], c[3]];
+                }
+            }
+        }
+        tags
     }
 }
 

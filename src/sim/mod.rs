@@ -33,8 +33,8 @@ pub use attach::{attach, AttachError, Attachment, SimRobot, SIM_PORT};
 pub use device::{Placement, SimControl, SimFaults};
 pub use light::{CausticConfig, GlintConfig, LightPreset};
 pub use raster::{
-    CameraConfig, CameraError, Clutter, DotPaint, LensDistortion, PaintedDisc, RenderScene,
-    Renderer,
+    CameraConfig, CameraError, Clutter, DotPaint, LensDistortion, PaintedDisc, PaintedTag,
+    RenderScene, Renderer,
 };
 pub use robot::{RobotParams, RobotSim};
 pub use scenario::{GoalPath, OccluderKind, OccluderSchedule};

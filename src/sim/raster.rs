@@ -1,7 +1,8 @@
 //! The simulated camera's renderer and its `[camera]` section: a pinhole
 //! perspective renderer ([`crate::sim::pinhole`]) of the tank into BGR
 //! `opencv::core::Mat` frames (CV_8UC3, the type OpenCV capture gives). It draws a
-//! textured floor and tank walls, the floor markers and any clutter, the robot's hub,
+//! textured floor and tank walls, the floor markers (coloured discs, and fiducial
+//! tags from their dictionary's bits) and any clutter, the robot's hub,
 //! bent limbs and two dots, the goal ball and occluders, under uneven light
 //! (vignetting and a gradient; with `preset = "realistic"` or their own tables also
 //! moving caustics and specular glints, [`crate::sim::light`]), with optional blur
@@ -259,6 +260,40 @@ pub enum Clutter {
     },
 }
 
+/// A fiducial tag printed on white paper lying on the floor: `n x n` cells (the
+/// black border included, `true` white) over a black square of side `size_m`, with
+/// a white margin of `margin_m` around it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PaintedTag {
+    pub center_in_world: Vec2,
+    pub size_m: f64,
+    pub rotation_rad: f64,
+    pub n: usize,
+    pub cells: Vec<bool>,
+    pub margin_m: f64,
+}
+
+impl PaintedTag {
+    /// The paper's brightness (0 black, 1 white) at a floor point, or `None` off it.
+    fn shade_at(&self, p: Vec2) -> Option<f32> {
+        let d = p - self.center_in_world;
+        let (s, c) = self.rotation_rad.sin_cos();
+        // Into the tag's own frame (x right, y up as printed).
+        let (x, y) = (c * d.x + s * d.y, -s * d.x + c * d.y);
+        let h = self.size_m / 2.0;
+        if x.abs() > h + self.margin_m || y.abs() > h + self.margin_m {
+            return None;
+        }
+        if x.abs() >= h || y.abs() >= h {
+            return Some(1.0);
+        }
+        let col = (((x + h) / self.size_m) * self.n as f64).floor() as usize;
+        let row = (((h - y) / self.size_m) * self.n as f64).floor() as usize;
+        let white = self.cells[row.min(self.n - 1) * self.n + col.min(self.n - 1)];
+        Some(if white { 1.0 } else { 0.0 })
+    }
+}
+
 /// A dot on the robot's hub.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DotPaint {
@@ -272,6 +307,8 @@ pub struct DotPaint {
 pub struct RenderScene {
     pub tank: Rect,
     pub markers: Vec<PaintedDisc>,
+    /// Fiducial floor tags (`[vision.floor_tags]`).
+    pub tags: Vec<PaintedTag>,
     pub clutter: Vec<Clutter>,
     pub center_dot: DotPaint,
     pub leg0_dot: DotPaint,
@@ -310,10 +347,29 @@ impl RenderScene {
                 })
             })
             .collect::<Result<Vec<_>, CameraError>>()?;
+        let dict = vision.floor_tags.dictionary;
+        let tags = vision
+            .floor_tags
+            .tags
+            .iter()
+            .map(|t| {
+                let (n, cells) = crate::vision::fiducials::tag_cells(dict, t.id)
+                    .map_err(|e| CameraError::Config(format!("floor tag {}: {e}", t.id)))?;
+                Ok(PaintedTag {
+                    center_in_world: Vec2::new(t.x_m, t.y_m),
+                    size_m: t.size_m,
+                    rotation_rad: t.rotation_deg.to_radians(),
+                    margin_m: t.size_m / n as f64 * 1.5,
+                    n,
+                    cells,
+                })
+            })
+            .collect::<Result<Vec<_>, CameraError>>()?;
         let r = &vision.robot;
         Ok(Self {
             tank: tank.floor(),
             markers,
+            tags,
             clutter: Vec::new(),
             center_dot: DotPaint {
                 offset_in_body: Vec2::new(r.center_offset_m[0], r.center_offset_m[1]),
@@ -639,6 +695,11 @@ impl Renderer {
         for m in &markers {
             draw_disc(&mut canvas, &self.cam, m, None);
         }
+        for t in &self.scene.tags {
+            if let Some(f) = &floor_from_image {
+                draw_tag(&mut canvas, &self.cam, f, t);
+            }
+        }
     }
 
     fn build_noise(&mut self) {
@@ -939,6 +1000,51 @@ fn draw_disc(
         return;
     };
     draw_conic(canvas, &q, bbox, d.bgr, shade);
+}
+
+/// Paper white and print black of a tag, BGR.
+const TAG_WHITE: f32 = 235.0;
+const TAG_BLACK: f32 = 25.0;
+
+/// A floor tag, anti-aliased by 4x4 samples per pixel mapped back to the floor.
+fn draw_tag(
+    canvas: &mut Canvas,
+    cam: &PinholeCamera,
+    floor_from_image: &Matrix3<f64>,
+    t: &PaintedTag,
+) {
+    let r = (t.size_m / 2.0 + t.margin_m) * std::f64::consts::SQRT_2;
+    let Some(bbox) = circle_bbox(cam, t.center_in_world, r, 0.0) else {
+        return;
+    };
+    let Some((x0, y0, x1, y1)) = canvas.clip_box(bbox.0, bbox.1, bbox.2, bbox.3) else {
+        return;
+    };
+    const S: usize = 4;
+    for v in y0..=y1 {
+        for u in x0..=x1 {
+            let (mut sum, mut hits) = (0.0f32, 0usize);
+            for j in 0..S {
+                for i in 0..S {
+                    let q = Vec2::new(
+                        u as f64 + (i as f64 + 0.5) / S as f64 - 0.5,
+                        v as f64 + (j as f64 + 0.5) / S as f64 - 0.5,
+                    );
+                    if let Some(shade) =
+                        geometry::apply_homography(floor_from_image, q).and_then(|p| t.shade_at(p))
+                    {
+                        sum += shade;
+                        hits += 1;
+                    }
+                }
+            }
+            if hits == 0 {
+                continue;
+            }
+            let g = TAG_BLACK + (TAG_WHITE - TAG_BLACK) * sum / hits as f32;
+            canvas.blend(u, v, [g, g, g], hits as f32 / (S * S) as f32);
+        }
+    }
 }
 
 fn draw_sphere(canvas: &mut Canvas, cam: &PinholeCamera, center: [f64; 3], r: f64, bgr: [u8; 3]) {

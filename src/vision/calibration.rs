@@ -14,13 +14,16 @@ use nalgebra::{Dyn, Matrix2, Matrix3, OMatrix, Vector3, U9};
 use serde::Serialize;
 
 use crate::geometry::{self, Vec2};
-use crate::vision::config::{CalibrationConfig, FloorMarkerConfig, IntrinsicsConfig};
+use crate::vision::config::{
+    CalibrationConfig, FloorMarkerConfig, FloorTagConfig, IntrinsicsConfig,
+};
+use crate::vision::fiducials::TagDetection;
 use crate::vision::tracker::Detections;
 
 /// Why a homography was not accepted.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum CalibrationError {
-    #[error("calibration refused: {seen_count} of {total} floor markers seen ({seen}); missing {missing}; at least 4 are needed")]
+    #[error("calibration refused: {seen_count} of {total} floor markers seen ({seen}); missing {missing}; at least 4 are needed (a floor tag gives 4 corners, but one tag alone fits exactly and cannot be checked)")]
     TooFewMarkers {
         seen_count: usize,
         total: usize,
@@ -471,13 +474,15 @@ fn pose_by_pnp(
     Some((kk, t, r))
 }
 
-fn names(items: &[&FloorMarkerConfig]) -> String {
-    if items.is_empty() {
+/// Markers as `name (class)`, then tags as `tag ID`; `none` for neither.
+fn names_with_tags(items: &[&FloorMarkerConfig], tags: &[&FloorTagConfig]) -> String {
+    if items.is_empty() && tags.is_empty() {
         return "none".into();
     }
     items
         .iter()
         .map(|m| format!("{} ({})", m.name, m.class))
+        .chain(tags.iter().map(|t| format!("tag {}", t.id)))
         .collect::<Vec<_>>()
         .join(", ")
 }
@@ -487,6 +492,8 @@ fn names(items: &[&FloorMarkerConfig]) -> String {
 pub struct Calibrator {
     cfg: CalibrationConfig,
     intrinsics: Option<IntrinsicsConfig>,
+    /// Fiducial floor tags (`[vision.floor_tags]`), matched by id.
+    tags: Vec<FloorTagConfig>,
 }
 
 impl Calibrator {
@@ -494,7 +501,18 @@ impl Calibrator {
         Self {
             cfg: cfg.clone(),
             intrinsics,
+            tags: Vec::new(),
         }
+    }
+
+    /// With fiducial floor tags beside (or instead of) the coloured markers.
+    pub fn with_tags(mut self, tags: &[FloorTagConfig]) -> Self {
+        self.tags = tags.to_vec();
+        self
+    }
+
+    pub fn tags(&self) -> &[FloorTagConfig] {
+        &self.tags
     }
 
     pub fn markers(&self) -> &[FloorMarkerConfig] {
@@ -503,7 +521,25 @@ impl Calibrator {
 
     /// Matches markers (by class; markers sharing a class by layout) and fits.
     pub fn calibrate(&self, dets: &Detections) -> Result<Calibration, CalibrationError> {
+        self.calibrate_with_tags(dets, &[])
+    }
+
+    /// [`Calibrator::calibrate`] with the floor tags seen in the frame (ideal
+    /// pixels, like the detections): each configured tag seen adds its four
+    /// corners to the fit (named `tag ID cK` in the residuals); unknown ids are
+    /// ignored.
+    pub fn calibrate_with_tags(
+        &self,
+        dets: &Detections,
+        seen_tags: &[TagDetection],
+    ) -> Result<Calibration, CalibrationError> {
         let markers = &self.cfg.markers;
+        let tags_seen: Vec<(&FloorTagConfig, &TagDetection)> = self
+            .tags
+            .iter()
+            .filter_map(|t| seen_tags.iter().find(|d| d.id == t.id).map(|d| (t, d)))
+            .collect();
+        let tag_cfgs: Vec<&FloorTagConfig> = tags_seen.iter().map(|(t, _)| *t).collect();
         // Group markers by class.
         let mut classes: Vec<&str> = markers.iter().map(|m| m.class.as_str()).collect();
         classes.dedup();
@@ -540,9 +576,10 @@ impl Calibrator {
             .iter()
             .map(|(i, _)| markers[i[0]].class.as_str())
             .collect();
-        if seen_count < 4 {
+        let lone_tag = seen_count == 0 && tags_seen.len() == 1;
+        if seen_count + 4 * tags_seen.len() < 4 || lone_tag {
             let seen_set: Vec<&str> = seen_markers.iter().map(|m| m.name.as_str()).collect();
-            let mut seen_desc = names(&seen_markers);
+            let mut seen_desc = names_with_tags(&seen_markers, &tag_cfgs);
             for (idx, s) in &shared {
                 let _ = write!(
                     seen_desc,
@@ -559,38 +596,59 @@ impl Calibrator {
                         && !seen_classes.contains(&m.class.as_str())
                 })
                 .collect();
+            let missing_tags: Vec<&FloorTagConfig> = self
+                .tags
+                .iter()
+                .filter(|t| !tag_cfgs.iter().any(|s| s.id == t.id))
+                .collect();
             return Err(CalibrationError::TooFewMarkers {
-                seen_count,
-                total: markers.len(),
+                seen_count: seen_count + tags_seen.len(),
+                total: markers.len() + self.tags.len(),
                 seen: seen_desc,
-                missing: names(&missing),
+                missing: names_with_tags(&missing, &missing_tags),
             });
         }
         let mut pairs: Vec<(usize, Vec2)> = unique.clone();
         if !shared.is_empty() {
-            let assigned = self.assign_shared(&unique, &shared)?;
-            pairs.extend(assigned);
+            // With tags enough for a fit on their own, shared markers the layout
+            // cannot place are left out rather than refusing the fit.
+            match self.assign_shared(&unique, &shared) {
+                Ok(assigned) => pairs.extend(assigned),
+                Err(_) if tags_seen.len() >= 2 => {}
+                Err(e) => return Err(e),
+            }
             seen_markers = pairs.iter().map(|(i, _)| &markers[*i]).collect();
         }
-        let img: Vec<Vec2> = pairs.iter().map(|(_, p)| *p).collect();
-        let world: Vec<Vec2> = pairs
+        // Every point of the fit: the markers, then each tag's four corners.
+        let mut point_names: Vec<String> = pairs
+            .iter()
+            .map(|(i, _)| markers[*i].name.clone())
+            .collect();
+        let mut img: Vec<Vec2> = pairs.iter().map(|(_, p)| *p).collect();
+        let mut world: Vec<Vec2> = pairs
             .iter()
             .map(|(i, _)| Vec2::new(markers[*i].x_m, markers[*i].y_m))
             .collect();
+        for (t, d) in &tags_seen {
+            for (k, (w, p)) in t.corners_in_world().iter().zip(&d.corners_px).enumerate() {
+                point_names.push(format!("tag {} c{k}", t.id));
+                img.push(*p);
+                world.push(Vec2::new(w.0, w.1));
+            }
+        }
+        let seen_desc = names_with_tags(&seen_markers, &tag_cfgs);
         if is_degenerate(&world) || is_degenerate(&img) {
-            return Err(CalibrationError::Degenerate {
-                seen: names(&seen_markers),
-            });
+            return Err(CalibrationError::Degenerate { seen: seen_desc });
         }
         let fit = fit_homography_ransac(&img, &world, self.cfg.ransac_threshold_mm / 1000.0)
             .map_err(|_| CalibrationError::NoConsensus {
                 threshold_mm: self.cfg.ransac_threshold_mm,
-                seen: names(&seen_markers),
+                seen: seen_desc.clone(),
             })?;
         let world_from_image = fit.dst_from_src;
         let mut residuals = Vec::new();
         let (mut ss, mut n) = (0.0, 0usize);
-        for (k, (i, p)) in pairs.iter().enumerate() {
+        for (k, (name, p)) in point_names.iter().zip(&img).enumerate() {
             let e = world_from_image
                 .apply(*p)
                 .map(|q| q.distance(world[k]) * 1000.0)
@@ -600,7 +658,7 @@ impl Calibrator {
                 n += 1;
             }
             residuals.push(MarkerResidual {
-                name: markers[*i].name.clone(),
+                name: name.clone(),
                 marker_in_image: *p,
                 marker_in_world: world[k],
                 error_mm: e,
@@ -649,7 +707,7 @@ impl Calibrator {
                 error_mm,
                 max_error_mm: self.cfg.max_error_mm,
                 worst,
-                seen: names(&seen_markers),
+                seen: seen_desc,
             });
         }
         let image_from_world = world_from_image

@@ -25,6 +25,9 @@ pub struct VisionConfig {
     /// Camera intrinsics, for the correction of marker heights above the floor.
     /// Without them, every marker is mapped as if it lay on the floor.
     pub intrinsics: Option<IntrinsicsConfig>,
+    /// Fiducial floor tags (ArUco / AprilTag) beside or instead of the coloured
+    /// floor markers: each seen tag gives its four corners to the floor fit.
+    pub floor_tags: FloorTagsConfig,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -44,6 +47,8 @@ struct RawVisionConfig {
     goal: GoalMarkerConfig,
     #[serde(default = "default_intrinsics")]
     intrinsics: Option<IntrinsicsConfig>,
+    #[serde(default)]
+    floor_tags: FloorTagsConfig,
 }
 
 impl TryFrom<RawVisionConfig> for VisionConfig {
@@ -57,6 +62,7 @@ impl TryFrom<RawVisionConfig> for VisionConfig {
             robot: r.robot,
             goal: r.goal,
             intrinsics: r.intrinsics,
+            floor_tags: r.floor_tags,
         };
         c.validate()?;
         Ok(c)
@@ -73,6 +79,7 @@ impl Default for VisionConfig {
             robot: RobotMarkersConfig::default(),
             goal: GoalMarkerConfig::default(),
             intrinsics: default_intrinsics(),
+            floor_tags: FloorTagsConfig::default(),
         }
     }
 }
@@ -106,6 +113,7 @@ impl VisionConfig {
             robot: raw.robot,
             goal: raw.goal,
             intrinsics: raw.intrinsics,
+            floor_tags: raw.floor_tags,
         };
         let names: BTreeSet<&str> = c.classes.iter().map(|k| k.name.as_str()).collect();
         let given = |k: &str| vision.contains_key(k);
@@ -211,6 +219,7 @@ impl VisionConfig {
         if parts.calibration {
             self.validate_calibration(&need)?;
         }
+        self.floor_tags.validate()?;
         self.validate_intrinsics()
     }
 
@@ -257,9 +266,10 @@ impl VisionConfig {
                 ));
             }
         }
-        if cal.markers.len() < 4 {
+        let tags = self.floor_tags.tags.len();
+        if cal.markers.len() < 4 && tags < 2 {
             return Err(format!(
-                "vision.calibration.markers: {} given, at least 4 floor markers are needed for a homography",
+                "vision.calibration.markers: {} given (and {tags} vision.floor_tags.tags), at least 4 floor markers or 2 floor tags are needed for a homography",
                 cal.markers.len()
             ));
         }
@@ -720,6 +730,111 @@ fn default_goal_height() -> f64 {
 }
 fn default_goal_radius() -> f64 {
     0.02
+}
+
+/// The `[vision.floor_tags]` table: a dictionary and the tags laid on the floor.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FloorTagsConfig {
+    #[serde(default)]
+    pub dictionary: TagDictionary,
+    /// `[[vision.floor_tags.tags]]`, each at a measured world position.
+    #[serde(default)]
+    pub tags: Vec<FloorTagConfig>,
+}
+
+impl FloorTagsConfig {
+    fn validate(&self) -> Result<(), String> {
+        let mut ids = BTreeSet::new();
+        let n = self.dictionary.size();
+        for (i, t) in self.tags.iter().enumerate() {
+            let key = format!("vision.floor_tags.tags[{i}] (id {})", t.id);
+            if t.id >= n {
+                return Err(format!(
+                    "{key}: id must be below {n}, the size of the {} dictionary",
+                    self.dictionary.name()
+                ));
+            }
+            if !ids.insert(t.id) {
+                return Err(format!("{key}: duplicate tag id"));
+            }
+            if !(t.x_m.is_finite() && t.y_m.is_finite() && t.rotation_deg.is_finite()) {
+                return Err(format!("{key}: x_m, y_m and rotation_deg must be finite"));
+            }
+            if !(t.size_m > 0.0 && t.size_m <= 1.0) {
+                return Err(format!(
+                    "{key}: size_m (the black square's side) must be within 0..=1 m"
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// OpenCV's predefined tag dictionaries this build offers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TagDictionary {
+    /// AprilTag 36h11 (587 tags, 6x6 bits): robust, the common choice.
+    #[default]
+    Apriltag36h11,
+    /// ArUco 4x4 with 50 tags: large cells, for small or far tags.
+    Aruco4x4_50,
+    /// ArUco 6x6 with 250 tags.
+    Aruco6x6_250,
+}
+
+impl TagDictionary {
+    /// Number of tags (valid ids are `0..size`).
+    pub fn size(self) -> u32 {
+        match self {
+            TagDictionary::Apriltag36h11 => 587,
+            TagDictionary::Aruco4x4_50 => 50,
+            TagDictionary::Aruco6x6_250 => 250,
+        }
+    }
+
+    /// Inner bits per side (the black border adds one cell each side).
+    pub fn bits(self) -> u32 {
+        match self {
+            TagDictionary::Apriltag36h11 | TagDictionary::Aruco6x6_250 => 6,
+            TagDictionary::Aruco4x4_50 => 4,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            TagDictionary::Apriltag36h11 => "apriltag_36h11",
+            TagDictionary::Aruco4x4_50 => "aruco4x4_50",
+            TagDictionary::Aruco6x6_250 => "aruco6x6_250",
+        }
+    }
+}
+
+/// One printed tag on the floor. `size_m` is the side of its black square (the
+/// code with its one-cell black border; print it on white with a white margin of
+/// at least one cell). At `rotation_deg = 0` the tag's top edge (as printed) faces
+/// world +Y; the rotation is counter-clockwise seen from above.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FloorTagConfig {
+    pub id: u32,
+    pub x_m: f64,
+    pub y_m: f64,
+    pub size_m: f64,
+    #[serde(default)]
+    pub rotation_deg: f64,
+}
+
+impl FloorTagConfig {
+    /// World positions of the tag's corners in OpenCV's detection order: the
+    /// printed tag's top-left, top-right, bottom-right, bottom-left.
+    pub fn corners_in_world(&self) -> [(f64, f64); 4] {
+        let h = self.size_m / 2.0;
+        let (s, c) = self.rotation_deg.to_radians().sin_cos();
+        [(-h, h), (h, h), (h, -h), (-h, -h)]
+            .map(|(x, y)| (self.x_m + c * x - s * y, self.y_m + s * x + c * y))
+    }
 }
 
 /// Pinhole intrinsics in pixels and the lens distortion, in OpenCV's model

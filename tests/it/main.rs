@@ -37,4 +37,5 @@ mod vision_calibrate_camera;
 mod vision_capture;
 mod vision_lens;
 mod vision_light;
+mod vision_tags;
 mod vision_track_cli;

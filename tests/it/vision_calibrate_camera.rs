@@ -1,6 +1,6 @@
-//! `calibrate-camera` on rendered chessboard views through a known lens (900 px
-//! focal length, off-centre principal point, k1 = -0.25, k2 = 0.08): it must
-//! recover the intrinsics and the distortion from 15 views.
+//! `calibrate-camera` on rendered chessboard and ChArUco views through a known
+//! lens (900 px focal length, off-centre principal point, k1 = -0.25, k2 = 0.08):
+//! it must recover the intrinsics and the distortion from 15 views of either.
 
 use crate::daemon_common::temp_dir;
 use brittlestar::calibrate_camera::{self, CalibrateCameraArgs};
@@ -25,21 +25,22 @@ fn truth() -> IntrinsicsConfig {
     }
 }
 
-/// The board seen at `center` (camera coordinates, metres) rotated by `ax`, `ay`
-/// (degrees about the camera's x and y axes), drawn through the lens. Each pixel's
-/// board point comes from its ideal ray; the checker is box-filtered per axis over
-/// the pixel's footprint on the board.
-fn render(ideal: &[Vec2], k: &IntrinsicsConfig, center: [f64; 3], ax: f64, ay: f64) -> Mat {
+/// The board point `(x, y)` (metres, board frame) each ideal pixel's ray meets,
+/// with the board's point `c_b` at `center` (camera coordinates, metres), rotated
+/// by `ax`, `ay` (degrees about the camera's x and y axes).
+fn board_mapping(
+    k: &IntrinsicsConfig,
+    c_b: (f64, f64),
+    center: [f64; 3],
+    ax: f64,
+    ay: f64,
+) -> impl Fn(Vec2) -> Option<(f64, f64)> {
     let r = Rotation3::from_euler_angles(ax.to_radians(), ay.to_radians(), 0.0);
     let r: Matrix3<f64> = *r.matrix();
-    let c_b = Vector3::new(
-        (COLS - 1) as f64 / 2.0 * SQ,
-        (ROWS - 1) as f64 / 2.0 * SQ,
-        0.0,
-    );
-    let t = Vector3::from(center) - r * c_b;
+    let t = Vector3::from(center) - r * Vector3::new(c_b.0, c_b.1, 0.0);
     let n = r.column(2).clone_owned();
-    let board_of = |p: Vec2| -> Option<(f64, f64)> {
+    let k = *k;
+    move |p: Vec2| -> Option<(f64, f64)> {
         let d = Vector3::new((p.x - k.cx_px) / k.fx_px, (p.y - k.cy_px) / k.fy_px, 1.0);
         let den = n.dot(&d);
         if den.abs() < 1e-12 {
@@ -48,7 +49,26 @@ fn render(ideal: &[Vec2], k: &IntrinsicsConfig, center: [f64; 3], ax: f64, ay: f
         let s = n.dot(&t) / den;
         let q = r.transpose() * (d * s - t);
         Some((q.x, q.y))
-    };
+    }
+}
+
+/// A grey frame of `W x H` pixels as a BGR `Mat`.
+fn grey_mat(data: &[u8]) -> Mat {
+    let bgr: Vec<u8> = data.iter().flat_map(|g| [*g, *g, *g]).collect();
+    Mat::new_rows_cols_with_data(H as i32, (W * 3) as i32, &bgr)
+        .unwrap()
+        .reshape(3, H as i32)
+        .unwrap()
+        .try_clone()
+        .unwrap()
+}
+
+/// The chessboard seen at `center` rotated by `ax`, `ay`, drawn through the lens.
+/// Each pixel's board point comes from its ideal ray; the checker is box-filtered
+/// per axis over the pixel's footprint on the board.
+fn render(ideal: &[Vec2], k: &IntrinsicsConfig, center: [f64; 3], ax: f64, ay: f64) -> Mat {
+    let c_b = ((COLS - 1) as f64 / 2.0 * SQ, (ROWS - 1) as f64 / 2.0 * SQ);
+    let board_of = board_mapping(k, c_b, center, ax, ay);
     // Signed checker value of one axis, box-filtered over a footprint `fw`.
     let axis = |x: f64, fw: f64| -> f64 {
         let u = x / SQ;
@@ -63,7 +83,7 @@ fn render(ideal: &[Vec2], k: &IntrinsicsConfig, center: [f64; 3], ax: f64, ay: f
         let hw = (fw / SQ / 2.0).max(1e-6);
         sign * (d / hw).min(1.0)
     };
-    let mut data = vec![0u8; W * H * 3];
+    let mut data = vec![0u8; W * H];
     for v in 0..H {
         for u in 0..W {
             let p = ideal[v * W + u];
@@ -89,16 +109,10 @@ fn render(ideal: &[Vec2], k: &IntrinsicsConfig, center: [f64; 3], ax: f64, ay: f
                 }
                 None => 110.0,
             };
-            let g = val.round().clamp(0.0, 255.0) as u8;
-            data[(v * W + u) * 3..(v * W + u) * 3 + 3].copy_from_slice(&[g, g, g]);
+            data[v * W + u] = val.round().clamp(0.0, 255.0) as u8;
         }
     }
-    Mat::new_rows_cols_with_data(H as i32, (W * 3) as i32, &data)
-        .unwrap()
-        .reshape(3, H as i32)
-        .unwrap()
-        .try_clone()
-        .unwrap()
+    grey_mat(&data)
 }
 
 /// 15 poses: a 3x3 grid over the image (corners included) and six tilted views.
@@ -130,14 +144,146 @@ fn poses() -> Vec<([f64; 3], f64, f64)> {
     v
 }
 
+/// The ideal pinhole pixel each output pixel shows: `(u + du, v + dv)` through the
+/// lens's undistortion.
+fn ideal_pixels(lens: &Lens, du: f64, dv: f64) -> Vec<Vec2> {
+    let pixels: Vec<Vec2> = (0..H)
+        .flat_map(|v| (0..W).map(move |u| Vec2::new(u as f64 + du, v as f64 + dv)))
+        .collect();
+    lens.undistort_px(&pixels).unwrap()
+}
+
+/// The ChArUco board: squares across and down, square and marker sides.
+const CH_COLS: i32 = 11;
+const CH_ROWS: i32 = 8;
+const CH_MARKER: f64 = 0.023;
+
+/// The ChArUco board as OpenCV prints it (`CharucoBoard::draw`, 4 px per mm),
+/// slightly blurred so that bilinear samples are anti-aliased, seen like
+/// [`render`]'s chessboard: 2x2 samples per pixel mapped to the board through the
+/// lens, on white paper one square wide.
+fn render_charuco(
+    ideal: &[[Vec2; 4]],
+    k: &IntrinsicsConfig,
+    print: &Mat,
+    ppm: f64,
+    center: [f64; 3],
+    ax: f64,
+    ay: f64,
+) -> Mat {
+    let (bw, bh) = (CH_COLS as f64 * SQ, CH_ROWS as f64 * SQ);
+    let board_of = board_mapping(k, (bw / 2.0, bh / 2.0), center, ax, ay);
+    let (pw, ph) = (print.cols() as usize, print.rows() as usize);
+    let px = print.data_bytes().unwrap();
+    let sample = |x: f64, y: f64| -> f64 {
+        if !(-SQ..=bw + SQ).contains(&x) || !(-SQ..=bh + SQ).contains(&y) {
+            return 110.0;
+        }
+        let (fx, fy) = (x * ppm - 0.5, y * ppm - 0.5);
+        if fx < 0.0 || fy < 0.0 || fx >= (pw - 1) as f64 || fy >= (ph - 1) as f64 {
+            return 237.5;
+        }
+        let (x0, y0) = (fx.floor() as usize, fy.floor() as usize);
+        let (ax, ay) = (fx - x0 as f64, fy - y0 as f64);
+        let at = |xx: usize, yy: usize| px[yy * pw + xx] as f64;
+        let g = (1.0 - ay) * ((1.0 - ax) * at(x0, y0) + ax * at(x0 + 1, y0))
+            + ay * ((1.0 - ax) * at(x0, y0 + 1) + ax * at(x0 + 1, y0 + 1));
+        17.5 + 220.0 * g / 255.0
+    };
+    let data: Vec<u8> = ideal
+        .iter()
+        .map(|ps| {
+            let sum: f64 = ps
+                .iter()
+                .map(|p| board_of(*p).map(|(x, y)| sample(x, y)).unwrap_or(110.0))
+                .sum();
+            (sum / 4.0).round().clamp(0.0, 255.0) as u8
+        })
+        .collect();
+    grey_mat(&data)
+}
+
+#[test]
+fn target_calibrate_camera_recovers_a_wide_angle_lens_from_15_charuco_views() {
+    let k = truth();
+    let lens = Lens::new(k).unwrap();
+    let quads: Vec<Vec<Vec2>> = [(-0.25, -0.25), (0.25, -0.25), (-0.25, 0.25), (0.25, 0.25)]
+        .iter()
+        .map(|&(du, dv)| ideal_pixels(&lens, du, dv))
+        .collect();
+    let ideal: Vec<[Vec2; 4]> = (0..W * H)
+        .map(|i| [quads[0][i], quads[1][i], quads[2][i], quads[3][i]])
+        .collect();
+    let spec = format!("charuco:{CH_COLS}x{CH_ROWS}:{CH_MARKER}:aruco4x4_50");
+    let Ok(calibrate_camera::Pattern::Charuco(c)) = calibrate_camera::Pattern::parse(&spec, SQ)
+    else {
+        panic!("{spec} parses as a ChArUco board");
+    };
+    let mut board = c.board().unwrap();
+    let ppm = 4000.0;
+    let (pw, ph) = (
+        (CH_COLS as f64 * SQ * ppm).round() as i32,
+        (CH_ROWS as f64 * SQ * ppm).round() as i32,
+    );
+    let mut print = Mat::default();
+    board
+        .draw(opencv::core::Size::new(pw, ph), &mut print, 0, 1)
+        .unwrap();
+    assert_eq!((print.cols(), print.rows()), (pw, ph));
+    let mut soft = Mat::default();
+    opencv::imgproc::gaussian_blur_def(&print, &mut soft, opencv::core::Size::new(0, 0), 1.2)
+        .unwrap();
+    let dir = temp_dir("calibrate-camera-charuco");
+    std::fs::create_dir_all(&dir).unwrap();
+    for (i, (c, ax, ay)) in poses().into_iter().enumerate() {
+        let img = render_charuco(&ideal, &k, &soft, ppm, c, ax, ay);
+        let path = dir.join(format!("view{i:02}.png"));
+        assert!(opencv::imgcodecs::imwrite(&path.to_string_lossy(), &img, &Vector::new()).unwrap());
+    }
+    let cal = calibrate_camera::run(&CalibrateCameraArgs {
+        path: Some(dir.clone()),
+        device: None,
+        board: spec,
+        square_m: SQ,
+        min_views: 10,
+        max_views: 30,
+        every: 1,
+        out: None,
+    })
+    .expect("calibration");
+    check_recovered("ChArUco", &cal, &k);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The targets: fx, fy, cx, cy within 0.5 %, k1 within 0.02, RMS <= 0.3 px,
+/// the board in all 15 views.
+fn check_recovered(what: &str, cal: &calibrate_camera::CameraCalibration, k: &IntrinsicsConfig) {
+    let g = cal.intrinsics;
+    eprintln!(
+        "calibrate-camera ({what}), {} views: fx {:.2} ({:.2}) fy {:.2} ({:.2}) cx {:.2} ({:.2}) cy {:.2} ({:.2}) k1 {:.4} ({:.4}) k2 {:.4} ({:.4}) rms {:.3} px",
+        cal.views, g.fx_px, k.fx_px, g.fy_px, k.fy_px, g.cx_px, k.cx_px, g.cy_px, k.cy_px, g.k1, k.k1, g.k2, k.k2, cal.rms_px
+    );
+    assert_eq!(cal.views, 15, "the board is found in every view");
+    for (name, got, want) in [
+        ("fx", g.fx_px, k.fx_px),
+        ("fy", g.fy_px, k.fy_px),
+        ("cx", g.cx_px, k.cx_px),
+        ("cy", g.cy_px, k.cy_px),
+    ] {
+        assert!(
+            (got - want).abs() <= 0.005 * want,
+            "{name}: {got:.2} vs {want:.2}"
+        );
+    }
+    assert!((g.k1 - k.k1).abs() <= 0.02, "k1 {:.4}", g.k1);
+    assert!(cal.rms_px <= 0.3, "rms {:.3} px", cal.rms_px);
+}
+
 #[test]
 fn target_calibrate_camera_recovers_a_wide_angle_lens_from_15_views() {
     let k = truth();
     let lens = Lens::new(k).unwrap();
-    let pixels: Vec<Vec2> = (0..H)
-        .flat_map(|v| (0..W).map(move |u| Vec2::new(u as f64, v as f64)))
-        .collect();
-    let ideal = lens.undistort_px(&pixels).unwrap();
+    let ideal = ideal_pixels(&lens, 0.0, 0.0);
     let dir = temp_dir("calibrate-camera");
     std::fs::create_dir_all(&dir).unwrap();
     for (i, (c, ax, ay)) in poses().into_iter().enumerate() {
@@ -157,25 +303,8 @@ fn target_calibrate_camera_recovers_a_wide_angle_lens_from_15_views() {
         out: Some(out.clone()),
     };
     let cal = calibrate_camera::run(&args).expect("calibration");
+    check_recovered("chessboard", &cal, &k);
     let g = cal.intrinsics;
-    eprintln!(
-        "calibrate-camera, {} views: fx {:.2} ({:.2}) fy {:.2} ({:.2}) cx {:.2} ({:.2}) cy {:.2} ({:.2}) k1 {:.4} ({:.4}) k2 {:.4} ({:.4}) rms {:.3} px",
-        cal.views, g.fx_px, k.fx_px, g.fy_px, k.fy_px, g.cx_px, k.cx_px, g.cy_px, k.cy_px, g.k1, k.k1, g.k2, k.k2, cal.rms_px
-    );
-    assert_eq!(cal.views, 15, "the board is found in every view");
-    for (name, got, want) in [
-        ("fx", g.fx_px, k.fx_px),
-        ("fy", g.fy_px, k.fy_px),
-        ("cx", g.cx_px, k.cx_px),
-        ("cy", g.cy_px, k.cy_px),
-    ] {
-        assert!(
-            (got - want).abs() <= 0.005 * want,
-            "{name}: {got:.2} vs {want:.2}"
-        );
-    }
-    assert!((g.k1 - k.k1).abs() <= 0.02, "k1 {:.4}", g.k1);
-    assert!(cal.rms_px <= 0.3, "rms {:.3} px", cal.rms_px);
     // The TOML snippet parses back as the intrinsics section.
     let text = std::fs::read_to_string(&out).unwrap();
     #[derive(serde::Deserialize)]
