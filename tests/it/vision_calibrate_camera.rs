@@ -144,11 +144,11 @@ fn poses() -> Vec<([f64; 3], f64, f64)> {
     v
 }
 
-/// The ideal pinhole pixel each output pixel shows: `(u + du, v + dv)` through the
-/// lens's undistortion.
-fn ideal_pixels(lens: &Lens, du: f64, dv: f64) -> Vec<Vec2> {
+/// The ideal pinhole pixel each output pixel shows, through the lens's
+/// undistortion.
+fn ideal_pixels(lens: &Lens) -> Vec<Vec2> {
     let pixels: Vec<Vec2> = (0..H)
-        .flat_map(|v| (0..W).map(move |u| Vec2::new(u as f64 + du, v as f64 + dv)))
+        .flat_map(|v| (0..W).map(move |u| Vec2::new(u as f64, v as f64)))
         .collect();
     lens.undistort_px(&pixels).unwrap()
 }
@@ -159,11 +159,11 @@ const CH_ROWS: i32 = 8;
 const CH_MARKER: f64 = 0.023;
 
 /// The ChArUco board as OpenCV prints it (`CharucoBoard::draw`, 4 px per mm),
-/// slightly blurred so that bilinear samples are anti-aliased, seen like
-/// [`render`]'s chessboard: 2x2 samples per pixel mapped to the board through the
-/// lens, on white paper one square wide.
+/// blurred so that one bilinear sample per pixel is anti-aliased, seen like
+/// [`render`]'s chessboard: each pixel mapped to the board through the lens, on
+/// white paper one square wide.
 fn render_charuco(
-    ideal: &[[Vec2; 4]],
+    ideal: &[Vec2],
     k: &IntrinsicsConfig,
     print: &Mat,
     ppm: f64,
@@ -192,12 +192,9 @@ fn render_charuco(
     };
     let data: Vec<u8> = ideal
         .iter()
-        .map(|ps| {
-            let sum: f64 = ps
-                .iter()
-                .map(|p| board_of(*p).map(|(x, y)| sample(x, y)).unwrap_or(110.0))
-                .sum();
-            (sum / 4.0).round().clamp(0.0, 255.0) as u8
+        .map(|p| {
+            let g = board_of(*p).map(|(x, y)| sample(x, y)).unwrap_or(110.0);
+            g.round().clamp(0.0, 255.0) as u8
         })
         .collect();
     grey_mat(&data)
@@ -207,13 +204,7 @@ fn render_charuco(
 fn target_calibrate_camera_recovers_a_wide_angle_lens_from_15_charuco_views() {
     let k = truth();
     let lens = Lens::new(k).unwrap();
-    let quads: Vec<Vec<Vec2>> = [(-0.25, -0.25), (0.25, -0.25), (-0.25, 0.25), (0.25, 0.25)]
-        .iter()
-        .map(|&(du, dv)| ideal_pixels(&lens, du, dv))
-        .collect();
-    let ideal: Vec<[Vec2; 4]> = (0..W * H)
-        .map(|i| [quads[0][i], quads[1][i], quads[2][i], quads[3][i]])
-        .collect();
+    let ideal = ideal_pixels(&lens);
     let spec = format!("charuco:{CH_COLS}x{CH_ROWS}:{CH_MARKER}:aruco4x4_50");
     let Ok(calibrate_camera::Pattern::Charuco(c)) = calibrate_camera::Pattern::parse(&spec, SQ)
     else {
@@ -231,8 +222,15 @@ fn target_calibrate_camera_recovers_a_wide_angle_lens_from_15_charuco_views() {
         .unwrap();
     assert_eq!((print.cols(), print.rows()), (pw, ph));
     let mut soft = Mat::default();
-    opencv::imgproc::gaussian_blur_def(&print, &mut soft, opencv::core::Size::new(0, 0), 1.2)
-        .unwrap();
+    opencv::imgproc::gaussian_blur(
+        &print,
+        &mut soft,
+        opencv::core::Size::new(0, 0),
+        2.0,
+        2.0,
+        opencv::core::BORDER_REPLICATE,
+    )
+    .unwrap();
     let dir = temp_dir("calibrate-camera-charuco");
     std::fs::create_dir_all(&dir).unwrap();
     for (i, (c, ax, ay)) in poses().into_iter().enumerate() {
@@ -283,7 +281,7 @@ fn check_recovered(what: &str, cal: &calibrate_camera::CameraCalibration, k: &In
 fn target_calibrate_camera_recovers_a_wide_angle_lens_from_15_views() {
     let k = truth();
     let lens = Lens::new(k).unwrap();
-    let ideal = ideal_pixels(&lens, 0.0, 0.0);
+    let ideal = ideal_pixels(&lens);
     let dir = temp_dir("calibrate-camera");
     std::fs::create_dir_all(&dir).unwrap();
     for (i, (c, ax, ay)) in poses().into_iter().enumerate() {
