@@ -75,8 +75,10 @@ enum Command {
         /// spring dead) or mixed (one of the three per episode).
         #[arg(long, value_enum, default_value_t = brittlestar::sim_bench::Scenario::Healthy)]
         scenario: brittlestar::sim_bench::Scenario,
-        /// Every goal this far from its start (m) instead of 0.30-0.60 m; 0.40 is
-        /// the paper's stationary-goal run (about 40 cm in about 50 s).
+        /// The distance (m) every robot must cover to reach its goal state (the
+        /// goal this plus planner.tolerance_m from the start) instead of goals
+        /// 0.30-0.60 m away; 0.40 is the paper's stationary-goal run (the robot
+        /// "moves roughly 40 cm over the course of 50 seconds").
         #[arg(long)]
         distance_m: Option<f64>,
         /// Print one JSON object instead of the table.
@@ -317,19 +319,16 @@ fn main() -> ExitCode {
             distance_m,
             json,
         }) => {
-            let mut opts = brittlestar::sim_bench::BenchOptions {
+            let opts = brittlestar::sim_bench::BenchOptions {
                 episodes,
                 seed,
                 planners: planner,
                 learned_fresh,
                 learned_state,
                 scenario,
+                travel_m: distance_m,
                 ..Default::default()
             };
-            if let Some(d) = distance_m {
-                opts.goal_min_m = d;
-                opts.goal_max_m = d;
-            }
             match sim_bench(&config, &opts, json) {
                 Ok(()) => ExitCode::SUCCESS,
                 Err(e) => {

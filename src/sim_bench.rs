@@ -147,6 +147,13 @@ pub struct BenchOptions {
     pub learned_state: Option<PathBuf>,
     /// Which robots the episodes get.
     pub scenario: Scenario,
+    /// The paper's stationary-goal run (`--distance-m`): the distance the robot
+    /// must cover to reach the goal state. The paper's caption counts what the
+    /// robot moved ("moves roughly 40 cm over the course of 50 seconds to reach
+    /// the goal state, stopping before collision"), not where the ball was, so
+    /// every goal is placed this far plus `planner.tolerance_m` from its start.
+    /// Overrides `goal_min_m`/`goal_max_m`.
+    pub travel_m: Option<f64>,
 }
 
 impl Default for BenchOptions {
@@ -167,6 +174,7 @@ impl Default for BenchOptions {
             learned_fresh: false,
             learned_state: None,
             scenario: Scenario::Healthy,
+            travel_m: None,
         }
     }
 }
@@ -241,6 +249,9 @@ pub struct BenchReport {
     /// The range the start-goal distances were drawn from (m).
     pub goal_min_m: f64,
     pub goal_max_m: f64,
+    /// `--distance-m`: the distance each robot had to cover (the goal is this
+    /// plus the tolerance away); `null` otherwise.
+    pub travel_m: Option<f64>,
     pub planners: std::collections::BTreeMap<String, PlannerSummary>,
     /// The same summaries per scenario of the episodes' robots (under `mixed`,
     /// each of the three; otherwise the one), per planner.
@@ -258,8 +269,24 @@ fn gauss(rng: &mut ChaCha8Rng) -> f64 {
     (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
 }
 
+/// The start-goal distances the episodes are drawn from (m): `goal_min_m` to
+/// `goal_max_m`, or exactly `travel_m` plus the tolerance.
+pub fn goal_range(config: &Config, opts: &BenchOptions) -> Result<(f64, f64), BenchError> {
+    match opts.travel_m {
+        Some(t) if t.is_finite() && t > 0.0 => {
+            let d = t + config.planner.tolerance_m;
+            Ok((d, d))
+        }
+        Some(t) => Err(BenchError::Setup(format!(
+            "distance to cover {t} m: needs a positive distance"
+        ))),
+        None => Ok((opts.goal_min_m, opts.goal_max_m)),
+    }
+}
+
 /// The episodes for `seed`: identical for every planner.
 pub fn episodes(config: &Config, opts: &BenchOptions) -> Result<Vec<Episode>, BenchError> {
+    let (goal_min_m, goal_max_m) = goal_range(config, opts)?;
     let floor = config.tank.floor();
     let m = config.planner.tank_margin_m + 0.01;
     let (lo, hi) = (floor.min + Vec2::new(m, m), floor.max - Vec2::new(m, m));
@@ -268,14 +295,14 @@ pub fn episodes(config: &Config, opts: &BenchOptions) -> Result<Vec<Episode>, Be
             "the tank minus planner.tank_margin_m leaves no room".into(),
         ));
     }
-    if !(opts.goal_min_m.is_finite()
-        && opts.goal_min_m > 0.0
-        && opts.goal_max_m.is_finite()
-        && opts.goal_max_m >= opts.goal_min_m)
+    if !(goal_min_m.is_finite()
+        && goal_min_m > 0.0
+        && goal_max_m.is_finite()
+        && goal_max_m >= goal_min_m)
     {
         return Err(BenchError::Setup(format!(
             "goal distance {}..{} m: needs 0 < min <= max",
-            opts.goal_min_m, opts.goal_max_m
+            goal_min_m, goal_max_m
         )));
     }
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
@@ -288,7 +315,7 @@ pub fn episodes(config: &Config, opts: &BenchOptions) -> Result<Vec<Episode>, Be
                 lo.x + (hi.x - lo.x) * rng.random::<f64>(),
                 lo.y + (hi.y - lo.y) * rng.random::<f64>(),
             );
-            let d = opts.goal_min_m + (opts.goal_max_m - opts.goal_min_m) * rng.random::<f64>();
+            let d = goal_min_m + (goal_max_m - goal_min_m) * rng.random::<f64>();
             let a = (2.0 * rng.random::<f64>() - 1.0) * std::f64::consts::PI;
             let goal = start + Vec2::from_angle(a) * d;
             if goal.x >= lo.x && goal.x <= hi.x && goal.y >= lo.y && goal.y <= hi.y {
@@ -309,7 +336,7 @@ pub fn episodes(config: &Config, opts: &BenchOptions) -> Result<Vec<Episode>, Be
         out.push(found.ok_or_else(|| {
             BenchError::Setup(format!(
                 "no start/goal pair {}..{} m apart fits the tank",
-                opts.goal_min_m, opts.goal_max_m
+                goal_min_m, goal_max_m
             ))
         })?);
     }
@@ -654,6 +681,7 @@ pub fn run(
 ) -> Result<BenchReport, BenchError> {
     let started = std::time::Instant::now();
     let eps = episodes(config, opts)?;
+    let (goal_min_m, goal_max_m) = goal_range(config, opts)?;
     let nominal = nominal_models(library);
     let mut results = std::collections::BTreeMap::new();
     let bar = crate::progress::bar((eps.len() * opts.planners.len()) as u64, "sim-bench");
@@ -791,8 +819,9 @@ pub fn run(
         episodes: eps.len(),
         seed: opts.seed,
         scenario: opts.scenario,
-        goal_min_m: opts.goal_min_m,
-        goal_max_m: opts.goal_max_m,
+        goal_min_m,
+        goal_max_m,
+        travel_m: opts.travel_m,
         planners,
         scenarios,
         ratios,
@@ -919,6 +948,49 @@ mod rest_measurement {
                 "dwell {dwell} ms: step {:.2} cm",
                 100.0 * total / (5 * k) as f64
             );
+        }
+    }
+}
+
+#[cfg(test)]
+mod fault_measurement {
+    use super::*;
+
+    /// Each primitive's true chained effect (length, direction against the
+    /// nominal, rotation) on healthy robots and with each limb weak or each
+    /// spring of limb 1 dead: how a fault changes a primitive.
+    /// Run: `cargo test --release --lib sim_bench::fault_measurement -- --ignored --nocapture`
+    #[test]
+    #[ignore]
+    fn primitive_effects_under_faults() {
+        let cfg = Config::load(std::path::Path::new("config/sim.toml")).unwrap();
+        let lib = PrimitiveLibrary::load(std::path::Path::new("config/primitives.toml")).unwrap();
+        let nominal = lib.nominal_models();
+        let mut faults = vec![("healthy".to_string(), Fault::None)];
+        for limb in 0..5 {
+            faults.push((format!("weak limb {limb}"), Fault::WeakLimb { limb }));
+        }
+        for role in 0..4 {
+            faults.push((format!("dead 4+{role}"), Fault::DeadSma { index: 4 + role }));
+        }
+        for (name, fault) in faults {
+            let mut line = format!("{name:>12}:");
+            let seeds = [11u64, 12, 13];
+            let mut acc = vec![(0.0, 0.0, 0.0); nominal.len()];
+            for &s in &seeds {
+                let t = measure_true_effects(&cfg, &lib, s, fault, 2).unwrap();
+                for (i, e) in t.chained_means().iter().enumerate() {
+                    let d = e.displacement_in_body;
+                    let dir = wrap_angle(d.y.atan2(d.x) - nominal[i].phi_rad).to_degrees();
+                    acc[i].0 += 100.0 * d.norm() / seeds.len() as f64;
+                    acc[i].1 += dir / seeds.len() as f64;
+                    acc[i].2 += e.rotation_rad.to_degrees() / seeds.len() as f64;
+                }
+            }
+            for (l, d, r) in acc {
+                line.push_str(&format!("  {l:4.2}cm {d:+5.1}d {r:+5.1}r"));
+            }
+            println!("{line}");
         }
     }
 }

@@ -260,6 +260,9 @@ pub struct RobotSim {
     /// Springs that conduct no current whatever their MOSFET does (a broken
     /// wire or crimp: fault scenarios).
     dead: u32,
+    /// Each limb's tip in the body frame as the limbs are now (what the next
+    /// step moves from; kept current wherever the limbs change).
+    tips_body: [Vec2; LIMBS],
 }
 
 fn gauss<R: RngExt + ?Sized>(rng: &mut R) -> f64 {
@@ -291,6 +294,7 @@ impl RobotSim {
             last_currents: [0.0; SPRINGS],
             last_twist: (Vec2::ZERO, 0.0),
             dead: 0,
+            tips_body: [Vec2::ZERO; LIMBS],
             params,
             rng: ChaCha8Rng::seed_from_u64(0),
         };
@@ -304,7 +308,15 @@ impl RobotSim {
             s.limbs[i].mu = s.draw_mu();
             s.limbs[i].in_contact = true;
         }
+        s.refresh_tips();
         s
+    }
+
+    /// Recomputes the kept tip positions after the limbs changed outside `step`.
+    fn refresh_tips(&mut self) {
+        for k in 0..LIMBS {
+            self.tips_body[k] = self.tip_in_body(k, &self.limbs[k]).0;
+        }
     }
 
     fn draw_robot(&mut self, rng: &mut ChaCha8Rng) {
@@ -378,6 +390,7 @@ impl RobotSim {
             self.limbs[i].mu = self.draw_mu();
             self.limbs[i].in_contact = true;
         }
+        self.refresh_tips();
         self.set_pose(pose);
     }
 
@@ -507,10 +520,8 @@ impl RobotSim {
         }
 
         // Limbs follow their springs.
-        let mut old_tips = [Vec2::ZERO; LIMBS];
-        for (k, t) in old_tips.iter_mut().enumerate() {
-            *t = self.tip_in_body(k, &self.limbs[k]).0;
-        }
+        // The tips where the last step left them (kept, not recomputed).
+        let old_tips = self.tips_body;
         let alpha = 1.0 - (-dt_s / p.limb_tau_s).exp();
         for k in 0..LIMBS {
             let c = |role: usize| {
@@ -535,29 +546,37 @@ impl RobotSim {
         // Quasi-static body motion: contacts (tip positions relative to the body
         // centre in world axes, tip velocity relative to the body, friction weight).
         let rot = self.pose.theta_rad;
-        let mut contacts: Vec<(Vec2, Vec2, f64)> = Vec::with_capacity(LIMBS + 3);
+        // At most five tips and three hub patches: a fixed array, no allocation.
+        let mut contact_buf = [(Vec2::ZERO, Vec2::ZERO, 0.0f64); LIMBS + 3];
+        let mut n_contacts = 0;
+        let mut new_tips = [Vec2::ZERO; LIMBS];
         for (k, old_tip) in old_tips.iter().enumerate() {
             let limb = self.limbs[k];
+            let tip = self.tip_in_body(k, &limb).0;
+            new_tips[k] = tip;
             let n = self.tip_normal(&limb);
             if n <= 0.0 {
                 continue;
             }
-            let tip = self.tip_in_body(k, &limb).0;
             let rel_v = (tip - *old_tip) * (1.0 / dt_s.max(1e-9));
-            contacts.push((tip.rotated(rot), rel_v.rotated(rot), limb.mu * n));
+            contact_buf[n_contacts] = (tip.rotated(rot), rel_v.rotated(rot), limb.mu * n);
+            n_contacts += 1;
         }
+        self.tips_body = new_tips;
         // The hub: three patches on a ring, sharing its apparent weight.
         for j in 0..3 {
             let a = rot + j as f64 * 2.0 * std::f64::consts::PI / 3.0;
             let r = Vec2::from_angle(a) * (0.6 * p.hub_radius_m);
-            contacts.push((r, Vec2::ZERO, self.hub_mu * p.hub_normal_n / 3.0));
+            contact_buf[n_contacts] = (r, Vec2::ZERO, self.hub_mu * p.hub_normal_n / 3.0);
+            n_contacts += 1;
         }
+        let contacts = &contact_buf[..n_contacts];
         // Warm start from the last step's motion (in world axes), then anneal the
         // regularisation of the Coulomb cone from 1 cm/s down to 20 um/s: each
         // pass is a weighted least-squares solve with weights mu N / |slip|.
         let (mut v, mut w) = self.last_twist;
         // Nothing moves relative to the body: the body stays put (fast path).
-        let driven = contacts.iter().any(|c| c.1.norm() > 1e-9);
+        let driven = contacts.iter().any(|c| fast_norm(c.1) > 1e-9);
         const EPS: [f64; 8] = [1e-2, 3e-3, 1e-3, 3e-4, 1e-4, 4e-5, 2e-5, 2e-5];
         let passes: &[f64] = if driven { &EPS } else { &[] };
         if !driven {
@@ -570,9 +589,9 @@ impl RobotSim {
             a[0][0] += p.drag_n_s_per_m;
             a[1][1] += p.drag_n_s_per_m;
             a[2][2] += p.rot_drag_n_m_s;
-            for &(r, u, f) in &contacts {
+            for &(r, u, f) in contacts {
                 let slip = Vec2::new(v.x - w * r.y + u.x, v.y + w * r.x + u.y);
-                let c = f / slip.norm().max(eps);
+                let c = f / fast_norm(slip).max(eps);
                 let j = [[1.0, 0.0, -r.y], [0.0, 1.0, r.x]];
                 for row in 0..3 {
                     for col in 0..3 {
@@ -672,6 +691,15 @@ impl RobotSim {
         }
         out
     }
+}
+
+/// `|v|` as `sqrt(x^2 + y^2)`: the step's hot loop calls it for every contact in
+/// every pass, and libm's overflow-safe `hypot` cost ~14 % of the whole physics
+/// (the values here are metres per second, far from overflow; the two differ in
+/// the last bit at most).
+#[inline]
+fn fast_norm(v: Vec2) -> f64 {
+    (v.x * v.x + v.y * v.y).sqrt()
 }
 
 /// End point of a constant-curvature arc of length `len` turning by `angle`:

@@ -217,8 +217,14 @@ impl SmaWire {
         let t_new = t_inf + (t_old - t_inf) * (-dt_s.max(0.0) * g / c).exp();
         let xi0 = self.austenite;
         let heating = t_new >= t_old;
+        // A fully transformed wire cannot go further the same way (heating a
+        // pure austenite, cooling a pure martensite): skip the curve (the result
+        // is the same, `max(1, x <= 1)` / `min(0, x >= 0)`).
+        let saturated = (heating && xi0 >= 1.0) || (!heating && xi0 <= 0.0);
         let xi_at = |t: f64| {
-            if heating {
+            if saturated {
+                xi0
+            } else if heating {
                 xi0.max(p.xi_heating(t))
             } else {
                 xi0.min(p.xi_cooling(t))
@@ -228,8 +234,9 @@ impl SmaWire {
         // `L m dxi`, so the end temperature solves `T = t_new - k (xi(T) - xi0)`.
         // The residual is monotone in T between t_old and t_new: bisect.
         let k = p.latent_heat_j_kg * p.mass_kg() / c;
-        let (t, xi) = if xi_at(t_new) == xi0 || k == 0.0 {
-            (t_new, xi_at(t_new))
+        let xi_new = xi_at(t_new);
+        let (t, xi) = if xi_new == xi0 || k == 0.0 {
+            (t_new, xi_new)
         } else {
             let (mut lo, mut hi) = if heating {
                 (t_old, t_new)

@@ -29,8 +29,9 @@ fn episodes_are_seeded_and_inside_the_tank() {
     assert_ne!(a, other);
 }
 
-/// `--distance-m 0.40` (the paper's stationary-goal run): every goal exactly that
-/// far from its start, inside the tank; a distance that is no distance is refused.
+/// A fixed goal distance puts every goal exactly that far from its start, inside
+/// the tank; `--distance-m 0.40` (the paper's stationary-goal run) adds the
+/// tolerance; a distance that is no distance is refused.
 #[test]
 fn a_fixed_goal_distance_puts_every_goal_there() {
     let cfg = Config::load(Path::new("config/sim.toml")).unwrap();
@@ -45,6 +46,23 @@ fn a_fixed_goal_distance_puts_every_goal_there() {
         let d = e.start.position.distance(e.goal);
         assert!((d - 0.40).abs() < 1e-9, "{d}");
         assert!(floor.contains_with_margin(e.goal, cfg.planner.tank_margin_m));
+    }
+    // `--distance-m 0.40` counts what the robot covers, as the paper's caption
+    // does: the goal is that plus the tolerance away.
+    let travel = BenchOptions {
+        travel_m: Some(0.40),
+        ..opts.clone()
+    };
+    for e in episodes(&cfg, &travel).unwrap() {
+        let d = e.start.position.distance(e.goal);
+        assert!((d - 0.40 - cfg.planner.tolerance_m).abs() < 1e-9, "{d}");
+    }
+    for t in [0.0, -0.4, f64::NAN] {
+        let bad = BenchOptions {
+            travel_m: Some(t),
+            ..opts.clone()
+        };
+        assert!(episodes(&cfg, &bad).is_err(), "travel {t} accepted");
     }
     for (lo, hi) in [(0.0, 0.0), (-0.4, -0.4), (0.5, 0.4), (f64::NAN, 0.4)] {
         let bad = BenchOptions {
