@@ -140,6 +140,9 @@ pub struct BenchOptions {
     pub goal_min_m: f64,
     pub goal_max_m: f64,
     /// Measurements of each primitive in each sequence context for the oracle.
+    /// 2 (it was 4): the measurement was two thirds of the bench's CPU time, and
+    /// since the sustained physics the contexts differ by a few millimetres, so
+    /// more repeats refine differences the search hardly uses.
     pub oracle_repeats: usize,
     /// Start every learned episode from the nominal prior.
     pub learned_fresh: bool,
@@ -170,7 +173,7 @@ impl Default for BenchOptions {
             camera_sigma_deg: 1.0,
             goal_min_m: 0.30,
             goal_max_m: 0.60,
-            oracle_repeats: 4,
+            oracle_repeats: 2,
             learned_fresh: false,
             learned_state: None,
             scenario: Scenario::Healthy,

@@ -550,6 +550,10 @@ impl RobotSim {
         let mut contact_buf = [(Vec2::ZERO, Vec2::ZERO, 0.0f64); LIMBS + 3];
         let mut n_contacts = 0;
         let mut new_tips = [Vec2::ZERO; LIMBS];
+        // Body to world axes, the heading's sine and cosine taken once per step
+        // (what `Vec2::rotated` computes per call).
+        let (sin_r, cos_r) = rot.sin_cos();
+        let turn = |v: Vec2| Vec2::new(cos_r * v.x + -sin_r * v.y, sin_r * v.x + cos_r * v.y);
         for (k, old_tip) in old_tips.iter().enumerate() {
             let limb = self.limbs[k];
             let tip = self.tip_in_body(k, &limb).0;
@@ -559,7 +563,7 @@ impl RobotSim {
                 continue;
             }
             let rel_v = (tip - *old_tip) * (1.0 / dt_s.max(1e-9));
-            contact_buf[n_contacts] = (tip.rotated(rot), rel_v.rotated(rot), limb.mu * n);
+            contact_buf[n_contacts] = (turn(tip), turn(rel_v), limb.mu * n);
             n_contacts += 1;
         }
         self.tips_body = new_tips;
