@@ -46,6 +46,26 @@
 //! which sets how much the five primitives differ, the paper's Fig. 4B). The
 //! trial-to-trial spread (~0.45 cm std) comes from the floor's friction
 //! variation, the pack voltage wander and the velocity noise.
+//!
+//! # Faults
+//!
+//! A weak limb (strength 0.3, `sim-bench --scenario weak-limb`) bends 30 % as far
+//! and presses its tip 30 % as hard, so its tip mostly slides; a dead spring
+//! conducts nothing. Nothing else changes: the body motion stays the friction
+//! balance of all contacts above, so a primitive changes by what that limb
+//! contributed to it, in length, direction and rotation. Measured (chained
+//! means, seeds 11-13, `cargo test --release --lib sim_bench::fault_measurement
+//! -- --ignored --nocapture`), against 2.1-2.4 cm on the healthy robot: a weak
+//! limb beside the leader (its +-1 neighbours, which carry most of the thrust:
+//! cos 18 deg of each stroke against cos 54 deg for the +-2 ones) leaves the
+//! primitive at 43-64 % of its length, turned by up to 9 deg and rotating the
+//! body by up to 9 deg; as a +-2 limb at 77-100 %, turned by up to 7 deg; as the
+//! leader it changes nothing. A sum of the four strokes' thrust vectors would
+//! give 85-89 % and 5-12 deg: the direction changes by that share, the length
+//! more, since the remaining tips no longer balance and partly slide. A dead
+//! spring of limb 1: press, its two +-1 primitives at 28 and 59 % (the +-2 ones
+//! 90 %); a flank, the two primitives whose stance sweeps with it at 54-73 %;
+//! lift, 81-91 %.
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
