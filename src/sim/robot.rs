@@ -46,6 +46,26 @@
 //! which sets how much the five primitives differ, the paper's Fig. 4B). The
 //! trial-to-trial spread (~0.45 cm std) comes from the floor's friction
 //! variation, the pack voltage wander and the velocity noise.
+//!
+//! # Faults
+//!
+//! A weak limb (strength 0.3, `sim-bench --scenario weak-limb`) bends 30 % as far
+//! and presses its tip 30 % as hard, so its tip mostly slides; a dead spring
+//! conducts nothing. Nothing else changes: the body motion stays the friction
+//! balance of all contacts above, so a primitive changes by what that limb
+//! contributed to it, in length, direction and rotation. Measured (chained
+//! means, seeds 11-13, `cargo test --release --lib sim_bench::fault_measurement
+//! -- --ignored --nocapture`), against 2.1-2.4 cm on the healthy robot: a weak
+//! limb beside the leader (its +-1 neighbours, which carry most of the thrust:
+//! cos 18 deg of each stroke against cos 54 deg for the +-2 ones) leaves the
+//! primitive at 43-64 % of its length, turned by up to 9 deg and rotating the
+//! body by up to 9 deg; as a +-2 limb at 77-100 %, turned by up to 7 deg; as the
+//! leader it changes nothing. A sum of the four strokes' thrust vectors would
+//! give 85-89 % and 5-12 deg: the direction changes by that share, the length
+//! more, since the remaining tips no longer balance and partly slide. A dead
+//! spring of limb 1: press, its two +-1 primitives at 28 and 59 % (the +-2 ones
+//! 90 %); a flank, the two primitives whose stance sweeps with it at 54-73 %;
+//! lift, 81-91 %.
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -260,6 +280,9 @@ pub struct RobotSim {
     /// Springs that conduct no current whatever their MOSFET does (a broken
     /// wire or crimp: fault scenarios).
     dead: u32,
+    /// Each limb's tip in the body frame as the limbs are now (what the next
+    /// step moves from; kept current wherever the limbs change).
+    tips_body: [Vec2; LIMBS],
 }
 
 fn gauss<R: RngExt + ?Sized>(rng: &mut R) -> f64 {
@@ -291,6 +314,7 @@ impl RobotSim {
             last_currents: [0.0; SPRINGS],
             last_twist: (Vec2::ZERO, 0.0),
             dead: 0,
+            tips_body: [Vec2::ZERO; LIMBS],
             params,
             rng: ChaCha8Rng::seed_from_u64(0),
         };
@@ -304,7 +328,15 @@ impl RobotSim {
             s.limbs[i].mu = s.draw_mu();
             s.limbs[i].in_contact = true;
         }
+        s.refresh_tips();
         s
+    }
+
+    /// Recomputes the kept tip positions after the limbs changed outside `step`.
+    fn refresh_tips(&mut self) {
+        for k in 0..LIMBS {
+            self.tips_body[k] = self.tip_in_body(k, &self.limbs[k]).0;
+        }
     }
 
     fn draw_robot(&mut self, rng: &mut ChaCha8Rng) {
@@ -378,6 +410,7 @@ impl RobotSim {
             self.limbs[i].mu = self.draw_mu();
             self.limbs[i].in_contact = true;
         }
+        self.refresh_tips();
         self.set_pose(pose);
     }
 
@@ -507,10 +540,8 @@ impl RobotSim {
         }
 
         // Limbs follow their springs.
-        let mut old_tips = [Vec2::ZERO; LIMBS];
-        for (k, t) in old_tips.iter_mut().enumerate() {
-            *t = self.tip_in_body(k, &self.limbs[k]).0;
-        }
+        // The tips where the last step left them (kept, not recomputed).
+        let old_tips = self.tips_body;
         let alpha = 1.0 - (-dt_s / p.limb_tau_s).exp();
         for k in 0..LIMBS {
             let c = |role: usize| {
@@ -535,29 +566,41 @@ impl RobotSim {
         // Quasi-static body motion: contacts (tip positions relative to the body
         // centre in world axes, tip velocity relative to the body, friction weight).
         let rot = self.pose.theta_rad;
-        let mut contacts: Vec<(Vec2, Vec2, f64)> = Vec::with_capacity(LIMBS + 3);
+        // At most five tips and three hub patches: a fixed array, no allocation.
+        let mut contact_buf = [(Vec2::ZERO, Vec2::ZERO, 0.0f64); LIMBS + 3];
+        let mut n_contacts = 0;
+        let mut new_tips = [Vec2::ZERO; LIMBS];
+        // Body to world axes, the heading's sine and cosine taken once per step
+        // (what `Vec2::rotated` computes per call).
+        let (sin_r, cos_r) = rot.sin_cos();
+        let turn = |v: Vec2| Vec2::new(cos_r * v.x + -sin_r * v.y, sin_r * v.x + cos_r * v.y);
         for (k, old_tip) in old_tips.iter().enumerate() {
             let limb = self.limbs[k];
+            let tip = self.tip_in_body(k, &limb).0;
+            new_tips[k] = tip;
             let n = self.tip_normal(&limb);
             if n <= 0.0 {
                 continue;
             }
-            let tip = self.tip_in_body(k, &limb).0;
             let rel_v = (tip - *old_tip) * (1.0 / dt_s.max(1e-9));
-            contacts.push((tip.rotated(rot), rel_v.rotated(rot), limb.mu * n));
+            contact_buf[n_contacts] = (turn(tip), turn(rel_v), limb.mu * n);
+            n_contacts += 1;
         }
+        self.tips_body = new_tips;
         // The hub: three patches on a ring, sharing its apparent weight.
         for j in 0..3 {
             let a = rot + j as f64 * 2.0 * std::f64::consts::PI / 3.0;
             let r = Vec2::from_angle(a) * (0.6 * p.hub_radius_m);
-            contacts.push((r, Vec2::ZERO, self.hub_mu * p.hub_normal_n / 3.0));
+            contact_buf[n_contacts] = (r, Vec2::ZERO, self.hub_mu * p.hub_normal_n / 3.0);
+            n_contacts += 1;
         }
+        let contacts = &contact_buf[..n_contacts];
         // Warm start from the last step's motion (in world axes), then anneal the
         // regularisation of the Coulomb cone from 1 cm/s down to 20 um/s: each
         // pass is a weighted least-squares solve with weights mu N / |slip|.
         let (mut v, mut w) = self.last_twist;
         // Nothing moves relative to the body: the body stays put (fast path).
-        let driven = contacts.iter().any(|c| c.1.norm() > 1e-9);
+        let driven = contacts.iter().any(|c| fast_norm(c.1) > 1e-9);
         const EPS: [f64; 8] = [1e-2, 3e-3, 1e-3, 3e-4, 1e-4, 4e-5, 2e-5, 2e-5];
         let passes: &[f64] = if driven { &EPS } else { &[] };
         if !driven {
@@ -570,9 +613,9 @@ impl RobotSim {
             a[0][0] += p.drag_n_s_per_m;
             a[1][1] += p.drag_n_s_per_m;
             a[2][2] += p.rot_drag_n_m_s;
-            for &(r, u, f) in &contacts {
+            for &(r, u, f) in contacts {
                 let slip = Vec2::new(v.x - w * r.y + u.x, v.y + w * r.x + u.y);
-                let c = f / slip.norm().max(eps);
+                let c = f / fast_norm(slip).max(eps);
                 let j = [[1.0, 0.0, -r.y], [0.0, 1.0, r.x]];
                 for row in 0..3 {
                     for col in 0..3 {
@@ -672,6 +715,15 @@ impl RobotSim {
         }
         out
     }
+}
+
+/// `|v|` as `sqrt(x^2 + y^2)`: the step's hot loop calls it for every contact in
+/// every pass, and libm's overflow-safe `hypot` cost ~14 % of the whole physics
+/// (the values here are metres per second, far from overflow; the two differ in
+/// the last bit at most).
+#[inline]
+fn fast_norm(v: Vec2) -> f64 {
+    (v.x * v.x + v.y * v.y).sqrt()
 }
 
 /// End point of a constant-curvature arc of length `len` turning by `angle`:
