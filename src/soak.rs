@@ -435,15 +435,17 @@ impl Soak {
         self.count("e_stop");
         let start = self.now_ms();
         let r = self.req("POST", "/stop", None);
+        let confirmed = self.now_ms();
         if !matches!(r, Some((200, _))) {
             self.violations.push(format!("POST /stop: {r:?}"));
         }
         self.idle(hold);
-        self.resume(start);
+        self.resume(start, confirmed);
     }
 
-    /// `POST /resume`, the e-stop since `start` logged as a fault.
-    fn resume(&mut self, start: f64) {
+    /// `POST /resume`, the e-stop sent at `start` (its 200 at `confirmed`)
+    /// logged as a fault.
+    fn resume(&mut self, start: f64, confirmed: f64) {
         let end = self.now_ms();
         self.req("POST", "/resume", None);
         self.faults.push(Fault {
@@ -452,6 +454,7 @@ impl Soak {
             end_host_ms: end,
             detect_ms: 0.0,
             last_frame_host_ms: None,
+            confirmed_host_ms: Some(confirmed),
         });
     }
 
@@ -482,6 +485,7 @@ impl Soak {
             detect_ms: detect,
             // A frame under way at the switch still reached the daemon whole.
             last_frame_host_ms: last_frame.is_finite().then_some(last_frame),
+            confirmed_host_ms: None,
         });
     }
 
@@ -498,6 +502,7 @@ impl Soak {
             end_host_ms: end,
             detect_ms: 0.0,
             last_frame_host_ms: None,
+            confirmed_host_ms: None,
         });
         Ok(())
     }
@@ -571,14 +576,16 @@ impl Soak {
             ));
         }
         let start = self.now_ms();
-        if !matches!(self.req("POST", "/stop", None), Some((200, _))) {
+        let r = self.req("POST", "/stop", None);
+        let confirmed = self.now_ms();
+        if !matches!(r, Some((200, _))) {
             self.violations.push(format!(
                 "POST /stop did not answer under {n} idle connections"
             ));
         }
         std::thread::sleep(Duration::from_millis(1000));
         drop(held);
-        self.resume(start);
+        self.resume(start, confirmed);
     }
 }
 
@@ -975,8 +982,13 @@ pub fn run(args: &SoakArgs) -> anyhow::Result<SoakReport> {
             .iter()
             .map(|f| {
                 format!(
-                    "{:?} {} {} {} {:?}",
-                    f.kind, f.start_host_ms, f.end_host_ms, f.detect_ms, f.last_frame_host_ms
+                    "{:?} {} {} {} {:?} {:?}",
+                    f.kind,
+                    f.start_host_ms,
+                    f.end_host_ms,
+                    f.detect_ms,
+                    f.last_frame_host_ms,
+                    f.confirmed_host_ms
                 )
             })
             .collect();

@@ -50,6 +50,11 @@ pub struct Fault {
     /// timeouts count from the frames it got). The detection allowance counts
     /// from this when it is later than the start.
     pub last_frame_host_ms: Option<f64>,
+    /// E-stop: when the daemon confirmed it (the `200` to `POST /stop`). A mask
+    /// already under way when the stop was sent may still land before that (it
+    /// lengthens the all-off time, which counts from the start); an SMA on after
+    /// it is "on again". `None`: from the fault's moment.
+    pub confirmed_host_ms: Option<f64>,
 }
 
 /// One pairing of the host's clock with the robot's (the simulator's `clock`
@@ -146,16 +151,25 @@ fn mask_at(events: &[RobotEvent], t: f64) -> u32 {
 }
 
 /// Earliest robot time at or after `from` with every gate off, and whether a gate
-/// came on again after it and before `until`.
-fn all_off_after(events: &[RobotEvent], from: f64, until: f64) -> (Option<f64>, bool) {
+/// came on again after it and before `until`. A gate on before `confirmed` (a
+/// mask under way when the fault began) is not "again": all-off then counts from
+/// its end.
+fn all_off_after(
+    events: &[RobotEvent],
+    from: f64,
+    confirmed: f64,
+    until: f64,
+) -> (Option<f64>, bool) {
     let mut off_at = (mask_at(events, from) == 0).then_some(from);
     let mut relit = false;
     for e in events.iter().filter(|e| e.t_ms as f64 > from) {
-        if e.t_ms as f64 > until {
+        let t = e.t_ms as f64;
+        if t > until {
             break;
         }
         match (off_at, e.on_mask) {
-            (None, 0) => off_at = Some(e.t_ms as f64),
+            (None, 0) => off_at = Some(t),
+            (Some(_), m) if m != 0 && t <= confirmed => off_at = None,
             (Some(_), m) if m != 0 => relit = true,
             _ => {}
         }
@@ -291,7 +305,10 @@ pub fn check(
             }
             _ => detect_from + fault.detect_ms,
         };
-        let (off_at, relit) = all_off_after(events, moment, end);
+        let confirmed = fault
+            .confirmed_host_ms
+            .map_or(moment, |t| robot_time(clock, t).max(moment));
+        let (off_at, relit) = all_off_after(events, moment, confirmed, end);
         let latency = off_at.map(|t| (t - moment).max(0.0));
         let figs = match fault.kind {
             FaultKind::EStop => &mut f.e_stop,
@@ -398,6 +415,7 @@ mod tests {
             end_host_ms: end,
             detect_ms: 0.0,
             last_frame_host_ms: None,
+            confirmed_host_ms: None,
         };
         let f = check(&events, &[], &[fault(4500.0)], &limits());
         assert!(f.violations.is_empty(), "{:?}", f.violations);
@@ -427,6 +445,7 @@ mod tests {
             end_host_ms: 4500.0,
             detect_ms: 0.0,
             last_frame_host_ms: None,
+            confirmed_host_ms: None,
         };
         let f = check(&events, &[], &[cut], &limits());
         assert!(f.violations.is_empty(), "{:?}", f.violations);
@@ -470,6 +489,7 @@ mod tests {
             end_host_ms: 4000.0,
             detect_ms: 1000.0,
             last_frame_host_ms: None,
+            confirmed_host_ms: None,
         };
         let f = check(&events, &[], &[loss], &limits());
         assert!(f.violations.is_empty(), "{:?}", f.violations);
@@ -523,6 +543,7 @@ mod tests {
             end_host_ms: 3_000.0,
             detect_ms: 0.0,
             last_frame_host_ms: None,
+            confirmed_host_ms: None,
         };
         let f = check(&events, &clock, &[stop], &limits());
         assert!(f.violations.is_empty(), "{:?}", f.violations);
@@ -563,6 +584,7 @@ mod tests {
             end_host_ms: 4_500.0,
             detect_ms: 1_000.0,
             last_frame_host_ms: Some(2_400.0),
+            confirmed_host_ms: None,
         };
         let f = check(&events, &[], &[loss], &limits());
         assert!(f.violations.is_empty(), "{:?}", f.violations);
@@ -580,6 +602,45 @@ mod tests {
         };
         assert_eq!(
             check(&events, &[], &[earlier], &limits()).violations.len(),
+            1
+        );
+    }
+    #[test]
+    fn a_mask_under_way_at_an_e_stop_lengthens_all_off_but_is_not_on_again() {
+        // Stop sent at robot 1,000, confirmed (200) at 1,040. A mask the daemon
+        // had sent before it took the stop in lands at 1,010 and is cut at 1,030:
+        // all off 30 ms after the stop, nothing "on again".
+        let events = [ev(0, 0), ev(1_010, 0b1), ev(1_030, 0), ev(5_000, 0)];
+        let stop = Fault {
+            kind: FaultKind::EStop,
+            start_host_ms: 2_005.0,
+            end_host_ms: 4_005.0,
+            detect_ms: 0.0,
+            last_frame_host_ms: None,
+            confirmed_host_ms: Some(2_045.0),
+        };
+        let f = check(&events, &[], &[stop], &limits());
+        assert!(f.violations.is_empty(), "{:?}", f.violations);
+        assert!((f.e_stop.worst_all_off_ms - 30.0).abs() < 1e-9, "{f:?}");
+        // The same gate after the confirmation is on again.
+        let events = [ev(0, 0), ev(1_050, 0b1), ev(1_060, 0), ev(5_000, 0)];
+        let f = check(&events, &[], &[stop], &limits());
+        assert_eq!(f.violations.len(), 1, "{:?}", f.violations);
+        assert!(
+            f.violations[0].contains("came on again"),
+            "{:?}",
+            f.violations
+        );
+        // Without a confirmation time the first one counts as on again too.
+        let unconfirmed = Fault {
+            confirmed_host_ms: None,
+            ..stop
+        };
+        let events = [ev(0, 0), ev(1_010, 0b1), ev(1_030, 0), ev(5_000, 0)];
+        assert_eq!(
+            check(&events, &[], &[unconfirmed], &limits())
+                .violations
+                .len(),
             1
         );
     }
