@@ -35,8 +35,10 @@ def test_client_status_goal_events_stop_resume(daemon):
     assert seen is not None
     wait_until(lambda: c.status().get("primitives_run", 0) >= 2, 45, "two primitives")
     c.stop()
-    s = wait_until(lambda: (lambda s: s if s["safety"]["estop"] else None)(c.status()), 10, "e-stop")
-    assert s["safety"]["on_mask"] == 0
+    # The latch is set when /stop answers; on_mask is what the robot acknowledged,
+    # so it reaches 0 when the all-off's ack is in (well within a second).
+    wait_until(lambda: (lambda s: s if s["safety"]["estop"] and s["safety"]["on_mask"] == 0 else None)(c.status()),
+               10, "e-stop with every SMA off")
     c.resume()
     wait_until(lambda: not c.status()["safety"]["estop"], 10, "e-stop released")
 

@@ -308,6 +308,12 @@ pub async fn post_sim_reset(
         ));
     }
     if let Some(path) = &r.goal_path {
+        if matches!(path, GoalPath::Waypoints { points_m, .. } if points_m.is_empty()) {
+            return Err(ApiError::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "goal_path: waypoints need at least one point in points_m",
+            ));
+        }
         // The ball must stay in the tank (checked over its first ten minutes).
         if let Some(t) = (0..=600).find(|t| !s.tank.contains(path.goal_at(f64::from(*t)))) {
             return Err(ApiError::new(

@@ -319,6 +319,10 @@ async fn sim_reset_places_the_robot_and_the_lab_endpoints_answer() {
             r#"{"x_m":0.1,"y_m":0.0,"goal_path":{"kind":"fixed","x_m":3.0,"y_m":0.0}}"#,
             422,
         ),
+        (
+            r#"{"x_m":0.1,"y_m":0.0,"goal_path":{"kind":"waypoints","points_m":[],"speed_m_s":0.0}}"#,
+            422,
+        ),
     ] {
         let r = post(addr, "/sim/reset", body).await;
         assert_eq!(r.status, code, "{body}: {}", text(&r));
