@@ -164,6 +164,9 @@ pub async fn start(
     }
     let c = cancel.clone();
     tracker.spawn(async move {
+        // The server and the channels hold the context weakly: it lives as long as
+        // the feed (dropped with `start`'s frame, no client would get a channel).
+        let _ctx = ctx;
         feed_loop(feed, live, c).await;
         server.stop().wait().await;
     });
@@ -225,18 +228,14 @@ async fn feed_loop(mut feed: Feed, live: Vec<(Topic, Arc<RawChannel>)>, cancel: 
         }
         let t = unix_ns_at(now, now);
         let goal_changed = goal != last_goal;
-        if goal_changed {
-            last_goal = goal;
-            if let Some(GoalSpec::Point { x_m, y_m }) = goal {
-                send(Topic::Goal, &channels::goal_json(x_m, y_m, false));
-            }
-        }
+        last_goal = goal;
         if scene_due || goal_changed {
             send(
                 Topic::Scene,
                 &channels::scene_fixed(t, feed.tank, &feed.markers),
             );
             if let Some(GoalSpec::Point { x_m, y_m }) = goal {
+                send(Topic::Goal, &channels::goal_json(x_m, y_m, false));
                 send(
                     Topic::Scene,
                     &channels::scene_goal(t, [x_m, y_m], robot, None),

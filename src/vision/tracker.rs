@@ -178,15 +178,19 @@ impl ColorLut {
     }
 }
 
-/// Moments accumulated by the flood fill.
+/// Moments accumulated by the flood fill, in integers, so a blob's moments plainly
+/// do not depend on the order its runs were filled in (which depends on where the
+/// search seeded it: a track's region or the full grid), and a replay that searched
+/// differently gets the same bits. (A 1280x720 frame's largest sum, `sxx`, is about
+/// 5e11.)
 #[derive(Debug, Clone, Copy)]
 struct Moments {
     n: u64,
-    sx: f64,
-    sy: f64,
-    sxx: f64,
-    syy: f64,
-    sxy: f64,
+    sx: i64,
+    sy: i64,
+    sxx: i64,
+    syy: i64,
+    sxy: i64,
     x0: i32,
     y0: i32,
     x1: i32,
@@ -197,11 +201,11 @@ impl Default for Moments {
     fn default() -> Self {
         Self {
             n: 0,
-            sx: 0.0,
-            sy: 0.0,
-            sxx: 0.0,
-            syy: 0.0,
-            sxy: 0.0,
+            sx: 0,
+            sy: 0,
+            sxx: 0,
+            syy: 0,
+            sxy: 0,
             x0: i32::MAX,
             y0: i32::MAX,
             x1: i32::MIN,
@@ -214,16 +218,16 @@ impl Moments {
     /// Adds the pixels `xl..=xr` of row `y` in closed form.
     #[inline]
     fn add_run(&mut self, xl: i32, xr: i32, y: i32) {
-        let n = (xr - xl + 1) as f64;
-        let (a, b, fy) = (xl as f64, xr as f64, y as f64);
-        let sx = (a + b) * n / 2.0;
-        // sum of k^2 for k in a..=b
-        let s2 = |k: f64| k * (k + 1.0) * (2.0 * k + 1.0) / 6.0;
-        let sxx = s2(b) - s2(a - 1.0);
-        self.n += (xr - xl + 1) as u64;
+        let (a, b, fy) = (i64::from(xl), i64::from(xr), i64::from(y));
+        let n = b - a + 1;
+        // (a + b) * n is always even.
+        let sx = (a + b) * n / 2;
+        // sum of j^2 for j in 0..=k
+        let s2 = |k: i64| k * (k + 1) * (2 * k + 1) / 6;
+        self.n += n as u64;
         self.sx += sx;
         self.sy += fy * n;
-        self.sxx += sxx;
+        self.sxx += s2(b) - s2(a - 1);
         self.syy += fy * fy * n;
         self.sxy += fy * sx;
         self.x0 = self.x0.min(xl);
@@ -247,11 +251,11 @@ impl Moments {
         if n < 1.0 {
             return 0.0;
         }
-        let (mx, my) = (self.sx / n, self.sy / n);
+        let (mx, my) = (self.sx as f64 / n, self.sy as f64 / n);
         // Each pixel is a unit square: add its own variance 1/12.
-        let cxx = self.sxx / n - mx * mx + 1.0 / 12.0;
-        let cyy = self.syy / n - my * my + 1.0 / 12.0;
-        let cxy = self.sxy / n - mx * my;
+        let cxx = self.sxx as f64 / n - mx * mx + 1.0 / 12.0;
+        let cyy = self.syy as f64 / n - my * my + 1.0 / 12.0;
+        let cxy = self.sxy as f64 / n - mx * my;
         let tr = cxx + cyy;
         let dis = ((cxx - cyy).powi(2) + 4.0 * cxy * cxy).sqrt();
         let (l1, l2) = ((tr + dis) / 2.0, ((tr - dis) / 2.0).max(1e-12));
@@ -561,7 +565,7 @@ impl Tracker {
             let (cx, cy) = if self.cfg.subpixel {
                 self.coverage_centroid(img, &mom, bbox, gen)
             } else {
-                (mom.sx / mom.n as f64, mom.sy / mom.n as f64)
+                (mom.sx as f64 / mom.n as f64, mom.sy as f64 / mom.n as f64)
             };
             found[c].push(Detection {
                 x_px: cx,
@@ -656,7 +660,7 @@ impl Tracker {
         bbox: PixelBox,
         gen: u32,
     ) -> (f64, f64) {
-        let binary = (mom.sx / mom.n as f64, mom.sy / mom.n as f64);
+        let binary = (mom.sx as f64 / mom.n as f64, mom.sy as f64 / mom.n as f64);
         let (w, h) = (img.w, img.h);
         let pad = 2;
         let b = PixelBox {
