@@ -194,6 +194,7 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
 
     // Camera and vision on their own thread.
     let (frames_tx, frames_rx) = watch::channel(None);
+    let (raw_frames_tx, raw_frames_rx) = watch::channel(None);
     let (vision_tx, vision_rx) = watch::channel(None);
     let (recal_tx, recal_rx) = mpsc::channel(4);
     let wedge = health::test_wedge();
@@ -205,6 +206,7 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
         vision_thread::Outputs {
             vision: vision_tx,
             frames: frames_tx,
+            raw_frames: raw_frames_tx,
             recorder: recorder.clone(),
             metrics: metrics.clone(),
             beat: camera_beat.clone(),
@@ -276,6 +278,7 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
         control: control.clone(),
         status: status_rx,
         frame: frames_rx,
+        raw_frame: raw_frames_rx,
         metrics: metrics.clone(),
         token: token.map(Arc::from),
         tank: config.tank.floor(),

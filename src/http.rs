@@ -12,6 +12,7 @@ pub mod goals;
 pub mod guard;
 pub mod lab;
 pub mod serve;
+pub mod tuning;
 
 use std::future::Future;
 use std::net::SocketAddr;
@@ -197,6 +198,8 @@ pub struct AppState {
     pub control: ControlHandle,
     pub status: watch::Receiver<StatusSnapshot>,
     pub frame: watch::Receiver<Option<JpegFrame>>,
+    /// The latest raw camera frame, for the colour tuning (`/tune-colors`).
+    pub raw_frame: watch::Receiver<Option<Arc<tuning::RawFrame>>>,
     pub metrics: Arc<Metrics>,
     /// Bearer token for mutating endpoints, if any.
     pub token: Option<Arc<str>>,
@@ -510,7 +513,10 @@ async fn get_readyz(State(s): State<AppState>) -> Response {
         lab::get_experiment,
         lab::put_experiment,
         lab::post_experiment_ready,
-        lab::post_sim_reset
+        lab::post_sim_reset,
+        tuning::post_tune_colors,
+        tuning::get_pixel,
+        tuning::get_raw_frame
     ),
     components(schemas(
         Status,
@@ -531,7 +537,11 @@ async fn get_readyz(State(s): State<AppState>) -> Response {
         lab::ExperimentWait,
         lab::SimReset,
         lab::SimResetAck,
-        crate::sim::GoalPath
+        crate::sim::GoalPath,
+        tuning::TuneRequest,
+        tuning::PixelBox,
+        tuning::TuneProposal,
+        tuning::PixelView
     )),
     modifiers(&GuardResponses)
 )]
@@ -888,6 +898,8 @@ pub fn router(state: AppState) -> Router {
         .merge(mutating)
         // `/experiment`, and `/sim/reset` on the simulator only.
         .merge(lab::routes(&state))
+        // The page's colour tuning (`/tune-colors...`).
+        .merge(tuning::routes(&state))
         // The live page (`GET /`, its assets).
         .merge(crate::web::routes())
         .fallback(not_found)

@@ -4,7 +4,12 @@
 //! minimums, and the expected area, printed as the `[[vision.classes]]` TOML lines
 //! to paste.
 //!
-//! It reads one image and prints; it must not write configs or touch devices.
+//! The same [`propose`] (and [`pixel`], one pixel's HSV) serve the page's colour
+//! tuning through `POST /tune-colors` and `GET /tune-colors/pixel`
+//! (`http::tuning`), on the daemon's latest raw camera frame: one implementation
+//! for the command and the endpoint.
+//!
+//! It reads pixels and proposes; it must not write configs or touch devices.
 
 use std::path::PathBuf;
 
@@ -28,6 +33,103 @@ pub struct TuneColorsArgs {
     /// Hue margin added on both sides of the range seen (OpenCV hue units, 2 deg).
     #[arg(long, default_value_t = 4)]
     pub hue_margin: u8,
+}
+
+/// Why no proposal (or no pixel) came out of a box: the box or the image, never
+/// a fault of the program.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum TuneError {
+    #[error("the box {x},{y},{w},{h} leaves the {width}x{height} image")]
+    BoxOutside {
+        x: i32,
+        y: i32,
+        w: i32,
+        h: i32,
+        width: i32,
+        height: i32,
+    },
+    #[error("the box {x},{y},{w},{h} is empty: give w, h > 0 and x, y >= 0")]
+    EmptyBox { x: i32, y: i32, w: i32, h: i32 },
+    #[error("the pixel ({x}, {y}) is outside the {width}x{height} image")]
+    PixelOutside {
+        x: i32,
+        y: i32,
+        width: i32,
+        height: i32,
+    },
+    #[error(
+        "only {0} saturated pixels (S >= 60, V >= 40) in the box: draw it around a \
+         coloured marker"
+    )]
+    TooFewSaturated(usize),
+    #[error("the proposal accepts no blob in the box")]
+    NoBlob,
+    #[error(
+        "class name `{0}`: use 1 to 64 letters, digits, `_`, `-` or `.` (it is pasted \
+         into the config)"
+    )]
+    BadName(String),
+    #[error("the pixel buffer holds {got} bytes, a {width}x{height} BGR image needs {need}")]
+    BadImage {
+        got: usize,
+        need: usize,
+        width: i32,
+        height: i32,
+    },
+}
+
+/// Checks a class name for the `[[vision.classes]]` lines (it is quoted there).
+pub fn check_class_name(name: &str) -> Result<(), TuneError> {
+    let ok = (1..=64).contains(&name.len())
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.'));
+    if ok {
+        Ok(())
+    } else {
+        Err(TuneError::BadName(name.to_string()))
+    }
+}
+
+fn check_image(bgr: &[u8], w: i32, h: i32) -> Result<(), TuneError> {
+    let need = (w.max(0) as usize) * (h.max(0) as usize) * 3;
+    if bgr.len() < need || w <= 0 || h <= 0 {
+        return Err(TuneError::BadImage {
+            got: bgr.len(),
+            need,
+            width: w,
+            height: h,
+        });
+    }
+    Ok(())
+}
+
+/// One pixel: its BGR and its HSV as the tracker sees it (OpenCV's 8-bit
+/// convention: H 0..179 in 2 deg units, S and V 0..255).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PixelHsv {
+    pub bgr: [u8; 3],
+    pub hsv: [u8; 3],
+}
+
+/// The pixel at `(x, y)` of `bgr` (packed, `w x h`).
+pub fn pixel(bgr: &[u8], w: i32, h: i32, x: i32, y: i32) -> Result<PixelHsv, TuneError> {
+    check_image(bgr, w, h)?;
+    if x < 0 || y < 0 || x >= w || y >= h {
+        return Err(TuneError::PixelOutside {
+            x,
+            y,
+            width: w,
+            height: h,
+        });
+    }
+    let i = ((y * w + x) * 3) as usize;
+    let (b, g, r) = (bgr[i], bgr[i + 1], bgr[i + 2]);
+    let (hh, s, v) = bgr_to_hsv(b, g, r);
+    Ok(PixelHsv {
+        bgr: [b, g, r],
+        hsv: [hh, s, v],
+    })
 }
 
 /// A proposal and what it accepts on the snapshot.
@@ -65,10 +167,27 @@ pub fn propose(
     bbox: (i32, i32, i32, i32),
     name: &str,
     hue_margin: u8,
-) -> anyhow::Result<Proposal> {
+) -> Result<Proposal, TuneError> {
     let (bx, by, bw, bh) = bbox;
-    if bx + bw > w || by + bh > h {
-        bail!("the box {bx},{by},{bw},{bh} leaves the {w}x{h} image");
+    check_class_name(name)?;
+    check_image(bgr, w, h)?;
+    if bw <= 0 || bh <= 0 || bx < 0 || by < 0 {
+        return Err(TuneError::EmptyBox {
+            x: bx,
+            y: by,
+            w: bw,
+            h: bh,
+        });
+    }
+    if bx.saturating_add(bw) > w || by.saturating_add(bh) > h {
+        return Err(TuneError::BoxOutside {
+            x: bx,
+            y: by,
+            w: bw,
+            h: bh,
+            width: w,
+            height: h,
+        });
     }
     let mut hsv = Vec::new();
     for y in by..by + bh {
@@ -81,10 +200,7 @@ pub fn propose(
         }
     }
     if hsv.len() < 8 {
-        bail!(
-            "only {} saturated pixels in the box: draw it around a coloured marker",
-            hsv.len()
-        );
+        return Err(TuneError::TooFewSaturated(hsv.len()));
     }
     // Circular mean of hue (0..180 is 0..360 deg).
     let (mut sx, mut sy) = (0.0f64, 0.0f64);
@@ -133,7 +249,7 @@ pub fn propose(
     let mut t = Tracker::new(std::slice::from_ref(&class), &cfg);
     let d = t.process_bgr(&crop, bw, bh);
     let Some(blob) = d.get(name).first().cloned() else {
-        bail!("the proposal accepts no blob in the box");
+        return Err(TuneError::NoBlob);
     };
     class.min_area_px = (blob.area_px / 3).max(4);
     class.max_area_px = blob.area_px.saturating_mul(3).max(class.min_area_px + 1);
@@ -174,6 +290,7 @@ impl Proposal {
 /// The command.
 pub fn cli(args: &TuneColorsArgs) -> anyhow::Result<Proposal> {
     let bbox = parse_box(&args.bbox)?;
+    check_class_name(&args.class)?;
     let img = opencv::imgcodecs::imread(
         &args.snapshot.to_string_lossy(),
         opencv::imgcodecs::IMREAD_COLOR,
@@ -236,5 +353,22 @@ mod tests {
         assert!((p.x_px - 20.0).abs() < 0.5, "{p:?}");
         let e = propose(&px, w, h, (0, 0, 8, 8), "red", 4).unwrap_err();
         assert!(e.to_string().contains("saturated"), "{e}");
+        assert_eq!(e, TuneError::TooFewSaturated(0));
+        // The box, the name and the pixel are checked, never a panic.
+        for (b, want) in [((30, 30, 20, 5), "leaves"), ((0, 0, 0, 5), "empty")] {
+            let e = propose(&px, w, h, b, "red", 4).unwrap_err();
+            assert!(e.to_string().contains(want), "{e}");
+        }
+        let e = propose(&px, w, h, (5, 5, 30, 30), "red\"x", 4).unwrap_err();
+        assert!(matches!(e, TuneError::BadName(_)), "{e}");
+        let e = propose(&px[..10], w, h, (5, 5, 30, 30), "red", 4).unwrap_err();
+        assert!(matches!(e, TuneError::BadImage { .. }), "{e}");
+        let p = pixel(&px, w, h, 20, 20).unwrap();
+        assert_eq!(p.bgr, [40, 30, 210]);
+        assert_eq!(p.hsv, [178, 219, 210], "{p:?}");
+        assert!(matches!(
+            pixel(&px, w, h, 40, 0),
+            Err(TuneError::PixelOutside { .. })
+        ));
     }
 }

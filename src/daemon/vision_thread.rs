@@ -1,7 +1,8 @@
 //! The camera and vision thread: pulls frames from the source it is given (the
 //! simulator's renderer or a real camera, opened by `sim::attach`), runs the synchronous [`VisionPipeline`]
 //! on each, and publishes latest-wins: a [`VisionSample`] for the mission, an
-//! annotated JPEG for `GET /frame.jpg`, and sampled frames and detections for the
+//! annotated JPEG for `GET /frame.jpg` (and the raw frame under it for
+//! `/tune-colors`), and sampled frames and detections for the
 //! recorder.
 //!
 //! It runs off the async runtime; it must not block on any consumer (every output
@@ -17,6 +18,7 @@ use tracing::{debug, info, warn};
 
 use crate::config::Config;
 use crate::geometry::{Pose2, Vec2};
+use crate::http::tuning::RawFrame;
 use crate::http::JpegFrame;
 use crate::metrics::Metrics;
 use crate::recorder::channels::Blob;
@@ -51,6 +53,8 @@ pub struct VisionSample {
 pub struct Outputs {
     pub vision: watch::Sender<Option<Arc<VisionSample>>>,
     pub frames: watch::Sender<Option<JpegFrame>>,
+    /// The raw frame under each annotated JPEG, for the colour tuning.
+    pub raw_frames: watch::Sender<Option<Arc<RawFrame>>>,
     pub recorder: RecorderHandle,
     pub metrics: Arc<Metrics>,
     /// Beaten on every loop (frame or failed read), for the health watchdog.
@@ -164,6 +168,15 @@ pub fn spawn(
                 out.vision.send_replace(Some(Arc::new(sample)));
                 if let Some(img) = output.annotated.as_ref() {
                     last_jpeg = Some(Instant::now());
+                    match RawImage::from_mat(&frame.image) {
+                        Ok(image) => {
+                            out.raw_frames.send_replace(Some(Arc::new(RawFrame {
+                                image,
+                                seq: output.seq,
+                            })));
+                        }
+                        Err(e) => debug!("raw frame for the tuning not kept: {e}"),
+                    }
                     let mut buf = Vector::<u8>::new();
                     let params =
                         Vector::<i32>::from_slice(&[opencv::imgcodecs::IMWRITE_JPEG_QUALITY, 80]);
