@@ -39,6 +39,11 @@ const ASSETS: &[Asset] = &[
         body: include_bytes!("../web/app.js"),
     },
     Asset {
+        name: "tuning.js",
+        content_type: "text/javascript; charset=utf-8",
+        body: include_bytes!("../web/tuning.js"),
+    },
+    Asset {
         name: "style.css",
         content_type: "text/css; charset=utf-8",
         body: include_bytes!("../web/style.css"),

@@ -161,8 +161,16 @@ fn px(v: u32) -> i32 {
 /// Parses a `POST /tune-colors` body.
 pub fn parse_request(body: &[u8]) -> Result<TuneRequest, ApiError> {
     const SHAPE: &str = r#"send {"box": {"x": .., "y": .., "w": .., "h": ..}, "class": "name"}"#;
-    let req: TuneRequest =
+    let value: serde_json::Value =
         serde_json::from_slice(body).map_err(|e| ApiError::bad_request(format!("{e}; {SHAPE}")))?;
+    // serde would take a struct from an array too; the document says objects.
+    if !value.is_object() || value.get("box").is_some_and(|b| !b.is_object()) {
+        return Err(ApiError::bad_request(format!(
+            "the body and its `box` must be JSON objects; {SHAPE}"
+        )));
+    }
+    let req: TuneRequest = serde_json::from_value(value)
+        .map_err(|e| ApiError::bad_request(format!("{e}; {SHAPE}")))?;
     let b = req.bbox;
     if [b.x, b.y, b.w, b.h].iter().any(|v| *v > MAX_PX) {
         return Err(ApiError::bad_request(format!(
@@ -365,6 +373,8 @@ mod tests {
                 br#"{"box":{"x":1,"y":2,"w":3,"h":4},"class":"a b"}"#,
                 "class name",
             ),
+            (br#"{"box":[1,2,3,4]}"#, "objects"),
+            (br#"[{"x":1,"y":2,"w":3,"h":4}]"#, "objects"),
         ];
         for (body, needle) in cases {
             let e = parse_request(body).unwrap_err();

@@ -60,8 +60,14 @@ async fn prepare() {
 
 /// Runs the page script against `base`; panics with its whole output on failure.
 async fn run_page_script(base: &str, token: Option<&str>, env: &[(&str, &str)]) {
+    run_script("page.test.js", base, token, env).await;
+}
+
+/// Runs one script of tests/browser against `base`; panics with its whole output
+/// on failure, else returns its stdout.
+async fn run_script(script: &str, base: &str, token: Option<&str>, env: &[(&str, &str)]) -> String {
     let mut cmd = tokio::process::Command::new("node");
-    cmd.arg("page.test.js")
+    cmd.arg(script)
         .current_dir(browser_dir())
         .env("BRITTLESTAR_URL", base)
         .envs(env.iter().copied())
@@ -82,6 +88,7 @@ async fn run_page_script(base: &str, token: Option<&str>, env: &[(&str, &str)]) 
         "browser checks failed:\n{stdout}\n{stderr}"
     );
     assert!(stdout.contains(" passed, 0 failed"), "{stdout}");
+    stdout.into_owned()
 }
 
 // ---- FakeDaemon: a test double of the daemon's HTTP API --------------------------------
@@ -580,6 +587,56 @@ fn sim_config_with_scratch_recordings() -> PathBuf {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn page_against_sim_daemon() {
     prepare().await;
+    let (child, addr) = start_sim_daemon().await;
+    run_page_script(
+        &format!("http://{addr}"),
+        None,
+        &[("BRITTLESTAR_WAYPOINTS", "1"), ("BRITTLESTAR_READY", "1")],
+    )
+    .await;
+    stop_sim_daemon(child).await;
+}
+
+/// The page's colour tuning against `brittlestar run` on the simulator (720p):
+/// tests/browser/tuning.test.js clicks the red floor marker and drags a box
+/// around it on the panel's canvas, then over bare floor. The thresholds the page
+/// shows must track that marker: the library's tracker with them, on the raw
+/// frame, finds it alone within 1 px of where the floor calibration puts it; the
+/// floor box must be refused.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn tuning_panel_against_sim_daemon() {
+    use crate::tuning::{assert_tracks, floor_px, raw_frame, BARE_FLOOR_M, RED_MARKER_M};
+    prepare().await;
+    let (child, addr) = start_sim_daemon().await;
+    let status = crate::daemon_common::status(addr).await;
+    let (mx, my) = floor_px(&status, RED_MARKER_M);
+    let (fx, fy) = floor_px(&status, BARE_FLOOR_M);
+    let marker = format!("{mx:.2},{my:.2},25");
+    let floor = format!("{},{},24,24", fx.round() - 12.0, fy.round() - 12.0);
+    let out = run_script(
+        "tuning.test.js",
+        &format!("http://{addr}"),
+        None,
+        &[
+            ("BRITTLESTAR_MARKER", marker.as_str()),
+            ("BRITTLESTAR_BACKGROUND", floor.as_str()),
+        ],
+    )
+    .await;
+    let json = out
+        .lines()
+        .find_map(|l| l.strip_prefix("TUNING_PROPOSAL "))
+        .unwrap_or_else(|| panic!("the script printed no proposal:\n{out}"));
+    let proposal: Value = serde_json::from_str(json).expect("the proposal is JSON");
+    let (bgr, w, h) = raw_frame(addr, "").await;
+    assert_eq!((w, h), (1280, 720));
+    assert_tracks(&proposal, &bgr, w, h, (mx, my));
+    stop_sim_daemon(child).await;
+}
+
+/// `brittlestar run` on config/sim.toml (scratch recordings), on a free loopback
+/// port, once it is ready.
+async fn start_sim_daemon() -> (tokio::process::Child, std::net::SocketAddr) {
     let port = std::net::TcpListener::bind("127.0.0.1:0")
         .and_then(|l| l.local_addr())
         .expect("a free loopback port")
@@ -610,12 +667,10 @@ async fn page_against_sim_daemon() {
         ready,
         "the daemon did not become ready on {addr} within 60 s"
     );
-    run_page_script(
-        &format!("http://{addr}"),
-        None,
-        &[("BRITTLESTAR_WAYPOINTS", "1"), ("BRITTLESTAR_READY", "1")],
-    )
-    .await;
+    (child, addr)
+}
+
+async fn stop_sim_daemon(mut child: tokio::process::Child) {
     if let Some(pid) = child.id() {
         let _ = std::process::Command::new("kill")
             .args(["-TERM", &pid.to_string()])

@@ -32,6 +32,7 @@ mod report_run;
 mod report_sim_run;
 mod sim_device;
 mod soak;
+mod tuning;
 mod vision_accuracy;
 mod vision_calibrate_camera;
 mod vision_capture;
