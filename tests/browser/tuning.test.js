@@ -113,7 +113,8 @@ async function main() {
     await page.mouse.click(c.x, c.y);
     const px = await until('the clicked pixel\'s HSV', () => page.evaluate(() => window.brittlestar.tuning.pixel), 5000);
     const shown = await page.textContent('#tune-pixel');
-    check('a click shows that pixel\'s HSV', px.x === cx && px.y === cy && shown.includes(`H ${px.hsv[0]} `),
+    // The browser may round the mouse position to a CSS pixel: within one frame pixel.
+    check('a click shows that pixel\'s HSV', Math.abs(px.x - cx) <= 1 && Math.abs(px.y - cy) <= 1 && shown.includes(`H ${px.hsv[0]} `),
       `(${px.x}, ${px.y}) hsv ${px.hsv} · "${shown}"`);
 
     await drag(cx - mr, cy - mr, cx + mr, cy + mr);
