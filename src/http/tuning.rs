@@ -50,17 +50,44 @@ pub struct RawFrame {
 #[serde(deny_unknown_fields)]
 pub struct PixelBox {
     /// Left column.
+    #[serde(deserialize_with = "whole_px")]
     #[schema(minimum = 0, maximum = 16384)]
     pub x: u32,
     /// Top row.
+    #[serde(deserialize_with = "whole_px")]
     #[schema(minimum = 0, maximum = 16384)]
     pub y: u32,
     /// Width (at least 1).
+    #[serde(deserialize_with = "whole_px")]
     #[schema(minimum = 1, maximum = 16384)]
     pub w: u32,
     /// Height (at least 1).
+    #[serde(deserialize_with = "whole_px")]
     #[schema(minimum = 1, maximum = 16384)]
     pub h: u32,
+}
+
+/// A whole number of pixels: JSON Schema's `integer` admits `12.0`, so the
+/// body may too; a fraction, a negative or a huge number is refused.
+fn whole(v: f64, max: u32) -> Result<u32, String> {
+    if v.fract() == 0.0 && (0.0..=f64::from(max)).contains(&v) {
+        Ok(v as u32)
+    } else {
+        Err(format!("{v} is not a whole number from 0 to {max}"))
+    }
+}
+
+fn whole_px<'de, D: serde::Deserializer<'de>>(d: D) -> Result<u32, D::Error> {
+    let v = f64::deserialize(d)?;
+    // Above MAX_PX but within u32 stays for parse_request's "at most" message.
+    whole(v, u32::MAX).map_err(serde::de::Error::custom)
+}
+
+fn whole_margin<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<u8>, D::Error> {
+    let v = Option::<f64>::deserialize(d)?;
+    v.map(|v| whole(v, 255).map(|m| m as u8))
+        .transpose()
+        .map_err(serde::de::Error::custom)
 }
 
 /// The `POST /tune-colors` body.
@@ -76,7 +103,7 @@ pub struct TuneRequest {
     #[schema(min_length = 1, max_length = 64, pattern = "^[A-Za-z0-9_.-]{1,64}$")]
     pub class: Option<String>,
     /// Hue margin on both sides of the hues seen (2 deg units); default 4.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "whole_margin")]
     #[schema(minimum = 0, maximum = 30)]
     pub hue_margin: Option<u8>,
 }
@@ -341,6 +368,9 @@ mod tests {
 
     #[test]
     fn requests_are_parsed_and_bounded() {
+        // JSON Schema's integers include 3.0; `class` may be null (the default).
+        let r = parse_request(br#"{"box":{"x":1,"y":2.0,"w":3,"h":4},"class":null}"#).unwrap();
+        assert_eq!((r.bbox.y, r.class.as_deref()), (2, None));
         let r = parse_request(br#"{"box":{"x":1,"y":2,"w":3,"h":4},"class":"goal"}"#).unwrap();
         assert_eq!(
             (r.bbox, r.class.as_deref(), r.hue_margin),
@@ -362,7 +392,15 @@ mod tests {
                 br#"{"box":{"x":1,"y":2,"w":3,"h":4},"z":1}"#,
                 "unknown field",
             ),
-            (br#"{"box":{"x":-1,"y":2,"w":3,"h":4}}"#, "invalid value"),
+            (
+                br#"{"box":{"x":-1,"y":2,"w":3,"h":4}}"#,
+                "not a whole number",
+            ),
+            (
+                br#"{"box":{"x":1.5,"y":2,"w":3,"h":4}}"#,
+                "not a whole number",
+            ),
+            (br#"{"box":{"x":"1","y":2,"w":3,"h":4}}"#, "invalid type"),
             (br#"{"box":{"x":1,"y":2,"w":0,"h":4}}"#, "empty"),
             (br#"{"box":{"x":99999,"y":2,"w":3,"h":4}}"#, "at most"),
             (
