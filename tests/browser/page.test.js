@@ -21,9 +21,8 @@
 'use strict';
 
 const fs = require('fs');
-const os = require('os');
 const path = require('path');
-const { chromium } = require('playwright-core');
+const { check, until, launch, run } = require('./common');
 
 const BASE = (process.env.BRITTLESTAR_URL || '').replace(/\/$/, '');
 const TOKEN = process.env.BRITTLESTAR_TOKEN || '';
@@ -41,12 +40,6 @@ if (!BASE) {
   process.exit(2);
 }
 
-const results = [];
-function check(name, ok, detail = '') {
-  results.push({ name, ok });
-  console.log(`${ok ? 'ok  ' : 'FAIL'} ${name}${detail ? ' — ' + detail : ''}`);
-}
-
 async function api(method, p, body) {
   const headers = { accept: 'application/json' };
   if (TOKEN) headers.authorization = `Bearer ${TOKEN}`;
@@ -58,33 +51,8 @@ async function api(method, p, body) {
   return { status: res.status, data };
 }
 
-async function until(what, fn, timeoutMs, everyMs = 100) {
-  const end = Date.now() + timeoutMs;
-  let last;
-  while (Date.now() < end) {
-    try {
-      last = await fn();
-      if (last) return last;
-    } catch (e) {
-      last = e;
-    }
-    await new Promise((r) => setTimeout(r, everyMs));
-  }
-  throw new Error(`timed out after ${timeoutMs} ms waiting for ${what}${last instanceof Error ? ': ' + last.message : ''}`);
-}
-
 async function main() {
-  const userDataDir = fs.mkdtempSync(path.join(os.tmpdir(), 'brittlestar-chromium-'));
-  // A fresh profile each run (playwright passes it as --user-data-dir).
-  const browser = await chromium.launchPersistentContext(userDataDir, {
-    executablePath: EXE,
-    headless: true,
-    viewport: { width: 1440, height: 940 },
-    args: [
-      '--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run',
-      '--disable-background-networking', '--disable-component-update', '--disable-sync',
-    ],
-  });
+  const { browser, close } = await launch(EXE);
   const consoleErrors = [];
   try {
     const page = browser.pages()[0] || await browser.newPage();
@@ -255,8 +223,7 @@ async function main() {
     check('GET /status after the primitive reports it', status.status === 200 && status.data && status.data.primitives_run >= 1,
       `primitives_run ${status.data && status.data.primitives_run}, last ${JSON.stringify(status.data && status.data.last_primitive)}`);
   } finally {
-    await browser.close();
-    fs.rmSync(userDataDir, { recursive: true, force: true });
+    await close();
   }
   const allowed = consoleErrors.filter((e) => ALLOW_CONSOLE && ALLOW_CONSOLE.test(e));
   const unexpected = consoleErrors.filter((e) => !allowed.includes(e));
@@ -264,10 +231,4 @@ async function main() {
     unexpected.join(' | ') + (allowed.length ? ` (${allowed.length} expected: ${allowed[0]})` : ''));
 }
 
-main()
-  .catch((e) => check('browser test ran to the end', false, e.stack || String(e)))
-  .finally(() => {
-    const failed = results.filter((r) => !r.ok).length;
-    console.log(`${results.length - failed} passed, ${failed} failed`);
-    process.exit(failed ? 1 : 0);
-  });
+run(main);

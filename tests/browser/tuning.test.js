@@ -20,10 +20,7 @@
 // runs the tracker with it. Exits 0 only when every check passed.
 'use strict';
 
-const fs = require('fs');
-const os = require('os');
-const path = require('path');
-const { chromium } = require('playwright-core');
+const { check, until, launch, run } = require('./common');
 
 const BASE = (process.env.BRITTLESTAR_URL || '').replace(/\/$/, '');
 const TOKEN = process.env.BRITTLESTAR_TOKEN || '';
@@ -36,38 +33,8 @@ if (!BASE || MARKER.length !== 3 || BACKGROUND.length !== 4 || [...MARKER, ...BA
   process.exit(2);
 }
 
-const results = [];
-function check(name, ok, detail = '') {
-  results.push({ name, ok });
-  console.log(`${ok ? 'ok  ' : 'FAIL'} ${name}${detail ? ' — ' + detail : ''}`);
-}
-
-async function until(what, fn, timeoutMs, everyMs = 100) {
-  const end = Date.now() + timeoutMs;
-  let last;
-  while (Date.now() < end) {
-    try {
-      last = await fn();
-      if (last) return last;
-    } catch (e) {
-      last = e;
-    }
-    await new Promise((r) => setTimeout(r, everyMs));
-  }
-  throw new Error(`timed out after ${timeoutMs} ms waiting for ${what}${last instanceof Error ? ': ' + last.message : ''}`);
-}
-
 async function main() {
-  const userDataDir = fs.mkdtempSync(path.join(os.tmpdir(), 'brittlestar-chromium-'));
-  const browser = await chromium.launchPersistentContext(userDataDir, {
-    executablePath: EXE,
-    headless: true,
-    viewport: { width: 1440, height: 940 },
-    args: [
-      '--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run',
-      '--disable-background-networking', '--disable-component-update', '--disable-sync',
-    ],
-  });
+  const { browser, close } = await launch(EXE);
   const problems = [];
   try {
     const page = browser.pages()[0] || await browser.newPage();
@@ -139,16 +106,9 @@ async function main() {
     const gone = await page.evaluate(() => window.brittlestar.tuning.proposal === null && document.getElementById('tune-toml').textContent === '');
     check('a box over bare floor is refused and shows no proposal', /422/.test(err) && /saturated/.test(err) && gone, err);
   } finally {
-    await browser.close();
-    fs.rmSync(userDataDir, { recursive: true, force: true });
+    await close();
   }
   check('no console errors or page errors', problems.length === 0, problems.join(' | '));
 }
 
-main()
-  .catch((e) => check('browser test ran to the end', false, e.stack || String(e)))
-  .finally(() => {
-    const failed = results.filter((r) => !r.ok).length;
-    console.log(`${results.length - failed} passed, ${failed} failed`);
-    process.exit(failed ? 1 : 0);
-  });
+run(main);
