@@ -20,9 +20,13 @@
 //! `oracle` knows each primitive's true mean effect on that episode's robot in
 //! every sequence context (from rest, and right after each primitive: a primitive
 //! started while the last one's springs are still warm moves the robot much less
-//! when it reuses them), measured on a clone of it (same seed) with true poses,
-//! back to back with the executor's cooling wait as in an episode
-//! ([`measure_true_effects`]).
+//! when it reuses them), measured on a clone of it (same seed, same fault) with
+//! true poses, back to back with the executor's cooling wait as in an episode
+//! ([`measure_true_effects`]). By default ([`OracleEstimate::Expected`]) the
+//! clone's process noise is held at its mean, which makes it deterministic: one
+//! run per context gives the effect with no sampling error, at half the cost of
+//! two noisy samples, and closer to the noisy robot's mean than a few samples
+//! are (`oracle_estimate_error` below measures both).
 //!
 //! This module must not touch the link or real hardware.
 
@@ -129,6 +133,21 @@ impl Fault {
     }
 }
 
+/// How the oracle measures the true effects ([`measure_true_effects`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case", tag = "kind")]
+pub enum OracleEstimate {
+    /// On a clone whose process noise is held at its mean
+    /// ([`crate::sim::robot::RobotSim::set_noise_at_mean`]): deterministic, so one
+    /// run per context is that robot's effect with no sampling error. The
+    /// default: measured against a 16-sample mean it is 2-3x closer than two
+    /// noisy samples and costs half as much (`oracle_estimate_error` below).
+    Expected,
+    /// The mean of `repeats` runs per context on the noisy clone (sampling
+    /// error ~0.45 cm / sqrt(repeats) on each effect).
+    Sampled { repeats: usize },
+}
+
 /// Bench settings.
 #[derive(Debug, Clone)]
 pub struct BenchOptions {
@@ -139,11 +158,9 @@ pub struct BenchOptions {
     pub camera_sigma_deg: f64,
     pub goal_min_m: f64,
     pub goal_max_m: f64,
-    /// Measurements of each primitive in each sequence context for the oracle.
-    /// 2 (it was 4): the measurement was two thirds of the bench's CPU time, and
-    /// since the sustained physics the contexts differ by a few millimetres, so
-    /// more repeats refine differences the search hardly uses.
-    pub oracle_repeats: usize,
+    /// How the oracle learns each primitive's true effect in each sequence
+    /// context ([`OracleEstimate`]).
+    pub oracle: OracleEstimate,
     /// Start every learned episode from the nominal prior.
     pub learned_fresh: bool,
     /// Load the learned estimate from here (if it exists) and save it at the end.
@@ -173,7 +190,7 @@ impl Default for BenchOptions {
             camera_sigma_deg: 1.0,
             goal_min_m: 0.30,
             goal_max_m: 0.60,
-            oracle_repeats: 2,
+            oracle: OracleEstimate::Expected,
             learned_fresh: false,
             learned_state: None,
             scenario: Scenario::Healthy,
@@ -426,29 +443,42 @@ pub fn transition_cover(n: usize, repeats: usize, rng: &mut ChaCha8Rng) -> Vec<u
     circuit
 }
 
-/// The true mean effect of each primitive on the robot of `seed` in every
-/// sequence context, as it acts in operation: a clone of the robot plays a
-/// sequence in which every primitive follows every primitive `repeats` times
-/// ([`transition_cover`]), back to back with the executor's cooling wait, from the
-/// tank centre (re-placed there whenever it nears a wall); and, for "from rest",
-/// every primitive `repeats` times after the springs have cooled. Measured with
-/// true poses. Nothing but the simulator's truth on a clone goes in.
+/// The true mean effect of each primitive on the robot of `seed` (with `fault`)
+/// in every sequence context, as it acts in operation: a clone of the robot plays
+/// a sequence in which every primitive follows every primitive
+/// ([`transition_cover`]), back to back with the executor's cooling wait, from
+/// the tank centre (re-placed there whenever it nears a wall); and, for "from
+/// rest", every primitive from the robot at rest (springs at water temperature,
+/// limbs straight, as an episode starts). Measured with true poses. Nothing but
+/// the simulator's truth on a clone goes in.
+///
+/// [`OracleEstimate::Expected`]: the clone's noise at its mean, each context
+/// once (the clone is deterministic; 31 primitives for the five of the
+/// library). [`OracleEstimate::Sampled`]: the noisy clone, each context
+/// `repeats` times, the mean.
 pub fn measure_true_effects(
     config: &Config,
     library: &PrimitiveLibrary,
     seed: u64,
     fault: Fault,
-    repeats: usize,
+    estimate: OracleEstimate,
 ) -> Result<SequenceEffects, BenchError> {
     let mut rig = Rig::new(config, seed, fault)?;
+    let repeats = match estimate {
+        OracleEstimate::Expected => {
+            rig.runner
+                .sim()
+                .core_mut()
+                .robot_mut()
+                .set_noise_at_mean(true);
+            1
+        }
+        OracleEstimate::Sampled { repeats } => repeats.max(1),
+    };
     let floor = config.tank.floor();
     let centre = floor.min + (floor.max - floor.min) * 0.5;
     let n = library.primitives.len();
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x000a_11ce);
-    rig.set_pose(Pose2 {
-        position: centre,
-        theta_rad: 0.0,
-    });
     // sums[context][primitive]: context 0 from rest, 1 + j after j.
     let mut sums = vec![vec![(Vec2::ZERO, 0.0, 0usize); n]; n + 1];
     let recentre = |rig: &mut Rig| {
@@ -466,10 +496,15 @@ pub fn measure_true_effects(
         s.1 += e.rotation_rad;
         s.2 += 1;
     };
-    for _ in 0..repeats.max(1) {
+    for _ in 0..repeats {
         for i in 0..n {
-            recentre(&mut rig);
-            rig.runner.settle(20_000);
+            rig.runner.sim().core_mut().robot_mut().place_at_rest(
+                Pose2 {
+                    position: centre,
+                    theta_rad: 0.0,
+                },
+                None,
+            );
             let (o, _) = rig.run(&library.primitives[i]);
             add(0, i, &o);
         }
@@ -705,7 +740,7 @@ pub fn run(
                     library,
                     ep.sim_seed,
                     ep.fault,
-                    opts.oracle_repeats,
+                    opts.oracle,
                 )?),
                 _ => None,
             };
@@ -981,7 +1016,8 @@ mod fault_measurement {
             let seeds = [11u64, 12, 13];
             let mut acc = vec![(0.0, 0.0, 0.0); nominal.len()];
             for &s in &seeds {
-                let t = measure_true_effects(&cfg, &lib, s, fault, 2).unwrap();
+                let t =
+                    measure_true_effects(&cfg, &lib, s, fault, OracleEstimate::Expected).unwrap();
                 for (i, e) in t.chained_means().iter().enumerate() {
                     let d = e.displacement_in_body;
                     let dir = wrap_angle(d.y.atan2(d.x) - nominal[i].phi_rad).to_degrees();
@@ -994,6 +1030,88 @@ mod fault_measurement {
                 line.push_str(&format!("  {l:4.2}cm {d:+5.1}d {r:+5.1}r"));
             }
             println!("{line}");
+        }
+    }
+}
+
+#[cfg(test)]
+mod oracle_measurement {
+    use super::*;
+
+    /// How close each way of measuring the oracle's effects comes to the noisy
+    /// robot's true means: per robot (healthy, a weak limb, a dead spring), a
+    /// reference from 16 noisy samples per context, against the expected-value
+    /// clone and against 2 and 4 noisy samples; RMS error over all 30 effects
+    /// (displacement mm, rotation deg) and the CPU each estimate took.
+    /// Run: `cargo test --release --lib sim_bench::oracle_measurement -- --ignored --nocapture`
+    #[test]
+    #[ignore]
+    fn oracle_estimate_error() {
+        let cfg = Config::load(std::path::Path::new("config/sim.toml")).unwrap();
+        let lib = PrimitiveLibrary::load(std::path::Path::new("config/primitives.toml")).unwrap();
+        let estimates = [
+            OracleEstimate::Expected,
+            OracleEstimate::Sampled { repeats: 2 },
+            OracleEstimate::Sampled { repeats: 4 },
+        ];
+        let mut total = vec![(0.0, 0.0, 0.0, 0usize); estimates.len()];
+        let mut rows = 0usize;
+        for (k, fault) in [
+            Fault::None,
+            Fault::WeakLimb { limb: 1 },
+            Fault::DeadSma { index: 5 },
+            Fault::None,
+            Fault::WeakLimb { limb: 4 },
+            Fault::DeadSma { index: 7 },
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let seed = 31 + k as u64;
+            let reference = measure_true_effects(
+                &cfg,
+                &lib,
+                seed,
+                fault,
+                OracleEstimate::Sampled { repeats: 16 },
+            )
+            .unwrap();
+            let mut line = format!("seed {seed} {fault:?}:");
+            for (j, est) in estimates.iter().enumerate() {
+                let t0 = std::time::Instant::now();
+                let e = measure_true_effects(&cfg, &lib, seed, fault, *est).unwrap();
+                let cpu = t0.elapsed().as_secs_f64();
+                let (mut d2, mut r2, mut m) = (0.0, 0.0, 0usize);
+                for (a, b) in e.rows().iter().zip(reference.rows()) {
+                    for (x, y) in a.iter().zip(b) {
+                        d2 += (x.displacement_in_body - y.displacement_in_body)
+                            .norm()
+                            .powi(2);
+                        r2 += (x.rotation_rad - y.rotation_rad).to_degrees().powi(2);
+                        m += 1;
+                    }
+                }
+                total[j].0 += d2;
+                total[j].1 += r2;
+                total[j].2 += cpu;
+                total[j].3 += m;
+                line.push_str(&format!(
+                    "  {est:?}: {:.2} mm {:.2} deg {:.3} s",
+                    1000.0 * (d2 / m as f64).sqrt(),
+                    (r2 / m as f64).sqrt(),
+                    cpu
+                ));
+            }
+            rows += 1;
+            println!("{line}");
+        }
+        for (est, (d2, r2, cpu, m)) in estimates.iter().zip(total) {
+            println!(
+                "overall {est:?}: RMS {:.2} mm, {:.2} deg; {:.3} s per robot",
+                1000.0 * (d2 / m as f64).sqrt(),
+                (r2 / m as f64).sqrt(),
+                cpu / rows as f64
+            );
         }
     }
 }

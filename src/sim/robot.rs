@@ -283,6 +283,8 @@ pub struct RobotSim {
     /// Each limb's tip in the body frame as the limbs are now (what the next
     /// step moves from; kept current wherever the limbs change).
     tips_body: [Vec2; LIMBS],
+    /// Process noise held at its mean ([`RobotSim::set_noise_at_mean`]).
+    noise_at_mean: bool,
 }
 
 fn gauss<R: RngExt + ?Sized>(rng: &mut R) -> f64 {
@@ -315,6 +317,7 @@ impl RobotSim {
             last_twist: (Vec2::ZERO, 0.0),
             dead: 0,
             tips_body: [Vec2::ZERO; LIMBS],
+            noise_at_mean: false,
             params,
             rng: ChaCha8Rng::seed_from_u64(0),
         };
@@ -378,6 +381,26 @@ impl RobotSim {
     /// The broken springs (bit `i` = protocol index `i`).
     pub fn dead_springs(&self) -> u32 {
         self.dead
+    }
+
+    /// Holds every process-noise source at its mean from now on: the floor's
+    /// friction at `friction_mu` under every tip and the hub (the mean of its
+    /// log-normal spread), no velocity noise or random heading drift (the robot's
+    /// own drift bias stays), the pack at its nominal voltage. The robot's
+    /// manufacturing (limb strengths, springs, drift bias) and faults are
+    /// untouched, and the robot becomes deterministic: one run of a primitive in
+    /// a given state is its effect with the noise at its mean. For the bench's
+    /// oracle, which needs each primitive's mean effect on this robot without
+    /// sampling error; `false` restores the noisy robot.
+    pub fn set_noise_at_mean(&mut self, at_mean: bool) {
+        self.noise_at_mean = at_mean;
+        if at_mean {
+            self.supply_offset_v = 0.0;
+            self.hub_mu = self.params.friction_mu;
+            for l in &mut self.limbs {
+                l.mu = self.params.friction_mu;
+            }
+        }
     }
 
     pub fn set_limb_strengths(&mut self, strengths: [f64; LIMBS]) {
@@ -447,6 +470,9 @@ impl RobotSim {
     }
 
     fn draw_mu(&mut self) -> f64 {
+        if self.noise_at_mean {
+            return self.params.friction_mu;
+        }
         let s = self.params.friction_spread;
         self.params.friction_mu * (s * gauss(&mut self.rng) - 0.5 * s * s).exp()
     }
@@ -510,8 +536,10 @@ impl RobotSim {
         let p = self.params.clone();
         // Pack voltage: slow Ornstein-Uhlenbeck wander around the nominal value.
         let tau_v = 5.0;
-        self.supply_offset_v += -self.supply_offset_v * dt_s / tau_v
-            + p.supply_noise_v * (2.0 * dt_s / tau_v).sqrt() * gauss(&mut self.rng);
+        if !self.noise_at_mean {
+            self.supply_offset_v += -self.supply_offset_v * dt_s / tau_v
+                + p.supply_noise_v * (2.0 * dt_s / tau_v).sqrt() * gauss(&mut self.rng);
+        }
         // Electrical: the springs in parallel on the pack.
         let mut conductance = [0.0; SPRINGS];
         let mut g_total = 0.0;
@@ -639,7 +667,9 @@ impl RobotSim {
         }
         self.last_twist = (v, w);
         let speed = v.norm();
-        if speed > 0.0 {
+        if speed > 0.0 && self.noise_at_mean {
+            w += speed * self.drift_bias_rad_per_m;
+        } else if speed > 0.0 {
             let nv =
                 Vec2::new(gauss(&mut self.rng), gauss(&mut self.rng)) * (p.velocity_noise * speed);
             v = v + nv;
@@ -650,8 +680,7 @@ impl RobotSim {
         self.hub_mu_travel_m += (v * dt_s).norm();
         if self.hub_mu_travel_m > 0.01 {
             self.hub_mu_travel_m = 0.0;
-            let s = p.friction_spread;
-            self.hub_mu = p.friction_mu * (s * gauss(&mut self.rng) - 0.5 * s * s).exp();
+            self.hub_mu = self.draw_mu();
         }
         self.pose = Pose2 {
             position: self.clamp_to_tank(new_pos),
@@ -814,6 +843,37 @@ mod tests {
         eprintln!("after swing {:?}", r.pose());
         run(&mut r, 3.0, 0);
         assert!(r.pose().position.y > 0.7 * d.y, "{:?} vs {d:?}", r.pose());
+    }
+
+    /// With the noise held at its mean the robot is deterministic (two noise
+    /// streams give the same gait), and it is the same robot (its drift bias
+    /// and strengths kept); with the noise on, the streams differ.
+    #[test]
+    fn noise_at_mean_makes_the_gait_deterministic() {
+        let stroke = |at_mean: bool, noise_seed: u64| {
+            let mut r = RobotSim::new(RobotParams::default(), tank(), Pose2::default(), 4);
+            r.set_limb_strengths([1.0, 1.0, 0.3, 1.0, 1.0]);
+            r.set_noise_at_mean(at_mean);
+            r.place_at_rest(Pose2::default(), Some(noise_seed));
+            let press = (1 << (4 + PRESS)) | (1 << (16 + PRESS));
+            let back = (1 << (4 + CW)) | (1 << (16 + CCW));
+            run(&mut r, 0.9, press | back);
+            (r.pose(), r.limb_strengths())
+        };
+        let (a, sa) = stroke(true, 1);
+        let (b, sb) = stroke(true, 2);
+        assert_eq!(a, b);
+        assert_eq!(sa, sb);
+        assert_eq!(sa[2], 0.3);
+        assert!(a.position.norm() > 0.005, "{a:?}");
+        let (c, _) = stroke(false, 1);
+        let (d, _) = stroke(false, 2);
+        assert_ne!(c, d);
+        // The mean robot is near the noisy one, not another robot.
+        assert!(
+            (a.position - c.position).norm() < 0.5 * a.position.norm(),
+            "{a:?} {c:?}"
+        );
     }
 
     #[test]

@@ -85,7 +85,7 @@ fn a_short_bench_prints_the_issue_json() {
             PlannerKind::Learned,
             PlannerKind::Oracle,
         ],
-        oracle_repeats: 1,
+        oracle: brittlestar::sim_bench::OracleEstimate::Expected,
         ..BenchOptions::default()
     };
     let report = run(&cfg, &lib, &opts).unwrap();
