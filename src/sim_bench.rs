@@ -25,8 +25,8 @@
 //! ([`measure_true_effects`]). By default ([`OracleEstimate::Expected`]) the
 //! clone's process noise is held at its mean, which makes it deterministic: one
 //! run per context gives the effect with no sampling error, at half the cost of
-//! two noisy samples, and closer to the noisy robot's mean than a few samples
-//! are (`oracle_estimate_error` below measures both).
+//! two noisy samples, and closer to the noisy robot's mean than two samples
+//! are (`cargo bench --bench oracle_estimate` measures both).
 //!
 //! This module must not touch the link or real hardware.
 
@@ -140,8 +140,8 @@ pub enum OracleEstimate {
     /// On a clone whose process noise is held at its mean
     /// ([`crate::sim::robot::RobotSim::set_noise_at_mean`]): deterministic, so one
     /// run per context is that robot's effect with no sampling error. The
-    /// default: measured against a 16-sample mean it is 2-3x closer than two
-    /// noisy samples and costs half as much (`oracle_estimate_error` below).
+    /// default: closer to a 16-sample mean than two noisy samples, at half
+    /// their cost (`cargo bench --bench oracle_estimate`).
     Expected,
     /// The mean of `repeats` runs per context on the noisy clone (sampling
     /// error ~0.45 cm / sqrt(repeats) on each effect).
@@ -534,6 +534,65 @@ pub fn measure_true_effects(
         })
         .collect();
     SequenceEffects::new(rows).map_err(BenchError::Setup)
+}
+
+/// How far one oracle estimate is from the reference (RMS over every context's
+/// every primitive) and what it cost.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct EstimateError {
+    pub estimate: OracleEstimate,
+    /// RMS of the displacement's error (m).
+    pub displacement_rms_m: f64,
+    /// RMS of the rotation's error (rad).
+    pub rotation_rms_rad: f64,
+    /// CPU (wall of this thread) the estimate took (s).
+    pub cost_s: f64,
+}
+
+/// Each of `estimates` of the oracle's effects on the robot of `seed` with
+/// `fault`, against a reference of `reference_repeats` noisy samples per context
+/// (itself off by ~0.45 cm / sqrt(reference_repeats)): `benches/oracle_estimate.rs`.
+pub fn oracle_estimate_error(
+    config: &Config,
+    library: &PrimitiveLibrary,
+    seed: u64,
+    fault: Fault,
+    reference_repeats: usize,
+    estimates: &[OracleEstimate],
+) -> Result<Vec<EstimateError>, BenchError> {
+    let reference = measure_true_effects(
+        config,
+        library,
+        seed,
+        fault,
+        OracleEstimate::Sampled {
+            repeats: reference_repeats,
+        },
+    )?;
+    let mut out = Vec::with_capacity(estimates.len());
+    for &estimate in estimates {
+        let t0 = std::time::Instant::now();
+        let e = measure_true_effects(config, library, seed, fault, estimate)?;
+        let cost_s = t0.elapsed().as_secs_f64();
+        let (mut d2, mut r2, mut m) = (0.0, 0.0, 0usize);
+        for (a, b) in e.rows().iter().zip(reference.rows()) {
+            for (x, y) in a.iter().zip(b) {
+                d2 += (x.displacement_in_body - y.displacement_in_body)
+                    .norm()
+                    .powi(2);
+                r2 += (x.rotation_rad - y.rotation_rad).powi(2);
+                m += 1;
+            }
+        }
+        let m = m.max(1) as f64;
+        out.push(EstimateError {
+            estimate,
+            displacement_rms_m: (d2 / m).sqrt(),
+            rotation_rms_rad: (r2 / m).sqrt(),
+            cost_s,
+        });
+    }
+    Ok(out)
 }
 
 struct Camera {
@@ -1030,88 +1089,6 @@ mod fault_measurement {
                 line.push_str(&format!("  {l:4.2}cm {d:+5.1}d {r:+5.1}r"));
             }
             println!("{line}");
-        }
-    }
-}
-
-#[cfg(test)]
-mod oracle_measurement {
-    use super::*;
-
-    /// How close each way of measuring the oracle's effects comes to the noisy
-    /// robot's true means: per robot (healthy, a weak limb, a dead spring), a
-    /// reference from 16 noisy samples per context, against the expected-value
-    /// clone and against 2 and 4 noisy samples; RMS error over all 30 effects
-    /// (displacement mm, rotation deg) and the CPU each estimate took.
-    /// Run: `cargo test --release --lib sim_bench::oracle_measurement -- --ignored --nocapture`
-    #[test]
-    #[ignore]
-    fn oracle_estimate_error() {
-        let cfg = Config::load(std::path::Path::new("config/sim.toml")).unwrap();
-        let lib = PrimitiveLibrary::load(std::path::Path::new("config/primitives.toml")).unwrap();
-        let estimates = [
-            OracleEstimate::Expected,
-            OracleEstimate::Sampled { repeats: 2 },
-            OracleEstimate::Sampled { repeats: 4 },
-        ];
-        let mut total = vec![(0.0, 0.0, 0.0, 0usize); estimates.len()];
-        let mut rows = 0usize;
-        for (k, fault) in [
-            Fault::None,
-            Fault::WeakLimb { limb: 1 },
-            Fault::DeadSma { index: 5 },
-            Fault::None,
-            Fault::WeakLimb { limb: 4 },
-            Fault::DeadSma { index: 7 },
-        ]
-        .into_iter()
-        .enumerate()
-        {
-            let seed = 31 + k as u64;
-            let reference = measure_true_effects(
-                &cfg,
-                &lib,
-                seed,
-                fault,
-                OracleEstimate::Sampled { repeats: 16 },
-            )
-            .unwrap();
-            let mut line = format!("seed {seed} {fault:?}:");
-            for (j, est) in estimates.iter().enumerate() {
-                let t0 = std::time::Instant::now();
-                let e = measure_true_effects(&cfg, &lib, seed, fault, *est).unwrap();
-                let cpu = t0.elapsed().as_secs_f64();
-                let (mut d2, mut r2, mut m) = (0.0, 0.0, 0usize);
-                for (a, b) in e.rows().iter().zip(reference.rows()) {
-                    for (x, y) in a.iter().zip(b) {
-                        d2 += (x.displacement_in_body - y.displacement_in_body)
-                            .norm()
-                            .powi(2);
-                        r2 += (x.rotation_rad - y.rotation_rad).to_degrees().powi(2);
-                        m += 1;
-                    }
-                }
-                total[j].0 += d2;
-                total[j].1 += r2;
-                total[j].2 += cpu;
-                total[j].3 += m;
-                line.push_str(&format!(
-                    "  {est:?}: {:.2} mm {:.2} deg {:.3} s",
-                    1000.0 * (d2 / m as f64).sqrt(),
-                    (r2 / m as f64).sqrt(),
-                    cpu
-                ));
-            }
-            rows += 1;
-            println!("{line}");
-        }
-        for (est, (d2, r2, cpu, m)) in estimates.iter().zip(total) {
-            println!(
-                "overall {est:?}: RMS {:.2} mm, {:.2} deg; {:.3} s per robot",
-                1000.0 * (d2 / m as f64).sqrt(),
-                (r2 / m as f64).sqrt(),
-                cpu / rows as f64
-            );
         }
     }
 }
