@@ -139,9 +139,14 @@ impl Fault {
 pub enum OracleEstimate {
     /// On a clone whose process noise is held at its mean
     /// ([`crate::sim::robot::RobotSim::set_noise_at_mean`]): deterministic, so one
-    /// run per context is that robot's effect with no sampling error. The
-    /// default: closer to a 16-sample mean than two noisy samples, at half
-    /// their cost (`cargo bench --bench oracle_estimate`).
+    /// run per context is that robot's effect with no sampling error (31
+    /// primitives, against 61 for two samples and 121 for four). The default.
+    /// Against a 16-sample mean on six robots (`cargo bench --bench
+    /// oracle_estimate`): RMS 3.79 mm and 1.27 deg per effect, against 5.20 mm
+    /// and 3.15 deg for 2 samples and 3.81 mm and 2.16 deg for 4. Of the 16-sample
+    /// reference's own noise (~1.7 mm) taken out, what is left is a bias of
+    /// ~3.4 mm (the friction's spread acts on the gait non-linearly), where two
+    /// samples scatter by ~4.9 mm and four by ~3.5 mm.
     Expected,
     /// The mean of `repeats` runs per context on the noisy clone (sampling
     /// error ~0.45 cm / sqrt(repeats) on each effect).
