@@ -66,6 +66,26 @@
 //! spring of limb 1: press, its two +-1 primitives at 28 and 59 % (the +-2 ones
 //! 90 %); a flank, the two primitives whose stance sweeps with it at 54-73 %;
 //! lift, 81-91 %.
+//!
+//! What planning can gain over greedy on such a robot is bounded by the bench's
+//! oracle, which plans with every primitive's true effect on that faulty robot
+//! in every sequence context (measured on a clone with its noise held at its
+//! mean, [`RobotSim::set_noise_at_mean`]). `sim-bench --episodes 200 --seed 1
+//! --scenario S` (release), median time to goal, greedy / learned / oracle:
+//! weak-limb 50.9 / 52.3 / 50.3 s (oracle/greedy 0.988, learned/oracle 1.039);
+//! dead-sma 51.0 / 50.8 / 50.6 s (0.991, 1.004); success 1.00 for all three,
+//! greedy included. Even knowing the truth, planning over these five primitives
+//! saves about 1 % against greedy's nominal choice, so the 0.80x greedy is
+//! out of reach: the bound is the oracle's ratio. The reason is the geometry: a
+//! goal bearing lies between two primitives 72 deg apart, greedy's closed loop
+//! already alternates between those two, and a faulty primitive changes by its
+//! one limb's share. A primitive cut to 43 % and turned by 9 deg still gains
+//! 0.43 * cos 9 = 0.42 of a stride along its own bearing, while its neighbour
+//! gains cos 72 = 0.31 there; off its bearing the neighbour takes over, as it
+//! does for greedy, which replans after every step and sees the shortfall as
+//! distance still to go. The oracle's search over sequences of the five true
+//! strides finds none that covers the ground in 20 % fewer steps or seconds,
+//! which is what 0.80x would need.
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
