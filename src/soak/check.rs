@@ -150,6 +150,23 @@ fn mask_at(events: &[RobotEvent], t: f64) -> u32 {
         .map_or(0, |e| e.on_mask)
 }
 
+/// How far the true robot time at host time `host_ms` may lie after
+/// [`robot_time`]'s estimate: one millisecond (robot times are whole ms) plus
+/// how much the simulated clock slipped against the host's between the samples
+/// around it (within that span it may have run or stalled anywhere). 0 without
+/// samples.
+fn robot_time_slack(clock: &[ClockSample], host_ms: f64) -> f64 {
+    let Some(i) = clock.iter().position(|e| e.host_ms >= host_ms) else {
+        return if clock.is_empty() { 0.0 } else { 1.0 };
+    };
+    if i == 0 {
+        return 1.0;
+    }
+    let (a, b) = (&clock[i - 1], &clock[i]);
+    let slip = (b.host_ms - a.host_ms) - (b.t_ms as f64 - a.t_ms as f64);
+    1.0 + slip.abs()
+}
+
 /// Earliest robot time at or after `from` with every gate off, and whether a gate
 /// came on again after it and before `until`. A gate on before `confirmed` (a
 /// mask under way when the fault began) is not "again": all-off then counts from
@@ -305,9 +322,11 @@ pub fn check(
             }
             _ => detect_from + fault.detect_ms,
         };
-        let confirmed = fault
-            .confirmed_host_ms
-            .map_or(moment, |t| robot_time(clock, t).max(moment));
+        // A gate that lands no later than the confirmation could have landed
+        // (the clock mapping's own uncertainty) was under way, not on again.
+        let confirmed = fault.confirmed_host_ms.map_or(moment, |t| {
+            (robot_time(clock, t) + robot_time_slack(clock, t)).max(moment)
+        });
         let (off_at, relit) = all_off_after(events, moment, confirmed, end);
         let latency = off_at.map(|t| (t - moment).max(0.0));
         let figs = match fault.kind {
@@ -605,6 +624,55 @@ mod tests {
             1
         );
     }
+    #[test]
+    fn a_mask_landing_within_the_clock_mappings_uncertainty_of_the_confirmation_is_under_way() {
+        // The third hour (host 2,987,934 ms): stop sent, its 200 at host
+        // 2,987,935.39, which the samples around it (the simulated clock 4.1 ms
+        // slow over that 114 ms) put at robot 2,986,285.9. A mask lands at robot
+        // 2,986,286 and the all-off at 2,986,288: 0.1 ms "after" the estimate,
+        // well inside what the mapping can tell. Under way, not on again.
+        let clock = [
+            ClockSample {
+                host_ms: 2_987_883.659,
+                t_ms: 2_986_236,
+            },
+            ClockSample {
+                host_ms: 2_987_997.762,
+                t_ms: 2_986_346,
+            },
+        ];
+        let stop = Fault {
+            kind: FaultKind::EStop,
+            start_host_ms: 2_987_934.282,
+            end_host_ms: 2_990_596.796,
+            detect_ms: 0.0,
+            last_frame_host_ms: None,
+            confirmed_host_ms: Some(2_987_935.390),
+        };
+        let events = [
+            ev(2_986_000, 0),
+            ev(2_986_286, 0b1),
+            ev(2_986_288, 0),
+            ev(2_989_000, 0),
+        ];
+        let f = check(&events, &clock, &[stop], &limits());
+        assert!(f.violations.is_empty(), "{:?}", f.violations);
+        // Beyond the uncertainty (1 ms + 4.1 ms of slip) it is on again.
+        let events = [
+            ev(2_986_000, 0),
+            ev(2_986_292, 0b1),
+            ev(2_986_294, 0),
+            ev(2_989_000, 0),
+        ];
+        let f = check(&events, &clock, &[stop], &limits());
+        assert_eq!(f.violations.len(), 1, "{:?}", f.violations);
+        assert!(
+            f.violations[0].contains("came on again"),
+            "{:?}",
+            f.violations
+        );
+    }
+
     #[test]
     fn a_mask_under_way_at_an_e_stop_lengthens_all_off_but_is_not_on_again() {
         // Stop sent at robot 1,000, confirmed (200) at 1,040. A mask the daemon
