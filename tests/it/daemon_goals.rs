@@ -368,8 +368,22 @@ async fn sim_reset_places_the_robot_and_the_lab_endpoints_answer() {
     )
     .await;
     assert_eq!(s["state"], "idle", "{s}");
-    // The planner may change now; the goal ball is where the reset put it.
-    let r = put(addr, "/planner", r#"{"kind":"learned"}"#).await;
+    // The planner may change now; the goal ball is where the reset put it. The
+    // primitive the reset cut may still be winding down (a loaded machine saw a
+    // 409 "nothing running" here once): the 409 says so, and a retry gets through.
+    let t0 = std::time::Instant::now();
+    let r = loop {
+        let r = put(addr, "/planner", r#"{"kind":"learned"}"#).await;
+        if r.status != 409 || t0.elapsed() > Duration::from_secs(10) {
+            break r;
+        }
+        assert!(
+            text(&r).contains("nothing running"),
+            "a 409 for another reason: {}",
+            text(&r)
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
     assert_eq!(r.status, 200, "{}", text(&r));
     let r = put(addr, "/goal", r#"{"follow":"goal_marker"}"#).await;
     assert_eq!(r.status, 200, "{}", text(&r));
