@@ -22,8 +22,8 @@ test:
 	@$(STAGE) deps $(MAKE) --no-print-directory deps-all
 	@$(STAGE) fmt $(CARGO) fmt --all --check
 	@$(STAGE) module-check $(MAKE) --no-print-directory module-check
-	@scripts/side-by-side.sh firmware '$(MAKE) --no-print-directory firmware' \
-	  clippy $(CARGO) clippy --workspace --all-targets -- -D warnings
+	@$(STAGE) clippy $(CARGO) clippy --workspace --all-targets -- -D warnings
+	@$(STAGE) firmware $(MAKE) --no-print-directory firmware
 	@$(STAGE) host-test $(MAKE) --no-print-directory host-test
 	@$(STAGE) python $(MAKE) --no-print-directory python-test
 	@$(STAGE) qemu-test $(MAKE) --no-print-directory qemu-test
