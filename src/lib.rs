@@ -34,6 +34,7 @@ pub mod control;
 pub mod daemon;
 pub mod experiment;
 pub mod fleet;
+pub mod foxglove_live;
 pub mod geometry;
 pub mod http;
 pub mod link;

@@ -35,8 +35,10 @@ def test_client_status_goal_events_stop_resume(daemon):
     assert seen is not None
     wait_until(lambda: c.status().get("primitives_run", 0) >= 2, 45, "two primitives")
     c.stop()
-    s = wait_until(lambda: (lambda s: s if s["safety"]["estop"] else None)(c.status()), 10, "e-stop")
-    assert s["safety"]["on_mask"] == 0
+    # The latch is set when /stop answers; on_mask is what the robot acknowledged,
+    # so it reaches 0 when the all-off's ack is in (well within a second).
+    wait_until(lambda: (lambda s: s if s["safety"]["estop"] and s["safety"]["on_mask"] == 0 else None)(c.status()),
+               10, "e-stop with every SMA off")
     c.resume()
     wait_until(lambda: not c.status()["safety"]["estop"], 10, "e-stop released")
 
@@ -72,7 +74,8 @@ def test_every_channel_decodes_and_validates(daemon):
             assert MessageToDict(official) == MessageToDict(decoded), topic
             assert decoded.DESCRIPTOR.full_name == schema.name
     print("messages per channel:", counts)
-    for topic in ["/run", "/robot/pose", "/goal", "/primitives", "/link/masks", "/vision/frame",
+    for topic in ["/run", "/robot/pose", "/goal", "/primitives", "/primitives/start",
+                  "/link/masks", "/vision/frame",
                   "/camera/image", "/camera/calibration", "/camera/annotations", "/tf",
                   "/robot/pose_in_frame", "/scene"]:
         assert counts.get(topic, 0) >= 1, f"{topic} missing: {counts}"

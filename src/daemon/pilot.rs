@@ -62,13 +62,13 @@ pub struct Parts {
     pub cancel: CancellationToken,
 }
 
-/// The executor's sink: the link handle, timing frame-to-mask latency.
+/// The executor's sink: the link handle; the first mask of a decision carries
+/// the decision's frame basis, so the link times frame-to-mask latency at its write.
 pub struct LinkSink {
     link: LinkHandle,
-    metrics: Arc<Metrics>,
     recorder: RecorderHandle,
     /// Capture time of the frame the current decision was made on and the time of
-    /// the decision; taken by the first acknowledged mask.
+    /// the decision; taken by the first mask sent after it.
     decided_on: Arc<Mutex<Option<(Instant, Instant)>>>,
 }
 
@@ -78,23 +78,26 @@ impl MaskSink for LinkSink {
         supervised: crate::safety::SupervisedMask,
     ) -> Result<SinkAck, SinkError> {
         let (mask, lease_ms): (Mask, u32) = (supervised.mask(), supervised.lease_ms());
-        let sent = Instant::now();
-        let r = self.link.actuate(supervised).await;
-        if let Ok(ack) = &r {
-            let taken = self.decided_on.lock().map(|mut g| g.take()).unwrap_or(None);
-            if let Some((captured, decided)) = taken {
-                // Frame capture to decision, plus the mask's send to ack: the
-                // pipeline's latency, without the executor's deliberate cooling wait.
-                let latency = decided.saturating_duration_since(captured) + sent.elapsed();
-                self.metrics.frame_to_mask.observe(latency);
+        let taken = self.decided_on.lock().map(|mut g| g.take()).unwrap_or(None);
+        let r = match taken {
+            Some((captured, decided)) => {
+                let basis = crate::link::FrameBasis {
+                    captured,
+                    decided,
+                    handed: Instant::now(),
+                };
+                self.link.actuate_timed(supervised, basis).await
             }
+            None => self.link.actuate(supervised).await,
+        };
+        if let Ok(ack) = &r {
             self.recorder.record(RecordEvent::Mask {
                 seq: ack.seq,
                 mask: mask.bits(),
                 lease_ms,
                 applied: Some(ack.applied.bits()),
                 refused: Some(ack.refused.bits()),
-                result: format!("{:?}", ack.result),
+                result: ack.result,
             });
         }
         map_ack(r)
@@ -109,7 +112,7 @@ impl MaskSink for LinkSink {
                 lease_ms: 0,
                 applied: Some(ack.applied.bits()),
                 refused: Some(ack.refused.bits()),
-                result: format!("{:?}", ack.result),
+                result: ack.result,
             });
         }
         map_ack(r)
@@ -189,7 +192,6 @@ impl Pilot {
         let decided_on = Arc::new(Mutex::new(None));
         let sink = LinkSink {
             link: parts.link.clone(),
-            metrics: parts.metrics.clone(),
             recorder: parts.recorder.clone(),
             decided_on: decided_on.clone(),
         };
@@ -302,8 +304,11 @@ impl Pilot {
     }
 
     async fn on_link_event(&mut self, ev: LinkEvent) {
-        let (kind, detail) = match &ev {
-            LinkEvent::Up { robot_version } => ("up", format!("robot protocol {robot_version}")),
+        use crate::recorder::channels::LinkRecord;
+        let record = match &ev {
+            LinkEvent::Up { robot_version } => LinkRecord::Up {
+                robot_version: *robot_version,
+            },
             LinkEvent::Lost { reason } => {
                 // Safety cut-off: abandon the primitive; the robot's watchdog and the
                 // next session's AllOff turn the SMAs off.
@@ -311,20 +316,18 @@ impl Pilot {
                 if let Some(f) = &self.flight {
                     f.cancel.cancel();
                 }
-                ("lost", reason.clone())
+                LinkRecord::Lost {
+                    reason: reason.clone(),
+                }
             }
-            LinkEvent::Trip(t) => (
-                "robot_trip",
-                format!("{:?} mask {:#07x}", t.reason, t.mask.bits()),
-            ),
-            LinkEvent::CentralLink { up } => ("central_link", format!("up={up}")),
-            LinkEvent::HostSilent { silent_ms } => ("host_silent", format!("{silent_ms} ms")),
+            LinkEvent::Trip(t) => LinkRecord::trip(t),
+            LinkEvent::CentralLink { up } => LinkRecord::CentralLink { up: *up },
+            LinkEvent::HostSilent { silent_ms } => LinkRecord::HostSilent {
+                silent_ms: *silent_ms,
+            },
             LinkEvent::Acked { .. } => return,
         };
-        self.parts.recorder.record(RecordEvent::Link {
-            kind: kind.into(),
-            detail,
-        });
+        self.parts.recorder.record(RecordEvent::Link(record));
     }
 
     fn on_sample(&mut self, s: Arc<VisionSample>) {
