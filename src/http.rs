@@ -241,6 +241,9 @@ impl ApiError {
             message: message.into(),
         }
     }
+    fn bad_request(message: impl Into<String>) -> Self {
+        Self::new(StatusCode::BAD_REQUEST, message)
+    }
 }
 
 impl IntoResponse for ApiError {
