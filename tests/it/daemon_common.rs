@@ -132,17 +132,17 @@ pub async fn wait_for(
 /// Waits (20 s at most) until what a goal needs is up: the link, the camera, the
 /// floor calibration and a pose.
 pub async fn wait_ready(addr: std::net::SocketAddr) -> Value {
-    wait_for(
-        addr,
-        Duration::from_secs(20),
-        "link, camera and calibration",
-        |s| {
-            s["link"]["state"] == "up"
-                && s["camera"]["state"] == "ok"
-                && s["calibration"]["state"] == "ok"
-                && !s["pose"].is_null()
-        },
-    )
+    wait_ready_within(addr, Duration::from_secs(20)).await
+}
+
+/// [`wait_ready`] with another bound (several daemons on one machine).
+pub async fn wait_ready_within(addr: std::net::SocketAddr, within: Duration) -> Value {
+    wait_for(addr, within, "link, camera and calibration", |s| {
+        s["link"]["state"] == "up"
+            && s["camera"]["state"] == "ok"
+            && s["calibration"]["state"] == "ok"
+            && !s["pose"].is_null()
+    })
     .await
 }
 

@@ -12,23 +12,12 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use brittlestar::zenoh::ZenohConfig;
 use serde_json::Value;
 
-use crate::daemon_common::{status, temp_dir, test_config, wait_for};
+use crate::daemon_common::{status, temp_dir, test_config, wait_for, wait_ready_within};
 
 /// Link, camera, calibration and a pose (two daemons share the machine: a
 /// generous bound).
 async fn wait_ready(addr: std::net::SocketAddr) {
-    wait_for(
-        addr,
-        Duration::from_secs(60),
-        "link, camera, calibration, pose",
-        |s| {
-            s["link"]["state"] == "up"
-                && s["camera"]["state"] == "ok"
-                && s["calibration"]["state"] == "ok"
-                && !s["pose"].is_null()
-        },
-    )
-    .await;
+    wait_ready_within(addr, Duration::from_secs(60)).await;
 }
 
 const TOKEN: &str = "fleet-secret";
@@ -66,6 +55,19 @@ fn client(ports: &[u16]) -> ZenohConfig {
         multicast_scouting: false,
         ..ZenohConfig::default()
     }
+}
+
+/// `brittlestar fleet --no-scouting ARGS --connect` every port, without a token.
+async fn fleet_cli(args: &[&str], ports: &[u16]) -> std::process::Output {
+    let mut cmd = tokio::process::Command::new(env!("CARGO_BIN_EXE_brittlestar"));
+    cmd.args(["fleet", "--no-scouting"]).args(args);
+    for p in ports {
+        cmd.args(["--connect", &ep(*p)]);
+    }
+    cmd.env_remove(brittlestar::zenoh::ZENOH_TOKEN_ENV)
+        .output()
+        .await
+        .expect("brittlestar fleet runs")
 }
 
 async fn next_json(
@@ -144,6 +146,10 @@ async fn two_rigs_on_zenoh_obey_only_authenticated_goals_and_a_stopped_one_is_go
     assert!(
         seen.contains_key("brittlestar/rig-a/pose") && seen.contains_key("brittlestar/rig-b/pose")
     );
+    // A FIFO subscriber nobody reads fills up (256 samples) and then blocks Zenoh's
+    // receive threads, shared by every session of this process (the daemons' too):
+    // undeclare each one once read.
+    drop(poses);
 
     // The status queryable answers with the GET /status document.
     let answers = session.get("brittlestar/rig-b/status").await.unwrap();
@@ -168,6 +174,7 @@ async fn two_rigs_on_zenoh_obey_only_authenticated_goals_and_a_stopped_one_is_go
         jpeg.len()
     );
     assert_eq!(f.encoding().to_string(), "image/jpeg");
+    drop(frames);
 
     // The pose as ROS 2's PoseStamped in CDR: encapsulation, stamp, frame, position.
     let r = tokio::time::timeout(Duration::from_secs(10), ros.recv_async())
@@ -175,6 +182,7 @@ async fn two_rigs_on_zenoh_obey_only_authenticated_goals_and_a_stopped_one_is_go
         .expect("a CDR pose")
         .unwrap();
     let cdr = r.payload().to_bytes();
+    drop(ros);
     assert_eq!(r.encoding().to_string(), "application/cdr");
     assert_eq!(
         (&cdr[..4], &cdr[12..16], &cdr[16..22]),
@@ -240,14 +248,7 @@ async fn two_rigs_on_zenoh_obey_only_authenticated_goals_and_a_stopped_one_is_go
     assert_eq!(both.rigs[1].link.as_deref(), Some("up"));
 
     // `brittlestar fleet` lists both, and without a token its goal is refused.
-    let bin = env!("CARGO_BIN_EXE_brittlestar");
-    let out = tokio::process::Command::new(bin)
-        .args(["fleet", "--no-scouting", "--json", "--wait-ms", "2000"])
-        .args(["--connect", &ep(pa), "--connect", &ep(pb)])
-        .env_remove(brittlestar::zenoh::ZENOH_TOKEN_ENV)
-        .output()
-        .await
-        .unwrap();
+    let out = fleet_cli(&["--json", "--wait-ms", "2000"], &[pa, pb]).await;
     assert!(
         out.status.success(),
         "{}",
@@ -262,30 +263,22 @@ async fn two_rigs_on_zenoh_obey_only_authenticated_goals_and_a_stopped_one_is_go
         .filter_map(|r| r["rig"].as_str())
         .collect();
     assert_eq!(live, ["rig-a", "rig-b"], "{listed}");
-    let out = tokio::process::Command::new(bin)
-        .args([
-            "fleet",
-            "--no-scouting",
-            "--wait-ms",
-            "500",
-            "--goal",
-            "rig-b",
-            "0.05",
-            "0.0",
-        ])
-        .args(["--connect", &ep(pa), "--connect", &ep(pb)])
-        .env_remove(brittlestar::zenoh::ZENOH_TOKEN_ENV)
-        .output()
-        .await
-        .unwrap();
+    let out = fleet_cli(
+        &["--wait-ms", "2000", "--goal", "rig-b", "0.05", "0.0"],
+        &[pa, pb],
+    )
+    .await;
+    let refused: Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!(
+            "the rig's reply: {e}; stderr: {}",
+            String::from_utf8_lossy(&out.stderr)
+        )
+    });
     assert_eq!(
-        out.status.code(),
-        Some(1),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+        (out.status.code(), refused["status"].as_u64()),
+        (Some(1), Some(401)),
+        "{refused}"
     );
-    let refused: Value = serde_json::from_slice(&out.stdout).expect("the rig's reply");
-    assert_eq!(refused["status"], 401, "{refused}");
 
     // With the token (the fleet handle of the test's observer carries none, so
     // through rig-a's own `/fleet` endpoint, which adds rig-a's token): a near goal
@@ -312,16 +305,21 @@ async fn two_rigs_on_zenoh_obey_only_authenticated_goals_and_a_stopped_one_is_go
         "{reply}"
     );
     let goal_id = reply["goal_id"].as_u64().expect("a goal id");
-    let driven = wait_for(addr_b, Duration::from_secs(60), "rig-b driven", |s| {
-        s["primitives_run"].as_u64().unwrap_or(0) >= 1 || s["state"] == "reached"
+    let reached_at = Instant::now();
+    let driven = wait_for(addr_b, Duration::from_secs(90), "rig-b reached", |s| {
+        s["state"] == "reached"
     })
     .await;
+    eprintln!("rig-b reached its goal in {:?}", reached_at.elapsed());
     assert_eq!(
-        driven["goal_feedback"]["id"]
-            .as_u64()
-            .or(driven["last_goal"]["id"].as_u64()),
+        driven["last_goal"]["id"].as_u64(),
         Some(goal_id),
         "{driven}"
+    );
+    assert_eq!(driven["last_goal"]["outcome"], "reached", "{driven}");
+    assert!(
+        driven["primitives_run"].as_u64().unwrap_or(0) >= 1,
+        "rig-b reached without moving: {driven}"
     );
     let s = status(addr_a).await;
     assert_eq!(
@@ -334,19 +332,24 @@ async fn two_rigs_on_zenoh_obey_only_authenticated_goals_and_a_stopped_one_is_go
     assert_eq!(r.status, 200);
     assert_eq!(r.json()["this_rig"], "rig-a");
 
-    // Stopping rig-b is noticed by the fleet within 5 s.
-    assert_eq!(b.wait(async {}).await, brittlestar::daemon::Outcome::Clean);
+    // Stopping rig-b is noticed by the fleet within 5 s (of the stop's start).
     let stopped = Instant::now();
-    tokio::time::timeout(
-        Duration::from_secs(5),
+    assert_eq!(b.wait(async {}).await, brittlestar::daemon::Outcome::Clean);
+    let shut = stopped.elapsed();
+    let gone = tokio::time::timeout(
+        Duration::from_secs(5).saturating_sub(shut),
         view.wait_for(|v| {
             v.rigs.iter().any(|r| r.rig == "rig-b" && !r.live)
                 && v.rigs.iter().any(|r| r.rig == "rig-a" && r.live)
         }),
     )
     .await
-    .expect("rig-b shown gone within 5 s")
-    .unwrap();
+    .map(|r| r.is_ok());
+    assert!(
+        gone == Ok(true),
+        "rig-b not shown gone (with rig-a live) within 5 s (its shutdown took {shut:?}): {:?}",
+        *view.borrow()
+    );
     eprintln!("rig-b gone after {:?}", stopped.elapsed());
 
     cancel.cancel();
@@ -358,7 +361,7 @@ async fn two_rigs_on_zenoh_obey_only_authenticated_goals_and_a_stopped_one_is_go
 /// Pose latency: camera frame capture (the pose's `stamp_ns`) to the sample at a
 /// local subscriber, beside the part inside the daemon (capture to publication,
 /// the sample's `age_ms`). Run:
-/// `cargo test --release --workspace --features zenoh --test it zenoh_fleet::pose_latency -- --ignored --nocapture`
+/// `cargo test --workspace --features zenoh --test it zenoh_fleet::pose_latency -- --ignored --nocapture`
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 #[ignore]
 async fn pose_latency() {
