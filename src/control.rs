@@ -7,6 +7,7 @@
 //! the link. Every transition that must stop the robot says so in its [`Effects`].
 
 use std::collections::VecDeque;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
@@ -1000,6 +1001,10 @@ pub enum ControlCmd {
     /// Fault injection (tests only, `BRITTLESTAR_TEST_WEDGE=mission@ms`): the
     /// mission actor blocks for good, to exercise the health watchdog.
     InjectWedge,
+    /// Fault injection (tests only): the mission actor is busy (blocks) for this
+    /// long, as under a slow disk or a starved machine, to show that an e-stop
+    /// does not wait for it.
+    InjectStall(Duration),
     /// Re-read the primitive library (SIGHUP); refused while a primitive runs.
     ReloadPrimitives(oneshot::Sender<Result<usize, crate::primitives::validate::ReloadError>>),
     /// `GET /planner` (`None`) or `PUT /planner` (switch; only with no goal set).
@@ -1039,15 +1044,30 @@ pub struct PrimitiveInfo {
     pub steps: usize,
 }
 
+/// The e-stop's direct path to the robot, beside the mission actor's queue: the
+/// daemon's latches the safety supervisor and sends all-off to the link at once,
+/// so a stop reaches the port even while the actor is busy with something else.
+pub trait EstopPath: Send + Sync + std::fmt::Debug {
+    /// Latch and all-off; must not block (it runs on an HTTP handler).
+    fn trip(&self);
+}
+
 /// The cloneable handle the HTTP API (and tests) use to command the mission.
 #[derive(Debug, Clone)]
 pub struct ControlHandle {
     tx: mpsc::Sender<ControlCmd>,
+    estop: Option<Arc<dyn EstopPath>>,
 }
 
 impl ControlHandle {
     pub fn new(tx: mpsc::Sender<ControlCmd>) -> Self {
-        Self { tx }
+        Self { tx, estop: None }
+    }
+
+    /// [`Self::stop`] trips `path` before it queues the stop for the actor.
+    pub fn with_estop_path(mut self, path: Arc<dyn EstopPath>) -> Self {
+        self.estop = Some(path);
+        self
     }
 
     async fn ask<T>(
@@ -1077,7 +1097,13 @@ impl ControlHandle {
     pub async fn clear_goal(&self) -> Result<(), ControlError> {
         self.ask(ControlCmd::ClearGoal).await?
     }
+    /// E-stop: first the direct path (the robot goes off without waiting for the
+    /// actor), then the actor's own stop (mission state, the primitive in flight);
+    /// answered when the actor has taken it.
     pub async fn stop(&self) -> Result<(), ControlError> {
+        if let Some(path) = &self.estop {
+            path.trip();
+        }
         self.ask(ControlCmd::Stop).await?
     }
     pub async fn resume(&self) -> Result<(), ControlError> {
@@ -1108,6 +1134,10 @@ impl ControlHandle {
     /// Fault injection (tests only): the mission actor blocks for good.
     pub async fn inject_wedge(&self) {
         let _ = self.tx.send(ControlCmd::InjectWedge).await;
+    }
+    /// Fault injection (tests only): the mission actor blocks for `d`.
+    pub async fn inject_stall(&self, d: Duration) {
+        let _ = self.tx.send(ControlCmd::InjectStall(d)).await;
     }
     /// Reloads the primitive library from its file; the number of primitives now
     /// in use, or why the old library stays.
@@ -1555,5 +1585,37 @@ mod tests {
         ok(&mut m, Event::SetGoal(P, None), c.at(0.0));
         let fx = ok(&mut m, Event::Shutdown, c.at(1.0));
         assert_eq!(fx.goal_ended.unwrap().reason, Some(AbortReason::Shutdown));
+    }
+
+    #[derive(Debug, Default)]
+    struct CountingPath(std::sync::atomic::AtomicU32);
+    impl EstopPath for CountingPath {
+        fn trip(&self) {
+            self.0.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        }
+    }
+
+    #[tokio::test]
+    async fn a_stop_trips_the_direct_path_before_the_actor_takes_it() {
+        let (tx, mut rx) = mpsc::channel(4);
+        let path = Arc::new(CountingPath::default());
+        let handle = ControlHandle::new(tx).with_estop_path(path.clone());
+        let stop = tokio::spawn({
+            let h = handle.clone();
+            async move { h.stop().await }
+        });
+        // The actor has not read its queue yet, and the path is already tripped.
+        let cmd = rx.recv().await.expect("the stop is queued too");
+        assert_eq!(path.0.load(std::sync::atomic::Ordering::SeqCst), 1);
+        assert!(!stop.is_finished(), "answered before the actor took it");
+        let ControlCmd::Stop(reply) = cmd else {
+            panic!("not a stop: {cmd:?}");
+        };
+        reply.send(Ok(())).unwrap();
+        assert_eq!(stop.await.unwrap(), Ok(()));
+        // Other commands do not trip it.
+        let _ = tokio::spawn(async move { handle.clear_goal().await });
+        let _ = rx.recv().await;
+        assert_eq!(path.0.load(std::sync::atomic::Ordering::SeqCst), 1);
     }
 }

@@ -86,6 +86,11 @@ impl Daemon {
         self.control.inject_panic().await;
     }
 
+    /// Fault injection (tests): the mission actor is busy (blocked) for `d`.
+    pub async fn inject_mission_stall(&self, d: Duration) {
+        self.control.inject_stall(d).await;
+    }
+
     /// Runs until `shutdown` resolves or an actor fails, then shuts down.
     pub async fn wait(mut self, shutdown: impl Future<Output = ()>) -> Outcome {
         let outcome = tokio::select! {
@@ -199,6 +204,7 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
     let wedge = health::test_wedge();
     let wedge_after = |w: health::Wedge| wedge.filter(|(x, _)| *x == w).map(|(_, d)| d);
     let camera_beat = health::Beat::new();
+    let view = Arc::new(http::view_demand::ViewDemand::default());
     let vision_join = vision_thread::spawn(
         &config,
         camera,
@@ -207,6 +213,7 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
             frames: frames_tx,
             raw_frames: raw_frames_tx,
             recorder: recorder.clone(),
+            view: view.clone(),
             metrics: metrics.clone(),
             beat: camera_beat.clone(),
             wedge_after: wedge_after(health::Wedge::Vision),
@@ -217,7 +224,10 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
 
     // The mission actor (planner loop, executor, status).
     let (control_tx, control_rx) = mpsc::channel(32);
-    let control = ControlHandle::new(control_tx);
+    let control = ControlHandle::new(control_tx).with_estop_path(Arc::new(DirectStop {
+        safety: safety.clone(),
+        link: link.clone(),
+    }));
     let (status_tx, status_rx) = watch::channel(StatusSnapshot {
         status: status_view::empty_status(&port_path, config.tank.floor()),
         pose_at: None,
@@ -278,6 +288,7 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
         status: status_rx,
         frame: frames_rx,
         raw_frame: raw_frames_rx,
+        view,
         metrics: metrics.clone(),
         token: token.map(Arc::from),
         tank: config.tank.floor(),
@@ -421,6 +432,34 @@ fn recorder_markers(config: &Config) -> Vec<crate::recorder::channels::FloorMark
 
 /// Watches an actor's task: a panic (or an end before shutdown) is a failure that
 /// takes the whole daemon down the shutdown path.
+/// The e-stop's direct path ([`crate::control::EstopPath`]): `POST /stop` latches
+/// the safety supervisor (so no mask is let through from then on) and hands the
+/// link an all-off at once, ahead of whatever the mission actor is doing; the
+/// actor's own stop follows through its queue.
+#[derive(Debug)]
+struct DirectStop {
+    safety: SafetyHandle,
+    link: link::LinkHandle,
+}
+
+impl crate::control::EstopPath for DirectStop {
+    fn trip(&self) {
+        self.safety.estop();
+        let link = self.link.clone();
+        match tokio::runtime::Handle::try_current() {
+            Ok(rt) => {
+                rt.spawn(async move {
+                    if let Err(e) = link.all_off().await {
+                        warn!("e-stop all-off (direct): {e}");
+                    }
+                });
+            }
+            // Outside the runtime the actor's own all-off is the one sent.
+            Err(_) => warn!("e-stop: no runtime for the direct all-off"),
+        }
+    }
+}
+
 fn watch_task(
     tracker: &TaskTracker,
     name: &'static str,

@@ -13,6 +13,7 @@ pub mod guard;
 pub mod lab;
 pub mod serve;
 pub mod tuning;
+pub mod view_demand;
 
 use std::future::Future;
 use std::net::SocketAddr;
@@ -200,6 +201,9 @@ pub struct AppState {
     pub frame: watch::Receiver<Option<JpegFrame>>,
     /// The latest raw camera frame, for the colour tuning (`/tune-colors`).
     pub raw_frame: watch::Receiver<Option<Arc<tuning::RawFrame>>>,
+    /// Marked by every request for the view; the vision thread makes the
+    /// annotated JPEG and the raw frame only while it is wanted.
+    pub view: Arc<view_demand::ViewDemand>,
     pub metrics: Arc<Metrics>,
     /// Bearer token for mutating endpoints, if any.
     pub token: Option<Arc<str>>,
@@ -404,10 +408,14 @@ async fn post_calibrate(State(s): State<AppState>) -> Result<Json<Ack>, ApiError
     Ok(ack(&s))
 }
 
+/// How long a request for the view after a quiet spell waits for a fresh
+/// picture (the vision thread makes one on its next frame).
+pub const VIEW_WAIT: Duration = Duration::from_secs(1);
+
 /// The latest annotated camera frame.
 #[utoipa::path(get, path = "/frame.jpg", responses((status = 200, content_type = "image/jpeg"), (status = 404, body = ErrorBody)))]
 async fn get_frame(State(s): State<AppState>) -> Result<Response, ApiError> {
-    let frame = s.frame.borrow().clone();
+    let frame = view_demand::fresh(&s.frame, &s.view, VIEW_WAIT).await;
     let Some(frame) = frame else {
         return Err(ApiError::new(
             StatusCode::NOT_FOUND,

@@ -18,10 +18,11 @@ pub struct Histogram {
     sum_ns: AtomicU64,
 }
 
-/// Buckets for the frame-to-mask latency: 0.5 ms .. 1 s.
+/// Buckets for the frame-to-mask latency and its parts: 0.5 ms .. 1 s (1 ms
+/// steps up to the 5 ms target).
 pub const LATENCY_BUCKETS_S: &[f64] = &[
-    0.0005, 0.001, 0.002, 0.003, 0.005, 0.0075, 0.01, 0.015, 0.02, 0.03, 0.05, 0.075, 0.1, 0.15,
-    0.2, 0.3, 0.5, 1.0,
+    0.0005, 0.001, 0.002, 0.003, 0.004, 0.005, 0.0075, 0.01, 0.015, 0.02, 0.03, 0.05, 0.075, 0.1,
+    0.15, 0.2, 0.3, 0.5, 1.0,
 ];
 
 /// Buckets for the link round-trip time: 0.1 ms .. 1 s.
@@ -116,6 +117,14 @@ pub struct Metrics {
     /// first mask of that decision written to the port (observed by the link;
     /// the executor's deliberate wait between decision and send left out).
     pub frame_to_mask: Histogram,
+    /// Its parts: capture to the decision, and the mask handed to the link to its
+    /// bytes written (observed with it; the two sum to `frame_to_mask`).
+    pub frame_to_decision: Histogram,
+    pub handed_to_written: Histogram,
+    /// Time the vision pipeline took per frame (tracker, calibration, pose).
+    pub vision_processing: Histogram,
+    /// Capture of a frame to its sample published to the mission.
+    pub capture_to_sample: Histogram,
     /// Link round-trip time (command sent to its ack received).
     pub link_rtt: Histogram,
     pub frames: Counter,
@@ -161,6 +170,10 @@ impl Metrics {
     pub fn new() -> Self {
         Self {
             frame_to_mask: Histogram::new(LATENCY_BUCKETS_S),
+            frame_to_decision: Histogram::new(LATENCY_BUCKETS_S),
+            handed_to_written: Histogram::new(LATENCY_BUCKETS_S),
+            vision_processing: Histogram::new(LATENCY_BUCKETS_S),
+            capture_to_sample: Histogram::new(LATENCY_BUCKETS_S),
             link_rtt: Histogram::new(RTT_BUCKETS_S),
             frames: Counter::default(),
             frames_without_pose: Counter::default(),
@@ -177,6 +190,33 @@ impl Metrics {
         }
     }
 
+    /// The histograms that break the frame-to-mask latency down: (histogram,
+    /// metric name, help).
+    fn latency_parts(&self) -> [(&Histogram, &'static str, &'static str); 4] {
+        [
+            (
+                &self.frame_to_decision,
+                "brittlestar_frame_to_decision_seconds",
+                "Capture of the frame a decision used to the decision (the first part of the frame-to-mask latency).",
+            ),
+            (
+                &self.handed_to_written,
+                "brittlestar_mask_handed_to_written_seconds",
+                "A decision's first mask handed to the link to its bytes written (the second part).",
+            ),
+            (
+                &self.vision_processing,
+                "brittlestar_vision_processing_seconds",
+                "Time the vision pipeline took per frame (tracker, calibration, pose).",
+            ),
+            (
+                &self.capture_to_sample,
+                "brittlestar_capture_to_sample_seconds",
+                "Capture of a camera frame to its sample published to the mission.",
+            ),
+        ]
+    }
+
     /// The Prometheus text exposition (version 0.0.4).
     pub fn render(&self, g: &Gauges) -> String {
         let mut out = String::with_capacity(4096);
@@ -185,6 +225,9 @@ impl Metrics {
             "brittlestar_frame_to_mask_latency_seconds",
             "Capture of the frame a decision used to its first mask's bytes written to the port (deliberate waits excluded).",
         );
+        for (h, name, help) in self.latency_parts() {
+            h.render(&mut out, name, help);
+        }
         self.link_rtt.render(
             &mut out,
             "brittlestar_link_rtt_seconds",
@@ -330,6 +373,23 @@ impl Metrics {
                 let _ = writeln!(out, "{name}{{quantile=\"{label}\"}} {v}");
             }
         }
+        for (h, name, _) in self.latency_parts() {
+            let Some(base) = name.strip_suffix("_seconds") else {
+                continue;
+            };
+            if h.count() == 0 {
+                continue;
+            }
+            let _ = writeln!(
+                out,
+                "# HELP {base}_quantile_seconds p50 and p99 of {name}.\n# TYPE {base}_quantile_seconds gauge"
+            );
+            for (q, label) in [(0.5, "0.5"), (0.99, "0.99")] {
+                if let Some(v) = h.quantile(q) {
+                    let _ = writeln!(out, "{base}_quantile_seconds{{quantile=\"{label}\"}} {v}");
+                }
+            }
+        }
         if let Some(age) = g.pose_age_s {
             let name = "brittlestar_pose_age_seconds";
             let _ = writeln!(
@@ -408,5 +468,20 @@ mod tests {
             })
             .and_then(|v| v.parse::<f64>().ok());
         assert!(p50.is_some_and(|v| v > 0.002 && v <= 0.003), "{text}");
+        assert!(
+            !text.contains("brittlestar_vision_processing_quantile_seconds"),
+            "no quantile of an empty part"
+        );
+        m.vision_processing.observe(Duration::from_micros(3500)); // (0.003, 0.004]
+        let text = m.render(&Gauges::default());
+        assert!(text.contains("brittlestar_vision_processing_seconds_count 1"));
+        let q = text.lines().find_map(|l| {
+            l.strip_prefix("brittlestar_vision_processing_quantile_seconds{quantile=\"0.99\"} ")
+        });
+        assert!(
+            q.and_then(|v| v.parse::<f64>().ok())
+                .is_some_and(|v| v > 0.003 && v <= 0.004),
+            "{text}"
+        );
     }
 }

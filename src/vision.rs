@@ -129,6 +129,17 @@ impl VisionPipeline {
         self.annotate = on;
     }
 
+    /// `frame` with `output`'s detections drawn and labelled (what
+    /// [`Self::set_annotate`] puts in the output), made after the fact so a
+    /// caller can publish the poses first; `None` for a frame the tracker could
+    /// not read or a drawing failure.
+    pub fn annotate(&self, frame: &Frame, output: &VisionOutput) -> Option<Mat> {
+        if output.frame_error.is_some() {
+            return None;
+        }
+        self.tracker.annotate(&frame.image, &output.detections).ok()
+    }
+
     /// Drops the calibration; the next frames fit a new one.
     pub fn recalibrate(&mut self) {
         self.calibration = None;

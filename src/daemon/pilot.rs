@@ -163,8 +163,10 @@ pub struct Pilot {
     port: String,
     started: Instant,
     /// The planner chose to rest before this primitive (the mission times the
-    /// rest): launch it when the rest is over.
-    resting: Option<planner::Choice>,
+    /// rest): launch it when the rest is over. With the capture time of the
+    /// frame it was chosen on and the time of the choice: the rest is a
+    /// deliberate wait, left out of the frame-to-mask latency.
+    resting: Option<(planner::Choice, Instant, Instant)>,
 }
 
 impl Pilot {
@@ -299,6 +301,7 @@ impl Pilot {
             }),
             _ => {}
         }
+        self.save_learned_now();
         self.parts.recorder.close().await;
         self.publish();
     }
@@ -478,9 +481,12 @@ impl Pilot {
             self.resting = None;
         }
         if fx.rest_over {
-            if let (Some(choice), Some((pose, _, at))) = (self.resting.take(), self.last_pose) {
-                // The latency is from this frame: the rest was chosen, not waited on.
-                self.launch_planned(&choice, pose, at);
+            if let (Some((choice, captured, decided)), Some((pose, _, _))) =
+                (self.resting.take(), self.last_pose)
+            {
+                // Timed from the frame the choice was made on; the rest between
+                // the choice and this launch is deliberate, so not counted.
+                self.launch_planned(&choice, pose, captured, decided);
             }
         }
     }

@@ -5,6 +5,12 @@
 //! `/tune-colors`), and sampled frames and detections for the
 //! recorder.
 //!
+//! The sample goes out first, as soon as the pose is known: the mission's
+//! decision (and so the frame-to-mask latency) never waits for the recorder's
+//! copy, the annotation or the JPEG. Those come after it, and the view
+//! (annotation, JPEG, raw copy) only while someone asked for it
+//! ([`crate::http::view_demand`]).
+//!
 //! It runs off the async runtime; it must not block on any consumer (every output
 //! is a `watch` or a non-blocking recorder queue) and must not decide anything.
 
@@ -19,6 +25,7 @@ use tracing::{debug, info, warn};
 use crate::config::Config;
 use crate::geometry::{Pose2, Vec2};
 use crate::http::tuning::RawFrame;
+use crate::http::view_demand::{view_due, ViewDemand};
 use crate::http::JpegFrame;
 use crate::metrics::Metrics;
 use crate::recorder::{FrameRecord, FrameVision, RawImage, RecordEvent, RecorderHandle};
@@ -55,6 +62,8 @@ pub struct Outputs {
     /// The raw frame under each annotated JPEG, for the colour tuning.
     pub raw_frames: watch::Sender<Option<Arc<RawFrame>>>,
     pub recorder: RecorderHandle,
+    /// Whether anyone watches: the view is made only then.
+    pub view: Arc<ViewDemand>,
     pub metrics: Arc<Metrics>,
     /// Beaten on every loop (frame or failed read), for the health watchdog.
     pub beat: Arc<super::health::Beat>,
@@ -62,7 +71,7 @@ pub struct Outputs {
     pub wedge_after: Option<Duration>,
 }
 
-/// Annotated JPEGs per second for the API (the recorder samples from these).
+/// Annotated JPEGs per second for the API while it is watched.
 const JPEG_RATE_HZ: f64 = 10.0;
 
 fn quality_value(q: Quality) -> f64 {
@@ -107,8 +116,6 @@ pub fn spawn(
                     info!("recalibrating the floor homography");
                     pipeline.recalibrate();
                 }
-                let want_jpeg = last_jpeg.is_none_or(|t| t.elapsed() >= jpeg_period);
-                pipeline.set_annotate(want_jpeg);
                 let frame = match source.next_frame() {
                     Ok(f) => f,
                     Err(CaptureError::EndOfStream) => {
@@ -124,6 +131,7 @@ pub fn spawn(
                 let output = pipeline.process(&frame);
                 frames += 1;
                 out.metrics.frames.inc();
+                out.metrics.vision_processing.observe(output.processing);
                 window.1 += 1;
                 let el = window.0.elapsed();
                 if el >= Duration::from_secs(1) {
@@ -141,7 +149,7 @@ pub fn spawn(
                     .calibration()
                     .map(|c| c.markers.len() as u32)
                     .unwrap_or(0);
-                let sample = VisionSample {
+                let sample = Arc::new(VisionSample {
                     seq: output.seq,
                     captured_at: output.captured_at,
                     robot,
@@ -153,8 +161,15 @@ pub fn spawn(
                     source: name.clone(),
                     frames,
                     fps,
-                };
-                if out.recorder.frame_due(Instant::now()) {
+                });
+                tracing::trace!(seq = sample.seq, ?robot, "vision sample");
+                // First the mission's sample; everything below is for onlookers.
+                out.vision.send_replace(Some(sample.clone()));
+                out.metrics
+                    .capture_to_sample
+                    .observe(output.captured_at.elapsed());
+                let now = Instant::now();
+                if out.recorder.frame_due(now) {
                     record_frame(
                         &out.recorder,
                         &frame,
@@ -163,38 +178,43 @@ pub fn spawn(
                         pipeline.calibration(),
                     );
                 }
-                tracing::trace!(seq = sample.seq, ?robot, "vision sample");
-                out.vision.send_replace(Some(Arc::new(sample)));
-                if let Some(img) = output.annotated.as_ref() {
-                    last_jpeg = Some(Instant::now());
-                    match RawImage::from_mat(&frame.image) {
-                        Ok(image) => {
-                            out.raw_frames.send_replace(Some(Arc::new(RawFrame {
-                                image,
-                                seq: output.seq,
-                            })));
-                        }
-                        Err(e) => debug!("raw frame for the tuning not kept: {e}"),
-                    }
-                    let mut buf = Vector::<u8>::new();
-                    let params =
-                        Vector::<i32>::from_slice(&[opencv::imgcodecs::IMWRITE_JPEG_QUALITY, 80]);
-                    match opencv::imgcodecs::imencode(".jpg", img, &mut buf, &params) {
-                        Ok(true) => {
-                            let bytes = buf.to_vec();
-                            out.frames.send_replace(Some(JpegFrame {
-                                bytes: bytes.into(),
-                                seq: output.seq,
-                            }));
-                        }
-                        Ok(false) => debug!("jpeg encoding refused the frame"),
-                        Err(e) => debug!("jpeg encoding failed: {e}"),
-                    }
+                if view_due(last_jpeg, now, out.view.wanted_at(now), jpeg_period) {
+                    last_jpeg = Some(now);
+                    publish_view(&out, &pipeline, &frame, &output);
                 }
             }
             info!("vision thread stopped");
         })?;
     Ok(thread)
+}
+
+/// The view of a frame for `GET /frame.jpg` and `/tune-colors`: the raw pixels
+/// and the annotated JPEG, under the frame's sequence number.
+fn publish_view(out: &Outputs, pipeline: &VisionPipeline, frame: &Frame, output: &VisionOutput) {
+    let Some(img) = pipeline.annotate(frame, output) else {
+        return;
+    };
+    match RawImage::from_mat(&frame.image) {
+        Ok(image) => {
+            out.raw_frames.send_replace(Some(Arc::new(RawFrame {
+                image,
+                seq: output.seq,
+            })));
+        }
+        Err(e) => debug!("raw frame for the tuning not kept: {e}"),
+    }
+    let mut buf = Vector::<u8>::new();
+    let params = Vector::<i32>::from_slice(&[opencv::imgcodecs::IMWRITE_JPEG_QUALITY, 80]);
+    match opencv::imgcodecs::imencode(".jpg", &img, &mut buf, &params) {
+        Ok(true) => {
+            out.frames.send_replace(Some(JpegFrame {
+                bytes: buf.to_vec().into(),
+                seq: output.seq,
+            }));
+        }
+        Ok(false) => debug!("jpeg encoding refused the frame"),
+        Err(e) => debug!("jpeg encoding failed: {e}"),
+    }
 }
 
 /// Hands the recorder this frame's raw pixels and what vision made of them.

@@ -172,8 +172,9 @@ fn tune_error(e: TuneError) -> ApiError {
     ApiError::new(status, e.to_string())
 }
 
-fn latest(s: &AppState) -> Result<Arc<RawFrame>, ApiError> {
-    s.raw_frame.borrow().clone().ok_or_else(|| {
+async fn latest(s: &AppState) -> Result<Arc<RawFrame>, ApiError> {
+    let frame = super::view_demand::fresh(&s.raw_frame, &s.view, super::VIEW_WAIT).await;
+    frame.ok_or_else(|| {
         ApiError::new(
             StatusCode::CONFLICT,
             "no camera frame yet; try again in a moment",
@@ -231,7 +232,7 @@ pub async fn post_tune_colors(
     body: Result<Bytes, BytesRejection>,
 ) -> Result<Json<TuneProposal>, ApiError> {
     let req = parse_request(&body?)?;
-    let frame = latest(&s)?;
+    let frame = latest(&s).await?;
     let name = req.class.unwrap_or_else(|| DEFAULT_CLASS.to_string());
     let margin = req.hue_margin.unwrap_or(4);
     let b = req.bbox;
@@ -288,7 +289,7 @@ pub async fn get_pixel(
             e.body_text()
         ))
     })?;
-    let frame = latest(&s)?;
+    let frame = latest(&s).await?;
     let img = &frame.image;
     let p = tune_colors::pixel(
         &img.bgr,
@@ -313,7 +314,7 @@ pub async fn get_pixel(
     responses((status = 200, content_type = "image/png", description = "The frame; `x-frame-seq` names it"),
         (status = 409, body = ErrorBody, description = "No camera frame yet")))]
 pub async fn get_raw_frame(State(s): State<AppState>) -> Result<Response, ApiError> {
-    let frame = latest(&s)?;
+    let frame = latest(&s).await?;
     let seq = frame.seq;
     let png = tokio::task::spawn_blocking(move || encode_png(&frame.image))
         .await

@@ -227,6 +227,10 @@ impl<C: Connector> LinkActor<C> {
                         let written = std::time::Instant::now();
                         if let (Some(basis), Some(m)) = (self.timed.take(), &self.metrics) {
                             m.frame_to_mask.observe(basis.latency(written));
+                            m.frame_to_decision
+                                .observe(basis.decided.saturating_duration_since(basis.captured));
+                            m.handed_to_written
+                                .observe(written.saturating_duration_since(basis.handed));
                         }
                         self.session.on_written();
                     }

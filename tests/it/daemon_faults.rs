@@ -374,3 +374,64 @@ fn a_wedged_mission_actor_stops_the_watchdog_pings() {
 fn a_link_that_never_reconnects_stops_the_watchdog_pings() {
     wedged_actor_stops_the_pings("link", "without reconnecting");
 }
+
+/// An e-stop does not wait for the mission actor: `POST /stop` latches the
+/// safety supervisor and hands the link an all-off itself. With the actor
+/// stalled (blocked for 3 s, as under a slow disk) right after a primitive run
+/// by hand switched SMAs on, the robot goes all-off and no SMA comes on again
+/// for the rest of the primitive's phases while the stop's answer still waits
+/// for the actor; then the 200 comes. (Through the actor's queue alone, the
+/// executor would go on through its phases until the stall ended.)
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_estop_reaches_the_robot_while_the_mission_actor_is_busy() {
+    let rec = temp_dir("estop-busy");
+    let daemon = brittlestar::daemon::start(test_config(&rec), "127.0.0.1:0".parse().unwrap())
+        .await
+        .unwrap();
+    let addr = daemon.addr();
+    let faults = daemon.sim_faults().expect("in-process simulator").clone();
+    wait_for(addr, Duration::from_secs(20), "link, camera, pose", |s| {
+        s["link"]["state"] == "up" && s["camera"]["state"] == "ok" && !s["pose"].is_null()
+    })
+    .await;
+    let (code, list) = call(addr, "GET", "/primitives", b"").await;
+    assert_eq!(code, 200, "{list}");
+    let name = list[0]["name"].as_str().expect("a primitive").to_string();
+    let (code, body) = call(addr, "POST", &format!("/primitives/{name}/run"), b"").await;
+    assert_eq!(code, 200, "{body}");
+    let t0 = Instant::now();
+    while faults.gates().is_empty() {
+        assert!(t0.elapsed() < Duration::from_secs(10), "no SMA came on");
+        tokio::time::sleep(Duration::from_millis(2)).await;
+    }
+    daemon.inject_mission_stall(Duration::from_secs(3)).await;
+    let stop = tokio::spawn(async move { http(addr, "POST", "/stop", None, "").await });
+    let mut off = false;
+    while !stop.is_finished() {
+        let g = faults.gates();
+        if g.is_empty() {
+            off = true;
+        } else {
+            assert!(
+                !off,
+                "an SMA came on again after the e-stop's all-off: {g:?}"
+            );
+        }
+        tokio::time::sleep(Duration::from_millis(2)).await;
+    }
+    assert!(
+        off,
+        "the robot was still on when the busy actor answered the stop"
+    );
+    let r = stop.await.unwrap();
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    let s = wait_for(addr, Duration::from_secs(10), "estop", |s| {
+        s["state"] == "estop"
+    })
+    .await;
+    assert!(faults.gates().is_empty(), "{s}");
+    assert_eq!(
+        daemon.wait(async {}).await,
+        brittlestar::daemon::Outcome::Clean
+    );
+}

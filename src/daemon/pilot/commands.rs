@@ -165,6 +165,13 @@ impl Pilot {
                     std::thread::sleep(std::time::Duration::from_secs(1));
                 }
             }
+            ControlCmd::InjectStall(d) => {
+                tracing::warn!(
+                    ms = d.as_millis() as u64,
+                    "TEST HOOK: the mission actor stalls"
+                );
+                std::thread::sleep(d);
+            }
             ControlCmd::InjectPanic => {
                 // The daemon's supervisor must take the all-off shutdown path.
                 panic!("injected fault: the mission actor panics");

@@ -45,13 +45,24 @@ pub(super) struct Measured {
 }
 
 impl Pilot {
-    /// Persists the learned estimate (a failure is logged by the store).
+    /// Persists the learned estimate off the decision path (the store writes a
+    /// copy on the blocking pool; a failure is logged by the store).
     fn save_learned(&self) {
         if let (Some(store), Some(model)) = (
             &self.learned_state,
             self.navigator.planner().learned_model(),
         ) {
-            store.save(model);
+            store.save_in_background(model.clone());
+        }
+    }
+
+    /// At shutdown: the estimate lands now if a background save is pending.
+    pub(super) fn save_learned_now(&self) {
+        if let (Some(store), Some(model)) = (
+            &self.learned_state,
+            self.navigator.planner().learned_model(),
+        ) {
+            store.save_pending(model);
         }
     }
 
@@ -252,7 +263,7 @@ impl Pilot {
             Next::Execute(choice) => {
                 if choice.rest_ms > 0 {
                     let rest = Duration::from_millis(u64::from(choice.rest_ms));
-                    self.resting = Some(choice);
+                    self.resting = Some((choice, at, Instant::now()));
                     let _ = self
                         .decide(Event::Rest {
                             until: Instant::now() + rest,
@@ -260,21 +271,22 @@ impl Pilot {
                         .await;
                     return;
                 }
-                self.launch_planned(&choice, pose, at);
+                self.launch_planned(&choice, pose, at, Instant::now());
             }
         }
     }
 
-    /// Launches the planner's choice from `pose`, measured on the frame captured
-    /// at `captured` (the start of the frame-to-mask latency).
+    /// Launches the planner's choice from `pose`, decided at `decided` on the
+    /// frame captured at `captured` (the start of the frame-to-mask latency).
     pub(super) fn launch_planned(
         &mut self,
         choice: &planner::Choice,
         pose: Pose2,
         captured: Instant,
+        decided: Instant,
     ) {
         if let Ok(mut g) = self.decided_on.lock() {
-            *g = Some((captured, Instant::now()));
+            *g = Some((captured, decided));
         }
         let _ = self.mission.decide(Event::Launched, Instant::now());
         self.launch(choice.primitive, pose, choice.predicted_robot_in_world);
