@@ -78,6 +78,6 @@ grep -E "^(VmRSS|RssAnon|RssFile|RssShmem|VmHWM|Threads)" /proc/$DAE/status
 grep -E "^(Rss|Pss|Private_Clean|Private_Dirty|Shared_Clean)" /proc/$DAE/smaps_rollup
 for t in /proc/$DAE/task/*; do echo "thread $(cat $t/comm) cpu_ticks $(awk '{print $14+$15}' $t/stat)"; done | sort -k4 -n -r | head -12
 cp /proc/$DAE/smaps "$d/smaps.txt" 2>/dev/null
-curl -sf $URL/metrics | grep -E "frame_to_mask_latency_quantile|frame_to_mask_latency_seconds_count|camera_frames_total|masks_sent_total|primitives_run_total"
+curl -sf $URL/metrics | grep -E "_quantile_seconds\{|frame_to_mask_latency_seconds_count|camera_frames_total|masks_sent_total|primitives_run_total"
 echo "first/last rss samples:"; head -1 "$d/rss.log"; tail -1 "$d/rss.log"
 kill -TERM $DAE; wait $DAE; echo "daemon exit $?"; kill $SIM; wait $SIM 2>/dev/null
