@@ -1614,8 +1614,9 @@ mod tests {
         reply.send(Ok(())).unwrap();
         assert_eq!(stop.await.unwrap(), Ok(()));
         // Other commands do not trip it.
-        let _ = tokio::spawn(async move { handle.clear_goal().await });
+        let other = tokio::spawn(async move { handle.clear_goal().await });
         let _ = rx.recv().await;
+        other.abort();
         assert_eq!(path.0.load(std::sync::atomic::Ordering::SeqCst), 1);
     }
 }

@@ -19,9 +19,9 @@ async fn call(addr: std::net::SocketAddr, method: &str, path: &str, body: &[u8])
     (r.status, r.json())
 }
 
-/// A daemon on the simulator, seeking the goal (0.25, -0.1) once it sees the
-/// robot; with the in-process simulator's fault hooks.
-async fn seeking(
+/// A daemon on the simulator that sees the robot (link up, camera, pose); with
+/// the in-process simulator's fault hooks.
+async fn seeing(
     name: &str,
 ) -> (
     brittlestar::daemon::Daemon,
@@ -38,6 +38,19 @@ async fn seeking(
         s["link"]["state"] == "up" && s["camera"]["state"] == "ok" && !s["pose"].is_null()
     })
     .await;
+    (daemon, addr, faults)
+}
+
+/// A daemon on the simulator, seeking the goal (0.25, -0.1) once it sees the
+/// robot; with the in-process simulator's fault hooks.
+async fn seeking(
+    name: &str,
+) -> (
+    brittlestar::daemon::Daemon,
+    std::net::SocketAddr,
+    brittlestar::sim::device::SimFaults,
+) {
+    let (daemon, addr, faults) = seeing(name).await;
     let (code, body) = call(addr, "PUT", "/goal", br#"{"x_m":0.25,"y_m":-0.1}"#).await;
     assert_eq!(code, 200, "{body}");
     (daemon, addr, faults)
@@ -384,16 +397,7 @@ fn a_link_that_never_reconnects_stops_the_watchdog_pings() {
 /// executor would go on through its phases until the stall ended.)
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_estop_reaches_the_robot_while_the_mission_actor_is_busy() {
-    let rec = temp_dir("estop-busy");
-    let daemon = brittlestar::daemon::start(test_config(&rec), "127.0.0.1:0".parse().unwrap())
-        .await
-        .unwrap();
-    let addr = daemon.addr();
-    let faults = daemon.sim_faults().expect("in-process simulator").clone();
-    wait_for(addr, Duration::from_secs(20), "link, camera, pose", |s| {
-        s["link"]["state"] == "up" && s["camera"]["state"] == "ok" && !s["pose"].is_null()
-    })
-    .await;
+    let (daemon, addr, faults) = seeing("estop-busy").await;
     let (code, list) = call(addr, "GET", "/primitives", b"").await;
     assert_eq!(code, 200, "{list}");
     let name = list[0]["name"].as_str().expect("a primitive").to_string();
