@@ -16,15 +16,26 @@ run: deps
 # Runs one stage of `make test` and prints its duration (STAGE_LOG: also to a file).
 STAGE := scripts/stage.sh
 
-## Everything CI checks: format, module cycles, lints, host tests, QEMU tests, firmware images.
+# Clippy's lints and the test build in one compile. `cargo clippy` is `cargo check`
+# with clippy's driver wrapping rustc for the workspace's own crates (that is all
+# these two variables say; CLIPPY_ARGS is how cargo-clippy passes `-D warnings` to
+# it). Wrapping the test build instead compiles every dependency once, fully,
+# rather than once in check mode for clippy and again for the tests: on a clean
+# clone that was 722 s of clippy before the host tests. The lint set is the same as
+# `make clippy` (`--all-targets`: lib, bins, tests, benches), and a lint fails the
+# build. host-test runs under the same environment, so nothing is rebuilt.
+LINTED := env RUSTC_WORKSPACE_WRAPPER=clippy-driver CLIPPY_ARGS=-D__CLIPPY_HACKERY__warnings__CLIPPY_HACKERY__
+
+## Everything CI checks: format, module cycles, lints (with the test build), firmware images,
+## host tests, Python tests, QEMU tests, schemathesis.
 ## Each stage prints its duration (`stage NAME: N s`).
 test:
 	@$(STAGE) deps $(MAKE) --no-print-directory deps-all
 	@$(STAGE) fmt $(CARGO) fmt --all --check
 	@$(STAGE) module-check $(MAKE) --no-print-directory module-check
-	@$(STAGE) clippy $(CARGO) clippy --workspace --all-targets -- -D warnings
+	@$(STAGE) lint-build $(LINTED) $(CARGO) test --workspace --all-targets --no-run
 	@$(STAGE) firmware $(MAKE) --no-print-directory firmware
-	@$(STAGE) host-test $(MAKE) --no-print-directory host-test
+	@$(STAGE) host-test $(LINTED) $(MAKE) --no-print-directory host-test
 	@$(STAGE) python $(MAKE) --no-print-directory python-test
 	@$(STAGE) qemu-test $(MAKE) --no-print-directory qemu-test
 	@$(STAGE) schemathesis scripts/schemathesis.sh
