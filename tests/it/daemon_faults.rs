@@ -19,9 +19,9 @@ async fn call(addr: std::net::SocketAddr, method: &str, path: &str, body: &[u8])
     (r.status, r.json())
 }
 
-/// A daemon on the simulator, seeking the goal (0.25, -0.1) once it sees the
-/// robot; with the in-process simulator's fault hooks.
-async fn seeking(
+/// A daemon on the simulator that sees the robot (link up, camera, pose); with
+/// the in-process simulator's fault hooks.
+async fn seeing(
     name: &str,
 ) -> (
     brittlestar::daemon::Daemon,
@@ -38,6 +38,19 @@ async fn seeking(
         s["link"]["state"] == "up" && s["camera"]["state"] == "ok" && !s["pose"].is_null()
     })
     .await;
+    (daemon, addr, faults)
+}
+
+/// A daemon on the simulator, seeking the goal (0.25, -0.1) once it sees the
+/// robot; with the in-process simulator's fault hooks.
+async fn seeking(
+    name: &str,
+) -> (
+    brittlestar::daemon::Daemon,
+    std::net::SocketAddr,
+    brittlestar::sim::device::SimFaults,
+) {
+    let (daemon, addr, faults) = seeing(name).await;
     let (code, body) = call(addr, "PUT", "/goal", br#"{"x_m":0.25,"y_m":-0.1}"#).await;
     assert_eq!(code, 200, "{body}");
     (daemon, addr, faults)
@@ -373,4 +386,56 @@ fn a_wedged_mission_actor_stops_the_watchdog_pings() {
 #[test]
 fn a_link_that_never_reconnects_stops_the_watchdog_pings() {
     wedged_actor_stops_the_pings("link", "without reconnecting");
+}
+
+/// An e-stop does not wait for the mission actor: `POST /stop` latches the
+/// safety supervisor and hands the link an all-off itself. With the actor
+/// stalled (blocked for 3 s, as under a slow disk) right after a primitive run
+/// by hand switched SMAs on, the robot goes all-off and no SMA comes on again
+/// for the rest of the primitive's phases while the stop's answer still waits
+/// for the actor; then the 200 comes. (Through the actor's queue alone, the
+/// executor would go on through its phases until the stall ended.)
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_estop_reaches_the_robot_while_the_mission_actor_is_busy() {
+    let (daemon, addr, faults) = seeing("estop-busy").await;
+    let (code, list) = call(addr, "GET", "/primitives", b"").await;
+    assert_eq!(code, 200, "{list}");
+    let name = list[0]["name"].as_str().expect("a primitive").to_string();
+    let (code, body) = call(addr, "POST", &format!("/primitives/{name}/run"), b"").await;
+    assert_eq!(code, 200, "{body}");
+    let t0 = Instant::now();
+    while faults.gates().is_empty() {
+        assert!(t0.elapsed() < Duration::from_secs(10), "no SMA came on");
+        tokio::time::sleep(Duration::from_millis(2)).await;
+    }
+    daemon.inject_mission_stall(Duration::from_secs(3)).await;
+    let stop = tokio::spawn(async move { http(addr, "POST", "/stop", None, "").await });
+    let mut off = false;
+    while !stop.is_finished() {
+        let g = faults.gates();
+        if g.is_empty() {
+            off = true;
+        } else {
+            assert!(
+                !off,
+                "an SMA came on again after the e-stop's all-off: {g:?}"
+            );
+        }
+        tokio::time::sleep(Duration::from_millis(2)).await;
+    }
+    assert!(
+        off,
+        "the robot was still on when the busy actor answered the stop"
+    );
+    let r = stop.await.unwrap();
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    let s = wait_for(addr, Duration::from_secs(10), "estop", |s| {
+        s["state"] == "estop"
+    })
+    .await;
+    assert!(faults.gates().is_empty(), "{s}");
+    assert_eq!(
+        daemon.wait(async {}).await,
+        brittlestar::daemon::Outcome::Clean
+    );
 }
