@@ -53,10 +53,11 @@ qemu-test:
 	scripts/qemu-test.sh
 
 ## The Python package's tests (python/tests) against the daemon binary that
-## host-test built (target/debug/brittlestar), in the venv `deps-all` made.
+## host-test built (target/debug/brittlestar), in the venv `deps-all` made. The
+## Zenoh test must run, not skip: `zenoh` is a default feature.
 PY_VENV ?= $(HOME)/.cache/brittlestar/py-venv
 python-test:
-	BRITTLESTAR_BIN=$(CURDIR)/target/debug/brittlestar $(PY_VENV)/bin/python -m pytest -q python/tests
+	BRITTLESTAR_BIN=$(CURDIR)/target/debug/brittlestar BRITTLESTAR_REQUIRE_ZENOH=1 $(PY_VENV)/bin/python -m pytest -q python/tests
 
 ## Both nRF52832 images (thumbv7em-none-eabihf), with their flash and RAM use.
 firmware:

@@ -287,6 +287,7 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
     let zenoh_inputs = crate::zenoh::RigInputs {
         status: status_rx.clone(),
         frames: frames_rx.clone(),
+        view: view.clone(),
         control: control.clone(),
     };
     let fleet = crate::zenoh::start(
@@ -414,13 +415,18 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
             control: control.clone(),
             camera: camera_beat,
         };
-        tracker.spawn(health::run(
+        // On its own thread: a wedged actor must not be able to starve it.
+        let ended = health::spawn(
             cfg,
             probes,
             period,
             || notify(&[sd_notify::NotifyState::Watchdog]),
             cancel.clone(),
-        ));
+        )
+        .context("start the health watchdog's thread")?;
+        tracker.spawn(async move {
+            let _ = ended.await;
+        });
     }
     info!("brittlestar listening on http://{addr}");
     Ok(Daemon {

@@ -35,7 +35,10 @@ use crate::status::StatusSnapshot;
 /// What the daemon hands its Zenoh actor: exactly what HTTP gets.
 pub struct RigInputs {
     pub status: watch::Receiver<StatusSnapshot>,
+    /// The annotated camera view; the vision thread makes it only while someone
+    /// wants it, so with `frame_rate_hz > 0` the actor marks `view` at that rate.
     pub frames: watch::Receiver<Option<JpegFrame>>,
+    pub view: std::sync::Arc<crate::http::view_demand::ViewDemand>,
     pub control: ControlHandle,
 }
 

@@ -39,11 +39,16 @@ def start_rig(tmp, name, listen, connect):
 
 def require_zenoh_build():
     """Skips when the daemon binary was built without the `zenoh` cargo feature
-    (it says so and exits at once)."""
+    (it says so and exits at once), unless BRITTLESTAR_REQUIRE_ZENOH is set, as
+    `make python-test` sets it: there a missing feature is a failure, not a skip."""
     binary = os.environ.get("BRITTLESTAR_BIN", os.path.join(REPO, "target", "debug", "brittlestar"))
     probe = subprocess.run([binary, "fleet", "--no-scouting", "--wait-ms", "0"],
                            capture_output=True, text=True, timeout=30)
     if "without the `zenoh` cargo feature" in probe.stderr:
+        if os.environ.get("BRITTLESTAR_REQUIRE_ZENOH"):
+            pytest.fail("BRITTLESTAR_REQUIRE_ZENOH is set but the daemon was built without "
+                        "the `zenoh` cargo feature (a default feature: was it built with "
+                        "--no-default-features?)")
         pytest.skip("the daemon was built without the `zenoh` cargo feature")
 
 

@@ -221,6 +221,35 @@ pub struct Probes {
     pub camera: Arc<Beat>,
 }
 
+/// Starts [`run`] on a thread of its own, with its own single-threaded runtime,
+/// and returns what resolves when it has ended (after `cancel`).
+///
+/// Not a task on the daemon's runtime: an actor that wedges blocks the worker
+/// thread it runs on, and a task woken by it (the watchdog, whose probe it had
+/// just answered) can sit in that worker's LIFO slot, which other workers never
+/// steal. The watchdog would then stop pinging without having logged which actor
+/// failed or sent its all-off. Its probes are channel round trips, which work
+/// across runtimes.
+pub fn spawn(
+    cfg: HealthConfig,
+    probes: Probes,
+    period: Duration,
+    notify: impl Fn() + Send + 'static,
+    cancel: tokio_util::sync::CancellationToken,
+) -> std::io::Result<tokio::sync::oneshot::Receiver<()>> {
+    let (done, ended) = tokio::sync::oneshot::channel();
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_time()
+        .build()?;
+    std::thread::Builder::new()
+        .name("health".into())
+        .spawn(move || {
+            rt.block_on(run(cfg, probes, period, notify, cancel));
+            let _ = done.send(());
+        })?;
+    Ok(ended)
+}
+
 /// Runs the health loop: pings `notify` every `period` while healthy. On
 /// the first unhealthy verdict: all-off, an error log, no more pings.
 pub async fn run(

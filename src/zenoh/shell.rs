@@ -149,6 +149,8 @@ struct RigLoop {
     policy: CommandPolicy,
     inputs: RigInputs,
     frame_gate: RateGate,
+    /// `1 / frame_rate_hz`; `None`: no frames are published.
+    frame_period: Option<Duration>,
     goals: Sub<::zenoh::sample::Sample>,
     stops: Sub<::zenoh::sample::Sample>,
     queries:
@@ -170,6 +172,8 @@ impl RigLoop {
             policy,
             inputs,
             frame_gate: RateGate::per_second(cfg.frame_rate_hz),
+            frame_period: (cfg.frame_rate_hz > 0.0)
+                .then(|| Duration::from_secs_f64(1.0 / cfg.frame_rate_hz)),
             goals: session
                 .declare_subscriber(key(rig, keys::GOAL))
                 .await
@@ -208,6 +212,13 @@ impl RigLoop {
         let mut last_status_sent = Instant::now();
         let mut heartbeat = tokio::time::interval(HEARTBEAT);
         heartbeat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        // The vision thread makes the annotated view only while it is wanted
+        // (`http::view_demand`): ask for it at the frame rate, as a viewer would.
+        let mut want_frames = self.frame_period.map(|p| {
+            let mut i = tokio::time::interval(p);
+            i.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+            i
+        });
         self.inputs.status.mark_changed();
         loop {
             tokio::select! {
@@ -247,6 +258,9 @@ impl RigLoop {
                         put_json(&self.session, &status_key, &status).await;
                         last_status_sent = now;
                     }
+                }
+                _ = async { want_frames.as_mut()?.tick().await; Some(()) }, if want_frames.is_some() => {
+                    self.inputs.view.want_at(Instant::now());
                 }
                 changed = self.inputs.frames.changed() => {
                     if changed.is_err() { break; }

@@ -389,18 +389,24 @@ fn a_link_that_never_reconnects_stops_the_watchdog_pings() {
 }
 
 /// An e-stop does not wait for the mission actor: `POST /stop` latches the
-/// safety supervisor and hands the link an all-off itself. With the actor
-/// stalled (blocked for 3 s, as under a slow disk) right after a primitive run
-/// by hand switched SMAs on, the robot goes all-off and no SMA comes on again
-/// for the rest of the primitive's phases while the stop's answer still waits
-/// for the actor; then the 200 comes. (Through the actor's queue alone, the
-/// executor would go on through its phases until the stall ended.)
+/// safety supervisor and hands the link an all-off itself. A primitive is run
+/// by hand; once its SMAs are on, the actor is stalled (blocked, as under a slow
+/// disk) for longer than the whole primitive lasts, and the stop is sent. The
+/// robot goes all-off and no SMA comes on again while the stop's answer still
+/// waits for the actor; then the 200 comes, and the primitive's recorded outcome
+/// is that the executor aborted on the e-stop's latch. Without the direct path
+/// the robot would go off anyway, but for another reason: the stalled actor
+/// stops vouching for the pose, so the supervisor trips on a stale pose (and had
+/// the primitive been shorter than that, its own closing all-off would have
+/// ended it). The outcome is what tells the paths apart: with `EstopPath::trip`
+/// disabled this test fails on it (`aborted: faulted(stalepose)`).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_estop_reaches_the_robot_while_the_mission_actor_is_busy() {
     let (daemon, addr, faults) = seeing("estop-busy").await;
     let (code, list) = call(addr, "GET", "/primitives", b"").await;
     assert_eq!(code, 200, "{list}");
     let name = list[0]["name"].as_str().expect("a primitive").to_string();
+    let duration_s = list[0]["duration_s"].as_f64().expect("a duration");
     let (code, body) = call(addr, "POST", &format!("/primitives/{name}/run"), b"").await;
     assert_eq!(code, 200, "{body}");
     let t0 = Instant::now();
@@ -408,7 +414,9 @@ async fn an_estop_reaches_the_robot_while_the_mission_actor_is_busy() {
         assert!(t0.elapsed() < Duration::from_secs(10), "no SMA came on");
         tokio::time::sleep(Duration::from_millis(2)).await;
     }
-    daemon.inject_mission_stall(Duration::from_secs(3)).await;
+    // Longer than the whole primitive: left alone, it ends during the stall.
+    let stall = Duration::from_secs_f64(duration_s) + Duration::from_millis(1500);
+    daemon.inject_mission_stall(stall).await;
     let stop = tokio::spawn(async move { http(addr, "POST", "/stop", None, "").await });
     let mut off = false;
     while !stop.is_finished() {
@@ -429,10 +437,18 @@ async fn an_estop_reaches_the_robot_while_the_mission_actor_is_busy() {
     );
     let r = stop.await.unwrap();
     assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
-    let s = wait_for(addr, Duration::from_secs(10), "estop", |s| {
-        s["state"] == "estop"
-    })
+    let s = wait_for(
+        addr,
+        Duration::from_secs(10),
+        "the primitive's outcome",
+        |s| s["state"] == "estop" && s["last_primitive"]["name"] == name.as_str(),
+    )
     .await;
+    let outcome = s["last_primitive"]["outcome"].as_str().unwrap_or_default();
+    assert_eq!(
+        outcome, "aborted: faulted(estop)",
+        "the e-stop did not stop the primitive while the actor was stalled: {s}"
+    );
     assert!(faults.gates().is_empty(), "{s}");
     assert_eq!(
         daemon.wait(async {}).await,

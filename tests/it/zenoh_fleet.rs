@@ -361,7 +361,7 @@ async fn two_rigs_on_zenoh_obey_only_authenticated_goals_and_a_stopped_one_is_go
 /// Pose latency: camera frame capture (the pose's `stamp_ns`) to the sample at a
 /// local subscriber, beside the part inside the daemon (capture to publication,
 /// the sample's `age_ms`). Run:
-/// `cargo test --workspace --features zenoh --test it zenoh_fleet::pose_latency -- --ignored --nocapture`
+/// `cargo test --workspace --test it zenoh_fleet::pose_latency -- --ignored --nocapture`
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 #[ignore]
 async fn pose_latency() {
