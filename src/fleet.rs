@@ -139,7 +139,8 @@ pub struct FleetArgs {
     /// No multicast scouting: only the endpoints.
     #[arg(long)]
     pub no_scouting: bool,
-    /// How long to listen before printing, milliseconds.
+    /// How long to listen before printing, milliseconds; with `--goal`, the most
+    /// to wait for RIG to be heard before sending (it is sent as soon as it is).
     #[arg(long, default_value_t = 1500)]
     pub wait_ms: u64,
     /// Print the view as JSON (`GET /fleet/rigs`'s document) instead of a table.
@@ -151,10 +152,12 @@ pub struct FleetArgs {
     pub goal: Option<Vec<String>>,
 }
 
-/// The command once joined: waits `wait_ms`, then prints the view or sends the
-/// goal. Returns the exit code.
+/// The command once joined: prints the view after listening `wait_ms`, or sends
+/// the goal as soon as its rig is heard (at most `wait_ms` later; then it is sent
+/// anyway, and no reply within the shell's bound is the error). Returns the exit
+/// code.
 pub async fn run(args: &FleetArgs, fleet: FleetHandle) -> anyhow::Result<u8> {
-    tokio::time::sleep(Duration::from_millis(args.wait_ms)).await;
+    let wait = Duration::from_millis(args.wait_ms);
     if let Some(goal) = &args.goal {
         let [rig, x, y] = goal.as_slice() else {
             anyhow::bail!("--goal takes RIG X Y");
@@ -164,10 +167,14 @@ pub async fn run(args: &FleetArgs, fleet: FleetHandle) -> anyhow::Result<u8> {
                 .map_err(|_| anyhow::anyhow!("--goal: {v:?} is not a number of metres"))
         };
         let body = serde_json::json!({"x_m": num(x)?, "y_m": num(y)?});
+        if !heard(&fleet, rig, wait).await {
+            tracing::warn!("{rig} not heard within {} ms; sending anyway", args.wait_ms);
+        }
         let reply = fleet.send_goal(rig, body).await?;
         println!("{}", serde_json::to_string(&reply)?);
         return Ok(if reply.ok { 0 } else { 1 });
     }
+    tokio::time::sleep(wait).await;
     let view = fleet.current();
     if args.json {
         println!("{}", serde_json::to_string(&view)?);
@@ -175,6 +182,17 @@ pub async fn run(args: &FleetArgs, fleet: FleetHandle) -> anyhow::Result<u8> {
         print!("{}", render_table(&view));
     }
     Ok(0)
+}
+
+/// Whether `rig` is live in the fleet's view now or becomes so within `within`.
+async fn heard(fleet: &FleetHandle, rig: &str, within: Duration) -> bool {
+    let mut view = fleet.view.clone();
+    let live = async {
+        view.wait_for(|v| v.rigs.iter().any(|r| r.rig == rig && r.live))
+            .await
+            .is_ok()
+    };
+    tokio::time::timeout(within, live).await.unwrap_or(false)
 }
 
 /// Whether `name` can be a `<rig>`: 1 to 64 characters of `[A-Za-z0-9_.-]` (no
