@@ -32,6 +32,7 @@ GUARDED = [
     "control",
     "status",
     "metrics",
+    "pilot",
 ]
 
 IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")

@@ -11,6 +11,7 @@
 
 pub mod health;
 mod learned_store;
+mod link_sink;
 mod pilot;
 mod status_view;
 mod vision_thread;
@@ -55,7 +56,8 @@ pub struct Daemon {
     shutdown_done: tokio::sync::oneshot::Receiver<()>,
     sim_path: Option<String>,
     sim_faults: Option<crate::sim::SimFaults>,
-    control: ControlHandle,
+    /// Test-only fault hooks for the mission actor (never reachable from the API).
+    faults: mpsc::Sender<pilot::FaultHook>,
     foxglove: Option<SocketAddr>,
 }
 
@@ -83,12 +85,12 @@ impl Daemon {
     /// Fault injection (tests): the mission actor panics; the daemon must then
     /// turn the robot off and end as [`Outcome::Failed`].
     pub async fn inject_mission_panic(&self) {
-        self.control.inject_panic().await;
+        let _ = self.faults.send(pilot::FaultHook::Panic).await;
     }
 
     /// Fault injection (tests): the mission actor is busy (blocked) for `d`.
     pub async fn inject_mission_stall(&self, d: Duration) {
-        self.control.inject_stall(d).await;
+        let _ = self.faults.send(pilot::FaultHook::Stall(d)).await;
     }
 
     /// Runs until `shutdown` resolves or an actor fails, then shuts down.
@@ -237,6 +239,7 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
         goals: Vec::new(),
     });
     let (shutdown_done_tx, shutdown_done_rx) = tokio::sync::oneshot::channel();
+    let (faults_tx, faults_rx) = mpsc::channel(4);
     let pilot = pilot::Pilot::new(
         &config,
         store,
@@ -249,6 +252,7 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
             recalibrate: recal_tx,
             status: status_tx,
             control: control_rx,
+            faults: faults_rx,
             cancel: cancel.clone(),
         },
     )?;
@@ -404,10 +408,10 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
             }
         }
         if let Some(d) = wedge_after(health::Wedge::Mission) {
-            let control = control.clone();
+            let faults = faults_tx.clone();
             tracker.spawn(async move {
                 tokio::time::sleep(d).await;
-                control.inject_wedge().await;
+                let _ = faults.send(pilot::FaultHook::Wedge).await;
             });
         }
         let probes = health::Probes {
@@ -439,7 +443,7 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
         shutdown_done: shutdown_done_rx,
         sim_path,
         sim_faults,
-        control,
+        faults: faults_tx,
         foxglove: foxglove_addr,
     })
 }

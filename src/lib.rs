@@ -4,7 +4,8 @@
 //! Map of the crate (see ARCHITECTURE.md for the actors and their channels):
 //! - [`config`]: the TOML schema, defaults and validation, with file/line/key errors.
 //! - [`toml_source`]: TOML parsing and file/line/key errors, below every section.
-//! - [`control`]: the mission's commands, handle, goal and state (and its rules).
+//! - [`control`]: the mission's contract: commands, handle, goal, state, refusals.
+//! - [`pilot`]: the pilot core (Algorithm 1's loop, sans-IO) and its headless driver.
 //! - [`metrics`]: the Prometheus counters and histograms, and their rendering.
 //! - [`status`]: the status document the daemon publishes and HTTP serves.
 //! - [`tank`]: the `[tank]` section (the floor rectangle).
@@ -39,6 +40,7 @@ pub mod geometry;
 pub mod http;
 pub mod link;
 pub mod metrics;
+pub mod pilot;
 pub mod planner;
 pub mod primitives;
 pub mod progress;

@@ -514,10 +514,22 @@ impl Navigator {
         self.planner.rested();
     }
 
-    /// The decision for the measured pose and the goal as it is now.
+    /// The decision for the measured pose and the goal as it is now, at the
+    /// planner's tolerance `d`.
     pub fn next(&mut self, robot_in_world: Pose2, goal_in_world: Vec2) -> Next {
+        self.next_within(robot_in_world, goal_in_world, self.config.tolerance_m)
+    }
+
+    /// The decision at the active point's own tolerance (a waypoint may ask for
+    /// a wider one than the planner's): the one place "reached" is decided.
+    pub fn next_within(
+        &mut self,
+        robot_in_world: Pose2,
+        goal_in_world: Vec2,
+        tolerance_m: f64,
+    ) -> Next {
         let distance = robot_in_world.position.distance(goal_in_world);
-        if distance <= self.config.tolerance_m {
+        if distance <= tolerance_m {
             return Next::Reached {
                 distance_m: distance,
             };
@@ -536,7 +548,7 @@ impl Navigator {
         let ctx = PlanContext {
             robot_in_world,
             goal_in_world,
-            tolerance_m: self.config.tolerance_m,
+            tolerance_m,
             bounds: self.bounds,
         };
         match self.planner.choose(&ctx) {

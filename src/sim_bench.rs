@@ -7,8 +7,11 @@
 //! planner's wall margin); every planner gets the same episodes. Poses reach the
 //! planner through a camera model (Gaussian noise, `camera_sigma_m` on each axis and
 //! `camera_sigma_deg` on the heading), never as truth; path length is measured on
-//! the true poses. Every primitive runs through the daemon's executor and safety
-//! supervisor ([`SimRunner`]): its cooling wait counts in the time to goal.
+//! the true poses. Each episode is the daemon's own loop: the pilot core
+//! ([`crate::pilot::headless::seek`]) decides, measures each primitive after its
+//! settle tail and rests, and every primitive runs through the daemon's executor
+//! and safety supervisor ([`SimRunner`]): its cooling wait counts in the time to
+//! goal.
 //!
 //! Learning across episodes (`learned`): the estimate carries from one episode to
 //! the next, as a lab's persisted file does between runs, but every episode starts
@@ -37,10 +40,12 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use crate::config::Config;
+use crate::control::AbortReason;
 use crate::geometry::{wrap_angle, Pose2, Vec2};
+use crate::pilot::headless::{seek, Cameras};
+use crate::pilot::{PilotCore, PilotSettings};
 use crate::planner::{
-    self, Effect, LearnedModel, Navigator, Next, NominalModel, PlannerKind, SequenceEffects,
-    StopReason,
+    self, Effect, LearnedModel, NominalModel, PlannerKind, SequenceEffects, StopReason,
 };
 use crate::primitives::{Primitive, PrimitiveLibrary};
 use crate::sim::runner::SimRunner;
@@ -286,12 +291,6 @@ pub struct BenchReport {
     #[serde(skip)]
     pub results: std::collections::BTreeMap<String, Vec<EpisodeResult>>,
     pub wall_s: f64,
-}
-
-fn gauss(rng: &mut ChaCha8Rng) -> f64 {
-    let u1: f64 = rng.random::<f64>().max(1e-12);
-    let u2: f64 = rng.random();
-    (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
 }
 
 /// The start-goal distances the episodes are drawn from (m): `goal_min_m` to
@@ -600,109 +599,65 @@ pub fn oracle_estimate_error(
     Ok(out)
 }
 
-struct Camera {
-    rng: ChaCha8Rng,
-    sigma_m: f64,
-    sigma_rad: f64,
-}
-
-impl Camera {
-    fn measure(&mut self, truth: Pose2) -> Pose2 {
-        Pose2 {
-            position: truth.position
-                + Vec2::new(gauss(&mut self.rng), gauss(&mut self.rng)) * self.sigma_m,
-            theta_rad: wrap_angle(truth.theta_rad + gauss(&mut self.rng) * self.sigma_rad),
-        }
-    }
-}
-
-/// Runs one planner on one episode; returns the result and the planner (with
-/// whatever it learned).
+/// Runs one planner on one episode through the daemon's loop: the pilot core
+/// ([`crate::pilot::headless::seek`]) with the executor and the safety supervisor
+/// on the simulated robot. Returns the result and the planner (with whatever it
+/// learned).
 fn run_episode(
     config: &Config,
     library: &PrimitiveLibrary,
     opts: &BenchOptions,
     ep: &Episode,
     planner: Box<dyn planner::Planner>,
-) -> Result<(EpisodeResult, Box<dyn planner::Planner>), BenchError> {
+) -> Result<(EpisodeResult, Option<LearnedModel>), BenchError> {
     let mut rig = Rig::new(config, ep.sim_seed, ep.fault)?;
     rig.set_pose(ep.start);
-    let mut camera = Camera {
-        rng: ChaCha8Rng::seed_from_u64(ep.sim_seed ^ 0x00ca_3e7a),
-        sigma_m: opts.camera_sigma_m,
-        sigma_rad: opts.camera_sigma_deg.to_radians(),
+    let mut cameras = Cameras::new(
+        ep.sim_seed ^ 0x00ca_3e7a,
+        opts.camera_sigma_m,
+        opts.camera_sigma_deg,
+    );
+    let mut core = PilotCore::new(
+        PilotSettings::from_config(config),
+        std::sync::Arc::new(library.clone()),
+        planner,
+        false,
+    );
+    let run = seek(&mut core, &mut rig.runner, &mut cameras, ep.goal)
+        .map_err(|e| BenchError::Setup(format!("episode {}: {e}", ep.index)))?;
+    let stop = match run.record.reason {
+        Some(AbortReason::MaxPrimitives) => Some(StopReason::MaxPrimitives),
+        Some(AbortReason::Stall) => Some(StopReason::Stalled),
+        Some(AbortReason::TankBounds) => Some(StopReason::NoAdmissibleStep),
+        _ => None,
     };
-    let mut nav = Navigator::new(planner, &config.planner, config.tank.floor());
-    let mut truth = rig.true_pose();
-    let mut measured = camera.measure(truth);
-    let mut time_s = 0.0;
-    let mut path_m = 0.0;
-    let mut falls = 0usize;
-    let mut refusals = 0u32;
-    let mut rests = 0usize;
-    let (success, stop) = loop {
-        match nav.next(measured, ep.goal) {
-            Next::Reached { .. } => break (true, None),
-            Next::Stop(r) => break (false, Some(r)),
-            Next::Execute(choice) => {
-                let Some(p) = library.primitives.get(choice.primitive) else {
-                    return Err(BenchError::Setup(format!(
-                        "planner chose primitive {} of {}",
-                        choice.primitive,
-                        library.primitives.len()
-                    )));
-                };
-                tracing::trace!(
-                    episode = ep.index,
-                    x = measured.position.x,
-                    y = measured.position.y,
-                    theta_deg = measured.theta_deg(),
-                    goal_x = ep.goal.x,
-                    goal_y = ep.goal.y,
-                    primitive = choice.primitive,
-                    distance_m = measured.position.distance(ep.goal),
-                    predicted_distance_m =
-                        choice.predicted_robot_in_world.position.distance(ep.goal),
-                    "choice"
-                );
-                if choice.rest_ms > 0 {
-                    // The planner chose to let the springs cool first.
-                    let t = rig.runner.now_s();
-                    rig.runner.idle(u64::from(choice.rest_ms));
-                    time_s += rig.runner.now_s() - t;
-                    rests += 1;
-                }
-                let (outcome, dt) = rig.run(p);
-                refusals += outcome.refused.count();
-                time_s += dt;
-                let after = outcome.end;
-                path_m += after.position.distance(truth.position);
-                if after.position.distance(ep.goal) < truth.position.distance(ep.goal) {
-                    falls += 1;
-                }
-                truth = after;
-                let measured_after = camera.measure(truth);
-                nav.observe(choice.primitive, measured, measured_after);
-                measured = measured_after;
-            }
-        }
-    };
-    let n = nav.executed();
+    if run.clips > 0 {
+        tracing::warn!(
+            episode = ep.index,
+            clips = run.clips,
+            "host supervisor clipped bench commands"
+        );
+    }
+    let n = run.primitives;
     Ok((
         EpisodeResult {
             episode: ep.index,
-            success,
+            success: run.reached(),
             primitives: n,
-            time_s,
-            rests,
-            path_m,
+            time_s: run.time_s,
+            rests: run.rests,
+            path_m: run.path_m,
             straight_m: ep.start.position.distance(ep.goal),
-            monotonic_fraction: if n == 0 { 1.0 } else { falls as f64 / n as f64 },
+            monotonic_fraction: if n == 0 {
+                1.0
+            } else {
+                run.falls as f64 / n as f64
+            },
             stop,
-            safety_clips: rig.clips,
-            robot_refusals: refusals,
+            safety_clips: run.clips,
+            robot_refusals: run.refusals,
         },
-        nav.into_planner(),
+        core.learned_model().cloned(),
     ))
 }
 
@@ -849,9 +804,9 @@ pub fn run(
             }
             let p = planner::build(kind, &nominal, &config.planner, start_model, truth)
                 .map_err(BenchError::Setup)?;
-            let (r, p) = run_episode(config, library, opts, ep, p)?;
+            let (r, learned) = run_episode(config, library, opts, ep, p)?;
             if kind == PlannerKind::Learned {
-                carried = p.learned_model().cloned();
+                carried = learned;
             }
             tracing::debug!(
                 planner = kind.as_str(),

@@ -32,6 +32,10 @@ pub struct Status {
     pub distance_m: Option<f64>,
     /// Primitives executed since the daemon started.
     pub primitives_run: u64,
+    /// A primitive is being played right now, or wound down after a cancel,
+    /// a new goal or a hold (its closing all-off not yet acknowledged): `state`
+    /// may already say `idle` while this is still `true`.
+    pub primitive_running: bool,
     pub last_primitive: Option<PrimitiveRun>,
     pub link: LinkView,
     pub camera: CameraView,
@@ -68,9 +72,42 @@ pub struct PrimitiveRun {
     pub predicted_m: [f64; 2],
     /// Measured displacement, metres (`null` until the pose after it is known).
     pub measured_m: Option<[f64; 2]>,
-    /// Why it ended: `completed`, `aborted` or `refused`.
-    pub outcome: String,
+    /// How it ended.
+    pub outcome: PrimitiveOutcome,
+    /// The fault's reason (`faulted`: `estop`, `stale_pose`, `link_lost`,
+    /// `shutdown`) or the link's error (`link_failed`); `null` otherwise.
+    pub outcome_detail: Option<String>,
+    /// From its launch to its closing all-off, seconds (the settle tail after it
+    /// is not included).
     pub duration_s: f64,
+}
+
+/// How a primitive's run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum PrimitiveOutcome {
+    /// Played to the end.
+    Completed,
+    /// Stopped on request (a new goal, a cancel, a hold).
+    Cancelled,
+    /// Stopped by the safety supervisor (`outcome_detail` says why).
+    Faulted,
+    /// The link failed under it (`outcome_detail` says how).
+    LinkFailed,
+    /// The springs it needs would not cool in time; it never started.
+    NotCooled,
+}
+
+impl PrimitiveOutcome {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            PrimitiveOutcome::Completed => "completed",
+            PrimitiveOutcome::Cancelled => "cancelled",
+            PrimitiveOutcome::Faulted => "faulted",
+            PrimitiveOutcome::LinkFailed => "link_failed",
+            PrimitiveOutcome::NotCooled => "not_cooled",
+        }
+    }
 }
 
 /// The serial link to the robot.

@@ -1,53 +1,53 @@
-//! The pilot: the mission actor. It owns the [`Mission`] state machine, the planner
-//! ([`Navigator`]) and the executor, and runs Algorithm 1's loop on fresh poses:
-//! measure, choose, execute (through safety to the link), re-measure, learn. It
-//! answers the HTTP API's commands, holds the robot (all-off) when the camera, the
-//! pose or the link is lost, publishes the status document, and feeds the recorder.
+//! The pilot's tokio shell: the mission actor. It feeds the synchronous
+//! [`PilotCore`] (camera samples, link changes, commands, the executor's reports,
+//! a 50 ms tick, each with the time it read once from the clock) and performs
+//! what the core asks: a launched primitive goes to the [`Executor`] on a task of
+//! its own (through the safety supervisor to the link, its first mask carrying
+//! the decision basis), an abort cancels it, records go to the recorder, the
+//! learned estimate to its file. After every turn it publishes the status
+//! document; a command's reply goes out after that, so the caller's next
+//! `GET /status` already shows it.
 //!
-//! It swaps in a reloaded primitive library (SIGHUP, through the
-//! [`PrimitiveStore`], refused while a primitive runs) and persists the learned
-//! planner's estimate after every measured primitive, so the next run starts
-//! from it.
-//!
-//! At shutdown it cancels the primitive in flight, commands all-off through the
-//! link (acknowledged) and closes the recorder. It must not touch the port or
-//! the camera; its only files are the library it reloads and the learned
-//! estimate.
-//!
-//! Its turn of Algorithm 1 is in [`flight`], its answers to commands in
-//! [`commands`], the status document in `status_view` and the learned
-//! estimate's file in `learned_store`.
+//! It decides nothing itself: every rule of the loop is the core's. At shutdown
+//! it cancels the primitive in flight, commands an acknowledged all-off and
+//! closes the recorder. It must not touch the port or the camera; its only files
+//! are the library it reloads and the learned estimate (both through their
+//! stores).
 
-mod commands;
-mod flight;
-
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use brittlestar_protocol::{AckResult, Mask};
-use tokio::sync::{mpsc, watch};
+use tokio::sync::{mpsc, oneshot, watch};
 use tokio_util::sync::CancellationToken;
-use tracing::{info, warn};
+use tracing::{error, info, warn};
 
 use super::learned_store::LearnedStore;
+use super::link_sink::LinkSink;
 use super::status_view;
 use super::vision_thread::VisionSample;
 use crate::config::Config;
-use crate::control::{
-    ControlCmd, ControlError, Effects, Event, GoalOutcome, GoalSpec, HoldReason, Mission,
-    MissionLimits,
-};
-use crate::geometry::{Pose2, Vec2};
+use crate::control::{ControlCmd, ControlError};
 use crate::link::{LinkEvent, LinkHandle, LinkState, LinkStatus};
 use crate::metrics::Metrics;
-use crate::planner::{self, Navigator};
-use crate::primitives::executor::{Executor, ExecutorConfig, MaskSink, SinkAck, SinkError};
-use crate::primitives::validate::PrimitiveStore;
-use crate::primitives::PrimitiveLibrary;
+use crate::pilot::{FlightEnd, Input, Output, PilotCore, PilotSettings, Sample};
+use crate::planner::{self, PlannerKind};
+use crate::primitives::executor::{ExecutionReport, Executor, ExecutorConfig, RunOutcome};
+use crate::primitives::validate::{PrimitiveStore, ReloadError, RunGuard};
+use crate::recorder::channels::LinkRecord;
 use crate::recorder::{RecordEvent, RecorderHandle};
 use crate::safety::SafetyHandle;
-use crate::status::{PrimitiveRun, StatusSnapshot};
-use flight::{Flight, Measured};
+use crate::status::StatusSnapshot;
+
+/// Fault injection for tests, on a channel of its own (never from the API).
+#[derive(Debug)]
+pub enum FaultHook {
+    /// The mission actor panics (the daemon's failure path).
+    Panic,
+    /// The mission actor blocks for good (the health watchdog).
+    Wedge,
+    /// The mission actor is busy for this long (an e-stop must not wait for it).
+    Stall(Duration),
+}
 
 /// Everything the pilot is connected to.
 pub struct Parts {
@@ -59,114 +59,35 @@ pub struct Parts {
     pub recalibrate: mpsc::Sender<()>,
     pub status: watch::Sender<StatusSnapshot>,
     pub control: mpsc::Receiver<ControlCmd>,
+    pub faults: mpsc::Receiver<FaultHook>,
     pub cancel: CancellationToken,
 }
 
-/// The executor's sink: the link handle; the first mask of a decision carries
-/// the decision's frame basis, so the link times frame-to-mask latency at its write.
-pub struct LinkSink {
-    link: LinkHandle,
-    recorder: RecorderHandle,
-    /// Capture time of the frame the current decision was made on and the time of
-    /// the decision; taken by the first mask sent after it.
-    decided_on: Arc<Mutex<Option<(Instant, Instant)>>>,
-}
+type FlightTask = tokio::task::JoinHandle<(Executor<LinkSink>, ExecutionReport)>;
 
-impl MaskSink for LinkSink {
-    async fn actuate(
-        &mut self,
-        supervised: crate::safety::SupervisedMask,
-    ) -> Result<SinkAck, SinkError> {
-        let (mask, lease_ms): (Mask, u32) = (supervised.mask(), supervised.lease_ms());
-        let taken = self.decided_on.lock().map(|mut g| g.take()).unwrap_or(None);
-        let r = match taken {
-            Some((captured, decided)) => {
-                let basis = crate::link::FrameBasis {
-                    captured,
-                    decided,
-                    handed: Instant::now(),
-                };
-                self.link.actuate_timed(supervised, basis).await
-            }
-            None => self.link.actuate(supervised).await,
-        };
-        if let Ok(ack) = &r {
-            self.recorder.record(RecordEvent::Mask {
-                seq: ack.seq,
-                mask: mask.bits(),
-                lease_ms,
-                applied: Some(ack.applied.bits()),
-                refused: Some(ack.refused.bits()),
-                result: ack.result,
-            });
-        }
-        map_ack(r)
-    }
-
-    async fn all_off(&mut self) -> Result<SinkAck, SinkError> {
-        let r = self.link.all_off().await;
-        if let Ok(ack) = &r {
-            self.recorder.record(RecordEvent::Mask {
-                seq: ack.seq,
-                mask: 0,
-                lease_ms: 0,
-                applied: Some(ack.applied.bits()),
-                refused: Some(ack.refused.bits()),
-                result: ack.result,
-            });
-        }
-        map_ack(r)
-    }
-}
-
-fn map_ack(
-    r: Result<brittlestar_protocol::Ack, crate::link::LinkError>,
-) -> Result<SinkAck, SinkError> {
-    use crate::link::LinkError as E;
-    match r {
-        Ok(ack) => match ack.result {
-            AckResult::Ok | AckResult::Partial => Ok(SinkAck {
-                applied: ack.applied,
-                refused: ack.refused,
-            }),
-            other => Err(SinkError::Rejected(format!("{other:?}"))),
-        },
-        Err(E::Timeout { .. }) => Err(SinkError::Timeout(0)),
-        Err(E::Superseded) => Err(SinkError::Rejected("superseded".into())),
-        Err(_) => Err(SinkError::LinkDown),
-    }
+/// The executor's task for the primitive in flight.
+struct InFlight {
+    task: FlightTask,
+    cancel: CancellationToken,
+    /// Keeps library reloads out while the primitive runs.
+    _guard: Option<RunGuard>,
 }
 
 /// The mission actor.
 pub struct Pilot {
-    mission: Mission,
+    core: PilotCore,
     store: PrimitiveStore,
-    library: Arc<PrimitiveLibrary>,
-    navigator: Navigator,
-    /// Planners switched away from (`PUT /planner`), each with what it learned.
-    parked: Vec<(planner::PlannerKind, Box<dyn planner::Planner>)>,
     planner_config: planner::PlannerConfig,
     /// Where the learned estimate persists (`learned` planner only).
-    learned_state: Option<LearnedStore>,
+    learned: Option<LearnedStore>,
     executor: Option<Executor<LinkSink>>,
-    decided_on: Arc<Mutex<Option<(Instant, Instant)>>>,
-    flight: Option<Flight>,
-    awaiting_measure: Option<Measured>,
+    flight: Option<InFlight>,
     parts: Parts,
-    tank: crate::geometry::Rect,
-    pose_timeout: Duration,
-    camera_timeout: Duration,
-    last_pose: Option<(Pose2, f64, Instant)>,
     last_sample: Option<Arc<VisionSample>>,
-    primitives_run: u64,
-    last_primitive: Option<PrimitiveRun>,
     port: String,
+    tank: crate::geometry::Rect,
+    camera_timeout: Duration,
     started: Instant,
-    /// The planner chose to rest before this primitive (the mission times the
-    /// rest): launch it when the rest is over. With the capture time of the
-    /// frame it was chosen on and the time of the choice: the rest is a
-    /// deliberate wait, left out of the frame-to-mask latency.
-    resting: Option<(planner::Choice, Instant, Instant)>,
 }
 
 impl Pilot {
@@ -177,9 +98,9 @@ impl Pilot {
     pub fn new(config: &Config, store: PrimitiveStore, parts: Parts) -> anyhow::Result<Self> {
         let library = store.library();
         let nominal = library.nominal_models();
-        let learned_state = LearnedStore::for_config(config);
-        let learned_start = match &learned_state {
-            Some(store) => Some(store.load_or_prior(&nominal, &config.planner.learned)?),
+        let learned = LearnedStore::for_config(config);
+        let learned_start = match &learned {
+            Some(s) => Some(s.load_or_prior(&nominal, &config.planner.learned)?),
             None => None,
         };
         let planner = planner::build(
@@ -190,51 +111,25 @@ impl Pilot {
             None,
         )
         .map_err(|e| anyhow::anyhow!("planner: {e}"))?;
-        let navigator = Navigator::new(planner, &config.planner, config.tank.floor());
-        let decided_on = Arc::new(Mutex::new(None));
-        let sink = LinkSink {
-            link: parts.link.clone(),
-            recorder: parts.recorder.clone(),
-            decided_on: decided_on.clone(),
-        };
+        let settings = PilotSettings::from_config(config);
+        let camera_timeout = settings.camera_timeout;
+        let core = PilotCore::new(settings, library, planner, learned.is_some());
+        let sink = LinkSink::new(parts.link.clone(), parts.recorder.clone());
         let executor = Executor::new(sink, parts.safety.clone(), ExecutorConfig::default());
         let port = parts.link.status().borrow().port.clone();
-        let floor = config.tank.floor();
-        let m = config.planner.tank_margin_m;
-        let reachable = crate::geometry::Rect {
-            min: floor.min + Vec2::new(m, m),
-            max: floor.max - Vec2::new(m, m),
-        };
-        let limits = MissionLimits {
-            reachable: Some(reachable),
-            tolerance_m: config.planner.tolerance_m,
-            ..MissionLimits::default()
-        };
         Ok(Self {
-            mission: Mission::with_limits(limits),
+            core,
             store,
-            library,
-            navigator,
-            parked: Vec::new(),
             planner_config: config.planner.clone(),
-            learned_state,
+            learned,
             executor: Some(executor),
-            decided_on,
             flight: None,
-            awaiting_measure: None,
-            tank: config.tank.floor(),
-            pose_timeout: Duration::from_millis(u64::from(config.safety.pose_timeout_ms)),
-            camera_timeout: Duration::from_millis(
-                u64::from(config.safety.pose_timeout_ms).max(500),
-            ),
             parts,
-            last_pose: None,
             last_sample: None,
-            primitives_run: 0,
-            last_primitive: None,
             port,
+            tank: config.tank.floor(),
+            camera_timeout,
             started: Instant::now(),
-            resting: None,
         })
     }
 
@@ -247,9 +142,10 @@ impl Pilot {
             tokio::select! {
                 () = self.parts.cancel.cancelled() => break,
                 cmd = self.parts.control.recv() => match cmd {
-                    Some(cmd) => self.on_command(cmd).await,
+                    Some(cmd) => self.on_command(cmd),
                     None => break,
                 },
+                Some(hook) = self.parts.faults.recv() => on_fault_hook(hook),
                 r = self.parts.vision.changed() => {
                     if r.is_err() { break; }
                     let s = self.parts.vision.borrow_and_update().clone();
@@ -259,66 +155,45 @@ impl Pilot {
                     if r.is_ok() {
                         let up = link_status.borrow_and_update().state == LinkState::Up;
                         if up { self.parts.safety.link_heard(); }
-                        let _ = self.decide(Event::Hold(HoldReason::LinkDown, !up)).await;
+                        self.core.handle(Input::Link { up }, Instant::now());
                     }
                 }
-                ev = link_events.recv() => match ev {
-                    Ok(ev) => self.on_link_event(ev).await,
-                    Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => {}
-                    Err(_) => {}
-                },
+                ev = link_events.recv() => if let Ok(ev) = ev { self.on_link_event(ev) },
                 r = async { match self.flight.as_mut() { Some(f) => (&mut f.task).await, None => std::future::pending().await } } => {
                     self.on_flight_done(r);
                 }
-                _ = tick.tick() => {
-                    self.check_holds().await;
-                    let _ = self.decide(Event::Tick).await;
-                }
+                _ = tick.tick() => self.core.handle(Input::Tick, Instant::now()),
             }
-            self.step().await;
+            self.perform();
             self.publish();
         }
         self.shutdown().await;
     }
 
-    async fn shutdown(&mut self) {
-        info!("pilot: turning everything off");
-        if let Some(f) = self.flight.take() {
-            f.cancel.cancel();
-            let _ = tokio::time::timeout(Duration::from_millis(500), f.task).await;
+    fn on_sample(&mut self, s: Arc<VisionSample>) {
+        let robot = s.robot.filter(|_| s.robot_detected);
+        if robot.is_some() {
+            self.parts.safety.pose_seen();
         }
-        self.parts.safety.shutdown();
-        match tokio::time::timeout(Duration::from_millis(600), self.parts.link.all_off()).await {
-            Ok(Ok(ack)) => info!(applied = ack.applied.bits(), "all off acknowledged"),
-            Ok(Err(e)) => warn!("shutdown all-off: {e}"),
-            Err(_) => warn!("shutdown all-off: no answer in time"),
-        }
-        let manual = self.mission.manual_running();
-        match self.mission.decide(Event::Shutdown, Instant::now()) {
-            Ok(fx) if fx.goal_ended.is_some() => self.record_effects(&fx),
-            _ if manual => self.parts.recorder.record(RecordEvent::RunEnd {
-                reason: "shutdown".into(),
-            }),
-            _ => {}
-        }
-        self.save_learned_now();
-        self.parts.recorder.close().await;
-        self.publish();
+        let sample = Sample {
+            captured_at: s.captured_at,
+            robot,
+            goal: s.goal,
+        };
+        self.last_sample = Some(s);
+        self.core.handle(Input::Sample(sample), Instant::now());
     }
 
-    async fn on_link_event(&mut self, ev: LinkEvent) {
-        use crate::recorder::channels::LinkRecord;
+    fn on_link_event(&mut self, ev: LinkEvent) {
         let record = match &ev {
             LinkEvent::Up { robot_version } => LinkRecord::Up {
                 robot_version: *robot_version,
             },
             LinkEvent::Lost { reason } => {
-                // Safety cut-off: abandon the primitive; the robot's watchdog and the
-                // next session's AllOff turn the SMAs off.
+                // Safety cut-off: the primitive is abandoned; the robot's watchdog
+                // and the next session's AllOff turn the SMAs off.
                 self.parts.safety.link_lost();
-                if let Some(f) = &self.flight {
-                    f.cancel.cancel();
-                }
+                self.core.handle(Input::LinkLost, Instant::now());
                 LinkRecord::Lost {
                     reason: reason.clone(),
                 }
@@ -333,197 +208,261 @@ impl Pilot {
         self.parts.recorder.record(RecordEvent::Link(record));
     }
 
-    fn on_sample(&mut self, s: Arc<VisionSample>) {
-        if s.robot_detected {
-            if let Some((pose, q)) = s.robot {
-                self.parts.safety.pose_seen();
-                self.last_pose = Some((pose, q, s.captured_at));
-                let goal = self.goal_point();
-                self.parts.recorder.record(RecordEvent::Pose {
-                    x_m: pose.position.x,
-                    y_m: pose.position.y,
-                    theta_deg: pose.theta_deg(),
-                    quality: q,
-                    goal_m: goal.map(|g| [g.x, g.y]),
-                    state: self.mission.state().as_str(),
-                });
-            }
-        }
-        self.last_sample = Some(s);
-    }
-
-    fn goal_point(&self) -> Option<Vec2> {
-        match self.mission.goal()? {
-            GoalSpec::Point { x_m, y_m } => Some(Vec2::new(x_m, y_m)),
-            GoalSpec::Follow { .. } => self.last_sample.as_ref().and_then(|s| s.goal),
-        }
-    }
-
-    async fn check_holds(&mut self) {
-        let now = Instant::now();
-        let camera_lost = self
-            .last_sample
-            .as_ref()
-            .is_none_or(|s| now.saturating_duration_since(s.captured_at) > self.camera_timeout);
-        let pose_stale = self
-            .last_pose
-            .is_none_or(|(_, _, at)| now.saturating_duration_since(at) > self.pose_timeout);
-        let goal_unseen = matches!(self.mission.goal(), Some(GoalSpec::Follow { .. }))
-            && self.last_sample.as_ref().is_none_or(|s| s.goal.is_none());
-        for (reason, on) in [
-            (HoldReason::CameraLost, camera_lost),
-            (HoldReason::PoseStale, pose_stale && !camera_lost),
-            (HoldReason::GoalUnseen, goal_unseen),
-        ] {
-            let before = self.mission.holds().contains(&reason);
-            if on != before && self.mission.goal().is_some() {
-                if on {
-                    warn!("holding the robot: {}", reason.as_str());
-                } else {
-                    info!("resuming: {} cleared", reason.as_str());
+    fn on_flight_done(
+        &mut self,
+        r: Result<(Executor<LinkSink>, ExecutionReport), tokio::task::JoinError>,
+    ) {
+        self.flight = None;
+        match r {
+            Ok((exec, report)) => {
+                self.executor = Some(exec);
+                self.parts.metrics.primitives_run.inc();
+                if report.outcome != RunOutcome::Completed {
+                    self.parts.metrics.primitives_aborted.inc();
                 }
+                let end = FlightEnd {
+                    outcome: report.outcome,
+                };
+                self.core.handle(Input::FlightEnded(end), Instant::now());
             }
-            if on != before {
-                let _ = self.decide(Event::Hold(reason, on)).await;
+            Err(e) => {
+                // The executor panicked: that is a daemon fault.
+                self.core
+                    .fault(format!("the executor failed: {e}"), Instant::now());
+                self.perform();
+                std::panic::resume_unwind(Box::new(format!("executor task failed: {e}")));
             }
         }
     }
 
-    /// Feeds `event` to the mission at the current time and applies its effects.
-    pub(super) async fn decide(&mut self, event: Event) -> Result<(), ControlError> {
-        let fx = self.mission.decide(event, Instant::now())?;
-        self.apply(fx).await;
-        Ok(())
-    }
-
-    /// Records a transition's lifecycle: the end of a goal (and its run), the
-    /// start of a goal (a new run), a new leg, a reached waypoint.
-    fn record_effects(&self, fx: &Effects) {
-        if let Some(rec) = &fx.goal_ended {
-            let reason = match (rec.outcome, rec.reason) {
-                (GoalOutcome::Aborted, Some(r)) => format!("aborted:{}", r.as_str()),
-                (o, _) => serde_json::to_value(o)
-                    .ok()
-                    .and_then(|v| v.as_str().map(str::to_string))
-                    .unwrap_or_default(),
-            };
-            match rec.outcome {
-                GoalOutcome::Reached => info!(id = rec.id, "goal reached"),
-                _ => info!(id = rec.id, %reason, "goal ended"),
-            }
-            self.parts.recorder.record(RecordEvent::Lifecycle {
-                goal_id: rec.id,
-                event: "ended",
-                detail: serde_json::to_value(rec).unwrap_or_default(),
-            });
-            self.parts.recorder.record(RecordEvent::RunEnd { reason });
-        }
-        if let Some(st) = &fx.goal_started {
-            let mut goal = match &st.plan {
-                crate::control::GoalPlan::Goal { goal } => {
-                    serde_json::to_value(goal).unwrap_or_default()
+    /// Does what the core asked, in order.
+    fn perform(&mut self) {
+        for out in self.core.drain() {
+            match out {
+                Output::Launch(l) => {
+                    let Some(mut exec) = self.executor.take() else {
+                        error!("a launch while the executor is busy: refused");
+                        let end = FlightEnd {
+                            outcome: RunOutcome::SinkFailed("the executor is busy".into()),
+                        };
+                        self.core.handle(Input::FlightEnded(end), Instant::now());
+                        continue;
+                    };
+                    let cancel = self.parts.cancel.child_token();
+                    let c = cancel.clone();
+                    let task = tokio::spawn(async move {
+                        let report = exec.run_decided(&l.primitive, &c, l.basis).await;
+                        (exec, report)
+                    });
+                    self.flight = Some(InFlight {
+                        task,
+                        cancel,
+                        _guard: self.store.begin_run(),
+                    });
                 }
-                crate::control::GoalPlan::Mission { .. } => serde_json::json!({}),
-            };
-            if let Some(obj) = goal.as_object_mut() {
-                obj.insert("goal_id".into(), st.id.into());
-                obj.insert(
-                    "plan".into(),
-                    serde_json::to_value(&st.plan).unwrap_or_default(),
-                );
-            }
-            self.parts.recorder.record(RecordEvent::RunStart {
-                label: st.label.clone(),
-                goal,
-            });
-            self.parts.recorder.record(RecordEvent::Lifecycle {
-                goal_id: st.id,
-                event: "started",
-                detail: serde_json::to_value(&st.plan).unwrap_or_default(),
-            });
-        }
-        let id = self.mission.goal_id().unwrap_or(0);
-        if let Some(i) = fx.waypoint_reached {
-            self.parts.recorder.record(RecordEvent::Lifecycle {
-                goal_id: id,
-                event: "waypoint_reached",
-                detail: serde_json::json!({ "waypoint": i }),
-            });
-        }
-        if let Some(p) = fx.leg_started.and_then(|g| g.point()) {
-            self.parts.recorder.record(RecordEvent::Goal {
-                x_m: p.x,
-                y_m: p.y,
-                follow: false,
-            });
-        }
-    }
-
-    /// Applies a transition's effects.
-    async fn apply(&mut self, fx: Effects) {
-        self.record_effects(&fx);
-        if fx.all_off {
-            self.resting = None;
-            if let Some(f) = &self.flight {
-                // The executor ends with an acknowledged all-off.
-                f.cancel.cancel();
-            } else if self.parts.link.status().borrow().state == LinkState::Up {
-                let link = self.parts.link.clone();
-                tokio::spawn(async move {
-                    if let Err(e) = link.all_off().await {
-                        warn!("all-off: {e}");
+                Output::Abort => {
+                    // The executor ends with an acknowledged all-off.
+                    if let Some(f) = &self.flight {
+                        f.cancel.cancel();
                     }
-                });
-            }
-        }
-        if fx.leg_started.is_some() {
-            self.navigator.restart();
-            self.resting = None;
-        }
-        if fx.rest_over {
-            if let (Some((choice, captured, decided)), Some((pose, _, _))) =
-                (self.resting.take(), self.last_pose)
-            {
-                // Timed from the frame the choice was made on; the rest between
-                // the choice and this launch is deliberate, so not counted.
-                self.launch_planned(&choice, pose, captured, decided);
+                }
+                Output::AllOff => {
+                    let link = self.parts.link.clone();
+                    tokio::spawn(async move {
+                        if let Err(e) = link.all_off().await {
+                            warn!("all-off: {e}");
+                        }
+                    });
+                }
+                Output::Record(ev) => {
+                    if let RecordEvent::Lifecycle {
+                        goal_id,
+                        event: "ended",
+                        detail,
+                    } = &ev
+                    {
+                        info!(goal_id, outcome = %detail["outcome"], reason = %detail["reason"], "goal ended");
+                    }
+                    self.parts.recorder.record(ev)
+                }
+                Output::SaveLearned(model) => {
+                    if let Some(s) = &self.learned {
+                        s.save_in_background(model);
+                    }
+                }
+                Output::SetAsideLearned => {
+                    if let Some(s) = &self.learned {
+                        s.set_aside();
+                    }
+                }
             }
         }
     }
 
-    /// Time to the active point from the planner's model: distance over the
-    /// best primitive's mean step, times the time one primitive takes.
-    fn eta_s(&self) -> Option<f64> {
-        let goal = self.goal_point()?;
-        let (pose, _, _) = self.last_pose?;
-        let step = self
-            .navigator
-            .planner()
-            .model()
-            .iter()
-            .map(|e| e.displacement_in_body.norm())
-            .fold(0.0_f64, f64::max);
-        let gap = (pose.position.distance(goal) - self.mission.tolerance_m()).max(0.0);
-        (step > 1e-6).then(|| (gap / step).ceil() * self.planner_config.primitive_time_s)
+    /// Performs the command's outputs, publishes, then answers.
+    fn reply<T>(&mut self, reply: oneshot::Sender<T>, value: T) {
+        self.perform();
+        self.publish();
+        let _ = reply.send(value);
+    }
+
+    fn on_command(&mut self, cmd: ControlCmd) {
+        let now = Instant::now();
+        match cmd {
+            ControlCmd::SetGoal(goal, tag, reply) => {
+                let r = self.core.set_goal(goal, tag, now);
+                if let Ok(id) = r {
+                    info!(?goal, id, "goal set");
+                }
+                self.reply(reply, r);
+            }
+            ControlCmd::SetMission(m, reply) => {
+                let n = m.waypoints.len();
+                let r = self.core.set_mission(m, now);
+                if let Ok(id) = r {
+                    info!(waypoints = n, id, "mission set");
+                }
+                self.reply(reply, r);
+            }
+            ControlCmd::ClearGoal(reply) => {
+                let r = self.core.clear_goal(now);
+                self.reply(reply, r);
+            }
+            ControlCmd::Stop(reply) => {
+                // The handle's direct path has latched the supervisor and sent
+                // all-off already; this latches it again (idempotent) for callers
+                // without one, and the core aborts the primitive in flight.
+                self.parts.safety.estop();
+                self.core.stop(now);
+                self.reply(reply, Ok(()));
+            }
+            ControlCmd::Resume(reply) => {
+                let r = self.core.resume(now);
+                if r.is_ok() {
+                    self.parts.safety.resume();
+                }
+                self.reply(reply, r);
+            }
+            ControlCmd::RunPrimitive(name, reply) => {
+                let r = self.core.run_primitive(&name, now);
+                self.reply(reply, r);
+            }
+            ControlCmd::Calibrate(reply) => {
+                let r = self.parts.recalibrate.try_send(()).map_err(|_| {
+                    ControlError::Unavailable("a recalibration is already pending".into())
+                });
+                self.reply(reply, r);
+            }
+            ControlCmd::ListPrimitives(reply) => {
+                let list = self.core.primitive_infos();
+                self.reply(reply, list);
+            }
+            ControlCmd::Planner(kind, reply) => {
+                let r = match kind {
+                    Some(k) => self.switch_planner(k),
+                    None => Ok(self.core.planner_kind()),
+                };
+                self.reply(reply, r);
+            }
+            ControlCmd::ReloadPrimitives(reply) => {
+                let r = self.reload(now);
+                self.reply(reply, r);
+            }
+        }
+    }
+
+    /// Planners A/B: the learned planner, new, starts from its file.
+    fn switch_planner(&mut self, kind: PlannerKind) -> Result<PlannerKind, ControlError> {
+        if let Some(e) = self.core.planner_switch_refused() {
+            return Err(e);
+        }
+        let learned_start = match (&self.learned, kind) {
+            (Some(store), PlannerKind::Learned) if !self.core.has_parked(kind) => Some(
+                store
+                    .load_or_prior(
+                        &self.core.library().nominal_models(),
+                        &self.planner_config.learned,
+                    )
+                    .map_err(|e| ControlError::Unavailable(format!("{e:#}")))?,
+            ),
+            _ => None,
+        };
+        self.core.switch_planner(kind, learned_start)
+    }
+
+    /// Re-reads the library; refused while a primitive runs (the old one stays).
+    fn reload(&mut self, now: Instant) -> Result<usize, ReloadError> {
+        let refused = |m: &Metrics| {
+            m.reloads_refused.inc();
+            Err(ReloadError::Busy)
+        };
+        if self.core.primitive_running() {
+            return refused(&self.parts.metrics);
+        }
+        let lib = match self.store.reload_default() {
+            Ok(lib) => lib,
+            Err(e) => {
+                match e {
+                    ReloadError::Busy => self.parts.metrics.reloads_refused.inc(),
+                    ReloadError::Invalid(_) => self.parts.metrics.reloads_invalid.inc(),
+                }
+                return Err(e);
+            }
+        };
+        match self.core.install_library(lib, now) {
+            Ok(n) => {
+                self.parts.metrics.reloads_applied.inc();
+                Ok(n)
+            }
+            Err(_) => refused(&self.parts.metrics),
+        }
+    }
+
+    async fn shutdown(&mut self) {
+        info!("pilot: turning everything off");
+        if let Some(f) = self.flight.take() {
+            f.cancel.cancel();
+            let _ = tokio::time::timeout(Duration::from_millis(500), f.task).await;
+        }
+        self.parts.safety.shutdown();
+        match tokio::time::timeout(Duration::from_millis(600), self.parts.link.all_off()).await {
+            Ok(Ok(ack)) => info!(applied = ack.applied.bits(), "all off acknowledged"),
+            Ok(Err(e)) => warn!("shutdown all-off: {e}"),
+            Err(_) => warn!("shutdown all-off: no answer in time"),
+        }
+        self.core.shutdown(Instant::now());
+        // The closing all-off went out above; only the records are left.
+        for out in self.core.drain() {
+            if let Output::Record(ev) = out {
+                self.parts.recorder.record(ev);
+            }
+        }
+        if let (Some(store), Some(model)) = (&self.learned, self.core.learned_model()) {
+            store.save_pending(model);
+        }
+        self.parts.recorder.close().await;
+        self.publish();
     }
 
     fn publish(&self) {
         let link: LinkStatus = self.parts.link.status().borrow().clone();
         let safety_trips: u64 = self.parts.safety.status().trips.values().sum();
         let now = Instant::now();
+        let core = self.core.view(now);
         let view = status_view::PilotView {
-            feedback: self.mission.feedback(now, self.eta_s()),
-            goals: self.mission.history(),
-            state: self.mission.state(),
-            goal: self.mission.goal(),
-            goal_point: self.goal_point(),
-            estop: self.mission.estop(),
+            feedback: core.feedback,
+            goals: core.goals,
+            state: core.state,
+            goal: core.goal,
+            goal_point: core.goal_point,
+            estop: core.estop,
             link: &link,
             safety_trips,
             sample: self.last_sample.as_deref(),
-            last_pose: self.last_pose,
-            primitives_run: self.primitives_run,
-            last_primitive: self.last_primitive.as_ref(),
+            last_pose: core.last_pose.map(|p| (p.pose, p.quality, p.at)),
+            primitives_run: core.primitives_run,
+            last_primitive: core.last_primitive,
+            primitive_running: core.primitive_running,
             port: &self.port,
             tank: self.tank,
             started: self.started,
@@ -532,5 +471,24 @@ impl Pilot {
         self.parts
             .status
             .send_replace(status_view::snapshot(&view, now));
+    }
+}
+
+fn on_fault_hook(hook: FaultHook) {
+    match hook {
+        FaultHook::Wedge => {
+            warn!("TEST HOOK: the mission actor is wedged");
+            loop {
+                std::thread::sleep(Duration::from_secs(1));
+            }
+        }
+        FaultHook::Stall(d) => {
+            warn!(
+                ms = d.as_millis() as u64,
+                "TEST HOOK: the mission actor stalls"
+            );
+            std::thread::sleep(d);
+        }
+        FaultHook::Panic => panic!("injected fault: the mission actor panics"),
     }
 }

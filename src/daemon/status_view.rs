@@ -41,6 +41,8 @@ pub struct PilotView<'a> {
     pub last_pose: Option<(Pose2, f64, Instant)>,
     pub primitives_run: u64,
     pub last_primitive: Option<&'a PrimitiveRun>,
+    /// A primitive is in flight (or winding down).
+    pub primitive_running: bool,
     pub port: &'a str,
     pub tank: Rect,
     /// When the pilot started (the camera is `starting` for a while after).
@@ -66,6 +68,7 @@ pub fn empty_status(port: &str, tank: Rect) -> Status {
         last_goal: None,
         distance_m: None,
         primitives_run: 0,
+        primitive_running: false,
         last_primitive: None,
         link: LinkView {
             state: "connecting".into(),
@@ -125,6 +128,7 @@ pub fn snapshot(v: &PilotView<'_>, now: Instant) -> StatusSnapshot {
         last_goal: v.goals.back().cloned(),
         distance_m,
         primitives_run: v.primitives_run,
+        primitive_running: v.primitive_running,
         last_primitive: v.last_primitive.cloned(),
         link: LinkView {
             state: link.state.as_str().into(),
@@ -240,6 +244,7 @@ mod tests {
             last_pose: Some((Pose2::new(0.0, 0.0, 0.0), 0.9, t0)),
             primitives_run: 3,
             last_primitive: None,
+            primitive_running: false,
             port: "/dev/ttyACM0",
             tank: tank(),
             started: t0,

@@ -3,7 +3,7 @@
 //! (the results of the last goals), `PUT /mission` and `DELETE /mission`
 //! (waypoints). They parse and answer; the mission actor decides (through the
 //! [`crate::control::ControlHandle`]), so a goal the planner cannot reach gets
-//! its 422 from [`crate::control::Mission`]. They must not keep state of their own.
+//! its 422 from [`crate::pilot::Mission`]. They must not keep state of their own.
 
 use std::time::Instant;
 

@@ -43,14 +43,25 @@ pub enum SinkError {
     Rejected(String),
 }
 
+/// The frame a planned primitive was decided on: its capture time and the time
+/// of the decision. It travels with the launch to the primitive's first mask,
+/// where the link times the frame-to-mask latency at its write.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DecisionBasis {
+    pub captured: std::time::Instant,
+    pub decided: std::time::Instant,
+}
+
 /// Where the executor's masks go: the link handle implements it (send a leased
 /// mask, return the robot's ack; an idempotent all-off).
 pub trait MaskSink: Send {
     /// Exactly the supervised mask on (all others off), each on bit with its
-    /// lease. Only the safety supervisor makes a [`SupervisedMask`].
+    /// lease. Only the safety supervisor makes a [`SupervisedMask`]. The first
+    /// mask of a planned primitive carries the decision's `basis`.
     fn actuate(
         &mut self,
         mask: SupervisedMask,
+        basis: Option<DecisionBasis>,
     ) -> impl Future<Output = Result<SinkAck, SinkError>> + Send;
 
     /// Everything off.
@@ -174,6 +185,16 @@ impl<S: MaskSink> Executor<S> {
         primitive: &Primitive,
         cancel: &CancellationToken,
     ) -> ExecutionReport {
+        self.run_decided(primitive, cancel, None).await
+    }
+
+    /// [`Self::run`] for a planned primitive: its first mask carries `basis`.
+    pub async fn run_decided(
+        &mut self,
+        primitive: &Primitive,
+        cancel: &CancellationToken,
+        mut basis: Option<DecisionBasis>,
+    ) -> ExecutionReport {
         let schedule = primitive.schedule();
         let needs = primitive.first_on();
         let mut report = ExecutionReport {
@@ -243,7 +264,7 @@ impl<S: MaskSink> Executor<S> {
             let result = if d.is_all_off() {
                 self.sink.all_off().await
             } else {
-                self.sink.actuate(d.supervised()).await
+                self.sink.actuate(d.supervised(), basis.take()).await
             };
             match result {
                 Ok(ack) => {
@@ -337,6 +358,7 @@ impl MaskSink for RecordingSink {
     fn actuate(
         &mut self,
         mask: SupervisedMask,
+        _basis: Option<DecisionBasis>,
     ) -> impl Future<Output = Result<SinkAck, SinkError>> + Send {
         let r = self.record(mask.mask(), mask.lease_ms());
         async move { r }

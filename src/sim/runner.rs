@@ -25,6 +25,7 @@ use tokio_util::sync::CancellationToken;
 
 use super::headless::{HeadlessSim, PrimitiveOutcome};
 use super::SimConfig;
+use crate::geometry::Pose2;
 use crate::primitives::executor::{
     ExecutionReport, Executor, ExecutorConfig, MaskSink, SinkAck, SinkError,
 };
@@ -123,6 +124,7 @@ impl MaskSink for HeadlessSink {
     fn actuate(
         &mut self,
         supervised: SupervisedMask,
+        _basis: Option<crate::primitives::executor::DecisionBasis>,
     ) -> impl Future<Output = Result<SinkAck, SinkError>> + Send {
         // What goes out is the supervisor's: only it can make a `SupervisedMask`.
         let (mask, lease_ms) = (supervised.mask(), supervised.lease_ms());
@@ -148,6 +150,29 @@ pub struct RunResult {
     pub cooling_wait_s: f64,
     /// The executor's own report (requested and sent masks, trips, outcome).
     pub execution: ExecutionReport,
+}
+
+/// What the executor did with one primitive (up to its closing all-off).
+#[derive(Debug, Clone)]
+pub struct Executed {
+    /// The executor's own report (requested and sent masks, trips, outcome).
+    pub execution: ExecutionReport,
+    /// SMAs the robot refused while it ran (its own limits).
+    pub refused: Mask,
+    start: Pose2,
+    t_call: u64,
+    trips_before: usize,
+}
+
+impl Executed {
+    /// Commands the host supervisor clipped (sent differs from requested).
+    pub fn clips(&self) -> usize {
+        self.execution
+            .commands
+            .iter()
+            .filter(|c| c.sent != c.requested)
+            .count()
+    }
 }
 
 /// The headless simulator driven by the daemon's executor and supervisor.
@@ -223,9 +248,10 @@ impl SimRunner {
         })
     }
 
-    /// Plays `p` through the executor and supervisor, then waits out its settle
-    /// tail.
-    pub fn run(&mut self, p: &Primitive) -> RunResult {
+    /// Plays `p` through the executor and supervisor (its cooling wait first) and
+    /// returns when the executor did, right after its closing all-off: the
+    /// settle tail is the caller's to wait (the pilot core's, or [`Self::run`]).
+    pub fn execute(&mut self, p: &Primitive) -> Executed {
         let Self {
             rt,
             sim,
@@ -243,15 +269,36 @@ impl SimRunner {
             clock.safety.link_heard();
             let cancel = CancellationToken::new();
             let report = executor.run(p, &cancel).await;
-            let tail_end = clock.epoch_ms + report.started_ms + u64::from(p.duration_ms());
-            let now = clock.now_ms();
-            if tail_end > now {
-                tokio::time::sleep(Duration::from_millis(tail_end - now)).await;
-            }
             lock(sim).advance_to_ms(clock.now_ms());
             report
         });
-        let s = lock(sim);
+        let refused = lock(sim).refused();
+        Executed {
+            execution,
+            refused,
+            start,
+            t_call,
+            trips_before,
+        }
+    }
+
+    /// Plays `p` through the executor and supervisor, then waits out its settle
+    /// tail.
+    pub fn run(&mut self, p: &Primitive) -> RunResult {
+        let Executed {
+            execution,
+            start,
+            t_call,
+            trips_before,
+            ..
+        } = self.execute(p);
+        let tail_end = self.clock.epoch_ms + execution.started_ms + u64::from(p.duration_ms());
+        let now = self.clock.now_ms();
+        if tail_end > now {
+            self.idle(tail_end - now);
+        }
+        let clock = &self.clock;
+        let s = lock(&self.sim);
         let t_end = s.now_ms();
         let first_ms = clock.epoch_ms + execution.started_ms;
         let trips: Vec<Trip> = s.trips()[trips_before..]

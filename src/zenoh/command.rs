@@ -4,7 +4,7 @@
 //! reply each refusal gets, with the status code HTTP would have answered.
 //!
 //! Pure decisions on bytes; it must not talk to the mission (the shell does, and
-//! the [`Mission`](crate::control::Mission) still checks reachability).
+//! the [`Mission`](crate::pilot::Mission) still checks reachability).
 
 use crate::control::{parse_goal_body, ControlError, GoalId, GoalSpec, MissionState};
 use crate::fleet::CommandReply;

@@ -171,6 +171,7 @@ mod tests {
             last_goal: None,
             distance_m: None,
             primitives_run: 0,
+            primitive_running: false,
             last_primitive: None,
             link: LinkView::default(),
             camera: CameraView::default(),

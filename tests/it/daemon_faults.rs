@@ -399,7 +399,7 @@ fn a_link_that_never_reconnects_stops_the_watchdog_pings() {
 /// stops vouching for the pose, so the supervisor trips on a stale pose (and had
 /// the primitive been shorter than that, its own closing all-off would have
 /// ended it). The outcome is what tells the paths apart: with `EstopPath::trip`
-/// disabled this test fails on it (`aborted: faulted(stalepose)`).
+/// disabled this test fails on it (`faulted`, `stale_pose`).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_estop_reaches_the_robot_while_the_mission_actor_is_busy() {
     let (daemon, addr, faults) = seeing("estop-busy").await;
@@ -444,9 +444,16 @@ async fn an_estop_reaches_the_robot_while_the_mission_actor_is_busy() {
         |s| s["state"] == "estop" && s["last_primitive"]["name"] == name.as_str(),
     )
     .await;
-    let outcome = s["last_primitive"]["outcome"].as_str().unwrap_or_default();
+    // The typed outcome of the status document: faulted, on the e-stop's latch.
     assert_eq!(
-        outcome, "aborted: faulted(estop)",
+        (
+            &s["last_primitive"]["outcome"],
+            &s["last_primitive"]["outcome_detail"]
+        ),
+        (
+            &serde_json::json!(brittlestar::status::PrimitiveOutcome::Faulted.as_str()),
+            &serde_json::json!(brittlestar::safety::TripReason::EStop.as_str())
+        ),
         "the e-stop did not stop the primitive while the actor was stalled: {s}"
     );
     assert!(faults.gates().is_empty(), "{s}");

@@ -1,0 +1,245 @@
+//! The pilot core on the headless simulator: the daemon's loop on a simulated
+//! clock, for the tools that measure it (`sim-bench` now; the primitive learner
+//! and the simulator fit next). [`seek`] sets a goal on a [`PilotCore`] and
+//! performs its outputs as the daemon's actor does: each launch is played by the
+//! daemon's executor through the daemon's safety supervisor ([`SimRunner`]), the
+//! core is told when the executor ended, and the simulator's clock runs to the
+//! next time the core has something due (a settle tail, a rest) before a camera
+//! sample goes in. Poses reach the core through a camera model ([`NoisyCamera`]),
+//! never as truth; the truth only measures the episode (path length, falls).
+//!
+//! It must not decide anything the core decides (reached, rests, measurement,
+//! giving up) and must not play a schedule itself.
+
+use std::time::{Duration, Instant};
+
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use super::{Input, Output, PilotCore, Sample};
+use crate::control::{ControlError, GoalOutcome, GoalRecord, GoalSpec};
+use crate::geometry::{wrap_angle, Pose2, Vec2};
+use crate::pilot::FlightEnd;
+use crate::sim::runner::SimRunner;
+
+/// A camera: the true pose with Gaussian noise on each axis and on the heading.
+#[derive(Debug, Clone)]
+pub struct NoisyCamera {
+    rng: ChaCha8Rng,
+    sigma_m: f64,
+    sigma_rad: f64,
+}
+
+impl NoisyCamera {
+    pub fn new(seed: u64, sigma_m: f64, sigma_deg: f64) -> Self {
+        Self {
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            sigma_m,
+            sigma_rad: sigma_deg.to_radians(),
+        }
+    }
+
+    pub fn measure(&mut self, truth: Pose2) -> Pose2 {
+        let (dx, dy, dt) = (self.gauss(), self.gauss(), self.gauss());
+        Pose2 {
+            position: truth.position + Vec2::new(dx, dy) * self.sigma_m,
+            theta_rad: wrap_angle(truth.theta_rad + dt * self.sigma_rad),
+        }
+    }
+
+    fn gauss(&mut self) -> f64 {
+        let u1: f64 = self.rng.random::<f64>().max(1e-12);
+        let u2: f64 = self.rng.random();
+        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+    }
+}
+
+/// The cameras of one episode: one for the pose that measures each primitive,
+/// one for the samples between (at the end of a rest), so that resting does not
+/// change the noise the measurements get.
+#[derive(Debug, Clone)]
+pub struct Cameras {
+    pub measuring: NoisyCamera,
+    pub between: NoisyCamera,
+}
+
+impl Cameras {
+    pub fn new(seed: u64, sigma_m: f64, sigma_deg: f64) -> Self {
+        Self {
+            measuring: NoisyCamera::new(seed, sigma_m, sigma_deg),
+            between: NoisyCamera::new(seed ^ 0x5eed_be77_ee00, sigma_m, sigma_deg),
+        }
+    }
+}
+
+/// What one goal did on the simulated robot.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Seek {
+    /// The goal's result, as the daemon would report it.
+    pub record: GoalRecord,
+    /// Primitives the core launched (and the executor played).
+    pub primitives: usize,
+    /// Simulated time from the goal to its end, every wait included (s).
+    pub time_s: f64,
+    /// Rests the planner asked for before a primitive.
+    pub rests: usize,
+    /// True path length (m).
+    pub path_m: f64,
+    /// Primitives after which the true distance to the goal fell.
+    pub falls: usize,
+    /// Masks the host supervisor clipped (0 when the executor waits to cool).
+    pub clips: u64,
+    /// SMAs the robot refused (its own limits).
+    pub refusals: u32,
+}
+
+impl Seek {
+    pub fn reached(&self) -> bool {
+        self.record.outcome == GoalOutcome::Reached
+    }
+}
+
+/// Why a seek could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum SeekError {
+    #[error("the goal was refused: {0}")]
+    Refused(#[from] ControlError),
+    #[error("the pilot stopped asking for anything before the goal ended")]
+    Stuck,
+    #[error("the goal did not end within {0} loop turns")]
+    Runaway(usize),
+}
+
+/// Loop turns after which a seek is a runaway (a primitive or a sample each; the
+/// navigator's `max_primitives` ends a goal long before).
+const MAX_TURNS: usize = 100_000;
+
+/// Sets `goal` on `core` with the robot as `runner` has it, and runs the loop
+/// until the goal ends. The core must be idle (no goal, nothing in flight).
+pub fn seek(
+    core: &mut PilotCore,
+    runner: &mut SimRunner,
+    cameras: &mut Cameras,
+    goal: Vec2,
+) -> Result<Seek, SeekError> {
+    // An arbitrary origin: simulated milliseconds are added to it, it is never
+    // read again. The core only ever compares instants it was given.
+    let epoch = Instant::now();
+    let at = |ms: u64| epoch + Duration::from_millis(ms);
+    let t0 = runner.sim().now_ms();
+    let mut truth = runner.sim().true_pose();
+    core.handle(Input::Link { up: true }, at(t0));
+    let seen = cameras.measuring.measure(truth);
+    core.handle(Input::Sample(sample(seen, at(t0))), at(t0));
+    let id = core.set_goal(
+        GoalSpec::Point {
+            x_m: goal.x,
+            y_m: goal.y,
+        },
+        None,
+        at(t0),
+    )?;
+    let mut out = Seek {
+        record: GoalRecord {
+            id,
+            plan: crate::control::GoalPlan::Goal {
+                goal: GoalSpec::Point {
+                    x_m: goal.x,
+                    y_m: goal.y,
+                },
+            },
+            outcome: GoalOutcome::Aborted,
+            reason: None,
+            primitives: 0,
+            elapsed_s: 0.0,
+            waypoints_reached: 0,
+            final_distance_m: None,
+            tag: None,
+        },
+        primitives: 0,
+        time_s: 0.0,
+        rests: 0,
+        path_m: 0.0,
+        falls: 0,
+        clips: 0,
+        refusals: 0,
+    };
+    let mut counted_rest = false;
+    for _ in 0..MAX_TURNS {
+        let mut launch = None;
+        for o in core.drain() {
+            if let Output::Launch(l) = o {
+                launch = Some(l);
+            }
+        }
+        if let Some(l) = launch {
+            let done = runner.execute(&l.primitive);
+            out.primitives += 1;
+            out.clips += done.clips() as u64;
+            out.refusals += done.refused.count();
+            let now = runner.sim().now_ms();
+            core.handle(
+                Input::FlightEnded(FlightEnd {
+                    outcome: done.execution.outcome.clone(),
+                }),
+                at(now),
+            );
+            // The truth after it is read once its settle tail ran (below).
+            counted_rest = false;
+            continue;
+        }
+        if let Some(rec) = ended(core, id) {
+            out.record = rec;
+            out.time_s = (runner.sim().now_ms() - t0) as f64 / 1000.0;
+            return Ok(out);
+        }
+        let Some(due) = core.next_due() else {
+            return Err(SeekError::Stuck);
+        };
+        let now = runner.sim().now_ms();
+        let due_ms = now + due.saturating_duration_since(at(now)).as_millis() as u64;
+        if due_ms > now {
+            runner.idle(due_ms - now);
+        }
+        let now = runner.sim().now_ms();
+        let measuring = core.measuring();
+        if core.resting() && !counted_rest {
+            out.rests += 1;
+            counted_rest = true;
+        }
+        let after = runner.sim().true_pose();
+        if measuring {
+            out.path_m += after.position.distance(truth.position);
+            if after.position.distance(goal) < truth.position.distance(goal) {
+                out.falls += 1;
+            }
+            truth = after;
+        }
+        let camera = if measuring {
+            &mut cameras.measuring
+        } else {
+            &mut cameras.between
+        };
+        let seen = camera.measure(after);
+        core.handle(Input::Sample(sample(seen, at(now))), at(now));
+    }
+    Err(SeekError::Runaway(MAX_TURNS))
+}
+
+fn sample(pose: Pose2, at: Instant) -> Sample {
+    Sample {
+        captured_at: at,
+        robot: Some((pose, 1.0)),
+        goal: None,
+    }
+}
+
+/// The goal's result once it ended.
+fn ended(core: &PilotCore, id: u64) -> Option<GoalRecord> {
+    core.mission()
+        .history()
+        .iter()
+        .rev()
+        .find(|r| r.id == id)
+        .cloned()
+}
