@@ -5,14 +5,13 @@ library's predicted displacement marked.
 
     python3 examples/fig4b.py recordings/run-... [--out fig4b.png]
 
-Needs the ``brittlestar`` Python package (``pip install ./python``) and matplotlib.
+Needs the ``brittlestar`` Python package with its ``plot`` extra (matplotlib):
+``pip install './python[plot]'``. It imports the installed package, never the
+checkout's copy.
 """
 
 import argparse
-import os
 import sys
-
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "python"))
 
 import matplotlib  # noqa: E402
 

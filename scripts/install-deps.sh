@@ -42,7 +42,7 @@ fi
 PY_VENV="${PY_VENV:-$HOME/.cache/brittlestar/py-venv}"
 PY_PINS=(pandas==3.1.1 matplotlib==3.11.2 pytest==9.2.0 mcap==1.6.0
   mcap-protobuf-support==0.6.0 protobuf==7.36.2 jsonschema==4.26.0 requests==2.34.2
-  foxglove-schemas-protobuf==0.4.0)
+  foxglove-schemas-protobuf==0.4.0 flit-core==4.2.0)
 PY_PINS+=(eclipse-zenoh==1.10.2) # python/tests/test_zenoh.py: the same Zenoh as the `zenoh` crate
 for g in "${groups[@]}"; do
   if [ "$g" = python ]; then

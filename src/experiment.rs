@@ -50,6 +50,13 @@ pub struct ExperimentFile {
     /// first, untimed, only when the goal would not fit from where the robot is).
     #[serde(default)]
     pub start: StartMode,
+    /// What the learned planner knows when the experiment begins: `"fresh"`
+    /// (default: the nominal prior), a file (an estimate saved by a daemon or
+    /// `sim-bench --learned-state`, relative to the experiment file; copied, never
+    /// written) or `"daemon"` (whatever the daemon has: not reproducible). See
+    /// [`LearnedStart`].
+    #[serde(default = "default_learned_state")]
+    pub learned_state: String,
     /// The trials, in order.
     #[serde(rename = "trial")]
     pub trials: Vec<TrialSpec>,
@@ -71,9 +78,13 @@ pub struct TrialSpec {
     pub kind: TrialKind,
     #[serde(default = "one")]
     pub repeats: u32,
-    /// `stationary`: the goal's distance from the start, metres.
+    /// `stationary`: the goal's distance from the start, metres (or `goal_m`).
     #[serde(default)]
     pub distance_m: f64,
+    /// `stationary`: the goal's absolute position in the world frame, metres
+    /// (instead of `distance_m` and `bearing_deg`).
+    #[serde(default)]
+    pub goal_m: Option<[f64; 2]>,
     /// `stationary`: the goal's bearing in the world frame, degrees (flipped by
     /// 180 degrees when the goal would leave the reachable area).
     #[serde(default)]
@@ -102,8 +113,10 @@ pub struct TrialSpec {
     /// `floating`: how long the robot follows the ball, seconds.
     #[serde(default)]
     pub duration_s: f64,
-    /// `floating`: success is ending within this of the ball, metres (default:
-    /// the daemon's tolerance).
+    /// `stationary`: the goal counts as reached within this, metres (sent as a
+    /// one-waypoint `PUT /mission`); `floating`: success is ending within this of
+    /// the ball. Default: the daemon's `planner.tolerance_m`. A course has one per
+    /// waypoint.
     #[serde(default)]
     pub tolerance_m: Option<f64>,
     /// Give up on one repeat after this long, seconds.
@@ -120,6 +133,36 @@ fn default_timeout() -> f64 {
 fn default_seed() -> u64 {
     1
 }
+fn default_learned_state() -> String {
+    "fresh".into()
+}
+
+/// Where the learned planner's estimate starts (`learned_state`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum LearnedStart {
+    /// The nominal prior: nothing learned.
+    Fresh,
+    /// The daemon's own estimate, as it is.
+    Daemon,
+    /// The estimate in this file (resolved against the experiment file).
+    File(PathBuf),
+}
+
+impl LearnedStart {
+    /// `fresh`, `daemon` or the file's path, as `results.csv` records it.
+    pub fn label(&self) -> String {
+        match self {
+            LearnedStart::Fresh => "fresh".into(),
+            LearnedStart::Daemon => "daemon".into(),
+            LearnedStart::File(p) => p.display().to_string(),
+        }
+    }
+}
+
+/// The learned state files the runner keeps in the output directory: the
+/// simulator daemon's estimate, copied from the stated start and saved there as
+/// the experiment goes.
+pub const LEARNED_STATE_FILE: &str = "learned-state.json";
 
 /// A course waypoint relative to the start position.
 #[derive(Debug, Clone, Copy, Deserialize)]
@@ -155,6 +198,23 @@ impl TrialKind {
 }
 
 impl ExperimentFile {
+    /// The learned planner's stated start, files resolved against `file`'s
+    /// directory (the experiment file).
+    pub fn learned_start(&self, file: &Path) -> LearnedStart {
+        match self.learned_state.as_str() {
+            "fresh" => LearnedStart::Fresh,
+            "daemon" => LearnedStart::Daemon,
+            f => LearnedStart::File(file.parent().unwrap_or_else(|| Path::new(".")).join(f)),
+        }
+    }
+
+    /// Whether a trial sets goals (so the planner and its learned state matter).
+    pub fn uses_planner(&self) -> bool {
+        self.trials
+            .iter()
+            .any(|t| t.kind != TrialKind::Characterize)
+    }
+
     pub fn load(path: &Path) -> anyhow::Result<Self> {
         let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
         let f: ExperimentFile =
@@ -176,6 +236,11 @@ impl ExperimentFile {
         if self.trials.is_empty() {
             return Err("no [[trial]]".into());
         }
+        if self.learned_state.trim().is_empty() {
+            return Err(
+                "learned_state: \"fresh\", \"daemon\" or the path of an estimate file".into(),
+            );
+        }
         for (i, t) in self.trials.iter().enumerate() {
             if t.repeats == 0 || t.repeats > 1000 {
                 return Err(format!("trial {i}: repeats must be in [1, 1000]"));
@@ -190,9 +255,38 @@ impl ExperimentFile {
                     ));
                 }
             }
+            if let Some(tol) = t.tolerance_m {
+                if !(tol.is_finite() && tol > 0.0 && tol < 1.0) {
+                    return Err(format!("trial {i}: tolerance_m must be in (0, 1) m"));
+                }
+                if !matches!(t.kind, TrialKind::Stationary | TrialKind::Floating) {
+                    return Err(format!(
+                        "trial {i}: tolerance_m is for stationary and floating trials \
+                         (a course has one per waypoint)"
+                    ));
+                }
+            }
             match t.kind {
-                TrialKind::Stationary if !(t.distance_m > 0.0 && t.distance_m < 2.0) => {
-                    return Err(format!("trial {i}: distance_m must be in (0, 2) m"));
+                TrialKind::Stationary if t.goal_m.is_some() && t.distance_m != 0.0 => {
+                    return Err(format!(
+                        "trial {i}: goal_m (an absolute goal) or distance_m (a goal relative \
+                         to the start), not both"
+                    ));
+                }
+                TrialKind::Stationary
+                    if t.goal_m.is_some_and(|g| !g.iter().all(|v| v.is_finite())) =>
+                {
+                    return Err(format!("trial {i}: goal_m must be two finite numbers"));
+                }
+                TrialKind::Stationary
+                    if t.goal_m.is_none() && !(t.distance_m > 0.0 && t.distance_m < 2.0) =>
+                {
+                    return Err(format!(
+                        "trial {i}: a stationary trial needs distance_m in (0, 2) m or goal_m = [x, y]"
+                    ));
+                }
+                _ if t.kind != TrialKind::Stationary && t.goal_m.is_some() => {
+                    return Err(format!("trial {i}: goal_m is for stationary trials"));
                 }
                 TrialKind::Course if t.waypoints.is_empty() => {
                     return Err(format!("trial {i}: a course needs waypoints"));
@@ -246,6 +340,8 @@ pub struct TrialResult {
     /// `characterize`: the measured displacement.
     pub displacement_m: Option<f64>,
     pub primitive: Option<String>,
+    /// The learned planner's stated start (`learned_state` of the file).
+    pub learned_state: String,
 }
 
 impl TrialResult {
@@ -271,6 +367,7 @@ impl TrialResult {
             path: Vec::new(),
             displacement_m: None,
             primitive: None,
+            learned_state: String::new(),
         }
     }
 }
@@ -539,9 +636,12 @@ pub async fn run(
     let mut results = Vec::new();
     tokio::pin!(stop);
     let mut interrupted = false;
-    for p in plan(exp) {
+    let planned = plan(exp);
+    let progress = crate::progress::bar(planned.len() as u64, "experiment");
+    for p in planned {
         let t = &exp.trials[p.trial];
-        let row = TrialResult::new(p.trial, p.repeat, t.kind, &p.planner, &p.tag);
+        let mut row = TrialResult::new(p.trial, p.repeat, t.kind, &p.planner, &p.tag);
+        row.learned_state = exp.learned_state.clone();
         if interrupted {
             results.push(row);
             continue;
@@ -551,18 +651,26 @@ pub async fn run(
             res = trial => {
                 match res {
                     Ok(mut rows) => {
-                        for row in &rows {
-                            eprintln!(
-                                "{}: {} in {:.1} s, {} primitives",
-                                row.tag, row.outcome, row.time_s, row.primitives
-                            );
+                        for r in &mut rows {
+                            r.learned_state = exp.learned_state.clone();
                         }
+                        let note = rows
+                            .iter()
+                            .map(|r| {
+                                format!(
+                                    "{} ({}): {} in {:.1} s, {} primitives",
+                                    r.tag, r.planner, r.outcome, r.time_s, r.primitives
+                                )
+                            })
+                            .collect::<Vec<_>>()
+                            .join("; ");
+                        progress.inc_with(1, &note);
                         results.append(&mut rows);
                     }
                     Err(e) => {
                         let mut row = row;
                         row.outcome = format!("error: {e:#}");
-                        eprintln!("{}: {}", row.tag, row.outcome);
+                        progress.inc_with(1, &format!("{}: {}", row.tag, row.outcome));
                         results.push(row);
                     }
                 }
@@ -576,6 +684,7 @@ pub async fn run(
             }
         }
     }
+    progress.finish_and_clear();
     results
 }
 
@@ -650,6 +759,26 @@ async fn place_at_start(
     Ok(Some([st[0], st[1], theta]))
 }
 
+/// A stationary trial's request: `PUT /goal`, or with its own tolerance a
+/// one-waypoint `PUT /mission` (the goal body has no tolerance; a waypoint has).
+fn stationary_request(
+    goal: [f64; 2],
+    tolerance_m: Option<f64>,
+    tag: &str,
+) -> (&'static str, Value) {
+    match tolerance_m {
+        None => ("/goal", json!({"x_m": goal[0], "y_m": goal[1], "tag": tag})),
+        Some(tol) => (
+            "/mission",
+            json!({
+                "waypoints": [{"x_m": goal[0], "y_m": goal[1], "tolerance_m": tol}],
+                "loop": false,
+                "tag": tag,
+            }),
+        ),
+    }
+}
+
 /// Sets a goal or mission; its id.
 async fn start_goal(client: &Client, path: &str, body: Value) -> anyhow::Result<u64> {
     client.ok("PUT", path, Some(&body)).await?["goal_id"]
@@ -666,11 +795,19 @@ async fn run_trial(
     operator: &mut Operator,
 ) -> anyhow::Result<Vec<TrialResult>> {
     let placed = place_at_start(exp, t, p, client, operator).await?;
-    if !p.planner.is_empty() {
-        client
+    // The planner that runs the trial, as the daemon says (the experiment's
+    // choice, or the daemon's own when the trial names none).
+    let planner_used = if p.planner.is_empty() {
+        client.ok("GET", "/planner", None).await?["kind"]
+            .as_str()
+            .unwrap_or("")
+            .to_string()
+    } else {
+        let v = client
             .ok("PUT", "/planner", Some(&json!({"kind": p.planner})))
             .await?;
-    }
+        v["kind"].as_str().unwrap_or(&p.planner).to_string()
+    };
     let mut s = wait_idle(client, Duration::from_secs(60)).await?;
     let tank = (
         [
@@ -689,10 +826,17 @@ async fn run_trial(
             .into_iter()
             .find(|g| inside(*g, tank, margin_m))
     };
-    let new_row = || TrialResult::new(p.trial, p.repeat, t.kind, &p.planner, &p.tag);
+    let new_row = || TrialResult::new(p.trial, p.repeat, t.kind, &planner_used, &p.tag);
     if t.kind == TrialKind::Stationary && placed.is_none() {
         let here = pose(&s).ok_or_else(|| anyhow!("no pose"))?;
-        if let (None, Some(st)) = (goal_from(here), t.start_m) {
+        // Driven to the start when a relative goal would not fit from here, or,
+        // with an absolute goal, when the robot is not at the start.
+        let away = match (t.goal_m, t.start_m) {
+            (Some(_), Some(st)) => (here[0] - st[0]).hypot(here[1] - st[1]) > 0.02,
+            (Some(_), None) => false,
+            (None, _) => goal_from(here).is_none(),
+        };
+        if let (true, Some(st)) = (away, t.start_m) {
             // Set-up: drive to the trial's start first (not part of the trial).
             let setup = format!("{}-setup", p.tag);
             let id = start_goal(
@@ -717,17 +861,20 @@ async fn run_trial(
     let tag = p.tag.as_str();
     match t.kind {
         TrialKind::Stationary => {
-            let Some(goal) = goal_from(start) else {
-                bail!(
-                    "no goal {} m from ({:.3}, {:.3}) fits the reachable area (set start_m)",
-                    t.distance_m,
-                    start[0],
-                    start[1]
-                );
+            let goal = match t.goal_m {
+                Some(g) => g,
+                None => goal_from(start).ok_or_else(|| {
+                    anyhow!(
+                        "no goal {} m from ({:.3}, {:.3}) fits the reachable area (set start_m)",
+                        t.distance_m,
+                        start[0],
+                        start[1]
+                    )
+                })?,
             };
             row.goal = Some(goal);
-            let body = json!({"x_m": goal[0], "y_m": goal[1], "tag": tag});
-            let id = start_goal(client, "/goal", body).await?;
+            let (path, body) = stationary_request(goal, t.tolerance_m, tag);
+            let id = start_goal(client, path, body).await?;
             follow_goal(client, id, t.timeout_s, &mut row).await?;
         }
         TrialKind::Course => {
@@ -953,6 +1100,10 @@ async fn follow_floating(
 pub struct ExperimentArgs {
     /// The experiment file (see docs/experiments.md).
     pub file: PathBuf,
+    /// Check the file (and its learned_state file against --config's primitive
+    /// library) without running anything: exit 0 when it would run, 2 when not.
+    #[arg(long)]
+    pub validate: bool,
     /// A running daemon (http://HOST:PORT); without it, a daemon on the simulator
     /// is started in-process from --config.
     #[arg(long)]
@@ -967,15 +1118,150 @@ pub struct ExperimentArgs {
     /// Output directory (default experiments/<name>/).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Overrides the file's learned_state: fresh, daemon (the daemon's own
+    /// estimate; needed with --url unless the experiment sets no goals) or a file.
+    #[arg(long)]
+    pub learned_state: Option<String>,
 }
 
-/// Runs the subcommand; `stop` interrupts (Ctrl-C/SIGTERM).
+/// The exit status of a finished experiment: 0 when every trial that ran ran
+/// (whatever its outcome), 1 when one ended in an error (the report says which).
+pub fn exit_code(results: &[TrialResult]) -> u8 {
+    u8::from(results.iter().any(|r| r.outcome.starts_with("error")))
+}
+
+/// The in-process simulator daemon's config for `exp` (no `--url`): its
+/// recordings in `OUT/recordings/` with rotation off for the experiment (that
+/// folder holds only this experiment's runs, so `keep_runs` and `max_total_mib`
+/// never drop one of them), and the learned estimate in
+/// `OUT/learned-state.json`, started as the file states: removed for `fresh`,
+/// copied from the named file (which is never written), the config's own for
+/// `daemon`.
+pub fn sim_daemon_config(
+    mut config: crate::config::Config,
+    exp: &ExperimentFile,
+    exp_file: &Path,
+    out: &Path,
+) -> anyhow::Result<crate::config::Config> {
+    config.recorder.dir = out.join("recordings");
+    config.recorder.keep_runs = 0;
+    config.recorder.max_total_mib = 0;
+    let state = out.join(LEARNED_STATE_FILE);
+    match exp.learned_start(exp_file) {
+        LearnedStart::Daemon => {}
+        LearnedStart::Fresh => {
+            match std::fs::remove_file(&state) {
+                Ok(()) => {}
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                Err(e) => bail!("removing the last run's {}: {e}", state.display()),
+            }
+            config.planner.learned_state_file = Some(absolute(&state)?);
+        }
+        LearnedStart::File(f) => {
+            if config.planner.kind != crate::planner::PlannerKind::Learned {
+                bail!(
+                    "learned_state = {:?}: the daemon loads an estimate only with \
+                     [planner] kind = \"learned\" in {}",
+                    exp.learned_state,
+                    config.file.display()
+                );
+            }
+            std::fs::create_dir_all(out).with_context(|| format!("{}", out.display()))?;
+            std::fs::copy(&f, &state).with_context(|| {
+                format!(
+                    "learned_state: copying {} to {}",
+                    f.display(),
+                    state.display()
+                )
+            })?;
+            config.planner.learned_state_file = Some(absolute(&state)?);
+        }
+    }
+    Ok(config)
+}
+
+fn absolute(p: &Path) -> anyhow::Result<PathBuf> {
+    if p.is_absolute() {
+        return Ok(p.to_path_buf());
+    }
+    Ok(std::env::current_dir()?.join(p))
+}
+
+/// Runs `exp` on a simulator daemon started here from `config` (made with
+/// [`sim_daemon_config`]) and talked to over loopback HTTP.
+pub async fn run_sim(
+    exp: &ExperimentFile,
+    config: crate::config::Config,
+    operator: &mut Operator,
+    stop: impl std::future::Future<Output = ()>,
+) -> anyhow::Result<Vec<TrialResult>> {
+    crate::config::load_checked(&config).map_err(|e| anyhow!("{e}"))?;
+    let margin = config.planner.tank_margin_m;
+    let daemon = crate::daemon::start(config, "127.0.0.1:0".parse()?).await?;
+    let client = Client::from_addr(daemon.addr());
+    eprintln!("simulator daemon on http://{}", daemon.addr());
+    let results = run(exp, &client, margin, operator, stop).await;
+    let _ = daemon.wait(async {}).await;
+    Ok(results)
+}
+
+/// `--validate`: what the experiment would run, or why it cannot.
+pub fn validate(args: &ExperimentArgs) -> anyhow::Result<String> {
+    let mut exp = ExperimentFile::load(&args.file)?;
+    if let Some(l) = &args.learned_state {
+        exp.learned_state = l.clone();
+        exp.check().map_err(|e| anyhow!("--learned-state: {e}"))?;
+    }
+    check_learned_start(&exp, args)?;
+    let runs = plan(&exp).len();
+    Ok(format!(
+        "{}: ok (trials {}, runs {runs}, learned_state {})",
+        args.file.display(),
+        exp.trials.len(),
+        exp.learned_state
+    ))
+}
+
+/// The stated learned start can be honoured: a file exists and fits the
+/// config's library; against `--url` only `daemon` (a running daemon's
+/// estimate cannot be set over HTTP) unless the experiment sets no goals.
+fn check_learned_start(exp: &ExperimentFile, args: &ExperimentArgs) -> anyhow::Result<()> {
+    let start = exp.learned_start(&args.file);
+    if args.url.is_some() && exp.uses_planner() && start != LearnedStart::Daemon {
+        bail!(
+            "learned_state = {:?}: a running daemon's learned estimate cannot be set over \
+             HTTP. Run without --url (the simulator daemon started here starts from it), \
+             start the daemon with [planner] learned_state_file set to that state, or pass \
+             --learned-state daemon to run on the daemon's own estimate (results.csv says so)",
+            exp.learned_state
+        );
+    }
+    if let LearnedStart::File(f) = &start {
+        let config = crate::config::Config::load(&args.config).map_err(|e| anyhow!("{e}"))?;
+        let lib = crate::config::load_checked(&config).map_err(|e| anyhow!("{e}"))?;
+        crate::planner::LearnedModel::load(f, &lib.nominal_models(), &config.planner.learned)
+            .map_err(|e| anyhow!("learned_state {}: {e}", f.display()))?;
+    }
+    Ok(())
+}
+
+/// Runs the subcommand; `stop` interrupts (Ctrl-C/SIGTERM). An unreachable
+/// `--url` is an error before any trial (no report is written).
 pub async fn main(
     args: ExperimentArgs,
     stop: impl std::future::Future<Output = ()>,
 ) -> anyhow::Result<Vec<TrialResult>> {
     use std::io::IsTerminal as _;
-    let exp = ExperimentFile::load(&args.file)?;
+    if args.validate {
+        println!("{}", validate(&args)?);
+        return Ok(Vec::new());
+    }
+    let mut exp = ExperimentFile::load(&args.file)?;
+    if let Some(l) = &args.learned_state {
+        exp.learned_state = l.clone();
+        exp.check().map_err(|e| anyhow!("--learned-state: {e}"))?;
+    }
+    check_learned_start(&exp, &args)?;
     let config = crate::config::Config::load(&args.config).map_err(|e| anyhow!("{e}"))?;
     let margin = config.planner.tank_margin_m;
     let out = args
@@ -983,22 +1269,24 @@ pub async fn main(
         .clone()
         .unwrap_or_else(|| Path::new("experiments").join(&exp.name));
     let mut operator = Operator::new(std::io::stdin().is_terminal());
+    let runs = plan(&exp).len();
     let results = match &args.url {
         Some(url) => {
             let client = Client::new(url, args.token.clone())?;
+            client
+                .ok("GET", "/status", None)
+                .await
+                .with_context(|| format!("cannot reach the daemon at {url}"))?;
+            eprintln!(
+                "{}: {runs} runs against {url}; its own [recorder] keep_runs must be at \
+                 least {runs} to keep every recording",
+                exp.name
+            );
             run(&exp, &client, margin, &mut operator, stop).await
         }
         None => {
-            crate::config::load_checked(&config).map_err(|e| anyhow!("{e}"))?;
-            let mut config = config;
-            // The trials' recordings go beside the report.
-            config.recorder.dir = out.join("recordings");
-            let daemon = crate::daemon::start(config, "127.0.0.1:0".parse()?).await?;
-            let client = Client::from_addr(daemon.addr());
-            eprintln!("simulator daemon on http://{}", daemon.addr());
-            let results = run(&exp, &client, margin, &mut operator, stop).await;
-            let _ = daemon.wait(async {}).await;
-            results
+            let config = sim_daemon_config(config, &exp, &args.file, &out)?;
+            run_sim(&exp, config, &mut operator, stop).await?
         }
     };
     write_report(&exp, &args.file, &results, &out)?;
@@ -1016,6 +1304,17 @@ pub async fn main(
             "  {name}: success {ok}/{n}, median time {} s, median primitives {}",
             opt(t, 1),
             opt(p, 0)
+        );
+    }
+    let errors = results
+        .iter()
+        .filter(|r| r.outcome.starts_with("error"))
+        .count();
+    if errors > 0 {
+        eprintln!(
+            "{}: {errors} of {} runs ended in an error",
+            exp.name,
+            results.len()
         );
     }
     Ok(results)
@@ -1069,6 +1368,152 @@ mod tests {
                 .unwrap_err()
                 .contains("duration_s")
         );
+    }
+
+    #[test]
+    fn absolute_goals_tolerances_and_learned_states_are_checked() {
+        let parse = |t: &str| {
+            toml::from_str::<ExperimentFile>(t)
+                .map_err(|e| e.to_string())
+                .and_then(|f| f.check().map(|()| f))
+        };
+        let f = parse(
+            "name = \"x\"\n[[trial]]\nkind = \"stationary\"\ngoal_m = [0.2, 0.05]\ntolerance_m = 0.05\n",
+        )
+        .unwrap();
+        assert_eq!(f.trials[0].goal_m, Some([0.2, 0.05]));
+        assert_eq!(f.learned_state, "fresh", "the default start is the prior");
+        assert_eq!(f.learned_start(Path::new("e/x.toml")), LearnedStart::Fresh);
+        assert!(parse(
+            "name = \"x\"\n[[trial]]\nkind = \"stationary\"\ngoal_m = [0.2, 0.0]\ndistance_m = 0.4\n"
+        )
+        .unwrap_err()
+        .contains("not both"));
+        assert!(parse(
+            "name = \"x\"\n[[trial]]\nkind = \"course\"\ntolerance_m = 0.05\nwaypoints = [{ dx_m = 0.1, dy_m = 0.0 }]\n"
+        )
+        .unwrap_err()
+        .contains("per waypoint"));
+        assert!(parse("name = \"x\"\n[[trial]]\nkind = \"floating\"\nstart_m = [0, 0]\nduration_s = 5\ngoal_m = [0, 0]\n")
+            .unwrap_err()
+            .contains("goal_m is for stationary"));
+        assert!(
+            parse("name = \"x\"\nlearned_state = \"\"\n[[trial]]\nkind = \"characterize\"\n")
+                .unwrap_err()
+                .contains("learned_state")
+        );
+        let f = parse(
+            "name = \"x\"\nlearned_state = \"state/l.json\"\n[[trial]]\nkind = \"characterize\"\n",
+        )
+        .unwrap();
+        assert_eq!(
+            f.learned_start(Path::new("exps/x.toml")),
+            LearnedStart::File(PathBuf::from("exps/state/l.json"))
+        );
+        assert!(!f.uses_planner());
+    }
+
+    #[test]
+    fn a_stationary_tolerance_goes_as_a_one_waypoint_mission() {
+        let (path, body) = stationary_request([0.2, 0.1], None, "t");
+        assert_eq!(path, "/goal");
+        assert_eq!(body, json!({"x_m": 0.2, "y_m": 0.1, "tag": "t"}));
+        let (path, body) = stationary_request([0.2, 0.1], Some(0.05), "t");
+        assert_eq!(path, "/mission");
+        assert_eq!(body["waypoints"][0]["tolerance_m"], 0.05);
+        assert_eq!(body["waypoints"][0]["x_m"], 0.2);
+        assert_eq!(body["loop"], false);
+    }
+
+    #[test]
+    fn an_errored_trial_makes_the_exit_code_non_zero() {
+        let mut a = TrialResult::new(0, 0, TrialKind::Stationary, "greedy", "a");
+        a.outcome = "aborted:stall".into();
+        let mut b = a.clone();
+        assert_eq!(exit_code(&[a.clone(), b.clone()]), 0);
+        b.outcome = "error: GET /status: connection refused".into();
+        assert_eq!(exit_code(&[a, b]), 1);
+        assert_eq!(exit_code(&[]), 0);
+    }
+
+    #[test]
+    fn the_sim_daemon_keeps_every_recording_and_starts_from_the_stated_state() {
+        let dir = std::env::temp_dir().join(format!("bs-exp-cfg-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let mut config = crate::config::Config::load(&root.join("config/sim.toml")).unwrap();
+        config.recorder.keep_runs = 3;
+        config.recorder.max_total_mib = 10;
+        let out = dir.join("out");
+        std::fs::create_dir_all(&out).unwrap();
+        let last = out.join(LEARNED_STATE_FILE);
+        std::fs::write(&last, "{}").unwrap();
+        let file = dir.join("e.toml");
+        let fresh: ExperimentFile =
+            toml::from_str("name = \"e\"\n[[trial]]\nkind = \"characterize\"\n").unwrap();
+        let c = sim_daemon_config(config.clone(), &fresh, &file, &out).unwrap();
+        assert_eq!(c.recorder.dir, out.join("recordings"));
+        assert_eq!((c.recorder.keep_runs, c.recorder.max_total_mib), (0, 0));
+        assert!(!last.exists(), "fresh: the last run's estimate is gone");
+        assert_eq!(
+            c.planner.learned_state_file.as_deref(),
+            Some(last.as_path())
+        );
+        // A named file is copied, so the daemon's saves never change it.
+        std::fs::write(dir.join("saved.json"), "{\"saved\": 1}").unwrap();
+        let named: ExperimentFile = toml::from_str(
+            "name = \"e\"\nlearned_state = \"saved.json\"\n[[trial]]\nkind = \"characterize\"\n",
+        )
+        .unwrap();
+        let c = sim_daemon_config(config.clone(), &named, &file, &out).unwrap();
+        assert_eq!(std::fs::read_to_string(&last).unwrap(), "{\"saved\": 1}");
+        assert_eq!(
+            c.planner.learned_state_file.as_deref(),
+            Some(last.as_path())
+        );
+        let mut greedy = config.clone();
+        greedy.planner.kind = crate::planner::PlannerKind::Greedy;
+        let e = sim_daemon_config(greedy, &named, &file, &out).unwrap_err();
+        assert!(e.to_string().contains("kind = \"learned\""), "{e}");
+        let missing: ExperimentFile = toml::from_str(
+            "name = \"e\"\nlearned_state = \"nope.json\"\n[[trial]]\nkind = \"characterize\"\n",
+        )
+        .unwrap();
+        let e = sim_daemon_config(config, &missing, &file, &out).unwrap_err();
+        assert!(format!("{e:#}").contains("nope.json"), "{e:#}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn validate_checks_without_running_and_refuses_a_fresh_start_over_url() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let mut args = ExperimentArgs {
+            file: root.join("experiments/fig5-stationary.toml"),
+            validate: true,
+            url: None,
+            token: None,
+            config: root.join("config/sim.toml"),
+            out: None,
+            learned_state: None,
+        };
+        let ok = validate(&args).unwrap();
+        assert!(
+            ok.contains(": ok (trials 1, runs 10, learned_state fresh)"),
+            "{ok}"
+        );
+        args.url = Some("http://127.0.0.1:1".into());
+        let e = validate(&args).unwrap_err().to_string();
+        assert!(
+            e.contains("cannot be set over HTTP") && e.contains("--learned-state daemon"),
+            "{e}"
+        );
+        args.learned_state = Some("daemon".into());
+        assert!(validate(&args).is_ok());
+        args.learned_state = Some("no-such-state.json".into());
+        args.url = None;
+        let e = format!("{:#}", validate(&args).unwrap_err());
+        assert!(e.contains("no-such-state.json"), "{e}");
     }
 
     #[test]

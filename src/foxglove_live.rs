@@ -1,15 +1,21 @@
 //! Live Foxglove: `[foxglove] listen` serves the robot's channels of a recording
 //! (`/robot/pose`, `/robot/pose_in_frame`, `/tf`, `/goal`, `/scene`) live over
 //! Foxglove's WebSocket protocol (the `foxglove` crate's server; subprotocols
-//! `foxglove.sdk.v1` and `foxglove.sdk.v1.1`), fed from the daemon's status watch.
+//! `foxglove.sdk.v1` and `foxglove.sdk.v1.1`, and `foxglove.websocket.v1`, the same
+//! protocol under its older name, which older Foxglove apps and Lichtblick offer),
+//! fed from the daemon's status watch.
 //! The bytes come from the recorder's encoders ([`crate::recorder::channels`]), so
 //! a live message and a recorded one are the same bytes. A client's published point
 //! (a JSON client channel, `geometry_msgs/PointStamped`-like `{"point": {"x", "y"}}`
 //! or `{"x", "y"}`, world frame) sets the goal through the control handle, validated
-//! exactly as `PUT /goal`; the client gets a status message with the outcome. With a
-//! token in force (required off loopback), clients connect through a gate that
-//! checks it (`?token=` in the URL or `Authorization: Bearer`) before the WebSocket
-//! handshake reaches the server (which then listens on an ephemeral loopback port).
+//! exactly as `PUT /goal`; the client gets a status message with the outcome.
+//! Clients connect through a gate on the public address (the server listens on an
+//! ephemeral loopback port behind it) that, with a token in force (required off
+//! loopback), checks it (`?token=` in the URL or `Authorization: Bearer`) before the
+//! WebSocket handshake reaches the server; that renames an offered
+//! `foxglove.websocket.v1` to `foxglove.sdk.v1` for the server and back in its
+//! answer; and that answers an upgrade offering neither with a 400 naming the
+//! subprotocols it speaks.
 //!
 //! It only serves and forwards; it must not decide anything (the mission does) and
 //! must not block the daemon (logging to a channel never waits for a client).
@@ -121,22 +127,14 @@ pub async fn start(
             .build_raw()?;
         live.push((topic, ch));
     }
-    // With a token the gate owns the public address; the server sits behind it.
-    let gate = match &token {
-        Some(_) => Some(
-            TcpListener::bind(listen)
-                .await
-                .map_err(|source| LiveError::Bind {
-                    addr: listen,
-                    source,
-                })?,
-        ),
-        None => None,
-    };
-    let (host, port) = match gate {
-        Some(_) => (IpAddr::V4(Ipv4Addr::LOCALHOST), 0),
-        None => (listen.ip(), listen.port()),
-    };
+    // The gate owns the public address; the server sits behind it on loopback.
+    let gate = TcpListener::bind(listen)
+        .await
+        .map_err(|source| LiveError::Bind {
+            addr: listen,
+            source,
+        })?;
+    let (host, port) = (IpAddr::V4(Ipv4Addr::LOCALHOST), 0);
     let listener = GoalListener {
         control: feed.control.clone(),
         tank: feed.tank,
@@ -152,16 +150,11 @@ pub async fn start(
         .start()
         .await?;
     let inner = SocketAddr::new(host, server.port());
-    let addr = match &gate {
-        Some(g) => g.local_addr().map_err(|source| LiveError::Bind {
-            addr: listen,
-            source,
-        })?,
-        None => inner,
-    };
-    if let (Some(gate), Some(token)) = (gate, token) {
-        tracker.spawn(run_gate(gate, inner, token, cancel.clone()));
-    }
+    let addr = gate.local_addr().map_err(|source| LiveError::Bind {
+        addr: listen,
+        source,
+    })?;
+    tracker.spawn(run_gate(gate, inner, token, cancel.clone()));
     let c = cancel.clone();
     tracker.spawn(async move {
         // The server and the channels hold the context weakly: it lives as long as
@@ -315,11 +308,12 @@ const HEAD_LIMIT: usize = 16 * 1024;
 const HEAD_TIMEOUT: Duration = Duration::from_secs(5);
 
 /// Accepts on the public address; a connection whose upgrade request carries the
-/// token is spliced to the server, any other gets 401 and is closed.
+/// token (when one is set) and a subprotocol the server speaks is spliced to the
+/// server, any other gets 401 or 400 and is closed.
 async fn run_gate(
     gate: TcpListener,
     inner: SocketAddr,
-    token: Arc<str>,
+    token: Option<Arc<str>>,
     cancel: CancellationToken,
 ) {
     loop {
@@ -339,7 +333,7 @@ async fn run_gate(
         tokio::spawn(async move {
             tokio::select! {
                 () = c.cancelled() => {}
-                r = splice(sock, inner, &token) => if let Err(e) = r {
+                r = splice(sock, inner, token.as_deref()) => if let Err(e) = r {
                     debug!(%peer, "Foxglove gate: {e}");
                 }
             }
@@ -347,7 +341,11 @@ async fn run_gate(
     }
 }
 
-async fn splice(mut sock: TcpStream, inner: SocketAddr, token: &str) -> std::io::Result<()> {
+async fn splice(
+    mut sock: TcpStream,
+    inner: SocketAddr,
+    token: Option<&str>,
+) -> std::io::Result<()> {
     let mut head = Vec::with_capacity(1024);
     let mut buf = [0u8; 2048];
     let end = tokio::time::timeout(HEAD_TIMEOUT, async {
@@ -367,19 +365,149 @@ async fn splice(mut sock: TcpStream, inner: SocketAddr, token: &str) -> std::io:
     })
     .await
     .map_err(|_| std::io::Error::other("no request head in time"))??;
-    if !head_has_token(&head[..end], token) {
+    if token.is_some_and(|t| !head_has_token(&head[..end], t)) {
         let body = r#"{"error":"the Foxglove server needs the token: ws://HOST:PORT/?token=<token> or Authorization: Bearer <token>"}"#;
-        let reply = format!(
-            "HTTP/1.1 401 Unauthorized\r\ncontent-type: application/json\r\ncontent-length: {}\r\nconnection: close\r\n\r\n{body}",
-            body.len()
-        );
-        sock.write_all(reply.as_bytes()).await?;
-        return sock.shutdown().await;
+        return refuse(&mut sock, "401 Unauthorized", body).await;
     }
+    let legacy = match negotiate(&head[..end]) {
+        Negotiation::Pass => false,
+        Negotiation::Legacy => true,
+        Negotiation::Unsupported(offered) => {
+            let body = serde_json::json!({
+                "error": format!(
+                    "no Foxglove WebSocket subprotocol offered (Sec-WebSocket-Protocol: {offered:?}): \
+                     this server speaks {}, {} and {} (the same protocol under its older name)",
+                    SUBPROTOCOL_V1_1, SUBPROTOCOL_V1, SUBPROTOCOL_LEGACY
+                )
+            })
+            .to_string();
+            return refuse(&mut sock, "400 Bad Request", &body).await;
+        }
+    };
     let mut up = TcpStream::connect(inner).await?;
-    up.write_all(&head).await?;
+    if !legacy {
+        up.write_all(&head).await?;
+        tokio::io::copy_bidirectional(&mut sock, &mut up).await?;
+        return Ok(());
+    }
+    // `foxglove.websocket.v1` is `foxglove.sdk.v1` under its old name: the server
+    // hears the new name, the client reads the name it offered.
+    let mut request = rename_subprotocol(&head[..end], SUBPROTOCOL_V1);
+    request.extend_from_slice(&head[end..]);
+    up.write_all(&request).await?;
+    let mut reply = Vec::with_capacity(512);
+    let end = tokio::time::timeout(HEAD_TIMEOUT, async {
+        loop {
+            let n = up.read(&mut buf).await?;
+            if n == 0 {
+                return Err(std::io::Error::other("the server closed before its answer"));
+            }
+            reply.extend_from_slice(&buf[..n]);
+            if let Some(i) = reply.windows(4).position(|w| w == b"\r\n\r\n") {
+                return Ok(i + 4);
+            }
+            if reply.len() > HEAD_LIMIT {
+                return Err(std::io::Error::other("answer head too long"));
+            }
+        }
+    })
+    .await
+    .map_err(|_| std::io::Error::other("no answer head in time"))??;
+    let mut answer = rename_subprotocol(&reply[..end], SUBPROTOCOL_LEGACY);
+    answer.extend_from_slice(&reply[end..]);
+    sock.write_all(&answer).await?;
     tokio::io::copy_bidirectional(&mut sock, &mut up).await?;
     Ok(())
+}
+
+/// The subprotocols the `foxglove` crate's server negotiates.
+const SUBPROTOCOL_V1: &str = "foxglove.sdk.v1";
+const SUBPROTOCOL_V1_1: &str = "foxglove.sdk.v1.1";
+/// The same protocol as `foxglove.sdk.v1` under the name older clients (Foxglove
+/// before the SDK, Lichtblick) offer.
+const SUBPROTOCOL_LEGACY: &str = "foxglove.websocket.v1";
+
+async fn refuse(sock: &mut TcpStream, status: &str, body: &str) -> std::io::Result<()> {
+    let reply = format!(
+        "HTTP/1.1 {status}\r\ncontent-type: application/json\r\ncontent-length: {}\r\nconnection: close\r\n\r\n{body}",
+        body.len()
+    );
+    sock.write_all(reply.as_bytes()).await?;
+    sock.shutdown().await
+}
+
+/// What the gate does with a request head's subprotocols.
+#[derive(Debug, PartialEq, Eq)]
+enum Negotiation {
+    /// Not a WebSocket upgrade, or one offering a name the server speaks.
+    Pass,
+    /// An upgrade offering only `foxglove.websocket.v1`.
+    Legacy,
+    /// An upgrade offering none of them (what it offered).
+    Unsupported(String),
+}
+
+/// The header lines of a head, after the request or status line.
+fn header_lines(head: &[u8]) -> impl Iterator<Item = (String, String)> + '_ {
+    head.split(|&b| b == b'\n').skip(1).filter_map(|l| {
+        let l = String::from_utf8_lossy(l);
+        let (k, v) = l.trim_end_matches('\r').split_once(':')?;
+        Some((k.trim().to_ascii_lowercase(), v.trim().to_string()))
+    })
+}
+
+fn negotiate(head: &[u8]) -> Negotiation {
+    let upgrade =
+        header_lines(head).any(|(k, v)| k == "upgrade" && v.eq_ignore_ascii_case("websocket"));
+    if !upgrade {
+        return Negotiation::Pass;
+    }
+    let offered: Vec<String> = header_lines(head)
+        .filter(|(k, _)| k == "sec-websocket-protocol")
+        .flat_map(|(_, v)| {
+            v.split(',')
+                .map(|p| p.trim().to_string())
+                .collect::<Vec<_>>()
+        })
+        .filter(|p| !p.is_empty())
+        .collect();
+    if offered
+        .iter()
+        .any(|p| p == SUBPROTOCOL_V1 || p == SUBPROTOCOL_V1_1)
+    {
+        Negotiation::Pass
+    } else if offered.iter().any(|p| p == SUBPROTOCOL_LEGACY) {
+        Negotiation::Legacy
+    } else {
+        Negotiation::Unsupported(offered.join(", "))
+    }
+}
+
+/// `head` with its `Sec-WebSocket-Protocol` header(s) replaced by one naming `to`.
+fn rename_subprotocol(head: &[u8], to: &str) -> Vec<u8> {
+    let mut out = Vec::with_capacity(head.len() + 8);
+    let mut done = false;
+    let body = head.strip_suffix(b"\r\n\r\n").unwrap_or(head);
+    for (i, line) in body.split(|&b| b == b'\n').enumerate() {
+        let line = line.strip_suffix(b"\r").unwrap_or(line);
+        let is_protocol = i > 0
+            && line.iter().position(|&b| b == b':').is_some_and(|c| {
+                line[..c]
+                    .trim_ascii()
+                    .eq_ignore_ascii_case(b"sec-websocket-protocol")
+            });
+        if is_protocol {
+            if !done {
+                out.extend_from_slice(format!("Sec-WebSocket-Protocol: {to}\r\n").as_bytes());
+                done = true;
+            }
+            continue;
+        }
+        out.extend_from_slice(line);
+        out.extend_from_slice(b"\r\n");
+    }
+    out.extend_from_slice(b"\r\n");
+    out
 }
 
 /// Whether an HTTP request head carries `token` (`?token=` in the target, or a
@@ -433,6 +561,48 @@ mod tests {
         );
         assert!(check_bind("c.toml", lan, Some("t")).is_ok());
         assert!(check_bind("c.toml", lo, None).is_ok());
+    }
+
+    #[test]
+    fn the_gate_renames_the_legacy_subprotocol_and_refuses_unknown_ones() {
+        let up = |p: &str| {
+            format!(
+                "GET / HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n\
+                 Sec-WebSocket-Protocol: {p}\r\nSec-WebSocket-Key: k\r\n\r\n"
+            )
+        };
+        assert_eq!(
+            negotiate(up("foxglove.sdk.v1").as_bytes()),
+            Negotiation::Pass
+        );
+        assert_eq!(
+            negotiate(up("foxglove.websocket.v1, foxglove.sdk.v1.1").as_bytes()),
+            Negotiation::Pass
+        );
+        assert_eq!(
+            negotiate(up("foxglove.websocket.v1").as_bytes()),
+            Negotiation::Legacy
+        );
+        assert_eq!(
+            negotiate(up("ros2, foxglove.sdk.v2").as_bytes()),
+            Negotiation::Unsupported("ros2, foxglove.sdk.v2".into())
+        );
+        // A plain request (no upgrade) is the server's to answer.
+        assert_eq!(
+            negotiate(b"GET / HTTP/1.1\r\nHost: x\r\n\r\n"),
+            Negotiation::Pass
+        );
+        let renamed = rename_subprotocol(up("foxglove.websocket.v1").as_bytes(), SUBPROTOCOL_V1);
+        assert_eq!(
+            String::from_utf8(renamed).unwrap(),
+            up("foxglove.sdk.v1"),
+            "only the header changes"
+        );
+        let answer = b"HTTP/1.1 101 Switching Protocols\r\nupgrade: websocket\r\nsec-websocket-protocol: foxglove.sdk.v1\r\n\r\n";
+        assert_eq!(
+            String::from_utf8(rename_subprotocol(answer, SUBPROTOCOL_LEGACY)).unwrap(),
+            "HTTP/1.1 101 Switching Protocols\r\nupgrade: websocket\r\nSec-WebSocket-Protocol: foxglove.websocket.v1\r\n\r\n"
+        );
     }
 
     #[test]

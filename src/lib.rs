@@ -20,7 +20,8 @@
 //! - [`report`]: a recorded run turned into the paper's plots and a summary.
 //! - [`characterize`]: the paper's Fig. 4B measurement of each primitive.
 //! - [`soak`]: `brittlestar soak`, the long mixed-fault run checked on the robot's record.
-//! - [`progress`]: the tools' stderr progress bar (only on a terminal).
+//! - [`progress`]: the tools' stderr progress (a bar on a terminal, counted lines with an
+//!   ETA off one) and whether stderr gets colour.
 //! - [`zenoh`]: several rigs on one Zenoh network (pose, status, goals; ROS 2 via its bridge).
 //! - [`fleet`]: the rigs one daemon hears over Zenoh, and `brittlestar fleet`'s table.
 //!

@@ -9,7 +9,8 @@ use clap::{Parser, Subcommand};
 #[command(
     name = "brittlestar",
     version,
-    about = "PATRICK's daemon, simulator and tools"
+    about = "PATRICK's daemon, simulator and tools",
+    after_help = "Environment:\n  RUST_LOG   log filter for stderr (default `info`; e.g. `brittlestar=debug`, `warn`)\n  NO_COLOR   set (non-empty) to never colour the logs; they are coloured only when\n             stderr is a terminal\n\nLong tools (sim-bench, characterize, experiment) draw a progress bar on a terminal\nand print a line with the count and an ETA about every 5 % off one."
 )]
 struct Cli {
     #[command(subcommand)]
@@ -103,8 +104,10 @@ enum Command {
         #[arg(long)]
         frames: Option<std::path::PathBuf>,
     },
-    /// Run each primitive N times from rest on the headless simulator and report
-    /// displacement, direction error, rotation and duration (the paper's Fig. 4B).
+    /// Run each primitive N times on the headless simulator, back to back by default
+    /// (`--mode sustained`, the paper's procedure) or rested between runs (`--mode
+    /// rested`), and report displacement, direction error, rotation and duration
+    /// (the paper's Fig. 4B).
     Characterize(brittlestar::characterize::CharacterizeArgs),
     /// Run a scripted series of trials (experiments/*.toml) against a daemon over
     /// HTTP (--url) or a simulator daemon started here; writes results.csv and
@@ -126,6 +129,8 @@ struct RunArgs {
     listen: Option<std::net::SocketAddr>,
 }
 
+/// Logs on stderr, filtered by `RUST_LOG` (default `info`), coloured only when
+/// stderr is a terminal and `NO_COLOR` is not set (`progress::colour_stderr`).
 fn init_tracing() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
@@ -140,6 +145,7 @@ fn init_tracing() {
     } else {
         tracing_subscriber::fmt()
             .with_env_filter(filter)
+            .with_ansi(brittlestar::progress::colour_stderr())
             .with_writer(std::io::stderr)
             .init();
     }
@@ -250,7 +256,8 @@ fn experiment(args: brittlestar::experiment::ExperimentArgs) -> ExitCode {
     let r = rt.block_on(brittlestar::experiment::main(args, shutdown_signal()));
     rt.shutdown_timeout(std::time::Duration::from_millis(200));
     match r {
-        Ok(_) => ExitCode::SUCCESS,
+        // 1 when a trial ended in an error (the report is written and says which).
+        Ok(rows) => ExitCode::from(brittlestar::experiment::exit_code(&rows)),
         Err(e) => {
             eprintln!("brittlestar experiment: {e:#}");
             ExitCode::from(2)

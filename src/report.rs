@@ -657,8 +657,56 @@ fn w_center<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>) -> i32 {
     i32::try_from(area.dim_in_pixel().0 / 2).unwrap_or(0)
 }
 
+/// A box plot's five numbers: the quartiles (linear interpolation, as plotters'
+/// `Quartiles`) and the whiskers at the data: the most extreme values within
+/// 1.5 IQR of the box (Tukey), never the fences themselves.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct BoxStats {
+    low: f32,
+    q1: f32,
+    median: f32,
+    q3: f32,
+    high: f32,
+}
+
+impl BoxStats {
+    /// `None` for no values (or only NaNs).
+    fn of(values: &[f32]) -> Option<Self> {
+        let mut v: Vec<f32> = values.iter().copied().filter(|x| !x.is_nan()).collect();
+        if v.is_empty() {
+            return None;
+        }
+        v.sort_by(f32::total_cmp);
+        let pct = |p: f32| {
+            let rank = p * (v.len() - 1) as f32;
+            let (i, d) = (rank.floor() as usize, rank - rank.floor());
+            let lo = v[i];
+            let hi = v.get(i + 1).copied().unwrap_or(lo);
+            lo + (hi - lo) * d
+        };
+        let (q1, median, q3) = (pct(0.25), pct(0.5), pct(0.75));
+        let iqr = q3 - q1;
+        let (fence_lo, fence_hi) = (q1 - 1.5 * iqr, q3 + 1.5 * iqr);
+        let low = v.iter().copied().find(|&x| x >= fence_lo).unwrap_or(q1);
+        let high = v
+            .iter()
+            .rev()
+            .copied()
+            .find(|&x| x <= fence_hi)
+            .unwrap_or(q3);
+        Some(Self {
+            low: low.min(q1),
+            q1,
+            median,
+            q3,
+            high: high.max(q3),
+        })
+    }
+}
+
 /// Fig. 4B: per primitive, the measured displacement along its direction, as box plots
-/// (median, quartiles, 1.5 IQR whiskers) over the individual runs.
+/// (median, quartiles, whiskers at the most extreme runs within 1.5 IQR; every run a
+/// dot) over the individual runs.
 fn draw_displacement<DB: DrawingBackend>(
     run: &RunData,
     _other: Option<&RunData>,
@@ -723,15 +771,35 @@ fn draw_displacement<DB: DrawingBackend>(
         .draw()
         .map_err(e)?;
     let box_w = (DISPLACEMENT_SIZE.0 / (n + 1) / 2).clamp(12, 60);
-    chart
-        .draw_series(cm.iter().enumerate().map(|(i, v)| {
-            let q = Quartiles::new(v);
-            Boxplot::new_vertical(SegmentValue::CenterOf(i as u32), &q)
-                .width(box_w)
-                .whisker_width(0.5)
-                .style(ROBOT.stroke_width(2))
-        }))
-        .map_err(e)?;
+    // Drawn here rather than with plotters' `Boxplot`, which puts the whiskers
+    // at the 1.5 IQR fences instead of at the data.
+    let half = i32::try_from(box_w / 2).unwrap_or(6);
+    let cap = (half / 2).max(1);
+    let style = ROBOT.stroke_width(2);
+    let mut boxes = Vec::new();
+    for (i, v) in cm.iter().enumerate() {
+        let Some(b) = BoxStats::of(v) else {
+            continue;
+        };
+        let at = |y: f32| {
+            chart
+                .backend_coord(&(SegmentValue::CenterOf(i as u32), y))
+                .1
+        };
+        let mid = at(b.median);
+        let dy = |y: f32| at(y) - mid;
+        let (q1, q3, lo, hi) = (dy(b.q1), dy(b.q3), dy(b.low), dy(b.high));
+        boxes.push(
+            EmptyElement::at((SegmentValue::CenterOf(i as u32), b.median))
+                + Rectangle::new([(-half, q3), (half, q1)], style)
+                + PathElement::new(vec![(-half, 0), (half, 0)], style)
+                + PathElement::new(vec![(0, q3), (0, hi)], style)
+                + PathElement::new(vec![(-cap, hi), (cap, hi)], style)
+                + PathElement::new(vec![(0, q1), (0, lo)], style)
+                + PathElement::new(vec![(-cap, lo), (cap, lo)], style),
+        );
+    }
+    chart.draw_series(boxes).map_err(e)?;
     chart
         .draw_series(cm.iter().enumerate().flat_map(|(i, v)| {
             v.iter().map(move |&d| {
@@ -952,6 +1020,85 @@ mod tests {
             });
         }
         r
+    }
+
+    #[test]
+    fn whiskers_end_at_the_data_within_the_fences_not_at_the_fences() {
+        // Quartiles 2.0 and 2.2: the fences are at 1.7 and 2.5, the data within
+        // them end at 1.9 and 2.3; 5.0 is an outlier past the upper fence.
+        let b = BoxStats::of(&[2.3, 1.9, 2.0, 2.1, 2.2, 2.0, 2.2, 5.0]).unwrap();
+        assert!(
+            (b.q1 - 2.0).abs() < 1e-6 && (b.q3 - 2.2).abs() < 1e-6,
+            "{b:?}"
+        );
+        assert_eq!((b.low, b.high), (1.9, 2.3));
+        // All within the fences: the whiskers are the minimum and maximum.
+        let b = BoxStats::of(&[1.62, 1.7, 1.8, 1.9]).unwrap();
+        assert_eq!((b.low, b.high), (1.62, 1.9));
+        assert_eq!(BoxStats::of(&[]), None);
+        let one = BoxStats::of(&[3.0]).unwrap();
+        assert_eq!((one.low, one.median, one.high), (3.0, 3.0, 3.0));
+    }
+
+    #[test]
+    fn the_drawn_whisker_caps_sit_on_the_extreme_runs() {
+        // One primitive, runs at 1.93 ... 2.27 cm (fences at 1.7 and 2.5 cm).
+        let mut r = run();
+        r.primitives.clear();
+        for d in [1.93, 2.0, 2.0, 2.1, 2.2, 2.2, 2.27] {
+            r.primitives.push(PrimitiveRecord {
+                name: "lead0".into(),
+                t_start_s: 0.0,
+                t_end_s: 1.0,
+                start_in_world: Vec2::new(0.0, 0.0),
+                end_in_world: Vec2::new(d / 100.0, 0.0),
+                predicted_m: Vec2::new(0.05, 0.0),
+                measured_m: Vec2::new(d / 100.0, 0.0),
+            });
+        }
+        let mut svg = String::new();
+        {
+            let root = SVGBackend::with_string(&mut svg, DISPLACEMENT_SIZE).into_drawing_area();
+            draw_displacement(&r, None, &root).unwrap();
+            root.present().unwrap();
+        }
+        let attr = |el: &str, name: &str| -> Option<String> {
+            let i = el.find(&format!(" {name}=\""))? + name.len() + 3;
+            Some(el[i..].split('"').next()?.to_string())
+        };
+        let dots: Vec<i32> = svg
+            .split("<circle")
+            .skip(1)
+            .filter_map(|el| attr(el, "cy")?.parse().ok())
+            .collect();
+        assert_eq!(dots.len(), 7, "{svg:.400}");
+        // Short horizontal two-point polylines (not the mesh lines across the
+        // chart): the median line and the two caps.
+        let flat: Vec<i32> = svg
+            .split("<polyline")
+            .skip(1)
+            .filter_map(|el| {
+                let pts: Vec<(i32, i32)> = attr(el, "points")?
+                    .split_whitespace()
+                    .filter_map(|p| {
+                        let (x, y) = p.split_once(',')?;
+                        Some((x.parse().ok()?, y.parse().ok()?))
+                    })
+                    .collect();
+                let short = (pts.first()?.0 - pts.last()?.0).abs() < 60;
+                (pts.len() == 2 && pts[0].1 == pts[1].1 && pts[0].0 != pts[1].0 && short)
+                    .then_some(pts[0].1)
+            })
+            .collect();
+        let (top, bottom) = (dots.iter().min().unwrap(), dots.iter().max().unwrap());
+        assert!(
+            flat.contains(top),
+            "no cap at the largest run ({top}): {flat:?}"
+        );
+        assert!(
+            flat.contains(bottom),
+            "no cap at the smallest run ({bottom}): {flat:?}"
+        );
     }
 
     #[test]

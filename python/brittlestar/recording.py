@@ -1,8 +1,8 @@
 """Reading a run the daemon recorded (``RUN/run.mcap``, see docs/recording.md):
 every channel decoded (JSON channels as dicts, Foxglove's protobuf channels as
 protobuf messages built from the schema stored in the file), and the run as pandas
-DataFrames of poses, primitives and events. A recording cut short (SIGKILL) reads
-up to its last whole record."""
+DataFrames of poses, primitives, goals, SMA states and events. A recording cut
+short (SIGKILL) reads up to its last whole record."""
 
 from __future__ import annotations
 
@@ -16,6 +16,10 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 EVENT_TOPICS = ("/run", "/link/events", "/safety")
+
+#: The robot's SMA springs (``brittlestar_protocol::SMA_COUNT``): bit ``i`` of a mask
+#: is spring ``i``, on limb ``i // 4``.
+SMA_COUNT = 20
 
 
 def _mcap_path(path) -> str:
@@ -61,6 +65,8 @@ class Run:
     primitives: pd.DataFrame
     events: pd.DataFrame
     path: str
+    goals: pd.DataFrame = None
+    smas: pd.DataFrame = None
 
 
 def read_run(path) -> Run:
@@ -71,10 +77,16 @@ def read_run(path) -> Run:
       predicted_y_m, measured_x_m, measured_y_m, predicted_norm_m, measured_norm_m,
       start_x_m, start_y_m, start_theta_deg`` (``/primitives``; measured NaN when
       the pose was lost);
+    - ``goals``: ``t_s, x_m, y_m, follow`` (``/goal``: each goal set or moved;
+      ``x_m``/``y_m`` NaN while a followed ball is not seen);
+    - ``smas``: ``t_s, seq, mask, lease_ms, applied, refused, result, n_on`` and
+      one boolean column per spring ``sma0`` ... ``sma19`` (on in the mask sent;
+      ``/link/masks``: each mask sent and acknowledged). The state between two rows
+      is the earlier row's (a step plot);
     - ``events``: ``t_s, topic, kind, detail`` (``/run`` lifecycle, link and
       safety events; ``detail`` the message as JSON text).
     """
-    poses, prims, events = [], [], []
+    poses, prims, events, goals, smas = [], [], [], [], []
     t0 = None
     for topic, _schema, message, d in iter_decoded(path):
         if t0 is None:
@@ -96,15 +108,35 @@ def read_run(path) -> Run:
                 "measured_norm_m": d.get("measured_norm_m"),
                 "start_x_m": start[0], "start_y_m": start[1], "start_theta_deg": start[2],
             })
+        elif topic == "/goal":
+            x, y = d.get("x_m"), d.get("y_m")
+            goals.append({"t_s": t,
+                          "x_m": float("nan") if x is None else x,
+                          "y_m": float("nan") if y is None else y,
+                          "follow": d.get("follow")})
+        elif topic == "/link/masks":
+            mask = int(d.get("mask") or 0)
+            row = {"t_s": t, "seq": d.get("seq"), "mask": mask,
+                   "lease_ms": d.get("lease_ms"), "applied": d.get("applied"),
+                   "refused": d.get("refused"), "result": d.get("result"),
+                   "n_on": bin(mask).count("1")}
+            for i in range(SMA_COUNT):
+                row[f"sma{i}"] = bool(mask >> i & 1)
+            smas.append(row)
         elif topic in EVENT_TOPICS:
             events.append({"t_s": t, "topic": topic,
                            "kind": d.get("event") or d.get("kind"),
                            "detail": json.dumps(d)})
     cols_p = ["t_s", "x_m", "y_m", "theta_deg", "quality", "state"]
     cols_e = ["t_s", "topic", "kind", "detail"]
+    cols_g = ["t_s", "x_m", "y_m", "follow"]
+    cols_s = (["t_s", "seq", "mask", "lease_ms", "applied", "refused", "result", "n_on"]
+              + [f"sma{i}" for i in range(SMA_COUNT)])
     return Run(
         poses=pd.DataFrame(poses, columns=cols_p),
         primitives=pd.DataFrame(prims),
         events=pd.DataFrame(events, columns=cols_e),
         path=_mcap_path(path),
+        goals=pd.DataFrame(goals, columns=cols_g),
+        smas=pd.DataFrame(smas, columns=cols_s),
     )

@@ -17,6 +17,38 @@ REPO = os.path.dirname(os.path.dirname(HERE))
 sys.path.insert(0, os.path.dirname(HERE))  # the package, without installing it
 
 
+def tree(root):
+    """Every path under ``root`` (what a build may leave behind), caches aside."""
+    out = set()
+    for d, dirs, files in os.walk(root):
+        dirs[:] = [x for x in dirs if x not in ("__pycache__", ".pytest_cache")]
+        for name in dirs + files:
+            out.add(os.path.relpath(os.path.join(d, name), root))
+    return out
+
+
+@pytest.fixture(scope="session")
+def installed(tmp_path_factory):
+    """``pip install ./python`` into a directory of its own (no dependencies, the
+    venv has them; no build isolation, the venv has flit_core): that directory,
+    for ``PYTHONPATH``. Fails when the install wrote anything into the checkout."""
+    site = tmp_path_factory.mktemp("site")
+    src = os.path.join(REPO, "python")
+    before = tree(src)
+    r = subprocess.run(
+        [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps",
+         "--no-build-isolation", "--target", str(site), src],
+        capture_output=True, text=True,
+    )
+    assert r.returncode == 0, (
+        f"pip install ./python failed (scripts/install-deps.sh python installs "
+        f"flit-core in the venv):\n{r.stdout}{r.stderr}")
+    left = sorted(tree(src) - before)
+    assert not left, f"pip install ./python wrote into the checkout: {left}"
+    assert (site / "brittlestar" / "client.py").exists()
+    return site
+
+
 class Daemon:
     def __init__(self, proc, url, recordings):
         self.proc = proc

@@ -7,6 +7,8 @@ Foxglove's own published protobuf schema (``foxglove-schemas-protobuf``), and
 import importlib
 import json
 import os
+import subprocess
+import sys
 
 import jsonschema
 import pytest
@@ -89,19 +91,33 @@ def test_every_channel_decodes_and_validates(daemon):
     assert len(r.primitives) >= 1
     assert {"name", "measured_norm_m", "predicted_norm_m"} <= set(r.primitives.columns)
     assert "start" in set(r.events["kind"]) and "end" in set(r.events["kind"])
+    # The goal and the SMA states as tables.
+    assert len(r.goals) >= 1
+    assert abs(r.goals["x_m"].iloc[0] - 0.15) < 1e-9 and abs(r.goals["y_m"].iloc[0] - 0.05) < 1e-9
+    assert len(r.smas) >= 2 and (r.smas["n_on"] > 0).any()
+    for _, row in r.smas.iterrows():
+        bits = [i for i in range(20) if row[f"sma{i}"]]
+        assert sum(1 << i for i in bits) == row["mask"] and len(bits) == row["n_on"]
 
 
-def test_fig4b_example_draws_a_box_plot(daemon, tmp_path):
+def test_fig4b_example_draws_a_box_plot_with_the_installed_package(daemon, installed, tmp_path):
     runs = [p for p in daemon.recordings.iterdir() if p.is_dir()]
     run = max(runs, key=lambda p: (p / "run.mcap").stat().st_size)
     out = tmp_path / "fig4b.png"
-    import runpy, sys
     here = os.path.dirname(os.path.abspath(__file__))
     example = os.path.join(os.path.dirname(os.path.dirname(here)), "examples", "fig4b.py")
-    argv = sys.argv
-    sys.argv = [example, str(run), "--out", str(out)]
-    try:
-        runpy.run_path(example, run_name="__main__")
-    finally:
-        sys.argv = argv
+    # Run as a user would, outside the checkout, with only the installed package on
+    # the path; then say which package the example imported.
+    code = (
+        "import runpy, sys\n"
+        f"sys.argv = [{example!r}, {str(run)!r}, '--out', {str(out)!r}]\n"
+        f"runpy.run_path({example!r}, run_name='__main__')\n"
+        "print(sys.modules['brittlestar'].__file__)\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(installed), "MPLBACKEND": "Agg"}
+    r = subprocess.run([sys.executable, "-c", code], cwd=str(tmp_path), env=env,
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    imported = r.stdout.strip().splitlines()[-1]
+    assert imported.startswith(str(installed)), f"fig4b.py imported {imported}"
     assert out.stat().st_size > 1000

@@ -14,7 +14,7 @@ use anyhow::{anyhow, Context};
 use super::{ExperimentFile, TrialResult};
 
 /// The columns of `results.csv`, in order (docs/experiments.md explains each).
-pub const CSV_COLUMNS: &str = "trial,repeat,kind,planner,tag,outcome,success,time_s,primitives,path_efficiency,final_error_m,mean_error_m,start_x_m,start_y_m,start_theta_deg,seed,goal_x_m,goal_y_m,primitive,displacement_m";
+pub const CSV_COLUMNS: &str = "trial,repeat,kind,planner,tag,outcome,success,time_s,primitives,path_efficiency,final_error_m,mean_error_m,start_x_m,start_y_m,start_theta_deg,seed,goal_x_m,goal_y_m,primitive,displacement_m,learned_state";
 
 pub(super) fn median(mut v: Vec<f64>) -> Option<f64> {
     if v.is_empty() {
@@ -73,7 +73,7 @@ pub fn headline_of(
 
 fn csv_row(r: &TrialResult) -> String {
     format!(
-        "{},{},{},{},{},{},{},{:.3},{},{},{},{},{:.4},{:.4},{},{},{},{},{},{}\n",
+        "{},{},{},{},{},{},{},{:.3},{},{},{},{},{:.4},{:.4},{},{},{},{},{},{},{}\n",
         r.trial,
         r.repeat,
         r.kind.as_str(),
@@ -94,6 +94,7 @@ fn csv_row(r: &TrialResult) -> String {
         opt(r.goal.map(|g| g[1]), 4),
         r.primitive.clone().unwrap_or_default(),
         opt(r.displacement_m, 4),
+        r.learned_state.replace(',', ";"),
     )
 }
 
@@ -117,7 +118,7 @@ pub fn write_report(
     let (ok, n, t, p) = headline(results);
     let not_run = results.iter().filter(|r| r.outcome == "not_run").count();
     let mut md = format!(
-        "# Experiment `{}`\n\n{}\n\n| | |\n|---|---|\n| trials run | {n} (not run: {not_run}) |\n| success | {ok}/{n} ({:.0} %) |\n| median time (successes) | {} s |\n| median primitives (successes) | {} |\n| median path efficiency | {} |\n| median final error | {} m |\n\n",
+        "# Experiment `{}`\n\n{}\n\n| | |\n|---|---|\n| trials run | {n} (not run: {not_run}) |\n| success | {ok}/{n} ({:.0} %) |\n| median time (successes) | {} s |\n| median primitives (successes) | {} |\n| median path efficiency | {} |\n| median final error | {} m |\n| learned state at the start | {} |\n| runs ended in an error | {} |\n\n",
         exp.name,
         exp.description,
         if n > 0 { 100.0 * ok as f64 / n as f64 } else { 0.0 },
@@ -125,6 +126,11 @@ pub fn write_report(
         opt(p, 0),
         opt(median(results.iter().filter_map(|r| r.path_efficiency).collect()), 2),
         opt(median(results.iter().filter_map(|r| r.final_error_m).collect()), 3),
+        exp.learned_state,
+        results
+            .iter()
+            .filter(|r| r.outcome.starts_with("error"))
+            .count(),
     );
     if names.len() > 1 {
         plot_planners(results, &names, &out.join("planners.svg"))?;

@@ -22,8 +22,8 @@ pub enum LightPreset {
     /// No caustics and no glints (unless configured).
     #[default]
     Clean,
-    /// Caustics and glints at [`CausticConfig::realistic`] and
-    /// [`GlintConfig::realistic`] (unless configured).
+    /// Caustics and glints at their realistic settings (`CausticConfig::realistic`
+    /// and `GlintConfig::realistic`, unless configured).
     Realistic,
 }
 

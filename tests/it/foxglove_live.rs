@@ -2,7 +2,10 @@
 //! simulator: a WebSocket client (tokio-tungstenite, subprotocol `foxglove.sdk.v1`)
 //! passes the token gate, subscribes to the pose channels and decodes
 //! `foxglove.PoseInFrame` from the binary frames, and publishes a clicked point that
-//! sets the goal (refused outside the tank, as `PUT /goal` refuses it).
+//! sets the goal (refused outside the tank, as `PUT /goal` refuses it). Without a
+//! token, a client offering only `foxglove.websocket.v1` (older Foxglove,
+//! Lichtblick) is served under that name, and one offering no Foxglove
+//! subprotocol gets a 400 that names them.
 
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
@@ -20,16 +23,24 @@ type Ws =
     tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
 
 async fn connect(url: &str) -> Result<Ws, tokio_tungstenite::tungstenite::Error> {
+    connect_as(url, "foxglove.sdk.v1").await
+}
+
+/// A handshake offering `protocol`; the server must answer with that name.
+async fn connect_as(
+    url: &str,
+    protocol: &str,
+) -> Result<Ws, tokio_tungstenite::tungstenite::Error> {
     let mut req = url.into_client_request()?;
     req.headers_mut()
-        .insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
+        .insert("Sec-WebSocket-Protocol", protocol.parse().unwrap());
     let (ws, reply) = tokio_tungstenite::connect_async(req).await?;
     assert_eq!(
         reply
             .headers()
             .get("sec-websocket-protocol")
             .and_then(|v| v.to_str().ok()),
-        Some("foxglove.sdk.v1")
+        Some(protocol)
     );
     Ok(ws)
 }
@@ -266,6 +277,60 @@ async fn off_loopback_without_a_token_is_refused_at_start() {
     assert!(
         e.contains("[foxglove] listen") && e.contains("token") && e.contains("sim.toml"),
         "{e}"
+    );
+    let _ = std::fs::remove_dir_all(&rec);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_older_subprotocol_name_is_served_and_an_unknown_one_is_named() {
+    let rec = temp_dir("foxglove-legacy");
+    let mut cfg = test_config(&rec);
+    cfg.foxglove.listen = Some("127.0.0.1:0".parse().unwrap());
+    let daemon = brittlestar::daemon::start(cfg, "127.0.0.1:0".parse().unwrap())
+        .await
+        .expect("daemon starts");
+    let fox = daemon.foxglove_addr().expect("the live server is on");
+    let mut ws = connect_as(&format!("ws://{fox}/"), "foxglove.websocket.v1")
+        .await
+        .expect("a foxglove.websocket.v1 client connects");
+    let mut seen = (false, false);
+    let t0 = Instant::now();
+    while !(seen.0 && seen.1) {
+        assert!(t0.elapsed() < Duration::from_secs(10), "got {seen:?}");
+        if let Message::Text(t) = next(&mut ws).await {
+            let v: Value = serde_json::from_str(t.as_str()).unwrap();
+            match v["op"].as_str() {
+                Some("serverInfo") => seen.0 = true,
+                // v1 advertisements carry the schema inline.
+                Some("advertise") => {
+                    seen.1 = v["channels"]
+                        .as_array()
+                        .unwrap()
+                        .iter()
+                        .any(|c| c["topic"] == "/robot/pose" && c["schema"].is_string());
+                }
+                _ => {}
+            }
+        }
+    }
+    drop(ws);
+    match connect_as(&format!("ws://{fox}/"), "ros2").await {
+        Err(tokio_tungstenite::tungstenite::Error::Http(r)) => {
+            assert_eq!(r.status(), 400);
+            let body =
+                String::from_utf8_lossy(r.body().as_deref().unwrap_or_default()).into_owned();
+            assert!(
+                body.contains("foxglove.sdk.v1")
+                    && body.contains("foxglove.websocket.v1")
+                    && body.contains("ros2"),
+                "{body}"
+            );
+        }
+        other => panic!("an unknown subprotocol connected: {:?}", other.map(|_| ())),
+    }
+    assert_eq!(
+        daemon.wait(async {}).await,
+        brittlestar::daemon::Outcome::Clean
     );
     let _ = std::fs::remove_dir_all(&rec);
 }

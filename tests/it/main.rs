@@ -14,6 +14,7 @@ mod vision_common;
 
 mod browser_page;
 mod characterize;
+mod cli_output;
 mod daemon_faults;
 mod daemon_goals;
 mod daemon_http_limits;
