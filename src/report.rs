@@ -1024,11 +1024,11 @@ mod tests {
 
     #[test]
     fn whiskers_end_at_the_data_within_the_fences_not_at_the_fences() {
-        // Quartiles 2.0 and 2.2: the fences are at 1.7 and 2.5, the data within
-        // them end at 1.9 and 2.3; 5.0 is an outlier past the upper fence.
+        // Quartiles 2.0 and 2.225: the fences are at 1.66 and 2.56, the data
+        // within them end at 1.9 and 2.3; 5.0 is an outlier past the upper fence.
         let b = BoxStats::of(&[2.3, 1.9, 2.0, 2.1, 2.2, 2.0, 2.2, 5.0]).unwrap();
         assert!(
-            (b.q1 - 2.0).abs() < 1e-6 && (b.q3 - 2.2).abs() < 1e-6,
+            (b.q1 - 2.0).abs() < 1e-6 && (b.q3 - 2.225).abs() < 1e-6,
             "{b:?}"
         );
         assert_eq!((b.low, b.high), (1.9, 2.3));

@@ -19,6 +19,18 @@ def ready(c):
     return s if s["link"]["state"] == "up" and s["pose"] and s["calibration"]["state"] == "ok" else None
 
 
+def retried(call, within=10):
+    """``call()``, again while it answers 404 (no camera frame yet)."""
+    t0 = time.monotonic()
+    while True:
+        try:
+            return call()
+        except ApiError as e:
+            if e.status != 404 or time.monotonic() - t0 > within:
+                raise
+            time.sleep(0.2)
+
+
 def test_every_route_has_a_method_and_answers(daemon):
     c = Client(daemon.url)
     wait_until(lambda: ready(c), 30, "link up, calibrated, a pose")
@@ -43,10 +55,10 @@ def test_every_route_has_a_method_and_answers(daemon):
     c.experiment_ready()
     c.set_experiment(False)
     assert isinstance(c.goals()["goals"], list)
-    assert c.tune_colors_frame_png()[:8] == b"\x89PNG\r\n\x1a\n"
-    px = c.tune_colors_pixel(5, 5)
+    assert retried(c.tune_colors_frame_png)[:8] == b"\x89PNG\r\n\x1a\n"
+    px = retried(lambda: c.tune_colors_pixel(5, 5))
     assert (px["x"], px["y"]) == (5, 5) and len(px["hsv"]) == 3
-    assert c.frame_jpeg()[:2] == b"\xff\xd8"
+    assert retried(c.frame_jpeg)[:2] == b"\xff\xd8"
     assert "<html" in c.page().lower() and "<html" in c.fleet_page().lower()
     try:
         c.fleet_rigs()

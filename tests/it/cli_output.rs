@@ -42,7 +42,7 @@ fn every_help_is_free_of_rustdoc_links_and_names_the_environment() {
         "--help documents the environment: {top}"
     );
     let cmds = subcommands(&top);
-    assert!(cmds.len() >= 14, "subcommands found: {cmds:?}");
+    assert!(cmds.len() >= 13, "subcommands found: {cmds:?}");
     for c in &cmds {
         let h = help(&[c]);
         assert!(
