@@ -184,11 +184,7 @@ fn line(
     note: Option<&str>,
     elapsed: Duration,
 ) -> String {
-    let pct = if len == 0 {
-        100
-    } else {
-        pos.min(len) * 100 / len
-    };
+    let pct = (pos.min(len) * 100).checked_div(len).unwrap_or(100);
     let mut s = format!("{what}: {pos}/{len} ({pct} %)");
     for part in [Some(message), note].into_iter().flatten() {
         if !part.is_empty() {
