@@ -73,11 +73,14 @@ pub struct Config {
 }
 
 impl Config {
-    /// Loads and validates a configuration file.
+    /// Loads and validates a configuration file; `BRITTLESTAR_TOKEN`, when set,
+    /// replaces `[http] token` (the one place the environment is read for it).
     pub fn load(file: &Path) -> Result<Config, ConfigError> {
         let text = std::fs::read_to_string(file)
             .map_err(|e| ConfigError::new(file, format!("cannot read the file: {e}")))?;
-        Self::parse(file, &text)
+        let mut config = Self::parse(file, &text)?;
+        config.http.apply_env();
+        Ok(config)
     }
 
     /// Parses and validates configuration text as if read from `file`.

@@ -89,14 +89,23 @@ impl Default for HttpConfig {
 }
 
 impl HttpConfig {
-    /// The token in force: the environment's, else the config's, with surrounding
-    /// spaces trimmed (empty means none).
+    /// The token in force, with surrounding spaces trimmed (empty means none).
+    /// The environment's `BRITTLESTAR_TOKEN` took the config's place when the file
+    /// was loaded ([`Self::apply_env`]); a config built in code has only its own.
     pub fn effective_token(&self) -> Option<String> {
-        std::env::var(TOKEN_ENV)
-            .ok()
-            .or_else(|| self.token.clone())
-            .map(|t| t.trim().to_string())
+        self.token
+            .as_deref()
+            .map(str::trim)
             .filter(|t| !t.is_empty())
+            .map(str::to_string)
+    }
+
+    /// The environment's token over the file's, read once where a config file
+    /// is loaded ([`crate::config::Config::load`]).
+    pub fn apply_env(&mut self) {
+        if let Ok(t) = std::env::var(TOKEN_ENV) {
+            self.token = Some(t);
+        }
     }
 
     /// The server's limits and timeouts.
@@ -961,9 +970,6 @@ mod tests {
 
     #[test]
     fn a_configured_token_is_trimmed_and_read_protection_needs_one() {
-        if std::env::var_os(TOKEN_ENV).is_some() {
-            return;
-        }
         let mut c = HttpConfig {
             token: Some("  s3cret \t".into()),
             ..HttpConfig::default()

@@ -126,7 +126,7 @@ pub fn seek(
     // read again. The core only ever compares instants it was given.
     let epoch = Instant::now();
     let at = |ms: u64| epoch + Duration::from_millis(ms);
-    let t0 = runner.sim().now_ms();
+    let t0 = runner.now_ms();
     let mut truth = runner.sim().true_pose();
     core.handle(Input::Link { up: true }, at(t0));
     let seen = cameras.measuring.measure(truth);
@@ -177,7 +177,7 @@ pub fn seek(
             out.primitives += 1;
             out.clips += done.clips() as u64;
             out.refusals += done.refused.count();
-            let now = runner.sim().now_ms();
+            let now = runner.now_ms();
             core.handle(
                 Input::FlightEnded(FlightEnd {
                     outcome: done.execution.outcome.clone(),
@@ -190,18 +190,18 @@ pub fn seek(
         }
         if let Some(rec) = ended(core, id) {
             out.record = rec;
-            out.time_s = (runner.sim().now_ms() - t0) as f64 / 1000.0;
+            out.time_s = (runner.now_ms() - t0) as f64 / 1000.0;
             return Ok(out);
         }
         let Some(due) = core.next_due() else {
             return Err(SeekError::Stuck);
         };
-        let now = runner.sim().now_ms();
+        let now = runner.now_ms();
         let due_ms = now + due.saturating_duration_since(at(now)).as_millis() as u64;
         if due_ms > now {
             runner.idle(due_ms - now);
         }
-        let now = runner.sim().now_ms();
+        let now = runner.now_ms();
         let measuring = core.measuring();
         if core.resting() && !counted_rest {
             out.rests += 1;

@@ -350,6 +350,14 @@ impl SimRunner {
         lock(&self.sim)
     }
 
+    /// The runner's clock (the executor's and the supervisor's), in simulated ms
+    /// since the simulator started; the physics is stepped to it before every
+    /// mask and after every wait.
+    pub fn now_ms(&self) -> u64 {
+        let _in_runtime = self.rt.enter();
+        self.clock.now_ms()
+    }
+
     /// Simulated seconds since the simulator started.
     pub fn now_s(&self) -> f64 {
         self.sim().now_s()

@@ -86,7 +86,11 @@ pub fn dechunk(mut b: &[u8]) -> Vec<u8> {
 }
 
 pub fn test_config(recordings: &Path) -> Config {
-    let mut c = Config::load(Path::new("config/sim.toml")).expect("config/sim.toml loads");
+    // Parsed, not `Config::load`ed: the tests' daemons do not take a token from
+    // the environment (`BRITTLESTAR_TOKEN`), so they behave the same wherever run.
+    let path = Path::new("config/sim.toml");
+    let text = std::fs::read_to_string(path).expect("config/sim.toml reads");
+    let mut c = Config::parse(path, &text).expect("config/sim.toml parses");
     // A smaller camera keeps the tests light; the field of view is unchanged.
     c.camera.width_px = 640;
     c.camera.height_px = 480;

@@ -251,13 +251,6 @@ async fn connection_limits_timeouts_cross_site_and_shutdown() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn token_scheme_trimming_read_protection_and_405_before_401() {
-    if std::env::var_os(brittlestar::http::TOKEN_ENV).is_some() {
-        eprintln!(
-            "SKIPPED: {} is set in the environment",
-            brittlestar::http::TOKEN_ENV
-        );
-        return;
-    }
     let rec = temp_dir("tokq");
     let mut cfg = test_config(&rec);
     cfg.http.token = Some("  s3cret ".into());

@@ -221,12 +221,15 @@ async fn bad_inputs_get_4xx_json_errors_and_estop_turns_all_off() {
     .await;
     let r = http(addr, "POST", "/stop", None, "").await;
     assert_eq!(r.status, 200);
-    tokio::time::sleep(Duration::from_millis(200)).await;
-    let s = status(addr).await;
-    assert_eq!(
-        s["safety"]["on_mask"], 0,
-        "SMAs still on 200 ms after the e-stop: {s}"
-    );
+    // All off, as the robot reports it (how fast is daemon_faults' business, on
+    // the simulated robot's own record, not this machine's clock).
+    let s = wait_for(
+        addr,
+        Duration::from_secs(10),
+        "all off after the e-stop",
+        |s| s["safety"]["on_mask"] == 0,
+    )
+    .await;
     assert_eq!(s["state"], "estop");
     // Latched: goals refused until resume.
     let r = http(addr, "PUT", "/goal", Some(br#"{"x_m":0.1,"y_m":0.0}"#), "").await;
@@ -246,13 +249,6 @@ async fn off_loopback_without_a_token_is_refused() {
     let rec = temp_dir("tok");
     let mut cfg = test_config(&rec);
     cfg.http.token = None;
-    if std::env::var_os(brittlestar::http::TOKEN_ENV).is_some() {
-        eprintln!(
-            "SKIPPED: {} is set in the environment",
-            brittlestar::http::TOKEN_ENV
-        );
-        return;
-    }
     let err = brittlestar::daemon::start(cfg, "0.0.0.0:0".parse().unwrap())
         .await
         .err()

@@ -117,13 +117,6 @@ fn error_of(r: &Reply) -> String {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_box_around_a_marker_yields_thresholds_that_track_it() {
-    if std::env::var_os(brittlestar::http::TOKEN_ENV).is_some() {
-        eprintln!(
-            "SKIPPED: {} is set in the environment",
-            brittlestar::http::TOKEN_ENV
-        );
-        return;
-    }
     let rec = temp_dir("tuning");
     let mut cfg = test_config(&rec);
     cfg.http.token = Some("tune".into());
