@@ -753,5 +753,25 @@ fn pose3(p: Pose2) -> [f64; 3] {
     [p.position.x, p.position.y, p.theta_deg()]
 }
 
+/// The tests' clock.
+#[cfg(test)]
+pub(crate) mod fake_clock {
+    use std::time::{Duration, Instant};
+
+    /// A fake clock: `at(s)` is `s` seconds after an arbitrary origin, which is
+    /// the only time it ever reads.
+    pub struct Clock(Instant);
+
+    impl Clock {
+        pub fn new() -> Self {
+            Self(Instant::now())
+        }
+
+        pub fn at(&self, s: f64) -> Instant {
+            self.0 + Duration::from_secs_f64(s)
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests;

@@ -682,16 +682,7 @@ mod tests {
 
     const P: GoalSpec = GoalSpec::Point { x_m: 0.1, y_m: 0.0 };
 
-    /// A fake clock: `at(s)` is `s` seconds after an arbitrary origin.
-    struct Clock(Instant);
-    impl Clock {
-        fn new() -> Self {
-            Self(Instant::now())
-        }
-        fn at(&self, s: f64) -> Instant {
-            self.0 + Duration::from_secs_f64(s)
-        }
-    }
+    use crate::pilot::fake_clock::Clock;
 
     fn limits() -> MissionLimits {
         MissionLimits {

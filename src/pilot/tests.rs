@@ -4,20 +4,11 @@
 //! planner switch, manual primitive, reload, fault, shutdown).
 
 use super::*;
-use crate::control::{FollowTarget, Waypoint};
+use crate::control::{FollowTarget, MissionRequest, Waypoint};
 use crate::planner::{Effect, PlanContext, Planner};
 use crate::safety::TripReason;
 
-/// A fake clock: `at(s)` is `s` seconds after an arbitrary origin.
-struct Clock(Instant);
-impl Clock {
-    fn new() -> Self {
-        Self(Instant::now())
-    }
-    fn at(&self, s: f64) -> Instant {
-        self.0 + Duration::from_secs_f64(s)
-    }
-}
+use super::fake_clock::Clock;
 
 fn library() -> Arc<PrimitiveLibrary> {
     Arc::new(
