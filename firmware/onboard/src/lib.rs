@@ -91,5 +91,5 @@ mod onboard;
 #[cfg(any(feature = "selftest", test))]
 pub mod selftest;
 
-pub use link::OnboardLink;
+pub use link::{OnboardLink, MAX_REPLY_BYTES};
 pub use onboard::Onboard;

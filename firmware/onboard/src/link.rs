@@ -11,6 +11,19 @@ use brittlestar_protocol::{
     encode, ChunkRx, DecodeStats, Decoder, Frame, Limits, Mask, Message, RobotMsg, MAX_FRAME_LEN,
 };
 
+/// Robot messages one handling can produce: an Ack, up to nine `Trip`s
+/// (three time rules before the command, three of its own, three its limits
+/// fire) and two reports (`Hello` + `Limits`, or `Status`); a tick produces
+/// fewer (three trips and a `Heartbeat`).
+const MAX_REPLIES: usize = 12;
+
+/// The most bytes [`OnboardLink::receive`] sends to `out` for input holding at
+/// most one frame delimiter, including the [`OnboardLink::tick`] it runs
+/// first (and the most one `tick` sends alone). A transmit path that keeps
+/// this much room before handing the link each frame never has to drop a
+/// reply: the simulator does that (`src/sim/device.rs`).
+pub const MAX_REPLY_BYTES: usize = 2 * MAX_REPLIES * MAX_FRAME_LEN;
+
 /// An [`Onboard`] behind the wire protocol. `out` callbacks receive one complete
 /// encoded frame (delimiter included) per call, ready for the serial line, a pty,
 /// or a [`brittlestar_protocol::ChunkTx`].
@@ -135,16 +148,16 @@ impl OnboardLink {
     }
 }
 
-/// The replies to one command: at most an Ack, up to six trips, and two reports.
+/// The replies to one command or tick (see [`MAX_REPLIES`]).
 struct Replies {
-    msgs: [Option<RobotMsg>; 12],
+    msgs: [Option<RobotMsg>; MAX_REPLIES],
     len: usize,
 }
 
 impl Replies {
     fn new() -> Replies {
         Replies {
-            msgs: [None; 12],
+            msgs: [None; MAX_REPLIES],
             len: 0,
         }
     }

@@ -26,6 +26,20 @@ struct Sma {
     last_trip: Option<TripReason>,
 }
 
+/// The latest `Actuate` handled and what it was answered, to recognise a
+/// host's retry of it (same `seq`, same payload) and answer it the same way
+/// without applying it twice (docs/protocol.md, "Retries and duplicates").
+#[derive(Clone, Copy, Debug)]
+struct LastActuate {
+    seq: u16,
+    mask: Mask,
+    lease_ms: u32,
+    /// When it was handled.
+    at: u64,
+    result: AckResult,
+    refused: Mask,
+}
+
 /// The robot-side safety logic. See the crate docs for how to drive it.
 #[derive(Clone, Debug)]
 pub struct Onboard {
@@ -42,6 +56,7 @@ pub struct Onboard {
     next_heartbeat_ms: u64,
     counters: RobotCounters,
     battery_mv: Option<u16>,
+    last_actuate: Option<LastActuate>,
 }
 
 /// Saturating `a + b` for deadlines.
@@ -69,6 +84,7 @@ impl Onboard {
             next_heartbeat_ms: 0,
             counters: RobotCounters::default(),
             battery_mv: None,
+            last_actuate: None,
         }
     }
 
@@ -292,6 +308,8 @@ impl Onboard {
                     trips[0] = Some((off, TripReason::AllOff));
                 }
                 self.session = protocol_version == PROTOCOL_VERSION;
+                // A new session (or none): no earlier Actuate is retried in it.
+                self.last_actuate = None;
                 if !self.session {
                     result = AckResult::VersionMismatch;
                 }
@@ -299,23 +317,41 @@ impl Onboard {
             }
             HostMsg::Heartbeat => {}
             HostMsg::Actuate { mask, lease_ms } => {
-                if !self.session {
-                    result = AckResult::NoSession;
-                } else if !mask.is_empty() && (lease_ms == 0 || lease_ms > self.limits.max_lease_ms)
-                {
-                    result = AckResult::LeaseOutOfRange;
+                if let Some(first) = self.duplicate_of(seq, mask, lease_ms) {
+                    // A retry of the Actuate just handled (its Ack was lost):
+                    // answered as the first time, applied once. Its lease is
+                    // not renewed, its trips are not reported again, and the
+                    // duplicate window still counts from the first copy.
+                    result = first.result;
+                    refused = first.refused;
                 } else {
-                    let (cooling, too_many) = self.actuate(mask, lease_ms);
-                    refused = cooling | too_many;
-                    if !refused.is_empty() {
-                        result = AckResult::Partial;
+                    if !self.session {
+                        result = AckResult::NoSession;
+                    } else if !mask.is_empty()
+                        && (lease_ms == 0 || lease_ms > self.limits.max_lease_ms)
+                    {
+                        result = AckResult::LeaseOutOfRange;
+                    } else {
+                        let (cooling, too_many) = self.actuate(mask, lease_ms);
+                        refused = cooling | too_many;
+                        if !refused.is_empty() {
+                            result = AckResult::Partial;
+                        }
+                        if !cooling.is_empty() {
+                            trips[0] = Some((cooling, TripReason::CoolingRefused));
+                        }
+                        if !too_many.is_empty() {
+                            trips[1] = Some((too_many, TripReason::TooManyOn));
+                        }
                     }
-                    if !cooling.is_empty() {
-                        trips[0] = Some((cooling, TripReason::CoolingRefused));
-                    }
-                    if !too_many.is_empty() {
-                        trips[1] = Some((too_many, TripReason::TooManyOn));
-                    }
+                    self.last_actuate = Some(LastActuate {
+                        seq,
+                        mask,
+                        lease_ms,
+                        at: self.now_ms,
+                        result,
+                        refused,
+                    });
                 }
             }
             HostMsg::AllOff => {
@@ -384,6 +420,18 @@ impl Onboard {
             Then::Limits => self.send_limits(out),
             Then::Status => out(RobotMsg::Status(self.status(self.now_ms))),
         }
+    }
+
+    /// The latest `Actuate`, if `(seq, mask, lease_ms)` repeats it within the
+    /// duplicate window: less than `max_lease_ms` after it was handled (by
+    /// then any lease it gave has run out, so a later copy is a new command).
+    fn duplicate_of(&self, seq: u16, mask: Mask, lease_ms: u32) -> Option<LastActuate> {
+        self.last_actuate.filter(|d| {
+            d.seq == seq
+                && d.mask == mask
+                && d.lease_ms == lease_ms
+                && self.now_ms < after(d.at, self.limits.max_lease_ms)
+        })
     }
 
     fn send_limits(&self, out: &mut impl FnMut(RobotMsg)) {

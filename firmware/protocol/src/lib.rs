@@ -71,3 +71,11 @@ pub const ROBOT_HEARTBEAT_MS: u32 = 250;
 /// Recommended period of the host's `Heartbeat`, ms (a fifth of the default
 /// host watchdog).
 pub const HOST_HEARTBEAT_MS: u32 = 200;
+
+/// Most host-to-robot commands a host may have outstanding (sent, `Ack` not
+/// yet seen) through a central: the bridge queues 8 host frames and 16 robot
+/// frames and the robot buffers 1024 bytes of replies, which hold the replies
+/// to 4 commands of any kind with room for the robot's own frames
+/// (docs/protocol.md, "Flow control"). Beyond it frames may be dropped,
+/// each counted where it was dropped.
+pub const MAX_OUTSTANDING: usize = 4;
