@@ -48,6 +48,10 @@
 //!   20-byte BLE packet at the smallest MTU, and it leaves no per-SMA lease the
 //!   host could forget to renew or shorten. Different durations are different
 //!   steps.
+//! * **Duplicates**: an `Actuate` with the `seq`, mask and lease of the latest
+//!   one, less than `max_lease_ms` after it, is a host's retry after a lost
+//!   `Ack`: answered with the first's result and refused mask, not applied
+//!   again (no second lease renewal, no second trip). A `Hello` forgets it.
 //! * **Lease expiry**: an SMA whose lease ran out turns off (`LeaseExpired`).
 //! * **Hard maximum on-time**: an SMA on for `max_on_ms` since it turned on
 //!   turns off (`MaxOnTime`), however often its lease was renewed.
