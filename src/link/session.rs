@@ -1,7 +1,9 @@
 //! The link's protocol rules as a synchronous state machine on an explicit clock:
 //! the `Hello` handshake with its version check, sequence numbers and ack
-//! matching, retries and timeouts, a newer state command superseding the ones in
-//! flight, the host heartbeat, robot silence, a robot restart, the clean `AllOff`
+//! matching, retries (the same frame, which the robot recognises as a duplicate)
+//! and timeouts, a newer command superseding the older ones of its class in
+//! flight (so at most `MAX_OUTSTANDING` commands are, the flow-control window
+//! of docs/protocol.md), the host heartbeat, robot silence, a robot restart, the clean `AllOff`
 //! at every session start and the bounded `AllOff` at shutdown. It also owns the
 //! published [`LinkStatus`] and its counters (decode drops included).
 //!
@@ -86,14 +88,24 @@ struct Pending {
     waiter: Option<ReqId>,
 }
 
-impl Pending {
-    fn is_state_command(&self) -> bool {
-        is_state_command(&self.msg)
-    }
-}
-
 fn is_state_command(msg: &HostMsg) -> bool {
     matches!(msg, HostMsg::Actuate { .. } | HostMsg::AllOff)
+}
+
+/// Which commands a newer `msg` makes moot: an older state command (re-sending
+/// it after the newer could turn SMAs back on), older limits (re-sending them
+/// could undo the newer ones), an older heartbeat (the newer proves the same).
+/// One command of each class at most is outstanding, plus one `GetStatus`
+/// (shared by every status request): never more than
+/// [`brittlestar_protocol::MAX_OUTSTANDING`], the flow-control window of
+/// docs/protocol.md.
+fn supersedes(newer: &HostMsg, older: &HostMsg) -> bool {
+    match newer {
+        HostMsg::Actuate { .. } | HostMsg::AllOff => is_state_command(older),
+        HostMsg::SetLimits(_) => matches!(older, HostMsg::SetLimits(_)),
+        HostMsg::Heartbeat => matches!(older, HostMsg::Heartbeat),
+        HostMsg::Hello { .. } | HostMsg::GetStatus => false,
+    }
 }
 
 #[derive(Debug)]
@@ -418,24 +430,7 @@ impl Session {
             self.out.push_back(Output::Reply { id, result });
             return;
         }
-        if is_state_command(&msg) {
-            // A newer complete state makes older unacked ones moot; re-sending
-            // them after it could turn SMAs back on.
-            let mut kept = VecDeque::with_capacity(self.pending.len());
-            for p in self.pending.drain(..) {
-                if p.is_state_command() {
-                    if let Some(id) = p.waiter {
-                        self.out.push_back(Output::Reply {
-                            id,
-                            result: Err(LinkError::Superseded),
-                        });
-                    }
-                } else {
-                    kept.push_back(p);
-                }
-            }
-            self.pending = kept;
-        }
+        self.supersede(&msg);
         let actuate = matches!(msg, HostMsg::Actuate { .. });
         self.send_new(now, msg, Some(id), 1);
         if actuate {
@@ -443,8 +438,29 @@ impl Session {
         }
     }
 
+    /// Drops the pending commands `msg` makes moot (see [`supersedes`]); their
+    /// callers learn it ([`LinkError::Superseded`]). The robot never sees a
+    /// retry of an older command after a newer one of its class.
+    fn supersede(&mut self, msg: &HostMsg) {
+        let mut kept = VecDeque::with_capacity(self.pending.len());
+        for p in self.pending.drain(..) {
+            if supersedes(msg, &p.msg) {
+                if let Some(id) = p.waiter {
+                    self.out.push_back(Output::Reply {
+                        id,
+                        result: Err(LinkError::Superseded),
+                    });
+                }
+            } else {
+                kept.push_back(p);
+            }
+        }
+        self.pending = kept;
+    }
+
     /// A caller asks for the robot's status report at `now`; answered by an
-    /// [`Output::StatusReply`] with `id`.
+    /// [`Output::StatusReply`] with `id`. A `GetStatus` already in flight
+    /// answers this request too (its `Status` goes to every waiter).
     pub fn status_request(&mut self, now: Instant, id: ReqId) {
         if !self.accepts_commands() {
             let result = Err(self.down_error());
@@ -452,7 +468,13 @@ impl Session {
             return;
         }
         self.status_waiters.push(id);
-        self.send_new(now, HostMsg::GetStatus, None, 1);
+        if !self
+            .pending
+            .iter()
+            .any(|p| matches!(p.msg, HostMsg::GetStatus))
+        {
+            self.send_new(now, HostMsg::GetStatus, None, 1);
+        }
     }
 
     /// Time passed: handshake re-sends, silence, retries, timeouts, heartbeat.
@@ -489,8 +511,10 @@ impl Session {
                     return;
                 };
                 if now >= o.last_tx + ms(self.config.heartbeat_ms) {
-                    // Heartbeats are not retried: the next one follows soon.
+                    // Heartbeats are not retried: the next one follows soon
+                    // and makes an unanswered older one moot.
                     let attempts = self.config.retries + 1;
+                    self.supersede(&HostMsg::Heartbeat);
                     self.send_new(now, HostMsg::Heartbeat, None, attempts);
                 }
             }
@@ -1103,6 +1127,97 @@ mod tests {
         r.advance(60);
         assert!(matches!(r.reply(1), Some(Ok(a)) if a.applied == limb0()));
         assert_eq!(r.s.status().counters.retries, 1);
+    }
+
+    /// A lost Ack: the retry (same seq, same bytes) reaches a robot that
+    /// already applied the Actuate. The robot answers it as the first time
+    /// and does not renew the lease: the SMAs go off `lease_ms` after the
+    /// first copy (at 500 ms, not 560), as docs/protocol.md's retry rule says.
+    #[test]
+    fn a_retry_after_a_lost_ack_is_answered_and_applied_once() {
+        let mut r = Rig::up();
+        r.host_hears = false;
+        let seq = r.command(1, actuate(limb0(), 500));
+        assert_eq!(r.robot.gates(), limb0(), "the first copy was applied");
+        r.host_hears = true;
+        r.advance(60);
+        let sends = r.sent_where(|m| matches!(m, HostMsg::Actuate { .. }));
+        assert_eq!(sends, vec![(0, seq), (60, seq)]);
+        assert!(
+            matches!(r.reply(1), Some(Ok(a)) if a.result == AckResult::Ok && a.applied == limb0()),
+            "{:?}",
+            r.replies
+        );
+        assert_eq!(r.s.status().counters.retries, 1);
+        r.advance(439);
+        assert_eq!(r.robot.gates(), limb0(), "499 ms after the first copy");
+        r.advance(1);
+        assert_eq!(
+            r.robot.gates(),
+            Mask::EMPTY,
+            "the retry did not renew the lease"
+        );
+        let trips: Vec<_> = r
+            .events
+            .iter()
+            .filter_map(|e| match e {
+                LinkEvent::Trip(t) => Some((t.reason, t.uptime_ms)),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(trips, vec![(TripReason::LeaseExpired, 500)]);
+    }
+
+    /// The host keeps within the protocol's flow-control window whatever its
+    /// callers do: one command of each class outstanding (state, limits,
+    /// heartbeat) plus one `GetStatus` shared by every status request.
+    #[test]
+    fn outstanding_commands_stay_within_the_window() {
+        let mut r = Rig::up();
+        r.robot_hears = false;
+        let mut id = 10;
+        for i in 0..40u32 {
+            id += 1;
+            r.command(id, actuate(limb0(), 100 + i));
+            id += 1;
+            r.command(
+                id,
+                HostMsg::SetLimits(Limits {
+                    max_on_ms: 2000 + i,
+                    ..Limits::DEFAULT
+                }),
+            );
+            id += 1;
+            r.command(id, HostMsg::Heartbeat);
+            let now = r.now();
+            r.s.status_request(now, id);
+            assert!(
+                r.s.pending.len() <= brittlestar_protocol::MAX_OUTSTANDING,
+                "{:?}",
+                r.s.pending
+            );
+            r.advance(7);
+        }
+        let gets = r.sent_where(|m| matches!(m, HostMsg::GetStatus));
+        assert!(
+            gets.len() < 10,
+            "status requests share a GetStatus: {gets:?}"
+        );
+        // With the robot hearing again (and the last unanswered GetStatus
+        // timed out), one Status answers every waiter.
+        r.robot_hears = true;
+        r.advance(61);
+        let now = r.now();
+        r.s.status_request(now, 1000);
+        r.pump();
+        r.advance(1);
+        assert!(
+            r.status_replies.len() >= 2 && r.status_replies.iter().all(|(_, res)| res.is_ok()),
+            "{:?}",
+            r.status_replies
+        );
+        assert!(matches!(r.reply(11), Some(Err(LinkError::Superseded))));
+        assert!(matches!(r.reply(12), Some(Err(LinkError::Superseded))));
     }
 
     #[test]

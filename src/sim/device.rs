@@ -92,6 +92,24 @@ impl Impaired {
         }
     }
 
+    /// Pops the due bytes up to and including the first frame delimiter (all
+    /// due bytes if none is due): at most one frame's end per call.
+    fn pop_due_frame(&mut self, now_ms: u64, out: &mut Vec<u8>) -> usize {
+        let mut n = 0;
+        while let Some(&(due, b)) = self.queue.front() {
+            if due > now_ms {
+                break;
+            }
+            out.push(b);
+            self.queue.pop_front();
+            n += 1;
+            if b == 0 {
+                break;
+            }
+        }
+        n
+    }
+
     fn pop_due(&mut self, now_ms: u64, out: &mut Vec<u8>) {
         while let Some(&(due, b)) = self.queue.front() {
             if due > now_ms {
@@ -105,18 +123,30 @@ impl Impaired {
 
 /// The robot's transmit FIFO toward the host, in bytes.
 ///
-/// A real UART or USB-CDC path back-pressures: what the reader has not taken
-/// yet waits in a FIFO, and when the FIFO is full a whole new frame is dropped
-/// (counted), never part of one. 32 KiB holds the replies to a burst of 2,000
-/// host frames.
+/// What the reader has not taken yet waits here. The device hands the onboard
+/// logic a host frame only while the FIFO (with the replies still on their
+/// way to it) has room for the most one frame can produce
+/// ([`brittlestar_onboard::MAX_REPLY_BYTES`]); otherwise the frame waits in the
+/// receive buffer, and once that is full the device stops reading, so the
+/// host's writes wait in the pty: flow control, as on a UART with RTS/CTS or
+/// USB CDC, and no reply is ever dropped because the host reads slowly. A
+/// frame the robot sends on its own (`Heartbeat`, a timer's `Trip`) that
+/// finds the FIFO full (a host that never reads) is dropped whole and counted
+/// ([`TxStats::frames_dropped`]), never part of one.
 pub const TX_QUEUE_BYTES: usize = 32 * 1024;
+
+/// The robot's receive buffer: host bytes read from the transport but not yet
+/// handed to the onboard logic (see [`TX_QUEUE_BYTES`]). At most this many are
+/// read ahead; the rest stay in the pty until the host's replies are taken.
+pub const RX_BUFFER_BYTES: usize = 4096;
 
 /// Counters of the robot's transmit path ([`SimDevice::tx_stats`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct TxStats {
     /// Reply frames taken into the FIFO.
     pub frames_queued: u64,
-    /// Reply frames dropped whole because the FIFO was full.
+    /// Robot frames dropped whole because the FIFO was full (only frames the
+    /// robot sends on its own: replies wait for room, see [`TX_QUEUE_BYTES`]).
     pub frames_dropped: u64,
     /// Bytes the transport took.
     pub bytes_written: u64,
@@ -167,6 +197,12 @@ impl TxQueue {
         self.fifo.is_empty()
     }
 
+    /// Bytes the FIFO can still take.
+    fn room(&self) -> usize {
+        self.cap
+            .saturating_sub(self.fifo.len() + self.partial.len())
+    }
+
     /// Hands the FIFO's bytes to `write` (which returns how many it took, 0
     /// when it takes nothing now) until it is empty or `write` stops taking.
     fn drain_into(&mut self, mut write: impl FnMut(&[u8]) -> io::Result<usize>) -> io::Result<()> {
@@ -202,6 +238,9 @@ pub struct DeviceCore {
     to_host: Impaired,
     host_rx: Vec<u8>,
     scratch: Vec<u8>,
+    /// Room left in the transmit path behind `host_rx` (`None`: unbounded,
+    /// the headless mode): host frames wait while it cannot take one reply.
+    tx_room: Option<usize>,
     /// Integral of the gate count over time (SMA-milliseconds), for tests.
     on_ms: u64,
     /// When recording: every change of the robot's state, frame by frame.
@@ -242,6 +281,7 @@ impl DeviceCore {
             to_host: Impaired::new(cfg.link, 2),
             host_rx: Vec::new(),
             scratch: Vec::new(),
+            tx_room: None,
             on_ms: 0,
             changes: None,
             last_key: None,
@@ -267,6 +307,29 @@ impl DeviceCore {
     /// Bytes that reached the host side so far (drained).
     pub fn host_read(&mut self) -> Vec<u8> {
         std::mem::take(&mut self.host_rx)
+    }
+
+    /// Flow control toward the host: `Some(room)` is what the transmit path
+    /// behind [`DeviceCore::host_read`] can still take; while it (less the
+    /// replies not yet read) cannot take [`brittlestar_onboard::MAX_REPLY_BYTES`],
+    /// host frames wait in the receive buffer instead of being answered.
+    /// `None` (the default): unbounded.
+    pub fn set_tx_room(&mut self, room: Option<usize>) {
+        self.tx_room = room;
+    }
+
+    /// Host bytes written but not yet handed to the onboard logic (in flight
+    /// on the impaired link, or waiting for transmit room).
+    pub fn rx_backlog(&self) -> usize {
+        self.to_robot.queue.len()
+    }
+
+    /// Whether the transmit path can take the replies to one more host frame.
+    fn can_answer(&self, pending: usize) -> bool {
+        self.tx_room.is_none_or(|room| {
+            let queued = self.to_host.queue.len() + self.host_rx.len() + pending;
+            queued + brittlestar_onboard::MAX_REPLY_BYTES <= room
+        })
     }
 
     /// Advances by whole physics steps until at least `dt_ms` have passed.
@@ -322,39 +385,62 @@ impl DeviceCore {
         }
     }
 
-    /// One physics step: deliver due bytes to the onboard logic, tick its
-    /// timers, then run the physics with its gates held for the step.
+    /// One physics step: deliver due bytes to the onboard logic (frame by
+    /// frame, while the transmit path has room for the replies), then tick its
+    /// timers every millisecond of the step, as the robot's 1 ms control loop
+    /// does, running the physics with the gates each millisecond held (a
+    /// deadline inside the step splits it), so a lease of `L` ms holds its
+    /// gate for exactly `L` ms whatever `step_ms` is (docs/protocol.md,
+    /// "The clock").
     pub fn step(&mut self) {
         let now = self.now_ms;
-        self.scratch.clear();
-        self.to_robot.pop_due(now, &mut self.scratch);
         let mut replies: Vec<u8> = Vec::new();
-        {
-            let mut out = |frame: &[u8]| replies.extend_from_slice(frame);
-            if self.scratch.is_empty() {
-                self.link.tick(now, &mut out);
-                self.note_change(now);
-            } else if self.changes.is_none() {
-                self.link.receive(now, &self.scratch, &mut out);
-            } else {
-                // Frame by frame (each piece ends at a delimiter), noting the
-                // state after each.
-                let scratch = std::mem::take(&mut self.scratch);
-                for piece in scratch.split_inclusive(|&b| b == 0) {
-                    self.link.receive(now, piece, &mut out);
-                    self.note_change(now);
-                }
-                self.scratch = scratch;
+        while self.can_answer(replies.len()) {
+            self.scratch.clear();
+            if self.to_robot.pop_due_frame(now, &mut self.scratch) == 0 {
+                break;
             }
+            self.link.receive(now, &self.scratch, &mut |frame: &[u8]| {
+                replies.extend_from_slice(frame)
+            });
+            // The state after each frame, so a change shorter than a physics
+            // step is still seen.
+            self.note_change(now);
         }
+        self.link
+            .tick(now, &mut |frame: &[u8]| replies.extend_from_slice(frame));
+        self.note_change(now);
         if !replies.is_empty() {
             self.to_host.push(now, &replies);
         }
-        let gates = self.link.gates();
-        self.on_ms += gates.count() as u64 * self.step_ms as u64;
-        self.robot.step(self.step_ms as f64 / 1000.0, gates.bits());
-        self.now_ms += self.step_ms as u64;
+        let step = self.step_ms as u64;
+        let mut held = self.link.gates();
+        let mut held_since = 0;
+        for k in 1..step {
+            replies.clear();
+            self.link.tick(now + k, &mut |frame: &[u8]| {
+                replies.extend_from_slice(frame)
+            });
+            self.note_change(now + k);
+            if !replies.is_empty() {
+                self.to_host.push(now + k, &replies);
+            }
+            let gates = self.link.gates();
+            if gates != held {
+                self.physics(k - held_since, held);
+                held = gates;
+                held_since = k;
+            }
+        }
+        self.physics(step - held_since, held);
+        self.now_ms += step;
         self.to_host.pop_due(self.now_ms, &mut self.host_rx);
+    }
+
+    /// Runs the physics for `ms` with `gates` on.
+    fn physics(&mut self, ms: u64, gates: Mask) {
+        self.on_ms += gates.count() as u64 * ms;
+        self.robot.step(ms as f64 / 1000.0, gates.bits());
     }
 
     /// The MOSFET gates now.
@@ -774,8 +860,15 @@ fn run_device(
             last_publish = 0;
         }
         if !host_gone {
+            // Read ahead only as far as the receive buffer goes: the rest waits
+            // in the transport (flow control, see TX_QUEUE_BYTES).
             loop {
-                match transport.read_now(&mut buf) {
+                let free = RX_BUFFER_BYTES.saturating_sub(core.rx_backlog());
+                if free == 0 {
+                    break;
+                }
+                let want = free.min(buf.len());
+                match transport.read_now(&mut buf[..want]) {
                     Ok(0) => break,
                     Ok(n) if unplugged.load(Ordering::SeqCst) => {
                         tracing::trace!(bytes = n, "sim device: unplugged, host bytes lost");
@@ -795,6 +888,10 @@ fn run_device(
         // stall the simulation slips rather than jumps).
         let target = start.elapsed().as_millis() as u64;
         let target = target.min(core.now_ms() + 100);
+        // Replies go to the FIFO unless nobody can hear them (then they are
+        // lost like bytes on a pulled cable, and need no room).
+        let heard = !host_gone && !unplugged.load(Ordering::SeqCst);
+        core.set_tx_room(heard.then(|| tx.room()));
         core.advance_to(target);
         if recording {
             let changes = core.take_changes();
@@ -847,7 +944,11 @@ fn run_device(
         if let Transport::Pty { master } = &transport {
             // Wake on host bytes or after one step, whichever comes first.
             // A waiting reply frame also wakes it when the host can take more.
-            let mut flags = nix::poll::PollFlags::POLLIN;
+            // Host bytes only wake it while it would read them.
+            let mut flags = nix::poll::PollFlags::empty();
+            if core.rx_backlog() < RX_BUFFER_BYTES {
+                flags |= nix::poll::PollFlags::POLLIN;
+            }
             if !tx.is_empty() {
                 flags |= nix::poll::PollFlags::POLLOUT;
             }
@@ -868,7 +969,7 @@ fn run_device(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use brittlestar_protocol::{encode_vec, Frame, HostMsg, PROTOCOL_VERSION};
+    use brittlestar_protocol::{encode_vec, Frame, HostMsg, Message, RobotMsg, PROTOCOL_VERSION};
 
     fn frame(len: usize) -> Vec<u8> {
         let mut f = vec![7u8; len - 1];
@@ -923,6 +1024,124 @@ mod tests {
         })
         .unwrap();
         assert_eq!(got, f);
+    }
+
+    fn host_frames(msgs: impl IntoIterator<Item = HostMsg>) -> Vec<u8> {
+        let mut bytes = Vec::new();
+        for (seq, msg) in msgs.into_iter().enumerate() {
+            bytes.extend_from_slice(&encode_vec(&Frame::host(seq as u16, msg)));
+        }
+        bytes
+    }
+
+    fn robot_msgs(dec: &mut brittlestar_protocol::Decoder, bytes: &[u8]) -> Vec<RobotMsg> {
+        dec.push_vec(bytes)
+            .into_iter()
+            .filter_map(|f| match f.msg {
+                Message::Robot(m) => Some(m),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// Flow control: with room for fewer replies than the burst needs, the
+    /// frames wait in the receive buffer (none is answered into a full
+    /// transmit path) and every one is answered once the host reads.
+    #[test]
+    fn host_frames_wait_for_transmit_room_and_all_are_answered() {
+        const N: usize = 200;
+        const ROOM: usize = 10_000;
+        let mut core =
+            DeviceCore::new(&SimConfig::default(), &TankConfig::default(), 1).expect("core");
+        core.set_tx_room(Some(ROOM));
+        core.host_write(&host_frames(std::iter::repeat_n(HostMsg::GetStatus, N)));
+        let mut dec = brittlestar_protocol::Decoder::new();
+        let (mut acks, mut statuses, mut reads) = (0, 0, 0);
+        let mut paused = false;
+        while acks < N && reads < 1000 {
+            core.advance(core.step_ms() as u64);
+            let bytes = core.host_read();
+            assert!(
+                bytes.len() <= ROOM,
+                "{} bytes into {ROOM} of room",
+                bytes.len()
+            );
+            paused |= core.rx_backlog() > 0;
+            for m in robot_msgs(&mut dec, &bytes) {
+                match m {
+                    RobotMsg::Ack(_) => acks += 1,
+                    RobotMsg::Status(_) => statuses += 1,
+                    _ => {}
+                }
+            }
+            reads += 1;
+        }
+        assert!(
+            paused,
+            "the burst needs more than {ROOM} bytes: some frames waited"
+        );
+        assert_eq!((acks, statuses), (N, N));
+        assert_eq!(core.rx_backlog(), 0);
+        assert_eq!(core.onboard().counters().commands, N as u32);
+    }
+
+    /// Without flow control (the headless mode) the whole burst is answered
+    /// in one step, as before.
+    #[test]
+    fn without_a_transmit_limit_a_burst_is_answered_at_once() {
+        let mut core =
+            DeviceCore::new(&SimConfig::default(), &TankConfig::default(), 1).expect("core");
+        core.host_write(&host_frames(std::iter::repeat_n(HostMsg::GetStatus, 500)));
+        core.advance(core.step_ms() as u64);
+        let mut dec = brittlestar_protocol::Decoder::new();
+        let acks = robot_msgs(&mut dec, &core.host_read())
+            .iter()
+            .filter(|m| matches!(m, RobotMsg::Ack(_)))
+            .count();
+        assert_eq!(acks, 500);
+    }
+
+    /// The clock: a lease of `L` ms holds its gate for exactly `L` ms of
+    /// simulated current, odd `L` included, whatever the physics step (it
+    /// ran `L` + 1 ms at 2 ms steps when the logic was ticked once a step),
+    /// and its Trip is stamped `t_cmd + L`.
+    #[test]
+    fn a_lease_holds_its_gate_exactly_its_length_at_any_step() {
+        for (step_ms, lease_ms) in [(2, 801), (2, 800), (5, 7), (1, 3), (20, 333)] {
+            let cfg = SimConfig {
+                step_ms,
+                ..SimConfig::default()
+            };
+            let mut core = DeviceCore::new(&cfg, &TankConfig::default(), 1).expect("core");
+            core.host_write(&host_frames([
+                HostMsg::Hello {
+                    protocol_version: PROTOCOL_VERSION,
+                },
+                HostMsg::Actuate {
+                    mask: Mask::EMPTY.with(0),
+                    lease_ms,
+                },
+            ]));
+            core.advance(lease_ms as u64 + 40);
+            assert_eq!(
+                core.gate_on_ms(),
+                lease_ms as u64,
+                "step {step_ms} ms, lease {lease_ms}"
+            );
+            let mut dec = brittlestar_protocol::Decoder::new();
+            let trips: Vec<_> = robot_msgs(&mut dec, &core.host_read())
+                .into_iter()
+                .filter_map(|m| match m {
+                    RobotMsg::Trip(t) => Some((t.reason, t.uptime_ms)),
+                    _ => None,
+                })
+                .collect();
+            assert_eq!(
+                trips,
+                [(TripReason::LeaseExpired, lease_ms)],
+                "step {step_ms}"
+            );
+        }
     }
 
     /// A state that lasts less than one physics step, and a change of trip

@@ -57,7 +57,8 @@ pub struct SimSections<'a> {
 pub struct SimConfig {
     /// Seed of the simulated robot (its limb strengths) and of its noise.
     pub seed: u64,
-    /// Physics step (ms); the onboard logic is ticked every step.
+    /// Physics step (ms); the onboard logic is ticked every millisecond within
+    /// it, as on the robot (a gate edge inside a step splits the physics).
     pub step_ms: u32,
     /// Where the robot starts: `[x_m, y_m]` and heading.
     pub start_m: [f64; 2],

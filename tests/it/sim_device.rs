@@ -583,6 +583,76 @@ fn a_burst_of_heartbeats_is_answered_by_whole_frames() {
     dev.shutdown();
 }
 
+/// 1,000 `GetStatus` in one write (issue 30): every one is answered, by
+/// back-pressure, even by a host that only starts reading after a pause (the
+/// replies, 88,000 bytes, are more than the robot's 32 KiB transmit FIFO and
+/// the pty hold). Before flow control 373-531 were answered and the rest
+/// dropped. The write runs on its own thread: it may block until the host
+/// reads, as on a serial line with flow control.
+#[test]
+fn a_burst_of_get_status_is_answered_in_full() {
+    const N: u16 = 1000;
+    let dev =
+        SimDevice::spawn_pty(&SimConfig::default(), &TankConfig::default(), 1).expect("pty device");
+    let path = dev.serial_path().expect("a pty path").to_path_buf();
+    let mut port = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .open(&path)
+        .expect("open the slave");
+    let mut writer = port.try_clone().expect("a second handle");
+    let mut burst = Vec::new();
+    for seq in 0..N {
+        burst.extend_from_slice(&encode_vec(&Frame::host(seq, HostMsg::GetStatus)));
+    }
+    let wrote = std::thread::spawn(move || writer.write_all(&burst));
+    // A slow host: it reads only after the robot could have answered all.
+    std::thread::sleep(Duration::from_millis(300));
+    let mut dec = Decoder::new();
+    let mut acked = std::collections::BTreeSet::new();
+    let mut statuses = 0u32;
+    let mut last_commands = 0;
+    let mut buf = [0u8; 4096];
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while (acked.len() < N as usize || statuses < N as u32) && Instant::now() < deadline {
+        let mut fds = [nix::poll::PollFd::new(
+            port.as_fd(),
+            nix::poll::PollFlags::POLLIN,
+        )];
+        let n = match nix::poll::poll(&mut fds, nix::poll::PollTimeout::from(50u16)) {
+            Ok(n) if n > 0 => port.read(&mut buf).unwrap_or(0),
+            _ => 0,
+        };
+        for f in dec.push_vec(&buf[..n]) {
+            match f.msg {
+                Message::Robot(RobotMsg::Ack(a)) => {
+                    assert_eq!(a.result, AckResult::Ok, "{a:?}");
+                    acked.insert(a.seq);
+                }
+                Message::Robot(RobotMsg::Status(st)) => {
+                    statuses += 1;
+                    last_commands = st.counters.commands;
+                }
+                _ => {}
+            }
+        }
+    }
+    wrote
+        .join()
+        .expect("the writer thread")
+        .expect("the whole burst was written");
+    let tx = dev.tx_stats();
+    assert_eq!(dec.stats().errors(), 0, "{:?}", dec.stats());
+    assert_eq!(
+        (acked.len(), statuses),
+        (N as usize, N as u32),
+        "every GetStatus answered: {tx:?}"
+    );
+    assert_eq!(last_commands, N as u32, "the robot handled each once");
+    assert_eq!(tx.frames_dropped, 0, "{tx:?}");
+    dev.shutdown();
+}
+
 /// A `Write` that hands complete lines to a channel.
 struct LineSink {
     buf: Vec<u8>,
