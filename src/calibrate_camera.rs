@@ -5,8 +5,10 @@
 //! view; `calibrateCamera` for the fit). Input: a directory of images, an image,
 //! a video file, or a live camera (`--device N`). Output: the `[vision.intrinsics]`
 //! section as TOML (to paste or include), the reprojection RMS, and how the corners
-//! cover the image (a 3x3 grid of regions); too few views or too little coverage is
-//! refused with a message saying what to do.
+//! cover the image: the part of its area inside some view's board, and how near
+//! the board comes to each image corner (a 3x3 table of corner counts is printed
+//! beside); too few views or too little coverage is refused with a message saying
+//! what to do.
 //!
 //! It must only read frames and write the TOML it was asked for: no robot, no
 //! daemon state.
@@ -63,8 +65,14 @@ pub enum CalibrateError {
         needed: usize,
         board: String,
     },
-    #[error("the board's corners do not reach these image regions: {empty}; distortion is largest there, so add views with the board in them")]
-    TooLittleCoverage { empty: String },
+    #[error("the board's corners do not reach the image's corners: {far}; distortion is largest there, so add views with the board's corners within {max_gap_px:.0} px of each image corner (the board may be partly out of view with a ChArUco board)")]
+    CornersNotReached { far: String, max_gap_px: f64 },
+    #[error("the views' boards cover {covered_pct:.0}% of the image (at least {needed_pct:.0}% needed; least covered: {sparse}); add views with the board there")]
+    TooLittleCoverage {
+        covered_pct: f64,
+        needed_pct: f64,
+        sparse: String,
+    },
     #[error("images of different sizes ({a} and {b}); calibrate one camera mode at a time")]
     MixedSizes { a: String, b: String },
     #[error("opencv: {0}")]
@@ -331,6 +339,115 @@ pub struct CameraCalibration {
     pub views: usize,
     /// Corners per region of a 3x3 grid over the image, row by row.
     pub coverage: [[usize; 3]; 3],
+    /// How the views' boards cover the image's area and reach its corners.
+    pub area: AreaCoverage,
+}
+
+/// A board corner must come within this part of the image diagonal of every
+/// image corner (184 px at 1280x720), where the lens distorts most.
+pub const MAX_CORNER_GAP: f64 = 0.125;
+
+/// The part of the image area the views' boards must cover together.
+pub const MIN_AREA_COVERED: f64 = 0.4;
+
+/// Cells per side of the grid the covered area is counted on.
+const AREA_GRID: usize = 48;
+
+const IMAGE_CORNERS: [&str; 4] = ["top-left", "top-right", "bottom-right", "bottom-left"];
+
+/// How the views' boards cover the image.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AreaCoverage {
+    /// The part of the image inside at least one view's board (the convex hull
+    /// of its corners found).
+    pub covered: f64,
+    /// Per image corner (top-left, top-right, bottom-right, bottom-left), the
+    /// distance to the nearest board corner of any view, pixels.
+    pub corner_gap_px: [f64; 4],
+    /// Covered part of each region of a 3x3 grid, row by row.
+    pub regions: [[f64; 3]; 3],
+}
+
+/// The views' coverage of a `w` x `h` image.
+pub fn area_coverage(views: &[View], w: i32, h: i32) -> AreaCoverage {
+    use crate::geometry::{convex_hull, in_convex_polygon, Vec2};
+    let (wf, hf) = (f64::from(w.max(1)), f64::from(h.max(1)));
+    let hulls: Vec<Vec<Vec2>> = views
+        .iter()
+        .map(|v| {
+            let pts: Vec<Vec2> = v
+                .image
+                .iter()
+                .map(|p| Vec2::new(f64::from(p.x), f64::from(p.y)))
+                .collect();
+            convex_hull(&pts)
+        })
+        .collect();
+    let corners = [(0.0, 0.0), (wf, 0.0), (wf, hf), (0.0, hf)].map(|(x, y)| Vec2::new(x, y));
+    let corner_gap_px = corners.map(|c| {
+        views
+            .iter()
+            .flat_map(|v| v.image.iter())
+            .map(|p| Vec2::new(f64::from(p.x), f64::from(p.y)).distance(c))
+            .fold(f64::INFINITY, f64::min)
+    });
+    let mut inside = 0usize;
+    let mut regions = [[(0usize, 0usize); 3]; 3];
+    for i in 0..AREA_GRID {
+        for j in 0..AREA_GRID {
+            let p = Vec2::new(
+                (i as f64 + 0.5) / AREA_GRID as f64 * wf,
+                (j as f64 + 0.5) / AREA_GRID as f64 * hf,
+            );
+            let hit = hulls.iter().any(|hl| in_convex_polygon(hl, p));
+            let r = &mut regions[j * 3 / AREA_GRID][i * 3 / AREA_GRID];
+            r.1 += 1;
+            if hit {
+                inside += 1;
+                r.0 += 1;
+            }
+        }
+    }
+    AreaCoverage {
+        covered: inside as f64 / (AREA_GRID * AREA_GRID) as f64,
+        corner_gap_px,
+        regions: regions.map(|row| row.map(|(a, n)| a as f64 / n.max(1) as f64)),
+    }
+}
+
+/// Refuses views that leave an image corner or too much of the image unseen.
+pub fn check_coverage(a: &AreaCoverage, w: i32, h: i32) -> Result<(), CalibrateError> {
+    let max_gap_px = MAX_CORNER_GAP * f64::from(w).hypot(f64::from(h));
+    let far: Vec<String> = IMAGE_CORNERS
+        .iter()
+        .zip(a.corner_gap_px)
+        .filter(|(_, g)| g.is_nan() || *g > max_gap_px)
+        .map(|(n, g)| format!("{n} (nearest board corner {g:.0} px away)"))
+        .collect();
+    if !far.is_empty() {
+        return Err(CalibrateError::CornersNotReached {
+            far: far.join(", "),
+            max_gap_px,
+        });
+    }
+    if a.covered.is_nan() || a.covered < MIN_AREA_COVERED {
+        let mut by: Vec<(f64, &str)> = (0..3)
+            .flat_map(|r| (0..3).map(move |c| (r, c)))
+            .map(|(r, c)| (a.regions[r][c], REGION_NAMES[r][c]))
+            .collect();
+        by.sort_by(|x, y| x.0.total_cmp(&y.0));
+        return Err(CalibrateError::TooLittleCoverage {
+            covered_pct: 100.0 * a.covered,
+            needed_pct: 100.0 * MIN_AREA_COVERED,
+            sparse: by
+                .iter()
+                .take(3)
+                .map(|(f, n)| format!("{n} {:.0}%", 100.0 * f))
+                .collect::<Vec<_>>()
+                .join(", "),
+        });
+    }
+    Ok(())
 }
 
 const REGION_NAMES: [[&str; 3]; 3] = [
@@ -368,16 +485,8 @@ pub fn calibrate(
         });
     }
     let cov = coverage(views, width_px, height_px);
-    let empty: Vec<&str> = (0..3)
-        .flat_map(|r| (0..3).map(move |c| (r, c)))
-        .filter(|&(r, c)| cov[r][c] == 0)
-        .map(|(r, c)| REGION_NAMES[r][c])
-        .collect();
-    if !empty.is_empty() {
-        return Err(CalibrateError::TooLittleCoverage {
-            empty: empty.join(", "),
-        });
-    }
+    let area = area_coverage(views, width_px, height_px);
+    check_coverage(&area, width_px, height_px)?;
     let obj: Vector<Vector<Point3f>> = views.iter().map(|v| v.board.clone()).collect();
     let img: Vector<Vector<Point2f>> = views.iter().map(|v| v.image.clone()).collect();
     let mut k = Mat::default();
@@ -426,6 +535,7 @@ pub fn calibrate(
         rms_px: rms,
         views: views.len(),
         coverage: cov,
+        area,
     })
 }
 
@@ -454,13 +564,37 @@ impl CameraCalibration {
         )
     }
 
-    /// Coverage as three lines of counts.
+    /// Coverage as three lines of corner counts (and the part of each region
+    /// inside a board), then the area covered and the gaps at the image corners.
     pub fn coverage_table(&self) -> String {
-        self.coverage
+        let a = &self.area;
+        let mut lines: Vec<String> = self
+            .coverage
             .iter()
-            .map(|r| format!("{:>7} {:>7} {:>7}", r[0], r[1], r[2]))
-            .collect::<Vec<_>>()
-            .join("\n")
+            .zip(&a.regions)
+            .map(|(r, f)| {
+                format!(
+                    "{:>7} {:>7} {:>7}    ({:>3.0}% {:>3.0}% {:>3.0}% covered)",
+                    r[0],
+                    r[1],
+                    r[2],
+                    100.0 * f[0],
+                    100.0 * f[1],
+                    100.0 * f[2]
+                )
+            })
+            .collect();
+        lines.push(format!(
+            "image area covered {:.0}%; nearest board corner to each image corner: {}",
+            100.0 * a.covered,
+            IMAGE_CORNERS
+                .iter()
+                .zip(a.corner_gap_px)
+                .map(|(n, g)| format!("{n} {g:.0} px"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ));
+        lines.join("\n")
     }
 }
 
@@ -640,5 +774,65 @@ mod tests {
             msg.contains("bottom-right") && !msg.contains("top-left,"),
             "{msg}"
         );
+    }
+
+    /// A view: a `cols` x `rows` grid of corners `step` px apart from `(x0, y0)`.
+    fn grid_view(x0: f32, y0: f32, step: f32, cols: usize, rows: usize) -> View {
+        let (mut image, mut board) = (Vector::new(), Vector::new());
+        for j in 0..rows {
+            for i in 0..cols {
+                image.push(Point2f::new(x0 + step * i as f32, y0 + step * j as f32));
+                board.push(Point3f::new(0.02 * i as f32, 0.02 * j as f32, 0.0));
+            }
+        }
+        View { image, board }
+    }
+
+    #[test]
+    fn views_that_never_reach_the_image_corners_are_refused_though_every_cell_has_a_corner() {
+        // The case: a corner in each 3x3 cell of a 1280x720 image, none
+        // within 288 px of an image corner.
+        let b = Pattern::parse("5x4", 0.02).unwrap();
+        let views: Vec<View> = [300.0f32, 560.0, 860.0]
+            .iter()
+            .flat_map(|&x| {
+                [200.0f32, 300.0, 470.0]
+                    .iter()
+                    .map(move |&y| grid_view(x, y, 30.0, 5, 4))
+            })
+            .collect();
+        let cells = coverage(&views, 1280, 720);
+        assert!(cells.iter().flatten().all(|&n| n > 0), "{cells:?}");
+        let a = area_coverage(&views, 1280, 720);
+        assert!(a.corner_gap_px.iter().all(|&g| g > 288.0), "{a:?}");
+        let msg = calibrate(&views, &b, 1280, 720, 3)
+            .map(|c| format!("accepted: {c:?}"))
+            .unwrap_or_else(|e| e.to_string());
+        for corner in ["top-left", "top-right", "bottom-right", "bottom-left"] {
+            assert!(msg.contains(corner), "{msg}");
+        }
+        assert!(
+            msg.contains("image's corners") && msg.contains("within 184 px"),
+            "an actionable message: {msg}"
+        );
+    }
+
+    #[test]
+    fn views_in_the_corners_alone_cover_too_little_of_the_image() {
+        let b = Pattern::parse("4x3", 0.02).unwrap();
+        let views: Vec<View> = [(5.0f32, 5.0f32), (1180.0, 5.0), (1180.0, 650.0), (5.0, 650.0)]
+            .iter()
+            .map(|&(x, y)| grid_view(x, y, 30.0, 4, 3))
+            .collect();
+        let msg = calibrate(&views, &b, 1280, 720, 3).unwrap_err().to_string();
+        assert!(msg.contains("% of the image") && msg.contains("centre"), "{msg}");
+        // The same views with the middle of the image filled are not refused for
+        // coverage.
+        let mut more = views.clone();
+        for (x, y) in [(80.0f32, 60.0f32), (500.0, 60.0), (80.0, 380.0), (500.0, 380.0), (900.0, 60.0), (900.0, 380.0)] {
+            more.push(grid_view(x, y, 60.0, 6, 5));
+        }
+        let a = area_coverage(&more, 1280, 720);
+        assert!(check_coverage(&a, 1280, 720).is_ok(), "{a:?}");
     }
 }

@@ -209,6 +209,54 @@ impl Rect {
     }
 }
 
+/// The convex hull of points, counter-clockwise (Andrew's monotone chain); fewer
+/// than three distinct points give what there is.
+pub fn convex_hull(points: &[Vec2]) -> Vec<Vec2> {
+    let mut p: Vec<Vec2> = points.iter().copied().filter(|q| q.is_finite()).collect();
+    p.sort_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
+    p.dedup();
+    if p.len() < 3 {
+        return p;
+    }
+    let mut hull: Vec<Vec2> = Vec::with_capacity(2 * p.len());
+    for pass in 0..2 {
+        let start = hull.len();
+        let iter: Box<dyn Iterator<Item = &Vec2>> = if pass == 0 {
+            Box::new(p.iter())
+        } else {
+            Box::new(p.iter().rev())
+        };
+        for q in iter {
+            while hull.len() >= start + 2 {
+                let (a, b) = (hull[hull.len() - 2], hull[hull.len() - 1]);
+                if (b - a).cross(*q - a) > 0.0 {
+                    break;
+                }
+                hull.pop();
+            }
+            hull.push(*q);
+        }
+        hull.pop();
+    }
+    hull
+}
+
+/// The area of a simple polygon (absolute value of the shoelace sum).
+pub fn polygon_area(poly: &[Vec2]) -> f64 {
+    let n = poly.len();
+    (0..n)
+        .map(|i| poly[i].cross(poly[(i + 1) % n]))
+        .sum::<f64>()
+        .abs()
+        / 2.0
+}
+
+/// Whether `p` lies inside (or on) a counter-clockwise convex polygon.
+pub fn in_convex_polygon(poly: &[Vec2], p: Vec2) -> bool {
+    let n = poly.len();
+    n >= 3 && (0..n).all(|i| (poly[(i + 1) % n] - poly[i]).cross(p - poly[i]) >= 0.0)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -268,5 +316,23 @@ mod tests {
         }
         assert!((wrap_deg(190.0) + 170.0).abs() < 1e-9);
         assert!((wrap_deg(-190.0) - 170.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn convex_hull_area_and_inside() {
+        let pts = [
+            Vec2::new(0.0, 0.0),
+            Vec2::new(2.0, 0.0),
+            Vec2::new(1.0, 1.0),
+            Vec2::new(2.0, 2.0),
+            Vec2::new(0.0, 2.0),
+            Vec2::new(0.5, 0.5),
+        ];
+        let h = convex_hull(&pts);
+        assert_eq!(h.len(), 4, "{h:?}");
+        assert!((polygon_area(&h) - 4.0).abs() < 1e-12);
+        assert!(in_convex_polygon(&h, Vec2::new(1.0, 1.5)));
+        assert!(!in_convex_polygon(&h, Vec2::new(2.5, 1.0)));
+        assert!(convex_hull(&pts[..2]).len() == 2);
     }
 }

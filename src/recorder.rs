@@ -136,7 +136,11 @@ pub struct FrameVision {
     pub robot: Option<([f64; 3], f64)>,
     pub robot_detected: bool,
     pub goal: Option<[f64; 2]>,
+    /// The floor calibration's bound on its world error over the tank floor;
+    /// `None` when uncalibrated or unverified.
     pub calibration_error_mm: Option<f64>,
+    /// Why the floor calibration in use cannot see its own error.
+    pub calibration_unverified: Option<String>,
     pub markers_seen: u32,
     /// The camera's extrinsics `(r, t)` (`p_cam = r p_world + t`), when known.
     pub camera_from_world: Option<([[f64; 3]; 3], [f64; 3])>,

@@ -471,6 +471,7 @@ pub fn write_run(
             robot_detected: r.robot.is_some_and(|p| p.detected),
             goal: r.goal,
             calibration_error_mm: None,
+            calibration_unverified: None,
             markers_seen: 0,
             camera_from_world: None,
             blobs: r.detections.clone(),

@@ -111,10 +111,19 @@ pub struct CameraView {
 /// The floor homography.
 #[derive(Debug, Clone, PartialEq, Serialize, ToSchema, Default)]
 pub struct CalibrationView {
-    /// `uncalibrated` or `ok`.
+    /// `uncalibrated`, `ok` (a fit that can see its own error) or `unverified`
+    /// (a fit in use that cannot: as many points as unknowns, fewer than 3
+    /// discs or tags, or markers bunched on part of the floor; see
+    /// `unverified_reason`).
     pub state: String,
-    /// RMS reprojection error of the floor markers, metres.
+    /// Upper estimate of the world error anywhere on the tank floor, metres
+    /// (from leave-one-out refits); `null` when uncalibrated or unverified,
+    /// never a 0 from a fit that passes exactly through its points.
     pub error_m: Option<f64>,
+    /// Whether the fit in use can see its own error (`false` when uncalibrated).
+    pub verified: bool,
+    /// Why the fit in use cannot see its own error; `null` otherwise.
+    pub unverified_reason: Option<String>,
     pub markers_seen: u32,
     /// The floor homography, pixels from world metres (row-major 3x3:
     /// `point_in_image ~ image_from_world * [x_m, y_m, 1]`), when calibrated.

@@ -7,6 +7,7 @@
 //!
 //! It must only read: no devices, no robot, no writes except `--annotate-dir`.
 
+use std::collections::BTreeSet;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -158,7 +159,18 @@ struct JsonGoal {
 struct JsonFrame<'a> {
     frame: u64,
     detections: JsonDetections<'a>,
+    /// The bound on the world error over the tank floor; null when uncalibrated
+    /// or unverified.
     world_from_image_error_mm: Option<f64>,
+    /// `fresh` (fitted on this frame), `held` (this frame's fit refused or not
+    /// tried; an earlier fit in use) or `uncalibrated`.
+    calibration_state: &'static str,
+    /// A fit is in use and it can see its own error.
+    calibration_verified: bool,
+    /// Why the fit in use cannot see its own error.
+    calibration_unverified: Option<&'a str>,
+    /// Why this frame gave no fit (refused, or the frame unreadable).
+    calibration_refused: Option<&'a str>,
     robot_in_world: Option<JsonRobot>,
     goal_in_world: Option<JsonGoal>,
 }
@@ -179,22 +191,40 @@ pub fn json_line(frame: u64, out: &VisionOutput) -> String {
         x_m: round(out.goal.goal_in_world.x, 6),
         y_m: round(out.goal.goal_in_world.y, 6),
     });
+    let (calibration_state, refused) = match &out.calibration {
+        CalibrationStatus::Fresh { .. } => ("fresh", None),
+        CalibrationStatus::Held { reason, .. } => ("held", reason.as_deref()),
+        CalibrationStatus::Missing { reason } => ("uncalibrated", Some(reason.as_str())),
+    };
     let j = JsonFrame {
         frame,
         detections: JsonDetections(&out.detections),
         world_from_image_error_mm: out.world_from_image_error_mm.map(|e| round(e, 4)),
+        calibration_state,
+        calibration_verified: calibration_state != "uncalibrated"
+            && out.calibration_unverified.is_none(),
+        calibration_unverified: out.calibration_unverified.as_deref(),
+        calibration_refused: refused,
         robot_in_world: robot,
         goal_in_world: goal,
     };
     serde_json::to_string(&j).unwrap_or_else(|e| format!("{{\"frame\":{frame},\"error\":\"{e}\"}}"))
 }
 
-/// The human line of one frame.
-pub fn human_line(frame: u64, out: &VisionOutput) -> String {
+/// The human line of one frame. A class is marked `!` when fewer blobs than
+/// expected were found and something uses it (`used`: the classes of the floor
+/// markers, the robot's dots and the goal), so a tags-only config does not flag
+/// the disc classes it never looks for.
+pub fn human_line(frame: u64, out: &VisionOutput, used: &BTreeSet<&str>) -> String {
+    let figure = match (&out.calibration_unverified, out.world_from_image_error_mm) {
+        (Some(why), _) => format!("calib unverified ({why})"),
+        (None, Some(e)) => format!("calib <= {e:.2} mm over the floor"),
+        (None, None) => "calib".to_string(),
+    };
     let cal = match &out.calibration {
-        CalibrationStatus::Fresh { error_mm } => format!("calib {error_mm:.2} mm"),
-        CalibrationStatus::Held { error_mm, reason } => format!(
-            "calib {error_mm:.2} mm (held{})",
+        CalibrationStatus::Fresh { .. } => figure,
+        CalibrationStatus::Held { reason, .. } => format!(
+            "{figure} (held{})",
             reason
                 .as_ref()
                 .map(|r| format!(": {r}"))
@@ -227,7 +257,10 @@ pub fn human_line(frame: u64, out: &VisionOutput) -> String {
         .classes
         .iter()
         .map(|c| {
-            let mark = if c.expected > 0 && c.blobs.len() < c.expected {
+            let mark = if c.expected > 0
+                && c.blobs.len() < c.expected
+                && used.contains(c.name.as_str())
+            {
                 "!"
             } else {
                 ""
@@ -248,7 +281,8 @@ pub fn run(args: &TrackArgs) -> anyhow::Result<usize> {
         eprintln!("track: skipping: {s}");
     }
     let mut source = open_path(&args.path, &config, args.realtime)?;
-    let mut pipeline = VisionPipeline::new(&config.vision);
+    let mut pipeline = VisionPipeline::new(&config.vision).with_floor(config.tank.floor());
+    let used = config.vision.used_classes();
     if let Some(dir) = &args.annotate_dir {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         pipeline.set_annotate(true);
@@ -278,7 +312,7 @@ pub fn run(args: &TrackArgs) -> anyhow::Result<usize> {
         let line = if args.json {
             json_line(frame_no, &out)
         } else {
-            human_line(frame_no, &out)
+            human_line(frame_no, &out, &used)
         };
         writeln!(lock, "{line}")?;
         if let (Some(dir), Some(img)) = (&args.annotate_dir, &out.annotated) {

@@ -59,8 +59,15 @@ pub struct VisionOutput {
     pub captured_at: Instant,
     pub detections: Detections,
     pub calibration: CalibrationStatus,
-    /// The RMS reprojection error of the calibration in use, if any.
+    /// The calibration in use's bound on its world error over the tank floor
+    /// (millimetres; see [`calibration::error`]); `None` when uncalibrated or
+    /// when the fit cannot see its own error (then `calibration_unverified`
+    /// says why). Never a 0.00 mm from a fit that passes exactly through its
+    /// points.
     pub world_from_image_error_mm: Option<f64>,
+    /// Why the calibration in use cannot see its own error (`None`: it can, or
+    /// there is none).
+    pub calibration_unverified: Option<String>,
     pub robot: RobotEstimate,
     pub goal: GoalEstimate,
     /// The annotated frame, when asked for with [`VisionPipeline::set_annotate`].
@@ -138,6 +145,13 @@ impl VisionPipeline {
             return None;
         }
         self.tracker.annotate(&frame.image, &output.detections).ok()
+    }
+
+    /// Bounds each fit's error over this tank floor (world frame) instead of
+    /// the markers' surroundings.
+    pub fn with_floor(mut self, floor: crate::geometry::Rect) -> Self {
+        self.calibrator = self.calibrator.with_floor(floor);
+        self
     }
 
     /// Drops the calibration; the next frames fit a new one.
@@ -228,7 +242,8 @@ impl VisionPipeline {
             seq: frame.seq,
             timestamp_s: t,
             captured_at: frame.captured_at,
-            world_from_image_error_mm: cal.map(|c| c.error_mm),
+            world_from_image_error_mm: cal.and_then(Calibration::floor_error_mm),
+            calibration_unverified: cal.and_then(|c| c.unverified().map(str::to_owned)),
             detections,
             calibration,
             robot,

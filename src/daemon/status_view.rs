@@ -95,7 +95,8 @@ pub fn snapshot(v: &PilotView<'_>, now: Instant) -> StatusSnapshot {
         Some(s) if now.saturating_duration_since(s.captured_at) > v.camera_timeout => "lost",
         Some(_) => "ok",
     };
-    let calib = sample.and_then(|s| s.calibration_error_mm);
+    let calibrated = sample.is_some_and(|s| s.image_from_world.is_some());
+    let unverified = sample.and_then(|s| s.calibration_unverified.clone());
     let pose = v.last_pose.map(|(p, q, _)| PoseView {
         x_m: p.position.x,
         y_m: p.position.y,
@@ -114,7 +115,7 @@ pub fn snapshot(v: &PilotView<'_>, now: Instant) -> StatusSnapshot {
     if camera_state != "ok" {
         waiting_for.push("camera".into());
     }
-    if calib.is_none() {
+    if !calibrated {
         waiting_for.push("calibration".into());
     }
     let status = Status {
@@ -148,13 +149,18 @@ pub fn snapshot(v: &PilotView<'_>, now: Instant) -> StatusSnapshot {
             frame_age_ms: None,
         },
         calibration: CalibrationView {
-            state: if calib.is_some() {
-                "ok"
-            } else {
-                "uncalibrated"
+            state: match (calibrated, &unverified) {
+                (false, _) => "uncalibrated",
+                (true, Some(_)) => "unverified",
+                (true, None) => "ok",
             }
             .into(),
-            error_m: calib.map(|mm| mm / 1000.0),
+            error_m: sample
+                .filter(|_| calibrated)
+                .and_then(|s| s.calibration_error_mm)
+                .map(|mm| mm / 1000.0),
+            verified: calibrated && unverified.is_none(),
+            unverified_reason: unverified.filter(|_| calibrated),
             markers_seen: sample.map(|s| s.markers_seen).unwrap_or(0),
             image_from_world: sample.and_then(|s| s.image_from_world),
         },
@@ -209,7 +215,8 @@ mod tests {
             robot_detected: false,
             goal: None,
             calibration_error_mm: calibrated.then_some(2.0),
-            image_from_world: None,
+            calibration_unverified: None,
+            image_from_world: calibrated.then_some([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]),
             markers_seen: 4,
             source: "sim".into(),
             frames: 7,
@@ -297,5 +304,26 @@ mod tests {
         assert_eq!(st.tank, empty_status("x", tank()).tank);
         assert_eq!(snap.waiting_for, ["calibration"]);
         assert_eq!(snap.pose_at, Some(t0));
+    }
+
+    #[test]
+    fn a_fit_that_cannot_see_its_error_is_unverified_with_no_figure() {
+        let t0 = Instant::now();
+        let up = link(LinkState::Up);
+        let mut s = sample(t0, true);
+        s.calibration_error_mm = None;
+        s.calibration_unverified = Some("the fit has 4 points".into());
+        let snap = snapshot(&view(&up, Some(&s), t0), t0);
+        let c = &snap.status.calibration;
+        assert_eq!(c.state, "unverified");
+        assert!(!c.verified);
+        assert_eq!(c.error_m, None, "never a figure for an unverified fit");
+        assert_eq!(c.unverified_reason.as_deref(), Some("the fit has 4 points"));
+        assert!(snap.waiting_for.is_empty(), "a fit is in use");
+        let s = sample(t0, true);
+        let c = snapshot(&view(&up, Some(&s), t0), t0).status.calibration;
+        assert_eq!((c.state.as_str(), c.verified), ("ok", true));
+        assert_eq!(c.error_m, Some(0.002));
+        assert_eq!(c.unverified_reason, None);
     }
 }

@@ -46,7 +46,11 @@ pub struct VisionSample {
     /// The robot's markers were seen in this very frame.
     pub robot_detected: bool,
     pub goal: Option<Vec2>,
+    /// The floor calibration's bound on its world error over the tank floor,
+    /// millimetres; `None` when uncalibrated or unverified.
     pub calibration_error_mm: Option<f64>,
+    /// Why the floor calibration in use cannot see its own error.
+    pub calibration_unverified: Option<String>,
     /// Pixels from world metres, when calibrated.
     pub image_from_world: Option<[[f64; 3]; 3]>,
     pub markers_seen: u32,
@@ -90,7 +94,7 @@ pub fn spawn(
     mut recalibrate: mpsc::Receiver<()>,
     cancel: CancellationToken,
 ) -> anyhow::Result<std::thread::JoinHandle<()>> {
-    let mut pipeline = VisionPipeline::new(&config.vision);
+    let mut pipeline = VisionPipeline::new(&config.vision).with_floor(config.tank.floor());
     let name = source.describe();
     info!(source = %name, "camera open");
     let thread = std::thread::Builder::new()
@@ -156,6 +160,7 @@ pub fn spawn(
                     robot_detected,
                     goal: output.goal_in_world(),
                     calibration_error_mm: output.world_from_image_error_mm,
+                    calibration_unverified: output.calibration_unverified.clone(),
                     image_from_world: pipeline.calibration().map(|c| c.image_from_world.to_rows()),
                     markers_seen,
                     source: name.clone(),
@@ -240,6 +245,7 @@ fn record_frame(
         robot_detected: sample.robot_detected,
         goal: sample.goal.map(|g| [g.x, g.y]),
         calibration_error_mm: sample.calibration_error_mm,
+        calibration_unverified: sample.calibration_unverified.clone(),
         markers_seen: sample.markers_seen,
         camera_from_world: calibration.and_then(Calibration::camera_from_world),
         blobs,

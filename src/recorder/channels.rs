@@ -242,6 +242,7 @@ impl Topic {
                                                "detected": {"type": "boolean"}})),
                             "goal": xy(json!({})),
                             "calibration_error_mm": {"type": ["number", "null"]},
+                            "calibration_unverified": {"type": ["string", "null"]},
                             "markers_seen": int,
                             "detections": {"type": "array", "items": obj(
                                 json!({"class": s, "x_px": num, "y_px": num, "area_px": num}),
@@ -378,6 +379,7 @@ pub fn vision_frame_json(seq: u64, timestamp_s: f64, v: &super::FrameVision) -> 
     json_bytes(
         &json!({"seq": seq, "timestamp_s": timestamp_s, "robot": robot, "goal": goal,
                        "calibration_error_mm": v.calibration_error_mm,
+                       "calibration_unverified": v.calibration_unverified,
                        "markers_seen": v.markers_seen, "detections": dets}),
     )
 }

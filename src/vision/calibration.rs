@@ -4,16 +4,20 @@
 //! against), with the
 //! reprojection error in world millimetres, refusal of degenerate or poor fits with
 //! the markers seen named, and the correction for points above the floor (the
-//! robot's dots, the goal ball) from the camera intrinsics.
+//! robot's dots, the goal ball) from the camera intrinsics. [`error`] checks each
+//! accepted fit: whether it can see its own error, and a bound on its error over
+//! the whole tank floor.
 //!
 //! It must not track pixels; it takes detections and gives transforms.
+
+pub mod error;
 
 use std::fmt::Write as _;
 
 use nalgebra::{Dyn, Matrix2, Matrix3, OMatrix, Vector3, U9};
 use serde::Serialize;
 
-use crate::geometry::{self, Vec2};
+use crate::geometry::{self, Rect, Vec2};
 use crate::vision::config::{
     CalibrationConfig, FloorMarkerConfig, FloorTagConfig, IntrinsicsConfig,
 };
@@ -322,6 +326,8 @@ pub struct Calibration {
     pub all_markers_error_mm: f64,
     /// Set when markers were rejected (named, with their errors).
     pub warning: Option<String>,
+    /// Whether the fit can see its own error, and its error bound over the floor.
+    pub check: error::FloorCheck,
     /// Camera extrinsics recovered from the homography with the intrinsics:
     /// `[r1 r2 r3 t]` columns (world axes and origin in camera coordinates).
     camera: Option<(Matrix3<f64>, Vector3<f64>, Matrix3<f64>)>,
@@ -361,6 +367,18 @@ impl Calibration {
         let (_, t, r) = self.camera.as_ref()?;
         let rows = [0, 1, 2].map(|i| [r[(i, 0)], r[(i, 1)], r[(i, 2)]]);
         Some((rows, [t[0], t[1], t[2]]))
+    }
+
+    /// The upper estimate of the world error anywhere on the tank floor,
+    /// millimetres; `None` when the fit cannot see its own error
+    /// ([`Self::unverified`] says why).
+    pub fn floor_error_mm(&self) -> Option<f64> {
+        self.check.floor_error_mm
+    }
+
+    /// Why the fit cannot see its own error (`None`: it can).
+    pub fn unverified(&self) -> Option<&str> {
+        self.check.unverified.as_deref()
     }
 
     /// Names of the markers the fit used.
@@ -494,6 +512,8 @@ pub struct Calibrator {
     intrinsics: Option<IntrinsicsConfig>,
     /// Fiducial floor tags (`[vision.floor_tags]`), matched by id.
     tags: Vec<FloorTagConfig>,
+    /// The tank floor the error bound covers (`None`: around the markers).
+    floor: Option<Rect>,
 }
 
 impl Calibrator {
@@ -502,6 +522,54 @@ impl Calibrator {
             cfg: cfg.clone(),
             intrinsics,
             tags: Vec::new(),
+            floor: None,
+        }
+    }
+
+    /// The tank floor (world frame) over which each fit's error is bounded.
+    pub fn with_floor(mut self, floor: Rect) -> Self {
+        self.floor = Some(floor);
+        self
+    }
+
+    /// The floor the error bound covers: the one given, or else the configured
+    /// markers' and tags' bounding box grown by a quarter each way.
+    pub fn floor(&self) -> Rect {
+        if let Some(f) = self.floor {
+            return f;
+        }
+        let pts: Vec<Vec2> = self
+            .cfg
+            .markers
+            .iter()
+            .map(|m| Vec2::new(m.x_m, m.y_m))
+            .chain(
+                self.tags
+                    .iter()
+                    .flat_map(|t| t.corners_in_world())
+                    .map(|(x, y)| Vec2::new(x, y)),
+            )
+            .collect();
+        let lo = pts
+            .iter()
+            .fold(Vec2::new(f64::INFINITY, f64::INFINITY), |a, p| {
+                Vec2::new(a.x.min(p.x), a.y.min(p.y))
+            });
+        let hi = pts
+            .iter()
+            .fold(Vec2::new(f64::NEG_INFINITY, f64::NEG_INFINITY), |a, p| {
+                Vec2::new(a.x.max(p.x), a.y.max(p.y))
+            });
+        if !(lo.is_finite() && hi.is_finite()) {
+            return Rect {
+                min: Vec2::new(-0.5, -0.5),
+                max: Vec2::new(0.5, 0.5),
+            };
+        }
+        let grow = (hi - lo) * 0.25;
+        Rect {
+            min: lo - grow,
+            max: hi + grow,
         }
     }
 
@@ -629,12 +697,17 @@ impl Calibrator {
             .iter()
             .map(|(i, _)| Vec2::new(markers[*i].x_m, markers[*i].y_m))
             .collect();
+        // Each disc is a site of its own, each tag one site for its four corners.
+        let mut site: Vec<usize> = (0..pairs.len()).collect();
+        let mut site_names: Vec<String> = point_names.clone();
         for (t, d) in &tags_seen {
             for (k, (w, p)) in t.corners_in_world().iter().zip(&d.corners_px).enumerate() {
                 point_names.push(format!("tag {} c{k}", t.id));
                 img.push(*p);
                 world.push(Vec2::new(w.0, w.1));
+                site.push(site_names.len());
             }
+            site_names.push(format!("tag {}", t.id));
         }
         let seen_desc = names_with_tags(&seen_markers, &tag_cfgs);
         if is_degenerate(&world) || is_degenerate(&img) {
@@ -713,6 +786,31 @@ impl Calibrator {
         let image_from_world = world_from_image
             .inverse()
             .ok_or_else(|| CalibrationError::Numeric("singular homography".into()))?;
+        let check = {
+            let inl = |k: &usize| fit.inliers[*k];
+            let idx: Vec<usize> = (0..img.len()).filter(inl).collect();
+            let (img_in, world_in, site_in): (Vec<Vec2>, Vec<Vec2>, Vec<usize>) = (
+                idx.iter().map(|&k| img[k]).collect(),
+                idx.iter().map(|&k| world[k]).collect(),
+                idx.iter().map(|&k| site[k]).collect(),
+            );
+            let worst_inlier = residuals
+                .iter()
+                .filter(|r| r.inlier)
+                .map(|r| r.error_mm)
+                .fold(0.0, f64::max);
+            error::check_floor(
+                error::FitPoints {
+                    img: &img_in,
+                    world: &world_in,
+                    site: &site_in,
+                    site_names: &site_names,
+                },
+                &world_from_image,
+                self.floor(),
+                worst_inlier,
+            )
+        };
         let camera = self.intrinsics.as_ref().and_then(|k| {
             let (img_in, world_in): (Vec<Vec2>, Vec<Vec2>) = img
                 .iter()
@@ -739,6 +837,7 @@ impl Calibrator {
             all_markers_error_mm: all_rms,
             warning,
             markers: residuals,
+            check,
             camera,
         })
     }

@@ -90,6 +90,21 @@ impl VisionConfig {
         self.classes.iter().position(|c| c.name == name)
     }
 
+    /// The classes something looks for: the floor markers', the robot's dots' and
+    /// the goal's (a class outside it is only tracked, never missed).
+    pub fn used_classes(&self) -> BTreeSet<&str> {
+        self.calibration
+            .markers
+            .iter()
+            .map(|m| m.class.as_str())
+            .chain([
+                self.robot.center_class.as_str(),
+                self.robot.leg0_class.as_str(),
+                self.goal.class.as_str(),
+            ])
+            .collect()
+    }
+
     /// Checks ranges and cross-references; the message names the offending key.
     pub fn validate(&self) -> Result<(), String> {
         self.validate_parts(Parts::ALL)
@@ -775,8 +790,11 @@ impl FloorTagsConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum TagDictionary {
-    /// AprilTag 36h11 (587 tags, 6x6 bits): robust, the common choice.
+    /// AprilTag 36h11 (587 tags, 6x6 bits): robust, the common choice. Spelled
+    /// `apriltag_36h11` (as `calibrate-camera` and the docs spell it);
+    /// `apriltag36h11`, the spelling of earlier configs, is still accepted.
     #[default]
+    #[serde(rename = "apriltag_36h11", alias = "apriltag36h11")]
     Apriltag36h11,
     /// ArUco 4x4 with 50 tags: large cells, for small or far tags.
     Aruco4x4_50,

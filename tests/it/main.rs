@@ -37,6 +37,7 @@ mod tuning;
 mod vision_accuracy;
 mod vision_calibrate_camera;
 mod vision_capture;
+mod vision_floor_error;
 mod vision_lens;
 mod vision_light;
 mod vision_tags;
