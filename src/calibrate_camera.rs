@@ -344,8 +344,10 @@ pub struct CameraCalibration {
 }
 
 /// A board corner must come within this part of the image diagonal of every
-/// image corner (184 px at 1280x720), where the lens distorts most.
-pub const MAX_CORNER_GAP: f64 = 0.125;
+/// image corner (245 px at 1280x720, 133 px at 640x480), where the lens distorts
+/// most. (Views that came no nearer than 288 px at 1280x720 gave a model 44 px
+/// wrong in the corners; views 234 px away recover k1 to 0.001.)
+pub const MAX_CORNER_GAP: f64 = 1.0 / 6.0;
 
 /// The part of the image area the views' boards must cover together.
 pub const MIN_AREA_COVERED: f64 = 0.4;
@@ -812,7 +814,7 @@ mod tests {
             assert!(msg.contains(corner), "{msg}");
         }
         assert!(
-            msg.contains("image's corners") && msg.contains("within 184 px"),
+            msg.contains("image's corners") && msg.contains("within 245 px"),
             "an actionable message: {msg}"
         );
     }

@@ -811,6 +811,13 @@ impl Calibrator {
                 worst_inlier,
             )
         };
+        let mut check = check;
+        if let (Some(why), false) = (check.unverified.as_mut(), rejected_desc.is_empty()) {
+            let _ = write!(
+                why,
+                "; RANSAC rejected {rejected_desc} (residual over all markers {all_rms:.2} mm): is the lens distortion in [vision.intrinsics]?"
+            );
+        }
         let camera = self.intrinsics.as_ref().and_then(|k| {
             let (img_in, world_in): (Vec<Vec2>, Vec<Vec2>) = img
                 .iter()

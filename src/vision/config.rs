@@ -944,4 +944,22 @@ mod tests {
         let e = r.unwrap_err().to_string();
         assert!(e.contains("hue_min"), "{e}");
     }
+
+    #[test]
+    fn the_tag_dictionary_is_spelled_as_calibrate_camera_spells_it_and_the_old_spelling_still_parses() {
+        for (spelling, want) in [
+            ("apriltag_36h11", TagDictionary::Apriltag36h11),
+            ("apriltag36h11", TagDictionary::Apriltag36h11),
+            ("aruco4x4_50", TagDictionary::Aruco4x4_50),
+            ("aruco6x6_250", TagDictionary::Aruco6x6_250),
+        ] {
+            let text = format!("dictionary = \"{spelling}\"\n");
+            let t: FloorTagsConfig = toml::from_str(&text).unwrap_or_else(|e| panic!("{spelling}: {e}"));
+            assert_eq!(t.dictionary, want, "{spelling}");
+        }
+        // Written out (and named in messages) one way.
+        let text = toml::to_string(&FloorTagsConfig::default()).unwrap();
+        assert!(text.contains("\"apriltag_36h11\""), "{text}");
+        assert_eq!(TagDictionary::Apriltag36h11.name(), "apriltag_36h11");
+    }
 }

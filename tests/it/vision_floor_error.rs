@@ -199,9 +199,13 @@ fn target_the_reported_floor_error_is_never_below_the_true_worst_error() {
     let mut failures = Vec::new();
     for c in &cases {
         eprintln!(
-            "{:<46} {:<10} reported {:>8} true worst {:>8}",
+            "{:<46} {:<10} residual {:>7} reported {:>9} true worst {:>9}",
             c.label,
             status(c),
+            match &c.out.calibration {
+                CalibrationStatus::Fresh { error_mm } => format!("{error_mm:.2}"),
+                _ => "-".into(),
+            },
             c.out
                 .world_from_image_error_mm
                 .map_or("-".into(), |e| format!("{e:.2} mm")),
@@ -216,6 +220,20 @@ fn target_the_reported_floor_error_is_never_below_the_true_worst_error() {
             }
         }
     }
+    // What the code before the floor check reported: the residual at the
+    // markers (0.00 for an exact fit), for the same fits.
+    let old_short = cases
+        .iter()
+        .filter(|c| match (&c.out.calibration, c.truth_mm) {
+            (CalibrationStatus::Fresh { error_mm }, Some(t)) => *error_mm < t,
+            _ => false,
+        })
+        .count();
+    eprintln!(
+        "{} cases, {} with a fit; the marker residual (the figure reported before) is below the true worst floor error in {old_short}",
+        cases.len(),
+        cases.iter().filter(|c| c.truth_mm.is_some()).count()
+    );
     assert!(failures.is_empty(), "under-reported: {failures:#?}");
     // The bound is a figure, not a refusal to speak: with the right lens model
     // and markers spread over the floor it is given and small.
@@ -262,4 +280,100 @@ fn target_a_fit_that_cannot_see_its_error_is_flagged_and_reports_no_figure() {
             assert_eq!(line["calibration_unverified"], reason.as_str(), "{line}");
         }
     }
+}
+
+/// What the floor check costs per fit beside the whole frame it runs in (in
+/// continuous mode every frame is fitted): both printed, and their ratio. The
+/// check recomputed here from the fit's inliers must be the pipeline's.
+#[test]
+fn the_floor_check_costs_little_beside_a_frame() {
+    use brittlestar::vision::calibration::error::{check_floor, FitPoints};
+    use std::time::Instant;
+    let cfg = rig_config(Rig::Tags(&[3, 7, 11, 19, 23, 42]), -0.2, Some(-0.2));
+    let tank = cfg.tank.floor();
+    let mut r = renderer(&cfg, false);
+    let img = r
+        .render(&snapshot(0.0, Pose2::new(0.02, -0.01, 0.3), None))
+        .expect("render");
+    let mut pipe = VisionPipeline::new(&cfg.vision).with_floor(tank);
+    let frames = 20u64;
+    let t = Instant::now();
+    for i in 0..frames {
+        pipe.process(&Frame::new(img.clone(), i, i as f64 / 30.0));
+    }
+    let per_frame_us = t.elapsed().as_secs_f64() * 1e6 / frames as f64;
+    let cal = pipe.calibration().expect("calibrated");
+    let used: Vec<_> = cal.markers.iter().filter(|m| m.inlier).collect();
+    let site_of = |name: &str| name.rsplit_once(" c").map_or(name, |(t, _)| t).to_string();
+    let mut site_names: Vec<String> = used.iter().map(|m| site_of(&m.name)).collect();
+    site_names.dedup();
+    let site: Vec<usize> = used
+        .iter()
+        .map(|m| {
+            site_names
+                .iter()
+                .position(|s| *s == site_of(&m.name))
+                .expect("a site")
+        })
+        .collect();
+    let img_pts: Vec<Vec2> = used.iter().map(|m| m.marker_in_image).collect();
+    let world_pts: Vec<Vec2> = used.iter().map(|m| m.marker_in_world).collect();
+    let worst = used.iter().map(|m| m.error_mm).fold(0.0, f64::max);
+    let n = 500;
+    let t = Instant::now();
+    let mut last = None;
+    for _ in 0..n {
+        last = Some(check_floor(
+            FitPoints {
+                img: &img_pts,
+                world: &world_pts,
+                site: &site,
+                site_names: &site_names,
+            },
+            &cal.world_from_image,
+            tank,
+            worst,
+        ));
+    }
+    let per_check_us = t.elapsed().as_secs_f64() * 1e6 / n as f64;
+    assert_eq!(last.as_ref(), Some(&cal.check), "the pipeline's own check");
+    eprintln!(
+        "floor check ({} sites, {} points): {per_check_us:.1} us per fit | whole frame (tracker, tag detection, RANSAC fit, check, pose): {per_frame_us:.1} us | ratio {:.4}",
+        site_names.len(),
+        img_pts.len(),
+        per_check_us / per_frame_us
+    );
+}
+
+/// `track`: a refused fit's `--json` line says why (not a bare null), and a
+/// tags-only rig's human line does not mark the disc classes it never looks for.
+#[test]
+fn track_gives_the_reason_for_a_refused_fit_and_a_tags_only_rig_misses_no_disc_class() {
+    use brittlestar::sim::scene::Occluder;
+    let cfg = rig_config(Rig::Tags(&[7, 11]), 0.0, None);
+    let mut r = renderer(&cfg, false);
+    let mut snap = snapshot(0.0, Pose2::new(0.02, -0.01, 0.3), Some(Vec2::new(-0.25, 0.0)));
+    // A hand over tag 11: one tag alone is refused.
+    snap.occluders = vec![Occluder::Disc {
+        center_in_world: Vec2::new(0.40, -0.21) * 0.95,
+        radius_m: 0.06,
+        height_m: 0.05,
+    }];
+    let mut pipe = VisionPipeline::new(&cfg.vision).with_floor(cfg.tank.floor());
+    let out = pipe.process(&Frame::new(r.render(&snap).expect("render"), 0, 0.0));
+    let line: serde_json::Value =
+        serde_json::from_str(&brittlestar::track::json_line(0, &out)).expect("json");
+    assert!(line["world_from_image_error_mm"].is_null(), "{line}");
+    assert_eq!(line["calibration_state"], "uncalibrated", "{line}");
+    let why = line["calibration_refused"].as_str().unwrap_or_default();
+    assert!(
+        why.contains("one tag alone") && why.contains("tag 11"),
+        "the refusal names the hidden tag: {line}"
+    );
+    let human = brittlestar::track::human_line(0, &out, &cfg.vision.used_classes());
+    assert!(human.contains("marker_red 0"), "{human}");
+    assert!(
+        !human.contains('!'),
+        "no class the rig uses is short, and the unused disc classes are not marked: {human}"
+    );
 }

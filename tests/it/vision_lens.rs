@@ -156,28 +156,37 @@ fn without_the_lens_model_the_world_error_is_large_and_reported() {
     (k.k1, k.k2) = (0.0, 0.0);
     cfg.vision.calibration.max_error_mm = 100.0;
     let mut r = renderer(&cfg, false);
-    let (mut robot, mut calib) = (Vec::new(), Vec::new());
+    let (mut robot, mut calib, mut unverified) = (Vec::new(), Vec::new(), Vec::new());
     for (i, (pose, goal)) in floor_poses().into_iter().enumerate() {
         let mut pipe = VisionPipeline::new(&cfg.vision);
         let snap = snapshot(i as f64 / 30.0, pose, Some(goal));
         let out = pipe.process(&Frame::new(r.render(&snap).expect("render"), 0, snap.t_s));
-        if let Some(c) = out.world_from_image_error_mm {
-            calib.push(c);
+        assert!(pipe.calibration().is_some(), "pose {i}: the forced fit is taken");
+        match (&out.calibration_unverified, out.world_from_image_error_mm) {
+            (Some(why), e) => {
+                assert_eq!(e, None, "an unverified fit gives no figure");
+                unverified.push(why.clone());
+            }
+            (None, Some(c)) => calib.push(c),
+            (None, None) => panic!("pose {i}: a verified fit without a figure"),
         }
         if out.robot.quality == Quality::Detected {
             robot.push(out.robot.robot_in_world.position.distance(pose.position) * 1000.0);
         }
     }
     eprintln!(
-        "lens model off (fit forced): robot mean {:.2} max {:.2} mm; calibration reports {:.2}..{:.2} mm",
+        "lens model off (fit forced): robot mean {:.2} max {:.2} mm; {} of 40 fits unverified ({:?}); the others report {calib:?} mm",
         mean(&robot),
         max(&robot),
-        calib.iter().cloned().fold(f64::INFINITY, f64::min),
-        max(&calib)
+        unverified.len(),
+        unverified.first(),
     );
     assert!(max(&robot) > 2.0, "the lens matters: {:.2} mm", max(&robot));
+    // RANSAC keeps the four corner discs, which fit exactly: such a fit cannot
+    // see its error, and says so instead of a small figure.
     assert!(
-        calib.iter().all(|&c| c > 1.0),
-        "the reported residual is the real one, not 0.00: {calib:?}"
+        calib.iter().all(|&c| c > max(&robot)),
+        "a figure, when given, bounds the error: {calib:?}"
     );
+    assert_eq!(calib.len() + unverified.len(), 40);
 }

@@ -9,10 +9,15 @@
 //! sites are in it, when some site cannot be left out (the others no longer fix a
 //! homography), or when its sites span too little of the floor to say anything
 //! about the far corners. Otherwise each site is left out in turn and the fit
-//! redone on the others: the refit's miss at the left-out site (its
-//! leave-one-out residual) and how far the refits scatter at the floor's extreme
-//! points (a jackknife spread, which grows with distance from the sites and with
-//! any lens error the homography cannot absorb) give the bound.
+//! redone on the others. The bound is the sum of three times the refits'
+//! jackknife spread at the floor's points (corners and edges included: it grows
+//! with distance from the sites and with any lens error the homography cannot
+//! absorb), the refits' worst miss at their left-out site (the leave-one-out
+//! residual: how wrong a fit is where it had no marker) and the fit's worst
+//! residual (the misfit no refit removes, present all over the floor). With the
+//! leave-one-out miss as a lower limit instead of a term, a fit through the
+//! right lens model fell 10 % short of the truth at the tank's corners (a disc's centroid is not quite its
+//! centre's image, the same way at every disc, which no refit sees).
 //!
 //! It owns that check and nothing else: it must not accept or refuse a fit (the
 //! caller does), and it runs once per fit (one small DLT per site), never per
@@ -72,7 +77,9 @@ impl FloorCheck {
 }
 
 /// Checks the fit `world_from_image` (fitted on `pts`) over `floor`.
-/// `worst_residual_mm` is the fit's largest inlier residual (a floor to the bound).
+/// `worst_residual_mm` is the fit's largest inlier residual. Costs one DLT on the
+/// other sites' points per site (6 for the default layout) and a few hundred
+/// point mappings: run it once per fit.
 pub fn check_floor(
     pts: FitPoints<'_>,
     world_from_image: &Homography,
@@ -168,9 +175,7 @@ pub fn check_floor(
         .map(|d| ((m - 1.0) / m * d).sqrt())
         .fold(0.0f64, f64::max);
     let (loo_mm, spread_mm) = (loo_max * 1000.0, spread * 1000.0);
-    let bound = (SPREAD_FACTOR * spread_mm)
-        .max(loo_mm)
-        .max(worst_residual_mm);
+    let bound = SPREAD_FACTOR * spread_mm + loo_mm + worst_residual_mm;
     if !bound.is_finite() {
         return FloorCheck::unverified(
             "a refit without one of the markers maps part of the floor to infinity".into(),
