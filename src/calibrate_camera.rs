@@ -822,16 +822,31 @@ mod tests {
     #[test]
     fn views_in_the_corners_alone_cover_too_little_of_the_image() {
         let b = Pattern::parse("4x3", 0.02).unwrap();
-        let views: Vec<View> = [(5.0f32, 5.0f32), (1180.0, 5.0), (1180.0, 650.0), (5.0, 650.0)]
-            .iter()
-            .map(|&(x, y)| grid_view(x, y, 30.0, 4, 3))
-            .collect();
+        let views: Vec<View> = [
+            (5.0f32, 5.0f32),
+            (1180.0, 5.0),
+            (1180.0, 650.0),
+            (5.0, 650.0),
+        ]
+        .iter()
+        .map(|&(x, y)| grid_view(x, y, 30.0, 4, 3))
+        .collect();
         let msg = calibrate(&views, &b, 1280, 720, 3).unwrap_err().to_string();
-        assert!(msg.contains("% of the image") && msg.contains("centre"), "{msg}");
+        assert!(
+            msg.contains("% of the image") && msg.contains("centre"),
+            "{msg}"
+        );
         // The same views with the middle of the image filled are not refused for
         // coverage.
         let mut more = views.clone();
-        for (x, y) in [(80.0f32, 60.0f32), (500.0, 60.0), (80.0, 380.0), (500.0, 380.0), (900.0, 60.0), (900.0, 380.0)] {
+        for (x, y) in [
+            (80.0f32, 60.0f32),
+            (500.0, 60.0),
+            (80.0, 380.0),
+            (500.0, 380.0),
+            (900.0, 60.0),
+            (900.0, 380.0),
+        ] {
             more.push(grid_view(x, y, 60.0, 6, 5));
         }
         let a = area_coverage(&more, 1280, 720);

@@ -257,14 +257,12 @@ pub fn human_line(frame: u64, out: &VisionOutput, used: &BTreeSet<&str>) -> Stri
         .classes
         .iter()
         .map(|c| {
-            let mark = if c.expected > 0
-                && c.blobs.len() < c.expected
-                && used.contains(c.name.as_str())
-            {
-                "!"
-            } else {
-                ""
-            };
+            let mark =
+                if c.expected > 0 && c.blobs.len() < c.expected && used.contains(c.name.as_str()) {
+                    "!"
+                } else {
+                    ""
+                };
             format!("{} {}{mark}", c.name, c.blobs.len())
         })
         .collect();

@@ -216,7 +216,11 @@ mod tests {
             goal: None,
             calibration_error_mm: calibrated.then_some(2.0),
             calibration_unverified: None,
-            image_from_world: calibrated.then_some([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]),
+            image_from_world: calibrated.then_some([
+                [1.0, 0.0, 0.0],
+                [0.0, 1.0, 0.0],
+                [0.0, 0.0, 1.0],
+            ]),
             markers_seen: 4,
             source: "sim".into(),
             frames: 7,

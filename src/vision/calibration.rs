@@ -786,7 +786,7 @@ impl Calibrator {
         let image_from_world = world_from_image
             .inverse()
             .ok_or_else(|| CalibrationError::Numeric("singular homography".into()))?;
-        let check = {
+        let mut check = {
             let inl = |k: &usize| fit.inliers[*k];
             let idx: Vec<usize> = (0..img.len()).filter(inl).collect();
             let (img_in, world_in, site_in): (Vec<Vec2>, Vec<Vec2>, Vec<usize>) = (
@@ -811,7 +811,6 @@ impl Calibrator {
                 worst_inlier,
             )
         };
-        let mut check = check;
         if let (Some(why), false) = (check.unverified.as_mut(), rejected_desc.is_empty()) {
             let _ = write!(
                 why,

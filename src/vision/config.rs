@@ -946,7 +946,8 @@ mod tests {
     }
 
     #[test]
-    fn the_tag_dictionary_is_spelled_as_calibrate_camera_spells_it_and_the_old_spelling_still_parses() {
+    fn the_tag_dictionary_is_spelled_as_calibrate_camera_spells_it_and_the_old_spelling_still_parses(
+    ) {
         for (spelling, want) in [
             ("apriltag_36h11", TagDictionary::Apriltag36h11),
             ("apriltag36h11", TagDictionary::Apriltag36h11),
@@ -954,7 +955,8 @@ mod tests {
             ("aruco6x6_250", TagDictionary::Aruco6x6_250),
         ] {
             let text = format!("dictionary = \"{spelling}\"\n");
-            let t: FloorTagsConfig = toml::from_str(&text).unwrap_or_else(|e| panic!("{spelling}: {e}"));
+            let t: FloorTagsConfig =
+                toml::from_str(&text).unwrap_or_else(|e| panic!("{spelling}: {e}"));
             assert_eq!(t.dictionary, want, "{spelling}");
         }
         // Written out (and named in messages) one way.

@@ -13,7 +13,9 @@ use brittlestar::config::Config;
 use brittlestar::geometry::{Pose2, Rect, Vec2};
 use brittlestar::sim::{LensDistortion, Renderer};
 use brittlestar::vision::capture::Frame;
-use brittlestar::vision::config::{FloorTagConfig, FloorTagsConfig, IntrinsicsConfig, TagDictionary};
+use brittlestar::vision::config::{
+    FloorTagConfig, FloorTagsConfig, IntrinsicsConfig, TagDictionary,
+};
 use brittlestar::vision::lens::Lens;
 use brittlestar::vision::{CalibrationStatus, VisionOutput, VisionPipeline};
 
@@ -110,7 +112,12 @@ fn rig_config(rig: Rig, k1: f64, model_k1: Option<f64>) -> Config {
 /// The true worst world error of the pipeline's fit over the whole tank floor:
 /// an 11 x 7 grid from corner to corner, each point through the true lens to its
 /// pixel, then through the model's undistortion and the fit.
-fn true_floor_error_mm(model: IntrinsicsConfig, pipe: &VisionPipeline, r: &Renderer, tank: Rect) -> f64 {
+fn true_floor_error_mm(
+    model: IntrinsicsConfig,
+    pipe: &VisionPipeline,
+    r: &Renderer,
+    tank: Rect,
+) -> f64 {
     let cal = pipe.calibration().expect("calibrated");
     let lens = model
         .has_distortion()
@@ -122,7 +129,9 @@ fn true_floor_error_mm(model: IntrinsicsConfig, pipe: &VisionPipeline, r: &Rende
                 tank.min.x + (tank.max.x - tank.min.x) * i as f64 / 10.0,
                 tank.min.y + (tank.max.y - tank.min.y) * j as f64 / 6.0,
             );
-            let (u, v) = r.project([w.x, w.y, 0.0]).expect("the tank floor is in view");
+            let (u, v) = r
+                .project([w.x, w.y, 0.0])
+                .expect("the tank floor is in view");
             let px = Vec2::new(u, v);
             let ideal = match &lens {
                 Some(l) => l.undistort_px(&[px]).expect("undistort")[0],
@@ -352,7 +361,11 @@ fn track_gives_the_reason_for_a_refused_fit_and_a_tags_only_rig_misses_no_disc_c
     use brittlestar::sim::scene::Occluder;
     let cfg = rig_config(Rig::Tags(&[7, 11]), 0.0, None);
     let mut r = renderer(&cfg, false);
-    let mut snap = snapshot(0.0, Pose2::new(0.02, -0.01, 0.3), Some(Vec2::new(-0.25, 0.0)));
+    let mut snap = snapshot(
+        0.0,
+        Pose2::new(0.02, -0.01, 0.3),
+        Some(Vec2::new(-0.25, 0.0)),
+    );
     // A hand over tag 11: one tag alone is refused.
     snap.occluders = vec![Occluder::Disc {
         center_in_world: Vec2::new(0.40, -0.21) * 0.95,

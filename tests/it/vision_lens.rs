@@ -161,7 +161,10 @@ fn without_the_lens_model_the_world_error_is_large_and_reported() {
         let mut pipe = VisionPipeline::new(&cfg.vision);
         let snap = snapshot(i as f64 / 30.0, pose, Some(goal));
         let out = pipe.process(&Frame::new(r.render(&snap).expect("render"), 0, snap.t_s));
-        assert!(pipe.calibration().is_some(), "pose {i}: the forced fit is taken");
+        assert!(
+            pipe.calibration().is_some(),
+            "pose {i}: the forced fit is taken"
+        );
         match (&out.calibration_unverified, out.world_from_image_error_mm) {
             (Some(why), e) => {
                 assert_eq!(e, None, "an unverified fit gives no figure");

@@ -188,3 +188,144 @@ pub fn check_floor(
         spread_mm: Some(spread_mm),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::Matrix3;
+
+    use super::*;
+
+    /// Pixels from world metres: a camera 1 m up, f = 1000 px, slightly tilted.
+    fn image_from_world() -> Homography {
+        #[rustfmt::skip]
+        let h = Matrix3::new(
+            1000.0, 20.0, 640.0,
+            -10.0, -1000.0, 360.0,
+            0.02, 0.01, 1.0,
+        );
+        Homography(h)
+    }
+
+    fn floor() -> Rect {
+        Rect {
+            min: Vec2::new(-0.5, -0.3),
+            max: Vec2::new(0.5, 0.3),
+        }
+    }
+
+    /// The sites' world points, their pixels with a deterministic jitter of up to
+    /// `jitter_px`, and the fit on them.
+    fn fit(sites: &[Vec<Vec2>], jitter_px: f64) -> (Vec<Vec2>, Vec<Vec2>, Vec<usize>, Homography) {
+        let h = image_from_world();
+        let (mut img, mut world, mut site) = (Vec::new(), Vec::new(), Vec::new());
+        for (s, pts) in sites.iter().enumerate() {
+            for w in pts {
+                let k = img.len() as f64;
+                let j = Vec2::new((k * 2.3).sin(), (k * 1.7).cos()) * jitter_px;
+                img.push(h.apply(*w).unwrap() + j);
+                world.push(*w);
+                site.push(s);
+            }
+        }
+        let f = fit_homography_dlt(&img, &world).unwrap();
+        (img, world, site, f)
+    }
+
+    fn check(sites: &[Vec<Vec2>], jitter_px: f64) -> (FloorCheck, f64) {
+        let (img, world, site, f) = fit(sites, jitter_px);
+        let names: Vec<String> = (0..sites.len()).map(|i| format!("site {i}")).collect();
+        let worst_residual = img
+            .iter()
+            .zip(&world)
+            .map(|(p, w)| f.apply(*p).unwrap().distance(*w) * 1000.0)
+            .fold(0.0, f64::max);
+        let c = check_floor(
+            FitPoints {
+                img: &img,
+                world: &world,
+                site: &site,
+                site_names: &names,
+            },
+            &f,
+            floor(),
+            worst_residual,
+        );
+        // The true worst error over the floor: its points' true pixels through the fit.
+        let mut truth = 0.0f64;
+        for i in 0..=10 {
+            for j in 0..=6 {
+                let w = Vec2::new(-0.5 + 0.1 * i as f64, -0.3 + 0.1 * j as f64);
+                let p = image_from_world().apply(w).unwrap();
+                truth = truth.max(f.apply(p).unwrap().distance(w) * 1000.0);
+            }
+        }
+        (c, truth)
+    }
+
+    fn discs(pts: &[(f64, f64)]) -> Vec<Vec<Vec2>> {
+        pts.iter().map(|&(x, y)| vec![Vec2::new(x, y)]).collect()
+    }
+
+    fn tag(x: f64, y: f64) -> Vec<Vec2> {
+        [(-1.0, 1.0), (1.0, 1.0), (1.0, -1.0), (-1.0, -1.0)]
+            .iter()
+            .map(|(dx, dy)| Vec2::new(x + 0.025 * dx, y + 0.025 * dy))
+            .collect()
+    }
+
+    const SIX: [(f64, f64); 6] = [
+        (-0.4, 0.21),
+        (0.4, 0.21),
+        (0.4, -0.21),
+        (-0.4, -0.21),
+        (0.0, 0.255),
+        (0.0, -0.255),
+    ];
+
+    #[test]
+    fn six_spread_discs_are_verified_and_bound_the_floor() {
+        let (c, truth) = check(&discs(&SIX), 0.3);
+        let bound = c.floor_error_mm.expect("verified");
+        assert!(c.unverified.is_none());
+        assert!(bound >= truth, "bound {bound:.3} mm < true {truth:.3} mm");
+        assert!(
+            bound < 10.0 * truth.max(0.05),
+            "usable: {bound:.3} vs {truth:.3}"
+        );
+        // Exact points: the bound goes to zero with the error.
+        let (c, _) = check(&discs(&SIX), 0.0);
+        assert!(c.floor_error_mm.expect("verified") < 1e-6, "{c:?}");
+    }
+
+    #[test]
+    fn fits_that_cannot_see_their_error_are_unverified_with_the_reason() {
+        let (c, _) = check(&discs(&SIX[..4]), 0.3);
+        assert_eq!(c.floor_error_mm, None);
+        assert!(
+            c.unverified
+                .as_deref()
+                .is_some_and(|r| r.contains("4 points") && r.contains("unknowns")),
+            "{c:?}"
+        );
+        let (c, _) = check(&[tag(0.4, 0.21), tag(0.4, -0.21)], 0.3);
+        assert!(
+            c.unverified
+                .as_deref()
+                .is_some_and(|r| r.contains("only 2")),
+            "{c:?}"
+        );
+        let (c, _) = check(&[tag(0.4, -0.21), tag(-0.4, -0.21), tag(0.0, -0.255)], 0.3);
+        assert!(
+            c.unverified
+                .as_deref()
+                .is_some_and(|r| r.contains("% of the floor")),
+            "{c:?}"
+        );
+        // Five discs: each left out, four others still fix the fit.
+        let (c, truth) = check(&discs(&SIX[..5]), 0.3);
+        assert!(
+            c.floor_error_mm.is_some_and(|b| b >= truth),
+            "{c:?} {truth}"
+        );
+    }
+}
