@@ -90,6 +90,21 @@ impl VisionConfig {
         self.classes.iter().position(|c| c.name == name)
     }
 
+    /// The classes something looks for: the floor markers', the robot's dots' and
+    /// the goal's (a class outside it is only tracked, never missed).
+    pub fn used_classes(&self) -> BTreeSet<&str> {
+        self.calibration
+            .markers
+            .iter()
+            .map(|m| m.class.as_str())
+            .chain([
+                self.robot.center_class.as_str(),
+                self.robot.leg0_class.as_str(),
+                self.goal.class.as_str(),
+            ])
+            .collect()
+    }
+
     /// Checks ranges and cross-references; the message names the offending key.
     pub fn validate(&self) -> Result<(), String> {
         self.validate_parts(Parts::ALL)
@@ -775,8 +790,11 @@ impl FloorTagsConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum TagDictionary {
-    /// AprilTag 36h11 (587 tags, 6x6 bits): robust, the common choice.
+    /// AprilTag 36h11 (587 tags, 6x6 bits): robust, the common choice. Spelled
+    /// `apriltag_36h11` (as `calibrate-camera` and the docs spell it);
+    /// `apriltag36h11`, the spelling of earlier configs, is still accepted.
     #[default]
+    #[serde(rename = "apriltag_36h11", alias = "apriltag36h11")]
     Apriltag36h11,
     /// ArUco 4x4 with 50 tags: large cells, for small or far tags.
     Aruco4x4_50,
@@ -925,5 +943,25 @@ mod tests {
         let r: Result<VisionConfig, _> = toml::from_str(text);
         let e = r.unwrap_err().to_string();
         assert!(e.contains("hue_min"), "{e}");
+    }
+
+    #[test]
+    fn the_tag_dictionary_is_spelled_as_calibrate_camera_spells_it_and_the_old_spelling_still_parses(
+    ) {
+        for (spelling, want) in [
+            ("apriltag_36h11", TagDictionary::Apriltag36h11),
+            ("apriltag36h11", TagDictionary::Apriltag36h11),
+            ("aruco4x4_50", TagDictionary::Aruco4x4_50),
+            ("aruco6x6_250", TagDictionary::Aruco6x6_250),
+        ] {
+            let text = format!("dictionary = \"{spelling}\"\n");
+            let t: FloorTagsConfig =
+                toml::from_str(&text).unwrap_or_else(|e| panic!("{spelling}: {e}"));
+            assert_eq!(t.dictionary, want, "{spelling}");
+        }
+        // Written out (and named in messages) one way.
+        let text = toml::to_string(&FloorTagsConfig::default()).unwrap();
+        assert!(text.contains("\"apriltag_36h11\""), "{text}");
+        assert_eq!(TagDictionary::Apriltag36h11.name(), "apriltag_36h11");
     }
 }
