@@ -295,6 +295,14 @@ pub enum LinkRecord {
         smas: Vec<u32>,
         uptime_ms: u32,
     },
+    /// The robot switched these SMAs off because the host asked (an `AllOff`,
+    /// as at the end of every primitive): reported by the robot as a trip with
+    /// reason `AllOff`, but no rule tripped, so it is not a `/safety` event.
+    CommandedOff {
+        mask: u32,
+        smas: Vec<u32>,
+        uptime_ms: u32,
+    },
     /// The central's BLE link to the robot.
     CentralLink { up: bool },
     /// The central turned the robot off because the host went quiet.
@@ -302,8 +310,16 @@ pub enum LinkRecord {
 }
 
 impl LinkRecord {
-    /// A trip, from the robot's message.
+    /// A trip, from the robot's message; the host's own all-off is
+    /// [`LinkRecord::CommandedOff`], not a trip.
     pub fn trip(t: &brittlestar_protocol::Trip) -> Self {
+        if t.reason == TripReason::AllOff {
+            return LinkRecord::CommandedOff {
+                mask: t.mask.bits(),
+                smas: smas_on(t.mask.bits()),
+                uptime_ms: t.uptime_ms,
+            };
+        }
         LinkRecord::RobotTrip {
             reason: t.reason,
             mask: t.mask.bits(),
@@ -318,7 +334,9 @@ impl LinkRecord {
             LinkRecord::RobotTrip { .. } => Some("robot_trip"),
             LinkRecord::Lost { .. } => Some("link_lost"),
             LinkRecord::HostSilent { .. } => Some("host_silent"),
-            LinkRecord::Up { .. } | LinkRecord::CentralLink { .. } => None,
+            LinkRecord::Up { .. }
+            | LinkRecord::CentralLink { .. }
+            | LinkRecord::CommandedOff { .. } => None,
         }
     }
 }
@@ -343,6 +361,9 @@ fn link_schema() -> Value {
              json!({"reason": {"type": "string", "enum": trip_reasons()}, "mask": int,
                     "smas": {"type": "array", "items": int}, "uptime_ms": int}),
              &["reason", "mask", "smas", "uptime_ms"]),
+        kind("commanded_off",
+             json!({"mask": int, "smas": {"type": "array", "items": int}, "uptime_ms": int}),
+             &["mask", "smas", "uptime_ms"]),
         kind("central_link", json!({"up": {"type": "boolean"}}), &["up"]),
         kind("host_silent", json!({"silent_ms": int}), &["silent_ms"]),
     ], "type": "object"})
@@ -687,6 +708,31 @@ pub fn scene_goal(
 mod tests {
     use super::*;
     use foxglove::Decode;
+
+    /// Issue 31: every primitive's closing all-off was recorded as a `/safety`
+    /// robot trip while `/status` and `/metrics` counted none.
+    #[test]
+    fn the_hosts_own_all_off_is_recorded_but_is_no_safety_event() {
+        let trip = |reason| brittlestar_protocol::Trip {
+            reason,
+            mask: brittlestar_protocol::Mask::EMPTY.with(3).with(7),
+            uptime_ms: 1234,
+        };
+        let off = LinkRecord::trip(&trip(TripReason::AllOff));
+        assert_eq!(
+            off,
+            LinkRecord::CommandedOff {
+                mask: (1 << 3) | (1 << 7),
+                smas: vec![3, 7],
+                uptime_ms: 1234
+            }
+        );
+        assert_eq!(off.safety_kind(), None);
+        let v = serde_json::to_value(&off).unwrap();
+        assert_eq!(v["kind"], "commanded_off");
+        let real = LinkRecord::trip(&trip(TripReason::MaxOnTime));
+        assert_eq!(real.safety_kind(), Some("robot_trip"));
+    }
 
     #[test]
     fn every_channel_has_a_schema_and_foxglove_ones_are_protobuf() {
