@@ -322,16 +322,24 @@ pub async fn post_sim_reset(
             ));
         }
     }
+    // A primitive run by hand is not a goal: the reset does not stop it.
+    if s.status.borrow().status.state == MissionState::Manual {
+        return Err(ApiError::new(
+            StatusCode::CONFLICT,
+            "a primitive run by hand is moving the robot (state manual); try again when it \
+             has ended (state idle)",
+        ));
+    }
     s.control.clear_goal().await?;
-    // The goal's primitive is aborted with every SMA off; wait for that (a
-    // primitive run by hand is not a goal and is not stopped here).
+    // The goal's primitive is aborted with every SMA off; wait for it to wind
+    // down (`primitive_running`) and the robot to report everything off.
     let mut settled = false;
     for _ in 0..40 {
-        let (state, on) = {
+        let (running, on) = {
             let st = s.status.borrow();
-            (st.status.state, st.status.safety.on_mask)
+            (st.status.primitive_running, st.status.safety.on_mask)
         };
-        if on == 0 && !matches!(state, MissionState::Seeking | MissionState::Manual) {
+        if on == 0 && !running {
             settled = true;
             break;
         }
@@ -340,7 +348,7 @@ pub async fn post_sim_reset(
     if !settled {
         return Err(ApiError::new(
             StatusCode::CONFLICT,
-            "the robot is still moving (a primitive run by hand?); try again when it is idle",
+            "the robot is still moving after the goal was cleared; try again when it is idle",
         ));
     }
     place(&sim, &r, &s).await

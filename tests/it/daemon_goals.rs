@@ -265,6 +265,42 @@ fn text(r: &crate::daemon_common::Reply) -> String {
     String::from_utf8_lossy(&r.body).to_string()
 }
 
+/// `POST /sim/reset` while a primitive run by hand moves the robot: 409 at once,
+/// as web.md and the OpenAPI say (it used to wait for the primitive to end and
+/// answer 200, issue 31), and the primitive is not stopped by it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sim_reset_is_refused_while_a_primitive_runs_by_hand() {
+    let rec = temp_dir("goals-reset-manual");
+    let daemon = brittlestar::daemon::start(test_config(&rec), "127.0.0.1:0".parse().unwrap())
+        .await
+        .unwrap();
+    let addr = daemon.addr();
+    wait_ready(addr).await;
+    let list = http(addr, "GET", "/primitives", None, "").await.json();
+    let name = list[0]["name"].as_str().unwrap().to_string();
+    let r = post(addr, &format!("/primitives/{name}/run"), "").await;
+    assert_eq!(r.status, 200, "{}", text(&r));
+    let r = post(addr, "/sim/reset", r#"{"x_m":0.0,"y_m":0.0}"#).await;
+    assert_eq!(r.status, 409, "{}", text(&r));
+    assert!(text(&r).contains("by hand"), "{}", text(&r));
+    // The hand-run primitive goes on to its end and is measured.
+    let s = wait_for(
+        addr,
+        Duration::from_secs(20),
+        "the primitive measured",
+        |s| s["last_primitive"]["measured_m"].is_array(),
+    )
+    .await;
+    assert_eq!(s["last_primitive"]["outcome"], "completed", "{s}");
+    let r = post(addr, "/sim/reset", r#"{"x_m":0.0,"y_m":0.0}"#).await;
+    assert_eq!(r.status, 200, "{}", text(&r));
+    assert_eq!(
+        daemon.wait(async {}).await,
+        brittlestar::daemon::Outcome::Clean
+    );
+    let _ = std::fs::remove_dir_all(&rec);
+}
+
 /// The lab's endpoints on the simulator: `POST /sim/reset` clears the goal and
 /// the camera then sees the robot at the new place (and the goal ball on the
 /// path it was given); `PUT /planner` switches planners only with no goal set;
