@@ -80,3 +80,77 @@ impl SafetyHandle {
         self.with(|s, now| s.cooling_wait(now, needs))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+    use std::path::Path;
+
+    /// The crate's serde derives behind `[safety]`: defaults for what is left
+    /// out, unknown keys refused, and `SafetyConfig::check`'s key and line in the
+    /// error (what `brittlestar check-config` prints).
+    #[test]
+    fn the_safety_section_parses_with_defaults_and_names_file_line_and_key() {
+        let ok = Config::parse(Path::new("lab.toml"), "[safety]\nmax_on_ms = 2000\n").unwrap();
+        assert_eq!(
+            ok.safety,
+            SafetyConfig {
+                max_on_ms: 2000,
+                ..SafetyConfig::default()
+            }
+        );
+        let cases = [
+            (
+                "[safety]\nmin_off_ms = 600\nmax_on = 2000\n",
+                None,
+                3,
+                "max_on",
+            ),
+            (
+                "[safety]\nmin_off_ms = 600\nmax_on_ms = 9000\n",
+                Some("safety.max_on_ms"),
+                3,
+                "the robot's own limit",
+            ),
+            (
+                "[safety]\nmax_duty_percent = 0.0\n",
+                Some("safety.max_duty_percent"),
+                2,
+                "(0, 100]",
+            ),
+        ];
+        for (text, key, line, words) in cases {
+            let e = Config::parse(Path::new("lab.toml"), text).unwrap_err();
+            if key.is_some() {
+                assert_eq!(e.key.as_deref(), key, "{e}");
+            }
+            assert_eq!(e.line, Some(line), "{e}");
+            let shown = e.to_string();
+            assert!(
+                shown.starts_with("lab.toml:") && shown.contains(words),
+                "{shown}"
+            );
+        }
+    }
+
+    /// The handle's clock is tokio's: paused time drives the supervisor's rules.
+    #[tokio::test(start_paused = true)]
+    async fn the_handle_runs_the_rules_on_tokio_time() {
+        let h = SafetyHandle::new(SafetySupervisor::new(SafetyConfig::default()));
+        h.pose_seen();
+        h.link_heard();
+        let d = h.filter(Mask::from_bits_truncate(1), 300);
+        assert_eq!((d.mask(), d.lease_ms()), (Mask::from_bits_truncate(1), 300));
+        tokio::time::advance(Duration::from_millis(1001)).await;
+        assert_eq!(h.now(), Duration::from_millis(1001));
+        h.link_heard();
+        // No pose for 1001 ms: stale, so nothing may turn on.
+        assert_eq!(h.active_fault(), Some(TripReason::StalePose));
+        assert!(h.filter(Mask::from_bits_truncate(1), 300).is_all_off());
+        assert!(h.status().pose_stale);
+        assert!(h.estop().is_all_off());
+        assert!(h.status().estop);
+        assert!(h.resume());
+    }
+}
