@@ -7,7 +7,7 @@ CONFIG ?= config/sim.toml
 LISTEN ?= 127.0.0.1:8080
 
 .PHONY: run test deps deps-all fmt clippy host-test python-test qemu-test firmware bench module-check \
-        flash-onboard flash-central
+        flash-onboard flash-central mutants
 
 ## The daemon on the simulator.
 run: deps
@@ -72,6 +72,12 @@ flash-central:
 
 bench:
 	$(CARGO) bench
+
+## Mutation testing (cargo-mutants) of the safety crate, firmware/protocol and the
+## onboard state machine; prints each crate's score. Manual, not part of `make test`
+## (about an hour on one core; docs/testing.md). MUTANTS_JOBS=2 for two builds at once.
+mutants:
+	scripts/mutants.sh
 
 deps:
 	@scripts/install-deps.sh host

@@ -267,4 +267,45 @@ mod tests {
         assert_eq!(tx.write_chunk(&[], 100, &mut out), (0, 0));
         assert_eq!(tx.write_chunk(&data, 100, &mut out[..1]), (0, 0));
     }
+
+    #[test]
+    fn reset_starts_a_new_link_with_sync_and_counter_zero() {
+        let mut tx = ChunkTx::new();
+        assert_eq!(tx.next_header(true), CHUNK_SYNC | CHUNK_START);
+        assert_eq!(tx.next_header(false), 1);
+        assert_eq!(tx.next_header(false), 2);
+        tx.reset();
+        assert_eq!(tx.next_header(false), CHUNK_SYNC);
+        assert_eq!(tx.next_header(false), 1);
+        // Mid-frame (no delimiter sent last), then a reset: the next chunk starts
+        // a frame.
+        let mut out = [0u8; 20];
+        tx.write_chunk(&[5, 6], 20, &mut out);
+        tx.write_chunk(&[8], 20, &mut out);
+        assert_eq!(out[0] & CHUNK_START, 0);
+        tx.reset();
+        tx.write_chunk(&[7], 20, &mut out);
+        assert_eq!(out[0], CHUNK_SYNC | CHUNK_START);
+    }
+
+    #[test]
+    fn rx_reset_adopts_the_next_counter_without_a_gap() {
+        let mut rx = ChunkRx::new();
+        assert!(rx.accept(&[CHUNK_SYNC | 5, 1]).unwrap().restart);
+        assert!(!rx.accept(&[6, 2]).unwrap().restart);
+        // The link dropped: whatever counter comes next starts afresh (a restart),
+        // and it is not a lost chunk.
+        rx.reset();
+        assert!(rx.accept(&[40, 3]).unwrap().restart);
+        assert_eq!(rx.gaps(), 0);
+        assert!(!rx.accept(&[41, 4]).unwrap().restart);
+        // Without a reset the same jump is a gap.
+        assert!(rx.accept(&[10, 5]).unwrap().restart);
+        assert_eq!(rx.gaps(), 1);
+        assert_eq!(rx.chunks(), 5);
+        assert_eq!(rx.bad(), 0);
+        assert_eq!(rx.accept(&[]), Err(ChunkError::Empty));
+        assert_eq!(rx.accept(&[]), Err(ChunkError::Empty));
+        assert_eq!((rx.bad(), rx.chunks()), (2, 5));
+    }
 }
