@@ -290,4 +290,64 @@ mod tests {
         n.set(3, false);
         assert!(n.is_empty());
     }
+
+    #[test]
+    fn an_out_of_range_mask_names_its_bits_and_the_valid_ones() {
+        assert_eq!(
+            MaskOutOfRange(0x0010_0001).to_string(),
+            "mask 0x00100001 has bits above SMA 19 set (valid bits: 0x000fffff)"
+        );
+    }
+
+    #[test]
+    fn every_helper_at_the_edge_of_the_twenty_smas() {
+        assert_eq!(Mask::VALID_BITS, 0x000f_ffff);
+        assert_eq!(Mask::single(19).map(Mask::bits), Some(1 << 19));
+        assert_eq!(Mask::single(20), None);
+        assert_eq!(Mask::sma_index(4, 3), Some(19));
+        assert_eq!(Mask::sma_index(0, 4), None);
+        assert_eq!(Mask::sma_index(1, 2), Some(6));
+        assert_eq!(Mask::limb(0).map(Mask::bits), Some(0b1111));
+        assert_eq!(Mask::limb(5), None);
+        assert!(Mask::ALL.contains(19) && !Mask::ALL.contains(20));
+        assert!(Mask::ALL.contains(0) && !Mask::EMPTY.contains(0));
+        assert_eq!(Mask::EMPTY.with(20), Mask::EMPTY);
+        assert_eq!(Mask::ALL.without(20), Mask::ALL);
+        assert_eq!(Mask::ALL.without(19).bits(), 0x7ffff);
+        assert_eq!(Mask::ALL.without(0).bits(), 0xffffe);
+        let a = Mask::from_bits_truncate(0b1100);
+        let b = Mask::from_bits_truncate(0b1010);
+        assert_eq!(a.union(b).bits(), 0b1110);
+        assert_eq!((a | b).bits(), 0b1110);
+        assert_eq!(a.intersection(b).bits(), 0b1000);
+        assert_eq!((a & b).bits(), 0b1000);
+        assert_eq!(a.difference(b).bits(), 0b0100);
+        assert!(!a.is_subset(b) && a.intersection(b).is_subset(a));
+        assert!(Mask::EMPTY.is_subset(Mask::EMPTY) && !Mask::ALL.is_subset(a));
+        assert_eq!((!a).bits(), 0xffff3);
+        assert_eq!(u32::from(a), 0b1100);
+        assert_eq!(Mask::try_from(0b1100), Ok(a));
+        assert_eq!(Mask::try_from(1 << 20), Err(MaskOutOfRange(1 << 20)));
+        let it = b.iter();
+        assert_eq!(it.size_hint(), (2, Some(2)));
+        assert_eq!(it.len(), 2);
+        assert_eq!(b.into_iter().collect::<Vec<_>>(), vec![1, 3]);
+        assert_eq!(Mask::ALL.iter().count(), 20);
+        assert_eq!(format!("{:?}", a), "Mask(0x0000c)");
+        assert_eq!(
+            format!("{}", Mask::limb(1).unwrap()),
+            "0000.1111.0000.0000.0000"
+        );
+        assert!(!a.is_empty() && Mask::EMPTY.is_empty());
+        assert_eq!(Mask::ALL.count(), 20);
+        // Adding an SMA already in the set keeps it; set() adds and removes.
+        assert_eq!(a.with(2), a);
+        assert_eq!(a.with(0).bits(), 0b1101);
+        let mut n = a;
+        n.set(0, true);
+        n.set(3, false);
+        assert_eq!(n.bits(), 0b0101);
+        n.set(0, true);
+        assert_eq!(n.bits(), 0b0101);
+    }
 }

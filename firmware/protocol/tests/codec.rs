@@ -123,3 +123,17 @@ fn resync_counts_one_lost_frame_once_whenever_it_is_noticed() {
     assert_eq!(got.len(), 1);
     assert!(got[0].is_ok(), "{got:?}");
 }
+
+#[test]
+fn push_with_hands_out_each_valid_frame_in_order_and_only_counts_drops() {
+    let a = Frame::host(1, HostMsg::Heartbeat);
+    let b = Frame::host(2, HostMsg::AllOff);
+    let mut bytes = encode_vec(&a);
+    bytes.extend_from_slice(&[9, 9, 9, 0]); // garbage: a dropped frame
+    bytes.extend_from_slice(&encode_vec(&b));
+    let mut d = Decoder::new();
+    let mut got = Vec::new();
+    d.push_with(&bytes, |f| got.push(f));
+    assert_eq!(got, vec![a, b]);
+    assert_eq!((d.stats().frames, d.stats().errors()), (2, 1));
+}
