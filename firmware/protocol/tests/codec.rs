@@ -137,3 +137,35 @@ fn push_with_hands_out_each_valid_frame_in_order_and_only_counts_drops() {
     assert_eq!(got, vec![a, b]);
     assert_eq!((d.stats().frames, d.stats().errors()), (2, 1));
 }
+
+#[test]
+fn every_ack_result_and_trip_reason_code_maps_back_and_no_other_does() {
+    let results = [
+        AckResult::Ok,
+        AckResult::Partial,
+        AckResult::NoSession,
+        AckResult::VersionMismatch,
+        AckResult::LeaseOutOfRange,
+        AckResult::LimitsLooser,
+    ];
+    for (code, r) in results.into_iter().enumerate() {
+        assert_eq!(r.code() as usize, code);
+        assert_eq!(AckResult::from_code(code as u8), Some(r));
+    }
+    assert_eq!(AckResult::from_code(6), None);
+    let reasons = [
+        TripReason::LeaseExpired,
+        TripReason::MaxOnTime,
+        TripReason::CoolingRefused,
+        TripReason::TooManyOn,
+        TripReason::HostWatchdog,
+        TripReason::AllOff,
+        TripReason::LimitsChanged,
+    ];
+    for (i, r) in reasons.into_iter().enumerate() {
+        assert_eq!(r.code() as usize, i + 1);
+        assert_eq!(TripReason::from_code(i as u8 + 1), Some(r));
+    }
+    assert_eq!(TripReason::from_code(0), None, "0 is 'no trip'");
+    assert_eq!(TripReason::from_code(8), None);
+}
