@@ -169,3 +169,36 @@ fn every_ack_result_and_trip_reason_code_maps_back_and_no_other_does() {
     assert_eq!(TripReason::from_code(0), None, "0 is 'no trip'");
     assert_eq!(TripReason::from_code(8), None);
 }
+
+#[test]
+fn write_body_needs_exactly_the_body_length_and_status_is_the_largest() {
+    let status = Frame::robot(
+        9,
+        RobotMsg::Status(Status {
+            uptime_ms: 1,
+            on: Mask::EMPTY,
+            tripped: Mask::EMPTY,
+            session: true,
+            host_silent: true,
+            battery_mv: Some(11_100),
+            trip_reasons: [None; SMA_COUNT],
+            counters: RobotCounters::default(),
+        }),
+    );
+    assert_eq!(wire::LARGEST_BODY_LEN, 66);
+    let mut buf = [0u8; MAX_BODY_LEN];
+    assert_eq!(
+        wire::write_body(&status, &mut buf),
+        Some(wire::LARGEST_BODY_LEN)
+    );
+    // Exactly that long is enough; one byte less is refused, not overrun.
+    let mut exact = [0u8; wire::LARGEST_BODY_LEN];
+    assert_eq!(
+        wire::write_body(&status, &mut exact),
+        Some(wire::LARGEST_BODY_LEN)
+    );
+    assert_eq!(exact[..], buf[..wire::LARGEST_BODY_LEN]);
+    let mut short = [0u8; wire::LARGEST_BODY_LEN - 1];
+    assert_eq!(wire::write_body(&status, &mut short), None);
+    assert_eq!(encoded_len(&status), wire::LARGEST_BODY_LEN + 2);
+}
