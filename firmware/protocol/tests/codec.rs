@@ -202,3 +202,23 @@ fn write_body_needs_exactly_the_body_length_and_status_is_the_largest() {
     assert_eq!(wire::write_body(&status, &mut short), None);
     assert_eq!(encoded_len(&status), wire::LARGEST_BODY_LEN + 2);
 }
+
+#[test]
+fn read_body_refuses_a_body_shorter_than_kind_seq_and_crc() {
+    use brittlestar_protocol::wire::{kind, read_body, BodyError};
+    // A heartbeat has no payload, so only the missing CRC bytes make it short.
+    for len in 0..wire::MIN_BODY_LEN {
+        let mut body = vec![0u8; len];
+        if let Some(k) = body.first_mut() {
+            *k = kind::HOST_HEARTBEAT;
+        }
+        let want = if len == 0 { 0 } else { kind::HOST_HEARTBEAT };
+        assert_eq!(
+            read_body(&body),
+            Err(BodyError::BadLength { kind: want, len: 0 }),
+            "{len} bytes"
+        );
+    }
+    let whole = [kind::HOST_HEARTBEAT, 7, 0, 0, 0, 0, 0];
+    assert_eq!(read_body(&whole), Ok(Frame::host(7, HostMsg::Heartbeat)));
+}
