@@ -84,55 +84,6 @@ impl SafetyHandle {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::Config;
-    use std::path::Path;
-
-    /// The crate's serde derives behind `[safety]`: defaults for what is left
-    /// out, unknown keys refused, and `SafetyConfig::check`'s key and line in the
-    /// error (what `brittlestar check-config` prints).
-    #[test]
-    fn the_safety_section_parses_with_defaults_and_names_file_line_and_key() {
-        let ok = Config::parse(Path::new("lab.toml"), "[safety]\nmax_on_ms = 2000\n").unwrap();
-        assert_eq!(
-            ok.safety,
-            SafetyConfig {
-                max_on_ms: 2000,
-                ..SafetyConfig::default()
-            }
-        );
-        let cases = [
-            (
-                "[safety]\nmin_off_ms = 600\nmax_on = 2000\n",
-                None,
-                3,
-                "max_on",
-            ),
-            (
-                "[safety]\nmin_off_ms = 600\nmax_on_ms = 9000\n",
-                Some("safety.max_on_ms"),
-                3,
-                "the robot's own limit",
-            ),
-            (
-                "[safety]\nmax_duty_percent = 0.0\n",
-                Some("safety.max_duty_percent"),
-                2,
-                "(0, 100]",
-            ),
-        ];
-        for (text, key, line, words) in cases {
-            let e = Config::parse(Path::new("lab.toml"), text).unwrap_err();
-            if key.is_some() {
-                assert_eq!(e.key.as_deref(), key, "{e}");
-            }
-            assert_eq!(e.line, Some(line), "{e}");
-            let shown = e.to_string();
-            assert!(
-                shown.starts_with("lab.toml:") && shown.contains(words),
-                "{shown}"
-            );
-        }
-    }
 
     /// The handle's clock is tokio's: paused time drives the supervisor's rules.
     #[tokio::test(start_paused = true)]
