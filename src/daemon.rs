@@ -1,4 +1,5 @@
-//! The daemon: wires the actors of DESIGN.md together under one shutdown signal
+//! The daemon: wires the actors (ARCHITECTURE.md, "The daemon's actors") together
+//! under one shutdown signal
 //! (a `CancellationToken` and a `TaskTracker`): camera thread -> vision pipeline ->
 //! pose watch -> mission/planner loop -> executor -> safety -> link; the recorder
 //! and the HTTP API beside them. The link's port and the camera come from one call,

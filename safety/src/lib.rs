@@ -1,5 +1,5 @@
 //! PATRICK's host-side safety rules: every mask on its way to the link passes through
-//! [`SafetySupervisor::filter`], which enforces DESIGN.md's invariants on the host,
+//! [`SafetySupervisor::filter`], which enforces the project's safety invariants (ARCHITECTURE.md, "The daemon's actors") on the host,
 //! independently of the robot's own timers:
 //!
 //! - per SMA: maximum continuous on-time, minimum off-time between on periods, and a

@@ -293,7 +293,7 @@ impl SimRunner {
             ..
         } = self.execute(p);
         let tail_end = self.clock.epoch_ms + execution.started_ms + u64::from(p.duration_ms());
-        let now = self.clock.now_ms();
+        let now = self.now_ms();
         if tail_end > now {
             self.idle(tail_end - now);
         }
