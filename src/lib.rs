@@ -6,6 +6,8 @@
 //! - [`toml_source`]: TOML parsing and file/line/key errors, below every section.
 //! - [`control`]: the mission's contract: commands, handle, goal, state, refusals.
 //! - [`pilot`]: the pilot core (Algorithm 1's loop, sans-IO) and its headless driver.
+//! - [`optim`]: black-box minimisation (CMA-ES, random search as its baseline) shared by
+//!   the primitive learner and the simulator fit.
 //! - [`metrics`]: the Prometheus counters and histograms, and their rendering.
 //! - [`status`]: the status document the daemon publishes and HTTP serves.
 //! - [`tank`]: the `[tank]` section (the floor rectangle).
@@ -41,6 +43,7 @@ pub mod geometry;
 pub mod http;
 pub mod link;
 pub mod metrics;
+pub mod optim;
 pub mod pilot;
 pub mod planner;
 pub mod primitives;
