@@ -34,6 +34,7 @@ use serde::Serialize;
 
 use crate::config::Config;
 use crate::geometry::{wrap_angle, Pose2, Vec2};
+use crate::sim::drive::DriveReport;
 use crate::sim::runner::SimRunner;
 use crate::sim::scene::SceneSnapshot;
 use crate::sim::{CameraConfig, CameraError, RenderScene, Renderer};
@@ -387,6 +388,11 @@ pub struct Report {
     pub repeats: usize,
     /// Simulated seconds per wall-clock second (1.0 = real time).
     pub speed_factor: f64,
+    /// What the counted iterations took from the drive: each spring's peak current,
+    /// peak wire temperature and on-fraction, the pack's current, charge and energy,
+    /// and the energy per centimetre (by the simulator's record, whatever measured
+    /// the poses).
+    pub drive: DriveReport,
     #[serde(skip)]
     pub limb_strengths: [f64; 5],
     #[serde(skip)]
@@ -511,6 +517,9 @@ pub fn run(
             safety_events += out.outcome.trips.len() + out.execution.trips.len();
         }
     }
+    // The drive's figures cover the counted iterations only.
+    runner.sim().core_mut().robot_mut().reset_drive_meter();
+    let mut travelled_cm = 0.0;
     let mut acc: Vec<Trials> = (0..n).map(|_| Trials::default()).collect();
     let bar = crate::progress::bar(order.len() as u64, "characterize");
     for &i in &order {
@@ -534,6 +543,8 @@ pub fn run(
         let after = runner.sim().snapshot();
         let cycle = runner.now_s() - t_start;
         let end = source.measure(&after)?;
+        let d_true = after.robot_in_world.position - before.robot_in_world.position;
+        travelled_cm += d_true.norm() * 100.0;
         measurements += 2;
         lost += usize::from(start.is_none()) + usize::from(end.is_none());
         let (Some(start), Some(end)) = (start, end) else {
@@ -543,7 +554,6 @@ pub fn run(
             continue;
         };
         let d = end.position - start.position;
-        let d_true = after.robot_in_world.position - before.robot_in_world.position;
         if !source.is_ground_truth() {
             truth.pose(start, before.robot_in_world);
             truth.pose(end, after.robot_in_world);
@@ -600,6 +610,7 @@ pub fn run(
         mean_displacement_error_mm: mean(&truth.displacement_mm),
         truth_overall_mean_cm: over(|s| s.truth_mean_cm),
     });
+    let drive = DriveReport::new(runner.sim().core().robot().drive_meter(), travelled_cm);
     let limb_strengths = runner.sim().limb_strengths();
     Ok(Report {
         mode: opts.mode,
@@ -616,6 +627,7 @@ pub fn run(
         seed: opts.seed,
         repeats: opts.repeats,
         speed_factor: simulated / wall,
+        drive,
         limb_strengths,
         safety_events,
     })
@@ -798,6 +810,7 @@ pub fn render_table(r: &Report) -> String {
             t.truth_overall_mean_cm
         ));
     }
+    s.push_str(&r.drive.render());
     let ls: Vec<String> = r.limb_strengths.iter().map(|v| format!("{v:.2}")).collect();
     s.push_str(&format!(
         "limb strengths (this seed): [{}]\n",

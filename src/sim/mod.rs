@@ -1,5 +1,5 @@
 //! The simulator that stands in for PATRICK, its tank and the camera: physics of the
-//! SMA-driven limbs and body ([`robot`], [`sma`]), the simulated device speaking the
+//! SMA-driven limbs and body ([`robot`], [`sma`]; [`drive`]: its currents, temperatures and energy), the simulated device speaking the
 //! wire protocol through the real onboard logic ([`device`]), the fast headless
 //! mode for benchmarks ([`headless`]), the camera ([`scenario`]: the goal's path
 //! and occluders; [`pinhole`]: camera maths; [`raster`]: the renderer and its
@@ -15,6 +15,7 @@
 
 pub mod attach;
 pub mod device;
+pub mod drive;
 pub mod headless;
 pub mod light;
 pub mod pinhole;

@@ -91,6 +91,7 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use super::drive::DriveMeter;
 use super::scene::{LimbShape, SceneSnapshot, LIMBS};
 use super::sma::{SmaParams, SmaWire};
 use crate::geometry::{wrap_angle, Pose2, Rect, Vec2};
@@ -305,6 +306,8 @@ pub struct RobotSim {
     tips_body: [Vec2; LIMBS],
     /// Process noise held at its mean ([`RobotSim::set_noise_at_mean`]).
     noise_at_mean: bool,
+    /// What the drive put through the springs since the last reset.
+    drive: DriveMeter,
 }
 
 fn gauss<R: RngExt + ?Sized>(rng: &mut R) -> f64 {
@@ -338,6 +341,7 @@ impl RobotSim {
             dead: 0,
             tips_body: [Vec2::ZERO; LIMBS],
             noise_at_mean: false,
+            drive: DriveMeter::default(),
             params,
             rng: ChaCha8Rng::seed_from_u64(0),
         };
@@ -478,6 +482,17 @@ impl RobotSim {
         self.last_currents
     }
 
+    /// The drive's sums and peaks since the robot was made or
+    /// [`RobotSim::reset_drive_meter`] last ran.
+    pub fn drive_meter(&self) -> &DriveMeter {
+        &self.drive
+    }
+
+    /// Starts the drive's sums and peaks again from now.
+    pub fn reset_drive_meter(&mut self) {
+        self.drive = DriveMeter::default();
+    }
+
     /// Whether every spring is relaxed and near water temperature.
     pub fn is_at_rest(&self) -> bool {
         self.wires
@@ -586,6 +601,9 @@ impl RobotSim {
             let eff_current = current * self.wire_resistance[i].sqrt();
             self.wires[i].step(&p.sma, dt_s, eff_current, p.water_c);
         }
+        let temperatures = std::array::from_fn(|i| self.wires[i].temperature_c);
+        self.drive
+            .step(dt_s, &self.last_currents, &temperatures, v_open);
 
         // Limbs follow their springs.
         // The tips where the last step left them (kept, not recomputed).

@@ -49,8 +49,12 @@
 //! At ~1.9 A (martensite, 4.9 Ohm, eight springs on the pack) the wire dissipates
 //! ~18 W; its steady temperature in 20 C water would be ~110 K above the water,
 //! enough to pass Af (and its latent heat) in ~0.35 s; the pack then delivers
-//! ~15 A, inside its 75C burst rating (22 A). (The protocol's current budget
-//! assumes ~1.0 A per spring; see docs/protocol.md.)
+//! ~15 A, inside its 75C burst rating (22 A). The drive is derived from these
+//! parts, not limited: the MOSFETs switch a spring straight onto the pack, and at
+//! the 1.0 A an early protocol budget assumed the wire would settle near 60 C,
+//! below As, and never contract. docs/protocol.md ("Current budget") quotes the
+//! same figures, and `characterize` reports them for any library
+//! ([`super::drive`]).
 
 use std::f64::consts::PI;
 

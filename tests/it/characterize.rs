@@ -51,6 +51,22 @@ fn assert_meets_the_paper(report: &brittlestar::characterize::Report) {
     assert!(json["overall"]["mean_cycle_s"].is_number());
     assert!(json["mode"].is_string());
     assert_eq!(json["source"], report.source);
+    // The paper's gait in the model's drive (docs/protocol.md, "Current budget"):
+    // every spring works, about 2 A each, eight at once, the pack ~15.7 A at peak.
+    let d = &report.drive;
+    assert_eq!(d.springs.len(), 20, "{d:?}");
+    assert_eq!(d.peak_simultaneous, 8);
+    assert!((1.8..=2.2).contains(&d.peak_spring_current_a), "{d:?}");
+    assert!((14.0..=17.0).contains(&d.pack_peak_a), "{d:?}");
+    assert!(d.pack_mean_a > 0.5 * d.pack_peak_a && d.pack_mean_a < d.pack_peak_a);
+    assert!(d.peak_temperature_c > 98.0, "every stroke passes Af: {d:?}");
+    assert!(d
+        .springs
+        .iter()
+        .all(|s| s.on_fraction > 0.0 && s.on_fraction <= 0.7));
+    let per_cm = d.energy_j_per_cm.expect("the robot moved");
+    assert!(per_cm > 0.0 && per_cm.is_finite());
+    assert!(json["drive"]["pack_mean_a"].is_number());
 }
 
 #[test]

@@ -77,16 +77,16 @@
 //! | `host_watchdog_ms` | 1000 | five missed 200 ms host heartbeats |
 //! | `max_simultaneous` | 8 | current budget, below |
 //!
-//! The current budget: 0.008-inch (0.203 mm) Flexinol has ~31 Ω/m (austenite
-//! resistivity 100 µΩ·cm over 0.0324 mm²); Dynalloy rates it 610 mA for a 1 s
-//! contraction in still air, and a spring in water needs more, so we budget
-//! 1.0 A per SMA. The BETAFPV 11.1 V 300 mAh 45C pack is rated 45 × 0.3 A =
-//! 13.5 A continuous (75C = 22.5 A burst, not relied on). Keeping the SMAs to
-//! 60 % of the continuous rating (8.1 A) leaves room for the nRF52832, the MOSFET
-//! drivers and voltage sag on an aged pack: 8 SMAs at 1.0 A, enough for two
-//! springs on each of four limbs at once. A lab whose springs draw more (shorter
-//! springs, a fresh pack at 12.6 V) lowers it with `SetLimits`; raising it needs a
-//! firmware with a higher ceiling, by design.
+//! The current budget: the MOSFETs switch each spring straight onto the pack, so
+//! a spring draws what its ~5-6 Ω of 0.008-inch Flexinol lets through, about 2 A
+//! from the BETAFPV 11.1 V 300 mAh pack (in water a spring needs far more than
+//! Dynalloy's 610 mA in still air; at 1.0 A it would never reach its transformation
+//! temperature). Eight at once, as the paper's gait drives for its whole 2.0 s,
+//! draw ~15.7 A: above the pack's 45C continuous rating (13.5 A), inside its 75C
+//! burst rating (22.5 A) for strokes of at most 2 s, ~10 A on average over the gait.
+//! So 8 is the burst budget, not a margin. A lab whose pack is weaker or whose
+//! springs are shorter lowers it with `SetLimits`; raising it needs a firmware with
+//! a higher ceiling, by design. docs/protocol.md, "Current budget", derives it.
 #![cfg_attr(not(test), no_std)]
 #![warn(missing_docs)]
 

@@ -37,7 +37,7 @@ impl Limits {
     ///
     /// * `max_on_ms = 3000`: longer than any single step of the paper's 2.52 s
     ///   primitives, so a correct host never trips it, yet short enough that a
-    ///   spring stuck on at ~1 A in water stops before it overheats its silicone.
+    ///   spring stuck on at ~2 A in water stops before it overheats its silicone.
     /// * `min_off_ms = 500`: a 0.008-inch 90 °C Flexinol spring in water drops
     ///   below its transformation temperature within a few hundred ms; 500 ms keeps
     ///   a spring from being re-heated before it relaxed, and still lets a spring
@@ -45,12 +45,14 @@ impl Limits {
     /// * `max_lease_ms = 2000`: one command cannot keep a spring on for more than
     ///   2 s without the host renewing it.
     /// * `host_watchdog_ms = 1000`: five missed 200 ms host heartbeats.
-    /// * `max_simultaneous = 8`: 0.008-inch Flexinol has ~31 Ω/m (100 µΩ·cm
-    ///   austenite, 0.203 mm wire); Dynalloy rates it 610 mA for a 1 s contraction
-    ///   in still air, and in water we budget 1.0 A per spring. The 11.1 V 300 mAh
-    ///   45C pack is rated 13.5 A continuous; keeping the SMAs to 60 % of that
-    ///   (8.1 A) leaves headroom for the electronics and sag: 8 springs at 1.0 A,
-    ///   enough for two springs on each of four limbs at once.
+    /// * `max_simultaneous = 8`: the MOSFETs switch each spring straight onto the
+    ///   pack, so a spring draws what its ~5-6 Ω of 0.008-inch Flexinol lets
+    ///   through: about 2 A from the 11.1 V pack (the simulator derives it from the
+    ///   same parts, `src/sim/sma.rs`). Eight at once, as the paper's gait drives for
+    ///   its whole 2.0 s, draw ~15.7 A: above the 300 mAh 45C pack's 13.5 A
+    ///   continuous rating, inside its 75C burst rating (22.5 A) for strokes of at
+    ///   most 2 s, ~10 A on average over the gait. docs/protocol.md, "Current
+    ///   budget", has the derivation.
     pub const DEFAULT: Limits = Limits {
         max_on_ms: 3000,
         min_off_ms: 500,
