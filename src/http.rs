@@ -525,7 +525,8 @@ struct ApiDoc;
 /// which `read_requires_token` protects); 400 (no Host, a Content-Length that is
 /// not a number), 421 (another Host) and 413 (a declared length above the cap)
 /// everywhere; 403 (cross-site) on mutations; 503 wherever the connection limit
-/// applies (all but `POST /stop` and `GET /status`). The page, its assets, the
+/// applies (reads other than `GET /status`: commands keep reserved slots); 505 to
+/// anything but HTTP/1.1. The page, its assets, the
 /// health probes and this document need no token. An operation's own entry for
 /// a code wins.
 struct GuardResponses;
@@ -590,8 +591,13 @@ impl utoipa::Modify for GuardResponses {
                     });
                 }
                 r.entry("400".into()).or_insert_with(|| {
-                    error("No Host header, or a Content-Length that is not a number")
+                    error("No Host header, one of Host, Authorization, Content-Length or Origin sent twice, or a Content-Length that is not a number")
                 });
+                r.entry("431".into()).or_insert_with(|| {
+                    error("The request head (request line and headers) is above 64 KiB")
+                });
+                r.entry("505".into())
+                    .or_insert_with(|| error("The request is not HTTP/1.1 (HTTP/1.0 is refused)"));
                 r.entry("421".into()).or_insert_with(|| {
                     error("The Host header names another server (see `[http] allowed_hosts`)")
                 });
@@ -620,13 +626,10 @@ impl utoipa::Modify for GuardResponses {
                         }
                     }
                 }
-                let reserved =
-                    (method == "post" && path == "/stop") || (method == "get" && path == "/status");
+                let reserved = mutating || path == "/status";
                 if !reserved {
                     r.entry("503".into()).or_insert_with(|| {
-                        error(
-                            "At the connection limit (only POST /stop and GET /status are served)",
-                        )
+                        error("At the connection limit (commands and GET /status are still served)")
                     });
                 }
             }
@@ -762,10 +765,63 @@ pub fn openapi_for(reachable: &Rect, tank: &Rect, tolerance_m: f64) -> utoipa::o
     api
 }
 
-/// This document.
+/// What the daemon's token settings require, for the document it serves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DocAuth {
+    /// No token configured: nothing needs one, and no 401 can come.
+    Open,
+    /// A token on mutations; reads are open.
+    Mutations,
+    /// A token on mutations and on reads (`read_requires_token`).
+    Everything,
+}
+
+/// Makes the document's security say what this daemon requires: the generated one
+/// describes every setting at once (reads optionally secured, 401 on every
+/// protected route), which a client of a daemon without a token must not believe.
+pub fn apply_auth(api: &mut utoipa::openapi::OpenApi, auth: DocAuth) {
+    use utoipa::openapi::security::SecurityRequirement;
+    for (path, item) in api.paths.paths.iter_mut() {
+        if OPEN_PATHS.contains(&path.as_str()) {
+            continue;
+        }
+        let ops = [
+            (false, item.get.as_mut()),
+            (true, item.put.as_mut()),
+            (true, item.post.as_mut()),
+            (true, item.delete.as_mut()),
+        ];
+        for (mutating, op) in ops {
+            let Some(op) = op else { continue };
+            let needs = match auth {
+                DocAuth::Open => false,
+                DocAuth::Mutations => mutating,
+                DocAuth::Everything => true,
+            };
+            if needs {
+                op.security = Some(vec![SecurityRequirement::new(
+                    "bearer",
+                    Vec::<String>::new(),
+                )]);
+            } else {
+                op.security = Some(vec![SecurityRequirement::default()]);
+                op.responses.responses.remove("401");
+            }
+        }
+    }
+}
+
+/// This document, as this daemon's bounds and token settings make it.
 #[utoipa::path(get, path = "/openapi.json", responses((status = 200, description = "The OpenAPI 3.1 document", content_type = "application/json")))]
 async fn get_openapi(State(s): State<AppState>) -> Response {
-    match openapi_for(&s.reachable, &s.tank, s.tolerance_m).to_json() {
+    let mut api = openapi_for(&s.reachable, &s.tank, s.tolerance_m);
+    let auth = match (&s.token, s.read_requires_token) {
+        (None, _) => DocAuth::Open,
+        (Some(_), false) => DocAuth::Mutations,
+        (Some(_), true) => DocAuth::Everything,
+    };
+    apply_auth(&mut api, auth);
+    match api.to_json() {
         Ok(text) => ([(header::CONTENT_TYPE, "application/json")], text).into_response(),
         // The daemon failed to write its own document: a server error, not "not found".
         Err(e) => ApiError::new(
@@ -1128,13 +1184,47 @@ mod tests {
                 "{method} {path} lacks 401"
             );
             assert!(
-                op["responses"]["503"].is_object(),
-                "{method} {path} lacks 503"
+                op["responses"]["503"].is_null(),
+                "{method} {path}: a command keeps reserved slots, never 503"
             );
+            assert!(op["responses"]["505"].is_object(), "{method} {path}");
+            assert!(op["responses"]["431"].is_object(), "{method} {path}");
             assert_eq!(op["security"][0]["bearer"], serde_json::json!([]));
         }
         assert!(v["paths"]["/stop"]["post"]["responses"]["503"].is_null());
         assert!(v["paths"]["/status"]["get"]["responses"]["503"].is_null());
         assert!(v["paths"]["/metrics"]["get"]["responses"]["503"].is_object());
+        assert!(v["paths"]["/events"]["get"]["responses"]["503"].is_object());
+    }
+
+    /// The served document says what this daemon's token settings require.
+    #[test]
+    fn the_served_document_follows_the_token_setting() {
+        let doc = |auth| {
+            let mut api = openapi();
+            apply_auth(&mut api, auth);
+            serde_json::from_str::<serde_json::Value>(&api.to_json().unwrap()).unwrap()
+        };
+        let anonymous = serde_json::json!([{}]);
+        let bearer = serde_json::json!([{"bearer": []}]);
+        let open = doc(DocAuth::Open);
+        for (path, method) in [("/goal", "put"), ("/stop", "post"), ("/status", "get")] {
+            let op = &open["paths"][path][method];
+            assert_eq!(op["security"], anonymous, "{method} {path}");
+            assert!(op["responses"]["401"].is_null(), "{method} {path}");
+        }
+        let mutations = doc(DocAuth::Mutations);
+        assert_eq!(mutations["paths"]["/goal"]["put"]["security"], bearer);
+        assert!(mutations["paths"]["/goal"]["put"]["responses"]["401"].is_object());
+        assert_eq!(mutations["paths"]["/status"]["get"]["security"], anonymous);
+        assert!(mutations["paths"]["/status"]["get"]["responses"]["401"].is_null());
+        let all = doc(DocAuth::Everything);
+        assert_eq!(all["paths"]["/status"]["get"]["security"], bearer);
+        assert!(all["paths"]["/status"]["get"]["responses"]["401"].is_object());
+        // The probes, the page and the document never need one.
+        for d in [&open, &mutations, &all] {
+            assert_eq!(d["paths"]["/healthz"]["get"]["security"], anonymous);
+            assert_eq!(d["paths"]["/openapi.json"]["get"]["security"], anonymous);
+        }
     }
 }

@@ -1,5 +1,7 @@
-//! Who may ask the HTTP API what: the `Host` check on every request (DNS
-//! rebinding), the cross-site check on mutating requests (`Origin`,
+//! Who may ask the HTTP API what: HTTP/1.1 only, each of `Host`, `Authorization`,
+//! `Content-Length` and `Origin` at most once (two copies that disagree would let
+//! a proxy and the daemon read different requests), the `Host` check on every
+//! request (DNS rebinding), the cross-site check on mutating requests (`Origin`,
 //! `Sec-Fetch-Site`), the early 413 on a declared body above the cap, and the
 //! bearer token (scheme case-insensitive, on mutations and, with
 //! `read_requires_token`, on reads).
@@ -12,7 +14,7 @@
 use std::net::SocketAddr;
 
 use axum::extract::{Request, State};
-use axum::http::{header, HeaderMap, HeaderValue, Method, StatusCode};
+use axum::http::{header, HeaderMap, HeaderValue, Method, StatusCode, Version};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 
@@ -131,6 +133,59 @@ impl AllowedHosts {
             .collect::<Vec<_>>()
             .join(", ")
     }
+}
+
+/// Headers whose second copy is refused: which one counts would be a guess.
+const SINGLE_HEADERS: [header::HeaderName; 4] = [
+    header::HOST,
+    header::AUTHORIZATION,
+    header::CONTENT_LENGTH,
+    header::ORIGIN,
+];
+
+/// Only HTTP/1.1 is served (505 otherwise): HTTP/1.0 has no `Host` requirement and
+/// other connection rules, and the docs promise 1.1.
+pub fn check_version(version: Version) -> Result<(), ApiError> {
+    if version == Version::HTTP_11 {
+        return Ok(());
+    }
+    Err(ApiError::new(
+        StatusCode::HTTP_VERSION_NOT_SUPPORTED,
+        format!("this server speaks HTTP/1.1 only; the request was {version:?}"),
+    ))
+}
+
+/// Each of [`SINGLE_HEADERS`] at most once (400 otherwise).
+pub fn check_single_headers(headers: &HeaderMap) -> Result<(), ApiError> {
+    for name in &SINGLE_HEADERS {
+        let n = headers.get_all(name).iter().count();
+        if n > 1 {
+            return Err(ApiError::new(
+                StatusCode::BAD_REQUEST,
+                format!("the request has {n} `{name}` headers; send it once"),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The request head within [`MAX_HEAD_BYTES`](super::serve::MAX_HEAD_BYTES), as
+/// its request line and header lines count (431 otherwise). hyper's read buffer
+/// has the same bound but may take a head that arrived in one read past it.
+pub fn check_head_size(uri: &axum::http::Uri, headers: &HeaderMap) -> Result<(), ApiError> {
+    let limit = super::serve::MAX_HEAD_BYTES;
+    let size = uri.to_string().len()
+        + headers
+            .iter()
+            .map(|(k, v)| k.as_str().len() + v.len() + 4)
+            .sum::<usize>();
+    if size <= limit {
+        return Ok(());
+    }
+    Err(ApiError::new(
+        StatusCode::REQUEST_HEADER_FIELDS_TOO_LARGE,
+        format!("the request head is {size} bytes; at most {limit} are accepted"),
+    ))
 }
 
 /// The `Host` check (every request): a request for another name (DNS rebinding)
@@ -273,13 +328,21 @@ pub async fn require_read_token(State(s): State<AppState>, req: Request, next: N
 
 /// Middleware before routing: Host, cross-site and declared body length.
 pub async fn guard(State(s): State<AppState>, req: Request, next: Next) -> Response {
-    let checked = check_host(req.headers(), &s.allowed_hosts)
+    let checked = check_version(req.version())
+        .and_then(|()| check_head_size(req.uri(), req.headers()))
+        .and_then(|()| check_single_headers(req.headers()))
+        .and_then(|()| check_host(req.headers(), &s.allowed_hosts))
         .and_then(|()| check_cross_site(req.method(), req.headers(), &s.allowed_hosts))
         .and_then(|()| check_declared_length(req.headers(), s.body_limit_bytes));
     match checked {
         Ok(()) => next.run(req).await,
         Err(e) => {
-            let close = e.status == StatusCode::PAYLOAD_TOO_LARGE;
+            let close = matches!(
+                e.status,
+                StatusCode::PAYLOAD_TOO_LARGE
+                    | StatusCode::HTTP_VERSION_NOT_SUPPORTED
+                    | StatusCode::REQUEST_HEADER_FIELDS_TOO_LARGE
+            );
             let mut res = e.into_response();
             if close {
                 // The body is never read: the connection cannot carry another request.

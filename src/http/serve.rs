@@ -1,12 +1,12 @@
 //! The HTTP server loop: accepts TCP connections and serves the router over
 //! HTTP/1.1 with a header-read timeout, an idle timeout, a connection limit that
-//! always leaves a path to `POST /stop` and `GET /status`, and a shutdown that no
-//! idle or half-sent client can hold back.
+//! always leaves a path to the commands (`POST /stop`, `POST /resume`, ...) and
+//! `GET /status`, and a shutdown that no idle or half-sent client can hold back.
 //!
 //! The admission rules live in [`ConnTable`], a synchronous state machine that
 //! takes `now` as an argument: at most `max_connections` connections are open; at
-//! most `max_connections - reserved_connections` requests other than `POST /stop`
-//! and `GET /status` are in flight at once (the others get 503 at once); when
+//! most `max_connections - reserved_connections` reads other than `GET /status`
+//! are in flight at once (the others get 503 at once); when
 //! every slot is taken, the connection idle the longest (no request in flight,
 //! half-sent headers included) is closed to make room. This file must not look
 //! inside requests beyond their method and path (the guard and the router do).
@@ -32,6 +32,13 @@ use tokio_util::task::TaskTracker;
 use tower::ServiceExt as _;
 use tracing::{debug, warn};
 
+/// A request's head (request line and headers, the URI included) at most this
+/// long: hyper answers a longer one 431 and closes (docs/web.md).
+pub const MAX_HEAD_BYTES: usize = 64 * 1024;
+
+/// Headers in one request at most (hyper answers more with 431 and closes).
+pub const MAX_HEADERS: usize = 100;
+
 /// How long open connections get to finish after the shutdown signal before they
 /// are dropped.
 pub const SHUTDOWN_GRACE: Duration = Duration::from_millis(300);
@@ -50,9 +57,13 @@ pub struct ServeLimits {
     pub idle_timeout: Duration,
 }
 
-/// Whether a request may use the reserved slots: the e-stop and the status.
+/// Whether a request may use the reserved slots: every command (any method but
+/// GET, HEAD and OPTIONS: `POST /stop`, `POST /resume`, goals...) and `GET
+/// /status`. Reads, the long-lived `/events` streams among them, share the
+/// others, so no number of open streams can leave a command answering 503.
 pub fn is_priority(method: &Method, path: &str) -> bool {
-    (method == Method::POST && path == "/stop") || (method == Method::GET && path == "/status")
+    !matches!(*method, Method::GET | Method::HEAD | Method::OPTIONS)
+        || (method == Method::GET && path == "/status")
 }
 
 /// What [`ConnTable::admit`] decided about a new connection.
@@ -225,8 +236,8 @@ impl http_body::Body for SlotBody {
 /// The JSON 503 for a request that finds no slot.
 fn busy_body() -> String {
     serde_json::json!({
-        "error": "the server is at its connection limit; only POST /stop and GET /status are \
-                  served until connections free up; retry shortly"
+        "error": "the server is at its connection limit for reads; commands (POST /stop, \
+                  POST /resume, ...) and GET /status are still served; retry shortly"
     })
     .to_string()
 }
@@ -423,6 +434,8 @@ async fn connection(
     });
     let conn = hyper::server::conn::http1::Builder::new()
         .timer(TokioTimer::new())
+        .max_buf_size(MAX_HEAD_BYTES)
+        .max_headers(MAX_HEADERS)
         .header_read_timeout(limits.header_read_timeout)
         .keep_alive(true)
         .serve_connection(io, svc);
@@ -475,7 +488,10 @@ mod tests {
         assert!(is_priority(&Method::POST, "/stop"));
         assert!(is_priority(&Method::GET, "/status"));
         assert!(!is_priority(&Method::GET, "/stop"));
-        assert!(!is_priority(&Method::PUT, "/goal"));
+        assert!(is_priority(&Method::PUT, "/goal"));
+        assert!(is_priority(&Method::POST, "/resume"));
+        assert!(!is_priority(&Method::HEAD, "/status"));
+        assert!(!is_priority(&Method::OPTIONS, "/stop"));
         assert!(!is_priority(&Method::GET, "/events"));
     }
 

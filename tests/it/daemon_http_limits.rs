@@ -130,6 +130,9 @@ async fn connection_limits_timeouts_cross_site_and_shutdown() {
     let r = http(addr, "POST", "/stop", None, "").await;
     assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
     assert_eq!(http(addr, "GET", "/status", None, "").await.status, 200);
+    // Streams never starve a command: releasing the e-stop still works.
+    let r = http(addr, "POST", "/resume", None, "").await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
     drop(streams);
     // The slots free up once the streams are gone.
     let mut freed = false;
@@ -141,7 +144,6 @@ async fn connection_limits_timeouts_cross_site_and_shutdown() {
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
     assert!(freed, "the event streams' slots were never freed");
-    assert_eq!(http(addr, "POST", "/resume", None, "").await.status, 200);
 
     // A Content-Length above the 16 KiB cap gets 413 at once, body never sent.
     for (method, path) in [("PUT", "/goal"), ("POST", "/stop"), ("GET", "/status")] {
@@ -227,6 +229,55 @@ async fn connection_limits_timeouts_cross_site_and_shutdown() {
     )
     .await;
     assert_eq!(r.status, 200);
+
+    // A second Host (or Authorization, Content-Length, Origin) is refused, not
+    // guessed at; HTTP/1.0 gets 505; none of them switches anything on.
+    for twice in [
+        format!("Host: {addr}\r\nHost: evil.example\r\n"),
+        format!("Host: {addr}\r\nAuthorization: Bearer a\r\nAuthorization: Bearer b\r\n"),
+    ] {
+        let r = raw(
+            addr,
+            &format!(
+                "POST /stop HTTP/1.1\r\n{twice}Connection: close\r\ncontent-length: 0\r\n\r\n"
+            ),
+        )
+        .await;
+        assert_eq!(r.status, 400, "{twice:?}: {}", r.headers);
+        assert!(error_of(&r).contains("send it once"), "{}", error_of(&r));
+    }
+    let r = raw(
+        addr,
+        &format!("POST /stop HTTP/1.0\r\nHost: {addr}\r\ncontent-length: 0\r\n\r\n"),
+    )
+    .await;
+    assert_eq!(r.status, 505, "{}", r.headers);
+    assert!(error_of(&r).contains("HTTP/1.1 only"), "{}", error_of(&r));
+    // The head limits docs/web.md gives: a URI above 65,534 bytes gets 414, a head
+    // above 64 KiB or more than 100 headers 431.
+    let long = "a".repeat(70 * 1024);
+    let r = raw(
+        addr,
+        &format!("GET /status?{long} HTTP/1.1\r\nHost: {addr}\r\n\r\n"),
+    )
+    .await;
+    assert_eq!(r.status, 414, "{}", r.headers);
+    let big = "b".repeat(40 * 1024);
+    let r = raw(
+        addr,
+        &format!("GET /status?{big} HTTP/1.1\r\nHost: {addr}\r\nX-Big: {big}\r\n\r\n"),
+    )
+    .await;
+    assert_eq!(r.status, 431, "{}", r.headers);
+    let many: String = (0..101).map(|i| format!("X-H{i}: v\r\n")).collect();
+    let r = raw(
+        addr,
+        &format!("GET /status HTTP/1.1\r\nHost: {addr}\r\n{many}\r\n"),
+    )
+    .await;
+    assert_eq!(r.status, 431, "{}", r.headers);
+    let s = http(addr, "GET", "/status", None, "").await.json();
+    assert_eq!(s["state"], "idle", "{s}");
 
     // Shutdown with an idle and a half-sent client: it ends, and both are closed
     // by the time it has.
