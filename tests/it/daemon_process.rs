@@ -1,5 +1,5 @@
 //! The real `brittlestar` binary: a bad config exits 2 naming file, line and key
-//! before anything starts; SIGTERM during a run exits 0 after an acknowledged
+//! before anything starts; SIGTERM or SIGINT during a run exits 0 after an acknowledged
 //! all-off; a recording cut by SIGKILL still reads in the Python `mcap` reader;
 //! SIGHUP reloads the primitive library, keeps the old one when the new file is
 //! invalid and refuses while a primitive runs;
@@ -116,6 +116,16 @@ fn wait_status(
 
 #[test]
 fn sigterm_mid_primitive_exits_cleanly_after_an_acknowledged_all_off() {
+    stop_mid_primitive("-TERM");
+}
+
+/// Ctrl-C in a terminal takes the same path as SIGTERM (issue 31, finding 11).
+#[test]
+fn sigint_mid_primitive_exits_as_sigterm_does() {
+    stop_mid_primitive("-INT");
+}
+
+fn stop_mid_primitive(signal: &str) {
     let mut d = start();
     wait_status(&d.addr, Duration::from_secs(30), |s| {
         s["link"]["state"] == "up" && !s["pose"].is_null()
@@ -126,7 +136,7 @@ fn sigterm_mid_primitive_exits_cleanly_after_an_acknowledged_all_off() {
     });
     let pid = d.child.id().to_string();
     assert!(Command::new("kill")
-        .args(["-TERM", &pid])
+        .args([signal, &pid])
         .status()
         .unwrap()
         .success());
@@ -137,11 +147,11 @@ fn sigterm_mid_primitive_exits_cleanly_after_an_acknowledged_all_off() {
         }
         assert!(
             t0.elapsed() < Duration::from_secs(5),
-            "still running 5 s after SIGTERM"
+            "still running 5 s after {signal}"
         );
         std::thread::sleep(Duration::from_millis(20));
     };
-    eprintln!("exited {:?} {:?} after SIGTERM", code, t0.elapsed());
+    eprintln!("exited {:?} {:?} after {signal}", code, t0.elapsed());
     assert_eq!(code, Some(0));
     let mut err = String::new();
     d.child
