@@ -503,14 +503,37 @@ impl ControlHandle {
     pub async fn clear_goal(&self) -> Result<(), ControlError> {
         self.ask(ControlCmd::ClearGoal).await?
     }
-    /// E-stop: first the direct path (the robot goes off without waiting for the
-    /// actor), then the actor's own stop (mission state, the primitive in flight);
+    /// E-stop: first the direct path (the supervisor latched, the all-off handed to
+    /// the link, without waiting for the actor), then the actor's own stop (mission
+    /// state, the primitive in flight) queued behind whatever it is doing. With a
+    /// direct path the answer does not wait for the actor: the robot is already
+    /// being switched off and nothing the actor sends can pass the latch. (The
+    /// stop is queued before the answer, so a client's next command comes after
+    /// it; only with the queue full is it handed to a task.) Without one it is
     /// answered when the actor has taken it.
     pub async fn stop(&self) -> Result<(), ControlError> {
-        if let Some(path) = &self.estop {
-            path.trip();
+        let Some(path) = &self.estop else {
+            return self.ask(ControlCmd::Stop).await?;
+        };
+        path.trip();
+        let (reply, answered) = oneshot::channel();
+        match self.tx.try_send(ControlCmd::Stop(reply)) {
+            Ok(()) => {}
+            Err(mpsc::error::TrySendError::Full(cmd)) => {
+                let tx = self.tx.clone();
+                tokio::spawn(async move {
+                    // A closed queue is a daemon shutting down: its own all-off follows.
+                    let _ = tx.send(cmd).await;
+                });
+            }
+            Err(mpsc::error::TrySendError::Closed(_)) => return Err(ControlError::ShuttingDown),
         }
-        self.ask(ControlCmd::Stop).await?
+        tokio::spawn(async move {
+            if let Ok(Err(e)) = answered.await {
+                tracing::warn!("the mission actor's stop failed (the e-stop is latched): {e}");
+            }
+        });
+        Ok(())
     }
     pub async fn resume(&self) -> Result<(), ControlError> {
         self.ask(ControlCmd::Resume).await?
@@ -563,19 +586,42 @@ mod tests {
             let h = handle.clone();
             async move { h.stop().await }
         });
-        // The actor has not read its queue yet, and the path is already tripped.
-        let cmd = rx.recv().await.expect("the stop is queued too");
+        // Answered while the actor has not even read its queue: the path is
+        // tripped, and the actor's stop waits in the queue.
+        assert_eq!(stop.await.unwrap(), Ok(()));
         assert_eq!(path.0.load(std::sync::atomic::Ordering::SeqCst), 1);
-        assert!(!stop.is_finished(), "answered before the actor took it");
+        let cmd = rx.recv().await.expect("the stop is queued too");
         let ControlCmd::Stop(reply) = cmd else {
             panic!("not a stop: {cmd:?}");
         };
         reply.send(Ok(())).unwrap();
-        assert_eq!(stop.await.unwrap(), Ok(()));
+        // With the queue full (a wedged actor) the answer still comes at once and
+        // the stop follows when there is room.
+        let small = mpsc::channel(1);
+        let (full_tx, mut full_rx) = small;
+        let h = ControlHandle::new(full_tx.clone()).with_estop_path(path.clone());
+        full_tx
+            .try_send(ControlCmd::Resume(oneshot::channel().0))
+            .unwrap();
+        assert_eq!(h.stop().await, Ok(()));
+        assert_eq!(path.0.load(std::sync::atomic::Ordering::SeqCst), 2);
+        assert!(matches!(full_rx.recv().await, Some(ControlCmd::Resume(_))));
+        assert!(matches!(full_rx.recv().await, Some(ControlCmd::Stop(_))));
+        // Without a direct path it waits for the actor.
+        let (tx2, mut rx2) = mpsc::channel(4);
+        let bare = ControlHandle::new(tx2);
+        let waiting = tokio::spawn(async move { bare.stop().await });
+        let Some(ControlCmd::Stop(reply)) = rx2.recv().await else {
+            panic!("no stop queued");
+        };
+        tokio::task::yield_now().await;
+        assert!(!waiting.is_finished(), "answered before the actor took it");
+        reply.send(Ok(())).unwrap();
+        assert_eq!(waiting.await.unwrap(), Ok(()));
         // Other commands do not trip it.
         let other = tokio::spawn(async move { handle.clear_goal().await });
         let _ = rx.recv().await;
         other.abort();
-        assert_eq!(path.0.load(std::sync::atomic::Ordering::SeqCst), 1);
+        assert_eq!(path.0.load(std::sync::atomic::Ordering::SeqCst), 2);
     }
 }

@@ -227,10 +227,6 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
 
     // The mission actor (planner loop, executor, status).
     let (control_tx, control_rx) = mpsc::channel(32);
-    let control = ControlHandle::new(control_tx).with_estop_path(Arc::new(DirectStop {
-        safety: safety.clone(),
-        link: link.clone(),
-    }));
     let (status_tx, status_rx) = watch::channel(StatusSnapshot {
         status: status_view::empty_status(&port_path, config.tank.floor()),
         pose_at: None,
@@ -239,6 +235,11 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
         waiting_for: vec!["start-up".into()],
         goals: Vec::new(),
     });
+    let control = ControlHandle::new(control_tx).with_estop_path(Arc::new(DirectStop {
+        safety: safety.clone(),
+        link: link.clone(),
+        status: status_tx.clone(),
+    }));
     let (shutdown_done_tx, shutdown_done_rx) = tokio::sync::oneshot::channel();
     let (faults_tx, faults_rx) = mpsc::channel(4);
     let pilot = pilot::Pilot::new(
@@ -465,21 +466,26 @@ fn recorder_markers(config: &Config) -> Vec<crate::recorder::channels::FloorMark
         .collect()
 }
 
-/// Watches an actor's task: a panic (or an end before shutdown) is a failure that
-/// takes the whole daemon down the shutdown path.
 /// The e-stop's direct path ([`crate::control::EstopPath`]): `POST /stop` latches
-/// the safety supervisor (so no mask is let through from then on) and hands the
-/// link an all-off at once, ahead of whatever the mission actor is doing; the
+/// the safety supervisor (so no mask is let through from then on), hands the link
+/// an all-off at once, ahead of whatever the mission actor is doing, and marks the
+/// published status as e-stopped (the pilot, too, shows the latch until it has
+/// taken the stop), so that the answer and the next `GET /status` say so; the
 /// actor's own stop follows through its queue.
 #[derive(Debug)]
 struct DirectStop {
     safety: SafetyHandle,
     link: link::LinkHandle,
+    status: watch::Sender<StatusSnapshot>,
 }
 
 impl crate::control::EstopPath for DirectStop {
     fn trip(&self) {
         self.safety.estop();
+        self.status.send_modify(|s| {
+            s.status.state = crate::control::MissionState::Estop;
+            s.status.safety.estop = true;
+        });
         let link = self.link.clone();
         match tokio::runtime::Handle::try_current() {
             Ok(rt) => {
@@ -495,6 +501,8 @@ impl crate::control::EstopPath for DirectStop {
     }
 }
 
+/// Watches an actor's task: a panic (or an end before shutdown) is a failure that
+/// takes the whole daemon down the shutdown path.
 fn watch_task(
     tracker: &TaskTracker,
     name: &'static str,

@@ -446,16 +446,24 @@ impl Pilot {
 
     fn publish(&self) {
         let link: LinkStatus = self.parts.link.status().borrow().clone();
-        let safety_trips: u64 = self.parts.safety.status().trips.values().sum();
+        let supervisor = self.parts.safety.status();
+        let safety_trips: u64 = supervisor.trips.values().sum();
         let now = Instant::now();
         let core = self.core.view(now);
+        // An e-stop taken by the direct path (`POST /stop`) but not yet by the core
+        // is shown as one: the status never goes back to `seeking` in between.
+        let latched = supervisor.estop && !core.estop;
         let view = status_view::PilotView {
             feedback: core.feedback,
             goals: core.goals,
-            state: core.state,
+            state: if latched {
+                crate::control::MissionState::Estop
+            } else {
+                core.state
+            },
             goal: core.goal,
             goal_point: core.goal_point,
-            estop: core.estop,
+            estop: core.estop || latched,
             link: &link,
             safety_trips,
             sample: self.last_sample.as_deref(),

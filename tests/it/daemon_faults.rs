@@ -389,17 +389,18 @@ fn a_link_that_never_reconnects_stops_the_watchdog_pings() {
 }
 
 /// An e-stop does not wait for the mission actor: `POST /stop` latches the
-/// safety supervisor and hands the link an all-off itself. A primitive is run
-/// by hand; once its SMAs are on, the actor is stalled (blocked, as under a slow
-/// disk) for longer than the whole primitive lasts, and the stop is sent. The
-/// robot goes all-off and no SMA comes on again while the stop's answer still
-/// waits for the actor; then the 200 comes, and the primitive's recorded outcome
-/// is that the executor aborted on the e-stop's latch. Without the direct path
-/// the robot would go off anyway, but for another reason: the stalled actor
-/// stops vouching for the pose, so the supervisor trips on a stale pose (and had
-/// the primitive been shorter than that, its own closing all-off would have
-/// ended it). The outcome is what tells the paths apart: with `EstopPath::trip`
-/// disabled this test fails on it (`faulted`, `stale_pose`).
+/// safety supervisor, hands the link an all-off itself and is answered at once.
+/// A primitive is run by hand; once its SMAs are on, the actor is stalled
+/// (blocked, as under a slow disk) for longer than the whole primitive lasts, and
+/// the stop is sent. The 200 comes while the actor is still stalled (the status
+/// already says `estop`, and the primitive has no outcome yet); the robot goes
+/// all-off and no SMA comes on again; and the primitive's recorded outcome is that
+/// the executor aborted on the e-stop's latch. Without the direct path the robot
+/// would go off anyway, but for another reason: the stalled actor stops vouching
+/// for the pose, so the supervisor trips on a stale pose (and had the primitive
+/// been shorter than that, its own closing all-off would have ended it). The
+/// outcome is what tells the paths apart: with `EstopPath::trip` disabled this
+/// test fails on it (`faulted`, `stale_pose`).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_estop_reaches_the_robot_while_the_mission_actor_is_busy() {
     let (daemon, addr, faults) = seeing("estop-busy").await;
@@ -417,9 +418,22 @@ async fn an_estop_reaches_the_robot_while_the_mission_actor_is_busy() {
     // Longer than the whole primitive: left alone, it ends during the stall.
     let stall = Duration::from_secs_f64(duration_s) + Duration::from_millis(1500);
     daemon.inject_mission_stall(stall).await;
-    let stop = tokio::spawn(async move { http(addr, "POST", "/stop", None, "").await });
+    let r = http(addr, "POST", "/stop", None, "").await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    let ack: Value = serde_json::from_slice(&r.body).expect("a JSON ack");
+    assert_eq!(ack["state"], "estop", "{ack}");
+    // Answered while the actor is stalled: it has not recorded the primitive's end.
+    let (_, s) = call(addr, "GET", "/status", b"").await;
+    assert_eq!(
+        (&s["state"], &s["safety"]["estop"]),
+        (&serde_json::json!("estop"), &serde_json::json!(true)),
+        "{s}"
+    );
+    assert!(s["last_primitive"].is_null(), "{s}");
+    // Off, and never on again until the actor has recorded the primitive's end.
     let mut off = false;
-    while !stop.is_finished() {
+    let t1 = Instant::now();
+    for i in 0u64.. {
         let g = faults.gates();
         if g.is_empty() {
             off = true;
@@ -429,14 +443,23 @@ async fn an_estop_reaches_the_robot_while_the_mission_actor_is_busy() {
                 "an SMA came on again after the e-stop's all-off: {g:?}"
             );
         }
+        if i % 25 == 0 {
+            let (_, s) = call(addr, "GET", "/status", b"").await;
+            if s["last_primitive"]["name"] == name.as_str() {
+                break;
+            }
+            assert_eq!(
+                s["state"], "estop",
+                "the status left estop before the actor took it: {s}"
+            );
+        }
+        assert!(
+            t1.elapsed() < stall + Duration::from_secs(10),
+            "the primitive never ended"
+        );
         tokio::time::sleep(Duration::from_millis(2)).await;
     }
-    assert!(
-        off,
-        "the robot was still on when the busy actor answered the stop"
-    );
-    let r = stop.await.unwrap();
-    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    assert!(off, "the robot never went off");
     let s = wait_for(
         addr,
         Duration::from_secs(10),
