@@ -104,6 +104,8 @@ pub struct VisionPipeline {
     lens: Option<lens::Lens>,
     /// Set when `[vision.floor_tags]` lists tags.
     tags: Option<fiducials::TagDetector>,
+    /// Frame time of the last fit attempt (`refit_interval_ms` counts from it).
+    last_fit_s: Option<f64>,
 }
 
 impl VisionPipeline {
@@ -128,6 +130,7 @@ impl VisionPipeline {
                     .ok()
             },
             cfg: cfg.clone(),
+            last_fit_s: None,
         }
     }
 
@@ -186,9 +189,16 @@ impl VisionPipeline {
             None => None,
         };
         let geo = ideal.as_ref().unwrap_or(&detections);
+        let refit_due = self.last_fit_s.is_none_or(|t0| {
+            // A clock that went back (a new source, a replay) refits at once.
+            t < t0 || (t - t0) * 1000.0 >= self.cfg.calibration.refit_interval_ms as f64
+        });
         let try_fit = frame_error.is_none()
             && (self.calibration.is_none()
-                || self.cfg.calibration.mode == CalibrationMode::Continuous);
+                || (self.cfg.calibration.mode == CalibrationMode::Continuous && refit_due));
+        if try_fit {
+            self.last_fit_s = Some(t);
+        }
         let calibration = if try_fit {
             let tags = self.detect_tags(&frame.image);
             match self.calibrator.calibrate_with_tags(geo, &tags) {

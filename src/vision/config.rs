@@ -565,7 +565,8 @@ fn default_full_every() -> u32 {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum CalibrationMode {
-    /// Refit on every frame that shows enough markers; keep the last good fit otherwise.
+    /// Refit every `refit_interval_ms` of frame time on a frame that shows enough
+    /// markers (every frame with 0); keep the last good fit otherwise.
     #[default]
     Continuous,
     /// Fit once, keep it until `VisionPipeline::recalibrate`.
@@ -586,6 +587,11 @@ pub struct CalibrationConfig {
     pub ransac_threshold_mm: f64,
     #[serde(default)]
     pub mode: CalibrationMode,
+    /// `continuous`: at most one refit per this much frame time (ms; 0: every
+    /// frame). A fixed camera over a fixed floor gains nothing from a refit per
+    /// frame, and the fit (RANSAC, the tag search) is the dearest part of one.
+    #[serde(default = "default_refit_interval_ms")]
+    pub refit_interval_ms: u64,
 }
 
 impl Default for CalibrationConfig {
@@ -595,8 +601,13 @@ impl Default for CalibrationConfig {
             max_error_mm: default_max_error_mm(),
             ransac_threshold_mm: default_ransac_mm(),
             mode: CalibrationMode::default(),
+            refit_interval_ms: default_refit_interval_ms(),
         }
     }
+}
+
+fn default_refit_interval_ms() -> u64 {
+    1000
 }
 
 fn default_max_error_mm() -> f64 {

@@ -193,3 +193,36 @@ fn without_the_lens_model_the_world_error_is_large_and_reported() {
     );
     assert_eq!(calib.len() + unverified.len(), 40);
 }
+
+/// `continuous` refits once per `refit_interval_ms` of frame time and holds the
+/// fit in between (issue 31, finding 12: it refitted on every frame); 0 refits
+/// on every frame.
+#[test]
+fn continuous_calibration_refits_once_per_interval() {
+    let cam = wide_angle();
+    let mut cfg = config_for(&cam);
+    let mut r = renderer(&cfg, false);
+    let fresh_of = |cfg: &brittlestar::config::Config, r: &mut brittlestar::sim::Renderer| {
+        let mut pipe = VisionPipeline::new(&cfg.vision);
+        let mut fresh = Vec::new();
+        for (i, (pose, goal)) in floor_poses().into_iter().enumerate() {
+            let snap = snapshot(i as f64 / 30.0, pose, Some(goal));
+            let out = pipe.process(&Frame::new(r.render(&snap).expect("render"), 0, snap.t_s));
+            match out.calibration {
+                CalibrationStatus::Fresh { .. } => fresh.push(i),
+                CalibrationStatus::Held { .. } => {}
+                other => panic!("frame {i}: {other:?}"),
+            }
+            assert_eq!(
+                out.robot.quality,
+                Quality::Detected,
+                "frame {i}: the held fit still maps"
+            );
+        }
+        fresh
+    };
+    assert_eq!(cfg.vision.calibration.refit_interval_ms, 1000);
+    assert_eq!(fresh_of(&cfg, &mut r), vec![0, 30], "40 frames at 30 fps");
+    cfg.vision.calibration.refit_interval_ms = 0;
+    assert_eq!(fresh_of(&cfg, &mut r), (0..40).collect::<Vec<_>>());
+}
