@@ -204,6 +204,7 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
     let (raw_frames_tx, raw_frames_rx) = watch::channel(None);
     let (vision_tx, vision_rx) = watch::channel(None);
     let (recal_tx, recal_rx) = mpsc::channel(4);
+    let (retune_tx, retune_rx) = mpsc::channel(4);
     let wedge = health::test_wedge();
     let wedge_after = |w: health::Wedge| wedge.filter(|(x, _)| *x == w).map(|(_, d)| d);
     let camera_beat = health::Beat::new();
@@ -222,6 +223,7 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
             wedge_after: wedge_after(health::Wedge::Vision),
         },
         recal_rx,
+        retune_rx,
         cancel.child_token(),
     )?;
 
@@ -264,11 +266,13 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
     });
     watch_task(&tracker, "mission", pilot_task, failed_tx.clone());
 
-    // SIGHUP: reload the primitive library (the pilot refuses while one runs).
+    // SIGHUP: reload the primitive library (the pilot refuses while one runs) and
+    // the colour thresholds of the config file's [vision] section.
     match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::hangup()) {
         Ok(mut hup) => {
             let control = control.clone();
             let c = cancel.clone();
+            let mut thresholds = ThresholdReload::new(&config, retune_tx);
             tracker.spawn(async move {
                 loop {
                     tokio::select! {
@@ -280,6 +284,7 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
                                 Ok(Err(e)) => warn!("SIGHUP: {e}"),
                                 Err(e) => warn!("SIGHUP: {e}"),
                             }
+                            thresholds.reload().await;
                         }
                     }
                 }
@@ -464,6 +469,67 @@ fn recorder_markers(config: &Config) -> Vec<crate::recorder::channels::FloorMark
             radius_m: m.radius_m,
         })
         .collect()
+}
+
+/// SIGHUP's second half: the config file read again, and its colour classes and
+/// tracker tuning handed to the vision thread when they changed (the thresholds
+/// the tuning panel proposes, without a restart). Other `[vision]` changes are
+/// named as needing a restart; a file that no longer loads keeps the thresholds
+/// in use, with the error (file, line, key) in the log.
+struct ThresholdReload {
+    file: std::path::PathBuf,
+    vision: crate::vision::config::VisionConfig,
+    retune: mpsc::Sender<vision_thread::Retune>,
+}
+
+impl ThresholdReload {
+    fn new(config: &Config, retune: mpsc::Sender<vision_thread::Retune>) -> Self {
+        Self {
+            file: config.file.clone(),
+            vision: config.vision.clone(),
+            retune,
+        }
+    }
+
+    async fn reload(&mut self) {
+        if self.file.as_os_str().is_empty() {
+            return;
+        }
+        let new = match Config::load(&self.file) {
+            Ok(c) => c.vision,
+            Err(e) => {
+                warn!("SIGHUP: {e}; the colour thresholds in use stay");
+                return;
+            }
+        };
+        let mut rest = new.clone();
+        rest.classes = self.vision.classes.clone();
+        rest.tracker = self.vision.tracker.clone();
+        if rest != self.vision {
+            warn!(
+                "SIGHUP: [vision] changes other than its colour classes and [vision.tracker] \
+                 need a restart; they are not applied"
+            );
+        }
+        if new.classes == self.vision.classes && new.tracker == self.vision.tracker {
+            return;
+        }
+        let retune = vision_thread::Retune {
+            classes: new.classes.clone(),
+            tracker: new.tracker.clone(),
+        };
+        match self.retune.send(retune).await {
+            Ok(()) => {
+                info!(
+                    classes = new.classes.len(),
+                    "SIGHUP: [vision] colour thresholds reloaded"
+                );
+                self.vision.classes = new.classes;
+                self.vision.tracker = new.tracker;
+            }
+            Err(_) => warn!("SIGHUP: the vision thread is gone; thresholds not reloaded"),
+        }
+    }
 }
 
 /// The e-stop's direct path ([`crate::control::EstopPath`]): `POST /stop` latches

@@ -157,6 +157,18 @@ impl VisionPipeline {
         self
     }
 
+    /// New colour classes and tracker tuning (a live reload): the tracker is made
+    /// anew from them; the floor calibration and the pose filters stay.
+    pub fn retune(
+        &mut self,
+        classes: &[crate::vision::config::ColorClassConfig],
+        tracker: &crate::vision::config::TrackerConfig,
+    ) {
+        self.tracker = Tracker::new(classes, tracker);
+        self.cfg.classes = classes.to_vec();
+        self.cfg.tracker = tracker.clone();
+    }
+
     /// Drops the calibration; the next frames fit a new one.
     pub fn recalibrate(&mut self) {
         self.calibration = None;

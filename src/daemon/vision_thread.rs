@@ -11,6 +11,9 @@
 //! (annotation, JPEG, raw copy) only while someone asked for it
 //! ([`crate::http::view_demand`]).
 //!
+//! Its inputs are two queues: a recalibration request (`POST /calibrate`) and new
+//! colour thresholds ([`Retune`], on SIGHUP).
+//!
 //! It runs off the async runtime; it must not block on any consumer (every output
 //! is a `watch` or a non-blocking recorder queue) and must not decide anything.
 
@@ -59,6 +62,13 @@ pub struct VisionSample {
     pub fps: f64,
 }
 
+/// New colour thresholds for the tracker (on SIGHUP, from the config file).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Retune {
+    pub classes: Vec<crate::vision::config::ColorClassConfig>,
+    pub tracker: crate::vision::config::TrackerConfig,
+}
+
 /// Where the thread publishes.
 pub struct Outputs {
     pub vision: watch::Sender<Option<Arc<VisionSample>>>,
@@ -92,6 +102,7 @@ pub fn spawn(
     mut source: Box<dyn FrameSource>,
     out: Outputs,
     mut recalibrate: mpsc::Receiver<()>,
+    mut retune: mpsc::Receiver<Retune>,
     cancel: CancellationToken,
 ) -> anyhow::Result<std::thread::JoinHandle<()>> {
     let mut pipeline = VisionPipeline::new(&config.vision).with_floor(config.tank.floor());
@@ -119,6 +130,13 @@ pub fn spawn(
                 if recalibrate.try_recv().is_ok() {
                     info!("recalibrating the floor homography");
                     pipeline.recalibrate();
+                }
+                if let Ok(r) = retune.try_recv() {
+                    pipeline.retune(&r.classes, &r.tracker);
+                    info!(
+                        classes = r.classes.len(),
+                        "colour thresholds reloaded into the tracker"
+                    );
                 }
                 let frame = match source.next_frame() {
                     Ok(f) => f,

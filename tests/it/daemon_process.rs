@@ -575,3 +575,84 @@ fn sighup_reloads_primitives_keeps_the_old_library_on_error_and_refuses_mid_prim
     assert_eq!(d.child.wait().unwrap().code(), Some(0));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// SIGHUP reloads the colour thresholds of the config file's `[vision]` section
+/// too (issue 31, finding 12: they needed a restart): thresholds that miss the
+/// robot's centre dot lose it, a file that no longer loads is refused with its
+/// line and keeps the thresholds in use, and the original ones find it again.
+#[test]
+fn sighup_reloads_the_colour_thresholds() {
+    let dir = std::env::temp_dir().join(format!("bs-sighup-vision-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut cfg = std::fs::read_to_string("config/sim.toml").unwrap();
+    for (from, to) in [
+        ("dir = \"../recordings\"", "dir = \"recordings\""),
+        (
+            "learned_state_file = \"../state/learned-primitives.json\"",
+            "learned_state_file = \"learned.json\"",
+        ),
+        (
+            "include = \"primitives.toml\"",
+            &format!(
+                "include = \"{}\"",
+                std::fs::canonicalize("config/primitives.toml")
+                    .unwrap()
+                    .display()
+            ),
+        ),
+    ] {
+        assert!(cfg.contains(from), "config/sim.toml has no `{from}`");
+        cfg = cfg.replacen(from, to, 1);
+    }
+    let cfg_path = dir.join("brittlestar.toml");
+    std::fs::write(&cfg_path, &cfg).unwrap();
+    // Seen lately: the status keeps the last pose when the robot is lost, and
+    // its age grows (quality 1.0: the markers were seen in that frame).
+    let detected = |s: &serde_json::Value| {
+        s["pose"]["quality"].as_f64() == Some(1.0) && s["pose"]["age_ms"].as_u64() < Some(1000)
+    };
+    let mut d = start_logged(&cfg_path);
+    wait_status(&d.addr, Duration::from_secs(60), |s| {
+        s["link"]["state"] == "up" && detected(s)
+    });
+
+    let centre = "name = \"dot_center\"\nhue_min = 153\nhue_max = 169";
+    assert!(cfg.contains(centre), "config/sim.toml's dot_center changed");
+    let blind = cfg.replacen(
+        centre,
+        "name = \"dot_center\"\nhue_min = 40\nhue_max = 45",
+        1,
+    );
+    std::fs::write(&cfg_path, &blind).unwrap();
+    signal(&d.child, "-HUP");
+    wait_status(&d.addr, Duration::from_secs(20), |s| !detected(s));
+    assert!(d.log.lock().unwrap().contains("colour thresholds reloaded"));
+
+    // A broken file: refused with its line, the thresholds in use stay.
+    let broken = blind.replacen("hue_min = 40", "hue_min = \"forty\"", 1);
+    let line = broken
+        .lines()
+        .position(|l| l == "hue_min = \"forty\"")
+        .unwrap()
+        + 1;
+    std::fs::write(&cfg_path, &broken).unwrap();
+    signal(&d.child, "-HUP");
+    wait_until(Duration::from_secs(10), "the refused reload", || {
+        d.log
+            .lock()
+            .unwrap()
+            .contains(&format!("brittlestar.toml:{line}"))
+    });
+    std::thread::sleep(Duration::from_millis(500));
+    let s = json_body(&get(&d.addr, "GET", "/status", ""));
+    assert!(!detected(&s), "{s}");
+
+    std::fs::write(&cfg_path, &cfg).unwrap();
+    signal(&d.child, "-HUP");
+    wait_status(&d.addr, Duration::from_secs(20), detected);
+
+    signal(&d.child, "-TERM");
+    assert_eq!(d.child.wait().unwrap().code(), Some(0));
+    let _ = std::fs::remove_dir_all(&dir);
+}
