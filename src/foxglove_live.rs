@@ -69,12 +69,14 @@ pub enum LiveError {
 }
 
 /// The channels served live, in the recorder's encodings.
-pub const LIVE_TOPICS: [Topic; 5] = [
+pub const LIVE_TOPICS: [Topic; 7] = [
     Topic::Pose,
     Topic::PoseInFrame,
     Topic::Tf,
     Topic::Goal,
     Topic::Scene,
+    Topic::Smas,
+    Topic::Limbs,
 ];
 
 /// How often the fixed scene (tank, markers) and the goal are sent again, so a
@@ -185,6 +187,7 @@ async fn feed_loop(mut feed: Feed, live: Vec<(Topic, Arc<RawChannel>)>, cancel: 
     let mut last_pose_at = None;
     let mut last_goal: Option<GoalSpec> = None;
     let mut robot: Option<[f64; 2]> = None;
+    let mut last_smas: Option<u32> = None;
     let mut tick = tokio::time::interval(SCENE_PERIOD);
     loop {
         let scene_due = tokio::select! {
@@ -196,15 +199,26 @@ async fn feed_loop(mut feed: Feed, live: Vec<(Topic, Arc<RawChannel>)>, cancel: 
             _ = tick.tick() => true,
         };
         let now = Instant::now();
-        let (pose, pose_at, goal, state) = {
+        let (pose, pose_at, goal, state, on_mask) = {
             let s = feed.status.borrow_and_update();
             (
                 s.status.pose.clone(),
                 s.pose_at,
                 s.status.goal,
                 s.status.state,
+                s.status.safety.on_mask,
             )
         };
+        // The springs as the link last reported them: sent when they change and
+        // with the scene, so a late client gets them too.
+        if last_smas != Some(on_mask) || scene_due {
+            last_smas = Some(on_mask);
+            send(Topic::Smas, &channels::sma_states_json(on_mask));
+            send(
+                Topic::Limbs,
+                &channels::limbs_scene(unix_ns_at(now, now), on_mask),
+            );
+        }
         if let (Some(p), Some(at)) = (pose, pose_at) {
             if last_pose_at != Some(at) {
                 last_pose_at = Some(at);

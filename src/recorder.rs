@@ -687,6 +687,8 @@ struct RunWriter {
     intrinsics: Option<IntrinsicsConfig>,
     goal_m: Option<[f64; 2]>,
     last_pose: Option<[f64; 2]>,
+    /// The springs on by the last ack and trips (`/robot/smas`, `/robot/limbs`).
+    sma_state: u32,
 }
 
 impl RunWriter {
@@ -796,6 +798,7 @@ impl RunWriter {
             intrinsics: scene.intrinsics,
             goal_m: None,
             last_pose: None,
+            sma_state: 0,
         })
     }
 
@@ -803,6 +806,18 @@ impl RunWriter {
         let d = at.saturating_duration_since(self.t0);
         self.wall0_ns
             .saturating_add(u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+    }
+
+    /// The springs' state, on `/robot/smas` (a number per spring) and
+    /// `/robot/limbs` (the limbs coloured by it), written when it changes.
+    fn write_sma_state(&mut self, at: Instant, state: u32, stats: &RecorderStats) {
+        if state == self.sma_state {
+            return;
+        }
+        self.sma_state = state;
+        self.write_bytes(Topic::Smas, at, &channels::sma_states_json(state), stats);
+        let t = self.log_time(at);
+        self.write_bytes(Topic::Limbs, at, &channels::limbs_scene(t, state), stats);
     }
 
     fn write_json(
@@ -973,8 +988,20 @@ impl RunWriter {
                             "applied": applied, "refused": refused, "result": result}),
                     stats,
                 );
+                // What the springs do: the robot's answer when it gave one, else
+                // the command less what it refused.
+                self.write_sma_state(at, applied.unwrap_or(mask & !refused.unwrap_or(0)), stats);
             }
             RecordEvent::Link(ev) => {
+                match &ev {
+                    channels::LinkRecord::RobotTrip { mask, .. }
+                    | channels::LinkRecord::CommandedOff { mask, .. } => {
+                        self.write_sma_state(at, self.sma_state & !mask, stats);
+                    }
+                    // The central switched the robot off.
+                    channels::LinkRecord::HostSilent { .. } => self.write_sma_state(at, 0, stats),
+                    _ => {}
+                }
                 let msg = serde_json::to_value(&ev).unwrap_or_default();
                 if let Some(k) = ev.safety_kind() {
                     self.write_json(

@@ -79,7 +79,7 @@ def test_every_channel_decodes_and_validates(daemon):
     for topic in ["/run", "/robot/pose", "/goal", "/primitives", "/primitives/start",
                   "/link/masks", "/vision/frame",
                   "/camera/image", "/camera/calibration", "/camera/annotations", "/tf",
-                  "/robot/pose_in_frame", "/scene"]:
+                  "/robot/pose_in_frame", "/scene", "/robot/limbs", "/robot/smas"]:
         assert counts.get(topic, 0) >= 1, f"{topic} missing: {counts}"
     # One constant frame id on the images, in the configured format.
     frames = {d.frame_id for t, _, _, d in iter_decoded(run) if t == "/camera/image"}

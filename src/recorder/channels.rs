@@ -44,6 +44,10 @@ pub enum Topic {
     Tf,
     PoseInFrame,
     Scene,
+    /// Every spring's state, one number each (plot-ready).
+    Smas,
+    /// The limbs and their springs as a scene, coloured by state.
+    Limbs,
 }
 
 /// How a channel's messages are encoded, with its schema.
@@ -81,7 +85,7 @@ fn obj(props: Value, required: &[&str]) -> Value {
 }
 
 impl Topic {
-    pub const ALL: [Topic; 15] = [
+    pub const ALL: [Topic; 17] = [
         Topic::Run,
         Topic::Pose,
         Topic::Goal,
@@ -97,6 +101,8 @@ impl Topic {
         Topic::Tf,
         Topic::PoseInFrame,
         Topic::Scene,
+        Topic::Smas,
+        Topic::Limbs,
     ];
 
     pub fn topic(self) -> &'static str {
@@ -120,6 +126,8 @@ impl Topic {
             Topic::Tf => "/tf",
             Topic::PoseInFrame => "/robot/pose_in_frame",
             Topic::Scene => "/scene",
+            Topic::Smas => "/robot/smas",
+            Topic::Limbs => "/robot/limbs",
         }
     }
 
@@ -138,7 +146,26 @@ impl Topic {
             Topic::Annotations => foxglove_spec::<ImageAnnotations>(t),
             Topic::Tf => foxglove_spec::<FrameTransform>(t),
             Topic::PoseInFrame => foxglove_spec::<PoseInFrame>(t),
-            Topic::Scene => foxglove_spec::<SceneUpdate>(t),
+            Topic::Scene | Topic::Limbs => foxglove_spec::<SceneUpdate>(t),
+            Topic::Smas => {
+                let mut props = serde_json::Map::new();
+                let mut required = vec!["mask".to_string(), "on_count".to_string()];
+                props.insert("mask".into(), int.clone());
+                props.insert("on_count".into(), int.clone());
+                for i in 0..SMAS {
+                    props.insert(
+                        format!("sma_{i}"),
+                        json!({"type": "integer", "enum": [0, 1]}),
+                    );
+                    required.push(format!("sma_{i}"));
+                }
+                json_spec(
+                    t,
+                    "brittlestar.SmaStates",
+                    json!({"type": "object", "properties": props, "required": required,
+                           "additionalProperties": false}),
+                )
+            }
             Topic::Run => json_spec(
                 t,
                 "brittlestar.RunEvent",
@@ -478,6 +505,77 @@ fn quat_of(m: &[[f64; 3]; 3]) -> Quaternion {
     Quaternion { x, y, z, w }
 }
 
+/// SMAs on the robot (5 limbs of 4 springs; bit `i` is limb `i / 4`, role `i % 4`).
+pub const SMAS: usize = 20;
+
+/// Every spring's state as a number a plot panel draws as it is (`/robot/smas.sma_7`):
+/// 1 on, 0 off, with the mask and the count.
+pub fn sma_states_json(mask: u32) -> Vec<u8> {
+    let mut m = serde_json::Map::new();
+    m.insert("mask".into(), json!(mask));
+    m.insert(
+        "on_count".into(),
+        json!((mask & ((1 << SMAS) - 1)).count_ones()),
+    );
+    for i in 0..SMAS {
+        m.insert(format!("sma_{i}"), json!((mask >> i) & 1));
+    }
+    json_bytes(&Value::Object(m))
+}
+
+/// A spring's colour by role (lift, press, ccw, cw) when on; dark grey when off.
+fn spring_color(role: usize, on: bool) -> Option<Color> {
+    if !on {
+        return color(0.25, 0.25, 0.25, 1.0);
+    }
+    match role {
+        0 => color(0.2, 0.5, 1.0, 1.0),
+        1 => color(1.0, 0.55, 0.0, 1.0),
+        2 => color(0.1, 0.85, 0.3, 1.0),
+        _ => color(0.95, 0.15, 0.2, 1.0),
+    }
+}
+
+/// The limbs in the robot's frame (limb `k` at 90 - 72 k degrees, from the hub's
+/// 2.5 cm to its 12.5 cm tip), each with its four springs as spheres along it,
+/// coloured by role when on and grey when off, and the limb's line lit while any
+/// of its springs is on. A 3D panel following the `robot` frame shows the gait.
+pub fn limbs_scene(unix_ns: u64, mask: u32) -> Vec<u8> {
+    let (hub_m, tip_m) = (0.025, 0.125);
+    let mut e = entity(unix_ns, "limbs");
+    e.frame_id = ROBOT_FRAME.into();
+    for k in 0..SMAS / 4 {
+        let a = (90.0 - 72.0 * k as f64).to_radians();
+        let (c, s) = (a.cos(), a.sin());
+        let any = (mask >> (4 * k)) & 0xF != 0;
+        e.lines.push(line(
+            vec![point(hub_m * c, hub_m * s), point(tip_m * c, tip_m * s)],
+            false,
+            if any {
+                color(1.0, 1.0, 1.0, 1.0)
+            } else {
+                color(0.5, 0.5, 0.5, 1.0)
+            },
+        ));
+        for role in 0..4 {
+            let on = mask & (1 << (4 * k + role)) != 0;
+            let r = hub_m + (tip_m - hub_m) * (0.2 + 0.2 * role as f64);
+            e.spheres.push(SpherePrimitive {
+                pose: Some(Pose {
+                    position: v3(r * c, r * s, 0.01),
+                    orientation: yaw(0.0),
+                }),
+                size: v3(0.012, 0.012, 0.012),
+                color: spring_color(role, on),
+            });
+        }
+    }
+    encode(&SceneUpdate {
+        deletions: Vec::new(),
+        entities: vec![e],
+    })
+}
+
 /// The robot in the world: `foxglove.PoseInFrame` and the world→robot transform.
 pub fn robot_pose(unix_ns: u64, x_m: f64, y_m: f64, theta_deg: f64) -> (Vec<u8>, Vec<u8>) {
     let th = theta_deg.to_radians();
@@ -708,6 +806,41 @@ pub fn scene_goal(
 mod tests {
     use super::*;
     use foxglove::Decode;
+
+    /// Issue 31, finding 1: the springs' states on well-known and plot-ready
+    /// channels, not only as a JSON bitmask.
+    #[test]
+    fn spring_states_are_a_number_each_and_a_scene_of_the_limbs() {
+        // Limb 1's press (SMA 5) and limb 4's cw (SMA 19).
+        let mask = (1 << 5) | (1 << 19);
+        let v: Value = serde_json::from_slice(&sma_states_json(mask)).expect("json");
+        assert_eq!(
+            (v["mask"].as_u64(), v["on_count"].as_u64()),
+            (Some(mask as u64), Some(2))
+        );
+        for i in 0..SMAS {
+            let want = u64::from(i == 5 || i == 19);
+            assert_eq!(v[format!("sma_{i}")].as_u64(), Some(want), "sma_{i}");
+        }
+        let spec = Topic::Smas.spec();
+        let schema: Value = serde_json::from_slice(&spec.schema).expect("schema");
+        let validator = schema["required"].as_array().expect("required").len();
+        assert_eq!(validator, SMAS + 2);
+
+        let scene = SceneUpdate::decode(&limbs_scene(7, mask)[..]).expect("decodes");
+        let e = &scene.entities[0];
+        assert_eq!((e.id.as_str(), e.frame_id.as_str()), ("limbs", ROBOT_FRAME));
+        assert_eq!((e.lines.len(), e.spheres.len()), (5, 20));
+        let off = color(0.25, 0.25, 0.25, 1.0);
+        for (i, sphere) in e.spheres.iter().enumerate() {
+            assert_eq!(sphere.color != off, i == 5 || i == 19, "spring {i}");
+        }
+        // Limb 0 points along +y in the robot's frame; limb 1 is lit, limb 0 not.
+        let tip = &e.lines[0].points[1];
+        assert!(tip.x.abs() < 1e-12 && (tip.y - 0.125).abs() < 1e-12);
+        assert_ne!(e.lines[1].color, e.lines[0].color);
+        assert_eq!(Topic::Limbs.spec().schema_name, "foxglove.SceneUpdate");
+    }
 
     /// Issue 31: every primitive's closing all-off was recorded as a `/safety`
     /// robot trip while `/status` and `/metrics` counted none.

@@ -103,7 +103,7 @@ async fn live_poses_decode_and_a_published_point_sets_the_goal() {
     let mut channels: HashMap<String, (u64, String)> = HashMap::new();
     let mut server_info = None;
     let t0 = Instant::now();
-    while channels.len() < 5 {
+    while channels.len() < 7 {
         assert!(
             t0.elapsed() < Duration::from_secs(10),
             "advertised {channels:?}"
@@ -140,11 +140,14 @@ async fn live_poses_decode_and_a_published_point_sets_the_goal() {
     assert_eq!(channels["/scene"].1, "foxglove.SceneUpdate");
     assert_eq!(channels["/robot/pose"].1, "brittlestar.Pose");
     assert_eq!(channels["/goal"].1, "brittlestar.Goal");
+    assert_eq!(channels["/robot/limbs"].1, "foxglove.SceneUpdate");
+    assert_eq!(channels["/robot/smas"].1, "brittlestar.SmaStates");
 
     let subs = [
         ("/robot/pose_in_frame", 1),
         ("/robot/pose", 2),
         ("/goal", 3),
+        ("/robot/smas", 4),
     ];
     let subscriptions: Vec<Value> = subs
         .iter()
@@ -160,14 +163,15 @@ async fn live_poses_decode_and_a_published_point_sets_the_goal() {
 
     // Decode poses until 5 PoseInFrame and 5 JSON poses arrived; each PoseInFrame
     // has a JSON twin with the very same position (one encoder for both).
-    let (mut pif, mut js) = (Vec::new(), Vec::new());
+    let (mut pif, mut js, mut smas) = (Vec::new(), Vec::new(), Vec::new());
     let t0 = Instant::now();
-    while pif.len() < 5 || js.len() < 5 {
+    while pif.len() < 5 || js.len() < 5 || smas.is_empty() {
         assert!(
             t0.elapsed() < Duration::from_secs(30),
-            "{} PoseInFrame, {} JSON poses",
+            "{} PoseInFrame, {} JSON poses, {} SMA states",
             pif.len(),
-            js.len()
+            js.len(),
+            smas.len()
         );
         let Message::Binary(b) = next(&mut ws).await else {
             continue;
@@ -183,6 +187,13 @@ async fn live_poses_decode_and_a_published_point_sets_the_goal() {
             2 => {
                 let v: Value = serde_json::from_slice(payload).unwrap();
                 js.push((v["x_m"].as_f64().unwrap(), v["y_m"].as_f64().unwrap()));
+            }
+            4 => {
+                // A number per spring; the robot is idle, so all 0.
+                let v: Value = serde_json::from_slice(payload).unwrap();
+                assert_eq!(v["on_count"], 0, "{v}");
+                assert_eq!(v["sma_19"], 0, "{v}");
+                smas.push(v);
             }
             _ => {}
         }
