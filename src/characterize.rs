@@ -34,6 +34,7 @@ use serde::Serialize;
 
 use crate::config::Config;
 use crate::geometry::{wrap_angle, Pose2, Vec2};
+use crate::primitives::PrimitiveLibrary;
 use crate::sim::runner::SimRunner;
 use crate::sim::scene::SceneSnapshot;
 use crate::sim::{CameraConfig, CameraError, RenderScene, Renderer};
@@ -298,6 +299,11 @@ pub struct CharacterizeArgs {
     /// `realistic` adds moving caustics and specular glints.
     #[arg(long, value_enum)]
     pub preset: Option<crate::sim::LightPreset>,
+    /// The primitive library to characterize instead of the config's
+    /// `[primitives] include` (checked against the config's `[safety]` limits
+    /// as the daemon checks it; refused with the same message).
+    #[arg(long)]
+    pub primitives: Option<std::path::PathBuf>,
 }
 
 /// Options of one characterization.
@@ -480,16 +486,55 @@ fn trial_order(n: usize, repeats: usize, mode: Mode, rng: &mut ChaCha8Rng) -> Ve
 }
 
 /// Characterizes every primitive of the config's library on the headless sim.
+/// The library is loaded and checked against the safety limits as the daemon
+/// and `check-config` do ([`crate::config::load_checked`]): one they refuse is
+/// refused here, with the same message.
 pub fn run(
     config: &Config,
     opts: Options,
     source: &mut dyn PoseSource,
 ) -> Result<Report, CharacterizeError> {
+    let library = crate::config::load_checked(config)?;
+    run_library(config, &library, opts, source)
+}
+
+/// [`run`] on a library already loaded and checked by the caller (the
+/// primitive learner's candidates, each validated before it is run), on the
+/// robot of `config.sim` and `opts.seed`.
+pub fn run_library(
+    config: &Config,
+    library: &PrimitiveLibrary,
+    opts: Options,
+    source: &mut dyn PoseSource,
+) -> Result<Report, CharacterizeError> {
+    let runner = SimRunner::new(&config.sim, &config.tank, &config.safety, opts.seed)?;
+    measure(config, library, runner, opts, source, true)
+}
+
+/// [`run_library`] on a runner the caller built (a robot with a fault
+/// applied), without a progress bar of its own (the caller, which runs many,
+/// draws one).
+pub fn run_on(
+    config: &Config,
+    library: &PrimitiveLibrary,
+    runner: SimRunner,
+    opts: Options,
+    source: &mut dyn PoseSource,
+) -> Result<Report, CharacterizeError> {
+    measure(config, library, runner, opts, source, false)
+}
+
+fn measure(
+    config: &Config,
+    library: &PrimitiveLibrary,
+    mut runner: SimRunner,
+    opts: Options,
+    source: &mut dyn PoseSource,
+    show_progress: bool,
+) -> Result<Report, CharacterizeError> {
     if opts.repeats == 0 {
         return Err(CharacterizeError::NoRepeats);
     }
-    let library = crate::config::load_library(config)?;
-    let mut runner = SimRunner::new(&config.sim, &config.tank, &config.safety, opts.seed)?;
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0xC4A2_AC7E);
     let floor = config.tank.floor();
     let centre = Vec2::new(
@@ -512,9 +557,11 @@ pub fn run(
         }
     }
     let mut acc: Vec<Trials> = (0..n).map(|_| Trials::default()).collect();
-    let bar = crate::progress::bar(order.len() as u64, "characterize");
+    let bar = show_progress.then(|| crate::progress::bar(order.len() as u64, "characterize"));
     for &i in &order {
-        bar.inc(1);
+        if let Some(bar) = &bar {
+            bar.inc(1);
+        }
         let (Some(p), Some(a)) = (library.primitives.get(i), acc.get_mut(i)) else {
             continue;
         };
@@ -559,7 +606,9 @@ pub fn run(
         a.cycle.push(cycle);
         a.body_sum = a.body_sum + d.rotated(-start.theta_rad);
     }
-    bar.finish_and_clear();
+    if let Some(bar) = &bar {
+        bar.finish_and_clear();
+    }
     let mut stats = Vec::with_capacity(n);
     for (p, a) in library.primitives.iter().zip(&acc) {
         if a.dist.is_empty() {
@@ -625,6 +674,9 @@ pub fn run(
 /// refuses with [`CharacterizeError::NeedsRig`].
 pub fn cli(args: &CharacterizeArgs) -> anyhow::Result<()> {
     let mut cfg = Config::load(&args.config)?;
+    if let Some(file) = &args.primitives {
+        cfg.use_primitives(file);
+    }
     if let Some(p) = args.preset {
         cfg.camera.preset = p;
     }

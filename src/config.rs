@@ -148,11 +148,28 @@ pub fn load_library(config: &Config) -> Result<PrimitiveLibrary, ConfigError> {
 }
 
 /// The library `config` includes, checked against the config's safety limits:
-/// what the daemon, `check-config` and a reload use.
+/// what the daemon, `check-config`, a reload, `characterize`, `sim-bench` and
+/// `learn-primitives` use (the one loader and validation, so each refuses a
+/// library with the same message).
 pub fn load_checked(config: &Config) -> Result<PrimitiveLibrary, ConfigError> {
     let lib = load_library(config)?;
     validate_library(&lib, &config.safety)?;
     Ok(lib)
+}
+
+impl Config {
+    /// A tool's `--primitives FILE`: the library `file` (relative to the working
+    /// directory, as a command-line path is) replaces `[primitives] include`, so
+    /// that [`load_checked`] loads and validates it as the daemon would.
+    pub fn use_primitives(&mut self, file: &Path) {
+        self.primitives.include = if file.is_absolute() {
+            file.to_path_buf()
+        } else {
+            std::env::current_dir()
+                .map(|d| d.join(file))
+                .unwrap_or_else(|_| file.to_path_buf())
+        };
+    }
 }
 
 /// The daemon's primitive store: the checked library, reloadable from its file

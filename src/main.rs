@@ -85,6 +85,11 @@ enum Command {
         /// "moves roughly 40 cm over the course of 50 seconds").
         #[arg(long)]
         distance_m: Option<f64>,
+        /// The primitive library to run instead of the config's `[primitives]
+        /// include` (checked against the config's `[safety]` limits as the
+        /// daemon checks it; refused with the same message).
+        #[arg(long)]
+        primitives: Option<std::path::PathBuf>,
         /// Print one JSON object instead of the table.
         #[arg(long)]
         json: bool,
@@ -372,6 +377,7 @@ fn main() -> ExitCode {
             learned_state,
             scenario,
             distance_m,
+            primitives,
             json,
         }) => {
             let opts = brittlestar::sim_bench::BenchOptions {
@@ -384,7 +390,7 @@ fn main() -> ExitCode {
                 travel_m: distance_m,
                 ..Default::default()
             };
-            match sim_bench(&config, &opts, json) {
+            match sim_bench(&config, primitives.as_deref(), &opts, json) {
                 Ok(()) => ExitCode::SUCCESS,
                 Err(e) => {
                     eprintln!("brittlestar sim-bench: {e:#}");
@@ -476,10 +482,14 @@ fn sim_process(
 
 fn sim_bench(
     config: &std::path::Path,
+    primitives: Option<&std::path::Path>,
     opts: &brittlestar::sim_bench::BenchOptions,
     json: bool,
 ) -> anyhow::Result<()> {
-    let cfg = brittlestar::config::Config::load(config)?;
+    let mut cfg = brittlestar::config::Config::load(config)?;
+    if let Some(file) = primitives {
+        cfg.use_primitives(file);
+    }
     let lib = brittlestar::config::load_checked(&cfg)?;
     let report = brittlestar::sim_bench::run(&cfg, &lib, opts)?;
     if json {

@@ -293,6 +293,7 @@ fn a_rig_config_is_refused_with_the_reason() {
             frames: 1,
             mode: Mode::Sustained,
             preset: None,
+            primitives: None,
         };
         let err = cli(&args).expect_err("a rig cannot be characterized yet");
         let msg = format!("{err:#}");

@@ -24,6 +24,7 @@ mod daemon_run;
 mod deploy_unit;
 mod experiment;
 mod foxglove_live;
+mod learn;
 mod planning_bench;
 mod planning_executor;
 mod planning_safety;
