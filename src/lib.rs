@@ -41,6 +41,7 @@ pub mod fleet;
 pub mod foxglove_live;
 pub mod geometry;
 pub mod http;
+pub mod learn;
 pub mod link;
 pub mod metrics;
 pub mod optim;

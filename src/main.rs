@@ -114,6 +114,10 @@ enum Command {
     /// rested`), and report displacement, direction error, rotation and duration
     /// (the paper's Fig. 4B).
     Characterize(brittlestar::characterize::CharacterizeArgs),
+    /// Search for a faster gait in the simulator (CMA-ES against random search at
+    /// the same budget over config/gait-space.toml); every candidate is validated
+    /// as the daemon validates a library (see docs/learning.md).
+    LearnPrimitives(brittlestar::learn::LearnArgs),
     /// Run a scripted series of trials (experiments/*.toml) against a daemon over
     /// HTTP (--url) or a simulator daemon started here; writes results.csv and
     /// summary.md to experiments/<name>/ (see docs/experiments.md).
@@ -365,6 +369,13 @@ fn main() -> ExitCode {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
                 eprintln!("brittlestar characterize: {e:#}");
+                ExitCode::from(2)
+            }
+        },
+        Some(Command::LearnPrimitives(args)) => match brittlestar::learn::cli(&args) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("brittlestar learn-primitives: {e:#}");
                 ExitCode::from(2)
             }
         },

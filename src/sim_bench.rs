@@ -121,7 +121,7 @@ impl Fault {
     }
 
     /// Applies the fault to a freshly built robot.
-    fn apply(self, runner: &mut SimRunner) {
+    pub fn apply(self, runner: &mut SimRunner) {
         let mut sim = runner.sim();
         let robot = sim.core_mut().robot_mut();
         match self {
