@@ -13,7 +13,10 @@ fn path(rel: &str) -> PathBuf {
 }
 
 fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("brittlestar-it-learn-{name}-{}", std::process::id()));
+    let dir = std::env::temp_dir().join(format!(
+        "brittlestar-it-learn-{name}-{}",
+        std::process::id()
+    ));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("scratch dir");
     dir
@@ -22,7 +25,8 @@ fn temp_dir(name: &str) -> PathBuf {
 /// The paper's library with every time scaled by `scale` (`timing_scale` on
 /// every primitive).
 fn scaled_paper_library(scale: f64) -> String {
-    let text = std::fs::read_to_string(path("config/primitives.toml")).expect("the paper's library");
+    let text =
+        std::fs::read_to_string(path("config/primitives.toml")).expect("the paper's library");
     let mut out = String::new();
     for line in text.lines() {
         out.push_str(line);
@@ -62,7 +66,10 @@ fn a_library_the_daemon_refuses_is_refused_by_every_command_with_the_same_messag
     let lab = dir.join("lab.toml");
     std::fs::write(
         &lab,
-        sim.replace(include, &format!("include = {:?}", lib.display().to_string())),
+        sim.replace(
+            include,
+            &format!("include = {:?}", lib.display().to_string()),
+        ),
     )
     .expect("write the config");
 
@@ -72,24 +79,44 @@ fn a_library_the_daemon_refuses_is_refused_by_every_command_with_the_same_messag
         .expect_err("the 0.4-scaled gait breaks a limit")
         .to_string();
     assert!(expected.contains("max_duty_percent"), "{expected}");
-    assert!(expected.starts_with(&lib.display().to_string()), "{expected}");
+    assert!(
+        expected.starts_with(&lib.display().to_string()),
+        "{expected}"
+    );
 
     let (lab_s, lib_s) = (lab.to_str().unwrap(), lib.to_str().unwrap());
     let runs: [(&str, Vec<&str>); 4] = [
         ("check-config", vec!["check-config", lab_s]),
-        ("daemon", vec!["run", "--config", lab_s, "--listen", "127.0.0.1:0"]),
+        (
+            "daemon",
+            vec!["run", "--config", lab_s, "--listen", "127.0.0.1:0"],
+        ),
         (
             "characterize",
             vec![
-                "characterize", "--config", "config/sim.toml", "--primitives", lib_s,
-                "--repeats", "1", "--source", "sim-truth",
+                "characterize",
+                "--config",
+                "config/sim.toml",
+                "--primitives",
+                lib_s,
+                "--repeats",
+                "1",
+                "--source",
+                "sim-truth",
             ],
         ),
         (
             "sim-bench",
             vec![
-                "sim-bench", "--config", "config/sim.toml", "--primitives", lib_s,
-                "--episodes", "1", "--planner", "greedy",
+                "sim-bench",
+                "--config",
+                "config/sim.toml",
+                "--primitives",
+                lib_s,
+                "--episodes",
+                "1",
+                "--planner",
+                "greedy",
             ],
         ),
     ];
@@ -101,7 +128,10 @@ fn a_library_the_daemon_refuses_is_refused_by_every_command_with_the_same_messag
             .find(|l| l.contains("max_duty_percent"))
             .unwrap_or_else(|| panic!("{what} does not name the limit: {err}"));
         // The command's prefix (`brittlestar characterize: `), then the message.
-        assert!(line.ends_with(&expected), "{what}: `{line}` vs `{expected}`");
+        assert!(
+            line.ends_with(&expected),
+            "{what}: `{line}` vs `{expected}`"
+        );
     }
     std::fs::remove_dir_all(&dir).ok();
 }
