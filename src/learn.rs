@@ -24,6 +24,7 @@
 //! parameters named above, within the ranges declared here), relax a safety
 //! limit, or run a primitive other than through [`characterize::run_on`].
 
+pub mod plot;
 pub mod space;
 
 use std::path::PathBuf;
@@ -330,6 +331,11 @@ pub struct LearnArgs {
     /// Write the learned library here.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Write the report here (a directory): learned.toml, report.txt (the
+    /// table), report.json, objective.svg (objective against candidates per
+    /// method) and masks.svg (the start and learned masks of lead0).
+    #[arg(long)]
+    pub report: Option<PathBuf>,
     /// Evaluation threads (0: one per core).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
@@ -527,12 +533,17 @@ pub fn learn(
         settings.threads = args.threads;
         settings.step = 0.25;
         let bar = crate::progress::bar(args.budget as u64, &format!("learn {method}"));
+        let mut best_so_far = f64::INFINITY;
+        let mut refused = 0usize;
         let trace = optim::minimize(space.space(), &settings, objective, |e| {
-            let note = match &e.value {
-                Ok(v) => format!("{:.3} cm/s", -v),
-                Err(_) => "refused".to_string(),
-            };
-            bar.inc_with(1, &note);
+            match &e.value {
+                Ok(v) => best_so_far = best_so_far.min(*v),
+                Err(_) => refused += 1,
+            }
+            if best_so_far.is_finite() {
+                bar.set_message(format!("best {:.3} cm/s, {refused} refused", -best_so_far));
+            }
+            bar.inc(1);
         })?;
         bar.finish_and_clear();
         let best = trace.best().cloned();
@@ -982,20 +993,48 @@ pub fn cli(args: &LearnArgs) -> anyhow::Result<()> {
     let report = learn(&config, &space, args)?;
     let best = space::checked(&report.best_text, &config.safety)
         .map_err(|e| anyhow::anyhow!("the learned library: {}", e.0))?;
+    let text = learned_text(&space, &report, args);
+    // What is written must load and validate as the daemon would.
+    space::checked(&text, &config.safety)
+        .map_err(|e| anyhow::anyhow!("the learned library's text: {}", e.0))?;
+    let write = |file: &std::path::Path, body: &str| {
+        std::fs::write(file, body).map_err(|error| LearnError::Write {
+            file: file.display().to_string(),
+            error,
+        })
+    };
     if let Some(out) = &args.out {
-        let text = learned_text(&space, &report, args);
-        // What is written must load and validate as the daemon would.
-        space::checked(&text, &config.safety)
-            .map_err(|e| anyhow::anyhow!("the learned library's text: {}", e.0))?;
-        std::fs::write(out, text).map_err(|error| LearnError::Write {
-            file: out.display().to_string(),
+        write(out, &text)?;
+    }
+    let table = render(&report, &best);
+    let json = serde_json::to_string(&report)?;
+    if let Some(dir) = &args.report {
+        std::fs::create_dir_all(dir).map_err(|error| LearnError::Write {
+            file: dir.display().to_string(),
             error,
         })?;
+        write(&dir.join("learned.toml"), &text)?;
+        write(&dir.join("report.txt"), &table)?;
+        write(&dir.join("report.json"), &json)?;
+        let curves: Vec<(String, Vec<Option<f64>>)> = report
+            .runs
+            .iter()
+            .map(|r| (r.method.as_str().to_string(), r.best_so_far.clone()))
+            .collect();
+        plot::objective_svg(&dir.join("objective.svg"), &curves, -report.start.objective)
+            .map_err(|e| anyhow::anyhow!("objective.svg: {e}"))?;
+        let start = space
+            .candidate(space.start(), &config.safety)
+            .map_err(|e| anyhow::anyhow!("the start point: {}", e.0))?;
+        if let (Some(a), Some(b)) = (start.library.primitives.first(), best.primitives.first()) {
+            plot::masks_svg(&dir.join("masks.svg"), a, b)
+                .map_err(|e| anyhow::anyhow!("masks.svg: {e}"))?;
+        }
     }
     if args.json {
-        println!("{}", serde_json::to_string(&report)?);
+        println!("{json}");
     } else {
-        print!("{}", render(&report, &best));
+        print!("{table}");
     }
     Ok(())
 }
@@ -1017,6 +1056,7 @@ mod tests {
             scenario: Scenario::Healthy,
             held_out: 0,
             out: None,
+            report: None,
             threads: 2,
             compare: Vec::new(),
             scales: Vec::new(),

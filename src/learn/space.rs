@@ -90,6 +90,8 @@ struct RawStepSpace {
     /// `start_ms` counts from the end of this earlier step (of the same
     /// primitive, whether it is kept or not) instead of from 0.
     after: Option<String>,
+    /// `start_ms` counts from the start of this earlier step.
+    with: Option<String>,
 }
 
 /// A free factor: `{ min, max, start }`.
@@ -149,8 +151,9 @@ struct StepSpace {
     start_ms: NumSlot,
     duration_ms: NumSlot,
     keep: Slot<bool>,
-    /// Index of the earlier step whose end `start_ms` counts from.
-    after: Option<usize>,
+    /// The earlier step `start_ms` counts from: its index, and whether from
+    /// its end (`after`) or its start (`with`).
+    after: Option<(usize, bool)>,
 }
 
 /// One primitive of the base library: what every candidate keeps of it.
@@ -377,16 +380,30 @@ impl GaitSpace {
                     ));
                 }
             }
-            let after = match &s.after {
-                None => None,
-                Some(a) => Some(raw.steps[..i].iter().position(|t| &t.id == a).ok_or_else(
-                    || {
-                        b.err(
-                            &key("after"),
-                            format!("step `{}`: `after = {a:?}` must name an earlier step", s.id),
-                        )
-                    },
-                )?),
+            let after = match (&s.after, &s.with) {
+                (None, None) => None,
+                (Some(_), Some(_)) => {
+                    return Err(b.err(
+                        &key("with"),
+                        format!("step `{}`: give `after` or `with`, not both", s.id),
+                    ))
+                }
+                (Some(a), None) | (None, Some(a)) => {
+                    let word = if s.after.is_some() { "after" } else { "with" };
+                    let k = raw.steps[..i]
+                        .iter()
+                        .position(|t| &t.id == a)
+                        .ok_or_else(|| {
+                            b.err(
+                                &key(word),
+                                format!(
+                                    "step `{}`: `{word} = {a:?}` must name an earlier step",
+                                    s.id
+                                ),
+                            )
+                        })?;
+                    Some((k, s.after.is_some()))
+                }
             };
             let start_ms = b.num(&format!("{}.start_ms", s.id), &s.start_ms, after.is_some())?;
             let duration_ms = b.num(&format!("{}.duration_ms", s.id), &s.duration_ms, false)?;
@@ -542,8 +559,12 @@ impl GaitSpace {
                 for s in &self.steps {
                     let base = s
                         .after
-                        .and_then(|a| times.get(a))
-                        .map_or(0, |(st, d)| st + d);
+                        .and_then(|(a, from_end)| {
+                            times
+                                .get(a)
+                                .map(|(st, d)| if from_end { st + d } else { *st })
+                        })
+                        .unwrap_or(0);
                     let start = (base + self.num(&s.start_ms, point, p)).max(0);
                     times.push((start, self.num(&s.duration_ms, point, p).max(1)));
                 }
@@ -778,7 +799,7 @@ mod tests {
             .space()
             .params()
             .iter()
-            .position(|p| p.name == "swing-fore.keep")
+            .position(|p| p.name == "inner-fore.keep")
             .expect("the fore sweep may be dropped");
         let mut point = space.start().to_vec();
         point[i] = 0.1;
@@ -786,9 +807,9 @@ mod tests {
             .candidate(&point, &SafetyConfig::default())
             .expect("valid");
         for p in &c.library.primitives {
-            assert!(p.steps.iter().all(|s| s.id != "swing-fore"), "{}", p.name);
-            assert!(p.steps.iter().any(|s| s.id == "swing-lift"));
+            assert!(p.steps.iter().all(|s| s.id != "inner-fore"), "{}", p.name);
+            assert!(p.steps.iter().any(|s| s.id == "outer-fore"));
         }
-        assert!(!c.text.contains("swing-fore"), "{}", c.text);
+        assert!(!c.text.contains("inner-fore"), "{}", c.text);
     }
 }
