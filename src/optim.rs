@@ -298,6 +298,9 @@ impl Trace {
     }
 }
 
+/// A point of a CMA-ES generation and what the objective said of it.
+type Scored = (Vec<f64>, Result<f64, Infeasible>);
+
 fn feasible(e: &Eval) -> f64 {
     e.value.as_ref().copied().unwrap_or(f64::INFINITY)
 }
@@ -370,7 +373,7 @@ where
             let mut population = settings.population;
             while evals.len() < settings.budget {
                 let remaining = settings.budget - evals.len();
-                let fresh: Mutex<Vec<(Vec<f64>, Result<f64, Infeasible>)>> = Mutex::new(Vec::new());
+                let fresh: Mutex<Vec<Scored>> = Mutex::new(Vec::new());
                 let scored = |x: &DVector<f64>| -> f64 {
                     let unit: Vec<f64> = x.iter().copied().collect();
                     let point = space.point_from_unit(&unit);
