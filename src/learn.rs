@@ -68,6 +68,9 @@ pub struct Build {
     pub limb_strength_spread: f64,
     pub supply_v: f64,
     pub fault: Fault,
+    /// The noise stream and trial order, when not the build's seed: the same
+    /// robot (`seed`) run again with other noise.
+    pub noise_seed: Option<u64>,
 }
 
 impl Build {
@@ -92,6 +95,7 @@ impl Build {
             limb_strength_spread: r.limb_strength_spread,
             supply_v: r.supply_v,
             fault,
+            noise_seed: None,
         }
     }
 }
@@ -103,9 +107,15 @@ pub enum Robots {
     /// `n` builds drawn across the training range (domain randomisation), from
     /// `stream` (the training stream and the held-out one never share a seed).
     Randomised { n: usize, stream: u64 },
-    /// One robot (seed, its fault drawn from it under `scenario`), as configured:
-    /// the per-robot search, which knows the robot only through its runs.
-    One { seed: u64, scenario: Scenario },
+    /// One robot (seed, its fault drawn from it under `scenario`), as
+    /// configured, run with `n` noise seeds from `stream`: the per-robot
+    /// search, which knows the robot only through its runs.
+    One {
+        seed: u64,
+        scenario: Scenario,
+        n: usize,
+        stream: u64,
+    },
 }
 
 /// The stream of the training builds; held-out builds use [`HELD_OUT_STREAM`].
@@ -115,8 +125,19 @@ pub const HELD_OUT_STREAM: u64 = 0x4e1d_0002;
 /// The builds of `robots` for search seed `seed`.
 pub fn builds(config: &Config, robots: Robots, seed: u64) -> Vec<Build> {
     match robots {
-        Robots::One { seed, scenario } => {
-            vec![Build::nominal(config, seed, Fault::draw(scenario, seed))]
+        Robots::One {
+            seed: robot,
+            scenario,
+            n,
+            stream,
+        } => {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed ^ stream);
+            (0..n)
+                .map(|_| Build {
+                    noise_seed: Some(rng.random::<u64>() >> 1),
+                    ..Build::nominal(config, robot, Fault::draw(scenario, robot))
+                })
+                .collect()
         }
         Robots::Randomised { n, stream } => {
             let mut rng = ChaCha8Rng::seed_from_u64(seed ^ stream);
@@ -135,6 +156,7 @@ pub fn builds(config: &Config, robots: Robots, seed: u64) -> Vec<Build> {
                         limb_strength_spread,
                         supply_v,
                         fault: Fault::None,
+                        noise_seed: None,
                     }
                 })
                 .collect()
@@ -158,6 +180,7 @@ pub fn out_of_range_builds(config: &Config, seed: u64) -> Vec<Build> {
                 limb_strength_spread: r.limb_strength_spread * 2.0,
                 supply_v: r.supply_v,
                 fault: Fault::None,
+                noise_seed: None,
             });
         }
     }
@@ -218,9 +241,17 @@ pub fn score(
         let mut runner = SimRunner::new(&cfg.sim, &cfg.tank, &cfg.safety, b.seed)
             .map_err(|e| Infeasible(format!("the simulated robot: {e}")))?;
         b.fault.apply(&mut runner);
+        if let Some(noise) = b.noise_seed {
+            let pose = runner.sim().true_pose();
+            runner
+                .sim()
+                .core_mut()
+                .robot_mut()
+                .place_at_rest(pose, Some(noise));
+        }
         let opts = Options {
             repeats,
-            seed: b.seed,
+            seed: b.noise_seed.unwrap_or(b.seed),
             mode: Mode::Sustained,
         };
         let r = characterize::run_on(&cfg, library, runner, opts, &mut SimTruth)
@@ -402,21 +433,30 @@ fn compare_cli(config: &Config, args: &LearnArgs) -> anyhow::Result<()> {
             libs.push((format!("{} x{k}", first.display()), lib));
         }
     }
-    let held = builds(
-        config,
-        Robots::Randomised {
+    let robots = match args.robot_seed {
+        Some(seed) => Robots::One {
+            seed,
+            scenario: args.scenario,
             n: args.held_out.max(1),
             stream: HELD_OUT_STREAM,
         },
-        args.seed,
-    );
+        None => Robots::Randomised {
+            n: args.held_out.max(1),
+            stream: HELD_OUT_STREAM,
+        },
+    };
+    let held = builds(config, robots, args.seed);
     let held_out = compare(config, &libs, &held, args.repeats);
-    let out_of_range = compare(
-        config,
-        &libs,
-        &out_of_range_builds(config, args.seed),
-        args.repeats,
-    );
+    // On one robot, the out-of-range physics are not that robot.
+    let out_of_range = match args.robot_seed {
+        Some(_) => compare(config, &[], &[], args.repeats),
+        None => compare(
+            config,
+            &libs,
+            &out_of_range_builds(config, args.seed),
+            args.repeats,
+        ),
+    };
     let r = CompareReport {
         held_out,
         out_of_range,
@@ -429,8 +469,12 @@ fn compare_cli(config: &Config, args: &LearnArgs) -> anyhow::Result<()> {
             "held-out builds (seeds never used by a search, parameters in the training range):"
         );
         print!("{}", render_comparison(&r.held_out));
-        println!("out-of-range builds (friction and cooling x0.7 / x1.3, twice the limb-strength spread):");
-        print!("{}", render_comparison(&r.out_of_range));
+        if !r.out_of_range.builds.is_empty() {
+            println!(
+                "out-of-range builds (friction and cooling x0.7 / x1.3, twice the limb-strength spread):"
+            );
+            print!("{}", render_comparison(&r.out_of_range));
+        }
         println!("elapsed {:.1} s", r.wall_s);
     }
     Ok(())
@@ -448,7 +492,7 @@ pub struct MethodRun {
     /// Candidates the loader or the validation refused (never run).
     pub infeasible: usize,
     pub wall_s: f64,
-    #[serde(skip)]
+    /// Every candidate: its point and its objective or why it was refused.
     pub trace: Trace,
 }
 
@@ -508,6 +552,8 @@ pub fn learn(
         Some(seed) => Robots::One {
             seed,
             scenario: args.scenario,
+            n: args.builds,
+            stream: TRAINING_STREAM,
         },
         None => Robots::Randomised {
             n: args.builds,
@@ -592,7 +638,12 @@ pub fn learn(
     };
     let held_out = (args.held_out > 0).then(|| {
         let robots = match robots {
-            Robots::One { .. } => robots,
+            Robots::One { seed, scenario, .. } => Robots::One {
+                seed,
+                scenario,
+                n: args.held_out,
+                stream: HELD_OUT_STREAM,
+            },
             Robots::Randomised { .. } => Robots::Randomised {
                 n: args.held_out,
                 stream: HELD_OUT_STREAM,

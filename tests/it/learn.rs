@@ -1,7 +1,8 @@
 //! The primitive learner's side of the tools (issue 28): every command that runs
 //! a primitive library loads it through the daemon's loader and safety
-//! validation and refuses it with the same message, and a tiny seeded search
-//! finds a library those checks accept.
+//! validation and refuses it with the same message. (The learner's own tests,
+//! a tiny seeded search among them, are unit tests in `src/learn.rs` and
+//! `src/learn/space.rs`.)
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
