@@ -106,9 +106,7 @@ impl Config {
 
     fn validate(&self, text: &str) -> Result<(), ConfigError> {
         section_check(&self.file, text, "tank", self.tank.check())?;
-        self.sim
-            .validate()
-            .map_err(|m| ConfigError::new(&self.file, m).with_key("sim"))?;
+        section_check(&self.file, text, "sim", self.sim.check())?;
         section_check(&self.file, text, "link", self.link.check())?;
         section_check(&self.file, text, "http", self.http.check())?;
         section_check(&self.file, text, "recorder", self.recorder.check())?;
@@ -305,6 +303,56 @@ mod tests {
             let shown = e.to_string();
             assert!(
                 shown.starts_with("lab.toml:") && shown.contains(words),
+                "{shown}"
+            );
+        }
+    }
+
+    /// `[sim.robot]` takes a robot written down (what `fit-sim` writes): the
+    /// limb strengths and drift bias as given, and its errors name file, line
+    /// and key like every other section's.
+    #[test]
+    fn an_explicit_sim_robot_loads_and_its_errors_name_file_line_and_key() {
+        let text = "[sim]\nseed = 3\n[sim.robot]\nsweep_gain_rad = 0.7\n\
+                    limb_strengths = [1.1, 0.9, 1.0, 0.95, 1.05]\ndrift_bias_rad_per_m = -0.1\n\
+                    [sim.robot.sma]\nconvection_w_m2_k = 900.0\n";
+        let c = Config::parse(Path::new("fitted.toml"), text).unwrap();
+        assert_eq!(
+            c.sim.robot.limb_strengths,
+            Some([1.1, 0.9, 1.0, 0.95, 1.05])
+        );
+        assert_eq!(c.sim.robot.drift_bias_rad_per_m, Some(-0.1));
+        assert_eq!(c.sim.robot.sma.convection_w_m2_k, 900.0);
+        let cases = [
+            (
+                "[sim.robot]\nfriction_mu = 0.6\nlimb_strengths = [1.0, 1.0, 0.0, 1.0, 1.0]\n",
+                Some("sim.robot.limb_strengths"),
+                3,
+                "limb_strengths[2] = 0",
+            ),
+            (
+                "[sim.robot]\nlimb_strengths = [1.0, 1.0]\n",
+                None,
+                2,
+                "limb_strengths",
+            ),
+            (
+                "[sim]\nseed = 1\n[sim.robot]\nfriction_mu = -0.6\n",
+                Some("sim.robot.friction_mu"),
+                4,
+                "must be positive",
+            ),
+            ("[sim]\nstep_ms = 50\n", Some("sim.step_ms"), 2, "1..=20"),
+        ];
+        for (text, key, line, words) in cases {
+            let e = Config::parse(Path::new("fitted.toml"), text).unwrap_err();
+            if key.is_some() {
+                assert_eq!(e.key.as_deref(), key, "{e}");
+            }
+            assert_eq!(e.line, Some(line), "{e}");
+            let shown = e.to_string();
+            assert!(
+                shown.starts_with("fitted.toml:") && shown.contains(words),
                 "{shown}"
             );
         }

@@ -98,25 +98,40 @@ pub struct LinkConfig {
 impl SimConfig {
     /// Checks the numbers; the message names the key.
     pub fn validate(&self) -> Result<(), String> {
+        self.check().map_err(|(_, m)| m)
+    }
+
+    /// [`SimConfig::validate`] with the key within `[sim]` apart (for the config's
+    /// file, line and key).
+    pub fn check(&self) -> Result<(), (&'static str, String)> {
         if !(1..=20).contains(&self.step_ms) {
-            return Err(format!("sim.step_ms = {} must be in 1..=20", self.step_ms));
+            return Err((
+                "step_ms",
+                format!("sim.step_ms = {} must be in 1..=20", self.step_ms),
+            ));
         }
         let l = &self.link;
         for (k, v) in [
-            ("drop_fraction", l.drop_fraction),
-            ("corrupt_fraction", l.corrupt_fraction),
+            ("link.drop_fraction", l.drop_fraction),
+            ("link.corrupt_fraction", l.corrupt_fraction),
         ] {
             if !(0.0..=1.0).contains(&v) {
-                return Err(format!("sim.link.{k} = {v} must be in 0..=1"));
+                return Err((k, format!("sim.{k} = {v} must be in 0..=1")));
             }
         }
         if l.latency_ms > 10_000 {
-            return Err("sim.link.latency_ms must be at most 10000".into());
+            return Err((
+                "link.latency_ms",
+                "sim.link.latency_ms must be at most 10000".into(),
+            ));
         }
         if !(self.start_m.iter().all(|v| v.is_finite()) && self.start_theta_deg.is_finite()) {
-            return Err("sim.start_m and sim.start_theta_deg must be finite".into());
+            return Err((
+                "start_m",
+                "sim.start_m and sim.start_theta_deg must be finite".into(),
+            ));
         }
-        self.robot.validate()
+        self.robot.check()
     }
 
     pub fn start_pose(&self) -> crate::geometry::Pose2 {

@@ -178,6 +178,15 @@ pub struct RobotParams {
     /// How far the body centre stays from a tank wall (the limbs hit it first).
     pub wall_clearance_m: f64,
     pub sma: SmaParams,
+    /// Each limb's strength written down (a fitted robot, `brittlestar fit-sim`):
+    /// used as given instead of the seed's draw with `limb_strength_spread` (not
+    /// normalised). Absent (the default): drawn from the seed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub limb_strengths: Option<[f64; LIMBS]>,
+    /// The robot's own rotation drift (rad per metre travelled) written down.
+    /// Absent (the default): drawn from the seed with sigma `drift_rad_per_m`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub drift_bias_rad_per_m: Option<f64>,
 }
 
 impl Default for RobotParams {
@@ -209,60 +218,99 @@ impl Default for RobotParams {
             water_c: 20.0,
             wall_clearance_m: 0.10,
             sma: SmaParams::flexinol_008_ht(),
+            limb_strengths: None,
+            drift_bias_rad_per_m: None,
         }
     }
 }
 
 impl RobotParams {
+    /// Checks the numbers; the message names the key (`sim.robot.<key>`).
     pub fn validate(&self) -> Result<(), String> {
+        self.check().map_err(|(_, m)| m)
+    }
+
+    /// [`RobotParams::validate`] with the key within `[sim]` (`robot.<key>`) apart,
+    /// for the config's file, line and key.
+    pub fn check(&self) -> Result<(), (&'static str, String)> {
         let pos = [
-            ("hub_radius_m", self.hub_radius_m),
-            ("limb_length_m", self.limb_length_m),
-            ("limb_tau_s", self.limb_tau_s),
-            ("friction_mu", self.friction_mu),
-            ("hub_normal_n", self.hub_normal_n),
-            ("supply_v", self.supply_v),
+            ("robot.hub_radius_m", self.hub_radius_m),
+            ("robot.limb_length_m", self.limb_length_m),
+            ("robot.limb_tau_s", self.limb_tau_s),
+            ("robot.friction_mu", self.friction_mu),
+            ("robot.hub_normal_n", self.hub_normal_n),
+            ("robot.supply_v", self.supply_v),
         ];
         for (k, v) in pos {
             if !(v.is_finite() && v > 0.0) {
-                return Err(format!("sim.robot.{k} = {v} must be positive"));
+                return Err((k, format!("sim.{k} = {v} must be positive")));
             }
         }
         let nonneg = [
-            ("sweep_gain_rad", self.sweep_gain_rad),
-            ("lift_gain_rad", self.lift_gain_rad),
-            ("press_gain_rad", self.press_gain_rad),
-            ("press_stiffness_n_per_rad", self.press_stiffness_n_per_rad),
-            ("tip_rest_normal_n", self.tip_rest_normal_n),
-            ("friction_spread", self.friction_spread),
-            ("drag_n_s_per_m", self.drag_n_s_per_m),
-            ("rot_drag_n_m_s", self.rot_drag_n_m_s),
-            ("limb_strength_spread", self.limb_strength_spread),
-            ("spring_spread", self.spring_spread),
-            ("resistance_spread", self.resistance_spread),
-            ("drift_rad_per_m", self.drift_rad_per_m),
-            ("velocity_noise", self.velocity_noise),
-            ("supply_noise_v", self.supply_noise_v),
-            ("pack_resistance_ohm", self.pack_resistance_ohm),
-            ("series_resistance_ohm", self.series_resistance_ohm),
-            ("wall_clearance_m", self.wall_clearance_m),
+            ("robot.sweep_gain_rad", self.sweep_gain_rad),
+            ("robot.lift_gain_rad", self.lift_gain_rad),
+            ("robot.press_gain_rad", self.press_gain_rad),
+            ("robot.press_stiffness_n_per_rad", self.press_stiffness_n_per_rad),
+            ("robot.tip_rest_normal_n", self.tip_rest_normal_n),
+            ("robot.friction_spread", self.friction_spread),
+            ("robot.drag_n_s_per_m", self.drag_n_s_per_m),
+            ("robot.rot_drag_n_m_s", self.rot_drag_n_m_s),
+            ("robot.limb_strength_spread", self.limb_strength_spread),
+            ("robot.spring_spread", self.spring_spread),
+            ("robot.resistance_spread", self.resistance_spread),
+            ("robot.drift_rad_per_m", self.drift_rad_per_m),
+            ("robot.velocity_noise", self.velocity_noise),
+            ("robot.supply_noise_v", self.supply_noise_v),
+            ("robot.pack_resistance_ohm", self.pack_resistance_ohm),
+            ("robot.series_resistance_ohm", self.series_resistance_ohm),
+            ("robot.wall_clearance_m", self.wall_clearance_m),
         ];
         for (k, v) in nonneg {
             if !(v.is_finite() && v >= 0.0) {
-                return Err(format!("sim.robot.{k} = {v} must be finite and >= 0"));
+                return Err((k, format!("sim.{k} = {v} must be finite and >= 0")));
+            }
+        }
+        if let Some(st) = &self.limb_strengths {
+            if let Some((k, v)) = st
+                .iter()
+                .enumerate()
+                .find(|(_, v)| !(v.is_finite() && **v > 0.0 && **v <= MAX_LIMB_STRENGTH))
+            {
+                return Err((
+                    "robot.limb_strengths",
+                    format!(
+                        "sim.robot.limb_strengths[{k}] = {v} must be in (0, {MAX_LIMB_STRENGTH}] \
+                         (1 is the calibrated limb; one value per limb, limb 0 first)"
+                    ),
+                ));
+            }
+        }
+        if let Some(v) = self.drift_bias_rad_per_m {
+            if !v.is_finite() || v.abs() > 10.0 {
+                return Err((
+                    "robot.drift_bias_rad_per_m",
+                    format!("sim.robot.drift_bias_rad_per_m = {v} must be finite, within +-10"),
+                ));
             }
         }
         if !self.water_c.is_finite() || self.water_c >= self.sma.mf_c {
-            return Err("sim.robot.water_c must be below the wire's Mf".into());
+            return Err((
+                "robot.water_c",
+                "sim.robot.water_c must be below the wire's Mf".into(),
+            ));
         }
         if !self.sma.is_valid() {
-            return Err(
+            return Err((
+                "robot.sma",
                 "sim.robot.sma: parameters must be positive with Mf < Ms, As < Af, Mf < As".into(),
-            );
+            ));
         }
         Ok(())
     }
 }
+
+/// The strongest limb `limb_strengths` accepts (times the calibrated limb).
+pub const MAX_LIMB_STRENGTH: f64 = 3.0;
 
 /// One limb's bend state.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -372,12 +420,15 @@ impl RobotSim {
         for v in &mut st {
             *v /= mean;
         }
-        self.strength = st;
+        // Written-down values replace the draw, after it: the random stream (and
+        // so every other draw of this seed) stays as it is.
+        self.strength = p.limb_strengths.unwrap_or(st);
         for i in 0..SPRINGS {
             self.wire_resistance[i] = (1.0 + p.resistance_spread * gauss(rng)).clamp(0.9, 1.1);
             self.wire_stroke[i] = (1.0 + p.spring_spread * gauss(rng)).clamp(0.8, 1.2);
         }
-        self.drift_bias_rad_per_m = p.drift_rad_per_m * gauss(rng);
+        let drift = p.drift_rad_per_m * gauss(rng);
+        self.drift_bias_rad_per_m = p.drift_bias_rad_per_m.unwrap_or(drift);
     }
 
     /// Draws new limb strengths and spring variation from `seed` (a different
@@ -389,6 +440,11 @@ impl RobotSim {
 
     pub fn limb_strengths(&self) -> [f64; LIMBS] {
         self.strength
+    }
+
+    /// The robot's own rotation drift (rad per metre travelled).
+    pub fn drift_bias_rad_per_m(&self) -> f64 {
+        self.drift_bias_rad_per_m
     }
 
     /// Breaks spring `index` (protocol index): from now on it conducts nothing.
@@ -894,6 +950,44 @@ mod tests {
             (a.position - c.position).norm() < 0.5 * a.position.norm(),
             "{a:?} {c:?}"
         );
+    }
+
+    /// Written-down strengths and drift replace the seed's draw and nothing else:
+    /// the springs' variation and the noise stream of the seed are the same, so
+    /// writing down the drawn values gives the very same robot, step for step.
+    #[test]
+    fn explicit_strengths_replace_the_draw_and_nothing_else() {
+        let drawn = RobotSim::new(RobotParams::default(), tank(), Pose2::default(), 9);
+        let written = RobotParams {
+            limb_strengths: Some(drawn.limb_strengths()),
+            drift_bias_rad_per_m: Some(drawn.drift_bias_rad_per_m()),
+            ..RobotParams::default()
+        };
+        let mut a = drawn.clone();
+        let mut b = RobotSim::new(written, tank(), Pose2::default(), 9);
+        let press = (1 << (4 + PRESS)) | (1 << (16 + PRESS));
+        let back = (1 << (4 + CW)) | (1 << (16 + CCW));
+        run(&mut a, 0.9, press | back);
+        run(&mut b, 0.9, press | back);
+        assert_eq!(a.pose(), b.pose());
+        assert!(a.pose().position.norm() > 0.005, "{:?}", a.pose());
+        let chosen = [1.2, 0.8, 1.0, 0.5, 1.5];
+        let c = RobotSim::new(
+            RobotParams {
+                limb_strengths: Some(chosen),
+                drift_bias_rad_per_m: Some(0.05),
+                ..RobotParams::default()
+            },
+            tank(),
+            Pose2::default(),
+            9,
+        );
+        assert_eq!(c.limb_strengths(), chosen);
+        assert_eq!(c.drift_bias_rad_per_m(), 0.05);
+        // Another robot of the line keeps the written-down values.
+        let mut d = c.clone();
+        d.randomize_limb_strengths(77);
+        assert_eq!(d.limb_strengths(), chosen);
     }
 
     #[test]
