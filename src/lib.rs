@@ -37,6 +37,7 @@ pub mod config;
 pub mod control;
 pub mod daemon;
 pub mod experiment;
+pub mod fit;
 pub mod fleet;
 pub mod foxglove_live;
 pub mod geometry;

@@ -109,6 +109,11 @@ enum Command {
     /// rested`), and report displacement, direction error, rotation and duration
     /// (the paper's Fig. 4B).
     Characterize(brittlestar::characterize::CharacterizeArgs),
+    /// Fit the simulator's robot to recordings (its limb strengths, sweep gain,
+    /// cooling, friction, drift and noise), with intervals; writes a [sim.robot]
+    /// overlay (see docs/fit-sim.md). `--simulate experiments/identify.toml`
+    /// records the identification plan on the simulated robot instead.
+    FitSim(brittlestar::fit::FitArgs),
     /// Run a scripted series of trials (experiments/*.toml) against a daemon over
     /// HTTP (--url) or a simulator daemon started here; writes results.csv and
     /// summary.md to experiments/<name>/ (see docs/experiments.md).
@@ -353,6 +358,13 @@ fn main() -> ExitCode {
             Ok(_) => ExitCode::SUCCESS,
             Err(e) => {
                 eprintln!("brittlestar tune-colors: {e:#}");
+                ExitCode::from(2)
+            }
+        },
+        Some(Command::FitSim(args)) => match brittlestar::fit::cli(&args) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("brittlestar fit-sim: {e:#}");
                 ExitCode::from(2)
             }
         },

@@ -250,7 +250,10 @@ impl RobotParams {
             ("robot.sweep_gain_rad", self.sweep_gain_rad),
             ("robot.lift_gain_rad", self.lift_gain_rad),
             ("robot.press_gain_rad", self.press_gain_rad),
-            ("robot.press_stiffness_n_per_rad", self.press_stiffness_n_per_rad),
+            (
+                "robot.press_stiffness_n_per_rad",
+                self.press_stiffness_n_per_rad,
+            ),
             ("robot.tip_rest_normal_n", self.tip_rest_normal_n),
             ("robot.friction_spread", self.friction_spread),
             ("robot.drag_n_s_per_m", self.drag_n_s_per_m),

@@ -1,0 +1,1133 @@
+//! `brittlestar fit-sim RUN...`: the simulator fitted to a lab's own robot from
+//! its recordings (system identification, issue 29). Each recorded primitive
+//! ([`read`]: its masks as the robot received them, its measured start and end,
+//! when it ran) is replayed in the simulator's physics ([`RobotSim`]) from its
+//! recorded start, the recording's primitives one after another with the
+//! recorded gaps, so the springs' heat carries from one to the next as it did on
+//! the robot. The robot's uncertain parameters (each limb's strength, the sweep
+//! gain, the springs' cooling, the floor's friction, the rotation drift) are
+//! fitted by weighted least squares on the displacement and heading change of
+//! every primitive, with the noise held at its mean, by CMA-ES through
+//! [`crate::optim::minimize`] (the optimiser the primitive learner shares); the
+//! floor's friction spread (the process noise) is then fitted to the residuals'
+//! spread by simulating the noisy robot. Every estimate gets a 95 % interval from
+//! a bootstrap over primitives (linearised at the optimum: no refit per resample)
+//! and the Gauss-Newton (Laplace) interval beside it; a parameter whose interval
+//! is wide or whose profile is flat is reported as unidentified, with the
+//! experiment that would pin it. The output is a `[sim.robot]` overlay (TOML)
+//! and a report (`--json` for scripts).
+//!
+//! It owns the replay model, the objective, the intervals and the report; it
+//! must not change the physics (it only sets [`RobotParams`] fields) nor write
+//! anything when an input is bad. The plan and its simulated recordings are in
+//! [`plan`].
+
+pub mod plan;
+pub mod read;
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use nalgebra::{DMatrix, DVector};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::geometry::{Rect, Vec2};
+use crate::optim::{self, Infeasible, Method, Param, Settings, Space};
+use crate::sim::robot::{RobotParams, RobotSim};
+use read::{body_delta, Recording};
+
+/// The fitted parameters, in the order of the search space.
+pub const PARAMS: [&str; 9] = [
+    "limb_strengths[0]",
+    "limb_strengths[1]",
+    "limb_strengths[2]",
+    "limb_strengths[3]",
+    "limb_strengths[4]",
+    "sweep_gain_rad",
+    "sma.convection_w_m2_k",
+    "friction_mu",
+    "drift_bias_rad_per_m",
+];
+
+/// The search box of each parameter (the plausible range and then some).
+const BOUNDS: [(f64, f64); 9] = [
+    (0.5, 1.6),
+    (0.5, 1.6),
+    (0.5, 1.6),
+    (0.5, 1.6),
+    (0.5, 1.6),
+    (0.4, 1.1),
+    (400.0, 2500.0),
+    (0.2, 1.5),
+    (-1.0, 1.0),
+];
+
+/// The parameters the search moves; the friction coefficient ([`MU`]) is
+/// profiled on [`MU_GRID`] instead (see [`fit`]).
+const SEARCHED: [usize; 8] = [0, 1, 2, 3, 4, 5, 6, 8];
+const MU: usize = 7;
+const MU_GRID: [f64; 7] = [0.25, 0.35, 0.45, 0.6, 0.8, 1.0, 1.3];
+
+/// Physics step of the replay (the simulator's default `sim.step_ms`).
+const STEP_MS: f64 = 2.0;
+/// Longest gap replayed between two primitives: past it the springs are at the
+/// water's temperature whatever happened before.
+const MAX_GAP_S: f64 = 30.0;
+
+/// The robot at point `x` of the search space, on top of `base`: written-down
+/// strengths and drift, the springs' own spread off (the fitted strengths carry
+/// each limb's springs).
+pub fn params_at(base: &RobotParams, x: &[f64]) -> RobotParams {
+    let mut p = base.clone();
+    let g = |i: usize| x.get(i).copied().unwrap_or(0.0);
+    p.limb_strengths = Some(normalised([g(0), g(1), g(2), g(3), g(4)]));
+    p.sweep_gain_rad = g(5);
+    p.sma.convection_w_m2_k = g(6);
+    p.friction_mu = g(7);
+    p.drift_bias_rad_per_m = Some(g(8));
+    p.spring_spread = 0.0;
+    p.resistance_spread = 0.0;
+    p
+}
+
+/// Strengths scaled to a mean of 1, as the simulator draws them: the limbs'
+/// overall scale and the sweep gain multiply each other in every stroke, so the
+/// displacements pin only their product, which the gain carries (the recordings
+/// show it as a flat direction: see [`fit`]).
+pub fn normalised(s: [f64; 5]) -> [f64; 5] {
+    let mean = s.iter().sum::<f64>() / 5.0;
+    if mean > 0.0 && mean.is_finite() {
+        s.map(|v| v / mean)
+    } else {
+        s
+    }
+}
+
+/// The point of `base` itself (its strengths 1 when not written down).
+pub fn point_of(base: &RobotParams) -> Vec<f64> {
+    let s = normalised(base.limb_strengths.unwrap_or([1.0; 5]));
+    vec![
+        s[0],
+        s[1],
+        s[2],
+        s[3],
+        s[4],
+        base.sweep_gain_rad,
+        base.sma.convection_w_m2_k,
+        base.friction_mu,
+        base.drift_bias_rad_per_m.unwrap_or(0.0),
+    ]
+}
+
+/// Replays one recording on the robot `params`: each primitive from its recorded
+/// start, the gaps between them waited out. The noise is held at its mean unless
+/// `noise_seed` is given. Returns each primitive's displacement (start's body
+/// frame) and heading change.
+pub fn replay(
+    params: &RobotParams,
+    floor: Rect,
+    rec: &Recording,
+    noise_seed: Option<u64>,
+) -> Vec<(Vec2, f64)> {
+    let Some(first) = rec.trials.first() else {
+        return Vec::new();
+    };
+    let mut robot = RobotSim::new(params.clone(), floor, first.start, noise_seed.unwrap_or(0));
+    robot.set_noise_at_mean(noise_seed.is_none());
+    let mut out = Vec::with_capacity(rec.trials.len());
+    let mut cursor_s: Option<f64> = None;
+    for trial in &rec.trials {
+        if let Some(c) = cursor_s {
+            let mut left_ms = ((trial.t_s - c) * 1000.0).clamp(0.0, MAX_GAP_S * 1000.0);
+            while left_ms > 1e-6 {
+                // Off and at rest only heat leaves: a longer step is exact enough.
+                let h = if robot.is_at_rest() { 20.0 } else { STEP_MS }.min(left_ms);
+                robot.step(h / 1000.0, 0);
+                left_ms -= h;
+            }
+        }
+        robot.set_pose(trial.start);
+        let start = robot.pose();
+        let (mut t, mut k, mut on, mut off_at) = (0.0f64, 0usize, 0u32, f64::INFINITY);
+        let masks = &trial.masks;
+        while t < trial.span_ms - 1e-6 {
+            while k < masks.len() && masks[k].t_ms <= t + 1e-6 {
+                on = masks[k].applied;
+                off_at = if on == 0 {
+                    f64::INFINITY
+                } else {
+                    masks[k].t_ms + f64::from(masks[k].lease_ms)
+                };
+                k += 1;
+            }
+            if on != 0 && t >= off_at - 1e-6 {
+                on = 0;
+            }
+            let mut next = (t + STEP_MS).min(trial.span_ms);
+            if let Some(m) = masks.get(k) {
+                next = next.min(m.t_ms.max(t + 1e-3));
+            }
+            if on != 0 {
+                next = next.min(off_at.max(t + 1e-3));
+            }
+            robot.step((next - t) / 1000.0, on);
+            t = next;
+        }
+        // The recorded start may sit inside the walls' clearance: the replay's
+        // robot started where the walls let it, so measure from there.
+        out.push(body_delta(start, robot.pose()));
+        cursor_s = Some(trial.t_s + trial.span_ms / 1000.0);
+    }
+    out
+}
+
+/// How the fit weighs and searches.
+#[derive(Debug, Clone)]
+pub struct Options {
+    /// Objective evaluations of the search.
+    pub budget: usize,
+    pub seed: u64,
+    /// Evaluation threads (0: one per core).
+    pub threads: usize,
+    /// Residual scale of a displacement component (m) and of the heading (rad).
+    pub sigma_d_m: f64,
+    pub sigma_rot_rad: f64,
+    /// Bootstrap resamples over primitives.
+    pub bootstrap: usize,
+    /// Fit the floor's friction spread to the residuals (a few noisy replays).
+    pub noise: bool,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Self {
+            budget: 400,
+            seed: 1,
+            threads: 0,
+            sigma_d_m: 0.004,
+            sigma_rot_rad: 3.5f64.to_radians(),
+            bootstrap: 400,
+            noise: true,
+        }
+    }
+}
+
+/// One estimate with its intervals.
+#[derive(Debug, Clone, Serialize)]
+pub struct Estimate {
+    pub name: String,
+    pub value: f64,
+    /// 95 % bootstrap interval over primitives (linearised at the optimum).
+    pub lo: f64,
+    pub hi: f64,
+    /// 95 % Gauss-Newton (Laplace) half-width.
+    pub laplace_half_width: f64,
+    /// Whether the data pin it (see [`Estimate::why`]).
+    pub identified: bool,
+    /// When unidentified: what the data show and the experiment that would pin it.
+    pub why: Option<String>,
+}
+
+/// Predicted against measured, per primitive name (the paper's Fig. 4B).
+#[derive(Debug, Clone, Serialize)]
+pub struct PerPrimitive {
+    pub name: String,
+    pub trials: usize,
+    pub measured_cm: f64,
+    pub predicted_cm: f64,
+    /// Direction of the mean predicted displacement minus the measured's (deg).
+    pub direction_error_deg: f64,
+    /// |mean predicted - mean measured| displacement vector (mm).
+    pub mean_error_mm: f64,
+}
+
+/// One primitive's residual, in recording order (residuals over time).
+#[derive(Debug, Clone, Serialize)]
+pub struct Residual {
+    pub recording: usize,
+    pub t_s: f64,
+    pub name: String,
+    pub measured_m: [f64; 2],
+    pub predicted_m: [f64; 2],
+    pub error_mm: f64,
+    pub rotation_error_deg: f64,
+}
+
+/// The whole fit.
+#[derive(Debug, Clone, Serialize)]
+pub struct FitReport {
+    pub recordings: Vec<PathBuf>,
+    pub primitives: usize,
+    pub skipped: usize,
+    pub estimates: Vec<Estimate>,
+    /// The floor's friction spread fitted to the residuals (`None`: not fitted).
+    pub friction_spread: Option<Estimate>,
+    /// RMS of the displacement residual per component (mm) and of the heading (deg).
+    pub rms_mm: f64,
+    pub rms_rot_deg: f64,
+    pub per_primitive: Vec<PerPrimitive>,
+    pub residuals: Vec<Residual>,
+    /// What the recordings hold that decides what can be pinned.
+    pub chained: usize,
+    pub rested: usize,
+    pub still_pairs: usize,
+    pub evaluations: usize,
+    pub elapsed_s: f64,
+    #[serde(skip)]
+    pub fitted: RobotParams,
+}
+
+/// Everything the replay needs.
+pub struct Model<'a> {
+    pub base: RobotParams,
+    pub floor: Rect,
+    pub recordings: &'a [Recording],
+}
+
+impl Model<'_> {
+    /// Each primitive's predicted (displacement, rotation), recordings in order.
+    pub fn predict(&self, x: &[f64]) -> Vec<(Vec2, f64)> {
+        let p = params_at(&self.base, x);
+        self.recordings
+            .par_iter()
+            .map(|r| replay(&p, self.floor, r, None))
+            .collect::<Vec<_>>()
+            .into_iter()
+            .flatten()
+            .collect()
+    }
+
+    fn measured(&self) -> Vec<(Vec2, f64)> {
+        self.recordings
+            .iter()
+            .flat_map(|r| r.trials.iter().map(|t| t.measured()))
+            .collect()
+    }
+}
+
+fn residual_vector(meas: &[(Vec2, f64)], pred: &[(Vec2, f64)], opts: &Options) -> Vec<f64> {
+    let mut r = Vec::with_capacity(3 * meas.len());
+    for ((dm, rm), (dp, rp)) in meas.iter().zip(pred) {
+        r.push((dm.x - dp.x) / opts.sigma_d_m);
+        r.push((dm.y - dp.y) / opts.sigma_d_m);
+        r.push(crate::geometry::wrap_angle(rm - rp) / opts.sigma_rot_rad);
+    }
+    r
+}
+
+/// Fits the robot to `recordings`. `progress` is told after each evaluation.
+pub fn fit(
+    base: &RobotParams,
+    floor: Rect,
+    recordings: &[Recording],
+    opts: &Options,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<FitReport, optim::OptimError> {
+    let began = Instant::now();
+    let model = Model {
+        base: base.clone(),
+        floor,
+        recordings,
+    };
+    let meas = model.measured();
+    let n = meas.len();
+    let params: Vec<Param> = SEARCHED
+        .iter()
+        .map(|&i| Param::new(PARAMS[i], BOUNDS[i].0, BOUNDS[i].1))
+        .collect();
+    let space = Space::new(params)?;
+    let mut start_full = point_of(base);
+    for (v, (lo, hi)) in start_full.iter_mut().zip(BOUNDS) {
+        *v = v.clamp(lo, hi);
+    }
+    let full = |y: &[f64]| -> Vec<f64> {
+        let mut x = start_full.clone();
+        for (k, &i) in SEARCHED.iter().enumerate() {
+            if let Some(v) = y.get(k) {
+                x[i] = *v;
+            }
+        }
+        x
+    };
+    let mut settings = Settings::new(Method::Cmaes, opts.budget, opts.seed);
+    settings.start = Some(SEARCHED.iter().map(|&i| start_full[i]).collect());
+    settings.step = 0.2;
+    settings.threads = opts.threads;
+    let ss_at = |x: &[f64]| -> f64 {
+        let pred = model.predict(x);
+        residual_vector(&meas, &pred, opts)
+            .iter()
+            .map(|v| v * v)
+            .sum()
+    };
+    let objective = |y: &[f64]| -> Result<f64, Infeasible> {
+        let ss = ss_at(&full(y));
+        if ss.is_finite() {
+            Ok(ss / n.max(1) as f64)
+        } else {
+            Err(Infeasible("the replay diverged".into()))
+        }
+    };
+    let q = SEARCHED.len();
+    let budget = opts.budget + q + 1 + MU_GRID.len();
+    let mut done = 0usize;
+    let trace = optim::minimize(&space, &settings, objective, |_| {
+        done += 1;
+        progress(done, budget);
+    })?;
+    let mut best = full(
+        &trace
+            .best()
+            .map(|e| e.point.clone())
+            .unwrap_or_else(|| SEARCHED.iter().map(|&i| start_full[i]).collect()),
+    );
+    // The same robot with its strengths written at a mean of 1.
+    let st = normalised([best[0], best[1], best[2], best[3], best[4]]);
+    best[..5].copy_from_slice(&st);
+    // Jacobian of the predictions (in residual units) by forward differences.
+    let pred0 = model.predict(&best);
+    let r0 = residual_vector(&meas, &pred0, opts);
+    let cols: Vec<Vec<f64>> = SEARCHED
+        .iter()
+        .enumerate()
+        .map(|(k, &j)| {
+            let (lo, hi) = BOUNDS[j];
+            let h = 0.005 * (hi - lo);
+            let mut x = best.clone();
+            // Step inward from a bound.
+            let h = if x[j] + h > hi { -h } else { h };
+            x[j] += h;
+            let pred = model.predict(&x);
+            let rj = residual_vector(&meas, &pred, opts);
+            progress(done + k + 1, budget);
+            // d(pred)/dθ = -d(r)/dθ.
+            r0.iter().zip(&rj).map(|(a, b)| (a - b) / h).collect()
+        })
+        .collect();
+    let m = r0.len();
+    let jac = DMatrix::from_fn(m, q, |i, j| cols[j][i]);
+    let dof = (m as f64 - q as f64).max(1.0);
+    let ss0 = r0.iter().map(|v| v * v).sum::<f64>();
+    let s2 = ss0 / dof;
+    // The friction coefficient's profile (the others held at the optimum): the
+    // floor's friction is balanced by the floor's friction, only the water's drag
+    // sets its scale, so the data may not pin it; the profile shows whether they do.
+    let mu_profile: Vec<(f64, f64)> = MU_GRID
+        .iter()
+        .enumerate()
+        .map(|(k, &mu)| {
+            let mut x = best.clone();
+            x[MU] = mu;
+            let v = ss_at(&x);
+            progress(done + q + 1 + k, budget);
+            (mu, v)
+        })
+        .collect();
+    progress(budget, budget);
+    let jtj = jac.transpose() * &jac;
+    // The strengths' overall scale is exactly flat (they are normalised): a
+    // pseudo-inverse leaves it out, and the strengths are reported normalised
+    // (through G = I - 1/5 on their block).
+    let pinv = |a: &DMatrix<f64>| -> Option<DMatrix<f64>> {
+        let svd = a.clone().svd(true, true);
+        let top = svd.singular_values.max();
+        svd.pseudo_inverse(1e-8 * top.max(1e-300)).ok()
+    };
+    let mut g = DMatrix::<f64>::identity(q, q);
+    for i in 0..5 {
+        for j in 0..5 {
+            g[(i, j)] -= 0.2;
+        }
+    }
+    let r0v = DVector::from_vec(r0.clone());
+    let (laplace, step0): (Vec<f64>, DVector<f64>) = match pinv(&jtj) {
+        Some(inv) => {
+            let cov = &g * &inv * g.transpose() * s2;
+            (
+                (0..q).map(|d| 1.96 * cov[(d, d)].max(0.0).sqrt()).collect(),
+                &inv * (jac.transpose() * &r0v),
+            )
+        }
+        None => (vec![f64::INFINITY; q], DVector::zeros(q)),
+    };
+    // Linearised bootstrap over primitives: resample whole primitives (their three
+    // residuals together), solve the weighted Gauss-Newton step from the optimum.
+    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0xB007);
+    // Each resample's step from the optimum less the full data's own (the search
+    // stops near, not at, the optimum).
+    let mut draws: Vec<Vec<f64>> = vec![Vec::with_capacity(opts.bootstrap); q];
+    for _ in 0..opts.bootstrap {
+        let mut w = vec![0.0f64; m];
+        for _ in 0..n {
+            let i = rng.random_range(0..n);
+            for c in 0..3 {
+                w[3 * i + c] += 1.0;
+            }
+        }
+        let wj = DMatrix::from_fn(m, q, |i, j| jac[(i, j)] * w[i]);
+        let b = wj.transpose() * &r0v;
+        if let Some(inv) = pinv(&(jac.transpose() * &wj)) {
+            let delta = &g * (inv * b - &step0);
+            for (d, &i) in SEARCHED.iter().enumerate() {
+                draws[d].push(best[i] + delta[d]);
+            }
+        }
+    }
+    let chained = recordings
+        .iter()
+        .flat_map(|r| {
+            r.trials
+                .windows(2)
+                .filter(|w| w[1].t_s - (w[0].t_s + w[0].span_ms / 1000.0) < 2.0)
+        })
+        .count();
+    let still_pairs = recordings.iter().map(|r| r.still_pairs).sum();
+    // The friction coefficient from its profile: the grid's minimum, its 95 %
+    // region where the objective rises by less than 3.84 s^2 (chi-squared, one
+    // degree), interpolated between grid points.
+    let mu_fit = {
+        let (kmin, &(mu_min, ss_min)) = mu_profile
+            .iter()
+            .enumerate()
+            .min_by(|a, b| a.1 .1.total_cmp(&b.1 .1))
+            .unwrap_or((0, &(base.friction_mu, ss0)));
+        let limit = ss_min + 3.84 * s2;
+        let edge = |range: &mut dyn Iterator<Item = usize>, fallback: f64| -> f64 {
+            let mut prev = (mu_min, ss_min);
+            for k in range {
+                let (mu, v) = mu_profile[k];
+                if v > limit {
+                    let f = (limit - prev.1) / (v - prev.1).max(1e-12);
+                    return prev.0 + f * (mu - prev.0);
+                }
+                prev = (mu, v);
+            }
+            fallback
+        };
+        let lo = edge(&mut (0..kmin).rev(), f64::NEG_INFINITY);
+        let hi = edge(&mut (kmin + 1..mu_profile.len()), f64::INFINITY);
+        let rise = mu_profile
+            .iter()
+            .map(|(_, v)| (v - ss_min) / s2.max(1e-12))
+            .fold(0.0, f64::max);
+        (mu_min, lo, hi, rise)
+    };
+    let estimates: Vec<Estimate> = (0..PARAMS.len())
+        .map(|d| {
+            let (value, lo, hi, laplace_d, flat) = match SEARCHED.iter().position(|&i| i == d) {
+                Some(k) => {
+                    let mut v = draws[k].clone();
+                    v.sort_by(f64::total_cmp);
+                    let qt = |f: f64| {
+                        if v.is_empty() {
+                            f64::NAN
+                        } else {
+                            v[((v.len() - 1) as f64 * f).round() as usize]
+                        }
+                    };
+                    let flat = jac.column(k).norm() < 1e-6 * (1.0 + jac.norm());
+                    (best[d], qt(0.025), qt(0.975), laplace[k], flat)
+                }
+                None => {
+                    let (v, lo, hi, rise) = mu_fit;
+                    let half = 0.5 * (hi - lo);
+                    (v, lo, hi, half, rise < 3.84)
+                }
+            };
+            let half = (0.5 * (hi - lo)).max(laplace_d);
+            let half = if half.is_nan() { f64::INFINITY } else { half };
+            let (blo, bhi) = BOUNDS[d];
+            // The scale a parameter must be pinned to: 5 % of the value for the
+            // strengths and the gain, 10 % for cooling and friction, 0.05 rad/m
+            // for the drift.
+            let tol = match d {
+                0..=5 => 0.05 * value.abs(),
+                6 | 7 => 0.10 * value.abs(),
+                _ => 0.05,
+            };
+            let flat = flat || half > 0.5 * (bhi - blo);
+            if d == MU {
+                best[MU] = value;
+            }
+            let identified = !flat && half.is_finite() && half <= tol;
+            let why = (!identified).then(|| {
+                let shown = if flat {
+                    "the predictions do not change with it (flat profile)".to_string()
+                } else {
+                    format!(
+                        "its 95 % interval is +-{half:.3} against the +-{tol:.3} it must be pinned \
+                         to (search range {blo}..{bhi})"
+                    )
+                };
+                let fix = match d {
+                    0..=4 => format!(
+                        "run more primitives in which limb {d} pushes (led by its neighbours \
+                         lead{} and lead{}, and by lead{d} itself), from rest and chained",
+                        (d + 1) % 5,
+                        (d + 4) % 5
+                    ),
+                    5 => "run the gait with shorter and longer strokes (stroke_scale 0.6 and 1.4 \
+                          in experiments/identify.toml): the sweep's length separates the gain \
+                          from the strengths"
+                        .to_string(),
+                    6 => format!(
+                        "chain primitives back to back and run the same ones from rest \
+                         (`sustained` and `rested` blocks): the recordings hold {chained} \
+                         chained primitives; at a faster timing (time_scale 0.6) the springs \
+                         have no time to cool"
+                    ),
+                    7 => "the displacements hardly depend on it (friction is balanced by \
+                          friction; only the water's drag sets its scale): slide the robot's \
+                          hub with a known force, or accept the default"
+                        .to_string(),
+                    _ => "run longer sequences in one heading: the drift is a rotation per \
+                          metre travelled"
+                        .to_string(),
+                };
+                format!("{shown}; to pin it: {fix}")
+            });
+            Estimate {
+                name: PARAMS[d].to_string(),
+                value,
+                lo,
+                hi,
+                laplace_half_width: laplace_d,
+                identified,
+                why,
+            }
+        })
+        .collect();
+    let mut fitted = params_at(base, &best);
+    // Residuals and per-primitive figures.
+    let mut residuals = Vec::with_capacity(n);
+    let mut k = 0;
+    for (ri, rec) in recordings.iter().enumerate() {
+        for t in &rec.trials {
+            let ((dm, rm), (dp, rp)) = (meas[k], pred0[k]);
+            let rot = t.start.theta_rad;
+            let wm = dm.rotated(rot);
+            let wp = dp.rotated(rot);
+            residuals.push(Residual {
+                recording: ri,
+                t_s: t.t_s,
+                name: t.name.clone(),
+                measured_m: [wm.x, wm.y],
+                predicted_m: [wp.x, wp.y],
+                error_mm: (dm - dp).norm() * 1000.0,
+                rotation_error_deg: crate::geometry::wrap_angle(rm - rp).to_degrees(),
+            });
+            k += 1;
+        }
+    }
+    let per_primitive = per_primitive(recordings, &meas, &pred0);
+    let comp: Vec<f64> = meas
+        .iter()
+        .zip(&pred0)
+        .flat_map(|((a, _), (b, _))| [a.x - b.x, a.y - b.y])
+        .collect();
+    let rms_mm =
+        (comp.iter().map(|v| v * v).sum::<f64>() / comp.len().max(1) as f64).sqrt() * 1000.0;
+    let rms_rot_deg = (meas
+        .iter()
+        .zip(&pred0)
+        .map(|((_, a), (_, b))| crate::geometry::wrap_angle(a - b).powi(2))
+        .sum::<f64>()
+        / n.max(1) as f64)
+        .sqrt()
+        .to_degrees();
+    let friction_spread = opts
+        .noise
+        .then(|| fit_spread(&model, &fitted, &pred0, &meas, rms_mm / 1000.0));
+    if let Some(e) = &friction_spread {
+        if e.identified {
+            fitted.friction_spread = e.value;
+        }
+    }
+    for e in &estimates {
+        if !e.identified {
+            // Unpinned: the base's value stays in the fitted robot.
+            match e.name.as_str() {
+                "sma.convection_w_m2_k" => {
+                    fitted.sma.convection_w_m2_k = base.sma.convection_w_m2_k
+                }
+                "friction_mu" => fitted.friction_mu = base.friction_mu,
+                _ => {}
+            }
+        }
+    }
+    Ok(FitReport {
+        recordings: recordings.iter().map(|r| r.path.clone()).collect(),
+        primitives: n,
+        skipped: recordings.iter().map(|r| r.skipped).sum(),
+        estimates,
+        friction_spread,
+        rms_mm,
+        rms_rot_deg,
+        per_primitive,
+        residuals,
+        chained,
+        rested: n.saturating_sub(chained),
+        still_pairs,
+        evaluations: trace.evals.len() + q + 1 + MU_GRID.len(),
+        elapsed_s: began.elapsed().as_secs_f64(),
+        fitted,
+    })
+}
+
+/// Mean measured and predicted displacement per primitive name.
+pub fn per_primitive(
+    recordings: &[Recording],
+    meas: &[(Vec2, f64)],
+    pred: &[(Vec2, f64)],
+) -> Vec<PerPrimitive> {
+    let mut names: Vec<String> = Vec::new();
+    let mut acc: Vec<(usize, Vec2, Vec2, f64, f64)> = Vec::new();
+    let trials = recordings.iter().flat_map(|r| r.trials.iter());
+    for ((t, (dm, _)), (dp, _)) in trials.zip(meas).zip(pred) {
+        let i = match names.iter().position(|n| *n == t.name) {
+            Some(i) => i,
+            None => {
+                names.push(t.name.clone());
+                acc.push((0, Vec2::ZERO, Vec2::ZERO, 0.0, 0.0));
+                names.len() - 1
+            }
+        };
+        let a = &mut acc[i];
+        a.0 += 1;
+        a.1 = a.1 + *dm;
+        a.2 = a.2 + *dp;
+        a.3 += dm.norm();
+        a.4 += dp.norm();
+    }
+    names
+        .into_iter()
+        .zip(acc)
+        .map(|(name, (k, sm, sp, nm, np))| {
+            let f = 1.0 / k.max(1) as f64;
+            let (mm, mp) = (sm * f, sp * f);
+            PerPrimitive {
+                name,
+                trials: k,
+                measured_cm: nm * f * 100.0,
+                predicted_cm: np * f * 100.0,
+                direction_error_deg: crate::geometry::wrap_angle(mp.angle() - mm.angle())
+                    .to_degrees(),
+                mean_error_mm: (mp - mm).norm() * 1000.0,
+            }
+        })
+        .collect()
+}
+
+/// The floor's friction spread that makes the noisy robot's residuals as wide as
+/// the measured ones (simulated moments over a grid, interpolated).
+fn fit_spread(
+    model: &Model<'_>,
+    fitted: &RobotParams,
+    pred: &[(Vec2, f64)],
+    meas: &[(Vec2, f64)],
+    measured_rms_m: f64,
+) -> Estimate {
+    let grid = [0.0, 0.15, 0.3, 0.45, 0.6, 0.8];
+    let rms_at = |spread: f64, seed: u64| -> f64 {
+        let mut p = fitted.clone();
+        p.friction_spread = spread;
+        let noisy: Vec<(Vec2, f64)> = model
+            .recordings
+            .par_iter()
+            .enumerate()
+            .map(|(i, r)| replay(&p, model.floor, r, Some(seed * 1000 + i as u64)))
+            .collect::<Vec<_>>()
+            .into_iter()
+            .flatten()
+            .collect();
+        let c: Vec<f64> = noisy
+            .iter()
+            .zip(pred)
+            .flat_map(|((a, _), (b, _))| [a.x - b.x, a.y - b.y])
+            .collect();
+        (c.iter().map(|v| v * v).sum::<f64>() / c.len().max(1) as f64).sqrt()
+    };
+    let curve: Vec<f64> = grid
+        .par_iter()
+        .map(|&s| 0.5 * (rms_at(s, 11) + rms_at(s, 12)))
+        .collect();
+    let _ = meas;
+    // The first grid interval that brackets the measured spread.
+    let mut value = None;
+    for w in 0..grid.len() - 1 {
+        let (a, b) = (curve[w], curve[w + 1]);
+        if (a - measured_rms_m) * (b - measured_rms_m) <= 0.0 && (b - a).abs() > 1e-12 {
+            let f = (measured_rms_m - a) / (b - a);
+            value = Some(grid[w] + f * (grid[w + 1] - grid[w]));
+            break;
+        }
+    }
+    let slope = (curve[grid.len() - 1] - curve[0]) / (grid[grid.len() - 1] - grid[0]);
+    match value {
+        Some(v) => {
+            // The residual RMS's own sampling error (~1/sqrt(2n)) through the slope.
+            let n = pred.len().max(1) as f64;
+            let half = 1.96 * measured_rms_m / (2.0 * 2.0 * n).sqrt() / slope.abs().max(1e-9);
+            Estimate {
+                name: "friction_spread".into(),
+                value: v,
+                lo: (v - half).max(0.0),
+                hi: v + half,
+                laplace_half_width: half,
+                identified: half <= 0.25 * v.max(0.05),
+                why: (half > 0.25 * v.max(0.05)).then(|| {
+                    "the residuals' spread barely changes with it: record more primitives"
+                        .to_string()
+                }),
+            }
+        }
+        None => Estimate {
+            name: "friction_spread".into(),
+            value: fitted.friction_spread,
+            lo: f64::NAN,
+            hi: f64::NAN,
+            laplace_half_width: f64::INFINITY,
+            identified: false,
+            why: Some(format!(
+                "the measured residual RMS ({:.2} mm) lies outside what spreads 0..0.8 give \
+                 ({:.2}..{:.2} mm): the model misses something systematic, or the camera's \
+                 noise dominates; record the robot at rest (two poses without a primitive) to \
+                 measure the camera's noise",
+                measured_rms_m * 1000.0,
+                curve[0] * 1000.0,
+                curve[grid.len() - 1] * 1000.0
+            )),
+        },
+    }
+}
+
+/// The `[sim.robot]` overlay: what the data pinned, each with its interval; what
+/// they did not, as comments with the reason (the config's value stays).
+pub fn overlay_toml(r: &FitReport) -> String {
+    let mut s = String::new();
+    s.push_str(&format!(
+        "# Fitted by `brittlestar fit-sim` from {} primitives in {} recordings\n\
+         # (RMS residual {:.2} mm per component, {:.2} deg). Copy into the config's\n\
+         # [sim] section; see docs/fit-sim.md.\n[sim.robot]\n",
+        r.primitives,
+        r.recordings.len(),
+        r.rms_mm,
+        r.rms_rot_deg
+    ));
+    let est = |name: &str| r.estimates.iter().find(|e| e.name == name);
+    let strengths: Vec<&Estimate> = (0..5)
+        .filter_map(|k| est(&format!("limb_strengths[{k}]")))
+        .collect();
+    for e in &strengths {
+        s.push_str(&format!(
+            "# {}: {:.4} (95 % {:.4}..{:.4}){}\n",
+            e.name,
+            e.value,
+            e.lo,
+            e.hi,
+            if e.identified { "" } else { " UNIDENTIFIED" }
+        ));
+    }
+    let vals: Vec<String> = strengths
+        .iter()
+        .map(|e| format!("{:.4}", e.value))
+        .collect();
+    s.push_str(&format!("limb_strengths = [{}]\n", vals.join(", ")));
+    let mut line = |key: &str, e: Option<&Estimate>| {
+        if let Some(e) = e {
+            if e.identified {
+                s.push_str(&format!(
+                    "{key} = {:.5}  # 95 % {:.5}..{:.5}\n",
+                    e.value, e.lo, e.hi
+                ));
+            } else {
+                s.push_str(&format!(
+                    "# {key} = {:.5} not set: unidentified ({})\n",
+                    e.value,
+                    e.why.as_deref().unwrap_or("")
+                ));
+            }
+        }
+    };
+    line("sweep_gain_rad", est("sweep_gain_rad"));
+    line("friction_mu", est("friction_mu"));
+    line("drift_bias_rad_per_m", est("drift_bias_rad_per_m"));
+    line("friction_spread", r.friction_spread.as_ref());
+    s.push_str(
+        "# The fitted strengths carry each limb's springs: the per-spring spread is off.\n\
+         spring_spread = 0.0\nresistance_spread = 0.0\n[sim.robot.sma]\n",
+    );
+    let mut line = |key: &str, e: Option<&Estimate>| {
+        if let Some(e) = e {
+            if e.identified {
+                s.push_str(&format!(
+                    "{key} = {:.1}  # 95 % {:.1}..{:.1}\n",
+                    e.value, e.lo, e.hi
+                ));
+            } else {
+                s.push_str(&format!(
+                    "# {key} = {:.1} not set: unidentified ({})\n",
+                    e.value,
+                    e.why.as_deref().unwrap_or("")
+                ));
+            }
+        }
+    };
+    line("convection_w_m2_k", est("sma.convection_w_m2_k"));
+    s
+}
+
+/// The report as a table.
+pub fn render(r: &FitReport) -> String {
+    let mut s = format!(
+        "fit-sim: {} primitives from {} recordings ({} chained, {} after a rest; {} skipped), \
+         {} evaluations in {:.1} s\n\n",
+        r.primitives,
+        r.recordings.len(),
+        r.chained,
+        r.rested,
+        r.skipped,
+        r.evaluations,
+        r.elapsed_s
+    );
+    s.push_str(
+        "parameter                 estimate   95 % (bootstrap)        Laplace +-   pinned\n",
+    );
+    let mut row = |e: &Estimate| {
+        s.push_str(&format!(
+            "{:<24} {:>10.4}   {:>9.4} .. {:<9.4}   {:>10.4}   {}\n",
+            e.name,
+            e.value,
+            e.lo,
+            e.hi,
+            e.laplace_half_width,
+            if e.identified { "yes" } else { "NO" }
+        ));
+    };
+    for e in &r.estimates {
+        row(e);
+    }
+    if let Some(e) = &r.friction_spread {
+        row(e);
+    }
+    s.push_str(&format!(
+        "\nresidual RMS: {:.2} mm per component, {:.2} deg heading\n\n",
+        r.rms_mm, r.rms_rot_deg
+    ));
+    s.push_str("primitive   trials   measured cm   predicted cm   mean error mm   direction deg\n");
+    for p in &r.per_primitive {
+        s.push_str(&format!(
+            "{:<10} {:>7}   {:>11.2}   {:>12.2}   {:>13.2}   {:>13.2}\n",
+            p.name, p.trials, p.measured_cm, p.predicted_cm, p.mean_error_mm, p.direction_error_deg
+        ));
+    }
+    // Residuals over time: the session in quarters.
+    if !r.residuals.is_empty() {
+        s.push_str("\nresiduals over the session (mean |error| mm per quarter of the primitives):");
+        let q = r.residuals.len().div_ceil(4);
+        for c in r.residuals.chunks(q.max(1)) {
+            let m = c.iter().map(|x| x.error_mm).sum::<f64>() / c.len() as f64;
+            s.push_str(&format!(" {m:.2}"));
+        }
+        s.push('\n');
+    }
+    let unpinned: Vec<&Estimate> = r
+        .estimates
+        .iter()
+        .chain(r.friction_spread.iter())
+        .filter(|e| !e.identified)
+        .collect();
+    if !unpinned.is_empty() {
+        s.push_str("\nwhat the recordings cannot tell:\n");
+        for e in unpinned {
+            s.push_str(&format!(
+                "- {}: {}\n",
+                e.name,
+                e.why.as_deref().unwrap_or("")
+            ));
+        }
+    }
+    if r.still_pairs == 0 {
+        s.push_str(
+            "- camera noise: no two poses were measured without a primitive between them; \
+             record the robot at rest for a few seconds to measure it\n",
+        );
+    }
+    s
+}
+
+/// Held-out check: the fitted robot's predictions against recordings it did not see.
+#[derive(Debug, Clone, Serialize)]
+pub struct Validation {
+    pub recordings: Vec<PathBuf>,
+    pub primitives: usize,
+    pub per_primitive: Vec<PerPrimitive>,
+    pub max_mean_error_mm: f64,
+    pub max_direction_error_deg: f64,
+}
+
+/// Replays `recordings` on `fitted` and compares the per-primitive means.
+pub fn validate(fitted: &RobotParams, floor: Rect, recordings: &[Recording]) -> Validation {
+    let model = Model {
+        base: fitted.clone(),
+        floor,
+        recordings,
+    };
+    let pred = model.predict(&point_of(fitted));
+    let meas = model.measured();
+    let per = per_primitive(recordings, &meas, &pred);
+    Validation {
+        recordings: recordings.iter().map(|r| r.path.clone()).collect(),
+        primitives: meas.len(),
+        max_mean_error_mm: per.iter().map(|p| p.mean_error_mm).fold(0.0, f64::max),
+        max_direction_error_deg: per
+            .iter()
+            .map(|p| p.direction_error_deg.abs())
+            .fold(0.0, f64::max),
+        per_primitive: per,
+    }
+}
+
+/// Arguments of `brittlestar fit-sim`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct FitArgs {
+    /// Recordings (run directories or their run.mcap) to fit.
+    pub runs: Vec<PathBuf>,
+    /// The configuration of the rig (its tank, its simulator's robot as the start).
+    #[arg(long, default_value = "config/sim.toml")]
+    pub config: PathBuf,
+    /// Write the `[sim.robot]` overlay here (nothing is written on an error).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Objective evaluations of the search.
+    #[arg(long, default_value_t = 400)]
+    pub budget: usize,
+    /// Seed of the search and the bootstrap.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Evaluation threads (0: one per core).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// Recordings held out: after the fit, predicted against measured on these.
+    #[arg(long)]
+    pub validate: Vec<PathBuf>,
+    /// Instead of fitting: run this identification plan (experiments/identify.toml)
+    /// on the config's simulated robot and write its recordings under --simulate-out.
+    #[arg(long)]
+    pub simulate: Option<PathBuf>,
+    /// Where --simulate writes its recordings.
+    #[arg(long, default_value = "identify-runs")]
+    pub simulate_out: PathBuf,
+    /// --simulate: the simulated robot's seed (default: the config's).
+    #[arg(long)]
+    pub sim_seed: Option<u64>,
+    /// --simulate: sigma of the emulated camera's position error on each pose (mm).
+    #[arg(long, default_value_t = 0.5)]
+    pub pose_noise_mm: f64,
+}
+
+/// The CLI.
+pub fn cli(args: &FitArgs) -> anyhow::Result<()> {
+    let config = crate::config::Config::load(&args.config)?;
+    if let Some(plan_file) = &args.simulate {
+        let plan = plan::Plan::load(plan_file)?;
+        let began = Instant::now();
+        let out = plan::simulate(
+            &config,
+            &plan,
+            args.sim_seed.unwrap_or(config.sim.seed),
+            &args.simulate_out,
+            args.pose_noise_mm / 1000.0,
+            (0.2f64).to_radians() * (args.pose_noise_mm / 0.5).min(4.0),
+        )?;
+        eprintln!(
+            "fit-sim --simulate: {} primitives, {:.0} s of robot time, {} recordings in {:.1} s",
+            out.primitives,
+            out.robot_time_s,
+            out.recordings.len(),
+            began.elapsed().as_secs_f64()
+        );
+        println!("{}", serde_json::to_string(&out)?);
+        return Ok(());
+    }
+    if args.runs.is_empty() {
+        anyhow::bail!("no recording given: fit-sim RUN... (run directories or run.mcap files)");
+    }
+    let floor = config.tank.floor();
+    let read_all = |paths: &[PathBuf]| -> anyhow::Result<Vec<Recording>> {
+        paths
+            .iter()
+            .map(|p| Ok(read::read_recording(p, Some(floor))?))
+            .collect()
+    };
+    let recordings = read_all(&args.runs)?;
+    let held_out = read_all(&args.validate)?;
+    let total: usize = recordings.iter().map(|r| r.trials.len()).sum();
+    if total == 0 {
+        anyhow::bail!(
+            "{}: no completed primitive with a measured end: nothing to fit",
+            args.runs
+                .iter()
+                .map(|p| p.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    let opts = Options {
+        budget: args.budget,
+        seed: args.seed,
+        threads: args.threads,
+        ..Options::default()
+    };
+    let bar = crate::progress::bar(
+        (opts.budget + SEARCHED.len() + 1 + MU_GRID.len()) as u64,
+        "fit-sim",
+    );
+    let mut shown = 0usize;
+    let report = fit(&config.sim.robot, floor, &recordings, &opts, |done, _| {
+        if done > shown {
+            bar.inc((done - shown) as u64);
+            shown = done;
+        }
+    })?;
+    bar.finish_and_clear();
+    let validation = (!held_out.is_empty()).then(|| validate(&report.fitted, floor, &held_out));
+    let overlay = overlay_toml(&report);
+    if let Some(out) = &args.out {
+        std::fs::write(out, &overlay)
+            .map_err(|e| anyhow::anyhow!("{}: cannot write the overlay: {e}", out.display()))?;
+    }
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string(&serde_json::json!({
+                "fit": report, "validation": validation, "overlay": overlay,
+            }))?
+        );
+    } else {
+        print!("{}", render(&report));
+        if let Some(v) = &validation {
+            println!(
+                "\nheld out ({} primitives): worst mean error {:.2} mm, worst direction {:.2} deg",
+                v.primitives, v.max_mean_error_mm, v.max_direction_error_deg
+            );
+            for p in &v.per_primitive {
+                println!(
+                    "  {:<10} measured {:.2} cm, predicted {:.2} cm, error {:.2} mm, {:.2} deg",
+                    p.name, p.measured_cm, p.predicted_cm, p.mean_error_mm, p.direction_error_deg
+                );
+            }
+        }
+        if args.out.is_none() {
+            print!("\n{overlay}");
+        }
+    }
+    eprintln!("fit-sim: elapsed {:.1} s", report.elapsed_s);
+    Ok(())
+}

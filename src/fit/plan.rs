@@ -1,0 +1,374 @@
+//! The identification plan (`experiments/identify.toml`) and its run on the
+//! headless simulator (`fit-sim --simulate DIR`): blocks of the library's gait and
+//! variants of it (every step's times scaled, steps dropped: shorter and longer
+//! strokes, other timings, the gait without its fore sweep), each run back to back
+//! (`sustained`: the springs' heat carries over, which pins their cooling) or from
+//! rest (`rested`), every primitive through the daemon's executor and safety
+//! supervisor ([`SimRunner`]). Each block is written as a recording in the daemon's
+//! own format (`run.mcap`: `/run`, `/primitives/start`, `/link/masks`,
+//! `/primitives`) with the simulated clock as its time, so what the fit reads from
+//! a simulated robot is what it reads from a rig.
+//!
+//! It owns the plan format, the variant libraries (each checked against
+//! `[safety]` like any library) and the writing of those recordings; it must not
+//! fit anything, and it never writes into an existing recording.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Deserialize;
+use serde_json::json;
+
+use crate::config::Config;
+use crate::geometry::{Pose2, Vec2};
+use crate::primitives::PrimitiveLibrary;
+use crate::recorder::channels::Topic;
+use crate::sim::runner::SimRunner;
+
+/// The plan file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Plan {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    /// Seed of the order and headings (the robot's own seed is the config's).
+    #[serde(default)]
+    pub seed: u64,
+    #[serde(rename = "block")]
+    pub blocks: Vec<Block>,
+}
+
+/// How a block's primitives follow each other.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    /// Back to back, with only the cooling wait the safety rules impose.
+    Sustained,
+    /// Each from rest (springs cooled, limbs relaxed first).
+    Rested,
+}
+
+/// One block: a gait variant, run `repeats` times per primitive.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Block {
+    pub label: String,
+    /// Every step's start and duration times this (the settle tail stays).
+    #[serde(default = "one")]
+    pub time_scale: f64,
+    /// The sweeps' durations (`stance-back`, `swing-fore`) times this on top:
+    /// shorter or longer strokes.
+    #[serde(default = "one")]
+    pub stroke_scale: f64,
+    /// Template step ids left out (e.g. `["swing-fore"]`).
+    #[serde(default)]
+    pub drop_steps: Vec<String>,
+    pub mode: Mode,
+    pub repeats: u32,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+/// What is wrong with a plan.
+#[derive(Debug, thiserror::Error)]
+pub enum PlanError {
+    #[error(transparent)]
+    Config(#[from] crate::toml_source::ConfigError),
+    #[error("{file}: block `{label}`: {message}")]
+    Block {
+        file: PathBuf,
+        label: String,
+        message: String,
+    },
+}
+
+impl Plan {
+    pub fn load(file: &Path) -> Result<Self, PlanError> {
+        let plan: Plan = crate::toml_source::load_toml(file)?;
+        if plan.blocks.is_empty() {
+            return Err(
+                crate::toml_source::ConfigError::new(file, "the plan has no [[block]]").into(),
+            );
+        }
+        for b in &plan.blocks {
+            let bad = |message: String| PlanError::Block {
+                file: file.to_path_buf(),
+                label: b.label.clone(),
+                message,
+            };
+            for (k, v) in [
+                ("time_scale", b.time_scale),
+                ("stroke_scale", b.stroke_scale),
+            ] {
+                if !(v.is_finite() && (0.1..=3.0).contains(&v)) {
+                    return Err(bad(format!("{k} = {v} must be in 0.1..=3")));
+                }
+            }
+            if b.repeats == 0 {
+                return Err(bad("repeats must be at least 1".into()));
+            }
+        }
+        Ok(plan)
+    }
+}
+
+/// The library `base` with block `b`'s changes.
+pub fn variant(base: &PrimitiveLibrary, b: &Block) -> PrimitiveLibrary {
+    let mut lib = base.clone();
+    let scale = |v: u32, f: f64| (f64::from(v) * f).round().max(0.0) as u32;
+    for p in &mut lib.primitives {
+        p.steps.retain(|s| !b.drop_steps.contains(&s.id));
+        for s in &mut p.steps {
+            s.start_ms = scale(s.start_ms, b.time_scale);
+            let sweep = s.id.contains("back") || s.id.contains("fore");
+            let f = b.time_scale * if sweep { b.stroke_scale } else { 1.0 };
+            s.duration_ms = scale(s.duration_ms, f).max(1);
+        }
+        p.steps.sort_by_key(|s| s.start_ms);
+    }
+    lib
+}
+
+/// What `--simulate` wrote.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Simulated {
+    pub recordings: Vec<PathBuf>,
+    pub primitives: usize,
+    /// Simulated robot time, the rests included (s).
+    pub robot_time_s: f64,
+    /// The simulated robot's own values of what the fit estimates (the truth the
+    /// fit is checked against; a rig has none).
+    pub truth: Truth,
+}
+
+/// The simulated robot's true values of the fitted parameters.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Truth {
+    pub limb_strengths: [f64; 5],
+    pub sweep_gain_rad: f64,
+    pub convection_w_m2_k: f64,
+    pub friction_mu: f64,
+    pub friction_spread: f64,
+    pub drift_bias_rad_per_m: f64,
+}
+
+/// Runs `plan` on the config's simulated robot (`seed`) and writes one recording
+/// per block under `out` (`<out>/<plan>-<i>-<label>/run.mcap`). `pose_noise_m` and
+/// `heading_noise_rad` (sigma) stand in for the camera's error on each measured
+/// pose. Refuses an `out` that already holds recordings of this plan.
+pub fn simulate(
+    config: &Config,
+    plan: &Plan,
+    seed: u64,
+    out: &Path,
+    pose_noise_m: f64,
+    heading_noise_rad: f64,
+) -> anyhow::Result<Simulated> {
+    use anyhow::Context;
+    let base = crate::config::load_library(config)?;
+    let mut libs = Vec::new();
+    for b in &plan.blocks {
+        let lib = variant(&base, b);
+        crate::primitives::validate::validate_library(&lib, &config.safety).map_err(|e| {
+            anyhow::anyhow!(
+                "block `{}`: the variant library breaks [safety]: {e}",
+                b.label
+            )
+        })?;
+        libs.push(lib);
+    }
+    let dirs: Vec<PathBuf> = plan
+        .blocks
+        .iter()
+        .enumerate()
+        .map(|(i, b)| out.join(format!("{}-{i:02}-{}", plan.name, b.label)))
+        .collect();
+    if let Some(d) = dirs.iter().find(|d| d.exists()) {
+        anyhow::bail!(
+            "{} exists: nothing written (choose another --simulate directory)",
+            d.display()
+        );
+    }
+    let mut runner = SimRunner::new(&config.sim, &config.tank, &config.safety, seed)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(plan.seed ^ 0x1DE7_F1E5);
+    let floor = config.tank.floor();
+    let centre = Vec2::new(
+        0.5 * (floor.min.x + floor.max.x),
+        0.5 * (floor.min.y + floor.max.y),
+    );
+    let t_begin = runner.now_s();
+    let total: u64 = plan
+        .blocks
+        .iter()
+        .zip(&libs)
+        .map(|(b, l)| u64::from(b.repeats) * l.primitives.len() as u64)
+        .sum();
+    let bar = crate::progress::bar(total, "fit-sim --simulate");
+    let mut primitives = 0;
+    let mut written = Vec::new();
+    for ((b, lib), dir) in plan.blocks.iter().zip(&libs).zip(&dirs) {
+        let n = lib.primitives.len();
+        let mut order: Vec<usize> = (0..n)
+            .flat_map(|i| std::iter::repeat_n(i, b.repeats as usize))
+            .collect();
+        for k in (1..order.len()).rev() {
+            let j = rng.random_range(0..=k);
+            order.swap(k, j);
+        }
+        let mut w = McapOut::create(dir)?;
+        let tank = &config.tank;
+        let t0 = runner.sim().now_ms();
+        w.json(
+            Topic::Run,
+            t0,
+            &json!({"event": "start", "label": format!("{}/{}", plan.name, b.label),
+                    "tank": {"min_m": [tank.min_m[0], tank.min_m[1]],
+                             "max_m": [tank.max_m[0], tank.max_m[1]]}}),
+        )?;
+        let measure = |p: Pose2, rng: &mut ChaCha8Rng| {
+            let g = |rng: &mut ChaCha8Rng| {
+                let u1: f64 = 1.0 - rng.random::<f64>();
+                let u2: f64 = rng.random::<f64>();
+                (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+            };
+            let (dx, dy, dt) = (g(rng), g(rng), g(rng));
+            [
+                p.position.x + pose_noise_m * dx,
+                p.position.y + pose_noise_m * dy,
+                (p.theta_rad + heading_noise_rad * dt).to_degrees(),
+            ]
+        };
+        for &i in &order {
+            bar.inc(1);
+            let Some(p) = lib.primitives.get(i) else {
+                continue;
+            };
+            if b.mode == Mode::Rested {
+                runner.settle(20_000);
+            }
+            let theta = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
+            runner.sim().set_pose(Pose2::new(centre.x, centre.y, theta));
+            let before = runner.sim().true_pose();
+            let t_start = runner.sim().now_ms();
+            let start = measure(before, &mut rng);
+            w.json(
+                Topic::PrimitiveStart,
+                t_start,
+                &json!({"name": p.name, "start": start, "predicted_m": [0.0, 0.0],
+                        "predicted_end": start}),
+            )?;
+            let seen = runner.delivered().len();
+            let out = runner.run(p);
+            for d in runner.delivered().iter().skip(seen) {
+                w.json(
+                    Topic::Mask,
+                    d.t_ms,
+                    &json!({"seq": 0, "mask": d.mask.bits(), "lease_ms": d.lease_ms,
+                            "smas_on": crate::recorder::channels::smas_on(d.mask.bits()),
+                            "applied": d.mask.bits(), "refused": 0, "result": "Ok"}),
+                )?;
+            }
+            let t_end = runner.sim().now_ms();
+            let end = measure(out.outcome.end, &mut rng);
+            let faulted = !out.outcome.trips.is_empty() || !out.execution.trips.is_empty();
+            w.json(
+                Topic::Primitive,
+                t_end,
+                &json!({"name": p.name, "predicted_m": [0.0, 0.0],
+                        "measured_m": [end[0] - start[0], end[1] - start[1]],
+                        "start": start, "end": end, "duration_s": out.outcome.duration_s,
+                        "outcome": if faulted { "faulted" } else { "completed" }}),
+            )?;
+            primitives += 1;
+        }
+        w.finish()
+            .with_context(|| format!("writing {}", dir.display()))?;
+        written.push(dir.clone());
+    }
+    bar.finish_and_clear();
+    let truth = {
+        let sim = runner.sim();
+        let robot = sim.core().robot();
+        let p = robot.params();
+        Truth {
+            limb_strengths: robot.limb_strengths(),
+            sweep_gain_rad: p.sweep_gain_rad,
+            convection_w_m2_k: p.sma.convection_w_m2_k,
+            friction_mu: p.friction_mu,
+            friction_spread: p.friction_spread,
+            drift_bias_rad_per_m: robot.drift_bias_rad_per_m(),
+        }
+    };
+    Ok(Simulated {
+        recordings: written,
+        primitives,
+        robot_time_s: runner.now_s() - t_begin,
+        truth,
+    })
+}
+
+/// A recording written with the daemon's channels and simulated log times.
+struct McapOut {
+    writer: mcap::Writer<BufWriter<File>>,
+    channels: BTreeMap<Topic, u16>,
+    seq: u32,
+}
+
+impl McapOut {
+    fn create(dir: &Path) -> anyhow::Result<Self> {
+        std::fs::create_dir_all(dir)?;
+        let file = File::create(dir.join("run.mcap"))?;
+        let mut writer = mcap::WriteOptions::new()
+            .compression(None)
+            .profile("")
+            .library(format!("brittlestar {} fit-sim", env!("CARGO_PKG_VERSION")))
+            .create(BufWriter::new(file))?;
+        let mut channels = BTreeMap::new();
+        for t in [
+            Topic::Run,
+            Topic::PrimitiveStart,
+            Topic::Mask,
+            Topic::Primitive,
+        ] {
+            let spec = t.spec();
+            let sid = writer.add_schema(&spec.schema_name, &spec.schema_encoding, &spec.schema)?;
+            let cid =
+                writer.add_channel(sid, spec.topic, &spec.message_encoding, &BTreeMap::new())?;
+            channels.insert(t, cid);
+        }
+        Ok(Self {
+            writer,
+            channels,
+            seq: 0,
+        })
+    }
+
+    fn json(&mut self, t: Topic, t_ms: u64, v: &serde_json::Value) -> anyhow::Result<()> {
+        let Some(&channel_id) = self.channels.get(&t) else {
+            anyhow::bail!("no channel for {}", t.topic());
+        };
+        self.seq += 1;
+        let ns = t_ms.saturating_mul(1_000_000);
+        let header = mcap::records::MessageHeader {
+            channel_id,
+            sequence: self.seq,
+            log_time: ns,
+            publish_time: ns,
+        };
+        self.writer
+            .write_to_known_channel(&header, &serde_json::to_vec(v)?)?;
+        Ok(())
+    }
+
+    fn finish(mut self) -> anyhow::Result<()> {
+        self.writer.finish()?;
+        Ok(())
+    }
+}
