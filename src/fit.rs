@@ -69,6 +69,9 @@ const BOUNDS: [(f64, f64); 9] = [
 /// profiled on [`MU_GRID`] instead (see [`fit`]).
 const SEARCHED: [usize; 8] = [0, 1, 2, 3, 4, 5, 6, 8];
 const MU: usize = 7;
+/// Noisy replays that measure the gap between the noisy robot's mean effect and
+/// the effect of the robot with its noise at the mean.
+const NOISE_SAMPLES: usize = 8;
 const MU_GRID: [f64; 7] = [0.25, 0.35, 0.45, 0.6, 0.8, 1.0, 1.3];
 
 /// Physics step of the replay (the simulator's default `sim.step_ms`).
@@ -204,7 +207,7 @@ pub struct Options {
 impl Default for Options {
     fn default() -> Self {
         Self {
-            budget: 400,
+            budget: 300,
             seed: 1,
             threads: 0,
             sigma_d_m: 0.004,
@@ -300,6 +303,19 @@ impl Model<'_> {
             .collect()
     }
 
+    /// [`Model::predict`] with the noise on, from `seed` (one stream per recording).
+    pub fn predict_noisy(&self, x: &[f64], seed: u64) -> Vec<(Vec2, f64)> {
+        let p = params_at(&self.base, x);
+        self.recordings
+            .par_iter()
+            .enumerate()
+            .map(|(i, r)| replay(&p, self.floor, r, Some(seed * 1000 + i as u64)))
+            .collect::<Vec<_>>()
+            .into_iter()
+            .flatten()
+            .collect()
+    }
+
     fn measured(&self) -> Vec<(Vec2, f64)> {
         self.recordings
             .iter()
@@ -352,10 +368,85 @@ pub fn fit(
         }
         x
     };
-    let mut settings = Settings::new(Method::Cmaes, opts.budget, opts.seed);
+    let settings_start = Settings::new(Method::Cmaes, opts.budget, opts.seed);
+    let mut settings = settings_start;
     settings.start = Some(SEARCHED.iter().map(|&i| start_full[i]).collect());
     settings.step = 0.2;
     settings.threads = opts.threads;
+    let q = SEARCHED.len();
+    let stage2 = opts.budget / 2;
+    let budget = opts.budget + NOISE_SAMPLES + stage2 + q + 1 + MU_GRID.len();
+    let mut done = 0usize;
+    let search = |target: &[(Vec2, f64)],
+                  settings: &Settings,
+                  done: &mut usize,
+                  progress: &mut dyn FnMut(usize, usize)|
+     -> Result<Vec<f64>, optim::OptimError> {
+        let objective = |y: &[f64]| -> Result<f64, Infeasible> {
+            let pred = model.predict(&full(y));
+            let ss: f64 = residual_vector(target, &pred, opts)
+                .iter()
+                .map(|v| v * v)
+                .sum();
+            if ss.is_finite() {
+                Ok(ss / n.max(1) as f64)
+            } else {
+                Err(Infeasible("the replay diverged".into()))
+            }
+        };
+        let trace = optim::minimize(&space, settings, objective, |_| {
+            *done += 1;
+            progress(*done, budget);
+        })?;
+        let mut best = full(
+            &trace
+                .best()
+                .map(|e| e.point.clone())
+                .unwrap_or_else(|| SEARCHED.iter().map(|&i| start_full[i]).collect()),
+        );
+        // The same robot with its strengths written at a mean of 1.
+        let st = normalised([best[0], best[1], best[2], best[3], best[4]]);
+        best[..5].copy_from_slice(&st);
+        Ok(best)
+    };
+    // Stage 1: the robot with its noise at its mean against the measurements.
+    let first = search(&meas, &settings, &mut done, &mut progress)?;
+    // Stage 2: the noisy robot's mean effect is not the effect of the robot with
+    // its noise at the mean (tips slip under a floor that varies): the gap at the
+    // first estimate, over NOISE_SAMPLES noisy replays, is taken off the
+    // measurements, and the search goes on from there (a bias correction in the
+    // manner of indirect inference; the objective stays smooth).
+    let at_mean = model.predict(&first);
+    let noisy: Vec<Vec<(Vec2, f64)>> = (0..NOISE_SAMPLES)
+        .map(|k| {
+            let v = model.predict_noisy(&first, 7_000 + k as u64);
+            done += 1;
+            progress(done, budget);
+            v
+        })
+        .collect();
+    let bias: Vec<(Vec2, f64)> = (0..n)
+        .map(|i| {
+            let (mut d, mut r) = (Vec2::ZERO, 0.0);
+            for v in &noisy {
+                d = d + (v[i].0 - at_mean[i].0);
+                r += crate::geometry::wrap_angle(v[i].1 - at_mean[i].1);
+            }
+            let f = 1.0 / NOISE_SAMPLES as f64;
+            (d * f, r * f)
+        })
+        .collect();
+    let target: Vec<(Vec2, f64)> = meas
+        .iter()
+        .zip(&bias)
+        .map(|((d, r), (bd, br))| (*d - *bd, r - br))
+        .collect();
+    let mut settings2 = settings.clone();
+    settings2.budget = stage2.max(1);
+    settings2.step = 0.05;
+    settings2.start = Some(SEARCHED.iter().map(|&i| first[i]).collect());
+    let mut best = search(&target, &settings2, &mut done, &mut progress)?;
+    let meas = target;
     let ss_at = |x: &[f64]| -> f64 {
         let pred = model.predict(x);
         residual_vector(&meas, &pred, opts)
@@ -363,30 +454,6 @@ pub fn fit(
             .map(|v| v * v)
             .sum()
     };
-    let objective = |y: &[f64]| -> Result<f64, Infeasible> {
-        let ss = ss_at(&full(y));
-        if ss.is_finite() {
-            Ok(ss / n.max(1) as f64)
-        } else {
-            Err(Infeasible("the replay diverged".into()))
-        }
-    };
-    let q = SEARCHED.len();
-    let budget = opts.budget + q + 1 + MU_GRID.len();
-    let mut done = 0usize;
-    let trace = optim::minimize(&space, &settings, objective, |_| {
-        done += 1;
-        progress(done, budget);
-    })?;
-    let mut best = full(
-        &trace
-            .best()
-            .map(|e| e.point.clone())
-            .unwrap_or_else(|| SEARCHED.iter().map(|&i| start_full[i]).collect()),
-    );
-    // The same robot with its strengths written at a mean of 1.
-    let st = normalised([best[0], best[1], best[2], best[3], best[4]]);
-    best[..5].copy_from_slice(&st);
     // Jacobian of the predictions (in residual units) by forward differences.
     let pred0 = model.predict(&best);
     let r0 = residual_vector(&meas, &pred0, opts);
@@ -426,6 +493,7 @@ pub fn fit(
             (mu, v)
         })
         .collect();
+    done += q + 1 + MU_GRID.len();
     progress(budget, budget);
     let jtj = jac.transpose() * &jac;
     // The strengths' overall scale is exactly flat (they are normalised): a
@@ -601,12 +669,20 @@ pub fn fit(
         })
         .collect();
     let mut fitted = params_at(base, &best);
+    // Reported: the measurements as they are against the noisy robot's mean
+    // effect (the at-mean prediction plus the gap measured above).
+    let raw = model.measured();
+    let pred_mean: Vec<(Vec2, f64)> = pred0
+        .iter()
+        .zip(&bias)
+        .map(|((d, r), (bd, br))| (*d + *bd, r + br))
+        .collect();
     // Residuals and per-primitive figures.
     let mut residuals = Vec::with_capacity(n);
     let mut k = 0;
     for (ri, rec) in recordings.iter().enumerate() {
         for t in &rec.trials {
-            let ((dm, rm), (dp, rp)) = (meas[k], pred0[k]);
+            let ((dm, rm), (dp, rp)) = (raw[k], pred_mean[k]);
             let rot = t.start.theta_rad;
             let wm = dm.rotated(rot);
             let wp = dp.rotated(rot);
@@ -622,7 +698,7 @@ pub fn fit(
             k += 1;
         }
     }
-    let per_primitive = per_primitive(recordings, &meas, &pred0);
+    let per_primitive = per_primitive(recordings, &raw, &pred_mean);
     let comp: Vec<f64> = meas
         .iter()
         .zip(&pred0)
@@ -654,6 +730,7 @@ pub fn fit(
                     fitted.sma.convection_w_m2_k = base.sma.convection_w_m2_k
                 }
                 "friction_mu" => fitted.friction_mu = base.friction_mu,
+                "drift_bias_rad_per_m" => fitted.drift_bias_rad_per_m = base.drift_bias_rad_per_m,
                 _ => {}
             }
         }
@@ -671,7 +748,7 @@ pub fn fit(
         chained,
         rested: n.saturating_sub(chained),
         still_pairs,
-        evaluations: trace.evals.len() + q + 1 + MU_GRID.len(),
+        evaluations: done,
         elapsed_s: began.elapsed().as_secs_f64(),
         fitted,
     })
@@ -976,8 +1053,23 @@ pub fn validate(fitted: &RobotParams, floor: Rect, recordings: &[Recording]) -> 
         floor,
         recordings,
     };
-    let pred = model.predict(&point_of(fitted));
+    // The fitted robot's mean effect: the average of noisy replays.
+    let x = point_of(fitted);
+    let runs: Vec<Vec<(Vec2, f64)>> = (0..NOISE_SAMPLES)
+        .map(|k| model.predict_noisy(&x, 9_000 + k as u64))
+        .collect();
     let meas = model.measured();
+    let pred: Vec<(Vec2, f64)> = (0..meas.len())
+        .map(|i| {
+            let (mut d, mut r) = (Vec2::ZERO, 0.0);
+            for v in &runs {
+                d = d + v[i].0;
+                r += v[i].1;
+            }
+            let f = 1.0 / NOISE_SAMPLES as f64;
+            (d * f, r * f)
+        })
+        .collect();
     let per = per_primitive(recordings, &meas, &pred);
     Validation {
         recordings: recordings.iter().map(|r| r.path.clone()).collect(),
@@ -1006,7 +1098,7 @@ pub struct FitArgs {
     #[arg(long)]
     pub json: bool,
     /// Objective evaluations of the search.
-    #[arg(long, default_value_t = 400)]
+    #[arg(long, default_value_t = 300)]
     pub budget: usize,
     /// Seed of the search and the bootstrap.
     #[arg(long, default_value_t = 1)]
@@ -1086,7 +1178,7 @@ pub fn cli(args: &FitArgs) -> anyhow::Result<()> {
         ..Options::default()
     };
     let bar = crate::progress::bar(
-        (opts.budget + SEARCHED.len() + 1 + MU_GRID.len()) as u64,
+        (opts.budget + NOISE_SAMPLES + opts.budget / 2 + SEARCHED.len() + 1 + MU_GRID.len()) as u64,
         "fit-sim",
     );
     let mut shown = 0usize;
@@ -1130,4 +1222,88 @@ pub fn cli(args: &FitArgs) -> anyhow::Result<()> {
     }
     eprintln!("fit-sim: elapsed {:.1} s", report.elapsed_s);
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Recovery on a small case: a robot whose limbs differ (written down) and
+    /// whose noise is off, ten primitives of the identification plan's kinds
+    /// (chained and rested), recorded through the daemon's executor and
+    /// supervisor on the headless simulator and read back from the files: the
+    /// fit finds each strength within 5 % and the cooling within 10 %; an
+    /// unmoved fit (budget 1) does not, so the test can fail.
+    #[test]
+    fn the_fit_recovers_a_robot_written_down() {
+        let mut config = crate::config::Config::load(std::path::Path::new("config/sim.toml"))
+            .expect("config/sim.toml loads");
+        let truth = [1.16, 0.90, 1.02, 0.86, 1.06];
+        let r = &mut config.sim.robot;
+        r.limb_strengths = Some(truth);
+        r.drift_bias_rad_per_m = Some(0.0);
+        r.sma.convection_w_m2_k = 1250.0;
+        r.velocity_noise = 0.0;
+        r.friction_spread = 0.0;
+        r.supply_noise_v = 0.0;
+        r.drift_rad_per_m = 0.0;
+        r.spring_spread = 0.0;
+        r.resistance_spread = 0.0;
+        let plan: plan::Plan = toml::from_str(
+            "name = \"t\"\nseed = 3\n\
+             [[block]]\nlabel = \"chained\"\nmode = \"sustained\"\nrepeats = 1\n\
+             [[block]]\nlabel = \"rested\"\nmode = \"rested\"\nrepeats = 1\n",
+        )
+        .unwrap();
+        let out = std::env::temp_dir().join(format!("brittlestar-fit-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&out);
+        let sim = plan::simulate(&config, &plan, 5, &out, 0.0, 0.0).unwrap();
+        assert_eq!(sim.primitives, 10);
+        let floor = config.tank.floor();
+        let recs: Vec<Recording> = sim
+            .recordings
+            .iter()
+            .map(|p| read::read_recording(p, Some(floor)).unwrap())
+            .collect();
+        let _ = std::fs::remove_dir_all(&out);
+        // The fit starts from the default robot, noise as the truth's.
+        let base = RobotParams {
+            velocity_noise: 0.0,
+            friction_spread: 0.0,
+            supply_noise_v: 0.0,
+            drift_rad_per_m: 0.0,
+            ..RobotParams::default()
+        };
+        let opts = Options {
+            budget: 260,
+            bootstrap: 50,
+            noise: false,
+            ..Options::default()
+        };
+        let report = fit(&base, floor, &recs, &opts, |_, _| {}).unwrap();
+        let got = report.fitted.limb_strengths.unwrap();
+        for (k, (g, t)) in got.iter().zip(truth).enumerate() {
+            assert!(
+                (g / t - 1.0).abs() < 0.05,
+                "limb {k}: {g} against {t}: {got:?}"
+            );
+        }
+        let c = report.estimates[6].value;
+        assert!((c / 1250.0 - 1.0).abs() < 0.10, "convection {c}");
+        assert!(report.rms_mm < 1.0, "{}", report.rms_mm);
+        let unmoved = fit(
+            &base,
+            floor,
+            &recs,
+            &Options { budget: 1, ..opts },
+            |_, _| {},
+        )
+        .unwrap();
+        let off = unmoved.estimates[..5]
+            .iter()
+            .zip(truth)
+            .map(|(e, t)| (e.value / t - 1.0).abs())
+            .fold(0.0, f64::max);
+        assert!(off > 0.05, "{off}");
+    }
 }

@@ -315,14 +315,14 @@ pub fn simulate(
 }
 
 /// A recording written with the daemon's channels and simulated log times.
-struct McapOut {
+pub(crate) struct McapOut {
     writer: mcap::Writer<BufWriter<File>>,
     channels: BTreeMap<Topic, u16>,
     seq: u32,
 }
 
 impl McapOut {
-    fn create(dir: &Path) -> anyhow::Result<Self> {
+    pub(crate) fn create(dir: &Path) -> anyhow::Result<Self> {
         std::fs::create_dir_all(dir)?;
         let file = File::create(dir.join("run.mcap"))?;
         let mut writer = mcap::WriteOptions::new()
@@ -350,7 +350,12 @@ impl McapOut {
         })
     }
 
-    fn json(&mut self, t: Topic, t_ms: u64, v: &serde_json::Value) -> anyhow::Result<()> {
+    pub(crate) fn json(
+        &mut self,
+        t: Topic,
+        t_ms: u64,
+        v: &serde_json::Value,
+    ) -> anyhow::Result<()> {
         let Some(&channel_id) = self.channels.get(&t) else {
             anyhow::bail!("no channel for {}", t.topic());
         };
@@ -367,7 +372,7 @@ impl McapOut {
         Ok(())
     }
 
-    fn finish(mut self) -> anyhow::Result<()> {
+    pub(crate) fn finish(mut self) -> anyhow::Result<()> {
         self.writer.finish()?;
         Ok(())
     }

@@ -325,3 +325,113 @@ pub fn parse(path: &Path, bytes: &[u8], tank: Option<Rect>) -> Result<Recording,
         still_pairs,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fit::plan::McapOut;
+    use crate::recorder::channels::Topic;
+    use serde_json::json;
+
+    fn dir(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!(
+            "brittlestar-fit-read-{}-{name}",
+            std::process::id()
+        ));
+        let _ = std::fs::remove_dir_all(&d);
+        d
+    }
+
+    /// A recording of one primitive: its start, `masks` and its end.
+    fn write(d: &Path, masks: &[u32], tank: [[f64; 2]; 2]) -> PathBuf {
+        let mut w = McapOut::create(d).unwrap();
+        w.json(
+            Topic::Run,
+            0,
+            &json!({"event": "start", "tank": {"min_m": tank[0], "max_m": tank[1]}}),
+        )
+        .unwrap();
+        w.json(
+            Topic::PrimitiveStart,
+            10,
+            &json!({"name": "lead0", "start": [0.0, 0.0, 0.0]}),
+        )
+        .unwrap();
+        for (i, m) in masks.iter().enumerate() {
+            w.json(
+                Topic::Mask,
+                20 + 100 * i as u64,
+                &json!({"mask": m, "lease_ms": 300, "applied": m}),
+            )
+            .unwrap();
+        }
+        w.json(
+            Topic::Primitive,
+            2600,
+            &json!({"name": "lead0", "start": [0.0, 0.0, 0.0], "end": [0.0, 0.02, 1.0],
+                    "outcome": "completed"}),
+        )
+        .unwrap();
+        w.finish().unwrap();
+        d.join("run.mcap")
+    }
+
+    const TANK: [[f64; 2]; 2] = [[-0.5, -0.3], [0.5, 0.3]];
+
+    fn tank() -> Rect {
+        Rect {
+            min: Vec2::new(-0.5, -0.3),
+            max: Vec2::new(0.5, 0.3),
+        }
+    }
+
+    #[test]
+    fn a_recording_gives_its_primitives_masks_and_times() {
+        let d = dir("ok");
+        write(&d, &[0b11, 0b1100, 0], TANK);
+        let r = read_recording(&d, Some(tank())).unwrap();
+        assert_eq!(r.trials.len(), 1);
+        let t = &r.trials[0];
+        assert_eq!(t.name, "lead0");
+        assert_eq!(t.masks.len(), 3);
+        assert_eq!((t.masks[1].t_ms, t.masks[1].applied), (100.0, 0b1100));
+        assert_eq!(t.span_ms, 2580.0);
+        assert!((t.t_s - 0.02).abs() < 1e-9);
+        let (dv, rot) = t.measured();
+        assert!((dv.y - 0.02).abs() < 1e-12 && (rot.to_degrees() - 1.0).abs() < 1e-9);
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    /// Every bad input is an error that names the file (item 7).
+    #[test]
+    fn bad_recordings_are_refused_naming_the_file() {
+        let d = dir("bad");
+        // No masks.
+        let f = write(&d.join("nomask"), &[], TANK);
+        let e = read_recording(&f, None).unwrap_err();
+        assert!(matches!(e, InputError::NoMasks { .. }), "{e}");
+        assert!(e.to_string().contains("nomask/run.mcap"), "{e}");
+        // Another geometry: SMA 24.
+        let f = write(&d.join("geom"), &[1 << 24], TANK);
+        let e = read_recording(&f, None).unwrap_err();
+        assert!(matches!(e, InputError::Geometry { bit: 24, .. }), "{e}");
+        // Another tank.
+        let f = write(&d.join("tank"), &[1], [[-1.0, -1.0], [1.0, 1.0]]);
+        let e = read_recording(&f, Some(tank())).unwrap_err();
+        assert!(matches!(e, InputError::Tank { .. }), "{e}");
+        // Truncated: the same bytes cut short.
+        let f = write(&d.join("cut"), &[1, 2, 0], TANK);
+        let bytes = std::fs::read(&f).unwrap();
+        std::fs::write(&f, &bytes[..bytes.len() * 2 / 3]).unwrap();
+        let e = read_recording(&f, None).unwrap_err();
+        assert!(matches!(e, InputError::Corrupt { .. }), "{e}");
+        assert!(e.to_string().contains("cut/run.mcap"), "{e}");
+        // Not MCAP, and not a recording at all.
+        std::fs::write(&f, b"trajectory,x\n1,2\n").unwrap();
+        let e = read_recording(&f, None).unwrap_err();
+        assert!(matches!(e, InputError::NotMcap { .. }), "{e}");
+        let e = read_recording(&d.join("absent"), None).unwrap_err();
+        assert!(matches!(e, InputError::NotARecording { .. }), "{e}");
+        let _ = std::fs::remove_dir_all(&d);
+    }
+}
