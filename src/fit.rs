@@ -1106,8 +1106,9 @@ pub struct FitArgs {
     /// Evaluation threads (0: one per core).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
-    /// Recordings held out: after the fit, predicted against measured on these.
-    #[arg(long)]
+    /// Recordings held out: after the fit, predicted against measured on these
+    /// (every value after the flag, up to the next flag).
+    #[arg(long, num_args = 1..)]
     pub validate: Vec<PathBuf>,
     /// Instead of fitting: run this identification plan (experiments/identify.toml)
     /// on the config's simulated robot and write its recordings under --simulate-out.
