@@ -377,3 +377,47 @@ impl McapOut {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The shipped identification plan loads, every variant passes the default
+    /// config's [safety], and the no-fore block has no fore sweep left; a plan
+    /// whose variant breaks [safety] is refused before anything runs.
+    #[test]
+    fn the_identification_plan_loads_and_every_variant_is_safe() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let plan = Plan::load(&root.join("experiments/identify.toml")).unwrap();
+        let config = Config::load(&root.join("config/sim.toml")).unwrap();
+        let base = crate::config::load_library(&config).unwrap();
+        for b in &plan.blocks {
+            let lib = variant(&base, b);
+            crate::primitives::validate::validate_library(&lib, &config.safety)
+                .unwrap_or_else(|e| panic!("{}: {e}", b.label));
+            if b.drop_steps.iter().any(|s| s == "swing-fore") {
+                assert!(lib
+                    .primitives
+                    .iter()
+                    .all(|p| p.steps.iter().all(|s| s.id != "swing-fore")));
+            }
+        }
+        assert!(plan.blocks.iter().any(|b| b.mode == Mode::Rested));
+        assert!(plan.blocks.iter().any(|b| b.mode == Mode::Sustained));
+        let bad = Plan {
+            blocks: vec![Block {
+                label: "long".into(),
+                time_scale: 1.0,
+                stroke_scale: 1.25,
+                drop_steps: Vec::new(),
+                mode: Mode::Sustained,
+                repeats: 1,
+            }],
+            ..plan
+        };
+        let out = std::env::temp_dir().join(format!("brittlestar-plan-{}", std::process::id()));
+        let e = simulate(&config, &bad, 1, &out, 0.0, 0.0).unwrap_err();
+        assert!(e.to_string().contains("breaks [safety]"), "{e}");
+        assert!(!out.exists(), "nothing is written");
+    }
+}
