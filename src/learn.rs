@@ -39,6 +39,7 @@ use crate::characterize::{self, Mode, Options, SimTruth};
 use crate::config::Config;
 use crate::optim::{self, Infeasible, Method, Settings, Trace};
 use crate::primitives::PrimitiveLibrary;
+use crate::sim::drive::DriveReport;
 use crate::sim::runner::SimRunner;
 use crate::sim_bench::{Fault, Scenario};
 pub use space::GaitSpace;
@@ -211,6 +212,8 @@ pub struct BuildFigure {
     pub speed_cm_s: f64,
     /// Robot trips (0 for a library the validation accepted).
     pub trips: usize,
+    /// What it took from the drive (springs' peaks, the pack, energy per cm).
+    pub drive: DriveReport,
 }
 
 /// A library on a set of builds, and its objective.
@@ -278,6 +281,7 @@ pub fn score(
             primitives,
             speed_cm_s: speed,
             trips: r.safety_events,
+            drive: r.drive,
         })
     };
     let figures: Vec<Result<BuildFigure, Infeasible>> = if parallel {
@@ -786,7 +790,46 @@ pub struct ComparisonEntry {
     pub mean_cm: Option<f64>,
     pub cycle_s: Option<f64>,
     pub max_direction_error_deg: Option<f64>,
+    /// What it costs, over the builds (the simulated robot's own record).
+    pub cost: Option<DriveCost>,
     pub score: Option<Score>,
+}
+
+/// A library's cost over a set of builds: the peaks are the highest on any build,
+/// the means the mean over them.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct DriveCost {
+    pub peak_temperature_c: f64,
+    pub peak_spring_current_a: f64,
+    pub pack_peak_a: f64,
+    pub pack_mean_a: f64,
+    pub energy_j_per_cm: Option<f64>,
+}
+
+impl DriveCost {
+    fn of(builds: &[BuildFigure]) -> Option<Self> {
+        if builds.is_empty() {
+            return None;
+        }
+        let top =
+            |f: fn(&DriveReport) -> f64| builds.iter().map(|b| f(&b.drive)).fold(0.0, f64::max);
+        let per_cm: Vec<f64> = builds
+            .iter()
+            .filter_map(|b| b.drive.energy_j_per_cm)
+            .collect();
+        Some(Self {
+            peak_temperature_c: top(|d| d.peak_temperature_c),
+            peak_spring_current_a: top(|d| d.peak_spring_current_a),
+            pack_peak_a: top(|d| d.pack_peak_a),
+            pack_mean_a: crate::stats::mean(
+                &builds
+                    .iter()
+                    .map(|b| b.drive.pack_mean_a)
+                    .collect::<Vec<_>>(),
+            ),
+            energy_j_per_cm: (per_cm.len() == builds.len()).then(|| crate::stats::mean(&per_cm)),
+        })
+    }
 }
 
 /// Runs every library on every build; the first entry is the reference of the
@@ -840,6 +883,7 @@ pub fn compare(
                     mean_cm: Some(avg(|p| p.mean_cm)),
                     cycle_s: Some(avg(|p| p.cycle_s)),
                     max_direction_error_deg: Some(s.max_direction_error_deg),
+                    cost: DriveCost::of(&s.builds),
                     score: Some(s),
                 }
             }
@@ -851,6 +895,7 @@ pub fn compare(
                 mean_cm: None,
                 cycle_s: None,
                 max_direction_error_deg: None,
+                cost: None,
                 score: None,
             },
         })
@@ -897,6 +942,24 @@ pub fn render_comparison(c: &Comparison) -> String {
                 ));
             }
             (None, None) => {}
+        }
+    }
+    s.push_str(&format!(
+        "{:<44} {:>9} {:>9} {:>9} {:>9} {:>9}\n",
+        "cost (simulated robot's record)", "wire C", "spring A", "pack A", "mean A", "J/cm"
+    ));
+    for e in &c.entries {
+        if let Some(k) = e.cost {
+            s.push_str(&format!(
+                "{:<44} {:>9.1} {:>9.2} {:>9.2} {:>9.2} {:>9}\n",
+                e.name,
+                k.peak_temperature_c,
+                k.peak_spring_current_a,
+                k.pack_peak_a,
+                k.pack_mean_a,
+                k.energy_j_per_cm
+                    .map_or("-".to_string(), |v| format!("{v:.1}"))
+            ));
         }
     }
     s

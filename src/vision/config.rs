@@ -587,9 +587,11 @@ pub struct CalibrationConfig {
     pub ransac_threshold_mm: f64,
     #[serde(default)]
     pub mode: CalibrationMode,
-    /// `continuous`: at most one refit per this much frame time (ms; 0: every
-    /// frame). A fixed camera over a fixed floor gains nothing from a refit per
-    /// frame, and the fit (RANSAC, the tag search) is the dearest part of one.
+    /// `continuous`: at most one refit per this much frame time (ms; 0, the
+    /// default: every frame). A fixed camera over a fixed floor gains little from
+    /// a refit per frame, and the fit (RANSAC, the tag search) is the dearest part
+    /// of one; but with an interval the fit in use on a recorded frame came from an
+    /// unrecorded one, so `replay` is no longer bit-exact (docs/camera.md).
     #[serde(default = "default_refit_interval_ms")]
     pub refit_interval_ms: u64,
 }
@@ -607,7 +609,7 @@ impl Default for CalibrationConfig {
 }
 
 fn default_refit_interval_ms() -> u64 {
-    1000
+    0
 }
 
 fn default_max_error_mm() -> f64 {

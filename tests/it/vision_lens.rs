@@ -195,8 +195,8 @@ fn without_the_lens_model_the_world_error_is_large_and_reported() {
 }
 
 /// `continuous` refits once per `refit_interval_ms` of frame time and holds the
-/// fit in between (issue 31, finding 12: it refitted on every frame); 0 refits
-/// on every frame.
+/// fit in between (issue 31, finding 12: it could only refit on every frame); 0,
+/// the default, refits on every frame.
 #[test]
 fn continuous_calibration_refits_once_per_interval() {
     let cam = wide_angle();
@@ -221,8 +221,8 @@ fn continuous_calibration_refits_once_per_interval() {
         }
         fresh
     };
-    assert_eq!(cfg.vision.calibration.refit_interval_ms, 1000);
-    assert_eq!(fresh_of(&cfg, &mut r), vec![0, 30], "40 frames at 30 fps");
-    cfg.vision.calibration.refit_interval_ms = 0;
+    assert_eq!(cfg.vision.calibration.refit_interval_ms, 0, "the default");
     assert_eq!(fresh_of(&cfg, &mut r), (0..40).collect::<Vec<_>>());
+    cfg.vision.calibration.refit_interval_ms = 1000;
+    assert_eq!(fresh_of(&cfg, &mut r), vec![0, 30], "40 frames at 30 fps");
 }
