@@ -913,48 +913,43 @@ pub fn overlay_toml(r: &FitReport) -> String {
         .map(|e| format!("{:.4}", e.value))
         .collect();
     s.push_str(&format!("limb_strengths = [{}]\n", vals.join(", ")));
-    let mut line = |key: &str, e: Option<&Estimate>| {
-        if let Some(e) = e {
-            if e.identified {
-                s.push_str(&format!(
-                    "{key} = {:.5}  # 95 % {:.5}..{:.5}\n",
-                    e.value, e.lo, e.hi
-                ));
-            } else {
-                s.push_str(&format!(
-                    "# {key} = {:.5} not set: unidentified ({})\n",
-                    e.value,
-                    e.why.as_deref().unwrap_or("")
-                ));
-            }
-        }
-    };
-    line("sweep_gain_rad", est("sweep_gain_rad"));
-    line("friction_mu", est("friction_mu"));
-    line("drift_bias_rad_per_m", est("drift_bias_rad_per_m"));
-    line("friction_spread", r.friction_spread.as_ref());
+    overlay_line(&mut s, "sweep_gain_rad", est("sweep_gain_rad"), 5);
+    overlay_line(&mut s, "friction_mu", est("friction_mu"), 5);
+    overlay_line(
+        &mut s,
+        "drift_bias_rad_per_m",
+        est("drift_bias_rad_per_m"),
+        5,
+    );
+    overlay_line(&mut s, "friction_spread", r.friction_spread.as_ref(), 5);
     s.push_str(
         "# The fitted strengths carry each limb's springs: the per-spring spread is off.\n\
          spring_spread = 0.0\nresistance_spread = 0.0\n[sim.robot.sma]\n",
     );
-    let mut line = |key: &str, e: Option<&Estimate>| {
-        if let Some(e) = e {
-            if e.identified {
-                s.push_str(&format!(
-                    "{key} = {:.1}  # 95 % {:.1}..{:.1}\n",
-                    e.value, e.lo, e.hi
-                ));
-            } else {
-                s.push_str(&format!(
-                    "# {key} = {:.1} not set: unidentified ({})\n",
-                    e.value,
-                    e.why.as_deref().unwrap_or("")
-                ));
-            }
-        }
-    };
-    line("convection_w_m2_k", est("sma.convection_w_m2_k"));
+    overlay_line(&mut s, "convection_w_m2_k", est("sma.convection_w_m2_k"), 1);
     s
+}
+
+/// One overlay key: its value with its 95 % interval, or commented out with why
+/// the data could not pin it.
+fn overlay_line(s: &mut String, key: &str, e: Option<&Estimate>, decimals: usize) {
+    let Some(e) = e else { return };
+    if e.identified {
+        s.push_str(&format!(
+            "{key} = {:.d$}  # 95 % {:.d$}..{:.d$}\n",
+            e.value,
+            e.lo,
+            e.hi,
+            d = decimals
+        ));
+    } else {
+        s.push_str(&format!(
+            "# {key} = {:.d$} not set: unidentified ({})\n",
+            e.value,
+            e.why.as_deref().unwrap_or(""),
+            d = decimals
+        ));
+    }
 }
 
 /// The report as a table.
@@ -1228,6 +1223,33 @@ pub fn cli(args: &FitArgs) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// An overlay key is set with its interval when identified and left as a
+    /// comment with the reason when not; either way the text stays TOML.
+    #[test]
+    fn overlay_lines_set_what_is_pinned_and_comment_out_the_rest() {
+        let e = |identified: bool| Estimate {
+            name: "x".into(),
+            value: 1234.56789,
+            lo: 1200.0,
+            hi: 1260.0,
+            laplace_half_width: 10.0,
+            identified,
+            why: (!identified).then(|| "flat profile".to_string()),
+        };
+        let mut s = String::from("[t]\n");
+        overlay_line(&mut s, "a", Some(&e(true)), 1);
+        overlay_line(&mut s, "b", Some(&e(false)), 5);
+        overlay_line(&mut s, "c", None, 5);
+        assert_eq!(
+            s,
+            "[t]\na = 1234.6  # 95 % 1200.0..1260.0\n\
+             # b = 1234.56789 not set: unidentified (flat profile)\n"
+        );
+        let v: toml::Value = toml::from_str(&s).expect("TOML");
+        assert_eq!(v["t"]["a"].as_float(), Some(1234.6));
+        assert!(v["t"].get("b").is_none());
+    }
 
     /// Recovery on a small case: a robot whose limbs differ (written down) and
     /// whose noise is off, ten primitives of the identification plan's kinds
