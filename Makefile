@@ -7,7 +7,7 @@ CONFIG ?= config/sim.toml
 LISTEN ?= 127.0.0.1:8080
 
 .PHONY: run test deps deps-all fmt clippy host-test python-test qemu-test firmware bench module-check \
-        flash-onboard flash-central mutants
+        flash-onboard flash-central mutants fuzz
 
 ## The daemon on the simulator.
 run: deps
@@ -90,3 +90,10 @@ fmt:
 
 clippy:
 	$(CARGO) clippy --workspace --all-targets -- -D warnings
+
+## Fuzzing (cargo-fuzz, nightly) of the decoder, the HTTP bodies, the config and
+## library loaders and experiment files, FUZZ_SECONDS (600) per target; prints a
+## table. Manual, not part of `make test` (docs/testing.md, "Fuzzing"); the corpora
+## run on stable in `make test` (tests/it/fuzz_corpus.rs).
+fuzz:
+	scripts/fuzz.sh

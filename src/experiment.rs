@@ -217,8 +217,14 @@ impl ExperimentFile {
 
     pub fn load(path: &Path) -> anyhow::Result<Self> {
         let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
+        Self::parse(path, &text)
+    }
+
+    /// Parses and checks experiment text as if read from `path` (every error
+    /// names it).
+    pub fn parse(path: &Path, text: &str) -> anyhow::Result<Self> {
         let f: ExperimentFile =
-            toml::from_str(&text).map_err(|e| anyhow!("{}: {e}", path.display()))?;
+            toml::from_str(text).map_err(|e| anyhow!("{}: {e}", path.display()))?;
         f.check().map_err(|e| anyhow!("{}: {e}", path.display()))?;
         Ok(f)
     }

@@ -57,7 +57,7 @@ pub fn check_tag(tag: &str) -> Result<(), ApiError> {
 }
 
 /// Splits the optional `tag` off a `PUT /goal` body, then parses the goal.
-fn parse_tagged_goal(
+pub fn parse_tagged_goal(
     body: &[u8],
     tank: &crate::geometry::Rect,
 ) -> Result<(crate::control::GoalSpec, Option<String>), ApiError> {
@@ -135,9 +135,16 @@ pub async fn put_mission(
     State(s): State<AppState>,
     body: Result<Bytes, BytesRejection>,
 ) -> Result<Json<GoalAck>, ApiError> {
+    let m = parse_mission(&body?)?;
+    let id = s.control.set_mission(m).await?;
+    Ok(goal_ack(&s, id))
+}
+
+/// Parses a `PUT /mission` body and checks its tag; the waypoints are checked
+/// against the reachable area by the mission ([`crate::pilot::Mission`]).
+pub fn parse_mission(body: &[u8]) -> Result<MissionRequest, ApiError> {
     const SHAPE: &str = r#"send {"waypoints": [{"x_m": <m>, "y_m": <m>, "tolerance_m": <m, optional>, "dwell_s": <s, optional>}, ...], "loop": <bool, optional>, "tag": <string, optional>}"#;
-    let body = body?;
-    let m: MissionRequest = serde_json::from_slice(&body).map_err(|e| {
+    let m: MissionRequest = serde_json::from_slice(body).map_err(|e| {
         ApiError::new(
             StatusCode::BAD_REQUEST,
             format!("line {} column {}: {e}; {SHAPE}", e.line(), e.column()),
@@ -146,8 +153,7 @@ pub async fn put_mission(
     if let Some(t) = &m.tag {
         check_tag(t)?;
     }
-    let id = s.control.set_mission(m).await?;
-    Ok(goal_ack(&s, id))
+    Ok(m)
 }
 
 /// Cancels the goal or mission (as `DELETE /goal`); the robot stops. Idempotent.

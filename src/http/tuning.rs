@@ -162,7 +162,8 @@ pub struct PixelView {
     pub frame_seq: u64,
 }
 
-fn tune_error(e: TuneError) -> ApiError {
+/// The HTTP answer to a failed proposal.
+pub fn tune_error(e: TuneError) -> ApiError {
     let status = match e {
         TuneError::BadName(_) => StatusCode::BAD_REQUEST,
         // The frame is ours, not the client's: a size mismatch would be a bug.
@@ -184,6 +185,23 @@ async fn latest(s: &AppState) -> Result<Arc<RawFrame>, ApiError> {
 
 fn px(v: u32) -> i32 {
     v.min(MAX_PX) as i32
+}
+
+/// The proposal for a parsed `POST /tune-colors` request on a raw frame: the
+/// class name and margin defaulted, the box as given (a box that leaves the
+/// frame is the proposal's error).
+pub fn propose(req: &TuneRequest, image: &RawImage) -> Result<tune_colors::Proposal, TuneError> {
+    let name = req.class.as_deref().unwrap_or(DEFAULT_CLASS);
+    let margin = req.hue_margin.unwrap_or(4);
+    let b = req.bbox;
+    tune_colors::propose(
+        &image.bgr,
+        image.width as i32,
+        image.height as i32,
+        (px(b.x), px(b.y), px(b.w), px(b.h)),
+        name,
+        margin,
+    )
 }
 
 /// Parses a `POST /tune-colors` body.
@@ -233,25 +251,10 @@ pub async fn post_tune_colors(
 ) -> Result<Json<TuneProposal>, ApiError> {
     let req = parse_request(&body?)?;
     let frame = latest(&s).await?;
-    let name = req.class.unwrap_or_else(|| DEFAULT_CLASS.to_string());
-    let margin = req.hue_margin.unwrap_or(4);
-    let b = req.bbox;
-    let bbox = (px(b.x), px(b.y), px(b.w), px(b.h));
     // A few milliseconds of pixel work: off the async threads.
-    let out = tokio::task::spawn_blocking(move || {
-        let img = &frame.image;
-        tune_colors::propose(
-            &img.bgr,
-            img.width as i32,
-            img.height as i32,
-            bbox,
-            &name,
-            margin,
-        )
-        .map(|p| (p, frame))
-    })
-    .await
-    .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?;
+    let out = tokio::task::spawn_blocking(move || propose(&req, &frame.image).map(|p| (p, frame)))
+        .await
+        .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?;
     let (p, frame) = out.map_err(tune_error)?;
     let c = &p.class;
     Ok(Json(TuneProposal {

@@ -24,6 +24,7 @@ mod daemon_run;
 mod deploy_unit;
 mod experiment;
 mod foxglove_live;
+mod fuzz_corpus;
 mod learn;
 mod planning_bench;
 mod planning_executor;

@@ -1,0 +1,4 @@
+//! cargo-fuzz target: [`brittlestar_fuzz::checks::mission`] on every input.
+#![no_main]
+
+libfuzzer_sys::fuzz_target!(|data: &[u8]| brittlestar_fuzz::checks::mission(data));
