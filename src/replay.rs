@@ -5,7 +5,8 @@
 //! the one recorded on `/vision/frame`: with the same config and lossless frames
 //! the robot poses are the same, bit for bit (same code, same input). It can write
 //! the replayed run as a new recording for `report --compare`, through the
-//! recorder's own encoders.
+//! recorder's own encoders. The file is streamed ([`stream`]): a replay holds a
+//! frame or two in memory, whatever the recording's length.
 //!
 //! It only reads the recording it is given and writes only under `--out`; it must
 //! not touch the daemon, the link or a recording in place.
@@ -26,6 +27,9 @@ use crate::vision::capture::Frame;
 use crate::vision::config::VisionConfig;
 use crate::vision::pose::Quality;
 use crate::vision::VisionPipeline;
+use stream::{Item, McapStream};
+
+pub mod stream;
 
 /// How fast frames are fed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Default)]
@@ -81,13 +85,13 @@ pub struct RobotPose {
     pub detected: bool,
 }
 
-/// One recorded frame with what vision made of it then.
+/// One recorded frame: what vision made of it then (its image is replayed and
+/// dropped, never kept).
 #[derive(Debug, Clone)]
 pub struct RecordedFrame {
     pub log_time: u64,
     pub seq: u64,
     pub timestamp_s: f64,
-    pub image: Vec<u8>,
     pub robot: Option<RobotPose>,
     pub blobs: usize,
 }
@@ -105,13 +109,15 @@ pub struct OtherMessage {
     pub data: Vec<u8>,
 }
 
-/// A recording's frames and its recorded vision config.
+/// What a replay read of a recording: its frames' recorded results and the
+/// messages `--out` copies (the run's lifecycle, goals and primitives).
 #[derive(Debug, Default)]
 pub struct Recording {
     pub frames: Vec<RecordedFrame>,
-    pub vision_config: Option<Value>,
-    /// Messages of every other channel, for `--out`.
+    /// Messages of the channels in [`COPIED_TOPICS`], for `--out`.
     pub others: Vec<OtherMessage>,
+    /// Why the file ended early (a torn tail or a damaged record), if it did.
+    pub truncated: Option<String>,
 }
 
 /// The comparison over the whole replay.
@@ -131,7 +137,19 @@ pub struct ReplaySummary {
     /// Frames with a different number of blobs.
     pub blob_count_changed: usize,
     pub config: String,
+    /// Why the recording ended early (a run killed mid-write): the frames before
+    /// it were replayed. Absent for a complete file.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub truncated: Option<String>,
 }
+
+/// The channels `--out` copies into the replayed run.
+pub const COPIED_TOPICS: [Topic; 4] = [
+    Topic::Run,
+    Topic::Goal,
+    Topic::Primitive,
+    Topic::PrimitiveStart,
+];
 
 fn mcap_err(path: &Path, e: impl std::fmt::Display) -> ReplayError {
     ReplayError::Recording {
@@ -151,98 +169,28 @@ fn robot_of(v: &Value) -> Option<RobotPose> {
     })
 }
 
-/// Reads the frames (image + recorded result, paired by log time) of a recording.
-pub fn read_recording(path: &Path) -> Result<Recording, ReplayError> {
-    let file = if path.is_dir() {
+/// The `run.mcap` of a run directory, or the file itself.
+pub fn run_file(path: &Path) -> PathBuf {
+    if path.is_dir() {
         path.join("run.mcap")
     } else {
         path.to_path_buf()
-    };
-    let bytes = std::fs::read(&file).map_err(|source| ReplayError::Io {
-        path: file.clone(),
-        source,
-    })?;
-    if !bytes.starts_with(mcap::MAGIC) {
-        return Err(mcap_err(&file, "not an MCAP file"));
     }
-    let mut rec = Recording::default();
-    // Metadata records (the recorded vision config) come before the messages.
-    let mut records = mcap::read::LinearReader::new_with_options(
-        &bytes,
-        mcap::read::Options::IgnoreEndMagic.into(),
-    )
-    .map_err(|e| mcap_err(&file, e))?;
-    for r in records.by_ref() {
-        match r {
-            Ok(mcap::records::Record::Metadata(m)) if m.name == "brittlestar" => {
+}
+
+/// The recording's own `[vision]` section (metadata `brittlestar.vision`), read
+/// by streaming the file; `None` when it has none.
+pub fn recorded_vision(file: &Path) -> Result<Option<Value>, ReplayError> {
+    for item in McapStream::open(file)? {
+        if let Item::Metadata(m) = item? {
+            if m.name == "brittlestar" {
                 if let Some(v) = m.metadata.get("vision") {
-                    rec.vision_config = serde_json::from_str(v).ok();
+                    return Ok(serde_json::from_str(v).ok());
                 }
             }
-            Ok(_) => {}
-            Err(_) => break,
         }
     }
-    let stream =
-        mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
-            .map_err(|e| mcap_err(&file, e))?;
-    let mut images: BTreeMap<u64, Vec<u8>> = BTreeMap::new();
-    let mut results: BTreeMap<u64, Value> = BTreeMap::new();
-    let image_topic = Topic::Image.topic();
-    let frame_topic = Topic::VisionFrame.topic();
-    for msg in stream {
-        let Ok(msg) = msg else {
-            break; // a torn tail (SIGKILL): what came before is replayed
-        };
-        let topic = msg.channel.topic.as_str();
-        if topic == image_topic {
-            let img = CompressedImage::decode(&msg.data[..])
-                .map_err(|e| mcap_err(&file, format!("{topic} at {}: {e}", msg.log_time)))?;
-            images.insert(msg.log_time, img.data.to_vec());
-        } else if topic == frame_topic {
-            if let Ok(v) = serde_json::from_slice::<Value>(&msg.data) {
-                results.insert(msg.log_time, v);
-            }
-        } else {
-            let schema = msg.channel.schema.as_ref().map(|s| {
-                (
-                    s.name.clone(),
-                    s.encoding.clone(),
-                    s.data.clone().into_owned(),
-                )
-            });
-            rec.others.push(OtherMessage {
-                topic: topic.to_string(),
-                schema,
-                encoding: msg.channel.message_encoding.clone(),
-                log_time: msg.log_time,
-                data: msg.data.into_owned(),
-            });
-        }
-    }
-    for (t, image) in images {
-        let Some(v) = results.get(&t) else {
-            continue;
-        };
-        rec.frames.push(RecordedFrame {
-            log_time: t,
-            seq: v.get("seq").and_then(Value::as_u64).unwrap_or(0),
-            timestamp_s: v.get("timestamp_s").and_then(Value::as_f64).unwrap_or(0.0),
-            image,
-            robot: robot_of(v),
-            blobs: v
-                .get("detections")
-                .and_then(Value::as_array)
-                .map_or(0, Vec::len),
-        });
-    }
-    if rec.frames.is_empty() {
-        return Err(mcap_err(
-            &file,
-            "no raw frames (/camera/image with /vision/frame): was [recorder] frame_rate_hz 0?",
-        ));
-    }
-    Ok(rec)
+    Ok(None)
 }
 
 /// One replayed frame.
@@ -265,54 +213,137 @@ fn quality_value(q: Quality) -> f64 {
     }
 }
 
-/// Runs the pipeline over the frames; `on_frame` sees each result as it comes.
-pub fn replay_frames(
-    rec: &Recording,
+/// Replays a recording as it streams from `file`: each raw frame
+/// (`/camera/image`) is paired with its recorded result (`/vision/frame`, the same
+/// log time), run through the pipeline and dropped, so memory holds a frame or
+/// two, never the file. `on_frame` sees each result as it comes.
+pub fn replay_file(
+    file: &Path,
     vision: &VisionConfig,
     pace: Pace,
     mut on_frame: impl FnMut(&RecordedFrame, &ReplayedFrame),
-) -> Result<Vec<ReplayedFrame>, ReplayError> {
-    use opencv::core::Vector;
+) -> Result<(Recording, Vec<ReplayedFrame>), ReplayError> {
     let mut pipeline = VisionPipeline::new(vision);
-    let mut out = Vec::with_capacity(rec.frames.len());
+    let mut rec = Recording::default();
+    let mut out = Vec::new();
     let mut prev: Option<u64> = None;
-    for f in &rec.frames {
+    // The two halves of a frame waiting for each other (the recorder writes the
+    // image just before its result; a half older than the other kind's newest
+    // never pairs, and is dropped).
+    let mut images: BTreeMap<u64, Vec<u8>> = BTreeMap::new();
+    let mut results: BTreeMap<u64, Value> = BTreeMap::new();
+    let image_topic = Topic::Image.topic();
+    let frame_topic = Topic::VisionFrame.topic();
+    let mut stream = McapStream::open(file)?;
+    for item in stream.by_ref() {
+        let Item::Message(msg) = item? else {
+            continue;
+        };
+        let topic = msg.channel.topic.as_str();
+        let t = msg.log_time;
+        let pair = if topic == image_topic {
+            let img = CompressedImage::decode(&msg.data[..])
+                .map_err(|e| mcap_err(file, format!("{topic} at {t}: {e}")))?;
+            results.retain(|&k, _| k >= t);
+            match results.remove(&t) {
+                Some(v) => Some((img.data.to_vec(), v)),
+                None => {
+                    images.insert(t, img.data.to_vec());
+                    None
+                }
+            }
+        } else if topic == frame_topic {
+            images.retain(|&k, _| k >= t);
+            match serde_json::from_slice::<Value>(&msg.data) {
+                Ok(v) => match images.remove(&t) {
+                    Some(image) => Some((image, v)),
+                    None => {
+                        results.insert(t, v);
+                        None
+                    }
+                },
+                Err(_) => None,
+            }
+        } else {
+            if COPIED_TOPICS.iter().any(|c| c.topic() == topic) {
+                let c = &msg.channel;
+                rec.others.push(OtherMessage {
+                    topic: topic.to_string(),
+                    schema: c.schema.clone(),
+                    encoding: c.message_encoding.clone(),
+                    log_time: t,
+                    data: msg.data,
+                });
+            }
+            None
+        };
+        let Some((image, v)) = pair else {
+            continue;
+        };
+        let f = RecordedFrame {
+            log_time: t,
+            seq: v.get("seq").and_then(Value::as_u64).unwrap_or(0),
+            timestamp_s: v.get("timestamp_s").and_then(Value::as_f64).unwrap_or(0.0),
+            robot: robot_of(&v),
+            blobs: v
+                .get("detections")
+                .and_then(Value::as_array)
+                .map_or(0, Vec::len),
+        };
         if pace == Pace::Recorded {
             if let Some(p) = prev {
-                std::thread::sleep(Duration::from_nanos(f.log_time.saturating_sub(p)));
+                std::thread::sleep(Duration::from_nanos(t.saturating_sub(p)));
             }
-            prev = Some(f.log_time);
+            prev = Some(t);
         }
-        let buf = Vector::<u8>::from_slice(&f.image);
-        let image =
-            opencv::imgcodecs::imdecode(&buf, opencv::imgcodecs::IMREAD_COLOR).map_err(|e| {
-                ReplayError::Recording {
-                    path: PathBuf::from(format!("frame {}", f.seq)),
-                    message: format!("image does not decode: {e}"),
-                }
-            })?;
-        let output = pipeline.process(&Frame::new(image, f.seq, f.timestamp_s));
-        let robot = output.robot_in_world().map(|p| RobotPose {
-            x_m: p.position.x,
-            y_m: p.position.y,
-            theta_deg: p.theta_deg(),
-            quality: quality_value(output.robot.quality),
-            detected: output.robot.quality == Quality::Detected,
-        });
-        let dets = channels::blobs_of(&output.detections);
-        let r = ReplayedFrame {
-            log_time: f.log_time,
-            seq: f.seq,
-            timestamp_s: f.timestamp_s,
-            robot,
-            blobs: dets.len(),
-            detections: dets,
-            goal: output.goal_in_world().map(|g| [g.x, g.y]),
-        };
-        on_frame(f, &r);
+        let r = replay_one(&mut pipeline, &f, &image)?;
+        on_frame(&f, &r);
+        rec.frames.push(f);
         out.push(r);
     }
-    Ok(out)
+    rec.truncated = stream.truncated().map(str::to_string);
+    if rec.frames.is_empty() {
+        return Err(mcap_err(
+            file,
+            "no raw frames (/camera/image with /vision/frame): was [recorder] frame_rate_hz 0?",
+        ));
+    }
+    Ok((rec, out))
+}
+
+/// One recorded frame's image through the pipeline.
+fn replay_one(
+    pipeline: &mut VisionPipeline,
+    f: &RecordedFrame,
+    image: &[u8],
+) -> Result<ReplayedFrame, ReplayError> {
+    use opencv::core::Vector;
+    let buf = Vector::<u8>::from_slice(image);
+    let image =
+        opencv::imgcodecs::imdecode(&buf, opencv::imgcodecs::IMREAD_COLOR).map_err(|e| {
+            ReplayError::Recording {
+                path: PathBuf::from(format!("frame {}", f.seq)),
+                message: format!("image does not decode: {e}"),
+            }
+        })?;
+    let output = pipeline.process(&Frame::new(image, f.seq, f.timestamp_s));
+    let robot = output.robot_in_world().map(|p| RobotPose {
+        x_m: p.position.x,
+        y_m: p.position.y,
+        theta_deg: p.theta_deg(),
+        quality: quality_value(output.robot.quality),
+        detected: output.robot.quality == Quality::Detected,
+    });
+    let dets = channels::blobs_of(&output.detections);
+    Ok(ReplayedFrame {
+        log_time: f.log_time,
+        seq: f.seq,
+        timestamp_s: f.timestamp_s,
+        robot,
+        blobs: dets.len(),
+        detections: dets,
+        goal: output.goal_in_world().map(|g| [g.x, g.y]),
+    })
 }
 
 /// The pose change of one frame (mm, deg), when both were detected.
@@ -332,6 +363,7 @@ pub fn summarize(rec: &Recording, replayed: &[ReplayedFrame], config: &str) -> R
     let mut s = ReplaySummary {
         frames: replayed.len(),
         config: config.into(),
+        truncated: rec.truncated.clone(),
         ..ReplaySummary::default()
     };
     let mut sum_mm = 0.0;
@@ -448,16 +480,7 @@ pub fn write_run(
     let mut msgs: Vec<OtherMessage> = rec
         .others
         .iter()
-        .filter(|o| {
-            [
-                Topic::Run,
-                Topic::Goal,
-                Topic::Primitive,
-                Topic::PrimitiveStart,
-            ]
-            .iter()
-            .any(|t| t.topic() == o.topic)
-        })
+        .filter(|o| COPIED_TOPICS.iter().any(|t| t.topic() == o.topic))
         .cloned()
         .collect();
     let mut csv = String::from(
@@ -527,14 +550,14 @@ pub fn write_run(
 
 /// The command: prints differing frames and a summary (the last line, JSON).
 pub fn run(args: &ReplayArgs) -> Result<ReplaySummary, ReplayError> {
-    let rec = read_recording(&args.run)?;
+    let file = run_file(&args.run);
     let (vision, config_name) = match &args.config {
-        Some(file) => (
-            crate::config::Config::load(file)?.vision,
-            file.display().to_string(),
+        Some(path) => (
+            crate::config::Config::load(path)?.vision,
+            path.display().to_string(),
         ),
         None => {
-            let v = rec.vision_config.clone().ok_or_else(|| ReplayError::Recording {
+            let v = recorded_vision(&file)?.ok_or_else(|| ReplayError::Recording {
                 path: args.run.clone(),
                 message: "the recording has no vision config (metadata brittlestar.vision): pass --config".into(),
             })?;
@@ -547,13 +570,20 @@ pub fn run(args: &ReplayArgs) -> Result<ReplaySummary, ReplayError> {
         }
     };
     let verbose = args.verbose;
-    let replayed = replay_frames(&rec, &vision, args.pace, |f, r| {
+    let (rec, replayed) = replay_file(&file, &vision, args.pace, |f, r| {
         if let Some(line) = frame_line(f, r) {
             println!("{line}");
         } else if verbose {
             println!("frame {} t={:.3}s: identical", f.seq, f.timestamp_s);
         }
     })?;
+    if let Some(why) = &rec.truncated {
+        eprintln!(
+            "{}: the recording ends early ({why}); the {} frames before that were replayed",
+            file.display(),
+            rec.frames.len()
+        );
+    }
     let summary = summarize(&rec, &replayed, &config_name);
     if let Some(out) = &args.out {
         write_run(out, &rec, &replayed)?;

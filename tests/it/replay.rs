@@ -103,6 +103,21 @@ async fn replay_is_exact_with_its_own_config_and_reports_changes_with_another() 
         "frames differ:\n{same_out}"
     );
 
+    // 1b. A torn tail (the run killed mid-write: its file cut at 60 %): the frames
+    // before the cut replay exactly as before, and the summary says the file ended
+    // early. The file is streamed, so the cut is found where it is, not up front.
+    let bytes = std::fs::read(run.join("run.mcap")).unwrap();
+    let torn = root.join("torn.mcap");
+    std::fs::write(&torn, &bytes[..bytes.len() * 3 / 5]).unwrap();
+    let (cut, _) = replay(&[torn.as_os_str()]);
+    eprintln!("replay of the torn file: {cut}");
+    let cut_frames = cut["frames"].as_u64().unwrap();
+    assert!(cut_frames >= 1 && cut_frames < frames, "{cut}");
+    assert!(cut["truncated"].is_string(), "{cut}");
+    assert!(same.get("truncated").is_none(), "{same}");
+    assert_eq!(cut["poses_identical"], cut["poses_compared"], "{cut}");
+    assert_eq!(cut["max_pose_change_mm"].as_f64(), Some(0.0), "{cut}");
+
     // 2. Another config: the dots assumed on the floor (no height correction).
     let text = std::fs::read_to_string("config/sim.toml").unwrap();
     let here = std::env::current_dir().unwrap();
