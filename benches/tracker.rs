@@ -8,6 +8,10 @@
 //! timed paths end the way the pipeline does: every centroid undistorted with
 //! OpenCV's `undistortPoints` (`vision::lens`). A last line gives both methods'
 //! accuracy, misses and false detections under the realistic light preset.
+//!
+//! Then the floor tags (`[vision.floor_tags]`, AprilTag 36h11 through OpenCV's
+//! aruco module, `vision::fiducials`): tag detection per frame against the HSV
+//! tracker on the same frames (six 5 cm tags on the floor), as a ratio.
 
 #[path = "../tests/it/vision_common.rs"]
 mod vision_common;
@@ -17,6 +21,8 @@ use std::time::Instant;
 
 use brittlestar::geometry::Vec2;
 use brittlestar::sim::LightPreset;
+use brittlestar::vision::config::{FloorTagConfig, TagDictionary};
+use brittlestar::vision::fiducials::TagDetector;
 use brittlestar::vision::lens::Lens;
 use brittlestar::vision::tracker::Tracker;
 use opencv::core::{self, Mat};
@@ -220,6 +226,79 @@ fn main() {
         println!(
             "  renderer {w}x{h}: {render_ms:.2} ms/frame ({:.0} fps, with noise and clutter)",
             1000.0 / render_ms
+        );
+    }
+    tags(iters);
+}
+
+/// Six 5 cm tags where the coloured floor markers would be (as `tests/it/vision_tags.rs`).
+fn floor_tags() -> Vec<FloorTagConfig> {
+    [
+        (3, -0.40, 0.21, 0.0),
+        (7, 0.40, 0.21, 90.0),
+        (11, 0.40, -0.21, 30.0),
+        (19, -0.40, -0.21, -45.0),
+        (23, 0.0, 0.255, 180.0),
+        (42, 0.0, -0.255, 10.0),
+    ]
+    .into_iter()
+    .map(|(id, x_m, y_m, rotation_deg)| FloorTagConfig {
+        id,
+        x_m,
+        y_m,
+        size_m: 0.05,
+        rotation_deg,
+    })
+    .collect()
+}
+
+/// Tag detection per frame against the HSV tracker, same frames, same rounds.
+fn tags(iters: usize) {
+    for (w, h) in [(640u32, 480u32), (1280, 720)] {
+        let mut cam = camera(w, h, 10.0, 2.0);
+        cam.lens.k1 = -0.25;
+        cam.lens.k2 = 0.08;
+        let mut cfg = config_for(&cam);
+        cfg.vision.calibration.markers.clear();
+        cfg.vision.floor_tags.dictionary = TagDictionary::Apriltag36h11;
+        cfg.vision.floor_tags.tags = floor_tags();
+        let v = cfg.vision.clone();
+        let mut r = renderer(&cfg, true);
+        let frames: Vec<Mat> = bench_scenes(FRAMES)
+            .iter()
+            .map(|s| r.render(s).unwrap())
+            .collect();
+        let bytes: Vec<&[u8]> = frames.iter().map(|f| f.data_bytes().unwrap()).collect();
+        let mut detector = TagDetector::new(TagDictionary::Apriltag36h11).unwrap();
+        let mut tracker = Tracker::new(&v.classes, &v.tracker);
+        let per_frame = |t: Instant| t.elapsed().as_secs_f64() * 1000.0 / FRAMES as f64;
+        let mut rounds: Vec<[f64; 2]> = Vec::new();
+        let mut seen = 0usize;
+        for round in 0..=iters {
+            let t = Instant::now();
+            for f in &frames {
+                let found = detector.detect(f).unwrap();
+                if round == 0 {
+                    seen += found.len();
+                }
+                black_box(found);
+            }
+            let tag_ms = per_frame(t);
+            let t = Instant::now();
+            for b in &bytes {
+                black_box(tracker.process_bgr(b, w as i32, h as i32));
+            }
+            let hsv_ms = per_frame(t);
+            if round > 0 {
+                rounds.push([tag_ms, hsv_ms]);
+            }
+        }
+        let tag_ms = median(rounds.iter().map(|r| r[0]).collect());
+        let hsv_ms = median(rounds.iter().map(|r| r[1]).collect());
+        let ratio = median(rounds.iter().map(|r| r[0] / r[1]).collect());
+        println!(
+            "tags {w}x{h}: AprilTag 36h11 detection {tag_ms:.3} ms/frame, HSV tracker {hsv_ms:.3} ms/frame, tags/HSV = {ratio:.1} ({:.1} of 6 tags found per frame)",
+            seen as f64 / FRAMES as f64
         );
     }
 }

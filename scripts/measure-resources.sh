@@ -61,7 +61,9 @@ t0=$(date +%s.%N); c0=$(cpu $DAE); s0=$(cpu $SIM)
 end=$(( $(date +%s) + SECS )); n=0
 while [ "$(date +%s)" -lt $end ]; do
   st=$(curl -sf $URL/status)
-  if ! echo "$st" | grep -q '"goal":{'; then
+  # A new goal whenever none is being sought (idle, or the last one reached or
+  # ended: a reached goal stays in /status until the next one).
+  if echo "$st" | grep -qE '"state":"(idle|reached)"'; then
     x=$(python3 -c "import random;print(round(random.uniform(-0.3,0.3),3))")
     y=$(python3 -c "import random;print(round(random.uniform(-0.15,0.15),3))")
     curl -sf -X PUT $URL/goal -H 'content-type: application/json' -d "{\"x_m\":$x,\"y_m\":$y}" >/dev/null && n=$((n+1))
@@ -78,6 +80,6 @@ grep -E "^(VmRSS|RssAnon|RssFile|RssShmem|VmHWM|Threads)" /proc/$DAE/status
 grep -E "^(Rss|Pss|Private_Clean|Private_Dirty|Shared_Clean)" /proc/$DAE/smaps_rollup
 for t in /proc/$DAE/task/*; do echo "thread $(cat $t/comm) cpu_ticks $(awk '{print $14+$15}' $t/stat)"; done | sort -k4 -n -r | head -12
 cp /proc/$DAE/smaps "$d/smaps.txt" 2>/dev/null
-curl -sf $URL/metrics | grep -E "_quantile_seconds\{|frame_to_mask_latency_seconds_count|camera_frames_total|masks_sent_total|primitives_run_total"
+curl -sf $URL/metrics | grep -E "_quantile_seconds\{|frame_to_mask_latency_seconds_(count|bucket)|camera_frames_total|masks_sent_total|primitives_run_total"
 echo "first/last rss samples:"; head -1 "$d/rss.log"; tail -1 "$d/rss.log"
 kill -TERM $DAE; wait $DAE; echo "daemon exit $?"; kill $SIM; wait $SIM 2>/dev/null

@@ -216,6 +216,9 @@ pub struct PilotCore {
     rest: Option<Rest>,
     last_pose: Option<PoseFix>,
     last_sample: Option<Sample>,
+    /// Whether the input being handled is a camera sample (a decision on it is
+    /// timed from the frame's capture; any other, from the input's arrival).
+    on_frame: bool,
     link_up: bool,
     primitives_run: u64,
     last_primitive: Option<PrimitiveRun>,
@@ -245,6 +248,7 @@ impl PilotCore {
             rest: None,
             last_pose: None,
             last_sample: None,
+            on_frame: false,
             link_up: false,
             primitives_run: 0,
             last_primitive: None,
@@ -256,6 +260,7 @@ impl PilotCore {
 
     /// Takes what happened at `now`, then decides; what to do is in [`Self::drain`].
     pub fn handle(&mut self, input: Input, now: Instant) {
+        self.on_frame = matches!(input, Input::Sample(_));
         match input {
             Input::Sample(s) => self.on_sample(s),
             Input::Link { up } => {
@@ -275,6 +280,7 @@ impl PilotCore {
             }
         }
         self.decide(now);
+        self.on_frame = false;
     }
 
     /// What the driver must do, in order.
@@ -413,8 +419,18 @@ impl PilotCore {
                 follow: true,
             }));
         }
+        // The decision path starts at the frame's capture when a frame led to
+        // the decision. When a command or a tick did (a goal set between two
+        // frames), the pose it used was already up to a frame period old when
+        // the command came: that age is a wait for the command, not the path's,
+        // so the path is timed from the command (`frame_to_mask` then holds the
+        // decision and the link, docs/web.md).
         let basis = DecisionBasis {
-            captured: fix.at,
+            captured: if self.on_frame {
+                fix.at
+            } else {
+                now.max(fix.at)
+            },
             decided: now,
         };
         match self.navigator.next_within(fix.pose, goal, tolerance_m) {

@@ -174,10 +174,12 @@ fn goal_set_launches_the_choice_with_the_frame_it_was_decided_on() {
     let out = core.drain();
     let l = launches(&out);
     assert_eq!(l.len(), 1);
+    // Decided on the goal command, on the pose of the frame before it: the
+    // path is timed from the command (the frame's 20 ms of age were a wait).
     assert_eq!(
         l[0].basis,
         Some(DecisionBasis {
-            captured: c.at(0.0),
+            captured: c.at(0.02),
             decided: c.at(0.02)
         })
     );
@@ -194,8 +196,18 @@ fn no_launch_before_a_pose_then_the_first_pose_launches() {
     let mut core = greedy();
     core.set_goal(point(0.2, 0.0), None, c.at(0.0)).unwrap();
     assert!(launches(&core.drain()).is_empty());
-    core.handle(seen(0.0, 0.0, c.at(0.1)), c.at(0.1));
-    assert_eq!(launches(&core.drain()).len(), 1);
+    core.handle(seen(0.0, 0.0, c.at(0.1)), c.at(0.104));
+    let out = core.drain();
+    let l = launches(&out);
+    assert_eq!(l.len(), 1);
+    // Decided on the frame's arrival: timed from its capture.
+    assert_eq!(
+        l[0].basis,
+        Some(DecisionBasis {
+            captured: c.at(0.1),
+            decided: c.at(0.104)
+        })
+    );
 }
 
 #[test]
@@ -449,10 +461,10 @@ fn a_rest_is_waited_out_then_the_same_choice_launches_from_the_frame_it_was_made
     assert_eq!(
         l[0].basis,
         Some(DecisionBasis {
-            captured: c.at(0.0),
+            captured: c.at(0.1),
             decided: c.at(0.1)
         }),
-        "the rest is not frame-to-mask latency"
+        "decided on the goal command (timed from it); the rest is not frame-to-mask latency"
     );
     assert!(!core.resting());
 }
