@@ -283,6 +283,9 @@ pub enum ControlError {
     /// the planner's margin), or a tolerance it cannot keep.
     #[error("{0}")]
     Unreachable(String),
+    /// A trial (`POST /trial`) refused for the robot's state.
+    #[error("{0}")]
+    Trial(String),
 }
 
 impl ControlError {
@@ -419,6 +422,15 @@ pub enum ControlCmd {
         Option<crate::planner::PlannerKind>,
         oneshot::Sender<Result<crate::planner::PlannerKind, ControlError>>,
     ),
+    /// `POST /trial`: play a validated trial library's primitives, measured.
+    StartTrial(
+        crate::pilot::TrialPlan,
+        oneshot::Sender<Result<crate::pilot::TrialView, ControlError>>,
+    ),
+    /// `GET /trial`: the current or last trial.
+    TrialStatus(oneshot::Sender<Option<crate::pilot::TrialView>>),
+    /// `DELETE /trial`: end the running trial.
+    CancelTrial(oneshot::Sender<Option<crate::pilot::TrialView>>),
 }
 
 /// The `PUT /mission` body.
@@ -555,6 +567,21 @@ impl ControlHandle {
         kind: Option<crate::planner::PlannerKind>,
     ) -> Result<crate::planner::PlannerKind, ControlError> {
         self.ask(|r| ControlCmd::Planner(kind, r)).await?
+    }
+    /// Starts a trial of `plan` (see [`crate::pilot::PilotCore::start_trial`]).
+    pub async fn start_trial(
+        &self,
+        plan: crate::pilot::TrialPlan,
+    ) -> Result<crate::pilot::TrialView, ControlError> {
+        self.ask(|r| ControlCmd::StartTrial(plan, r)).await?
+    }
+    /// The current or last trial.
+    pub async fn trial(&self) -> Result<Option<crate::pilot::TrialView>, ControlError> {
+        self.ask(ControlCmd::TrialStatus).await
+    }
+    /// Ends the running trial; the trial as it ended.
+    pub async fn cancel_trial(&self) -> Result<Option<crate::pilot::TrialView>, ControlError> {
+        self.ask(ControlCmd::CancelTrial).await
     }
     /// Reloads the primitive library from its file; the number of primitives now
     /// in use, or why the old library stays.

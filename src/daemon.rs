@@ -345,6 +345,7 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
         experiment: Arc::default(),
         sim: sim_control,
         fleet,
+        trial_limits: Arc::new(config.safety.clone()),
     };
     // The live Foxglove server (`[foxglove] listen`), beside the HTTP API.
     let foxglove_addr = crate::foxglove_live::start(

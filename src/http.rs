@@ -13,6 +13,7 @@ pub mod goals;
 pub mod guard;
 pub mod lab;
 pub mod serve;
+pub mod trial;
 pub mod tuning;
 pub mod view_demand;
 
@@ -238,6 +239,9 @@ pub struct AppState {
     /// The rigs heard over Zenoh and a way to send them goals (`/fleet`), when
     /// `[zenoh] enabled`.
     pub fleet: Option<crate::fleet::FleetHandle>,
+    /// The limits a trial library (`POST /trial`) is validated against: the
+    /// daemon's `[safety]`, as its own library was.
+    pub trial_limits: Arc<crate::safety::SafetyConfig>,
 }
 
 /// A 4xx answer with a JSON body.
@@ -484,7 +488,10 @@ async fn get_readyz(State(s): State<AppState>) -> Response {
         crate::web::fleet,
         tuning::post_tune_colors,
         tuning::get_pixel,
-        tuning::get_raw_frame
+        tuning::get_raw_frame,
+        trial::post_trial,
+        trial::get_trial,
+        trial::delete_trial
     ),
     components(schemas(
         Status,
@@ -513,7 +520,12 @@ async fn get_readyz(State(s): State<AppState>) -> Response {
         tuning::TuneRequest,
         tuning::PixelBox,
         tuning::TuneProposal,
-        tuning::PixelView
+        tuning::PixelView,
+        trial::TrialRequest,
+        crate::pilot::trial::TrialView,
+        crate::pilot::trial::TrialState,
+        crate::pilot::trial::TrialPrimitive,
+        crate::pilot::trial::TrialIteration
     )),
     modifiers(&GuardResponses)
 )]
@@ -931,6 +943,8 @@ pub fn router(state: AppState) -> Router {
         .merge(fleet::routes(&state))
         // The page's colour tuning (`/tune-colors...`).
         .merge(tuning::routes(&state))
+        // Rig mode's trials (`/trial`, src/http/trial.rs).
+        .merge(trial::routes(&state))
         // The live page (`GET /`, its assets).
         .merge(crate::web::routes())
         .fallback(not_found)
@@ -1155,6 +1169,7 @@ mod tests {
             "/primitives/{name}/run",
             "/frame.jpg",
             "/readyz",
+            "/trial",
         ] {
             assert!(doc.contains(&format!("\"{p}\"")), "{p} missing");
         }
@@ -1177,6 +1192,8 @@ mod tests {
             ("/primitives/{name}/run", "post"),
             ("/goal", "put"),
             ("/goal", "delete"),
+            ("/trial", "post"),
+            ("/trial", "delete"),
         ] {
             let op = &v["paths"][path][method];
             assert!(

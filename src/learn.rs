@@ -25,6 +25,7 @@
 //! limit, or run a primitive other than through [`characterize::run_on`].
 
 pub mod plot;
+pub mod rig;
 pub mod space;
 
 use std::path::PathBuf;
@@ -323,8 +324,16 @@ pub fn score(
         speed_cm_s: speed,
         slowest_cm_s: slowest,
         max_direction_error_deg: max_dir,
-        objective: -0.5 * (speed + slowest) + DIRECTION_PENALTY * excess,
+        objective: objective(speed, slowest, excess),
     })
+}
+
+/// What the search minimises, from the mean speed and the slowest primitive's
+/// (cm/s, along the model's direction) and the mean direction error beyond
+/// [`DIRECTION_FREE_DEG`] (deg): `-(speed + slowest) / 2 + penalty`. The sim
+/// mode and rig mode ([`rig`]) score alike.
+pub fn objective(speed_cm_s: f64, slowest_cm_s: f64, excess_deg: f64) -> f64 {
+    -0.5 * (speed_cm_s + slowest_cm_s) + DIRECTION_PENALTY * excess_deg
 }
 
 /// Arguments of `brittlestar learn-primitives`.
@@ -386,6 +395,39 @@ pub struct LearnArgs {
     /// Print one JSON object instead of the table.
     #[arg(long)]
     pub json: bool,
+    /// Rig mode: score every candidate on the daemon at this URL
+    /// (`http://HOST:PORT`) through `POST /trial`, measured by its camera
+    /// (docs/learning.md, "On the rig"). `--config` then only gives the safety
+    /// limits candidates are checked against before they are sent.
+    #[arg(long)]
+    pub url: Option<String>,
+    /// The daemon's bearer token (default: the BRITTLESTAR_TOKEN environment
+    /// variable).
+    #[arg(long)]
+    pub token: Option<String>,
+    /// Rig mode: the budget of each method, in primitive trials (iterations
+    /// played on the robot).
+    #[arg(long, default_value_t = 300)]
+    pub trials: usize,
+    /// Rig mode: back-to-back iterations of each primitive per candidate.
+    #[arg(long, default_value_t = 2)]
+    pub iterations: u32,
+    /// Rig mode: the primitives each candidate plays (default: all of them).
+    #[arg(long, value_delimiter = ',')]
+    pub trial_primitives: Vec<String>,
+    /// Rig mode: the search methods, one after the other at the same budget
+    /// (default: cmaes,random,sweep; `sweep` scales every time of the start
+    /// point by one factor).
+    #[arg(long = "rig-method", value_delimiter = ',')]
+    pub rig_method: Vec<rig::RigMethod>,
+    /// Rig mode: the state file; an interrupted search run again with it
+    /// resumes where it stopped (the same trace).
+    #[arg(long, default_value = "learn-rig-state.json")]
+    pub state: PathBuf,
+    /// Rig mode: farther than this from the middle of the tank (m) the robot
+    /// walks back before the next candidate.
+    #[arg(long = "centre-radius", default_value_t = 0.10)]
+    pub centre_radius_m: f64,
 }
 
 /// `text` (a library) with `timing_scale = scale` on every primitive.
@@ -1092,11 +1134,14 @@ pub fn render(r: &LearnReport, best: &PrimitiveLibrary) -> String {
 
 /// The CLI.
 pub fn cli(args: &LearnArgs) -> anyhow::Result<()> {
+    if let Some(url) = &args.url {
+        return rig::cli(args, url);
+    }
     let config = Config::load(&args.config)?;
     if !characterize::is_simulator(&config) {
         anyhow::bail!(
-            "{} is a rig config: learning on the rig (through the daemon's HTTP API) is not \
-             available; run the search on the simulator (`--config config/sim.toml`)",
+            "{} is a rig config: the simulator-mode search needs the simulator; on the rig, \
+             run it against the daemon (`--url http://HOST:PORT`, docs/learning.md)",
             args.config.display()
         );
     }
@@ -1175,6 +1220,14 @@ mod tests {
             compare: Vec::new(),
             scales: Vec::new(),
             json: false,
+            url: None,
+            token: None,
+            trials: 300,
+            iterations: 2,
+            trial_primitives: Vec::new(),
+            rig_method: Vec::new(),
+            state: PathBuf::from("learn-rig-state.json"),
+            centre_radius_m: 0.10,
         }
     }
 

@@ -22,6 +22,7 @@
 mod commands;
 pub mod headless;
 pub mod mission;
+pub mod trial;
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -29,6 +30,7 @@ use std::time::{Duration, Instant};
 use tracing::{debug, info, warn};
 
 pub use mission::{Effects, Event, GoalStarted, Mission, MissionLimits, HISTORY_LEN};
+pub use trial::{TrialPlan, TrialState, TrialView};
 
 use crate::control::{
     AbortReason, ControlError, GoalFeedback, GoalOutcome, GoalPlan, GoalRecord, GoalSpec,
@@ -155,6 +157,9 @@ struct Flight {
     started: Instant,
     /// Started by hand (no goal): measured and recorded, not learned from.
     manual: bool,
+    /// An iteration of this trial (`index` is into the trial's plan, not the
+    /// library).
+    trial: Option<u64>,
 }
 
 /// A primitive that ended, waiting for a pose captured after its settle tail.
@@ -219,6 +224,9 @@ pub struct PilotCore {
     link_up: bool,
     primitives_run: u64,
     last_primitive: Option<PrimitiveRun>,
+    /// The current or last trial (`POST /trial`), and the next trial's id.
+    trial: Option<trial::TrialRun>,
+    trial_ids: u64,
     out: Vec<Output>,
 }
 
@@ -248,6 +256,8 @@ impl PilotCore {
             link_up: false,
             primitives_run: 0,
             last_primitive: None,
+            trial: None,
+            trial_ids: 0,
             out: Vec::new(),
         }
     }
@@ -271,6 +281,7 @@ impl PilotCore {
             Input::FlightEnded(end) => self.on_flight_ended(end, now),
             Input::Tick => {
                 self.check_holds(now);
+                self.check_trial_pose(now);
                 self.mission_event(Event::Tick, now);
             }
         }
@@ -310,7 +321,7 @@ impl PilotCore {
         self.primitives_run += 1;
         let (outcome, outcome_detail) = outcome_of(&end.outcome);
         let duration_s = now.saturating_duration_since(f.started).as_secs_f64();
-        let primitive = self.library.primitives.get(f.index);
+        let primitive = self.flown(&f);
         let name = primitive.map(|p| p.name.clone()).unwrap_or_default();
         let settle = Duration::from_millis(u64::from(primitive.map_or(0, |p| p.settle_ms)));
         self.last_primitive = Some(PrimitiveRun {
@@ -378,11 +389,16 @@ impl PilotCore {
                 return; // wait for a pose taken after the limbs relaxed
             }
             if let Some(m) = self.measuring.take() {
+                let (f, outcome) = (m.flight, m.outcome.clone());
                 self.measure(m, fix.pose);
+                if f.trial.is_some() {
+                    self.trial_measured(f, outcome, fix, now);
+                }
             }
         }
         let Some(goal) = self.goal_point() else {
             self.rest = None;
+            self.trial_next(now);
             return;
         };
         let distance_m = fix.pose.position.distance(goal);
@@ -463,7 +479,7 @@ impl PilotCore {
                 }
             }
         }
-        let name = self.primitive_name(f.index);
+        let name = self.flown(&f).map(|p| p.name.clone()).unwrap_or_default();
         self.out.push(Output::Record(RecordEvent::Primitive {
             name,
             predicted_m: delta(f.before, f.predicted),
@@ -473,7 +489,7 @@ impl PilotCore {
             duration_s: m.duration_s,
             outcome: m.outcome,
         }));
-        if f.manual && self.mission.state() == MissionState::Idle {
+        if f.manual && f.trial.is_none() && self.mission.state() == MissionState::Idle {
             self.out.push(Output::Record(RecordEvent::RunEnd {
                 reason: "manual primitive done".into(),
             }));
@@ -520,12 +536,146 @@ impl PilotCore {
             predicted,
             started: now,
             manual,
+            trial: None,
         });
         self.out.push(Output::Launch(Launch {
             index,
             primitive,
             basis,
         }));
+    }
+
+    // ---- the trial ------------------------------------------------------------
+
+    /// The running trial's next iteration, when nothing flies or waits to be
+    /// measured: a manual primitive of the trial's library (the mission shows
+    /// `manual`), or the trial's end once every iteration is measured.
+    fn trial_next(&mut self, now: Instant) {
+        if self.flight.is_some() || self.measuring.is_some() {
+            return;
+        }
+        let Some(t) = self.trial.as_mut().filter(|t| t.running()) else {
+            return;
+        };
+        let Some(index) = t.next() else {
+            if t.all_measured() {
+                t.end(TrialState::Completed, None, now);
+                self.trial_ended("trial completed");
+            }
+            return;
+        };
+        let Some(primitive) = t.plan.primitives.get(index).cloned() else {
+            return;
+        };
+        if let Err(e) = self.try_mission(Event::BeginManual, now) {
+            self.end_trial(
+                TrialState::Failed,
+                format!("the robot may not move: {e}"),
+                now,
+            );
+            return;
+        }
+        let Some(id) = self.trial.as_mut().map(|t| {
+            t.launched += 1;
+            t.id
+        }) else {
+            return;
+        };
+        let before = self.last_pose.map(|p| p.pose).unwrap_or_default();
+        self.out.push(Output::Record(RecordEvent::PrimitiveStart {
+            name: primitive.name.clone(),
+            start: pose3(before),
+            predicted_end: pose3(before),
+        }));
+        self.measuring = None;
+        self.flight = Some(Flight {
+            index,
+            before,
+            predicted: before,
+            started: now,
+            manual: true,
+            trial: Some(id),
+        });
+        self.out.push(Output::Launch(Launch {
+            index,
+            primitive,
+            basis: None,
+        }));
+    }
+
+    /// A trial iteration was measured by the camera pose `fix`.
+    fn trial_measured(&mut self, f: Flight, outcome: String, fix: PoseFix, now: Instant) {
+        let Some(t) = self
+            .trial
+            .as_mut()
+            .filter(|t| t.running() && f.trial == Some(t.id))
+        else {
+            return;
+        };
+        let cycle_s = fix.at.saturating_duration_since(f.started).as_secs_f64();
+        let completed = outcome == PrimitiveOutcome::Completed.as_str();
+        t.measured(f.index, f.before, fix.pose, cycle_s, outcome.clone());
+        if !completed {
+            let why = format!(
+                "iteration {} did not complete: {outcome}",
+                t.iterations.len()
+            );
+            self.end_trial(TrialState::Failed, why, now);
+        }
+    }
+
+    /// Ends the running trial (if one runs): the iteration in flight is aborted
+    /// (the executor's closing all-off) and the trial's recording ends.
+    fn end_trial(&mut self, state: TrialState, reason: String, now: Instant) {
+        let Some(t) = self.trial.as_mut().filter(|t| t.running()) else {
+            return;
+        };
+        t.end(state, Some(reason.clone()), now);
+        if self.flight.is_some_and(|f| f.trial.is_some()) {
+            self.out.push(Output::Abort);
+        }
+        self.trial_ended(&reason);
+    }
+
+    fn trial_ended(&mut self, reason: &str) {
+        if let Some(t) = &self.trial {
+            info!(
+                trial = t.id,
+                measured = t.iterations.len(),
+                "trial ended: {reason}"
+            );
+        }
+        self.out.push(Output::Record(RecordEvent::RunEnd {
+            reason: reason.to_string(),
+        }));
+    }
+
+    /// A trial iteration whose measuring pose does not come (the camera lost
+    /// the robot) ends the trial.
+    fn check_trial_pose(&mut self, now: Instant) {
+        let late = self.measuring.as_ref().is_some_and(|m| {
+            m.flight.trial.is_some()
+                && now.saturating_duration_since(m.settled_at)
+                    > Duration::from_millis(trial::TRIAL_POSE_WAIT_MS)
+        });
+        if late {
+            self.measuring = None;
+            let why = format!(
+                "no camera pose of the robot within {} ms of an iteration's end",
+                trial::TRIAL_POSE_WAIT_MS
+            );
+            self.end_trial(TrialState::Failed, why, now);
+        }
+    }
+
+    /// Whether a trial is running.
+    pub fn trial_running(&self) -> bool {
+        self.trial.as_ref().is_some_and(|t| t.running())
+    }
+
+    /// The current or last trial (`GET /trial`).
+    pub fn trial_view(&self, now: Instant) -> Option<TrialView> {
+        self.trial.as_ref().map(|t| t.view(now))
     }
 
     // ---- the mission -----------------------------------------------------------
@@ -640,12 +790,15 @@ impl PilotCore {
             .collect()
     }
 
-    fn primitive_name(&self, index: usize) -> String {
-        self.library
-            .primitives
-            .get(index)
-            .map(|p| p.name.clone())
-            .unwrap_or_default()
+    /// The primitive a flight plays: the library's, or the trial's.
+    fn flown(&self, f: &Flight) -> Option<&Primitive> {
+        match f.trial {
+            Some(id) => {
+                let t = self.trial.as_ref().filter(|t| t.id == id)?;
+                t.plan.primitives.get(f.index)
+            }
+            None => self.library.primitives.get(f.index),
+        }
     }
 
     pub fn library(&self) -> &Arc<PrimitiveLibrary> {

@@ -368,6 +368,18 @@ impl Pilot {
                 let r = self.reload(now);
                 self.reply(reply, r);
             }
+            ControlCmd::StartTrial(plan, reply) => {
+                let r = self.core.start_trial(plan, now);
+                self.reply(reply, r);
+            }
+            ControlCmd::TrialStatus(reply) => {
+                let v = self.core.trial_view(now);
+                self.reply(reply, v);
+            }
+            ControlCmd::CancelTrial(reply) => {
+                let v = self.core.cancel_trial(now);
+                self.reply(reply, v);
+            }
         }
     }
 

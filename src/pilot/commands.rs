@@ -12,6 +12,7 @@ use std::time::Instant;
 
 use tracing::{debug, info, warn};
 
+use super::trial::{TrialPlan, TrialRun, TrialState, TrialView};
 use super::{Event, Output, PilotCore};
 use crate::control::{ControlError, GoalId, GoalSpec, MissionRequest};
 use crate::planner::{self, LearnedModel, Navigator, PlannerKind};
@@ -27,6 +28,7 @@ impl PilotCore {
         now: Instant,
     ) -> Result<GoalId, ControlError> {
         self.try_mission(Event::SetGoal(goal, tag), now)?;
+        self.end_trial(TrialState::Cancelled, "a goal was set".into(), now);
         self.decide(now);
         Ok(self.mission.goal_id().unwrap_or(0))
     }
@@ -42,6 +44,7 @@ impl PilotCore {
             },
             now,
         )?;
+        self.end_trial(TrialState::Cancelled, "a mission was set".into(), now);
         debug!(waypoints = n, "mission set");
         self.decide(now);
         Ok(self.mission.goal_id().unwrap_or(0))
@@ -50,6 +53,7 @@ impl PilotCore {
     /// `DELETE /goal`.
     pub fn clear_goal(&mut self, now: Instant) -> Result<(), ControlError> {
         self.try_mission(Event::Cancel, now)?;
+        self.end_trial(TrialState::Cancelled, "DELETE /goal".into(), now);
         self.decide(now);
         Ok(())
     }
@@ -68,6 +72,11 @@ impl PilotCore {
                 }
             }
             Err(e) => warn!("e-stop: {e}"),
+        }
+        // The flight (if any) is aborted above: the trial only ends.
+        if let Some(t) = self.trial.as_mut().filter(|t| t.running()) {
+            t.end(TrialState::Estop, Some("e-stop (POST /stop)".into()), now);
+            self.trial_ended("trial ended by the e-stop");
         }
     }
 
@@ -88,7 +97,7 @@ impl PilotCore {
                 known: self.primitive_names().join(", "),
             });
         };
-        if self.flight.is_some() {
+        if self.flight.is_some() || self.trial_running() {
             return Err(ControlError::Busy);
         }
         if !self.link_up {
@@ -104,6 +113,72 @@ impl PilotCore {
         let before = self.last_pose.map(|p| p.pose).unwrap_or_default();
         self.launch(index, before, before, None, true, now);
         Ok(())
+    }
+
+    /// `POST /trial`: plays `plan` (primitives of a trial library the caller
+    /// has loaded and validated against the daemon's safety limits), each
+    /// iteration a manual primitive through the executor and the supervisor,
+    /// back to back, measured by the camera. Only when idle (no goal or
+    /// mission, nothing running, no other trial), with the link up and a fresh
+    /// pose; the pilot's own library stays in use for everything else.
+    pub fn start_trial(
+        &mut self,
+        plan: TrialPlan,
+        now: Instant,
+    ) -> Result<TrialView, ControlError> {
+        if plan.primitives.is_empty() || plan.iterations == 0 {
+            return Err(ControlError::Unreachable(
+                "a trial needs at least one primitive and one iteration".into(),
+            ));
+        }
+        let state = self.mission.state();
+        if state != crate::control::MissionState::Idle || self.mission.goal_id().is_some() {
+            return Err(ControlError::Trial(format!(
+                "a trial runs only when idle (state is {}); DELETE /goal first",
+                state.as_str()
+            )));
+        }
+        if self.flight.is_some() || self.trial_running() {
+            return Err(ControlError::Busy);
+        }
+        if !self.link_up {
+            return Err(ControlError::Unavailable(
+                "the link to the robot is down".into(),
+            ));
+        }
+        let fresh = self
+            .last_pose
+            .is_some_and(|p| now.saturating_duration_since(p.at) <= self.settings.pose_timeout);
+        if !fresh {
+            return Err(ControlError::Trial(
+                "the camera does not see the robot (no fresh pose): a trial is measured by it"
+                    .into(),
+            ));
+        }
+        self.trial_ids += 1;
+        let id = self.trial_ids;
+        info!(
+            trial = id,
+            primitives = plan.primitives.len(),
+            iterations = plan.iterations,
+            "trial started"
+        );
+        self.out.push(Output::Record(RecordEvent::RunStart {
+            label: format!("trial-{id}"),
+            goal: serde_json::Value::Null,
+        }));
+        self.trial = Some(TrialRun::new(id, plan, now));
+        self.decide(now);
+        self.trial_view(now)
+            .ok_or_else(|| ControlError::Unavailable("the trial did not start".into()))
+    }
+
+    /// `DELETE /trial`: ends a running trial (the iteration in flight aborted,
+    /// every SMA off at its end); the trial as it ended, `None` when there never
+    /// was one. Idempotent.
+    pub fn cancel_trial(&mut self, now: Instant) -> Option<TrialView> {
+        self.end_trial(TrialState::Cancelled, "DELETE /trial".into(), now);
+        self.trial_view(now)
     }
 
     /// Why the planner cannot be switched now, if it cannot: only with no goal
@@ -226,14 +301,17 @@ impl PilotCore {
 
     /// An unrecoverable fault (the executor failed): everything off, for good.
     pub fn fault(&mut self, why: String, now: Instant) {
+        self.end_trial(TrialState::Failed, format!("fault: {why}"), now);
         self.mission_event(Event::Fault(why), now);
     }
 
     /// The daemon shuts down: the goal ends (aborted: shutdown), a manual run's
     /// recording ends.
     pub fn shutdown(&mut self, now: Instant) {
-        let manual = self.mission.manual_running();
+        // A trial's recording ends with the trial.
+        let manual = self.mission.manual_running() && !self.trial_running();
         let had_goal = self.mission.goal_id().is_some();
+        self.end_trial(TrialState::Failed, "the daemon shut down".into(), now);
         self.mission_event(Event::Shutdown, now);
         if manual && !had_goal {
             self.out.push(Output::Record(RecordEvent::RunEnd {

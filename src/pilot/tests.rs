@@ -877,3 +877,110 @@ fn a_tick_alone_never_launches_and_drain_empties() {
     assert!(launches(&core.drain()).is_empty());
     assert!(core.drain().is_empty());
 }
+
+/// A trial plays primitives that are not the core's library, back to back as
+/// manual primitives, each measured by the first pose after its settle tail;
+/// the e-stop ends it with the flight aborted and nothing launched after.
+#[test]
+fn a_trial_plays_its_own_primitives_measured_and_the_estop_ends_it() {
+    let c = Clock::new();
+    let mut core = greedy();
+    let lib = library();
+    let plan = || TrialPlan {
+        primitives: vec![lib.primitives[2].clone()],
+        iterations: 3,
+    };
+    assert!(
+        matches!(
+            core.start_trial(plan(), c.at(0.0)),
+            Err(ControlError::Trial(_))
+        ),
+        "no pose: refused"
+    );
+    core.handle(seen(0.0, 0.0, c.at(0.0)), c.at(0.0));
+    core.drain();
+    let v = core
+        .start_trial(plan(), c.at(0.1))
+        .expect("the trial starts");
+    assert_eq!((v.state, v.planned), (TrialState::Running, 3));
+    let out = core.drain();
+    let l = launches(&out);
+    assert_eq!(l.len(), 1);
+    assert_eq!(l[0].primitive.name, "lead2");
+    assert_eq!(core.mission().state(), MissionState::Manual);
+    assert!(core.start_trial(plan(), c.at(0.2)).is_err());
+    assert_eq!(
+        core.run_primitive("lead0", c.at(0.2)),
+        Err(ControlError::Busy)
+    );
+    // Ended; the pose before the settle tail's end does not measure it.
+    let settle = f64::from(lib.primitives[2].settle_ms) / 1000.0;
+    core.handle(ended(RunOutcome::Completed), c.at(3.0));
+    core.handle(seen(0.0, 0.01, c.at(3.0)), c.at(3.0));
+    assert!(launches(&core.drain()).is_empty());
+    let t1 = 3.0 + settle + 0.05;
+    core.handle(seen(0.0, 0.02, c.at(t1)), c.at(t1));
+    let out = core.drain();
+    assert_eq!(launches(&out).len(), 1, "the next iteration at once");
+    let v = core.trial_view(c.at(t1)).expect("a trial");
+    assert_eq!(v.measured, 1);
+    let it = &v.iterations[0];
+    assert!((it.distance_cm - 2.0).abs() < 1e-9, "{it:?}");
+    assert!((it.cycle_s - (t1 - 0.1)).abs() < 1e-9, "{it:?}");
+    // Not learned from, the core's own library untouched.
+    assert_eq!(core.library().primitives.len(), 5);
+    core.stop(c.at(t1 + 0.5));
+    let out = core.drain();
+    assert_eq!(aborts(&out), 1);
+    let v = core.trial_view(c.at(t1 + 0.5)).expect("a trial");
+    assert_eq!(v.state, TrialState::Estop);
+    core.handle(ended(RunOutcome::Cancelled), c.at(t1 + 0.6));
+    let t2 = t1 + 0.6 + settle + 0.1;
+    core.handle(seen(0.0, 0.03, c.at(t2)), c.at(t2));
+    assert!(
+        launches(&core.drain()).is_empty(),
+        "nothing after the e-stop"
+    );
+    assert_eq!(core.trial_view(c.at(t2)).map(|v| v.measured), Some(1));
+}
+
+/// A trial is refused while a goal is set; a goal set during a trial ends it;
+/// an iteration the executor did not complete fails it.
+#[test]
+fn a_trial_needs_idle_yields_to_a_goal_and_fails_on_an_incomplete_iteration() {
+    let c = Clock::new();
+    let mut core = greedy();
+    let lib = library();
+    let plan = || TrialPlan {
+        primitives: vec![lib.primitives[0].clone()],
+        iterations: 2,
+    };
+    core.handle(seen(0.0, 0.0, c.at(0.0)), c.at(0.0));
+    core.set_goal(point(0.2, 0.0), None, c.at(0.0))
+        .expect("goal");
+    let e = core.start_trial(plan(), c.at(0.1)).unwrap_err();
+    assert!(e.to_string().contains("idle"), "{e}");
+    core.clear_goal(c.at(0.2)).expect("cleared");
+    core.handle(ended(RunOutcome::Cancelled), c.at(0.3));
+    core.handle(seen(0.0, 0.0, c.at(2.0)), c.at(2.0));
+    core.drain();
+    core.start_trial(plan(), c.at(2.0))
+        .expect("idle again: starts");
+    core.set_goal(point(0.2, 0.0), None, c.at(2.1))
+        .expect("goal");
+    let v = core.trial_view(c.at(2.1)).expect("a trial");
+    assert_eq!(v.state, TrialState::Cancelled);
+    core.drain();
+    core.clear_goal(c.at(2.2)).expect("cleared");
+    core.handle(ended(RunOutcome::Cancelled), c.at(2.3));
+    core.handle(seen(0.0, 0.0, c.at(4.0)), c.at(4.0));
+    core.drain();
+    core.start_trial(plan(), c.at(4.0)).expect("starts");
+    assert_eq!(launches(&core.drain()).len(), 1);
+    core.handle(ended(RunOutcome::NotCooled), c.at(4.1));
+    core.handle(seen(0.0, 0.0, c.at(6.0)), c.at(6.0));
+    let v = core.trial_view(c.at(6.0)).expect("a trial");
+    assert_eq!(v.state, TrialState::Failed);
+    assert!(v.reason.unwrap().contains("not_cooled"));
+    assert!(launches(&core.drain()).is_empty());
+}

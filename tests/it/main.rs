@@ -33,6 +33,7 @@ mod replay;
 mod report_recorder;
 mod report_run;
 mod report_sim_run;
+mod rig_trial;
 mod sim_device;
 mod soak;
 mod tuning;
