@@ -38,6 +38,12 @@ impl SafetyHandle {
         tokio::time::Instant::now().saturating_duration_since(self.epoch)
     }
 
+    /// The tokio instant `t` after this handle's epoch (where to sleep until a
+    /// time on the supervisor's clock).
+    pub fn instant_at(&self, t: Duration) -> tokio::time::Instant {
+        self.epoch + t
+    }
+
     /// Runs `f` on the supervisor with the current time. A panic elsewhere that
     /// poisoned the lock does not stop safety: the state is used as it is.
     pub fn with<R>(&self, f: impl FnOnce(&mut SafetySupervisor, Duration) -> R) -> R {

@@ -1,6 +1,9 @@
 //! The executor: plays one primitive's [`Primitive::schedule`] at its times, each
 //! command through the safety supervisor, to a [`MaskSink`] (the link handle in the
 //! daemon, a recording sink in tests), and reports what the robot acknowledged.
+//! The decisions are [`ExecutorCore`]'s (sans-IO, `now` passed in; `machine.rs`);
+//! [`Executor`] is its async shell on tokio's clock, and the simulator's runner
+//! drives the same core on simulated milliseconds.
 //!
 //! - Before the first command it waits until every spring the primitive needs has
 //!   cooled for `min_off_ms` (springs used at the end of the previous primitive).
@@ -21,7 +24,10 @@ use tokio::time::Instant;
 use tokio_util::sync::CancellationToken;
 
 use super::Primitive;
-use crate::safety::{Decision, SafetyHandle, SupervisedMask, Trip, TripReason};
+use crate::safety::{SafetyHandle, SupervisedMask, Trip, TripReason};
+
+mod machine;
+pub use machine::{ExecutorCore, Next, Outgoing};
 
 /// The robot's answer to one command.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -145,20 +151,13 @@ impl ExecutionReport {
     }
 }
 
-/// Plays primitives through the supervisor to a sink.
+/// Plays primitives through the supervisor to a sink: the async shell over
+/// [`ExecutorCore`], which decides; this performs (sends to the sink, sleeps on
+/// tokio's clock, watches the cancellation token).
 pub struct Executor<S: MaskSink> {
     sink: S,
     safety: SafetyHandle,
     config: ExecutorConfig,
-}
-
-fn fault_of(d: &Decision) -> Option<TripReason> {
-    d.trips.iter().map(|t| t.reason).find(|r| {
-        matches!(
-            r,
-            TripReason::StalePose | TripReason::LinkLost | TripReason::EStop | TripReason::Shutdown
-        )
-    })
 }
 
 impl<S: MaskSink> Executor<S> {
@@ -193,132 +192,31 @@ impl<S: MaskSink> Executor<S> {
         &mut self,
         primitive: &Primitive,
         cancel: &CancellationToken,
-        mut basis: Option<DecisionBasis>,
+        basis: Option<DecisionBasis>,
     ) -> ExecutionReport {
-        let schedule = primitive.schedule();
-        let needs = primitive.first_on();
-        let mut report = ExecutionReport {
-            primitive: primitive.name.clone(),
-            started_ms: self.safety.now().as_millis() as u64,
-            ended_ms: 0,
-            cooling_wait_ms: 0,
-            commands: Vec::with_capacity(schedule.len()),
-            trips: Vec::new(),
-            all_off_acked: false,
-            outcome: RunOutcome::Completed,
-        };
-        let wait = self.safety.cooling_wait(&needs);
-        if wait > Duration::from_millis(self.config.max_cooling_wait_ms as u64) {
-            report.outcome = RunOutcome::NotCooled;
-            return self.finish(report).await;
-        }
-        if !wait.is_zero() {
-            tracing::debug!(primitive = %primitive.name, wait_ms = wait.as_millis() as u64, "waiting for springs to cool");
-            tokio::select! {
-                _ = cancel.cancelled() => {
-                    report.outcome = RunOutcome::Cancelled;
-                    return self.finish(report).await;
-                }
-                _ = tokio::time::sleep(wait) => {}
-            }
-        }
-        report.cooling_wait_ms = wait.as_millis() as u64;
-        let start = Instant::now();
-        report.started_ms = self.safety.now().as_millis() as u64;
-        let tick = Duration::from_millis(self.config.tick_ms.max(1) as u64);
-        for cmd in &schedule {
-            let due = start + Duration::from_millis(cmd.t_ms as u64);
-            // Sleep until due, checking the supervisor every tick.
-            loop {
-                let now = Instant::now();
-                if now >= due {
-                    break;
-                }
-                let wake = due.min(now + tick);
-                tokio::select! {
-                    _ = cancel.cancelled() => {
-                        report.outcome = RunOutcome::Cancelled;
-                        return self.finish(report).await;
-                    }
-                    _ = tokio::time::sleep_until(wake) => {}
-                }
-                if let Some(d) = self.safety.tick() {
-                    report.trips.extend(d.trips.iter().copied());
-                }
-                if let Some(reason) = self.safety.active_fault() {
-                    report.outcome = RunOutcome::Faulted(reason);
-                    return self.finish(report).await;
-                }
-            }
+        let config = self.config;
+        let mut core = ExecutorCore::new(primitive, config, self.safety.now(), basis);
+        loop {
             if cancel.is_cancelled() {
-                report.outcome = RunOutcome::Cancelled;
-                return self.finish(report).await;
+                core.cancel();
             }
-            let d = self.safety.filter(cmd.mask, cmd.lease_ms);
-            report.trips.extend(d.trips.iter().copied());
-            if let Some(reason) = fault_of(&d) {
-                report.outcome = RunOutcome::Faulted(reason);
-                return self.finish(report).await;
-            }
-            let sent_ms = start.elapsed().as_millis() as u64;
-            let result = if d.is_all_off() {
-                self.sink.all_off().await
-            } else {
-                self.sink.actuate(d.supervised(), basis.take()).await
-            };
-            match result {
-                Ok(ack) => {
-                    self.safety.link_heard();
-                    if !ack.applied.is_subset(d.mask()) {
-                        tracing::error!(sent = %d.mask(), applied = %ack.applied, "robot has springs on that were not commanded");
-                    }
-                    report.commands.push(SentCommand {
-                        planned_ms: cmd.t_ms,
-                        sent_ms,
-                        requested: cmd.mask,
-                        sent: d.mask(),
-                        lease_ms: d.lease_ms(),
-                        ack: Some(ack),
-                    });
-                    if !ack.applied.is_subset(d.mask()) {
-                        report.outcome =
-                            RunOutcome::SinkFailed("robot applied bits that were not sent".into());
-                        return self.finish(report).await;
+            match self.safety.with(|s, now| core.poll(s, now)) {
+                Next::Send(out) => {
+                    let result = match out {
+                        Outgoing::Actuate { mask, basis } => self.sink.actuate(mask, basis).await,
+                        Outgoing::AllOff => self.sink.all_off().await,
+                    };
+                    self.safety.with(|s, now| core.on_sent(s, now, result));
+                }
+                Next::WaitUntil(t) => {
+                    tokio::select! {
+                        _ = cancel.cancelled() => core.cancel(),
+                        _ = tokio::time::sleep_until(self.safety.instant_at(t)) => {}
                     }
                 }
-                Err(e) => {
-                    report.commands.push(SentCommand {
-                        planned_ms: cmd.t_ms,
-                        sent_ms,
-                        requested: cmd.mask,
-                        sent: d.mask(),
-                        lease_ms: d.lease_ms(),
-                        ack: None,
-                    });
-                    report.outcome = RunOutcome::SinkFailed(e.to_string());
-                    return self.finish(report).await;
-                }
+                Next::Done => return core.into_report(),
             }
         }
-        self.finish(report).await
-    }
-
-    /// The closing all-off: on the books and to the sink.
-    async fn finish(&mut self, mut report: ExecutionReport) -> ExecutionReport {
-        let _ = self.safety.filter(Mask::EMPTY, 0);
-        match self.sink.all_off().await {
-            Ok(ack) => {
-                report.all_off_acked = ack.applied.is_empty();
-                if !report.all_off_acked {
-                    tracing::error!(applied = %ack.applied, "all-off acknowledged with springs still on");
-                }
-            }
-            Err(e) => {
-                tracing::warn!(error = %e, "all-off not acknowledged; the robot's lease and watchdog turn it off");
-            }
-        }
-        report.ended_ms = self.safety.now().as_millis() as u64;
-        report
     }
 }
 

@@ -1,39 +1,38 @@
-//! The one primitive runner of the headless tools (`characterize`, `sim-bench`):
-//! each primitive is played by the daemon's own [`Executor`] through the daemon's
-//! own [`SafetySupervisor`] (a [`SafetyHandle`]), on a current-thread tokio runtime
-//! whose clock is paused, so simulated time runs as fast as the physics can step.
-//! The executor's sink ([`HeadlessSink`]) steps the physics to the runtime's
-//! virtual `now` before it applies each mask, so the simulated robot receives the
-//! supervisor's output (clipped or not) at the times the executor sends it, and
-//! the executor's cooling wait happens in simulated time.
+//! The one primitive runner of the headless tools (`characterize`, `sim-bench`,
+//! the pilot core's `seek`, the learner and fit-sim): each primitive is played by
+//! the daemon's own [`ExecutorCore`] through the daemon's own [`SafetySupervisor`],
+//! driven here on simulated milliseconds (no runtime, no wall clock), so simulated
+//! time runs as fast as the physics can step. Each mask the core asks to send is
+//! handed to the simulated robot after the physics was stepped to the host clock,
+//! so the robot receives the supervisor's output (clipped or not) at the times the
+//! executor decides, and the cooling wait happens in simulated time.
 //!
-//! A "camera" task marks the pose as seen every frame period (the headless robot
-//! is always in view) and the link as heard whenever the robot sent a frame, and
-//! steps the physics meanwhile; after the executor's final all-off the runner
-//! waits out the primitive's settle tail, as the pilot does before it measures.
+//! A simulated camera marks the pose as seen every frame period (the headless
+//! robot is always in view) and the link as heard whenever the robot sent a
+//! frame, stepping the physics meanwhile; after the executor's final all-off the
+//! runner waits out the primitive's settle tail, as the pilot does before it
+//! measures.
 //!
-//! It owns the runtime, the supervisor and the simulator; it must not play a
+//! It owns the host clock, the supervisor and the simulator; it must not play a
 //! schedule itself or decide anything the executor or the supervisor decides.
 //! Ground truth comes out only as the [`PrimitiveOutcome`]'s poses, for measuring.
 
-use std::future::Future;
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::{Mutex, MutexGuard};
 use std::time::Duration;
 
 use brittlestar_protocol::{AckResult, HostMsg, Mask, Trip, TripReason as RobotTrip};
-use tokio_util::sync::CancellationToken;
 
 use super::headless::{HeadlessSim, PrimitiveOutcome};
 use super::SimConfig;
 use crate::geometry::Pose2;
 use crate::primitives::executor::{
-    ExecutionReport, Executor, ExecutorConfig, MaskSink, SinkAck, SinkError,
+    ExecutionReport, ExecutorConfig, ExecutorCore, Next, Outgoing, SinkAck, SinkError,
 };
 use crate::primitives::Primitive;
-use crate::safety::{SafetyConfig, SafetyHandle, SafetySupervisor, SupervisedMask};
+use crate::safety::{SafetyConfig, SafetyStatus, SafetySupervisor};
 use crate::tank::TankConfig;
 
-/// How long the sink lets the robot take to acknowledge a command (simulated ms).
+/// How long the robot may take to acknowledge a command (simulated ms).
 const ACK_TIMEOUT_MS: u64 = 100;
 /// The camera's frame period: how often the pose is marked as seen.
 const FRAME_MS: u64 = 33;
@@ -43,27 +42,10 @@ const FRAME_MS: u64 = 33;
 pub enum RunnerError {
     #[error("simulator: {0}")]
     Sim(#[from] super::device::SimError),
-    #[error("could not build the simulated clock's runtime: {0}")]
-    Runtime(#[from] std::io::Error),
 }
 
 fn lock(sim: &Mutex<HeadlessSim>) -> MutexGuard<'_, HeadlessSim> {
     sim.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-/// The simulator's clock against the supervisor's: simulated ms at the
-/// supervisor's epoch.
-#[derive(Debug, Clone)]
-struct Clock {
-    safety: SafetyHandle,
-    epoch_ms: u64,
-}
-
-impl Clock {
-    /// The runtime's virtual `now` in simulated ms (call inside the runtime).
-    fn now_ms(&self) -> u64 {
-        self.epoch_ms + self.safety.now().as_millis() as u64
-    }
 }
 
 /// One mask as the simulated robot received it.
@@ -76,66 +58,6 @@ pub struct Delivered {
     pub lease_ms: u32,
     /// Springs conducting right after the robot applied it (from the physics).
     pub conducting: Mask,
-}
-
-/// The executor's sink on the headless simulator: steps the physics to `now`,
-/// then hands the mask to the simulated robot's onboard logic as the link would.
-pub struct HeadlessSink {
-    sim: Arc<Mutex<HeadlessSim>>,
-    clock: Clock,
-    log: Arc<Mutex<Vec<Delivered>>>,
-}
-
-impl HeadlessSink {
-    fn apply(&mut self, msg: HostMsg, mask: Mask, lease_ms: u32) -> Result<SinkAck, SinkError> {
-        let now = self.clock.now_ms();
-        let mut sim = lock(&self.sim);
-        sim.advance_to_ms(now);
-        let ack = sim
-            .command(msg, ACK_TIMEOUT_MS)
-            .ok_or(SinkError::Timeout(ACK_TIMEOUT_MS as u32))?;
-        let currents = sim.core().robot().currents_a();
-        let conducting = currents
-            .iter()
-            .enumerate()
-            .filter(|(_, a)| **a > 0.0)
-            .fold(Mask::EMPTY, |m, (i, _)| m.with(i));
-        drop(sim);
-        self.log
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .push(Delivered {
-                t_ms: now,
-                mask,
-                lease_ms,
-                conducting,
-            });
-        match ack.result {
-            AckResult::Ok | AckResult::Partial => Ok(SinkAck {
-                applied: ack.applied,
-                refused: ack.refused,
-            }),
-            other => Err(SinkError::Rejected(format!("{other:?}"))),
-        }
-    }
-}
-
-impl MaskSink for HeadlessSink {
-    fn actuate(
-        &mut self,
-        supervised: SupervisedMask,
-        _basis: Option<crate::primitives::executor::DecisionBasis>,
-    ) -> impl Future<Output = Result<SinkAck, SinkError>> + Send {
-        // What goes out is the supervisor's: only it can make a `SupervisedMask`.
-        let (mask, lease_ms) = (supervised.mask(), supervised.lease_ms());
-        let r = self.apply(HostMsg::Actuate { mask, lease_ms }, mask, lease_ms);
-        async move { r }
-    }
-
-    fn all_off(&mut self) -> impl Future<Output = Result<SinkAck, SinkError>> + Send {
-        let r = self.apply(HostMsg::AllOff, Mask::EMPTY, 0);
-        async move { r }
-    }
 }
 
 /// What one primitive run did.
@@ -175,13 +97,26 @@ impl Executed {
     }
 }
 
-/// The headless simulator driven by the daemon's executor and supervisor.
+/// The simulated camera: the next frame's time and the robot frames heard so far.
+#[derive(Debug, Clone, Copy)]
+struct Camera {
+    next_ms: u64,
+    heard: u64,
+}
+
+/// The headless simulator driven by the daemon's executor core and supervisor.
 pub struct SimRunner {
-    rt: tokio::runtime::Runtime,
-    sim: Arc<Mutex<HeadlessSim>>,
-    clock: Clock,
-    executor: Executor<HeadlessSink>,
-    log: Arc<Mutex<Vec<Delivered>>>,
+    sim: Mutex<HeadlessSim>,
+    safety: SafetySupervisor,
+    config: ExecutorConfig,
+    /// Simulated ms at the supervisor's epoch.
+    epoch_ms: u64,
+    /// The host's clock (the executor's and the supervisor's), simulated ms since
+    /// the simulator started. The physics may be ahead of it (a command runs the
+    /// robot until its ack), never behind it after a step of the runner.
+    now_ms: u64,
+    camera: Camera,
+    log: Vec<Delivered>,
 }
 
 impl SimRunner {
@@ -193,88 +128,132 @@ impl SimRunner {
         seed: u64,
     ) -> Result<Self, RunnerError> {
         let sim = HeadlessSim::new(cfg, tank, seed)?;
-        Self::with_sim(sim, safety)
+        Ok(Self::with_sim(sim, safety))
     }
 
     /// Wraps an existing simulator (its current time becomes the supervisor's epoch).
-    pub fn with_sim(sim: HeadlessSim, safety: &SafetyConfig) -> Result<Self, RunnerError> {
-        let rt = tokio::runtime::Builder::new_current_thread()
-            .enable_time()
-            .start_paused(true)
-            .build()?;
+    pub fn with_sim(sim: HeadlessSim, safety: &SafetyConfig) -> Self {
         let epoch_ms = sim.now_ms();
-        let sim = Arc::new(Mutex::new(sim));
-        let handle = {
-            let _enter = rt.enter();
-            SafetyHandle::new(SafetySupervisor::new(safety.clone()))
-        };
-        let clock = Clock {
-            safety: handle.clone(),
+        Self {
+            sim: Mutex::new(sim),
+            safety: SafetySupervisor::new(safety.clone()),
+            config: ExecutorConfig::default(),
             epoch_ms,
-        };
-        let log = Arc::new(Mutex::new(Vec::new()));
-        let sink = HeadlessSink {
-            sim: sim.clone(),
-            clock: clock.clone(),
-            log: log.clone(),
-        };
-        let executor = Executor::new(sink, handle, ExecutorConfig::default());
-        {
-            let (sim, clock) = (sim.clone(), clock.clone());
-            rt.spawn(async move {
-                let mut heard = 0u64;
-                loop {
-                    tokio::time::sleep(Duration::from_millis(FRAME_MS)).await;
-                    let now = clock.now_ms();
-                    let frames = {
-                        let mut s = lock(&sim);
-                        s.advance_to_ms(now);
-                        s.frames_received()
-                    };
-                    clock.safety.pose_seen();
-                    if frames > heard {
-                        heard = frames;
-                        clock.safety.link_heard();
-                    }
-                }
-            });
+            now_ms: epoch_ms,
+            camera: Camera {
+                next_ms: epoch_ms + FRAME_MS,
+                heard: 0,
+            },
+            log: Vec::new(),
         }
-        Ok(Self {
-            rt,
-            sim,
-            clock,
-            executor,
-            log,
-        })
     }
 
-    /// Plays `p` through the executor and supervisor (its cooling wait first) and
-    /// returns when the executor did, right after its closing all-off: the
+    fn sim_mut(&mut self) -> &mut HeadlessSim {
+        self.sim.get_mut().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// The host clock on the supervisor's time line (since its epoch).
+    fn clock(&self) -> Duration {
+        Duration::from_millis(self.now_ms - self.epoch_ms)
+    }
+
+    /// Lets the host clock run to `t_ms` (simulated ms), the camera's frames on
+    /// the way; the physics is stepped to each frame. Never runs back.
+    fn advance_to(&mut self, t_ms: u64) {
+        while self.camera.next_ms <= t_ms {
+            let at = self.camera.next_ms;
+            self.now_ms = self.now_ms.max(at);
+            let frames = {
+                let s = self.sim_mut();
+                s.advance_to_ms(at);
+                s.frames_received()
+            };
+            let now = self.clock();
+            self.safety.pose_seen(now);
+            if frames > self.camera.heard {
+                self.camera.heard = frames;
+                self.safety.link_heard(now);
+            }
+            self.camera.next_ms += FRAME_MS;
+        }
+        self.now_ms = self.now_ms.max(t_ms);
+    }
+
+    /// Hands `out` to the simulated robot as the link would, after stepping the
+    /// physics to the host clock; the robot's ack.
+    fn deliver(&mut self, out: Outgoing) -> Result<SinkAck, SinkError> {
+        // What goes out is the supervisor's: only it makes a `SupervisedMask`.
+        let (msg, mask, lease_ms) = match out {
+            Outgoing::Actuate { mask, .. } => {
+                let (mask, lease_ms) = (mask.mask(), mask.lease_ms());
+                (HostMsg::Actuate { mask, lease_ms }, mask, lease_ms)
+            }
+            Outgoing::AllOff => (HostMsg::AllOff, Mask::EMPTY, 0),
+        };
+        let now = self.now_ms;
+        let sim = self.sim_mut();
+        sim.advance_to_ms(now);
+        let ack = sim
+            .command(msg, ACK_TIMEOUT_MS)
+            .ok_or(SinkError::Timeout(ACK_TIMEOUT_MS as u32))?;
+        let conducting = sim
+            .core()
+            .robot()
+            .currents_a()
+            .iter()
+            .enumerate()
+            .filter(|(_, a)| **a > 0.0)
+            .fold(Mask::EMPTY, |m, (i, _)| m.with(i));
+        self.log.push(Delivered {
+            t_ms: now,
+            mask,
+            lease_ms,
+            conducting,
+        });
+        match ack.result {
+            AckResult::Ok | AckResult::Partial => Ok(SinkAck {
+                applied: ack.applied,
+                refused: ack.refused,
+            }),
+            other => Err(SinkError::Rejected(format!("{other:?}"))),
+        }
+    }
+
+    /// Plays `p` through the executor core and supervisor (its cooling wait first)
+    /// and returns when the executor did, right after its closing all-off: the
     /// settle tail is the caller's to wait (the pilot core's, or [`Self::run`]).
     pub fn execute(&mut self, p: &Primitive) -> Executed {
-        let Self {
-            rt,
-            sim,
-            clock,
-            executor,
-            ..
-        } = self;
         let (t_call, start, trips_before) = {
-            let mut s = lock(sim);
+            let s = self.sim_mut();
             s.clear_refused();
             (s.now_ms(), s.true_pose(), s.trips().len())
         };
-        let execution = rt.block_on(async {
-            clock.safety.pose_seen();
-            clock.safety.link_heard();
-            let cancel = CancellationToken::new();
-            let report = executor.run(p, &cancel).await;
-            lock(sim).advance_to_ms(clock.now_ms());
-            report
-        });
-        let refused = lock(sim).refused();
+        let now = self.clock();
+        self.safety.pose_seen(now);
+        self.safety.link_heard(now);
+        let mut core = ExecutorCore::new(p, self.config, now, None);
+        loop {
+            let now = self.clock();
+            match core.poll(&mut self.safety, now) {
+                Next::Send(out) => {
+                    let result = self.deliver(out);
+                    let now = self.clock();
+                    core.on_sent(&mut self.safety, now, result);
+                }
+                Next::WaitUntil(t) => {
+                    // The core waits for a later time; whole simulated ms, rounded up.
+                    let due = self.epoch_ms + t.as_nanos().div_ceil(1_000_000) as u64;
+                    self.advance_to(due.max(self.now_ms + 1));
+                }
+                Next::Done => break,
+            }
+        }
+        let now = self.now_ms;
+        let s = self.sim_mut();
+        s.advance_to_ms(now);
+        let refused = s.refused();
         Executed {
-            execution,
+            execution: core.into_report(),
             refused,
             start,
             t_call,
@@ -292,15 +271,14 @@ impl SimRunner {
             trips_before,
             ..
         } = self.execute(p);
-        let tail_end = self.clock.epoch_ms + execution.started_ms + u64::from(p.duration_ms());
+        let first_ms = self.epoch_ms + execution.started_ms;
+        let tail_end = first_ms + u64::from(p.duration_ms());
         let now = self.now_ms();
         if tail_end > now {
             self.idle(tail_end - now);
         }
-        let clock = &self.clock;
         let s = lock(&self.sim);
         let t_end = s.now_ms();
-        let first_ms = clock.epoch_ms + execution.started_ms;
         let trips: Vec<Trip> = s.trips()[trips_before..]
             .iter()
             .filter(|t| t.reason != RobotTrip::AllOff)
@@ -324,11 +302,9 @@ impl SimRunner {
     /// Lets `ms` of simulated time pass (a planner's rest), the supervisor's
     /// clock with it.
     pub fn idle(&mut self, ms: u64) {
-        let Self { rt, sim, clock, .. } = self;
-        rt.block_on(async {
-            tokio::time::sleep(Duration::from_millis(ms)).await;
-            lock(sim).advance_to_ms(clock.now_ms());
-        });
+        self.advance_to(self.now_ms + ms);
+        let now = self.now_ms;
+        self.sim_mut().advance_to_ms(now);
     }
 
     /// Waits until every spring has cooled and relaxed, at most `max_ms`;
@@ -354,8 +330,7 @@ impl SimRunner {
     /// since the simulator started; the physics is stepped to it before every
     /// mask and after every wait.
     pub fn now_ms(&self) -> u64 {
-        let _in_runtime = self.rt.enter();
-        self.clock.now_ms()
+        self.now_ms
     }
 
     /// Simulated seconds since the simulator started.
@@ -363,14 +338,19 @@ impl SimRunner {
         self.sim().now_s()
     }
 
-    /// The supervisor (its trips and counters).
-    pub fn safety(&self) -> &SafetyHandle {
-        &self.clock.safety
+    /// The supervisor (its books: trips, counters).
+    pub fn safety(&self) -> &SafetySupervisor {
+        &self.safety
+    }
+
+    /// The supervisor's status at the runner's clock.
+    pub fn safety_status(&self) -> SafetyStatus {
+        self.safety.status(self.clock())
     }
 
     /// Every mask the robot received so far, in order.
     pub fn delivered(&self) -> Vec<Delivered> {
-        self.log.lock().unwrap_or_else(|e| e.into_inner()).clone()
+        self.log.clone()
     }
 }
 
@@ -467,7 +447,7 @@ mod tests {
         assert!(b.cooling_wait_s > 0.0, "{b:?}");
         assert!((r.now_s() - t - b.cycle_s).abs() < 1e-9);
         assert!((b.cycle_s - b.cooling_wait_s - b.outcome.duration_s).abs() < 0.01);
-        assert_eq!(r.safety().status().trips.values().sum::<u64>(), 0);
+        assert_eq!(r.safety_status().trips.values().sum::<u64>(), 0);
     }
 
     use crate::primitives::executor::RunOutcome;
