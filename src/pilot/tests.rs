@@ -117,6 +117,19 @@ fn point(x: f64, y: f64) -> GoalSpec {
     GoalSpec::Point { x_m: x, y_m: y }
 }
 
+/// The robot seen at `from` at 0 s, then a goal at `goal` set at 0 s: its id.
+fn seek(core: &mut PilotCore, c: &Clock, from: (f64, f64), goal: (f64, f64)) -> u64 {
+    core.handle(seen(from.0, from.1, c.at(0.0)), c.at(0.0));
+    core.set_goal(point(goal.0, goal.1), None, c.at(0.0))
+        .expect("the goal is accepted")
+}
+
+/// [`seek`] from the origin to `(x, 0)`, the first primitive launched: the outputs.
+fn launched(core: &mut PilotCore, c: &Clock, x: f64) -> Vec<Output> {
+    seek(core, c, (0.0, 0.0), (x, 0.0));
+    core.drain()
+}
+
 fn ended(outcome: RunOutcome) -> Input {
     Input::FlightEnded(FlightEnd { outcome })
 }
@@ -128,6 +141,21 @@ fn launches(out: &[Output]) -> Vec<&Launch> {
             _ => None,
         })
         .collect()
+}
+
+/// The one launch in `out`.
+fn only_launch(out: &[Output]) -> &Launch {
+    let l = launches(out);
+    assert_eq!(l.len(), 1, "launches: {l:?}");
+    l[0]
+}
+
+/// The decision basis of a frame captured at `captured_s`, decided on at `decided_s`.
+fn basis(c: &Clock, captured_s: f64, decided_s: f64) -> Option<DecisionBasis> {
+    Some(DecisionBasis {
+        captured: c.at(captured_s),
+        decided: c.at(decided_s),
+    })
 }
 
 fn count(out: &[Output], f: impl Fn(&Output) -> bool) -> usize {
@@ -172,15 +200,7 @@ fn goal_set_launches_the_choice_with_the_frame_it_was_decided_on() {
     let id = core.set_goal(point(0.2, 0.0), None, c.at(0.02)).unwrap();
     assert_eq!(id, 1);
     let out = core.drain();
-    let l = launches(&out);
-    assert_eq!(l.len(), 1);
-    assert_eq!(
-        l[0].basis,
-        Some(DecisionBasis {
-            captured: c.at(0.0),
-            decided: c.at(0.02)
-        })
-    );
+    assert_eq!(only_launch(&out).basis, basis(&c, 0.0, 0.02));
     assert!(out
         .iter()
         .any(|o| matches!(o, Output::Record(RecordEvent::RunStart { .. }))));
@@ -202,9 +222,7 @@ fn no_launch_before_a_pose_then_the_first_pose_launches() {
 fn one_flight_at_a_time_samples_in_flight_launch_nothing() {
     let c = Clock::new();
     let mut core = greedy();
-    core.handle(seen(0.0, 0.0, c.at(0.0)), c.at(0.0));
-    core.set_goal(point(0.2, 0.0), None, c.at(0.0)).unwrap();
-    core.drain();
+    launched(&mut core, &c, 0.2);
     for i in 1..20 {
         let t = c.at(0.05 * f64::from(i));
         core.handle(seen(0.0, 0.0, t), t);
@@ -217,9 +235,7 @@ fn one_flight_at_a_time_samples_in_flight_launch_nothing() {
 fn a_primitive_is_measured_on_the_first_pose_after_its_settle_tail() {
     let c = Clock::new();
     let mut core = greedy();
-    core.handle(seen(0.0, 0.0, c.at(0.0)), c.at(0.0));
-    core.set_goal(point(0.3, 0.0), None, c.at(0.0)).unwrap();
-    core.drain();
+    launched(&mut core, &c, 0.3);
     core.handle(ended(RunOutcome::Completed), c.at(2.0));
     assert_eq!(core.next_due(), Some(c.at(2.0 + settle_s())));
     // Still relaxing: not measured, nothing launched.
@@ -246,8 +262,7 @@ fn a_primitive_is_measured_on_the_first_pose_after_its_settle_tail() {
 fn a_goal_within_tolerance_is_reached_once_and_nothing_moves() {
     let c = Clock::new();
     let mut core = greedy();
-    core.handle(seen(0.19, 0.0, c.at(0.0)), c.at(0.0));
-    core.set_goal(point(0.2, 0.0), None, c.at(0.0)).unwrap();
+    seek(&mut core, &c, (0.19, 0.0), (0.2, 0.0));
     let out = core.drain();
     assert!(launches(&out).is_empty());
     let rec = last_outcome(&core);
@@ -265,9 +280,7 @@ fn a_goal_within_tolerance_is_reached_once_and_nothing_moves() {
 fn reached_after_a_primitive_is_measured_there() {
     let c = Clock::new();
     let mut core = greedy();
-    core.handle(seen(0.0, 0.0, c.at(0.0)), c.at(0.0));
-    core.set_goal(point(0.04, 0.0), None, c.at(0.0)).unwrap();
-    core.drain();
+    launched(&mut core, &c, 0.04);
     core.handle(ended(RunOutcome::Completed), c.at(2.0));
     let t = c.at(3.0);
     core.handle(seen(0.03, 0.0, t), t);
@@ -281,9 +294,7 @@ fn reached_after_a_primitive_is_measured_there() {
 fn a_new_goal_supersedes_the_old_and_aborts_its_primitive() {
     let c = Clock::new();
     let mut core = greedy();
-    core.handle(seen(0.0, 0.0, c.at(0.0)), c.at(0.0));
-    core.set_goal(point(0.3, 0.0), None, c.at(0.0)).unwrap();
-    core.drain();
+    launched(&mut core, &c, 0.3);
     let id = core.set_goal(point(-0.3, 0.0), None, c.at(1.0)).unwrap();
     assert_eq!(id, 2);
     let out = core.drain();
@@ -310,9 +321,7 @@ fn a_new_goal_supersedes_the_old_and_aborts_its_primitive() {
 fn cancel_aborts_the_flight_or_sends_all_off() {
     let c = Clock::new();
     let mut core = greedy();
-    core.handle(seen(0.0, 0.0, c.at(0.0)), c.at(0.0));
-    core.set_goal(point(0.3, 0.0), None, c.at(0.0)).unwrap();
-    core.drain();
+    launched(&mut core, &c, 0.3);
     core.clear_goal(c.at(0.5)).unwrap();
     let out = core.drain();
     assert_eq!((aborts(&out), all_offs(&out)), (1, 0));
@@ -444,14 +453,9 @@ fn a_rest_is_waited_out_then_the_same_choice_launches_from_the_frame_it_was_made
     assert!(launches(&core.drain()).is_empty(), "still resting");
     core.handle(Input::Tick, c.at(0.9));
     let out = core.drain();
-    let l = launches(&out);
-    assert_eq!(l.len(), 1);
     assert_eq!(
-        l[0].basis,
-        Some(DecisionBasis {
-            captured: c.at(0.0),
-            decided: c.at(0.1)
-        }),
+        only_launch(&out).basis,
+        basis(&c, 0.0, 0.1),
         "the rest is not frame-to-mask latency"
     );
     assert!(!core.resting());
@@ -461,9 +465,7 @@ fn a_rest_is_waited_out_then_the_same_choice_launches_from_the_frame_it_was_made
 fn a_hold_drops_the_rest() {
     let c = Clock::new();
     let mut core = resting(800);
-    core.handle(seen(0.0, 0.0, c.at(0.0)), c.at(0.0));
-    core.set_goal(point(0.2, 0.0), None, c.at(0.0)).unwrap();
-    core.drain();
+    launched(&mut core, &c, 0.2);
     core.handle(Input::Link { up: false }, c.at(0.3));
     assert!(!core.resting());
     assert_eq!(core.mission().state(), MissionState::Paused);
@@ -475,9 +477,7 @@ fn a_hold_drops_the_rest() {
 fn a_faulted_primitive_is_reported_typed_and_still_measured() {
     let c = Clock::new();
     let mut core = greedy();
-    core.handle(seen(0.0, 0.0, c.at(0.0)), c.at(0.0));
-    core.set_goal(point(0.3, 0.0), None, c.at(0.0)).unwrap();
-    core.drain();
+    launched(&mut core, &c, 0.3);
     core.handle(ended(RunOutcome::Faulted(TripReason::TooManyOn)), c.at(1.0));
     let lp = core.view(c.at(1.0)).last_primitive.cloned().unwrap();
     assert_eq!(lp.outcome, PrimitiveOutcome::Faulted);
@@ -495,9 +495,7 @@ fn a_faulted_primitive_is_reported_typed_and_still_measured() {
 fn a_stale_pose_holds_the_robot_and_aborts_the_flight() {
     let c = Clock::new();
     let mut core = greedy();
-    core.handle(seen(0.0, 0.0, c.at(0.0)), c.at(0.0));
-    core.set_goal(point(0.3, 0.0), None, c.at(0.0)).unwrap();
-    core.drain();
+    launched(&mut core, &c, 0.3);
     // Frames keep coming, the robot's markers do not.
     for i in 1..=12 {
         let t = c.at(0.1 * f64::from(i));
@@ -521,8 +519,7 @@ fn a_stale_pose_holds_the_robot_and_aborts_the_flight() {
 fn the_pose_back_clears_the_hold_and_seeking_goes_on() {
     let c = Clock::new();
     let mut core = greedy();
-    core.handle(seen(0.0, 0.0, c.at(0.0)), c.at(0.0));
-    core.set_goal(point(0.3, 0.0), None, c.at(0.0)).unwrap();
+    seek(&mut core, &c, (0.0, 0.0), (0.3, 0.0));
     core.handle(ended(RunOutcome::Completed), c.at(1.0));
     core.handle(Input::Tick, c.at(1.5));
     assert_eq!(core.mission().state(), MissionState::Paused);
@@ -538,9 +535,7 @@ fn the_pose_back_clears_the_hold_and_seeking_goes_on() {
 fn no_frames_at_all_is_camera_lost_not_a_stale_pose() {
     let c = Clock::new();
     let mut core = greedy();
-    core.handle(seen(0.0, 0.0, c.at(0.0)), c.at(0.0));
-    core.set_goal(point(0.3, 0.0), None, c.at(0.0)).unwrap();
-    core.drain();
+    launched(&mut core, &c, 0.3);
     core.handle(Input::Tick, c.at(1.5));
     assert_eq!(core.mission().holds(), vec![HoldReason::CameraLost]);
     assert_eq!(aborts(&core.drain()), 1);
@@ -550,8 +545,7 @@ fn no_frames_at_all_is_camera_lost_not_a_stale_pose() {
 fn a_hold_longer_than_the_limit_aborts_the_goal_as_camera() {
     let c = Clock::new();
     let mut core = greedy();
-    core.handle(seen(0.0, 0.0, c.at(0.0)), c.at(0.0));
-    core.set_goal(point(0.3, 0.0), None, c.at(0.0)).unwrap();
+    seek(&mut core, &c, (0.0, 0.0), (0.3, 0.0));
     core.handle(Input::Tick, c.at(1.5));
     core.handle(Input::Tick, c.at(11.6));
     let rec = last_outcome(&core);
@@ -563,9 +557,7 @@ fn a_hold_longer_than_the_limit_aborts_the_goal_as_camera() {
 fn the_link_down_holds_and_aborts_then_up_resumes() {
     let c = Clock::new();
     let mut core = greedy();
-    core.handle(seen(0.0, 0.0, c.at(0.0)), c.at(0.0));
-    core.set_goal(point(0.3, 0.0), None, c.at(0.0)).unwrap();
-    core.drain();
+    launched(&mut core, &c, 0.3);
     core.handle(Input::Link { up: false }, c.at(0.5));
     assert_eq!(aborts(&core.drain()), 1);
     assert_eq!(core.mission().holds(), vec![HoldReason::LinkDown]);
@@ -604,9 +596,7 @@ fn link_lost_abandons_the_flight_and_manual_runs_need_the_link() {
 fn estop_aborts_the_flight_latches_and_resume_releases() {
     let c = Clock::new();
     let mut core = greedy();
-    core.handle(seen(0.0, 0.0, c.at(0.0)), c.at(0.0));
-    core.set_goal(point(0.3, 0.0), None, c.at(0.0)).unwrap();
-    core.drain();
+    launched(&mut core, &c, 0.3);
     core.stop(c.at(0.5));
     let out = core.drain();
     assert_eq!(
@@ -650,8 +640,7 @@ fn estop_with_nothing_in_flight_adds_no_all_off_and_resume_needs_a_stop() {
 fn the_planner_switches_only_idle_and_a_parked_one_comes_back() {
     let c = Clock::new();
     let mut core = greedy();
-    core.handle(seen(0.0, 0.0, c.at(0.0)), c.at(0.0));
-    core.set_goal(point(0.3, 0.0), None, c.at(0.0)).unwrap();
+    seek(&mut core, &c, (0.0, 0.0), (0.3, 0.0));
     assert!(core.planner_switch_refused().is_some());
     assert!(matches!(
         core.switch_planner(PlannerKind::Learned, None),
@@ -758,8 +747,7 @@ fn the_navigator_giving_up_aborts_with_its_reason() {
         max_primitives: 1,
         ..PlannerConfig::default()
     });
-    core.handle(seen(0.0, 0.0, c.at(0.0)), c.at(0.0));
-    core.set_goal(point(0.3, 0.0), None, c.at(0.0)).unwrap();
+    seek(&mut core, &c, (0.0, 0.0), (0.3, 0.0));
     core.handle(ended(RunOutcome::Completed), c.at(2.0));
     core.drain();
     let t = c.at(3.0);
@@ -774,9 +762,7 @@ fn the_navigator_giving_up_aborts_with_its_reason() {
 fn a_reload_is_refused_in_flight_and_restarts_the_leg_idle() {
     let c = Clock::new();
     let mut core = greedy();
-    core.handle(seen(0.0, 0.0, c.at(0.0)), c.at(0.0));
-    core.set_goal(point(0.3, 0.0), None, c.at(0.0)).unwrap();
-    core.drain();
+    launched(&mut core, &c, 0.3);
     assert_eq!(
         core.install_library(library(), c.at(0.5)),
         Err(ControlError::Busy)
@@ -796,9 +782,7 @@ fn a_reload_is_refused_in_flight_and_restarts_the_leg_idle() {
 fn a_fault_is_terminal_and_shutdown_ends_the_goal() {
     let c = Clock::new();
     let mut core = greedy();
-    core.handle(seen(0.0, 0.0, c.at(0.0)), c.at(0.0));
-    core.set_goal(point(0.3, 0.0), None, c.at(0.0)).unwrap();
-    core.drain();
+    launched(&mut core, &c, 0.3);
     core.fault("the executor failed".into(), c.at(1.0));
     assert_eq!(aborts(&core.drain()), 1);
     assert_eq!(core.mission().state(), MissionState::Fault);
@@ -807,8 +791,7 @@ fn a_fault_is_terminal_and_shutdown_ends_the_goal() {
         Err(ControlError::Fault(_))
     ));
     let mut core = greedy();
-    core.handle(seen(0.0, 0.0, c.at(0.0)), c.at(0.0));
-    core.set_goal(point(0.3, 0.0), None, c.at(0.0)).unwrap();
+    seek(&mut core, &c, (0.0, 0.0), (0.3, 0.0));
     core.shutdown(c.at(1.0));
     assert_eq!(last_outcome(&core).reason, Some(AbortReason::Shutdown));
 }
@@ -832,9 +815,7 @@ fn the_learned_planner_asks_to_persist_after_each_measured_primitive() {
     .unwrap();
     let mut core = PilotCore::new(settings(config), lib.clone(), planner, true);
     core.handle(Input::Link { up: true }, c.at(0.0));
-    core.handle(seen(0.0, 0.0, c.at(0.0)), c.at(0.0));
-    core.set_goal(point(0.3, 0.0), None, c.at(0.0)).unwrap();
-    core.drain();
+    launched(&mut core, &c, 0.3);
     core.handle(ended(RunOutcome::Completed), c.at(2.0));
     let t = c.at(3.0);
     core.handle(seen(0.02, 0.0, t), t);
@@ -858,8 +839,7 @@ fn eta_and_status_view_follow_the_goal() {
     let c = Clock::new();
     let mut core = greedy();
     assert_eq!(core.eta_s(), None);
-    core.handle(seen(0.0, 0.0, c.at(0.0)), c.at(0.0));
-    core.set_goal(point(0.255, 0.0), None, c.at(0.0)).unwrap();
+    seek(&mut core, &c, (0.0, 0.0), (0.255, 0.0));
     let eta = core.eta_s().expect("an eta");
     // 0.225 m over the 5 cm nominal step: 5 primitives of 2 s.
     assert!((eta - 10.0).abs() < 1e-9, "{eta}");
