@@ -243,7 +243,11 @@ mod tests {
         }
     }
 
-    fn messages(bytes: &[u8]) -> (Vec<(String, u64, Vec<u8>)>, Option<String>, usize) {
+    /// `(topic, log time, data)` of one message.
+    type Seen = (String, u64, Vec<u8>);
+
+    /// The messages, why the stream ended early, and the metadata count.
+    fn messages(bytes: &[u8]) -> (Vec<Seen>, Option<String>, usize) {
         let mut s = McapStream::new(Path::new("t.mcap"), Trickle(bytes));
         let mut out = Vec::new();
         let mut metadata = 0;
