@@ -60,6 +60,9 @@ class Client:
         ("PUT", "/experiment"): "set_experiment",
         ("POST", "/experiment/ready"): "experiment_ready",
         ("POST", "/sim/reset"): "sim_reset",
+        ("POST", "/trial"): "start_trial",
+        ("GET", "/trial"): "trial",
+        ("DELETE", "/trial"): "cancel_trial",
         ("GET", "/fleet/rigs"): "fleet_rigs",
         ("PUT", "/fleet/rigs/{rig}/goal"): "set_rig_goal",
         ("POST", "/tune-colors"): "tune_colors",
@@ -235,6 +238,30 @@ class Client:
         if goal_path is not None:
             body["goal_path"] = goal_path
         return self._call("POST", "/sim/reset", body)
+
+    # --- trial libraries (the learner's rig mode, docs/learning.md) ---------------
+
+    def start_trial(self, library: str, iterations: int,
+                    primitives: Optional[list] = None) -> dict:
+        """``POST /trial``: play ``library`` (the text of a primitives TOML) back to
+        back, ``iterations`` times each of ``primitives`` (default: all), measured
+        by the camera; the daemon's own library stays in use. A library that breaks
+        a ``[safety]`` rule is refused (422, the rule named). Returns the running
+        trial; poll :meth:`trial` for its iterations."""
+        body = {"library": library, "iterations": iterations}
+        if primitives is not None:
+            body["primitives"] = primitives
+        return self._call("POST", "/trial", body)
+
+    def trial(self) -> dict:
+        """``GET /trial``: the running or last trial, with each primitive's measured
+        displacement, cycle and speed (404 before the first)."""
+        return self._call("GET", "/trial")
+
+    def cancel_trial(self) -> dict:
+        """``DELETE /trial``: end the running trial (everything off) and return it as
+        it ended; idempotent once a trial has run (404 before the first)."""
+        return self._call("DELETE", "/trial")
 
     # --- the fleet (Zenoh) -------------------------------------------------------
 

@@ -55,6 +55,10 @@ def test_every_route_has_a_method_and_answers(daemon):
     c.experiment_ready()
     c.set_experiment(False)
     assert isinstance(c.goals()["goals"], list)
+    for no_trial_yet in (c.trial, c.cancel_trial):
+        with pytest.raises(ApiError) as e:
+            no_trial_yet()
+        assert e.value.status == 404
     assert retried(c.tune_colors_frame_png)[:8] == b"\x89PNG\r\n\x1a\n"
     px = retried(lambda: c.tune_colors_pixel(5, 5))
     assert (px["x"], px["y"]) == (5, 5) and len(px["hsv"]) == 3

@@ -42,7 +42,22 @@ pub struct TrialRequest {
     pub primitives: Option<Vec<String>>,
     /// Back-to-back iterations of each; primitives times iterations at most 25.
     #[schema(minimum = 1, maximum = 5)]
+    #[serde(deserialize_with = "whole_count")]
     pub iterations: u32,
+}
+
+/// A whole number: JSON Schema's `integer` admits `2.0`, so the body may too;
+/// a fraction, a negative or a number past `u32` is refused (the range itself
+/// is checked with its own message).
+fn whole_count<'de, D: serde::Deserializer<'de>>(d: D) -> Result<u32, D::Error> {
+    let v = f64::deserialize(d)?;
+    if v.fract() == 0.0 && (0.0..=f64::from(u32::MAX)).contains(&v) {
+        Ok(v as u32)
+    } else {
+        Err(serde::de::Error::custom(format!(
+            "{v} is not a whole number of iterations"
+        )))
+    }
 }
 
 const SHAPE: &str = r#"send {"library": "<primitives TOML>", "primitives": ["lead0", ...] (optional), "iterations": 1..5}"#;
@@ -144,10 +159,15 @@ mod tests {
     fn the_body_is_strict() {
         let ok: TrialRequest =
             serde_json::from_str(r#"{"library":"x","iterations":2}"#).expect("a body");
+        // JSON Schema's integer admits 2.0 (schemathesis sends it).
+        let whole: TrialRequest =
+            serde_json::from_str(r#"{"library":"x","iterations":2.0}"#).expect("a body");
+        assert_eq!(whole.iterations, 2);
         assert_eq!(ok.primitives, None);
         for bad in [
             r#"{"library":"x"}"#,
             r#"{"library":"x","iterations":-1}"#,
+            r#"{"library":"x","iterations":2.5}"#,
             r#"{"library":"x","iterations":2,"extra":1}"#,
             r#"{"library":1,"iterations":2}"#,
         ] {
