@@ -424,13 +424,13 @@ pub enum ControlCmd {
     ),
     /// `POST /trial`: play a validated trial library's primitives, measured.
     StartTrial(
-        crate::pilot::TrialPlan,
-        oneshot::Sender<Result<crate::pilot::TrialView, ControlError>>,
+        crate::trial::TrialPlan,
+        oneshot::Sender<Result<crate::trial::TrialView, ControlError>>,
     ),
     /// `GET /trial`: the current or last trial.
-    TrialStatus(oneshot::Sender<Option<crate::pilot::TrialView>>),
+    TrialStatus(oneshot::Sender<Option<crate::trial::TrialView>>),
     /// `DELETE /trial`: end the running trial.
-    CancelTrial(oneshot::Sender<Option<crate::pilot::TrialView>>),
+    CancelTrial(oneshot::Sender<Option<crate::trial::TrialView>>),
 }
 
 /// The `PUT /mission` body.
@@ -571,16 +571,16 @@ impl ControlHandle {
     /// Starts a trial of `plan` (see [`crate::pilot::PilotCore::start_trial`]).
     pub async fn start_trial(
         &self,
-        plan: crate::pilot::TrialPlan,
-    ) -> Result<crate::pilot::TrialView, ControlError> {
+        plan: crate::trial::TrialPlan,
+    ) -> Result<crate::trial::TrialView, ControlError> {
         self.ask(|r| ControlCmd::StartTrial(plan, r)).await?
     }
     /// The current or last trial.
-    pub async fn trial(&self) -> Result<Option<crate::pilot::TrialView>, ControlError> {
+    pub async fn trial(&self) -> Result<Option<crate::trial::TrialView>, ControlError> {
         self.ask(ControlCmd::TrialStatus).await
     }
     /// Ends the running trial; the trial as it ended.
-    pub async fn cancel_trial(&self) -> Result<Option<crate::pilot::TrialView>, ControlError> {
+    pub async fn cancel_trial(&self) -> Result<Option<crate::trial::TrialView>, ControlError> {
         self.ask(ControlCmd::CancelTrial).await
     }
     /// Reloads the primitive library from its file; the number of primitives now

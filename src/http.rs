@@ -522,10 +522,10 @@ async fn get_readyz(State(s): State<AppState>) -> Response {
         tuning::TuneProposal,
         tuning::PixelView,
         trial::TrialRequest,
-        crate::pilot::trial::TrialView,
-        crate::pilot::trial::TrialState,
-        crate::pilot::trial::TrialPrimitive,
-        crate::pilot::trial::TrialIteration
+        crate::trial::TrialView,
+        crate::trial::TrialState,
+        crate::trial::TrialPrimitive,
+        crate::trial::TrialIteration
     )),
     modifiers(&GuardResponses)
 )]

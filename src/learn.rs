@@ -430,21 +430,7 @@ pub struct LearnArgs {
     pub centre_radius_m: f64,
 }
 
-/// `text` (a library) with `timing_scale = scale` on every primitive.
-pub fn scaled_text(text: &str, scale: f64) -> String {
-    let mut out = String::with_capacity(text.len() + 128);
-    for line in text.lines() {
-        if line.trim_start().starts_with("timing_scale") {
-            continue;
-        }
-        out.push_str(line);
-        out.push('\n');
-        if line.starts_with("[[primitives]]") {
-            out.push_str(&format!("timing_scale = {scale}\n"));
-        }
-    }
-    out
-}
+pub use crate::primitives::scaled_text;
 
 /// The held-out and out-of-range comparisons of `--compare`.
 #[derive(Debug, Clone, Serialize)]

@@ -62,6 +62,7 @@ pub mod status;
 pub mod tank;
 pub mod toml_source;
 pub mod track;
+pub mod trial;
 pub mod tune_colors;
 pub mod vision;
 pub mod web;

@@ -22,15 +22,15 @@
 mod commands;
 pub mod headless;
 pub mod mission;
-pub mod trial;
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use tracing::{debug, info, warn};
 
+use crate::trial;
+pub use crate::trial::{TrialPlan, TrialState, TrialView};
 pub use mission::{Effects, Event, GoalStarted, Mission, MissionLimits, HISTORY_LEN};
-pub use trial::{TrialPlan, TrialState, TrialView};
 
 use crate::control::{
     AbortReason, ControlError, GoalFeedback, GoalOutcome, GoalPlan, GoalRecord, GoalSpec,

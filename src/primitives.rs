@@ -874,6 +874,22 @@ struct RawPrimitive {
     add: Vec<Spanned<RawStep>>,
 }
 
+/// `text` (a library) with `timing_scale = scale` on every primitive.
+pub fn scaled_text(text: &str, scale: f64) -> String {
+    let mut out = String::with_capacity(text.len() + 128);
+    for line in text.lines() {
+        if line.trim_start().starts_with("timing_scale") {
+            continue;
+        }
+        out.push_str(line);
+        out.push('\n');
+        if line.starts_with("[[primitives]]") {
+            out.push_str(&format!("timing_scale = {scale}\n"));
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

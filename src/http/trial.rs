@@ -23,7 +23,7 @@ use utoipa::ToSchema;
 
 use super::api::ErrorBody;
 use super::{guard, ApiError, AppState};
-use crate::pilot::trial::{self, TrialView};
+use crate::trial::{self, TrialView};
 
 /// The `POST /trial` body.
 #[derive(Debug, Clone, PartialEq, Deserialize, ToSchema)]

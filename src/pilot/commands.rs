@@ -12,12 +12,12 @@ use std::time::Instant;
 
 use tracing::{debug, info, warn};
 
-use super::trial::{TrialPlan, TrialRun, TrialState, TrialView};
 use super::{Event, Output, PilotCore};
 use crate::control::{ControlError, GoalId, GoalSpec, MissionRequest};
 use crate::planner::{self, LearnedModel, Navigator, PlannerKind};
 use crate::primitives::PrimitiveLibrary;
 use crate::recorder::RecordEvent;
+use crate::trial::{TrialPlan, TrialRun, TrialState, TrialView};
 
 impl PilotCore {
     /// `PUT /goal`: the goal's id.

@@ -334,7 +334,7 @@ fn pose3(p: Pose2) -> [f64; 3] {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::pilot::fake_clock::Clock;
+    use std::time::Duration;
 
     fn library() -> PrimitiveLibrary {
         PrimitiveLibrary::load(std::path::Path::new("config/primitives.toml")).expect("library")
@@ -348,8 +348,9 @@ mod tests {
             iterations: 2,
         };
         assert_eq!(plan.order(), vec![0, 1, 0, 1]);
-        let c = Clock::new();
-        let mut t = TrialRun::new(3, plan, c.at(0.0));
+        let t0 = Instant::now();
+        let at = |s: f64| t0 + Duration::from_secs_f64(s);
+        let mut t = TrialRun::new(3, plan, at(0.0));
         assert_eq!(t.next(), Some(0));
         let phi = lib.primitives[0].nominal.phi_deg.to_radians();
         // Heading 90 deg, 2 cm along the model's direction in the robot frame.
@@ -362,7 +363,7 @@ mod tests {
             t.measured(0, before, after, 2.0, "completed".into());
             t.launched += 1;
         }
-        let v = t.view(c.at(5.0));
+        let v = t.view(at(5.0));
         let f = &v.primitives[0];
         assert_eq!((f.measured, v.measured, v.planned), (2, 2, 4));
         assert!((f.mean_cm.unwrap() - 2.0).abs() < 1e-9, "{f:?}");
@@ -371,9 +372,9 @@ mod tests {
         assert_eq!(v.iterations[1].round, 1);
         assert_eq!(v.primitives[1].mean_cm, None);
         assert_eq!(v.state, TrialState::Running);
-        t.end(TrialState::Estop, Some("e-stop".into()), c.at(6.0));
-        t.end(TrialState::Completed, None, c.at(7.0));
-        let v = t.view(c.at(9.0));
+        t.end(TrialState::Estop, Some("e-stop".into()), at(6.0));
+        t.end(TrialState::Completed, None, at(7.0));
+        let v = t.view(at(9.0));
         assert_eq!(v.state, TrialState::Estop, "the first end stands");
         assert!((v.elapsed_s - 6.0).abs() < 1e-9);
     }
@@ -382,17 +383,17 @@ mod tests {
     /// limit: refused with the validation's own message, like at start-up.
     #[test]
     fn a_trial_library_goes_through_the_daemons_checks() {
-        let config =
-            crate::config::Config::load(std::path::Path::new("config/sim.toml")).expect("config");
+        // The shipped `[safety]` is the default one.
+        let limits = SafetyConfig::default();
         let text = std::fs::read_to_string("config/primitives.toml").expect("library");
-        let lib = load_library(&text, &config.safety).expect("the paper's gait passes");
-        let fast = crate::learn::scaled_text(&text, 0.4);
-        let e = load_library(&fast, &config.safety).unwrap_err();
+        let lib = load_library(&text, &limits).expect("the paper's gait passes");
+        let fast = crate::primitives::scaled_text(&text, 0.4);
+        let e = load_library(&fast, &limits).unwrap_err();
         assert!(
             e.contains("max_duty_percent") && e.contains(TRIAL_LIBRARY_NAME),
             "{e}"
         );
-        let bad = load_library("[[primitives]]\nname = 3\n", &config.safety).unwrap_err();
+        let bad = load_library("[[primitives]]\nname = 3\n", &limits).unwrap_err();
         assert!(bad.contains(TRIAL_LIBRARY_NAME), "{bad}");
         let names = ["lead0".to_string(), "lead2".to_string()];
         let p = plan(&lib, Some(&names), 3).expect("a plan");
