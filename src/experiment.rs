@@ -12,17 +12,16 @@
 //! the goal and mark the remaining trials `not_run`) it writes the report
 //! ([`report`]) into the output directory.
 //!
-//! It owns the experiment file format, the HTTP client calls and the trial
+//! It owns the experiment file format, the calls it makes and the trial
 //! logic; it must not reach into the daemon's internals: with no `--url` it
 //! starts a daemon on the simulator in-process and talks to it over loopback
 //! HTTP like any other.
 
 //!
-//! The file format and its plan are `file.rs`, the HTTP client `client.rs`, the
-//! trial logic `trial.rs`, the report `report.rs`; this module holds the results'
+//! The file format and its plan are `file.rs`, the HTTP client is the project's
+//! one ([`crate::api_client`]), the trial logic `trial.rs`, the report `report.rs`; this module holds the results'
 //! row and the subcommand.
 
-mod client;
 mod file;
 pub mod report;
 mod trial;
@@ -31,7 +30,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{anyhow, bail, Context};
 
-pub use client::Client;
+pub use crate::api_client::Client;
 pub use file::{
     plan, seeded_heading_deg, ExperimentFile, LearnedStart, Planned, RelWaypoint, StartMode,
     TrialKind, TrialSpec, LEARNED_STATE_FILE,

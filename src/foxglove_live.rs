@@ -525,7 +525,7 @@ fn rename_subprotocol(head: &[u8], to: &str) -> Vec<u8> {
 }
 
 /// Whether an HTTP request head carries `token` (`?token=` in the target, or a
-/// bearer `Authorization` header), compared in constant time over its length.
+/// bearer `Authorization` header), compared by [`crate::auth`].
 fn head_has_token(head: &[u8], token: &str) -> bool {
     let text = String::from_utf8_lossy(head);
     let mut lines = text.split("\r\n");
@@ -545,19 +545,12 @@ fn head_has_token(head: &[u8], token: &str) -> bool {
         if !k.trim().eq_ignore_ascii_case("authorization") {
             return None;
         }
-        let (scheme, cred) = v.trim().split_once(' ')?;
-        scheme
-            .eq_ignore_ascii_case("bearer")
-            .then(|| cred.trim().to_owned())
+        crate::auth::bearer_credentials(v).map(str::to_owned)
     });
     [from_query, from_header]
         .into_iter()
         .flatten()
-        .any(|got| eq_const(got.as_bytes(), token.as_bytes()))
-}
-
-fn eq_const(a: &[u8], b: &[u8]) -> bool {
-    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+        .any(|got| crate::auth::same_secret(token, &got))
 }
 
 #[cfg(test)]

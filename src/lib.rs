@@ -31,6 +31,8 @@
 //! This crate must not talk to hardware except through `link` (serial) and
 //! `vision` (camera capture).
 
+pub mod api_client;
+pub mod auth;
 pub mod calibrate_camera;
 pub mod characterize;
 pub mod config;

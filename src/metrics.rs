@@ -4,6 +4,15 @@
 //! The link, the pilot, the vision thread and HTTP all count into one [`Metrics`];
 //! it sits below them and imports none of them. It only counts; it must not decide
 //! anything from what it counts.
+//!
+//! Why the exposition is written here and not by `prometheus-client`: that crate
+//! writes OpenMetrics (a `# EOF` line, unit and `_created` series, another content
+//! type) where this serves Prometheus' plain text format that docs/web.md lists
+//! series by series; its histograms cannot be read back, while `/status`, the
+//! `*_quantile_seconds` gauges and the bench commands take their quantiles from
+//! these same lock-free buckets ([`Histogram::quantile`]); and what is left to
+//! write by hand is the few `writeln!`s of [`Metrics::render`], checked against
+//! the text format by the tests below.
 
 use std::fmt::Write as _;
 use std::sync::atomic::{AtomicU64, Ordering};

@@ -11,11 +11,11 @@ use std::time::{Duration, Instant};
 use anyhow::{anyhow, bail};
 use serde_json::{json, Value};
 
-use super::client::Client;
 use super::file::{
     plan, seeded_heading_deg, ExperimentFile, Planned, StartMode, TrialKind, TrialSpec,
 };
 use super::TrialResult;
+use crate::api_client::Client;
 
 fn pose(s: &Value) -> Option<[f64; 2]> {
     Some([s["pose"]["x_m"].as_f64()?, s["pose"]["y_m"].as_f64()?])

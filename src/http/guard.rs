@@ -270,24 +270,14 @@ pub fn check_declared_length(headers: &HeaderMap, limit: usize) -> Result<(), Ap
     }
 }
 
-/// The credentials of `Authorization: Bearer <token>` (scheme case-insensitive,
-/// surrounding spaces ignored).
+/// The credentials of `Authorization: Bearer <token>` ([`crate::auth`]).
 fn bearer(headers: &HeaderMap) -> Option<&str> {
-    let v = headers.get(header::AUTHORIZATION)?.to_str().ok()?.trim();
-    let (scheme, rest) = v.split_once([' ', '\t'])?;
-    scheme
-        .eq_ignore_ascii_case("bearer")
-        .then(|| rest.trim())
-        .filter(|t| !t.is_empty())
+    crate::auth::bearer_credentials(headers.get(header::AUTHORIZATION)?.to_str().ok()?)
 }
 
-/// Whether the request carries `token` (compared in constant time over its length).
+/// Whether the request carries `token` ([`crate::auth::same_secret`]).
 pub fn token_matches(headers: &HeaderMap, token: &str) -> bool {
-    let Some(got) = bearer(headers) else {
-        return false;
-    };
-    let (a, b) = (got.as_bytes(), token.as_bytes());
-    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+    bearer(headers).is_some_and(|got| crate::auth::same_secret(token, got))
 }
 
 fn unauthorized(headers: &HeaderMap) -> Response {

@@ -473,36 +473,17 @@ fn color(r: f64, g: f64, b: f64, a: f64) -> Option<Color> {
     Some(Color { r, g, b, a })
 }
 
-/// Quaternion of a row-major rotation matrix.
+/// Quaternion of a row-major rotation matrix (nalgebra's, from the matrix taken
+/// as a rotation).
 fn quat_of(m: &[[f64; 3]; 3]) -> Quaternion {
-    let tr = m[0][0] + m[1][1] + m[2][2];
-    let (x, y, z, w);
-    if tr > 0.0 {
-        let s = (tr + 1.0).sqrt() * 2.0;
-        w = 0.25 * s;
-        x = (m[2][1] - m[1][2]) / s;
-        y = (m[0][2] - m[2][0]) / s;
-        z = (m[1][0] - m[0][1]) / s;
-    } else if m[0][0] > m[1][1] && m[0][0] > m[2][2] {
-        let s = (1.0 + m[0][0] - m[1][1] - m[2][2]).sqrt() * 2.0;
-        w = (m[2][1] - m[1][2]) / s;
-        x = 0.25 * s;
-        y = (m[0][1] + m[1][0]) / s;
-        z = (m[0][2] + m[2][0]) / s;
-    } else if m[1][1] > m[2][2] {
-        let s = (1.0 + m[1][1] - m[0][0] - m[2][2]).sqrt() * 2.0;
-        w = (m[0][2] - m[2][0]) / s;
-        x = (m[0][1] + m[1][0]) / s;
-        y = 0.25 * s;
-        z = (m[1][2] + m[2][1]) / s;
-    } else {
-        let s = (1.0 + m[2][2] - m[0][0] - m[1][1]).sqrt() * 2.0;
-        w = (m[1][0] - m[0][1]) / s;
-        x = (m[0][2] + m[2][0]) / s;
-        y = (m[1][2] + m[2][1]) / s;
-        z = 0.25 * s;
+    let r = nalgebra::Rotation3::from_matrix_unchecked(nalgebra::Matrix3::from_fn(|i, j| m[i][j]));
+    let q = nalgebra::UnitQuaternion::from_rotation_matrix(&r);
+    Quaternion {
+        x: q.i,
+        y: q.j,
+        z: q.k,
+        w: q.w,
     }
-    Quaternion { x, y, z, w }
 }
 
 /// SMAs on the robot (5 limbs of 4 springs; bit `i` is limb `i / 4`, role `i % 4`).

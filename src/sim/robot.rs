@@ -862,26 +862,12 @@ fn arc(len: f64, angle: f64) -> (f64, f64) {
     }
 }
 
-/// Solves a 3x3 linear system by Cramer's rule; `None` if singular.
+/// Solves a 3x3 linear system (nalgebra's LU with partial pivoting); `None` if
+/// singular or not finite.
 fn solve3(a: [[f64; 3]; 3], b: [f64; 3]) -> Option<[f64; 3]> {
-    let det = |m: [[f64; 3]; 3]| {
-        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
-            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
-            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
-    };
-    let d = det(a);
-    if !d.is_finite() || d.abs() < 1e-300 {
-        return None;
-    }
-    let mut x = [0.0; 3];
-    for (i, xi) in x.iter_mut().enumerate() {
-        let mut m = a;
-        for r in 0..3 {
-            m[r][i] = b[r];
-        }
-        *xi = det(m) / d;
-    }
-    x.iter().all(|v| v.is_finite()).then_some(x)
+    let m = nalgebra::Matrix3::from_fn(|r, c| a[r][c]);
+    let x = m.lu().solve(&nalgebra::Vector3::from(b))?;
+    x.iter().all(|v| v.is_finite()).then(|| [x[0], x[1], x[2]])
 }
 
 #[cfg(test)]

@@ -4,8 +4,7 @@
 //!
 //! It owns no soak logic; it must not decide what the soak does or checks.
 
-use std::io::{Read, Write};
-use std::net::{SocketAddr, TcpStream};
+use std::net::SocketAddr;
 use std::path::Path;
 use std::process::{Child, Command};
 use std::time::{Duration, Instant};
@@ -63,35 +62,19 @@ impl Drop for Proc {
     }
 }
 
-/// One HTTP/1.1 request on its own connection: status and body.
+/// One HTTP/1.1 request on its own connection (the project's one client,
+/// [`crate::api_client`], from this thread): status and body.
 pub fn http(
     addr: SocketAddr,
     method: &str,
     path: &str,
     body: Option<&str>,
     timeout: Duration,
-) -> std::io::Result<(u16, Vec<u8>)> {
-    let mut s = TcpStream::connect_timeout(&addr, timeout)?;
-    s.set_read_timeout(Some(timeout))?;
-    s.set_write_timeout(Some(timeout))?;
-    let body = body.unwrap_or("");
-    write!(
-        s,
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\ncontent-type: application/json\r\ncontent-length: {}\r\n\r\n{body}",
-        body.len()
-    )?;
-    let mut buf = Vec::new();
-    s.read_to_end(&mut buf)?;
-    let split = buf
-        .windows(4)
-        .position(|w| w == b"\r\n\r\n")
-        .ok_or_else(|| std::io::Error::other("no header end"))?;
-    let status = String::from_utf8_lossy(&buf[..split])
-        .split_whitespace()
-        .nth(1)
-        .and_then(|c| c.parse().ok())
-        .ok_or_else(|| std::io::Error::other("no status"))?;
-    Ok((status, buf[split + 4..].to_vec()))
+) -> Result<(u16, Vec<u8>), crate::api_client::ClientError> {
+    let client = crate::api_client::Client::from_addr(addr).with_timeout(timeout);
+    let body = body.unwrap_or("").as_bytes().to_vec();
+    let r = crate::api_client::blocking(&client, method, path, body)?;
+    Ok((r.status, r.body.to_vec()))
 }
 
 pub(super) fn json_of(body: &[u8]) -> Value {

@@ -72,18 +72,6 @@ pub fn answered(
     }
 }
 
-/// Compares in time independent of where the strings differ.
-fn same_secret(a: &str, b: &str) -> bool {
-    let (a, b) = (a.as_bytes(), b.as_bytes());
-    let mut diff = a.len() ^ b.len();
-    for i in 0..a.len().max(b.len()) {
-        let x = a.get(i).copied().unwrap_or(0);
-        let y = b.get(i).copied().unwrap_or(0);
-        diff |= usize::from(x ^ y);
-    }
-    diff == 0
-}
-
 /// Decides a payload that arrived on `brittlestar/<rig>/goal` (`stop` false) or
 /// `.../stop` (`stop` true).
 pub fn decide(
@@ -139,7 +127,7 @@ pub fn decide(
     };
     if !policy.trusted {
         let ok = match (&policy.token, &token) {
-            (Some(want), Some(got)) => same_secret(want, got),
+            (Some(want), Some(got)) => crate::auth::same_secret(want, got),
             _ => false,
         };
         if !ok {
@@ -293,8 +281,5 @@ mod tests {
         let no = answered(None, Err(ControlError::EstopLatched), MissionState::Estop);
         assert_eq!((no.ok, no.status), (false, 409));
         assert!(no.error.unwrap().contains("e-stop"));
-        assert!(
-            same_secret("abc", "abc") && !same_secret("abc", "abd") && !same_secret("abc", "ab")
-        );
     }
 }

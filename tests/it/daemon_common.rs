@@ -1,5 +1,5 @@
-//! What the daemon integration tests share: a minimal HTTP/1.1 client over a
-//! real TCP socket, the test configuration (config/sim.toml with a 640x480
+//! What the daemon integration tests share: requests through the project's own
+//! HTTP client over a real TCP socket, the test configuration (config/sim.toml with a 640x480
 //! camera, recordings and the learned estimate in a temporary directory), and
 //! polling of `GET /status`. Each daemon test module uses some of it.
 #![allow(dead_code)]
@@ -7,9 +7,9 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+use brittlestar::api_client::Client;
 use brittlestar::config::Config;
 use serde_json::Value;
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
 pub struct Reply {
     pub status: u16,
@@ -23,7 +23,9 @@ impl Reply {
     }
 }
 
-/// A minimal HTTP/1.1 client (one request per connection).
+/// One request through the project's HTTP client ([`brittlestar::api_client`],
+/// one connection per request); `extra` is header lines (`"Name: value\r\n"`...),
+/// sent after the client's own `Host`, `Connection` and `Content-Type`.
 pub async fn http(
     addr: std::net::SocketAddr,
     method: &str,
@@ -31,20 +33,34 @@ pub async fn http(
     body: Option<&[u8]>,
     extra: &str,
 ) -> Reply {
-    let mut s = tokio::net::TcpStream::connect(addr).await.expect("connect");
-    let body = body.unwrap_or(b"");
-    let head = format!(
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\ncontent-type: application/json\r\ncontent-length: {}\r\n{extra}\r\n",
-        body.len()
-    );
-    s.write_all(head.as_bytes()).await.unwrap();
-    s.write_all(body).await.unwrap();
-    let mut buf = Vec::new();
-    s.read_to_end(&mut buf).await.unwrap();
-    parse_reply(&buf)
+    let headers: Vec<(&str, &str)> = extra
+        .split("\r\n")
+        .filter(|l| !l.is_empty())
+        .map(|l| {
+            l.split_once(':')
+                .map(|(n, v)| (n.trim(), v.trim()))
+                .unwrap_or_else(|| panic!("not a header line: {l:?}"))
+        })
+        .collect();
+    let r = Client::from_addr(addr)
+        .with_timeout(Duration::from_secs(60))
+        .request(method, path, &headers, body.unwrap_or(b"").to_vec())
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    Reply {
+        status: r.status,
+        headers: r
+            .headers
+            .iter()
+            .map(|(n, v)| format!("{n}: {}\r\n", v.to_str().unwrap_or("(not text)")))
+            .collect(),
+        body: r.body.to_vec(),
+    }
 }
 
-/// A raw HTTP/1.1 response: status, headers and the (de-chunked) body.
+/// A raw HTTP/1.1 response as read off a socket by the tests that send raw
+/// (malformed or hostile) requests: status, header lines and the body as sent.
+/// The daemon's refusals carry a `Content-Length`, never a chunked body.
 pub fn parse_reply(buf: &[u8]) -> Reply {
     let split = buf
         .windows(4)
@@ -56,32 +72,16 @@ pub fn parse_reply(buf: &[u8]) -> Reply {
         .nth(1)
         .and_then(|c| c.parse().ok())
         .expect("status");
-    let mut body = buf[split + 4..].to_vec();
-    if headers
-        .to_ascii_lowercase()
-        .contains("transfer-encoding: chunked")
-    {
-        body = dechunk(&body);
-    }
+    assert!(
+        !headers
+            .to_ascii_lowercase()
+            .contains("transfer-encoding: chunked"),
+        "a raw reply is read as sent, and this one is chunked: {headers}"
+    );
     Reply {
         status,
         headers,
-        body,
-    }
-}
-
-pub fn dechunk(mut b: &[u8]) -> Vec<u8> {
-    let mut out = Vec::new();
-    loop {
-        let Some(eol) = b.windows(2).position(|w| w == b"\r\n") else {
-            return out;
-        };
-        let n = usize::from_str_radix(String::from_utf8_lossy(&b[..eol]).trim(), 16).unwrap_or(0);
-        if n == 0 {
-            return out;
-        }
-        out.extend_from_slice(&b[eol + 2..eol + 2 + n]);
-        b = &b[eol + 2 + n + 2..];
+        body: buf[split + 4..].to_vec(),
     }
 }
 

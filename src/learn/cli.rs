@@ -1,0 +1,166 @@
+//! `brittlestar learn-primitives`'s arguments and command: the config and the
+//! gait space loaded, the search run (or `--compare`, or `--url` on the rig through
+//! [`super::rig`]), progress on a terminal, `--json` for scripts, and the learned
+//! library written only when the run succeeded. The search itself is the parent's.
+
+use super::*;
+
+/// Arguments of `brittlestar learn-primitives`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct LearnArgs {
+    /// The configuration file (its [sim], [tank] and [safety]; the limits every
+    /// candidate is validated against).
+    #[arg(long, default_value = "config/sim.toml")]
+    pub config: PathBuf,
+    /// The gait search space.
+    #[arg(long, default_value = "config/gait-space.toml")]
+    pub space: PathBuf,
+    /// Candidates per search method.
+    #[arg(long, default_value_t = 120)]
+    pub budget: usize,
+    /// Seed of the search and of the training builds.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Training builds per candidate (domain randomisation).
+    #[arg(long, default_value_t = 3)]
+    pub builds: usize,
+    /// Back-to-back iterations of each primitive per build.
+    #[arg(long, default_value_t = 3)]
+    pub repeats: usize,
+    /// Search methods, run one after the other at the same budget.
+    #[arg(long, default_value = "cmaes,random", value_delimiter = ',')]
+    pub method: Vec<Method>,
+    /// Learn on one robot instead: this seed, with the fault `--scenario` draws
+    /// for it (the per-robot search).
+    #[arg(long)]
+    pub robot_seed: Option<u64>,
+    /// The robot's fault with `--robot-seed`.
+    #[arg(long, value_enum, default_value_t = Scenario::Healthy)]
+    pub scenario: Scenario,
+    /// Held-out builds the learned library is checked on beside the start one
+    /// (0: none).
+    #[arg(long, default_value_t = 4)]
+    pub held_out: usize,
+    /// Write the learned library here.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Write the report here (a directory): learned.toml, report.txt (the
+    /// table), report.json, objective.svg (objective against candidates per
+    /// method) and masks.svg (the start and learned masks of lead0).
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// Evaluation threads (0: one per core).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// No search: run these libraries side by side (the first is the
+    /// reference of the ratios) on `--held-out` held-out builds and on the
+    /// out-of-range builds; each loaded and validated as the daemon does.
+    #[arg(long, value_delimiter = ',')]
+    pub compare: Vec<PathBuf>,
+    /// With `--compare`: add the first library with every time scaled by each
+    /// of these factors (`timing_scale`), the one-factor sweep.
+    #[arg(long, value_delimiter = ',')]
+    pub scales: Vec<f64>,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Rig mode: score every candidate on the daemon at this URL
+    /// (`http://HOST:PORT`) through `POST /trial`, measured by its camera
+    /// (docs/learning.md, "On the rig"). `--config` then only gives the safety
+    /// limits candidates are checked against before they are sent.
+    #[arg(long)]
+    pub url: Option<String>,
+    /// The daemon's bearer token (default: the BRITTLESTAR_TOKEN environment
+    /// variable).
+    #[arg(long)]
+    pub token: Option<String>,
+    /// Rig mode: the budget of each method, in primitive trials (iterations
+    /// played on the robot).
+    #[arg(long, default_value_t = 300)]
+    pub trials: usize,
+    /// Rig mode: back-to-back iterations of each primitive per candidate.
+    #[arg(long, default_value_t = 2)]
+    pub iterations: u32,
+    /// Rig mode: the primitives each candidate plays (default: all of them).
+    #[arg(long, value_delimiter = ',')]
+    pub trial_primitives: Vec<String>,
+    /// Rig mode: the search methods, one after the other at the same budget
+    /// (default: cmaes,random,sweep; `sweep` scales every time of the start
+    /// point by one factor).
+    #[arg(long = "rig-method", value_delimiter = ',')]
+    pub rig_method: Vec<rig::RigMethod>,
+    /// Rig mode: the state file; an interrupted search run again with it
+    /// resumes where it stopped (the same trace).
+    #[arg(long, default_value = "learn-rig-state.json")]
+    pub state: PathBuf,
+    /// Rig mode: farther than this from the middle of the tank (m) the robot
+    /// walks back before the next candidate.
+    #[arg(long = "centre-radius", default_value_t = 0.10)]
+    pub centre_radius_m: f64,
+}
+
+/// The CLI.
+pub fn cli(args: &LearnArgs) -> anyhow::Result<()> {
+    if let Some(url) = &args.url {
+        return rig::cli(args, url);
+    }
+    let config = Config::load(&args.config)?;
+    if !characterize::is_simulator(&config) {
+        anyhow::bail!(
+            "{} is a rig config: the simulator-mode search needs the simulator; on the rig, \
+             run it against the daemon (`--url http://HOST:PORT`, docs/learning.md)",
+            args.config.display()
+        );
+    }
+    if !args.compare.is_empty() {
+        return compare_cli(&config, args);
+    }
+    let space = GaitSpace::load(&args.space)?;
+    let report = learn(&config, &space, args)?;
+    let best = space::checked(&report.best_text, &config.safety)
+        .map_err(|e| anyhow::anyhow!("the learned library: {}", e.0))?;
+    let text = learned_text(&space, &report, args);
+    // What is written must load and validate as the daemon would.
+    space::checked(&text, &config.safety)
+        .map_err(|e| anyhow::anyhow!("the learned library's text: {}", e.0))?;
+    let write = |file: &std::path::Path, body: &str| {
+        std::fs::write(file, body).map_err(|error| LearnError::Write {
+            file: file.display().to_string(),
+            error,
+        })
+    };
+    if let Some(out) = &args.out {
+        write(out, &text)?;
+    }
+    let table = render(&report, &best);
+    let json = serde_json::to_string(&report)?;
+    if let Some(dir) = &args.report {
+        std::fs::create_dir_all(dir).map_err(|error| LearnError::Write {
+            file: dir.display().to_string(),
+            error,
+        })?;
+        write(&dir.join("learned.toml"), &text)?;
+        write(&dir.join("report.txt"), &table)?;
+        write(&dir.join("report.json"), &json)?;
+        let curves: Vec<(String, Vec<Option<f64>>)> = report
+            .runs
+            .iter()
+            .map(|r| (r.method.as_str().to_string(), r.best_so_far.clone()))
+            .collect();
+        plot::objective_svg(&dir.join("objective.svg"), &curves, -report.start.objective)
+            .map_err(|e| anyhow::anyhow!("objective.svg: {e}"))?;
+        let start = space
+            .candidate(space.start(), &config.safety)
+            .map_err(|e| anyhow::anyhow!("the start point: {}", e.0))?;
+        if let (Some(a), Some(b)) = (start.library.primitives.first(), best.primitives.first()) {
+            plot::masks_svg(&dir.join("masks.svg"), a, b)
+                .map_err(|e| anyhow::anyhow!("masks.svg: {e}"))?;
+        }
+    }
+    if args.json {
+        println!("{json}");
+    } else {
+        print!("{table}");
+    }
+    Ok(())
+}
