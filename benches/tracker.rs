@@ -233,23 +233,7 @@ fn main() {
 
 /// Six 5 cm tags where the coloured floor markers would be (as `tests/it/vision_tags.rs`).
 fn floor_tags() -> Vec<FloorTagConfig> {
-    [
-        (3, -0.40, 0.21, 0.0),
-        (7, 0.40, 0.21, 90.0),
-        (11, 0.40, -0.21, 30.0),
-        (19, -0.40, -0.21, -45.0),
-        (23, 0.0, 0.255, 180.0),
-        (42, 0.0, -0.255, 10.0),
-    ]
-    .into_iter()
-    .map(|(id, x_m, y_m, rotation_deg)| FloorTagConfig {
-        id,
-        x_m,
-        y_m,
-        size_m: 0.05,
-        rotation_deg,
-    })
-    .collect()
+    vision_common::six_floor_tags()
 }
 
 /// Tag detection per frame against the HSV tracker, same frames, same rounds.

@@ -225,6 +225,20 @@ pub fn report_compare(
     write_report_compare(&data, other.as_ref(), &out_dir)
 }
 
+/// A drawn plot written out (`present`), or the error naming its file.
+fn presented<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    drawn: Result<(), String>,
+    path: &Path,
+) -> Result<(), ReportError> {
+    drawn
+        .and_then(|()| root.present().map_err(|e| e.to_string()))
+        .map_err(|message| ReportError::Plot {
+            path: path.to_path_buf(),
+            message,
+        })
+}
+
 /// Writes the plots and the summary of `data` into `out_dir` (created if needed).
 pub fn write_report(data: &RunData, out_dir: &Path) -> Result<ReportFiles, ReportError> {
     write_report_compare(data, None, out_dir)
@@ -247,26 +261,14 @@ pub fn write_report_compare(
     macro_rules! plot {
         ($name:literal, $size:expr, $draw:ident) => {{
             let png = out_dir.join(concat!($name, ".png"));
-            {
-                let root = BitMapBackend::new(&png, $size).into_drawing_area();
-                $draw(data, other, &root)
-                    .and_then(|()| root.present().map_err(|e| e.to_string()))
-                    .map_err(|message| ReportError::Plot {
-                        path: png.clone(),
-                        message,
-                    })?;
-            }
+            let root = BitMapBackend::new(&png, $size).into_drawing_area();
+            presented(&root, $draw(data, other, &root), &png)?;
+            drop(root);
             files.push(png);
             let svg = out_dir.join(concat!($name, ".svg"));
-            {
-                let root = SVGBackend::new(&svg, $size).into_drawing_area();
-                $draw(data, other, &root)
-                    .and_then(|()| root.present().map_err(|e| e.to_string()))
-                    .map_err(|message| ReportError::Plot {
-                        path: svg.clone(),
-                        message,
-                    })?;
-            }
+            let root = SVGBackend::new(&svg, $size).into_drawing_area();
+            presented(&root, $draw(data, other, &root), &svg)?;
+            drop(root);
             files.push(svg);
         }};
     }

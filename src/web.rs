@@ -26,45 +26,29 @@ struct Asset {
     body: &'static [u8],
 }
 
-const INDEX: Asset = Asset {
-    name: "index.html",
-    content_type: "text/html; charset=utf-8",
-    body: include_bytes!("../web/index.html"),
-};
+/// An asset of `web/` by its file name, embedded at build time.
+macro_rules! asset {
+    ($name:literal, $content_type:literal) => {
+        Asset {
+            name: $name,
+            content_type: $content_type,
+            body: include_bytes!(concat!("../web/", $name)),
+        }
+    };
+}
+
+/// The page (`GET /`).
+const INDEX: Asset = asset!("index.html", "text/html; charset=utf-8");
 
 /// The fleet page (`GET /fleet`): the rigs heard over Zenoh.
-const FLEET: Asset = Asset {
-    name: "fleet.html",
-    content_type: "text/html; charset=utf-8",
-    body: include_bytes!("../web/fleet.html"),
-};
+const FLEET: Asset = asset!("fleet.html", "text/html; charset=utf-8");
 
 const ASSETS: &[Asset] = &[
-    Asset {
-        name: "app.js",
-        content_type: "text/javascript; charset=utf-8",
-        body: include_bytes!("../web/app.js"),
-    },
-    Asset {
-        name: "fleet.js",
-        content_type: "text/javascript; charset=utf-8",
-        body: include_bytes!("../web/fleet.js"),
-    },
-    Asset {
-        name: "tuning.js",
-        content_type: "text/javascript; charset=utf-8",
-        body: include_bytes!("../web/tuning.js"),
-    },
-    Asset {
-        name: "style.css",
-        content_type: "text/css; charset=utf-8",
-        body: include_bytes!("../web/style.css"),
-    },
-    Asset {
-        name: "favicon.svg",
-        content_type: "image/svg+xml",
-        body: include_bytes!("../web/favicon.svg"),
-    },
+    asset!("app.js", "text/javascript; charset=utf-8"),
+    asset!("fleet.js", "text/javascript; charset=utf-8"),
+    asset!("tuning.js", "text/javascript; charset=utf-8"),
+    asset!("style.css", "text/css; charset=utf-8"),
+    asset!("favicon.svg", "image/svg+xml"),
 ];
 
 /// The page may load only its own scripts, styles and frames (`blob:` is the object

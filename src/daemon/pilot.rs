@@ -466,23 +466,18 @@ impl Pilot {
         // is shown as one: the status never goes back to `seeking` in between.
         let latched = supervisor.estop && !core.estop;
         let view = status_view::PilotView {
-            feedback: core.feedback,
-            goals: core.goals,
-            state: if latched {
-                crate::control::MissionState::Estop
+            core: if latched {
+                crate::pilot::CoreView {
+                    state: crate::control::MissionState::Estop,
+                    estop: true,
+                    ..core
+                }
             } else {
-                core.state
+                core
             },
-            goal: core.goal,
-            goal_point: core.goal_point,
-            estop: core.estop || latched,
             link: &link,
             safety_trips,
             sample: self.last_sample.as_deref(),
-            last_pose: core.last_pose.map(|p| (p.pose, p.quality, p.at)),
-            primitives_run: core.primitives_run,
-            last_primitive: core.last_primitive,
-            primitive_running: core.primitive_running,
             port: &self.port,
             tank: self.tank,
             started: self.started,

@@ -10,39 +10,28 @@
 use std::time::{Duration, Instant};
 
 use super::vision_thread::VisionSample;
-use crate::control::{GoalFeedback, GoalRecord, GoalSpec, MissionState};
-use crate::geometry::{Pose2, Rect, Vec2};
+use crate::control::MissionState;
+use crate::geometry::Rect;
 use crate::link::{LinkState, LinkStatus};
+use crate::pilot::CoreView;
 use crate::status::{
-    CalibrationView, CameraView, LinkView, PoseView, PrimitiveRun, SafetyView, Status,
-    StatusSnapshot, TankView,
+    CalibrationView, CameraView, LinkView, PoseView, SafetyView, Status, StatusSnapshot, TankView,
 };
 
 /// How long without any frame the camera counts as `starting` rather than `lost`.
 const CAMERA_STARTUP: Duration = Duration::from_secs(3);
 
-/// What the pilot knows, borrowed for one snapshot.
+/// What the pilot knows, borrowed for one snapshot: its core's view and what
+/// the actor adds (the link, the supervisor's trips, the latest vision sample).
 #[derive(Debug, Clone)]
 pub struct PilotView<'a> {
-    pub state: MissionState,
-    /// The active goal's feedback.
-    pub feedback: Option<GoalFeedback>,
-    /// The ended goals, oldest first.
-    pub goals: &'a std::collections::VecDeque<GoalRecord>,
-    pub goal: Option<GoalSpec>,
-    /// The goal as a point now (a followed marker where it was last seen).
-    pub goal_point: Option<Vec2>,
-    pub estop: bool,
+    /// The mission, the goal, the last pose and primitive, as the core has them
+    /// (an e-stop latched by the direct path already folded in).
+    pub core: CoreView<'a>,
     pub link: &'a LinkStatus,
     /// Host-side safety trips since start (the robot's come from `link`).
     pub safety_trips: u64,
     pub sample: Option<&'a VisionSample>,
-    /// The latest measured pose, its quality and its capture time.
-    pub last_pose: Option<(Pose2, f64, Instant)>,
-    pub primitives_run: u64,
-    pub last_primitive: Option<&'a PrimitiveRun>,
-    /// A primitive is in flight (or winding down).
-    pub primitive_running: bool,
     pub port: &'a str,
     pub tank: Rect,
     /// When the pilot started (the camera is `starting` for a while after).
@@ -100,15 +89,15 @@ pub fn snapshot(v: &PilotView<'_>, now: Instant) -> StatusSnapshot {
     };
     let calibrated = sample.is_some_and(|s| s.image_from_world.is_some());
     let unverified = sample.and_then(|s| s.calibration_unverified.clone());
-    let pose = v.last_pose.map(|(p, q, _)| PoseView {
-        x_m: p.position.x,
-        y_m: p.position.y,
-        theta_deg: p.theta_deg(),
+    let pose = v.core.last_pose.map(|fix| PoseView {
+        x_m: fix.pose.position.x,
+        y_m: fix.pose.position.y,
+        theta_deg: fix.pose.theta_deg(),
         age_ms: 0,
-        quality: q,
+        quality: fix.quality,
     });
-    let distance_m = match (v.last_pose, v.goal_point) {
-        (Some((p, _, _)), Some(g)) => Some(p.position.distance(g)),
+    let distance_m = match (v.core.last_pose, v.core.goal_point) {
+        (Some(fix), Some(g)) => Some(fix.pose.position.distance(g)),
         _ => None,
     };
     let mut waiting_for = Vec::new();
@@ -122,15 +111,15 @@ pub fn snapshot(v: &PilotView<'_>, now: Instant) -> StatusSnapshot {
         waiting_for.push("calibration".into());
     }
     let status = Status {
-        state: v.state,
+        state: v.core.state,
         pose,
-        goal: v.goal,
-        goal_feedback: v.feedback.clone(),
-        last_goal: v.goals.back().cloned(),
+        goal: v.core.goal,
+        goal_feedback: v.core.feedback.clone(),
+        last_goal: v.core.goals.back().cloned(),
         distance_m,
-        primitives_run: v.primitives_run,
-        primitive_running: v.primitive_running,
-        last_primitive: v.last_primitive.cloned(),
+        primitives_run: v.core.primitives_run,
+        primitive_running: v.core.primitive_running,
+        last_primitive: v.core.last_primitive.cloned(),
         link: LinkView {
             state: link.state.as_str().into(),
             detail: link.detail.clone(),
@@ -170,18 +159,18 @@ pub fn snapshot(v: &PilotView<'_>, now: Instant) -> StatusSnapshot {
         },
         safety: SafetyView {
             on_mask: link.on.bits(),
-            estop: v.estop,
+            estop: v.core.estop,
             trips: v.safety_trips + link.counters.trips,
         },
         tank: tank_view(v.tank),
     };
     StatusSnapshot {
         status,
-        pose_at: v.last_pose.map(|p| p.2),
+        pose_at: v.core.last_pose.map(|fix| fix.at),
         frame_at: sample.map(|s| s.captured_at),
         decode_errors: link.counters.decode.by_kind(),
         waiting_for,
-        goals: v.goals.iter().cloned().collect(),
+        goals: v.core.goals.iter().cloned().collect(),
     }
 }
 
@@ -190,7 +179,10 @@ mod tests {
     use brittlestar_protocol::Mask;
 
     use super::*;
+    use crate::control::{GoalRecord, GoalSpec};
+    use crate::geometry::{Pose2, Vec2};
     use crate::link::LinkCounters;
+    use crate::pilot::PoseFix;
 
     fn link(state: LinkState) -> LinkStatus {
         LinkStatus {
@@ -243,19 +235,25 @@ mod tests {
         static NO_GOALS: std::sync::OnceLock<std::collections::VecDeque<GoalRecord>> =
             std::sync::OnceLock::new();
         PilotView {
-            feedback: None,
-            goals: NO_GOALS.get_or_init(Default::default),
-            state: MissionState::Seeking,
-            goal: Some(GoalSpec::Point { x_m: 0.3, y_m: 0.0 }),
-            goal_point: Some(Vec2::new(0.3, 0.0)),
-            estop: false,
+            core: CoreView {
+                feedback: None,
+                goals: NO_GOALS.get_or_init(Default::default),
+                state: MissionState::Seeking,
+                goal: Some(GoalSpec::Point { x_m: 0.3, y_m: 0.0 }),
+                goal_point: Some(Vec2::new(0.3, 0.0)),
+                estop: false,
+                last_pose: Some(PoseFix {
+                    pose: Pose2::new(0.0, 0.0, 0.0),
+                    quality: 0.9,
+                    at: t0,
+                }),
+                primitives_run: 3,
+                last_primitive: None,
+                primitive_running: false,
+            },
             link: l,
             safety_trips: 1,
             sample: s,
-            last_pose: Some((Pose2::new(0.0, 0.0, 0.0), 0.9, t0)),
-            primitives_run: 3,
-            last_primitive: None,
-            primitive_running: false,
             port: "/dev/ttyACM0",
             tank: tank(),
             started: t0,

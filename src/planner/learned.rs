@@ -626,6 +626,29 @@ impl LearnedModel {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn effect(x: f64, y: f64, rotation_rad: f64) -> Effect {
+        Effect {
+            displacement_in_body: Vec2::new(x, y),
+            rotation_rad,
+        }
+    }
+
+    /// The paper's nominal models, the default priors and a model of them.
+    fn fresh() -> (Vec<NominalModel>, LearnedPriors, LearnedModel) {
+        let nominal = NominalModel::paper();
+        let priors = LearnedPriors::default();
+        let m = LearnedModel::new(&nominal, &priors);
+        (nominal, priors, m)
+    }
+
+    /// A new directory of this test's own and the estimate's path in it.
+    fn scratch_file(name: &str) -> (std::path::PathBuf, std::path::PathBuf) {
+        let dir = std::env::temp_dir().join(format!("bs-learned-{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("learned.json");
+        (dir, path)
+    }
     use rand::{RngExt, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
@@ -804,19 +827,9 @@ mod tests {
     /// A version-1 file (no sequence terms) loads with the terms at their prior.
     #[test]
     fn loads_a_version_1_file() {
-        let dir = std::env::temp_dir().join(format!("bs-learned-v1-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("learned.json");
-        let nominal = NominalModel::paper();
-        let priors = LearnedPriors::default();
-        let mut m = LearnedModel::new(&nominal, &priors);
-        m.observe(
-            1,
-            &Effect {
-                displacement_in_body: Vec2::new(0.015, 0.004),
-                rotation_rad: 0.0,
-            },
-        );
+        let (dir, path) = scratch_file("v1");
+        let (nominal, priors, mut m) = fresh();
+        m.observe(1, &effect(0.015, 0.004, 0.0));
         let mut v = serde_json::to_value(&m).unwrap();
         let n1 = 1 + 2 * nominal.len();
         let n2 = 3 * nominal.len() + 2;
@@ -871,15 +884,9 @@ mod tests {
         let nominal = NominalModel::paper();
         let mut m = LearnedModel::new(&nominal, &LearnedPriors::default());
         let before = m.clone();
-        let far = Effect {
-            displacement_in_body: Vec2::new(0.4, 0.0),
-            rotation_rad: 0.0,
-        };
+        let far = effect(0.4, 0.0, 0.0);
         assert!(!m.observe(0, &far));
-        let nan = Effect {
-            displacement_in_body: Vec2::new(f64::NAN, 0.0),
-            rotation_rad: 0.0,
-        };
+        let nan = effect(f64::NAN, 0.0, 0.0);
         assert!(!m.observe(0, &nan));
         assert!(!m.observe(9, &nan));
         assert_eq!(m.rejected(0), 2);
@@ -888,19 +895,9 @@ mod tests {
 
     #[test]
     fn persists_atomically_and_refuses_another_library() {
-        let dir = std::env::temp_dir().join(format!("bs-learned-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("learned.json");
-        let nominal = NominalModel::paper();
-        let priors = LearnedPriors::default();
-        let mut m = LearnedModel::new(&nominal, &priors);
-        m.observe(
-            2,
-            &Effect {
-                displacement_in_body: Vec2::new(0.01, -0.02),
-                rotation_rad: 0.01,
-            },
-        );
+        let (dir, path) = scratch_file("persist");
+        let (nominal, priors, mut m) = fresh();
+        m.observe(2, &effect(0.01, -0.02, 0.01));
         m.save(&path).unwrap();
         let back = LearnedModel::load(&path, &nominal, &priors).unwrap();
         assert_eq!(back.sequence_effects(), m.sequence_effects());

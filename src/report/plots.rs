@@ -3,6 +3,8 @@
 //! against time, and each primitive's measured displacement as box plots whose
 //! whiskers end at the data. It draws a [`RunData`]; it must not read files.
 
+use plotters::coord::types::RangedCoordf64;
+
 use super::*;
 
 pub(super) const ROBOT: RGBColor = RGBColor(11, 107, 203);
@@ -14,6 +16,40 @@ pub(super) const TANK: RGBColor = RGBColor(31, 41, 51);
 /// The compared run's colour.
 pub(super) const OTHER: RGBColor = RGBColor(204, 85, 0);
 
+/// `root` cleared to white under `title`: the area a figure draws in.
+fn titled<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    title: &str,
+) -> Result<DrawingArea<DB, Shift>, String> {
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    root.titled(title, (FAMILY, 22)).map_err(|e| e.to_string())
+}
+
+/// The figures' grid and axes: light lines, the report's fonts.
+fn draw_mesh<DB: DrawingBackend>(
+    chart: &mut ChartContext<'_, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    (x_desc, y_desc): (&str, &str),
+    x_label: &dyn Fn(&f64) -> String,
+    y_label: &dyn Fn(&f64) -> String,
+) -> Result<(), String> {
+    chart
+        .configure_mesh()
+        .x_desc(x_desc)
+        .y_desc(y_desc)
+        .x_label_formatter(x_label)
+        .y_label_formatter(y_label)
+        .label_style((FAMILY, 14))
+        .axis_desc_style((FAMILY, 16))
+        .light_line_style(RGBColor(235, 238, 242))
+        .draw()
+        .map_err(|e| e.to_string())
+}
+
+/// A legend's key for a line series: a short stroke of its colour and width.
+fn line_key(color: RGBColor, width: u32) -> impl Fn((i32, i32)) -> PathElement<(i32, i32)> {
+    move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(width))
+}
+
 /// Fig. 4A: the path of the robot in the tank, start and end marked, the goal (a
 /// moving goal as its path).
 pub(super) fn draw_trajectory<DB: DrawingBackend>(
@@ -22,10 +58,7 @@ pub(super) fn draw_trajectory<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
 ) -> Result<(), String> {
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
-    root.fill(&WHITE).map_err(e)?;
-    let area = root
-        .titled(&format!("Trajectory: {}", run.name), (FAMILY, 22))
-        .map_err(e)?;
+    let area = titled(root, &format!("Trajectory: {}", run.name))?;
 
     // The extent: the tank, grown to hold every pose and goal.
     let mut lo = Vec2::new(f64::INFINITY, f64::INFINITY);
@@ -70,17 +103,9 @@ pub(super) fn draw_trajectory<DB: DrawingBackend>(
         .y_label_area_size(y_label)
         .build_cartesian_2d(x0..x1, y0..y1)
         .map_err(e)?;
-    chart
-        .configure_mesh()
-        .x_desc("x [cm]")
-        .y_desc("y [cm]")
-        .x_label_formatter(&|v| tick_cm(*v))
-        .y_label_formatter(&|v| tick_cm(*v))
-        .label_style((FAMILY, 14))
-        .axis_desc_style((FAMILY, 16))
-        .light_line_style(RGBColor(235, 238, 242))
-        .draw()
-        .map_err(e)?;
+    draw_mesh(&mut chart, ("x [cm]", "y [cm]"), &|v| tick_cm(*v), &|v| {
+        tick_cm(*v)
+    })?;
 
     if let Some(t) = run.tank {
         chart
@@ -96,7 +121,7 @@ pub(super) fn draw_trajectory<DB: DrawingBackend>(
             )))
             .map_err(e)?
             .label("tank floor")
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], TANK.stroke_width(3)));
+            .legend(line_key(TANK, 3));
     }
 
     let goals: Vec<(f64, f64)> = run
@@ -113,7 +138,7 @@ pub(super) fn draw_trajectory<DB: DrawingBackend>(
             .draw_series(LineSeries::new(goals.iter().copied(), GOAL.stroke_width(2)))
             .map_err(e)?
             .label("goal path")
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], GOAL.stroke_width(2)));
+            .legend(line_key(GOAL, 2));
     }
     if let Some(&last) = goals.last() {
         if let Some(tol) = run.tolerance_m {
@@ -147,7 +172,7 @@ pub(super) fn draw_trajectory<DB: DrawingBackend>(
         } else {
             "robot"
         })
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], ROBOT.stroke_width(2)));
+        .legend(line_key(ROBOT, 2));
     if let Some(o) = other {
         chart
             .draw_series(LineSeries::new(
@@ -158,7 +183,7 @@ pub(super) fn draw_trajectory<DB: DrawingBackend>(
             ))
             .map_err(e)?
             .label(o.name.as_str())
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], OTHER.stroke_width(2)));
+            .legend(line_key(OTHER, 2));
         chart
             .draw_series(
                 o.primitives
@@ -245,10 +270,7 @@ pub(super) fn draw_distance<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
 ) -> Result<(), String> {
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
-    root.fill(&WHITE).map_err(e)?;
-    let area = root
-        .titled(&format!("Distance to goal: {}", run.name), (FAMILY, 22))
-        .map_err(e)?;
+    let area = titled(root, &format!("Distance to goal: {}", run.name))?;
     let series = run.distance_series();
     let other_series = other.map(RunData::distance_series).unwrap_or_default();
     let runs = || std::iter::once(run).chain(other);
@@ -274,17 +296,8 @@ pub(super) fn draw_distance<DB: DrawingBackend>(
         .y_label_area_size(60)
         .build_cartesian_2d(t_start..t_end, 0.0..d_max)
         .map_err(e)?;
-    chart
-        .configure_mesh()
-        .x_desc("time [s]")
-        .y_desc("distance to goal [cm]")
-        .x_label_formatter(&|v| tick(*v, 0))
-        .y_label_formatter(&|v| tick(*v, 0))
-        .label_style((FAMILY, 14))
-        .axis_desc_style((FAMILY, 16))
-        .light_line_style(RGBColor(235, 238, 242))
-        .draw()
-        .map_err(e)?;
+    let t = |v: &f64| tick(*v, 0);
+    draw_mesh(&mut chart, ("time [s]", "distance to goal [cm]"), &t, &t)?;
     if series.is_empty() {
         area.draw(&Text::new(
             "no goal was set in this run",
@@ -304,7 +317,7 @@ pub(super) fn draw_distance<DB: DrawingBackend>(
             Some(_) => run.name.as_str(),
             None => "distance",
         })
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], ROBOT.stroke_width(2)));
+        .legend(line_key(ROBOT, 2));
     if let Some(o) = other.filter(|_| !other_series.is_empty()) {
         chart
             .draw_series(LineSeries::new(
@@ -313,7 +326,7 @@ pub(super) fn draw_distance<DB: DrawingBackend>(
             ))
             .map_err(e)?
             .label(o.name.as_str())
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], OTHER.stroke_width(2)));
+            .legend(line_key(OTHER, 2));
     }
     let ends: Vec<(f64, f64)> = run
         .primitives
@@ -343,7 +356,7 @@ pub(super) fn draw_distance<DB: DrawingBackend>(
             ))
             .map_err(e)?
             .label("tolerance")
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], GOAL.stroke_width(2)));
+            .legend(line_key(GOAL, 2));
     }
     chart
         .configure_series_labels()
@@ -415,13 +428,7 @@ pub(super) fn draw_displacement<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
 ) -> Result<(), String> {
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
-    root.fill(&WHITE).map_err(e)?;
-    let area = root
-        .titled(
-            &format!("Displacement per primitive: {}", run.name),
-            (FAMILY, 22),
-        )
-        .map_err(e)?;
+    let area = titled(root, &format!("Displacement per primitive: {}", run.name))?;
     let by = run.displacement_by_primitive();
     if by.is_empty() {
         area.draw(&Text::new(

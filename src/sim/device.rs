@@ -52,6 +52,16 @@ pub enum SimError {
     Thread(#[source] io::Error),
 }
 
+/// A pty master's read or write without blocking: EAGAIN (nothing there, or no
+/// room) and EIO (no process has the slave open) are `Ok(0)`.
+fn not_now_is_zero(r: io::Result<usize>) -> io::Result<usize> {
+    match r {
+        Err(e) if e.kind() == io::ErrorKind::WouldBlock => Ok(0),
+        Err(e) if e.raw_os_error() == Some(nix::libc::EIO) => Ok(0),
+        r => r,
+    }
+}
+
 /// The host end of a device's byte stream as the device thread sees it.
 enum Transport {
     Pty { master: std::fs::File },
@@ -62,16 +72,7 @@ impl Transport {
     /// Reads what is available now, without blocking; `Ok(0)` when nothing is.
     fn read_now(&mut self, buf: &mut [u8]) -> io::Result<usize> {
         match self {
-            Transport::Pty { master } => {
-                use std::io::Read;
-                match master.read(buf) {
-                    Ok(n) => Ok(n),
-                    // EAGAIN: nothing there; EIO: no process has the slave open.
-                    Err(e) if e.kind() == io::ErrorKind::WouldBlock => Ok(0),
-                    Err(e) if e.raw_os_error() == Some(nix::libc::EIO) => Ok(0),
-                    Err(e) => Err(e),
-                }
-            }
+            Transport::Pty { master } => not_now_is_zero(std::io::Read::read(master, buf)),
             Transport::Duplex(s) => {
                 let mut cx = Context::from_waker(Waker::noop());
                 let mut rb = ReadBuf::new(buf);
@@ -92,15 +93,7 @@ impl Transport {
     /// takes nothing (full, or no reader on the pty): the caller keeps the rest.
     fn write_now(&mut self, bytes: &[u8]) -> io::Result<usize> {
         match self {
-            Transport::Pty { master } => {
-                use std::io::Write;
-                match master.write(bytes) {
-                    Ok(n) => Ok(n),
-                    Err(e) if e.kind() == io::ErrorKind::WouldBlock => Ok(0),
-                    Err(e) if e.raw_os_error() == Some(nix::libc::EIO) => Ok(0),
-                    Err(e) => Err(e),
-                }
-            }
+            Transport::Pty { master } => not_now_is_zero(std::io::Write::write(master, bytes)),
             Transport::Duplex(s) => {
                 let mut cx = Context::from_waker(Waker::noop());
                 match std::pin::Pin::new(&mut *s).poll_write(&mut cx, bytes) {
@@ -540,7 +533,7 @@ fn run_device(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use brittlestar_protocol::{encode_vec, Frame, HostMsg, Message, RobotMsg, PROTOCOL_VERSION};
+    use brittlestar_protocol::{HostMsg, RobotMsg, PROTOCOL_VERSION};
 
     fn frame(len: usize) -> Vec<u8> {
         let mut f = vec![7u8; len - 1];
@@ -598,21 +591,11 @@ mod tests {
     }
 
     fn host_frames(msgs: impl IntoIterator<Item = HostMsg>) -> Vec<u8> {
-        let mut bytes = Vec::new();
-        for (seq, msg) in msgs.into_iter().enumerate() {
-            bytes.extend_from_slice(&encode_vec(&Frame::host(seq as u16, msg)));
-        }
-        bytes
+        brittlestar_protocol::encode_host_burst(msgs)
     }
 
     fn robot_msgs(dec: &mut brittlestar_protocol::Decoder, bytes: &[u8]) -> Vec<RobotMsg> {
-        dec.push_vec(bytes)
-            .into_iter()
-            .filter_map(|f| match f.msg {
-                Message::Robot(m) => Some(m),
-                _ => None,
-            })
-            .collect()
+        dec.push_robot_msgs(bytes)
     }
 
     /// Flow control: with room for fewer replies than the burst needs, the
@@ -726,27 +709,15 @@ mod tests {
         let first = core.take_changes();
         assert_eq!(first.len(), 1, "the state at the start: {first:?}");
         let sma0 = Mask::EMPTY.with(0);
-        let mut bytes = Vec::new();
-        for (seq, msg) in [
-            HostMsg::Hello {
-                protocol_version: PROTOCOL_VERSION,
-            },
-            HostMsg::Actuate {
-                mask: sma0,
-                lease_ms: 500,
-            },
-            HostMsg::AllOff,
-            // Cooling: refused, so SMA 0 stays tripped, for another reason.
-            HostMsg::Actuate {
-                mask: sma0,
-                lease_ms: 500,
-            },
-        ]
-        .into_iter()
-        .enumerate()
-        {
-            bytes.extend_from_slice(&encode_vec(&Frame::host(seq as u16, msg)));
-        }
+        let on = HostMsg::Actuate {
+            mask: sma0,
+            lease_ms: 500,
+        };
+        let hello = HostMsg::Hello {
+            protocol_version: PROTOCOL_VERSION,
+        };
+        // The second ON is refused (cooling): SMA 0 stays tripped, for another reason.
+        let bytes = host_frames([hello, on, HostMsg::AllOff, on]);
         core.host_write(&bytes);
         core.advance(20);
         let changes = core.take_changes();

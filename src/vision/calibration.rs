@@ -688,6 +688,20 @@ mod tests {
         h
     }
 
+    /// Four corners and two inner points of a 0.8 x 0.4 m floor.
+    fn six_points() -> Vec<Vec2> {
+        [
+            (-0.4, 0.2),
+            (0.4, 0.2),
+            (0.4, -0.2),
+            (-0.4, -0.2),
+            (0.0, 0.25),
+            (0.1, -0.1),
+        ]
+        .map(|(x, y)| Vec2::new(x, y))
+        .to_vec()
+    }
+
     fn img_of(world: Vec2) -> Vec2 {
         Homography(geometry::try_inverse3(&h_true()).unwrap())
             .apply(world)
@@ -698,17 +712,7 @@ mod tests {
     fn dlt_recovers_a_known_homography_and_matches_opencv() {
         use opencv::core::{Mat, Point2f, Vector};
         use opencv::prelude::*;
-        let world: Vec<Vec2> = [
-            (-0.4, 0.2),
-            (0.4, 0.2),
-            (0.4, -0.2),
-            (-0.4, -0.2),
-            (0.0, 0.25),
-            (0.1, -0.1),
-        ]
-        .iter()
-        .map(|&(x, y)| Vec2::new(x, y))
-        .collect();
+        let world = six_points();
         let img: Vec<Vec2> = world.iter().map(|w| img_of(*w)).collect();
         let h = fit_homography_dlt(&img, &world).unwrap();
         for (p, w) in img.iter().zip(&world) {
@@ -738,18 +742,8 @@ mod tests {
 
     #[test]
     fn ransac_rejects_an_outlier() {
-        let world: Vec<Vec2> = [
-            (-0.4, 0.2),
-            (0.4, 0.2),
-            (0.4, -0.2),
-            (-0.4, -0.2),
-            (0.0, 0.25),
-            (0.1, -0.1),
-            (-0.2, 0.0),
-        ]
-        .iter()
-        .map(|&(x, y)| Vec2::new(x, y))
-        .collect();
+        let mut world = six_points();
+        world.push(Vec2::new(-0.2, 0.0));
         let mut img: Vec<Vec2> = world.iter().map(|w| img_of(*w)).collect();
         img[4] = img[4] + Vec2::new(40.0, -25.0);
         let fit = fit_homography_ransac(&img, &world, 0.005).unwrap();

@@ -85,6 +85,25 @@ pub fn parse_reply(buf: &[u8]) -> Reply {
     }
 }
 
+/// Runs the Python `script` on `path` (its `sys.argv[1]`) and parses the one JSON
+/// object it prints: the recordings' checks by the `mcap` package, a reader this
+/// project does not ship. `make deps` installs python3 and mcap, so either missing
+/// fails the test.
+pub fn python_json(script: &str, path: &Path) -> Value {
+    let out = std::process::Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .arg(path)
+        .output()
+        .unwrap_or_else(|e| panic!("python3 is needed for this check (`make deps`): {e}"));
+    assert!(
+        out.status.success(),
+        "the Python mcap reader failed (`make deps` installs mcap): {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("one JSON object from Python")
+}
+
 pub fn test_config(recordings: &Path) -> Config {
     // Parsed, not `Config::load`ed: the tests' daemons do not take a token from
     // the environment (`BRITTLESTAR_TOKEN`), so they behave the same wherever run.

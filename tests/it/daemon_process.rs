@@ -213,24 +213,7 @@ with open(sys.argv[1], "rb") as f:
         c["_error"] = 1
 print(json.dumps(c))
 "#;
-    let out = match Command::new("python3")
-        .arg("-c")
-        .arg(script)
-        .arg(run.join("run.mcap"))
-        .output()
-    {
-        Ok(o) => o,
-        Err(e) => {
-            eprintln!("SKIPPED the Python mcap check: python3 is not available ({e})");
-            return;
-        }
-    };
-    assert!(
-        out.status.success(),
-        "python: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let counts: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let counts = crate::daemon_common::python_json(script, &run.join("run.mcap"));
     eprintln!("after SIGKILL: {counts}");
     // As many poses as the CSV (flushed at the same moments) holds: nothing lost
     // beyond the last flush. (The count itself depends on the camera's rate.)

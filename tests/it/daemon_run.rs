@@ -6,7 +6,9 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use crate::daemon_common::{http, reach_goal, status, temp_dir, test_config, wait_for, wait_ready};
+use crate::daemon_common::{
+    http, python_json, reach_goal, status, temp_dir, test_config, wait_for, wait_ready,
+};
 use serde_json::Value;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -130,24 +132,7 @@ with open(sys.argv[1], "rb") as f:
     c = Counter(ch.topic for _, ch, _ in make_reader(f).iter_messages())
 print(json.dumps(c))
 "#;
-    let out = match std::process::Command::new("python3")
-        .arg("-c")
-        .arg(script)
-        .arg(path)
-        .output()
-    {
-        Ok(o) => o,
-        Err(e) => {
-            eprintln!("SKIPPED the Python mcap check: python3 is not available ({e})");
-            return;
-        }
-    };
-    assert!(
-        out.status.success(),
-        "the Python mcap reader failed (pip install mcap): {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let counts: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let counts = python_json(script, path);
     for t in topics {
         assert!(
             counts[t].as_u64().unwrap_or(0) > 0,

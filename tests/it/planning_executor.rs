@@ -6,7 +6,9 @@
 use std::path::Path;
 use std::time::Duration;
 
-use brittlestar::primitives::executor::{Executor, ExecutorConfig, RecordingSink, RunOutcome};
+use brittlestar::primitives::executor::{
+    ExecutionReport, Executor, ExecutorConfig, RecordingSink, RunOutcome,
+};
 use brittlestar::primitives::PrimitiveLibrary;
 use brittlestar::safety::{SafetyConfig, SafetyHandle, SafetySupervisor, TripReason};
 use brittlestar_protocol::Mask;
@@ -38,18 +40,60 @@ fn live_safety(camera: &CancellationToken) -> SafetyHandle {
     safety
 }
 
+/// The stock library, a live supervisor and the camera that keeps it fed.
+struct Rig {
+    lib: PrimitiveLibrary,
+    camera: CancellationToken,
+    safety: SafetyHandle,
+}
+
+impl Rig {
+    fn new() -> Self {
+        let camera = CancellationToken::new();
+        let safety = live_safety(&camera);
+        Rig {
+            lib: library(),
+            camera,
+            safety,
+        }
+    }
+
+    fn executor(&self, sink: RecordingSink) -> Executor<RecordingSink> {
+        Executor::new(sink, self.safety.clone(), ExecutorConfig::default())
+    }
+}
+
+/// Plays primitive `i` of `lib` to its end, uncancelled.
+async fn run(
+    exec: &mut Executor<RecordingSink>,
+    lib: &PrimitiveLibrary,
+    i: usize,
+) -> ExecutionReport {
+    exec.run(&lib.primitives[i], &CancellationToken::new())
+        .await
+}
+
+/// Does `f` after `ms` of (paused) time.
+fn after(ms: u64, f: impl FnOnce() + Send + 'static) {
+    tokio::spawn(async move {
+        tokio::time::sleep(Duration::from_millis(ms)).await;
+        f();
+    });
+}
+
+/// When the last command went out; it must be the all-off.
+fn last_all_off(exec: &Executor<RecordingSink>) -> Duration {
+    let (at, mask, _) = *exec.sink().sent.last().expect("a command was sent");
+    assert_eq!(mask, Mask::EMPTY, "the last command is not the all-off");
+    at
+}
+
 #[tokio::test(start_paused = true)]
 async fn plays_the_schedule_at_its_times_and_ends_all_off() {
-    let lib = library();
-    let camera = CancellationToken::new();
-    let safety = live_safety(&camera);
-    let mut exec = Executor::new(
-        RecordingSink::new(),
-        safety.clone(),
-        ExecutorConfig::default(),
-    );
-    let p = &lib.primitives[0];
-    let report = exec.run(p, &CancellationToken::new()).await;
+    let rig = Rig::new();
+    let mut exec = rig.executor(RecordingSink::new());
+    let p = &rig.lib.primitives[0];
+    let report = run(&mut exec, &rig.lib, 0).await;
     assert_eq!(report.outcome, RunOutcome::Completed);
     assert!(report.trips.is_empty(), "{:?}", report.trips);
     assert!(report.all_off_acked);
@@ -68,127 +112,87 @@ async fn plays_the_schedule_at_its_times_and_ends_all_off() {
         report.acked_masks(),
         schedule.iter().map(|c| c.mask).collect::<Vec<_>>()
     );
-    assert_eq!(safety.status().on_mask, Mask::EMPTY);
-    camera.cancel();
+    assert_eq!(rig.safety.status().on_mask, Mask::EMPTY);
+    rig.camera.cancel();
 }
 
 #[tokio::test(start_paused = true)]
 async fn waits_for_springs_to_cool_between_primitives() {
-    let lib = library();
-    let camera = CancellationToken::new();
-    let safety = live_safety(&camera);
-    let mut exec = Executor::new(RecordingSink::new(), safety, ExecutorConfig::default());
+    let rig = Rig::new();
+    let mut exec = rig.executor(RecordingSink::new());
     // lead2 ends with limb1.ccw sweeping back; lead0 starts with it sweeping fore.
-    let first = exec
-        .run(&lib.primitives[2], &CancellationToken::new())
-        .await;
+    let first = run(&mut exec, &rig.lib, 2).await;
     assert_eq!(first.outcome, RunOutcome::Completed);
-    let second = exec
-        .run(&lib.primitives[0], &CancellationToken::new())
-        .await;
+    let second = run(&mut exec, &rig.lib, 0).await;
     assert_eq!(second.outcome, RunOutcome::Completed);
     assert!(second.cooling_wait_ms > 0, "{second:?}");
     assert!(second.trips.is_empty(), "clipped: {:?}", second.trips);
-    camera.cancel();
+    rig.camera.cancel();
 }
 
 #[tokio::test(start_paused = true)]
 async fn cancellation_stops_at_once_with_all_off() {
-    let lib = library();
-    let camera = CancellationToken::new();
-    let safety = live_safety(&camera);
-    let mut exec = Executor::new(
-        RecordingSink::new(),
-        safety.clone(),
-        ExecutorConfig::default(),
-    );
+    let rig = Rig::new();
+    let mut exec = rig.executor(RecordingSink::new());
     let cancel = CancellationToken::new();
     let c = cancel.clone();
-    tokio::spawn(async move {
-        tokio::time::sleep(Duration::from_millis(1000)).await;
-        c.cancel();
-    });
-    let report = exec.run(&lib.primitives[0], &cancel).await;
+    after(1000, move || c.cancel());
+    let report = exec.run(&rig.lib.primitives[0], &cancel).await;
     assert_eq!(report.outcome, RunOutcome::Cancelled);
-    let (at, mask, _) = *exec.sink().sent.last().unwrap();
-    assert_eq!(mask, Mask::EMPTY);
-    assert_eq!(at, Duration::from_millis(1000));
-    assert_eq!(safety.status().on_mask, Mask::EMPTY);
-    camera.cancel();
+    assert_eq!(last_all_off(&exec), Duration::from_millis(1000));
+    assert_eq!(rig.safety.status().on_mask, Mask::EMPTY);
+    rig.camera.cancel();
 }
 
 #[tokio::test(start_paused = true)]
 async fn estop_ends_the_run_within_one_tick() {
-    let lib = library();
-    let camera = CancellationToken::new();
-    let safety = live_safety(&camera);
-    let s = safety.clone();
-    tokio::spawn(async move {
-        tokio::time::sleep(Duration::from_millis(1234)).await;
+    let rig = Rig::new();
+    let s = rig.safety.clone();
+    after(1234, move || {
         s.estop();
     });
-    let mut exec = Executor::new(
-        RecordingSink::new(),
-        safety.clone(),
-        ExecutorConfig::default(),
-    );
-    let report = exec
-        .run(&lib.primitives[1], &CancellationToken::new())
-        .await;
+    let mut exec = rig.executor(RecordingSink::new());
+    let report = run(&mut exec, &rig.lib, 1).await;
     assert_eq!(report.outcome, RunOutcome::Faulted(TripReason::EStop));
-    let (at, mask, _) = *exec.sink().sent.last().unwrap();
-    assert_eq!(mask, Mask::EMPTY);
+    let at = last_all_off(&exec);
     assert!(at <= Duration::from_millis(1234 + 50), "{at:?}");
     // Latched: the next run does not turn anything on until resume.
-    let again = exec
-        .run(&lib.primitives[1], &CancellationToken::new())
-        .await;
+    let again = run(&mut exec, &rig.lib, 1).await;
     assert_eq!(again.outcome, RunOutcome::Faulted(TripReason::EStop));
-    assert!(safety.resume());
-    camera.cancel();
+    assert!(rig.safety.resume());
+    rig.camera.cancel();
 }
 
 #[tokio::test(start_paused = true)]
 async fn a_stale_pose_cuts_off_within_timeout_plus_a_tick() {
-    let lib = library();
-    let camera = CancellationToken::new();
-    let safety = live_safety(&camera);
-    let c = camera.clone();
-    tokio::spawn(async move {
-        tokio::time::sleep(Duration::from_millis(300)).await;
-        c.cancel(); // the camera stops (and with it the link keep-alive)
-    });
-    let mut exec = Executor::new(RecordingSink::new(), safety, ExecutorConfig::default());
-    let report = exec
-        .run(&lib.primitives[3], &CancellationToken::new())
-        .await;
+    let rig = Rig::new();
+    let c = rig.camera.clone();
+    // The camera stops (and with it the link keep-alive).
+    after(300, move || c.cancel());
+    let mut exec = rig.executor(RecordingSink::new());
+    let report = run(&mut exec, &rig.lib, 3).await;
     assert!(
         matches!(report.outcome, RunOutcome::Faulted(_)),
         "{:?}",
         report.outcome
     );
-    let (at, mask, _) = *exec.sink().sent.last().unwrap();
-    assert_eq!(mask, Mask::EMPTY);
     // Last pose at 300 ms, timeout 1000 ms, one 50 ms tick.
+    let at = last_all_off(&exec);
     assert!(at <= Duration::from_millis(300 + 1000 + 50), "{at:?}");
 }
 
 #[tokio::test(start_paused = true)]
 async fn a_failing_sink_ends_the_run() {
-    let lib = library();
-    let camera = CancellationToken::new();
-    let safety = live_safety(&camera);
+    let rig = Rig::new();
     let mut sink = RecordingSink::new();
     sink.fail_after = Some(2);
-    let mut exec = Executor::new(sink, safety, ExecutorConfig::default());
-    let report = exec
-        .run(&lib.primitives[4], &CancellationToken::new())
-        .await;
+    let mut exec = rig.executor(sink);
+    let report = run(&mut exec, &rig.lib, 4).await;
     assert!(
         matches!(report.outcome, RunOutcome::SinkFailed(_)),
         "{:?}",
         report.outcome
     );
     assert!(!report.all_off_acked);
-    camera.cancel();
+    rig.camera.cancel();
 }

@@ -35,6 +35,26 @@ fn parse(text: &str) -> PrimitiveLibrary {
     PrimitiveLibrary::parse(Path::new("lib.toml"), text).expect("structurally valid")
 }
 
+/// Why the library `text` is refused under the default limits.
+fn refusal(text: &str) -> brittlestar::toml_source::ConfigError {
+    validate_library(&parse(text), &SafetyConfig::default()).expect_err("refused")
+}
+
+/// The library `text` passes the default limits.
+fn accept(text: &str) {
+    if let Err(e) = validate_library(&parse(text), &SafetyConfig::default()) {
+        panic!("refused: {e}");
+    }
+}
+
+/// `brittlestar check-config CFG`, run.
+fn check_config(cfg: &Path) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_brittlestar"))
+        .args(["check-config", cfg.to_str().expect("a UTF-8 path")])
+        .output()
+        .expect("brittlestar runs")
+}
+
 /// The 1-based line of the `id = "<id>"` of an added step.
 fn line_of_step(text: &str, id: &str) -> usize {
     let needle = format!("id = \"{id}\"");
@@ -57,7 +77,7 @@ fn an_sma_held_on_past_its_limit_is_refused_with_file_line_primitive_and_step() 
         ],
         900,
     );
-    let err = validate_library(&parse(&text), &SafetyConfig::default()).unwrap_err();
+    let err = refusal(&text);
     let msg = err.to_string();
     assert_eq!(err.file, PathBuf::from("lib.toml"));
     assert_eq!(err.line, Some(line_of_step(&text, "long-hold")), "{msg}");
@@ -97,7 +117,7 @@ fn re_heating_within_min_off_is_refused() {
         ],
         3000,
     );
-    let err = validate_library(&parse(&text), &SafetyConfig::default()).unwrap_err();
+    let err = refusal(&text);
     assert_eq!(err.line, Some(line_of_step(&text, "again")), "{err}");
     assert!(
         err.to_string().contains("min_off_ms") && err.to_string().contains("step `again`"),
@@ -111,7 +131,7 @@ fn re_heating_within_min_off_is_refused() {
         ],
         3000,
     );
-    assert!(validate_library(&parse(&text), &SafetyConfig::default()).is_ok());
+    accept(&text);
 }
 
 #[test]
@@ -133,7 +153,7 @@ fn too_many_simultaneous_springs_are_refused() {
         ],
         900,
     );
-    let err = validate_library(&parse(&text), &SafetyConfig::default()).unwrap_err();
+    let err = refusal(&text);
     assert_eq!(err.line, Some(line_of_step(&text, "ninth")), "{err}");
     assert!(err.to_string().contains("max_simultaneous"), "{err}");
 }
@@ -142,12 +162,12 @@ fn too_many_simultaneous_springs_are_refused() {
 fn a_duty_cycle_over_the_limit_is_refused() {
     // 2000 ms on (+200 ms lease margin), 600 ms off, back to back: 85 % > 70 %.
     let text = library_text(&[("hot", &["limb3.cw"], 0, 2000)], 600);
-    let err = validate_library(&parse(&text), &SafetyConfig::default()).unwrap_err();
+    let err = refusal(&text);
     assert_eq!(err.line, Some(line_of_step(&text, "hot")), "{err}");
     assert!(err.to_string().contains("max_duty_percent"), "{err}");
     // A longer rest brings it under.
     let text = library_text(&[("hot", &["limb3.cw"], 0, 2000)], 3000);
-    assert!(validate_library(&parse(&text), &SafetyConfig::default()).is_ok());
+    accept(&text);
 }
 
 #[test]
@@ -200,10 +220,7 @@ fn check_config_exits_0_or_2_and_names_the_step() {
     let dir = temp_dir("cli");
     let good = library_text(&[("a", &["limb1.lift"], 0, 500)], 900);
     let cfg = write_config(&dir, &good, "");
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_brittlestar"))
-        .args(["check-config", cfg.to_str().unwrap()])
-        .output()
-        .unwrap();
+    let out = check_config(&cfg);
     assert_eq!(
         out.status.code(),
         Some(0),
@@ -213,10 +230,7 @@ fn check_config_exits_0_or_2_and_names_the_step() {
 
     let bad = library_text(&[("long-hold", &["limb1.lift"], 0, 2900)], 900);
     let cfg = write_config(&dir, &bad, "");
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_brittlestar"))
-        .args(["check-config", cfg.to_str().unwrap()])
-        .output()
-        .unwrap();
+    let out = check_config(&cfg);
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
     let line = line_of_step(&bad, "long-hold");
@@ -225,10 +239,7 @@ fn check_config_exits_0_or_2_and_names_the_step() {
 
     // A host limit looser than the robot's is refused with its line.
     let cfg = write_config(&dir, &good, "\n[safety]\nmax_on_ms = 9000\n");
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_brittlestar"))
-        .args(["check-config", cfg.to_str().unwrap()])
-        .output()
-        .unwrap();
+    let out = check_config(&cfg);
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(

@@ -34,6 +34,16 @@ fn stance_mask() -> Mask {
     p.mask_at(100)
 }
 
+fn hello() -> HostMsg {
+    HostMsg::Hello {
+        protocol_version: PROTOCOL_VERSION,
+    }
+}
+
+fn on(mask: Mask, lease_ms: u32) -> HostMsg {
+    HostMsg::Actuate { mask, lease_ms }
+}
+
 fn moved_m(a: Pose2, b: Pose2) -> f64 {
     (b.position - a.position).norm()
 }
@@ -328,26 +338,35 @@ fn read_frames(
     got
 }
 
-#[test]
-fn pty_device_answers_hello_and_actuate() {
+/// A device on a real pty (seed 1) and its slave opened for reading and writing.
+fn pty_device() -> (SimDevice, std::path::PathBuf, std::fs::File) {
     let dev =
         SimDevice::spawn_pty(&SimConfig::default(), &TankConfig::default(), 1).expect("pty device");
     let path = dev.serial_path().expect("a pty path").to_path_buf();
-    let mut port = std::fs::OpenOptions::new()
+    let port = std::fs::OpenOptions::new()
         .read(true)
         .write(true)
         .open(&path)
         .expect("open the slave");
-    let mut read = |buf: &mut [u8]| {
-        let mut fds = [nix::poll::PollFd::new(
-            port.as_fd(),
-            nix::poll::PollFlags::POLLIN,
-        )];
-        match nix::poll::poll(&mut fds, nix::poll::PollTimeout::from(50u16)) {
-            Ok(n) if n > 0 => port.read(buf).unwrap_or(0),
-            _ => 0,
-        }
-    };
+    (dev, path, port)
+}
+
+/// What the port has within 50 ms (0 bytes when nothing came).
+fn read_within_50ms(port: &mut std::fs::File, buf: &mut [u8]) -> usize {
+    let mut fds = [nix::poll::PollFd::new(
+        port.as_fd(),
+        nix::poll::PollFlags::POLLIN,
+    )];
+    match nix::poll::poll(&mut fds, nix::poll::PollTimeout::from(50u16)) {
+        Ok(n) if n > 0 => port.read(buf).unwrap_or(0),
+        _ => 0,
+    }
+}
+
+#[test]
+fn pty_device_answers_hello_and_actuate() {
+    let (dev, path, mut port) = pty_device();
+    let mut read = |buf: &mut [u8]| read_within_50ms(&mut port, buf);
     let mut w = std::fs::OpenOptions::new()
         .write(true)
         .open(&path)
@@ -530,14 +549,7 @@ fn a_cloned_sim_is_an_independent_fork() {
 #[test]
 fn a_burst_of_heartbeats_is_answered_by_whole_frames() {
     const N: u16 = 1000;
-    let dev =
-        SimDevice::spawn_pty(&SimConfig::default(), &TankConfig::default(), 1).expect("pty device");
-    let path = dev.serial_path().expect("a pty path").to_path_buf();
-    let mut port = std::fs::OpenOptions::new()
-        .read(true)
-        .write(true)
-        .open(&path)
-        .expect("open the slave");
+    let (dev, _, mut port) = pty_device();
     let mut burst = Vec::new();
     for seq in 0..N {
         burst.extend_from_slice(&encode_vec(&Frame::host(seq, HostMsg::Heartbeat)));
@@ -554,14 +566,7 @@ fn a_burst_of_heartbeats_is_answered_by_whole_frames() {
         if acked.len() as u64 + dropped >= N as u64 {
             break;
         }
-        let mut fds = [nix::poll::PollFd::new(
-            port.as_fd(),
-            nix::poll::PollFlags::POLLIN,
-        )];
-        let n = match nix::poll::poll(&mut fds, nix::poll::PollTimeout::from(50u16)) {
-            Ok(n) if n > 0 => port.read(&mut buf).unwrap_or(0),
-            _ => 0,
-        };
+        let n = read_within_50ms(&mut port, &mut buf);
         for f in dec.push_vec(&buf[..n]) {
             if let Message::Robot(RobotMsg::Ack(a)) = f.msg {
                 assert_eq!(a.result, AckResult::Ok, "{a:?}");
@@ -592,14 +597,7 @@ fn a_burst_of_heartbeats_is_answered_by_whole_frames() {
 #[test]
 fn a_burst_of_get_status_is_answered_in_full() {
     const N: u16 = 1000;
-    let dev =
-        SimDevice::spawn_pty(&SimConfig::default(), &TankConfig::default(), 1).expect("pty device");
-    let path = dev.serial_path().expect("a pty path").to_path_buf();
-    let mut port = std::fs::OpenOptions::new()
-        .read(true)
-        .write(true)
-        .open(&path)
-        .expect("open the slave");
+    let (dev, _, mut port) = pty_device();
     let mut writer = port.try_clone().expect("a second handle");
     let mut burst = Vec::new();
     for seq in 0..N {
@@ -615,14 +613,7 @@ fn a_burst_of_get_status_is_answered_in_full() {
     let mut buf = [0u8; 4096];
     let deadline = Instant::now() + Duration::from_secs(20);
     while (acked.len() < N as usize || statuses < N as u32) && Instant::now() < deadline {
-        let mut fds = [nix::poll::PollFd::new(
-            port.as_fd(),
-            nix::poll::PollFlags::POLLIN,
-        )];
-        let n = match nix::poll::poll(&mut fds, nix::poll::PollTimeout::from(50u16)) {
-            Ok(n) if n > 0 => port.read(&mut buf).unwrap_or(0),
-            _ => 0,
-        };
+        let n = read_within_50ms(&mut port, &mut buf);
         for f in dec.push_vec(&buf[..n]) {
             match f.msg {
                 Message::Robot(RobotMsg::Ack(a)) => {
@@ -708,26 +699,9 @@ fn sim_lines_show_short_states_and_reason_changes() {
         .open(ready["pty"].as_str().expect("pty path"))
         .expect("open the pty");
     let sma0 = Mask::EMPTY.with(0);
-    let mut bytes = Vec::new();
-    for (seq, msg) in [
-        HostMsg::Hello {
-            protocol_version: PROTOCOL_VERSION,
-        },
-        HostMsg::Actuate {
-            mask: sma0,
-            lease_ms: 500,
-        },
-        HostMsg::AllOff,
-        HostMsg::Actuate {
-            mask: sma0,
-            lease_ms: 500,
-        },
-    ]
-    .into_iter()
-    .enumerate()
-    {
-        bytes.extend_from_slice(&encode_vec(&Frame::host(seq as u16, msg)));
-    }
+    // A short ON, then a second one refused while SMA 0 cools.
+    let burst = [hello(), on(sma0, 500), HostMsg::AllOff, on(sma0, 500)];
+    let bytes = brittlestar_protocol::encode_host_burst(burst);
     port.write_all(&bytes).expect("write");
     let mut lines = Vec::new();
     let deadline = Instant::now() + Duration::from_secs(5);

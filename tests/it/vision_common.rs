@@ -6,10 +6,32 @@ use brittlestar::config::{Config, TankConfig};
 use brittlestar::geometry::{Pose2, Vec2};
 use brittlestar::sim::scene::{LimbShape, SceneSnapshot, LIMBS};
 use brittlestar::sim::{CameraConfig, Clutter, PaintedDisc, RenderScene, Renderer};
-use brittlestar::vision::config::{ColorClassConfig, VisionConfig};
+use brittlestar::vision::config::{ColorClassConfig, FloorTagConfig, VisionConfig};
 use opencv::core::{self, Mat, Scalar};
 use opencv::imgproc;
 use opencv::prelude::*;
+
+/// Six 5 cm floor tags where the coloured floor markers would be, at assorted
+/// rotations: the tag layout of the vision tests and the tracker benchmark.
+pub fn six_floor_tags() -> Vec<FloorTagConfig> {
+    [
+        (3, -0.40, 0.21, 0.0),
+        (7, 0.40, 0.21, 90.0),
+        (11, 0.40, -0.21, 30.0),
+        (19, -0.40, -0.21, -45.0),
+        (23, 0.0, 0.255, 180.0),
+        (42, 0.0, -0.255, 10.0),
+    ]
+    .into_iter()
+    .map(|(id, x_m, y_m, rotation_deg)| FloorTagConfig {
+        id,
+        x_m,
+        y_m,
+        size_m: 0.05,
+        rotation_deg,
+    })
+    .collect()
+}
 
 /// A camera variant for a test.
 pub fn camera(w: u32, h: u32, tilt_deg: f64, noise: f64) -> CameraConfig {

@@ -21,23 +21,7 @@ use brittlestar::vision::{CalibrationStatus, VisionOutput, VisionPipeline};
 
 /// Six 5 cm tags where the coloured markers would be (the `vision_tags` layout).
 fn all_tags() -> Vec<FloorTagConfig> {
-    [
-        (3, -0.40, 0.21, 0.0),
-        (7, 0.40, 0.21, 90.0),
-        (11, 0.40, -0.21, 30.0),
-        (19, -0.40, -0.21, -45.0),
-        (23, 0.0, 0.255, 180.0),
-        (42, 0.0, -0.255, 10.0),
-    ]
-    .into_iter()
-    .map(|(id, x_m, y_m, rotation_deg)| FloorTagConfig {
-        id,
-        x_m,
-        y_m,
-        size_m: 0.05,
-        rotation_deg,
-    })
-    .collect()
+    six_floor_tags()
 }
 
 /// The floor markers of a rig: discs (by name, of the default six) or tags (by id).

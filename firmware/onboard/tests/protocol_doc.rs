@@ -29,14 +29,7 @@ impl Client {
         let mut out = Vec::new();
         self.link
             .receive(self.now, bytes, &mut |f| out.extend_from_slice(f));
-        self.dec
-            .push_vec(&out)
-            .into_iter()
-            .filter_map(|f| match f.msg {
-                Message::Robot(m) => Some(m),
-                _ => None,
-            })
-            .collect()
+        self.dec.push_robot_msgs(&out)
     }
     fn send(&mut self, msg: HostMsg) -> Vec<RobotMsg> {
         self.seq += 1;
@@ -44,16 +37,11 @@ impl Client {
         self.bytes(&bytes)
     }
     fn ack(&mut self, msg: HostMsg) -> Ack {
-        let replies = self.send(msg);
-        let acks: Vec<Ack> = replies
-            .iter()
-            .filter_map(|m| match m {
-                RobotMsg::Ack(a) => Some(*a),
-                _ => None,
-            })
-            .collect();
-        assert_eq!(acks.len(), 1, "{replies:?}");
-        acks[0]
+        self.seq += 1;
+        self.send_seq(self.seq, msg).0
+    }
+    fn actuate(&mut self, mask: Mask, lease_ms: u32) -> Ack {
+        self.ack(HostMsg::Actuate { mask, lease_ms })
     }
     fn hello(&mut self) -> Vec<RobotMsg> {
         self.send(HostMsg::Hello {
@@ -87,14 +75,7 @@ fn only_valid_host_frames_are_acked_or_feed_the_watchdog() {
     assert_eq!(acks(&c.bytes(&central)), 0);
     // Nor does the ignored frame feed the watchdog: 1000 ms after the last
     // valid host frame the robot turns off, whatever else arrived.
-    assert_eq!(
-        c.ack(HostMsg::Actuate {
-            mask: ONE,
-            lease_ms: 2000
-        })
-        .applied,
-        ONE
-    );
+    assert_eq!(c.actuate(ONE, 2000).applied, ONE);
     c.at(900);
     c.bytes(&central);
     c.at(1000);
@@ -119,14 +100,7 @@ fn heartbeat_status_alloff_and_setlimits_work_before_hello() {
     };
     assert_eq!(c.ack(HostMsg::SetLimits(tight)).result, AckResult::Ok);
     assert_eq!(*c.link.onboard().limits(), tight, "really changed");
-    assert_eq!(
-        c.ack(HostMsg::Actuate {
-            mask: ONE,
-            lease_ms: 100
-        })
-        .result,
-        AckResult::NoSession
-    );
+    assert_eq!(c.actuate(ONE, 100).result, AckResult::NoSession);
     // Limits survive a new Hello.
     c.hello();
     assert_eq!(*c.link.onboard().limits(), tight);
@@ -136,10 +110,7 @@ fn heartbeat_status_alloff_and_setlimits_work_before_hello() {
 fn hello_turns_off_first_and_a_mismatch_closes_the_session() {
     let mut c = Client::new();
     c.hello();
-    c.ack(HostMsg::Actuate {
-        mask: ONE,
-        lease_ms: 1000,
-    });
+    c.actuate(ONE, 1000);
     let r = c.hello();
     let order: Vec<&str> = r
         .iter()
@@ -160,14 +131,7 @@ fn hello_turns_off_first_and_a_mismatch_closes_the_session() {
         .any(|m| matches!(m, RobotMsg::Ack(a) if a.result == AckResult::VersionMismatch)));
     assert!(!c.link.onboard().session(), "the open session is closed");
     c.at(1000);
-    assert_eq!(
-        c.ack(HostMsg::Actuate {
-            mask: ONE,
-            lease_ms: 100
-        })
-        .result,
-        AckResult::NoSession
-    );
+    assert_eq!(c.actuate(ONE, 100).result, AckResult::NoSession);
 }
 
 #[test]
@@ -177,35 +141,17 @@ fn host_silent_is_never_seen_by_the_asker_and_the_session_survives_a_lapse() {
     c.at(5000); // watchdog lapsed long ago
     c.bytes(&[]);
     assert!(c.link.onboard().status(5000).host_silent);
-    let r = c.send(HostMsg::GetStatus);
-    let st = r
-        .iter()
-        .find_map(|m| match m {
-            RobotMsg::Status(s) => Some(*s),
-            _ => None,
-        })
-        .expect("status");
+    let st = c.status();
     assert!(!st.host_silent, "asking is a host frame: cleared first");
     assert!(st.session, "the session survives the lapse");
-    assert_eq!(
-        c.ack(HostMsg::Actuate {
-            mask: ONE,
-            lease_ms: 100
-        })
-        .applied,
-        ONE,
-        "no new Hello needed"
-    );
+    assert_eq!(c.actuate(ONE, 100).applied, ONE, "no new Hello needed");
 }
 
 #[test]
 fn a_shorter_max_lease_counts_from_the_setlimits() {
     let mut c = Client::new();
     c.hello();
-    c.ack(HostMsg::Actuate {
-        mask: ONE,
-        lease_ms: 2000,
-    });
+    c.actuate(ONE, 2000);
     c.at(500);
     c.ack(HostMsg::SetLimits(Limits {
         max_lease_ms: 300,
@@ -225,42 +171,19 @@ fn a_shorter_max_lease_counts_from_the_setlimits() {
 fn partial_can_mean_all_refused_and_ok_can_mean_nothing_on() {
     let mut c = Client::new();
     c.hello();
-    c.ack(HostMsg::Actuate {
-        mask: ONE,
-        lease_ms: 100,
-    });
+    c.actuate(ONE, 100);
     c.at(100); // lease over: cooling until 600
     c.bytes(&[]);
-    let a = c.ack(HostMsg::Actuate {
-        mask: ONE,
-        lease_ms: 100,
-    });
+    let a = c.actuate(ONE, 100);
     assert_eq!(a.result, AckResult::Partial);
     assert_eq!((a.applied, a.refused), (Mask::EMPTY, ONE));
-    let a = c.ack(HostMsg::Actuate {
-        mask: Mask::EMPTY,
-        lease_ms: 0,
-    });
+    let a = c.actuate(Mask::EMPTY, 0);
     assert_eq!((a.result, a.applied), (AckResult::Ok, Mask::EMPTY));
     // min_off_ms is inclusive of the wait: at exactly t_off + 500 the ON is taken.
     c.at(599);
-    assert_eq!(
-        c.ack(HostMsg::Actuate {
-            mask: ONE,
-            lease_ms: 100
-        })
-        .result,
-        AckResult::Partial
-    );
+    assert_eq!(c.actuate(ONE, 100).result, AckResult::Partial);
     c.at(600);
-    assert_eq!(
-        c.ack(HostMsg::Actuate {
-            mask: ONE,
-            lease_ms: 100
-        })
-        .applied,
-        ONE
-    );
+    assert_eq!(c.actuate(ONE, 100).applied, ONE);
 }
 
 #[test]

@@ -5,7 +5,7 @@
 
 use brittlestar_onboard::{Onboard, OnboardLink};
 use brittlestar_protocol::{
-    encode_vec, Decoder, Frame, HostMsg, Limits, Mask, Message, RobotMsg, PROTOCOL_VERSION,
+    encode_vec, Decoder, Frame, HostMsg, Limits, Mask, RobotMsg, PROTOCOL_VERSION,
 };
 
 const ONE: Mask = Mask::from_bits_truncate(1);
@@ -25,14 +25,7 @@ fn robot() -> Onboard {
 
 /// The robot messages in `bytes` (robot-to-host frames).
 fn decode(bytes: &[u8]) -> Vec<RobotMsg> {
-    Decoder::new()
-        .push_vec(bytes)
-        .into_iter()
-        .filter_map(|f| match f.msg {
-            Message::Robot(m) => Some(m),
-            _ => None,
-        })
-        .collect()
+    Decoder::new().push_robot_msgs(bytes)
 }
 
 #[test]

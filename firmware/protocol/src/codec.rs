@@ -66,6 +66,16 @@ pub fn encode<'a>(frame: &Frame, out: &'a mut [u8]) -> Result<&'a [u8], EncodeEr
     Ok(&out[..=len])
 }
 
+/// Host frames with sequence numbers 0, 1, 2, ... in one buffer, as a host writes
+/// a burst in one go (host side).
+#[cfg(feature = "std")]
+pub fn encode_host_burst(msgs: impl IntoIterator<Item = crate::msg::HostMsg>) -> std::vec::Vec<u8> {
+    msgs.into_iter()
+        .enumerate()
+        .flat_map(|(seq, msg)| encode_vec(&Frame::host(seq as u16, msg)))
+        .collect()
+}
+
 /// Encodes `frame` into a new `Vec` (host side).
 #[cfg(feature = "std")]
 pub fn encode_vec(frame: &Frame) -> std::vec::Vec<u8> {
@@ -352,6 +362,19 @@ impl Decoder {
     #[cfg(feature = "std")]
     pub fn push_vec(&mut self, bytes: &[u8]) -> std::vec::Vec<Frame> {
         self.push(bytes).flatten().collect()
+    }
+
+    /// Feeds `bytes` and collects the robot's messages in them (host side; a
+    /// frame of another direction is skipped, as a host's reader skips it).
+    #[cfg(feature = "std")]
+    pub fn push_robot_msgs(&mut self, bytes: &[u8]) -> std::vec::Vec<crate::msg::RobotMsg> {
+        self.push(bytes)
+            .flatten()
+            .filter_map(|f| match f.msg {
+                crate::msg::Message::Robot(m) => Some(m),
+                _ => None,
+            })
+            .collect()
     }
 }
 

@@ -44,12 +44,12 @@ pub mod selftest;
 pub mod wire;
 
 pub use chunk::{ChunkRx, ChunkTx, MAX_ATT_PAYLOAD, MIN_ATT_PAYLOAD};
-#[cfg(feature = "std")]
-pub use codec::encode_vec;
 pub use codec::{
     encode, encoded_len, DecodeError, DecodeStats, Decoded, Decoder, EncodeError, MAX_BODY_LEN,
     MAX_FRAME_LEN,
 };
+#[cfg(feature = "std")]
+pub use codec::{encode_host_burst, encode_vec};
 pub use limits::Limits;
 pub use mask::{Mask, MaskOutOfRange, LIMB_COUNT, SMA_COUNT, SPRINGS_PER_LIMB};
 pub use msg::{
