@@ -157,33 +157,57 @@ impl Client {
         headers: &[(&str, &str)],
         body: Vec<u8>,
     ) -> Result<Reply, ClientError> {
-        let after = self.timeout;
-        match tokio::time::timeout(after, self.exchange(method, path, headers, body)).await {
-            Ok(r) => r,
-            Err(_) => Err(ClientError::Timeout {
-                method: method.to_string(),
-                path: path.to_string(),
-                after,
-            }),
-        }
+        let req = self.build(method, path, headers, body)?;
+        let http = |source| ClientError::Http {
+            method: method.to_string(),
+            path: path.to_string(),
+            source,
+        };
+        let exchange = async {
+            let stream = tokio::net::TcpStream::connect(self.addr)
+                .await
+                .map_err(|source| ClientError::Connect {
+                    addr: self.addr,
+                    source,
+                })?;
+            let (mut sender, conn) = hyper::client::conn::http1::handshake(TokioIo::new(stream))
+                .await
+                .map_err(http)?;
+            // The connection runs beside the request; it ends when the reply is
+            // read (`Connection: close`), or is aborted with this future.
+            let _conn = tokio_util::task::AbortOnDropHandle::new(tokio::spawn(conn));
+            let reply = sender.send_request(req).await.map_err(http)?;
+            let (parts, body) = reply.into_parts();
+            let body = body.collect().await.map_err(http)?.to_bytes();
+            Ok(Reply {
+                status: parts.status.as_u16(),
+                headers: parts.headers,
+                body,
+            })
+        };
+        tokio::time::timeout(self.timeout, exchange)
+            .await
+            .unwrap_or_else(|_| {
+                Err(ClientError::Timeout {
+                    method: method.to_string(),
+                    path: path.to_string(),
+                    after: self.timeout,
+                })
+            })
     }
 
-    async fn exchange(
+    /// The request as hyper sends it: the client's headers, then `headers`.
+    fn build(
         &self,
         method: &str,
         path: &str,
         headers: &[(&str, &str)],
         body: Vec<u8>,
-    ) -> Result<Reply, ClientError> {
+    ) -> Result<Request<Full<Bytes>>, ClientError> {
         let bad = |what: String| ClientError::Request {
             method: method.to_string(),
             path: path.to_string(),
             what,
-        };
-        let http = |source| ClientError::Http {
-            method: method.to_string(),
-            path: path.to_string(),
-            source,
         };
         let m = Method::from_bytes(method.as_bytes()).map_err(|e| bad(e.to_string()))?;
         let mut req = Request::builder()
@@ -207,28 +231,7 @@ impl Client {
                 .map_err(|_| bad(format!("{value:?} is not a header value")))?;
             h.append(n, v);
         }
-        let stream = tokio::net::TcpStream::connect(self.addr)
-            .await
-            .map_err(|source| ClientError::Connect {
-                addr: self.addr,
-                source,
-            })?;
-        let (mut sender, conn) = hyper::client::conn::http1::handshake(TokioIo::new(stream))
-            .await
-            .map_err(http)?;
-        // The connection runs beside the request; it ends when the reply is read
-        // (`Connection: close`) or when this future is dropped.
-        let conn = tokio::spawn(conn);
-        let reply = sender.send_request(req).await.map_err(http)?;
-        let status = reply.status().as_u16();
-        let (parts, body) = reply.into_parts();
-        let body = body.collect().await.map_err(http)?.to_bytes();
-        conn.abort();
-        Ok(Reply {
-            status,
-            headers: parts.headers,
-            body,
-        })
+        Ok(req)
     }
 
     /// A JSON request (`body` serialised, none when `None`): the status and the

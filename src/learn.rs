@@ -535,12 +535,7 @@ pub fn learn(
         repeats: args.repeats,
         robots,
         training_builds: train,
-        parameters: space
-            .space()
-            .params()
-            .iter()
-            .map(|p| p.name.clone())
-            .collect(),
+        parameters: space.parameter_names(),
         start,
         runs,
         cmaes_over_random,

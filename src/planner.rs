@@ -18,6 +18,34 @@ pub mod greedy;
 pub mod learned;
 pub mod lookahead;
 
+/// What the planners' unit tests share: a 1 x 0.6 m floor and a context on it.
+#[cfg(test)]
+pub(crate) mod testing {
+    use super::{Bounds, PlanContext};
+    use crate::geometry::{Pose2, Rect, Vec2};
+
+    /// The floor of the planners' tests: 1 x 0.6 m about the origin.
+    pub fn floor() -> Rect {
+        Rect {
+            min: Vec2::new(-0.5, -0.3),
+            max: Vec2::new(0.5, 0.3),
+        }
+    }
+
+    /// `robot` to `goal` on [`floor`], 3 cm tolerance, 10 cm wall margin.
+    pub fn ctx(robot: Pose2, goal: Vec2) -> PlanContext {
+        PlanContext {
+            robot_in_world: robot,
+            goal_in_world: goal,
+            tolerance_m: 0.03,
+            bounds: Bounds {
+                floor: floor(),
+                margin_m: 0.1,
+            },
+        }
+    }
+}
+
 use serde::{Deserialize, Serialize};
 
 use crate::geometry::{wrap_angle, Pose2, Rect, Vec2};

@@ -635,12 +635,7 @@ pub fn cli(args: &LearnArgs, url: &str) -> anyhow::Result<()> {
         iterations: args.iterations,
         primitives: primitives.clone(),
         methods: methods.clone(),
-        parameters: space
-            .space()
-            .params()
-            .iter()
-            .map(|p| p.name.clone())
-            .collect(),
+        parameters: space.parameter_names(),
         start: space.start().to_vec(),
     };
     let state = RigState::load_or_new(&args.state, key.clone())?;

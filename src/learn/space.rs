@@ -475,6 +475,11 @@ impl GaitSpace {
         &self.space
     }
 
+    /// The names of the optimiser's parameters, in its order.
+    pub fn parameter_names(&self) -> Vec<String> {
+        self.space.params().iter().map(|p| p.name.clone()).collect()
+    }
+
     /// The start point the space file declares (its `start` values).
     pub fn start(&self) -> &[f64] {
         &self.start

@@ -60,22 +60,8 @@ impl Planner for GreedyPlanner {
 mod tests {
     use super::*;
     use crate::geometry::{Pose2, Rect, Vec2};
+    use crate::planner::testing::ctx;
     use crate::planner::Bounds;
-
-    fn ctx(robot: Pose2, goal: Vec2) -> PlanContext {
-        PlanContext {
-            robot_in_world: robot,
-            goal_in_world: goal,
-            tolerance_m: 0.03,
-            bounds: Bounds {
-                floor: Rect {
-                    min: Vec2::new(-0.5, -0.3),
-                    max: Vec2::new(0.5, 0.3),
-                },
-                margin_m: 0.1,
-            },
-        }
-    }
 
     /// Algorithm 1 written out literally, without tank bounds.
     fn algorithm1(robot: Pose2, goal: Vec2) -> usize {

@@ -319,29 +319,11 @@ impl Planner for LookaheadPlanner {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::Rect;
     use crate::planner::{
-        Bounds, LearnedPriors, Navigator, Next, NominalModel, PlannerConfig, SequenceEffects,
+        LearnedPriors, Navigator, Next, NominalModel, PlannerConfig, SequenceEffects,
     };
 
-    fn floor() -> Rect {
-        Rect {
-            min: Vec2::new(-0.5, -0.3),
-            max: Vec2::new(0.5, 0.3),
-        }
-    }
-
-    fn ctx(robot: Pose2, goal: Vec2) -> PlanContext {
-        PlanContext {
-            robot_in_world: robot,
-            goal_in_world: goal,
-            tolerance_m: 0.03,
-            bounds: Bounds {
-                floor: floor(),
-                margin_m: 0.1,
-            },
-        }
-    }
+    use crate::planner::testing::{ctx, floor};
 
     #[test]
     fn steps_to_cover_uses_the_spanning_pair() {

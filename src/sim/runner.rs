@@ -364,16 +364,21 @@ mod tests {
             .expect("config/primitives.toml loads")
     }
 
-    #[test]
-    fn the_robot_gets_what_the_executor_sent_at_its_times() {
-        let lib = library();
-        let mut r = SimRunner::new(
+    /// A runner on the default robot, tank and limits, seeded.
+    fn runner(seed: u64) -> SimRunner {
+        SimRunner::new(
             &SimConfig::default(),
             &TankConfig::default(),
             &SafetyConfig::default(),
-            3,
+            seed,
         )
-        .expect("runner");
+        .expect("runner")
+    }
+
+    #[test]
+    fn the_robot_gets_what_the_executor_sent_at_its_times() {
+        let lib = library();
+        let mut r = runner(3);
         let p = &lib.primitives[0];
         let out = r.run(p);
         assert_eq!(out.execution.outcome, RunOutcome::Completed);
@@ -433,13 +438,7 @@ mod tests {
     #[test]
     fn back_to_back_runs_wait_for_cooling_in_simulated_time() {
         let lib = library();
-        let mut r = SimRunner::new(
-            &SimConfig::default(),
-            &TankConfig::default(),
-            &SafetyConfig::default(),
-            7,
-        )
-        .expect("runner");
+        let mut r = runner(7);
         // lead0 then lead2: limb 3's flank role flips, its spring needs min_off.
         r.run(&lib.primitives[0]);
         let t = r.now_s();

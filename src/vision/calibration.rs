@@ -782,6 +782,34 @@ mod tests {
         }
     }
 
+    /// A colour class and the markers of it seen, by name.
+    type Seen = (&'static str, &'static [&'static str]);
+    const RED: Seen = ("marker_red", &["north_west"]);
+    const GREEN: Seen = ("marker_green", &["north_east"]);
+    const BLUE: Seen = ("marker_blue", &["south_east"]);
+    const PURPLE: Seen = ("marker_purple", &["south_west"]);
+    /// The two orange markers given in the "wrong" order: layout decides.
+    const ORANGE: Seen = ("marker_orange", &["south", "north"]);
+    const SIX: [Seen; 5] = [RED, GREEN, BLUE, PURPLE, ORANGE];
+
+    /// Detections of `markers` where `cfg` puts them, one of them moved by
+    /// `moved` pixels.
+    fn seen(cfg: &CalibrationConfig, markers: &[Seen], moved: Option<(&str, Vec2)>) -> Detections {
+        let points: Vec<(&str, Vec<Vec2>)> = markers
+            .iter()
+            .map(|(class, names)| {
+                let px = names.iter().map(|n| {
+                    let off = moved
+                        .filter(|(m, _)| m == n)
+                        .map_or(Vec2::new(0.0, 0.0), |m| m.1);
+                    marker_px(cfg, n) + off
+                });
+                (*class, px.collect())
+            })
+            .collect();
+        dets(&points)
+    }
+
     fn marker_px(cfg: &CalibrationConfig, name: &str) -> Vec2 {
         let m = cfg.markers.iter().find(|m| m.name == name).unwrap();
         img_of(Vec2::new(m.x_m, m.y_m))
@@ -791,30 +819,12 @@ mod tests {
     fn calibrates_from_colours_and_layout() {
         let cfg = CalibrationConfig::default();
         let cal = Calibrator::new(&cfg, None);
-        // The two orange markers given in the "wrong" order: layout decides.
-        let d = dets(&[
-            ("marker_red", vec![marker_px(&cfg, "north_west")]),
-            ("marker_green", vec![marker_px(&cfg, "north_east")]),
-            ("marker_blue", vec![marker_px(&cfg, "south_east")]),
-            ("marker_purple", vec![marker_px(&cfg, "south_west")]),
-            (
-                "marker_orange",
-                vec![marker_px(&cfg, "south"), marker_px(&cfg, "north")],
-            ),
-        ]);
+        let d = seen(&cfg, &SIX, None);
         let c = cal.calibrate(&d).unwrap();
         assert!(c.error_mm < 1e-3, "{}", c.error_mm);
         assert_eq!(c.markers_used().len(), 6);
         // Only three unique + two shared: brute-force layout matching.
-        let d = dets(&[
-            ("marker_red", vec![marker_px(&cfg, "north_west")]),
-            ("marker_green", vec![marker_px(&cfg, "north_east")]),
-            ("marker_blue", vec![marker_px(&cfg, "south_east")]),
-            (
-                "marker_orange",
-                vec![marker_px(&cfg, "south"), marker_px(&cfg, "north")],
-            ),
-        ]);
+        let d = seen(&cfg, &[RED, GREEN, BLUE, ORANGE], None);
         let c = cal.calibrate(&d).unwrap();
         assert!(c.error_mm < 1e-3, "{}", c.error_mm);
     }
@@ -839,13 +849,7 @@ mod tests {
             m.y_m = 0.1;
         }
         let cal2 = Calibrator::new(&cfg2, None);
-        let px = |n: &str| marker_px(&cfg2, n);
-        let d = dets(&[
-            ("marker_red", vec![px("north_west")]),
-            ("marker_green", vec![px("north_east")]),
-            ("marker_blue", vec![px("south_east")]),
-            ("marker_purple", vec![px("south_west")]),
-        ]);
+        let d = seen(&cfg2, &[RED, GREEN, BLUE, PURPLE], None);
         let e = cal2.calibrate(&d).unwrap_err();
         assert!(matches!(e, CalibrationError::Degenerate { .. }), "{e}");
         assert!(e.to_string().contains("north_west"), "{e}");
@@ -859,19 +863,8 @@ mod tests {
             ..CalibrationConfig::default()
         };
         let cal = Calibrator::new(&cfg, None);
-        let d = dets(&[
-            ("marker_red", vec![marker_px(&cfg, "north_west")]),
-            ("marker_green", vec![marker_px(&cfg, "north_east")]),
-            ("marker_blue", vec![marker_px(&cfg, "south_east")]),
-            (
-                "marker_purple",
-                vec![marker_px(&cfg, "south_west") + Vec2::new(60.0, 40.0)],
-            ),
-            (
-                "marker_orange",
-                vec![marker_px(&cfg, "south"), marker_px(&cfg, "north")],
-            ),
-        ]);
+        // The purple marker 72 px off where it should be.
+        let d = seen(&cfg, &SIX, Some(("south_west", Vec2::new(60.0, 40.0))));
         let e = cal.calibrate(&d).unwrap_err();
         assert!(matches!(e, CalibrationError::HighError { .. }), "{e}");
         assert!(

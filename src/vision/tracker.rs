@@ -1135,15 +1135,21 @@ mod tests {
             .unwrap()
     }
 
+    /// A tracker of the default classes, a grey floor and the goal's yellow.
+    /// A background colour at a pixel.
+    type Paint = fn(f64, f64) -> [u8; 3];
+
+    fn goal_scene() -> (Tracker, Paint, [u8; 3]) {
+        let t = Tracker::new(&default_classes(), &TrackerConfig::default());
+        (t, |_, _| [150, 160, 168], [20, 215, 215])
+    }
+
     #[test]
     fn a_small_decoy_in_the_region_does_not_hold_the_track() {
         // The case: a large yellow disc at (100, 100); then three frames with
         // a small yellow disc (r = 4 px) at (112, 100), near the old place, and the
         // real large disc at (300, 200). The goal class expects one blob.
-        let classes = default_classes();
-        let mut t = Tracker::new(&classes, &TrackerConfig::default());
-        let floor = |_: f64, _: f64| [150u8, 160, 168];
-        let yellow = [20u8, 215, 215];
+        let (mut t, floor, yellow) = goal_scene();
         let first = supersampled(400, 300, floor, &[(100.0, 100.0, 12.7, yellow)]);
         let d = t.process(&first).unwrap();
         let g = d.get("goal");
@@ -1173,10 +1179,7 @@ mod tests {
 
     #[test]
     fn a_marker_that_really_shrinks_is_still_found() {
-        let classes = default_classes();
-        let mut t = Tracker::new(&classes, &TrackerConfig::default());
-        let floor = |_: f64, _: f64| [150u8, 160, 168];
-        let yellow = [20u8, 215, 215];
+        let (mut t, floor, yellow) = goal_scene();
         t.process(&supersampled(
             300,
             200,

@@ -22,6 +22,14 @@ fn path(rel: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(rel)
 }
 
+fn sustained(repeats: usize, seed: u64) -> Options {
+    Options {
+        repeats,
+        seed,
+        mode: Mode::Sustained,
+    }
+}
+
 fn config() -> Config {
     Config::load(&path("config/sim.toml")).expect("config/sim.toml loads")
 }
@@ -72,16 +80,7 @@ fn assert_meets_the_paper(report: &brittlestar::characterize::Report) {
 #[test]
 fn seed_one_meets_the_paper_by_truth() {
     let cfg = config();
-    let report = run(
-        &cfg,
-        Options {
-            repeats: 20,
-            seed: 1,
-            mode: Mode::Sustained,
-        },
-        &mut SimTruth,
-    )
-    .expect("runs");
+    let report = run(&cfg, sustained(20, 1), &mut SimTruth).expect("runs");
     assert_eq!(report.source, "sim-truth");
     assert!(report.measurement.vs_truth.is_none());
     assert_meets_the_paper(&report);
@@ -123,11 +122,7 @@ fn seed_one_from_rest_moves_at_most_fifteen_percent_more() {
 #[test]
 fn camera_agrees_with_truth_within_a_few_mm() {
     let cfg = config();
-    let opts = Options {
-        repeats: 3,
-        seed: 1,
-        mode: Mode::Sustained,
-    };
+    let opts = sustained(3, 1);
     let truth = run(&cfg, opts, &mut SimTruth).expect("truth runs");
     let cam = run(&cfg, opts, &mut camera(&cfg)).expect("camera runs");
     assert_eq!(cam.source, "camera");
@@ -169,16 +164,7 @@ fn a_worse_camera_is_measured_not_copied() {
     let mut cfg = config();
     cfg.camera.noise_sigma = 6.0;
     cfg.camera.blur_sigma_px = 1.2;
-    let cam = run(
-        &cfg,
-        Options {
-            repeats: 2,
-            seed: 2,
-            mode: Mode::Sustained,
-        },
-        &mut camera(&cfg),
-    )
-    .expect("runs");
+    let cam = run(&cfg, sustained(2, 2), &mut camera(&cfg)).expect("runs");
     let vs = cam.measurement.vs_truth.expect("vs truth");
     assert!(vs.mean_position_error_mm > 0.0);
     assert!(vs.mean_position_error_mm < 3.0, "{vs:?}");
@@ -252,16 +238,7 @@ fn a_camera_that_never_sees_the_robot_reports_it() {
     let mut scene = RenderScene::from_config(&cfg).expect("scene");
     scene.center_dot.bgr = cfg.camera.hub_bgr;
     let mut cam = CameraPoseSource::with_camera(&cfg.camera, scene, &cfg.vision, 2).expect("cam");
-    let err = run(
-        &cfg,
-        Options {
-            repeats: 1,
-            seed: 1,
-            mode: Mode::Sustained,
-        },
-        &mut cam,
-    )
-    .expect_err("nothing seen");
+    let err = run(&cfg, sustained(1, 1), &mut cam).expect_err("nothing seen");
     assert!(
         matches!(err, CharacterizeError::NothingMeasured { lost: 1, .. }),
         "{err}"
@@ -274,16 +251,7 @@ fn no_floor_markers_is_a_calibration_error() {
     let mut scene = RenderScene::from_config(&cfg).expect("scene");
     scene.markers.clear();
     let mut cam = CameraPoseSource::with_camera(&cfg.camera, scene, &cfg.vision, 1).expect("cam");
-    let err = run(
-        &cfg,
-        Options {
-            repeats: 1,
-            seed: 1,
-            mode: Mode::Sustained,
-        },
-        &mut cam,
-    )
-    .expect_err("no markers");
+    let err = run(&cfg, sustained(1, 1), &mut cam).expect_err("no markers");
     assert!(
         matches!(
             err,
@@ -328,16 +296,7 @@ fn a_rig_config_is_refused_with_the_reason() {
 
 #[test]
 fn zero_repeats_is_an_error() {
-    assert!(run(
-        &config(),
-        Options {
-            repeats: 0,
-            seed: 1,
-            mode: Mode::Sustained,
-        },
-        &mut SimTruth
-    )
-    .is_err());
+    assert!(run(&config(), sustained(0, 1), &mut SimTruth).is_err());
 }
 
 #[test]

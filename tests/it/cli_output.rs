@@ -98,18 +98,11 @@ fn sim_bench_off_a_terminal_prints_counted_lines_with_an_eta() {
 /// The daemon's stderr, on `stderr` (a pipe or a pty's slave), until its first
 /// log line reaches `read` (or 30 s pass); the daemon is then killed.
 fn first_log(no_color: bool, on_pty: bool) -> String {
-    let mut cmd = Command::new(bin());
-    cmd.args([
-        "run",
-        "--config",
-        "config/sim.toml",
-        "--listen",
-        "127.0.0.1:0",
-    ])
-    .env("RUST_LOG", "info")
-    .env_remove("JOURNAL_STREAM")
-    .stdin(Stdio::null())
-    .stdout(Stdio::null());
+    let mut cmd = crate::daemon_common::sim_daemon_command();
+    cmd.env("RUST_LOG", "info")
+        .env_remove("JOURNAL_STREAM")
+        .stdin(Stdio::null())
+        .stdout(Stdio::null());
     if no_color {
         cmd.env("NO_COLOR", "1");
     } else {

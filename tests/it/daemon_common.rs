@@ -104,6 +104,39 @@ pub fn python_json(script: &str, path: &Path) -> Value {
     serde_json::from_slice(&out.stdout).expect("one JSON object from Python")
 }
 
+/// The daemon on `cfg`, in this process, on a free port, once ready.
+pub async fn ready_daemon(cfg: Config) -> (brittlestar::daemon::Daemon, std::net::SocketAddr) {
+    let daemon = brittlestar::daemon::start(cfg, "127.0.0.1:0".parse().expect("an address"))
+        .await
+        .expect("the daemon starts");
+    let addr = daemon.addr();
+    wait_ready(addr).await;
+    (daemon, addr)
+}
+
+/// `brittlestar run` on the shipped simulator config, on a free port.
+pub fn sim_daemon_command() -> std::process::Command {
+    let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_brittlestar"));
+    cmd.args([
+        "run",
+        "--config",
+        "config/sim.toml",
+        "--listen",
+        "127.0.0.1:0",
+    ]);
+    cmd
+}
+
+/// The command ended with `code`; else its stderr says why.
+pub fn assert_exit(out: &std::process::Output, code: i32) {
+    assert_eq!(
+        out.status.code(),
+        Some(code),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
 pub fn test_config(recordings: &Path) -> Config {
     // Parsed, not `Config::load`ed: the tests' daemons do not take a token from
     // the environment (`BRITTLESTAR_TOKEN`), so they behave the same wherever run.

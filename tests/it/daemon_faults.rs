@@ -280,20 +280,13 @@ fn notify_datagrams(
     let rx = std::os::unix::net::UnixDatagram::bind(&sock).expect("bind the notify socket");
     rx.set_read_timeout(Some(Duration::from_millis(200)))
         .expect("timeout");
-    let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_brittlestar"));
-    cmd.args([
-        "run",
-        "--config",
-        "config/sim.toml",
-        "--listen",
-        "127.0.0.1:0",
-    ])
-    .env("NOTIFY_SOCKET", &sock)
-    .env("WATCHDOG_USEC", "1000000")
-    .env("RUST_LOG", "info")
-    .env_remove("BRITTLESTAR_TEST_WEDGE")
-    .stdout(std::process::Stdio::null())
-    .stderr(std::process::Stdio::piped());
+    let mut cmd = crate::daemon_common::sim_daemon_command();
+    cmd.env("NOTIFY_SOCKET", &sock)
+        .env("WATCHDOG_USEC", "1000000")
+        .env("RUST_LOG", "info")
+        .env_remove("BRITTLESTAR_TEST_WEDGE")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped());
     if let Some(w) = wedge {
         cmd.env("BRITTLESTAR_TEST_WEDGE", w);
     }

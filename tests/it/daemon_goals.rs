@@ -45,11 +45,7 @@ async fn goal_lifecycle_ends_and_a_waypoint_course_runs_in_order() {
     let rec = temp_dir("goals");
     let cfg = test_config(&rec);
     let margin = cfg.planner.tank_margin_m;
-    let daemon = brittlestar::daemon::start(cfg, "127.0.0.1:0".parse().unwrap())
-        .await
-        .unwrap();
-    let addr = daemon.addr();
-    wait_ready(addr).await;
+    let (daemon, addr) = crate::daemon_common::ready_daemon(cfg).await;
 
     // A tank corner: inside the tank, outside what the planner can reach.
     let r = put(addr, "/goal", r#"{"x_m":0.5,"y_m":0.3}"#).await;
@@ -221,11 +217,7 @@ async fn a_stall_aborts_the_goal_and_is_recorded_with_its_reason() {
     // Stalled after one primitive: no primitive makes 0.5 m of progress.
     cfg.planner.stall_window = 1;
     cfg.planner.stall_min_progress_m = 0.5;
-    let daemon = brittlestar::daemon::start(cfg, "127.0.0.1:0".parse().unwrap())
-        .await
-        .unwrap();
-    let addr = daemon.addr();
-    wait_ready(addr).await;
+    let (daemon, addr) = crate::daemon_common::ready_daemon(cfg).await;
     let r = put(addr, "/goal", r#"{"x_m":0.25,"y_m":0.0}"#).await;
     assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
     let id = r.json()["goal_id"].as_u64().unwrap();

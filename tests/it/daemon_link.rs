@@ -125,6 +125,23 @@ async fn plug(rig: &Rig, opts: RobotOpts) -> (Gates, CancellationToken) {
     (gates, stop)
 }
 
+/// The reason of the next `Lost` event, within `within`.
+async fn lost_within(
+    events: &mut tokio::sync::broadcast::Receiver<LinkEvent>,
+    within: Duration,
+    what: &str,
+) -> String {
+    tokio::time::timeout(within, async {
+        loop {
+            if let Ok(LinkEvent::Lost { reason }) = events.recv().await {
+                return reason;
+            }
+        }
+    })
+    .await
+    .unwrap_or_else(|_| panic!("{what}"))
+}
+
 fn limb0() -> Mask {
     Mask::limb(0).unwrap()
 }
@@ -273,15 +290,7 @@ async fn end_of_file_cuts_off_then_reconnects() {
     rig.handle.actuate(supervised(limb0(), 1500)).await.unwrap();
     assert_eq!(*gates.lock().unwrap(), limb0());
     stop.cancel(); // the robot end closes: EOF on the host side
-    let lost = tokio::time::timeout(Duration::from_secs(2), async {
-        loop {
-            if let Ok(LinkEvent::Lost { reason }) = events.recv().await {
-                return reason;
-            }
-        }
-    })
-    .await
-    .expect("no cut-off event");
+    let lost = lost_within(&mut events, Duration::from_secs(2), "no cut-off event").await;
     assert!(lost.contains("end of file"), "{lost}");
     let err = rig
         .handle
@@ -310,15 +319,12 @@ async fn silence_is_a_lost_link() {
         },
     )
     .await;
-    let reason = tokio::time::timeout(Duration::from_secs(3), async {
-        loop {
-            if let Ok(LinkEvent::Lost { reason }) = events.recv().await {
-                return reason;
-            }
-        }
-    })
-    .await
-    .expect("silence was not detected");
+    let reason = lost_within(
+        &mut events,
+        Duration::from_secs(3),
+        "silence was not detected",
+    )
+    .await;
     assert!(reason.contains("no frame"), "{reason}");
     let st = rig.handle.status();
     let st = st.borrow();

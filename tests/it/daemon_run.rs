@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use crate::daemon_common::{
-    http, python_json, reach_goal, status, temp_dir, test_config, wait_for, wait_ready,
+    http, python_json, reach_goal, status, temp_dir, test_config, wait_for,
 };
 use serde_json::Value;
 
@@ -16,11 +16,7 @@ async fn goal_over_http_is_reached_and_recorded() {
     let rec = temp_dir("reach");
     let cfg = test_config(&rec);
     let tolerance = cfg.planner.tolerance_m;
-    let daemon = brittlestar::daemon::start(cfg, "127.0.0.1:0".parse().unwrap())
-        .await
-        .unwrap();
-    let addr = daemon.addr();
-    wait_ready(addr).await;
+    let (daemon, addr) = crate::daemon_common::ready_daemon(cfg).await;
     // What the page needs for its floor view and camera overlay: the tank, and
     // the floor homography, which must put the robot inside the 640x480 frame.
     let s = status(addr).await;

@@ -221,12 +221,7 @@ fn check_config_exits_0_or_2_and_names_the_step() {
     let good = library_text(&[("a", &["limb1.lift"], 0, 500)], 900);
     let cfg = write_config(&dir, &good, "");
     let out = check_config(&cfg);
-    assert_eq!(
-        out.status.code(),
-        Some(0),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    crate::daemon_common::assert_exit(&out, 0);
 
     let bad = library_text(&[("long-hold", &["limb1.lift"], 0, 2900)], 900);
     let cfg = write_config(&dir, &bad, "");
@@ -255,12 +250,7 @@ fn the_shipped_config_is_valid() {
         .args(["check-config", "config/sim.toml"])
         .output()
         .unwrap();
-    assert_eq!(
-        out.status.code(),
-        Some(0),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    crate::daemon_common::assert_exit(&out, 0);
 }
 
 #[test]

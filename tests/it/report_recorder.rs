@@ -4,34 +4,18 @@
 //! images and the right counts.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::time::Duration;
 
 use brittlestar::recorder::{
     self, FrameRecord, FrameVision, RawImage, RecordEvent, RecorderConfig,
 };
 use brittlestar::report::{DISPLACEMENT_SIZE, DISTANCE_SIZE, TRAJECTORY_SIZE};
+
+use crate::report_run::{report, scratch};
 use serde_json::json;
 
 const PRIMITIVES: usize = 6;
 const GOAL: [f64; 2] = [0.12, 0.06];
-
-fn scratch(name: &str) -> PathBuf {
-    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).expect("scratch dir");
-    d
-}
-
-fn report(run: &Path, out: &Path) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_brittlestar"))
-        .arg("report")
-        .arg(run)
-        .arg("--out")
-        .arg(out)
-        .output()
-        .expect("the brittlestar binary runs")
-}
 
 fn check_report(out: &Path, primitives: usize) -> String {
     for (name, size) in [

@@ -13,7 +13,8 @@ use brittlestar::report::{DISPLACEMENT_SIZE, DISTANCE_SIZE, TRAJECTORY_SIZE};
 use rand::{RngExt, SeedableRng};
 use serde_json::{json, Value};
 
-fn scratch(name: &str) -> PathBuf {
+/// A fresh directory of this test run's own under cargo's test scratch space.
+pub(crate) fn scratch(name: &str) -> PathBuf {
     let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).expect("scratch dir");
@@ -101,7 +102,8 @@ fn write_recording(dir: &Path, goal: (f64, f64)) -> (usize, f64) {
     (n, (goal.0 - x).hypot(goal.1 - y))
 }
 
-fn report(run: &Path, out: &Path) -> std::process::Output {
+/// `brittlestar report RUN --out OUT`, run.
+pub(crate) fn report(run: &Path, out: &Path) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_brittlestar"))
         .arg("report")
         .arg(run)

@@ -8,7 +8,7 @@
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use crate::daemon_common::{http, status, temp_dir, test_config, wait_for, wait_ready, Reply};
+use crate::daemon_common::{http, status, temp_dir, test_config, wait_for, Reply};
 use serde_json::{json, Value};
 
 async fn post_trial(addr: std::net::SocketAddr, body: &Value) -> Reply {
@@ -37,11 +37,7 @@ fn paper() -> String {
 async fn trials_run_measured_refused_and_stopped_and_a_rig_search_resumes() {
     let rec = temp_dir("rig-trial");
     let cfg = test_config(&rec);
-    let daemon = brittlestar::daemon::start(cfg, "127.0.0.1:0".parse().unwrap())
-        .await
-        .unwrap();
-    let addr = daemon.addr();
-    wait_ready(addr).await;
+    let (daemon, addr) = crate::daemon_common::ready_daemon(cfg).await;
     let own = http(addr, "GET", "/primitives", None, "").await.json();
 
     // Before any trial: 404; a body that is no trial: 400.
@@ -198,12 +194,7 @@ async fn trials_run_measured_refused_and_stopped_and_a_rig_search_resumes() {
     .await
     .unwrap()
     .unwrap();
-    assert_eq!(
-        out.status.code(),
-        Some(0),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    crate::daemon_common::assert_exit(&out, 0);
     let report: Value = serde_json::from_slice(&out.stdout).expect("one JSON report");
     let done: Value = serde_json::from_str(&std::fs::read_to_string(&state).unwrap()).unwrap();
     let (a, b) = (

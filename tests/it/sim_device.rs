@@ -14,7 +14,7 @@ use brittlestar::sim::device::{DeviceCore, SimDevice};
 use brittlestar::sim::headless::HeadlessSim;
 use brittlestar::sim::{LinkConfig, SimConfig};
 use brittlestar_protocol::{
-    encode_vec, AckResult, Decoder, Frame, HostMsg, Mask, Message, RobotMsg, TripReason,
+    encode_vec, Ack, AckResult, Decoder, Frame, HostMsg, Mask, Message, RobotMsg, TripReason,
     PROTOCOL_VERSION,
 };
 
@@ -420,33 +420,38 @@ fn pty_device_answers_hello_and_actuate() {
     dev.shutdown();
 }
 
-#[tokio::test]
-async fn duplex_device_speaks_the_protocol() {
+/// Sends `Hello` as frame `seq` and waits (at most 5 s) for its Ack.
+async fn hello_acked<S>(port: &mut S, seq: u16) -> Ack
+where
+    S: tokio::io::AsyncRead + tokio::io::AsyncWrite + Unpin,
+{
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
-    let (dev, mut host) = SimDevice::spawn_duplex(&SimConfig::default(), &TankConfig::default(), 1)
-        .expect("duplex device");
-    host.write_all(&encode_vec(&Frame::host(
-        7,
-        HostMsg::Hello {
-            protocol_version: PROTOCOL_VERSION,
-        },
-    )))
-    .await
-    .expect("write");
+    port.write_all(&encode_vec(&Frame::host(seq, hello())))
+        .await
+        .expect("write");
     let mut dec = Decoder::new();
     let mut buf = [0u8; 256];
-    let ack = tokio::time::timeout(Duration::from_secs(5), async {
+    tokio::time::timeout(Duration::from_secs(5), async {
         loop {
-            let n = host.read(&mut buf).await.expect("read");
-            for f in dec.push_vec(&buf[..n]) {
-                if let Message::Robot(RobotMsg::Ack(a)) = f.msg {
-                    return a;
+            let n = port.read(&mut buf).await.expect("read");
+            for m in dec.push_robot_msgs(&buf[..n]) {
+                if let RobotMsg::Ack(a) = m {
+                    if a.seq == seq {
+                        return a;
+                    }
                 }
             }
         }
     })
     .await
-    .expect("an answer within 5 s");
+    .expect("an answer within 5 s")
+}
+
+#[tokio::test]
+async fn duplex_device_speaks_the_protocol() {
+    let (dev, mut host) = SimDevice::spawn_duplex(&SimConfig::default(), &TankConfig::default(), 1)
+        .expect("duplex device");
+    let ack = hello_acked(&mut host, 7).await;
     assert_eq!(ack.seq, 7);
     assert_eq!(ack.result, AckResult::Ok);
     let snaps = dev.snapshots();
@@ -487,7 +492,6 @@ proptest::proptest! {
 /// /dev/ttyACM0.
 #[tokio::test]
 async fn tokio_serial_opens_the_pty() {
-    use tokio::io::{AsyncReadExt, AsyncWriteExt};
     use tokio_serial::SerialPortBuilderExt;
     let dev =
         SimDevice::spawn_pty(&SimConfig::default(), &TankConfig::default(), 1).expect("pty device");
@@ -499,33 +503,7 @@ async fn tokio_serial_opens_the_pty() {
     let mut port = tokio_serial::new(path, 115_200)
         .open_native_async()
         .expect("tokio-serial opens the pty slave");
-    AsyncWriteExt::write_all(
-        &mut port,
-        &encode_vec(&Frame::host(
-            3,
-            HostMsg::Hello {
-                protocol_version: PROTOCOL_VERSION,
-            },
-        )),
-    )
-    .await
-    .expect("write");
-    let mut dec = Decoder::new();
-    let mut buf = [0u8; 256];
-    let ack = tokio::time::timeout(Duration::from_secs(5), async {
-        loop {
-            let n = AsyncReadExt::read(&mut port, &mut buf).await.expect("read");
-            for f in dec.push_vec(&buf[..n]) {
-                if let Message::Robot(RobotMsg::Ack(a)) = f.msg {
-                    if a.seq == 3 {
-                        return a;
-                    }
-                }
-            }
-        }
-    })
-    .await
-    .expect("an answer within 5 s");
+    let ack = hello_acked(&mut port, 3).await;
     assert_eq!(ack.result, AckResult::Ok);
 }
 

@@ -4,7 +4,7 @@
 //! OpenCV pipeline on the same frames; and the whole daemon must still reach a
 //! goal through the real camera path under that light.
 
-use crate::daemon_common::{reach_goal, temp_dir, test_config, wait_ready};
+use crate::daemon_common::{reach_goal, temp_dir, test_config};
 use crate::vision_common::*;
 use brittlestar::sim::LightPreset;
 use brittlestar::vision::tracker::Tracker;
@@ -71,11 +71,7 @@ async fn daemon_reaches_a_goal_under_realistic_light() {
     let mut cfg = test_config(&rec);
     cfg.camera.preset = LightPreset::Realistic;
     let tolerance = cfg.planner.tolerance_m;
-    let daemon = brittlestar::daemon::start(cfg, "127.0.0.1:0".parse().unwrap())
-        .await
-        .unwrap();
-    let addr = daemon.addr();
-    wait_ready(addr).await;
+    let (daemon, addr) = crate::daemon_common::ready_daemon(cfg).await;
     reach_goal(addr, br#"{"x_m":0.07,"y_m":0.02}"#, tolerance).await;
     assert_eq!(
         daemon.wait(async {}).await,
