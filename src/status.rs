@@ -193,6 +193,39 @@ pub struct StatusSnapshot {
     pub goals: Vec<GoalRecord>,
 }
 
+impl Status {
+    /// The document before anything is known: idle, the link connecting on
+    /// `port`, the camera starting, the floor uncalibrated.
+    pub fn initial(port: &str, tank: TankView) -> Status {
+        Status {
+            state: MissionState::Idle,
+            pose: None,
+            goal: None,
+            goal_feedback: None,
+            last_goal: None,
+            distance_m: None,
+            primitives_run: 0,
+            primitive_running: false,
+            last_primitive: None,
+            link: LinkView {
+                state: "connecting".into(),
+                port: port.to_string(),
+                ..LinkView::default()
+            },
+            camera: CameraView {
+                state: "starting".into(),
+                ..CameraView::default()
+            },
+            calibration: CalibrationView {
+                state: "uncalibrated".into(),
+                ..CalibrationView::default()
+            },
+            safety: SafetyView::default(),
+            tank,
+        }
+    }
+}
+
 impl StatusSnapshot {
     /// The document as served now.
     pub fn at(&self, now: Instant) -> Status {

@@ -10,7 +10,6 @@
 use std::time::{Duration, Instant};
 
 use super::vision_thread::VisionSample;
-use crate::control::MissionState;
 use crate::geometry::Rect;
 use crate::link::{LinkState, LinkStatus};
 use crate::pilot::CoreView;
@@ -49,32 +48,7 @@ fn tank_view(tank: Rect) -> TankView {
 
 /// The status document before anything is known.
 pub fn empty_status(port: &str, tank: Rect) -> Status {
-    Status {
-        state: MissionState::Idle,
-        pose: None,
-        goal: None,
-        goal_feedback: None,
-        last_goal: None,
-        distance_m: None,
-        primitives_run: 0,
-        primitive_running: false,
-        last_primitive: None,
-        link: LinkView {
-            state: "connecting".into(),
-            port: port.to_string(),
-            ..LinkView::default()
-        },
-        camera: CameraView {
-            state: "starting".into(),
-            ..CameraView::default()
-        },
-        calibration: CalibrationView {
-            state: "uncalibrated".into(),
-            ..CalibrationView::default()
-        },
-        safety: SafetyView::default(),
-        tank: tank_view(tank),
-    }
+    Status::initial(port, tank_view(tank))
 }
 
 /// The snapshot to publish at `now`.
@@ -179,7 +153,7 @@ mod tests {
     use brittlestar_protocol::Mask;
 
     use super::*;
-    use crate::control::{GoalRecord, GoalSpec};
+    use crate::control::{GoalRecord, GoalSpec, MissionState};
     use crate::geometry::{Pose2, Vec2};
     use crate::link::LinkCounters;
     use crate::pilot::PoseFix;

@@ -511,14 +511,18 @@ impl Calibrator {
         })
     }
 
+    /// Where marker `i` of the config is on the floor.
+    fn world_of(&self, i: usize) -> Vec2 {
+        let m = &self.cfg.markers[i];
+        Vec2::new(m.x_m, m.y_m)
+    }
+
     /// Assigns detections of classes shared by several markers.
     fn assign_shared(
         &self,
         unique: &[(usize, Vec2)],
         shared: &[(Vec<usize>, Vec<Vec2>)],
     ) -> Result<Vec<(usize, Vec2)>, CalibrationError> {
-        let markers = &self.cfg.markers;
-        let world_of = |i: usize| Vec2::new(markers[i].x_m, markers[i].y_m);
         // Otherwise: try every assignment, keep the one with the smallest fit error.
         let mut options: Vec<Vec<Vec<(usize, Vec2)>>> = Vec::new();
         let mut total = 1usize;
@@ -545,7 +549,7 @@ impl Calibrator {
             }
             if pairs.len() >= 4 {
                 let img: Vec<Vec2> = pairs.iter().map(|(_, p)| *p).collect();
-                let world: Vec<Vec2> = pairs.iter().map(|(i, _)| world_of(*i)).collect();
+                let world: Vec<Vec2> = pairs.iter().map(|(i, _)| self.world_of(*i)).collect();
                 if !is_degenerate(&world) {
                     if let Ok(h) = fit_homography_dlt(&img, &world) {
                         let err: f64 = img
@@ -570,7 +574,7 @@ impl Calibrator {
                     return best
                         .map(|(_, p)| p)
                         .ok_or_else(|| CalibrationError::Ambiguous {
-                            class: markers[shared[0].0[0]].class.clone(),
+                            class: self.cfg.markers[shared[0].0[0]].class.clone(),
                             seen: "no assignment gives a valid homography".into(),
                         });
                 }
@@ -591,11 +595,9 @@ impl Calibrator {
         unique: &[(usize, Vec2)],
         shared: &[(Vec<usize>, Vec<Vec2>)],
     ) -> Result<Vec<(usize, Vec2)>, CalibrationError> {
-        let markers = &self.cfg.markers;
-        let world_of = |i: usize| Vec2::new(markers[i].x_m, markers[i].y_m);
         if unique.len() >= 4 {
             let img: Vec<Vec2> = unique.iter().map(|(_, p)| *p).collect();
-            let world: Vec<Vec2> = unique.iter().map(|(i, _)| world_of(*i)).collect();
+            let world: Vec<Vec2> = unique.iter().map(|(i, _)| self.world_of(*i)).collect();
             if !is_degenerate(&world) {
                 if let Ok(h) = fit_homography_dlt(&img, &world) {
                     let mut out = Vec::new();
@@ -607,7 +609,7 @@ impl Calibrator {
                                 .enumerate()
                                 .filter(|(k, _)| !taken[*k])
                                 .filter_map(|(k, p)| {
-                                    h.apply(*p).map(|q| (k, q.distance(world_of(m))))
+                                    h.apply(*p).map(|q| (k, q.distance(self.world_of(m))))
                                 })
                                 .min_by(|a, b| a.1.total_cmp(&b.1));
                             if let Some((k, d)) = best {
@@ -624,7 +626,7 @@ impl Calibrator {
             }
         }
         Err(CalibrationError::Ambiguous {
-            class: markers[shared[0].0[0]].class.clone(),
+            class: self.cfg.markers[shared[0].0[0]].class.clone(),
             seen: format!(
                 "{} detections; too many to try and fewer than 4 unique markers to predict from",
                 shared.iter().map(|(_, s)| s.len()).sum::<usize>()

@@ -823,24 +823,13 @@ impl Tracker {
                 let r = ((d.area_px as f64 / std::f64::consts::PI).sqrt() + 4.0) as i32;
                 imgproc::circle(&mut out, c, r, Scalar::all(0.0), 3, imgproc::LINE_AA, 0)?;
                 imgproc::circle(&mut out, c, r, color, 1, imgproc::LINE_AA, 0)?;
-                imgproc::line(
-                    &mut out,
-                    Point::new(c.x - 3, c.y),
-                    Point::new(c.x + 3, c.y),
-                    color,
-                    1,
-                    imgproc::LINE_8,
-                    0,
-                )?;
-                imgproc::line(
-                    &mut out,
-                    Point::new(c.x, c.y - 3),
-                    Point::new(c.x, c.y + 3),
-                    color,
-                    1,
-                    imgproc::LINE_8,
-                    0,
-                )?;
+                for (a, b) in [((-3, 0), (3, 0)), ((0, -3), (0, 3))] {
+                    let (a, b) = (
+                        Point::new(c.x + a.0, c.y + a.1),
+                        Point::new(c.x + b.0, c.y + b.1),
+                    );
+                    imgproc::line(&mut out, a, b, color, 1, imgproc::LINE_8, 0)?;
+                }
                 imgproc::rectangle(
                     &mut out,
                     CvRect::new(d.bbox.x0, d.bbox.y0, d.bbox.width(), d.bbox.height()),
@@ -851,28 +840,14 @@ impl Tracker {
                 )?;
                 let label = format!("{} ({:.1}, {:.1})", cls.name, d.x_px, d.y_px);
                 let org = Point::new(c.x + r + 3, c.y + 4);
-                imgproc::put_text(
-                    &mut out,
-                    &label,
-                    org,
-                    imgproc::FONT_HERSHEY_SIMPLEX,
-                    0.4,
-                    Scalar::all(0.0),
-                    3,
-                    imgproc::LINE_AA,
-                    false,
-                )?;
-                imgproc::put_text(
-                    &mut out,
-                    &label,
-                    org,
-                    imgproc::FONT_HERSHEY_SIMPLEX,
-                    0.4,
-                    color,
-                    1,
-                    imgproc::LINE_AA,
-                    false,
-                )?;
+                // A black outline under the colour, readable on any floor.
+                for (paint, thickness) in [(Scalar::all(0.0), 3), (color, 1)] {
+                    let font = imgproc::FONT_HERSHEY_SIMPLEX;
+                    let aa = imgproc::LINE_AA;
+                    imgproc::put_text(
+                        &mut out, &label, org, font, 0.4, paint, thickness, aa, false,
+                    )?;
+                }
             }
         }
         Ok(out)

@@ -154,7 +154,7 @@ impl RateGate {
 mod tests {
     use super::*;
     use crate::control::{GoalOutcome, GoalPlan, GoalSpec};
-    use crate::status::{CalibrationView, CameraView, LinkView, SafetyView, TankView};
+    use crate::status::TankView;
 
     pub(crate) fn status(state: MissionState) -> Status {
         Status {
@@ -166,18 +166,7 @@ mod tests {
                 age_ms: 0,
                 quality: 0.9,
             }),
-            goal: None,
-            goal_feedback: None,
-            last_goal: None,
-            distance_m: None,
-            primitives_run: 0,
-            primitive_running: false,
-            last_primitive: None,
-            link: LinkView::default(),
-            camera: CameraView::default(),
-            calibration: CalibrationView::default(),
-            safety: SafetyView::default(),
-            tank: TankView::default(),
+            ..Status::initial("/dev/ttyACM0", TankView::default())
         }
     }
 

@@ -142,6 +142,12 @@ async fn lost_within(
     .unwrap_or_else(|_| panic!("{what}"))
 }
 
+/// A command now is refused: the link is down.
+async fn assert_down(rig: &Rig) {
+    let err = rig.handle.actuate(supervised(limb0(), 300)).await;
+    assert!(matches!(err, Err(LinkError::Down(_))), "{err:?}");
+}
+
 fn limb0() -> Mask {
     Mask::limb(0).unwrap()
 }
@@ -292,12 +298,7 @@ async fn end_of_file_cuts_off_then_reconnects() {
     stop.cancel(); // the robot end closes: EOF on the host side
     let lost = lost_within(&mut events, Duration::from_secs(2), "no cut-off event").await;
     assert!(lost.contains("end of file"), "{lost}");
-    let err = rig
-        .handle
-        .actuate(supervised(limb0(), 300))
-        .await
-        .unwrap_err();
-    assert!(matches!(err, LinkError::Down(_)), "{err:?}");
+    assert_down(&rig).await;
     // Plug a fresh robot: the link reopens, starts with an AllOff, and goes on.
     let (gates2, _stop2) = plug(&rig, RobotOpts::default()).await;
     assert!(rig.handle.wait_up(Duration::from_secs(3)).await);
@@ -399,10 +400,5 @@ async fn version_mismatch_is_a_clear_error() {
         detail.contains(&format!("version {}", PROTOCOL_VERSION + 1)),
         "{detail}"
     );
-    let err = rig
-        .handle
-        .actuate(supervised(limb0(), 300))
-        .await
-        .unwrap_err();
-    assert!(matches!(err, LinkError::Down(_)), "{err:?}");
+    assert_down(&rig).await;
 }

@@ -133,11 +133,7 @@ async fn report_reads_what_the_recorder_wrote() {
 
     let out = root.join("report");
     let res = report(&run, &out);
-    assert!(
-        res.status.success(),
-        "report failed: {}",
-        String::from_utf8_lossy(&res.stderr)
-    );
+    crate::daemon_common::assert_exit(&res, 0);
     let md = check_report(&out, PRIMITIVES);
     assert!(md.contains("| lead0 | 3 | 2.20 cm"), "{md}");
     assert!(md.contains("| lead1 | 3 | 1.80 cm"), "{md}");

@@ -153,11 +153,7 @@ fn report_on_a_recorded_run_writes_decodable_plots_and_a_summary() {
     assert!(n >= 5, "the fixture run has several primitives ({n})");
     let out = root.join("report");
     let res = report(&run, &out);
-    assert!(
-        res.status.success(),
-        "report failed: {}",
-        String::from_utf8_lossy(&res.stderr)
-    );
+    crate::daemon_common::assert_exit(&res, 0);
     let listed = String::from_utf8_lossy(&res.stdout);
     for (name, size) in [
         ("trajectory", TRAJECTORY_SIZE),
