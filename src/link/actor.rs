@@ -58,9 +58,6 @@ pub(super) struct LinkActor<C> {
     next_id: ReqId,
     replies: HashMap<ReqId, oneshot::Sender<Result<Ack, LinkError>>>,
     status_replies: HashMap<ReqId, oneshot::Sender<Result<Status, LinkError>>>,
-    /// The command just given to the session, if it carries a frame basis: the
-    /// session writes a new command's frame at once, so the next write is its.
-    timed: Option<FrameBasis>,
 }
 
 /// The session clock: tokio's (so paused test time works), as a std instant.
@@ -91,7 +88,6 @@ impl<C: Connector> LinkActor<C> {
             next_id: 0,
             replies: HashMap::new(),
             status_replies: HashMap::new(),
-            timed: None,
         }
     }
 
@@ -200,8 +196,7 @@ impl<C: Connector> LinkActor<C> {
                     match cmd {
                         LinkCmd::Send { msg, reply, basis } => {
                             self.replies.insert(id, reply);
-                            self.timed = basis;
-                            self.session.command(now(), id, msg);
+                            self.session.command(now(), id, msg, basis);
                         }
                         LinkCmd::Status { reply } => {
                             self.status_replies.insert(id, reply);
@@ -222,16 +217,13 @@ impl<C: Connector> LinkActor<C> {
             self.publish();
             match out {
                 Output::Write(bytes) => match self.write_frame(wr, &bytes).await {
+                    Ok(()) => self.session.on_written(),
+                    Err(e) => self.session.on_io_error(e),
+                },
+                Output::TimedWrite { bytes, basis } => match self.write_frame(wr, &bytes).await {
                     Ok(()) => {
                         // The wall clock, as the vision thread's capture times are.
-                        let written = std::time::Instant::now();
-                        if let (Some(basis), Some(m)) = (self.timed.take(), &self.metrics) {
-                            m.frame_to_mask.observe(basis.latency(written));
-                            m.frame_to_decision
-                                .observe(basis.decided.saturating_duration_since(basis.captured));
-                            m.handed_to_written
-                                .observe(written.saturating_duration_since(basis.handed));
-                        }
+                        self.observe_latency(&basis, std::time::Instant::now());
                         self.session.on_written();
                     }
                     Err(e) => self.session.on_io_error(e),
@@ -261,10 +253,20 @@ impl<C: Connector> LinkActor<C> {
                 Output::Ended(end) => ended = Some(end),
             }
         }
-        // A command refused without a write (no session) is not timed.
-        self.timed = None;
         self.publish();
         ended
+    }
+
+    /// A timed mask's bytes were written at `written`: its frame-to-mask
+    /// latency and the parts of it.
+    fn observe_latency(&self, basis: &FrameBasis, written: std::time::Instant) {
+        if let Some(m) = &self.metrics {
+            m.frame_to_mask.observe(basis.latency(written));
+            m.frame_to_decision
+                .observe(basis.decided.saturating_duration_since(basis.captured));
+            m.handed_to_written
+                .observe(written.saturating_duration_since(basis.handed));
+        }
     }
 
     async fn write_frame<W: AsyncWrite + Unpin>(

@@ -24,7 +24,9 @@ use brittlestar_protocol::{
 };
 use tracing::{debug, info, trace, warn};
 
-use super::types::{DecodeTotals, LinkConfig, LinkError, LinkEvent, LinkState, LinkStatus};
+use super::types::{
+    DecodeTotals, FrameBasis, LinkConfig, LinkError, LinkEvent, LinkState, LinkStatus,
+};
 
 /// Names a caller's request; the actor maps it to the caller's reply channel.
 pub type ReqId = u64;
@@ -58,6 +60,13 @@ pub enum Output {
     /// Write these bytes to the port, then call [`Session::on_written`] (or
     /// [`Session::on_io_error`] if it failed).
     Write(Vec<u8>),
+    /// [`Output::Write`] of a command decided on a camera frame
+    /// ([`Session::command`] with a basis): its frame-to-mask latency ends when these
+    /// bytes are written. Retries of it are plain writes.
+    TimedWrite {
+        bytes: Vec<u8>,
+        basis: FrameBasis,
+    },
     /// The answer to [`Session::command`].
     Reply {
         id: ReqId,
@@ -275,8 +284,12 @@ impl Session {
     /// A write or read failed (`why` says how): the session is lost.
     pub fn on_io_error(&mut self, why: String) {
         // Nothing queued to write or count belongs to a session that is over.
-        self.out
-            .retain(|o| !matches!(o, Output::Write(_) | Output::Metric(_)));
+        self.out.retain(|o| {
+            !matches!(
+                o,
+                Output::Write(_) | Output::TimedWrite { .. } | Output::Metric(_)
+            )
+        });
         match self.phase {
             Phase::Idle => {}
             Phase::ShuttingDown(_) => self.finish_shutdown(),
@@ -409,7 +422,7 @@ impl Session {
             last_uptime: uptime,
         });
         // A clean start: whatever the robot had on from before, off.
-        self.send_new(now, HostMsg::AllOff, None, 1);
+        self.send_new(now, HostMsg::AllOff, None, 1, None);
         self.set_state(LinkState::Up, None);
         info!(robot_version = version, "link up");
         self.emit(LinkEvent::Up {
@@ -423,8 +436,10 @@ impl Session {
         LinkError::Down(why.unwrap_or_else(|| "no session".into()))
     }
 
-    /// A caller's command `msg` at `now`; answered by an [`Output::Reply`] with `id`.
-    pub fn command(&mut self, now: Instant, id: ReqId, msg: HostMsg) {
+    /// A caller's command `msg` at `now`; answered by an [`Output::Reply`] with
+    /// `id`. A mask decided on a camera frame gives its `basis`: its first write
+    /// is then an [`Output::TimedWrite`] carrying it.
+    pub fn command(&mut self, now: Instant, id: ReqId, msg: HostMsg, basis: Option<FrameBasis>) {
         if !self.accepts_commands() {
             let result = Err(self.down_error());
             self.out.push_back(Output::Reply { id, result });
@@ -432,7 +447,7 @@ impl Session {
         }
         self.supersede(&msg);
         let actuate = matches!(msg, HostMsg::Actuate { .. });
-        self.send_new(now, msg, Some(id), 1);
+        self.send_new(now, msg, Some(id), 1, basis);
         if actuate {
             self.out.push_back(Output::Metric(Metric::MaskSent));
         }
@@ -473,7 +488,7 @@ impl Session {
             .iter()
             .any(|p| matches!(p.msg, HostMsg::GetStatus))
         {
-            self.send_new(now, HostMsg::GetStatus, None, 1);
+            self.send_new(now, HostMsg::GetStatus, None, 1, None);
         }
     }
 
@@ -515,7 +530,7 @@ impl Session {
                     // and makes an unanswered older one moot.
                     let attempts = self.config.retries + 1;
                     self.supersede(&HostMsg::Heartbeat);
-                    self.send_new(now, HostMsg::Heartbeat, None, attempts);
+                    self.send_new(now, HostMsg::Heartbeat, None, attempts, None);
                 }
             }
             Phase::ShuttingDown(s) => {
@@ -710,10 +725,23 @@ impl Session {
     }
 
     /// Sends `msg` with a new sequence number and waits for its ack.
-    fn send_new(&mut self, now: Instant, msg: HostMsg, waiter: Option<ReqId>, attempts: u32) {
+    fn send_new(
+        &mut self,
+        now: Instant,
+        msg: HostMsg,
+        waiter: Option<ReqId>,
+        attempts: u32,
+        basis: Option<FrameBasis>,
+    ) {
         let seq = self.next_seq();
         let bytes = encode_vec(&Frame::host(seq, msg));
-        self.write(bytes.clone());
+        match basis {
+            Some(basis) => self.out.push_back(Output::TimedWrite {
+                bytes: bytes.clone(),
+                basis,
+            }),
+            None => self.write(bytes.clone()),
+        }
         if let Phase::Open(o) = &mut self.phase {
             o.last_tx = now;
         }
@@ -849,6 +877,8 @@ mod tests {
         host_rx: Decoder,
         /// Every host frame written, with its time (ms).
         sent: Vec<(u64, Frame)>,
+        /// When a timed write went out, with its basis.
+        timed: Vec<(u64, FrameBasis)>,
         replies: Vec<(ReqId, Result<Ack, LinkError>)>,
         status_replies: Vec<(ReqId, Result<Status, LinkError>)>,
         events: Vec<LinkEvent>,
@@ -868,6 +898,7 @@ mod tests {
                 drop_actuates: 0,
                 host_rx: Decoder::new(),
                 sent: Vec::new(),
+                timed: Vec::new(),
                 replies: Vec::new(),
                 status_replies: Vec::new(),
                 events: Vec::new(),
@@ -899,24 +930,11 @@ mod tests {
                 let mut back = Vec::new();
                 while let Some(o) = self.s.poll_output() {
                     match o {
-                        Output::Write(bytes) => {
-                            self.s.on_written();
-                            for f in self.host_rx.push(&bytes).flatten() {
-                                self.sent.push((self.ms, f));
-                                if !self.robot_hears {
-                                    continue;
-                                }
-                                if matches!(f.msg, Message::Host(HostMsg::Actuate { .. }))
-                                    && self.drop_actuates > 0
-                                {
-                                    self.drop_actuates -= 1;
-                                    continue;
-                                }
-                                self.robot.receive(self.ms, &encode_vec(&f), &mut |b| {
-                                    back.extend_from_slice(b)
-                                });
-                            }
+                        Output::TimedWrite { bytes, basis } => {
+                            self.timed.push((self.ms, basis));
+                            self.written(&bytes, &mut back);
                         }
+                        Output::Write(bytes) => self.written(&bytes, &mut back),
                         Output::Reply { id, result } => self.replies.push((id, result)),
                         Output::StatusReply { id, result } => {
                             self.status_replies.push((id, result))
@@ -931,6 +949,25 @@ mod tests {
                 }
                 let now = self.now();
                 self.s.on_bytes(now, &back);
+            }
+        }
+
+        /// The bytes reached the port: the robot hears them (unless the test
+        /// says otherwise) and its answers go to `back`.
+        fn written(&mut self, bytes: &[u8], back: &mut Vec<u8>) {
+            self.s.on_written();
+            for f in self.host_rx.push(bytes).flatten() {
+                self.sent.push((self.ms, f));
+                if !self.robot_hears {
+                    continue;
+                }
+                if matches!(f.msg, Message::Host(HostMsg::Actuate { .. })) && self.drop_actuates > 0
+                {
+                    self.drop_actuates -= 1;
+                    continue;
+                }
+                self.robot
+                    .receive(self.ms, &encode_vec(&f), &mut |b| back.extend_from_slice(b));
             }
         }
 
@@ -960,7 +997,7 @@ mod tests {
 
         fn command(&mut self, id: ReqId, msg: HostMsg) -> u16 {
             let now = self.now();
-            self.s.command(now, id, msg);
+            self.s.command(now, id, msg, None);
             self.pump();
             self.last_sent_seq()
         }
@@ -1116,6 +1153,29 @@ mod tests {
             1,
             "re-sends are not new masks"
         );
+    }
+
+    /// A mask decided on a camera frame carries that frame's basis to its
+    /// first write (where the link measures frame-to-mask); its retry does not.
+    #[test]
+    fn a_timed_command_carries_its_basis_to_its_first_write_only() {
+        let mut r = Rig::up();
+        r.drop_actuates = 1;
+        let t = r.now();
+        let basis = FrameBasis {
+            captured: t,
+            decided: t,
+            handed: t,
+        };
+        r.s.command(t, 1, actuate(limb0(), 500), Some(basis));
+        r.pump();
+        r.advance(60);
+        assert!(matches!(r.reply(1), Some(Ok(a)) if a.applied == limb0()));
+        assert_eq!(r.s.status().counters.retries, 1, "the first copy was lost");
+        assert_eq!(r.timed, vec![(0, basis)]);
+        // An untimed command writes no basis.
+        r.command(2, HostMsg::AllOff);
+        assert_eq!(r.timed.len(), 1);
     }
 
     #[test]
