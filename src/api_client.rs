@@ -268,20 +268,32 @@ impl Client {
     }
 }
 
-/// [`Client::request`] from a thread without a tokio runtime (a current-thread
-/// runtime of its own for the one request). Must not be called from inside a
-/// runtime.
+/// [`Client::request`] from a thread without a tokio runtime: on a
+/// current-thread runtime of this thread's own, built on its first request and
+/// kept for the next. Must not be called from inside a runtime.
 pub fn blocking(
     client: &Client,
     method: &str,
     path: &str,
     body: Vec<u8>,
 ) -> Result<Reply, ClientError> {
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .map_err(ClientError::Runtime)?;
-    rt.block_on(client.request(method, path, &[], body))
+    thread_local! {
+        static RUNTIME: std::cell::OnceCell<tokio::runtime::Runtime> =
+            const { std::cell::OnceCell::new() };
+    }
+    RUNTIME.with(|cell| {
+        let rt = match cell.get() {
+            Some(rt) => rt,
+            None => {
+                let rt = tokio::runtime::Builder::new_current_thread()
+                    .enable_all()
+                    .build()
+                    .map_err(ClientError::Runtime)?;
+                cell.get_or_init(|| rt)
+            }
+        };
+        rt.block_on(client.request(method, path, &[], body))
+    })
 }
 
 #[cfg(test)]

@@ -143,6 +143,16 @@ impl Pose2 {
     pub fn theta_deg(&self) -> f64 {
         self.theta_rad.to_degrees()
     }
+
+    /// `[x_m, y_m, theta_deg]`, as status documents and recordings write a pose.
+    pub fn xy_deg(&self) -> [f64; 3] {
+        [self.position.x, self.position.y, self.theta_deg()]
+    }
+
+    /// Where `later` is from here, in this pose's body frame (x ahead, y left).
+    pub fn displacement_in_body(&self, later: Pose2) -> Vec2 {
+        (later.position - self.position).rotated(-self.theta_rad)
+    }
 }
 
 /// Wraps an angle to (-pi, pi].

@@ -501,8 +501,8 @@ impl PilotCore {
             name,
             predicted_m: delta(f.before, f.predicted),
             measured_m: Some(measured),
-            start: pose3(f.before),
-            end: Some(pose3(after)),
+            start: f.before.xy_deg(),
+            end: Some(after.xy_deg()),
             duration_s: m.duration_s,
             outcome: m.outcome,
         }));
@@ -543,8 +543,8 @@ impl PilotCore {
         };
         self.out.push(Output::Record(RecordEvent::PrimitiveStart {
             name: primitive.name.clone(),
-            start: pose3(before),
-            predicted_end: pose3(predicted),
+            start: before.xy_deg(),
+            predicted_end: predicted.xy_deg(),
         }));
         self.measuring = None;
         self.flight = Some(Flight {
@@ -784,10 +784,6 @@ fn delta(before: Pose2, after: Pose2) -> [f64; 2] {
         after.position.x - before.position.x,
         after.position.y - before.position.y,
     ]
-}
-
-fn pose3(p: Pose2) -> [f64; 3] {
-    [p.position.x, p.position.y, p.theta_deg()]
 }
 
 /// The tests' clock.

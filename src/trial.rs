@@ -193,13 +193,12 @@ impl TrialRun {
             .iter()
             .filter(|i| i.primitive == p.name)
             .count() as u32;
-        let d = after.position - before.position;
-        let body = d.rotated(-before.theta_rad) * 100.0;
+        let body = before.displacement_in_body(after) * 100.0;
         self.iterations.push(TrialIteration {
             primitive: p.name.clone(),
             round,
-            start: pose3(before),
-            end: pose3(after),
+            start: before.xy_deg(),
+            end: after.xy_deg(),
             displacement_body_cm: [body.x, body.y],
             distance_cm: body.norm(),
             cycle_s,
@@ -325,10 +324,6 @@ pub fn plan(
         primitives,
         iterations,
     })
-}
-
-fn pose3(p: Pose2) -> [f64; 3] {
-    [p.position.x, p.position.y, p.theta_deg()]
 }
 
 #[cfg(test)]

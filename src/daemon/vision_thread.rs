@@ -257,9 +257,7 @@ fn record_frame(
     };
     let blobs = crate::recorder::channels::blobs_of(&output.detections);
     let vision = FrameVision {
-        robot: sample
-            .robot
-            .map(|(p, q)| ([p.position.x, p.position.y, p.theta_deg()], q)),
+        robot: sample.robot.map(|(p, q)| (p.xy_deg(), q)),
         robot_detected: sample.robot_detected,
         goal: sample.goal.map(|g| [g.x, g.y]),
         calibration_error_mm: sample.calibration_error_mm,

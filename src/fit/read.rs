@@ -111,9 +111,8 @@ impl Trial {
 /// `end` relative to `start`: displacement in `start`'s body frame and the heading
 /// change (rad, wrapped).
 pub fn body_delta(start: Pose2, end: Pose2) -> (Vec2, f64) {
-    let d = (end.position - start.position).rotated(-start.theta_rad);
     (
-        d,
+        start.displacement_in_body(end),
         crate::geometry::wrap_angle(end.theta_rad - start.theta_rad),
     )
 }

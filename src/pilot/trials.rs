@@ -45,8 +45,8 @@ impl PilotCore {
         let before = self.last_pose.map(|p| p.pose).unwrap_or_default();
         self.out.push(Output::Record(RecordEvent::PrimitiveStart {
             name: primitive.name.clone(),
-            start: pose3(before),
-            predicted_end: pose3(before),
+            start: before.xy_deg(),
+            predicted_end: before.xy_deg(),
         }));
         self.measuring = None;
         self.flight = Some(Flight {

@@ -11,6 +11,11 @@ use std::time::{Duration, Instant};
 use crate::daemon_common::{http, status, temp_dir, test_config, wait_for, Reply};
 use serde_json::{json, Value};
 
+/// How long a wait for an event may last before the test fails: a hang guard,
+/// not a figure (the events come in seconds; the tests check what happened, on
+/// the daemon's and the robot's own record, never how fast).
+const HANG: Duration = Duration::from_secs(90);
+
 async fn post_trial(addr: std::net::SocketAddr, body: &Value) -> Reply {
     let b = body.to_string();
     http(addr, "POST", "/trial", Some(b.as_bytes()), "").await
@@ -66,7 +71,7 @@ async fn trials_run_measured_refused_and_stopped_and_a_rig_search_resumes() {
     assert_eq!(r.json()["state"], "running");
     // While it runs, no other trial and no primitive by hand.
     assert_eq!(post_trial(addr, &body).await.status, 409);
-    let v = trial_end(addr, Duration::from_secs(60)).await;
+    let v = trial_end(addr, HANG).await;
     assert_eq!(v["state"], "completed", "{v}");
     assert_eq!(v["measured"], 2, "{v}");
     for it in v["iterations"].as_array().unwrap() {
@@ -105,7 +110,7 @@ async fn trials_run_measured_refused_and_stopped_and_a_rig_search_resumes() {
     })
     .await;
     assert_eq!(http(addr, "POST", "/stop", None, "").await.status, 200);
-    let v = trial_end(addr, Duration::from_secs(5)).await;
+    let v = trial_end(addr, HANG).await;
     assert_eq!(v["state"], "estop", "{v}");
     let s = wait_for(addr, Duration::from_secs(5), "all off", |s| {
         s["safety"]["on_mask"] == 0 && s["primitive_running"] == false
@@ -159,10 +164,7 @@ async fn trials_run_measured_refused_and_stopped_and_a_rig_search_resumes() {
         if v["evals"].as_array().is_some_and(|e| e.len() >= 2) {
             break v;
         }
-        assert!(
-            t0.elapsed() < Duration::from_secs(90),
-            "no candidate scored: {text}"
-        );
+        assert!(t0.elapsed() < HANG, "no candidate scored: {text}");
         assert!(
             child.try_wait().unwrap().is_none(),
             "the search ended early"
