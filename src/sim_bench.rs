@@ -796,7 +796,7 @@ mod rest_measurement {
     /// after an extra dwell of 0 .. 5000 ms, against the step after a full settle.
     /// Run: `cargo test --release --lib sim_bench::rest_measurement -- --ignored --nocapture`
     #[test]
-    #[ignore]
+    #[ignore = "measurement: prints step length against dwell; run by hand (command above)"]
     fn step_length_against_dwell() {
         let cfg = Config::load(std::path::Path::new("config/sim.toml")).unwrap();
         let lib = PrimitiveLibrary::load(std::path::Path::new("config/primitives.toml")).unwrap();
@@ -832,7 +832,7 @@ mod fault_measurement {
     /// spring of limb 1 dead: how a fault changes a primitive.
     /// Run: `cargo test --release --lib sim_bench::fault_measurement -- --ignored --nocapture`
     #[test]
-    #[ignore]
+    #[ignore = "measurement: prints each primitive's effect under faults; run by hand (command above)"]
     fn primitive_effects_under_faults() {
         let cfg = Config::load(std::path::Path::new("config/sim.toml")).unwrap();
         let lib = PrimitiveLibrary::load(std::path::Path::new("config/primitives.toml")).unwrap();

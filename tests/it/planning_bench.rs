@@ -141,7 +141,7 @@ fn a_short_bench_prints_the_issue_json() {
 /// primitives that bracket the goal, which is what the geometry allows).
 /// `cargo test --release --test it planning_bench:: -- --ignored --nocapture`
 #[test]
-#[ignore]
+#[ignore = "bench: 300 goals per planner, release build; run by hand (command above)"]
 fn planning_headroom_on_a_five_primitive_star() {
     use brittlestar::geometry::{Pose2, Rect, Vec2};
     use brittlestar::planner::{

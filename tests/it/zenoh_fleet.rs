@@ -363,7 +363,7 @@ async fn two_rigs_on_zenoh_obey_only_authenticated_goals_and_a_stopped_one_is_go
 /// the sample's `age_ms`). Run:
 /// `cargo test --workspace --test it zenoh_fleet::pose_latency -- --ignored --nocapture`
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore]
+#[ignore = "bench: prints the pose latency; run by hand (command above)"]
 async fn pose_latency() {
     let p = free_port();
     let d = brittlestar::daemon::start(rig("rig-lat", p, &[]), "127.0.0.1:0".parse().unwrap())
