@@ -1,8 +1,10 @@
 //! `brittlestar characterize`: the paper's Fig. 4B procedure. Each primitive runs
 //! N times, and the displacement, direction error, rotation and duration of each
 //! run are measured through a [`PoseSource`]; the report gives per-primitive mean
-//! and spread and the overall means. Every run goes through the daemon's executor
-//! and safety supervisor ([`SimRunner`]).
+//! and spread and the overall means. Every run is the daemon's loop: a
+//! [`PilotCore`] plays it as `POST /primitive/{name}` does and waits out its
+//! settle tail, through the daemon's executor and safety supervisor
+//! ([`SimRunner`], [`crate::pilot::headless::play`]).
 //!
 //! Two modes ([`Mode`]): `sustained` (the default, the paper's procedure: the
 //! iterations run back to back as the closed loop runs them, in a seeded shuffled
@@ -39,6 +41,7 @@ use serde::Serialize;
 
 use crate::config::Config;
 use crate::geometry::{wrap_angle, Pose2, Vec2};
+use crate::pilot::headless::{self, PlayError, SimClock};
 use crate::primitives::PrimitiveLibrary;
 use crate::sim::drive::DriveReport;
 use crate::sim::runner::SimRunner;
@@ -211,6 +214,10 @@ pub enum CharacterizeError {
     Runner(#[from] crate::sim::runner::RunnerError),
     #[error("measuring the pose failed: {0}")]
     Measure(#[from] MeasureError),
+    #[error(transparent)]
+    Play(#[from] PlayError),
+    #[error("the pilot's planner: {0}")]
+    Planner(String),
     #[error("--repeats must be at least 1")]
     NoRepeats,
     #[error(
@@ -350,11 +357,14 @@ fn measure(
     let mut safety_events = 0usize;
     let n = library.primitives.len();
     let order = trial_order(n, opts.repeats, opts.mode, &mut rng);
+    let clock = SimClock::new();
+    let mut core = headless::manual_core(config, library, &clock, &runner)
+        .map_err(CharacterizeError::Planner)?;
     if opts.mode == Mode::Sustained {
         // One uncounted iteration: the counted ones all start mid-run.
         if let Some(p) = order.last().and_then(|&i| library.primitives.get(i)) {
             runner.sim().set_pose(Pose2::new(centre.x, centre.y, 0.0));
-            let out = runner.run(p);
+            let out = headless::play(&mut core, &mut runner, &clock, &p.name, None)?;
             safety_events += out.outcome.trips.len() + out.execution.trips.len();
         }
     }
@@ -381,11 +391,12 @@ fn measure(
         // so every source sees the same trials for the same seed.
         let before = runner.sim().snapshot();
         let start = source.measure(&before)?;
-        let out = runner.run(p);
+        let out = headless::play(&mut core, &mut runner, &clock, &p.name, start)?;
         safety_events += out.outcome.trips.len() + out.execution.trips.len();
         let after = runner.sim().snapshot();
         let cycle = runner.now_s() - t_start;
         let end = source.measure(&after)?;
+        headless::seen_after(&mut core, &runner, &clock, end);
         let d_true = after.robot_in_world.position - before.robot_in_world.position;
         travelled_cm += d_true.norm() * 100.0;
         measurements += 2;

@@ -3,8 +3,9 @@
 //! variants of it (every step's times scaled, steps dropped: shorter and longer
 //! strokes, other timings, the gait without its fore sweep), each run back to back
 //! (`sustained`: the springs' heat carries over, which pins their cooling) or from
-//! rest (`rested`), every primitive through the daemon's executor and safety
-//! supervisor ([`SimRunner`]). Each block is written as a recording in the daemon's
+//! rest (`rested`), every primitive played by the pilot core as
+//! `POST /primitive/{name}` plays it, through the daemon's executor and safety
+//! supervisor ([`crate::pilot::headless::play`], [`SimRunner`]). Each block is written as a recording in the daemon's
 //! own format (`run.mcap`: `/run`, `/primitives/start`, `/link/masks`,
 //! `/primitives`) with the simulated clock as its time, so what the fit reads from
 //! a simulated robot is what it reads from a rig.
@@ -25,6 +26,7 @@ use serde_json::json;
 
 use crate::config::Config;
 use crate::geometry::{Pose2, Vec2};
+use crate::pilot::headless::{self, SimClock};
 use crate::primitives::PrimitiveLibrary;
 use crate::recorder::channels::Topic;
 use crate::sim::runner::SimRunner;
@@ -213,8 +215,11 @@ pub fn simulate(
     let bar = crate::progress::bar(total, "fit-sim --simulate");
     let mut primitives = 0;
     let mut written = Vec::new();
+    let clock = SimClock::new();
     for ((b, lib), dir) in plan.blocks.iter().zip(&libs).zip(&dirs) {
         let n = lib.primitives.len();
+        let mut core =
+            headless::manual_core(config, lib, &clock, &runner).map_err(anyhow::Error::msg)?;
         let mut order: Vec<usize> = (0..n)
             .flat_map(|i| std::iter::repeat_n(i, b.repeats as usize))
             .collect();
@@ -265,7 +270,7 @@ pub fn simulate(
                         "predicted_end": start}),
             )?;
             let seen = runner.delivered().len();
-            let out = runner.run(p);
+            let out = headless::play(&mut core, &mut runner, &clock, &p.name, None)?;
             for d in runner.delivered().iter().skip(seen) {
                 w.json(
                     Topic::Mask,
@@ -277,6 +282,8 @@ pub fn simulate(
             }
             let t_end = runner.sim().now_ms();
             let end = measure(out.outcome.end, &mut rng);
+            let seen_end = Pose2::new(end[0], end[1], end[2].to_radians());
+            headless::seen_after(&mut core, &runner, &clock, Some(seen_end));
             let faulted = !out.outcome.trips.is_empty() || !out.execution.trips.is_empty();
             w.json(
                 Topic::Primitive,

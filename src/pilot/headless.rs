@@ -1,6 +1,7 @@
 //! The pilot core on the headless simulator: the daemon's loop on a simulated
-//! clock, for the tools that measure it (`sim-bench` now; the primitive learner
-//! and the simulator fit next). [`seek`] sets a goal on a [`PilotCore`] and
+//! clock, for the tools that measure it: `sim-bench` seeks goals ([`seek`]);
+//! `characterize`, and through it the primitive learner's scoring, plays
+//! primitives one at a time as `POST /primitive/{name}` does ([`play`]). [`seek`] sets a goal on a [`PilotCore`] and
 //! performs its outputs as the daemon's actor does: each launch is played by the
 //! daemon's executor through the daemon's safety supervisor ([`SimRunner`]), the
 //! core is told when the executor ended, and the simulator's clock runs to the
@@ -20,7 +21,34 @@ use super::{Input, Output, PilotCore, Sample};
 use crate::control::{ControlError, GoalOutcome, GoalRecord, GoalSpec};
 use crate::geometry::{wrap_angle, Pose2, Vec2};
 use crate::pilot::FlightEnd;
-use crate::sim::runner::SimRunner;
+use crate::sim::runner::{RunResult, SimRunner};
+
+/// The core's clock on a simulated time line: simulated milliseconds added to
+/// an arbitrary origin that is never read again (the core only ever compares
+/// instants it was given). One per core, so that its instants stay ordered.
+#[derive(Debug, Clone, Copy)]
+pub struct SimClock {
+    epoch: Instant,
+}
+
+impl SimClock {
+    pub fn new() -> Self {
+        Self {
+            epoch: Instant::now(),
+        }
+    }
+
+    /// The instant `ms` simulated milliseconds after the simulator started.
+    pub fn at(&self, ms: u64) -> Instant {
+        self.epoch + Duration::from_millis(ms)
+    }
+}
+
+impl Default for SimClock {
+    fn default() -> Self {
+        Self::new()
+    }
+}
 
 /// A camera: the true pose with Gaussian noise on each axis and on the heading.
 #[derive(Debug, Clone)]
@@ -122,10 +150,8 @@ pub fn seek(
     cameras: &mut Cameras,
     goal: Vec2,
 ) -> Result<Seek, SeekError> {
-    // An arbitrary origin: simulated milliseconds are added to it, it is never
-    // read again. The core only ever compares instants it was given.
-    let epoch = Instant::now();
-    let at = |ms: u64| epoch + Duration::from_millis(ms);
+    let clock = SimClock::new();
+    let at = |ms: u64| clock.at(ms);
     let t0 = runner.now_ms();
     let mut truth = runner.sim().true_pose();
     core.handle(Input::Link { up: true }, at(t0));
@@ -224,6 +250,96 @@ pub fn seek(
         core.handle(Input::Sample(sample(seen, at(now))), at(now));
     }
     Err(SeekError::Runaway(MAX_TURNS))
+}
+
+/// A core over `library` for [`play`]: the config's settings, the greedy
+/// planner (a manual primitive plans nothing), the link up.
+pub fn manual_core(
+    config: &crate::config::Config,
+    library: &crate::primitives::PrimitiveLibrary,
+    clock: &SimClock,
+    runner: &SimRunner,
+) -> Result<PilotCore, String> {
+    let planner = crate::planner::build(
+        crate::planner::PlannerKind::Greedy,
+        &library.nominal_models(),
+        &config.planner,
+        None,
+        None,
+    )?;
+    let mut core = PilotCore::new(
+        super::PilotSettings::from_config(config),
+        std::sync::Arc::new(library.clone()),
+        planner,
+        false,
+    );
+    core.handle(Input::Link { up: true }, clock.at(runner.now_ms()));
+    core.drain();
+    Ok(core)
+}
+
+/// Why a primitive could not be played.
+#[derive(Debug, thiserror::Error)]
+pub enum PlayError {
+    #[error("the pilot refused the primitive: {0}")]
+    Refused(#[from] ControlError),
+    #[error("the pilot launched nothing for primitive {0}")]
+    NotLaunched(String),
+}
+
+/// Plays the core's primitive `name` as `POST /primitive/{name}` does: `seen`
+/// (the camera's pose before it, `None` when the robot was not seen) goes in as
+/// a sample, the core launches the primitive, the daemon's executor plays it
+/// through the daemon's supervisor, the core is told it ended, and the
+/// simulator's clock runs to the end of the settle tail the core waits for.
+/// The caller then measures the robot and hands that pose over with
+/// [`seen_after`], from which the core measures the primitive. The core must be
+/// idle, with the link up.
+pub fn play(
+    core: &mut PilotCore,
+    runner: &mut SimRunner,
+    clock: &SimClock,
+    name: &str,
+    seen: Option<Pose2>,
+) -> Result<RunResult, PlayError> {
+    let now = runner.now_ms();
+    if let Some(pose) = seen {
+        core.handle(Input::Sample(sample(pose, clock.at(now))), clock.at(now));
+    }
+    core.run_primitive(name, clock.at(now))?;
+    let launch = core.drain().into_iter().find_map(|o| match o {
+        Output::Launch(l) => Some(l),
+        _ => None,
+    });
+    let Some(l) = launch else {
+        return Err(PlayError::NotLaunched(name.to_string()));
+    };
+    let done = runner.execute(&l.primitive);
+    let now = runner.now_ms();
+    core.handle(
+        Input::FlightEnded(FlightEnd {
+            outcome: done.execution.outcome.clone(),
+        }),
+        clock.at(now),
+    );
+    if let Some(due) = core.next_due() {
+        let wait = due.saturating_duration_since(clock.at(now)).as_millis() as u64;
+        if wait > 0 {
+            runner.idle(wait);
+        }
+    }
+    core.drain();
+    Ok(runner.result(&l.primitive, done))
+}
+
+/// The camera's pose after a [`play`]ed primitive (`None`: not seen), from
+/// which the core measures it.
+pub fn seen_after(core: &mut PilotCore, runner: &SimRunner, clock: &SimClock, seen: Option<Pose2>) {
+    if let Some(pose) = seen {
+        let now = clock.at(runner.now_ms());
+        core.handle(Input::Sample(sample(pose, now)), now);
+    }
+    core.drain();
 }
 
 fn sample(pose: Pose2, at: Instant) -> Sample {

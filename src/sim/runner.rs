@@ -262,24 +262,33 @@ impl SimRunner {
     }
 
     /// Plays `p` through the executor and supervisor, then waits out its settle
-    /// tail.
+    /// tail (the tools that drive the pilot core let the core wait it instead:
+    /// [`crate::pilot::headless::play`]).
     pub fn run(&mut self, p: &Primitive) -> RunResult {
+        let executed = self.execute(p);
+        let tail_end = self.epoch_ms + executed.execution.started_ms + u64::from(p.duration_ms());
+        let now = self.now_ms();
+        if tail_end > now {
+            self.idle(tail_end - now);
+        }
+        self.result(p, executed)
+    }
+
+    /// What `p`'s run did, once its settle tail has been waited out: the true
+    /// poses, the time from its first command (and from the call) to now, and
+    /// the robot's trips since it started other than the host's all-offs.
+    pub fn result(&self, p: &Primitive, executed: Executed) -> RunResult {
         let Executed {
             execution,
             start,
             t_call,
             trips_before,
             ..
-        } = self.execute(p);
+        } = executed;
         let first_ms = self.epoch_ms + execution.started_ms;
-        let tail_end = first_ms + u64::from(p.duration_ms());
-        let now = self.now_ms();
-        if tail_end > now {
-            self.idle(tail_end - now);
-        }
         let s = lock(&self.sim);
         let t_end = s.now_ms();
-        let trips: Vec<Trip> = s.trips()[trips_before..]
+        let trips: Vec<Trip> = s.trips()[trips_before.min(s.trips().len())..]
             .iter()
             .filter(|t| t.reason != RobotTrip::AllOff)
             .copied()
