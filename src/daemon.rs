@@ -12,7 +12,6 @@
 
 pub mod health;
 mod learned_store;
-mod link_sink;
 mod pilot;
 mod status_view;
 mod vision_thread;

@@ -17,22 +17,24 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use tokio::sync::{mpsc, oneshot, watch};
+use brittlestar_protocol::HostMsg;
+use tokio::sync::{broadcast, mpsc, oneshot, watch};
 use tokio_util::sync::CancellationToken;
 use tracing::{error, info, warn};
 
+mod commands;
+mod publish;
+
 use super::learned_store::LearnedStore;
-use super::link_sink::LinkSink;
-use super::status_view;
 use super::vision_thread::VisionSample;
 use crate::config::Config;
-use crate::control::{ControlCmd, ControlError};
-use crate::link::{LinkEvent, LinkHandle, LinkState, LinkStatus};
+use crate::control::ControlCmd;
+use crate::link::{LinkEvent, LinkHandle, LinkState};
 use crate::metrics::Metrics;
 use crate::pilot::{FlightEnd, Input, Output, PilotCore, PilotSettings, Sample};
-use crate::planner::{self, PlannerKind};
+use crate::planner;
 use crate::primitives::executor::{ExecutionReport, Executor, ExecutorConfig, RunOutcome};
-use crate::primitives::validate::{PrimitiveStore, ReloadError, RunGuard};
+use crate::primitives::validate::{PrimitiveStore, RunGuard};
 use crate::recorder::channels::LinkRecord;
 use crate::recorder::{RecordEvent, RecorderHandle};
 use crate::safety::SafetyHandle;
@@ -63,7 +65,7 @@ pub struct Parts {
     pub cancel: CancellationToken,
 }
 
-type FlightTask = tokio::task::JoinHandle<(Executor<LinkSink>, ExecutionReport)>;
+type FlightTask = tokio::task::JoinHandle<(Executor<LinkHandle>, ExecutionReport)>;
 
 /// The executor's task for the primitive in flight.
 struct InFlight {
@@ -80,7 +82,7 @@ pub struct Pilot {
     planner_config: planner::PlannerConfig,
     /// Where the learned estimate persists (`learned` planner only).
     learned: Option<LearnedStore>,
-    executor: Option<Executor<LinkSink>>,
+    executor: Option<Executor<LinkHandle>>,
     flight: Option<InFlight>,
     parts: Parts,
     last_sample: Option<Arc<VisionSample>>,
@@ -114,8 +116,11 @@ impl Pilot {
         let settings = PilotSettings::from_config(config);
         let camera_timeout = settings.camera_timeout;
         let core = PilotCore::new(settings, library, planner, learned.is_some());
-        let sink = LinkSink::new(parts.link.clone(), parts.recorder.clone());
-        let executor = Executor::new(sink, parts.safety.clone(), ExecutorConfig::default());
+        let executor = Executor::new(
+            parts.link.clone(),
+            parts.safety.clone(),
+            ExecutorConfig::default(),
+        );
         let port = parts.link.status().borrow().port.clone();
         Ok(Self {
             core,
@@ -158,7 +163,13 @@ impl Pilot {
                         self.core.handle(Input::Link { up }, Instant::now());
                     }
                 }
-                ev = link_events.recv() => if let Ok(ev) = ev { self.on_link_event(ev) },
+                ev = link_events.recv() => match ev {
+                    Ok(ev) => self.on_link_event(ev),
+                    Err(broadcast::error::RecvError::Lagged(n)) => {
+                        warn!(missed = n, "link events missed: the recording lacks them");
+                    }
+                    Err(broadcast::error::RecvError::Closed) => {}
+                },
                 r = async { match self.flight.as_mut() { Some(f) => (&mut f.task).await, None => std::future::pending().await } } => {
                     self.on_flight_done(r);
                 }
@@ -203,14 +214,29 @@ impl Pilot {
             LinkEvent::HostSilent { silent_ms } => LinkRecord::HostSilent {
                 silent_ms: *silent_ms,
             },
-            LinkEvent::Acked { .. } => return,
+            LinkEvent::Acked { seq, sent, ack } => {
+                let (mask, lease_ms) = match sent {
+                    HostMsg::Actuate { mask, lease_ms } => (mask.bits(), *lease_ms),
+                    HostMsg::AllOff => (0, 0),
+                    _ => return,
+                };
+                self.parts.recorder.record(RecordEvent::Mask {
+                    seq: *seq,
+                    mask,
+                    lease_ms,
+                    applied: Some(ack.applied.bits()),
+                    refused: Some(ack.refused.bits()),
+                    result: ack.result,
+                });
+                return;
+            }
         };
         self.parts.recorder.record(RecordEvent::Link(record));
     }
 
     fn on_flight_done(
         &mut self,
-        r: Result<(Executor<LinkSink>, ExecutionReport), tokio::task::JoinError>,
+        r: Result<(Executor<LinkHandle>, ExecutionReport), tokio::task::JoinError>,
     ) {
         self.flight = None;
         match r {
@@ -306,130 +332,6 @@ impl Pilot {
         let _ = reply.send(value);
     }
 
-    fn on_command(&mut self, cmd: ControlCmd) {
-        let now = Instant::now();
-        match cmd {
-            ControlCmd::SetGoal(goal, tag, reply) => {
-                let r = self.core.set_goal(goal, tag, now);
-                if let Ok(id) = r {
-                    info!(?goal, id, "goal set");
-                }
-                self.reply(reply, r);
-            }
-            ControlCmd::SetMission(m, reply) => {
-                let n = m.waypoints.len();
-                let r = self.core.set_mission(m, now);
-                if let Ok(id) = r {
-                    info!(waypoints = n, id, "mission set");
-                }
-                self.reply(reply, r);
-            }
-            ControlCmd::ClearGoal(reply) => {
-                let r = self.core.clear_goal(now);
-                self.reply(reply, r);
-            }
-            ControlCmd::Stop(reply) => {
-                // The handle's direct path has latched the supervisor and sent
-                // all-off already; this latches it again (idempotent) for callers
-                // without one, and the core aborts the primitive in flight.
-                self.parts.safety.estop();
-                self.core.stop(now);
-                self.reply(reply, Ok(()));
-            }
-            ControlCmd::Resume(reply) => {
-                let r = self.core.resume(now);
-                if r.is_ok() {
-                    self.parts.safety.resume();
-                }
-                self.reply(reply, r);
-            }
-            ControlCmd::RunPrimitive(name, reply) => {
-                let r = self.core.run_primitive(&name, now);
-                self.reply(reply, r);
-            }
-            ControlCmd::Calibrate(reply) => {
-                let r = self.parts.recalibrate.try_send(()).map_err(|_| {
-                    ControlError::Unavailable("a recalibration is already pending".into())
-                });
-                self.reply(reply, r);
-            }
-            ControlCmd::ListPrimitives(reply) => {
-                let list = self.core.primitive_infos();
-                self.reply(reply, list);
-            }
-            ControlCmd::Planner(kind, reply) => {
-                let r = match kind {
-                    Some(k) => self.switch_planner(k),
-                    None => Ok(self.core.planner_kind()),
-                };
-                self.reply(reply, r);
-            }
-            ControlCmd::ReloadPrimitives(reply) => {
-                let r = self.reload(now);
-                self.reply(reply, r);
-            }
-            ControlCmd::StartTrial(plan, reply) => {
-                let r = self.core.start_trial(plan, now);
-                self.reply(reply, r);
-            }
-            ControlCmd::TrialStatus(reply) => {
-                let v = self.core.trial_view(now);
-                self.reply(reply, v);
-            }
-            ControlCmd::CancelTrial(reply) => {
-                let v = self.core.cancel_trial(now);
-                self.reply(reply, v);
-            }
-        }
-    }
-
-    /// Planners A/B: the learned planner, new, starts from its file.
-    fn switch_planner(&mut self, kind: PlannerKind) -> Result<PlannerKind, ControlError> {
-        if let Some(e) = self.core.planner_switch_refused() {
-            return Err(e);
-        }
-        let learned_start = match (&self.learned, kind) {
-            (Some(store), PlannerKind::Learned) if !self.core.has_parked(kind) => Some(
-                store
-                    .load_or_prior(
-                        &self.core.library().nominal_models(),
-                        &self.planner_config.learned,
-                    )
-                    .map_err(|e| ControlError::Unavailable(format!("{e:#}")))?,
-            ),
-            _ => None,
-        };
-        self.core.switch_planner(kind, learned_start)
-    }
-
-    /// Re-reads the library; refused while a primitive runs (the old one stays).
-    fn reload(&mut self, now: Instant) -> Result<usize, ReloadError> {
-        let refused = |m: &Metrics| {
-            m.reloads_refused.inc();
-            Err(ReloadError::Busy)
-        };
-        if self.core.primitive_running() {
-            return refused(&self.parts.metrics);
-        }
-        let lib = match self.store.reload_default() {
-            Ok(lib) => lib,
-            Err(e) => {
-                match e {
-                    ReloadError::Busy => self.parts.metrics.reloads_refused.inc(),
-                    ReloadError::Invalid(_) => self.parts.metrics.reloads_invalid.inc(),
-                }
-                return Err(e);
-            }
-        };
-        match self.core.install_library(lib, now) {
-            Ok(n) => {
-                self.parts.metrics.reloads_applied.inc();
-                Ok(n)
-            }
-            Err(_) => refused(&self.parts.metrics),
-        }
-    }
-
     async fn shutdown(&mut self) {
         info!("pilot: turning everything off");
         if let Some(f) = self.flight.take() {
@@ -454,38 +356,6 @@ impl Pilot {
         }
         self.parts.recorder.close().await;
         self.publish();
-    }
-
-    fn publish(&self) {
-        let link: LinkStatus = self.parts.link.status().borrow().clone();
-        let supervisor = self.parts.safety.status();
-        let safety_trips: u64 = supervisor.trips.values().sum();
-        let now = Instant::now();
-        let core = self.core.view(now);
-        // An e-stop taken by the direct path (`POST /stop`) but not yet by the core
-        // is shown as one: the status never goes back to `seeking` in between.
-        let latched = supervisor.estop && !core.estop;
-        let view = status_view::PilotView {
-            core: if latched {
-                crate::pilot::CoreView {
-                    state: crate::control::MissionState::Estop,
-                    estop: true,
-                    ..core
-                }
-            } else {
-                core
-            },
-            link: &link,
-            safety_trips,
-            sample: self.last_sample.as_deref(),
-            port: &self.port,
-            tank: self.tank,
-            started: self.started,
-            camera_timeout: self.camera_timeout,
-        };
-        self.parts
-            .status
-            .send_replace(status_view::snapshot(&view, now));
     }
 }
 

@@ -1,17 +1,24 @@
-//! The link actor: a thin tokio shell around [`Session`]. It owns the port (opened
-//! by a [`Connector`]), feeds the session the bytes it reads, the commands it
-//! receives and the time, performs the session's outputs (writes with a bounded
-//! wait, replies, events, metrics, the published status) and reconnects with
-//! backoff.
+//! The link actor and its handle. The actor is a thin tokio shell around
+//! [`Session`]: it owns the port (opened by a [`Connector`]), feeds the session
+//! the bytes it reads, the commands it receives and the time, performs the
+//! session's outputs (writes with a bounded wait, replies, events, metrics, the
+//! published status) and reconnects with backoff. [`LinkHandle`] is what every
+//! caller holds (mpsc in, oneshot out); it is also the executor's
+//! [`MaskSink`]: a planned primitive's first mask carries its decision basis,
+//! to which the handle adds the hand-over time, so the actor times frame-to-mask
+//! latency at its write.
 //!
 //! It must not make protocol decisions (those are the session's) nor decide what
-//! to actuate: it forwards exactly the commands its handle gives it.
+//! to actuate: it forwards exactly the commands its handle gives it, and the
+//! handle only takes a [`SupervisedMask`], which only the safety supervisor
+//! makes. Every acknowledged command is announced as [`LinkEvent::Acked`] (the
+//! recorder's `/link/masks` is written from those).
 
 use std::collections::HashMap;
 use std::sync::Arc;
 use std::time::Duration;
 
-use brittlestar_protocol::{Ack, HostMsg, Status};
+use brittlestar_protocol::{Ack, AckResult, HostMsg, Limits, Status};
 use tokio::io::{AsyncReadExt, AsyncWrite, AsyncWriteExt};
 use tokio::sync::{broadcast, mpsc, oneshot, watch};
 use tokio::time::{sleep_until, timeout, Instant};
@@ -20,8 +27,151 @@ use tracing::debug;
 
 use super::connector::Connector;
 use super::session::{Metric, Output, ReqId, Session, SessionEnd};
-use super::types::{FrameBasis, LinkConfig, LinkError, LinkEvent, LinkStatus};
+use super::types::{FrameBasis, LinkConfig, LinkError, LinkEvent, LinkState, LinkStatus};
 use crate::metrics::Metrics;
+use crate::primitives::executor::{DecisionBasis, MaskSink, SinkAck, SinkError};
+use crate::safety::SupervisedMask;
+
+/// The cloneable handle of the link actor.
+#[derive(Clone, Debug)]
+pub struct LinkHandle {
+    tx: mpsc::Sender<LinkCmd>,
+    status: watch::Receiver<LinkStatus>,
+    events: broadcast::Sender<LinkEvent>,
+}
+
+impl LinkHandle {
+    pub(super) fn new(
+        tx: mpsc::Sender<LinkCmd>,
+        status: watch::Receiver<LinkStatus>,
+        events: broadcast::Sender<LinkEvent>,
+    ) -> Self {
+        Self { tx, status, events }
+    }
+
+    async fn send(&self, msg: HostMsg) -> Result<Ack, LinkError> {
+        self.send_timed(msg, None).await
+    }
+
+    async fn send_timed(&self, msg: HostMsg, basis: Option<FrameBasis>) -> Result<Ack, LinkError> {
+        let (reply, rx) = oneshot::channel();
+        self.tx
+            .send(LinkCmd::Send { msg, reply, basis })
+            .await
+            .map_err(|_| LinkError::Closed)?;
+        rx.await.map_err(|_| LinkError::Closed)?
+    }
+
+    /// Sets the complete SMA state (the supervised mask on with its lease, all
+    /// others off) and returns the robot's ack (check `result` and `refused`).
+    pub async fn actuate(&self, mask: SupervisedMask) -> Result<Ack, LinkError> {
+        self.send(HostMsg::Actuate {
+            mask: mask.mask(),
+            lease_ms: mask.lease_ms(),
+        })
+        .await
+    }
+
+    /// [`LinkHandle::actuate`] for a mask decided on a camera frame: when its
+    /// bytes are written to the port the link observes the frame-to-mask
+    /// latency ([`FrameBasis::latency`]) in `brittlestar_frame_to_mask_latency_seconds`.
+    pub async fn actuate_timed(
+        &self,
+        mask: SupervisedMask,
+        basis: FrameBasis,
+    ) -> Result<Ack, LinkError> {
+        self.send_timed(
+            HostMsg::Actuate {
+                mask: mask.mask(),
+                lease_ms: mask.lease_ms(),
+            },
+            Some(basis),
+        )
+        .await
+    }
+
+    /// Every SMA off; returns the ack (its `applied` is empty).
+    pub async fn all_off(&self) -> Result<Ack, LinkError> {
+        self.send(HostMsg::AllOff).await
+    }
+
+    /// Tightens the robot's limits.
+    pub async fn set_limits(&self, limits: Limits) -> Result<Ack, LinkError> {
+        self.send(HostMsg::SetLimits(limits)).await
+    }
+
+    /// The robot's full status report.
+    pub async fn robot_status(&self) -> Result<Status, LinkError> {
+        let (reply, rx) = oneshot::channel();
+        self.tx
+            .send(LinkCmd::Status { reply })
+            .await
+            .map_err(|_| LinkError::Closed)?;
+        rx.await.map_err(|_| LinkError::Closed)?
+    }
+
+    /// The link's state, updated on every change.
+    pub fn status(&self) -> watch::Receiver<LinkStatus> {
+        self.status.clone()
+    }
+
+    /// Cut-offs, trips and acks as they happen.
+    pub fn events(&self) -> broadcast::Receiver<LinkEvent> {
+        self.events.subscribe()
+    }
+
+    /// Waits until the link is up (or `deadline` passes).
+    pub async fn wait_up(&self, within: Duration) -> bool {
+        let mut rx = self.status.clone();
+        timeout(within, rx.wait_for(|s| s.state == LinkState::Up))
+            .await
+            .is_ok_and(|r| r.is_ok())
+    }
+}
+
+/// The executor's sink is the handle itself: each supervised mask goes to the
+/// port, a planned primitive's first one with its decision basis and the time
+/// the executor handed it over.
+impl MaskSink for LinkHandle {
+    async fn actuate(
+        &mut self,
+        supervised: SupervisedMask,
+        basis: Option<DecisionBasis>,
+    ) -> Result<SinkAck, SinkError> {
+        let r = match basis {
+            Some(b) => {
+                let basis = FrameBasis {
+                    captured: b.captured,
+                    decided: b.decided,
+                    handed: std::time::Instant::now(),
+                };
+                self.actuate_timed(supervised, basis).await
+            }
+            None => LinkHandle::actuate(self, supervised).await,
+        };
+        sink_ack(r)
+    }
+
+    async fn all_off(&mut self) -> Result<SinkAck, SinkError> {
+        sink_ack(LinkHandle::all_off(self).await)
+    }
+}
+
+/// The robot's ack as the executor sees it.
+fn sink_ack(r: Result<Ack, LinkError>) -> Result<SinkAck, SinkError> {
+    match r {
+        Ok(ack) => match ack.result {
+            AckResult::Ok | AckResult::Partial => Ok(SinkAck {
+                applied: ack.applied,
+                refused: ack.refused,
+            }),
+            other => Err(SinkError::Rejected(format!("{other:?}"))),
+        },
+        Err(LinkError::Timeout { .. }) => Err(SinkError::Timeout(0)),
+        Err(LinkError::Superseded) => Err(SinkError::Rejected("superseded".into())),
+        Err(_) => Err(SinkError::LinkDown),
+    }
+}
 
 /// What the handle asks of the actor.
 pub(super) enum LinkCmd {
