@@ -17,12 +17,15 @@
 //!
 //! It must not know where markers are in the world; that is calibration's job.
 
-use opencv::core::{Mat, Point, Rect as CvRect, Scalar, CV_8UC3};
-use opencv::imgproc;
+use opencv::core::{Mat, CV_8UC3};
 use opencv::prelude::*;
 use serde::Serialize;
 
 use crate::vision::config::{ColorClassConfig, TrackerConfig};
+
+mod annotate;
+mod lut;
+pub use lut::{bgr_to_hsv, ColorLut};
 
 /// A tracker failure (a frame it cannot read).
 #[derive(Debug, thiserror::Error)]
@@ -97,84 +100,6 @@ impl Detections {
 
     pub fn total(&self) -> usize {
         self.classes.iter().map(|c| c.blobs.len()).sum()
-    }
-}
-
-/// BGR -> HSV exactly as OpenCV's 8-bit `cvtColor(COLOR_BGR2HSV)` computes it
-/// (same fixed-point tables), H in 0..=179.
-pub fn bgr_to_hsv(b: u8, g: u8, r: u8) -> (u8, u8, u8) {
-    const SHIFT: i32 = 12;
-    let (b, g, r) = (b as i32, g as i32, r as i32);
-    let v = b.max(g).max(r);
-    let vmin = b.min(g).min(r);
-    let diff = v - vmin;
-    let sdiv = if v == 0 {
-        0
-    } else {
-        ((255 << SHIFT) as f64 / v as f64).round() as i32
-    };
-    let hdiv = if diff == 0 {
-        0
-    } else {
-        ((180 << SHIFT) as f64 / (6.0 * diff as f64)).round() as i32
-    };
-    let s = (diff * sdiv + (1 << (SHIFT - 1))) >> SHIFT;
-    let h = if v == r {
-        g - b
-    } else if v == g {
-        b - r + 2 * diff
-    } else {
-        r - g + 4 * diff
-    };
-    let mut h = (h * hdiv + (1 << (SHIFT - 1))) >> SHIFT;
-    if h < 0 {
-        h += 180;
-    }
-    (h.clamp(0, 255) as u8, s.clamp(0, 255) as u8, v as u8)
-}
-
-/// BGR -> class bitmask lookup table with `bits` bits per channel.
-#[derive(Debug, Clone)]
-pub struct ColorLut {
-    bits: u32,
-    shift: u32,
-    table: Vec<u16>,
-}
-
-impl ColorLut {
-    /// Folds the HSV boxes of all classes into one table; each cell is classified
-    /// by the colour at its centre.
-    pub fn build(classes: &[ColorClassConfig], bits: u32) -> Self {
-        let bits = bits.clamp(4, 8);
-        let shift = 8 - bits;
-        let n = 1usize << bits;
-        let half = if shift > 0 { 1u32 << (shift - 1) } else { 0 };
-        let center = |q: usize| ((q as u32) << shift | half).min(255) as u8;
-        let mut table = vec![0u16; n * n * n];
-        for bq in 0..n {
-            for gq in 0..n {
-                for rq in 0..n {
-                    let (h, s, v) = bgr_to_hsv(center(bq), center(gq), center(rq));
-                    let mut m = 0u16;
-                    for (k, c) in classes.iter().enumerate().take(16) {
-                        if c.contains_hsv(h, s, v) {
-                            m |= 1 << k;
-                        }
-                    }
-                    table[(bq << (2 * bits)) | (gq << bits) | rq] = m;
-                }
-            }
-        }
-        Self { bits, shift, table }
-    }
-
-    #[inline(always)]
-    pub fn classify(&self, b: u8, g: u8, r: u8) -> u16 {
-        let i = ((b as usize >> self.shift) << (2 * self.bits))
-            | ((g as usize >> self.shift) << self.bits)
-            | (r as usize >> self.shift);
-        // The table has exactly 2^(3 bits) entries, so `i` is always in range.
-        self.table[i]
     }
 }
 
@@ -807,73 +732,14 @@ impl Tracker {
         self.window = win;
         result
     }
-
-    /// A copy of `image` with every detection drawn and labelled.
-    pub fn annotate(&self, image: &Mat, dets: &Detections) -> Result<Mat, TrackerError> {
-        let mut out = image.try_clone()?;
-        for cls in &dets.classes {
-            let color = self
-                .classes
-                .iter()
-                .position(|c| c.name == cls.name)
-                .map(label_color)
-                .unwrap_or(Scalar::new(255.0, 255.0, 255.0, 0.0));
-            for d in &cls.blobs {
-                let c = Point::new(d.x_px.round() as i32, d.y_px.round() as i32);
-                let r = ((d.area_px as f64 / std::f64::consts::PI).sqrt() + 4.0) as i32;
-                imgproc::circle(&mut out, c, r, Scalar::all(0.0), 3, imgproc::LINE_AA, 0)?;
-                imgproc::circle(&mut out, c, r, color, 1, imgproc::LINE_AA, 0)?;
-                for (a, b) in [((-3, 0), (3, 0)), ((0, -3), (0, 3))] {
-                    let (a, b) = (
-                        Point::new(c.x + a.0, c.y + a.1),
-                        Point::new(c.x + b.0, c.y + b.1),
-                    );
-                    imgproc::line(&mut out, a, b, color, 1, imgproc::LINE_8, 0)?;
-                }
-                imgproc::rectangle(
-                    &mut out,
-                    CvRect::new(d.bbox.x0, d.bbox.y0, d.bbox.width(), d.bbox.height()),
-                    color,
-                    1,
-                    imgproc::LINE_8,
-                    0,
-                )?;
-                let label = format!("{} ({:.1}, {:.1})", cls.name, d.x_px, d.y_px);
-                let org = Point::new(c.x + r + 3, c.y + 4);
-                // A black outline under the colour, readable on any floor.
-                for (paint, thickness) in [(Scalar::all(0.0), 3), (color, 1)] {
-                    let font = imgproc::FONT_HERSHEY_SIMPLEX;
-                    let aa = imgproc::LINE_AA;
-                    imgproc::put_text(
-                        &mut out, &label, org, font, 0.4, paint, thickness, aa, false,
-                    )?;
-                }
-            }
-        }
-        Ok(out)
-    }
-}
-
-fn label_color(k: usize) -> Scalar {
-    const C: [[f64; 3]; 8] = [
-        [255.0, 255.0, 255.0],
-        [0.0, 255.0, 255.0],
-        [255.0, 255.0, 0.0],
-        [255.0, 0.0, 255.0],
-        [0.0, 255.0, 0.0],
-        [255.0, 128.0, 0.0],
-        [0.0, 128.0, 255.0],
-        [128.0, 255.0, 128.0],
-    ];
-    let c = C[k % C.len()];
-    Scalar::new(c[0], c[1], c[2], 0.0)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::vision::config::default_classes;
-    use opencv::core::{Vec3b, CV_8UC3};
+    use opencv::core::{Point, Scalar, Vec3b, CV_8UC3};
+    use opencv::imgproc;
 
     #[test]
     fn hsv_matches_opencv_exactly() {
