@@ -138,18 +138,16 @@ impl MaskSink for LinkHandle {
         supervised: SupervisedMask,
         basis: Option<DecisionBasis>,
     ) -> Result<SinkAck, SinkError> {
-        let r = match basis {
-            Some(b) => {
-                let basis = FrameBasis {
-                    captured: b.captured,
-                    decided: b.decided,
-                    handed: std::time::Instant::now(),
-                };
-                self.actuate_timed(supervised, basis).await
-            }
-            None => LinkHandle::actuate(self, supervised).await,
+        let basis = basis.map(|b| FrameBasis {
+            captured: b.captured,
+            decided: b.decided,
+            handed: std::time::Instant::now(),
+        });
+        let msg = HostMsg::Actuate {
+            mask: supervised.mask(),
+            lease_ms: supervised.lease_ms(),
         };
-        sink_ack(r)
+        sink_ack(self.send_timed(msg, basis).await)
     }
 
     async fn all_off(&mut self) -> Result<SinkAck, SinkError> {
