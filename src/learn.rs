@@ -446,7 +446,7 @@ pub fn learn(
         let mut settings = Settings::new(method, args.budget, args.seed);
         settings.start = Some(space.start().to_vec());
         settings.threads = args.threads;
-        settings.step = 0.25;
+        settings.step = space.search_step();
         let bar = crate::progress::bar(args.budget as u64, &format!("learn {method}"));
         let mut best_so_far = f64::INFINITY;
         let mut refused = 0usize;

@@ -714,7 +714,7 @@ pub fn cli(args: &LearnArgs, url: &str) -> anyhow::Result<()> {
                 let mut settings = Settings::new(m, budget.saturating_mul(3), args.seed);
                 settings.start = Some(space.start().to_vec());
                 settings.threads = 1;
-                settings.step = 0.25;
+                settings.step = space.search_step();
                 optim::minimize(
                     space.space(),
                     &settings,

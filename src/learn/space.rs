@@ -112,6 +112,11 @@ struct RawSpace {
     /// Free times are rounded to a multiple of this (ms).
     #[serde(default = "default_quantum")]
     quantum_ms: u32,
+    /// CMA-ES's first step, as a fraction of each parameter's range: 0.25 for
+    /// a search from a hand-made gait; smaller when the start point is already
+    /// a learned gait and the search should look around it.
+    #[serde(default = "default_search_step")]
+    search_step: f64,
     /// One factor on every time (steps and settle) before rounding: the
     /// one-factor scaling as a single direction of the search.
     time_scale: Option<RawFactor>,
@@ -121,6 +126,10 @@ struct RawSpace {
 
 fn default_quantum() -> u32 {
     10
+}
+
+fn default_search_step() -> f64 {
+    0.25
 }
 
 /// Where a value of the template comes from.
@@ -173,6 +182,7 @@ pub struct GaitSpace {
     timing: TimingConfig,
     primitives: Vec<BasePrimitive>,
     quantum_ms: u32,
+    search_step: f64,
     /// Parameter index of the time scale, if free.
     time_scale: Option<usize>,
     settle: NumSlot,
@@ -329,6 +339,15 @@ impl GaitSpace {
         if raw.quantum_ms == 0 {
             return Err(b.err("quantum_ms", "quantum_ms must be at least 1".into()));
         }
+        if !(raw.search_step > 0.0 && raw.search_step <= 1.0) {
+            return Err(b.err(
+                "search_step",
+                format!(
+                    "search_step must lie in (0, 1] (a fraction of each range); got {}",
+                    raw.search_step
+                ),
+            ));
+        }
         if matches!(&raw.settle_ms, RawNum::Free(f) if f.per_leader) {
             return Err(b.err(
                 "settle_ms",
@@ -461,6 +480,7 @@ impl GaitSpace {
                 })
                 .collect(),
             quantum_ms: raw.quantum_ms,
+            search_step: raw.search_step,
             time_scale,
             settle,
             steps,
@@ -483,6 +503,12 @@ impl GaitSpace {
     /// The start point the space file declares (its `start` values).
     pub fn start(&self) -> &[f64] {
         &self.start
+    }
+
+    /// CMA-ES's first step the space file declares (`search_step`, a fraction
+    /// of each parameter's range).
+    pub fn search_step(&self) -> f64 {
+        self.search_step
     }
 
     pub fn file(&self) -> &Path {
@@ -712,6 +738,40 @@ mod tests {
             assert_eq!(a.settle_ms, b.settle_ms);
             assert_eq!(a.nominal, b.nominal);
         }
+    }
+
+    /// The per-robot space starts from the learned library that ships, mask
+    /// for mask, looks around it (`search_step`), and a `search_step` outside
+    /// (0, 1] is refused with the file and the key.
+    #[test]
+    fn the_per_robot_space_starts_from_the_shipped_learned_gait() {
+        let space = GaitSpace::load(Path::new("config/gait-space-per-robot.toml")).expect("loads");
+        assert_eq!(space.search_step(), 0.1);
+        assert_eq!(shipped().search_step(), 0.25);
+        let c = space
+            .candidate(space.start(), &SafetyConfig::default())
+            .expect("the learned gait passes");
+        let learned =
+            PrimitiveLibrary::load(Path::new("config/primitives-learned.toml")).expect("learned");
+        for (a, b) in c.library.primitives.iter().zip(&learned.primitives) {
+            assert_eq!(a.schedule(), b.schedule(), "{}", a.name);
+            assert_eq!(a.settle_ms, b.settle_ms);
+        }
+        let text = std::fs::read_to_string("config/gait-space-per-robot.toml").unwrap();
+        let dir = std::env::temp_dir().join(format!("gait-space-step-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("space.toml");
+        let base = std::fs::canonicalize("config/primitives-learned.toml").unwrap();
+        let bad = text
+            .replace("search_step = 0.1", "search_step = 0.0")
+            .replace(
+                "base = \"primitives-learned.toml\"",
+                &format!("base = {:?}", base.display().to_string()),
+            );
+        std::fs::write(&f, bad).unwrap();
+        let e = GaitSpace::load(&f).expect_err("a zero step is refused").to_string();
+        assert!(e.contains("search_step") && e.contains("space.toml"), "{e}");
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     /// Every point of the box maps to library text; each is either accepted by
