@@ -769,7 +769,9 @@ mod tests {
                 &format!("base = {:?}", base.display().to_string()),
             );
         std::fs::write(&f, bad).unwrap();
-        let e = GaitSpace::load(&f).expect_err("a zero step is refused").to_string();
+        let e = GaitSpace::load(&f)
+            .expect_err("a zero step is refused")
+            .to_string();
         assert!(e.contains("search_step") && e.contains("space.toml"), "{e}");
         std::fs::remove_dir_all(&dir).ok();
     }
