@@ -359,3 +359,57 @@ fn ended(core: &PilotCore, id: u64) -> Option<GoalRecord> {
         .find(|r| r.id == id)
         .cloned()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::primitives::executor::RunOutcome;
+
+    /// A manual primitive through the core on the simulated clock: launched
+    /// by the core, played to its closing all-off, its settle tail waited out
+    /// as the core asked (the time from its first command is the library's
+    /// duration), then measured by the core from the pose handed over after it;
+    /// a second one while the first still flies is impossible by construction
+    /// (play returns idle), and an unknown name is the core's refusal.
+    #[test]
+    fn play_runs_a_manual_primitive_through_the_core_and_waits_its_tail() {
+        let config =
+            crate::config::Config::load(std::path::Path::new("config/sim.toml")).expect("config");
+        let library = crate::config::load_checked(&config).expect("library");
+        let mut runner = SimRunner::new(&config.sim, &config.tank, &config.safety, 3)
+            .expect("the simulated robot");
+        let clock = SimClock::new();
+        let mut core = manual_core(&config, &library, &clock, &runner).expect("core");
+        let p = &library.primitives[0];
+        let before = runner.sim().true_pose();
+        let out = play(&mut core, &mut runner, &clock, &p.name, Some(before)).expect("played");
+        assert_eq!(out.execution.outcome, RunOutcome::Completed);
+        assert!(out.execution.all_off_acked);
+        assert!(out.outcome.trips.is_empty(), "{:?}", out.outcome.trips);
+        assert!(
+            (out.outcome.duration_s - f64::from(p.duration_ms()) / 1000.0).abs() < 0.06,
+            "from the first command to the end of the tail: {} s against {} ms",
+            out.outcome.duration_s,
+            p.duration_ms()
+        );
+        assert!(!core.primitive_running());
+        assert!(core.measuring(), "the core waits for the pose after it");
+        let after = runner.sim().true_pose();
+        seen_after(&mut core, &runner, &clock, Some(after));
+        assert!(!core.measuring());
+        let view = core.view(clock.at(runner.now_ms()));
+        let last = view.last_primitive.expect("the core recorded it");
+        assert_eq!(last.name, p.name);
+        let measured = last.measured_m.expect("measured from the pose after it");
+        let moved = after.position - before.position;
+        assert!((measured[0] - moved.x).abs() < 1e-9 && (measured[1] - moved.y).abs() < 1e-9);
+        assert!(
+            moved.norm() > 0.005,
+            "the primitive moved the robot {moved:?}"
+        );
+        assert!(matches!(
+            play(&mut core, &mut runner, &clock, "no-such", None),
+            Err(PlayError::Refused(ControlError::UnknownPrimitive { .. }))
+        ));
+    }
+}
