@@ -9,7 +9,12 @@
 
 use std::time::Instant;
 
-use super::*;
+use brittlestar_protocol::{
+    encode_vec, AckResult, Decoder, Frame, HostMsg, Message, RobotMsg, PROTOCOL_VERSION,
+};
+use tracing::{info, trace};
+
+use super::{ms, Handshake, LinkEvent, LinkState, Open, Output, Phase, Session, SessionEnd};
 
 impl Session {
     /// A stream was opened at `now`: starts the handshake.
