@@ -422,62 +422,77 @@ impl PilotCore {
             MissionState::Seeking => {}
             _ => return,
         }
-        if let Some(rest) = self.rest {
-            if now >= rest.until {
+        let (choice, pose, basis) = match self.rest {
+            Some(rest) if now < rest.until => return,
+            Some(rest) => {
                 self.rest = None;
-                self.launch_planned(rest.choice, rest.pose, rest.basis, now);
+                (rest.choice, rest.pose, rest.basis)
             }
-            return;
-        }
-        if let Some(GoalSpec::Follow { .. }) = self.mission.goal() {
-            self.out.push(Output::Record(RecordEvent::Goal {
-                x_m: goal.x,
-                y_m: goal.y,
-                follow: true,
-            }));
-        }
-        // The decision path starts at the frame's capture when a frame led to
-        // the decision. When a command or a tick did (a goal set between two
-        // frames), the pose it used was already up to a frame period old when
-        // the command came: that age is a wait for the command, not the path's,
-        // so the path is timed from the command (`frame_to_mask` then holds the
-        // decision and the link, docs/web.md).
-        let basis = DecisionBasis {
-            captured: if self.on_frame {
-                fix.at
-            } else {
-                now.max(fix.at)
-            },
-            decided: now,
-        };
-        match self.navigator.next_within(fix.pose, goal, tolerance_m) {
-            Next::Reached { distance_m } => {
-                debug!(distance_m, "within tolerance");
-                self.mission_event(Event::Reached { distance_m }, now);
-            }
-            Next::Stop(reason) => {
-                warn!("giving up on the goal: {reason}");
-                let reason = match reason {
-                    planner::StopReason::MaxPrimitives => AbortReason::MaxPrimitives,
-                    planner::StopReason::Stalled => AbortReason::Stall,
-                    planner::StopReason::NoAdmissibleStep => AbortReason::TankBounds,
+            None => {
+                if let Some(GoalSpec::Follow { .. }) = self.mission.goal() {
+                    self.out.push(Output::Record(RecordEvent::Goal {
+                        x_m: goal.x,
+                        y_m: goal.y,
+                        follow: true,
+                    }));
+                }
+                // The decision path starts at the frame's capture when a frame led to
+                // the decision. When a command or a tick did (a goal set between two
+                // frames), the pose it used was already up to a frame period old when
+                // the command came: that age is a wait for the command, not the path's,
+                // so the path is timed from the command (`frame_to_mask` then holds the
+                // decision and the link, docs/web.md).
+                let basis = DecisionBasis {
+                    captured: if self.on_frame {
+                        fix.at
+                    } else {
+                        now.max(fix.at)
+                    },
+                    decided: now,
                 };
-                self.mission_event(Event::GaveUp(reason), now);
+                let next = self.navigator.next_within(fix.pose, goal, tolerance_m);
+                match next {
+                    Next::Reached { distance_m } => {
+                        debug!(distance_m, "within tolerance");
+                        self.mission_event(Event::Reached { distance_m }, now);
+                        return;
+                    }
+                    Next::Stop(reason) => {
+                        warn!("giving up on the goal: {reason}");
+                        let reason = match reason {
+                            planner::StopReason::MaxPrimitives => AbortReason::MaxPrimitives,
+                            planner::StopReason::Stalled => AbortReason::Stall,
+                            planner::StopReason::NoAdmissibleStep => AbortReason::TankBounds,
+                        };
+                        self.mission_event(Event::GaveUp(reason), now);
+                        return;
+                    }
+                    Next::Execute(choice) if choice.rest_ms > 0 => {
+                        debug!(
+                            rest_ms = choice.rest_ms,
+                            "resting before the next primitive"
+                        );
+                        self.rest = Some(Rest {
+                            choice,
+                            pose: fix.pose,
+                            until: now + Duration::from_millis(u64::from(choice.rest_ms)),
+                            basis,
+                        });
+                        return;
+                    }
+                    Next::Execute(choice) => (choice, fix.pose, basis),
+                }
             }
-            Next::Execute(choice) if choice.rest_ms > 0 => {
-                debug!(
-                    rest_ms = choice.rest_ms,
-                    "resting before the next primitive"
-                );
-                self.rest = Some(Rest {
-                    choice,
-                    pose: fix.pose,
-                    until: now + Duration::from_millis(u64::from(choice.rest_ms)),
-                    basis,
-                });
-            }
-            Next::Execute(choice) => self.launch_planned(choice, fix.pose, basis, now),
-        }
+        };
+        self.mission_event(Event::Launched, now);
+        self.launch(
+            choice.primitive,
+            pose,
+            choice.predicted_robot_in_world,
+            Some(basis),
+            false,
+            now,
+        );
     }
 
     /// What the primitive that ended did: recorded, and learned from when it was
@@ -511,18 +526,6 @@ impl PilotCore {
                 reason: "manual primitive done".into(),
             }));
         }
-    }
-
-    fn launch_planned(&mut self, choice: Choice, pose: Pose2, basis: DecisionBasis, now: Instant) {
-        self.mission_event(Event::Launched, now);
-        self.launch(
-            choice.primitive,
-            pose,
-            choice.predicted_robot_in_world,
-            Some(basis),
-            false,
-            now,
-        );
     }
 
     fn launch(

@@ -224,6 +224,46 @@ pub enum RecordEvent {
     Frame(Box<FrameRecord>),
 }
 
+impl RecordEvent {
+    /// The record of a link event: a [`channels::LinkRecord`] on
+    /// `/link/events`, or for an acknowledged `Actuate` or `AllOff` its mask
+    /// on `/link/masks` (every one the robot answered, the e-stop's and the
+    /// session start's all-offs included); `None` for an ack of anything else.
+    pub fn from_link(ev: &crate::link::LinkEvent) -> Option<Self> {
+        use crate::link::LinkEvent;
+        use brittlestar_protocol::HostMsg;
+        use channels::LinkRecord;
+        Some(match ev {
+            LinkEvent::Up { robot_version } => RecordEvent::Link(LinkRecord::Up {
+                robot_version: *robot_version,
+            }),
+            LinkEvent::Lost { reason } => RecordEvent::Link(LinkRecord::Lost {
+                reason: reason.clone(),
+            }),
+            LinkEvent::Trip(t) => RecordEvent::Link(LinkRecord::trip(t)),
+            LinkEvent::CentralLink { up } => RecordEvent::Link(LinkRecord::CentralLink { up: *up }),
+            LinkEvent::HostSilent { silent_ms } => RecordEvent::Link(LinkRecord::HostSilent {
+                silent_ms: *silent_ms,
+            }),
+            LinkEvent::Acked { seq, sent, ack } => {
+                let (mask, lease_ms) = match sent {
+                    HostMsg::Actuate { mask, lease_ms } => (mask.bits(), *lease_ms),
+                    HostMsg::AllOff => (0, 0),
+                    _ => return None,
+                };
+                RecordEvent::Mask {
+                    seq: *seq,
+                    mask,
+                    lease_ms,
+                    applied: Some(ack.applied.bits()),
+                    refused: Some(ack.refused.bits()),
+                    result: ack.result,
+                }
+            }
+        })
+    }
+}
+
 /// Statistics of the recorder.
 #[derive(Debug, Default)]
 pub struct RecorderStats {

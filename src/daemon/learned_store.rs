@@ -104,6 +104,28 @@ impl LearnedStore {
         true
     }
 
+    /// The daemon's planner: the config's kind over `library`'s nominal
+    /// models, and the store it persists its estimate in. With the `learned`
+    /// planner and a `learned_state_file`, the estimate starts from that file
+    /// (the nominal prior if there is none yet); a file that does not fit the
+    /// library is an error (it stops the start-up rather than being
+    /// overwritten).
+    pub fn planner_for(
+        config: &Config,
+        library: &crate::primitives::PrimitiveLibrary,
+    ) -> anyhow::Result<(Box<dyn crate::planner::Planner>, Option<Self>)> {
+        let nominal = library.nominal_models();
+        let store = Self::for_config(config);
+        let start = match &store {
+            Some(s) => Some(s.load_or_prior(&nominal, &config.planner.learned)?),
+            None => None,
+        };
+        let planner =
+            crate::planner::build(config.planner.kind, &nominal, &config.planner, start, None)
+                .map_err(|e| anyhow::anyhow!("planner: {e}"))?;
+        Ok((planner, store))
+    }
+
     /// The estimate in the file, or the nominal prior when there is none yet.
     pub fn load_or_prior(
         &self,

@@ -1,9 +1,9 @@
 //! The pilot's tokio shell: the mission actor. It feeds the synchronous
 //! [`PilotCore`] (camera samples, link changes, commands, the executor's reports,
 //! a 50 ms tick, each with the time it read once from the clock) and performs
-//! what the core asks: a launched primitive goes to the [`Executor`] on a task of
-//! its own (through the safety supervisor to the link, its first mask carrying
-//! the decision basis), an abort cancels it, records go to the recorder, the
+//! what the core asks: a launched primitive goes to the executor on a task of
+//! its own (`executor::Player`: through the safety supervisor to the link, its
+//! first mask carrying the decision basis), an abort cancels it, records go to the recorder, the
 //! learned estimate to its file. After every turn it publishes the status
 //! document; a command's reply goes out after that, so the caller's next
 //! `GET /status` already shows it.
@@ -17,13 +17,16 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use brittlestar_protocol::HostMsg;
 use tokio::sync::{broadcast, mpsc, oneshot, watch};
 use tokio_util::sync::CancellationToken;
 use tracing::{error, info, warn};
 
 mod commands;
+mod faults;
 mod publish;
+
+use faults::on_fault_hook;
+pub use faults::FaultHook;
 
 use super::learned_store::LearnedStore;
 use super::vision_thread::VisionSample;
@@ -33,23 +36,13 @@ use crate::link::{LinkEvent, LinkHandle, LinkState};
 use crate::metrics::Metrics;
 use crate::pilot::{FlightEnd, Input, Output, PilotCore, PilotSettings, Sample};
 use crate::planner;
-use crate::primitives::executor::{ExecutionReport, Executor, ExecutorConfig, RunOutcome};
-use crate::primitives::validate::{PrimitiveStore, RunGuard};
-use crate::recorder::channels::LinkRecord;
+use crate::primitives::executor::{
+    Busy, ExecutionReport, Executor, ExecutorConfig, Player, RunOutcome,
+};
+use crate::primitives::validate::PrimitiveStore;
 use crate::recorder::{RecordEvent, RecorderHandle};
 use crate::safety::SafetyHandle;
 use crate::status::StatusSnapshot;
-
-/// Fault injection for tests, on a channel of its own (never from the API).
-#[derive(Debug)]
-pub enum FaultHook {
-    /// The mission actor panics (the daemon's failure path).
-    Panic,
-    /// The mission actor blocks for good (the health watchdog).
-    Wedge,
-    /// The mission actor is busy for this long (an e-stop must not wait for it).
-    Stall(Duration),
-}
 
 /// Everything the pilot is connected to.
 pub struct Parts {
@@ -65,16 +58,6 @@ pub struct Parts {
     pub cancel: CancellationToken,
 }
 
-type FlightTask = tokio::task::JoinHandle<(Executor<LinkHandle>, ExecutionReport)>;
-
-/// The executor's task for the primitive in flight.
-struct InFlight {
-    task: FlightTask,
-    cancel: CancellationToken,
-    /// Keeps library reloads out while the primitive runs.
-    _guard: Option<RunGuard>,
-}
-
 /// The mission actor.
 pub struct Pilot {
     core: PilotCore,
@@ -82,8 +65,7 @@ pub struct Pilot {
     planner_config: planner::PlannerConfig,
     /// Where the learned estimate persists (`learned` planner only).
     learned: Option<LearnedStore>,
-    executor: Option<Executor<LinkHandle>>,
-    flight: Option<InFlight>,
+    flights: Player<LinkHandle>,
     parts: Parts,
     last_sample: Option<Arc<VisionSample>>,
     port: String,
@@ -93,42 +75,25 @@ pub struct Pilot {
 }
 
 impl Pilot {
-    /// The pilot over `store`'s library. With the `learned` planner and a
-    /// `learned_state_file`, the estimate starts from that file (the nominal
-    /// prior if there is none yet); a file that does not fit the library stops
-    /// the start-up rather than being overwritten.
+    /// The pilot over `store`'s library, with the config's planner (its
+    /// learned estimate from its file: [`LearnedStore::planner_for`]).
     pub fn new(config: &Config, store: PrimitiveStore, parts: Parts) -> anyhow::Result<Self> {
         let library = store.library();
-        let nominal = library.nominal_models();
-        let learned = LearnedStore::for_config(config);
-        let learned_start = match &learned {
-            Some(s) => Some(s.load_or_prior(&nominal, &config.planner.learned)?),
-            None => None,
-        };
-        let planner = planner::build(
-            config.planner.kind,
-            &nominal,
-            &config.planner,
-            learned_start,
-            None,
-        )
-        .map_err(|e| anyhow::anyhow!("planner: {e}"))?;
+        let (planner, learned) = LearnedStore::planner_for(config, &library)?;
         let settings = PilotSettings::from_config(config);
         let camera_timeout = settings.camera_timeout;
         let core = PilotCore::new(settings, library, planner, learned.is_some());
-        let executor = Executor::new(
-            parts.link.clone(),
-            parts.safety.clone(),
-            ExecutorConfig::default(),
-        );
         let port = parts.link.status().borrow().port.clone();
         Ok(Self {
             core,
             store,
             planner_config: config.planner.clone(),
             learned,
-            executor: Some(executor),
-            flight: None,
+            flights: Player::new(Executor::new(
+                parts.link.clone(),
+                parts.safety.clone(),
+                ExecutorConfig::default(),
+            )),
             parts,
             last_sample: None,
             port,
@@ -170,9 +135,7 @@ impl Pilot {
                     }
                     Err(broadcast::error::RecvError::Closed) => {}
                 },
-                r = async { match self.flight.as_mut() { Some(f) => (&mut f.task).await, None => std::future::pending().await } } => {
-                    self.on_flight_done(r);
-                }
+                r = self.flights.ended() => self.on_flight_done(r),
                 _ = tick.tick() => self.core.handle(Input::Tick, Instant::now()),
             }
             self.perform();
@@ -196,52 +159,20 @@ impl Pilot {
     }
 
     fn on_link_event(&mut self, ev: LinkEvent) {
-        let record = match &ev {
-            LinkEvent::Up { robot_version } => LinkRecord::Up {
-                robot_version: *robot_version,
-            },
-            LinkEvent::Lost { reason } => {
-                // Safety cut-off: the primitive is abandoned; the robot's watchdog
-                // and the next session's AllOff turn the SMAs off.
-                self.parts.safety.link_lost();
-                self.core.handle(Input::LinkLost, Instant::now());
-                LinkRecord::Lost {
-                    reason: reason.clone(),
-                }
-            }
-            LinkEvent::Trip(t) => LinkRecord::trip(t),
-            LinkEvent::CentralLink { up } => LinkRecord::CentralLink { up: *up },
-            LinkEvent::HostSilent { silent_ms } => LinkRecord::HostSilent {
-                silent_ms: *silent_ms,
-            },
-            LinkEvent::Acked { seq, sent, ack } => {
-                let (mask, lease_ms) = match sent {
-                    HostMsg::Actuate { mask, lease_ms } => (mask.bits(), *lease_ms),
-                    HostMsg::AllOff => (0, 0),
-                    _ => return,
-                };
-                self.parts.recorder.record(RecordEvent::Mask {
-                    seq: *seq,
-                    mask,
-                    lease_ms,
-                    applied: Some(ack.applied.bits()),
-                    refused: Some(ack.refused.bits()),
-                    result: ack.result,
-                });
-                return;
-            }
-        };
-        self.parts.recorder.record(RecordEvent::Link(record));
+        if let LinkEvent::Lost { .. } = ev {
+            // Safety cut-off: the primitive is abandoned; the robot's watchdog
+            // and the next session's AllOff turn the SMAs off.
+            self.parts.safety.link_lost();
+            self.core.handle(Input::LinkLost, Instant::now());
+        }
+        if let Some(record) = RecordEvent::from_link(&ev) {
+            self.parts.recorder.record(record);
+        }
     }
 
-    fn on_flight_done(
-        &mut self,
-        r: Result<(Executor<LinkHandle>, ExecutionReport), tokio::task::JoinError>,
-    ) {
-        self.flight = None;
+    fn on_flight_done(&mut self, r: Result<ExecutionReport, tokio::task::JoinError>) {
         match r {
-            Ok((exec, report)) => {
-                self.executor = Some(exec);
+            Ok(report) => {
                 self.parts.metrics.primitives_run.inc();
                 if report.outcome != RunOutcome::Completed {
                     self.parts.metrics.primitives_aborted.inc();
@@ -266,32 +197,18 @@ impl Pilot {
         for out in self.core.drain() {
             match out {
                 Output::Launch(l) => {
-                    let Some(mut exec) = self.executor.take() else {
+                    let cancel = self.parts.cancel.child_token();
+                    let guard = self.store.begin_run();
+                    if let Err(Busy) = self.flights.launch(l.primitive, l.basis, cancel, guard) {
                         error!("a launch while the executor is busy: refused");
                         let end = FlightEnd {
                             outcome: RunOutcome::SinkFailed("the executor is busy".into()),
                         };
                         self.core.handle(Input::FlightEnded(end), Instant::now());
-                        continue;
-                    };
-                    let cancel = self.parts.cancel.child_token();
-                    let c = cancel.clone();
-                    let task = tokio::spawn(async move {
-                        let report = exec.run_decided(&l.primitive, &c, l.basis).await;
-                        (exec, report)
-                    });
-                    self.flight = Some(InFlight {
-                        task,
-                        cancel,
-                        _guard: self.store.begin_run(),
-                    });
-                }
-                Output::Abort => {
-                    // The executor ends with an acknowledged all-off.
-                    if let Some(f) = &self.flight {
-                        f.cancel.cancel();
                     }
                 }
+                // The executor ends with an acknowledged all-off.
+                Output::Abort => self.flights.abort(),
                 Output::AllOff => {
                     let link = self.parts.link.clone();
                     tokio::spawn(async move {
@@ -334,10 +251,7 @@ impl Pilot {
 
     async fn shutdown(&mut self) {
         info!("pilot: turning everything off");
-        if let Some(f) = self.flight.take() {
-            f.cancel.cancel();
-            let _ = tokio::time::timeout(Duration::from_millis(500), f.task).await;
-        }
+        self.flights.stop(Duration::from_millis(500)).await;
         self.parts.safety.shutdown();
         match tokio::time::timeout(Duration::from_millis(600), self.parts.link.all_off()).await {
             Ok(Ok(ack)) => info!(applied = ack.applied.bits(), "all off acknowledged"),
@@ -356,24 +270,5 @@ impl Pilot {
         }
         self.parts.recorder.close().await;
         self.publish();
-    }
-}
-
-fn on_fault_hook(hook: FaultHook) {
-    match hook {
-        FaultHook::Wedge => {
-            warn!("TEST HOOK: the mission actor is wedged");
-            loop {
-                std::thread::sleep(Duration::from_secs(1));
-            }
-        }
-        FaultHook::Stall(d) => {
-            warn!(
-                ms = d.as_millis() as u64,
-                "TEST HOOK: the mission actor stalls"
-            );
-            std::thread::sleep(d);
-        }
-        FaultHook::Panic => panic!("injected fault: the mission actor panics"),
     }
 }

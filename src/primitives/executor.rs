@@ -3,7 +3,9 @@
 //! daemon, a recording sink in tests), and reports what the robot acknowledged.
 //! The decisions are [`ExecutorCore`]'s (sans-IO, `now` passed in; `machine.rs`);
 //! [`Executor`] is its async shell on tokio's clock, and the simulator's runner
-//! drives the same core on simulated milliseconds.
+//! drives the same core on simulated milliseconds. [`Player`] plays one
+//! primitive at a time on a task of its own (the daemon's pilot launches
+//! through it).
 //!
 //! - Before the first command it waits until every spring the primitive needs has
 //!   cooled for `min_off_ms` (springs used at the end of the previous primitive).
@@ -216,6 +218,90 @@ impl<S: MaskSink> Executor<S> {
                 }
                 Next::Done => return core.into_report(),
             }
+        }
+    }
+}
+
+/// The executor's task for the primitive in flight.
+struct InFlight<S: MaskSink> {
+    task: tokio::task::JoinHandle<(Executor<S>, ExecutionReport)>,
+    cancel: CancellationToken,
+    /// Keeps library reloads out while the primitive runs.
+    _guard: Option<super::validate::RunGuard>,
+}
+
+/// The executor, idle or playing one primitive on a task of its own (the
+/// daemon's pilot launches through it): a launch takes the executor onto the
+/// task with its cancellation token; the task gives it back with its report.
+pub struct Player<S: MaskSink> {
+    idle: Option<Executor<S>>,
+    flying: Option<InFlight<S>>,
+}
+
+/// Why a launch did not start: a primitive is already in flight.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Busy;
+
+impl<S: MaskSink + Send + Sync + 'static> Player<S> {
+    pub fn new(executor: Executor<S>) -> Self {
+        Self {
+            idle: Some(executor),
+            flying: None,
+        }
+    }
+
+    /// Plays `primitive` (its first mask with `basis`) on a task of its own, cancelled by `cancel` (or by
+    /// [`Player::abort`]); `guard` is held until it ends.
+    pub fn launch(
+        &mut self,
+        primitive: Primitive,
+        basis: Option<DecisionBasis>,
+        cancel: CancellationToken,
+        guard: Option<super::validate::RunGuard>,
+    ) -> Result<(), Busy> {
+        let mut exec = self.idle.take().ok_or(Busy)?;
+        let c = cancel.clone();
+        let task = tokio::spawn(async move {
+            let report = exec.run_decided(&primitive, &c, basis).await;
+            (exec, report)
+        });
+        self.flying = Some(InFlight {
+            task,
+            cancel,
+            _guard: guard,
+        });
+        Ok(())
+    }
+
+    /// Cancels the primitive in flight: the executor ends it with an
+    /// acknowledged all-off.
+    pub fn abort(&self) {
+        if let Some(f) = &self.flying {
+            f.cancel.cancel();
+        }
+    }
+
+    /// The report of the primitive in flight when it ends (pending while
+    /// nothing flies); the executor is idle again after it. An `Err` is the
+    /// executor's task failing (a panic): the executor is gone with it.
+    pub async fn ended(&mut self) -> Result<ExecutionReport, tokio::task::JoinError> {
+        let Some(f) = self.flying.as_mut() else {
+            return std::future::pending().await;
+        };
+        let r = (&mut f.task).await;
+        self.flying = None;
+        r.map(|(exec, report)| {
+            self.idle = Some(exec);
+            report
+        })
+    }
+
+    /// At shutdown: cancels the primitive in flight and gives its task
+    /// `within` to send its closing all-off.
+    pub async fn stop(&mut self, within: std::time::Duration) {
+        if let Some(f) = self.flying.take() {
+            f.cancel.cancel();
+            let _ = tokio::time::timeout(within, f.task).await;
         }
     }
 }
