@@ -47,12 +47,12 @@ use serde::Serialize;
 use crate::config::Config;
 use crate::control::AbortReason;
 use crate::geometry::{wrap_angle, Pose2, Vec2};
-use crate::pilot::headless::{seek, Cameras};
+use crate::pilot::headless::{manual_core, play, seek, seen_after, Cameras, SimClock};
 use crate::pilot::{PilotCore, PilotSettings};
 use crate::planner::{
     self, Effect, LearnedModel, NominalModel, PlannerKind, SequenceEffects, StopReason,
 };
-use crate::primitives::{Primitive, PrimitiveLibrary};
+use crate::primitives::PrimitiveLibrary;
 use crate::sim::runner::SimRunner;
 
 /// Which robots the episodes get (`--scenario`).
@@ -373,10 +373,14 @@ pub fn episodes(config: &Config, opts: &BenchOptions) -> Result<Vec<Episode>, Be
 }
 
 /// The simulated robot driven by the daemon's executor and supervisor
-/// ([`SimRunner`]), with the count of the supervisor's clips.
+/// ([`SimRunner`]), with the count of the supervisor's clips; with a library
+/// ([`Rig::playing`]), a pilot core that plays its primitives one by one as
+/// `POST /primitive/{name}` does.
 struct Rig {
     runner: SimRunner,
     clips: u64,
+    clock: SimClock,
+    core: Option<PilotCore>,
 }
 
 impl Rig {
@@ -384,7 +388,20 @@ impl Rig {
         let mut runner = SimRunner::new(&config.sim, &config.tank, &config.safety, seed)
             .map_err(|e| BenchError::Sim(e.to_string()))?;
         fault.apply(&mut runner);
-        Ok(Self { runner, clips: 0 })
+        Ok(Self {
+            runner,
+            clips: 0,
+            clock: SimClock::new(),
+            core: None,
+        })
+    }
+
+    /// The rig with a core over `library` for [`Rig::run`].
+    fn playing(mut self, config: &Config, library: &PrimitiveLibrary) -> Result<Self, BenchError> {
+        let core =
+            manual_core(config, library, &self.clock, &self.runner).map_err(BenchError::Setup)?;
+        self.core = Some(core);
+        Ok(self)
     }
 
     fn set_pose(&mut self, pose: Pose2) {
@@ -395,10 +412,25 @@ impl Rig {
         self.runner.sim().true_pose()
     }
 
-    /// The primitive through the executor (its cooling wait first). Returns the
-    /// outcome and the time it took including the wait (s).
-    fn run(&mut self, p: &Primitive) -> (crate::sim::headless::PrimitiveOutcome, f64) {
-        let r = self.runner.run(p);
+    /// The library's primitive `index`, played by the core through the
+    /// executor (its cooling wait first) and its settle tail waited as the
+    /// core waits it, the core seeing the true pose before and after. Returns
+    /// the true outcome.
+    fn run(&mut self, index: usize) -> Result<crate::sim::headless::PrimitiveOutcome, BenchError> {
+        let core = self
+            .core
+            .as_mut()
+            .ok_or_else(|| BenchError::Setup("the rig has no library to play".into()))?;
+        let name = core
+            .library()
+            .primitives
+            .get(index)
+            .map(|p| p.name.clone())
+            .ok_or_else(|| BenchError::Setup(format!("no primitive {index}")))?;
+        let seen = Some(self.runner.sim().true_pose());
+        let r = play(core, &mut self.runner, &self.clock, &name, seen)
+            .map_err(|e| BenchError::Setup(e.to_string()))?;
+        seen_after(core, &self.runner, &self.clock, Some(r.outcome.end));
         let clipped = r
             .execution
             .commands
@@ -407,9 +439,9 @@ impl Rig {
             .count();
         if clipped > 0 {
             self.clips += clipped as u64;
-            tracing::warn!(primitive = %p.name, trips = ?r.execution.trips, "host supervisor clipped a bench command");
+            tracing::warn!(primitive = %name, trips = ?r.execution.trips, "host supervisor clipped a bench command");
         }
-        (r.outcome, r.cycle_s)
+        Ok(r.outcome)
     }
 }
 
@@ -804,14 +836,16 @@ mod rest_measurement {
             let mut total = 0.0;
             let k = 5;
             for s in 0..k {
-                let mut rig = Rig::new(&cfg, 100 + s, Fault::None).unwrap();
+                let mut rig = Rig::new(&cfg, 100 + s, Fault::None)
+                    .and_then(|r| r.playing(&cfg, &lib))
+                    .unwrap();
                 rig.set_pose(Pose2::default());
                 for (a, b) in [(1usize, 0usize), (2, 1), (3, 2), (4, 3), (0, 4)] {
                     rig.set_pose(Pose2::default());
                     rig.runner.settle(20_000);
-                    rig.run(&lib.primitives[a]);
+                    rig.run(a).unwrap();
                     rig.runner.idle(dwell);
-                    let (o, _) = rig.run(&lib.primitives[b]);
+                    let o = rig.run(b).unwrap();
                     total += o.start.position.distance(o.end.position);
                 }
             }

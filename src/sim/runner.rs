@@ -261,9 +261,10 @@ impl SimRunner {
         }
     }
 
-    /// Plays `p` through the executor and supervisor, then waits out its settle
-    /// tail (the tools that drive the pilot core let the core wait it instead:
-    /// [`crate::pilot::headless::play`]).
+    /// Plays `p` through the executor and supervisor, then waits out its
+    /// settle tail: the runner's own tests. Every tool lets the pilot core
+    /// decide that wait ([`crate::pilot::headless::play`]), as the daemon does.
+    #[cfg(test)]
     pub fn run(&mut self, p: &Primitive) -> RunResult {
         let executed = self.execute(p);
         let tail_end = self.epoch_ms + executed.execution.started_ms + u64::from(p.duration_ms());

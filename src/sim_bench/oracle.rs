@@ -66,7 +66,7 @@ pub fn measure_true_effects(
     fault: Fault,
     estimate: OracleEstimate,
 ) -> Result<SequenceEffects, BenchError> {
-    let mut rig = Rig::new(config, seed, fault)?;
+    let mut rig = Rig::new(config, seed, fault)?.playing(config, library)?;
     let repeats = match estimate {
         OracleEstimate::Expected => {
             rig.runner
@@ -108,7 +108,7 @@ pub fn measure_true_effects(
                 },
                 None,
             );
-            let (o, _) = rig.run(&library.primitives[i]);
+            let o = rig.run(i)?;
             add(0, i, &o);
         }
     }
@@ -116,7 +116,7 @@ pub fn measure_true_effects(
     let mut prev: Option<usize> = None;
     for &i in &order {
         recentre(&mut rig);
-        let (o, _) = rig.run(&library.primitives[i]);
+        let o = rig.run(i)?;
         if let Some(j) = prev {
             add(1 + j, i, &o);
         }
