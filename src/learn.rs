@@ -131,9 +131,47 @@ pub enum Robots {
     },
 }
 
+impl Robots {
+    /// The same robots drawn from another stream.
+    pub fn with_stream(self, stream: u64) -> Self {
+        match self {
+            Robots::Randomised { n, .. } => Robots::Randomised { n, stream },
+            Robots::One {
+                seed, scenario, n, ..
+            } => Robots::One {
+                seed,
+                scenario,
+                n,
+                stream,
+            },
+        }
+    }
+
+    /// The same robots, `n` of them.
+    pub fn with_n(self, n: usize) -> Self {
+        match self {
+            Robots::Randomised { stream, .. } => Robots::Randomised { n, stream },
+            Robots::One {
+                seed,
+                scenario,
+                stream,
+                ..
+            } => Robots::One {
+                seed,
+                scenario,
+                n,
+                stream,
+            },
+        }
+    }
+}
+
 /// The stream of the training builds; held-out builds use [`HELD_OUT_STREAM`].
 pub const TRAINING_STREAM: u64 = 0x7a11_0001;
 pub const HELD_OUT_STREAM: u64 = 0x4e1d_0002;
+/// The stream of the validation builds (`--validate`): neither the search nor
+/// the held-out check draws from it.
+pub const VALIDATION_STREAM: u64 = 0x5a1d_0003;
 
 /// The builds of `robots` for search seed `seed`.
 pub fn builds(config: &Config, robots: Robots, seed: u64) -> Vec<Build> {
@@ -385,9 +423,96 @@ pub struct LearnReport {
     pub best_point: Vec<f64>,
     pub best_text: String,
     pub best: Score,
+    /// How the learned point was picked among the best training candidates
+    /// (`--validate N`); `None`: the best training candidate.
+    pub validation: Option<Validation>,
     /// The start and the learned library side by side on held-out builds.
     pub held_out: Option<Comparison>,
     pub wall_s: f64,
+}
+
+/// The validation pick: the best training candidates (and the start) scored
+/// again on builds of their own, the learned point the best there. The single
+/// best of thousands of noisy training scores is partly luck (its training
+/// figure overstates it); a second, independent score tells the candidates
+/// apart without touching the held-out builds.
+#[derive(Debug, Clone, Serialize)]
+pub struct Validation {
+    pub builds: Vec<Build>,
+    pub candidates: Vec<ValidationCandidate>,
+    /// The picked candidate's position in `candidates`.
+    pub picked: usize,
+}
+
+/// One candidate of the validation pick.
+#[derive(Debug, Clone, Serialize)]
+pub struct ValidationCandidate {
+    /// Its rank by training objective (1: the best), `None` for the start.
+    pub rank: Option<usize>,
+    pub point: Vec<f64>,
+    pub training_objective: f64,
+    /// Its objective on the validation builds, or why it was refused there
+    /// (a trip on a build it had not met).
+    pub validation_objective: Result<f64, Infeasible>,
+}
+
+/// Scores the `n` best distinct feasible candidates of `runs` and the start
+/// on `builds` and picks the lowest validation objective (the first of equals;
+/// the start when nothing scored).
+fn pick_on_validation(
+    config: &Config,
+    space: &GaitSpace,
+    runs: &[MethodRun],
+    start: &Score,
+    n: usize,
+    builds: Vec<Build>,
+    repeats: usize,
+) -> Validation {
+    let mut evals: Vec<&optim::Eval> = runs
+        .iter()
+        .flat_map(|r| r.trace.evals.iter())
+        .filter(|e| e.value.is_ok())
+        .collect();
+    evals.sort_by(|a, b| {
+        let v = |e: &optim::Eval| e.value.as_ref().copied().unwrap_or(f64::INFINITY);
+        v(a).total_cmp(&v(b))
+    });
+    let mut candidates = vec![(None, space.start().to_vec(), start.objective)];
+    for e in evals {
+        if candidates.len() > n {
+            break;
+        }
+        if candidates.iter().all(|(_, p, _)| *p != e.point) {
+            let v = e.value.as_ref().copied().unwrap_or(f64::INFINITY);
+            candidates.push((Some(candidates.len()), e.point.clone(), v));
+        }
+    }
+    let candidates: Vec<ValidationCandidate> = candidates
+        .into_par_iter()
+        .map(|(rank, point, training_objective)| {
+            let validation_objective = space
+                .candidate(&point, &config.safety)
+                .and_then(|c| score(config, &c.library, &builds, repeats, false))
+                .map(|s| s.objective);
+            ValidationCandidate {
+                rank,
+                point,
+                training_objective,
+                validation_objective,
+            }
+        })
+        .collect();
+    let picked = candidates
+        .iter()
+        .enumerate()
+        .filter_map(|(i, c)| c.validation_objective.as_ref().ok().map(|v| (i, *v)))
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .map_or(0, |(i, _)| i);
+    Validation {
+        builds,
+        candidates,
+        picked,
+    }
 }
 
 /// Why learning could not run.
@@ -481,8 +606,24 @@ pub fn learn(
         })
         .cloned()
         .ok_or(LearnError::NothingFeasible)?;
+    let validation = (args.validate > 0).then(|| {
+        let builds = builds(config, robots.with_stream(VALIDATION_STREAM), args.seed);
+        pick_on_validation(
+            config,
+            space,
+            &runs,
+            &start,
+            args.validate,
+            builds,
+            args.repeats,
+        )
+    });
+    let best_point = match &validation {
+        Some(v) => v.candidates[v.picked].point.clone(),
+        None => best_eval.point.clone(),
+    };
     let best_lib = space
-        .candidate(&best_eval.point, &config.safety)
+        .candidate(&best_point, &config.safety)
         .map_err(|e| LearnError::StartRefused(e.0))?;
     let best = score(config, &best_lib.library, &train, args.repeats, true)
         .map_err(|e| LearnError::StartRefused(e.0))?;
@@ -506,18 +647,7 @@ pub fn learn(
         _ => None,
     };
     let held_out = (args.held_out > 0).then(|| {
-        let robots = match robots {
-            Robots::One { seed, scenario, .. } => Robots::One {
-                seed,
-                scenario,
-                n: args.held_out,
-                stream: HELD_OUT_STREAM,
-            },
-            Robots::Randomised { .. } => Robots::Randomised {
-                n: args.held_out,
-                stream: HELD_OUT_STREAM,
-            },
-        };
+        let robots = robots.with_stream(HELD_OUT_STREAM).with_n(args.held_out);
         let hb = builds(config, robots, args.seed);
         compare(
             config,
@@ -539,9 +669,10 @@ pub fn learn(
         start,
         runs,
         cmaes_over_random,
-        best_point: best_eval.point.clone(),
+        best_point,
         best_text: best_lib.text,
         best,
+        validation,
         held_out,
         wall_s: t0.elapsed().as_secs_f64(),
     })
@@ -563,6 +694,7 @@ mod tests {
             robot_seed: None,
             scenario: Scenario::Healthy,
             held_out: 0,
+            validate: 0,
             out: None,
             report: None,
             threads: 2,
@@ -616,6 +748,49 @@ mod tests {
         let lib = space::checked(&text, &config.safety).expect("the learned text validates");
         assert_eq!(lib.primitives.len(), 5);
         assert!(r.best.objective <= r.start.objective);
+    }
+
+    /// `--validate`: the start and the best distinct training candidates are
+    /// scored again on validation builds (drawn from neither the training nor
+    /// the held-out stream), and the learned point is the one that did best
+    /// there, whatever its training rank.
+    #[test]
+    fn the_validation_pick_is_the_best_on_its_own_builds() {
+        let config = Config::load(std::path::Path::new("config/sim.toml")).expect("config");
+        let space = GaitSpace::load(std::path::Path::new("config/gait-space.toml")).expect("space");
+        let mut a = args(6);
+        a.validate = 3;
+        let r = learn(&config, &space, &a).expect("the search runs");
+        let v = r.validation.as_ref().expect("a validation pick");
+        assert_eq!(v.candidates[0].rank, None, "the start is a candidate");
+        assert_eq!(v.candidates.len(), 4);
+        for (i, c) in v.candidates.iter().enumerate().skip(1) {
+            assert_eq!(c.rank, Some(i));
+        }
+        for w in v.candidates[1..].windows(2) {
+            assert!(w[0].training_objective <= w[1].training_objective);
+        }
+        for (i, c) in v.candidates.iter().enumerate() {
+            for d in &v.candidates[i + 1..] {
+                assert_ne!(c.point, d.point, "candidates are distinct");
+            }
+        }
+        let picked = v.candidates[v.picked]
+            .validation_objective
+            .clone()
+            .expect("scored");
+        for c in &v.candidates {
+            if let Ok(x) = c.validation_objective {
+                assert!(picked <= x);
+            }
+        }
+        assert_eq!(r.best_point, v.candidates[v.picked].point);
+        let train: Vec<u64> = r.training_builds.iter().map(|b| b.seed).collect();
+        assert!(v.builds.iter().all(|b| !train.contains(&b.seed)));
+        let held = builds(&config, r.robots.with_stream(HELD_OUT_STREAM), a.seed);
+        let held: Vec<u64> = held.iter().map(|b| b.seed).collect();
+        assert!(v.builds.iter().all(|b| !held.contains(&b.seed)));
+        assert!(learned_text(&space, &r, &a).contains("validation build(s)"));
     }
 
     /// Training and held-out builds never share a seed, stay inside the

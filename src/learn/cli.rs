@@ -41,6 +41,12 @@ pub struct LearnArgs {
     /// (0: none).
     #[arg(long, default_value_t = 4)]
     pub held_out: usize,
+    /// Pick the learned library among this many best training candidates (and
+    /// the start) by their score on as many validation builds as training
+    /// ones, from a stream neither the search nor the held-out check uses (0:
+    /// the best training candidate, as the shipped library was picked).
+    #[arg(long, default_value_t = 0)]
+    pub validate: usize,
     /// Write the learned library here.
     #[arg(long)]
     pub out: Option<PathBuf>,

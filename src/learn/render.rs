@@ -73,7 +73,10 @@ pub fn learned_text(space: &GaitSpace, report: &LearnReport, args: &LearnArgs) -
             ));
         }
     }
-    header.push(format!(
+    if let Some(v) = &report.validation {
+        header.push(validation_line(v));
+    }
+    let mut reproduce = format!(
         "Reproduce: brittlestar learn-primitives --config {} --space {} --seed {} --budget {} --builds {} --repeats {}",
         args.config.display(),
         args.space.display(),
@@ -81,8 +84,34 @@ pub fn learned_text(space: &GaitSpace, report: &LearnReport, args: &LearnArgs) -
         args.budget,
         args.builds,
         args.repeats
-    ));
+    );
+    if let Some(seed) = args.robot_seed {
+        reproduce.push_str(&format!(
+            " --robot-seed {seed} --scenario {}",
+            args.scenario.as_str()
+        ));
+    }
+    if args.validate > 0 {
+        reproduce.push_str(&format!(" --validate {}", args.validate));
+    }
+    header.push(reproduce);
     space.library_text(&report.best_point, Some(&r_m), &header)
+}
+
+/// One line on the validation pick: which candidate, its two figures.
+fn validation_line(v: &Validation) -> String {
+    let c = &v.candidates[v.picked];
+    let which = c
+        .rank
+        .map_or("the start".to_string(), |r| format!("training rank {r}"));
+    format!(
+        "Picked on {} validation build(s) among the start and the {} best training candidates: {which} \
+         (objective {:.3} on validation, {:.3} in training).",
+        v.builds.len(),
+        v.candidates.len() - 1,
+        c.validation_objective.as_ref().copied().unwrap_or(f64::NAN),
+        c.training_objective
+    )
 }
 
 /// The per-primitive figures of a score (the paper's Fig. 4B, mean over builds).
@@ -200,6 +229,21 @@ pub fn render(r: &LearnReport, best: &PrimitiveLibrary) -> String {
         render_fig4b(&r.start),
         render_fig4b(&r.best)
     ));
+    if let Some(v) = &r.validation {
+        s.push_str(&validation_line(v));
+        s.push('\n');
+        for c in &v.candidates {
+            s.push_str(&format!(
+                "  {:<10} training {:>8.3}  validation {}\n",
+                c.rank.map_or("start".to_string(), |r| format!("#{r}")),
+                -c.training_objective,
+                match &c.validation_objective {
+                    Ok(v) => format!("{:>8.3}", -v),
+                    Err(e) => format!("refused: {}", e.0),
+                }
+            ));
+        }
+    }
     s.push_str("learned masks:\n");
     s.push_str(&timing_chart(best));
     if let Some(h) = &r.held_out {
