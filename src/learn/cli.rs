@@ -47,6 +47,11 @@ pub struct LearnArgs {
     /// the best training candidate, as the shipped library was picked).
     #[arg(long, default_value_t = 0)]
     pub validate: usize,
+    /// Start the search from the learned point of an earlier search over the
+    /// same space (its `report.json` from `--report`) instead of the space's
+    /// `start` values: a warm restart.
+    #[arg(long)]
+    pub start_from: Option<PathBuf>,
     /// Write the learned library here.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -121,7 +126,13 @@ pub fn cli(args: &LearnArgs) -> anyhow::Result<()> {
     if !args.compare.is_empty() {
         return compare_cli(&config, args);
     }
-    let space = GaitSpace::load(&args.space)?;
+    let mut space = GaitSpace::load(&args.space)?;
+    if let Some(file) = &args.start_from {
+        let point = start_point(file, &space)?;
+        space = space
+            .with_start(point)
+            .map_err(|e| anyhow::anyhow!("--start-from {}: {e}", file.display()))?;
+    }
     let report = learn(&config, &space, args)?;
     let best = space::checked(&report.best_text, &config.safety)
         .map_err(|e| anyhow::anyhow!("the learned library: {}", e.0))?;
@@ -169,4 +180,30 @@ pub fn cli(args: &LearnArgs) -> anyhow::Result<()> {
         print!("{table}");
     }
     Ok(())
+}
+
+/// The learned point of an earlier search's `report.json`, checked against
+/// `space`'s parameter names.
+fn start_point(file: &std::path::Path, space: &GaitSpace) -> anyhow::Result<Vec<f64>> {
+    #[derive(serde::Deserialize)]
+    struct Earlier {
+        parameters: Vec<String>,
+        best_point: Vec<f64>,
+    }
+    let text = std::fs::read_to_string(file)
+        .map_err(|e| anyhow::anyhow!("--start-from {}: {e}", file.display()))?;
+    let earlier: Earlier = serde_json::from_str(&text).map_err(|e| {
+        anyhow::anyhow!(
+            "--start-from {}: not a learn-primitives report.json ({e})",
+            file.display()
+        )
+    })?;
+    if earlier.parameters != space.parameter_names() {
+        anyhow::bail!(
+            "--start-from {}: its search had other parameters than {} (the same space file is needed)",
+            file.display(),
+            space.file().display()
+        );
+    }
+    Ok(earlier.best_point)
 }

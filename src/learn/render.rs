@@ -94,6 +94,9 @@ pub fn learned_text(space: &GaitSpace, report: &LearnReport, args: &LearnArgs) -
     if args.validate > 0 {
         reproduce.push_str(&format!(" --validate {}", args.validate));
     }
+    if let Some(f) = &args.start_from {
+        reproduce.push_str(&format!(" --start-from {}", f.display()));
+    }
     header.push(reproduce);
     space.library_text(&report.best_point, Some(&r_m), &header)
 }

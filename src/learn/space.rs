@@ -505,6 +505,34 @@ impl GaitSpace {
         &self.start
     }
 
+    /// The same space started from `point` instead (a warm restart from an
+    /// earlier search's best, `--start-from`): it must have one value per
+    /// parameter, each inside its range.
+    pub fn with_start(mut self, point: Vec<f64>) -> Result<Self, String> {
+        let params = self.space.params();
+        if point.len() != params.len() {
+            return Err(format!(
+                "{} values for the {} parameters of {}",
+                point.len(),
+                params.len(),
+                self.file.display()
+            ));
+        }
+        for (p, v) in params.iter().zip(&point) {
+            if !(v.is_finite() && (p.lo..=p.hi).contains(v)) {
+                return Err(format!(
+                    "{} = {v} is outside its range {}..{} in {}",
+                    p.name,
+                    p.lo,
+                    p.hi,
+                    self.file.display()
+                ));
+            }
+        }
+        self.start = point;
+        Ok(self)
+    }
+
     /// CMA-ES's first step the space file declares (`search_step`, a fraction
     /// of each parameter's range).
     pub fn search_step(&self) -> f64 {
@@ -722,6 +750,28 @@ mod tests {
 
     fn shipped() -> GaitSpace {
         GaitSpace::load(Path::new("config/gait-space.toml")).expect("the shipped space loads")
+    }
+
+    /// A warm restart's start must fit the space: one value per parameter,
+    /// each in its range; a point that does becomes the start.
+    #[test]
+    fn a_warm_start_is_checked_against_the_space() {
+        let space = shipped();
+        let n = space.space().dim();
+        let short = space.clone().with_start(vec![0.5; n - 1]).unwrap_err();
+        assert!(
+            short.contains(&format!("for the {n} parameters")),
+            "{short}"
+        );
+        let mut far = space.start().to_vec();
+        far[0] = space.space().params()[0].hi + 1.0;
+        let far = space.clone().with_start(far).unwrap_err();
+        assert!(far.contains("outside its range"), "{far}");
+        let mut moved = space.start().to_vec();
+        let p = &space.space().params()[0];
+        moved[0] = 0.5 * (p.lo + p.hi);
+        let warm = space.with_start(moved.clone()).expect("inside the box");
+        assert_eq!(warm.start(), &moved[..]);
     }
 
     /// The start point of the shipped space is the paper's gait, step for step.
