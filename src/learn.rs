@@ -695,6 +695,7 @@ mod tests {
             scenario: Scenario::Healthy,
             held_out: 0,
             validate: 0,
+            start_from: None,
             out: None,
             report: None,
             threads: 2,
