@@ -117,7 +117,7 @@ enum Command {
     /// Search for a faster gait in the simulator (CMA-ES against random search at
     /// the same budget over config/gait-space.toml); every candidate is validated
     /// as the daemon validates a library (see docs/learning.md).
-    LearnPrimitives(brittlestar::learn::LearnArgs),
+    LearnPrimitives(Box<brittlestar::learn::LearnArgs>),
     /// Fit the simulator's robot to recordings (its limb strengths, sweep gain,
     /// cooling, friction, drift and noise), with intervals; writes a [sim.robot]
     /// overlay (see docs/fit-sim.md). `--simulate experiments/identify.toml`

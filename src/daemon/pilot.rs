@@ -65,7 +65,7 @@ pub struct Pilot {
     planner_config: planner::PlannerConfig,
     /// Where the learned estimate persists (`learned` planner only).
     learned: Option<LearnedStore>,
-    flights: Player<LinkHandle>,
+    player: Player<LinkHandle>,
     parts: Parts,
     last_sample: Option<Arc<VisionSample>>,
     port: String,
@@ -89,7 +89,7 @@ impl Pilot {
             store,
             planner_config: config.planner.clone(),
             learned,
-            flights: Player::new(Executor::new(
+            player: Player::new(Executor::new(
                 parts.link.clone(),
                 parts.safety.clone(),
                 ExecutorConfig::default(),
@@ -135,7 +135,7 @@ impl Pilot {
                     }
                     Err(broadcast::error::RecvError::Closed) => {}
                 },
-                r = self.flights.ended() => self.on_flight_done(r),
+                r = self.player.ended() => self.on_flight_done(r),
                 _ = tick.tick() => self.core.handle(Input::Tick, Instant::now()),
             }
             self.perform();
@@ -199,7 +199,7 @@ impl Pilot {
                 Output::Launch(l) => {
                     let cancel = self.parts.cancel.child_token();
                     let guard = self.store.begin_run();
-                    if let Err(Busy) = self.flights.launch(l.primitive, l.basis, cancel, guard) {
+                    if let Err(Busy) = self.player.launch(l.primitive, l.basis, cancel, guard) {
                         error!("a launch while the executor is busy: refused");
                         let end = FlightEnd {
                             outcome: RunOutcome::SinkFailed("the executor is busy".into()),
@@ -208,7 +208,7 @@ impl Pilot {
                     }
                 }
                 // The executor ends with an acknowledged all-off.
-                Output::Abort => self.flights.abort(),
+                Output::Abort => self.player.abort(),
                 Output::AllOff => {
                     let link = self.parts.link.clone();
                     tokio::spawn(async move {
@@ -251,7 +251,7 @@ impl Pilot {
 
     async fn shutdown(&mut self) {
         info!("pilot: turning everything off");
-        self.flights.stop(Duration::from_millis(500)).await;
+        self.player.stop(Duration::from_millis(500)).await;
         self.parts.safety.shutdown();
         match tokio::time::timeout(Duration::from_millis(600), self.parts.link.all_off()).await {
             Ok(Ok(ack)) => info!(applied = ack.applied.bits(), "all off acknowledged"),

@@ -7,7 +7,7 @@ use std::path::Path;
 use std::time::Duration;
 
 use brittlestar::primitives::executor::{
-    ExecutionReport, Executor, ExecutorConfig, RecordingSink, RunOutcome,
+    Busy, ExecutionReport, Executor, ExecutorConfig, Player, RecordingSink, RunOutcome,
 };
 use brittlestar::primitives::PrimitiveLibrary;
 use brittlestar::safety::{SafetyConfig, SafetyHandle, SafetySupervisor, TripReason};
@@ -194,5 +194,40 @@ async fn a_failing_sink_ends_the_run() {
         report.outcome
     );
     assert!(!report.all_off_acked);
+    rig.camera.cancel();
+}
+
+/// The daemon's `Player`: one primitive at a time on a task of its own; a
+/// second launch while one flies is refused (`Busy`), the report comes back
+/// when it ends and the executor is idle again; an abort ends it at once with
+/// the all-off; with nothing in flight `ended` never resolves.
+#[tokio::test(start_paused = true)]
+async fn the_player_flies_one_primitive_at_a_time_and_an_abort_ends_it_all_off() {
+    let rig = Rig::new();
+    let mut player = Player::new(rig.executor(RecordingSink::new()));
+    let p = rig.lib.primitives[0].clone();
+    player
+        .launch(p.clone(), None, CancellationToken::new(), None)
+        .expect("idle: it launches");
+    assert_eq!(
+        player.launch(p.clone(), None, CancellationToken::new(), None),
+        Err(Busy)
+    );
+    let report = player.ended().await.expect("the task ends");
+    assert_eq!(report.outcome, RunOutcome::Completed);
+    assert_eq!(report.ended_ms - report.started_ms, p.active_ms() as u64);
+    // Idle again: the next launch is taken, and an abort 300 ms in ends it.
+    player
+        .launch(p.clone(), None, CancellationToken::new(), None)
+        .expect("idle again after the report");
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    player.abort();
+    let report = player.ended().await.expect("the task ends");
+    assert_eq!(report.outcome, RunOutcome::Cancelled);
+    assert!(report.all_off_acked);
+    assert_eq!(rig.safety.status().on_mask, Mask::EMPTY);
+    // Nothing in flight: `ended` stays pending.
+    let pending = tokio::time::timeout(Duration::from_secs(5), player.ended()).await;
+    assert!(pending.is_err(), "ended resolved with nothing in flight");
     rig.camera.cancel();
 }
