@@ -364,7 +364,7 @@ fn measure(
         // One uncounted iteration: the counted ones all start mid-run.
         if let Some(p) = order.last().and_then(|&i| library.primitives.get(i)) {
             runner.sim().set_pose(Pose2::new(centre.x, centre.y, 0.0));
-            let out = headless::play(&mut core, &mut runner, &clock, &p.name, None)?;
+            let out = headless::play(&mut core, &mut runner, &clock, &p.name, None)?.run;
             safety_events += out.outcome.trips.len() + out.execution.trips.len();
         }
     }
@@ -391,7 +391,7 @@ fn measure(
         // so every source sees the same trials for the same seed.
         let before = runner.sim().snapshot();
         let start = source.measure(&before)?;
-        let out = headless::play(&mut core, &mut runner, &clock, &p.name, start)?;
+        let out = headless::play(&mut core, &mut runner, &clock, &p.name, start)?.run;
         safety_events += out.outcome.trips.len() + out.execution.trips.len();
         let after = runner.sim().snapshot();
         let cycle = runner.now_s() - t_start;

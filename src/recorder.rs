@@ -264,6 +264,71 @@ impl RecordEvent {
     }
 }
 
+/// One run written synchronously, at the times the caller gives, through the
+/// recorder's own writer and channels: what a tool on simulated time records
+/// (`fit-sim --simulate`), so that its files are the daemon's, message for
+/// message. The recorder thread's lifecycle (rotation, flush cadence, a run
+/// replaced by the next) is not involved: the caller opens one run in a
+/// directory of its choice and finishes it.
+pub struct RunFile {
+    writer: RunWriter,
+    stats: RecorderStats,
+}
+
+impl RunFile {
+    /// Opens the run in `dir`: its `/run` start (`label`, `goal`, as the
+    /// daemon writes it for a goal) and the scene at `at`, which is also the
+    /// origin of the run's times (the trajectory's `t_s`).
+    pub fn create(
+        dir: &Path,
+        label: &str,
+        goal: serde_json::Value,
+        scene: &RunScene,
+        at: Instant,
+    ) -> Result<Self, RecorderError> {
+        let wall0_ns = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map(|d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+            .unwrap_or(0);
+        let mut writer = RunWriter::open(
+            dir.to_path_buf(),
+            ImageFormat::default(),
+            scene,
+            wall0_ns,
+            at,
+        )?;
+        let stats = RecorderStats::default();
+        let start = json!({"label": label, "goal": goal, "event": "start"});
+        writer.write_json(channels::Topic::Run, at, &start, &stats);
+        writer.write_scene(at, scene, &stats);
+        Ok(Self { writer, stats })
+    }
+
+    /// Writes `ev` at `at` as the recorder thread would (a `RunStart` or
+    /// `RunEnd` is not a message of the run: this file is one run).
+    pub fn record(&mut self, ev: RecordEvent, at: Instant) {
+        self.writer.write_event(ev, at, &self.stats);
+    }
+
+    /// Ends the run (`/run` end with `reason` at `at`) and writes its summary;
+    /// the bytes written. A write that failed on the way is an error here.
+    pub fn finish(mut self, reason: &str, at: Instant) -> Result<u64, RecorderError> {
+        let end = json!({"event": "end", "reason": reason});
+        self.writer
+            .write_json(channels::Topic::Run, at, &end, &self.stats);
+        let failed = self.stats.write_errors.load(Ordering::Relaxed);
+        let dir = self.writer.dir.clone();
+        let bytes = self.writer.finish()?;
+        if failed > 0 {
+            return Err(RecorderError::Io {
+                path: dir,
+                source: io::Error::other(format!("{failed} message(s) could not be written")),
+            });
+        }
+        Ok(bytes)
+    }
+}
+
 /// Statistics of the recorder.
 #[derive(Debug, Default)]
 pub struct RecorderStats {

@@ -429,7 +429,8 @@ impl Rig {
             .ok_or_else(|| BenchError::Setup(format!("no primitive {index}")))?;
         let seen = Some(self.runner.sim().true_pose());
         let r = play(core, &mut self.runner, &self.clock, &name, seen)
-            .map_err(|e| BenchError::Setup(e.to_string()))?;
+            .map_err(|e| BenchError::Setup(e.to_string()))?
+            .run;
         seen_after(core, &self.runner, &self.clock, Some(r.outcome.end));
         let clipped = r
             .execution

@@ -5,18 +5,17 @@
 //! (`sustained`: the springs' heat carries over, which pins their cooling) or from
 //! rest (`rested`), every primitive played by the pilot core as
 //! `POST /primitive/{name}` plays it, through the daemon's executor and safety
-//! supervisor ([`crate::pilot::headless::play`], [`SimRunner`]). Each block is written as a recording in the daemon's
-//! own format (`run.mcap`: `/run`, `/primitives/start`, `/link/masks`,
-//! `/primitives`) with the simulated clock as its time, so what the fit reads from
-//! a simulated robot is what it reads from a rig.
+//! supervisor ([`crate::pilot::headless::play`], [`SimRunner`]). Each block is
+//! written by the daemon's own recorder writer ([`RunFile`]: `run.mcap` with
+//! `/run`, `/robot/pose`, `/primitives/start`, `/link/masks`, `/primitives`,
+//! and `trajectory.csv`) from the core's own records, with the simulated clock
+//! as its time, so what the fit reads from a simulated robot is what it reads
+//! from a rig.
 //!
 //! It owns the plan format, the variant libraries (each checked against
 //! `[safety]` like any library) and the writing of those recordings; it must not
 //! fit anything, and it never writes into an existing recording.
 
-use std::collections::BTreeMap;
-use std::fs::File;
-use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 use rand::{RngExt, SeedableRng};
@@ -28,7 +27,8 @@ use crate::config::Config;
 use crate::geometry::{Pose2, Vec2};
 use crate::pilot::headless::{self, SimClock};
 use crate::primitives::PrimitiveLibrary;
-use crate::recorder::channels::Topic;
+use crate::recorder::channels::LinkRecord;
+use crate::recorder::{RecordEvent, RunFile, RunScene};
 use crate::sim::runner::SimRunner;
 
 /// The plan file.
@@ -227,16 +227,16 @@ pub fn simulate(
             let j = rng.random_range(0..=k);
             order.swap(k, j);
         }
-        let mut w = McapOut::create(dir)?;
         let tank = &config.tank;
-        let t0 = runner.sim().now_ms();
-        w.json(
-            Topic::Run,
-            t0,
-            &json!({"event": "start", "label": format!("{}/{}", plan.name, b.label),
-                    "tank": {"min_m": [tank.min_m[0], tank.min_m[1]],
-                             "max_m": [tank.max_m[0], tank.max_m[1]]}}),
-        )?;
+        let scene = RunScene {
+            tank: Some(tank.floor()),
+            ..RunScene::default()
+        };
+        let label = format!("{}/{}", plan.name, b.label);
+        let goal = json!({"tank": {"min_m": [tank.min_m[0], tank.min_m[1]],
+                                   "max_m": [tank.max_m[0], tank.max_m[1]]}});
+        let mut run = RunFile::create(dir, &label, goal, &scene, clock.at(runner.now_ms()))
+            .with_context(|| format!("writing {}", dir.display()))?;
         let measure = |p: Pose2, rng: &mut ChaCha8Rng| {
             let g = |rng: &mut ChaCha8Rng| {
                 let u1: f64 = 1.0 - rng.random::<f64>();
@@ -244,11 +244,11 @@ pub fn simulate(
                 (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
             };
             let (dx, dy, dt) = (g(rng), g(rng), g(rng));
-            [
+            Pose2::new(
                 p.position.x + pose_noise_m * dx,
                 p.position.y + pose_noise_m * dy,
-                (p.theta_rad + heading_noise_rad * dt).to_degrees(),
-            ]
+                p.theta_rad + heading_noise_rad * dt,
+            )
         };
         for &i in &order {
             bar.inc(1);
@@ -260,42 +260,43 @@ pub fn simulate(
             }
             let theta = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
             runner.sim().set_pose(Pose2::new(centre.x, centre.y, theta));
-            let before = runner.sim().true_pose();
-            let t_start = runner.sim().now_ms();
-            let start = measure(before, &mut rng);
-            w.json(
-                Topic::PrimitiveStart,
-                t_start,
-                &json!({"name": p.name, "start": start, "predicted_m": [0.0, 0.0],
-                        "predicted_end": start}),
-            )?;
-            let seen = runner.delivered().len();
-            let out = headless::play(&mut core, &mut runner, &clock, &p.name, None)?;
-            for d in runner.delivered().iter().skip(seen) {
-                w.json(
-                    Topic::Mask,
-                    d.t_ms,
-                    &json!({"seq": 0, "mask": d.mask.bits(), "lease_ms": d.lease_ms,
-                            "smas_on": crate::recorder::channels::smas_on(d.mask.bits()),
-                            "applied": d.mask.bits(), "refused": 0, "result": "Ok"}),
-                )?;
+            let start = measure(runner.sim().true_pose(), &mut rng);
+            let delivered = runner.delivered().len();
+            let played = headless::play(&mut core, &mut runner, &clock, &p.name, Some(start))?;
+            let end = measure(played.run.outcome.end, &mut rng);
+            let after = headless::seen_after(&mut core, &runner, &clock, Some(end));
+            // What the daemon's recorder would hold: the core's records, each
+            // mask the robot acknowledged (here: as the simulator received
+            // it) and the robot's trips, in time order.
+            let mut records = played.records;
+            records.extend(runner.delivered()[delivered..].iter().map(|d| {
+                let mask = RecordEvent::Mask {
+                    seq: 0,
+                    mask: d.mask.bits(),
+                    lease_ms: d.lease_ms,
+                    applied: Some(d.mask.bits()),
+                    refused: Some(0),
+                    result: brittlestar_protocol::AckResult::Ok,
+                };
+                (clock.at(d.t_ms), mask)
+            }));
+            let t_end = clock.at(runner.now_ms());
+            records.extend(
+                played
+                    .run
+                    .outcome
+                    .trips
+                    .iter()
+                    .map(|t| (t_end, RecordEvent::Link(LinkRecord::trip(t)))),
+            );
+            records.extend(after);
+            records.sort_by_key(|(at, _)| *at);
+            for (at, ev) in records {
+                run.record(ev, at);
             }
-            let t_end = runner.sim().now_ms();
-            let end = measure(out.outcome.end, &mut rng);
-            let seen_end = Pose2::new(end[0], end[1], end[2].to_radians());
-            headless::seen_after(&mut core, &runner, &clock, Some(seen_end));
-            let faulted = !out.outcome.trips.is_empty() || !out.execution.trips.is_empty();
-            w.json(
-                Topic::Primitive,
-                t_end,
-                &json!({"name": p.name, "predicted_m": [0.0, 0.0],
-                        "measured_m": [end[0] - start[0], end[1] - start[1]],
-                        "start": start, "end": end, "duration_s": out.outcome.duration_s,
-                        "outcome": if faulted { "faulted" } else { "completed" }}),
-            )?;
             primitives += 1;
         }
-        w.finish()
+        run.finish("plan block done", clock.at(runner.now_ms()))
             .with_context(|| format!("writing {}", dir.display()))?;
         written.push(dir.clone());
     }
@@ -319,70 +320,6 @@ pub fn simulate(
         robot_time_s: runner.now_s() - t_begin,
         truth,
     })
-}
-
-/// A recording written with the daemon's channels and simulated log times.
-pub(crate) struct McapOut {
-    writer: mcap::Writer<BufWriter<File>>,
-    channels: BTreeMap<Topic, u16>,
-    seq: u32,
-}
-
-impl McapOut {
-    pub(crate) fn create(dir: &Path) -> anyhow::Result<Self> {
-        std::fs::create_dir_all(dir)?;
-        let file = File::create(dir.join("run.mcap"))?;
-        let mut writer = mcap::WriteOptions::new()
-            .compression(None)
-            .profile("")
-            .library(format!("brittlestar {} fit-sim", env!("CARGO_PKG_VERSION")))
-            .create(BufWriter::new(file))?;
-        let mut channels = BTreeMap::new();
-        for t in [
-            Topic::Run,
-            Topic::PrimitiveStart,
-            Topic::Mask,
-            Topic::Primitive,
-        ] {
-            let spec = t.spec();
-            let sid = writer.add_schema(&spec.schema_name, &spec.schema_encoding, &spec.schema)?;
-            let cid =
-                writer.add_channel(sid, spec.topic, &spec.message_encoding, &BTreeMap::new())?;
-            channels.insert(t, cid);
-        }
-        Ok(Self {
-            writer,
-            channels,
-            seq: 0,
-        })
-    }
-
-    pub(crate) fn json(
-        &mut self,
-        t: Topic,
-        t_ms: u64,
-        v: &serde_json::Value,
-    ) -> anyhow::Result<()> {
-        let Some(&channel_id) = self.channels.get(&t) else {
-            anyhow::bail!("no channel for {}", t.topic());
-        };
-        self.seq += 1;
-        let ns = t_ms.saturating_mul(1_000_000);
-        let header = mcap::records::MessageHeader {
-            channel_id,
-            sequence: self.seq,
-            log_time: ns,
-            publish_time: ns,
-        };
-        self.writer
-            .write_to_known_channel(&header, &serde_json::to_vec(v)?)?;
-        Ok(())
-    }
-
-    pub(crate) fn finish(mut self) -> anyhow::Result<()> {
-        self.writer.finish()?;
-        Ok(())
-    }
 }
 
 #[cfg(test)]

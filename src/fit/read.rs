@@ -328,8 +328,7 @@ pub fn parse(path: &Path, bytes: &[u8], tank: Option<Rect>) -> Result<Recording,
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::fit::plan::McapOut;
-    use crate::recorder::channels::Topic;
+    use crate::recorder::{RecordEvent, RunFile, RunScene};
     use serde_json::json;
 
     fn dir(name: &str) -> PathBuf {
@@ -341,37 +340,47 @@ mod tests {
         d
     }
 
-    /// A recording of one primitive: its start, `masks` and its end.
+    /// A recording of one primitive, written by the recorder's writer: its
+    /// start, `masks` and its end.
     fn write(d: &Path, masks: &[u32], tank: [[f64; 2]; 2]) -> PathBuf {
-        let mut w = McapOut::create(d).unwrap();
-        w.json(
-            Topic::Run,
-            0,
-            &json!({"event": "start", "tank": {"min_m": tank[0], "max_m": tank[1]}}),
-        )
-        .unwrap();
-        w.json(
-            Topic::PrimitiveStart,
-            10,
-            &json!({"name": "lead0", "start": [0.0, 0.0, 0.0]}),
-        )
-        .unwrap();
+        let t0 = std::time::Instant::now();
+        let at = |ms: u64| t0 + std::time::Duration::from_millis(ms);
+        let goal = json!({"tank": {"min_m": tank[0], "max_m": tank[1]}});
+        let mut w = RunFile::create(d, "test", goal, &RunScene::default(), at(0)).unwrap();
+        w.record(
+            RecordEvent::PrimitiveStart {
+                name: "lead0".into(),
+                start: [0.0, 0.0, 0.0],
+                predicted_end: [0.0, 0.0, 0.0],
+            },
+            at(10),
+        );
         for (i, m) in masks.iter().enumerate() {
-            w.json(
-                Topic::Mask,
-                20 + 100 * i as u64,
-                &json!({"mask": m, "lease_ms": 300, "applied": m}),
-            )
-            .unwrap();
+            w.record(
+                RecordEvent::Mask {
+                    seq: i as u16,
+                    mask: *m,
+                    lease_ms: 300,
+                    applied: Some(*m),
+                    refused: Some(0),
+                    result: brittlestar_protocol::AckResult::Ok,
+                },
+                at(20 + 100 * i as u64),
+            );
         }
-        w.json(
-            Topic::Primitive,
-            2600,
-            &json!({"name": "lead0", "start": [0.0, 0.0, 0.0], "end": [0.0, 0.02, 1.0],
-                    "outcome": "completed"}),
-        )
-        .unwrap();
-        w.finish().unwrap();
+        w.record(
+            RecordEvent::Primitive {
+                name: "lead0".into(),
+                predicted_m: [0.0, 0.0],
+                measured_m: Some([0.0, 0.02]),
+                start: [0.0, 0.0, 0.0],
+                end: Some([0.0, 0.02, 1.0]),
+                duration_s: 2.5,
+                outcome: "completed".into(),
+            },
+            at(2600),
+        );
+        w.finish("done", at(2700)).unwrap();
         d.join("run.mcap")
     }
 

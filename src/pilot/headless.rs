@@ -21,6 +21,7 @@ use super::{Input, Output, PilotCore, Sample};
 use crate::control::{ControlError, GoalOutcome, GoalRecord, GoalSpec};
 use crate::geometry::{wrap_angle, Pose2, Vec2};
 use crate::pilot::FlightEnd;
+use crate::recorder::RecordEvent;
 use crate::sim::runner::{RunResult, SimRunner};
 
 /// The core's clock on a simulated time line: simulated milliseconds added to
@@ -287,6 +288,18 @@ pub enum PlayError {
     NotLaunched(String),
 }
 
+/// What the core asked to record, each with the simulated instant it did.
+pub type Records = Vec<(Instant, RecordEvent)>;
+
+/// A primitive [`play`]ed: the runner's result and what the core recorded on
+/// the way (its start and, as the daemon would write them, the poses it was
+/// given).
+#[derive(Debug)]
+pub struct Played {
+    pub run: RunResult,
+    pub records: Records,
+}
+
 /// Plays the core's primitive `name` as `POST /primitive/{name}` does: `seen`
 /// (the camera's pose before it, `None` when the robot was not seen) goes in as
 /// a sample, the core launches the primitive, the daemon's executor plays it
@@ -301,16 +314,21 @@ pub fn play(
     clock: &SimClock,
     name: &str,
     seen: Option<Pose2>,
-) -> Result<RunResult, PlayError> {
+) -> Result<Played, PlayError> {
     let now = runner.now_ms();
     if let Some(pose) = seen {
         core.handle(Input::Sample(sample(pose, clock.at(now))), clock.at(now));
     }
     core.run_primitive(name, clock.at(now))?;
-    let launch = core.drain().into_iter().find_map(|o| match o {
-        Output::Launch(l) => Some(l),
-        _ => None,
-    });
+    let mut records = Records::new();
+    let mut launch = None;
+    for o in core.drain() {
+        match o {
+            Output::Launch(l) => launch = Some(l),
+            Output::Record(r) => records.push((clock.at(now), r)),
+            _ => {}
+        }
+    }
     let Some(l) = launch else {
         return Err(PlayError::NotLaunched(name.to_string()));
     };
@@ -328,18 +346,39 @@ pub fn play(
             runner.idle(wait);
         }
     }
-    core.drain();
-    Ok(runner.result(&l.primitive, done))
+    records.extend(recorded(core, clock.at(now)));
+    Ok(Played {
+        run: runner.result(&l.primitive, done),
+        records,
+    })
 }
 
 /// The camera's pose after a [`play`]ed primitive (`None`: not seen), from
-/// which the core measures it.
-pub fn seen_after(core: &mut PilotCore, runner: &SimRunner, clock: &SimClock, seen: Option<Pose2>) {
+/// which the core measures it; what the core recorded on it (the pose, the
+/// primitive with its measured displacement).
+pub fn seen_after(
+    core: &mut PilotCore,
+    runner: &SimRunner,
+    clock: &SimClock,
+    seen: Option<Pose2>,
+) -> Records {
+    let now = clock.at(runner.now_ms());
     if let Some(pose) = seen {
-        let now = clock.at(runner.now_ms());
         core.handle(Input::Sample(sample(pose, now)), now);
     }
-    core.drain();
+    recorded(core, now)
+}
+
+/// The core's records since the last drain, at `at`; its other outputs have
+/// nothing to do on the simulator (no launch is pending between turns).
+fn recorded(core: &mut PilotCore, at: Instant) -> Records {
+    core.drain()
+        .into_iter()
+        .filter_map(|o| match o {
+            Output::Record(r) => Some((at, r)),
+            _ => None,
+        })
+        .collect()
 }
 
 fn sample(pose: Pose2, at: Instant) -> Sample {
@@ -382,7 +421,11 @@ mod tests {
         let mut core = manual_core(&config, &library, &clock, &runner).expect("core");
         let p = &library.primitives[0];
         let before = runner.sim().true_pose();
-        let out = play(&mut core, &mut runner, &clock, &p.name, Some(before)).expect("played");
+        let played = play(&mut core, &mut runner, &clock, &p.name, Some(before)).expect("played");
+        assert!(played.records.iter().any(
+            |(_, r)| matches!(r, RecordEvent::PrimitiveStart { name, .. } if *name == p.name)
+        ));
+        let out = played.run;
         assert_eq!(out.execution.outcome, RunOutcome::Completed);
         assert!(out.execution.all_off_acked);
         assert!(out.outcome.trips.is_empty(), "{:?}", out.outcome.trips);
@@ -395,7 +438,14 @@ mod tests {
         assert!(!core.primitive_running());
         assert!(core.measuring(), "the core waits for the pose after it");
         let after = runner.sim().true_pose();
-        seen_after(&mut core, &runner, &clock, Some(after));
+        let records = seen_after(&mut core, &runner, &clock, Some(after));
+        assert!(records.iter().any(|(_, r)| matches!(
+            r,
+            RecordEvent::Primitive {
+                measured_m: Some(_),
+                ..
+            }
+        )));
         assert!(!core.measuring());
         let view = core.view(clock.at(runner.now_ms()));
         let last = view.last_primitive.expect("the core recorded it");

@@ -135,6 +135,17 @@ impl RunWriter {
             n += 1;
             dir = root.join(format!("{base}-{n}"));
         }
+        Self::open(dir, config.image_format, scene, wall0_ns, Instant::now())
+    }
+
+    /// A run's files in `dir` (created), its log times `wall0_ns` at `t0`.
+    pub(super) fn open(
+        dir: PathBuf,
+        image_format: ImageFormat,
+        scene: &RunScene,
+        wall0_ns: u64,
+        t0: Instant,
+    ) -> Result<RunWriter, RecorderError> {
         fs::create_dir_all(&dir).map_err(|source| RecorderError::Io {
             path: dir.clone(),
             source,
@@ -176,10 +187,7 @@ impl RunWriter {
         if let Some(v) = &scene.vision_config {
             let mut m = BTreeMap::new();
             m.insert("vision".to_string(), v.to_string());
-            m.insert(
-                "image_format".to_string(),
-                config.image_format.name().to_string(),
-            );
+            m.insert("image_format".to_string(), image_format.name().to_string());
             mcap.write_metadata(&mcap::records::Metadata {
                 name: "brittlestar".into(),
                 metadata: m,
@@ -207,8 +215,8 @@ impl RunWriter {
             channels,
             seq: 0,
             wall0_ns,
-            t0: Instant::now(),
-            image_format: config.image_format,
+            t0,
+            image_format,
             intrinsics: scene.intrinsics,
             goal_m: None,
             last_pose: None,
