@@ -2,7 +2,7 @@
 //! N times, and the displacement, direction error, rotation and duration of each
 //! run are measured through a [`PoseSource`]; the report gives per-primitive mean
 //! and spread and the overall means. Every run is the daemon's loop: a
-//! [`PilotCore`] plays it as `POST /primitive/{name}` does and waits out its
+//! [`PilotCore`] plays it as `POST /primitives/{name}/run` does and waits out its
 //! settle tail, through the daemon's executor and safety supervisor
 //! ([`SimRunner`], [`crate::pilot::headless::play`]).
 //!

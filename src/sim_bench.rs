@@ -375,7 +375,7 @@ pub fn episodes(config: &Config, opts: &BenchOptions) -> Result<Vec<Episode>, Be
 /// The simulated robot driven by the daemon's executor and supervisor
 /// ([`SimRunner`]), with the count of the supervisor's clips; with a library
 /// ([`Rig::playing`]), a pilot core that plays its primitives one by one as
-/// `POST /primitive/{name}` does.
+/// `POST /primitives/{name}/run` does.
 struct Rig {
     runner: SimRunner,
     clips: u64,

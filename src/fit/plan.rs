@@ -4,7 +4,7 @@
 //! strokes, other timings, the gait without its fore sweep), each run back to back
 //! (`sustained`: the springs' heat carries over, which pins their cooling) or from
 //! rest (`rested`), every primitive played by the pilot core as
-//! `POST /primitive/{name}` plays it, through the daemon's executor and safety
+//! `POST /primitives/{name}/run` plays it, through the daemon's executor and safety
 //! supervisor ([`crate::pilot::headless::play`], [`SimRunner`]). Each block is
 //! written by the daemon's own recorder writer ([`RunFile`]: `run.mcap` with
 //! `/run`, `/robot/pose`, `/primitives/start`, `/link/masks`, `/primitives`,

@@ -122,7 +122,9 @@ pub fn body_delta(start: Pose2, end: Pose2) -> (Vec2, f64) {
 pub struct Recording {
     pub path: PathBuf,
     pub trials: Vec<Trial>,
-    /// Primitives recorded without a usable end (stopped, faulted, pose lost).
+    /// Primitives recorded without a usable end (stopped, faulted, pose lost,
+    /// or the robot tripped a rule while it ran: `/link/events` `robot_trip`,
+    /// `host_silent`).
     pub skipped: usize,
     /// Two pose measurements in a row with no primitive between (what pins the
     /// camera's own noise).
@@ -183,6 +185,9 @@ pub fn parse(path: &Path, bytes: &[u8], tank: Option<Rect>) -> Result<Recording,
         name: String,
         start: Pose2,
         masks: Vec<(u64, u32, u32)>,
+        /// The robot turned springs off by a rule (or the central did, for a
+        /// silent host) while it ran: its displacement is not the gait's.
+        tripped: bool,
     }
     let mut t0: Option<u64> = None;
     let mut open: Option<Open> = None;
@@ -199,6 +204,7 @@ pub fn parse(path: &Path, bytes: &[u8], tank: Option<Rect>) -> Result<Recording,
             "/link/masks",
             "/primitives",
             "/robot/pose",
+            "/link/events",
         ]
         .contains(&topic)
         {
@@ -247,6 +253,7 @@ pub fn parse(path: &Path, bytes: &[u8], tank: Option<Rect>) -> Result<Recording,
                     name,
                     start,
                     masks: Vec::new(),
+                    tripped: false,
                 });
             }
             "/link/masks" => {
@@ -272,6 +279,14 @@ pub fn parse(path: &Path, bytes: &[u8], tank: Option<Rect>) -> Result<Recording,
                     o.masks.push((msg.log_time, applied, lease));
                 }
             }
+            "/link/events" => {
+                let kind = v["kind"].as_str();
+                if matches!(kind, Some("robot_trip" | "host_silent")) {
+                    if let Some(o) = open.as_mut() {
+                        o.tripped = true;
+                    }
+                }
+            }
             "/primitives" => {
                 poses_since_primitive = 0;
                 let Some(o) = open.take() else {
@@ -281,7 +296,7 @@ pub fn parse(path: &Path, bytes: &[u8], tank: Option<Rect>) -> Result<Recording,
                 let end = pose3(&v["end"]);
                 let completed = v["outcome"].as_str() == Some("completed");
                 match (end, o.masks.first()) {
-                    (Some(end), Some(&(first, _, _))) if completed => {
+                    (Some(end), Some(&(first, _, _))) if completed && !o.tripped => {
                         let rel = |t: u64| t.saturating_sub(first) as f64 / 1e6;
                         trials.push(Trial {
                             name: o.name,
@@ -343,6 +358,11 @@ mod tests {
     /// A recording of one primitive, written by the recorder's writer: its
     /// start, `masks` and its end.
     fn write(d: &Path, masks: &[u32], tank: [[f64; 2]; 2]) -> PathBuf {
+        write_with(d, masks, tank, false)
+    }
+
+    /// [`write`], with the robot tripping a rule between the masks when `trip`.
+    fn write_with(d: &Path, masks: &[u32], tank: [[f64; 2]; 2], trip: bool) -> PathBuf {
         let t0 = std::time::Instant::now();
         let at = |ms: u64| t0 + std::time::Duration::from_millis(ms);
         let goal = json!({"tank": {"min_m": tank[0], "max_m": tank[1]}});
@@ -366,6 +386,17 @@ mod tests {
                     result: brittlestar_protocol::AckResult::Ok,
                 },
                 at(20 + 100 * i as u64),
+            );
+        }
+        if trip {
+            let t = brittlestar_protocol::Trip {
+                reason: brittlestar_protocol::TripReason::MaxOnTime,
+                mask: brittlestar_protocol::Mask::from_bits_truncate(0b11),
+                uptime_ms: 1234,
+            };
+            w.record(
+                RecordEvent::Link(crate::recorder::channels::LinkRecord::trip(&t)),
+                at(150),
             );
         }
         w.record(
@@ -407,6 +438,18 @@ mod tests {
         assert!((t.t_s - 0.02).abs() < 1e-9);
         let (dv, rot) = t.measured();
         assert!((dv.y - 0.02).abs() < 1e-12 && (rot.to_degrees() - 1.0).abs() < 1e-9);
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    /// A primitive during which the robot tripped a rule is not a trial of
+    /// the gait: skipped, as a faulted one is.
+    #[test]
+    fn a_primitive_the_robot_tripped_in_is_skipped() {
+        let d = dir("trip");
+        write_with(&d, &[0b11, 0b1100, 0], TANK, true);
+        let r = read_recording(&d, Some(tank())).unwrap();
+        assert!(r.trials.is_empty(), "{:?}", r.trials);
+        assert_eq!(r.skipped, 1);
         let _ = std::fs::remove_dir_all(&d);
     }
 

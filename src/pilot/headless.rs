@@ -1,7 +1,7 @@
 //! The pilot core on the headless simulator: the daemon's loop on a simulated
 //! clock, for the tools that measure it: `sim-bench` seeks goals ([`seek`]);
 //! `characterize`, and through it the primitive learner's scoring, plays
-//! primitives one at a time as `POST /primitive/{name}` does ([`play`]). [`seek`] sets a goal on a [`PilotCore`] and
+//! primitives one at a time as `POST /primitives/{name}/run` does ([`play`]). [`seek`] sets a goal on a [`PilotCore`] and
 //! performs its outputs as the daemon's actor does: each launch is played by the
 //! daemon's executor through the daemon's safety supervisor ([`SimRunner`]), the
 //! core is told when the executor ended, and the simulator's clock runs to the
@@ -300,7 +300,7 @@ pub struct Played {
     pub records: Records,
 }
 
-/// Plays the core's primitive `name` as `POST /primitive/{name}` does: `seen`
+/// Plays the core's primitive `name` as `POST /primitives/{name}/run` does: `seen`
 /// (the camera's pose before it, `None` when the robot was not seen) goes in as
 /// a sample, the core launches the primitive, the daemon's executor plays it
 /// through the daemon's supervisor, the core is told it ended, and the
