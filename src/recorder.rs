@@ -13,13 +13,18 @@
 //! It only writes what it is told; it must never block or slow the control loop
 //! (events arrive on a bounded channel with `try_send`; overflow is counted and
 //! dropped; image encoding happens on its own thread) and must not decide anything.
-//! This module holds the thread, its handle and rotation; one run's files are
-//! written by [`writer`], frames are copied and encoded by [`image`].
+//! This module holds the thread, its handle and rotation's file side; what the
+//! thread does when (a run opened, replaced or ended, a flush due, which old
+//! runs go) is decided by [`lifecycle`], a sans-IO core on the time it is
+//! given; one run's files are written by [`writer`], frames are copied and
+//! encoded by [`image`].
 
 pub mod channels;
 mod image;
+mod lifecycle;
 mod writer;
 pub use image::encode_image;
+use lifecycle::{plan_rotation, Lifecycle, Step};
 use writer::RunWriter;
 
 use std::collections::BTreeMap;
@@ -540,17 +545,21 @@ fn run_thread(
     gate: Arc<FrameGate>,
 ) {
     use std::sync::mpsc::RecvTimeoutError;
-    let flush_every = Duration::from_millis(config.flush_interval_ms);
+    let mut life = Lifecycle::new(&config, Instant::now());
     let mut run: Option<RunWriter> = None;
-    let mut last_flush = Instant::now();
+    let perform =
+        |steps: Vec<Step>, at: Instant, run: &mut Option<RunWriter>, life: &mut Lifecycle| {
+            for step in steps {
+                perform_step(step, at, &config, &scene, run, life, &stats);
+            }
+        };
     loop {
-        let wait = (last_flush + flush_every).saturating_duration_since(Instant::now());
+        let wait = life.flush_due().saturating_duration_since(Instant::now());
         match rx.recv_timeout(wait) {
             Ok(Cmd::Event(ev, at)) => {
-                if config.enabled {
-                    handle_event(&config, &scene, &mut run, ev, at, &stats);
-                    gate.recording.store(run.is_some(), Ordering::Relaxed);
-                }
+                let steps = life.event(ev);
+                perform(steps, at, &mut run, &mut life);
+                gate.recording.store(life.recording(), Ordering::Relaxed);
             }
             Ok(Cmd::Frame(f, data, at)) => {
                 if let Some(r) = run.as_mut() {
@@ -560,21 +569,66 @@ fn run_thread(
                 gate.release();
             }
             Ok(Cmd::Close(reply)) => {
-                if let Some(r) = run.take() {
-                    finish(r, "shutdown", &stats);
-                }
+                let steps = life.close().into_iter().collect();
+                perform(steps, Instant::now(), &mut run, &mut life);
                 let _ = reply.send(());
                 return;
             }
             Err(RecvTimeoutError::Disconnected) => {
-                if let Some(r) = run.take() {
-                    finish(r, "shutdown", &stats);
-                }
+                let steps = life.close().into_iter().collect();
+                perform(steps, Instant::now(), &mut run, &mut life);
                 return;
             }
             Err(RecvTimeoutError::Timeout) => {}
         }
-        if last_flush.elapsed() >= flush_every {
+        let now = Instant::now();
+        let steps = life.tick(now).into_iter().collect();
+        perform(steps, now, &mut run, &mut life);
+    }
+}
+
+/// Performs one of the lifecycle's steps at `at` (the time of the input that
+/// asked for it).
+fn perform_step(
+    step: Step,
+    at: Instant,
+    config: &RecorderConfig,
+    scene: &RunScene,
+    run: &mut Option<RunWriter>,
+    life: &mut Lifecycle,
+    stats: &RecorderStats,
+) {
+    match step {
+        Step::Finish { reason } => {
+            if let Some(r) = run.take() {
+                finish(r, &reason, at, stats);
+            }
+        }
+        Step::Rotate {
+            keep,
+            max_total_mib,
+        } => rotate(&config.dir, keep, max_total_mib),
+        Step::Open { label, goal } => match RunWriter::create(config, scene, &label) {
+            Ok(mut r) => {
+                info!(dir = %r.dir.display(), "recording a run");
+                stats.runs.fetch_add(1, Ordering::Relaxed);
+                let g = json!({"label": label, "goal": goal, "event": "start"});
+                r.write_json(Topic::Run, at, &g, stats);
+                r.write_scene(at, scene, stats);
+                *run = Some(r);
+            }
+            Err(e) => {
+                life.open_failed();
+                stats.write_errors.fetch_add(1, Ordering::Relaxed);
+                warn!("recorder: cannot start a run: {e}");
+            }
+        },
+        Step::Write(ev) => {
+            if let Some(r) = run.as_mut() {
+                r.write_event(ev, at, stats);
+            }
+        }
+        Step::Flush => {
             if let Some(r) = run.as_mut() {
                 if let Err(e) = r.flush() {
                     stats.write_errors.fetch_add(1, Ordering::Relaxed);
@@ -584,59 +638,11 @@ fn run_thread(
                     .bytes_written
                     .store(r.bytes_total(), Ordering::Relaxed);
             }
-            last_flush = Instant::now();
         }
     }
 }
 
-fn handle_event(
-    config: &RecorderConfig,
-    scene: &RunScene,
-    run: &mut Option<RunWriter>,
-    ev: RecordEvent,
-    at: Instant,
-    stats: &RecorderStats,
-) {
-    match ev {
-        RecordEvent::RunStart { label, goal } => {
-            if let Some(r) = run.take() {
-                finish(r, "replaced", stats);
-            }
-            rotate(
-                &config.dir,
-                config.keep_runs.saturating_sub(1),
-                config.max_total_mib,
-            );
-            match RunWriter::create(config, scene, &label) {
-                Ok(mut r) => {
-                    info!(dir = %r.dir.display(), "recording a run");
-                    stats.runs.fetch_add(1, Ordering::Relaxed);
-                    let g = json!({"label": label, "goal": goal, "event": "start"});
-                    r.write_json(Topic::Run, at, &g, stats);
-                    r.write_scene(at, scene, stats);
-                    *run = Some(r);
-                }
-                Err(e) => {
-                    stats.write_errors.fetch_add(1, Ordering::Relaxed);
-                    warn!("recorder: cannot start a run: {e}");
-                }
-            }
-        }
-        RecordEvent::RunEnd { reason } => {
-            if let Some(r) = run.take() {
-                finish(r, &reason, stats);
-            }
-        }
-        other => {
-            if let Some(r) = run.as_mut() {
-                r.write_event(other, at, stats);
-            }
-        }
-    }
-}
-
-fn finish(mut r: RunWriter, reason: &str, stats: &RecorderStats) {
-    let at = Instant::now();
+fn finish(mut r: RunWriter, reason: &str, at: Instant, stats: &RecorderStats) {
     r.write_json(
         Topic::Run,
         at,
@@ -662,7 +668,7 @@ pub fn rotate(root: &Path, keep: usize, max_total_mib: u64) {
     let Ok(entries) = fs::read_dir(root) else {
         return;
     };
-    let mut runs: Vec<(PathBuf, u64)> = entries
+    let runs: Vec<(PathBuf, u64)> = entries
         .filter_map(Result::ok)
         .filter(|e| e.file_type().is_ok_and(|t| t.is_dir()))
         .filter(|e| e.file_name().to_string_lossy().starts_with("run-"))
@@ -672,23 +678,11 @@ pub fn rotate(root: &Path, keep: usize, max_total_mib: u64) {
             (p, size)
         })
         .collect();
-    // Names start with a UTC timestamp, so name order is age order.
-    runs.sort();
-    let max_bytes = max_total_mib.saturating_mul(1024 * 1024);
-    let mut total: u64 = runs.iter().map(|r| r.1).sum();
-    let mut count = runs.len();
-    for (path, size) in runs {
-        let too_many = keep > 0 && count > keep;
-        let too_big = max_bytes > 0 && total > max_bytes;
-        if !too_many && !too_big {
-            break;
-        }
+    for path in plan_rotation(runs, keep, max_total_mib) {
         match fs::remove_dir_all(&path) {
             Ok(()) => debug!(dir = %path.display(), "recorder: rotated out an old run"),
             Err(e) => warn!(dir = %path.display(), "recorder: cannot remove an old run: {e}"),
         }
-        total = total.saturating_sub(size);
-        count -= 1;
     }
 }
 
