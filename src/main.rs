@@ -90,6 +90,11 @@ enum Command {
         /// daemon checks it; refused with the same message).
         #[arg(long)]
         primitives: Option<std::path::PathBuf>,
+        /// Every episode on one robot: this seed's build, its fault drawn from
+        /// it under `--scenario`, each episode with noise of its own (the robot
+        /// `learn-primitives --robot-seed` learns on).
+        #[arg(long)]
+        robot_seed: Option<u64>,
         /// Print one JSON object instead of the table.
         #[arg(long)]
         json: bool,
@@ -401,6 +406,7 @@ fn main() -> ExitCode {
             scenario,
             distance_m,
             primitives,
+            robot_seed,
             json,
         }) => {
             let opts = brittlestar::sim_bench::BenchOptions {
@@ -411,6 +417,7 @@ fn main() -> ExitCode {
                 learned_state,
                 scenario,
                 travel_m: distance_m,
+                robot_seed,
                 ..Default::default()
             };
             match sim_bench(&config, primitives.as_deref(), &opts, json) {

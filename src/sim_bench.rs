@@ -189,6 +189,10 @@ pub struct BenchOptions {
     /// every goal is placed this far plus `planner.tolerance_m` from its start.
     /// Overrides `goal_min_m`/`goal_max_m`.
     pub travel_m: Option<f64>,
+    /// One robot for every episode (`--robot-seed`): built from this seed, its
+    /// fault drawn from it under `scenario`, each episode with noise of its own
+    /// (the per-robot bench, as `learn-primitives --robot-seed` trains on).
+    pub robot_seed: Option<u64>,
 }
 
 impl Default for BenchOptions {
@@ -210,6 +214,7 @@ impl Default for BenchOptions {
             learned_state: None,
             scenario: Scenario::Healthy,
             travel_m: None,
+            robot_seed: None,
         }
     }
 }
@@ -227,7 +232,11 @@ pub enum BenchError {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Episode {
     pub index: usize,
+    /// The robot's seed (its build, and its noise unless `noise_seed`).
     pub sim_seed: u64,
+    /// The noise of this episode when the robot is one for every episode
+    /// (`BenchOptions::robot_seed`).
+    pub noise_seed: Option<u64>,
     pub start: Pose2,
     pub goal: Vec2,
     /// What is wrong with this episode's robot.
@@ -337,7 +346,11 @@ pub fn episodes(config: &Config, opts: &BenchOptions) -> Result<Vec<Episode>, Be
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
     let mut out = Vec::with_capacity(opts.episodes);
     for index in 0..opts.episodes {
-        let sim_seed: u64 = rng.random();
+        let drawn: u64 = rng.random();
+        let (sim_seed, noise_seed) = match opts.robot_seed {
+            Some(robot) => (robot, Some(drawn >> 1)),
+            None => (drawn, None),
+        };
         let mut found = None;
         for _ in 0..10_000 {
             let start = Vec2::new(
@@ -352,6 +365,7 @@ pub fn episodes(config: &Config, opts: &BenchOptions) -> Result<Vec<Episode>, Be
                 found = Some(Episode {
                     index,
                     sim_seed,
+                    noise_seed,
                     start: Pose2 {
                         position: start,
                         theta_rad: theta,
@@ -458,9 +472,17 @@ fn run_episode(
     planner: Box<dyn planner::Planner>,
 ) -> Result<(EpisodeResult, Option<LearnedModel>), BenchError> {
     let mut rig = Rig::new(config, ep.sim_seed, ep.fault)?;
+    if let Some(noise) = ep.noise_seed {
+        // The same robot, with this episode's noise (and floor friction draw).
+        let mut robot = rig.runner.sim();
+        robot
+            .core_mut()
+            .robot_mut()
+            .place_at_rest(ep.start, Some(noise));
+    }
     rig.set_pose(ep.start);
     let mut cameras = Cameras::new(
-        ep.sim_seed ^ 0x00ca_3e7a,
+        ep.noise_seed.unwrap_or(ep.sim_seed) ^ 0x00ca_3e7a,
         opts.camera_sigma_m,
         opts.camera_sigma_deg,
     );

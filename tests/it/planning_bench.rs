@@ -29,6 +29,40 @@ fn episodes_are_seeded_and_inside_the_tank() {
     assert_ne!(a, other);
 }
 
+/// `--robot-seed`: every episode on the one robot (its build and its fault
+/// from that seed), each with noise of its own; the starts and goals are those
+/// of the same `--seed` without it.
+#[test]
+fn a_robot_seed_puts_every_episode_on_that_robot() {
+    use brittlestar::sim_bench::Scenario;
+    let cfg = Config::load(Path::new("config/sim.toml")).unwrap();
+    let opts = BenchOptions {
+        episodes: 20,
+        scenario: Scenario::WeakLimb,
+        ..BenchOptions::default()
+    };
+    let drawn = episodes(&cfg, &opts).unwrap();
+    let one = episodes(
+        &cfg,
+        &BenchOptions {
+            robot_seed: Some(7),
+            ..opts.clone()
+        },
+    )
+    .unwrap();
+    let mut noises: Vec<u64> = one.iter().filter_map(|e| e.noise_seed).collect();
+    assert_eq!(noises.len(), one.len(), "every episode has its own noise");
+    noises.sort_unstable();
+    noises.dedup();
+    assert_eq!(noises.len(), one.len());
+    for (a, b) in drawn.iter().zip(&one) {
+        assert_eq!(b.sim_seed, 7);
+        assert_eq!(b.fault, one[0].fault, "the one robot's fault");
+        assert_eq!((a.start, a.goal), (b.start, b.goal));
+        assert_eq!(a.noise_seed, None);
+    }
+}
+
 /// A fixed goal distance puts every goal exactly that far from its start, inside
 /// the tank; `--distance-m 0.40` (the paper's stationary-goal run) adds the
 /// tolerance; a distance that is no distance is refused.
