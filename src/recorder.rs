@@ -303,9 +303,7 @@ impl RunFile {
             at,
         )?;
         let stats = RecorderStats::default();
-        let start = json!({"label": label, "goal": goal, "event": "start"});
-        writer.write_json(channels::Topic::Run, at, &start, &stats);
-        writer.write_scene(at, scene, &stats);
+        writer.write_start(at, label, goal, scene, &stats);
         Ok(Self { writer, stats })
     }
 
@@ -612,9 +610,7 @@ fn perform_step(
             Ok(mut r) => {
                 info!(dir = %r.dir.display(), "recording a run");
                 stats.runs.fetch_add(1, Ordering::Relaxed);
-                let g = json!({"label": label, "goal": goal, "event": "start"});
-                r.write_json(Topic::Run, at, &g, stats);
-                r.write_scene(at, scene, stats);
+                r.write_start(at, &label, goal, scene, stats);
                 *run = Some(r);
             }
             Err(e) => {

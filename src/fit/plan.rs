@@ -21,7 +21,6 @@ use std::path::{Path, PathBuf};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Deserialize;
-use serde_json::json;
 
 use crate::config::Config;
 use crate::geometry::{Pose2, Vec2};
@@ -227,15 +226,13 @@ pub fn simulate(
             let j = rng.random_range(0..=k);
             order.swap(k, j);
         }
-        let tank = &config.tank;
         let scene = RunScene {
-            tank: Some(tank.floor()),
+            tank: Some(config.tank.floor()),
             ..RunScene::default()
         };
         let label = format!("{}/{}", plan.name, b.label);
-        let goal = json!({"tank": {"min_m": [tank.min_m[0], tank.min_m[1]],
-                                   "max_m": [tank.max_m[0], tank.max_m[1]]}});
-        let mut run = RunFile::create(dir, &label, goal, &scene, clock.at(runner.now_ms()))
+        let start = clock.at(runner.now_ms());
+        let mut run = RunFile::create(dir, &label, serde_json::Value::Null, &scene, start)
             .with_context(|| format!("writing {}", dir.display()))?;
         let measure = |p: Pose2, rng: &mut ChaCha8Rng| {
             let g = |rng: &mut ChaCha8Rng| {

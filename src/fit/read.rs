@@ -344,7 +344,6 @@ pub fn parse(path: &Path, bytes: &[u8], tank: Option<Rect>) -> Result<Recording,
 mod tests {
     use super::*;
     use crate::recorder::{RecordEvent, RunFile, RunScene};
-    use serde_json::json;
 
     fn dir(name: &str) -> PathBuf {
         let d = std::env::temp_dir().join(format!(
@@ -365,8 +364,14 @@ mod tests {
     fn write_with(d: &Path, masks: &[u32], tank: [[f64; 2]; 2], trip: bool) -> PathBuf {
         let t0 = std::time::Instant::now();
         let at = |ms: u64| t0 + std::time::Duration::from_millis(ms);
-        let goal = json!({"tank": {"min_m": tank[0], "max_m": tank[1]}});
-        let mut w = RunFile::create(d, "test", goal, &RunScene::default(), at(0)).unwrap();
+        let scene = RunScene {
+            tank: Some(Rect {
+                min: Vec2::new(tank[0][0], tank[0][1]),
+                max: Vec2::new(tank[1][0], tank[1][1]),
+            }),
+            ..RunScene::default()
+        };
+        let mut w = RunFile::create(d, "test", serde_json::Value::Null, &scene, at(0)).unwrap();
         w.record(
             RecordEvent::PrimitiveStart {
                 name: "lead0".into(),

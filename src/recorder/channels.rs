@@ -173,6 +173,7 @@ impl Topic {
                     json!({"event": {"type": "string", "enum":
                               ["start", "end", "started", "waypoint_reached", "leg", "ended"]},
                            "label": s, "goal": {}, "reason": s,
+                           "tank": obj(json!({"min_m": pair, "max_m": pair}), &["min_m", "max_m"]),
                            "goal_id": int, "detail": {}}),
                     &["event"],
                 ),

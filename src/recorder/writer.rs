@@ -279,6 +279,25 @@ impl RunWriter {
         }
     }
 
+    /// The run's `/run` start (its label, its goal, and the tank, so that a
+    /// reader can tell a recording from another rig without the scene's
+    /// protobuf), then the scene.
+    pub(super) fn write_start(
+        &mut self,
+        at: Instant,
+        label: &str,
+        goal: serde_json::Value,
+        scene: &RunScene,
+        stats: &RecorderStats,
+    ) {
+        let mut start = json!({"label": label, "goal": goal, "event": "start"});
+        if let Some(t) = scene.tank {
+            start["tank"] = json!({"min_m": [t.min.x, t.min.y], "max_m": [t.max.x, t.max.y]});
+        }
+        self.write_json(Topic::Run, at, &start, stats);
+        self.write_scene(at, scene, stats);
+    }
+
     /// The tank and the floor markers, once at the start of the run.
     pub(super) fn write_scene(&mut self, at: Instant, scene: &RunScene, stats: &RecorderStats) {
         if let Some(tank) = scene.tank {
