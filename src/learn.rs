@@ -132,13 +132,11 @@ pub enum Robots {
 }
 
 impl Robots {
-    /// The same robots drawn from another stream.
-    pub fn with_stream(self, stream: u64) -> Self {
+    /// The same robots, `n` of them, drawn from `stream`.
+    pub fn drawn(self, n: usize, stream: u64) -> Self {
         match self {
-            Robots::Randomised { n, .. } => Robots::Randomised { n, stream },
-            Robots::One {
-                seed, scenario, n, ..
-            } => Robots::One {
+            Robots::Randomised { .. } => Robots::Randomised { n, stream },
+            Robots::One { seed, scenario, .. } => Robots::One {
                 seed,
                 scenario,
                 n,
@@ -147,21 +145,10 @@ impl Robots {
         }
     }
 
-    /// The same robots, `n` of them.
-    pub fn with_n(self, n: usize) -> Self {
+    /// How many builds.
+    pub fn n(&self) -> usize {
         match self {
-            Robots::Randomised { stream, .. } => Robots::Randomised { n, stream },
-            Robots::One {
-                seed,
-                scenario,
-                stream,
-                ..
-            } => Robots::One {
-                seed,
-                scenario,
-                n,
-                stream,
-            },
+            Robots::Randomised { n, .. } | Robots::One { n, .. } => *n,
         }
     }
 }
@@ -607,7 +594,11 @@ pub fn learn(
         .cloned()
         .ok_or(LearnError::NothingFeasible)?;
     let validation = (args.validate > 0).then(|| {
-        let builds = builds(config, robots.with_stream(VALIDATION_STREAM), args.seed);
+        let builds = builds(
+            config,
+            robots.drawn(robots.n(), VALIDATION_STREAM),
+            args.seed,
+        );
         pick_on_validation(
             config,
             space,
@@ -647,7 +638,7 @@ pub fn learn(
         _ => None,
     };
     let held_out = (args.held_out > 0).then(|| {
-        let robots = robots.with_stream(HELD_OUT_STREAM).with_n(args.held_out);
+        let robots = robots.drawn(args.held_out, HELD_OUT_STREAM);
         let hb = builds(config, robots, args.seed);
         compare(
             config,
@@ -788,7 +779,11 @@ mod tests {
         assert_eq!(r.best_point, v.candidates[v.picked].point);
         let train: Vec<u64> = r.training_builds.iter().map(|b| b.seed).collect();
         assert!(v.builds.iter().all(|b| !train.contains(&b.seed)));
-        let held = builds(&config, r.robots.with_stream(HELD_OUT_STREAM), a.seed);
+        let held = builds(
+            &config,
+            r.robots.drawn(r.robots.n(), HELD_OUT_STREAM),
+            a.seed,
+        );
         let held: Vec<u64> = held.iter().map(|b| b.seed).collect();
         assert!(v.builds.iter().all(|b| !held.contains(&b.seed)));
         assert!(learned_text(&space, &r, &a).contains("validation build(s)"));

@@ -621,15 +621,26 @@ pub fn run(
             ),
             _ => None,
         };
+        // The oracle's truth depends only on the robot (its seed and fault):
+        // measured once per robot, which `--robot-seed` makes one for all.
+        let mut measured: Option<((u64, Fault), SequenceEffects)> = None;
         for ep in &eps {
             let truth = match kind {
-                PlannerKind::Oracle => Some(measure_true_effects(
-                    config,
-                    library,
-                    ep.sim_seed,
-                    ep.fault,
-                    opts.oracle,
-                )?),
+                PlannerKind::Oracle => {
+                    let robot = (ep.sim_seed, ep.fault);
+                    let effects = match measured.take() {
+                        Some((r, t)) if r == robot => t,
+                        _ => measure_true_effects(
+                            config,
+                            library,
+                            ep.sim_seed,
+                            ep.fault,
+                            opts.oracle,
+                        )?,
+                    };
+                    measured = Some((robot, effects.clone()));
+                    Some(effects)
+                }
                 _ => None,
             };
             if let Some(t) = &truth {

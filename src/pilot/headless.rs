@@ -1,10 +1,11 @@
 //! The pilot core on the headless simulator: the daemon's loop on a simulated
 //! clock, for the tools that measure it: `sim-bench` seeks goals ([`seek`]);
 //! `characterize`, and through it the primitive learner's scoring, plays
-//! primitives one at a time as `POST /primitives/{name}/run` does ([`play`]). [`seek`] sets a goal on a [`PilotCore`] and
-//! performs its outputs as the daemon's actor does: each launch is played by the
-//! daemon's executor through the daemon's safety supervisor ([`SimRunner`]), the
-//! core is told when the executor ended, and the simulator's clock runs to the
+//! primitives one at a time as `POST /primitives/{name}/run` does ([`play`]).
+//! [`seek`] sets a goal on a [`PilotCore`] and performs its outputs as the
+//! daemon's actor does: each launch is played by the daemon's executor through
+//! the daemon's safety supervisor ([`SimRunner`]), the core is told when the
+//! executor ended, and the simulator's clock runs to the
 //! next time the core has something due (a settle tail, a rest) before a camera
 //! sample goes in. Poses reach the core through a camera model ([`NoisyCamera`]),
 //! never as truth; the truth only measures the episode (path length, falls).

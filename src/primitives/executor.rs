@@ -250,8 +250,9 @@ impl<S: MaskSink + Send + Sync + 'static> Player<S> {
         }
     }
 
-    /// Plays `primitive` (its first mask with `basis`) on a task of its own, cancelled by `cancel` (or by
-    /// [`Player::abort`]); `guard` is held until it ends.
+    /// Plays `primitive` (its first mask with `basis`) on a task of its own,
+    /// cancelled by `cancel` (or by [`Player::abort`]); `guard` is held until
+    /// it ends.
     pub fn launch(
         &mut self,
         primitive: Primitive,
