@@ -49,11 +49,7 @@ impl LinkHandle {
         Self { tx, status, events }
     }
 
-    async fn send(&self, msg: HostMsg) -> Result<Ack, LinkError> {
-        self.send_timed(msg, None).await
-    }
-
-    async fn send_timed(&self, msg: HostMsg, basis: Option<FrameBasis>) -> Result<Ack, LinkError> {
+    async fn send(&self, msg: HostMsg, basis: Option<FrameBasis>) -> Result<Ack, LinkError> {
         let (reply, rx) = oneshot::channel();
         self.tx
             .send(LinkCmd::Send { msg, reply, basis })
@@ -64,40 +60,29 @@ impl LinkHandle {
 
     /// Sets the complete SMA state (the supervised mask on with its lease, all
     /// others off) and returns the robot's ack (check `result` and `refused`).
-    pub async fn actuate(&self, mask: SupervisedMask) -> Result<Ack, LinkError> {
-        self.send(HostMsg::Actuate {
-            mask: mask.mask(),
-            lease_ms: mask.lease_ms(),
-        })
-        .await
-    }
-
-    /// [`LinkHandle::actuate`] for a mask decided on a camera frame: when its
-    /// bytes are written to the port the link observes the frame-to-mask
-    /// latency ([`FrameBasis::latency`]) in `brittlestar_frame_to_mask_latency_seconds`.
-    pub async fn actuate_timed(
+    /// A mask decided on a camera frame carries its `basis`: when its bytes are
+    /// written to the port the link observes the frame-to-mask latency
+    /// ([`FrameBasis::latency`]) in `brittlestar_frame_to_mask_latency_seconds`.
+    pub async fn actuate(
         &self,
         mask: SupervisedMask,
-        basis: FrameBasis,
+        basis: Option<FrameBasis>,
     ) -> Result<Ack, LinkError> {
-        self.send_timed(
-            HostMsg::Actuate {
-                mask: mask.mask(),
-                lease_ms: mask.lease_ms(),
-            },
-            Some(basis),
-        )
-        .await
+        let msg = HostMsg::Actuate {
+            mask: mask.mask(),
+            lease_ms: mask.lease_ms(),
+        };
+        self.send(msg, basis).await
     }
 
     /// Every SMA off; returns the ack (its `applied` is empty).
     pub async fn all_off(&self) -> Result<Ack, LinkError> {
-        self.send(HostMsg::AllOff).await
+        self.send(HostMsg::AllOff, None).await
     }
 
     /// Tightens the robot's limits.
     pub async fn set_limits(&self, limits: Limits) -> Result<Ack, LinkError> {
-        self.send(HostMsg::SetLimits(limits)).await
+        self.send(HostMsg::SetLimits(limits), None).await
     }
 
     /// The robot's full status report.
@@ -147,7 +132,7 @@ impl MaskSink for LinkHandle {
             mask: supervised.mask(),
             lease_ms: supervised.lease_ms(),
         };
-        sink_ack(self.send_timed(msg, basis).await)
+        sink_ack(self.send(msg, basis).await)
     }
 
     async fn all_off(&mut self) -> Result<SinkAck, SinkError> {

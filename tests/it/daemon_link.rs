@@ -144,7 +144,7 @@ async fn lost_within(
 
 /// A command now is refused: the link is down.
 async fn assert_down(rig: &Rig) {
-    let err = rig.handle.actuate(supervised(limb0(), 300)).await;
+    let err = rig.handle.actuate(supervised(limb0(), 300), None).await;
     assert!(matches!(err, Err(LinkError::Down(_))), "{err:?}");
 }
 
@@ -177,7 +177,11 @@ async fn handshake_then_ack_carries_the_applied_mask() {
     );
     let st = rig.handle.status().borrow().clone();
     assert_eq!(st.robot_version, Some(PROTOCOL_VERSION));
-    let ack = rig.handle.actuate(supervised(limb0(), 500)).await.unwrap();
+    let ack = rig
+        .handle
+        .actuate(supervised(limb0(), 500), None)
+        .await
+        .unwrap();
     assert_eq!(ack.result, AckResult::Ok);
     assert_eq!(ack.applied, limb0());
     assert_eq!(
@@ -210,7 +214,10 @@ async fn a_timed_mask_observes_frame_to_mask_latency_at_its_write() {
     let (gates, _stop) = plug(&rig, RobotOpts::default()).await;
     assert!(rig.handle.wait_up(Duration::from_secs(3)).await);
     // An untimed mask (a later phase, a manual run) is not observed.
-    rig.handle.actuate(supervised(limb0(), 500)).await.unwrap();
+    rig.handle
+        .actuate(supervised(limb0(), 500), None)
+        .await
+        .unwrap();
     assert_eq!(metrics.frame_to_mask.count(), 0);
     // Captured 30 ms before the decision, handed over now: at least 30 ms.
     let now = std::time::Instant::now();
@@ -221,7 +228,7 @@ async fn a_timed_mask_observes_frame_to_mask_latency_at_its_write() {
     };
     let ack = rig
         .handle
-        .actuate_timed(supervised(Mask::limb(1).unwrap(), 500), basis)
+        .actuate(supervised(Mask::limb(1).unwrap(), 500), Some(basis))
         .await
         .unwrap();
     assert_eq!(ack.applied, Mask::limb(1).unwrap());
@@ -234,7 +241,7 @@ async fn a_timed_mask_observes_frame_to_mask_latency_at_its_write() {
     rig.task.await.unwrap();
     assert!(rig
         .handle
-        .actuate_timed(supervised(limb0(), 500), basis)
+        .actuate(supervised(limb0(), 500), Some(basis))
         .await
         .is_err());
     assert_eq!(metrics.frame_to_mask.count(), 1);
@@ -252,7 +259,11 @@ async fn lost_command_is_retried_until_acked() {
     )
     .await;
     assert!(rig.handle.wait_up(Duration::from_secs(3)).await);
-    let ack = rig.handle.actuate(supervised(limb0(), 500)).await.unwrap();
+    let ack = rig
+        .handle
+        .actuate(supervised(limb0(), 500), None)
+        .await
+        .unwrap();
     assert_eq!(ack.applied, limb0());
     assert_eq!(*gates.lock().unwrap(), limb0());
     assert_eq!(rig.handle.status().borrow().counters.retries, 1);
@@ -275,7 +286,11 @@ async fn garbage_on_the_line_is_counted_and_survived() {
     .await;
     assert!(rig.handle.wait_up(Duration::from_secs(3)).await);
     for _ in 0..5 {
-        let ack = rig.handle.actuate(supervised(limb0(), 300)).await.unwrap();
+        let ack = rig
+            .handle
+            .actuate(supervised(limb0(), 300), None)
+            .await
+            .unwrap();
         assert_eq!(ack.applied, limb0());
     }
     let st = rig.handle.status().borrow().clone();
@@ -293,7 +308,10 @@ async fn end_of_file_cuts_off_then_reconnects() {
     let mut events = rig.handle.events();
     let (gates, stop) = plug(&rig, RobotOpts::default()).await;
     assert!(rig.handle.wait_up(Duration::from_secs(3)).await);
-    rig.handle.actuate(supervised(limb0(), 1500)).await.unwrap();
+    rig.handle
+        .actuate(supervised(limb0(), 1500), None)
+        .await
+        .unwrap();
     assert_eq!(*gates.lock().unwrap(), limb0());
     stop.cancel(); // the robot end closes: EOF on the host side
     let lost = lost_within(&mut events, Duration::from_secs(2), "no cut-off event").await;
@@ -303,7 +321,11 @@ async fn end_of_file_cuts_off_then_reconnects() {
     let (gates2, _stop2) = plug(&rig, RobotOpts::default()).await;
     assert!(rig.handle.wait_up(Duration::from_secs(3)).await);
     assert!(gates2.lock().unwrap().is_empty());
-    let ack = rig.handle.actuate(supervised(limb0(), 300)).await.unwrap();
+    let ack = rig
+        .handle
+        .actuate(supervised(limb0(), 300), None)
+        .await
+        .unwrap();
     assert_eq!(ack.applied, limb0());
     assert_eq!(rig.handle.status().borrow().counters.reconnects, 1);
 }
@@ -337,7 +359,10 @@ async fn shutdown_sends_an_acknowledged_all_off() {
     let rig = rig(fast_config());
     let (gates, _stop) = plug(&rig, RobotOpts::default()).await;
     assert!(rig.handle.wait_up(Duration::from_secs(3)).await);
-    rig.handle.actuate(supervised(limb0(), 1500)).await.unwrap();
+    rig.handle
+        .actuate(supervised(limb0(), 1500), None)
+        .await
+        .unwrap();
     assert_eq!(*gates.lock().unwrap(), limb0());
     rig.cancel.cancel();
     rig.task.await.unwrap();
