@@ -71,6 +71,52 @@ pub const SPREAD_RANGE: f64 = 0.5;
 /// Pack voltage: the configured one +- this (V).
 pub const SUPPLY_RANGE_V: f64 = 0.4;
 
+/// What a search minimises.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum ObjectiveKind {
+    /// Each primitive's sustained speed: [`objective`].
+    Sustained,
+    /// The closed loop's speed toward its goals: greedy, the daemon's planner,
+    /// to [`Scoring::episodes`] goals per build ([`goal_speed`]), negated.
+    GoalSpeed,
+}
+
+impl ObjectiveKind {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ObjectiveKind::Sustained => "sustained",
+            ObjectiveKind::GoalSpeed => "goal-speed",
+        }
+    }
+}
+
+/// How a library is scored: always its sustained runs (the figures, and the
+/// displacements its `r_m` are set to), and what the objective is made of.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Scoring {
+    /// Back-to-back iterations per primitive in the sustained runs.
+    pub repeats: usize,
+    pub objective: ObjectiveKind,
+    /// Greedy episodes per build (goal-speed only).
+    pub episodes: usize,
+}
+
+impl Scoring {
+    /// The sustained objective over `repeats` iterations per primitive.
+    pub fn sustained(repeats: usize) -> Self {
+        Self {
+            repeats,
+            objective: ObjectiveKind::Sustained,
+            episodes: 0,
+        }
+    }
+}
+
+/// The goal episodes of a build come from its seeds and this stream, so every
+/// candidate meets the same goals (and never the bench's, whose seed is its own).
+pub const GOAL_STREAM: u64 = 0x60a1_5eed_0b5e_55ed;
+
 /// One simulated robot the objective runs on: its seed (build and noise), the
 /// uncertain parameters it got, and its fault.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -263,19 +309,37 @@ pub struct Score {
     pub slowest_cm_s: f64,
     /// Largest |direction error| of any primitive on any build (deg).
     pub max_direction_error_deg: f64,
-    /// What the search minimises: `-(speed + slowest) / 2 + penalty`.
+    /// The closed loop's figures (goal-speed only).
+    pub goal: Option<GoalFigure>,
+    /// What the search minimises: `-(speed + slowest) / 2 + penalty`
+    /// (sustained), or `-goal.speed_cm_s` (goal-speed).
     pub objective: f64,
 }
 
-/// Runs `library` on every build (`repeats` back-to-back iterations per
-/// primitive, truth-measured), in parallel over the builds.
+/// Greedy's closed loop with a library, over the goal episodes of every build.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct GoalFigure {
+    pub episodes: usize,
+    pub reached: usize,
+    /// The straight start-to-goal distance of the reached episodes over the
+    /// time of all of them (cm/s): a goal missed costs its time and gains nothing.
+    pub speed_cm_s: f64,
+    /// Median time to goal of the reached episodes (s).
+    pub median_time_s: f64,
+}
+
+/// Runs `library` on every build (`how.repeats` back-to-back iterations per
+/// primitive, truth-measured; with goal-speed, then greedy to the build's goals
+/// with the library's `r_m` set to what those runs measured), in parallel over
+/// the builds.
 pub fn score(
     config: &Config,
     library: &PrimitiveLibrary,
     builds: &[Build],
-    repeats: usize,
+    how: Scoring,
     parallel: bool,
 ) -> Result<Score, Infeasible> {
+    let repeats = how.repeats;
     let one = |b: &Build| -> Result<BuildFigure, Infeasible> {
         let cfg = b.config(config);
         let mut runner = SimRunner::new(&cfg.sim, &cfg.tank, &cfg.safety, b.seed)
@@ -355,12 +419,104 @@ pub fn score(
         .iter()
         .map(|p| p.direction_error_deg.abs())
         .fold(0.0, f64::max);
+    let goal = match how.objective {
+        ObjectiveKind::Sustained => None,
+        ObjectiveKind::GoalSpeed => Some(goal_speed(
+            config,
+            &measured(library, &figures),
+            builds,
+            how.episodes,
+            parallel,
+        )?),
+    };
+    let objective = match &goal {
+        Some(g) => -g.speed_cm_s,
+        None => objective(speed, slowest, excess),
+    };
     Ok(Score {
         builds: figures,
         speed_cm_s: speed,
         slowest_cm_s: slowest,
         max_direction_error_deg: max_dir,
-        objective: objective(speed, slowest, excess),
+        goal,
+        objective,
+    })
+}
+
+/// Each primitive's mean displacement over `figures` (m): the learned
+/// library's `r_m` (the planner's model is what the gait does, not the
+/// template's figure).
+pub fn measured_r_m(figures: &[BuildFigure]) -> Vec<f64> {
+    let prims = figures.first().map_or(0, |b| b.primitives.len());
+    (0..prims)
+        .map(|i| {
+            let cm: Vec<f64> = figures
+                .iter()
+                .filter_map(|f| f.primitives.get(i))
+                .map(|p| p.mean_cm)
+                .collect();
+            crate::stats::mean(&cm) / 100.0
+        })
+        .collect()
+}
+
+/// `library` with its `r_m` set to what `figures` measured ([`measured_r_m`]).
+fn measured(library: &PrimitiveLibrary, figures: &[BuildFigure]) -> PrimitiveLibrary {
+    let mut lib = library.clone();
+    for (p, r_m) in lib.primitives.iter_mut().zip(measured_r_m(figures)) {
+        p.nominal.r_m = r_m;
+    }
+    lib
+}
+
+/// Greedy, the daemon's planner, with `library` to `episodes` goals on every
+/// build (`sim_bench::greedy_episodes`: each build's robot, physics and fault,
+/// a noise of each episode's own, starts and goals 0.30-0.60 m apart from the
+/// build's seeds and [`GOAL_STREAM`]): the distance to the goals reached over
+/// the time of every episode.
+pub fn goal_speed(
+    config: &Config,
+    library: &PrimitiveLibrary,
+    builds: &[Build],
+    episodes: usize,
+    parallel: bool,
+) -> Result<GoalFigure, Infeasible> {
+    let one = |b: &Build| -> Result<Vec<crate::sim_bench::EpisodeResult>, Infeasible> {
+        let opts = crate::sim_bench::BenchOptions {
+            episodes,
+            seed: b.noise_seed.unwrap_or(b.seed) ^ GOAL_STREAM,
+            planners: vec![crate::planner::PlannerKind::Greedy],
+            scenario: b.fault.scenario(),
+            robot_seed: Some(b.seed),
+            ..Default::default()
+        };
+        crate::sim_bench::greedy_episodes(&b.config(config), library, &opts)
+            .map_err(|e| Infeasible(format!("the closed loop: {e}")))
+    };
+    let results: Vec<_> = if parallel {
+        builds.par_iter().map(one).collect::<Result<_, _>>()?
+    } else {
+        builds.iter().map(one).collect::<Result<_, _>>()?
+    };
+    let all: Vec<&crate::sim_bench::EpisodeResult> = results.iter().flatten().collect();
+    if let Some(r) = all
+        .iter()
+        .find(|r| r.robot_refusals > 0 || r.safety_clips > 0)
+    {
+        return Err(Infeasible(format!(
+            "in the closed loop the robot refused {} spring(s) and the supervisor clipped {} time(s)",
+            r.robot_refusals, r.safety_clips
+        )));
+    }
+    let reached: Vec<&&crate::sim_bench::EpisodeResult> =
+        all.iter().filter(|r| r.success).collect();
+    let time_s: f64 = all.iter().map(|r| r.time_s).sum();
+    let straight_m: f64 = reached.iter().map(|r| r.straight_m).sum();
+    Ok(GoalFigure {
+        episodes: all.len(),
+        reached: reached.len(),
+        speed_cm_s: 100.0 * straight_m / time_s.max(1e-9),
+        median_time_s: crate::sim_bench::median_of(reached.iter().map(|r| r.time_s).collect()),
     })
 }
 
@@ -396,6 +552,8 @@ pub struct LearnReport {
     pub seed: u64,
     pub budget: usize,
     pub repeats: usize,
+    /// What the search minimised.
+    pub scoring: Scoring,
     pub robots: Robots,
     pub training_builds: Vec<Build>,
     pub parameters: Vec<String>,
@@ -453,7 +611,7 @@ fn pick_on_validation(
     start: &Score,
     n: usize,
     builds: Vec<Build>,
-    repeats: usize,
+    how: Scoring,
 ) -> Validation {
     let mut evals: Vec<&optim::Eval> = runs
         .iter()
@@ -479,7 +637,7 @@ fn pick_on_validation(
         .map(|(rank, point, training_objective)| {
             let validation_objective = space
                 .candidate(&point, &config.safety)
-                .and_then(|c| score(config, &c.library, &builds, repeats, false))
+                .and_then(|c| score(config, &c.library, &builds, how, false))
                 .map(|s| s.objective);
             ValidationCandidate {
                 rank,
@@ -513,7 +671,9 @@ pub enum LearnError {
     StartRefused(String),
     #[error("no search method ran a feasible candidate")]
     NothingFeasible,
-    #[error("--builds and --repeats must be at least 1")]
+    #[error(
+        "--builds and --repeats (and --episodes with --objective goal-speed) must be at least 1"
+    )]
     Empty,
     #[error("writing {file}: {error}")]
     Write { file: String, error: std::io::Error },
@@ -526,7 +686,11 @@ pub fn learn(
     args: &LearnArgs,
 ) -> Result<LearnReport, LearnError> {
     let t0 = Instant::now();
-    if args.builds == 0 || args.repeats == 0 {
+    let how = args.scoring();
+    if args.builds == 0
+        || args.repeats == 0
+        || (how.objective == ObjectiveKind::GoalSpeed && how.episodes == 0)
+    {
         return Err(LearnError::Empty);
     }
     let robots = match args.robot_seed {
@@ -545,12 +709,12 @@ pub fn learn(
     let start_lib = space
         .candidate(space.start(), &config.safety)
         .map_err(|e| LearnError::StartRefused(e.0))?;
-    let start = score(config, &start_lib.library, &train, args.repeats, true)
+    let start = score(config, &start_lib.library, &train, how, true)
         .map_err(|e| LearnError::StartRefused(e.0))?;
     let objective = |point: &[f64]| -> Result<f64, Infeasible> {
         let c = space.candidate(point, &config.safety)?;
         // The optimiser runs candidates in parallel; the builds of one in turn.
-        score(config, &c.library, &train, args.repeats, false).map(|s| s.objective)
+        score(config, &c.library, &train, how, false).map(|s| s.objective)
     };
     let mut runs = Vec::new();
     for &method in &args.method {
@@ -599,15 +763,7 @@ pub fn learn(
             robots.drawn(robots.n(), VALIDATION_STREAM),
             args.seed,
         );
-        pick_on_validation(
-            config,
-            space,
-            &runs,
-            &start,
-            args.validate,
-            builds,
-            args.repeats,
-        )
+        pick_on_validation(config, space, &runs, &start, args.validate, builds, how)
     });
     let best_point = match &validation {
         Some(v) => v.candidates[v.picked].point.clone(),
@@ -616,12 +772,12 @@ pub fn learn(
     let best_lib = space
         .candidate(&best_point, &config.safety)
         .map_err(|e| LearnError::StartRefused(e.0))?;
-    let best = score(config, &best_lib.library, &train, args.repeats, true)
+    let best = score(config, &best_lib.library, &train, how, true)
         .map_err(|e| LearnError::StartRefused(e.0))?;
     for r in &mut runs {
         if let Some(b) = r.trace.best() {
             if let Ok(c) = space.candidate(&b.point, &config.safety) {
-                r.best_speed_cm_s = score(config, &c.library, &train, args.repeats, true)
+                r.best_speed_cm_s = score(config, &c.library, &train, how, true)
                     .ok()
                     .map(|s| s.speed_cm_s);
             }
@@ -654,6 +810,7 @@ pub fn learn(
         seed: args.seed,
         budget: args.budget,
         repeats: args.repeats,
+        scoring: how,
         robots,
         training_builds: train,
         parameters: space.parameter_names(),
@@ -687,6 +844,8 @@ mod tests {
             held_out: 0,
             validate: 0,
             start_from: None,
+            objective: ObjectiveKind::Sustained,
+            episodes: 2,
             out: None,
             report: None,
             threads: 2,
@@ -740,6 +899,53 @@ mod tests {
         let lib = space::checked(&text, &config.safety).expect("the learned text validates");
         assert_eq!(lib.primitives.len(), 5);
         assert!(r.best.objective <= r.start.objective);
+    }
+
+    /// `--objective goal-speed`: the score runs greedy's closed loop on each
+    /// build's own goals, with the library's `r_m` as its sustained runs
+    /// measured; the objective is the negated speed toward the goals, and the
+    /// same library on the same builds meets the same goals (the same figure).
+    #[test]
+    fn the_goal_speed_objective_is_the_closed_loop_on_each_builds_goals() {
+        let config = Config::load(std::path::Path::new("config/sim.toml")).expect("config");
+        let lib = PrimitiveLibrary::load(std::path::Path::new("config/primitives-learned.toml"))
+            .expect("the learned library");
+        let train = builds(
+            &config,
+            Robots::One {
+                seed: 7,
+                scenario: Scenario::WeakLimb,
+                n: 2,
+                stream: TRAINING_STREAM,
+            },
+            1,
+        );
+        let how = Scoring {
+            repeats: 1,
+            objective: ObjectiveKind::GoalSpeed,
+            episodes: 2,
+        };
+        let s = score(&config, &lib, &train, how, false).expect("scored");
+        let g = s.goal.clone().expect("the closed loop's figures");
+        assert_eq!(g.episodes, 4);
+        assert!(g.reached >= 1 && g.reached <= 4, "{g:?}");
+        assert!(g.speed_cm_s > 0.5 && g.speed_cm_s < 10.0, "{g:?}");
+        assert_eq!(s.objective, -g.speed_cm_s);
+        let again = score(&config, &lib, &train, how, true).expect("scored again");
+        assert_eq!(again.goal, s.goal, "the same goals, the same figure");
+        // The sustained figures are there too, and differ from the objective.
+        let sustained = score(&config, &lib, &train, Scoring::sustained(1), false).expect("scored");
+        assert_eq!(sustained.goal, None);
+        assert_eq!(sustained.speed_cm_s, s.speed_cm_s);
+        assert_ne!(sustained.objective, s.objective);
+        // The planner's model is what the gait did on these builds.
+        let r_m = measured_r_m(&s.builds);
+        assert_eq!(r_m.len(), 5);
+        let measured = measured(&lib, &s.builds);
+        for (p, r) in measured.primitives.iter().zip(&r_m) {
+            assert_eq!(p.nominal.r_m, *r);
+            assert!(*r > 0.0 && *r < 0.05, "{r}");
+        }
     }
 
     /// `--validate`: the start and the best distinct training candidates are

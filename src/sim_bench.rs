@@ -540,7 +540,8 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
     sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
 }
 
-fn median_of(mut v: Vec<f64>) -> f64 {
+/// The median (interpolated); NaN for an empty sample.
+pub fn median_of(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     quantile(&v, 0.5)
 }
@@ -597,6 +598,25 @@ fn ratio_of(a: &[EpisodeResult], b: &[EpisodeResult], f: fn(&EpisodeResult) -> f
     let ma = median_of(pairs.iter().map(|p| p.0).collect());
     let mb = median_of(pairs.iter().map(|p| p.1).collect());
     ma / mb
+}
+
+/// Greedy, the daemon's planner, to each of `opts`' episodes with `library`
+/// (its nominal model the library's): every episode's result. The learner's
+/// goal-speed objective runs the closed loop through this, as the bench does.
+pub fn greedy_episodes(
+    config: &Config,
+    library: &PrimitiveLibrary,
+    opts: &BenchOptions,
+) -> Result<Vec<EpisodeResult>, BenchError> {
+    let nominal = nominal_models(library);
+    episodes(config, opts)?
+        .iter()
+        .map(|ep| {
+            let p = planner::build(PlannerKind::Greedy, &nominal, &config.planner, None, None)
+                .map_err(BenchError::Setup)?;
+            run_episode(config, library, opts, ep, p).map(|(r, _)| r)
+        })
+        .collect()
 }
 
 /// Runs the bench.

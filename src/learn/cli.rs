@@ -85,6 +85,15 @@ pub struct LearnArgs {
     /// variable).
     #[arg(long)]
     pub token: Option<String>,
+    /// What the search minimises: `sustained` (each primitive's sustained
+    /// speed, half the mean and half the slowest, the direction penalty) or
+    /// `goal-speed` (greedy's closed loop to `--episodes` goals per build: the
+    /// distance to the goals reached over the time of every episode).
+    #[arg(long, value_enum, default_value_t = ObjectiveKind::Sustained)]
+    pub objective: ObjectiveKind,
+    /// Goal-speed: greedy episodes per training build (goals 0.30-0.60 m).
+    #[arg(long, default_value_t = 2)]
+    pub episodes: usize,
     /// Rig mode: the budget of each method, in primitive trials (iterations
     /// played on the robot).
     #[arg(long, default_value_t = 300)]
@@ -108,6 +117,17 @@ pub struct LearnArgs {
     /// walks back before the next candidate.
     #[arg(long = "centre-radius", default_value_t = 0.10)]
     pub centre_radius_m: f64,
+}
+
+impl LearnArgs {
+    /// How every candidate is scored.
+    pub fn scoring(&self) -> Scoring {
+        Scoring {
+            repeats: self.repeats,
+            objective: self.objective,
+            episodes: self.episodes,
+        }
+    }
 }
 
 /// The CLI.

@@ -160,7 +160,9 @@ pub fn compare(
     let scores: Vec<Result<Score, String>> = libraries
         .par_iter()
         .map(|(_, l)| match l {
-            Ok(lib) => score(config, lib, builds, repeats, true).map_err(|e| e.0),
+            Ok(lib) => {
+                score(config, lib, builds, Scoring::sustained(repeats), true).map_err(|e| e.0)
+            }
             Err(e) => Err(e.clone()),
         })
         .collect();

@@ -8,21 +8,7 @@ use super::*;
 /// `r_m` set to its mean displacement on the training builds, under a header
 /// that says how it was learned.
 pub fn learned_text(space: &GaitSpace, report: &LearnReport, args: &LearnArgs) -> String {
-    let n = report.best.builds.len().max(1) as f64;
-    let prims = report.best.builds.first().map_or(0, |b| b.primitives.len());
-    let r_m: Vec<f64> = (0..prims)
-        .map(|i| {
-            report
-                .best
-                .builds
-                .iter()
-                .filter_map(|b| b.primitives.get(i))
-                .map(|p| p.mean_cm)
-                .sum::<f64>()
-                / n
-                / 100.0
-        })
-        .collect();
+    let r_m = measured_r_m(&report.best.builds);
     let mut header = vec![
         "A primitive library learned by `brittlestar learn-primitives` (src/learn.rs,".to_string(),
         format!(
@@ -46,10 +32,7 @@ pub fn learned_text(space: &GaitSpace, report: &LearnReport, args: &LearnArgs) -
         ),
         "iterations per primitive per build, measured by the simulator's truth through the".to_string(),
         "daemon's executor and safety supervisor; every candidate validated as the daemon does.".to_string(),
-        format!(
-            "Objective: -(mean speed + slowest primitive's speed)/2 along the model's direction, \
-             + {DIRECTION_PENALTY} cm/s per deg beyond {DIRECTION_FREE_DEG} deg."
-        ),
+        objective_line(&report.scoring),
         format!(
             "Training builds (not a result): {:.3} cm/s against the start's {:.3} ({:.2}x); slowest {:.3} cm/s;",
             report.best.speed_cm_s,
@@ -62,6 +45,9 @@ pub fn learned_text(space: &GaitSpace, report: &LearnReport, args: &LearnArgs) -
             report.best.max_direction_error_deg
         ),
     ];
+    if let (Some(l), Some(s)) = (&report.best.goal, &report.start.goal) {
+        header.push(goal_line(l, s));
+    }
     if let Some(h) = &report.held_out {
         if let (Some(s), Some(l)) = (h.entries.first(), h.entries.get(1)) {
             header.push(format!(
@@ -91,6 +77,12 @@ pub fn learned_text(space: &GaitSpace, report: &LearnReport, args: &LearnArgs) -
             args.scenario.as_str()
         ));
     }
+    if args.objective == ObjectiveKind::GoalSpeed {
+        reproduce.push_str(&format!(
+            " --objective goal-speed --episodes {}",
+            args.episodes
+        ));
+    }
     if args.validate > 0 {
         reproduce.push_str(&format!(" --validate {}", args.validate));
     }
@@ -99,6 +91,36 @@ pub fn learned_text(space: &GaitSpace, report: &LearnReport, args: &LearnArgs) -
     }
     header.push(reproduce);
     space.library_text(&report.best_point, Some(&r_m), &header)
+}
+
+/// What the search minimised, as the library's header says it.
+fn objective_line(how: &Scoring) -> String {
+    match how.objective {
+        ObjectiveKind::Sustained => format!(
+            "Objective: -(mean speed + slowest primitive's speed)/2 along the model's direction, \
+             + {DIRECTION_PENALTY} cm/s per deg beyond {DIRECTION_FREE_DEG} deg."
+        ),
+        ObjectiveKind::GoalSpeed => format!(
+            "Objective: -(speed toward the goals): greedy with the library (r_m as measured) to {} \
+             goal(s) 0.30-0.60 m away per build, the distance to the goals reached over the time of all.",
+            how.episodes
+        ),
+    }
+}
+
+/// The closed loop's training figures, learned against the start.
+fn goal_line(learned: &GoalFigure, start: &GoalFigure) -> String {
+    format!(
+        "Closed loop on the training builds (not a result): {:.3} cm/s toward the goals against the \
+         start's {:.3} ({:.2}x); {}/{} reached, median {:.1} s against {:.1} s.",
+        learned.speed_cm_s,
+        start.speed_cm_s,
+        learned.speed_cm_s / start.speed_cm_s.max(1e-9),
+        learned.reached,
+        learned.episodes,
+        learned.median_time_s,
+        start.median_time_s
+    )
 }
 
 /// One line on the validation pick: which candidate, its two figures.
@@ -194,7 +216,14 @@ pub fn render(r: &LearnReport, best: &PrimitiveLibrary) -> String {
         r.repeats,
         r.parameters.len()
     );
-    s.push_str("best objective so far (cm/s, negated objective) after N candidates:\n");
+    s.push_str(match r.scoring.objective {
+        ObjectiveKind::Sustained => {
+            "best objective so far (cm/s, negated objective) after N candidates:\n"
+        }
+        ObjectiveKind::GoalSpeed => {
+            "best objective so far (cm/s toward the goals, negated objective) after N candidates:\n"
+        }
+    });
     let marks: Vec<usize> = [0.1, 0.25, 0.5, 0.75, 1.0]
         .iter()
         .map(|f| ((r.budget as f64 * f).ceil() as usize).clamp(1, r.budget))
@@ -232,6 +261,10 @@ pub fn render(r: &LearnReport, best: &PrimitiveLibrary) -> String {
         render_fig4b(&r.start),
         render_fig4b(&r.best)
     ));
+    if let (Some(l), Some(st)) = (&r.best.goal, &r.start.goal) {
+        s.push_str(&goal_line(l, st));
+        s.push('\n');
+    }
     if let Some(v) = &r.validation {
         s.push_str(&validation_line(v));
         s.push('\n');
