@@ -605,7 +605,6 @@ impl PilotCore {
                 (GoalOutcome::Aborted, Some(r)) => format!("aborted:{}", r.as_str()),
                 (o, _) => o.as_str().to_string(),
             };
-            info!(goal_id = rec.id, outcome = %reason, "goal ended");
             self.out.push(Output::Record(RecordEvent::Lifecycle {
                 goal_id: rec.id,
                 event: "ended",

@@ -217,7 +217,19 @@ impl Pilot {
                         }
                     });
                 }
-                Output::Record(ev) => self.parts.recorder.record(ev),
+                Output::Record(ev) => {
+                    // The daemon's log (the headless loops of the bench and
+                    // the learner run the same core without it).
+                    if let RecordEvent::Lifecycle {
+                        goal_id,
+                        event: "ended",
+                        detail,
+                    } = &ev
+                    {
+                        info!(goal_id, outcome = %detail["outcome"], reason = %detail["reason"], "goal ended");
+                    }
+                    self.parts.recorder.record(ev)
+                }
                 Output::SaveLearned(model) => {
                     if let Some(s) = &self.learned {
                         s.save_in_background(model);
