@@ -12,7 +12,9 @@
 //! included, as `characterize --mode sustained` measures it, with the daemon's
 //! executor and safety supervisor on the headless simulator: [`characterize::run_on`]),
 //! half the mean over the five primitives and half the slowest, less a penalty
-//! for a direction more than [`DIRECTION_FREE_DEG`] off the model. Each candidate
+//! for a direction more than [`DIRECTION_FREE_DEG`] off the model; or, with
+//! [`ObjectiveKind::GoalSpeed`], greedy's closed loop to goals ([`goal_speed`],
+//! through `sim_bench::greedy_episodes`, the bench's episodes). Each candidate
 //! is scored over several training [`Build`]s: robot seeds with the simulator's
 //! uncertain parameters (friction, coil cooling, limb-strength spread, pack
 //! voltage) drawn across a range around the configured ones, so that the gait
@@ -22,7 +24,8 @@
 //! It owns the builds, the objective, the comparison and the learned library's
 //! text. It must not change the simulator's calibration (a build only moves the
 //! parameters named above, within the ranges declared here), relax a safety
-//! limit, or run a primitive other than through [`characterize::run_on`]. The
+//! limit, or run a primitive other than through [`characterize::run_on`] or the
+//! bench's closed loop (both the pilot core, the executor and the supervisor). The
 //! held-out comparison is in [`compare`], the printed and written text in
 //! [`render`], the command in [`cli`], the rig in [`rig`].
 
