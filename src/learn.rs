@@ -78,10 +78,11 @@ pub const SUPPLY_RANGE_V: f64 = 0.4;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum ObjectiveKind {
-    /// Each primitive's sustained speed: [`objective`].
+    /// Each primitive's sustained speed (half the mean, half the slowest, the
+    /// direction penalty).
     Sustained,
     /// The closed loop's speed toward its goals: greedy, the daemon's planner,
-    /// to [`Scoring::episodes`] goals per build ([`goal_speed`]), negated.
+    /// to `--episodes` goals per training build.
     GoalSpeed,
 }
 
