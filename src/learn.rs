@@ -120,6 +120,10 @@ impl Scoring {
 /// The goal episodes of a build come from its seeds and this stream, so every
 /// candidate meets the same goals (and never the bench's, whose seed is its own).
 pub const GOAL_STREAM: u64 = 0x60a1_5eed_0b5e_55ed;
+/// Goal-speed: the time a missed goal costs beyond its own (s), more than the
+/// paper's gait takes to a 40 cm goal (about 48 s), so that giving up early on
+/// a goal never pays.
+pub const MISSED_GOAL_PENALTY_S: f64 = 60.0;
 
 /// One simulated robot the objective runs on: its seed (build and noise), the
 /// uncertain parameters it got, and its fault.
@@ -326,7 +330,8 @@ pub struct GoalFigure {
     pub episodes: usize,
     pub reached: usize,
     /// The straight start-to-goal distance of the reached episodes over the
-    /// time of all of them (cm/s): a goal missed costs its time and gains nothing.
+    /// time of all of them (cm/s): a goal missed costs its time and
+    /// [`MISSED_GOAL_PENALTY_S`], and gains nothing.
     pub speed_cm_s: f64,
     /// Median time to goal of the reached episodes (s).
     pub median_time_s: f64,
@@ -514,7 +519,9 @@ pub fn goal_speed(
     }
     let reached: Vec<&&crate::sim_bench::EpisodeResult> =
         all.iter().filter(|r| r.success).collect();
-    let time_s: f64 = all.iter().map(|r| r.time_s).sum();
+    let missed = all.len() - reached.len();
+    let time_s: f64 =
+        all.iter().map(|r| r.time_s).sum::<f64>() + MISSED_GOAL_PENALTY_S * missed as f64;
     let straight_m: f64 = reached.iter().map(|r| r.straight_m).sum();
     Ok(GoalFigure {
         episodes: all.len(),
@@ -781,7 +788,8 @@ pub fn learn(
     for r in &mut runs {
         if let Some(b) = r.trace.best() {
             if let Ok(c) = space.candidate(&b.point, &config.safety) {
-                r.best_speed_cm_s = score(config, &c.library, &train, how, true)
+                let sustained = Scoring::sustained(args.repeats);
+                r.best_speed_cm_s = score(config, &c.library, &train, sustained, true)
                     .ok()
                     .map(|s| s.speed_cm_s);
             }

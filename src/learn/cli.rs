@@ -88,7 +88,8 @@ pub struct LearnArgs {
     /// What the search minimises: `sustained` (each primitive's sustained
     /// speed, half the mean and half the slowest, the direction penalty) or
     /// `goal-speed` (greedy's closed loop to `--episodes` goals per build: the
-    /// distance to the goals reached over the time of every episode).
+    /// distance to the goals reached over the time of every episode, 60 s more
+    /// for each goal missed).
     #[arg(long, value_enum, default_value_t = ObjectiveKind::Sustained)]
     pub objective: ObjectiveKind,
     /// Goal-speed: greedy episodes per training build (goals 0.30-0.60 m).
