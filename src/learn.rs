@@ -517,8 +517,8 @@ pub fn goal_speed(
             r.robot_refusals, r.safety_clips
         )));
     }
-    let reached: Vec<&&crate::sim_bench::EpisodeResult> =
-        all.iter().filter(|r| r.success).collect();
+    let reached: Vec<&crate::sim_bench::EpisodeResult> =
+        all.iter().copied().filter(|r| r.success).collect();
     let missed = all.len() - reached.len();
     let time_s: f64 =
         all.iter().map(|r| r.time_s).sum::<f64>() + MISSED_GOAL_PENALTY_S * missed as f64;

@@ -102,7 +102,8 @@ fn objective_line(how: &Scoring) -> String {
         ),
         ObjectiveKind::GoalSpeed => format!(
             "Objective: -(speed toward the goals): greedy with the library (r_m as measured) to {} \
-             goal(s) 0.30-0.60 m away per build, the distance to the goals reached over the time of all.",
+             goal(s) 0.30-0.60 m away per build, the distance to the goals reached over the time of all \
+             and {MISSED_GOAL_PENALTY_S} s per goal missed.",
             how.episodes
         ),
     }
