@@ -494,7 +494,6 @@ pub fn goal_speed(
         let opts = crate::sim_bench::BenchOptions {
             episodes,
             seed: b.noise_seed.unwrap_or(b.seed) ^ GOAL_STREAM,
-            planners: vec![crate::planner::PlannerKind::Greedy],
             scenario: b.fault.scenario(),
             robot_seed: Some(b.seed),
             ..Default::default()

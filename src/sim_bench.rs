@@ -601,7 +601,8 @@ fn ratio_of(a: &[EpisodeResult], b: &[EpisodeResult], f: fn(&EpisodeResult) -> f
 }
 
 /// Greedy, the daemon's planner, to each of `opts`' episodes with `library`
-/// (its nominal model the library's): every episode's result. The learner's
+/// (its nominal model the library's): every episode's result (`opts.planners`
+/// is not read). The learner's
 /// goal-speed objective runs the closed loop through this, as the bench does.
 pub fn greedy_episodes(
     config: &Config,

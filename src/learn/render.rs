@@ -79,7 +79,8 @@ pub fn learned_text(space: &GaitSpace, report: &LearnReport, args: &LearnArgs) -
     }
     if args.objective == ObjectiveKind::GoalSpeed {
         reproduce.push_str(&format!(
-            " --objective goal-speed --episodes {}",
+            " --objective {} --episodes {}",
+            args.objective.as_str(),
             args.episodes
         ));
     }
