@@ -26,7 +26,6 @@ mod types;
 
 use std::sync::Arc;
 
-use tokio::sync::{broadcast, mpsc, watch};
 use tokio_util::sync::CancellationToken;
 
 use actor::LinkActor;
@@ -46,18 +45,6 @@ pub fn spawn<C: Connector>(
     metrics: Option<Arc<Metrics>>,
     cancel: CancellationToken,
 ) -> (LinkHandle, tokio::task::JoinHandle<()>) {
-    let (tx, rx) = mpsc::channel(64);
-    let (status_tx, status_rx) = watch::channel(LinkStatus::new(connector.describe()));
-    let (events, _) = broadcast::channel(256);
-    let actor = LinkActor::new(
-        config,
-        connector,
-        metrics,
-        cancel,
-        rx,
-        status_tx,
-        events.clone(),
-    );
-    let task = tokio::spawn(actor.run());
-    (LinkHandle::new(tx, status_rx, events), task)
+    let (actor, handle) = LinkActor::new(config, connector, metrics, cancel);
+    (handle, tokio::spawn(actor.run()))
 }

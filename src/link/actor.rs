@@ -199,17 +199,20 @@ fn now() -> std::time::Instant {
 }
 
 impl<C: Connector> LinkActor<C> {
+    /// The actor and the handle its callers hold (the command queue, the
+    /// status `watch` and the events `broadcast` between them).
     pub(super) fn new(
         config: LinkConfig,
         connector: C,
         metrics: Option<Arc<Metrics>>,
         cancel: CancellationToken,
-        rx: mpsc::Receiver<LinkCmd>,
-        status: watch::Sender<LinkStatus>,
-        events: broadcast::Sender<LinkEvent>,
-    ) -> Self {
+    ) -> (Self, LinkHandle) {
+        let (tx, rx) = mpsc::channel(64);
+        let (status, status_rx) = watch::channel(LinkStatus::new(connector.describe()));
+        let (events, _) = broadcast::channel(256);
+        let handle = LinkHandle::new(tx, status_rx, events.clone());
         let session = Session::new(config.clone(), connector.describe());
-        Self {
+        let actor = Self {
             config,
             connector,
             metrics,
@@ -221,7 +224,8 @@ impl<C: Connector> LinkActor<C> {
             next_id: 0,
             replies: HashMap::new(),
             status_replies: HashMap::new(),
-        }
+        };
+        (actor, handle)
     }
 
     fn publish(&self) {

@@ -125,6 +125,24 @@ async fn plug(rig: &Rig, opts: RobotOpts) -> (Gates, CancellationToken) {
     (gates, stop)
 }
 
+/// [`plug`], then waits for the link to come up.
+async fn plug_up(rig: &Rig, opts: RobotOpts) -> (Gates, CancellationToken) {
+    let plugged = plug(rig, opts).await;
+    assert!(
+        rig.handle.wait_up(Duration::from_secs(3)).await,
+        "the link did not come up"
+    );
+    plugged
+}
+
+/// Limb 0 on for `lease_ms`, untimed; the robot's ack.
+async fn limb0_on(rig: &Rig, lease_ms: u32) -> Ack {
+    rig.handle
+        .actuate(supervised(limb0(), lease_ms), None)
+        .await
+        .expect("the robot acknowledges limb 0")
+}
+
 /// The reason of the next `Lost` event, within `within`.
 async fn lost_within(
     events: &mut tokio::sync::broadcast::Receiver<LinkEvent>,
@@ -170,18 +188,10 @@ fn supervised(mask: Mask, lease_ms: u32) -> SupervisedMask {
 #[tokio::test]
 async fn handshake_then_ack_carries_the_applied_mask() {
     let rig = rig(fast_config());
-    let (gates, _stop) = plug(&rig, RobotOpts::default()).await;
-    assert!(
-        rig.handle.wait_up(Duration::from_secs(3)).await,
-        "link never came up"
-    );
+    let (gates, _stop) = plug_up(&rig, RobotOpts::default()).await;
     let st = rig.handle.status().borrow().clone();
     assert_eq!(st.robot_version, Some(PROTOCOL_VERSION));
-    let ack = rig
-        .handle
-        .actuate(supervised(limb0(), 500), None)
-        .await
-        .unwrap();
+    let ack = limb0_on(&rig, 500).await;
     assert_eq!(ack.result, AckResult::Ok);
     assert_eq!(ack.applied, limb0());
     assert_eq!(
@@ -211,13 +221,9 @@ async fn handshake_then_ack_carries_the_applied_mask() {
 async fn a_timed_mask_observes_frame_to_mask_latency_at_its_write() {
     let metrics = Arc::new(brittlestar::metrics::Metrics::new());
     let rig = rig_with(fast_config(), Some(metrics.clone()));
-    let (gates, _stop) = plug(&rig, RobotOpts::default()).await;
-    assert!(rig.handle.wait_up(Duration::from_secs(3)).await);
+    let (gates, _stop) = plug_up(&rig, RobotOpts::default()).await;
     // An untimed mask (a later phase, a manual run) is not observed.
-    rig.handle
-        .actuate(supervised(limb0(), 500), None)
-        .await
-        .unwrap();
+    limb0_on(&rig, 500).await;
     assert_eq!(metrics.frame_to_mask.count(), 0);
     // Captured 30 ms before the decision, handed over now: at least 30 ms.
     let now = std::time::Instant::now();
@@ -250,7 +256,7 @@ async fn a_timed_mask_observes_frame_to_mask_latency_at_its_write() {
 #[tokio::test]
 async fn lost_command_is_retried_until_acked() {
     let rig = rig(fast_config());
-    let (gates, _stop) = plug(
+    let (gates, _stop) = plug_up(
         &rig,
         RobotOpts {
             drop_actuates: 1,
@@ -258,12 +264,7 @@ async fn lost_command_is_retried_until_acked() {
         },
     )
     .await;
-    assert!(rig.handle.wait_up(Duration::from_secs(3)).await);
-    let ack = rig
-        .handle
-        .actuate(supervised(limb0(), 500), None)
-        .await
-        .unwrap();
+    let ack = limb0_on(&rig, 500).await;
     assert_eq!(ack.applied, limb0());
     assert_eq!(*gates.lock().unwrap(), limb0());
     assert_eq!(rig.handle.status().borrow().counters.retries, 1);
@@ -276,7 +277,7 @@ async fn garbage_on_the_line_is_counted_and_survived() {
     let garbage = vec![
         0x13, 0x37, 0xFF, 0x00, 0x05, 0x11, 0x22, 0x00, 0x08, 1, 2, 3, 4, 5, 6, 7, 0x00,
     ];
-    let (_gates, _stop) = plug(
+    let (_gates, _stop) = plug_up(
         &rig,
         RobotOpts {
             garbage,
@@ -284,13 +285,8 @@ async fn garbage_on_the_line_is_counted_and_survived() {
         },
     )
     .await;
-    assert!(rig.handle.wait_up(Duration::from_secs(3)).await);
     for _ in 0..5 {
-        let ack = rig
-            .handle
-            .actuate(supervised(limb0(), 300), None)
-            .await
-            .unwrap();
+        let ack = limb0_on(&rig, 300).await;
         assert_eq!(ack.applied, limb0());
     }
     let st = rig.handle.status().borrow().clone();
@@ -306,26 +302,17 @@ async fn garbage_on_the_line_is_counted_and_survived() {
 async fn end_of_file_cuts_off_then_reconnects() {
     let rig = rig(fast_config());
     let mut events = rig.handle.events();
-    let (gates, stop) = plug(&rig, RobotOpts::default()).await;
-    assert!(rig.handle.wait_up(Duration::from_secs(3)).await);
-    rig.handle
-        .actuate(supervised(limb0(), 1500), None)
-        .await
-        .unwrap();
+    let (gates, stop) = plug_up(&rig, RobotOpts::default()).await;
+    limb0_on(&rig, 1500).await;
     assert_eq!(*gates.lock().unwrap(), limb0());
     stop.cancel(); // the robot end closes: EOF on the host side
     let lost = lost_within(&mut events, Duration::from_secs(2), "no cut-off event").await;
     assert!(lost.contains("end of file"), "{lost}");
     assert_down(&rig).await;
     // Plug a fresh robot: the link reopens, starts with an AllOff, and goes on.
-    let (gates2, _stop2) = plug(&rig, RobotOpts::default()).await;
-    assert!(rig.handle.wait_up(Duration::from_secs(3)).await);
+    let (gates2, _stop2) = plug_up(&rig, RobotOpts::default()).await;
     assert!(gates2.lock().unwrap().is_empty());
-    let ack = rig
-        .handle
-        .actuate(supervised(limb0(), 300), None)
-        .await
-        .unwrap();
+    let ack = limb0_on(&rig, 300).await;
     assert_eq!(ack.applied, limb0());
     assert_eq!(rig.handle.status().borrow().counters.reconnects, 1);
 }
@@ -357,12 +344,8 @@ async fn silence_is_a_lost_link() {
 #[tokio::test]
 async fn shutdown_sends_an_acknowledged_all_off() {
     let rig = rig(fast_config());
-    let (gates, _stop) = plug(&rig, RobotOpts::default()).await;
-    assert!(rig.handle.wait_up(Duration::from_secs(3)).await);
-    rig.handle
-        .actuate(supervised(limb0(), 1500), None)
-        .await
-        .unwrap();
+    let (gates, _stop) = plug_up(&rig, RobotOpts::default()).await;
+    limb0_on(&rig, 1500).await;
     assert_eq!(*gates.lock().unwrap(), limb0());
     rig.cancel.cancel();
     rig.task.await.unwrap();
