@@ -32,7 +32,7 @@ use super::learned_store::LearnedStore;
 use super::vision_thread::VisionSample;
 use crate::config::Config;
 use crate::control::ControlCmd;
-use crate::link::{LinkEvent, LinkHandle, LinkState};
+use crate::link::{LinkError, LinkEvent, LinkHandle, LinkState};
 use crate::metrics::Metrics;
 use crate::pilot::{FlightEnd, Input, Output, PilotCore, PilotSettings, Sample};
 use crate::planner;
@@ -212,8 +212,11 @@ impl Pilot {
                 Output::AllOff => {
                     let link = self.parts.link.clone();
                     tokio::spawn(async move {
-                        if let Err(e) = link.all_off().await {
-                            warn!("all-off: {e}");
+                        match link.all_off().await {
+                            // The next command (a launch) replaced it: the
+                            // robot's state is that one's, as it should be.
+                            Ok(_) | Err(LinkError::Superseded) => {}
+                            Err(e) => warn!("all-off: {e}"),
                         }
                     });
                 }
