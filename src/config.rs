@@ -325,6 +325,36 @@ mod tests {
         }
     }
 
+    /// Every primitive library that ships in `config/` passes the checks the
+    /// daemon applies (`load_checked` against `config/sim.toml`'s and
+    /// `config/hardware.toml`'s `[safety]`), so a lab can include any of them.
+    #[test]
+    fn every_shipped_library_passes_the_daemons_checks() {
+        let mut libraries: Vec<std::path::PathBuf> = std::fs::read_dir("config")
+            .expect("config/ is readable")
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| {
+                p.file_name()
+                    .and_then(|n| n.to_str())
+                    .is_some_and(|n| n.starts_with("primitives") && n.ends_with(".toml"))
+            })
+            .collect();
+        libraries.sort();
+        assert!(libraries.len() >= 4, "{libraries:?}");
+        for base in ["config/sim.toml", "config/hardware.toml"] {
+            let mut config = Config::load(Path::new(base)).expect("the config loads");
+            for lib in &libraries {
+                config.use_primitives(lib);
+                let checked = load_checked(&config);
+                assert!(
+                    checked.is_ok(),
+                    "{} with {base}: {checked:?}",
+                    lib.display()
+                );
+            }
+        }
+    }
+
     /// `[sim.robot]` takes a robot written down (what `fit-sim` writes): the
     /// limb strengths and drift bias as given, and its errors name file, line
     /// and key like every other section's.
