@@ -784,10 +784,11 @@ pub fn learn(
         .map_err(|e| LearnError::StartRefused(e.0))?;
     let best = score(config, &best_lib.library, &train, how, true)
         .map_err(|e| LearnError::StartRefused(e.0))?;
+    // Each method's best, in speed whatever the objective was.
+    let sustained = Scoring::sustained(args.repeats);
     for r in &mut runs {
         if let Some(b) = r.trace.best() {
             if let Ok(c) = space.candidate(&b.point, &config.safety) {
-                let sustained = Scoring::sustained(args.repeats);
                 r.best_speed_cm_s = score(config, &c.library, &train, sustained, true)
                     .ok()
                     .map(|s| s.speed_cm_s);

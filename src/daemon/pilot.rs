@@ -213,8 +213,9 @@ impl Pilot {
                     let link = self.parts.link.clone();
                     tokio::spawn(async move {
                         match link.all_off().await {
-                            // The next command (a launch) replaced it: the
-                            // robot's state is that one's, as it should be.
+                            // A newer state command (the next launch's first
+                            // mask) replaced it before its ack: the robot's
+                            // state is that one's, as it should be.
                             Ok(_) | Err(LinkError::Superseded) => {}
                             Err(e) => warn!("all-off: {e}"),
                         }
