@@ -33,7 +33,7 @@ use crate::control::ControlHandle;
 use crate::http::{self, AppState};
 use crate::link::{self, SerialConnector};
 use crate::metrics::Metrics;
-use crate::safety::{SafetyHandle, SafetySupervisor};
+use crate::safety::EstopLatch;
 use crate::status::StatusSnapshot;
 
 /// How the daemon ended.
@@ -184,7 +184,7 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
     );
     watch_task(&tracker, "link", link_task, failed_tx.clone());
 
-    let safety = SafetyHandle::new(SafetySupervisor::new(config.safety.clone()));
+    let estop = EstopLatch::new();
     let (recorder, recorder_thread) = crate::recorder::spawn_with(
         crate::recorder::RecorderConfig {
             dir: config.resolve(&config.recorder.dir),
@@ -237,7 +237,7 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
         goals: Vec::new(),
     });
     let control = ControlHandle::new(control_tx).with_estop_path(Arc::new(DirectStop {
-        safety: safety.clone(),
+        estop: estop.clone(),
         link: link.clone(),
         status: status_tx.clone(),
     }));
@@ -248,7 +248,7 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
         store,
         pilot::Parts {
             link: link.clone(),
-            safety: safety.clone(),
+            estop,
             recorder: recorder.clone(),
             metrics: metrics.clone(),
             vision: vision_rx,
@@ -532,22 +532,23 @@ impl ThresholdReload {
     }
 }
 
-/// The e-stop's direct path ([`crate::control::EstopPath`]): `POST /stop` latches
-/// the safety supervisor (so no mask is let through from then on), hands the link
+/// The e-stop's direct path ([`crate::control::EstopPath`]): `POST /stop` pulls
+/// the e-stop line (the pilot latches its supervisor on it before it polls the
+/// primitive in flight again, so no mask is let through from then on), hands the link
 /// an all-off at once, ahead of whatever the mission actor is doing, and marks the
 /// published status as e-stopped (the pilot, too, shows the latch until it has
 /// taken the stop), so that the answer and the next `GET /status` say so; the
 /// actor's own stop follows through its queue.
 #[derive(Debug)]
 struct DirectStop {
-    safety: SafetyHandle,
+    estop: EstopLatch,
     link: link::LinkHandle,
     status: watch::Sender<StatusSnapshot>,
 }
 
 impl crate::control::EstopPath for DirectStop {
     fn trip(&self) {
-        self.safety.estop();
+        self.estop.trip();
         self.status.send_modify(|s| {
             s.status.state = crate::control::MissionState::Estop;
             s.status.safety.estop = true;

@@ -11,8 +11,8 @@
 //! to the port); `actor` is the thin tokio shell that owns
 //! the port and performs what the session says; `connector` opens streams;
 //! `types` holds the config section and the status, event and error types. The
-//! handle lives beside its actor (`actor`: [`LinkHandle`], which is also the
-//! executor's [`crate::primitives::executor::MaskSink`]); this root holds [`spawn`].
+//! handle lives beside its actor (`actor`: [`LinkHandle`]); this root holds
+//! [`spawn`].
 //!
 //! It must not decide what to actuate: it sends exactly the masks it is given,
 //! and [`LinkHandle::actuate`] only takes a [`SupervisedMask`], which only the

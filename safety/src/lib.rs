@@ -20,9 +20,8 @@
 //! This crate owns those rules and nothing else: a plain synchronous type with an
 //! explicit clock (`now` is time since any fixed epoch, passed in by the caller). It
 //! must not do I/O, read a clock or know about tokio: the caller sends what
-//! [`Decision`] says. The daemon's `src/safety.rs` shares one supervisor between the
-//! executor, the link and HTTP (`SafetyHandle`, on tokio's clock) and re-exports
-//! these types. Only [`SafetySupervisor::filter`] makes a [`SupervisedMask`], so "only
+//! [`Decision`] says. The daemon's pilot shell owns its one supervisor by value
+//! (`src/daemon/pilot.rs`), and `src/safety.rs` re-exports these types. Only [`SafetySupervisor::filter`] makes a [`SupervisedMask`], so "only
 //! supervised masks reach the link" holds by type.
 //!
 //! It is a crate of its own, `no_std` with `alloc` (a `VecDeque` of past on

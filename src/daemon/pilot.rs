@@ -1,53 +1,56 @@
 //! The pilot's tokio shell: the mission actor. It feeds the synchronous
-//! [`PilotCore`] (camera samples, link changes, commands, the executor's reports,
-//! a 50 ms tick, each with the time it read once from the clock) and performs
-//! what the core asks: a launched primitive goes to the executor on a task of
-//! its own (`executor::Player`: through the safety supervisor to the link, its
-//! first mask carrying the decision basis), an abort cancels it, records go to the recorder, the
-//! learned estimate to its file. After every turn it publishes the status
-//! document; a command's reply goes out after that, so the caller's next
-//! `GET /status` already shows it.
+//! [`PilotCore`] (camera samples, link changes, commands, a 50 ms tick, each
+//! with the time it read once from the clock) and performs what the core asks:
+//! a launched primitive is played here, on this task, by the executor's core
+//! through the daemon's one safety supervisor, which this shell owns by value
+//! (`flight.rs`: the command out and the next wake are an arm of its
+//! `select!`); an abort cancels it; records go to the recorder, the learned
+//! estimate to its file. After every turn it publishes the status document; a
+//! command's reply goes out after that, so the caller's next `GET /status`
+//! already shows it. `POST /stop`'s direct path reaches it through the
+//! [`EstopLatch`], which latches the supervisor before the flight is polled.
 //!
-//! It decides nothing itself: every rule of the loop is the core's. At shutdown
-//! it cancels the primitive in flight, commands an acknowledged all-off and
-//! closes the recorder. It must not touch the port or the camera; its only files
-//! are the library it reloads and the learned estimate (both through their
-//! stores).
+//! It decides nothing itself: every rule of the loop is the core's, every rule
+//! of a primitive's masks the executor core's and the supervisor's. At shutdown
+//! it drops the primitive in flight, commands an acknowledged all-off and closes
+//! the recorder. It must not touch the port or the camera; its only files are
+//! the library it reloads and the learned estimate (both through their stores).
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use tokio::sync::{broadcast, mpsc, oneshot, watch};
 use tokio_util::sync::CancellationToken;
-use tracing::{error, info, warn};
+use tracing::{info, warn};
 
 mod commands;
 mod faults;
+mod flight;
+mod outputs;
 mod publish;
 
 use faults::on_fault_hook;
 pub use faults::FaultHook;
+use flight::Flight;
 
 use super::learned_store::LearnedStore;
 use super::vision_thread::VisionSample;
 use crate::config::Config;
 use crate::control::ControlCmd;
-use crate::link::{LinkError, LinkEvent, LinkHandle, LinkState};
+use crate::link::{LinkEvent, LinkHandle, LinkState};
 use crate::metrics::Metrics;
-use crate::pilot::{FlightEnd, Input, Output, PilotCore, PilotSettings, Sample};
+use crate::pilot::{Input, Output, PilotCore, PilotSettings, Sample};
 use crate::planner;
-use crate::primitives::executor::{
-    Busy, ExecutionReport, Executor, ExecutorConfig, Player, RunOutcome,
-};
 use crate::primitives::validate::PrimitiveStore;
 use crate::recorder::{RecordEvent, RecorderHandle};
-use crate::safety::SafetyHandle;
+use crate::safety::{EstopLatch, SafetySupervisor};
 use crate::status::StatusSnapshot;
 
 /// Everything the pilot is connected to.
 pub struct Parts {
     pub link: LinkHandle,
-    pub safety: SafetyHandle,
+    /// The e-stop line from `POST /stop`'s direct path.
+    pub estop: EstopLatch,
     pub recorder: RecorderHandle,
     pub metrics: Arc<Metrics>,
     pub vision: watch::Receiver<Option<Arc<VisionSample>>>,
@@ -61,17 +64,20 @@ pub struct Parts {
 /// The mission actor.
 pub struct Pilot {
     core: PilotCore,
+    /// The daemon's one supervisor: every mask goes through it, here.
+    safety: SafetySupervisor,
+    /// The origin of the supervisor's time line.
+    epoch: Instant,
+    flight: Option<Flight>,
     store: PrimitiveStore,
     planner_config: planner::PlannerConfig,
     /// Where the learned estimate persists (`learned` planner only).
     learned: Option<LearnedStore>,
-    player: Player<LinkHandle>,
     parts: Parts,
     last_sample: Option<Arc<VisionSample>>,
     port: String,
     tank: crate::geometry::Rect,
     camera_timeout: Duration,
-    started: Instant,
 }
 
 impl Pilot {
@@ -86,21 +92,23 @@ impl Pilot {
         let port = parts.link.status().borrow().port.clone();
         Ok(Self {
             core,
+            safety: SafetySupervisor::new(config.safety.clone()),
+            epoch: Instant::now(),
+            flight: None,
             store,
             planner_config: config.planner.clone(),
             learned,
-            player: Player::new(Executor::new(
-                parts.link.clone(),
-                parts.safety.clone(),
-                ExecutorConfig::default(),
-            )),
             parts,
             last_sample: None,
             port,
             tank: config.tank.floor(),
             camera_timeout,
-            started: Instant::now(),
         })
+    }
+
+    /// `now` on the supervisor's time line.
+    fn books(&self, now: Instant) -> Duration {
+        now.saturating_duration_since(self.epoch)
     }
 
     pub async fn run(mut self) {
@@ -110,12 +118,15 @@ impl Pilot {
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
         loop {
             tokio::select! {
+                // A stop queued behind a busy turn is taken before the flight's next poll.
+                biased;
                 () = self.parts.cancel.cancelled() => break,
                 cmd = self.parts.control.recv() => match cmd {
                     Some(cmd) => self.on_command(cmd),
                     None => break,
                 },
                 Some(hook) = self.parts.faults.recv() => on_fault_hook(hook),
+                a = Flight::next(&mut self.flight) => self.on_flight(a),
                 r = self.parts.vision.changed() => {
                     if r.is_err() { break; }
                     let s = self.parts.vision.borrow_and_update().clone();
@@ -124,8 +135,9 @@ impl Pilot {
                 r = link_status.changed() => {
                     if r.is_ok() {
                         let up = link_status.borrow_and_update().state == LinkState::Up;
-                        if up { self.parts.safety.link_heard(); }
-                        self.core.handle(Input::Link { up }, Instant::now());
+                        let now = Instant::now();
+                        if up { self.safety.link_heard(self.books(now)); }
+                        self.core.handle(Input::Link { up }, now);
                     }
                 }
                 ev = link_events.recv() => match ev {
@@ -135,7 +147,6 @@ impl Pilot {
                     }
                     Err(broadcast::error::RecvError::Closed) => {}
                 },
-                r = self.player.ended() => self.on_flight_done(r),
                 _ = tick.tick() => self.core.handle(Input::Tick, Instant::now()),
             }
             self.perform();
@@ -145,9 +156,10 @@ impl Pilot {
     }
 
     fn on_sample(&mut self, s: Arc<VisionSample>) {
+        let now = Instant::now();
         let robot = s.robot.filter(|_| s.robot_detected);
         if robot.is_some() {
-            self.parts.safety.pose_seen();
+            self.safety.pose_seen(self.books(now));
         }
         let sample = Sample {
             captured_at: s.captured_at,
@@ -155,94 +167,47 @@ impl Pilot {
             goal: s.goal,
         };
         self.last_sample = Some(s);
-        self.core.handle(Input::Sample(sample), Instant::now());
+        self.core.handle(Input::Sample(sample), now);
     }
 
     fn on_link_event(&mut self, ev: LinkEvent) {
         if let LinkEvent::Lost { .. } = ev {
             // Safety cut-off: the primitive is abandoned; the robot's watchdog
             // and the next session's AllOff turn the SMAs off.
-            self.parts.safety.link_lost();
-            self.core.handle(Input::LinkLost, Instant::now());
+            let now = Instant::now();
+            self.safety.link_lost(self.books(now));
+            self.core.handle(Input::LinkLost, now);
         }
         if let Some(record) = RecordEvent::from_link(&ev) {
             self.parts.recorder.record(record);
         }
     }
 
-    fn on_flight_done(&mut self, r: Result<ExecutionReport, tokio::task::JoinError>) {
-        match r {
-            Ok(report) => {
-                self.parts.metrics.primitives_run.inc();
-                if report.outcome != RunOutcome::Completed {
-                    self.parts.metrics.primitives_aborted.inc();
-                }
-                let end = FlightEnd {
-                    outcome: report.outcome,
-                };
-                self.core.handle(Input::FlightEnded(end), Instant::now());
-            }
-            Err(e) => {
-                // The executor panicked: that is a daemon fault.
-                self.core
-                    .fault(format!("the executor failed: {e}"), Instant::now());
-                self.perform();
-                std::panic::resume_unwind(Box::new(format!("executor task failed: {e}")));
-            }
-        }
-    }
-
-    /// Does what the core asked, in order.
+    /// Does what the core asked, in order, and plays the flight until it waits
+    /// (the robot's answer or its next wake). The flight is polled first, with
+    /// the e-stop line read into the supervisor: a latched e-stop or a fault
+    /// ends it before any cancel the core asks for.
     fn perform(&mut self) {
-        for out in self.core.drain() {
-            match out {
-                Output::Launch(l) => {
-                    let cancel = self.parts.cancel.child_token();
-                    let guard = self.store.begin_run();
-                    if let Err(Busy) = self.player.launch(l.primitive, l.basis, cancel, guard) {
-                        error!("a launch while the executor is busy: refused");
-                        let end = FlightEnd {
-                            outcome: RunOutcome::SinkFailed("the executor is busy".into()),
-                        };
-                        self.core.handle(Input::FlightEnded(end), Instant::now());
+        loop {
+            let now = Instant::now();
+            if self.parts.estop.is_tripped() && !self.safety.is_estopped() {
+                self.safety.estop(self.books(now));
+            }
+            let (safety, link) = (&mut self.safety, &self.parts.link);
+            if let Some(report) = Flight::fly(&mut self.flight, safety, link, self.epoch, now) {
+                self.flight_ended(report, now);
+            }
+            let outputs = self.core.drain();
+            if outputs.is_empty() {
+                return;
+            }
+            for out in outputs {
+                match out {
+                    Output::Launch(l) if self.flight.is_none() => {
+                        let (guard, books) = (self.store.begin_run(), self.books(now));
+                        self.flight = Some(Flight::new(&l.primitive, l.basis, guard, books));
                     }
-                }
-                // The executor ends with an acknowledged all-off.
-                Output::Abort => self.player.abort(),
-                Output::AllOff => {
-                    let link = self.parts.link.clone();
-                    tokio::spawn(async move {
-                        match link.all_off().await {
-                            // A newer state command (the next launch's first
-                            // mask) replaced it before its ack: the robot's
-                            // state is that one's, as it should be.
-                            Ok(_) | Err(LinkError::Superseded) => {}
-                            Err(e) => warn!("all-off: {e}"),
-                        }
-                    });
-                }
-                Output::Record(ev) => {
-                    // The daemon's log (the headless loops of the bench and
-                    // the learner run the same core without it).
-                    if let RecordEvent::Lifecycle {
-                        goal_id,
-                        event: "ended",
-                        detail,
-                    } = &ev
-                    {
-                        info!(goal_id, outcome = %detail["outcome"], reason = %detail["reason"], "goal ended");
-                    }
-                    self.parts.recorder.record(ev)
-                }
-                Output::SaveLearned(model) => {
-                    if let Some(s) = &self.learned {
-                        s.save_in_background(model);
-                    }
-                }
-                Output::SetAsideLearned => {
-                    if let Some(s) = &self.learned {
-                        s.set_aside();
-                    }
+                    out => self.perform_one(out, now),
                 }
             }
         }
@@ -257,8 +222,9 @@ impl Pilot {
 
     async fn shutdown(&mut self) {
         info!("pilot: turning everything off");
-        self.player.stop(Duration::from_millis(500)).await;
-        self.parts.safety.shutdown();
+        // The all-off below is the flight's closing one.
+        self.flight = None;
+        self.safety.shutdown(self.books(Instant::now()));
         match tokio::time::timeout(Duration::from_millis(600), self.parts.link.all_off()).await {
             Ok(Ok(ack)) => info!(applied = ack.applied.bits(), "all off acknowledged"),
             Ok(Err(e)) => warn!("shutdown all-off: {e}"),

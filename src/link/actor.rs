@@ -3,10 +3,9 @@
 //! the bytes it reads, the commands it receives and the time, performs the
 //! session's outputs (writes with a bounded wait, replies, events, metrics, the
 //! published status) and reconnects with backoff. [`LinkHandle`] is what every
-//! caller holds (mpsc in, oneshot out); it is also the executor's
-//! [`MaskSink`]: a planned primitive's first mask carries its decision basis,
-//! to which the handle adds the hand-over time, so the actor times frame-to-mask
-//! latency at its write.
+//! caller holds (mpsc in, oneshot out). A planned primitive's first mask carries
+//! its [`FrameBasis`] (capture, decision, hand-over), so the actor times
+//! frame-to-mask latency at its write.
 //!
 //! It must not make protocol decisions (those are the session's) nor decide what
 //! to actuate: it forwards exactly the commands its handle gives it, and the
@@ -18,7 +17,7 @@ use std::collections::HashMap;
 use std::sync::Arc;
 use std::time::Duration;
 
-use brittlestar_protocol::{Ack, AckResult, HostMsg, Limits, Status};
+use brittlestar_protocol::{Ack, HostMsg, Limits, Status};
 use tokio::io::{AsyncReadExt, AsyncWrite, AsyncWriteExt};
 use tokio::sync::{broadcast, mpsc, oneshot, watch};
 use tokio::time::{sleep_until, timeout, Instant};
@@ -29,7 +28,6 @@ use super::connector::Connector;
 use super::session::{Metric, Output, ReqId, Session, SessionEnd};
 use super::types::{FrameBasis, LinkConfig, LinkError, LinkEvent, LinkState, LinkStatus};
 use crate::metrics::Metrics;
-use crate::primitives::executor::{DecisionBasis, MaskSink, SinkAck, SinkError};
 use crate::safety::SupervisedMask;
 
 /// The cloneable handle of the link actor.
@@ -111,48 +109,6 @@ impl LinkHandle {
         timeout(within, rx.wait_for(|s| s.state == LinkState::Up))
             .await
             .is_ok_and(|r| r.is_ok())
-    }
-}
-
-/// The executor's sink is the handle itself: each supervised mask goes to the
-/// port, a planned primitive's first one with its decision basis and the time
-/// the executor handed it over.
-impl MaskSink for LinkHandle {
-    async fn actuate(
-        &mut self,
-        supervised: SupervisedMask,
-        basis: Option<DecisionBasis>,
-    ) -> Result<SinkAck, SinkError> {
-        let basis = basis.map(|b| FrameBasis {
-            captured: b.captured,
-            decided: b.decided,
-            handed: std::time::Instant::now(),
-        });
-        let msg = HostMsg::Actuate {
-            mask: supervised.mask(),
-            lease_ms: supervised.lease_ms(),
-        };
-        sink_ack(self.send(msg, basis).await)
-    }
-
-    async fn all_off(&mut self) -> Result<SinkAck, SinkError> {
-        sink_ack(LinkHandle::all_off(self).await)
-    }
-}
-
-/// The robot's ack as the executor sees it.
-fn sink_ack(r: Result<Ack, LinkError>) -> Result<SinkAck, SinkError> {
-    match r {
-        Ok(ack) => match ack.result {
-            AckResult::Ok | AckResult::Partial => Ok(SinkAck {
-                applied: ack.applied,
-                refused: ack.refused,
-            }),
-            other => Err(SinkError::Rejected(format!("{other:?}"))),
-        },
-        Err(LinkError::Timeout { .. }) => Err(SinkError::Timeout(0)),
-        Err(LinkError::Superseded) => Err(SinkError::Rejected("superseded".into())),
-        Err(_) => Err(SinkError::LinkDown),
     }
 }
 

@@ -259,11 +259,16 @@ fn text(r: &crate::daemon_common::Reply) -> String {
 
 /// `POST /sim/reset` while a primitive run by hand moves the robot: 409 at once,
 /// as web.md and the OpenAPI say (it used to wait for the primitive to end and
-/// answer 200, issue 31), and the primitive is not stopped by it.
+/// answer 200, issue 31), and the primitive is not stopped by it. What reached
+/// the robot, as the recording's `/link/masks` has it, is the primitive's
+/// schedule, command by command with its lease, then the closing all-off: the
+/// pilot's shell plays it through its supervisor and nothing else.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sim_reset_is_refused_while_a_primitive_runs_by_hand() {
     let rec = temp_dir("goals-reset-manual");
-    let daemon = brittlestar::daemon::start(test_config(&rec), "127.0.0.1:0".parse().unwrap())
+    let cfg = test_config(&rec);
+    let library = brittlestar::config::load_checked(&cfg).expect("the library");
+    let daemon = brittlestar::daemon::start(cfg, "127.0.0.1:0".parse().unwrap())
         .await
         .unwrap();
     let addr = daemon.addr();
@@ -290,7 +295,62 @@ async fn sim_reset_is_refused_while_a_primitive_runs_by_hand() {
         daemon.wait(async {}).await,
         brittlestar::daemon::Outcome::Clean
     );
+    let p = library
+        .primitives
+        .iter()
+        .find(|p| p.name == name)
+        .expect("the primitive run");
+    let planned: Vec<(u64, u64)> = p
+        .schedule()
+        .iter()
+        .map(|c| {
+            if c.mask.is_empty() {
+                (0, 0)
+            } else {
+                (u64::from(c.mask.bits()), u64::from(c.lease_ms))
+            }
+        })
+        .collect();
+    let sent = recorded_masks(&rec);
+    // The link's own all-offs stand before the first and after the last.
+    let first = sent.iter().position(|m| m.0 != 0).expect("a mask was sent");
+    let played = &sent[first..(first + planned.len() + 1).min(sent.len())];
+    let mut expected = planned.clone();
+    expected.push((0, 0));
+    assert_eq!(played, &expected[..], "recorded {sent:?}");
+    assert!(
+        sent[first + planned.len()..].iter().all(|m| *m == (0, 0)),
+        "a mask after the closing all-off: {sent:?}"
+    );
     let _ = std::fs::remove_dir_all(&rec);
+}
+
+/// `(mask, lease_ms)` of every acknowledged command in the one run under `rec`,
+/// in order, read back with the Python `mcap` reader.
+fn recorded_masks(rec: &Path) -> Vec<(u64, u64)> {
+    let run = std::fs::read_dir(rec)
+        .expect("the recordings")
+        .map(|e| e.expect("an entry").path())
+        .find(|p| p.join("run.mcap").exists())
+        .expect("a recorded run");
+    let script = r#"
+import sys, json
+from mcap.reader import make_reader
+with open(sys.argv[1], "rb") as f:
+    out = [json.loads(m.data) for _, ch, m in make_reader(f).iter_messages() if ch.topic == "/link/masks"]
+print(json.dumps(out))
+"#;
+    crate::daemon_common::python_json(script, &run.join("run.mcap"))
+        .as_array()
+        .expect("a list")
+        .iter()
+        .map(|m| {
+            (
+                m["mask"].as_u64().expect("a mask"),
+                m["lease_ms"].as_u64().expect("a lease"),
+            )
+        })
+        .collect()
 }
 
 /// The lab's endpoints on the simulator: `POST /sim/reset` clears the goal and

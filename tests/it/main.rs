@@ -27,7 +27,6 @@ mod foxglove_live;
 mod fuzz_corpus;
 mod learn;
 mod planning_bench;
-mod planning_executor;
 mod planning_safety;
 mod planning_validate;
 mod replay;

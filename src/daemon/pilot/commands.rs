@@ -42,17 +42,19 @@ impl Pilot {
                 self.reply(reply, r);
             }
             ControlCmd::Stop(reply) => {
-                // The handle's direct path has latched the supervisor and sent
-                // all-off already; this latches it again (idempotent) for callers
-                // without one, and the core aborts the primitive in flight.
-                self.parts.safety.estop();
+                // The handle's direct path has pulled the e-stop line and sent
+                // all-off already; this pulls it again (idempotent) for callers
+                // without one, and the supervisor latches at the flight's next
+                // poll (in `perform`, before the core's abort is carried out).
+                self.parts.estop.trip();
                 self.core.stop(now);
                 self.reply(reply, Ok(()));
             }
             ControlCmd::Resume(reply) => {
                 let r = self.core.resume(now);
                 if r.is_ok() {
-                    self.parts.safety.resume();
+                    self.parts.estop.release();
+                    self.safety.resume();
                 }
                 self.reply(reply, r);
             }
