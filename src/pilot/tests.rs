@@ -294,6 +294,29 @@ fn reached_after_a_primitive_is_measured_there() {
     assert_eq!(last_outcome(&core).primitives, 1);
 }
 
+/// A goal set once the last one was reached launches its first primitive in
+/// the same turn, without the all-off the old goal's end asks for: nothing
+/// flies, and that all-off could reach the link after the launch's first mask
+/// and supersede it.
+#[test]
+fn a_goal_after_a_reached_one_launches_without_an_all_off_beside_it() {
+    let c = Clock::new();
+    let mut core = greedy();
+    core.handle(seen(0.0, 0.0, c.at(0.0)), c.at(0.0));
+    core.set_goal(point(0.01, 0.0), None, c.at(0.0)).unwrap();
+    core.drain();
+    assert_eq!(last_outcome(&core).outcome, GoalOutcome::Reached);
+    core.set_goal(point(0.3, 0.0), None, c.at(0.1)).unwrap();
+    let out = core.drain();
+    assert_eq!(launches(&out).len(), 1);
+    assert_eq!(all_offs(&out), 0, "{out:?}");
+    // With nothing launched, the old goal's end still turns everything off.
+    core.handle(ended(RunOutcome::Completed), c.at(2.0));
+    core.drain();
+    core.clear_goal(c.at(2.1)).unwrap();
+    assert_eq!(all_offs(&core.drain()), 1);
+}
+
 #[test]
 fn a_new_goal_supersedes_the_old_and_aborts_its_primitive() {
     let c = Clock::new();
