@@ -553,17 +553,18 @@ impl crate::control::EstopPath for DirectStop {
             s.status.state = crate::control::MissionState::Estop;
             s.status.safety.estop = true;
         });
-        let link = self.link.clone();
+        // Queued to the link here, ahead of the pilot's stop; its ack is
+        // watched on a task.
+        let off = self.link.all_off();
         match tokio::runtime::Handle::try_current() {
             Ok(rt) => {
                 rt.spawn(async move {
-                    if let Err(e) = link.all_off().await {
+                    if let Err(e) = off.await {
                         warn!("e-stop all-off (direct): {e}");
                     }
                 });
             }
-            // Outside the runtime the actor's own all-off is the one sent.
-            Err(_) => warn!("e-stop: no runtime for the direct all-off"),
+            Err(_) => warn!("e-stop: no runtime to watch the direct all-off's ack"),
         }
     }
 }

@@ -14,6 +14,7 @@
 //! recorder's `/link/masks` is written from those).
 
 use std::collections::HashMap;
+use std::future::Future;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -47,35 +48,51 @@ impl LinkHandle {
         Self { tx, status, events }
     }
 
-    async fn send(&self, msg: HostMsg, basis: Option<FrameBasis>) -> Result<Ack, LinkError> {
+    /// Hands `msg` to the actor at once when its queue has room (the usual
+    /// case), so the actor can write it while the caller goes on; otherwise
+    /// when the returned future is first polled. The future is the robot's ack.
+    fn send(
+        &self,
+        msg: HostMsg,
+        basis: Option<FrameBasis>,
+    ) -> impl Future<Output = Result<Ack, LinkError>> + Send + 'static {
         let (reply, rx) = oneshot::channel();
-        self.tx
-            .send(LinkCmd::Send { msg, reply, basis })
-            .await
-            .map_err(|_| LinkError::Closed)?;
-        rx.await.map_err(|_| LinkError::Closed)?
+        let waiting = match self.tx.try_send(LinkCmd::Send { msg, reply, basis }) {
+            Ok(()) => Ok(None),
+            Err(mpsc::error::TrySendError::Full(cmd)) => Ok(Some((self.tx.clone(), cmd))),
+            Err(mpsc::error::TrySendError::Closed(_)) => Err(LinkError::Closed),
+        };
+        async move {
+            if let Some((tx, cmd)) = waiting? {
+                tx.send(cmd).await.map_err(|_| LinkError::Closed)?;
+            }
+            rx.await.map_err(|_| LinkError::Closed)?
+        }
     }
 
     /// Sets the complete SMA state (the supervised mask on with its lease, all
     /// others off) and returns the robot's ack (check `result` and `refused`).
-    /// A mask decided on a camera frame carries its `basis`: when its bytes are
-    /// written to the port the link observes the frame-to-mask latency
-    /// ([`FrameBasis::latency`]) in `brittlestar_frame_to_mask_latency_seconds`.
-    pub async fn actuate(
+    /// The command is handed to the actor when this is called (or, with its
+    /// queue full, when the future is first polled). A mask decided on a
+    /// camera frame carries its `basis`: when its bytes are written to the port
+    /// the link observes the frame-to-mask latency ([`FrameBasis::latency`]) in
+    /// `brittlestar_frame_to_mask_latency_seconds`.
+    pub fn actuate(
         &self,
         mask: SupervisedMask,
         basis: Option<FrameBasis>,
-    ) -> Result<Ack, LinkError> {
+    ) -> impl Future<Output = Result<Ack, LinkError>> + Send + 'static {
         let msg = HostMsg::Actuate {
             mask: mask.mask(),
             lease_ms: mask.lease_ms(),
         };
-        self.send(msg, basis).await
+        self.send(msg, basis)
     }
 
-    /// Every SMA off; returns the ack (its `applied` is empty).
-    pub async fn all_off(&self) -> Result<Ack, LinkError> {
-        self.send(HostMsg::AllOff, None).await
+    /// Every SMA off; returns the ack (its `applied` is empty). Handed over
+    /// as [`Self::actuate`] is.
+    pub fn all_off(&self) -> impl Future<Output = Result<Ack, LinkError>> + Send + 'static {
+        self.send(HostMsg::AllOff, None)
     }
 
     /// Tightens the robot's limits.

@@ -99,19 +99,22 @@ impl Flight {
             }
             Next::Done => return slot.take().map(|f| f.exec.into_report()),
         };
-        // The answer comes from `Flight::next`.
-        let link = link.clone();
+        // Handed to the link now; the answer comes from `Flight::next`.
         f.wake = None;
         f.out = Some(match out {
-            Outgoing::Actuate { mask, basis } => Box::pin(async move {
+            Outgoing::Actuate { mask, basis } => {
                 let basis = basis.map(|b| FrameBasis {
                     captured: b.captured,
                     decided: b.decided,
                     handed: Instant::now(),
                 });
-                sink_ack(link.actuate(mask, basis).await)
-            }),
-            Outgoing::AllOff => Box::pin(async move { sink_ack(link.all_off().await) }),
+                let ack = link.actuate(mask, basis);
+                Box::pin(async move { sink_ack(ack.await) })
+            }
+            Outgoing::AllOff => {
+                let ack = link.all_off();
+                Box::pin(async move { sink_ack(ack.await) })
+            }
         });
         None
     }

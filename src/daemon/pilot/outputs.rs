@@ -35,9 +35,11 @@ impl Pilot {
                 }
             }
             Output::AllOff => {
-                let link = self.parts.link.clone();
+                // Queued now, in order with the flight's commands; its ack
+                // is watched on a task.
+                let off = self.parts.link.all_off();
                 tokio::spawn(async move {
-                    match link.all_off().await {
+                    match off.await {
                         // A newer state command (the next launch's first
                         // mask) replaced it before its ack: the robot's
                         // state is that one's, as it should be.
