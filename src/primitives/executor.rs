@@ -1,6 +1,6 @@
-//! The executor's contract: plays one primitive's [`super::Primitive::schedule`] at its
-//! times, each command through the safety supervisor, and reports what the robot
-//! acknowledged. The decisions are [`ExecutorCore`]'s (sans-IO, `now` passed in;
+//! The executor's contract: plays one primitive's
+//! [`super::Primitive::schedule`] at its times, each command through the safety
+//! supervisor, and reports what the robot acknowledged. The decisions are [`ExecutorCore`]'s (sans-IO, `now` passed in;
 //! `machine.rs`); its drivers perform them: the daemon's pilot shell
 //! (`src/daemon/pilot/flight.rs`, on the link, at real time) and the simulator's
 //! runner (`src/sim/runner.rs`, on simulated milliseconds), each over its own
