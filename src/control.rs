@@ -463,8 +463,10 @@ pub struct PrimitiveInfo {
 }
 
 /// The e-stop's direct path to the robot, beside the mission actor's queue: the
-/// daemon's latches the safety supervisor and sends all-off to the link at once,
-/// so a stop reaches the port even while the actor is busy with something else.
+/// daemon's pulls the e-stop line (which the actor latches its safety supervisor
+/// on before it lets another mask out) and queues an all-off to the link at
+/// once, so a stop reaches the port even while the actor is busy with something
+/// else.
 pub trait EstopPath: Send + Sync + std::fmt::Debug {
     /// Latch and all-off; must not block (it runs on an HTTP handler).
     fn trip(&self);
