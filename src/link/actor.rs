@@ -279,6 +279,12 @@ impl<C: Connector> LinkActor<C> {
         let mut buf = vec![0u8; 4096];
         self.session.open(now());
         loop {
+            // A cancellation that came while the actor was not waiting below
+            // (writing, say) is taken here: the select's arm only sees one
+            // that comes while it waits. The session's shutdown is idempotent.
+            if self.cancel.is_cancelled() {
+                self.session.shutdown(now());
+            }
             if let Some(end) = self.perform(&mut wr).await {
                 return end;
             }

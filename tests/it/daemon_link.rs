@@ -25,6 +25,8 @@ struct RobotOpts {
     garbage: Vec<u8>,
     /// Stop answering (but keep the stream open) after this many host frames.
     mute_after: Option<usize>,
+    /// Set by the test: the robot stops reading for this long, once.
+    pause_reads: Option<Arc<Mutex<Option<Duration>>>>,
 }
 
 /// What the robot's MOSFETs are, shared with the test.
@@ -41,6 +43,13 @@ async fn robot(stream: DuplexStream, opts: RobotOpts, gates: Gates, stop: Cancel
     let mut buf = [0u8; 1024];
     let mut tick = tokio::time::interval(Duration::from_millis(5));
     loop {
+        let pause = opts
+            .pause_reads
+            .as_ref()
+            .and_then(|p| p.lock().unwrap().take());
+        if let Some(d) = pause {
+            tokio::time::sleep(d).await;
+        }
         let mut out = Vec::new();
         let now = || t0.elapsed().as_millis() as u64;
         tokio::select! {
@@ -117,7 +126,12 @@ fn rig_with(config: LinkConfig, metrics: Option<Arc<brittlestar::metrics::Metric
 
 /// Plugs in a new robot; returns its gates and its stop token.
 async fn plug(rig: &Rig, opts: RobotOpts) -> (Gates, CancellationToken) {
-    let (host_end, robot_end) = tokio::io::duplex(4096);
+    plug_through(rig, opts, 4096).await
+}
+
+/// [`plug`] through a duplex that buffers `buffer` bytes each way.
+async fn plug_through(rig: &Rig, opts: RobotOpts, buffer: usize) -> (Gates, CancellationToken) {
+    let (host_end, robot_end) = tokio::io::duplex(buffer);
     let gates = Gates::default();
     let stop = CancellationToken::new();
     tokio::spawn(robot(robot_end, opts, gates.clone(), stop.clone()));
@@ -349,6 +363,45 @@ async fn shutdown_sends_an_acknowledged_all_off() {
     assert_eq!(*gates.lock().unwrap(), limb0());
     rig.cancel.cancel();
     rig.task.await.unwrap();
+    assert!(gates.lock().unwrap().is_empty(), "the robot was left on");
+}
+
+/// A shutdown that comes while the actor is busy writing (here: the robot
+/// stopped reading for 100 ms, a mask is stuck in a 16-byte pipe) still shuts the session
+/// down with its acknowledged all-off once the write goes through. The actor
+/// used to take a cancellation only while it waited in its `select!`: one that
+/// came during a write left the session open, and the link never stopped.
+#[tokio::test]
+async fn a_shutdown_during_a_write_still_ends_all_off() {
+    // A write may wait up to the ack timeout: well past the robot's pause.
+    let rig = rig(LinkConfig {
+        ack_timeout_ms: 1000,
+        silence_ms: 2000,
+        ..fast_config()
+    });
+    let pause = Arc::new(Mutex::new(None));
+    let opts = RobotOpts {
+        pause_reads: Some(pause.clone()),
+        ..RobotOpts::default()
+    };
+    let (gates, _stop) = plug_through(&rig, opts, 16).await;
+    assert!(rig.handle.wait_up(Duration::from_secs(3)).await, "never up");
+    limb0_on(&rig, 1500).await;
+    *pause.lock().unwrap() = Some(Duration::from_millis(100));
+    // The robot is asleep at its next turn (every 5 ms); the next mask's bytes
+    // then wait in the pipe, with the actor in its write.
+    tokio::time::sleep(Duration::from_millis(20)).await;
+    let stuck = rig
+        .handle
+        .actuate(supervised(Mask::limb(1).unwrap(), 1500), None);
+    tokio::time::sleep(Duration::from_millis(30)).await;
+    rig.cancel.cancel();
+    let ended = tokio::time::timeout(Duration::from_secs(3), rig.task).await;
+    assert!(
+        ended.is_ok(),
+        "the link did not stop after a shutdown during a write"
+    );
+    drop(stuck);
     assert!(gates.lock().unwrap().is_empty(), "the robot was left on");
 }
 
