@@ -295,21 +295,9 @@ impl PilotCore {
         self.on_frame = false;
     }
 
-    /// What the driver must do, in order. An all-off asked for before a launch
-    /// in the same turn (a goal set after the last one was reached) is left
-    /// out: nothing flies then, so every SMA is off already; the launch's
-    /// commands each set the complete SMA state; and an all-off sent beside
-    /// them could reach the link after the first and supersede it.
+    /// What the driver must do, in order.
     pub fn drain(&mut self) -> Vec<Output> {
-        let mut out = std::mem::take(&mut self.out);
-        if let Some(launch) = out.iter().rposition(|o| matches!(o, Output::Launch(_))) {
-            let mut i = 0;
-            out.retain(|o| {
-                i += 1;
-                i > launch || !matches!(o, Output::AllOff)
-            });
-        }
-        out
+        std::mem::take(&mut self.out)
     }
 
     fn on_sample(&mut self, s: Sample) {
@@ -561,6 +549,11 @@ impl PilotCore {
             start: before.xy_deg(),
             predicted_end: predicted.xy_deg(),
         }));
+        // An all-off asked for earlier in this turn (a goal set after a
+        // reached one) goes: nothing flies, so every SMA is off already; this
+        // launch's commands each set the complete SMA state; and an all-off
+        // sent beside them could reach the link after the first and supersede it.
+        self.out.retain(|o| !matches!(o, Output::AllOff));
         self.measuring = None;
         self.flight = Some(Flight {
             index,

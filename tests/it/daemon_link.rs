@@ -367,11 +367,12 @@ async fn shutdown_sends_an_acknowledged_all_off() {
 }
 
 /// A shutdown that comes while the actor is busy writing (here: the robot
-/// stopped reading for 100 ms, a mask is stuck in a 16-byte pipe) still shuts the session
-/// down with its acknowledged all-off once the write goes through. The actor
+/// stopped reading for 100 ms, a mask is stuck in a 16-byte pipe) still shuts
+/// the session down with its acknowledged all-off once the write goes through.
+/// On paused time, so the sleeps order the steps whatever the machine's load. The actor
 /// used to take a cancellation only while it waited in its `select!`: one that
 /// came during a write left the session open, and the link never stopped.
-#[tokio::test]
+#[tokio::test(start_paused = true)]
 async fn a_shutdown_during_a_write_still_ends_all_off() {
     // A write may wait up to the ack timeout: well past the robot's pause.
     let rig = rig(LinkConfig {

@@ -532,15 +532,10 @@ fn sighup_reloads_primitives_keeps_the_old_library_on_error_and_refuses_mid_prim
     // The counter moves in the pilot before the SIGHUP task logs the refusal
     // it was answered, and the log comes through a pipe: wait for the line.
     let named = format!("primitives.toml:{line}");
-    let logged = || d.log.lock().unwrap().contains(&named);
-    let t0 = Instant::now();
-    while !logged() && t0.elapsed() < Duration::from_secs(10) {
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    let log = d.log.lock().unwrap().clone();
-    assert!(
-        log.contains(&named),
-        "the error does not name the file and line {line}:\n{log}"
+    wait_until(
+        Duration::from_secs(10),
+        &format!("the refusal naming the file and line ({named}) in the log"),
+        || d.log.lock().unwrap().contains(&named),
     );
 
     // A valid file, but a primitive is running: refused, applied once it ended.

@@ -146,8 +146,8 @@ impl Pilot {
     /// The flight's answer goes to its core; a wake needs only the poll that
     /// `perform` makes.
     pub(super) fn on_flight(&mut self, a: Awaited) {
+        let books = self.books(Instant::now());
         if let (Some(f), Awaited::Answer(r)) = (self.flight.as_mut(), a) {
-            let books = Instant::now().saturating_duration_since(self.epoch);
             f.exec.on_sent(&mut self.safety, books, r);
         }
     }
