@@ -15,8 +15,8 @@
 //! [`spawn`].
 //!
 //! It must not decide what to actuate: it sends exactly the masks it is given,
-//! and [`LinkHandle::actuate`] only takes a [`SupervisedMask`], which only the
-//! safety supervisor makes; plus its own `AllOff` at every session start and at
+//! and [`LinkHandle::send`] only takes a [`LinkRequest`], whose mask is a
+//! [`SupervisedMask`], which only the safety supervisor makes; plus its own `AllOff` at every session start and at
 //! shutdown.
 
 mod actor;
@@ -29,7 +29,7 @@ use std::sync::Arc;
 use tokio_util::sync::CancellationToken;
 
 use actor::LinkActor;
-pub use actor::LinkHandle;
+pub use actor::{LinkHandle, LinkRequest};
 pub use connector::{ChannelConnector, Connector, SerialConnector};
 pub use types::{
     DecodeTotals, FrameBasis, LinkConfig, LinkCounters, LinkError, LinkEvent, LinkState, LinkStatus,

@@ -245,7 +245,7 @@ pub struct Trip {
 }
 
 /// A mask with its lease that passed [`SafetySupervisor::filter`]: the only
-/// thing the link's `actuate` and the executor's sink accept. Its fields are
+/// thing the link's requests to actuate and the executor's outgoing commands hold. Its fields are
 /// private and only this crate makes one, so "only supervised masks reach the
 /// link" holds by type, not by convention.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -130,7 +130,12 @@ impl Pilot {
                 r = self.parts.vision.changed() => {
                     if r.is_err() { break; }
                     let s = self.parts.vision.borrow_and_update().clone();
-                    if let Some(s) = s { self.on_sample(s); }
+                    if let Some(s) = s {
+                        let (now, sample) = (Instant::now(), Sample::from(&*s));
+                        if sample.robot.is_some() { self.safety.pose_seen(self.books(now)); }
+                        self.last_sample = Some(s);
+                        self.core.handle(Input::Sample(sample), now);
+                    }
                 }
                 r = link_status.changed() => {
                     if r.is_ok() {
@@ -153,21 +158,6 @@ impl Pilot {
             self.publish();
         }
         self.shutdown().await;
-    }
-
-    fn on_sample(&mut self, s: Arc<VisionSample>) {
-        let now = Instant::now();
-        let robot = s.robot.filter(|_| s.robot_detected);
-        if robot.is_some() {
-            self.safety.pose_seen(self.books(now));
-        }
-        let sample = Sample {
-            captured_at: s.captured_at,
-            robot,
-            goal: s.goal,
-        };
-        self.last_sample = Some(s);
-        self.core.handle(Input::Sample(sample), now);
     }
 
     fn on_link_event(&mut self, ev: LinkEvent) {

@@ -62,6 +62,18 @@ pub struct VisionSample {
     pub fps: f64,
 }
 
+/// What the pilot's core takes of a sample: the robot's pose only when its
+/// markers were seen in this very frame (a predicted pose is not a fix).
+impl From<&VisionSample> for crate::pilot::Sample {
+    fn from(s: &VisionSample) -> Self {
+        Self {
+            captured_at: s.captured_at,
+            robot: s.robot.filter(|_| s.robot_detected),
+            goal: s.goal,
+        }
+    }
+}
+
 /// New colour thresholds for the tracker (on SIGHUP, from the config file).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Retune {

@@ -48,14 +48,28 @@ impl LinkHandle {
         Self { tx, status, events }
     }
 
-    /// Hands `msg` to the actor at once when its queue has room (the usual
-    /// case), so the actor can write it while the caller goes on; otherwise
-    /// when the returned future is first polled. The future is the robot's ack.
-    fn send(
+    /// Hands `request` to the actor at once when its queue has room (the
+    /// usual case), so the actor can write it while the caller goes on;
+    /// otherwise when the returned future is first polled. The future is the
+    /// robot's ack (check `result` and `refused`). A mask decided on a camera
+    /// frame carries its `basis`: when its bytes are written to the port the
+    /// link observes the frame-to-mask latency ([`FrameBasis::latency`]) in
+    /// `brittlestar_frame_to_mask_latency_seconds`.
+    pub fn send(
         &self,
-        msg: HostMsg,
-        basis: Option<FrameBasis>,
+        request: LinkRequest,
     ) -> impl Future<Output = Result<Ack, LinkError>> + Send + 'static {
+        let (msg, basis) = match request {
+            LinkRequest::Actuate { mask, basis } => (
+                HostMsg::Actuate {
+                    mask: mask.mask(),
+                    lease_ms: mask.lease_ms(),
+                },
+                basis,
+            ),
+            LinkRequest::AllOff => (HostMsg::AllOff, None),
+            LinkRequest::SetLimits(limits) => (HostMsg::SetLimits(limits), None),
+        };
         let (reply, rx) = oneshot::channel();
         let waiting = match self.tx.try_send(LinkCmd::Send { msg, reply, basis }) {
             Ok(()) => Ok(None),
@@ -71,33 +85,24 @@ impl LinkHandle {
     }
 
     /// Sets the complete SMA state (the supervised mask on with its lease, all
-    /// others off) and returns the robot's ack (check `result` and `refused`).
-    /// The command is handed to the actor when this is called (or, with its
-    /// queue full, when the future is first polled). A mask decided on a
-    /// camera frame carries its `basis`: when its bytes are written to the port
-    /// the link observes the frame-to-mask latency ([`FrameBasis::latency`]) in
-    /// `brittlestar_frame_to_mask_latency_seconds`.
+    /// others off): [`Self::send`] of [`LinkRequest::Actuate`].
     pub fn actuate(
         &self,
         mask: SupervisedMask,
         basis: Option<FrameBasis>,
     ) -> impl Future<Output = Result<Ack, LinkError>> + Send + 'static {
-        let msg = HostMsg::Actuate {
-            mask: mask.mask(),
-            lease_ms: mask.lease_ms(),
-        };
-        self.send(msg, basis)
+        self.send(LinkRequest::Actuate { mask, basis })
     }
 
-    /// Every SMA off; returns the ack (its `applied` is empty). Handed over
-    /// as [`Self::actuate`] is.
+    /// Every SMA off; the ack's `applied` is empty. Handed over as
+    /// [`Self::send`] hands over.
     pub fn all_off(&self) -> impl Future<Output = Result<Ack, LinkError>> + Send + 'static {
-        self.send(HostMsg::AllOff, None)
+        self.send(LinkRequest::AllOff)
     }
 
     /// Tightens the robot's limits.
     pub async fn set_limits(&self, limits: Limits) -> Result<Ack, LinkError> {
-        self.send(HostMsg::SetLimits(limits), None).await
+        self.send(LinkRequest::SetLimits(limits)).await
     }
 
     /// The robot's full status report.
@@ -127,6 +132,23 @@ impl LinkHandle {
             .await
             .is_ok_and(|r| r.is_ok())
     }
+}
+
+/// What a caller may ask the robot to do. A mask to actuate is only ever a
+/// [`SupervisedMask`] (which only the safety supervisor makes): there is no
+/// way to put an unsupervised mask on the port.
+#[derive(Debug)]
+pub enum LinkRequest {
+    /// The complete SMA state: the mask on with its lease, all others off.
+    Actuate {
+        mask: SupervisedMask,
+        /// The camera frame and the decision it came from, when one did.
+        basis: Option<FrameBasis>,
+    },
+    /// Every SMA off.
+    AllOff,
+    /// Tightens the robot's limits.
+    SetLimits(Limits),
 }
 
 /// What the handle asks of the actor.

@@ -21,7 +21,7 @@ use std::time::{Duration, Instant};
 use brittlestar_protocol::AckResult;
 
 use super::Pilot;
-use crate::link::{FrameBasis, LinkError, LinkHandle};
+use crate::link::{FrameBasis, LinkError, LinkHandle, LinkRequest};
 use crate::pilot::{FlightEnd, Input};
 use crate::primitives::executor::{
     DecisionBasis, ExecutionReport, ExecutorConfig, ExecutorCore, Next, Outgoing, RunOutcome,
@@ -101,21 +101,19 @@ impl Flight {
         };
         // Handed to the link now; the answer comes from `Flight::next`.
         f.wake = None;
-        f.out = Some(match out {
-            Outgoing::Actuate { mask, basis } => {
-                let basis = basis.map(|b| FrameBasis {
+        let request = match out {
+            Outgoing::Actuate { mask, basis } => LinkRequest::Actuate {
+                mask,
+                basis: basis.map(|b| FrameBasis {
                     captured: b.captured,
                     decided: b.decided,
                     handed: Instant::now(),
-                });
-                let ack = link.actuate(mask, basis);
-                Box::pin(async move { sink_ack(ack.await) })
-            }
-            Outgoing::AllOff => {
-                let ack = link.all_off();
-                Box::pin(async move { sink_ack(ack.await) })
-            }
-        });
+                }),
+            },
+            Outgoing::AllOff => LinkRequest::AllOff,
+        };
+        let ack = link.send(request);
+        f.out = Some(Box::pin(async move { sink_ack(ack.await) }));
         None
     }
 
