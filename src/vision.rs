@@ -23,6 +23,7 @@ pub mod config;
 pub mod fiducials;
 pub mod frame_stream;
 pub mod lens;
+pub mod pace;
 pub mod pose;
 pub mod tracker;
 

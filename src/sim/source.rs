@@ -1,7 +1,8 @@
 //! The simulated camera as a capture source: [`SimCameraSource`] renders the
 //! scene a [`SceneFeed`] gives (the physics' latest [`SceneSnapshot`], with the goal
 //! ball on its scripted path) and hands it out through the same
-//! [`FrameSource`] trait as a real camera, paced at the camera's frame rate.
+//! [`FrameSource`] trait as a real camera, paced at the camera's frame rate (a
+//! [`Pacer`], on a clock a test can replace).
 //!
 //! It must hand the daemon nothing but frames: no snapshot, pose or other
 //! simulator state crosses it.
@@ -12,6 +13,7 @@ use crate::sim::raster::{CameraError, Renderer};
 use crate::sim::scene::SceneSnapshot;
 use crate::sim::SimSections;
 use crate::vision::capture::{CaptureError, Frame, FrameSource};
+use crate::vision::pace::{Clock, Pace, Pacer};
 
 /// Where a [`SimCameraSource`] gets the scene from: the physics' latest snapshot.
 pub trait SceneFeed: Send {
@@ -61,21 +63,29 @@ pub struct SimCameraSource<F: SceneFeed> {
     renderer: Renderer,
     feed: F,
     seq: u64,
-    period: Option<Duration>,
-    next_due: Option<Instant>,
+    pacer: Pacer,
 }
 
 impl<F: SceneFeed> SimCameraSource<F> {
     pub fn new(renderer: Renderer, feed: F, paced: bool) -> Self {
         let fps = renderer.config().fps;
-        let period = (paced && fps > 0.0).then(|| Duration::from_secs_f64(1.0 / fps));
+        let pace = if paced && fps > 0.0 {
+            Pace::Period(Duration::from_secs_f64(1.0 / fps))
+        } else {
+            Pace::Free
+        };
         Self {
             renderer,
             feed,
             seq: 0,
-            period,
-            next_due: None,
+            pacer: Pacer::new(pace),
         }
+    }
+
+    /// The same camera, paced on `clock`.
+    pub fn with_clock(mut self, clock: impl Clock + 'static) -> Self {
+        self.pacer = self.pacer.with_clock(clock);
+        self
     }
 
     pub fn renderer(&self) -> &Renderer {
@@ -85,14 +95,8 @@ impl<F: SceneFeed> SimCameraSource<F> {
 
 impl<F: SceneFeed> FrameSource for SimCameraSource<F> {
     fn next_frame(&mut self) -> Result<Frame, CaptureError> {
-        if let Some(period) = self.period {
-            let now = Instant::now();
-            let due = self.next_due.unwrap_or(now);
-            if due > now {
-                std::thread::sleep(due - now);
-            }
-            self.next_due = Some(due.max(now) + period);
-        }
+        // The next snapshot is taken when the frame is due (`Period` has no stamp).
+        self.pacer.wait(0.0);
         let snap = self.feed.snapshot().ok_or(CaptureError::EndOfStream)?;
         let image = self
             .renderer

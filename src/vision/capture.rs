@@ -1,7 +1,8 @@
 //! Capture sources behind one trait, [`FrameSource`]: OpenCV `VideoCapture` (a V4L2
 //! device by index or path, a GStreamer pipeline, a video file), replay of a video
-//! file or an image directory at original timing or as fast as possible, and a single
-//! image. The simulator's camera implements the same trait in `sim::source`.
+//! file or an image directory at original timing or as fast as possible (the pace is
+//! a [`Pacer`]'s, on a clock a test can replace), and a single image. The
+//! simulator's camera implements the same trait in `sim::source`.
 //!
 //! A camera that disconnects is a reported state ([`CaptureError::Disconnected`]),
 //! retried with exponential backoff on the next calls; the end of a file is
@@ -16,6 +17,7 @@ use opencv::prelude::*;
 use opencv::videoio::{self, VideoCapture};
 
 use crate::vision::config::{CaptureConfig, CaptureSourceConfig, ReplayTiming};
+use crate::vision::pace::{Clock, Pace, Pacer};
 
 /// One captured image.
 #[derive(Debug)]
@@ -169,9 +171,11 @@ pub struct OpenCvCapture {
     cap: Option<VideoCapture>,
     backoff: Backoff,
     retry_at: Option<Instant>,
-    timing: ReplayTiming,
+    /// A file's replay pace (a live source is paced by its camera).
+    pacer: Pacer,
     seq: u64,
-    started: Option<(Instant, f64)>,
+    /// A live source's first frame, the origin of its timestamps.
+    started: Option<Instant>,
     ended: bool,
 }
 
@@ -194,7 +198,6 @@ impl OpenCvCapture {
             }
         };
         Ok(Self {
-            spec,
             want,
             cap,
             backoff: Backoff::new(
@@ -202,11 +205,21 @@ impl OpenCvCapture {
                 Duration::from_millis(config.reconnect_max_ms),
             ),
             retry_at: None,
-            timing,
+            pacer: Pacer::new(match timing {
+                ReplayTiming::Original if !spec.is_live() => Pace::Timestamps,
+                _ => Pace::Free,
+            }),
+            spec,
             seq: 0,
             started: None,
             ended: false,
         })
+    }
+
+    /// The same source, its replay paced on `clock`.
+    pub fn with_clock(mut self, clock: impl Clock + 'static) -> Self {
+        self.pacer = self.pacer.with_clock(clock);
+        self
     }
 
     fn disconnected(&mut self) -> CaptureError {
@@ -260,7 +273,7 @@ impl FrameSource for OpenCvCapture {
         let now = Instant::now();
         let pos_ms = cap.get(videoio::CAP_PROP_POS_MSEC).unwrap_or(0.0);
         let timestamp_s = if self.spec.is_live() {
-            let (t0, _) = *self.started.get_or_insert((now, 0.0));
+            let t0 = *self.started.get_or_insert(now);
             now.duration_since(t0).as_secs_f64()
         } else {
             let fps = cap.get(videoio::CAP_PROP_FPS).unwrap_or(0.0);
@@ -271,13 +284,7 @@ impl FrameSource for OpenCvCapture {
             } else {
                 0.0
             };
-            if self.timing == ReplayTiming::Original {
-                let (t0, ts0) = *self.started.get_or_insert((now, ts));
-                let due = t0 + Duration::from_secs_f64((ts - ts0).max(0.0));
-                if due > now {
-                    std::thread::sleep(due - now);
-                }
-            }
+            self.pacer.wait(ts);
             ts
         };
         let image = to_bgr(image).map_err(CaptureError::Read)?;
@@ -342,8 +349,7 @@ pub struct ImageSequence {
     files: Vec<PathBuf>,
     next: usize,
     fps: f64,
-    timing: ReplayTiming,
-    started: Option<Instant>,
+    pacer: Pacer,
     label: String,
 }
 
@@ -368,8 +374,10 @@ impl ImageSequence {
             files,
             next: 0,
             fps,
-            timing,
-            started: None,
+            pacer: Pacer::new(match timing {
+                ReplayTiming::Original => Pace::Timestamps,
+                ReplayTiming::Fast => Pace::Free,
+            }),
             label: format!("image directory {}", dir.display()),
         })
     }
@@ -380,10 +388,15 @@ impl ImageSequence {
             files: vec![file.to_path_buf()],
             next: 0,
             fps: 1.0,
-            timing: ReplayTiming::Fast,
-            started: None,
+            pacer: Pacer::new(Pace::Free),
             label: format!("image {}", file.display()),
         }
+    }
+
+    /// The same sequence, its replay paced on `clock`.
+    pub fn with_clock(mut self, clock: impl Clock + 'static) -> Self {
+        self.pacer = self.pacer.with_clock(clock);
+        self
     }
 
     pub fn len(&self) -> usize {
@@ -407,14 +420,7 @@ impl FrameSource for ImageSequence {
         } else {
             0.0
         };
-        if self.timing == ReplayTiming::Original {
-            let t0 = *self.started.get_or_insert_with(Instant::now);
-            let due = t0 + Duration::from_secs_f64(ts);
-            let now = Instant::now();
-            if due > now {
-                std::thread::sleep(due - now);
-            }
-        }
+        self.pacer.wait(ts);
         let image = read_image(&path)?;
         Ok(Frame {
             image,

@@ -1,8 +1,9 @@
 //! Capture sources: the simulator's camera fed through a `watch` channel or a
 //! closure, replay of an image directory and of a video file (fast and at original
-//! timing), and end of stream as a reported state.
+//! timing, on a manual clock that keeps what the source slept), and end of stream
+//! as a reported state.
 
-use std::time::Instant;
+use std::time::Duration;
 
 use crate::vision_common::*;
 use brittlestar::geometry::Pose2;
@@ -12,6 +13,7 @@ use brittlestar::vision::capture::{
     CaptureError, CaptureSpec, FrameSource, ImageSequence, OpenCvCapture,
 };
 use brittlestar::vision::config::{CaptureConfig, ReplayTiming};
+use brittlestar::vision::pace::ManualClock;
 use brittlestar::vision::pose::Quality;
 use brittlestar::vision::VisionPipeline;
 use opencv::core::{Size, Vector, CV_8UC3};
@@ -62,13 +64,14 @@ fn sim_camera_from_a_closure_is_paced_at_its_fps() {
             ..snapshot(0.0, Pose2::default(), None)
         })
     };
-    let mut src = SimCameraSource::new(renderer(&cfg, false), feed, true);
-    let t0 = Instant::now();
+    let clock = ManualClock::new();
+    let mut src = SimCameraSource::new(renderer(&cfg, false), feed, true).with_clock(clock.clone());
     for _ in 0..4 {
         src.next_frame().unwrap();
     }
-    // Three periods of 20 ms at least between the first and the fourth frame.
-    assert!(t0.elapsed().as_secs_f64() >= 0.055, "{:?}", t0.elapsed());
+    // The first frame at once, each of the next three a 20 ms period later
+    // (rendering takes no time on this clock).
+    assert_eq!(clock.slept(), vec![Duration::from_millis(20); 3]);
     assert_eq!(src.next_frame().unwrap_err(), CaptureError::EndOfStream);
 }
 
@@ -115,11 +118,20 @@ fn image_directory_replays_in_name_order_and_ends() {
         CaptureError::EndOfStream,
         "stays ended"
     );
-    // Original timing at 20 fps: three frames take at least two periods.
-    let mut src = ImageSequence::from_dir(&dir, 20.0, ReplayTiming::Original).unwrap();
-    let t0 = Instant::now();
+    // Original timing at 20 fps: the first frame at once, then one every 50 ms.
+    let clock = ManualClock::new();
+    let mut src = ImageSequence::from_dir(&dir, 20.0, ReplayTiming::Original)
+        .unwrap()
+        .with_clock(clock.clone());
     while src.next_frame().is_ok() {}
-    assert!(t0.elapsed().as_secs_f64() >= 0.095, "{:?}", t0.elapsed());
+    assert_eq!(clock.slept(), vec![Duration::from_millis(50); 2]);
+    // As fast as possible: no wait at all.
+    let clock = ManualClock::new();
+    let mut src = ImageSequence::from_dir(&dir, 20.0, ReplayTiming::Fast)
+        .unwrap()
+        .with_clock(clock.clone());
+    while src.next_frame().is_ok() {}
+    assert_eq!(clock.slept(), vec![]);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -145,13 +157,14 @@ fn video_file_replays_then_reports_end_of_stream() {
     }
     w.release().unwrap();
     for timing in [ReplayTiming::Fast, ReplayTiming::Original] {
+        let clock = ManualClock::new();
         let mut src = OpenCvCapture::open(
             CaptureSpec::File(avi.clone()),
             &CaptureConfig::default(),
             timing,
         )
-        .unwrap();
-        let t0 = Instant::now();
+        .unwrap()
+        .with_clock(clock.clone());
         let mut stamps = Vec::new();
         loop {
             match src.next_frame() {
@@ -165,8 +178,19 @@ fn video_file_replays_then_reports_end_of_stream() {
         }
         assert_eq!(stamps.len(), 5);
         assert!(stamps.windows(2).all(|w| w[1] > w[0]), "{stamps:?}");
-        if timing == ReplayTiming::Original {
-            assert!(t0.elapsed().as_secs_f64() >= 0.15, "{:?}", t0.elapsed());
+        // Original timing waits out the file's own stamps, from the first
+        // frame's; fast replay never waits.
+        let slept: f64 = clock.slept().iter().map(Duration::as_secs_f64).sum();
+        let span = stamps[4] - stamps[0];
+        match timing {
+            ReplayTiming::Original => {
+                assert_eq!(clock.slept().len(), 4, "{:?}", clock.slept());
+                assert!(
+                    (slept - span).abs() < 1e-6,
+                    "slept {slept} s for stamps {stamps:?}"
+                );
+            }
+            ReplayTiming::Fast => assert_eq!(slept, 0.0),
         }
         assert_eq!(src.next_frame().unwrap_err(), CaptureError::EndOfStream);
     }
