@@ -216,14 +216,22 @@ async fn handshake_then_ack_carries_the_applied_mask() {
     let ack = rig.handle.all_off().await.unwrap();
     assert!(ack.applied.is_empty());
     assert!(gates.lock().unwrap().is_empty());
-    // Heartbeats were acked and timed.
-    tokio::time::sleep(Duration::from_millis(150)).await;
-    let st = rig.handle.status().borrow().clone();
-    assert!(st.rtt.is_some());
+    // Heartbeats are acked and timed: waited for on the link's own status (the
+    // deadline only bounds a hang).
+    // (The watch's guard is dropped at once: held, it would block the actor.)
+    let mut status = rig.handle.status();
+    let heard = tokio::time::timeout(
+        Duration::from_secs(10),
+        status.wait_for(|st| {
+            st.rtt.is_some() && st.counters.frames_rx > 3 && st.counters.frames_tx > 3
+        }),
+    )
+    .await
+    .is_ok_and(|r| r.is_ok());
     assert!(
-        st.counters.frames_rx > 3 && st.counters.frames_tx > 3,
-        "{:?}",
-        st.counters
+        heard,
+        "no timed heartbeats: {:?}",
+        rig.handle.status().borrow().counters
     );
     let status = rig.handle.robot_status().await.unwrap();
     assert!(status.session);
