@@ -177,29 +177,24 @@ fn a_run_cut_by_sigkill_still_reads_in_the_python_mcap_reader() {
     wait_status(&d.addr, Duration::from_secs(30), |s| {
         s["primitives_run"].as_u64().unwrap_or(0) >= 1
     });
-    // More than one flush interval after the first primitive, then no goodbye.
-    std::thread::sleep(Duration::from_millis(1500));
-    d.child.kill().unwrap(); // SIGKILL
-    d.child.wait().unwrap();
     // This test's run (config/sim.toml records to ./recordings; other tests may
     // record there at the same time, so pick it by its goal).
-    let run = std::fs::read_dir("recordings")
-        .unwrap()
-        .filter_map(Result::ok)
-        .filter(|e| {
-            e.metadata()
-                .and_then(|m| m.modified())
-                .is_ok_and(|t| t >= started)
-        })
-        .map(|e| e.path())
-        .filter(|p| {
-            std::fs::read_to_string(p.join("trajectory.csv"))
-                .is_ok_and(|c| c.contains(",-0.30000,0.10000,"))
-        })
-        .max()
-        .expect("no run recorded");
-    let csv = std::fs::read_to_string(run.join("trajectory.csv")).unwrap();
-    assert!(csv.lines().count() > 5, "trajectory lost: {csv}");
+    let this_run = || {
+        std::fs::read_dir("recordings")
+            .ok()?
+            .filter_map(Result::ok)
+            .filter(|e| {
+                e.metadata()
+                    .and_then(|m| m.modified())
+                    .is_ok_and(|t| t >= started)
+            })
+            .map(|e| e.path())
+            .filter(|p| {
+                std::fs::read_to_string(p.join("trajectory.csv"))
+                    .is_ok_and(|c| c.contains(",-0.30000,0.10000,"))
+            })
+            .max()
+    };
     let script = r#"
 import sys, json
 from collections import Counter
@@ -213,6 +208,25 @@ with open(sys.argv[1], "rb") as f:
         c["_error"] = 1
 print(json.dumps(c))
 "#;
+    // Once a flush has put the first primitive on disk (the deadline only bounds
+    // a hang), no goodbye.
+    let flushed = |run: &std::path::Path| {
+        let mcap = run.join("run.mcap");
+        mcap.exists()
+            && crate::daemon_common::python_json(script, &mcap)["/primitives"]
+                .as_u64()
+                .is_some_and(|n| n >= 1)
+    };
+    wait_until(
+        Duration::from_secs(30),
+        "the first primitive flushed",
+        || this_run().is_some_and(|run| flushed(&run)),
+    );
+    d.child.kill().unwrap(); // SIGKILL
+    d.child.wait().unwrap();
+    let run = this_run().expect("no run recorded");
+    let csv = std::fs::read_to_string(run.join("trajectory.csv")).unwrap();
+    assert!(csv.lines().count() > 5, "trajectory lost: {csv}");
     let counts = crate::daemon_common::python_json(script, &run.join("run.mcap"));
     eprintln!("after SIGKILL: {counts}");
     // As many poses as the CSV (flushed at the same moments) holds: nothing lost
