@@ -176,15 +176,18 @@ pub async fn start(config: Config, listen: SocketAddr) -> anyhow::Result<Daemon>
         path: port_path.clone(),
         baud: config.link.baud,
     };
+    // The e-stop line: pulled by `POST /stop`'s direct path, read by the
+    // pilot before every poll of its flight and by the link before every mask.
+    let estop = EstopLatch::new();
     let (link, link_task) = link::spawn(
         config.link.clone(),
         connector,
         Some(metrics.clone()),
+        estop.clone(),
         link_cancel.clone(),
     );
     watch_task(&tracker, "link", link_task, failed_tx.clone());
 
-    let estop = EstopLatch::new();
     let (recorder, recorder_thread) = crate::recorder::spawn_with(
         crate::recorder::RecorderConfig {
             dir: config.resolve(&config.recorder.dir),

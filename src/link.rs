@@ -14,9 +14,11 @@
 //! handle lives beside its actor (`actor`: [`LinkHandle`]); this root holds
 //! [`spawn`].
 //!
-//! It must not decide what to actuate: it sends exactly the masks it is given,
-//! and [`LinkHandle::send`] only takes a [`LinkRequest`], whose mask is a
-//! [`SupervisedMask`], which only the safety supervisor makes; plus its own `AllOff` at every session start and at
+//! It must not decide what to actuate: it sends exactly the masks it is given
+//! (but none while the e-stop line, [`EstopLatch`], is pulled: those it refuses
+//! with [`LinkError::Estopped`]), and [`LinkHandle::send`] only takes a
+//! [`LinkRequest`], whose mask is a [`SupervisedMask`], which only the safety
+//! supervisor makes; plus its own `AllOff` at every session start and at
 //! shutdown.
 
 mod actor;
@@ -36,6 +38,7 @@ pub use types::{
 };
 
 use crate::metrics::Metrics;
+use crate::safety::EstopLatch;
 
 /// Starts the link actor on the current runtime. It runs until `cancel` fires;
 /// then, if a session is open, it sends `AllOff` and waits (bounded) for its ack.
@@ -43,8 +46,9 @@ pub fn spawn<C: Connector>(
     config: LinkConfig,
     connector: C,
     metrics: Option<Arc<Metrics>>,
+    estop: EstopLatch,
     cancel: CancellationToken,
 ) -> (LinkHandle, tokio::task::JoinHandle<()>) {
-    let (actor, handle) = LinkActor::new(config, connector, metrics, cancel);
+    let (actor, handle) = LinkActor::new(config, connector, metrics, estop, cancel);
     (handle, tokio::spawn(actor.run()))
 }

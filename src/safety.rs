@@ -18,9 +18,10 @@ pub use brittlestar_safety::{
 };
 
 /// The e-stop line: set by the direct path (without waiting for the pilot's
-/// queue), read by the pilot before every mask it lets through its supervisor,
-/// cleared by the pilot when a resume is accepted. It carries nothing but the
-/// latch.
+/// queue), read by the pilot before every mask it lets through its supervisor
+/// and by the link actor before every mask it sends (one let through just
+/// before the pull is refused there), cleared by the pilot when a resume is
+/// accepted. It carries nothing but the latch.
 #[derive(Debug, Clone, Default)]
 pub struct EstopLatch(Arc<AtomicBool>);
 

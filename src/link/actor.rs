@@ -29,7 +29,7 @@ use super::connector::Connector;
 use super::session::{Metric, Output, ReqId, Session, SessionEnd};
 use super::types::{FrameBasis, LinkConfig, LinkError, LinkEvent, LinkState, LinkStatus};
 use crate::metrics::Metrics;
-use crate::safety::SupervisedMask;
+use crate::safety::{EstopLatch, SupervisedMask};
 
 /// The cloneable handle of the link actor.
 #[derive(Clone, Debug)]
@@ -186,6 +186,8 @@ pub(super) struct LinkActor<C> {
     next_id: ReqId,
     replies: HashMap<ReqId, oneshot::Sender<Result<Ack, LinkError>>>,
     status_replies: HashMap<ReqId, oneshot::Sender<Result<Status, LinkError>>>,
+    /// The e-stop line: while it is pulled, no `Actuate` reaches the session.
+    estop: EstopLatch,
 }
 
 /// The session clock: tokio's (so paused test time works), as a std instant.
@@ -200,6 +202,7 @@ impl<C: Connector> LinkActor<C> {
         config: LinkConfig,
         connector: C,
         metrics: Option<Arc<Metrics>>,
+        estop: EstopLatch,
         cancel: CancellationToken,
     ) -> (Self, LinkHandle) {
         let (tx, rx) = mpsc::channel(64);
@@ -219,6 +222,7 @@ impl<C: Connector> LinkActor<C> {
             next_id: 0,
             replies: HashMap::new(),
             status_replies: HashMap::new(),
+            estop,
         };
         (actor, handle)
     }
@@ -332,6 +336,15 @@ impl<C: Connector> LinkActor<C> {
                     self.next_id += 1;
                     let id = self.next_id;
                     match cmd {
+                        // Taken in queue order: a mask queued after the
+                        // e-stop's all-off was queued after the line was
+                        // pulled, so it never supersedes that all-off.
+                        LinkCmd::Send { msg: HostMsg::Actuate { .. }, reply, .. }
+                            if self.estop.is_tripped() =>
+                        {
+                            debug!("a mask after the e-stop: refused");
+                            let _ = reply.send(Err(LinkError::Estopped));
+                        }
                         LinkCmd::Send { msg, reply, basis } => {
                             self.replies.insert(id, reply);
                             self.session.command(now(), id, msg, basis);

@@ -273,6 +273,9 @@ pub enum LinkError {
     VersionMismatch { host: u16, robot: u16 },
     #[error("the link actor has stopped")]
     Closed,
+    /// A mask asked for while the e-stop line was pulled: refused, unsent.
+    #[error("refused: the e-stop line is pulled")]
+    Estopped,
 }
 
 #[cfg(test)]

@@ -44,6 +44,10 @@ pub enum SinkError {
     Timeout(u32),
     #[error("the robot rejected the command: {0}")]
     Rejected(String),
+    /// The link refused the mask: the e-stop line was pulled after the
+    /// supervisor let it through.
+    #[error("refused: the e-stop line is pulled")]
+    Estop,
 }
 
 /// The frame a planned primitive was decided on: its capture time and the time

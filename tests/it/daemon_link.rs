@@ -7,7 +7,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use brittlestar::link::{self, ChannelConnector, LinkConfig, LinkError, LinkEvent, LinkState};
-use brittlestar::safety::{SafetyConfig, SafetySupervisor, SupervisedMask};
+use brittlestar::safety::{EstopLatch, SafetyConfig, SafetySupervisor, SupervisedMask};
 use brittlestar_onboard::OnboardLink;
 use brittlestar_protocol::{
     encode_vec, Ack, AckResult, Decoder, Frame, HostMsg, Limits, Mask, Message, RobotMsg,
@@ -98,6 +98,8 @@ fn fast_config() -> LinkConfig {
 
 struct Rig {
     handle: link::LinkHandle,
+    /// The e-stop line the link reads before every mask.
+    estop: EstopLatch,
     streams: mpsc::Sender<DuplexStream>,
     cancel: CancellationToken,
     task: tokio::task::JoinHandle<()>,
@@ -110,14 +112,17 @@ fn rig(config: LinkConfig) -> Rig {
 fn rig_with(config: LinkConfig, metrics: Option<Arc<brittlestar::metrics::Metrics>>) -> Rig {
     let (streams, rx) = mpsc::channel(4);
     let cancel = CancellationToken::new();
+    let estop = EstopLatch::new();
     let (handle, task) = link::spawn(
         config,
         ChannelConnector::new(rx, "duplex"),
         metrics,
+        estop.clone(),
         cancel.clone(),
     );
     Rig {
         handle,
+        estop,
         streams,
         cancel,
         task,
@@ -235,6 +240,27 @@ async fn handshake_then_ack_carries_the_applied_mask() {
     );
     let status = rig.handle.robot_status().await.unwrap();
     assert!(status.session);
+    rig.cancel.cancel();
+    rig.task.await.unwrap();
+}
+
+/// A mask handed over after the e-stop line was pulled never reaches the robot,
+/// even one that a supervisor let through before the pull: the link refuses
+/// it, and an all-off still goes. After the release masks go again.
+#[tokio::test]
+async fn a_mask_after_the_estop_line_is_pulled_is_refused_unsent() {
+    let rig = rig(fast_config());
+    let (gates, _stop) = plug_up(&rig, RobotOpts::default()).await;
+    let before = supervised(limb0(), 500);
+    rig.estop.trip();
+    let err = rig.handle.actuate(before, None).await;
+    assert!(matches!(err, Err(LinkError::Estopped)), "{err:?}");
+    assert!(gates.lock().unwrap().is_empty(), "nothing came on");
+    let ack = rig.handle.all_off().await.expect("an all-off still goes");
+    assert!(ack.applied.is_empty());
+    rig.estop.release();
+    assert_eq!(limb0_on(&rig, 500).await.applied, limb0());
+    assert_eq!(*gates.lock().unwrap(), limb0());
     rig.cancel.cancel();
     rig.task.await.unwrap();
 }

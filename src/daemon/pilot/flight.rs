@@ -175,6 +175,7 @@ fn sink_ack(r: Result<brittlestar_protocol::Ack, LinkError>) -> Result<SinkAck, 
         },
         Err(LinkError::Timeout { .. }) => Err(SinkError::Timeout(0)),
         Err(LinkError::Superseded) => Err(SinkError::Rejected("superseded".into())),
+        Err(LinkError::Estopped) => Err(SinkError::Estop),
         Err(_) => Err(SinkError::LinkDown),
     }
 }

@@ -282,6 +282,12 @@ impl ExecutorCore {
                             );
                         }
                     }
+                    // The e-stop came between the supervisor and the link: it
+                    // latches here too, and the run ends as an e-stop's does.
+                    Err(SinkError::Estop) => {
+                        sup.estop(now);
+                        self.close(sup, now, RunOutcome::Faulted(TripReason::EStop));
+                    }
                     Err(e) => {
                         self.close(sup, now, RunOutcome::SinkFailed(e.to_string()));
                     }
@@ -619,6 +625,32 @@ mod tests {
         assert_eq!(core.poll(&mut sup, t(1)), Next::Send(Outgoing::AllOff));
         assert_eq!(core.report().commands.len(), 1);
         assert_eq!(core.report().outcome, RunOutcome::Cancelled);
+    }
+
+    /// The link refused a mask because the e-stop line was pulled after the
+    /// supervisor let it through: the supervisor latches too, and the run ends
+    /// as an e-stop's, all-off.
+    #[test]
+    fn a_mask_the_link_refuses_for_the_estop_ends_the_run_as_an_estop() {
+        let lib = library();
+        let mut sup = live(SafetyConfig::default());
+        let mut core = ExecutorCore::new(&lib.primitives[4], ExecutorConfig::default(), t(0), None);
+        let mut n = 0;
+        let (trace, _) = drive(&mut core, &mut sup, t(0), always, nothing, |out| {
+            n += 1;
+            if n == 2 {
+                Err(SinkError::Estop)
+            } else {
+                ack(out)
+            }
+        });
+        assert_eq!(trace.sends.len(), 3, "one acked, one refused, the all-off");
+        assert_eq!(trace.sends.last().map(|s| s.1), Some(Outgoing::AllOff));
+        assert_eq!(
+            core.report().outcome,
+            RunOutcome::Faulted(TripReason::EStop)
+        );
+        assert!(sup.is_estopped(), "the supervisor latched on the refusal");
     }
 
     #[test]
