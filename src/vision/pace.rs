@@ -135,14 +135,12 @@ impl Pacer {
             }
             Pace::Timestamps => {
                 let (t0, ts0) = *self.origin.get_or_insert((now, timestamp_s));
-                let after = timestamp_s - ts0;
-                // A stamp before the first, or not a number, is due at once.
-                let after = if after.is_finite() && after > 0.0 {
-                    Duration::from_secs_f64(after)
-                } else {
-                    Duration::ZERO
-                };
-                (t0 + after).saturating_duration_since(now)
+                // A stamp before the first, not a number, or too far ahead for
+                // the clock (a corrupt file's) is due at once.
+                Duration::try_from_secs_f64(timestamp_s - ts0)
+                    .ok()
+                    .and_then(|after| t0.checked_add(after))
+                    .map_or(Duration::ZERO, |due| due.saturating_duration_since(now))
             }
         }
     }
@@ -196,6 +194,9 @@ mod tests {
         // A stamp before the first's, or not a number, is due at once.
         assert_eq!(p.due_in(t + ms(300), 1.0), Duration::ZERO);
         assert_eq!(p.due_in(t + ms(300), f64::NAN), Duration::ZERO);
+        // Nor does a stamp too far ahead for the clock panic: due at once.
+        assert_eq!(p.due_in(t + ms(300), 1e30), Duration::ZERO);
+        assert_eq!(p.due_in(t + ms(300), f64::INFINITY), Duration::ZERO);
     }
 
     #[test]
