@@ -113,6 +113,7 @@ impl Pilot {
 
     pub async fn run(mut self) {
         let mut link_status = self.parts.link.status();
+        let mut link_open = true;
         let mut link_events = self.parts.link.events();
         let mut tick = tokio::time::interval(Duration::from_millis(50));
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
@@ -137,13 +138,14 @@ impl Pilot {
                         self.core.handle(Input::Sample(sample), now);
                     }
                 }
-                r = link_status.changed() => {
-                    if r.is_ok() {
-                        let up = link_status.borrow_and_update().state == LinkState::Up;
-                        let now = Instant::now();
-                        if up { self.safety.link_heard(self.books(now)); }
-                        self.core.handle(Input::Link { up }, now);
-                    }
+                // A link actor that ended publishes no more: the arm goes, or
+                // it would be ready on every turn.
+                r = link_status.changed(), if link_open => {
+                    link_open = r.is_ok();
+                    let up = link_open && link_status.borrow_and_update().state == LinkState::Up;
+                    let now = Instant::now();
+                    if up { self.safety.link_heard(self.books(now)); }
+                    self.core.handle(Input::Link { up }, now);
                 }
                 ev = link_events.recv() => match ev {
                     Ok(ev) => self.on_link_event(ev),
