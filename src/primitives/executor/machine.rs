@@ -413,6 +413,22 @@ mod tests {
         panic!("the run did not end: {:?}", core.report());
     }
 
+    /// `lead4` played to its end, camera and link alive, each send answered
+    /// by `answer(n, out)` (`n` counts the sends from 1).
+    fn play_answering(
+        mut answer: impl FnMut(usize, Outgoing) -> Result<SinkAck, SinkError>,
+    ) -> (Trace, ExecutorCore, SafetySupervisor) {
+        let lib = library();
+        let mut sup = live(SafetyConfig::default());
+        let mut core = ExecutorCore::new(&lib.primitives[4], ExecutorConfig::default(), t(0), None);
+        let mut n = 0;
+        let (trace, _) = drive(&mut core, &mut sup, t(0), always, nothing, |out| {
+            n += 1;
+            answer(n, out)
+        });
+        (trace, core, sup)
+    }
+
     fn always(_: Duration) -> bool {
         true
     }
@@ -632,12 +648,7 @@ mod tests {
     /// as an e-stop's, all-off.
     #[test]
     fn a_mask_the_link_refuses_for_the_estop_ends_the_run_as_an_estop() {
-        let lib = library();
-        let mut sup = live(SafetyConfig::default());
-        let mut core = ExecutorCore::new(&lib.primitives[4], ExecutorConfig::default(), t(0), None);
-        let mut n = 0;
-        let (trace, _) = drive(&mut core, &mut sup, t(0), always, nothing, |out| {
-            n += 1;
+        let (trace, core, sup) = play_answering(|n, out| {
             if n == 2 {
                 Err(SinkError::Estop)
             } else {
@@ -655,12 +666,7 @@ mod tests {
 
     #[test]
     fn a_sink_error_ends_the_run_all_off() {
-        let lib = library();
-        let mut sup = live(SafetyConfig::default());
-        let mut core = ExecutorCore::new(&lib.primitives[4], ExecutorConfig::default(), t(0), None);
-        let mut n = 0;
-        let (trace, _) = drive(&mut core, &mut sup, t(0), always, nothing, |out| {
-            n += 1;
+        let (trace, core, sup) = play_answering(|n, out| {
             if n > 2 {
                 Err(SinkError::LinkDown)
             } else {
