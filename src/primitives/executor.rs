@@ -1,7 +1,8 @@
 //! The executor's contract: plays one primitive's
 //! [`super::Primitive::schedule`] at its times, each command through the safety
-//! supervisor, and reports what the robot acknowledged. The decisions are [`ExecutorCore`]'s (sans-IO, `now` passed in;
-//! `machine.rs`); its drivers perform them: the daemon's pilot shell
+//! supervisor, and reports what the robot acknowledged. The decisions are
+//! [`ExecutorCore`]'s (sans-IO, `now` passed in; `machine.rs`); its drivers
+//! perform them: the daemon's pilot shell
 //! (`src/daemon/pilot/flight.rs`, on the link, at real time) and the simulator's
 //! runner (`src/sim/runner.rs`, on simulated milliseconds), each over its own
 //! [`crate::safety::SafetySupervisor`] held by value. This file holds the types
