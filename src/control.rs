@@ -409,7 +409,14 @@ pub enum ControlCmd {
         oneshot::Sender<Result<GoalId, ControlError>>,
     ),
     ClearGoal(oneshot::Sender<Result<(), ControlError>>),
-    Stop(oneshot::Sender<Result<(), ControlError>>),
+    /// The e-stop. With the pull of the line that the handle's direct path
+    /// made ([`EstopPath::trip`]); `None` without a direct path (the actor pulls
+    /// it itself). A resume releases the line only up to pulls whose stop the
+    /// actor has taken.
+    Stop(
+        Option<crate::safety::Pull>,
+        oneshot::Sender<Result<(), ControlError>>,
+    ),
     Resume(oneshot::Sender<Result<(), ControlError>>),
     RunPrimitive(String, oneshot::Sender<Result<(), ControlError>>),
     Calibrate(oneshot::Sender<Result<(), ControlError>>),
@@ -468,8 +475,9 @@ pub struct PrimitiveInfo {
 /// once, so a stop reaches the port even while the actor is busy with something
 /// else.
 pub trait EstopPath: Send + Sync + std::fmt::Debug {
-    /// Latch and all-off; must not block (it runs on an HTTP handler).
-    fn trip(&self);
+    /// Latch and all-off; must not block (it runs on an HTTP handler). The
+    /// number of the e-stop line's pull, which the actor's stop carries.
+    fn trip(&self) -> crate::safety::Pull;
 }
 
 /// The cloneable handle the HTTP API (and tests) use to command the mission.
@@ -527,11 +535,11 @@ impl ControlHandle {
     /// answered when the actor has taken it.
     pub async fn stop(&self) -> Result<(), ControlError> {
         let Some(path) = &self.estop else {
-            return self.ask(ControlCmd::Stop).await?;
+            return self.ask(|r| ControlCmd::Stop(None, r)).await?;
         };
-        path.trip();
+        let pull = path.trip();
         let (reply, answered) = oneshot::channel();
-        match self.tx.try_send(ControlCmd::Stop(reply)) {
+        match self.tx.try_send(ControlCmd::Stop(Some(pull), reply)) {
             Ok(()) => {}
             Err(mpsc::error::TrySendError::Full(cmd)) => {
                 let tx = self.tx.clone();
@@ -601,8 +609,8 @@ mod tests {
     #[derive(Debug, Default)]
     struct CountingPath(std::sync::atomic::AtomicU32);
     impl EstopPath for CountingPath {
-        fn trip(&self) {
-            self.0.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        fn trip(&self) -> crate::safety::Pull {
+            u64::from(self.0.fetch_add(1, std::sync::atomic::Ordering::SeqCst)) + 1
         }
     }
 
@@ -620,9 +628,10 @@ mod tests {
         assert_eq!(stop.await.unwrap(), Ok(()));
         assert_eq!(path.0.load(std::sync::atomic::Ordering::SeqCst), 1);
         let cmd = rx.recv().await.expect("the stop is queued too");
-        let ControlCmd::Stop(reply) = cmd else {
+        let ControlCmd::Stop(pull, reply) = cmd else {
             panic!("not a stop: {cmd:?}");
         };
+        assert_eq!(pull, Some(1), "the stop carries the direct path's pull");
         reply.send(Ok(())).unwrap();
         // With the queue full (a wedged actor) the answer still comes at once and
         // the stop follows when there is room.
@@ -635,12 +644,15 @@ mod tests {
         assert_eq!(h.stop().await, Ok(()));
         assert_eq!(path.0.load(std::sync::atomic::Ordering::SeqCst), 2);
         assert!(matches!(full_rx.recv().await, Some(ControlCmd::Resume(_))));
-        assert!(matches!(full_rx.recv().await, Some(ControlCmd::Stop(_))));
+        assert!(matches!(
+            full_rx.recv().await,
+            Some(ControlCmd::Stop(Some(2), _))
+        ));
         // Without a direct path it waits for the actor.
         let (tx2, mut rx2) = mpsc::channel(4);
         let bare = ControlHandle::new(tx2);
         let waiting = tokio::spawn(async move { bare.stop().await });
-        let Some(ControlCmd::Stop(reply)) = rx2.recv().await else {
+        let Some(ControlCmd::Stop(None, reply)) = rx2.recv().await else {
             panic!("no stop queued");
         };
         tokio::task::yield_now().await;

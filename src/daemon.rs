@@ -550,8 +550,8 @@ struct DirectStop {
 }
 
 impl crate::control::EstopPath for DirectStop {
-    fn trip(&self) {
-        self.estop.trip();
+    fn trip(&self) -> crate::safety::Pull {
+        let pull = self.estop.trip();
         self.status.send_modify(|s| {
             s.status.state = crate::control::MissionState::Estop;
             s.status.safety.estop = true;
@@ -569,6 +569,7 @@ impl crate::control::EstopPath for DirectStop {
             }
             Err(_) => warn!("e-stop: no runtime to watch the direct all-off's ack"),
         }
+        pull
     }
 }
 

@@ -340,7 +340,9 @@ async fn post_stop(State(s): State<AppState>) -> Result<Json<Ack>, ApiError> {
     Ok(ack(&s))
 }
 
-/// Releases the e-stop latch (the robot stays idle until a new goal).
+/// Releases the e-stop latch (the robot stays idle until a new goal). Only the
+/// stops taken before this resume are released: a `POST /stop` sent after it
+/// stays in force (the answer's `state` is then still `estop`).
 #[utoipa::path(post, path = "/resume", responses((status = 200, body = Ack), (status = 409, body = ErrorBody)))]
 async fn post_resume(State(s): State<AppState>) -> Result<Json<Ack>, ApiError> {
     s.control.resume().await?;

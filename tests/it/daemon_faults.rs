@@ -478,3 +478,100 @@ async fn an_estop_reaches_the_robot_while_the_mission_actor_is_busy() {
         brittlestar::daemon::Outcome::Clean
     );
 }
+
+/// `brittlestar_masks_sent_total` from `GET /metrics`.
+async fn masks_sent(addr: std::net::SocketAddr) -> u64 {
+    let r = http(addr, "GET", "/metrics", None, "").await;
+    assert_eq!(r.status, 200);
+    let text = String::from_utf8_lossy(&r.body).into_owned();
+    text.lines()
+        .find_map(|l| l.strip_prefix("brittlestar_masks_sent_total "))
+        .and_then(|v| v.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no masks_sent counter in:\n{text}"))
+}
+
+/// A resume that waits in the mission actor's queue behind a busy turn, with a
+/// newer stop pressed after it, must not release that newer stop. The robot is
+/// e-stopped and the stop taken; the actor is stalled; a resume, a primitive run
+/// by hand and a second stop are sent in that order (the stop's direct path
+/// pulls the line at once, the other two wait for the actor). When the actor
+/// comes back it takes the resume, then the run, then the stop: the resume
+/// releases only the first pull, so the run's masks meet a latched supervisor
+/// and not one reaches the link (the masks-sent counter does not move, and no
+/// SMA comes on). With the line released by any resume (the bug this pins),
+/// the run's first mask went out before the queued stop was taken.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_resume_queued_before_a_newer_stop_does_not_release_it() {
+    let (daemon, addr, faults) = seeing("resume-before-stop").await;
+    let (code, list) = call(addr, "GET", "/primitives", b"").await;
+    assert_eq!(code, 200, "{list}");
+    let name = list[0]["name"].as_str().expect("a primitive").to_string();
+    let r = http(addr, "POST", "/stop", None, "").await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    // The actor has taken the first stop: a resume now is answered by it.
+    let (code, ack) = call(addr, "GET", "/primitives", b"").await;
+    assert_eq!(code, 200, "{ack}");
+    let before = masks_sent(addr).await;
+    // The actor is busy; the hook is taken before the requests below arrive
+    // (the pause only lets it be read first, it is not a measured time).
+    daemon
+        .inject_mission_stall(Duration::from_millis(700))
+        .await;
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let resume = tokio::spawn(async move { http(addr, "POST", "/resume", None, "").await });
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let run = tokio::spawn({
+        let path = format!("/primitives/{name}/run");
+        async move { http(addr, "POST", &path, None, "").await }
+    });
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let r = http(addr, "POST", "/stop", None, "").await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    let resumed = resume.await.expect("the resume's task");
+    assert_eq!(
+        resumed.status,
+        200,
+        "the resume (taken before the newer stop) is accepted: {}",
+        String::from_utf8_lossy(&resumed.body)
+    );
+    let ran = run.await.expect("the run's task");
+    // Taken between the resume and the newer stop, the run starts: its masks
+    // meet the latch, and its outcome is that e-stop.
+    assert_eq!(ran.status, 200, "{}", String::from_utf8_lossy(&ran.body));
+    let s = wait_for(addr, Duration::from_secs(10), "the run's end", |s| {
+        s["last_primitive"]["name"] == name.as_str() && s["primitive_running"] == false
+    })
+    .await;
+    assert_eq!(
+        masks_sent(addr).await,
+        before,
+        "a mask reached the link after the second stop was pressed: {s}"
+    );
+    assert_eq!(
+        (&s["state"], &s["last_primitive"]["outcome_detail"]),
+        (
+            &serde_json::json!("estop"),
+            &serde_json::json!(brittlestar::safety::TripReason::EStop.as_str())
+        ),
+        "{s}"
+    );
+    assert_eq!(s["safety"]["estop"], true, "{s}");
+    assert!(faults.gates().is_empty(), "{s}");
+    // A resume after the newer stop releases the line: masks go again.
+    let (code, body) = call(addr, "POST", "/resume", b"").await;
+    assert_eq!(code, 200, "{body}");
+    let (code, body) = call(addr, "POST", &format!("/primitives/{name}/run"), b"").await;
+    assert_eq!(code, 200, "{body}");
+    let t0 = Instant::now();
+    while masks_sent(addr).await == before {
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "no mask went out after the resume"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert_eq!(
+        daemon.wait(async {}).await,
+        brittlestar::daemon::Outcome::Clean
+    );
+}

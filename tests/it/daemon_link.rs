@@ -252,13 +252,14 @@ async fn a_mask_after_the_estop_line_is_pulled_is_refused_unsent() {
     let rig = rig(fast_config());
     let (gates, _stop) = plug_up(&rig, RobotOpts::default()).await;
     let before = supervised(limb0(), 500);
-    rig.estop.trip();
+    let pull = rig.estop.trip();
     let err = rig.handle.actuate(before, None).await;
     assert!(matches!(err, Err(LinkError::Estopped)), "{err:?}");
     assert!(gates.lock().unwrap().is_empty(), "nothing came on");
     let ack = rig.handle.all_off().await.expect("an all-off still goes");
     assert!(ack.applied.is_empty());
-    rig.estop.release();
+    rig.estop.take(pull);
+    assert!(rig.estop.release());
     assert_eq!(limb0_on(&rig, 500).await.applied, limb0());
     assert_eq!(*gates.lock().unwrap(), limb0());
     rig.cancel.cancel();

@@ -41,19 +41,22 @@ impl Pilot {
                 let r = self.core.clear_goal(now);
                 self.reply(reply, r);
             }
-            ControlCmd::Stop(reply) => {
+            ControlCmd::Stop(pull, reply) => {
                 // The handle's direct path has pulled the e-stop line and sent
-                // all-off already; this pulls it again (idempotent) for callers
-                // without one, and the supervisor latches at the flight's next
-                // poll (in `perform`, before the core's abort is carried out).
-                self.parts.estop.trip();
+                // all-off already (`pull`); without one the line is pulled here.
+                // The supervisor latches at the flight's next poll (in
+                // `perform`, before the core's abort is carried out).
+                let pull = pull.unwrap_or_else(|| self.parts.estop.trip());
+                self.parts.estop.take(pull);
                 self.core.stop(now);
                 self.reply(reply, Ok(()));
             }
             ControlCmd::Resume(reply) => {
                 let r = self.core.resume(now);
-                if r.is_ok() {
-                    self.parts.estop.release();
+                // Only the pulls whose stops were taken are released: a newer
+                // stop, still queued behind this resume, keeps the line pulled
+                // and the supervisor latched until a resume after it.
+                if r.is_ok() && self.parts.estop.release() {
                     self.safety.resume();
                 }
                 self.reply(reply, r);
