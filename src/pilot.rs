@@ -163,6 +163,16 @@ struct Flight {
     trial: Option<u64>,
 }
 
+/// A flight about to be launched (by `decide`, the one place that launches):
+/// planned, asked for by hand, or a trial's iteration.
+#[derive(Debug, Clone)]
+struct Takeoff {
+    /// The library's primitive (a trial's: its plan's).
+    primitive: Primitive,
+    flight: Flight,
+    basis: Option<DecisionBasis>,
+}
+
 /// A primitive that ended, waiting for a pose captured after its settle tail.
 #[derive(Debug, Clone)]
 struct Measuring {
@@ -218,6 +228,9 @@ pub struct PilotCore {
     /// Whether the learned estimate persists (the driver owns the file).
     persist_learned: bool,
     flight: Option<Flight>,
+    /// A primitive asked for by hand (`POST /primitives/{name}/run`): the
+    /// command's own `decide` launches it, in the same turn.
+    by_hand: Option<Takeoff>,
     measuring: Option<Measuring>,
     rest: Option<Rest>,
     last_pose: Option<PoseFix>,
@@ -253,6 +266,7 @@ impl PilotCore {
             parked: Vec::new(),
             persist_learned,
             flight: None,
+            by_hand: None,
             measuring: None,
             rest: None,
             last_pose: None,
@@ -382,117 +396,160 @@ impl PilotCore {
 
     // ---- the decision ----------------------------------------------------------
 
-    /// Algorithm 1's turn, whenever nothing flies: measure the primitive that
-    /// ended, then (seeking) reached, gave up, rest, or the next primitive.
+    /// Algorithm 1's turn, whenever nothing flies: a primitive asked for by
+    /// hand goes at once; otherwise measure the primitive that ended, then
+    /// (seeking) reached, gave up, rest, or the next primitive, and (with no
+    /// goal) a running trial's next iteration. Every flight is launched here,
+    /// at the end, and nowhere else.
     fn decide(&mut self, now: Instant) {
         if self.flight.is_some() {
             return;
         }
-        let Some(fix) = self.last_pose else {
-            return;
-        };
-        if let Some(m) = &self.measuring {
-            if fix.at < m.settled_at {
-                return; // wait for a pose taken after the limbs relaxed
+        let takeoff = 'takeoff: {
+            if let Some(t) = self.by_hand.take() {
+                break 'takeoff t;
             }
-            if let Some(m) = self.measuring.take() {
-                let (f, outcome) = (m.flight, m.outcome.clone());
-                self.measure(m, fix.pose);
-                if f.trial.is_some() {
-                    self.trial_measured(f, outcome, fix, now);
-                }
-            }
-        }
-        let Some(goal) = self.goal_point() else {
-            self.rest = None;
-            self.trial_next(now);
-            return;
-        };
-        let distance_m = fix.pose.position.distance(goal);
-        self.mission_event(Event::Progress { distance_m }, now);
-        let tolerance_m = self.mission.tolerance_m();
-        match self.mission.state() {
-            MissionState::Reached => {
-                if distance_m > tolerance_m * FOLLOW_RESEEK {
-                    // A followed goal that moved away: seek again.
-                    self.mission_event(Event::Unreached, now);
-                }
+            let Some(fix) = self.last_pose else {
                 return;
+            };
+            if let Some(m) = &self.measuring {
+                if fix.at < m.settled_at {
+                    return; // wait for a pose taken after the limbs relaxed
+                }
+                if let Some(m) = self.measuring.take() {
+                    let (f, outcome) = (m.flight, m.outcome.clone());
+                    self.measure(m, fix.pose);
+                    if f.trial.is_some() {
+                        self.trial_measured(f, outcome, fix, now);
+                    }
+                }
             }
-            MissionState::Seeking => {}
-            _ => return,
-        }
-        let (choice, pose, basis) = match self.rest {
-            Some(rest) if now < rest.until => return,
-            Some(rest) => {
+            let Some(goal) = self.goal_point() else {
                 self.rest = None;
-                (rest.choice, rest.pose, rest.basis)
+                match self.trial_next(now) {
+                    Some(t) => break 'takeoff t,
+                    None => return,
+                }
+            };
+            let distance_m = fix.pose.position.distance(goal);
+            self.mission_event(Event::Progress { distance_m }, now);
+            let tolerance_m = self.mission.tolerance_m();
+            match self.mission.state() {
+                MissionState::Reached => {
+                    if distance_m > tolerance_m * FOLLOW_RESEEK {
+                        // A followed goal that moved away: seek again.
+                        self.mission_event(Event::Unreached, now);
+                    }
+                    return;
+                }
+                MissionState::Seeking => {}
+                _ => return,
             }
-            None => {
-                if let Some(GoalSpec::Follow { .. }) = self.mission.goal() {
-                    self.out.push(Output::Record(RecordEvent::Goal {
-                        x_m: goal.x,
-                        y_m: goal.y,
-                        follow: true,
-                    }));
+            let (choice, pose, basis) = match self.rest {
+                Some(rest) if now < rest.until => return,
+                Some(rest) => {
+                    self.rest = None;
+                    (rest.choice, rest.pose, rest.basis)
                 }
-                // The decision path starts at the frame's capture when a frame led to
-                // the decision. When a command or a tick did (a goal set between two
-                // frames), the pose it used was already up to a frame period old when
-                // the command came: that age is a wait for the command, not the path's,
-                // so the path is timed from the command (`frame_to_mask` then holds the
-                // decision and the link, docs/web.md).
-                let basis = DecisionBasis {
-                    captured: if self.on_frame {
-                        fix.at
-                    } else {
-                        now.max(fix.at)
-                    },
-                    decided: now,
-                };
-                let next = self.navigator.next_within(fix.pose, goal, tolerance_m);
-                match next {
-                    Next::Reached { distance_m } => {
-                        debug!(distance_m, "within tolerance");
-                        self.mission_event(Event::Reached { distance_m }, now);
-                        return;
+                None => {
+                    if let Some(GoalSpec::Follow { .. }) = self.mission.goal() {
+                        self.out.push(Output::Record(RecordEvent::Goal {
+                            x_m: goal.x,
+                            y_m: goal.y,
+                            follow: true,
+                        }));
                     }
-                    Next::Stop(reason) => {
-                        warn!("giving up on the goal: {reason}");
-                        let reason = match reason {
-                            planner::StopReason::MaxPrimitives => AbortReason::MaxPrimitives,
-                            planner::StopReason::Stalled => AbortReason::Stall,
-                            planner::StopReason::NoAdmissibleStep => AbortReason::TankBounds,
-                        };
-                        self.mission_event(Event::GaveUp(reason), now);
-                        return;
+                    // The decision path starts at the frame's capture when a frame led to
+                    // the decision. When a command or a tick did (a goal set between two
+                    // frames), the pose it used was already up to a frame period old when
+                    // the command came: that age is a wait for the command, not the path's,
+                    // so the path is timed from the command (`frame_to_mask` then holds the
+                    // decision and the link, docs/web.md).
+                    let basis = DecisionBasis {
+                        captured: if self.on_frame {
+                            fix.at
+                        } else {
+                            now.max(fix.at)
+                        },
+                        decided: now,
+                    };
+                    let next = self.navigator.next_within(fix.pose, goal, tolerance_m);
+                    match next {
+                        Next::Reached { distance_m } => {
+                            debug!(distance_m, "within tolerance");
+                            self.mission_event(Event::Reached { distance_m }, now);
+                            return;
+                        }
+                        Next::Stop(reason) => {
+                            warn!("giving up on the goal: {reason}");
+                            let reason = match reason {
+                                planner::StopReason::MaxPrimitives => AbortReason::MaxPrimitives,
+                                planner::StopReason::Stalled => AbortReason::Stall,
+                                planner::StopReason::NoAdmissibleStep => AbortReason::TankBounds,
+                            };
+                            self.mission_event(Event::GaveUp(reason), now);
+                            return;
+                        }
+                        Next::Execute(choice) if choice.rest_ms > 0 => {
+                            debug!(
+                                rest_ms = choice.rest_ms,
+                                "resting before the next primitive"
+                            );
+                            self.rest = Some(Rest {
+                                choice,
+                                pose: fix.pose,
+                                until: now + Duration::from_millis(u64::from(choice.rest_ms)),
+                                basis,
+                            });
+                            return;
+                        }
+                        Next::Execute(choice) => (choice, fix.pose, basis),
                     }
-                    Next::Execute(choice) if choice.rest_ms > 0 => {
-                        debug!(
-                            rest_ms = choice.rest_ms,
-                            "resting before the next primitive"
-                        );
-                        self.rest = Some(Rest {
-                            choice,
-                            pose: fix.pose,
-                            until: now + Duration::from_millis(u64::from(choice.rest_ms)),
-                            basis,
-                        });
-                        return;
-                    }
-                    Next::Execute(choice) => (choice, fix.pose, basis),
                 }
+            };
+            self.mission_event(Event::Launched, now);
+            let Some(primitive) = self.library.primitives.get(choice.primitive).cloned() else {
+                warn!(
+                    index = choice.primitive,
+                    "the planner chose a primitive the library does not have"
+                );
+                return;
+            };
+            Takeoff {
+                primitive,
+                flight: Flight {
+                    index: choice.primitive,
+                    before: pose,
+                    predicted: choice.predicted_robot_in_world,
+                    started: now,
+                    manual: false,
+                    trial: None,
+                },
+                basis: Some(basis),
             }
         };
-        self.mission_event(Event::Launched, now);
-        self.launch(
-            choice.primitive,
-            pose,
-            choice.predicted_robot_in_world,
-            Some(basis),
-            false,
-            now,
-        );
+        let Takeoff {
+            primitive,
+            flight,
+            basis,
+        } = takeoff;
+        self.out.push(Output::Record(RecordEvent::PrimitiveStart {
+            name: primitive.name.clone(),
+            start: flight.before.xy_deg(),
+            predicted_end: flight.predicted.xy_deg(),
+        }));
+        // An all-off asked for earlier in this turn (a goal set after a
+        // reached one) goes: nothing flies, so every SMA is off already; this
+        // launch's commands each set the complete SMA state; and an all-off
+        // sent beside them could reach the link after the first and supersede it.
+        self.out.retain(|o| !matches!(o, Output::AllOff));
+        self.measuring = None;
+        self.flight = Some(flight);
+        self.out.push(Output::Launch(Launch {
+            index: flight.index,
+            primitive,
+            basis,
+        }));
     }
 
     /// What the primitive that ended did: recorded, and learned from when it was
@@ -526,48 +583,6 @@ impl PilotCore {
                 reason: "manual primitive done".into(),
             }));
         }
-    }
-
-    fn launch(
-        &mut self,
-        index: usize,
-        before: Pose2,
-        predicted: Pose2,
-        basis: Option<DecisionBasis>,
-        manual: bool,
-        now: Instant,
-    ) {
-        let Some(primitive) = self.library.primitives.get(index).cloned() else {
-            warn!(
-                index,
-                "the planner chose a primitive the library does not have"
-            );
-            return;
-        };
-        self.out.push(Output::Record(RecordEvent::PrimitiveStart {
-            name: primitive.name.clone(),
-            start: before.xy_deg(),
-            predicted_end: predicted.xy_deg(),
-        }));
-        // An all-off asked for earlier in this turn (a goal set after a
-        // reached one) goes: nothing flies, so every SMA is off already; this
-        // launch's commands each set the complete SMA state; and an all-off
-        // sent beside them could reach the link after the first and supersede it.
-        self.out.retain(|o| !matches!(o, Output::AllOff));
-        self.measuring = None;
-        self.flight = Some(Flight {
-            index,
-            before,
-            predicted,
-            started: now,
-            manual,
-            trial: None,
-        });
-        self.out.push(Output::Launch(Launch {
-            index,
-            primitive,
-            basis,
-        }));
     }
 
     // ---- the mission -----------------------------------------------------------

@@ -12,7 +12,7 @@ use std::time::Instant;
 
 use tracing::{debug, info, warn};
 
-use super::{Event, Output, PilotCore};
+use super::{Event, Flight, Output, PilotCore, Takeoff};
 use crate::control::{ControlError, GoalId, GoalSpec, MissionRequest};
 use crate::planner::{self, LearnedModel, Navigator, PlannerKind};
 use crate::primitives::PrimitiveLibrary;
@@ -111,7 +111,19 @@ impl PilotCore {
             goal: serde_json::Value::Null,
         }));
         let before = self.last_pose.map(|p| p.pose).unwrap_or_default();
-        self.launch(index, before, before, None, true, now);
+        self.by_hand = Some(Takeoff {
+            primitive: self.library.primitives[index].clone(),
+            flight: Flight {
+                index,
+                before,
+                predicted: before,
+                started: now,
+                manual: true,
+                trial: None,
+            },
+            basis: None,
+        });
+        self.decide(now);
         Ok(())
     }
 

@@ -10,58 +10,46 @@ use super::*;
 impl PilotCore {
     /// The running trial's next iteration, when nothing flies or waits to be
     /// measured: a manual primitive of the trial's library (the mission shows
-    /// `manual`), or the trial's end once every iteration is measured.
-    pub(super) fn trial_next(&mut self, now: Instant) {
+    /// `manual`) for `decide` to launch, or the trial's end once every
+    /// iteration is measured.
+    pub(super) fn trial_next(&mut self, now: Instant) -> Option<Takeoff> {
         if self.flight.is_some() || self.measuring.is_some() {
-            return;
+            return None;
         }
-        let Some(t) = self.trial.as_mut().filter(|t| t.running()) else {
-            return;
-        };
+        let t = self.trial.as_mut().filter(|t| t.running())?;
         let Some(index) = t.next() else {
             if t.all_measured() {
                 t.end(TrialState::Completed, None, now);
                 self.trial_ended("trial completed");
             }
-            return;
+            return None;
         };
-        let Some(primitive) = t.plan.primitives.get(index).cloned() else {
-            return;
-        };
+        let primitive = t.plan.primitives.get(index).cloned()?;
         if let Err(e) = self.try_mission(Event::BeginManual, now) {
             self.end_trial(
                 TrialState::Failed,
                 format!("the robot may not move: {e}"),
                 now,
             );
-            return;
+            return None;
         }
-        let Some(id) = self.trial.as_mut().map(|t| {
+        let id = self.trial.as_mut().map(|t| {
             t.launched += 1;
             t.id
-        }) else {
-            return;
-        };
+        })?;
         let before = self.last_pose.map(|p| p.pose).unwrap_or_default();
-        self.out.push(Output::Record(RecordEvent::PrimitiveStart {
-            name: primitive.name.clone(),
-            start: before.xy_deg(),
-            predicted_end: before.xy_deg(),
-        }));
-        self.measuring = None;
-        self.flight = Some(Flight {
-            index,
-            before,
-            predicted: before,
-            started: now,
-            manual: true,
-            trial: Some(id),
-        });
-        self.out.push(Output::Launch(Launch {
-            index,
+        Some(Takeoff {
             primitive,
+            flight: Flight {
+                index,
+                before,
+                predicted: before,
+                started: now,
+                manual: true,
+                trial: Some(id),
+            },
             basis: None,
-        }));
+        })
     }
 
     /// A trial iteration was measured by the camera pose `fix`.
