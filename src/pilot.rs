@@ -173,6 +173,32 @@ struct Takeoff {
     basis: Option<DecisionBasis>,
 }
 
+impl Takeoff {
+    /// A primitive by hand (or a trial's iteration) from `before`: nothing
+    /// predicted, no decision basis.
+    fn manual(
+        primitive: Primitive,
+        index: usize,
+        before: Pose2,
+        trial: Option<u64>,
+        now: Instant,
+    ) -> Self {
+        let flight = Flight {
+            index,
+            before,
+            predicted: before,
+            started: now,
+            manual: true,
+            trial,
+        };
+        Self {
+            primitive,
+            flight,
+            basis: None,
+        }
+    }
+}
+
 /// A primitive that ended, waiting for a pose captured after its settle tail.
 #[derive(Debug, Clone)]
 struct Measuring {

@@ -21,7 +21,7 @@ use std::time::{Duration, Instant};
 
 use tokio::sync::{broadcast, mpsc, oneshot, watch};
 use tokio_util::sync::CancellationToken;
-use tracing::{info, warn};
+use tracing::warn;
 
 mod commands;
 mod faults;
@@ -210,29 +210,5 @@ impl Pilot {
         self.perform();
         self.publish();
         let _ = reply.send(value);
-    }
-
-    async fn shutdown(&mut self) {
-        info!("pilot: turning everything off");
-        // The all-off below is the flight's closing one.
-        self.flight = None;
-        self.safety.shutdown(self.books(Instant::now()));
-        match tokio::time::timeout(Duration::from_millis(600), self.parts.link.all_off()).await {
-            Ok(Ok(ack)) => info!(applied = ack.applied.bits(), "all off acknowledged"),
-            Ok(Err(e)) => warn!("shutdown all-off: {e}"),
-            Err(_) => warn!("shutdown all-off: no answer in time"),
-        }
-        self.core.shutdown(Instant::now());
-        // The closing all-off went out above; only the records are left.
-        for out in self.core.drain() {
-            if let Output::Record(ev) = out {
-                self.parts.recorder.record(ev);
-            }
-        }
-        if let (Some(store), Some(model)) = (&self.learned, self.core.learned_model()) {
-            store.save_pending(model);
-        }
-        self.parts.recorder.close().await;
-        self.publish();
     }
 }

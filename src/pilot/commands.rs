@@ -12,7 +12,7 @@ use std::time::Instant;
 
 use tracing::{debug, info, warn};
 
-use super::{Event, Flight, Output, PilotCore, Takeoff};
+use super::{Event, Output, PilotCore, Takeoff};
 use crate::control::{ControlError, GoalId, GoalSpec, MissionRequest};
 use crate::planner::{self, LearnedModel, Navigator, PlannerKind};
 use crate::primitives::PrimitiveLibrary;
@@ -111,18 +111,8 @@ impl PilotCore {
             goal: serde_json::Value::Null,
         }));
         let before = self.last_pose.map(|p| p.pose).unwrap_or_default();
-        self.by_hand = Some(Takeoff {
-            primitive: self.library.primitives[index].clone(),
-            flight: Flight {
-                index,
-                before,
-                predicted: before,
-                started: now,
-                manual: true,
-                trial: None,
-            },
-            basis: None,
-        });
+        let primitive = self.library.primitives[index].clone();
+        self.by_hand = Some(Takeoff::manual(primitive, index, before, None, now));
         self.decide(now);
         Ok(())
     }

@@ -38,18 +38,7 @@ impl PilotCore {
             t.id
         })?;
         let before = self.last_pose.map(|p| p.pose).unwrap_or_default();
-        Some(Takeoff {
-            primitive,
-            flight: Flight {
-                index,
-                before,
-                predicted: before,
-                started: now,
-                manual: true,
-                trial: Some(id),
-            },
-            basis: None,
-        })
+        Some(Takeoff::manual(primitive, index, before, Some(id), now))
     }
 
     /// A trial iteration was measured by the camera pose `fix`.

@@ -3,11 +3,13 @@
 //! abort cancels the flight (it ends with its closing all-off at its next
 //! poll), an all-off with nothing in flight goes to the link on a task of its
 //! own, records go to the recorder (a goal's end to
-//! the log as well), the learned estimate to its store.
+//! the log as well), the learned estimate to its store. At shutdown it drops
+//! the primitive in flight, commands an acknowledged all-off and performs the
+//! core's last records.
 //!
 //! It decides nothing: what to do and when is the core's.
 
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use tracing::{info, warn};
 
@@ -72,5 +74,32 @@ impl Pilot {
                 }
             }
         }
+    }
+
+    /// The shell's last turn: everything off, acknowledged within 600 ms,
+    /// then the core's last records, the learned estimate and the recording
+    /// closed.
+    pub(super) async fn shutdown(&mut self) {
+        info!("pilot: turning everything off");
+        // The all-off below is the flight's closing one.
+        self.flight = None;
+        self.safety.shutdown(self.books(Instant::now()));
+        match tokio::time::timeout(Duration::from_millis(600), self.parts.link.all_off()).await {
+            Ok(Ok(ack)) => info!(applied = ack.applied.bits(), "all off acknowledged"),
+            Ok(Err(e)) => warn!("shutdown all-off: {e}"),
+            Err(_) => warn!("shutdown all-off: no answer in time"),
+        }
+        self.core.shutdown(Instant::now());
+        // The closing all-off went out above; only the records are left.
+        for out in self.core.drain() {
+            if let Output::Record(ev) = out {
+                self.parts.recorder.record(ev);
+            }
+        }
+        if let (Some(store), Some(model)) = (&self.learned, self.core.learned_model()) {
+            store.save_pending(model);
+        }
+        self.parts.recorder.close().await;
+        self.publish();
     }
 }
