@@ -493,13 +493,17 @@ async fn masks_sent(addr: std::net::SocketAddr) -> u64 {
 /// A resume that waits in the mission actor's queue behind a busy turn, with a
 /// newer stop pressed after it, must not release that newer stop. The robot is
 /// e-stopped and the stop taken; the actor is stalled; a resume, a primitive run
-/// by hand and a second stop are sent in that order (the stop's direct path
-/// pulls the line at once, the other two wait for the actor). When the actor
-/// comes back it takes the resume, then the run, then the stop: the resume
-/// releases only the first pull, so the run's masks meet a latched supervisor
-/// and not one reaches the link (the masks-sent counter does not move, and no
-/// SMA comes on). With the line released by any resume (the bug this pins),
-/// the run's first mask went out before the queued stop was taken.
+/// by hand and a second stop are sent in that order, 250 ms apart within a
+/// 1.5 s stall (the pauses only order the requests; nothing here is timed). The
+/// stop's direct path pulls the line at once; the other two wait for the actor.
+/// When the actor comes back it takes the resume, then the run, then the stop:
+/// the resume releases only the first pull, so the run meets a supervisor
+/// latched by the newer stop: it ends `faulted`, `estop`, and not one mask
+/// reaches the link (the masks-sent counter does not move, no SMA comes on).
+/// With the old rule (any resume released the line) the supervisor was not
+/// latched: after this stall the run tripped on the link's silence instead
+/// (`link_lost`), and after a stall shorter than the safety timeouts its first
+/// mask reached the link before the queued stop was taken (both seen).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_resume_queued_before_a_newer_stop_does_not_release_it() {
     let (daemon, addr, faults) = seeing("resume-before-stop").await;
@@ -515,16 +519,16 @@ async fn a_resume_queued_before_a_newer_stop_does_not_release_it() {
     // The actor is busy; the hook is taken before the requests below arrive
     // (the pause only lets it be read first, it is not a measured time).
     daemon
-        .inject_mission_stall(Duration::from_millis(700))
+        .inject_mission_stall(Duration::from_millis(1500))
         .await;
-    tokio::time::sleep(Duration::from_millis(100)).await;
+    tokio::time::sleep(Duration::from_millis(250)).await;
     let resume = tokio::spawn(async move { http(addr, "POST", "/resume", None, "").await });
-    tokio::time::sleep(Duration::from_millis(100)).await;
+    tokio::time::sleep(Duration::from_millis(250)).await;
     let run = tokio::spawn({
         let path = format!("/primitives/{name}/run");
         async move { http(addr, "POST", &path, None, "").await }
     });
-    tokio::time::sleep(Duration::from_millis(100)).await;
+    tokio::time::sleep(Duration::from_millis(250)).await;
     let r = http(addr, "POST", "/stop", None, "").await;
     assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
     let resumed = resume.await.expect("the resume's task");
