@@ -58,11 +58,15 @@ async fn trials_run_measured_refused_and_stopped_and_a_rig_search_resumes() {
     assert_eq!(r.status, 422, "{}", String::from_utf8_lossy(&r.body));
     let why = r.json()["error"].as_str().unwrap().to_string();
     assert!(why.contains("max_duty_percent"), "{why}");
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    // `GET /trial` is answered by the mission actor, after anything the refused
+    // request could have queued for it; a trial it had started would have
+    // launched in that same turn, and the status published before the answer
+    // would show it flying. No wait is needed to see that nothing started.
+    assert_eq!(http(addr, "GET", "/trial", None, "").await.status, 404);
     let s = status(addr).await;
     assert_eq!(s["primitives_run"].as_u64().unwrap(), before, "{s}");
+    assert_eq!(s["primitive_running"], false, "{s}");
     assert_eq!(s["safety"]["on_mask"], 0, "{s}");
-    assert_eq!(http(addr, "GET", "/trial", None, "").await.status, 404);
 
     // A valid trial: two back-to-back iterations of lead0, measured by the camera.
     let body = json!({"library": paper(), "primitives": ["lead0"], "iterations": 2});
