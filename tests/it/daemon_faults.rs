@@ -397,10 +397,7 @@ fn a_link_that_never_reconnects_stops_the_watchdog_pings() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_estop_reaches_the_robot_while_the_mission_actor_is_busy() {
     let (daemon, addr, faults) = seeing("estop-busy").await;
-    let (code, list) = call(addr, "GET", "/primitives", b"").await;
-    assert_eq!(code, 200, "{list}");
-    let name = list[0]["name"].as_str().expect("a primitive").to_string();
-    let duration_s = list[0]["duration_s"].as_f64().expect("a duration");
+    let (name, duration_s) = first_primitive(addr).await;
     let (code, body) = call(addr, "POST", &format!("/primitives/{name}/run"), b"").await;
     assert_eq!(code, 200, "{body}");
     let t0 = Instant::now();
@@ -479,6 +476,15 @@ async fn an_estop_reaches_the_robot_while_the_mission_actor_is_busy() {
     );
 }
 
+/// The library's first primitive (`GET /primitives`, answered by the mission
+/// actor): its name and duration.
+async fn first_primitive(addr: std::net::SocketAddr) -> (String, f64) {
+    let (code, list) = call(addr, "GET", "/primitives", b"").await;
+    assert_eq!(code, 200, "{list}");
+    let name = list[0]["name"].as_str().expect("a primitive").to_string();
+    (name, list[0]["duration_s"].as_f64().expect("a duration"))
+}
+
 /// `brittlestar_masks_sent_total` from `GET /metrics`.
 async fn masks_sent(addr: std::net::SocketAddr) -> u64 {
     let r = http(addr, "GET", "/metrics", None, "").await;
@@ -507,14 +513,11 @@ async fn masks_sent(addr: std::net::SocketAddr) -> u64 {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_resume_queued_before_a_newer_stop_does_not_release_it() {
     let (daemon, addr, faults) = seeing("resume-before-stop").await;
-    let (code, list) = call(addr, "GET", "/primitives", b"").await;
-    assert_eq!(code, 200, "{list}");
-    let name = list[0]["name"].as_str().expect("a primitive").to_string();
+    let (name, _) = first_primitive(addr).await;
     let r = http(addr, "POST", "/stop", None, "").await;
     assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
-    // The actor has taken the first stop: a resume now is answered by it.
-    let (code, ack) = call(addr, "GET", "/primitives", b"").await;
-    assert_eq!(code, 200, "{ack}");
+    // Answered by the actor behind the first stop: it has taken that stop.
+    first_primitive(addr).await;
     let before = masks_sent(addr).await;
     // The actor is busy; the hook is taken before the requests below arrive
     // (the pause only lets it be read first, it is not a measured time).
@@ -566,14 +569,23 @@ async fn a_resume_queued_before_a_newer_stop_does_not_release_it() {
     assert_eq!(code, 200, "{body}");
     let (code, body) = call(addr, "POST", &format!("/primitives/{name}/run"), b"").await;
     assert_eq!(code, 200, "{body}");
-    let t0 = Instant::now();
-    while masks_sent(addr).await == before {
-        assert!(
-            t0.elapsed() < Duration::from_secs(10),
-            "no mask went out after the resume"
-        );
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
+    let runs = s["primitives_run"].as_u64().expect("a count");
+    let s = wait_for(
+        addr,
+        Duration::from_secs(30),
+        "the run after the resume",
+        |s| s["primitives_run"].as_u64() == Some(runs + 1) && s["primitive_running"] == false,
+    )
+    .await;
+    assert_eq!(
+        s["last_primitive"]["outcome"],
+        brittlestar::status::PrimitiveOutcome::Completed.as_str(),
+        "{s}"
+    );
+    assert!(
+        masks_sent(addr).await > before,
+        "no mask went out after the resume: {s}"
+    );
     assert_eq!(
         daemon.wait(async {}).await,
         brittlestar::daemon::Outcome::Clean
