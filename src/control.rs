@@ -31,8 +31,6 @@ pub enum MissionState {
     Paused,
     /// Latched emergency stop; only `POST /resume` clears it.
     Estop,
-    /// Something the daemon cannot recover from by itself (see the logs).
-    Fault,
 }
 
 impl MissionState {
@@ -46,7 +44,6 @@ impl MissionState {
             MissionState::Reached => "reached",
             MissionState::Paused => "paused",
             MissionState::Estop => "estop",
-            MissionState::Fault => "fault",
         }
     }
 }
@@ -149,8 +146,6 @@ pub enum AbortReason {
     /// The camera, the robot's pose or a followed marker stayed lost longer than
     /// the hold limit.
     Camera,
-    /// The daemon went into fault.
-    Fault,
     /// The daemon shut down.
     Shutdown,
 }
@@ -164,7 +159,6 @@ impl AbortReason {
             AbortReason::Safety => "safety",
             AbortReason::Link => "link",
             AbortReason::Camera => "camera",
-            AbortReason::Fault => "fault",
             AbortReason::Shutdown => "shutdown",
         }
     }
@@ -265,8 +259,6 @@ pub struct GoalFeedback {
 pub enum ControlError {
     #[error("the e-stop is latched: POST /resume first")]
     EstopLatched,
-    #[error("the daemon is in fault ({0}); restart it after fixing the cause")]
-    Fault(String),
     #[error("a primitive can only be run by hand when idle (state is {0:?}); DELETE /goal first")]
     NotIdle(MissionState),
     #[error("a primitive is already running")]

@@ -301,12 +301,6 @@ impl PilotCore {
         Ok(self.library.primitives.len())
     }
 
-    /// An unrecoverable fault (the executor failed): everything off, for good.
-    pub fn fault(&mut self, why: String, now: Instant) {
-        self.end_trial(TrialState::Failed, format!("fault: {why}"), now);
-        self.mission_event(Event::Fault(why), now);
-    }
-
     /// The daemon shuts down: the goal ends (aborted: shutdown), a manual run's
     /// recording ends.
     pub fn shutdown(&mut self, now: Instant) {

@@ -1,6 +1,6 @@
 //! The mission: the goal's lifecycle as a plain synchronous state machine, for
 //! the pilot core ([`crate::pilot::PilotCore`]). It decides *whether* the robot may
-//! move (idle, seeking, reached, paused by a hold, e-stopped, faulted, a manual
+//! move (idle, seeking, reached, paused by a hold, e-stopped, a manual
 //! primitive) and keeps each goal's bookkeeping (id, waypoints, dwell, laps,
 //! result, history), from [`Event`]s at a given `now`.
 //!
@@ -75,8 +75,6 @@ pub enum Event {
     Hold(HoldReason, bool),
     /// The primitive library is about to be swapped (SIGHUP).
     Reload,
-    /// An unrecoverable fault.
-    Fault(String),
     /// The daemon shuts down.
     Shutdown,
     /// Time passes (dwell ends, rest ends, a hold runs out).
@@ -162,7 +160,6 @@ pub struct Mission {
     next_id: GoalId,
     history: VecDeque<GoalRecord>,
     estop: bool,
-    fault: Option<String>,
     holds: Vec<(HoldReason, Instant)>,
     manual_running: bool,
 }
@@ -185,7 +182,6 @@ impl Mission {
             next_id: 1,
             history: VecDeque::new(),
             estop: false,
-            fault: None,
             holds: Vec::new(),
             manual_running: false,
         }
@@ -196,9 +192,7 @@ impl Mission {
     }
 
     pub fn state(&self) -> MissionState {
-        if self.fault.is_some() {
-            MissionState::Fault
-        } else if self.estop {
+        if self.estop {
             MissionState::Estop
         } else if self.active.is_none() {
             if self.manual_running {
@@ -261,10 +255,6 @@ impl Mission {
         self.manual_running
     }
 
-    pub fn fault_reason(&self) -> Option<&str> {
-        self.fault.as_deref()
-    }
-
     /// The feedback on the active goal at `now`; `eta_s` from the planner's model.
     pub fn feedback(&self, now: Instant, eta_s: Option<f64>) -> Option<GoalFeedback> {
         let a = self.active.as_ref()?;
@@ -296,9 +286,6 @@ impl Mission {
     }
 
     fn check_live(&self) -> Result<(), ControlError> {
-        if let Some(f) = &self.fault {
-            return Err(ControlError::Fault(f.clone()));
-        }
         if self.estop {
             return Err(ControlError::EstopLatched);
         }
@@ -349,9 +336,6 @@ impl Mission {
                 Ok(fx)
             }
             Event::Resume => {
-                if let Some(f) = &self.fault {
-                    return Err(ControlError::Fault(f.clone()));
-                }
                 if !self.estop {
                     return Err(ControlError::NotStopped);
                 }
@@ -411,13 +395,6 @@ impl Mission {
                 if let Some(a) = self.active.as_ref().filter(|a| a.result.is_none()) {
                     fx.leg_started = Some(a.leg_spec());
                 }
-                Ok(fx)
-            }
-            Event::Fault(why) => {
-                self.fault = Some(why);
-                self.manual_running = false;
-                let mut fx = self.end_or_drop(GoalOutcome::Aborted, Some(AbortReason::Fault), now);
-                fx.all_off = true;
                 Ok(fx)
             }
             Event::Shutdown => {
@@ -1050,7 +1027,6 @@ mod tests {
             S::Reached,
             S::Paused,
             S::Estop,
-            S::Fault,
         ] {
             let json = serde_json::to_value(s).unwrap();
             assert_eq!(json.as_str(), Some(s.as_str()), "{s:?}");
@@ -1058,29 +1034,12 @@ mod tests {
     }
 
     #[test]
-    fn fault_and_shutdown_abort_and_fault_is_terminal() {
+    fn shutdown_aborts_the_goal_and_turns_everything_off() {
         let c = Clock::new();
         let mut m = Mission::with_limits(limits());
         ok(&mut m, Event::SetGoal(P, None), c.at(0.0));
-        let fx = ok(
-            &mut m,
-            Event::Fault("link protocol version mismatch".into()),
-            c.at(1.0),
-        );
-        assert!(fx.all_off);
-        assert_eq!(fx.goal_ended.unwrap().reason, Some(AbortReason::Fault));
-        assert_eq!(m.state(), MissionState::Fault);
-        assert!(matches!(
-            m.decide(Event::SetGoal(P, None), c.at(2.0)),
-            Err(ControlError::Fault(_))
-        ));
-        assert!(matches!(
-            m.decide(Event::Resume, c.at(2.0)),
-            Err(ControlError::Fault(_))
-        ));
-        let mut m = Mission::with_limits(limits());
-        ok(&mut m, Event::SetGoal(P, None), c.at(0.0));
         let fx = ok(&mut m, Event::Shutdown, c.at(1.0));
+        assert!(fx.all_off);
         assert_eq!(fx.goal_ended.unwrap().reason, Some(AbortReason::Shutdown));
     }
 }

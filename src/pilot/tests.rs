@@ -806,17 +806,8 @@ fn a_reload_is_refused_in_flight_and_restarts_the_leg_idle() {
 }
 
 #[test]
-fn a_fault_is_terminal_and_shutdown_ends_the_goal() {
+fn shutdown_ends_the_goal() {
     let c = Clock::new();
-    let mut core = greedy();
-    launched(&mut core, &c, 0.3);
-    core.fault("the executor failed".into(), c.at(1.0));
-    assert_eq!(aborts(&core.drain()), 1);
-    assert_eq!(core.mission().state(), MissionState::Fault);
-    assert!(matches!(
-        core.set_goal(point(0.3, 0.0), None, c.at(1.1)),
-        Err(ControlError::Fault(_))
-    ));
     let mut core = greedy();
     seek(&mut core, &c, (0.0, 0.0), (0.3, 0.0));
     core.shutdown(c.at(1.0));
