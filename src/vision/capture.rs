@@ -171,7 +171,8 @@ pub struct OpenCvCapture {
     cap: Option<VideoCapture>,
     backoff: Backoff,
     retry_at: Option<Instant>,
-    /// A file's replay pace (a live source is paced by its camera).
+    /// A file's replay pace (a live source is paced by its camera), on the
+    /// clock the reconnect waits keep to as well.
     pacer: Pacer,
     seq: u64,
     /// A live source's first frame, the origin of its timestamps.
@@ -216,7 +217,8 @@ impl OpenCvCapture {
         })
     }
 
-    /// The same source, its replay paced on `clock`.
+    /// The same source on `clock`: its replay's pace and a live camera's
+    /// reconnect waits.
     pub fn with_clock(mut self, clock: impl Clock + 'static) -> Self {
         self.pacer = self.pacer.with_clock(clock);
         self
@@ -225,7 +227,7 @@ impl OpenCvCapture {
     fn disconnected(&mut self) -> CaptureError {
         self.cap = None;
         let (attempt, retry_in) = self.backoff.fail();
-        self.retry_at = Some(Instant::now() + retry_in);
+        self.retry_at = Some(self.pacer.now() + retry_in);
         CaptureError::Disconnected {
             source_name: self.spec.name(),
             attempt,
@@ -241,10 +243,7 @@ impl FrameSource for OpenCvCapture {
         }
         if self.cap.is_none() {
             if let Some(at) = self.retry_at {
-                let now = Instant::now();
-                if at > now {
-                    std::thread::sleep(at - now);
-                }
+                self.pacer.sleep_until(at);
             }
             match self.spec.open(self.want) {
                 Ok(c) => {
@@ -494,24 +493,32 @@ mod tests {
     }
 
     #[test]
-    fn a_missing_device_is_reported_disconnected_and_retried() {
+    fn a_missing_device_is_reported_disconnected_and_retried_after_its_backoff() {
         let cfg = CaptureConfig {
-            reconnect_min_ms: 1,
-            reconnect_max_ms: 4,
+            reconnect_min_ms: 500,
+            reconnect_max_ms: 1500,
             ..CaptureConfig::default()
         };
+        let clock = crate::vision::pace::ManualClock::new();
         let mut cap = OpenCvCapture::open(
             CaptureSpec::V4l2Path("/dev/brittlestar-no-such-camera".into()),
             &cfg,
             ReplayTiming::Original,
         )
-        .unwrap();
-        for want in 1..=3 {
+        .unwrap()
+        .with_clock(clock.clone());
+        let ms = Duration::from_millis;
+        for (want, wait) in [(1, ms(500)), (2, ms(1000)), (3, ms(1500)), (4, ms(1500))] {
             match cap.next_frame() {
-                Err(CaptureError::Disconnected { attempt, .. }) => assert_eq!(attempt, want),
+                Err(CaptureError::Disconnected {
+                    attempt, retry_in, ..
+                }) => assert_eq!((attempt, retry_in), (want, wait)),
                 other => panic!("expected a disconnect, got {other:?}"),
             }
         }
+        // Each retry waited out the backoff the failure before it announced, on
+        // the source's clock (the first attempt is at once).
+        assert_eq!(clock.slept(), vec![ms(500), ms(1000), ms(1500)]);
     }
 
     #[test]

@@ -145,6 +145,20 @@ impl Pacer {
         }
     }
 
+    /// The time on the pacer's clock.
+    pub fn now(&self) -> Instant {
+        self.clock.now()
+    }
+
+    /// Waits on the pacer's clock until `at` (at once when it has passed): a
+    /// source's other waits (a live camera's reconnect) keep to the same clock.
+    pub fn sleep_until(&mut self, at: Instant) {
+        let d = at.saturating_duration_since(self.clock.now());
+        if !d.is_zero() {
+            self.clock.sleep(d);
+        }
+    }
+
     /// Waits until the frame stamped `timestamp_s` is due.
     pub fn wait(&mut self, timestamp_s: f64) {
         let d = self.due_in(self.clock.now(), timestamp_s);
