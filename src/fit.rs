@@ -8,8 +8,8 @@
 //! gain, the springs' cooling, the floor's friction, the rotation drift) are
 //! fitted by weighted least squares on the displacement and heading change of
 //! every primitive, with the noise held at its mean, by CMA-ES through
-//! [`crate::optim::minimize`] (the optimiser the primitive learner shares); the
-//! floor's friction spread (the process noise) is then fitted to the residuals'
+//! [`crate::optim::minimize`] (the optimiser the primitive learner shares),
+//! each search ended by Levenberg-Marquardt steps ([`refine`]); the floor's friction spread (the process noise) is then fitted to the residuals'
 //! spread by simulating the noisy robot. Every estimate gets a 95 % interval from
 //! a bootstrap over primitives (linearised at the optimum: no refit per resample)
 //! and the Gauss-Newton (Laplace) interval beside it; a parameter whose interval
@@ -18,7 +18,7 @@
 //! and a report (`--json` for scripts).
 //!
 //! It owns the objective, the search and the intervals; the replay is in
-//! [`model`], the overlay, the text report and the held-out check in [`report`],
+//! [`model`], the local steps' rule in [`refine`], the overlay, the text report and the held-out check in [`report`],
 //! the command in [`cli`], the reading of recordings in [`read`], the plan and its
 //! simulated recordings in [`plan`]. It must not change the physics (it only sets
 //! [`RobotParams`] fields) nor write anything when an input is bad.
@@ -27,6 +27,8 @@ mod cli;
 mod model;
 pub mod plan;
 pub mod read;
+mod refine;
+pub use refine::Refined;
 mod report;
 pub use cli::{cli, FitArgs};
 use model::residual_vector;
@@ -105,6 +107,9 @@ pub struct Options {
     pub bootstrap: usize,
     /// Fit the floor's friction spread to the residuals (a few noisy replays).
     pub noise: bool,
+    /// End each search in Levenberg-Marquardt steps (`refine`); off, the fit
+    /// is the search's best point alone.
+    pub refine: bool,
 }
 
 impl Default for Options {
@@ -117,6 +122,7 @@ impl Default for Options {
             sigma_rot_rad: 3.5f64.to_radians(),
             bootstrap: 400,
             noise: true,
+            refine: true,
         }
     }
 }
@@ -181,9 +187,25 @@ pub struct FitReport {
     pub rested: usize,
     pub still_pairs: usize,
     pub evaluations: usize,
+    /// The Levenberg-Marquardt steps that ended each search (none with
+    /// `refine` off): steps taken and the sum of squares before and after.
+    pub refinements: Vec<Refined>,
     pub elapsed_s: f64,
     #[serde(skip)]
     pub fitted: RobotParams,
+}
+
+/// The most replays a fit with `opts` makes (its progress bar's length): the
+/// two searches, the noisy replays, the two refinements, the Jacobian and the
+/// friction profile.
+pub fn evaluation_budget(opts: &Options) -> usize {
+    let q = SEARCHED.len();
+    let refine = if opts.refine {
+        2 * refine::max_evaluations(q)
+    } else {
+        0
+    };
+    opts.budget + NOISE_SAMPLES + opts.budget / 2 + refine + q + 1 + MU_GRID.len()
 }
 
 /// Fits the robot to `recordings`. `progress` is told after each evaluation.
@@ -227,7 +249,7 @@ pub fn fit(
     settings.threads = opts.threads;
     let q = SEARCHED.len();
     let stage2 = opts.budget / 2;
-    let budget = opts.budget + NOISE_SAMPLES + stage2 + q + 1 + MU_GRID.len();
+    let budget = evaluation_budget(opts);
     let mut done = 0usize;
     let search = |target: &[(Vec2, f64)],
                   settings: &Settings,
@@ -261,8 +283,39 @@ pub fn fit(
         best[..5].copy_from_slice(&st);
         Ok(best)
     };
+    // Each search ends in a local refinement (Levenberg-Marquardt on the same
+    // residuals, `refine`): the replay at the mean is smooth, and the search's
+    // last thousands of replays would move it less than a few Gauss-Newton steps.
+    let polish = |x: &mut Vec<f64>,
+                  target: &[(Vec2, f64)],
+                  done: &mut usize,
+                  progress: &mut dyn FnMut(usize, usize)|
+     -> Option<Refined> {
+        if !opts.refine {
+            return None;
+        }
+        Some(refine::refine(
+            x,
+            &SEARCHED,
+            &BOUNDS,
+            |x| {
+                let r = residual_vector(target, &model.predict(x), opts);
+                r.iter().all(|v| v.is_finite()).then_some(r)
+            },
+            |x| {
+                let st = normalised([x[0], x[1], x[2], x[3], x[4]]);
+                x[..5].copy_from_slice(&st);
+            },
+            || {
+                *done += 1;
+                progress(*done, budget);
+            },
+        ))
+    };
     // Stage 1: the robot with its noise at its mean against the measurements.
-    let first = search(&meas, &settings, &mut done, &mut progress)?;
+    let mut first = search(&meas, &settings, &mut done, &mut progress)?;
+    let mut refinements: Vec<Refined> = Vec::new();
+    refinements.extend(polish(&mut first, &meas, &mut done, &mut progress));
     // Stage 2: the noisy robot's mean effect is not the effect of the robot with
     // its noise at the mean (tips slip under a floor that varies): the gap at the
     // first estimate, over NOISE_SAMPLES noisy replays, is taken off the
@@ -298,6 +351,7 @@ pub fn fit(
     settings2.step = 0.05;
     settings2.start = Some(SEARCHED.iter().map(|&i| first[i]).collect());
     let mut best = search(&target, &settings2, &mut done, &mut progress)?;
+    refinements.extend(polish(&mut best, &target, &mut done, &mut progress));
     let meas = target;
     let ss_at = |x: &[f64]| -> f64 {
         let pred = model.predict(x);
@@ -601,6 +655,7 @@ pub fn fit(
         rested: n.saturating_sub(chained),
         still_pairs,
         evaluations: done,
+        refinements,
         elapsed_s: began.elapsed().as_secs_f64(),
         fitted,
     })
@@ -827,11 +882,16 @@ mod tests {
         let c = report.estimates[6].value;
         assert!((c / 1250.0 - 1.0).abs() < 0.10, "convection {c}");
         assert!(report.rms_mm < 1.0, "{}", report.rms_mm);
+        // Neither the search nor the refinement: the start stays, far off.
         let unmoved = fit(
             &base,
             floor,
             &recs,
-            &Options { budget: 1, ..opts },
+            &Options {
+                budget: 1,
+                refine: false,
+                ..opts.clone()
+            },
             |_, _| {},
         )
         .unwrap();
@@ -841,5 +901,25 @@ mod tests {
             .map(|(e, t)| (e.value / t - 1.0).abs())
             .fold(0.0, f64::max);
         assert!(off > 0.05, "{off}");
+        // The refinement alone, from the same start, gets there too: the replay
+        // at the mean is smooth enough for Gauss-Newton steps.
+        let refined = fit(
+            &base,
+            floor,
+            &recs,
+            &Options {
+                budget: 1,
+                ..opts.clone()
+            },
+            |_, _| {},
+        )
+        .unwrap();
+        let got = refined.fitted.limb_strengths.unwrap();
+        for (k, (g, t)) in got.iter().zip(truth).enumerate() {
+            assert!(
+                (g / t - 1.0).abs() < 0.05,
+                "refined only, limb {k}: {g} against {t}: {got:?}"
+            );
+        }
     }
 }

@@ -28,6 +28,10 @@ pub struct FitArgs {
     /// Evaluation threads (0: one per core).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
+    /// Skip the Levenberg-Marquardt steps that end each search (the fit is
+    /// then the search's best point; for comparing the two).
+    #[arg(long)]
+    pub no_refine: bool,
     /// Recordings held out: after the fit, predicted against measured on these
     /// (every value after the flag, up to the next flag).
     #[arg(long, num_args = 1..)]
@@ -98,12 +102,10 @@ pub fn cli(args: &FitArgs) -> anyhow::Result<()> {
         budget: args.budget,
         seed: args.seed,
         threads: args.threads,
+        refine: !args.no_refine,
         ..Options::default()
     };
-    let bar = crate::progress::bar(
-        (opts.budget + NOISE_SAMPLES + opts.budget / 2 + SEARCHED.len() + 1 + MU_GRID.len()) as u64,
-        "fit-sim",
-    );
+    let bar = crate::progress::bar(evaluation_budget(&opts) as u64, "fit-sim");
     let mut shown = 0usize;
     let report = fit(&config.sim.robot, floor, &recordings, &opts, |done, _| {
         if done > shown {

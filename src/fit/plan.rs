@@ -153,6 +153,12 @@ pub struct Simulated {
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct Truth {
     pub limb_strengths: [f64; 5],
+    /// Each limb's strength times the mean stroke of its two flank springs,
+    /// normalised to a mean of 1 ([`crate::sim::RobotSim::sweep_strengths`]):
+    /// what one strength per limb can be on a robot whose springs differ.
+    pub sweep_strengths: [f64; 5],
+    /// Each spring's stroke factor (protocol index `4 limb + role`).
+    pub spring_strokes: [f64; 20],
     pub sweep_gain_rad: f64,
     pub convection_w_m2_k: f64,
     pub friction_mu: f64,
@@ -304,6 +310,8 @@ pub fn simulate(
         let p = robot.params();
         Truth {
             limb_strengths: robot.limb_strengths(),
+            sweep_strengths: robot.sweep_strengths(),
+            spring_strokes: robot.spring_strokes(),
             sweep_gain_rad: p.sweep_gain_rad,
             convection_w_m2_k: p.sma.convection_w_m2_k,
             friction_mu: p.friction_mu,

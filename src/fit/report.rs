@@ -88,6 +88,18 @@ pub fn render(r: &FitReport) -> String {
         r.evaluations,
         r.elapsed_s
     );
+    for (k, f) in r.refinements.iter().enumerate() {
+        s.push_str(&format!(
+            "search {}: refined in {} Levenberg-Marquardt steps, sum of squares {:.1} -> {:.1}\n",
+            k + 1,
+            f.steps,
+            f.ss_before,
+            f.ss_after
+        ));
+    }
+    if !r.refinements.is_empty() {
+        s.push('\n');
+    }
     s.push_str(
         "parameter                 estimate   95 % (bootstrap)        Laplace +-   pinned\n",
     );
