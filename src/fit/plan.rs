@@ -159,6 +159,8 @@ pub struct Truth {
     pub sweep_strengths: [f64; 5],
     /// Each spring's stroke factor (protocol index `4 limb + role`).
     pub spring_strokes: [f64; 20],
+    /// Each spring's resistance factor (the same order).
+    pub spring_resistances: [f64; 20],
     pub sweep_gain_rad: f64,
     pub convection_w_m2_k: f64,
     pub friction_mu: f64,
@@ -312,6 +314,7 @@ pub fn simulate(
             limb_strengths: robot.limb_strengths(),
             sweep_strengths: robot.sweep_strengths(),
             spring_strokes: robot.spring_strokes(),
+            spring_resistances: robot.spring_resistances(),
             sweep_gain_rad: p.sweep_gain_rad,
             convection_w_m2_k: p.sma.convection_w_m2_k,
             friction_mu: p.friction_mu,

@@ -235,6 +235,12 @@ impl RobotSim {
             self.wire_resistance[i] = (1.0 + p.resistance_spread * gauss(rng)).clamp(0.9, 1.1);
             self.wire_stroke[i] = (1.0 + p.spring_spread * gauss(rng)).clamp(0.8, 1.2);
         }
+        if let Some(st) = p.spring_strokes {
+            self.wire_stroke = st;
+        }
+        if let Some(r) = p.spring_resistances {
+            self.wire_resistance = r;
+        }
         let drift = p.drift_rad_per_m * gauss(rng);
         self.drift_bias_rad_per_m = p.drift_bias_rad_per_m.unwrap_or(drift);
     }
@@ -255,6 +261,11 @@ impl RobotSim {
     /// strength.
     pub fn spring_strokes(&self) -> [f64; SPRINGS] {
         self.wire_stroke
+    }
+
+    /// Each spring's resistance factor (protocol index; `resistance_spread`).
+    pub fn spring_resistances(&self) -> [f64; SPRINGS] {
+        self.wire_resistance
     }
 
     /// Each limb's strength as its sweeps feel it: the limb's own strength times
@@ -705,6 +716,40 @@ mod tests {
         for _ in 0..(secs / 0.002).round() as usize {
             robot.step(0.002, on);
         }
+    }
+
+    #[test]
+    fn written_down_spring_strokes_replace_the_draw_and_nothing_else() {
+        let drawn = RobotSim::new(RobotParams::default(), tank(), Pose2::default(), 11);
+        let mut st = [1.0; SPRINGS];
+        st[4 * 3 + PRESS] = 1.08;
+        st[4 * 2 + CCW] = 0.9;
+        let p = RobotParams {
+            spring_strokes: Some(st),
+            ..RobotParams::default()
+        };
+        let written = RobotSim::new(p, tank(), Pose2::default(), 11);
+        assert_eq!(written.spring_strokes(), st);
+        assert_ne!(drawn.spring_strokes(), st);
+        // The seed's other draws are the same robot's.
+        assert_eq!(written.limb_strengths(), drawn.limb_strengths());
+        assert_eq!(written.drift_bias_rad_per_m(), drawn.drift_bias_rad_per_m());
+        let bad = RobotParams {
+            spring_strokes: Some([0.0; SPRINGS]),
+            ..RobotParams::default()
+        };
+        let e = bad.validate().unwrap_err();
+        assert!(e.contains("sim.robot.spring_strokes[0]"), "{e}");
+        let mut res = [1.0; SPRINGS];
+        res[5] = 1.04;
+        let p = RobotParams {
+            spring_resistances: Some(res),
+            ..RobotParams::default()
+        };
+        assert_eq!(
+            RobotSim::new(p, tank(), Pose2::default(), 11).spring_resistances(),
+            res
+        );
     }
 
     #[test]

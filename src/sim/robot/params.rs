@@ -7,6 +7,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::sim::robot::SPRINGS;
 use crate::sim::scene::LIMBS;
 use crate::sim::sma::SmaParams;
 
@@ -83,6 +84,17 @@ pub struct RobotParams {
     /// Absent (the default): drawn from the seed with sigma `drift_rad_per_m`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub drift_bias_rad_per_m: Option<f64>,
+    /// Each spring's stroke written down, in protocol order (spring `4 limb +
+    /// role`, roles lift, press, ccw, cw): how far its contraction bends the
+    /// limb, times the limb's strength; used instead of the seed's draw with
+    /// `spring_spread`. Absent (the default): drawn.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub spring_strokes: Option<[f64; SPRINGS]>,
+    /// Each spring's resistance factor written down (times the wire's own, in
+    /// protocol order as `spring_strokes`): used instead of the seed's draw
+    /// with `resistance_spread`. Absent (the default): drawn.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub spring_resistances: Option<[f64; SPRINGS]>,
 }
 
 impl Default for RobotParams {
@@ -116,6 +128,8 @@ impl Default for RobotParams {
             sma: SmaParams::flexinol_008_ht(),
             limb_strengths: None,
             drift_bias_rad_per_m: None,
+            spring_strokes: None,
+            spring_resistances: None,
         }
     }
 }
@@ -180,6 +194,25 @@ impl RobotParams {
                     format!(
                         "sim.robot.limb_strengths[{k}] = {v} must be in (0, {MAX_LIMB_STRENGTH}] \
                          (1 is the calibrated limb; one value per limb, limb 0 first)"
+                    ),
+                ));
+            }
+        }
+        for (key, values) in [
+            ("robot.spring_strokes", &self.spring_strokes),
+            ("robot.spring_resistances", &self.spring_resistances),
+        ] {
+            if let Some((k, v)) = values
+                .iter()
+                .flatten()
+                .enumerate()
+                .find(|(_, v)| !(v.is_finite() && **v > 0.0 && **v <= MAX_LIMB_STRENGTH))
+            {
+                return Err((
+                    key,
+                    format!(
+                        "sim.{key}[{k}] = {v} must be in (0, {MAX_LIMB_STRENGTH}] \
+                         (1 is the calibrated spring; 20 values, spring 4 limb + role)"
                     ),
                 ));
             }
