@@ -9,8 +9,9 @@
 //! fitted by weighted least squares on the displacement and heading change of
 //! every primitive, with the noise held at its mean, by CMA-ES through
 //! [`crate::optim::minimize`] (the optimiser the primitive learner shares),
-//! each search ended by Levenberg-Marquardt steps ([`refine`]); the floor's friction spread (the process noise) is then fitted to the residuals'
-//! spread by simulating the noisy robot. Every estimate gets a 95 % interval from
+//! each search ended by Levenberg-Marquardt steps ([`refine`]); the floor's
+//! friction spread (the process noise) is then fitted to the residuals' spread
+//! by simulating the noisy robot. Every estimate gets a 95 % interval from
 //! a bootstrap over primitives (linearised at the optimum: no refit per resample)
 //! and the Gauss-Newton (Laplace) interval beside it; a parameter whose interval
 //! is wide or whose profile is flat is reported as unidentified, with the
@@ -18,10 +19,11 @@
 //! and a report (`--json` for scripts).
 //!
 //! It owns the objective, the search and the intervals; the replay is in
-//! [`model`], the local steps' rule in [`refine`], the overlay, the text report and the held-out check in [`report`],
-//! the command in [`cli`], the reading of recordings in [`read`], the plan and its
-//! simulated recordings in [`plan`]. It must not change the physics (it only sets
-//! [`RobotParams`] fields) nor write anything when an input is bad.
+//! [`model`], the local steps' rule in [`refine`], the overlay, the text report
+//! and the held-out check in [`report`], the command in [`cli`], the reading of
+//! recordings in [`read`], the plan and its simulated recordings in [`plan`].
+//! It must not change the physics (it only sets [`RobotParams`] fields) nor
+//! write anything when an input is bad.
 
 mod cli;
 mod model;
