@@ -821,6 +821,40 @@ mod tests {
         assert!(v["t"].get("b").is_none());
     }
 
+    /// Springs the config wrote down, which the fit holds, stay in the overlay:
+    /// pasted in place of the config's `[sim.robot]`, it is the robot fitted.
+    #[test]
+    fn the_overlay_keeps_the_springs_the_config_wrote_down() {
+        let mut strokes = [1.0; 20];
+        strokes[7] = 1.05;
+        let report = FitReport {
+            recordings: vec![],
+            primitives: 0,
+            skipped: 0,
+            estimates: vec![],
+            friction_spread: None,
+            rms_mm: 0.0,
+            rms_rot_deg: 0.0,
+            per_primitive: vec![],
+            residuals: vec![],
+            chained: 0,
+            rested: 0,
+            still_pairs: 0,
+            evaluations: 0,
+            refinements: vec![],
+            elapsed_s: 0.0,
+            fitted: RobotParams {
+                spring_strokes: Some(strokes),
+                ..RobotParams::default()
+            },
+        };
+        let v: toml::Value = toml::from_str(&overlay_toml(&report)).expect("TOML");
+        let got = v["sim"]["robot"]["spring_strokes"].as_array().unwrap();
+        assert_eq!(got.len(), 20);
+        assert_eq!(got[7].as_float(), Some(1.05));
+        assert!(v["sim"]["robot"].get("spring_resistances").is_none());
+    }
+
     /// Recovery on a small case: a robot whose limbs differ (written down) and
     /// whose noise is off, ten primitives of the identification plan's kinds
     /// (chained and rested), recorded through the daemon's executor and

@@ -45,6 +45,20 @@ pub fn overlay_toml(r: &FitReport) -> String {
         5,
     );
     overlay_line(&mut s, "friction_spread", r.friction_spread.as_ref(), 5);
+    // Springs the config wrote down were held as written through the fit: the
+    // fitted robot is that robot, so they stay in its table.
+    for (key, values) in [
+        ("spring_strokes", r.fitted.spring_strokes),
+        ("spring_resistances", r.fitted.spring_resistances),
+    ] {
+        if let Some(v) = values {
+            let v: Vec<String> = v.iter().map(|x| format!("{x:.4}")).collect();
+            s.push_str(&format!(
+                "# {key}: as the config wrote it (held, not fitted)\n{key} = [{}]\n",
+                v.join(", ")
+            ));
+        }
+    }
     s.push_str(
         "# The fitted strengths carry each limb's springs: the per-spring spread is off.\n\
          spring_spread = 0.0\nresistance_spread = 0.0\n[sim.robot.sma]\n",
