@@ -281,8 +281,7 @@ pub fn fit(
                 .unwrap_or_else(|| SEARCHED.iter().map(|&i| start_full[i]).collect()),
         );
         // The same robot with its strengths written at a mean of 1.
-        let st = normalised([best[0], best[1], best[2], best[3], best[4]]);
-        best[..5].copy_from_slice(&st);
+        model::normalise_point(&mut best);
         Ok(best)
     };
     // Each search ends in a local refinement (Levenberg-Marquardt on the same
@@ -304,10 +303,7 @@ pub fn fit(
                 let r = residual_vector(target, &model.predict(x), opts);
                 r.iter().all(|v| v.is_finite()).then_some(r)
             },
-            |x| {
-                let st = normalised([x[0], x[1], x[2], x[3], x[4]]);
-                x[..5].copy_from_slice(&st);
-            },
+            model::normalise_point,
             || {
                 *done += 1;
                 progress(*done, budget);

@@ -35,6 +35,13 @@ pub fn normalised(s: [f64; 5]) -> [f64; 5] {
     }
 }
 
+/// Writes the strengths of the point `x` (its first five coordinates) at a
+/// mean of 1, as [`params_at`] reads them.
+pub(super) fn normalise_point(x: &mut [f64]) {
+    let st = normalised([x[0], x[1], x[2], x[3], x[4]]);
+    x[..5].copy_from_slice(&st);
+}
+
 /// The point of `base` itself (its strengths 1 when not written down).
 pub fn point_of(base: &RobotParams) -> Vec<f64> {
     let s = normalised(base.limb_strengths.unwrap_or([1.0; 5]));

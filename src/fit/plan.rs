@@ -153,10 +153,6 @@ pub struct Simulated {
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct Truth {
     pub limb_strengths: [f64; 5],
-    /// Each limb's strength times the mean stroke of its two flank springs,
-    /// normalised to a mean of 1 ([`crate::sim::RobotSim::sweep_strengths`]):
-    /// what one strength per limb can be on a robot whose springs differ.
-    pub sweep_strengths: [f64; 5],
     /// Each spring's stroke factor (protocol index `4 limb + role`).
     pub spring_strokes: [f64; 20],
     /// Each spring's resistance factor (the same order).
@@ -312,7 +308,6 @@ pub fn simulate(
         let p = robot.params();
         Truth {
             limb_strengths: robot.limb_strengths(),
-            sweep_strengths: robot.sweep_strengths(),
             spring_strokes: robot.spring_strokes(),
             spring_resistances: robot.spring_resistances(),
             sweep_gain_rad: p.sweep_gain_rad,

@@ -55,12 +55,7 @@ pub(super) fn refine(
         residuals(x)
     };
     let Some(mut r0) = eval(x, &mut evaluations) else {
-        return Refined {
-            steps: 0,
-            ss_before: f64::INFINITY,
-            ss_after: f64::INFINITY,
-            evaluations,
-        };
+        return done(0, f64::INFINITY, f64::INFINITY, evaluations);
     };
     let ss_before = ss(&r0);
     let mut ss0 = ss_before;

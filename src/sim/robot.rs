@@ -268,21 +268,6 @@ impl RobotSim {
         self.wire_resistance
     }
 
-    /// Each limb's strength as its sweeps feel it: the limb's own strength times
-    /// the mean stroke of its two flank springs (`ccw`, `cw`), normalised to a
-    /// mean of 1 as the drawn strengths are. A fitted robot (one strength per
-    /// limb, `spring_spread = 0`) can only be this, since a limb's strength and
-    /// its flanks' strokes multiply each other in every sweep.
-    pub fn sweep_strengths(&self) -> [f64; LIMBS] {
-        let mut s = [0.0; LIMBS];
-        for (k, v) in s.iter_mut().enumerate() {
-            let flanks = 0.5 * (self.wire_stroke[4 * k + CCW] + self.wire_stroke[4 * k + CW]);
-            *v = self.strength[k] * flanks;
-        }
-        let mean = s.iter().sum::<f64>() / LIMBS as f64;
-        s.map(|v| v / mean)
-    }
-
     /// The robot's own rotation drift (rad per metre travelled).
     pub fn drift_bias_rad_per_m(&self) -> f64 {
         self.drift_bias_rad_per_m

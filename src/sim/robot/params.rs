@@ -183,37 +183,33 @@ impl RobotParams {
                 return Err((k, format!("sim.{k} = {v} must be finite and >= 0")));
             }
         }
-        if let Some(st) = &self.limb_strengths {
-            if let Some((k, v)) = st
-                .iter()
-                .enumerate()
-                .find(|(_, v)| !(v.is_finite() && **v > 0.0 && **v <= MAX_LIMB_STRENGTH))
-            {
-                return Err((
-                    "robot.limb_strengths",
-                    format!(
-                        "sim.robot.limb_strengths[{k}] = {v} must be in (0, {MAX_LIMB_STRENGTH}] \
-                         (1 is the calibrated limb; one value per limb, limb 0 first)"
-                    ),
-                ));
-            }
-        }
-        for (key, values) in [
-            ("robot.spring_strokes", &self.spring_strokes),
-            ("robot.spring_resistances", &self.spring_resistances),
+        // Per-limb and per-spring factors written down: one rule, (0, 3].
+        for (key, values, what) in [
+            (
+                "robot.limb_strengths",
+                self.limb_strengths.as_ref().map(|v| &v[..]),
+                "1 is the calibrated limb; one value per limb, limb 0 first",
+            ),
+            (
+                "robot.spring_strokes",
+                self.spring_strokes.as_ref().map(|v| &v[..]),
+                "1 is the calibrated spring; 20 values, spring 4 limb + role",
+            ),
+            (
+                "robot.spring_resistances",
+                self.spring_resistances.as_ref().map(|v| &v[..]),
+                "1 is the calibrated spring; 20 values, spring 4 limb + role",
+            ),
         ] {
             if let Some((k, v)) = values
-                .iter()
+                .into_iter()
                 .flatten()
                 .enumerate()
                 .find(|(_, v)| !(v.is_finite() && **v > 0.0 && **v <= MAX_LIMB_STRENGTH))
             {
                 return Err((
                     key,
-                    format!(
-                        "sim.{key}[{k}] = {v} must be in (0, {MAX_LIMB_STRENGTH}] \
-                         (1 is the calibrated spring; 20 values, spring 4 limb + role)"
-                    ),
+                    format!("sim.{key}[{k}] = {v} must be in (0, {MAX_LIMB_STRENGTH}] ({what})"),
                 ));
             }
         }
