@@ -9,7 +9,9 @@
 //! fitted by weighted least squares on the displacement and heading change of
 //! every primitive, with the noise held at its mean, by CMA-ES through
 //! [`crate::optim::minimize`] (the optimiser the primitive learner shares),
-//! each search ended by Levenberg-Marquardt steps ([`refine`]); the floor's
+//! each search ended by Levenberg-Marquardt steps ([`refine`]), the second
+//! followed by the springs stage (each spring's resistance and stroke, with the
+//! config's spreads as their prior: `fit_springs`); the floor's
 //! friction spread (the process noise) is then fitted to the residuals' spread
 //! by simulating the noisy robot. Every estimate gets a 95 % interval from
 //! a bootstrap over primitives (linearised at the optimum: no refit per resample)
@@ -50,7 +52,7 @@ use serde::Serialize;
 
 use crate::geometry::{Rect, Vec2};
 use crate::optim::{self, Infeasible, Method, Param, Settings, Space};
-use crate::sim::robot::{RobotParams, RobotSim};
+use crate::sim::robot::{RobotParams, RobotSim, SPRINGS, SPRINGS_PER_LIMB};
 use read::{body_delta, Recording};
 
 /// The fitted parameters, in the order of the search space.
@@ -78,6 +80,14 @@ const BOUNDS: [(f64, f64); 9] = [
     (0.2, 1.5),
     (-1.0, 1.0),
 ];
+
+/// Where a point's springs start (the springs stage): after [`PARAMS`], each
+/// spring's resistance factor in protocol order, then each spring's stroke
+/// factor.
+pub(crate) const SPRING_BASE: usize = PARAMS.len();
+/// Each spring's resistance and stroke factor's box: the simulator's clamps.
+const RESISTANCE_BOUNDS: (f64, f64) = (0.9, 1.1);
+const STROKE_BOUNDS: (f64, f64) = (0.8, 1.2);
 
 /// The parameters the search moves; the friction coefficient ([`MU`]) is
 /// profiled on [`MU_GRID`] instead (see [`fit`]).
@@ -112,6 +122,10 @@ pub struct Options {
     /// End each search in Levenberg-Marquardt steps (`refine`); off, the fit
     /// is the search's best point alone.
     pub refine: bool,
+    /// After the second search: each spring's resistance fitted too, in
+    /// Levenberg-Marquardt steps with the config's `resistance_spread` as its
+    /// prior (skipped when the config writes them down or the spread is 0).
+    pub springs: bool,
 }
 
 impl Default for Options {
@@ -125,6 +139,7 @@ impl Default for Options {
             bootstrap: 400,
             noise: true,
             refine: true,
+            springs: true,
         }
     }
 }
@@ -177,6 +192,9 @@ pub struct FitReport {
     pub primitives: usize,
     pub skipped: usize,
     pub estimates: Vec<Estimate>,
+    /// Each spring's resistance factor (protocol order, `4 * limb + role`) when
+    /// the springs stage ran; empty otherwise.
+    pub springs: Vec<Estimate>,
     /// The floor's friction spread fitted to the residuals (`None`: not fitted).
     pub friction_spread: Option<Estimate>,
     /// RMS of the displacement residual per component (mm) and of the heading (deg).
@@ -207,6 +225,14 @@ pub fn evaluation_budget(opts: &Options) -> usize {
     } else {
         0
     };
+    // The springs stage's most and its Jacobian columns (it may be skipped;
+    // the bar then ends early).
+    let springs = if opts.refine && opts.springs {
+        1 + refine::max_evaluations(q + 2 * SPRINGS) + 2 * SPRINGS
+    } else {
+        0
+    };
+    let refine = refine + springs;
     opts.budget + NOISE_SAMPLES + opts.budget / 2 + refine + q + 1 + MU_GRID.len()
 }
 
@@ -249,7 +275,6 @@ pub fn fit(
     settings.start = Some(SEARCHED.iter().map(|&i| start_full[i]).collect());
     settings.step = 0.2;
     settings.threads = opts.threads;
-    let q = SEARCHED.len();
     let stage2 = opts.budget / 2;
     let budget = evaluation_budget(opts);
     let mut done = 0usize;
@@ -350,6 +375,53 @@ pub fn fit(
     settings2.start = Some(SEARCHED.iter().map(|&i| first[i]).collect());
     let mut best = search(&target, &settings2, &mut done, &mut progress)?;
     refinements.extend(polish(&mut best, &target, &mut done, &mut progress));
+    // The prior precision of each spring's resistance in residual units (the
+    // springs stage), or none.
+    let spring_parts = spring_parts(opts, base);
+    // Each fitted spring coordinate with its prior's precision in residual units.
+    let priors: Vec<(usize, f64)> = if spring_parts.is_empty() {
+        Vec::new()
+    } else {
+        let (refined, priors) = fit_springs(
+            &model,
+            base,
+            &spring_parts,
+            &mut best,
+            &target,
+            opts,
+            || {
+                done += 1;
+                progress(done, budget);
+            },
+        );
+        refinements.push(refined);
+        priors
+    };
+    // The coordinates with intervals: the searched ones, then the springs'
+    // that the springs stage fitted.
+    let free: Vec<usize> = SEARCHED
+        .iter()
+        .copied()
+        .chain(priors.iter().map(|(j, _)| *j))
+        .collect();
+    let qf = free.len();
+    let bounds_of = |j: usize| spring_part_of(j).map_or_else(|| BOUNDS[j], |p| p.bounds());
+    // The prior's precision per coordinate (0: none) and its pull at `best`.
+    let prior_diag: Vec<f64> = free
+        .iter()
+        .map(|&j| {
+            priors
+                .iter()
+                .find(|(i, _)| *i == j)
+                .map_or(0.0, |(_, p)| *p)
+        })
+        .collect();
+    let prior_pull = DVector::from_iterator(
+        qf,
+        free.iter()
+            .zip(&prior_diag)
+            .map(|(&j, p)| if *p > 0.0 { p * (best[j] - 1.0) } else { 0.0 }),
+    );
     let meas = target;
     let ss_at = |x: &[f64]| -> f64 {
         let pred = model.predict(x);
@@ -361,11 +433,11 @@ pub fn fit(
     // Jacobian of the predictions (in residual units) by forward differences.
     let pred0 = model.predict(&best);
     let r0 = residual_vector(&meas, &pred0, opts);
-    let cols: Vec<Vec<f64>> = SEARCHED
+    let cols: Vec<Vec<f64>> = free
         .iter()
         .enumerate()
         .map(|(k, &j)| {
-            let (lo, hi) = BOUNDS[j];
+            let (lo, hi) = bounds_of(j);
             let h = 0.005 * (hi - lo);
             let mut x = best.clone();
             // Step inward from a bound.
@@ -379,8 +451,9 @@ pub fn fit(
         })
         .collect();
     let m = r0.len();
-    let jac = DMatrix::from_fn(m, q, |i, j| cols[j][i]);
-    let dof = (m as f64 - q as f64).max(1.0);
+    let mut jac = DMatrix::from_fn(m, qf, |i, j| cols[j][i]);
+    project_strengths(&mut jac);
+    let dof = (m as f64 - qf as f64).max(1.0);
     let ss0 = r0.iter().map(|v| v * v).sum::<f64>();
     let s2 = ss0 / dof;
     // The friction coefficient's profile (the others held at the optimum): the
@@ -393,13 +466,19 @@ pub fn fit(
             let mut x = best.clone();
             x[MU] = mu;
             let v = ss_at(&x);
-            progress(done + q + 1 + k, budget);
+            progress(done + qf + 1 + k, budget);
             (mu, v)
         })
         .collect();
-    done += q + 1 + MU_GRID.len();
+    done += qf + 1 + MU_GRID.len();
     progress(budget, budget);
-    let jtj = jac.transpose() * &jac;
+    let with_prior = |mut a: DMatrix<f64>| {
+        for (d, p) in prior_diag.iter().enumerate() {
+            a[(d, d)] += p;
+        }
+        a
+    };
+    let jtj = with_prior(jac.transpose() * &jac);
     // The strengths' overall scale is exactly flat (they are normalised): a
     // pseudo-inverse leaves it out, and the strengths are reported normalised
     // (through G = I - 1/5 on their block).
@@ -408,7 +487,7 @@ pub fn fit(
         let top = svd.singular_values.max();
         svd.pseudo_inverse(1e-8 * top.max(1e-300)).ok()
     };
-    let mut g = DMatrix::<f64>::identity(q, q);
+    let mut g = DMatrix::<f64>::identity(qf, qf);
     for i in 0..5 {
         for j in 0..5 {
             g[(i, j)] -= 0.2;
@@ -419,18 +498,20 @@ pub fn fit(
         Some(inv) => {
             let cov = &g * &inv * g.transpose() * s2;
             (
-                (0..q).map(|d| 1.96 * cov[(d, d)].max(0.0).sqrt()).collect(),
-                &inv * (jac.transpose() * &r0v),
+                (0..qf)
+                    .map(|d| 1.96 * cov[(d, d)].max(0.0).sqrt())
+                    .collect(),
+                &inv * (jac.transpose() * &r0v - &prior_pull),
             )
         }
-        None => (vec![f64::INFINITY; q], DVector::zeros(q)),
+        None => (vec![f64::INFINITY; qf], DVector::zeros(qf)),
     };
     // Linearised bootstrap over primitives: resample whole primitives (their three
     // residuals together), solve the weighted Gauss-Newton step from the optimum.
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0xB007);
     // Each resample's step from the optimum less the full data's own (the search
     // stops near, not at, the optimum).
-    let mut draws: Vec<Vec<f64>> = vec![Vec::with_capacity(opts.bootstrap); q];
+    let mut draws: Vec<Vec<f64>> = vec![Vec::with_capacity(opts.bootstrap); qf];
     for _ in 0..opts.bootstrap {
         let mut w = vec![0.0f64; m];
         for _ in 0..n {
@@ -439,11 +520,11 @@ pub fn fit(
                 w[3 * i + c] += 1.0;
             }
         }
-        let wj = DMatrix::from_fn(m, q, |i, j| jac[(i, j)] * w[i]);
-        let b = wj.transpose() * &r0v;
-        if let Some(inv) = pinv(&(jac.transpose() * &wj)) {
+        let wj = DMatrix::from_fn(m, qf, |i, j| jac[(i, j)] * w[i]);
+        let b = wj.transpose() * &r0v - &prior_pull;
+        if let Some(inv) = pinv(&with_prior(jac.transpose() * &wj)) {
             let delta = &g * (inv * b - &step0);
-            for (d, &i) in SEARCHED.iter().enumerate() {
+            for (d, &i) in free.iter().enumerate() {
                 draws[d].push(best[i] + delta[d]);
             }
         }
@@ -491,17 +572,9 @@ pub fn fit(
         .map(|d| {
             let (value, lo, hi, laplace_d, flat) = match SEARCHED.iter().position(|&i| i == d) {
                 Some(k) => {
-                    let mut v = draws[k].clone();
-                    v.sort_by(f64::total_cmp);
-                    let qt = |f: f64| {
-                        if v.is_empty() {
-                            f64::NAN
-                        } else {
-                            v[((v.len() - 1) as f64 * f).round() as usize]
-                        }
-                    };
+                    let (lo, hi) = interval(&draws[k]);
                     let flat = jac.column(k).norm() < 1e-6 * (1.0 + jac.norm());
-                    (best[d], qt(0.025), qt(0.975), laplace[k], flat)
+                    (best[d], lo, hi, laplace[k], flat)
                 }
                 None => {
                     let (v, lo, hi, rise) = mu_fit;
@@ -567,6 +640,42 @@ pub fn fit(
                 lo,
                 hi,
                 laplace_half_width: laplace_d,
+                identified,
+                why,
+            }
+        })
+        .collect();
+    // Each spring's resistance (the springs stage): its interval against the
+    // spread it was drawn from.
+    let springs: Vec<Estimate> = free
+        .iter()
+        .enumerate()
+        .filter_map(|(k, &j)| spring_part_of(j).map(|part| (k, j, part)))
+        .map(|(k, j, part)| {
+            let i = (j - SPRING_BASE) % SPRINGS;
+            let (lo, hi) = interval(&draws[k]);
+            let half = (0.5 * (hi - lo)).max(laplace[k]);
+            let half = if half.is_nan() { f64::INFINITY } else { half };
+            let drawn = 1.96 * part.spread(base);
+            let identified = half <= 0.5 * drawn;
+            let role =
+                crate::primitives::Role::from_index(i % SPRINGS_PER_LIMB).map_or("?", |r| r.name());
+            let limb = i / SPRINGS_PER_LIMB;
+            let why = (!identified).then(|| {
+                format!(
+                    "the recordings narrow it to +-{half:.3}, against the +-{drawn:.3} of the \
+                     spread it was drawn from ({}), so its estimate leans on 1; to pin it: \
+                     run more short strokes (stroke_scale 0.6) of the primitives in which \
+                     limb {limb}'s {role} spring works",
+                    part.spread_key()
+                )
+            });
+            Estimate {
+                name: format!("{}[{i}]", part.key()),
+                value: best[j],
+                lo,
+                hi,
+                laplace_half_width: laplace[k],
                 identified,
                 why,
             }
@@ -644,6 +753,7 @@ pub fn fit(
         primitives: n,
         skipped: recordings.iter().map(|r| r.skipped).sum(),
         estimates,
+        springs,
         friction_spread,
         rms_mm,
         rms_rot_deg,
@@ -657,6 +767,177 @@ pub fn fit(
         elapsed_s: began.elapsed().as_secs_f64(),
         fitted,
     })
+}
+
+/// Restricts a Jacobian's strength columns (its first five) to the directions
+/// the strengths can move in: they are normalised to a mean of 1, so all five
+/// up alike changes nothing. The forward differences leave that direction at
+/// the size of their own error rather than 0, and a pseudo-inverse would read
+/// that noise as a weakly pinned combination of strengths (intervals of
+/// +-0.1..0.8 that shrank as the step grew); taking each column's share along
+/// it off (the Jacobian times `I - 1 1^T / 5` on that block) makes it exactly
+/// flat.
+fn project_strengths(jac: &mut DMatrix<f64>) {
+    if jac.ncols() < 5 {
+        return;
+    }
+    let mean = jac.columns(0, 5).column_sum() / 5.0;
+    for k in 0..5 {
+        let mut c = jac.column_mut(k);
+        c -= &mean;
+    }
+}
+
+/// The 95 % interval of bootstrap draws (NaN when there are none).
+fn interval(draws: &[f64]) -> (f64, f64) {
+    let mut v = draws.to_vec();
+    v.sort_by(f64::total_cmp);
+    let qt = |f: f64| {
+        if v.is_empty() {
+            f64::NAN
+        } else {
+            v[((v.len() - 1) as f64 * f).round() as usize]
+        }
+    };
+    (qt(0.025), qt(0.975))
+}
+
+/// A per-spring quantity the springs stage fits.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum SpringPart {
+    /// Each spring's resistance factor (`spring_resistances`).
+    Resistance,
+    /// Each spring's stroke factor (`spring_strokes`).
+    Stroke,
+}
+
+impl SpringPart {
+    /// Its first coordinate in a point.
+    fn base(self) -> usize {
+        match self {
+            SpringPart::Resistance => SPRING_BASE,
+            SpringPart::Stroke => SPRING_BASE + SPRINGS,
+        }
+    }
+    fn bounds(self) -> (f64, f64) {
+        match self {
+            SpringPart::Resistance => RESISTANCE_BOUNDS,
+            SpringPart::Stroke => STROKE_BOUNDS,
+        }
+    }
+    fn key(self) -> &'static str {
+        match self {
+            SpringPart::Resistance => "spring_resistances",
+            SpringPart::Stroke => "spring_strokes",
+        }
+    }
+    fn spread_key(self) -> &'static str {
+        match self {
+            SpringPart::Resistance => "resistance_spread",
+            SpringPart::Stroke => "spring_spread",
+        }
+    }
+    /// The spread the config draws it with.
+    fn spread(self, base: &RobotParams) -> f64 {
+        match self {
+            SpringPart::Resistance => base.resistance_spread,
+            SpringPart::Stroke => base.spring_spread,
+        }
+    }
+    /// What the config wrote down for it, if anything.
+    fn written(self, base: &RobotParams) -> Option<[f64; SPRINGS]> {
+        match self {
+            SpringPart::Resistance => base.spring_resistances,
+            SpringPart::Stroke => base.spring_strokes,
+        }
+    }
+}
+
+/// The spring part coordinate `j` of a point belongs to, if any.
+fn spring_part_of(j: usize) -> Option<SpringPart> {
+    [SpringPart::Resistance, SpringPart::Stroke]
+        .into_iter()
+        .find(|p| (p.base()..p.base() + SPRINGS).contains(&j))
+}
+
+/// What the springs stage fits with `opts` on `base`: each part the config
+/// draws (a spread above 0, nothing written down); none with the stage off.
+fn spring_parts(opts: &Options, base: &RobotParams) -> Vec<SpringPart> {
+    if !(opts.refine && opts.springs) {
+        return Vec::new();
+    }
+    [SpringPart::Resistance, SpringPart::Stroke]
+        .into_iter()
+        .filter(|p| p.written(base).is_none() && p.spread(base) > 0.0)
+        .collect()
+}
+
+/// The springs stage: from `x` (the second search's refined point), each
+/// spring's resistance and stroke factor (the `parts`) join the searched
+/// parameters in Levenberg-Marquardt steps. A spring's resistance sets the
+/// current it draws and so how fast it heats and how far a pulse contracts it,
+/// and its stroke how far the limb bends when it does; one strength per limb
+/// cannot carry four springs that differ. Forty more parameters are pinned by
+/// the data only together with a prior: the config draws each factor around 1
+/// with its spread (`resistance_spread`, `spring_spread`), and that draw enters
+/// as one more residual per factor, `(factor - 1) / spread`, scaled to the
+/// data's residual variance at the start (a maximum a posteriori estimate).
+/// `x` comes back with every spring coordinate (what the config wrote, or 1,
+/// where a part is not fitted). Returns the steps and each fitted coordinate
+/// with its prior's precision in residual units.
+fn fit_springs(
+    model: &Model,
+    base: &RobotParams,
+    parts: &[SpringPart],
+    x: &mut Vec<f64>,
+    target: &[(Vec2, f64)],
+    opts: &Options,
+    tick: impl FnMut(),
+) -> (Refined, Vec<(usize, f64)>) {
+    x.truncate(SPRING_BASE);
+    x.resize(SPRING_BASE, 0.0);
+    for part in [SpringPart::Resistance, SpringPart::Stroke] {
+        x.extend(part.written(base).unwrap_or([1.0; SPRINGS]));
+    }
+    let r0 = residual_vector(target, &model.predict(x), opts);
+    let dof = (r0.len() as f64 - SEARCHED.len() as f64).max(1.0);
+    let scale = (r0.iter().map(|v| v * v).sum::<f64>() / dof).sqrt();
+    let mut bounds: Vec<(f64, f64)> = BOUNDS.to_vec();
+    for part in [SpringPart::Resistance, SpringPart::Stroke] {
+        bounds.extend(std::iter::repeat_n(part.bounds(), SPRINGS));
+    }
+    // Each fitted coordinate with its prior's scale per unit off 1.
+    let weights: Vec<(usize, f64)> = parts
+        .iter()
+        .flat_map(|p| {
+            let w = scale / p.spread(base);
+            (p.base()..p.base() + SPRINGS).map(move |j| (j, w))
+        })
+        .collect();
+    let free: Vec<usize> = SEARCHED
+        .iter()
+        .copied()
+        .chain(weights.iter().map(|(j, _)| *j))
+        .collect();
+    let refined = refine::refine(
+        x,
+        &free,
+        &bounds,
+        |x| {
+            let mut r = residual_vector(target, &model.predict(x), opts);
+            if !r.iter().all(|v| v.is_finite()) {
+                return None;
+            }
+            r.extend(weights.iter().map(|&(j, w)| w * (x[j] - 1.0)));
+            Some(r)
+        },
+        model::normalise_point,
+        tick,
+    );
+    (
+        refined,
+        weights.into_iter().map(|(j, w)| (j, w * w)).collect(),
+    )
 }
 
 /// Mean measured and predicted displacement per primitive name.
@@ -828,6 +1109,7 @@ mod tests {
             primitives: 0,
             skipped: 0,
             estimates: vec![],
+            springs: vec![],
             friction_spread: None,
             rms_mm: 0.0,
             rms_rot_deg: 0.0,
@@ -851,34 +1133,32 @@ mod tests {
         assert!(v["sim"]["robot"].get("spring_resistances").is_none());
     }
 
-    /// Recovery on a small case: a robot whose limbs differ (written down) and
-    /// whose noise is off, ten primitives of the identification plan's kinds
-    /// (chained and rested), recorded through the daemon's executor and
-    /// supervisor on the headless simulator and read back from the files: the
-    /// fit finds each strength within 5 % and the cooling within 10 %; an
-    /// unmoved fit (budget 1) does not, so the test can fail.
-    #[test]
-    fn the_fit_recovers_a_robot_written_down() {
+    /// Ten primitives of the identification plan's kinds (chained and rested)
+    /// of the robot `robot` makes of `config/sim.toml`'s (drift and noise off,
+    /// springs alike unless it writes them), recorded through the daemon's
+    /// executor and supervisor on the headless simulator and read back from the
+    /// files.
+    fn small_case(robot: impl FnOnce(&mut RobotParams)) -> (Rect, Vec<Recording>) {
         let mut config = crate::config::Config::load(std::path::Path::new("config/sim.toml"))
             .expect("config/sim.toml loads");
-        let truth = [1.16, 0.90, 1.02, 0.86, 1.06];
         let r = &mut config.sim.robot;
-        r.limb_strengths = Some(truth);
         r.drift_bias_rad_per_m = Some(0.0);
-        r.sma.convection_w_m2_k = 1250.0;
         r.velocity_noise = 0.0;
         r.friction_spread = 0.0;
         r.supply_noise_v = 0.0;
         r.drift_rad_per_m = 0.0;
         r.spring_spread = 0.0;
         r.resistance_spread = 0.0;
+        robot(r);
         let plan: plan::Plan = toml::from_str(
             "name = \"t\"\nseed = 3\n\
              [[block]]\nlabel = \"chained\"\nmode = \"sustained\"\nrepeats = 1\n\
              [[block]]\nlabel = \"rested\"\nmode = \"rested\"\nrepeats = 1\n",
         )
         .unwrap();
-        let out = std::env::temp_dir().join(format!("brittlestar-fit-{}", std::process::id()));
+        static CASE: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        let k = CASE.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let out = std::env::temp_dir().join(format!("brittlestar-fit-{}-{k}", std::process::id()));
         let _ = std::fs::remove_dir_all(&out);
         let sim = plan::simulate(&config, &plan, 5, &out, 0.0, 0.0).unwrap();
         assert_eq!(sim.primitives, 10);
@@ -889,6 +1169,22 @@ mod tests {
             .map(|p| read::read_recording(p, Some(floor)).unwrap())
             .collect();
         let _ = std::fs::remove_dir_all(&out);
+        (floor, recs)
+    }
+
+    /// Recovery on a small case: a robot whose limbs differ (written down) and
+    /// whose noise is off, ten primitives of the identification plan's kinds
+    /// (chained and rested), recorded through the daemon's executor and
+    /// supervisor on the headless simulator and read back from the files: the
+    /// fit finds each strength within 5 % and the cooling within 10 %; an
+    /// unmoved fit (budget 1) does not, so the test can fail.
+    #[test]
+    fn the_fit_recovers_a_robot_written_down() {
+        let truth = [1.16, 0.90, 1.02, 0.86, 1.06];
+        let (floor, recs) = small_case(|r| {
+            r.limb_strengths = Some(truth);
+            r.sma.convection_w_m2_k = 1250.0;
+        });
         // The fit starts from the default robot, noise as the truth's.
         let base = RobotParams {
             velocity_noise: 0.0,
@@ -953,5 +1249,63 @@ mod tests {
                 "refined only, limb {k}: {g} against {t}: {got:?}"
             );
         }
+    }
+
+    /// The springs stage on a small case: the robot's limbs alike but two of
+    /// limb 2's springs heating at different rates (its ccw and cw flank springs'
+    /// resistances written down at 0.93 and 1.07, so their sweeps differ). From
+    /// the default robot (steps only), the stage finds both off 1 on the right
+    /// side and further from 1 than any other spring; without it, no spring
+    /// is fitted.
+    #[test]
+    fn the_springs_stage_finds_springs_that_heat_differently() {
+        let mut res = [1.0; SPRINGS];
+        res[10] = 0.93;
+        res[11] = 1.07;
+        let (floor, recs) = small_case(|r| r.spring_resistances = Some(res));
+        let base = RobotParams {
+            velocity_noise: 0.0,
+            friction_spread: 0.0,
+            supply_noise_v: 0.0,
+            drift_rad_per_m: 0.0,
+            resistance_spread: 0.04,
+            spring_spread: 0.0,
+            ..RobotParams::default()
+        };
+        let opts = Options {
+            budget: 1,
+            bootstrap: 50,
+            noise: false,
+            ..Options::default()
+        };
+        let report = fit(&base, floor, &recs, &opts, |_, _| {}).unwrap();
+        assert_eq!(report.springs.len(), SPRINGS, "only the resistances");
+        let got = report.fitted.spring_resistances.expect("fitted");
+        // The two springs furthest from 1 are the two written off it, each on
+        // its side.
+        let mut by_departure: Vec<usize> = (0..SPRINGS).collect();
+        by_departure.sort_by(|&a, &b| (got[b] - 1.0).abs().total_cmp(&(got[a] - 1.0).abs()));
+        let mut top = [by_departure[0], by_departure[1]];
+        top.sort_unstable();
+        assert_eq!(top, [10, 11], "{got:?}");
+        assert!(got[10] < 0.98 && got[11] > 1.02, "{got:?}");
+        let overlay = overlay_toml(&report);
+        assert!(
+            overlay.contains("# spring_resistances: fitted"),
+            "{overlay}"
+        );
+        let without = fit(
+            &base,
+            floor,
+            &recs,
+            &Options {
+                springs: false,
+                ..opts.clone()
+            },
+            |_, _| {},
+        )
+        .unwrap();
+        assert!(without.springs.is_empty());
+        assert_eq!(without.fitted.spring_resistances, None);
     }
 }

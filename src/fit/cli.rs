@@ -32,6 +32,10 @@ pub struct FitArgs {
     /// then the search's best point; for comparing the two).
     #[arg(long)]
     pub no_refine: bool,
+    /// Skip the springs stage (each spring's resistance fitted after the
+    /// second search, with the config's `resistance_spread` as its prior).
+    #[arg(long)]
+    pub no_springs: bool,
     /// Recordings held out: after the fit, predicted against measured on these
     /// (every value after the flag, up to the next flag).
     #[arg(long, num_args = 1..)]
@@ -103,6 +107,7 @@ pub fn cli(args: &FitArgs) -> anyhow::Result<()> {
         seed: args.seed,
         threads: args.threads,
         refine: !args.no_refine,
+        springs: !args.no_springs,
         ..Options::default()
     };
     let bar = crate::progress::bar(evaluation_budget(&opts) as u64, "fit-sim");

@@ -46,21 +46,39 @@ pub fn overlay_toml(r: &FitReport) -> String {
     );
     overlay_line(&mut s, "friction_spread", r.friction_spread.as_ref(), 5);
     // Springs the config wrote down were held as written through the fit: the
-    // fitted robot is that robot, so they stay in its table.
+    // fitted robot is that robot, so they stay in its table. The resistances
+    // the springs stage fitted are written as fitted.
     for (key, values) in [
         ("spring_strokes", r.fitted.spring_strokes),
         ("spring_resistances", r.fitted.spring_resistances),
     ] {
         if let Some(v) = values {
+            let fitted: Vec<&Estimate> = r
+                .springs
+                .iter()
+                .filter(|e| e.name.starts_with(key))
+                .collect();
+            let how = if !fitted.is_empty() {
+                let pinned = fitted.iter().filter(|e| e.identified).count();
+                let spread = if key == "spring_strokes" {
+                    "spring_spread"
+                } else {
+                    "resistance_spread"
+                };
+                format!(
+                    "fitted (each drawn toward 1 by the config's {spread}; {pinned} of {} \
+                     pinned past it)",
+                    fitted.len()
+                )
+            } else {
+                "as the config wrote it (held, not fitted)".to_string()
+            };
             let v: Vec<String> = v.iter().map(|x| format!("{x:.4}")).collect();
-            s.push_str(&format!(
-                "# {key}: as the config wrote it (held, not fitted)\n{key} = [{}]\n",
-                v.join(", ")
-            ));
+            s.push_str(&format!("# {key}: {how}\n{key} = [{}]\n", v.join(", ")));
         }
     }
     s.push_str(
-        "# The fitted strengths carry each limb's springs: the per-spring spread is off.\n\
+        "# The springs are as written above or carried by the strengths: no per-spring draw.\n\
          spring_spread = 0.0\nresistance_spread = 0.0\n[sim.robot.sma]\n",
     );
     overlay_line(&mut s, "convection_w_m2_k", est("sma.convection_w_m2_k"), 1);
@@ -134,6 +152,9 @@ pub fn render(r: &FitReport) -> String {
     if let Some(e) = &r.friction_spread {
         row(e);
     }
+    for e in &r.springs {
+        row(e);
+    }
     s.push_str(&format!(
         "\nresidual RMS: {:.2} mm per component, {:.2} deg heading\n\n",
         r.rms_mm, r.rms_rot_deg
@@ -159,6 +180,7 @@ pub fn render(r: &FitReport) -> String {
         .estimates
         .iter()
         .chain(r.friction_spread.iter())
+        .chain(r.springs.iter())
         .filter(|e| !e.identified)
         .collect();
     if !unpinned.is_empty() {
