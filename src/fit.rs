@@ -1172,6 +1172,17 @@ mod tests {
         (floor, recs)
     }
 
+    /// The default robot with the noise off, as [`small_case`]'s recordings.
+    fn quiet_default() -> RobotParams {
+        RobotParams {
+            velocity_noise: 0.0,
+            friction_spread: 0.0,
+            supply_noise_v: 0.0,
+            drift_rad_per_m: 0.0,
+            ..RobotParams::default()
+        }
+    }
+
     /// Recovery on a small case: a robot whose limbs differ (written down) and
     /// whose noise is off, ten primitives of the identification plan's kinds
     /// (chained and rested), recorded through the daemon's executor and
@@ -1186,13 +1197,7 @@ mod tests {
             r.sma.convection_w_m2_k = 1250.0;
         });
         // The fit starts from the default robot, noise as the truth's.
-        let base = RobotParams {
-            velocity_noise: 0.0,
-            friction_spread: 0.0,
-            supply_noise_v: 0.0,
-            drift_rad_per_m: 0.0,
-            ..RobotParams::default()
-        };
+        let base = quiet_default();
         let opts = Options {
             budget: 260,
             bootstrap: 50,
@@ -1264,13 +1269,9 @@ mod tests {
         res[11] = 1.07;
         let (floor, recs) = small_case(|r| r.spring_resistances = Some(res));
         let base = RobotParams {
-            velocity_noise: 0.0,
-            friction_spread: 0.0,
-            supply_noise_v: 0.0,
-            drift_rad_per_m: 0.0,
             resistance_spread: 0.04,
             spring_spread: 0.0,
-            ..RobotParams::default()
+            ..quiet_default()
         };
         let opts = Options {
             budget: 1,
