@@ -122,9 +122,10 @@ pub struct Options {
     /// End each search in Levenberg-Marquardt steps (`refine`); off, the fit
     /// is the search's best point alone.
     pub refine: bool,
-    /// After the second search: each spring's resistance fitted too, in
-    /// Levenberg-Marquardt steps with the config's `resistance_spread` as its
-    /// prior (skipped when the config writes them down or the spread is 0).
+    /// After the second search: each spring's resistance and stroke fitted
+    /// too (the springs stage), in Levenberg-Marquardt steps with the config's
+    /// `resistance_spread` and `spring_spread` as their prior (each part
+    /// skipped when the config writes it down or its spread is 0).
     pub springs: bool,
 }
 
@@ -192,8 +193,9 @@ pub struct FitReport {
     pub primitives: usize,
     pub skipped: usize,
     pub estimates: Vec<Estimate>,
-    /// Each spring's resistance factor (protocol order, `4 * limb + role`) when
-    /// the springs stage ran; empty otherwise.
+    /// Each spring's resistance factor, then each spring's stroke factor
+    /// (protocol order, `4 * limb + role`), as far as the springs stage fitted
+    /// them; empty without it.
     pub springs: Vec<Estimate>,
     /// The floor's friction spread fitted to the residuals (`None`: not fitted).
     pub friction_spread: Option<Estimate>,
@@ -375,8 +377,7 @@ pub fn fit(
     settings2.start = Some(SEARCHED.iter().map(|&i| first[i]).collect());
     let mut best = search(&target, &settings2, &mut done, &mut progress)?;
     refinements.extend(polish(&mut best, &target, &mut done, &mut progress));
-    // The prior precision of each spring's resistance in residual units (the
-    // springs stage), or none.
+    // The springs stage: what of the springs the config leaves to draw.
     let spring_parts = spring_parts(opts, base);
     // Each fitted spring coordinate with its prior's precision in residual units.
     let priors: Vec<(usize, f64)> = if spring_parts.is_empty() {
@@ -645,8 +646,8 @@ pub fn fit(
             }
         })
         .collect();
-    // Each spring's resistance (the springs stage): its interval against the
-    // spread it was drawn from.
+    // Each spring's resistance and stroke the springs stage fitted: its
+    // interval against the spread it was drawn from.
     let springs: Vec<Estimate> = free
         .iter()
         .enumerate()

@@ -32,8 +32,9 @@ pub struct FitArgs {
     /// then the search's best point; for comparing the two).
     #[arg(long)]
     pub no_refine: bool,
-    /// Skip the springs stage (each spring's resistance fitted after the
-    /// second search, with the config's `resistance_spread` as its prior).
+    /// Skip the springs stage (each spring's resistance and stroke fitted
+    /// after the second search, with the config's `resistance_spread` and
+    /// `spring_spread` as their prior); the springs are then all 1.
     #[arg(long)]
     pub no_springs: bool,
     /// Recordings held out: after the fit, predicted against measured on these

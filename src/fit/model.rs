@@ -7,8 +7,10 @@
 use super::*;
 
 /// The robot at point `x` of the search space, on top of `base`: written-down
-/// strengths and drift, the springs' own spread off (the fitted strengths carry
-/// each limb's springs).
+/// strengths and drift, and no spring drawn: each spring's resistance and
+/// stroke as `x` carries them past [`PARAMS`] (the springs stage), else as the
+/// base writes them, else 1 (the fitted strengths then carry each limb's
+/// springs).
 pub fn params_at(base: &RobotParams, x: &[f64]) -> RobotParams {
     let mut p = base.clone();
     let g = |i: usize| x.get(i).copied().unwrap_or(0.0);
