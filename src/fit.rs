@@ -683,6 +683,16 @@ pub fn fit(
         })
         .collect();
     let mut fitted = params_at(base, &best);
+    // A part of the springs the stage left out and the config did not write
+    // stays unwritten (all 1, as the config's zero spread draws it).
+    for part in [SpringPart::Resistance, SpringPart::Stroke] {
+        if !spring_parts.contains(&part) && part.written(base).is_none() {
+            match part {
+                SpringPart::Resistance => fitted.spring_resistances = None,
+                SpringPart::Stroke => fitted.spring_strokes = None,
+            }
+        }
+    }
     // Reported: the measurements as they are against the noisy robot's mean
     // effect (the at-mean prediction plus the gap measured above).
     let raw = model.measured();
@@ -1296,6 +1306,8 @@ mod tests {
             overlay.contains("# spring_resistances: fitted"),
             "{overlay}"
         );
+        // The strokes were neither fitted (spread 0) nor written: none in it.
+        assert!(!overlay.contains("spring_strokes"), "{overlay}");
         let without = fit(
             &base,
             floor,

@@ -46,8 +46,8 @@ pub fn overlay_toml(r: &FitReport) -> String {
     );
     overlay_line(&mut s, "friction_spread", r.friction_spread.as_ref(), 5);
     // Springs the config wrote down were held as written through the fit: the
-    // fitted robot is that robot, so they stay in its table. The resistances
-    // the springs stage fitted are written as fitted.
+    // fitted robot is that robot, so they stay in its table. What the
+    // springs stage fitted is written as fitted.
     for (key, values) in [
         ("spring_strokes", r.fitted.spring_strokes),
         ("spring_resistances", r.fitted.spring_resistances),
