@@ -408,14 +408,10 @@ pub fn fit(
     let qf = free.len();
     let bounds_of = |j: usize| spring_part_of(j).map_or_else(|| BOUNDS[j], |p| p.bounds());
     // The prior's precision per coordinate (0: none) and its pull at `best`.
-    let prior_diag: Vec<f64> = free
+    let prior_diag: Vec<f64> = SEARCHED
         .iter()
-        .map(|&j| {
-            priors
-                .iter()
-                .find(|(i, _)| *i == j)
-                .map_or(0.0, |(_, p)| *p)
-        })
+        .map(|_| 0.0)
+        .chain(priors.iter().map(|(_, p)| *p))
         .collect();
     let prior_pull = DVector::from_iterator(
         qf,
@@ -685,12 +681,9 @@ pub fn fit(
     let mut fitted = params_at(base, &best);
     // A part of the springs the stage left out and the config did not write
     // stays unwritten (all 1, as the config's zero spread draws it).
-    for part in [SpringPart::Resistance, SpringPart::Stroke] {
+    for part in SpringPart::ALL {
         if !spring_parts.contains(&part) && part.written(base).is_none() {
-            match part {
-                SpringPart::Resistance => fitted.spring_resistances = None,
-                SpringPart::Stroke => fitted.spring_strokes = None,
-            }
+            *part.field_mut(&mut fitted) = None;
         }
     }
     // Reported: the measurements as they are against the noisy robot's mean
@@ -823,6 +816,9 @@ enum SpringPart {
 }
 
 impl SpringPart {
+    /// Both, in the order of their coordinates.
+    const ALL: [SpringPart; 2] = [SpringPart::Resistance, SpringPart::Stroke];
+
     /// Its first coordinate in a point.
     fn base(self) -> usize {
         match self {
@@ -855,18 +851,28 @@ impl SpringPart {
             SpringPart::Stroke => base.spring_spread,
         }
     }
-    /// What the config wrote down for it, if anything.
-    fn written(self, base: &RobotParams) -> Option<[f64; SPRINGS]> {
+    /// What `p` writes down for it, if anything.
+    fn written(self, p: &RobotParams) -> Option<[f64; SPRINGS]> {
+        *self.field(p)
+    }
+    /// Its field of `p`.
+    fn field(self, p: &RobotParams) -> &Option<[f64; SPRINGS]> {
         match self {
-            SpringPart::Resistance => base.spring_resistances,
-            SpringPart::Stroke => base.spring_strokes,
+            SpringPart::Resistance => &p.spring_resistances,
+            SpringPart::Stroke => &p.spring_strokes,
+        }
+    }
+    fn field_mut(self, p: &mut RobotParams) -> &mut Option<[f64; SPRINGS]> {
+        match self {
+            SpringPart::Resistance => &mut p.spring_resistances,
+            SpringPart::Stroke => &mut p.spring_strokes,
         }
     }
 }
 
 /// The spring part coordinate `j` of a point belongs to, if any.
 fn spring_part_of(j: usize) -> Option<SpringPart> {
-    [SpringPart::Resistance, SpringPart::Stroke]
+    SpringPart::ALL
         .into_iter()
         .find(|p| (p.base()..p.base() + SPRINGS).contains(&j))
 }
@@ -877,7 +883,7 @@ fn spring_parts(opts: &Options, base: &RobotParams) -> Vec<SpringPart> {
     if !(opts.refine && opts.springs) {
         return Vec::new();
     }
-    [SpringPart::Resistance, SpringPart::Stroke]
+    SpringPart::ALL
         .into_iter()
         .filter(|p| p.written(base).is_none() && p.spread(base) > 0.0)
         .collect()
@@ -907,14 +913,14 @@ fn fit_springs(
 ) -> (Refined, Vec<(usize, f64)>) {
     x.truncate(SPRING_BASE);
     x.resize(SPRING_BASE, 0.0);
-    for part in [SpringPart::Resistance, SpringPart::Stroke] {
+    for part in SpringPart::ALL {
         x.extend(part.written(base).unwrap_or([1.0; SPRINGS]));
     }
     let r0 = residual_vector(target, &model.predict(x), opts);
     let dof = (r0.len() as f64 - SEARCHED.len() as f64).max(1.0);
     let scale = (r0.iter().map(|v| v * v).sum::<f64>() / dof).sqrt();
     let mut bounds: Vec<(f64, f64)> = BOUNDS.to_vec();
-    for part in [SpringPart::Resistance, SpringPart::Stroke] {
+    for part in SpringPart::ALL {
         bounds.extend(std::iter::repeat_n(part.bounds(), SPRINGS));
     }
     // Each fitted coordinate with its prior's scale per unit off 1.
@@ -1194,6 +1200,17 @@ mod tests {
         }
     }
 
+    /// The fit's options for [`small_case`]: `budget` replays of the search,
+    /// a short bootstrap, no noise fit (the recordings have none).
+    fn small_options(budget: usize) -> Options {
+        Options {
+            budget,
+            bootstrap: 50,
+            noise: false,
+            ..Options::default()
+        }
+    }
+
     /// Recovery on a small case: a robot whose limbs differ (written down) and
     /// whose noise is off, ten primitives of the identification plan's kinds
     /// (chained and rested), recorded through the daemon's executor and
@@ -1209,12 +1226,7 @@ mod tests {
         });
         // The fit starts from the default robot, noise as the truth's.
         let base = quiet_default();
-        let opts = Options {
-            budget: 260,
-            bootstrap: 50,
-            noise: false,
-            ..Options::default()
-        };
+        let opts = small_options(260);
         let report = fit(&base, floor, &recs, &opts, |_, _| {}).unwrap();
         let got = report.fitted.limb_strengths.unwrap();
         for (k, (g, t)) in got.iter().zip(truth).enumerate() {
@@ -1284,12 +1296,7 @@ mod tests {
             spring_spread: 0.0,
             ..quiet_default()
         };
-        let opts = Options {
-            budget: 1,
-            bootstrap: 50,
-            noise: false,
-            ..Options::default()
-        };
+        let opts = small_options(1);
         let report = fit(&base, floor, &recs, &opts, |_, _| {}).unwrap();
         assert_eq!(report.springs.len(), SPRINGS, "only the resistances");
         let got = report.fitted.spring_resistances.expect("fitted");

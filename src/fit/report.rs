@@ -48,11 +48,9 @@ pub fn overlay_toml(r: &FitReport) -> String {
     // Springs the config wrote down were held as written through the fit: the
     // fitted robot is that robot, so they stay in its table. What the
     // springs stage fitted is written as fitted.
-    for (key, values) in [
-        ("spring_strokes", r.fitted.spring_strokes),
-        ("spring_resistances", r.fitted.spring_resistances),
-    ] {
-        if let Some(v) = values {
+    for part in [SpringPart::Stroke, SpringPart::Resistance] {
+        if let Some(v) = part.written(&r.fitted) {
+            let key = part.key();
             let fitted: Vec<&Estimate> = r
                 .springs
                 .iter()
@@ -60,14 +58,10 @@ pub fn overlay_toml(r: &FitReport) -> String {
                 .collect();
             let how = if !fitted.is_empty() {
                 let pinned = fitted.iter().filter(|e| e.identified).count();
-                let spread = if key == "spring_strokes" {
-                    "spring_spread"
-                } else {
-                    "resistance_spread"
-                };
                 format!(
-                    "fitted (each drawn toward 1 by the config's {spread}; {pinned} of {} \
+                    "fitted (each drawn toward 1 by the config's {}; {pinned} of {} \
                      pinned past it)",
+                    part.spread_key(),
                     fitted.len()
                 )
             } else {
