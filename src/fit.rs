@@ -127,6 +127,40 @@ pub struct Options {
     /// `resistance_spread` and `spring_spread` as their prior (each part
     /// skipped when the config writes it down or its spread is 0).
     pub springs: bool,
+    /// The natural log of the Bayes factor the springs stage's springs must
+    /// earn against the springs all at 1 to be kept ([`SpringsEvidence`]);
+    /// below it the fit is the second search's. Default [`KEEP_SPRINGS_AT`];
+    /// `f64::NEG_INFINITY` keeps them whatever the evidence.
+    pub keep_springs_at: f64,
+}
+
+/// The evidence the springs stage must reach to be kept: a Bayes factor of
+/// e^3 (about 20) for the springs as drawn over the springs all at 1, "strong"
+/// on Kass and Raftery's scale (2 ln B above 6). Forty more parameters that
+/// move the fit by less than their own Occam cost fit the noise, and they move
+/// the strengths with them.
+pub const KEEP_SPRINGS_AT: f64 = 3.0;
+
+/// Whether the recordings support the springs stage's springs: the Laplace
+/// approximation to the log Bayes factor of the model whose springs are drawn
+/// from the config's spreads (the stage's maximum a posteriori point) against
+/// the model whose springs are all 1 (the second search's point).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct SpringsEvidence {
+    /// ln B = `fit_gain` - `occam`.
+    pub log_bayes_factor: f64,
+    /// What the springs gain in fit: the sum of squares at the springs at 1
+    /// less the stage's (its prior's residuals included), over twice the
+    /// residual variance.
+    pub fit_gain: f64,
+    /// What they cost: half the log determinant of the posterior precision of
+    /// the springs (the other parameters profiled out) over their prior's: the
+    /// log of how much the data narrow them.
+    pub occam: f64,
+    /// The ln B they had to reach ([`Options::keep_springs_at`]).
+    pub bar: f64,
+    /// Whether they were kept (the fitted robot carries them).
+    pub kept: bool,
 }
 
 impl Default for Options {
@@ -141,6 +175,7 @@ impl Default for Options {
             noise: true,
             refine: true,
             springs: true,
+            keep_springs_at: KEEP_SPRINGS_AT,
         }
     }
 }
@@ -195,8 +230,12 @@ pub struct FitReport {
     pub estimates: Vec<Estimate>,
     /// Each spring's resistance factor, then each spring's stroke factor
     /// (protocol order, `4 * limb + role`), as far as the springs stage fitted
-    /// them; empty without it.
+    /// them and kept them; empty without it, or when the evidence did not
+    /// keep them.
     pub springs: Vec<Estimate>,
+    /// Whether the recordings support the springs stage (`None`: it did not
+    /// run).
+    pub springs_evidence: Option<SpringsEvidence>,
     /// The floor's friction spread fitted to the residuals (`None`: not fitted).
     pub friction_spread: Option<Estimate>,
     /// RMS of the displacement residual per component (mm) and of the heading (deg).
@@ -227,10 +266,11 @@ pub fn evaluation_budget(opts: &Options) -> usize {
     } else {
         0
     };
-    // The springs stage's most and its Jacobian columns (it may be skipped;
-    // the bar then ends early).
+    // The springs stage's most, its Jacobian columns and, when the evidence
+    // does not keep the springs, the Jacobian again without them (it may be
+    // skipped; the bar then ends early).
     let springs = if opts.refine && opts.springs {
-        1 + refine::max_evaluations(q + 2 * SPRINGS) + 2 * SPRINGS
+        1 + refine::max_evaluations(q + 2 * SPRINGS) + 2 * SPRINGS + q + 1
     } else {
         0
     };
@@ -379,34 +419,76 @@ pub fn fit(
     refinements.extend(polish(&mut best, &target, &mut done, &mut progress));
     // The springs stage: what of the springs the config leaves to draw.
     let spring_parts = spring_parts(opts, base);
-    // Each fitted spring coordinate with its prior's precision in residual units.
-    let priors: Vec<(usize, f64)> = if spring_parts.is_empty() {
-        Vec::new()
-    } else {
-        let (refined, priors) = fit_springs(
-            &model,
-            base,
-            &spring_parts,
-            &mut best,
-            &target,
-            opts,
-            || {
-                done += 1;
-                progress(done, budget);
-            },
-        );
-        refinements.push(refined);
-        priors
+    let second = best.clone();
+    let meas = target;
+    let bounds_of = |j: usize| spring_part_of(j).map_or_else(|| BOUNDS[j], |p| p.bounds());
+    // The predictions at `x`, their residuals and the residuals' Jacobian
+    // over the coordinates `free` (forward differences, inward at a bound; the
+    // strengths' flat direction projected out).
+    let jacobian = |x: &[f64],
+                    free: &[usize],
+                    done: &mut usize,
+                    progress: &mut dyn FnMut(usize, usize)|
+     -> (Vec<(Vec2, f64)>, Vec<f64>, DMatrix<f64>) {
+        let pred0 = model.predict(x);
+        let r0 = residual_vector(&meas, &pred0, opts);
+        *done += 1;
+        progress(*done, budget);
+        let cols: Vec<Vec<f64>> = free
+            .iter()
+            .map(|&j| {
+                let (lo, hi) = bounds_of(j);
+                let h = 0.005 * (hi - lo);
+                let mut xj = x.to_vec();
+                let h = if xj[j] + h > hi { -h } else { h };
+                xj[j] += h;
+                let rj = residual_vector(&meas, &model.predict(&xj), opts);
+                *done += 1;
+                progress(*done, budget);
+                // d(pred)/dθ = -d(r)/dθ.
+                r0.iter().zip(&rj).map(|(a, b)| (a - b) / h).collect()
+            })
+            .collect();
+        let mut jac = DMatrix::from_fn(r0.len(), free.len(), |i, k| cols[k][i]);
+        project_strengths(&mut jac);
+        (pred0, r0, jac)
     };
+    // Each fitted spring coordinate with its prior's precision in residual units.
+    let mut priors: Vec<(usize, f64)> = Vec::new();
+    let mut stage = None;
+    if !spring_parts.is_empty() {
+        let (refined, p) = fit_springs(&model, base, &spring_parts, &mut best, &meas, opts, || {
+            done += 1;
+            progress(done, budget);
+        });
+        refinements.push(refined);
+        priors = p;
+        stage = Some(refined);
+    }
     // The coordinates with intervals: the searched ones, then the springs'
     // that the springs stage fitted.
-    let free: Vec<usize> = SEARCHED
-        .iter()
-        .copied()
-        .chain(priors.iter().map(|(j, _)| *j))
-        .collect();
+    let free_with = |priors: &[(usize, f64)]| -> Vec<usize> {
+        SEARCHED
+            .iter()
+            .copied()
+            .chain(priors.iter().map(|(j, _)| *j))
+            .collect()
+    };
+    let mut free = free_with(&priors);
+    let (mut pred0, mut r0, mut jac) = jacobian(&best, &free, &mut done, &mut progress);
+    // The springs are kept only when the recordings support them; otherwise
+    // the fit is the second search's point, as without the stage.
+    let springs_evidence = stage.map(|stage| {
+        let ev = springs_evidence(&jac, SEARCHED.len(), &priors, &stage, opts.keep_springs_at);
+        if !ev.kept {
+            best = second.clone();
+            priors.clear();
+            free = free_with(&priors);
+            (pred0, r0, jac) = jacobian(&best, &free, &mut done, &mut progress);
+        }
+        ev
+    });
     let qf = free.len();
-    let bounds_of = |j: usize| spring_part_of(j).map_or_else(|| BOUNDS[j], |p| p.bounds());
     // The prior's precision per coordinate (0: none) and its pull at `best`.
     let prior_diag: Vec<f64> = SEARCHED
         .iter()
@@ -419,7 +501,6 @@ pub fn fit(
             .zip(&prior_diag)
             .map(|(&j, p)| if *p > 0.0 { p * (best[j] - 1.0) } else { 0.0 }),
     );
-    let meas = target;
     let ss_at = |x: &[f64]| -> f64 {
         let pred = model.predict(x);
         residual_vector(&meas, &pred, opts)
@@ -427,29 +508,7 @@ pub fn fit(
             .map(|v| v * v)
             .sum()
     };
-    // Jacobian of the predictions (in residual units) by forward differences.
-    let pred0 = model.predict(&best);
-    let r0 = residual_vector(&meas, &pred0, opts);
-    let cols: Vec<Vec<f64>> = free
-        .iter()
-        .enumerate()
-        .map(|(k, &j)| {
-            let (lo, hi) = bounds_of(j);
-            let h = 0.005 * (hi - lo);
-            let mut x = best.clone();
-            // Step inward from a bound.
-            let h = if x[j] + h > hi { -h } else { h };
-            x[j] += h;
-            let pred = model.predict(&x);
-            let rj = residual_vector(&meas, &pred, opts);
-            progress(done + k + 1, budget);
-            // d(pred)/dθ = -d(r)/dθ.
-            r0.iter().zip(&rj).map(|(a, b)| (a - b) / h).collect()
-        })
-        .collect();
     let m = r0.len();
-    let mut jac = DMatrix::from_fn(m, qf, |i, j| cols[j][i]);
-    project_strengths(&mut jac);
     let dof = (m as f64 - qf as f64).max(1.0);
     let ss0 = r0.iter().map(|v| v * v).sum::<f64>();
     let s2 = ss0 / dof;
@@ -458,16 +517,15 @@ pub fn fit(
     // sets its scale, so the data may not pin it; the profile shows whether they do.
     let mu_profile: Vec<(f64, f64)> = MU_GRID
         .iter()
-        .enumerate()
-        .map(|(k, &mu)| {
+        .map(|&mu| {
             let mut x = best.clone();
             x[MU] = mu;
             let v = ss_at(&x);
-            progress(done + qf + 1 + k, budget);
+            done += 1;
+            progress(done, budget);
             (mu, v)
         })
         .collect();
-    done += qf + 1 + MU_GRID.len();
     progress(budget, budget);
     let with_prior = |mut a: DMatrix<f64>| {
         for (d, p) in prior_diag.iter().enumerate() {
@@ -479,11 +537,6 @@ pub fn fit(
     // The strengths' overall scale is exactly flat (they are normalised): a
     // pseudo-inverse leaves it out, and the strengths are reported normalised
     // (through G = I - 1/5 on their block).
-    let pinv = |a: &DMatrix<f64>| -> Option<DMatrix<f64>> {
-        let svd = a.clone().svd(true, true);
-        let top = svd.singular_values.max();
-        svd.pseudo_inverse(1e-8 * top.max(1e-300)).ok()
-    };
     let mut g = DMatrix::<f64>::identity(qf, qf);
     for i in 0..5 {
         for j in 0..5 {
@@ -491,7 +544,7 @@ pub fn fit(
         }
     }
     let r0v = DVector::from_vec(r0.clone());
-    let (laplace, step0): (Vec<f64>, DVector<f64>) = match pinv(&jtj) {
+    let (laplace, step0): (Vec<f64>, DVector<f64>) = match pseudo_inverse(&jtj) {
         Some(inv) => {
             let cov = &g * &inv * g.transpose() * s2;
             (
@@ -519,7 +572,7 @@ pub fn fit(
         }
         let wj = DMatrix::from_fn(m, qf, |i, j| jac[(i, j)] * w[i]);
         let b = wj.transpose() * &r0v - &prior_pull;
-        if let Some(inv) = pinv(&with_prior(jac.transpose() * &wj)) {
+        if let Some(inv) = pseudo_inverse(&with_prior(jac.transpose() * &wj)) {
             let delta = &g * (inv * b - &step0);
             for (d, &i) in free.iter().enumerate() {
                 draws[d].push(best[i] + delta[d]);
@@ -758,6 +811,7 @@ pub fn fit(
         skipped: recordings.iter().map(|r| r.skipped).sum(),
         estimates,
         springs,
+        springs_evidence,
         friction_spread,
         rms_mm,
         rms_rot_deg,
@@ -789,6 +843,66 @@ fn project_strengths(jac: &mut DMatrix<f64>) {
     for k in 0..5 {
         let mut c = jac.column_mut(k);
         c -= &mean;
+    }
+}
+
+/// The pseudo-inverse of a symmetric matrix (its null directions, such as the
+/// strengths' flat scale, left out).
+fn pseudo_inverse(a: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+    let svd = a.clone().svd(true, true);
+    let top = svd.singular_values.max();
+    svd.pseudo_inverse(1e-8 * top.max(1e-300)).ok()
+}
+
+/// The Laplace approximation to the springs stage's log Bayes factor
+/// ([`SpringsEvidence`]). `jac` is the data's Jacobian (in residual units) at
+/// the stage's point, over the first `q` coordinates (the searched ones) and
+/// then the springs of `priors` (each with its prior's precision in residual
+/// units); `stage` is the stage's refinement: its sum of squares at the springs
+/// at 1 (the data's alone there) and at its point (the prior's included).
+///
+/// With the residual variance `s2` from the springs at 1, the evidence of each
+/// model is its best fit's `exp(-ss / 2 s2)` times the Occam factor
+/// `(det prior precision / det posterior precision)^(1/2)` of its parameters.
+/// The other parameters' factor is taken as the same in both (they are
+/// profiled out of the springs' precision), which leaves `ln B =
+/// (ss_before - ss_after) / 2 s2 - 1/2 ln det(I + W^-1 S W^-1)`, `S` the
+/// springs' block of `J^T J` less what the other parameters explain (a Schur
+/// complement) and `W` the priors' weights.
+fn springs_evidence(
+    jac: &DMatrix<f64>,
+    q: usize,
+    priors: &[(usize, f64)],
+    stage: &Refined,
+    bar: f64,
+) -> SpringsEvidence {
+    let k = priors.len();
+    let s2 = stage.ss_before / (jac.nrows() as f64 - q as f64).max(1.0);
+    let h = jac.transpose() * jac;
+    let h_oo = h.view((0, 0), (q, q)).into_owned();
+    let h_os = h.view((0, q), (q, k)).into_owned();
+    let mut schur = h.view((q, q), (k, k)).into_owned();
+    if let Some(inv) = pseudo_inverse(&h_oo) {
+        schur -= h_os.transpose() * inv * &h_os;
+    }
+    let w: Vec<f64> = priors.iter().map(|(_, p)| p.sqrt().max(1e-300)).collect();
+    let mut a = DMatrix::from_fn(k, k, |i, j| schur[(i, j)] / (w[i] * w[j]));
+    for i in 0..k {
+        a[(i, i)] += 1.0;
+    }
+    let occam = 0.5
+        * a.symmetric_eigenvalues()
+            .iter()
+            .map(|l| l.max(1.0).ln())
+            .sum::<f64>();
+    let fit_gain = (stage.ss_before - stage.ss_after) / (2.0 * s2.max(1e-300));
+    let log_bayes_factor = fit_gain - occam;
+    SpringsEvidence {
+        log_bayes_factor,
+        fit_gain,
+        occam,
+        bar,
+        kept: log_bayes_factor >= bar,
     }
 }
 
@@ -1127,6 +1241,7 @@ mod tests {
             skipped: 0,
             estimates: vec![],
             springs: vec![],
+            springs_evidence: None,
             friction_spread: None,
             rms_mm: 0.0,
             rms_rot_deg: 0.0,
@@ -1148,14 +1263,31 @@ mod tests {
         assert_eq!(got.len(), 20);
         assert_eq!(got[7].as_float(), Some(1.05));
         assert!(v["sim"]["robot"].get("spring_resistances").is_none());
+        // A springs stage the evidence did not keep says so, in a comment.
+        let rejected = FitReport {
+            springs_evidence: Some(SpringsEvidence {
+                log_bayes_factor: -1.5,
+                fit_gain: 4.0,
+                occam: 5.5,
+                bar: KEEP_SPRINGS_AT,
+                kept: false,
+            }),
+            ..report
+        };
+        let overlay = overlay_toml(&rejected);
+        assert!(
+            overlay.contains("# springs stage: not kept (ln Bayes factor -1.50"),
+            "{overlay}"
+        );
+        let _: toml::Value = toml::from_str(&overlay).expect("TOML");
     }
 
-    /// Ten primitives of the identification plan's kinds (chained and rested)
-    /// of the robot `robot` makes of `config/sim.toml`'s (drift and noise off,
+    /// Ten primitives per repeat of the identification plan's kinds (chained
+    /// and rested) of the robot `robot` makes of `config/sim.toml`'s (drift and noise off,
     /// springs alike unless it writes them), recorded through the daemon's
     /// executor and supervisor on the headless simulator and read back from the
     /// files.
-    fn small_case(robot: impl FnOnce(&mut RobotParams)) -> (Rect, Vec<Recording>) {
+    fn small_case(repeats: usize, robot: impl FnOnce(&mut RobotParams)) -> (Rect, Vec<Recording>) {
         let mut config = crate::config::Config::load(std::path::Path::new("config/sim.toml"))
             .expect("config/sim.toml loads");
         let r = &mut config.sim.robot;
@@ -1167,18 +1299,18 @@ mod tests {
         r.spring_spread = 0.0;
         r.resistance_spread = 0.0;
         robot(r);
-        let plan: plan::Plan = toml::from_str(
+        let plan: plan::Plan = toml::from_str(&format!(
             "name = \"t\"\nseed = 3\n\
-             [[block]]\nlabel = \"chained\"\nmode = \"sustained\"\nrepeats = 1\n\
-             [[block]]\nlabel = \"rested\"\nmode = \"rested\"\nrepeats = 1\n",
-        )
+             [[block]]\nlabel = \"chained\"\nmode = \"sustained\"\nrepeats = {repeats}\n\
+             [[block]]\nlabel = \"rested\"\nmode = \"rested\"\nrepeats = {repeats}\n",
+        ))
         .unwrap();
         static CASE: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
         let k = CASE.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let out = std::env::temp_dir().join(format!("brittlestar-fit-{}-{k}", std::process::id()));
         let _ = std::fs::remove_dir_all(&out);
         let sim = plan::simulate(&config, &plan, 5, &out, 0.0, 0.0).unwrap();
-        assert_eq!(sim.primitives, 10);
+        assert_eq!(sim.primitives, 10 * repeats);
         let floor = config.tank.floor();
         let recs: Vec<Recording> = sim
             .recordings
@@ -1220,7 +1352,7 @@ mod tests {
     #[test]
     fn the_fit_recovers_a_robot_written_down() {
         let truth = [1.16, 0.90, 1.02, 0.86, 1.06];
-        let (floor, recs) = small_case(|r| {
+        let (floor, recs) = small_case(1, |r| {
             r.limb_strengths = Some(truth);
             r.sma.convection_w_m2_k = 1250.0;
         });
@@ -1279,18 +1411,102 @@ mod tests {
         }
     }
 
+    /// The springs' evidence against the exact one: on a linear model with
+    /// Gaussian noise the Laplace approximation is exact, so `springs_evidence`
+    /// must give the log ratio of the two models' marginal likelihoods computed
+    /// the long way (their m x m covariances). With the springs at 0 in truth it
+    /// stays under the bar; drawn at three prior widths, it clears it.
+    #[test]
+    fn the_springs_evidence_is_the_exact_bayes_factor_of_a_linear_model() {
+        let (m, q, k) = (80, 3, 5);
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mut normal = || {
+            let (u, v): (f64, f64) = (rng.random_range(1e-12..1.0), rng.random_range(0.0..1.0));
+            (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+        };
+        let jac = DMatrix::from_fn(m, q + k, |_, _| normal());
+        let noise = DVector::from_fn(m, |_, _| normal());
+        let jo = jac.columns(0, q).into_owned();
+        let js = jac.columns(q, k).into_owned();
+        let theta_o = DVector::from_vec(vec![0.5, -1.0, 2.0]);
+        let weights = [2.0, 3.0, 1.5, 2.5, 4.0];
+        let evidence = |theta_s: &DVector<f64>| -> (SpringsEvidence, f64) {
+            let y = &jo * &theta_o + &js * theta_s + &noise;
+            // The springs at 0: least squares over the others.
+            let fit0 = (jo.transpose() * &jo)
+                .lu()
+                .solve(&(jo.transpose() * &y))
+                .unwrap();
+            let ss_before = (&y - &jo * fit0).norm_squared();
+            let s2 = ss_before / (m - q) as f64;
+            // The stage's point: the others and the springs with the prior's
+            // residuals `w * theta` (weights scaled by the residual scale).
+            let w: Vec<f64> = weights.iter().map(|c| c * s2.sqrt()).collect();
+            let mut a = jac.transpose() * &jac;
+            for (i, wi) in w.iter().enumerate() {
+                a[(q + i, q + i)] += wi * wi;
+            }
+            let fit1 = a.lu().solve(&(jac.transpose() * &y)).unwrap();
+            let prior_ss: f64 = (0..k).map(|i| (w[i] * fit1[q + i]).powi(2)).sum();
+            let ss_after = (&y - &jac * &fit1).norm_squared() + prior_ss;
+            let priors: Vec<(usize, f64)> = w
+                .iter()
+                .enumerate()
+                .map(|(i, wi)| (q + i, wi * wi))
+                .collect();
+            let stage = Refined {
+                steps: 1,
+                ss_before,
+                ss_after,
+                evaluations: 0,
+            };
+            let ev = springs_evidence(&jac, q, &priors, &stage, KEEP_SPRINGS_AT);
+            // Exact: the prior of the springs N(0, s2 W^-2) and the noise's
+            // N(0, s2) make y ~ N(J_o theta_o, s2 C), C = I + J_s W^-2 J_s^T,
+            // with theta_o flat.
+            let log_marginal = |c: &DMatrix<f64>| -> f64 {
+                let ci = c.clone().try_inverse().unwrap();
+                let f = jo.transpose() * &ci * &jo;
+                let fi = f.clone().try_inverse().unwrap();
+                let p = &ci - &ci * &jo * fi * jo.transpose() * &ci;
+                let quad = (y.transpose() * p * &y)[(0, 0)];
+                -0.5 * quad / s2 - 0.5 * c.determinant().ln() - 0.5 * f.determinant().ln()
+            };
+            let mut c1 = DMatrix::<f64>::identity(m, m);
+            for (i, wi) in w.iter().enumerate() {
+                let col = js.column(i);
+                c1 += (col * col.transpose()) / (wi * wi);
+            }
+            let exact = log_marginal(&c1) - log_marginal(&DMatrix::identity(m, m));
+            (ev, exact)
+        };
+        for (theta_s, keep) in [
+            (DVector::zeros(k), false),
+            (DVector::from_fn(k, |i, _| 3.0 / weights[i]), true),
+        ] {
+            let (ev, exact) = evidence(&theta_s);
+            assert!(
+                (ev.log_bayes_factor - exact).abs() < 1e-6 * (1.0 + exact.abs()),
+                "{ev:?} against {exact}"
+            );
+            assert!(ev.occam > 0.0, "{ev:?}");
+            assert_eq!(ev.kept, keep, "{ev:?}");
+        }
+    }
+
     /// The springs stage on a small case: the robot's limbs alike but two of
     /// limb 2's springs heating at different rates (its ccw and cw flank springs'
     /// resistances written down at 0.93 and 1.07, so their sweeps differ). From
     /// the default robot (steps only), the stage finds both off 1 on the right
-    /// side and further from 1 than any other spring; without it, no spring
-    /// is fitted.
+    /// side and further from 1 than any other spring, and the evidence keeps
+    /// them (twenty primitives: on ten, their gain in fit does not yet pay for
+    /// twenty springs); without the stage, no spring is fitted.
     #[test]
     fn the_springs_stage_finds_springs_that_heat_differently() {
         let mut res = [1.0; SPRINGS];
         res[10] = 0.93;
         res[11] = 1.07;
-        let (floor, recs) = small_case(|r| r.spring_resistances = Some(res));
+        let (floor, recs) = small_case(2, |r| r.spring_resistances = Some(res));
         let base = RobotParams {
             resistance_spread: 0.04,
             spring_spread: 0.0,
@@ -1308,6 +1524,8 @@ mod tests {
         top.sort_unstable();
         assert_eq!(top, [10, 11], "{got:?}");
         assert!(got[10] < 0.98 && got[11] > 1.02, "{got:?}");
+        let ev = report.springs_evidence.expect("the stage ran");
+        assert!(ev.kept && ev.log_bayes_factor >= KEEP_SPRINGS_AT, "{ev:?}");
         let overlay = overlay_toml(&report);
         assert!(
             overlay.contains("# spring_resistances: fitted"),

@@ -37,6 +37,11 @@ pub struct FitArgs {
     /// `spring_spread` as their prior); the springs are then all 1.
     #[arg(long)]
     pub no_springs: bool,
+    /// Keep the springs stage's springs whatever the evidence: by default
+    /// they are kept only when the recordings support them (a log Bayes factor
+    /// of at least 3 against the springs all at 1; `fit.springs_evidence`).
+    #[arg(long, conflicts_with = "no_springs")]
+    pub keep_springs: bool,
     /// Recordings held out: after the fit, predicted against measured on these
     /// (every value after the flag, up to the next flag).
     #[arg(long, num_args = 1..)]
@@ -109,6 +114,11 @@ pub fn cli(args: &FitArgs) -> anyhow::Result<()> {
         threads: args.threads,
         refine: !args.no_refine,
         springs: !args.no_springs,
+        keep_springs_at: if args.keep_springs {
+            f64::NEG_INFINITY
+        } else {
+            KEEP_SPRINGS_AT
+        },
         ..Options::default()
     };
     let bar = crate::progress::bar(evaluation_budget(&opts) as u64, "fit-sim");

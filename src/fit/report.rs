@@ -71,12 +71,34 @@ pub fn overlay_toml(r: &FitReport) -> String {
             s.push_str(&format!("# {key}: {how}\n{key} = [{}]\n", v.join(", ")));
         }
     }
+    if let Some(ev) = r.springs_evidence.filter(|ev| !ev.kept) {
+        s.push_str(&format!("# {}\n", evidence_line(&ev)));
+    }
     s.push_str(
         "# The springs are as written above or carried by the strengths: no per-spring draw.\n\
          spring_spread = 0.0\nresistance_spread = 0.0\n[sim.robot.sma]\n",
     );
     overlay_line(&mut s, "convection_w_m2_k", est("sma.convection_w_m2_k"), 1);
     s
+}
+
+/// What the springs stage's evidence decided, in one line.
+fn evidence_line(ev: &SpringsEvidence) -> String {
+    let terms = format!(
+        "ln Bayes factor {:.2} = fit gain {:.2} - Occam cost {:.2}",
+        ev.log_bayes_factor, ev.fit_gain, ev.occam
+    );
+    if ev.bar == f64::NEG_INFINITY {
+        format!("springs stage: kept whatever the evidence (--keep-springs; {terms})")
+    } else if ev.kept {
+        format!("springs stage: kept ({terms}, at least {:.1})", ev.bar)
+    } else {
+        format!(
+            "springs stage: not kept ({terms}, under {:.1}: the springs' gain in fit does not \
+             pay for them), the springs all 1 and the strengths carrying them",
+            ev.bar
+        )
+    }
 }
 
 /// One overlay key: its value with its 95 % interval, or commented out with why
@@ -122,6 +144,10 @@ pub fn render(r: &FitReport) -> String {
             f.ss_before,
             f.ss_after
         ));
+    }
+    if let Some(ev) = &r.springs_evidence {
+        s.push_str(&evidence_line(ev));
+        s.push('\n');
     }
     if !r.refinements.is_empty() {
         s.push('\n');
