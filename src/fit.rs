@@ -129,16 +129,18 @@ pub struct Options {
     pub springs: bool,
     /// The natural log of the Bayes factor the springs stage's springs must
     /// earn against the springs all at 1 to be kept ([`SpringsEvidence`]);
-    /// below it the fit is the second search's. Default [`KEEP_SPRINGS_AT`];
-    /// `f64::NEG_INFINITY` keeps them whatever the evidence.
+    /// below it the fit is the second search's. Default `f64::NEG_INFINITY`
+    /// (kept whatever the evidence: on robots the choice never saw, weighing
+    /// them at [`KEEP_SPRINGS_AT`] left the strengths further off, see
+    /// docs/fit-sim.md); the evidence is reported either way.
     pub keep_springs_at: f64,
 }
 
-/// The evidence the springs stage must reach to be kept: a Bayes factor of
-/// e^3 (about 20) for the springs as drawn over the springs all at 1, "strong"
-/// on Kass and Raftery's scale (2 ln B above 6). Forty more parameters that
-/// move the fit by less than their own Occam cost fit the noise, and they move
-/// the strengths with them.
+/// The evidence the springs stage must reach to be kept when the fit weighs
+/// it (`fit-sim --weigh-springs`): a Bayes factor of e^3 (about 20) for the
+/// springs as drawn over the springs all at 1, "strong" on Kass and Raftery's
+/// scale (2 ln B above 6). Forty more parameters that move the fit by less
+/// than their own Occam cost fit the noise.
 pub const KEEP_SPRINGS_AT: f64 = 3.0;
 
 /// Whether the recordings support the springs stage's springs: the Laplace
@@ -157,8 +159,9 @@ pub struct SpringsEvidence {
     /// the springs (the other parameters profiled out) over their prior's: the
     /// log of how much the data narrow them.
     pub occam: f64,
-    /// The ln B they had to reach ([`Options::keep_springs_at`]).
-    pub bar: f64,
+    /// The ln B they had to reach ([`Options::keep_springs_at`]; `None`: no
+    /// bar, kept whatever the evidence).
+    pub bar: Option<f64>,
     /// Whether they were kept (the fitted robot carries them).
     pub kept: bool,
 }
@@ -175,7 +178,7 @@ impl Default for Options {
             noise: true,
             refine: true,
             springs: true,
-            keep_springs_at: KEEP_SPRINGS_AT,
+            keep_springs_at: f64::NEG_INFINITY,
         }
     }
 }
@@ -901,7 +904,7 @@ fn springs_evidence(
         log_bayes_factor,
         fit_gain,
         occam,
-        bar,
+        bar: bar.is_finite().then_some(bar),
         kept: log_bayes_factor >= bar,
     }
 }
@@ -1269,7 +1272,7 @@ mod tests {
                 log_bayes_factor: -1.5,
                 fit_gain: 4.0,
                 occam: 5.5,
-                bar: KEEP_SPRINGS_AT,
+                bar: Some(KEEP_SPRINGS_AT),
                 kept: false,
             }),
             ..report
@@ -1498,9 +1501,10 @@ mod tests {
     /// limb 2's springs heating at different rates (its ccw and cw flank springs'
     /// resistances written down at 0.93 and 1.07, so their sweeps differ). From
     /// the default robot (steps only), the stage finds both off 1 on the right
-    /// side and further from 1 than any other spring, and the evidence keeps
-    /// them (twenty primitives: on ten, their gain in fit does not yet pay for
-    /// twenty springs); without the stage, no spring is fitted.
+    /// side and further from 1 than any other spring, and their evidence is
+    /// strong (twenty primitives). On ten it is not yet, and weighed
+    /// (`keep_springs_at`) they are not kept: the fit is then the one without
+    /// the stage. Without the stage, no spring is fitted.
     #[test]
     fn the_springs_stage_finds_springs_that_heat_differently() {
         let mut res = [1.0; SPRINGS];
@@ -1526,6 +1530,40 @@ mod tests {
         assert!(got[10] < 0.98 && got[11] > 1.02, "{got:?}");
         let ev = report.springs_evidence.expect("the stage ran");
         assert!(ev.kept && ev.log_bayes_factor >= KEEP_SPRINGS_AT, "{ev:?}");
+        // On ten primitives the same springs do not yet pay for twenty: weighed,
+        // they are not kept, and the fit is the one without the stage.
+        let (floor1, recs1) = small_case(1, |r| r.spring_resistances = Some(res));
+        let weighed = fit(
+            &base,
+            floor1,
+            &recs1,
+            &Options {
+                keep_springs_at: KEEP_SPRINGS_AT,
+                ..opts.clone()
+            },
+            |_, _| {},
+        )
+        .unwrap();
+        let ev1 = weighed.springs_evidence.expect("the stage ran");
+        assert!(
+            !ev1.kept && ev1.log_bayes_factor < KEEP_SPRINGS_AT,
+            "{ev1:?}"
+        );
+        assert!(weighed.springs.is_empty());
+        assert_eq!(weighed.fitted.spring_resistances, None);
+        let plain = fit(
+            &base,
+            floor1,
+            &recs1,
+            &Options {
+                springs: false,
+                ..opts.clone()
+            },
+            |_, _| {},
+        )
+        .unwrap();
+        assert_eq!(weighed.fitted.limb_strengths, plain.fitted.limb_strengths);
+        assert!(overlay_toml(&weighed).contains("# springs stage: not kept"));
         let overlay = overlay_toml(&report);
         assert!(
             overlay.contains("# spring_resistances: fitted"),

@@ -37,11 +37,12 @@ pub struct FitArgs {
     /// `spring_spread` as their prior); the springs are then all 1.
     #[arg(long)]
     pub no_springs: bool,
-    /// Keep the springs stage's springs whatever the evidence: by default
-    /// they are kept only when the recordings support them (a log Bayes factor
-    /// of at least 3 against the springs all at 1; `fit.springs_evidence`).
+    /// Keep the springs stage's springs only when the recordings support
+    /// them: a log Bayes factor of at least 3 against the springs all at 1
+    /// (`fit.springs_evidence`, reported either way); by default they are
+    /// kept whatever it says.
     #[arg(long, conflicts_with = "no_springs")]
-    pub keep_springs: bool,
+    pub weigh_springs: bool,
     /// Recordings held out: after the fit, predicted against measured on these
     /// (every value after the flag, up to the next flag).
     #[arg(long, num_args = 1..)]
@@ -114,10 +115,10 @@ pub fn cli(args: &FitArgs) -> anyhow::Result<()> {
         threads: args.threads,
         refine: !args.no_refine,
         springs: !args.no_springs,
-        keep_springs_at: if args.keep_springs {
-            f64::NEG_INFINITY
-        } else {
+        keep_springs_at: if args.weigh_springs {
             KEEP_SPRINGS_AT
+        } else {
+            f64::NEG_INFINITY
         },
         ..Options::default()
     };

@@ -88,16 +88,16 @@ fn evidence_line(ev: &SpringsEvidence) -> String {
         "ln Bayes factor {:.2} = fit gain {:.2} - Occam cost {:.2}",
         ev.log_bayes_factor, ev.fit_gain, ev.occam
     );
-    if ev.bar == f64::NEG_INFINITY {
-        format!("springs stage: kept whatever the evidence (--keep-springs; {terms})")
-    } else if ev.kept {
-        format!("springs stage: kept ({terms}, at least {:.1})", ev.bar)
-    } else {
-        format!(
-            "springs stage: not kept ({terms}, under {:.1}: the springs' gain in fit does not \
-             pay for them), the springs all 1 and the strengths carrying them",
-            ev.bar
-        )
+    match ev.bar {
+        None => format!(
+            "springs stage: kept ({terms}; --weigh-springs would keep them only from \
+             {KEEP_SPRINGS_AT:.1})"
+        ),
+        Some(bar) if ev.kept => format!("springs stage: kept ({terms}, at least {bar:.1})"),
+        Some(bar) => format!(
+            "springs stage: not kept ({terms}, under {bar:.1}: the springs' gain in fit does \
+             not pay for them), the springs all 1 and the strengths carrying them"
+        ),
     }
 }
 
