@@ -11,7 +11,9 @@
 //! [`crate::optim::minimize`] (the optimiser the primitive learner shares),
 //! each search ended by Levenberg-Marquardt steps ([`refine`]), the second
 //! followed by the springs stage (each spring's resistance and stroke, with the
-//! config's spreads as their prior: `fit_springs`); the floor's
+//! config's spreads as their prior: `fit_springs`; its Bayes factor against
+//! the springs all at 1 reported, and optionally the bar they must pass:
+//! `springs_evidence`); the floor's
 //! friction spread (the process noise) is then fitted to the residuals' spread
 //! by simulating the noisy robot. Every estimate gets a 95 % interval from
 //! a bootstrap over primitives (linearised at the optimum: no refit per resample)
@@ -479,8 +481,9 @@ pub fn fit(
     };
     let mut free = free_with(&priors);
     let (mut pred0, mut r0, mut jac) = jacobian(&best, &free, &mut done, &mut progress);
-    // The springs are kept only when the recordings support them; otherwise
-    // the fit is the second search's point, as without the stage.
+    // The springs' evidence against the springs all at 1; under the bar
+    // (`keep_springs_at`: none by default) the fit is the second search's
+    // point, as without the stage.
     let springs_evidence = stage.map(|stage| {
         let ev = springs_evidence(&jac, SEARCHED.len(), &priors, &stage, opts.keep_springs_at);
         if !ev.kept {
