@@ -428,8 +428,9 @@ pub fn fit(
     let meas = target;
     let bounds_of = |j: usize| spring_part_of(j).map_or_else(|| BOUNDS[j], |p| p.bounds());
     // The predictions at `x`, their residuals and the residuals' Jacobian
-    // over the coordinates `free` (forward differences, inward at a bound; the
-    // strengths' flat direction projected out).
+    // over the coordinates `free` (steps of 0.5 % of each range; the
+    // strengths' flat direction projected out). A replay that diverges leaves
+    // the Jacobian NaN, and the intervals then unbounded.
     let jacobian = |x: &[f64],
                     free: &[usize],
                     done: &mut usize,
@@ -439,22 +440,13 @@ pub fn fit(
         let r0 = residual_vector(&meas, &pred0, opts);
         *done += 1;
         progress(*done, budget);
-        let cols: Vec<Vec<f64>> = free
-            .iter()
-            .map(|&j| {
-                let (lo, hi) = bounds_of(j);
-                let h = 0.005 * (hi - lo);
-                let mut xj = x.to_vec();
-                let h = if xj[j] + h > hi { -h } else { h };
-                xj[j] += h;
-                let rj = residual_vector(&meas, &model.predict(&xj), opts);
-                *done += 1;
-                progress(*done, budget);
-                // d(pred)/dθ = -d(r)/dθ.
-                r0.iter().zip(&rj).map(|(a, b)| (a - b) / h).collect()
-            })
-            .collect();
-        let mut jac = DMatrix::from_fn(r0.len(), free.len(), |i, k| cols[k][i]);
+        let mut jac = refine::forward_jacobian(x, free, bounds_of, 0.005, &r0, |xj| {
+            let r = residual_vector(&meas, &model.predict(xj), opts);
+            *done += 1;
+            progress(*done, budget);
+            r.iter().all(|v| v.is_finite()).then_some(r)
+        })
+        .unwrap_or_else(|| DMatrix::from_element(r0.len(), free.len(), f64::NAN));
         project_strengths(&mut jac);
         (pred0, r0, jac)
     };
@@ -853,8 +845,12 @@ fn project_strengths(jac: &mut DMatrix<f64>) {
 }
 
 /// The pseudo-inverse of a symmetric matrix (its null directions, such as the
-/// strengths' flat scale, left out).
+/// strengths' flat scale, left out); `None` when it holds a non-finite value
+/// (a diverged replay), which the decomposition would not converge on.
 fn pseudo_inverse(a: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+    if !a.iter().all(|v| v.is_finite()) {
+        return None;
+    }
     let svd = a.clone().svd(true, true);
     let top = svd.singular_values.max();
     svd.pseudo_inverse(1e-8 * top.max(1e-300)).ok()
@@ -896,11 +892,16 @@ fn springs_evidence(
     for i in 0..k {
         a[(i, i)] += 1.0;
     }
-    let occam = 0.5
-        * a.symmetric_eigenvalues()
+    // A diverged replay's NaN would not converge: no evidence then.
+    let occam = if a.iter().all(|v| v.is_finite()) {
+        0.5 * a
+            .symmetric_eigenvalues()
             .iter()
             .map(|l| l.max(1.0).ln())
-            .sum::<f64>();
+            .sum::<f64>()
+    } else {
+        f64::INFINITY
+    };
     let fit_gain = (stage.ss_before - stage.ss_after) / (2.0 * s2.max(1e-300));
     let log_bayes_factor = fit_gain - occam;
     SpringsEvidence {

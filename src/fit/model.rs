@@ -24,17 +24,11 @@ pub fn params_at(base: &RobotParams, x: &[f64]) -> RobotParams {
     // The springs' resistances and strokes, when the point carries them (the
     // springs stage of [`super::fit`]); otherwise the base's (written down, or
     // all 1).
-    let springs = |k: usize| -> Option<[f64; SPRINGS]> {
-        let r = x.get(SPRING_BASE + k * SPRINGS..SPRING_BASE + (k + 1) * SPRINGS)?;
-        let mut v = [1.0; SPRINGS];
-        v.copy_from_slice(r);
-        Some(v)
-    };
-    if let Some(v) = springs(0) {
-        p.spring_resistances = Some(v);
-    }
-    if let Some(v) = springs(1) {
-        p.spring_strokes = Some(v);
+    for part in SpringPart::ALL {
+        let at = part.base();
+        if let Some(Ok(v)) = x.get(at..at + SPRINGS).map(<[f64; SPRINGS]>::try_from) {
+            *part.field_mut(&mut p) = Some(v);
+        }
     }
     p
 }

@@ -63,27 +63,16 @@ pub(super) fn refine(
     let mut steps = 0;
     let q = free.len();
     for _ in 0..MAX_JACOBIANS {
-        // Forward differences, a small share of each range, inward at a bound.
-        let mut cols = Vec::with_capacity(q);
-        for &j in free {
-            let (lo, hi) = bounds[j];
-            let h0 = 0.002 * (hi - lo);
-            let h = if x[j] + h0 > hi { -h0 } else { h0 };
-            let mut xj = x.to_vec();
-            xj[j] += h;
-            let Some(rj) = eval(&xj, &mut evaluations) else {
-                return done(steps, ss_before, ss0, evaluations);
-            };
-            // d(pred)/d(theta) = -d(r)/d(theta).
-            cols.push(
-                r0.iter()
-                    .zip(&rj)
-                    .map(|(a, b)| (a - b) / h)
-                    .collect::<Vec<_>>(),
-            );
-        }
-        let m = r0.len();
-        let jac = DMatrix::from_fn(m, q, |i, k| cols[k][i]);
+        let Some(jac) = forward_jacobian(
+            x,
+            free,
+            |j| bounds[j],
+            0.002,
+            &r0,
+            |xj| eval(xj, &mut evaluations),
+        ) else {
+            return done(steps, ss_before, ss0, evaluations);
+        };
         let jtj = jac.transpose() * &jac;
         let g = jac.transpose() * DVector::from_column_slice(&r0);
         let mut improved = false;
@@ -124,6 +113,34 @@ pub(super) fn refine(
         }
     }
     done(steps, ss_before, ss0, evaluations)
+}
+
+/// The Jacobian of the predictions at `x` over the coordinates `free`, by
+/// forward differences: each a `share` of its range (`bounds`), stepped
+/// inward at a bound. `r0` is the residual vector at `x`; `residuals` gives it
+/// at a stepped point, or `None` when that replay diverged (then so does the
+/// Jacobian). Residuals are measured minus predicted, so a column is `-dr/dθ`.
+pub(super) fn forward_jacobian(
+    x: &[f64],
+    free: &[usize],
+    bounds: impl Fn(usize) -> (f64, f64),
+    share: f64,
+    r0: &[f64],
+    mut residuals: impl FnMut(&[f64]) -> Option<Vec<f64>>,
+) -> Option<DMatrix<f64>> {
+    let mut jac = DMatrix::zeros(r0.len(), free.len());
+    for (k, &j) in free.iter().enumerate() {
+        let (lo, hi) = bounds(j);
+        let h0 = share * (hi - lo);
+        let h = if x[j] + h0 > hi { -h0 } else { h0 };
+        let mut xj = x.to_vec();
+        xj[j] += h;
+        let rj = residuals(&xj)?;
+        for (i, (a, b)) in r0.iter().zip(&rj).enumerate() {
+            jac[(i, k)] = (a - b) / h;
+        }
+    }
+    Some(jac)
 }
 
 fn done(steps: usize, ss_before: f64, ss_after: f64, evaluations: usize) -> Refined {
