@@ -1501,6 +1501,32 @@ mod tests {
         }
     }
 
+    /// A diverged replay leaves NaN in the Jacobian: nalgebra's SVD and
+    /// symmetric eigen-solver do not return on it (measured: a 5 x 5 SVD with
+    /// one NaN pair ran past 60 s), so neither may see it. No interval and no
+    /// evidence come out instead, and the fit ends.
+    #[test]
+    fn a_nan_jacobian_gives_no_interval_and_no_evidence_instead_of_hanging() {
+        let mut a = DMatrix::<f64>::identity(5, 5);
+        a[(1, 2)] = f64::NAN;
+        assert!(pseudo_inverse(&a).is_none());
+        let jac = DMatrix::from_fn(12, 5, |i, j| {
+            if i == 3 && j == 4 {
+                f64::NAN
+            } else {
+                (i + j) as f64
+            }
+        });
+        let stage = Refined {
+            steps: 1,
+            ss_before: 10.0,
+            ss_after: 8.0,
+            evaluations: 0,
+        };
+        let ev = springs_evidence(&jac, 3, &[(3, 4.0), (4, 4.0)], &stage, KEEP_SPRINGS_AT);
+        assert!(!ev.kept && ev.occam == f64::INFINITY, "{ev:?}");
+    }
+
     /// The springs stage on a small case: the robot's limbs alike but two of
     /// limb 2's springs heating at different rates (its ccw and cw flank springs'
     /// resistances written down at 0.93 and 1.07, so their sweeps differ). From
