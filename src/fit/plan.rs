@@ -69,6 +69,13 @@ pub struct Block {
     /// Template step ids left out (e.g. `["swing-fore"]`).
     #[serde(default)]
     pub drop_steps: Vec<String>,
+    /// A library of the block's own instead of the config's (a path relative
+    /// to the plan file; [`Plan::load`] makes it absolute and loads it once to
+    /// check it): a probe gait such as one limb stroking alone. The scales and
+    /// drops above apply to it as to the config's, and it is checked against
+    /// the config's `[safety]` like every variant.
+    #[serde(default)]
+    pub primitives: Option<PathBuf>,
     pub mode: Mode,
     pub repeats: u32,
 }
@@ -114,6 +121,20 @@ impl Plan {
             }
             if b.repeats == 0 {
                 return Err(bad("repeats must be at least 1".into()));
+            }
+        }
+        let dir = file.parent().unwrap_or(Path::new("."));
+        let mut plan = plan;
+        for b in &mut plan.blocks {
+            if let Some(p) = &mut b.primitives {
+                *p = dir.join(&*p);
+                if let Err(e) = PrimitiveLibrary::load(p) {
+                    return Err(PlanError::Block {
+                        file: file.to_path_buf(),
+                        label: b.label.clone(),
+                        message: format!("its `primitives` library: {e}"),
+                    });
+                }
             }
         }
         Ok(plan)
@@ -180,7 +201,10 @@ pub fn simulate(
     let base = crate::config::load_library(config)?;
     let mut libs = Vec::new();
     for b in &plan.blocks {
-        let lib = variant(&base, b);
+        let lib = match &b.primitives {
+            Some(file) => variant(&PrimitiveLibrary::load(file)?, b),
+            None => variant(&base, b),
+        };
         crate::primitives::validate::validate_library(&lib, &config.safety).map_err(|e| {
             anyhow::anyhow!(
                 "block `{}`: the variant library breaks [safety]: {e}",
@@ -339,7 +363,10 @@ mod tests {
         let config = Config::load(&root.join("config/sim.toml")).unwrap();
         let base = crate::config::load_library(&config).unwrap();
         for b in &plan.blocks {
-            let lib = variant(&base, b);
+            let lib = match &b.primitives {
+                Some(file) => variant(&PrimitiveLibrary::load(file).unwrap(), b),
+                None => variant(&base, b),
+            };
             crate::primitives::validate::validate_library(&lib, &config.safety)
                 .unwrap_or_else(|e| panic!("{}: {e}", b.label));
             if b.drop_steps.iter().any(|s| s == "swing-fore") {
@@ -357,6 +384,7 @@ mod tests {
                 time_scale: 1.0,
                 stroke_scale: 1.25,
                 drop_steps: Vec::new(),
+                primitives: None,
                 mode: Mode::Sustained,
                 repeats: 1,
             }],
@@ -366,5 +394,48 @@ mod tests {
         let e = simulate(&config, &bad, 1, &out, 0.0, 0.0).unwrap_err();
         assert!(e.to_string().contains("breaks [safety]"), "{e}");
         assert!(!out.exists(), "nothing is written");
+    }
+
+    /// A block's own library is found beside the plan, its primitives are the
+    /// ones the block runs, and a library that is missing or broken is refused
+    /// at load, naming the plan, the block and the library's own file and line.
+    #[test]
+    fn a_block_runs_its_own_library_from_beside_the_plan() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let plan = Plan::load(&root.join("experiments/identify.toml")).unwrap();
+        let probes = plan
+            .blocks
+            .iter()
+            .find_map(|b| b.primitives.as_ref())
+            .expect("the shipped plan has a probe block");
+        assert_eq!(probes, &root.join("experiments/identify-probes.toml"));
+        let lib = PrimitiveLibrary::load(probes).unwrap();
+        let one0 = lib.get("one0").unwrap();
+        assert!(one0.steps.iter().all(|s| s.mask().count() == 1));
+        let pair0 = lib.get("pair0").unwrap();
+        assert!(pair0.steps.iter().all(|s| s.mask().count() == 2));
+
+        let dir = std::env::temp_dir().join(format!("brittlestar-plan-lib-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let plan_file = dir.join("plan.toml");
+        let block = |lib: &str| {
+            format!("name = \"p\"\n[[block]]\nlabel = \"probe\"\nprimitives = \"{lib}\"\nmode = \"sustained\"\nrepeats = 1\n")
+        };
+        std::fs::write(&plan_file, block("missing.toml")).unwrap();
+        let e = Plan::load(&plan_file).unwrap_err().to_string();
+        assert!(
+            e.contains("plan.toml") && e.contains("`probe`") && e.contains("missing.toml"),
+            "{e}"
+        );
+        let text = std::fs::read_to_string(probes).unwrap();
+        std::fs::write(
+            dir.join("bad.toml"),
+            text.replace("role = \"lift\"", "role = \"up\""),
+        )
+        .unwrap();
+        std::fs::write(&plan_file, block("bad.toml")).unwrap();
+        let e = Plan::load(&plan_file).unwrap_err().to_string();
+        assert!(e.contains("bad.toml:") && e.contains("up"), "{e}");
+        std::fs::remove_dir_all(&dir).ok();
     }
 }
