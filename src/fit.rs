@@ -114,9 +114,17 @@ pub struct Options {
     pub seed: u64,
     /// Evaluation threads (0: one per core).
     pub threads: usize,
-    /// Residual scale of a displacement component (m) and of the heading (rad).
+    /// Residual scale of a displacement component (m) and of the heading (rad):
+    /// every primitive's, or, with `measured_scales`, those of a recording
+    /// whose spread cannot be measured.
     pub sigma_d_m: f64,
     pub sigma_rot_rad: f64,
+    /// Each recording's residuals scaled by its own trial-to-trial spread
+    /// ([`model::scales`]) instead of `sigma_d_m` and `sigma_rot_rad`: a
+    /// block of small, repeatable primitives (the plan's probes) then weighs
+    /// as much as its precision, not as little as its size. Default on
+    /// (`fit-sim --fixed-scales` turns it off).
+    pub measured_scales: bool,
     /// Bootstrap resamples over primitives.
     pub bootstrap: usize,
     /// Fit the floor's friction spread to the residuals (a few noisy replays).
@@ -176,6 +184,7 @@ impl Default for Options {
             threads: 0,
             sigma_d_m: 0.004,
             sigma_rot_rad: 3.5f64.to_radians(),
+            measured_scales: true,
             bootstrap: 400,
             noise: true,
             refine: true,
@@ -299,6 +308,7 @@ pub fn fit(
     };
     let meas = model.measured();
     let n = meas.len();
+    let scales = model::scales(recordings, opts);
     let params: Vec<Param> = SEARCHED
         .iter()
         .map(|&i| Param::new(PARAMS[i], BOUNDS[i].0, BOUNDS[i].1))
@@ -332,7 +342,7 @@ pub fn fit(
      -> Result<Vec<f64>, optim::OptimError> {
         let objective = |y: &[f64]| -> Result<f64, Infeasible> {
             let pred = model.predict(&full(y));
-            let ss: f64 = residual_vector(target, &pred, opts)
+            let ss: f64 = residual_vector(target, &pred, &scales)
                 .iter()
                 .map(|v| v * v)
                 .sum();
@@ -372,7 +382,7 @@ pub fn fit(
             &SEARCHED,
             &BOUNDS,
             |x| {
-                let r = residual_vector(target, &model.predict(x), opts);
+                let r = residual_vector(target, &model.predict(x), &scales);
                 r.iter().all(|v| v.is_finite()).then_some(r)
             },
             model::normalise_point,
@@ -437,11 +447,11 @@ pub fn fit(
                     progress: &mut dyn FnMut(usize, usize)|
      -> (Vec<(Vec2, f64)>, Vec<f64>, DMatrix<f64>) {
         let pred0 = model.predict(x);
-        let r0 = residual_vector(&meas, &pred0, opts);
+        let r0 = residual_vector(&meas, &pred0, &scales);
         *done += 1;
         progress(*done, budget);
         let mut jac = refine::forward_jacobian(x, free, bounds_of, 0.005, &r0, |xj| {
-            let r = residual_vector(&meas, &model.predict(xj), opts);
+            let r = residual_vector(&meas, &model.predict(xj), &scales);
             *done += 1;
             progress(*done, budget);
             r.iter().all(|v| v.is_finite()).then_some(r)
@@ -454,10 +464,18 @@ pub fn fit(
     let mut priors: Vec<(usize, f64)> = Vec::new();
     let mut stage = None;
     if !spring_parts.is_empty() {
-        let (refined, p) = fit_springs(&model, base, &spring_parts, &mut best, &meas, opts, || {
-            done += 1;
-            progress(done, budget);
-        });
+        let (refined, p) = fit_springs(
+            &model,
+            base,
+            &spring_parts,
+            &mut best,
+            &meas,
+            &scales,
+            || {
+                done += 1;
+                progress(done, budget);
+            },
+        );
         refinements.push(refined);
         priors = p;
         stage = Some(refined);
@@ -501,7 +519,7 @@ pub fn fit(
     );
     let ss_at = |x: &[f64]| -> f64 {
         let pred = model.predict(x);
-        residual_vector(&meas, &pred, opts)
+        residual_vector(&meas, &pred, &scales)
             .iter()
             .map(|v| v * v)
             .sum()
@@ -1029,7 +1047,7 @@ fn fit_springs(
     parts: &[SpringPart],
     x: &mut Vec<f64>,
     target: &[(Vec2, f64)],
-    opts: &Options,
+    scales: &[(f64, f64)],
     tick: impl FnMut(),
 ) -> (Refined, Vec<(usize, f64)>) {
     x.truncate(SPRING_BASE);
@@ -1037,7 +1055,7 @@ fn fit_springs(
     for part in SpringPart::ALL {
         x.extend(part.written(base).unwrap_or([1.0; SPRINGS]));
     }
-    let r0 = residual_vector(target, &model.predict(x), opts);
+    let r0 = residual_vector(target, &model.predict(x), scales);
     let dof = (r0.len() as f64 - SEARCHED.len() as f64).max(1.0);
     let scale = (r0.iter().map(|v| v * v).sum::<f64>() / dof).sqrt();
     let mut bounds: Vec<(f64, f64)> = BOUNDS.to_vec();
@@ -1062,7 +1080,7 @@ fn fit_springs(
         &free,
         &bounds,
         |x| {
-            let mut r = residual_vector(target, &model.predict(x), opts);
+            let mut r = residual_vector(target, &model.predict(x), scales);
             if !r.iter().all(|v| v.is_finite()) {
                 return None;
             }

@@ -43,6 +43,13 @@ pub struct FitArgs {
     /// kept whatever it says.
     #[arg(long, conflicts_with = "no_springs")]
     pub weigh_springs: bool,
+    /// Scale every primitive's residuals by 4 mm and 3.5 degrees, as before
+    /// 2026-12-25, instead of by its recording's own trial-to-trial spread
+    /// (each primitive about the mean of its repeats; the default, under
+    /// which small, repeatable primitives such as the plan's probes weigh as
+    /// much as their precision).
+    #[arg(long)]
+    pub fixed_scales: bool,
     /// Recordings held out: after the fit, predicted against measured on these
     /// (every value after the flag, up to the next flag).
     #[arg(long, num_args = 1..)]
@@ -115,6 +122,7 @@ pub fn cli(args: &FitArgs) -> anyhow::Result<()> {
         threads: args.threads,
         refine: !args.no_refine,
         springs: !args.no_springs,
+        measured_scales: !args.fixed_scales,
         keep_springs_at: if args.weigh_springs {
             KEEP_SPRINGS_AT
         } else {

@@ -172,16 +172,144 @@ impl Model<'_> {
     }
 }
 
+/// The smallest residual scales [`scales`] measures: about the camera's own
+/// error on a displacement (two poses) and a heading change.
+pub const MIN_SIGMA_D_M: f64 = 0.001;
+pub const MIN_SIGMA_ROT_RAD: f64 = 0.5 * std::f64::consts::PI / 180.0;
+
+/// Each primitive's residual scales (displacement component in m, heading in
+/// rad), recordings in order: `opts.sigma_d_m` and `opts.sigma_rot_rad`, or,
+/// with `opts.measured_scales`, each recording's own trial-to-trial spread
+/// ([`recording_spread`], at least [`MIN_SIGMA_D_M`] and
+/// [`MIN_SIGMA_ROT_RAD`]).
+pub fn scales(recordings: &[Recording], opts: &Options) -> Vec<(f64, f64)> {
+    let fixed = (opts.sigma_d_m, opts.sigma_rot_rad);
+    recordings
+        .iter()
+        .flat_map(|rec| {
+            let s = opts
+                .measured_scales
+                .then(|| recording_spread(rec))
+                .flatten()
+                .map_or(fixed, |(d, r)| {
+                    (d.max(MIN_SIGMA_D_M), r.max(MIN_SIGMA_ROT_RAD))
+                });
+            std::iter::repeat_n(s, rec.trials.len())
+        })
+        .collect()
+}
+
+/// The recording's trial-to-trial spread: the standard deviation of a
+/// measured displacement component and of the heading change, each trial
+/// about the mean of the trials of the same primitive, pooled over its
+/// primitives. `None` with fewer than 4 degrees of freedom (no primitive
+/// played twice, or too few): the spread is then not measured.
+pub fn recording_spread(rec: &Recording) -> Option<(f64, f64)> {
+    let mut groups: std::collections::BTreeMap<&str, Vec<(Vec2, f64)>> = Default::default();
+    for t in &rec.trials {
+        groups
+            .entry(t.name.as_str())
+            .or_default()
+            .push(t.measured());
+    }
+    let (mut sd, mut sr, mut dof) = (0.0, 0.0, 0usize);
+    for g in groups.values().filter(|g| g.len() >= 2) {
+        let k = 1.0 / g.len() as f64;
+        let mean_d = g.iter().fold(Vec2::ZERO, |a, (d, _)| a + *d) * k;
+        let mean_r = g.iter().map(|(_, r)| r).sum::<f64>() * k;
+        for (d, r) in g {
+            let e = *d - mean_d;
+            sd += e.x * e.x + e.y * e.y;
+            sr += crate::geometry::wrap_angle(r - mean_r).powi(2);
+        }
+        dof += g.len() - 1;
+    }
+    (dof >= 4).then(|| ((sd / (2 * dof) as f64).sqrt(), (sr / dof as f64).sqrt()))
+}
+
 pub(super) fn residual_vector(
     meas: &[(Vec2, f64)],
     pred: &[(Vec2, f64)],
-    opts: &Options,
+    scales: &[(f64, f64)],
 ) -> Vec<f64> {
     let mut r = Vec::with_capacity(3 * meas.len());
-    for ((dm, rm), (dp, rp)) in meas.iter().zip(pred) {
-        r.push((dm.x - dp.x) / opts.sigma_d_m);
-        r.push((dm.y - dp.y) / opts.sigma_d_m);
-        r.push(crate::geometry::wrap_angle(rm - rp) / opts.sigma_rot_rad);
+    for (((dm, rm), (dp, rp)), (sd, sr)) in meas.iter().zip(pred).zip(scales) {
+        r.push((dm.x - dp.x) / sd);
+        r.push((dm.y - dp.y) / sd);
+        r.push(crate::geometry::wrap_angle(rm - rp) / sr);
     }
     r
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fit::read::Trial;
+    use crate::geometry::Pose2;
+
+    fn recording(trials: &[(&str, f64, f64, f64)]) -> Recording {
+        Recording {
+            path: PathBuf::from("synthetic"),
+            trials: trials
+                .iter()
+                .enumerate()
+                .map(|(i, &(name, x, y, rot))| Trial {
+                    name: name.into(),
+                    t_s: 3.0 * i as f64,
+                    span_ms: 2500.0,
+                    start: Pose2::new(0.0, 0.0, 0.0),
+                    end: Pose2::new(x, y, rot),
+                    masks: Vec::new(),
+                })
+                .collect(),
+            skipped: 0,
+            still_pairs: 0,
+        }
+    }
+
+    /// The spread is each trial about its own primitive's mean, pooled over
+    /// the primitives (a primitive played once adds nothing); fewer than four
+    /// degrees of freedom measure nothing and keep the fixed scales; a spread
+    /// below the camera's own error stops at the floors.
+    #[test]
+    fn each_recording_is_scaled_by_its_own_spread_about_each_primitives_mean() {
+        let spread = recording(&[
+            ("a", 0.010, 0.0, 0.10),
+            ("b", 0.020, 0.001, 0.0),
+            ("a", 0.012, 0.0, 0.12),
+            ("c", 0.500, 0.2, 1.0),
+            ("b", 0.020, 0.003, 0.0),
+            ("a", 0.014, 0.0, 0.14),
+            ("b", 0.020, 0.005, 0.0),
+        ]);
+        let (d, r) = recording_spread(&spread).unwrap();
+        // 4 degrees of freedom: displacements 4 x 0.002 m over 2 x 4, headings 2 x 0.02 rad over 4.
+        assert!((d - (2.0e-6f64).sqrt()).abs() < 1e-12, "{d}");
+        assert!((r - (2.0e-4f64).sqrt()).abs() < 1e-12, "{r}");
+        let once = recording(&[
+            ("a", 0.01, 0.0, 0.1),
+            ("b", 0.02, 0.0, 0.0),
+            ("a", 0.01, 0.0, 0.1),
+        ]);
+        assert_eq!(recording_spread(&once), None, "1 degree of freedom");
+        let still = recording(&[("a", 0.01, 0.0, 0.1); 6]);
+        let measured = Options::default();
+        let fixed = Options {
+            measured_scales: false,
+            ..Options::default()
+        };
+        let recs = [spread, once, still];
+        let s = scales(&recs, &measured);
+        assert_eq!(s.len(), 7 + 3 + 6);
+        assert!(s[..7].iter().all(|&v| v == (d, r)));
+        assert!(s[7..10]
+            .iter()
+            .all(|&v| v == (fixed.sigma_d_m, fixed.sigma_rot_rad)));
+        assert!(s[10..]
+            .iter()
+            .all(|&v| v == (MIN_SIGMA_D_M, MIN_SIGMA_ROT_RAD)));
+        assert!(scales(&recs, &fixed)
+            .iter()
+            .all(|&v| v == (fixed.sigma_d_m, fixed.sigma_rot_rad)));
+    }
 }
