@@ -235,10 +235,23 @@ pub struct Residual {
     pub rotation_error_deg: f64,
 }
 
+/// The scales one recording's residuals are divided by ([`model::recording_scales`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RecordingScale {
+    /// A displacement component's (m).
+    pub sigma_d_m: f64,
+    /// The heading change's (rad).
+    pub sigma_rot_rad: f64,
+    /// Measured from the recording's own spread (else [`Options`]' fixed ones).
+    pub measured: bool,
+}
+
 /// The whole fit.
 #[derive(Debug, Clone, Serialize)]
 pub struct FitReport {
     pub recordings: Vec<PathBuf>,
+    /// The scales each recording's residuals were divided by, in order.
+    pub scales: Vec<RecordingScale>,
     pub primitives: usize,
     pub skipped: usize,
     pub estimates: Vec<Estimate>,
@@ -676,8 +689,11 @@ pub fn fit(
                 let fix = match d {
                     0..=4 => format!(
                         "run more primitives in which limb {d} pushes (led by its neighbours \
-                         lead{} and lead{}, and by lead{d} itself), from rest and chained",
+                         lead{} and lead{}, and by lead{d} itself), from rest and chained, \
+                         and more of the probes in which it strokes alone (one{} of \
+                         experiments/identify-probes.toml)",
                         (d + 1) % 5,
+                        (d + 4) % 5,
                         (d + 4) % 5
                     ),
                     5 => "run the gait with shorter and longer strokes (stroke_scale 0.6 and 1.4 \
@@ -823,6 +839,7 @@ pub fn fit(
     }
     Ok(FitReport {
         recordings: recordings.iter().map(|r| r.path.clone()).collect(),
+        scales: model::recording_scales(recordings, opts),
         primitives: n,
         skipped: recordings.iter().map(|r| r.skipped).sum(),
         estimates,
@@ -1262,6 +1279,7 @@ mod tests {
         strokes[7] = 1.05;
         let report = FitReport {
             recordings: vec![],
+            scales: vec![],
             primitives: 0,
             skipped: 0,
             estimates: vec![],

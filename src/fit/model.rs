@@ -177,25 +177,41 @@ impl Model<'_> {
 pub const MIN_SIGMA_D_M: f64 = 0.001;
 pub const MIN_SIGMA_ROT_RAD: f64 = 0.5 * std::f64::consts::PI / 180.0;
 
-/// Each primitive's residual scales (displacement component in m, heading in
-/// rad), recordings in order: `opts.sigma_d_m` and `opts.sigma_rot_rad`, or,
-/// with `opts.measured_scales`, each recording's own trial-to-trial spread
-/// ([`recording_spread`], at least [`MIN_SIGMA_D_M`] and
-/// [`MIN_SIGMA_ROT_RAD`]).
-pub fn scales(recordings: &[Recording], opts: &Options) -> Vec<(f64, f64)> {
-    let fixed = (opts.sigma_d_m, opts.sigma_rot_rad);
+/// Each recording's residual scales: `opts.sigma_d_m` and
+/// `opts.sigma_rot_rad`, or, with `opts.measured_scales`, the recording's own
+/// trial-to-trial spread ([`recording_spread`], at least [`MIN_SIGMA_D_M`]
+/// and [`MIN_SIGMA_ROT_RAD`]) where it can be measured.
+pub fn recording_scales(recordings: &[Recording], opts: &Options) -> Vec<RecordingScale> {
     recordings
         .iter()
-        .flat_map(|rec| {
-            let s = opts
+        .map(|rec| {
+            match opts
                 .measured_scales
                 .then(|| recording_spread(rec))
                 .flatten()
-                .map_or(fixed, |(d, r)| {
-                    (d.max(MIN_SIGMA_D_M), r.max(MIN_SIGMA_ROT_RAD))
-                });
-            std::iter::repeat_n(s, rec.trials.len())
+            {
+                Some((d, r)) => RecordingScale {
+                    sigma_d_m: d.max(MIN_SIGMA_D_M),
+                    sigma_rot_rad: r.max(MIN_SIGMA_ROT_RAD),
+                    measured: true,
+                },
+                None => RecordingScale {
+                    sigma_d_m: opts.sigma_d_m,
+                    sigma_rot_rad: opts.sigma_rot_rad,
+                    measured: false,
+                },
+            }
         })
+        .collect()
+}
+
+/// Each primitive's residual scales (displacement component in m, heading in
+/// rad), recordings in order: its recording's ([`recording_scales`]).
+pub fn scales(recordings: &[Recording], opts: &Options) -> Vec<(f64, f64)> {
+    recording_scales(recordings, opts)
+        .iter()
+        .zip(recordings)
+        .flat_map(|(s, rec)| std::iter::repeat_n((s.sigma_d_m, s.sigma_rot_rad), rec.trials.len()))
         .collect()
 }
 
@@ -311,5 +327,10 @@ mod tests {
         assert!(scales(&recs, &fixed)
             .iter()
             .all(|&v| v == (fixed.sigma_d_m, fixed.sigma_rot_rad)));
+        let measured_flags: Vec<bool> = recording_scales(&recs, &measured)
+            .iter()
+            .map(|s| s.measured)
+            .collect();
+        assert_eq!(measured_flags, [true, false, true]);
     }
 }

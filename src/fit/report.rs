@@ -176,9 +176,20 @@ pub fn render(r: &FitReport) -> String {
         row(e);
     }
     s.push_str(&format!(
-        "\nresidual RMS: {:.2} mm per component, {:.2} deg heading\n\n",
+        "\nresidual RMS: {:.2} mm per component, {:.2} deg heading\n",
         r.rms_mm, r.rms_rot_deg
     ));
+    s.push_str("residual scales (each recording's own spread, or fixed):\n");
+    for (path, sc) in r.recordings.iter().zip(&r.scales) {
+        s.push_str(&format!(
+            "  {:>5.2} mm {:>5.2} deg {:<8} {}\n",
+            sc.sigma_d_m * 1000.0,
+            sc.sigma_rot_rad.to_degrees(),
+            if sc.measured { "measured" } else { "fixed" },
+            path.display()
+        ));
+    }
+    s.push('\n');
     s.push_str("primitive   trials   measured cm   predicted cm   mean error mm   direction deg\n");
     for p in &r.per_primitive {
         s.push_str(&format!(
