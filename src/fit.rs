@@ -816,9 +816,25 @@ pub fn fit(
         / n.max(1) as f64)
         .sqrt()
         .to_degrees();
+    // The spread is matched on the measurements as recorded, not on the
+    // bias-corrected targets: a noisy replay's deviation from the replay at
+    // the mean carries the same bias (the mean effect of the noise) as the
+    // recorded one does, and taking it off one side only made the spread
+    // that matches 10-20 % too small. The residuals' degrees of freedom (the
+    // fitted coordinates) are given back as well.
+    let raw_rms_m = {
+        let c: Vec<f64> = raw
+            .iter()
+            .zip(&pred0)
+            .flat_map(|((a, _), (b, _))| [a.x - b.x, a.y - b.y])
+            .collect();
+        let m = (3 * n) as f64;
+        let dof = m / (m - qf as f64).max(1.0);
+        (dof * c.iter().map(|v| v * v).sum::<f64>() / c.len().max(1) as f64).sqrt()
+    };
     let friction_spread = opts
         .noise
-        .then(|| fit_spread(&model, &fitted, &pred0, &meas, rms_mm / 1000.0));
+        .then(|| fit_spread(&model, &fitted, &pred0, raw_rms_m));
     if let Some(e) = &friction_spread {
         if e.identified {
             fitted.friction_spread = e.value;
@@ -1163,7 +1179,6 @@ fn fit_spread(
     model: &Model<'_>,
     fitted: &RobotParams,
     pred: &[(Vec2, f64)],
-    meas: &[(Vec2, f64)],
     measured_rms_m: f64,
 ) -> Estimate {
     let grid = [0.0, 0.15, 0.3, 0.45, 0.6, 0.8];
@@ -1190,7 +1205,6 @@ fn fit_spread(
         .par_iter()
         .map(|&s| 0.5 * (rms_at(s, 11) + rms_at(s, 12)))
         .collect();
-    let _ = meas;
     // The first grid interval that brackets the measured spread.
     let mut value = None;
     for w in 0..grid.len() - 1 {
@@ -1384,6 +1398,78 @@ mod tests {
             noise: false,
             ..Options::default()
         }
+    }
+
+    /// The friction spread is matched on the measurements as recorded. On a
+    /// robot whose only noise is the floor's (spread 0.35; 120 primitives),
+    /// with its own parameters, simulated moments give its spread back within
+    /// their interval; matched on the
+    /// targets with the noise's mean effect taken off (as the fit did before
+    /// 2026-12-25), the noisy replays, which still carry that effect, look
+    /// wider than the measurements and the spread comes out smaller.
+    #[test]
+    fn the_friction_spread_is_matched_on_the_measurements_as_recorded() {
+        let spread = 0.35;
+        let (floor, recs) = small_case(12, |r| {
+            r.limb_strengths = Some([1.0; 5]);
+            r.friction_spread = spread;
+        });
+        // The robot small_case recorded, as small_case makes it.
+        let config = crate::config::Config::load(std::path::Path::new("config/sim.toml"))
+            .expect("config/sim.toml loads");
+        let truth = RobotParams {
+            limb_strengths: Some([1.0; 5]),
+            drift_bias_rad_per_m: Some(0.0),
+            velocity_noise: 0.0,
+            supply_noise_v: 0.0,
+            drift_rad_per_m: 0.0,
+            spring_spread: 0.0,
+            resistance_spread: 0.0,
+            friction_spread: spread,
+            ..config.sim.robot
+        };
+        let model = Model {
+            base: truth.clone(),
+            floor,
+            recordings: &recs,
+        };
+        let x = point_of(&truth);
+        let pred = model.predict(&x);
+        let rms = |a: &[(Vec2, f64)]| -> f64 {
+            let c: Vec<f64> = a
+                .iter()
+                .zip(&pred)
+                .flat_map(|((a, _), (b, _))| [a.x - b.x, a.y - b.y])
+                .collect();
+            (c.iter().map(|v| v * v).sum::<f64>() / c.len() as f64).sqrt()
+        };
+        let raw = model.measured();
+        let e = fit_spread(&model, &truth, &pred, rms(&raw));
+        // 120 primitives: 0.331 +- 0.027 (0.313 on the corrected targets).
+        assert!(
+            (e.value - spread).abs() <= e.laplace_half_width,
+            "{} +- {} against {spread}",
+            e.value,
+            e.laplace_half_width
+        );
+        let noisy: Vec<Vec<(Vec2, f64)>> = (0..NOISE_SAMPLES)
+            .map(|k| model.predict_noisy(&x, 7_000 + k as u64))
+            .collect();
+        let target: Vec<(Vec2, f64)> = (0..raw.len())
+            .map(|i| {
+                let gap = noisy
+                    .iter()
+                    .fold(Vec2::ZERO, |a, v| a + (v[i].0 - pred[i].0));
+                (raw[i].0 - gap * (1.0 / NOISE_SAMPLES as f64), raw[i].1)
+            })
+            .collect();
+        let corrected = fit_spread(&model, &truth, &pred, rms(&target));
+        assert!(
+            corrected.value < e.value,
+            "{} against {}",
+            corrected.value,
+            e.value
+        );
     }
 
     /// Recovery on a small case: a robot whose limbs differ (written down) and
