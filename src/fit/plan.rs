@@ -1,7 +1,8 @@
 //! The identification plan (`experiments/identify.toml`) and its run on the
 //! headless simulator (`fit-sim --simulate DIR`): blocks of the library's gait and
 //! variants of it (every step's times scaled, steps dropped: shorter and longer
-//! strokes, other timings, the gait without its fore sweep), each run back to back
+//! strokes, other timings, the gait without its fore sweep), and blocks with a
+//! library of their own (the probes: one limb stroking alone), each run back to back
 //! (`sustained`: the springs' heat carries over, which pins their cooling) or from
 //! rest (`rested`), every primitive played by the pilot core as
 //! `POST /primitives/{name}/run` plays it, through the daemon's executor and safety
@@ -141,6 +142,20 @@ impl Plan {
     }
 }
 
+impl Block {
+    /// The library this block runs: its own (`primitives`) or `base`, with
+    /// its changes ([`variant`]).
+    pub fn library(
+        &self,
+        base: &PrimitiveLibrary,
+    ) -> Result<PrimitiveLibrary, crate::toml_source::ConfigError> {
+        Ok(match &self.primitives {
+            Some(file) => variant(&PrimitiveLibrary::load(file)?, self),
+            None => variant(base, self),
+        })
+    }
+}
+
 /// The library `base` with block `b`'s changes.
 pub fn variant(base: &PrimitiveLibrary, b: &Block) -> PrimitiveLibrary {
     let mut lib = base.clone();
@@ -201,10 +216,9 @@ pub fn simulate(
     let base = crate::config::load_library(config)?;
     let mut libs = Vec::new();
     for b in &plan.blocks {
-        let lib = match &b.primitives {
-            Some(file) => variant(&PrimitiveLibrary::load(file)?, b),
-            None => variant(&base, b),
-        };
+        let lib = b
+            .library(&base)
+            .map_err(|e| anyhow::anyhow!("block `{}`: its `primitives` library: {e}", b.label))?;
         crate::primitives::validate::validate_library(&lib, &config.safety).map_err(|e| {
             anyhow::anyhow!(
                 "block `{}`: the variant library breaks [safety]: {e}",
@@ -363,10 +377,7 @@ mod tests {
         let config = Config::load(&root.join("config/sim.toml")).unwrap();
         let base = crate::config::load_library(&config).unwrap();
         for b in &plan.blocks {
-            let lib = match &b.primitives {
-                Some(file) => variant(&PrimitiveLibrary::load(file).unwrap(), b),
-                None => variant(&base, b),
-            };
+            let lib = b.library(&base).unwrap();
             crate::primitives::validate::validate_library(&lib, &config.safety)
                 .unwrap_or_else(|e| panic!("{}: {e}", b.label));
             if b.drop_steps.iter().any(|s| s == "swing-fore") {
