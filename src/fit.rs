@@ -321,7 +321,8 @@ pub fn fit(
     };
     let meas = model.measured();
     let n = meas.len();
-    let scales = model::scales(recordings, opts);
+    let recording_scales = model::recording_scales(recordings, opts);
+    let scales = model::scales(recordings, &recording_scales);
     let params: Vec<Param> = SEARCHED
         .iter()
         .map(|&i| Param::new(PARAMS[i], BOUNDS[i].0, BOUNDS[i].1))
@@ -801,13 +802,7 @@ pub fn fit(
         }
     }
     let per_primitive = per_primitive(recordings, &raw, &pred_mean);
-    let comp: Vec<f64> = meas
-        .iter()
-        .zip(&pred0)
-        .flat_map(|((a, _), (b, _))| [a.x - b.x, a.y - b.y])
-        .collect();
-    let rms_mm =
-        (comp.iter().map(|v| v * v).sum::<f64>() / comp.len().max(1) as f64).sqrt() * 1000.0;
+    let rms_mm = displacement_rms(&meas, &pred0) * 1000.0;
     let rms_rot_deg = (meas
         .iter()
         .zip(&pred0)
@@ -823,14 +818,8 @@ pub fn fit(
     // that matches 10-20 % too small. The residuals' degrees of freedom (the
     // fitted coordinates) are given back as well.
     let raw_rms_m = {
-        let c: Vec<f64> = raw
-            .iter()
-            .zip(&pred0)
-            .flat_map(|((a, _), (b, _))| [a.x - b.x, a.y - b.y])
-            .collect();
         let m = (3 * n) as f64;
-        let dof = m / (m - qf as f64).max(1.0);
-        (dof * c.iter().map(|v| v * v).sum::<f64>() / c.len().max(1) as f64).sqrt()
+        (m / (m - qf as f64).max(1.0)).sqrt() * displacement_rms(&raw, &pred0)
     };
     let friction_spread = opts
         .noise
@@ -855,7 +844,7 @@ pub fn fit(
     }
     Ok(FitReport {
         recordings: recordings.iter().map(|r| r.path.clone()).collect(),
-        scales: model::recording_scales(recordings, opts),
+        scales: recording_scales,
         primitives: n,
         skipped: recordings.iter().map(|r| r.skipped).sum(),
         estimates,
@@ -1173,6 +1162,17 @@ pub fn per_primitive(
         .collect()
 }
 
+/// The RMS of the displacement's components, `a` against `b` (m).
+fn displacement_rms(a: &[(Vec2, f64)], b: &[(Vec2, f64)]) -> f64 {
+    let (mut ss, mut k) = (0.0, 0usize);
+    for ((a, _), (b, _)) in a.iter().zip(b) {
+        let d = *a - *b;
+        ss += d.x * d.x + d.y * d.y;
+        k += 2;
+    }
+    (ss / k.max(1) as f64).sqrt()
+}
+
 /// The floor's friction spread that makes the noisy robot's residuals as wide as
 /// the measured ones (simulated moments over a grid, interpolated).
 fn fit_spread(
@@ -1194,12 +1194,7 @@ fn fit_spread(
             .into_iter()
             .flatten()
             .collect();
-        let c: Vec<f64> = noisy
-            .iter()
-            .zip(pred)
-            .flat_map(|((a, _), (b, _))| [a.x - b.x, a.y - b.y])
-            .collect();
-        (c.iter().map(|v| v * v).sum::<f64>() / c.len().max(1) as f64).sqrt()
+        displacement_rms(&noisy, pred)
     };
     let curve: Vec<f64> = grid
         .par_iter()
@@ -1435,14 +1430,7 @@ mod tests {
         };
         let x = point_of(&truth);
         let pred = model.predict(&x);
-        let rms = |a: &[(Vec2, f64)]| -> f64 {
-            let c: Vec<f64> = a
-                .iter()
-                .zip(&pred)
-                .flat_map(|((a, _), (b, _))| [a.x - b.x, a.y - b.y])
-                .collect();
-            (c.iter().map(|v| v * v).sum::<f64>() / c.len() as f64).sqrt()
-        };
+        let rms = |a: &[(Vec2, f64)]| displacement_rms(a, &pred);
         let raw = model.measured();
         let e = fit_spread(&model, &truth, &pred, rms(&raw));
         // 120 primitives: 0.331 +- 0.027 (0.313 on the corrected targets).

@@ -206,9 +206,10 @@ pub fn recording_scales(recordings: &[Recording], opts: &Options) -> Vec<Recordi
 }
 
 /// Each primitive's residual scales (displacement component in m, heading in
-/// rad), recordings in order: its recording's ([`recording_scales`]).
-pub fn scales(recordings: &[Recording], opts: &Options) -> Vec<(f64, f64)> {
-    recording_scales(recordings, opts)
+/// rad), recordings in order: its recording's (`per_recording`, from
+/// [`recording_scales`]).
+pub fn scales(recordings: &[Recording], per_recording: &[RecordingScale]) -> Vec<(f64, f64)> {
+    per_recording
         .iter()
         .zip(recordings)
         .flat_map(|(s, rec)| std::iter::repeat_n((s.sigma_d_m, s.sigma_rot_rad), rec.trials.len()))
@@ -315,7 +316,7 @@ mod tests {
             ..Options::default()
         };
         let recs = [spread, once, still];
-        let s = scales(&recs, &measured);
+        let s = scales(&recs, &recording_scales(&recs, &measured));
         assert_eq!(s.len(), 7 + 3 + 6);
         assert!(s[..7].iter().all(|&v| v == (d, r)));
         assert!(s[7..10]
@@ -324,7 +325,7 @@ mod tests {
         assert!(s[10..]
             .iter()
             .all(|&v| v == (MIN_SIGMA_D_M, MIN_SIGMA_ROT_RAD)));
-        assert!(scales(&recs, &fixed)
+        assert!(scales(&recs, &recording_scales(&recs, &fixed))
             .iter()
             .all(|&v| v == (fixed.sigma_d_m, fixed.sigma_rot_rad)));
         let measured_flags: Vec<bool> = recording_scales(&recs, &measured)
