@@ -674,10 +674,16 @@ pub fn fit(
                 _ => 0.05,
             };
             let flat = flat || half > 0.5 * (bhi - blo);
-            if d == MU {
+            let identified = !flat && half.is_finite() && half <= tol;
+            // The profile's minimum becomes the fitted robot's friction only
+            // when it is pinned: otherwise the minimum of a flat profile is
+            // the noise's choice, the overlay writes the base's value, and the
+            // friction spread below must be matched at that value (matched at
+            // a flat minimum of 1.3 against the written 0.6 it came out 0.46
+            // rather than 0.36, and held-out means 4.3 mm off).
+            if d == MU && identified {
                 best[MU] = value;
             }
-            let identified = !flat && half.is_finite() && half <= tol;
             let why = (!identified).then(|| {
                 let shown = if flat {
                     "the predictions do not change with it (flat profile)".to_string()
@@ -811,36 +817,25 @@ pub fn fit(
         / n.max(1) as f64)
         .sqrt()
         .to_degrees();
-    // The spread is matched on the measurements as recorded, not on the
-    // bias-corrected targets: a noisy replay's deviation from the replay at
-    // the mean carries the same bias (the mean effect of the noise) as the
-    // recorded one does, and taking it off one side only made the spread
-    // that matches 10-20 % too small. The residuals' degrees of freedom (the
-    // fitted coordinates) are given back as well.
-    let raw_rms_m = {
-        let m = (3 * n) as f64;
-        (m / (m - qf as f64).max(1.0)).sqrt() * displacement_rms(&raw, &pred0)
-    };
-    let friction_spread = opts
-        .noise
-        .then(|| fit_spread(&model, &fitted, &pred0, raw_rms_m));
+    // Unpinned: the base's value stays in the fitted robot (the overlay
+    // leaves it a comment), and the spread is matched on that robot. The
+    // drift is left to the base only after: unset, every noisy replay would
+    // draw a drift of its own, which the spread would absorb.
+    let unpinned = |name: &str| estimates.iter().any(|e| e.name == name && !e.identified);
+    if unpinned("sma.convection_w_m2_k") {
+        fitted.sma.convection_w_m2_k = base.sma.convection_w_m2_k;
+    }
+    if unpinned("friction_mu") {
+        fitted.friction_mu = base.friction_mu;
+    }
+    let friction_spread = opts.noise.then(|| match_spread(&model, &fitted, &raw, qf));
     if let Some(e) = &friction_spread {
         if e.identified {
             fitted.friction_spread = e.value;
         }
     }
-    for e in &estimates {
-        if !e.identified {
-            // Unpinned: the base's value stays in the fitted robot.
-            match e.name.as_str() {
-                "sma.convection_w_m2_k" => {
-                    fitted.sma.convection_w_m2_k = base.sma.convection_w_m2_k
-                }
-                "friction_mu" => fitted.friction_mu = base.friction_mu,
-                "drift_bias_rad_per_m" => fitted.drift_bias_rad_per_m = base.drift_bias_rad_per_m,
-                _ => {}
-            }
-        }
+    if unpinned("drift_bias_rad_per_m") {
+        fitted.drift_bias_rad_per_m = base.drift_bias_rad_per_m;
     }
     Ok(FitReport {
         recordings: recordings.iter().map(|r| r.path.clone()).collect(),
@@ -1173,6 +1168,31 @@ fn displacement_rms(a: &[(Vec2, f64)], b: &[(Vec2, f64)]) -> f64 {
     (ss / k.max(1) as f64).sqrt()
 }
 
+/// The floor's friction spread of the robot `fitted` (its own is ignored)
+/// from the measurements `raw` of a fit with `free` fitted coordinates: the
+/// spread whose noisy replays of `fitted` leave residuals about its replay at
+/// the mean as wide as the measurements leave. Matched on the robot the fit
+/// hands over, not on the search's point: a friction the overlay does not
+/// write (a flat profile's minimum) would give a spread that fits another
+/// robot (a minimum of 1.3 against the written 0.6: 0.46 rather than 0.36,
+/// and held-out means 4.3 mm off). Matched on the measurements as recorded,
+/// not on the bias-corrected targets: a noisy replay's deviation from the
+/// replay at the mean carries the same bias (the mean effect of the noise) as
+/// the recorded one does, and taking it off one side only made the spread
+/// that matches 10-20 % too small. The residuals' degrees of freedom (the
+/// fitted coordinates) are given back as well.
+fn match_spread(
+    model: &Model<'_>,
+    fitted: &RobotParams,
+    raw: &[(Vec2, f64)],
+    free: usize,
+) -> Estimate {
+    let pred = model.replay_on(fitted, None);
+    let m = (3 * raw.len()) as f64;
+    let rms = (m / (m - free as f64).max(1.0)).sqrt() * displacement_rms(raw, &pred);
+    fit_spread(model, fitted, &pred, rms)
+}
+
 /// The floor's friction spread that makes the noisy robot's residuals as wide as
 /// the measured ones (simulated moments over a grid, interpolated).
 fn fit_spread(
@@ -1185,16 +1205,7 @@ fn fit_spread(
     let rms_at = |spread: f64, seed: u64| -> f64 {
         let mut p = fitted.clone();
         p.friction_spread = spread;
-        let noisy: Vec<(Vec2, f64)> = model
-            .recordings
-            .par_iter()
-            .enumerate()
-            .map(|(i, r)| replay(&p, model.floor, r, Some(seed * 1000 + i as u64)))
-            .collect::<Vec<_>>()
-            .into_iter()
-            .flatten()
-            .collect();
-        displacement_rms(&noisy, pred)
+        displacement_rms(&model.replay_on(&p, Some(seed)), pred)
     };
     let curve: Vec<f64> = grid
         .par_iter()
@@ -1458,6 +1469,50 @@ mod tests {
             corrected.value,
             e.value
         );
+    }
+
+    /// The friction spread is matched on the robot the fit hands over, with
+    /// its friction as written (the base's when the profile does not pin it),
+    /// not at the profile's minimum. A floor of friction 1.0 (spread 0.35)
+    /// fitted from the default 0.6: the profile's minimum moves off 0.6, and
+    /// the spread reported is the one matched on `report.fitted` (the drift
+    /// at its estimate, as the fit matches it).
+    #[test]
+    fn the_friction_spread_is_matched_on_the_robot_the_fit_hands_over() {
+        let (floor, recs) = small_case(2, |r| {
+            r.friction_mu = 1.0;
+            r.friction_spread = 0.35;
+        });
+        let base = quiet_default();
+        let opts = Options {
+            noise: true,
+            springs: false,
+            ..small_options(60)
+        };
+        let report = fit(&base, floor, &recs, &opts, |_, _| {}).unwrap();
+        let mu = &report.estimates[MU];
+        assert_ne!(
+            mu.value, base.friction_mu,
+            "the profile's minimum moved: {mu:?}"
+        );
+        let written = if mu.identified {
+            mu.value
+        } else {
+            base.friction_mu
+        };
+        assert_eq!(report.fitted.friction_mu, written);
+        let matched_on = RobotParams {
+            drift_bias_rad_per_m: Some(report.estimates[8].value),
+            ..report.fitted.clone()
+        };
+        let model = Model {
+            base: base.clone(),
+            floor,
+            recordings: &recs,
+        };
+        let again = match_spread(&model, &matched_on, &model.measured(), SEARCHED.len());
+        let got = report.friction_spread.expect("the spread was fitted");
+        assert_eq!(got.value, again.value, "{got:?} against {again:?}");
     }
 
     /// Recovery on a small case: a robot whose limbs differ (written down) and

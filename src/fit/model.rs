@@ -141,23 +141,21 @@ pub struct Model<'a> {
 impl Model<'_> {
     /// Each primitive's predicted (displacement, rotation), recordings in order.
     pub fn predict(&self, x: &[f64]) -> Vec<(Vec2, f64)> {
-        let p = params_at(&self.base, x);
-        self.recordings
-            .par_iter()
-            .map(|r| replay(&p, self.floor, r, None))
-            .collect::<Vec<_>>()
-            .into_iter()
-            .flatten()
-            .collect()
+        self.replay_on(&params_at(&self.base, x), None)
     }
 
     /// [`Model::predict`] with the noise on, from `seed` (one stream per recording).
     pub fn predict_noisy(&self, x: &[f64], seed: u64) -> Vec<(Vec2, f64)> {
-        let p = params_at(&self.base, x);
+        self.replay_on(&params_at(&self.base, x), Some(seed))
+    }
+
+    /// Every recording replayed on the robot `p`, in order: the noise at its
+    /// mean, or on from `seed` (one stream per recording).
+    pub fn replay_on(&self, p: &RobotParams, seed: Option<u64>) -> Vec<(Vec2, f64)> {
         self.recordings
             .par_iter()
             .enumerate()
-            .map(|(i, r)| replay(&p, self.floor, r, Some(seed * 1000 + i as u64)))
+            .map(|(i, r)| replay(p, self.floor, r, seed.map(|s| s * 1000 + i as u64)))
             .collect::<Vec<_>>()
             .into_iter()
             .flatten()
