@@ -678,9 +678,8 @@ pub fn fit(
             // The profile's minimum becomes the fitted robot's friction only
             // when it is pinned: otherwise the minimum of a flat profile is
             // the noise's choice, the overlay writes the base's value, and the
-            // friction spread below must be matched at that value (matched at
-            // a flat minimum of 1.3 against the written 0.6 it came out 0.46
-            // rather than 0.36, and held-out means 4.3 mm off).
+            // friction spread below must be matched at that value (see
+            // `match_spread`).
             if d == MU && identified {
                 best[MU] = value;
             }
@@ -1174,8 +1173,10 @@ fn displacement_rms(a: &[(Vec2, f64)], b: &[(Vec2, f64)]) -> f64 {
 /// the mean as wide as the measurements leave. Matched on the robot the fit
 /// hands over, not on the search's point: a friction the overlay does not
 /// write (a flat profile's minimum) would give a spread that fits another
-/// robot (a minimum of 1.3 against the written 0.6: 0.46 rather than 0.36,
-/// and held-out means 4.3 mm off). Matched on the measurements as recorded,
+/// robot (the test's floor of friction 1.0 and spread 0.35, fitted from 0.6:
+/// 0.24 where the written robot's is 0.30; on seed 53, a minimum of 1.3,
+/// held-out means 2.9 mm off where they are 2.4 now). Matched on the
+/// measurements as recorded,
 /// not on the bias-corrected targets: a noisy replay's deviation from the
 /// replay at the mean carries the same bias (the mean effect of the noise) as
 /// the recorded one does, and taking it off one side only made the spread
