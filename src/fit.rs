@@ -1170,18 +1170,19 @@ fn displacement_rms(a: &[(Vec2, f64)], b: &[(Vec2, f64)]) -> f64 {
 /// The floor's friction spread of the robot `fitted` (its own is ignored)
 /// from the measurements `raw` of a fit with `free` fitted coordinates: the
 /// spread whose noisy replays of `fitted` leave residuals about its replay at
-/// the mean as wide as the measurements leave. Matched on the robot the fit
-/// hands over, not on the search's point: a friction the overlay does not
-/// write (a flat profile's minimum) would give a spread that fits another
-/// robot (the test's floor of friction 1.0 and spread 0.35, fitted from 0.6:
-/// 0.24 where the written robot's is 0.30; on seed 53, a minimum of 1.3,
-/// held-out means 2.9 mm off where they are 2.4 now). Matched on the
-/// measurements as recorded,
-/// not on the bias-corrected targets: a noisy replay's deviation from the
-/// replay at the mean carries the same bias (the mean effect of the noise) as
-/// the recorded one does, and taking it off one side only made the spread
-/// that matches 10-20 % too small. The residuals' degrees of freedom (the
-/// fitted coordinates) are given back as well.
+/// the mean as wide as the measurements leave.
+///
+/// Matched on the robot the fit hands over, not on the search's point: a
+/// friction the overlay does not write (a flat profile's minimum) would give
+/// a spread that fits another robot (the test's floor of friction 1.0 and
+/// spread 0.35, fitted from 0.6: 0.24 where the written robot's is 0.30; on
+/// seed 53, a minimum of 1.3, held-out means 2.9 mm off where they are 2.4
+/// now). Matched on the measurements as recorded, not on the bias-corrected
+/// targets: a noisy replay's deviation from the replay at the mean carries
+/// the same bias (the mean effect of the noise) as the recorded one does,
+/// and taking it off one side only made the spread that matches 10-20 % too
+/// small. The residuals' degrees of freedom (the fitted coordinates) are
+/// given back as well.
 fn match_spread(
     model: &Model<'_>,
     fitted: &RobotParams,
