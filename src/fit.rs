@@ -424,22 +424,8 @@ pub fn fit(
             v
         })
         .collect();
-    let bias: Vec<(Vec2, f64)> = (0..n)
-        .map(|i| {
-            let (mut d, mut r) = (Vec2::ZERO, 0.0);
-            for v in &noisy {
-                d = d + (v[i].0 - at_mean[i].0);
-                r += crate::geometry::wrap_angle(v[i].1 - at_mean[i].1);
-            }
-            let f = 1.0 / NOISE_SAMPLES as f64;
-            (d * f, r * f)
-        })
-        .collect();
-    let target: Vec<(Vec2, f64)> = meas
-        .iter()
-        .zip(&bias)
-        .map(|((d, r), (bd, br))| (*d - *bd, r - br))
-        .collect();
+    let bias = noise_gap(&noisy, &at_mean);
+    let target = take_off(&meas, &bias);
     let mut settings2 = settings.clone();
     settings2.budget = stage2.max(1);
     settings2.step = 0.05;
@@ -1156,6 +1142,31 @@ pub fn per_primitive(
         .collect()
 }
 
+/// The noise's mean effect on each primitive: the mean of the noisy replays
+/// `noisy` less the replay at the mean `at_mean`.
+fn noise_gap(noisy: &[Vec<(Vec2, f64)>], at_mean: &[(Vec2, f64)]) -> Vec<(Vec2, f64)> {
+    let f = 1.0 / noisy.len().max(1) as f64;
+    (0..at_mean.len())
+        .map(|i| {
+            let (mut d, mut r) = (Vec2::ZERO, 0.0);
+            for v in noisy {
+                d = d + (v[i].0 - at_mean[i].0);
+                r += crate::geometry::wrap_angle(v[i].1 - at_mean[i].1);
+            }
+            (d * f, r * f)
+        })
+        .collect()
+}
+
+/// The measurements `meas` with the noise's mean effect `gap` taken off (the
+/// targets the second search fits).
+fn take_off(meas: &[(Vec2, f64)], gap: &[(Vec2, f64)]) -> Vec<(Vec2, f64)> {
+    meas.iter()
+        .zip(gap)
+        .map(|((d, r), (gd, gr))| (*d - *gd, r - gr))
+        .collect()
+}
+
 /// The RMS of the displacement's components, `a` against `b` (m).
 fn displacement_rms(a: &[(Vec2, f64)], b: &[(Vec2, f64)]) -> f64 {
     let (mut ss, mut k) = (0.0, 0usize);
@@ -1456,14 +1467,7 @@ mod tests {
         let noisy: Vec<Vec<(Vec2, f64)>> = (0..NOISE_SAMPLES)
             .map(|k| model.predict_noisy(&x, 7_000 + k as u64))
             .collect();
-        let target: Vec<(Vec2, f64)> = (0..raw.len())
-            .map(|i| {
-                let gap = noisy
-                    .iter()
-                    .fold(Vec2::ZERO, |a, v| a + (v[i].0 - pred[i].0));
-                (raw[i].0 - gap * (1.0 / NOISE_SAMPLES as f64), raw[i].1)
-            })
-            .collect();
+        let target = take_off(&raw, &noise_gap(&noisy, &pred));
         let corrected = fit_spread(&model, &truth, &pred, rms(&target));
         assert!(
             corrected.value < e.value,
